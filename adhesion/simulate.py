@@ -1,0 +1,525 @@
+"""The rig simulator: a scenario in, RECORDING.md samples (with the truth) out.
+
+:class:`Simulator` steps: ``step(n, torque_limit)`` advances n samples and returns them, so a
+live service can drive it one batch at a time and feed back a torque limit, while ``run()``
+does a whole programme. Both go through one compiled loop (:func:`_advance`): per sample it
+reads the sensors, ticks the drive controller (at least at 10 kHz, several ticks per sample
+at lower sample rates) and integrates the plant with classical Runge-Kutta, splitting each
+tick into as many sub-steps as the stiffness of the contact asks (it grows as 1/V near
+standstill), so stick, gross slip and creepage sign changes integrate without chatter.
+
+Random numbers come from one ``numpy`` generator seeded by the scenario and drawn chunk by
+chunk in sample order, so a run is the same however it is split into steps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from numba import njit
+
+from adhesion import plant
+from adhesion.contact import friction_coefficient, polach_creep_force
+from adhesion.control import CP_PSI_REF, CS_THETA, CS_TORQUE_CMD, N_CS, control_parameters, control_tick
+from adhesion.plant import (
+    N_STATES,
+    P_B,
+    P_FN,
+    P_GEAR,
+    P_KA,
+    P_KS,
+    P_LM,
+    P_STIFF,
+    plant_parameters,
+    plant_rhs,
+    power_terms,
+    stiffness_rate,
+)
+from adhesion.recording import Recording
+from adhesion.scenario import Scenario
+
+MIN_CONTROL_RATE = 10_000.0  # Hz: the inverter's own control rate, whatever the sample rate
+MAX_SUBSTEPS = 4000
+
+# columns of the sample array written by the kernel, in order
+COLUMNS = (
+    "t",
+    "i_alpha",
+    "i_beta",
+    "u_alpha",
+    "u_beta",
+    "omega_motor",
+    "omega_roller",
+    "omega_wheel",
+    "t_load",
+    "roller_count",
+    "wheel_count",
+    "t_e_command",
+    "true_mu0",
+    "true_mu",
+    "true_creepage",
+    "true_creep_force",
+    "true_t_e",
+    "true_t_load",
+    "true_omega_roller",
+    "true_omega_motor",
+    "true_omega_wheel",
+    "true_i_alpha",
+    "true_i_beta",
+    "true_psi_alpha",
+    "true_psi_beta",
+    "true_residual_ratio",
+    "true_speed",
+    "speed_command",
+    "torque_limit",
+)
+COL = {name: i for i, name in enumerate(COLUMNS)}
+INTEGER_COLUMNS = ("roller_count", "wheel_count")
+
+# extended state: the plant's six, then the wheel and roller angles for the encoders
+X_THETA_W, X_THETA_R, N_X = N_STATES, N_STATES + 1, N_STATES + 2
+# sensor settings vector
+(
+    S_NOISE,
+    S_ENCODERS,
+    S_HALL,
+    S_I_STD,
+    S_U_STD,
+    S_W_STD,
+    S_PPR,
+    S_CLAMP_GAIN,
+    S_CLAMP_OFFSET,
+    S_CLAMP_STD,
+    S_TORQUE_PER_AMP,
+    S_WINDOW,
+    N_S,
+) = range(13)
+N_NOISE = 6  # standard normals drawn per sample: i_a, i_b, u_a, u_b, w_m, clamp
+ENERGY_TERMS = ("electrical_input", "stator_copper", "rotor_copper", "generator", "slip")
+
+
+@njit(cache=True)
+def _lookup(times, k, t):
+    """Index of the programme segment holding t, advancing from k (times increase)."""
+    n = times.shape[0]
+    while k + 1 < n and t >= times[k + 1]:
+        k += 1
+    while k > 0 and t < times[k]:
+        k -= 1
+    return k
+
+
+@njit(cache=True)
+def _rhs_ext(x, u_a, u_b, mu0, d, lc, lt, contact, p, dx):
+    f, te, tl = plant_rhs(x, u_a, u_b, mu0, d, lc, lt, contact, p, dx)
+    dx[X_THETA_W] = x[plant.W_M] / p[P_GEAR]
+    dx[X_THETA_R] = x[plant.W_R]
+    return f, te, tl
+
+
+@njit(cache=True)
+def _rk4(x, h, u_a, u_b, mu0, d, lc, lt, contact, p, k1, k2, k3, k4, xt, pw, energy):
+    """One classical Runge-Kutta step of the extended state, with the energy flows
+    integrated by the same quadrature. Returns (creep force, electric torque, load) at x."""
+    n = x.shape[0]
+    f0, te0, tl0 = _rhs_ext(x, u_a, u_b, mu0, d, lc, lt, contact, p, k1)
+    power_terms(x, u_a, u_b, f0, tl0, p, pw[0])
+    for i in range(n):
+        xt[i] = x[i] + 0.5 * h * k1[i]
+    f, _, tl = _rhs_ext(xt, u_a, u_b, mu0, d, lc, lt, contact, p, k2)
+    power_terms(xt, u_a, u_b, f, tl, p, pw[1])
+    for i in range(n):
+        xt[i] = x[i] + 0.5 * h * k2[i]
+    f, _, tl = _rhs_ext(xt, u_a, u_b, mu0, d, lc, lt, contact, p, k3)
+    power_terms(xt, u_a, u_b, f, tl, p, pw[2])
+    for i in range(n):
+        xt[i] = x[i] + h * k3[i]
+    f, _, tl = _rhs_ext(xt, u_a, u_b, mu0, d, lc, lt, contact, p, k4)
+    power_terms(xt, u_a, u_b, f, tl, p, pw[3])
+    for i in range(n):
+        x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    for j in range(energy.shape[0]):
+        energy[j] += h / 6.0 * (pw[0, j] + 2.0 * pw[1, j] + 2.0 * pw[2, j] + pw[3, j])
+    return f0, te0, tl0
+
+
+@njit(cache=True)
+def _advance(
+    n,
+    k0,
+    t_offset,
+    dt,
+    n_ctrl,
+    x,
+    cs,
+    ptr,
+    energy,
+    ring,
+    ring_pos,
+    speed_t,
+    speed_v,
+    fric_t,
+    fric_v,
+    lc_t,
+    lc_v,
+    lt_t,
+    lt_v,
+    contact_time,
+    torque_limit,
+    noise,
+    sp,
+    p,
+    cp,
+    out,
+):
+    """Advance ``n`` samples from sample index ``k0``; rows of ``out`` get RECORDING columns.
+
+    x, cs, ptr, energy, ring, ring_pos are the simulator's state, updated in place.
+    """
+    k1 = np.empty(N_X)
+    k2 = np.empty(N_X)
+    k3 = np.empty(N_X)
+    k4 = np.empty(N_X)
+    xt = np.empty(N_X)
+    pw = np.empty((4, energy.shape[0]))
+    h = dt / n_ctrl
+    ppr = sp[S_PPR]
+    window = int(sp[S_WINDOW])
+    ring_len = ring.shape[1]
+    two_pi = 2.0 * math.pi
+    for j in range(n):
+        t = t_offset + (k0 + j) * dt
+        tp = t if t > 0.0 else 0.0
+        ptr[0] = _lookup(speed_t, ptr[0], tp)
+        ptr[1] = _lookup(fric_t, ptr[1], tp)
+        ptr[2] = _lookup(lc_t, ptr[2], tp)
+        ptr[3] = _lookup(lt_t, ptr[3], tp)
+        w_ref = speed_v[ptr[0]]
+        mu0 = fric_v[ptr[1], 0]
+        d = fric_v[ptr[1], 1]
+        lc = lc_v[ptr[2]]
+        lt = lt_v[ptr[3]]
+        contact = 1.0 if tp >= contact_time else 0.0
+
+        # the truth at the sample instant (forces from the first Runge-Kutta stage below)
+        tl = lc * x[plant.W_R] + lt
+        w_m = x[plant.W_M]
+        w_r = x[plant.W_R]
+        w_w = w_m / p[P_GEAR]
+        v = plant.rolling_speed(w_m, w_r, p)
+        gamma = plant.creepage_of(w_m, w_r, p) if contact > 0.0 else 0.0
+
+        # encoders: whole-pulse counts and speed from counts over the window
+        c_w = math.floor(x[X_THETA_W] * ppr / two_pi)
+        c_r = math.floor(x[X_THETA_R] * ppr / two_pi)
+        ring_pos = (ring_pos + 1) % ring_len
+        ring[0, ring_pos] = c_w
+        ring[1, ring_pos] = c_r
+        old = (ring_pos - window) % ring_len
+        scale = two_pi / (ppr * window * dt)
+
+        row = out[j]
+        row[0] = t
+        if sp[S_NOISE] > 0.0:
+            row[1] = x[plant.I_A] + sp[S_I_STD] * noise[j, 0]
+            row[2] = x[plant.I_B] + sp[S_I_STD] * noise[j, 1]
+            row[5] = w_m + sp[S_W_STD] * noise[j, 4]
+        else:
+            row[1] = x[plant.I_A]
+            row[2] = x[plant.I_B]
+            row[5] = w_m
+        if sp[S_ENCODERS] > 0.0:
+            row[6] = (c_r - ring[1, old]) * scale
+            row[7] = (c_w - ring[0, old]) * scale
+        else:
+            row[6] = w_r
+            row[7] = w_w
+        if sp[S_HALL] > 0.0:
+            tpa = sp[S_TORQUE_PER_AMP]
+            current = tl / tpa
+            row[8] = tpa * (current * (1.0 + sp[S_CLAMP_GAIN]) + sp[S_CLAMP_OFFSET] + sp[S_CLAMP_STD] * noise[j, 5])
+        else:
+            row[8] = tl
+        row[9] = c_r
+        row[10] = c_w
+        row[12] = mu0
+        row[13] = friction_coefficient(mu0, d, p[P_B], gamma * (v if v > 0.0 else -v))
+        row[14] = gamma
+        row[17] = tl
+        row[18] = w_r
+        row[19] = w_m
+        row[20] = w_w
+        row[21] = x[plant.I_A]
+        row[22] = x[plant.I_B]
+        row[23] = x[plant.PSI_A]
+        row[24] = x[plant.PSI_B]
+        row[25] = d
+        row[26] = v
+        row[27] = w_ref
+        row[28] = torque_limit
+
+        # the drive: n_ctrl control ticks, each integrated in stiffness-sized sub-steps
+        for c in range(n_ctrl):
+            tc = tp + c * h
+            u_a, u_b = control_tick(tc, x, w_ref, torque_limit, h, cs, cp, p)
+            if c == 0:
+                row[11] = cs[CS_TORQUE_CMD]
+                if sp[S_NOISE] > 0.0:
+                    row[3] = u_a + sp[S_U_STD] * noise[j, 2]
+                    row[4] = u_b + sp[S_U_STD] * noise[j, 3]
+                else:
+                    row[3] = u_a
+                    row[4] = u_b
+            lam = stiffness_rate(x, contact, p)
+            n_sub = int(math.ceil(h * lam / 2.0))
+            if n_sub < 1:
+                n_sub = 1
+            elif n_sub > MAX_SUBSTEPS:
+                n_sub = MAX_SUBSTEPS
+            hs = h / n_sub
+            for s in range(n_sub):
+                f, te, _ = _rk4(x, hs, u_a, u_b, mu0, d, lc, lt, contact, p, k1, k2, k3, k4, xt, pw, energy)
+                if c == 0 and s == 0:
+                    row[15] = f
+                    row[16] = te
+    return ring_pos
+
+
+@dataclass
+class Summary:
+    """What a run did, in the words a test engineer uses."""
+
+    scenario: str
+    duration: float  # s
+    peak_creepage: float  # -, largest |creepage|
+    time_in_gross_slip: float  # s, time beyond the peak of the creep curve
+    final_motor_speed: float  # rad/s
+    final_wheel_speed: float  # rad/s
+    final_roller_speed: float  # rad/s
+    peak_creep_force: float  # N
+
+    def lines(self) -> list[str]:
+        return [
+            f"scenario            {self.scenario}",
+            f"duration            {self.duration:.3f} s",
+            f"peak creepage       {100 * self.peak_creepage:.2f} %",
+            f"time in gross slip  {self.time_in_gross_slip:.3f} s",
+            f"peak creep force    {self.peak_creep_force:.1f} N per contact",
+            f"final speeds        motor {self.final_motor_speed:.2f}, wheel {self.final_wheel_speed:.2f}, "
+            f"roller {self.final_roller_speed:.2f} rad/s",
+        ]
+
+
+class Simulator:
+    """A stepping simulator of one scenario.
+
+    >>> sim = Simulator(load_scenario("ch5_base"))
+    >>> batch = sim.step(100)            # the next 100 samples, as columns
+    >>> batch = sim.step(100, torque_limit=3.0)   # with a re-adhesion torque limit [N m]
+    >>> rec = Simulator(load_scenario("ch5_base")).run()   # the whole programme
+    """
+
+    def __init__(self, scenario: Scenario):
+        self.scenario = scenario
+        rig = scenario.rig
+        self.params = plant_parameters(rig)
+        self.control_params = control_parameters(rig, scenario.control)
+        self.dt = 1.0 / scenario.sample_rate
+        self.n_ctrl = max(1, int(math.ceil(MIN_CONTROL_RATE / scenario.sample_rate - 1e-9)))
+        self.n_samples = scenario.n_samples
+        self.k = 0
+        self.rng = np.random.default_rng(scenario.seed)
+        acc_rel, acc_abs = rig.sensors.hall_clamp_accuracy
+        sens = scenario.sensors
+        sp = np.zeros(N_S)
+        sp[S_NOISE] = float(sens.noise)
+        sp[S_ENCODERS] = float(sens.encoders)
+        sp[S_HALL] = float(sens.hall_clamp)
+        sp[S_I_STD] = rig.sensors.current_noise_std
+        sp[S_U_STD] = rig.sensors.voltage_noise_std
+        sp[S_W_STD] = rig.sensors.motor_speed_noise_std
+        sp[S_PPR] = rig.sensors.encoder_pulses_per_rev
+        # the clamp's error within its specification, drawn once per run
+        sp[S_CLAMP_GAIN] = self.rng.uniform(-acc_rel, acc_rel)
+        sp[S_CLAMP_OFFSET] = self.rng.uniform(-acc_abs, acc_abs)
+        sp[S_CLAMP_STD] = 0.5 * acc_abs
+        sp[S_TORQUE_PER_AMP] = rig.load.torque_per_amp
+        window = max(1, int(round(sens.speed_window * scenario.sample_rate)))
+        sp[S_WINDOW] = window
+        self.sensor_params = sp
+        self.x = np.zeros(N_X)
+        self.cs = np.zeros(N_CS)
+        self.ptr = np.zeros(4, dtype=np.int64)
+        self.energy = np.zeros(len(ENERGY_TERMS))
+        self.ring = np.zeros((2, window + 1))
+        self.ring_pos = 0
+        speed = scenario.speed_command
+        self._speed = (np.asarray(speed.times, float), np.asarray(speed.values, float).reshape(-1))
+        fr = scenario.friction
+        self._friction = (np.asarray(fr.times, float), np.ascontiguousarray(np.asarray(fr.values, float).reshape(-1, 2)))
+        lc, lt = scenario.load_programmes()
+        self._load_coeff = (lc.times.astype(float), lc.values.astype(float))
+        self._load_torque = (lt.times.astype(float), lt.values.astype(float))
+        self._initialise()
+        self.energy_start = self._stored_energy()
+
+    # --- set-up -----------------------------------------------------------------------------
+
+    def _initialise(self) -> None:
+        sc = self.scenario
+        psi = self.control_params[CP_PSI_REF]
+        if sc.initial in ("rest", "settle") and sc.control.mode == "foc":
+            # magnetised at standstill: rotor flux on the alpha axis, as an inverter leaves it
+            self.x[plant.PSI_A] = psi
+            self.x[plant.I_A] = psi / self.params[P_LM]
+            self.cs[CS_THETA] = 0.0
+        self._fill_ring()
+        if sc.initial == "settle" and sc.settle_time > 0:
+            n = int(round(sc.settle_time / self.dt))
+            scratch = np.empty((n, len(COLUMNS)))
+            noise = np.zeros((n, N_NOISE))
+            self.ring_pos = _advance(
+                n, 0, -n * self.dt, self.dt, self.n_ctrl, self.x, self.cs, self.ptr, self.energy, self.ring,
+                self.ring_pos, *self._speed, *self._friction, *self._load_coeff, *self._load_torque,
+                -math.inf, math.inf, noise, self.sensor_params, self.params, self.control_params, scratch,
+            )  # fmt: skip
+            self.ptr[:] = 0
+        self.energy[:] = 0.0
+
+    def _fill_ring(self) -> None:
+        ppr = self.sensor_params[S_PPR]
+        lags = np.arange(self.ring.shape[1])[::-1] * self.dt  # oldest first, newest at index -1
+        for row, (idx, w) in enumerate(
+            ((X_THETA_W, self.x[plant.W_M] / self.params[P_GEAR]), (X_THETA_R, self.x[plant.W_R]))
+        ):
+            self.ring[row] = np.floor((self.x[idx] - w * lags) * ppr / (2 * math.pi))
+        self.ring_pos = self.ring.shape[1] - 1
+
+    def _stored_energy(self) -> tuple[float, float]:
+        return plant.stored_energy(self.x[:N_STATES], self.params)
+
+    # --- stepping -----------------------------------------------------------------------------
+
+    @property
+    def t(self) -> float:
+        """Time of the next sample [s]."""
+        return self.k * self.dt
+
+    @property
+    def done(self) -> bool:
+        return self.k >= self.n_samples
+
+    @property
+    def remaining(self) -> int:
+        return self.n_samples - self.k
+
+    def step(self, n: int = 1, torque_limit: float = math.inf) -> dict[str, np.ndarray]:
+        """Advance ``n`` samples (fewer at the end of the programme); return them as columns.
+
+        torque_limit : limit of |T_e*| [N m] applied by the drive over these samples (the
+            re-adhesion controller's output); ``inf`` for none. NaN is refused.
+        """
+        if math.isnan(torque_limit):
+            raise ValueError("torque_limit is NaN; pass math.inf for no limit")
+        if torque_limit < 0:
+            raise ValueError(f"torque_limit must not be negative, got {torque_limit}")
+        n = min(int(n), self.remaining)
+        out = np.empty((max(n, 0), len(COLUMNS)))
+        if n <= 0:
+            return self._columns(out)
+        noise = self.rng.standard_normal((n, N_NOISE))
+        self.ring_pos = _advance(
+            n, self.k, 0.0, self.dt, self.n_ctrl, self.x, self.cs, self.ptr, self.energy, self.ring, self.ring_pos,
+            *self._speed, *self._friction, *self._load_coeff, *self._load_torque, self.scenario.contact_time,
+            float(torque_limit), noise, self.sensor_params, self.params, self.control_params, out,
+        )  # fmt: skip
+        self.k += n
+        return self._columns(out)
+
+    def _columns(self, out: np.ndarray) -> dict[str, np.ndarray]:
+        cols = {name: out[:, i] for i, name in enumerate(COLUMNS)}
+        for name in INTEGER_COLUMNS:
+            cols[name] = cols[name].astype(np.int64)
+        for name in self.scenario.sensors.unmeasured:
+            if name in INTEGER_COLUMNS:
+                continue  # an integer column cannot hold NaN: left out below
+            cols[name] = np.full(out.shape[0], np.nan)
+        for name in self.scenario.sensors.unmeasured:
+            if name in INTEGER_COLUMNS:
+                cols.pop(name)
+        if self.scenario.control.mode == "vhz":
+            cols["t_e_command"] = np.full(out.shape[0], np.nan)
+        return cols
+
+    def run(self, progress: Callable[[int, int], None] | None = None, chunk: float = 0.25) -> Recording:
+        """Simulate the rest of the programme and return it as a :class:`Recording`.
+
+        progress : called as progress(samples_done, samples_total) after each chunk.
+        chunk : simulated seconds per chunk.
+        """
+        n_chunk = max(1, int(round(chunk / self.dt)))
+        parts = []
+        total = self.n_samples
+        while not self.done:
+            parts.append(self.step(n_chunk))
+            if progress is not None:
+                progress(self.k, total)
+        columns = {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
+        return Recording(columns, metadata=self.metadata())
+
+    def metadata(self) -> dict[str, str]:
+        sc = self.scenario
+        return {
+            "scenario": sc.name,
+            "rig": sc.rig.name,
+            "sample_rate": repr(sc.sample_rate),
+            "seed": str(sc.seed),
+            "source": "adhesion simulator",
+        }
+
+    def energy_balance(self) -> dict[str, float]:
+        """Energies since t = 0 [J]: the flows integrated with the plant, and the stored changes.
+
+        electrical_input = stator_copper + rotor_copper + kinetic + magnetic + generator + slip.
+        """
+        kinetic, magnetic = self._stored_energy()
+        out = dict(zip(ENERGY_TERMS, map(float, self.energy)))
+        out["kinetic"] = kinetic - self.energy_start[0]
+        out["magnetic"] = magnetic - self.energy_start[1]
+        return out
+
+
+def simulate(scenario: Scenario, progress: Callable[[int, int], None] | None = None) -> Recording:
+    """Run a whole scenario; the recording holds RECORDING.md's samples and the truth."""
+    return Simulator(scenario).run(progress=progress)
+
+
+def gross_slip_mask(rec: Recording, rig) -> np.ndarray:
+    """True where the contact works beyond the peak of its creep curve (the falling side)."""
+    p = plant_parameters(rig)
+    g = np.abs(rec["true_creepage"])
+    v = np.maximum(np.abs(rec["true_speed"]), plant.SPEED_FLOOR)
+    mu0, d = rec["true_mu0"], rec["true_residual_ratio"]
+    args = (p[P_FN], p[P_STIFF], p[P_KA], p[P_KS], p[P_B])
+    f0 = polach_creep_force(g, v, mu0, d, *args)
+    f1 = polach_creep_force(g * 1.001 + 1e-9, v, mu0, d, *args)
+    return (f1 < f0) & (g > 1e-4)
+
+
+def summarise(rec: Recording, scenario: Scenario) -> Summary:
+    t = rec["t"]
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    slip = gross_slip_mask(rec, scenario.rig)
+    return Summary(
+        scenario=scenario.name,
+        duration=float(t[-1] - t[0]) if t.size else 0.0,
+        peak_creepage=float(np.max(np.abs(rec["true_creepage"]))),
+        time_in_gross_slip=float(slip.sum() * dt),
+        final_motor_speed=float(rec["true_omega_motor"][-1]),
+        final_wheel_speed=float(rec["true_omega_wheel"][-1]),
+        final_roller_speed=float(rec["true_omega_roller"][-1]),
+        peak_creep_force=float(np.max(np.abs(rec["true_creep_force"]))),
+    )
