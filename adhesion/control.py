@@ -69,7 +69,9 @@ def control_parameters(rig: Rig, s: ControlSettings) -> np.ndarray:
     m = rig.motor
     g = rig.geometry
     # inertia seen by the motor with the wheel stuck to the roller
-    j_total = rig.equivalent_inertia + rig.mass.roller_inertia * (g.wheel_radius / (g.gear_ratio * g.roller_radius)) ** 2
+    j_total = (
+        rig.equivalent_inertia + rig.mass.roller_inertia * (g.wheel_radius / (g.gear_ratio * g.roller_radius)) ** 2
+    )
     sigma_ls = m.leakage_coefficient * m.stator_inductance
     # resistance of the stator-current dynamics: Rs + Rr (Lm/Lr)^2
     r_sigma = m.stator_resistance + m.rotor_resistance * (m.magnetizing_inductance / m.rotor_inductance) ** 2

@@ -17,12 +17,13 @@ import dataclasses
 import math
 import tomllib
 import typing
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Mapping
+from typing import Any
 
 DEFAULT_RIG_NAME = "huddersfield-rig.toml"
 
@@ -268,7 +269,7 @@ def _coerce(value: Any, hint: Any, where: str) -> Any:
         args = typing.get_args(hint)
         if not isinstance(value, (list, tuple)) or len(value) != len(args):
             raise ParameterError(f"{where}: expected a list of {len(args)} numbers, got {value!r}")
-        return tuple(_coerce(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+        return tuple(_coerce(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True)))
     raise TypeError(f"no coercion for {hint}")  # a programming error, not a user's
 
 
@@ -279,9 +280,7 @@ def _build_section(cls, table: Any, source: str, section: str):
     names = [f.name for f in dataclasses.fields(cls) if f.name != "conditions"]
     unknown = sorted(set(table) - set(names) - ({"conditions"} if cls is Creep else set()))
     if unknown:
-        raise ParameterError(
-            f"{_where(source, section, unknown[0])}: unknown key (known keys: {', '.join(names)})"
-        )
+        raise ParameterError(f"{_where(source, section, unknown[0])}: unknown key (known keys: {', '.join(names)})")
     values = {}
     for name in names:
         where = _where(source, section, name)
@@ -292,7 +291,8 @@ def _build_section(cls, table: Any, source: str, section: str):
             raise ParameterError(f"{where}: must be finite, got {v}")
         rule = _RANGES.get((section, name))
         if rule == _POSITIVE and not v > 0:
-            raise ParameterError(f"{where}: must be positive, got {v}")
+            hint = " (Ls = Lls + Lm: a leakage of zero or less means Lm >= Ls)" if "leakage" in name else ""
+            raise ParameterError(f"{where}: must be positive, got {v}{hint}")
         if rule == _NONNEGATIVE and not v >= 0:
             raise ParameterError(f"{where}: must not be negative, got {v}")
         values[name] = v
@@ -337,7 +337,9 @@ def _check_physics(rig: Rig) -> None:
     s = rig.source
     mat = rig.material
     if not -1.0 < mat.poisson_ratio < 0.5:
-        raise ParameterError(f"{_where(s, 'material', 'poisson_ratio')}: must lie in (-1, 0.5), got {mat.poisson_ratio}")
+        raise ParameterError(
+            f"{_where(s, 'material', 'poisson_ratio')}: must lie in (-1, 0.5), got {mat.poisson_ratio}"
+        )
     m = rig.motor
     # Ls = Lls + Lm: a non-positive leakage is the same as Lm >= Ls, which makes sigma <= 0
     if m.leakage_coefficient <= 0.0:
@@ -427,7 +429,9 @@ def rig_from_dict(data: Mapping, source: str = "<memory>", motor: str | None = N
         data.pop(k)
     if motor and motor != "motor":
         if motor not in variants:
-            raise ParameterError(f"{source}: no motor variant [{motor}] (the file has: {', '.join(variants) or 'none'})")
+            raise ParameterError(
+                f"{source}: no motor variant [{motor}] (the file has: {', '.join(variants) or 'none'})"
+            )
         unknown = sorted(set(variants[motor]) - {f.name for f in dataclasses.fields(Motor)})
         if unknown:
             raise ParameterError(f"{_where(source, motor, unknown[0])}: unknown key")

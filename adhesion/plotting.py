@@ -59,7 +59,9 @@ def simulation_figure(rec: Recording, rig, title: str = ""):
     return fig
 
 
-def creep_curves_figure(rig, normal_force: float = 2000.0, speed: float = 10.0, conditions=("dry", "wet", "low", "very_low")):
+def creep_curves_figure(
+    rig, normal_force: float = 2000.0, speed: float = 10.0, conditions=("dry", "wet", "low", "very_low")
+):
     """Polach creep curves with their optima marked (thesis Figure 2-4: F_N = 2 kN, V = 10 m/s)."""
     plt = _plt()
     model = CreepModel(rig, normal_force=normal_force)

@@ -9,8 +9,8 @@ is line row + 1). Floats are written so that they read back bit for bit.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Iterable, Mapping
 
 import numpy as np
 
@@ -25,7 +25,18 @@ TRUTH_COLUMNS = (
     "true_t_load",
     "true_omega_roller",
 )
-ESTIMATE_COLUMNS = ("t", "mu0", "mu0_std", "mu", "creepage", "creep_force", "t_e", "t_load", "omega_roller", "condition")
+ESTIMATE_COLUMNS = (
+    "t",
+    "mu0",
+    "mu0_std",
+    "mu",
+    "creepage",
+    "creep_force",
+    "t_e",
+    "t_load",
+    "omega_roller",
+    "condition",
+)
 TEXT_COLUMNS = ("condition",)
 INTEGER_COLUMNS = ("roller_count", "wheel_count")
 
@@ -81,13 +92,13 @@ class Recording:
             return False
         return bool(np.isfinite(col).any())
 
-    def select(self, names: Iterable[str]) -> "Recording":
+    def select(self, names: Iterable[str]) -> Recording:
         return Recording({n: self.columns[n] for n in names if n in self.columns}, self.metadata)
 
-    def slice(self, start: int, stop: int) -> "Recording":
+    def slice(self, start: int, stop: int) -> Recording:
         return Recording({k: v[start:stop] for k, v in self.columns.items()}, self.metadata)
 
-    def equals(self, other: "Recording") -> bool:
+    def equals(self, other: Recording) -> bool:
         """Same columns, dtypes kinds and values, NaN equal to NaN."""
         if self.names != other.names:
             return False
@@ -218,9 +229,7 @@ def _column_to_numpy(path: Path, name: str, col) -> np.ndarray:
                 try:
                     float(v)
                 except ValueError:
-                    raise RecordingError(
-                        f"{path}: row {i + 1}, column {name!r}: {v!r} is not a number"
-                    ) from None
+                    raise RecordingError(f"{path}: row {i + 1}, column {name!r}: {v!r} is not a number") from None
             raise
     if pa.types.is_integer(col.type):
         if col.null_count:
@@ -270,7 +279,8 @@ def read_recording(
     missing = [c for c in required if c not in names]
     if missing:
         raise RecordingError(
-            f"{path}: missing required column {missing[0]!r} (required: {', '.join(required)}; found: {', '.join(names)})"
+            f"{path}: missing required column {missing[0]!r} "
+            f"(required: {', '.join(required)}; found: {', '.join(names)})"
         )
     columns = {}
     for name in names:

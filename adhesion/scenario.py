@@ -43,10 +43,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -78,7 +79,7 @@ class Programme:
         return self.values[idx]
 
     @staticmethod
-    def constant(value, label: str = "") -> "Programme":
+    def constant(value, label: str = "") -> Programme:
         return Programme(np.array([0.0]), np.atleast_1d(np.asarray(value, float)), (label,) if label else ())
 
 
@@ -128,7 +129,7 @@ class Scenario:
         torque = rig.geometry.roller_radius * weight * np.sin(np.arctan(self.grade.values.astype(float)))
         return Programme(self.load_resistance.times, coeff), Programme(self.grade.times, torque)
 
-    def with_changes(self, **changes) -> "Scenario":
+    def with_changes(self, **changes) -> Scenario:
         return dataclasses.replace(self, **changes)
 
 

@@ -15,8 +15,8 @@ chunk in sample order, so a run is the same however it is split into steps.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 from numba import njit
@@ -359,7 +359,10 @@ class Simulator:
         speed = scenario.speed_command
         self._speed = (np.asarray(speed.times, float), np.asarray(speed.values, float).reshape(-1))
         fr = scenario.friction
-        self._friction = (np.asarray(fr.times, float), np.ascontiguousarray(np.asarray(fr.values, float).reshape(-1, 2)))
+        self._friction = (
+            np.asarray(fr.times, float),
+            np.ascontiguousarray(np.asarray(fr.values, float).reshape(-1, 2)),
+        )
         lc, lt = scenario.load_programmes()
         self._load_coeff = (lc.times.astype(float), lc.values.astype(float))
         self._load_torque = (lt.times.astype(float), lt.values.astype(float))
@@ -486,7 +489,7 @@ class Simulator:
         electrical_input = stator_copper + rotor_copper + kinetic + magnetic + generator + slip.
         """
         kinetic, magnetic = self._stored_energy()
-        out = dict(zip(ENERGY_TERMS, map(float, self.energy)))
+        out = dict(zip(ENERGY_TERMS, map(float, self.energy), strict=True))
         out["kinetic"] = kinetic - self.energy_start[0]
         out["magnetic"] = magnetic - self.energy_start[1]
         return out
