@@ -168,6 +168,8 @@ def _read_table(path: Path):
     import pyarrow.parquet as pq
 
     suffix = path.suffix.lower()
+    if suffix not in (".csv", ".parquet"):
+        raise RecordingError(f"{path}: unknown format {suffix!r} (use .csv or .parquet)")
     if not path.exists():
         raise RecordingError(f"{path}: no such file")
     if suffix == ".parquet":
@@ -303,7 +305,7 @@ def check_time(path, t: np.ndarray, metadata: dict, max_gap_factor: float = 1.5)
     if back.size:
         i = int(back[0]) + 1
         raise RecordingError(
-            f"{path}: row {i + 1}, column 't': time {t[i]!r} does not increase (row {i} has {t[i - 1]!r})"
+            f"{path}: row {i + 1}, column 't': time {float(t[i])!r} does not increase (row {i} has {float(t[i - 1])!r})"
         )
     if dt.size:
         med = float(np.median(dt))
