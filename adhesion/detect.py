@@ -1,0 +1,133 @@
+"""Contact condition from the estimated mu0, with hysteresis, and low-adhesion alarms.
+
+The condition is ``unknown`` while the filter's own uncertainty of mu0 is large: with little
+creepage the creep curve is nearly linear and does not depend on mu0 (the thesis's case 0),
+and the filter's covariance says so. Otherwise the estimate is compared with thresholds
+(defaults: the geometric means of neighbouring conditions of thesis Table 2-1), with a band
+of hysteresis so the word does not flicker at a boundary.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from adhesion.params import ParameterError
+
+CONDITIONS = ("dry", "wet", "low", "very_low", "unknown")
+DRY, WET, LOW, VERY_LOW, UNKNOWN = range(5)
+
+
+@dataclass(frozen=True)
+class ConditionSettings:
+    dry_above: float = 0.41  # mu0 above: dry (between wet 0.30 and dry 0.55)
+    wet_above: float = 0.134  # mu0 above: wet (between low 0.06 and wet 0.30)
+    low_above: float = 0.042  # mu0 above: low (between very low 0.03 and low 0.06); below: very_low
+    hysteresis: float = 0.1  # relative band around each threshold
+    unknown_std: float = 0.05  # mu0_std above: unknown
+    known_std: float = 0.035  # mu0_std below: known again
+    low_adhesion: tuple[str, ...] = ("low", "very_low")  # conditions that raise the alarm
+
+    def __post_init__(self):
+        if not self.dry_above > self.wet_above > self.low_above > 0:
+            raise ParameterError("condition thresholds: need dry_above > wet_above > low_above > 0")
+        if not 0 <= self.hysteresis < 0.5:
+            raise ParameterError(f"condition.hysteresis: {self.hysteresis} must lie in [0, 0.5)")
+        if not 0 < self.known_std <= self.unknown_std:
+            raise ParameterError("condition: need 0 < known_std <= unknown_std")
+        bad = [c for c in self.low_adhesion if c not in CONDITIONS[:4]]
+        if bad:
+            raise ParameterError(f"condition.low_adhesion: unknown condition {bad[0]!r}")
+
+
+@njit(cache=True)
+def _level(mu0, thresholds):
+    if mu0 > thresholds[0]:
+        return DRY
+    if mu0 > thresholds[1]:
+        return WET
+    if mu0 > thresholds[2]:
+        return LOW
+    return VERY_LOW
+
+
+@njit(cache=True)
+def classify_codes(mu0, mu0_std, thresholds, hysteresis, unknown_std, known_std, start):
+    """Condition codes for a sequence of estimates; ``start`` is the code before the first."""
+    out = np.empty(mu0.shape[0], dtype=np.int64)
+    state = start
+    for k in range(mu0.shape[0]):
+        m = mu0[k]
+        s = mu0_std[k]
+        if not (np.isfinite(m) and np.isfinite(s)):
+            state = UNKNOWN
+        elif state == UNKNOWN:
+            if s < known_std:
+                state = _level(m, thresholds)
+        elif s > unknown_std:
+            state = UNKNOWN
+        else:
+            new = _level(m, thresholds)
+            if abs(new - state) > 1:
+                state = new  # a jump over a whole band is no flicker
+            elif new != state:
+                # the threshold between adjacent levels j and j + 1 is thresholds[j]
+                thr = thresholds[min(new, state)]
+                if new < state and m > thr * (1.0 + hysteresis):
+                    state = new
+                elif new > state and m < thr * (1.0 - hysteresis):
+                    state = new
+        out[k] = state
+    return out
+
+
+class ConditionClassifier:
+    """Streaming classifier: feed estimates in order, get condition words."""
+
+    def __init__(self, settings: ConditionSettings | None = None):
+        self.settings = s = settings or ConditionSettings()
+        self.thresholds = np.array([s.dry_above, s.wet_above, s.low_above])
+        self.state = UNKNOWN
+
+    def codes(self, mu0, mu0_std) -> np.ndarray:
+        s = self.settings
+        codes = classify_codes(
+            np.asarray(mu0, float), np.asarray(mu0_std, float), self.thresholds, s.hysteresis,
+            s.unknown_std, s.known_std, self.state,
+        )  # fmt: skip
+        if codes.size:
+            self.state = int(codes[-1])
+        return codes
+
+    def words(self, mu0, mu0_std) -> np.ndarray:
+        return np.array(CONDITIONS, dtype=object)[self.codes(mu0, mu0_std)]
+
+
+def classify(mu0, mu0_std, settings: ConditionSettings | None = None) -> np.ndarray:
+    """Condition words ('dry', 'wet', 'low', 'very_low', 'unknown') for arrays of estimates."""
+    return ConditionClassifier(settings).words(mu0, mu0_std)
+
+
+@dataclass(frozen=True)
+class AlarmEvent:
+    kind: str  # "onset" or "clearance"
+    t: float  # s
+    condition: str
+
+
+def low_adhesion_events(t, conditions, settings: ConditionSettings | None = None) -> list[AlarmEvent]:
+    """Onsets and clearances of low adhesion in a sequence of condition words."""
+    low = set((settings or ConditionSettings()).low_adhesion)
+    events: list[AlarmEvent] = []
+    active = False
+    for tk, c in zip(t, conditions, strict=True):
+        is_low = c in low
+        if is_low and not active:
+            events.append(AlarmEvent("onset", float(tk), str(c)))
+            active = True
+        elif not is_low and active and c != "unknown":
+            events.append(AlarmEvent("clearance", float(tk), str(c)))
+            active = False
+    return events

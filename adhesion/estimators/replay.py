@@ -1,0 +1,198 @@
+"""Run an estimator over a recording: RECORDING.md samples in, RECORDING.md estimates out."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from adhesion.detect import ConditionClassifier, ConditionSettings
+from adhesion.estimators import kernels
+from adhesion.estimators.filters import (
+    CHANNEL_COLUMN,
+    MEASUREMENT_SETS,
+    EstimatorSettings,
+    KalmanEstimator,
+    measurement_variances,
+)
+from adhesion.estimators.kernels import N_OUT, O_FAULT, O_MU0_STD, O_NIS, O_REJECTED
+from adhesion.estimators.model import CH_T_LOAD, CH_THETA_R, CH_W_R, N_CH
+from adhesion.params import ParameterError, Rig
+from adhesion.recording import REQUIRED_SAMPLE_COLUMNS, Recording, RecordingError
+
+OUTPUT_COLUMNS = ("mu0", "mu", "creepage", "creep_force", "t_e", "t_load", "omega_roller", "omega_motor")
+
+
+@dataclass
+class ReplayReport:
+    samples: int = 0
+    nan_samples: int = 0  # samples with a missing (NaN) input signal: skipped for that signal
+    rejected: int = 0  # measurements refused by the innovation gate
+    faults: int = 0  # filter restarts
+    used_counts: bool = False
+    sample_rate: float = math.nan
+
+    def lines(self) -> list[str]:
+        return [
+            f"samples             {self.samples} at {self.sample_rate:.0f} Hz",
+            f"NaN samples         {self.nan_samples} (skipped, not propagated)",
+            f"rejected / faults   {self.rejected} / {self.faults}",
+            f"roller angle        {'from encoder counts' if self.used_counts else 'speed from the omega_roller column'}",
+        ]
+
+
+def _needs(settings: EstimatorSettings) -> list[str]:
+    chans = MEASUREMENT_SETS[settings.measurements]
+    need = []
+    if CH_W_R in chans:
+        need.append("omega_roller")
+    if CH_T_LOAD in chans:
+        need.append("t_load")
+    return need
+
+
+def check_recording_fits(rec: Recording, settings: EstimatorSettings) -> bool:
+    """Refuse a recording that lacks a signal of the measurement set; True if counts are usable."""
+    for col in REQUIRED_SAMPLE_COLUMNS:
+        if col not in rec:
+            raise RecordingError(f"recording has no column {col!r}, which every estimator needs")
+        if not rec.measured(col):
+            raise RecordingError(f"recording column {col!r} holds no finite value; every estimator needs it")
+    counts = settings.use_counts and rec.measured("roller_count") and settings.formulation == "compact"
+    for col in _needs(settings):
+        if col == "omega_roller" and counts:
+            continue
+        if not rec.measured(col):
+            alt = " (nor roller_count)" if col == "omega_roller" else ""
+            raise ParameterError(
+                f"measurement set {settings.measurements} needs {col!r}, which the recording does not measure{alt}; "
+                f"use a set without it (z2 needs no t_load, z3 no omega_roller)"
+            )
+    return bool(counts)
+
+
+def encoder_speed_variance(omega_roller: np.ndarray) -> float:
+    """Variance of an encoder speed from its quantum (the smallest step between its values)."""
+    w = omega_roller[np.isfinite(omega_roller)]
+    steps = np.abs(np.diff(w))
+    steps = steps[steps > 1e-9]
+    if steps.size == 0:
+        return 0.25
+    quantum = float(np.quantile(steps, 0.05))
+    return max(quantum**2 / 6.0, 1e-4)
+
+
+def measurement_matrix(rec: Recording, rig: Rig, use_counts: bool) -> np.ndarray:
+    n = len(rec)
+    z = np.full((n, N_CH), np.nan)
+    for ch, col in CHANNEL_COLUMN.items():
+        if ch == CH_THETA_R or col not in rec:
+            continue
+        z[:, ch] = np.asarray(rec[col], float)
+    if use_counts:
+        ppr = rig.sensors.encoder_pulses_per_rev
+        # the middle of the pulse the count stands for
+        z[:, CH_THETA_R] = (np.asarray(rec["roller_count"], float) + 0.5) * 2 * math.pi / ppr
+    return z
+
+
+def estimate_recording(
+    rec: Recording,
+    rig: Rig,
+    settings: EstimatorSettings | None = None,
+    conditions: ConditionSettings | None = None,
+    every: int = 1,
+    progress: Callable[[int, int], None] | None = None,
+    chunk: int = 50_000,
+) -> tuple[Recording, ReplayReport]:
+    """Estimates (RECORDING.md columns, plus omega_motor, nis, fault) for every ``every``-th sample.
+
+    The filter runs on every sample; ``every`` only thins the output.
+    """
+    settings = settings or EstimatorSettings()
+    if every < 1:
+        raise ParameterError(f"every: at least 1, got {every}")
+    counts = check_recording_fits(rec, settings)
+    t = np.asarray(rec["t"], float)
+    n = len(t)
+    dt = float(np.median(np.diff(t))) if n > 1 else 1.0 / rig.sampling.rate
+    est = KalmanEstimator(rig, settings, sample_period=dt)
+    z = measurement_matrix(rec, rig, counts)
+    u = np.column_stack([np.asarray(rec["u_alpha"], float), np.asarray(rec["u_beta"], float)])
+    columns = {c: np.asarray(rec[c]) for c in rec.names}
+    w_var = settings.encoder_speed_variance
+    if w_var is None:
+        w_var = encoder_speed_variance(np.asarray(rec["omega_roller"], float)) if rec.measured("omega_roller") else 1.0
+    r = measurement_variances(rig, settings, columns, n, w_var)
+    report = ReplayReport(samples=n, used_counts=counts, sample_rate=1.0 / dt)
+    used_cols = [CHANNEL_COLUMN[c] for c in MEASUREMENT_SETS[settings.measurements] if CHANNEL_COLUMN[c] in rec]
+    bad = np.zeros(n, dtype=bool)
+    for col in used_cols:
+        bad |= ~np.isfinite(np.asarray(rec[col], float))
+    report.nan_samples = int(bad.sum())
+    first = int(np.argmax(np.all(np.isfinite(z[:, :5]), axis=1)))
+    est.initialise(z[first], counts=counts)
+    out = np.empty((n, N_OUT))
+    # chunk boundaries, one of them at the end of the warm-up, where mu0 restarts from its prior
+    warm = min(n, first + max(0, int(round(settings.warmup / dt))))
+    bounds = sorted({first, warm, n, *range(first, n, chunk)})
+    out[:first] = np.nan
+    for start, stop in zip(bounds[:-1], bounds[1:], strict=True):
+        if start == warm and warm > first:
+            est.restart_friction()
+        lo = max(start - 1, first)
+        out_c = np.empty((stop - lo, N_OUT))
+        if start == first:
+            kernels.run_batch(
+                est.kind, z[lo:stop], r[lo:stop], u[lo:stop], t[lo:stop], est.x, est.P, est.P0, est.q_step,
+                est.q_rate, est.q_rate2, est.kp, est.p, est.fp, est.soc, est.ws, est.uw, out_c,
+            )  # fmt: skip
+            out[start:stop] = out_c
+        else:
+            # the chunk starts with the previous chunk's last sample, so the first prediction
+            # spans the boundary with that sample's voltage, exactly as inside a chunk
+            _run_continuing(est, z[lo:stop], r[lo:stop], u[lo:stop], t[lo:stop], out_c)
+            out[start:stop] = out_c[1:]
+        if progress is not None:
+            progress(stop, n)
+    # during the warm-up the friction is not known, whatever the filter says
+    out[first:warm, O_MU0_STD] = np.maximum(out[first:warm, O_MU0_STD], settings.mu0_prior_std)
+    report.rejected = int(out[:, O_REJECTED].sum())
+    report.faults = int(np.count_nonzero(out[:, O_FAULT]))
+    keep = slice(None, None, every)
+    cols: dict[str, np.ndarray] = {"t": t[keep]}
+    for i, name in enumerate(OUTPUT_COLUMNS):
+        cols[name] = out[keep, i]
+    cols["mu0_std"] = out[keep, O_MU0_STD]
+    classifier = ConditionClassifier(conditions)
+    cols["condition"] = classifier.words(out[:, 0], out[:, O_MU0_STD])[keep]
+    cols["nis"] = out[keep, O_NIS]
+    cols["fault"] = out[keep, O_FAULT].astype(np.int64)
+    order = ("t", "mu0", "mu0_std", "mu", "creepage", "creep_force", "t_e", "t_load", "omega_roller", "condition")
+    ordered = {k: cols[k] for k in order}
+    ordered.update({k: v for k, v in cols.items() if k not in ordered})
+    meta = dict(rec.metadata)
+    meta.update(
+        {
+            "estimator": settings.kind,
+            "formulation": settings.formulation,
+            "measurements": settings.measurements,
+            "roller_angle_from_counts": str(counts),
+            "nan_samples": str(report.nan_samples),
+        }
+    )
+    return Recording(ordered, meta), report
+
+
+def _run_continuing(est: KalmanEstimator, z_c, r_c, u_c, t_c, out_c) -> None:
+    """Continue a filter over a chunk whose first row is the previous chunk's last sample."""
+    # the kernel predicts from row k-1 to row k with the voltage of row k-1; row 0 is the
+    # already-processed sample, so its update is suppressed by blanking its measurements
+    z0 = z_c.copy()
+    z0[0] = np.nan
+    kernels.run_batch(
+        est.kind, z0, r_c, u_c, t_c, est.x, est.P, est.P0, est.q_step, est.q_rate, est.q_rate2,
+        est.kp, est.p, est.fp, est.soc, est.ws, est.uw, out_c,
+    )  # fmt: skip
