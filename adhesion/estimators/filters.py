@@ -89,8 +89,10 @@ class EstimatorSettings:
     use_counts: bool = True  # roller encoder counts as an angle measurement where recorded
     noise: str = "sensors"  # "sensors" (from the rig's sensor specification) or "thesis" (its Q and R)
     residual_ratio: float = 0.35  # prior mean (compact) or fixed value (thesis) of D [-]
-    mu_residual_std: float = 0.1  # prior standard deviation of D mu0 (compact) [-]
-    mu_residual_rate: float = 1e-4  # random walk of D mu0 [1/s]
+    residual_ratio_logit_std: float = 0.5  # prior standard deviation of logit D (compact) [-]
+    residual_ratio_logit_rate: float = 0.0  # random walk of logit D [1/s]
+    log_mu0_rate: float = 0.5  # random walk of log mu0 (compact) [1/s]
+    log_mu0_prior_std: float = 1.0  # prior (and largest) standard deviation of log mu0 [-]
     warmup: float = 0.25  # s: the first estimates are "unknown" and mu0 restarts from its prior after
     mu0_initial: float = 0.3  # prior mean of mu0 [-]
     mu0_prior_std: float = 0.3  # prior (and largest) standard deviation of mu0 [-]
@@ -113,7 +115,7 @@ class EstimatorSettings:
             "formulation": self.formulation in FORMULATIONS,
             "measurements": self.measurements in MEASUREMENT_SETS,
             "noise": self.noise in ("sensors", "thesis"),
-            "residual_ratio": 0.0 <= self.residual_ratio <= 1.0,
+            "residual_ratio": 0.0 < self.residual_ratio < 1.0,
             "mu0_initial": self.mu0_min <= self.mu0_initial <= self.mu0_max,
             "mu0_prior_std": self.mu0_prior_std > 0,
             "mu0_rate": self.mu0_rate >= 0,
@@ -146,7 +148,7 @@ class KalmanEstimator:
         fp[F_D] = s.residual_ratio
         fp[F_MU_MIN] = s.mu0_min
         fp[F_MU_MAX] = s.mu0_max
-        fp[F_MU_VAR_MAX] = s.mu0_prior_std**2
+        fp[F_MU_VAR_MAX] = (s.log_mu0_prior_std if self.form == COMPACT else s.mu0_prior_std) ** 2
         fp[F_TL_MAX] = s.load_max
         self.fp = fp
         kp = np.zeros(N_K)
@@ -192,7 +194,12 @@ class KalmanEstimator:
 
         Used after the warm-up, when the start-up transient may have taught the filter nonsense."""
         s = self.settings
-        prior = {"mu0": s.mu0_initial, "mu": s.mu0_initial, "mu_residual": s.residual_ratio * s.mu0_initial}
+        prior = {
+            "mu0": s.mu0_initial,
+            "mu": s.mu0_initial,
+            "log_mu0": math.log(s.mu0_initial),
+            "logit_residual_ratio": math.log(s.residual_ratio / (1.0 - s.residual_ratio)),
+        }
         for name, value in prior.items():
             if name in self.state_names:
                 i = self.state_names.index(name)
@@ -232,8 +239,7 @@ class KalmanEstimator:
         out = np.empty(8)
         derived(self.x, self.p, self.fp, out)
         d = dict(zip(DERIVED, map(float, out), strict=True))
-        im = self.state_names.index("mu0")
-        d["mu0_std"] = float(math.sqrt(max(self.P[im, im], 0.0)))
+        d["mu0_std"] = float(kernels.mu0_std_of(self.x, self.P, self.fp))
         return d
 
 
@@ -259,7 +265,8 @@ def process_noise(rig: Rig, s: EstimatorSettings, form: int, dt: float):
         thesis13 = [1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-2, 1e-2, 1e-2, 1e-2, 1e-2, 1e-6]
         by_name = dict(zip(STATE_NAMES[THESIS], thesis13, strict=True))
         by_name["theta_roller"] = 1e-8
-        by_name["mu_residual"] = 1e-8
+        by_name["logit_residual_ratio"] = 1e-8
+        by_name["log_mu0"] = 1e-2 / 0.09  # the thesis's 1e-2 on mu0, relative at mu0 = 0.3
         for i, name in enumerate(names):
             q_step[i] = by_name[name]
     else:
@@ -275,7 +282,8 @@ def process_noise(rig: Rig, s: EstimatorSettings, form: int, dt: float):
             "mu0": s.mu0_rate,
             "t_load": s.load_rate,
             "theta_roller": 1e-10,
-            "mu_residual": s.mu_residual_rate,
+            "logit_residual_ratio": s.residual_ratio_logit_rate,
+            "log_mu0": s.log_mu0_rate,
             # the thesis formulation's extra states: the voltage turns at the stator frequency,
             # gamma, F and mu are recomputed each step and need only a little spread
             "u_alpha": 2.0e5,
@@ -310,7 +318,8 @@ def initial_covariance(rig: Rig, s: EstimatorSettings, form: int) -> np.ndarray:
         "mu0": s.mu0_prior_std,
         "t_load": 5.0,
         "theta_roller": 0.01,
-        "mu_residual": s.mu_residual_std,
+        "logit_residual_ratio": s.residual_ratio_logit_std,
+        "log_mu0": s.log_mu0_prior_std,
         "u_alpha": 5.0,
         "u_beta": 5.0,
         "creepage": 0.01,
@@ -358,7 +367,8 @@ def initial_state(rig: Rig, s: EstimatorSettings, form: int, z: np.ndarray) -> n
         "mu0": s.mu0_initial,
         "t_load": val(CH_T_LOAD),
         "theta_roller": val(CH_THETA_R),
-        "mu_residual": s.residual_ratio * s.mu0_initial,
+        "logit_residual_ratio": math.log(s.residual_ratio / (1.0 - s.residual_ratio)),
+        "log_mu0": math.log(s.mu0_initial),
         "u_alpha": val(CH_U_A),
         "u_beta": val(CH_U_B),
         "creepage": 0.0,

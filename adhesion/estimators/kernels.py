@@ -285,26 +285,41 @@ def guard_state(x, P, fp):
     form = int(fp[F_FORM])
     im = _index(form, 2)
     it = _index(form, 3)
-    if x[im] < fp[F_MU_MIN]:
-        x[im] = fp[F_MU_MIN]
-    elif x[im] > fp[F_MU_MAX]:
-        x[im] = fp[F_MU_MAX]
+    lo = fp[F_MU_MIN]
+    hi = fp[F_MU_MAX]
+    if form == COMPACT:
+        lo = math.log(lo)
+        hi = math.log(hi)
+        if x[9] > 8.0:  # logit D: keep D in [3e-4, 1 - 3e-4]
+            x[9] = 8.0
+        elif x[9] < -8.0:
+            x[9] = -8.0
+    if x[im] < lo:
+        x[im] = lo
+    elif x[im] > hi:
+        x[im] = hi
     var_max = fp[F_MU_VAR_MAX]
     if P[im, im] > var_max:
         s = math.sqrt(var_max / P[im, im])
         for j in range(P.shape[0]):
             P[im, j] *= s
             P[j, im] *= s
-    if form == COMPACT:
-        if x[9] < 0.0:
-            x[9] = 0.0
-        elif x[9] > x[im]:
-            x[9] = x[im]
     tl_max = fp[F_TL_MAX]
     if x[it] > tl_max:
         x[it] = tl_max
     elif x[it] < -tl_max:
         x[it] = -tl_max
+
+
+@njit(cache=True)
+def mu0_std_of(x, P, fp):
+    """Standard deviation of mu0 (by the delta method from log mu0 in the compact formulation)."""
+    form = int(fp[F_FORM])
+    im = _index(form, 2)
+    sd = math.sqrt(max(P[im, im], 0.0))
+    if form == COMPACT:
+        return math.exp(x[im]) * sd
+    return sd
 
 
 @njit(cache=True)
@@ -436,7 +451,7 @@ def run_batch(kind, Z, R, U, T, x, P, P0, q_step, q_rate, q_rate2, kp, p, fp, so
         row = out[k]
         for j in range(8):
             row[j] = d8[j]
-        row[O_MU0_STD] = math.sqrt(max(P[im, im], 0.0))
+        row[O_MU0_STD] = mu0_std_of(x, P, fp)
         row[O_NIS] = nis
         row[O_REJECTED] = rejected
         row[O_FAULT] = fault
@@ -487,7 +502,7 @@ def run_batch_many(kind, Z, R, U, T, X, PP, P0, q_step, q_rate, q_rate2, kp, p, 
             row = out[a, k]
             for j in range(8):
                 row[j] = d8[j]
-            row[O_MU0_STD] = math.sqrt(max(PP[a, im, im], 0.0))
+            row[O_MU0_STD] = mu0_std_of(X[a], PP[a], fp)
             row[O_NIS] = nis
             row[O_REJECTED] = rejected
             row[O_FAULT] = fault

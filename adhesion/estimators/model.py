@@ -2,13 +2,15 @@
 
 Two state layouts ("formulations") share one process function:
 
-``compact`` (the default): x = [i_as, i_bs, psi_ar, psi_br, w_m, w_r, mu0, T_load, theta_r, D]
+``compact`` (the default):
+    x = [i_as, i_bs, psi_ar, psi_br, w_m, w_r, log mu0, T_load, theta_r, logit D]
     The stator voltage is an input (it is measured at the inverter); creepage, creep force and
     mu are functions of the state, reported with every estimate. theta_r, the roller angle,
-    lets encoder counts be used as an angle measurement. mu_residual = D mu0, the friction left
-    at infinite slip velocity, is a slow state with a prior: it matters, and becomes observable,
-    only in gross slip. (In D mu0 rather than D the gross-slip force is linear in the friction
-    states, which keeps the unscented transform from drifting along mu0 (a + b D) = const.)
+    lets encoder counts be used as an angle measurement. The friction enters as log mu0 and
+    logit D (D the residual ratio of the friction law, a slow state with a prior that matters,
+    and becomes observable, only in gross slip): both stay in range without clipping, and the
+    log of the gross-slip force is nearly additive in them, so the unscented transform does
+    not drift along the valley mu0 (a + b D) = const where only their product is observed.
 ``thesis``: x = [i_as, i_bs, psi_ar, psi_br, w_m, u_as, u_bs, gamma, F, w_r, mu, mu0, T_load]
     thesis 4-26 / 5-2: the voltage is a state that is measured, gamma, F and mu are states
     recomputed from the propagated speeds at each step.
@@ -44,10 +46,10 @@ STATE_NAMES = {
         "psi_beta",
         "omega_motor",
         "omega_roller",
-        "mu0",
+        "log_mu0",
         "t_load",
         "theta_roller",
-        "mu_residual",
+        "logit_residual_ratio",
     ),
     THESIS: (
         "i_alpha",
@@ -105,18 +107,18 @@ def _index(form, name_id):
 
 @njit(cache=True)
 def residual_ratio_of(x, fp):
-    """D of the friction law: mu_residual / mu0 of the compact formulation (in [0, 1]), else the setting."""
+    """D of the friction law: from logit D in the compact formulation, else the setting."""
     if int(fp[F_FORM]) == COMPACT:
-        mu0 = x[6]
-        if mu0 < fp[F_MU_MIN]:
-            mu0 = fp[F_MU_MIN]
-        d = x[9] / mu0
-        if d < 0.0:
-            return 0.0
-        if d > 1.0:
-            return 1.0
-        return d
+        return 1.0 / (1.0 + math.exp(-x[9]))
     return fp[F_D]
+
+
+@njit(cache=True)
+def mu0_of(x, fp):
+    """mu0 from the state (exp of log mu0 in the compact formulation)."""
+    if int(fp[F_FORM]) == COMPACT:
+        return math.exp(x[6])
+    return x[11]
 
 
 @njit(cache=True)
@@ -131,7 +133,7 @@ def process(x, u_a, u_b, dt, p, fp, xp, dx, k1, k2, k3, k4):
     d = residual_ratio_of(x, fp)
     i_wm = _index(form, 0)
     i_wr = _index(form, 1)
-    mu0 = x[_index(form, 2)]
+    mu0 = mu0_of(x, fp)
     t_load = x[_index(form, 3)]
     if form == THESIS:
         u_a = x[5]
@@ -211,7 +213,7 @@ def derived(x, p, fp, out):
     form = int(fp[F_FORM])
     w_m = x[_index(form, 0)]
     w_r = x[_index(form, 1)]
-    mu0 = x[_index(form, 2)]
+    mu0 = mu0_of(x, fp)
     d = residual_ratio_of(x, fp)
     gamma = creepage_of(w_m, w_r, p)
     v = rolling_speed(w_m, w_r, p)
