@@ -48,8 +48,21 @@ I_A, I_B, PSI_A, PSI_B, W_M, W_R = range(N_STATES)
     P_B,
     P_V_FLOOR,
     P_LAMBDA_MECH,
+    # coefficients precomputed from the above, so the compiled right-hand side multiplies only
+    P_INV_SIGMA_LS,
+    P_K_I,
+    P_K_PSI,
+    P_K_PSI_TAU,
+    P_LM_TAU,
+    P_INV_TAU,
+    P_K_TORQUE,
+    P_RW_GEAR,
+    P_INV_J_EQ,
+    P_INV_J_R,
+    P_LAMBDA_E,
+    P_LAMBDA_M0,
     N_PARAMS,
-) = range(22)
+) = range(34)
 
 # Below this rolling speed the creepage is taken against V_FLOOR: the creep law stays finite
 # at standstill and the contact behaves as a very stiff viscous coupling there.
@@ -87,37 +100,49 @@ def plant_parameters(rig: Rig, normal_force: float | None = None) -> np.ndarray:
     p[P_LAMBDA_MECH] = g.contacts * (
         (g.wheel_radius / g.gear_ratio) ** 2 / rig.equivalent_inertia + g.roller_radius**2 / rig.mass.roller_inertia
     )
+    sigma, ls, lr, lm, tau_r = p[P_SIGMA], p[P_LS], p[P_LR], p[P_LM], p[P_TAU_R]
+    p[P_INV_SIGMA_LS] = 1.0 / (sigma * ls)
+    p[P_K_I] = p[P_RS] / (sigma * ls) + (1.0 - sigma) / (sigma * tau_r)
+    p[P_K_PSI] = lm / (sigma * ls * lr)
+    p[P_K_PSI_TAU] = lm / (sigma * ls * lr) / tau_r
+    p[P_LM_TAU] = lm / tau_r
+    p[P_INV_TAU] = 1.0 / tau_r
+    p[P_K_TORQUE] = 1.5 * p[P_NP] * lm / lr
+    p[P_RW_GEAR] = g.wheel_radius / g.gear_ratio
+    p[P_INV_J_EQ] = 1.0 / rig.equivalent_inertia
+    p[P_INV_J_R] = 1.0 / rig.mass.roller_inertia
+    p[P_LAMBDA_E] = p[P_K_I]
+    p[P_LAMBDA_M0] = p[P_LAMBDA_MECH] * 2.0 * (p[P_KA] + p[P_KS]) * p[P_STIFF] / math.pi
     return p
 
 
 @njit(cache=True)
 def motor_derivatives(i_a, i_b, psi_a, psi_b, w_m, u_a, u_b, p):
     """d/dt of (i_as, i_bs, psi_ar, psi_br) [A/s, Wb/s], thesis 4-5..4-8 with w_e = n_p w_m."""
-    sigma = p[P_SIGMA]
-    ls = p[P_LS]
-    lr = p[P_LR]
-    lm = p[P_LM]
-    tau_r = p[P_TAU_R]
     w_e = p[P_NP] * w_m
-    k_i = p[P_RS] / (sigma * ls) + (1.0 - sigma) / (sigma * tau_r)
-    k_psi = lm / (sigma * ls * lr)
-    di_a = -k_i * i_a + k_psi / tau_r * psi_a + k_psi * w_e * psi_b + u_a / (sigma * ls)
-    di_b = -k_i * i_b - k_psi * w_e * psi_a + k_psi / tau_r * psi_b + u_b / (sigma * ls)
-    dpsi_a = lm / tau_r * i_a - psi_a / tau_r - w_e * psi_b
-    dpsi_b = lm / tau_r * i_b + w_e * psi_a - psi_b / tau_r
+    k_i = p[P_K_I]
+    k_psi_tau = p[P_K_PSI_TAU]
+    k_psi_w = p[P_K_PSI] * w_e
+    inv_sls = p[P_INV_SIGMA_LS]
+    lm_tau = p[P_LM_TAU]
+    inv_tau = p[P_INV_TAU]
+    di_a = -k_i * i_a + k_psi_tau * psi_a + k_psi_w * psi_b + u_a * inv_sls
+    di_b = -k_i * i_b - k_psi_w * psi_a + k_psi_tau * psi_b + u_b * inv_sls
+    dpsi_a = lm_tau * i_a - psi_a * inv_tau - w_e * psi_b
+    dpsi_b = lm_tau * i_b + w_e * psi_a - psi_b * inv_tau
     return di_a, di_b, dpsi_a, dpsi_b
 
 
 @njit(cache=True)
 def electric_torque(i_a, i_b, psi_a, psi_b, p):
     """T_e = 1.5 n_p (Lm/Lr) (psi_ar i_bs - psi_br i_as) [N m] (thesis 4-4 with the 1.5 factor)."""
-    return 1.5 * p[P_NP] * p[P_LM] / p[P_LR] * (psi_a * i_b - psi_b * i_a)
+    return p[P_K_TORQUE] * (psi_a * i_b - psi_b * i_a)
 
 
 @njit(cache=True)
 def rolling_speed(w_m, w_r, p):
     """Mean surface speed V = (R_w w_w + R_r w_r) / 2 [m/s]."""
-    return 0.5 * (p[P_R_W] * w_m / p[P_GEAR] + p[P_R_R] * w_r)
+    return 0.5 * (p[P_RW_GEAR] * w_m + p[P_R_R] * w_r)
 
 
 @njit(cache=True)
@@ -129,7 +154,7 @@ def creepage_of(w_m, w_r, p):
     v = abs(rolling_speed(w_m, w_r, p))
     if v < p[P_V_FLOOR]:
         v = p[P_V_FLOOR]
-    return (p[P_R_W] * w_m / p[P_GEAR] - p[P_R_R] * w_r) / v
+    return (p[P_RW_GEAR] * w_m - p[P_R_R] * w_r) / v
 
 
 @njit(cache=True)
@@ -146,8 +171,8 @@ def mechanics_derivatives(t_e, creep_force, t_load, p):
     """(dw_m/dt, dw_r/dt) [rad/s^2] from the electric torque [N m], the creep force of one
     contact [N] and the load torque on the roller [N m] (corrected thesis 4-1, 4-3)."""
     nc = p[P_NC]
-    dw_m = (t_e - nc * p[P_R_W] * creep_force / p[P_GEAR]) / p[P_J_EQ]
-    dw_r = (nc * p[P_R_R] * creep_force - t_load) / p[P_J_R]
+    dw_m = (t_e - nc * p[P_RW_GEAR] * creep_force) * p[P_INV_J_EQ]
+    dw_r = (nc * p[P_R_R] * creep_force - t_load) * p[P_INV_J_R]
     return dw_m, dw_r
 
 
@@ -192,14 +217,13 @@ def stiffness_rate(x, in_contact, p):
     the electrical part decays at about Rs/(sigma Ls) + (1-sigma)/(sigma tau_r) and rotates
     at n_p w_m.
     """
-    sigma = p[P_SIGMA]
-    lam_e = p[P_RS] / (sigma * p[P_LS]) + (1.0 - sigma) / (sigma * p[P_TAU_R]) + abs(p[P_NP] * x[W_M])
+    lam_e = p[P_LAMBDA_E] + abs(p[P_NP] * x[W_M])
     lam_m = 0.0
     if in_contact > 0.0:
         v = abs(rolling_speed(x[W_M], x[W_R], p))
         if v < p[P_V_FLOOR]:
             v = p[P_V_FLOOR]
-        lam_m = p[P_LAMBDA_MECH] * 2.0 * (p[P_KA] + p[P_KS]) * p[P_STIFF] / (math.pi * v)
+        lam_m = p[P_LAMBDA_M0] / v
     return max(lam_e, lam_m)
 
 

@@ -44,9 +44,11 @@ from adhesion.estimators.model import (
     COMPACT,
     F_D,
     F_FORM,
+    F_INVERTER_RATE,
     F_MU_MAX,
     F_MU_MIN,
     F_MU_VAR_MAX,
+    F_ORDER,
     F_TL_MAX,
     FORMULATIONS,
     N_CH,
@@ -54,7 +56,6 @@ from adhesion.estimators.model import (
     N_STATE,
     STATE_NAMES,
     STATE_OF_CHANNEL,
-    THESIS,
     derived,
 )
 from adhesion.params import ParameterError, Rig
@@ -101,6 +102,8 @@ class EstimatorSettings:
     mu0_min: float = 0.005
     mu0_max: float = 1.2
     load_max: float = 500.0  # N m, bound of the load estimate
+    inverter_rate: float = 10_000.0  # Hz: voltage updates of the inverter (the voltage holds between them)
+    integrator_order: int = 2  # 2: Heun, 4: classical Runge-Kutta (sub-steps sized to the contact either way)
     alpha: float = 0.1  # sigma-point spread
     beta: float = 2.0
     kappa: float = 0.0
@@ -123,6 +126,7 @@ class EstimatorSettings:
             "mu0_min": 0 < self.mu0_min < self.mu0_max,
             "alpha": 0 < self.alpha <= 1,
             "gate": self.gate >= 0,
+            "integrator_order": self.integrator_order in (2, 4),
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
@@ -150,6 +154,8 @@ class KalmanEstimator:
         fp[F_MU_MAX] = s.mu0_max
         fp[F_MU_VAR_MAX] = (s.log_mu0_prior_std if self.form == COMPACT else s.mu0_prior_std) ** 2
         fp[F_TL_MAX] = s.load_max
+        fp[F_ORDER] = s.integrator_order
+        fp[F_INVERTER_RATE] = s.inverter_rate
         self.fp = fp
         kp = np.zeros(N_K)
         kp[K_ALPHA], kp[K_BETA], kp[K_KAPPA], kp[K_GATE] = s.alpha, s.beta, s.kappa, s.gate
@@ -209,25 +215,29 @@ class KalmanEstimator:
                 self.P[i, i] = self.P0[i, i]
         self.x_safe[:] = self.x
 
-    def predict(self, u_alpha: float, u_beta: float, dt: float) -> bool:
-        """Propagate mean and covariance over dt [s] with the stator voltage held [V]."""
+    def predict(self, u: np.ndarray, dt: float, u_next: np.ndarray | None = None) -> bool:
+        """Propagate mean and covariance over dt [s] from the stator voltage u = (u_a, u_b) [V]
+        at the start of the step (and u_next at its end, where known: see stage_voltages)."""
+        uu = _voltages(u, u_next)
         if self.kind == UKF:
             return kernels.ukf_predict(
-                self.x, self.P, u_alpha, u_beta, dt, self.q_step, self.q_rate, self.q_rate2,
+                self.x, self.P, uu, dt, self.q_step, self.q_rate, self.q_rate2,
                 self.wm, self.wc, self.lam, self.p, self.fp, self.ws,
             )  # fmt: skip
         return kernels.ekf_predict(
-            self.x, self.P, u_alpha, u_beta, dt, self.q_step, self.q_rate, self.q_rate2, self.p, self.fp, self.ws
+            self.x, self.P, uu, dt, self.q_step, self.q_rate, self.q_rate2, self.p, self.fp, self.ws
         )
 
     def update(self, z: np.ndarray, r: np.ndarray) -> tuple[float, int]:
         """Correct with measurement vector z and variances r (both N_CH; NaN in z = absent)."""
         return kernels.linear_update(self.x, self.P, z, r, self.soc, self.kp[K_GATE], self.uw)
 
-    def step(self, z: np.ndarray, r: np.ndarray, u_alpha: float, u_beta: float, dt: float) -> tuple[float, int, int]:
-        """Predict, update and guard in one compiled call; returns (nis, rejected, fault)."""
+    def step(self, z: np.ndarray, r: np.ndarray, u: np.ndarray, dt: float, u_next=None) -> tuple[float, int, int]:
+        """Predict from the voltage u over dt, update with z (variances r), guard; in one compiled
+        call. Returns (nis, rejected, fault)."""
+        uu = _voltages(u, u_next)
         nis, rej, fault = kernels.filter_step(
-            self.kind, self.x, self.P, self.x_safe, self.P0, z, r, u_alpha, u_beta, dt, self.q_step, self.q_rate,
+            self.kind, self.x, self.P, self.x_safe, self.P0, z, r, uu, dt, self.q_step, self.q_rate,
             self.q_rate2, self.wm, self.wc, self.lam, self.kp, self.p, self.fp, self.soc, self.ws, self.uw,
         )  # fmt: skip
         self.faults += fault > 0
@@ -241,6 +251,14 @@ class KalmanEstimator:
         d = dict(zip(DERIVED, map(float, out), strict=True))
         d["mu0_std"] = float(kernels.mu0_std_of(self.x, self.P, self.fp))
         return d
+
+
+def _voltages(u, u_next) -> np.ndarray:
+    uu = np.full(4, np.nan)
+    uu[0], uu[1] = float(u[0]), float(u[1])
+    if u_next is not None:
+        uu[2], uu[3] = float(u_next[0]), float(u_next[1])
+    return uu
 
 
 # --- noise covariances --------------------------------------------------------------------------
@@ -262,8 +280,11 @@ def process_noise(rig: Rig, s: EstimatorSettings, form: int, dt: float):
     names = STATE_NAMES[form]
     m = rig.motor
     if s.noise == "thesis":
-        thesis13 = [1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-2, 1e-2, 1e-2, 1e-2, 1e-2, 1e-6]
-        by_name = dict(zip(STATE_NAMES[THESIS], thesis13, strict=True))
+        # thesis 5.1: diag[1e-6 x 7, 1e-2 x 5, 1e-6] in the order of 4-26
+        order_4_26 = ("i_alpha", "i_beta", "psi_alpha", "psi_beta", "omega_motor", "u_alpha", "u_beta",
+                      "creepage", "creep_force", "omega_roller", "mu", "mu0", "t_load")  # fmt: skip
+        thesis13 = [1e-6] * 7 + [1e-2] * 5 + [1e-6]
+        by_name = dict(zip(order_4_26, thesis13, strict=True))
         by_name["theta_roller"] = 1e-8
         by_name["logit_residual_ratio"] = 1e-8
         by_name["log_mu0"] = 1e-2 / 0.09  # the thesis's 1e-2 on mu0, relative at mu0 = 0.3

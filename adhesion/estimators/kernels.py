@@ -24,10 +24,15 @@ from adhesion.estimators.model import (
     F_MU_MIN,
     F_MU_VAR_MAX,
     F_TL_MAX,
+    MAX_SUBSTEPS,
     N_CH,
     _index,
     derived,
+    n_active,
+    passive_gain,
     process,
+    stage_voltages,
+    substeps,
 )
 
 UKF, EKF = 0, 1
@@ -131,34 +136,59 @@ def _add_process_noise(P, dt, q_step, q_rate, q_rate2):
 
 
 @njit(cache=True)
-def ukf_predict(x, P, u_a, u_b, dt, q_step, q_rate, q_rate2, wm, wc, lam, p, fp, ws):
-    """Unscented predict over dt; x, P updated in place. Returns False if P could not be factored."""
-    sig, sig_f, scaled, L, xp, d6, k1, k2, k3, k4, xs = ws
+def ukf_predict(x, P, uu, dt, q_step, q_rate, q_rate2, wm, wc, lam, p, fp, ws):
+    """Unscented predict over dt; x, P updated in place. Returns False if P could not be factored.
+
+    uu = [u_a, u_b, u_a_next, u_b_next]: the stator voltage at the start and the end of the step."""
+    sig, sig_f, scaled, L, xp, d6, k1, k2, k3, k4, xs, wdev, us = ws
     n = x.shape[0]
+    m = 2 * n + 1
     if not robust_factor(P, scaled, L, lam):
         return False
+    n_sub = substeps(x, dt, p, fp)
+    stage_voltages(uu, dt, n_sub, fp, us)
     for j in range(n):
         sig[0, j] = x[j]
     for k in range(n):
         for j in range(n):
             sig[k + 1, j] = x[j] + L[j, k]
             sig[n + k + 1, j] = x[j] - L[j, k]
+    na = n_active(fp)
+    gain = passive_gain(fp)
     for s in range(2 * n + 1):
+        k = (s - 1) % n  # the column of L this sigma point stands on
+        if s > 0 and k >= na:
+            # a column of passive states only (L is lower triangular, passive states last):
+            # the point propagates as the mean does, its offset carried or recomputed
+            sign = 1.0 if s <= n else -1.0
+            for j in range(n):
+                sig_f[j, s] = sig_f[j, 0]
+            for j in range(na, n):
+                sig_f[j, s] += gain * sign * L[j, k]
+            continue
         for j in range(n):
             xs[j] = sig[s, j]
-        process(xs, u_a, u_b, dt, p, fp, xp, d6, k1, k2, k3, k4)
+        process(xs, us, dt, n_sub, p, fp, xp, d6, k1, k2, k3, k4)
         for j in range(n):
-            sig_f[s, j] = xp[j]
+            sig_f[j, s] = xp[j]
+    # the transform, state-major so the inner loops run over contiguous sigma points
     for j in range(n):
+        row = sig_f[j]
         acc = 0.0
-        for s in range(2 * n + 1):
-            acc += wm[s] * sig_f[s, j]
+        for s in range(m):
+            acc += wm[s] * row[s]
         x[j] = acc
+        wrow = wdev[j]
+        for s in range(m):
+            row[s] -= acc
+            wrow[s] = wc[s] * row[s]
     for i in range(n):
+        wrow = wdev[i]
         for j in range(i, n):
+            row = sig_f[j]
             acc = 0.0
-            for s in range(2 * n + 1):
-                acc += wc[s] * (sig_f[s, i] - x[i]) * (sig_f[s, j] - x[j])
+            for s in range(m):
+                acc += wrow[s] * row[s]
             P[i, j] = acc
             P[j, i] = acc
     _add_process_noise(P, dt, q_step, q_rate, q_rate2)
@@ -166,11 +196,13 @@ def ukf_predict(x, P, u_a, u_b, dt, q_step, q_rate, q_rate2, wm, wc, lam, p, fp,
 
 
 @njit(cache=True)
-def ekf_predict(x, P, u_a, u_b, dt, q_step, q_rate, q_rate2, p, fp, ws):
+def ekf_predict(x, P, uu, dt, q_step, q_rate, q_rate2, p, fp, ws):
     """Extended Kalman predict: the Jacobian of the same process function by central differences."""
-    sig, sig_f, F, L, xp, d6, k1, k2, k3, k4, xs = ws
+    sig, sig_f, F, L, xp, d6, k1, k2, k3, k4, xs, _, us = ws
     n = x.shape[0]
-    process(x, u_a, u_b, dt, p, fp, xp, d6, k1, k2, k3, k4)
+    n_sub = substeps(x, dt, p, fp)
+    stage_voltages(uu, dt, n_sub, fp, us)
+    process(x, us, dt, n_sub, p, fp, xp, d6, k1, k2, k3, k4)
     for j in range(n):
         sig_f[0, j] = xp[j]
     for k in range(n):
@@ -178,11 +210,11 @@ def ekf_predict(x, P, u_a, u_b, dt, q_step, q_rate, q_rate2, p, fp, ws):
         for j in range(n):
             xs[j] = x[j]
         xs[k] = x[k] + h
-        process(xs, u_a, u_b, dt, p, fp, xp, d6, k1, k2, k3, k4)
+        process(xs, us, dt, n_sub, p, fp, xp, d6, k1, k2, k3, k4)
         for j in range(n):
             sig[0, j] = xp[j]
         xs[k] = x[k] - h
-        process(xs, u_a, u_b, dt, p, fp, xp, d6, k1, k2, k3, k4)
+        process(xs, us, dt, n_sub, p, fp, xp, d6, k1, k2, k3, k4)
         for j in range(n):
             F[j, k] = (sig[0, j] - xp[j]) / (2.0 * h)
     # P = F P F^T
@@ -290,10 +322,10 @@ def guard_state(x, P, fp):
     if form == COMPACT:
         lo = math.log(lo)
         hi = math.log(hi)
-        if x[9] > 8.0:  # logit D: keep D in [3e-4, 1 - 3e-4]
-            x[9] = 8.0
-        elif x[9] < -8.0:
-            x[9] = -8.0
+        if x[8] > 8.0:  # logit D: keep D in [3e-4, 1 - 3e-4]
+            x[8] = 8.0
+        elif x[8] < -8.0:
+            x[8] = -8.0
     if x[im] < lo:
         x[im] = lo
     elif x[im] > hi:
@@ -336,8 +368,8 @@ def all_finite(x, P):
 def make_workspace(n: int):
     """Work arrays for one filter of n states (allocated once, reused every step)."""
     ws = (
-        np.empty((2 * n + 1, n)),
-        np.empty((2 * n + 1, n)),
+        np.empty((2 * n + 1, n)),  # sigma points
+        np.empty((n, 2 * n + 1)),  # propagated sigma points, state-major
         np.empty((n, n)),
         np.zeros((n, n)),
         np.empty(n),
@@ -347,6 +379,8 @@ def make_workspace(n: int):
         np.empty(6),
         np.empty(6),
         np.empty(n),
+        np.empty((n, 2 * n + 1)),  # weighted deviations
+        np.empty((4 * MAX_SUBSTEPS, 2)),  # stage voltages
     )
     uw = (
         np.zeros(N_CH, dtype=np.int64),
@@ -361,9 +395,7 @@ def make_workspace(n: int):
 
 
 @njit(cache=True)
-def filter_step(
-    kind, x, P, x_safe, P0, z, r, u_a, u_b, dt, q_step, q_rate, q_rate2, wm, wc, lam, kp, p, fp, soc, ws, uw
-):
+def filter_step(kind, x, P, x_safe, P0, z, r, uu, dt, q_step, q_rate, q_rate2, wm, wc, lam, kp, p, fp, soc, ws, uw):
     """Predict over dt (skipped when dt <= 0), update with z, guard. Returns (nis, rejected, fault).
 
     fault: 0 none, 1 predict failed (P not factorable), 2 update failed (S not positive
@@ -373,9 +405,9 @@ def filter_step(
     fault = 0
     if dt > 0.0:
         if kind == UKF:
-            ok = ukf_predict(x, P, u_a, u_b, dt, q_step, q_rate, q_rate2, wm, wc, lam, p, fp, ws)
+            ok = ukf_predict(x, P, uu, dt, q_step, q_rate, q_rate2, wm, wc, lam, p, fp, ws)
         else:
-            ok = ekf_predict(x, P, u_a, u_b, dt, q_step, q_rate, q_rate2, p, fp, ws)
+            ok = ekf_predict(x, P, uu, dt, q_step, q_rate, q_rate2, p, fp, ws)
         if not ok:
             fault = 1
     nis = 0.0
@@ -416,36 +448,18 @@ def run_batch(kind, Z, R, U, T, x, P, P0, q_step, q_rate, q_rate2, kp, p, fp, so
     x_safe = x.copy()
     d8 = np.empty(8)
     im = _index(int(fp[F_FORM]), 2)
-    u_a = U[0, 0]
-    u_b = U[0, 1]
+    uu = np.empty(4)
+    uu[0] = U[0, 0]
+    uu[1] = U[0, 1]
     for k in range(Z.shape[0]):
         dt = T[k] - T[k - 1] if k > 0 else 0.0
         if k > 0 and np.isfinite(U[k - 1, 0]) and np.isfinite(U[k - 1, 1]):
-            u_a = U[k - 1, 0]
-            u_b = U[k - 1, 1]
+            uu[0] = U[k - 1, 0]
+            uu[1] = U[k - 1, 1]
+        uu[2] = U[k, 0]
+        uu[3] = U[k, 1]
         nis, rejected, fault = filter_step(
-            kind,
-            x,
-            P,
-            x_safe,
-            P0,
-            Z[k],
-            R[k],
-            u_a,
-            u_b,
-            dt,
-            q_step,
-            q_rate,
-            q_rate2,
-            wm,
-            wc,
-            lam,
-            kp,
-            p,
-            fp,
-            soc,
-            ws,
-            uw,
+            kind, x, P, x_safe, P0, Z[k], R[k], uu, dt, q_step, q_rate, q_rate2, wm, wc, lam, kp, p, fp, soc, ws, uw
         )
         derived(x, p, fp, d8)
         row = out[k]
@@ -470,7 +484,9 @@ def run_batch_many(kind, Z, R, U, T, X, PP, P0, q_step, q_rate, q_rate2, kp, p, 
     d8 = np.empty(8)
     im = _index(int(fp[F_FORM]), 2)
     sig = np.empty((2 * n + 1, n))
-    sig_f = np.empty((2 * n + 1, n))
+    sig_f = np.empty((n, 2 * n + 1))
+    wdev = np.empty((n, 2 * n + 1))
+    us = np.empty((4 * MAX_SUBSTEPS, 2))
     scaled = np.empty((n, n))
     L = np.zeros((n, n))
     xp = np.empty(n)
@@ -480,7 +496,8 @@ def run_batch_many(kind, Z, R, U, T, X, PP, P0, q_step, q_rate, q_rate2, kp, p, 
     k2 = np.empty(6)
     k3 = np.empty(6)
     k4 = np.empty(6)
-    ws = (sig, sig_f, scaled, L, xp, d6, k1, k2, k3, k4, xs)
+    ws = (sig, sig_f, scaled, L, xp, d6, k1, k2, k3, k4, xs, wdev, us)
+    uu = np.empty(4)
     uw = (
         np.zeros(N_CH, dtype=np.int64),
         np.empty((N_CH, n)),
@@ -494,8 +511,12 @@ def run_batch_many(kind, Z, R, U, T, X, PP, P0, q_step, q_rate, q_rate2, kp, p, 
         dt = T[k] - T[k - 1] if k > 0 else 0.0
         kk = k - 1 if k > 0 else 0
         for a in range(n_axles):
+            uu[0] = U[a, kk, 0]
+            uu[1] = U[a, kk, 1]
+            uu[2] = U[a, k, 0]
+            uu[3] = U[a, k, 1]
             nis, rejected, fault = filter_step(
-                kind, X[a], PP[a], safe[a], P0, Z[a, k], R[a, k], U[a, kk, 0], U[a, kk, 1], dt,
+                kind, X[a], PP[a], safe[a], P0, Z[a, k], R[a, k], uu, dt,
                 q_step, q_rate, q_rate2, wm, wc, lam, kp, p, fp, soc, ws, uw,
             )  # fmt: skip
             derived(X[a], p, fp, d8)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 from adhesion.contact import friction_coefficient
@@ -48,8 +49,8 @@ STATE_NAMES = {
         "omega_roller",
         "log_mu0",
         "t_load",
-        "theta_roller",
         "logit_residual_ratio",
+        "theta_roller",
     ),
     THESIS: (
         "i_alpha",
@@ -59,15 +60,20 @@ STATE_NAMES = {
         "omega_motor",
         "u_alpha",
         "u_beta",
-        "creepage",
-        "creep_force",
         "omega_roller",
-        "mu",
         "mu0",
         "t_load",
+        "creepage",
+        "creep_force",
+        "mu",
     ),
 }
 N_STATE = {COMPACT: 10, THESIS: 13}
+# States from N_ACTIVE on are passive: no other state's propagation depends on them (the roller
+# angle only accumulates w_r; the thesis's creepage, creep force and mu are recomputed from the
+# speeds). Their sigma points need no propagation of their own (see kernels.ukf_predict), and
+# PASSIVE_GAIN says how a perturbation of them survives a step: 1 (carried) or 0 (recomputed).
+N_ACTIVE = {COMPACT: 9, THESIS: 10}
 
 # measurement channels, in the order of the measurement vector the filters take
 CH_I_A, CH_I_B, CH_W_M, CH_U_A, CH_U_B, CH_W_R, CH_T_LOAD, CH_THETA_R, N_CH = range(9)
@@ -75,12 +81,12 @@ CHANNEL_NAMES = ("i_alpha", "i_beta", "omega_motor", "u_alpha", "u_beta", "omega
 
 # where each channel sits in the state (-1: not a state of that formulation)
 STATE_OF_CHANNEL = {
-    COMPACT: (0, 1, 4, -1, -1, 5, 7, 8),
-    THESIS: (0, 1, 4, 5, 6, 9, 12, -1),
+    COMPACT: (0, 1, 4, -1, -1, 5, 7, 9),
+    THESIS: (0, 1, 4, 5, 6, 7, 9, -1),
 }
 
 # filter settings vector
-F_FORM, F_D, F_MU_MIN, F_MU_MAX, F_MU_VAR_MAX, F_TL_MAX, N_F = range(7)
+F_FORM, F_D, F_MU_MIN, F_MU_MAX, F_MU_VAR_MAX, F_TL_MAX, F_ORDER, F_INVERTER_RATE, N_F = range(9)
 
 MAX_SUBSTEPS = 64
 
@@ -99,17 +105,29 @@ def _index(form, name_id):
     if name_id == 0:
         return 4
     if name_id == 1:
-        return 9
+        return 7
     if name_id == 2:
-        return 11
-    return 12
+        return 8
+    return 9
+
+
+@njit(cache=True)
+def n_active(fp):
+    return 9 if int(fp[F_FORM]) == COMPACT else 10
+
+
+@njit(cache=True)
+def passive_gain(fp):
+    """1.0 if a passive state's perturbation is carried through a step (the roller angle), 0.0 if
+    the step recomputes the state (the thesis's algebraic states)."""
+    return 1.0 if int(fp[F_FORM]) == COMPACT else 0.0
 
 
 @njit(cache=True)
 def residual_ratio_of(x, fp):
     """D of the friction law: from logit D in the compact formulation, else the setting."""
     if int(fp[F_FORM]) == COMPACT:
-        return 1.0 / (1.0 + math.exp(-x[9]))
+        return 1.0 / (1.0 + math.exp(-x[8]))
     return fp[F_D]
 
 
@@ -118,16 +136,81 @@ def mu0_of(x, fp):
     """mu0 from the state (exp of log mu0 in the compact formulation)."""
     if int(fp[F_FORM]) == COMPACT:
         return math.exp(x[6])
-    return x[11]
+    return x[8]
 
 
 @njit(cache=True)
-def process(x, u_a, u_b, dt, p, fp, xp, dx, k1, k2, k3, k4):
-    """Propagate state x over dt [s] into ``xp`` with classical Runge-Kutta on the plant's
-    right-hand side, in as many sub-steps as the contact's stiffness asks.
+def substeps(x, dt, p, fp):
+    """Sub-steps the process integration needs over dt at state x, from the contact's stiffness."""
+    form = int(fp[F_FORM])
+    y = np.empty(6)
+    y[4] = x[_index(form, 0)]
+    y[5] = x[_index(form, 1)]
+    lam = stiffness_rate(y, 1.0, p)
+    # stable limits on the negative real axis: 2.78 (RK4) and 2 (Heun); sized with a margin
+    limit = 2.4 if fp[F_ORDER] >= 4 else 1.6
+    n_sub = int(math.ceil(dt * lam / limit))
+    if n_sub < 1:
+        return 1
+    if n_sub > MAX_SUBSTEPS:
+        return MAX_SUBSTEPS
+    return n_sub
 
-    u_a, u_b : stator voltage held over the step [V] (compact formulation; the thesis
-        formulation takes its own voltage states). Work arrays: dx, k1..k4 of length 6.
+
+@njit(cache=True)
+def stage_voltages(uu, dt, n_sub, fp, out):
+    """The stator voltage at every stage of the process integration over one step, into ``out``.
+
+    uu = [u_a, u_b, u_a_next, u_b_next]: the voltage at the start of the step and at its end.
+    An inverter that updates its voltage N times per step holds it between updates while the
+    vector turns at the stator frequency: modelled as a turn from u toward u_next by the
+    fraction 1 - 1/N of the angle (and magnitude) between them, spread evenly over the step.
+    N = 1 (the recording samples at the inverter's rate) is the zero-order hold; without a
+    finite u_next the voltage is held.
+    """
+    u_a = uu[0]
+    u_b = uu[1]
+    frac = 0.0
+    n_upd = fp[F_INVERTER_RATE] * dt
+    if np.isfinite(uu[2]) and np.isfinite(uu[3]) and n_upd > 1.5:
+        frac = 1.0 - 1.0 / math.floor(n_upd + 0.5)
+    m0 = math.sqrt(u_a * u_a + u_b * u_b)
+    d_phi = 0.0
+    d_m = 0.0
+    if frac > 0.0 and m0 > 0.0:
+        m1 = math.sqrt(uu[2] * uu[2] + uu[3] * uu[3])
+        d_phi = math.atan2(u_a * uu[3] - u_b * uu[2], u_a * uu[2] + u_b * uu[3])
+        d_m = m1 - m0
+    rk4 = fp[F_ORDER] >= 4
+    h = dt / n_sub
+    k = 0
+    for i in range(n_sub):
+        for s in range(4 if rk4 else 2):
+            if rk4:
+                tau = i * h + (0.0 if s == 0 else (h if s == 3 else 0.5 * h))
+            else:
+                tau = i * h + s * h
+            if frac == 0.0:
+                out[k, 0] = u_a
+                out[k, 1] = u_b
+            else:
+                q = frac * tau / dt
+                c = math.cos(q * d_phi)
+                sn = math.sin(q * d_phi)
+                g = (m0 + q * d_m) / m0
+                out[k, 0] = g * (c * u_a - sn * u_b)
+                out[k, 1] = g * (sn * u_a + c * u_b)
+            k += 1
+
+
+@njit(cache=True)
+def process(x, us, dt, n_sub, p, fp, xp, dx, k1, k2, k3, k4):
+    """Propagate state x over dt [s] into ``xp`` on the plant's right-hand side, in ``n_sub``
+    sub-steps of Heun's method (fp[F_ORDER] = 2) or classical Runge-Kutta (4).
+
+    us : the stator voltage at each stage [V], from :func:`stage_voltages` (compact
+        formulation; the thesis formulation holds its own voltage states).
+        Work arrays: dx, k1..k4 of length 6.
     """
     form = int(fp[F_FORM])
     d = residual_ratio_of(x, fp)
@@ -135,9 +218,7 @@ def process(x, u_a, u_b, dt, p, fp, xp, dx, k1, k2, k3, k4):
     i_wr = _index(form, 1)
     mu0 = mu0_of(x, fp)
     t_load = x[_index(form, 3)]
-    if form == THESIS:
-        u_a = x[5]
-        u_b = x[6]
+    thesis = form == THESIS
     mu_min = fp[F_MU_MIN]
     if mu0 < mu_min:
         mu0 = mu_min
@@ -149,31 +230,53 @@ def process(x, u_a, u_b, dt, p, fp, xp, dx, k1, k2, k3, k4):
     y[3] = x[3]
     y[4] = x[i_wm]
     y[5] = x[i_wr]
-    lam = stiffness_rate(y, 1.0, p)
-    n_sub = int(math.ceil(dt * lam / 2.0))
-    if n_sub < 1:
-        n_sub = 1
-    elif n_sub > MAX_SUBSTEPS:
-        n_sub = MAX_SUBSTEPS
     h = dt / n_sub
     theta = 0.0
     yt = xp  # use the output as scratch for the stage state (first 6 entries)
-    for _ in range(n_sub):
+    rk4 = fp[F_ORDER] >= 4
+    n_st = 4 if rk4 else 2
+    for sub in range(n_sub):
         w_r0 = y[5]
-        plant_rhs(y, u_a, u_b, mu0, d, 0.0, t_load, 1.0, p, k1)
-        for i in range(6):
-            yt[i] = y[i] + 0.5 * h * k1[i]
-        plant_rhs(yt, u_a, u_b, mu0, d, 0.0, t_load, 1.0, p, k2)
-        for i in range(6):
-            yt[i] = y[i] + 0.5 * h * k2[i]
-        plant_rhs(yt, u_a, u_b, mu0, d, 0.0, t_load, 1.0, p, k3)
-        for i in range(6):
-            yt[i] = y[i] + h * k3[i]
-        plant_rhs(yt, u_a, u_b, mu0, d, 0.0, t_load, 1.0, p, k4)
-        # the roller angle advances by the RK4 quadrature of w_r
-        theta += h / 6.0 * (w_r0 + 2.0 * (y[5] + 0.5 * h * k1[5]) + 2.0 * (y[5] + 0.5 * h * k2[5]) + y[5] + h * k3[5])
-        for i in range(6):
-            y[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        st = sub * n_st
+        if thesis:
+            ua0 = x[5]
+            ub0 = x[6]
+            ua1, ub1, ua2, ub2, ua3, ub3 = ua0, ub0, ua0, ub0, ua0, ub0
+        else:
+            ua0 = us[st, 0]
+            ub0 = us[st, 1]
+            ua1 = us[st + 1, 0]
+            ub1 = us[st + 1, 1]
+            ua2, ub2, ua3, ub3 = ua1, ub1, ua1, ub1
+            if rk4:
+                ua2 = us[st + 2, 0]
+                ub2 = us[st + 2, 1]
+                ua3 = us[st + 3, 0]
+                ub3 = us[st + 3, 1]
+        plant_rhs(y, ua0, ub0, mu0, d, 0.0, t_load, 1.0, p, k1)
+        if rk4:
+            for i in range(6):
+                yt[i] = y[i] + 0.5 * h * k1[i]
+            plant_rhs(yt, ua1, ub1, mu0, d, 0.0, t_load, 1.0, p, k2)
+            for i in range(6):
+                yt[i] = y[i] + 0.5 * h * k2[i]
+            plant_rhs(yt, ua2, ub2, mu0, d, 0.0, t_load, 1.0, p, k3)
+            for i in range(6):
+                yt[i] = y[i] + h * k3[i]
+            plant_rhs(yt, ua3, ub3, mu0, d, 0.0, t_load, 1.0, p, k4)
+            # the roller angle advances by the same quadrature of w_r
+            theta += (
+                h / 6.0 * (w_r0 + 2.0 * (w_r0 + 0.5 * h * k1[5]) + 2.0 * (w_r0 + 0.5 * h * k2[5]) + w_r0 + h * k3[5])
+            )
+            for i in range(6):
+                y[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        else:
+            for i in range(6):
+                yt[i] = y[i] + h * k1[i]
+            plant_rhs(yt, ua1, ub1, mu0, d, 0.0, t_load, 1.0, p, k2)
+            theta += h * (w_r0 + 0.5 * h * k1[5])
+            for i in range(6):
+                y[i] += 0.5 * h * (k1[i] + k2[i])
     w_m = y[4]
     w_r = y[5]
     if form == COMPACT:
@@ -185,8 +288,8 @@ def process(x, u_a, u_b, dt, p, fp, xp, dx, k1, k2, k3, k4):
         xp[5] = w_r
         xp[6] = x[6]
         xp[7] = x[7]
-        xp[8] = x[8] + theta
-        xp[9] = x[9]
+        xp[8] = x[8]
+        xp[9] = x[9] + theta
     else:
         a0, a1, a2, a3 = y[0], y[1], y[2], y[3]
         gamma = creepage_of(w_m, w_r, p)
@@ -198,12 +301,12 @@ def process(x, u_a, u_b, dt, p, fp, xp, dx, k1, k2, k3, k4):
         xp[4] = w_m
         xp[5] = x[5]
         xp[6] = x[6]
-        xp[7] = gamma
-        xp[8] = creep_force_of(gamma, v, mu0, d, p)
-        xp[9] = w_r
-        xp[10] = friction_coefficient(mu0, d, p[P_B], gamma * abs(v))
-        xp[11] = x[11]
-        xp[12] = x[12]
+        xp[7] = w_r
+        xp[8] = x[8]
+        xp[9] = x[9]
+        xp[10] = gamma
+        xp[11] = creep_force_of(gamma, v, mu0, d, p)
+        xp[12] = friction_coefficient(mu0, d, p[P_B], gamma * abs(v))
 
 
 @njit(cache=True)
