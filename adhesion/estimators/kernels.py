@@ -447,7 +447,6 @@ def run_batch(kind, Z, R, U, T, x, P, P0, q_step, q_rate, q_rate2, kp, p, fp, so
     lam = merwe_weights(n, kp[K_ALPHA], kp[K_BETA], kp[K_KAPPA], wm, wc)
     x_safe = x.copy()
     d8 = np.empty(8)
-    im = _index(int(fp[F_FORM]), 2)
     uu = np.empty(4)
     uu[0] = U[0, 0]
     uu[1] = U[0, 1]
@@ -482,7 +481,6 @@ def run_batch_many(kind, Z, R, U, T, X, PP, P0, q_step, q_rate, q_rate2, kp, p, 
     lam = merwe_weights(n, kp[K_ALPHA], kp[K_BETA], kp[K_KAPPA], wm, wc)
     safe = X.copy()
     d8 = np.empty(8)
-    im = _index(int(fp[F_FORM]), 2)
     sig = np.empty((2 * n + 1, n))
     sig_f = np.empty((n, 2 * n + 1))
     wdev = np.empty((n, 2 * n + 1))

@@ -39,7 +39,8 @@ class ReplayReport:
             f"samples             {self.samples} at {self.sample_rate:.0f} Hz",
             f"NaN samples         {self.nan_samples} (skipped, not propagated)",
             f"rejected / faults   {self.rejected} / {self.faults}",
-            f"roller angle        {'from encoder counts' if self.used_counts else 'speed from the omega_roller column'}",
+            "roller angle        "
+            + ("from encoder counts" if self.used_counts else "speed from the omega_roller column"),
         ]
 
 
