@@ -28,6 +28,8 @@ class ConditionSettings:
     hysteresis: float = 0.1  # relative band around each threshold
     unknown_std: float = 0.05  # mu0_std above: unknown
     known_std: float = 0.035  # mu0_std below: known again
+    unknown_relative: float = 0.25  # mu0_std / mu0 above: unknown (low friction needs a tight estimate)
+    known_relative: float = 0.18  # mu0_std / mu0 below: known again
     low_adhesion: tuple[str, ...] = ("low", "very_low")  # conditions that raise the alarm
 
     def __post_init__(self):
@@ -37,6 +39,8 @@ class ConditionSettings:
             raise ParameterError(f"condition.hysteresis: {self.hysteresis} must lie in [0, 0.5)")
         if not 0 < self.known_std <= self.unknown_std:
             raise ParameterError("condition: need 0 < known_std <= unknown_std")
+        if not 0 < self.known_relative <= self.unknown_relative:
+            raise ParameterError("condition: need 0 < known_relative <= unknown_relative")
         bad = [c for c in self.low_adhesion if c not in CONDITIONS[:4]]
         if bad:
             raise ParameterError(f"condition.low_adhesion: unknown condition {bad[0]!r}")
@@ -54,19 +58,22 @@ def _level(mu0, thresholds):
 
 
 @njit(cache=True)
-def classify_codes(mu0, mu0_std, thresholds, hysteresis, unknown_std, known_std, start):
-    """Condition codes for a sequence of estimates; ``start`` is the code before the first."""
+def classify_codes(mu0, mu0_std, thresholds, hysteresis, limits, start):
+    """Condition codes for a sequence of estimates; ``start`` is the code before the first.
+
+    limits = (unknown_std, known_std, unknown_relative, known_relative)."""
     out = np.empty(mu0.shape[0], dtype=np.int64)
     state = start
+    unknown_std, known_std, unknown_rel, known_rel = limits[0], limits[1], limits[2], limits[3]
     for k in range(mu0.shape[0]):
         m = mu0[k]
         s = mu0_std[k]
-        if not (np.isfinite(m) and np.isfinite(s)):
+        if not (np.isfinite(m) and np.isfinite(s)) or m <= 0.0:
             state = UNKNOWN
         elif state == UNKNOWN:
-            if s < known_std:
+            if s < known_std and s < known_rel * m:
                 state = _level(m, thresholds)
-        elif s > unknown_std:
+        elif s > unknown_std or s > unknown_rel * m:
             state = UNKNOWN
         else:
             new = _level(m, thresholds)
@@ -93,10 +100,10 @@ class ConditionClassifier:
 
     def codes(self, mu0, mu0_std) -> np.ndarray:
         s = self.settings
+        limits = np.array([s.unknown_std, s.known_std, s.unknown_relative, s.known_relative])
         codes = classify_codes(
-            np.asarray(mu0, float), np.asarray(mu0_std, float), self.thresholds, s.hysteresis,
-            s.unknown_std, s.known_std, self.state,
-        )  # fmt: skip
+            np.asarray(mu0, float), np.asarray(mu0_std, float), self.thresholds, s.hysteresis, limits, self.state
+        )
         if codes.size:
             self.state = int(codes[-1])
         return codes

@@ -132,6 +132,129 @@ def cmd_curves(args) -> int:
     return 0
 
 
+def _estimator_settings(args):
+    from adhesion.estimators import EstimatorSettings
+    from adhesion.estimators.config import load_estimator_config
+
+    base, conditions = load_estimator_config(args.config) if getattr(args, "config", None) else (None, None)
+    changes = {}
+    if args.estimator in ("ukf", "ekf"):
+        changes["kind"] = args.estimator
+    if args.measurements:
+        changes["measurements"] = args.measurements
+    if args.formulation:
+        changes["formulation"] = args.formulation
+    if args.no_counts:
+        changes["use_counts"] = False
+    if args.noise:
+        changes["noise"] = args.noise
+    import dataclasses
+
+    settings = dataclasses.replace(base or EstimatorSettings(), **changes)
+    return settings, conditions
+
+
+def _add_estimator_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rig", metavar="RIG.toml", help="rig file (default: the shipped Huddersfield rig)")
+    p.add_argument("--motor", metavar="SECTION", help="motor variant of the rig file, e.g. motor_b")
+    p.add_argument("--estimator", choices=("kf", "ekf", "ukf"), default="ukf")
+    p.add_argument("--measurements", choices=("z1", "z2", "z3", "motor"), help="thesis 5-3..5-5 (motor: 4-25)")
+    p.add_argument("--formulation", choices=("compact", "thesis"), help="state layout (default compact)")
+    p.add_argument("--noise", choices=("sensors", "thesis"), help="Q and R from the rig's sensors or the thesis")
+    p.add_argument("--no-counts", action="store_true", help="use omega_roller even where encoder counts exist")
+    p.add_argument("--config", metavar="ESTIMATOR.toml", help="[estimator] and [condition] settings")
+
+
+def cmd_replay(args) -> int:
+    from adhesion.estimators import estimate_recording
+    from adhesion.estimators.kf import run_kf
+    from adhesion.params import load_rig
+    from adhesion.recording import read_recording, write_recording
+
+    rig = load_rig(args.rig, motor=args.motor)
+    rec = read_recording(args.recording)
+    if "gaps" in rec.metadata:
+        print(f"warning: time gaps at {rec.metadata['gaps']}", file=sys.stderr)
+    if args.estimator == "kf":
+        est, fit = run_kf(rec, rig)
+        print("\n".join(fit.lines()) if fit else "kf: no point of the recording reaches the creepage needed for a fit")
+    else:
+        settings, conditions = _estimator_settings(args)
+        every = args.every or (max(1, int(round(rec.rate / args.rate))) if args.rate else 1)
+        bar, update = _progress_bar(len(rec), f"{settings.kind} {settings.measurements}", args.quiet)
+        with bar:
+            est, report = estimate_recording(rec, rig, settings, conditions, every=every, progress=update)
+        print("\n".join(report.lines()))
+        known = est["condition"] != "unknown"
+        if known.any():
+            import numpy as np
+
+            print(
+                f"mu0 where known     median {np.median(est['mu0'][known]):.4f} "
+                f"({100 * known.mean():.1f} % of estimates)"
+            )
+        else:
+            print("mu0                 unknown throughout: the contact was never excited enough to tell")
+    if args.out:
+        path = write_recording(args.out, est)
+        print(f"estimates           {path} ({len(est)} rows)")
+    if args.plot:
+        from adhesion.evaluate import estimates_figure
+
+        if "true_mu0" in rec and len(est) == len(rec):
+            fig = estimates_figure(rec, {args.estimator: est}, title=str(args.recording))
+        else:
+            fig = _estimates_only_figure(est)
+        Path(args.plot).parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(args.plot, dpi=110)
+        print(f"plot                {args.plot}")
+    return 0
+
+
+def _estimates_only_figure(est):
+    from adhesion.plotting import _plt
+
+    plt = _plt()
+    fig, ax = plt.subplots(3, 1, figsize=(9, 8), sharex=True, constrained_layout=True)
+    ax[0].plot(est["t"], est["mu0"], lw=0.8)
+    ax[0].fill_between(est["t"], est["mu0"] - est["mu0_std"], est["mu0"] + est["mu0_std"], alpha=0.3)
+    ax[0].set_ylabel("mu0 [-]")
+    ax[1].plot(est["t"], 100 * est["creepage"], lw=0.8)
+    ax[1].set_ylabel("creepage [%]")
+    ax[2].plot(est["t"], est["creep_force"], lw=0.8)
+    ax[2].set_ylabel("creep force [N]")
+    ax[2].set_xlabel("time [s]")
+    return fig
+
+
+def cmd_identify(args) -> int:
+    import numpy as np
+
+    from adhesion.identify import fit_polach, identify_figure, rolling_speed_of
+    from adhesion.params import load_rig
+    from adhesion.recording import ESTIMATE_COLUMNS, Recording, read_recording
+
+    rig = load_rig(args.rig, motor=args.motor)
+    est = read_recording(args.estimates, required=[c for c in ESTIMATE_COLUMNS if c != "condition"])
+    t = np.asarray(est["t"], float)
+    m = (t >= args.start) & (t <= (args.end if args.end is not None else np.inf))
+    sub = Recording({k: v[m] for k, v in est.columns.items()}, est.metadata)
+    fit = fit_polach(sub["creepage"], sub["creep_force"], rolling_speed_of(sub, rig), rig)
+    print("\n".join(fit.lines()))
+    if args.plot:
+        fig = identify_figure(sub, fit, rig)
+        Path(args.plot).parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(args.plot, dpi=110)
+        print(f"plot                {args.plot}")
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    from services.evaluation import run_evaluation
+
+    return run_evaluation(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="adhesion", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -142,6 +265,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", metavar="FILE.png", help="plot speeds, torques, creepage and friction")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("replay", help="run an estimator over a recording and write its estimates")
+    p.add_argument("recording", help="samples file (RECORDING.md), CSV or Parquet")
+    _add_estimator_options(p)
+    p.add_argument("--out", metavar="ESTIMATES.parquet|csv")
+    p.add_argument("--every", type=int, help="write every N-th estimate (the filter runs on every sample)")
+    p.add_argument("--rate", type=float, help="write estimates at about this rate [Hz]")
+    p.add_argument("--plot", metavar="FILE.png")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("identify", help="fit Polach's curve to estimated creepage-creep force points")
+    p.add_argument("estimates", help="estimates file (RECORDING.md), e.g. from `adhesion replay`")
+    p.add_argument("--rig", metavar="RIG.toml")
+    p.add_argument("--motor", metavar="SECTION")
+    p.add_argument("--start", type=float, default=0.5, help="leave out estimates before this time [s]")
+    p.add_argument("--end", type=float, help="leave out estimates after this time [s]")
+    p.add_argument("--plot", metavar="FILE.png", help="points with the fitted curve (thesis Figure 5-5)")
+    p.set_defaults(func=cmd_identify)
+
+    p = sub.add_parser("evaluate", help="estimators against the simulator's truth: tables and figures")
+    p.add_argument("--out", default="out/evaluate", help="folder for the report, tables and figures")
+    p.add_argument("--quick", action="store_true", help="shorter programmes (for a smoke test)")
+    p.add_argument("--conditions", default="base,water,oil", help="chapter-5 conditions to run")
+    p.add_argument("--cases", default="0,1,2,3,4", help="load cases of Table 5-1")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("scenarios", help="list the shipped scenarios")
     p.set_defaults(func=cmd_scenarios)

@@ -66,6 +66,8 @@ MEASUREMENT_SETS = {
     "z1": (CH_I_A, CH_I_B, CH_W_M, CH_U_A, CH_U_B, CH_W_R, CH_T_LOAD),
     "z2": (CH_I_A, CH_I_B, CH_W_M, CH_U_A, CH_U_B, CH_W_R),
     "z3": (CH_I_A, CH_I_B, CH_W_M, CH_U_A, CH_U_B, CH_T_LOAD),
+    # thesis 4-25, the EKF of 4.4: the motor's signals only
+    "motor": (CH_I_A, CH_I_B, CH_W_M, CH_U_A, CH_U_B),
 }
 CHANNEL_COLUMN = {
     CH_I_A: "i_alpha",
@@ -99,6 +101,7 @@ class EstimatorSettings:
     mu0_prior_std: float = 0.3  # prior (and largest) standard deviation of mu0 [-]
     mu0_rate: float = 0.05  # random walk of mu0 [1/s]: variance added per second
     load_rate: float = 25.0  # random walk of the load torque [N^2 m^2 / s]
+    load_prior_std: float = 5.0  # N m, prior standard deviation of the load (0+: a known zero load)
     mu0_min: float = 0.005
     mu0_max: float = 1.2
     load_max: float = 500.0  # N m, bound of the load estimate
@@ -337,7 +340,7 @@ def initial_covariance(rig: Rig, s: EstimatorSettings, form: int) -> np.ndarray:
         "omega_motor": 0.5,
         "omega_roller": 0.5,
         "mu0": s.mu0_prior_std,
-        "t_load": 5.0,
+        "t_load": s.load_prior_std,
         "theta_roller": 0.01,
         "logit_residual_ratio": s.residual_ratio_logit_std,
         "log_mu0": s.log_mu0_prior_std,

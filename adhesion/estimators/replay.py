@@ -168,7 +168,13 @@ def estimate_recording(
         cols[name] = out[keep, i]
     cols["mu0_std"] = out[keep, O_MU0_STD]
     classifier = ConditionClassifier(conditions)
-    cols["condition"] = classifier.words(out[:, 0], out[:, O_MU0_STD])[keep]
+    words = classifier.words(out[:, 0], out[:, O_MU0_STD])
+    degraded = CH_W_R not in MEASUREMENT_SETS[settings.measurements]
+    if degraded:
+        # without the roller speed the creepage rests on the model alone (thesis 5.4: z3 drifts),
+        # so no definite condition is given; mu0 is still written, to show what it does
+        words[:] = "unknown"
+    cols["condition"] = words[keep]
     cols["nis"] = out[keep, O_NIS]
     cols["fault"] = out[keep, O_FAULT].astype(np.int64)
     order = ("t", "mu0", "mu0_std", "mu", "creepage", "creep_force", "t_e", "t_load", "omega_roller", "condition")
@@ -182,6 +188,7 @@ def estimate_recording(
             "measurements": settings.measurements,
             "roller_angle_from_counts": str(counts),
             "nan_samples": str(report.nan_samples),
+            "degraded": "no roller speed: condition withheld" if degraded else "",
         }
     )
     return Recording(ordered, meta), report
