@@ -115,8 +115,10 @@ def robust_factor(P, scaled, L, lam):
     big = 0.0
     for i in range(n):
         big = max(big, abs(P[i, i]))
+    # jitter up to 1e-6 of the largest variance: enough for rounding, not enough to pass off
+    # a covariance that is really broken (that one is reported, and the filter restarts)
     jitter = 1e-12 * max(big, 1e-12)
-    for _ in range(8):
+    for _ in range(4):
         for i in range(n):
             P[i, i] += jitter
         for i in range(n):

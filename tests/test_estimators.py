@@ -1,0 +1,247 @@
+"""The estimators: filterpy as the reference, the thesis's numbers, honesty, bad input."""
+
+import math
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from adhesion.estimators import EstimatorSettings, KalmanEstimator, estimate_recording
+from adhesion.estimators.filters import measurement_variances
+from adhesion.estimators.kernels import N_OUT
+from adhesion.estimators.model import process, stage_voltages, substeps
+from adhesion.estimators.replay import measurement_matrix
+from adhesion.evaluate import excited_mask, score
+from adhesion.params import ParameterError, load_rig
+from adhesion.recording import Recording, RecordingError
+from adhesion.scenario import load_scenario
+from adhesion.simulate import simulate
+
+
+@pytest.fixture(scope="module")
+def ch4_5():
+    sc = load_scenario("ch4_5_ukf")
+    return sc, simulate(sc)
+
+
+def run(sc, rec, **kw):
+    est, report = estimate_recording(rec, sc.rig, EstimatorSettings(**kw))
+    return est, report, score(rec, est, sc)
+
+
+@pytest.mark.parametrize("formulation", ["compact", "thesis"])
+def test_compiled_ukf_agrees_with_filterpy(ch4_5, formulation):
+    from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+    sc, rec = ch4_5
+    settings = EstimatorSettings(formulation=formulation, measurements="z1", use_counts=formulation == "compact")
+    est = KalmanEstimator(sc.rig, settings, sample_period=1e-4)
+    start = int(4.45 * 10_000)  # into the low-adhesion slip at 4.5 s
+    part = rec.slice(start, start + 200)
+    z = measurement_matrix(part, sc.rig, settings.use_counts)
+    r = measurement_variances(sc.rig, settings, part.columns, len(part), 0.06)
+    u = np.column_stack([part["u_alpha"], part["u_beta"]])
+    est.initialise(z[0], counts=settings.use_counts)
+    rows = np.flatnonzero(est.soc >= 0)
+    idx = est.soc[rows]
+    work = [np.empty(6) for _ in range(5)]
+    us = np.empty((256, 2))
+    current = {}
+
+    def fx(x, dt):
+        xp = np.empty_like(x)
+        process(x, us, dt, current["n_sub"], est.p, est.fp, xp, *work)
+        return xp
+
+    ukf = UnscentedKalmanFilter(
+        dim_x=est.n, dim_z=len(idx), dt=1e-4, hx=lambda x: x[idx], fx=fx,
+        points=MerweScaledSigmaPoints(est.n, alpha=settings.alpha, beta=settings.beta, kappa=settings.kappa),
+    )  # fmt: skip
+    ukf.x, ukf.P = est.x.copy(), est.P.copy()
+    ukf.Q = np.diag(est.q_step + est.q_rate * 1e-4 + est.q_rate2 * 1e-8)
+    for k in range(1, len(part)):
+        dt = part["t"][k] - part["t"][k - 1]
+        uu = np.array([u[k - 1, 0], u[k - 1, 1], u[k, 0], u[k, 1]])
+        current["n_sub"] = substeps(ukf.x, dt, est.p, est.fp)
+        stage_voltages(uu, dt, current["n_sub"], est.fp, us)
+        ukf.predict(dt=dt)
+        ukf.update(z[k, rows], R=np.diag(r[k, rows]))
+        est.predict(u[k - 1], dt, u_next=u[k])
+        est.update(z[k], r[k])
+        scale = np.maximum(np.abs(ukf.x), 1.0)
+        assert_allclose(est.x, ukf.x, rtol=1e-8, atol=1e-8 * scale.max())
+        assert_allclose(est.P, ukf.P, rtol=1e-7, atol=1e-8 * np.abs(ukf.P).max())
+
+
+def test_stepping_equals_the_batch(ch4_5):
+    sc, rec = ch4_5
+    part = rec.slice(0, 3000)
+    batch, _ = estimate_recording(part, sc.rig, EstimatorSettings(warmup=0.0))
+    settings = EstimatorSettings(warmup=0.0)
+    est = KalmanEstimator(sc.rig, settings, sample_period=1e-4)
+    z = measurement_matrix(part, sc.rig, True)
+    r = measurement_variances(sc.rig, settings, part.columns, len(part), 0.06)
+    u = np.column_stack([part["u_alpha"], part["u_beta"]])
+    est.initialise(z[0], counts=True)
+    t = part["t"]
+    for k in range(len(part)):
+        if k == 0:
+            est.step(z[0], r[0], u[0], 0.0, u_next=u[0])
+        else:
+            est.step(z[k], r[k], u[k - 1], t[k] - t[k - 1], u_next=u[k])
+        if k in (10, 999, 2999):
+            e = est.estimate()
+            assert e["mu0"] == pytest.approx(batch["mu0"][k], rel=1e-12)
+            assert e["creep_force"] == pytest.approx(batch["creep_force"][k], rel=1e-12, abs=1e-9)
+
+
+@pytest.mark.parametrize("measurements", ["z1", "z2"])
+def test_ch4_5_accuracy_and_response(ch4_5, measurements):
+    sc, rec = ch4_5
+    est, report, s = run(sc, rec, measurements=measurements)
+    assert s.excited_fraction > 0.02
+    assert s.rms_excited <= 0.02
+    low = [st for st in s.steps if st.mu0_after == 0.06][0]
+    limit = 0.2 if measurements == "z1" else 0.5  # thesis 4.5.2: 0.2 s (z1), 0.5 s (z2)
+    assert low.response_from_excitation <= limit
+    assert report.faults == 0
+    for col in ("mu0", "mu0_std", "creepage", "creep_force", "t_e", "omega_roller"):
+        assert np.all(np.isfinite(est[col])), col
+
+
+def test_z3_drifts_and_is_withheld(ch4_5):
+    sc, rec = ch4_5
+    est1, _, s1 = run(sc, rec, measurements="z1")
+    est3, _, s3 = run(sc, rec, measurements="z3")
+    err1 = np.sqrt(np.mean((est1["omega_roller"] - rec["true_omega_roller"]) ** 2))
+    err3 = np.sqrt(np.mean((est3["omega_roller"] - rec["true_omega_roller"]) ** 2))
+    assert err3 > 5 * err1  # the roller speed wanders without its encoder (thesis 4.5.2, 5.4)
+    assert s3.creepage_rms > 10 * s1.creepage_rms
+    assert set(est3["condition"]) == {"unknown"}
+    assert "no roller speed" in est3.metadata["degraded"]
+
+
+def test_counts_beat_differenced_speed(ch4_5):
+    sc, rec = ch4_5
+    _, rep_c, with_counts = run(sc, rec, measurements="z1")
+    _, rep_s, speed_only = run(sc, rec, measurements="z1", use_counts=False)
+    assert rep_c.used_counts and not rep_s.used_counts
+    # a 10 ms difference has a quantum of 0.61 rad/s; the angle does not
+    assert with_counts.creepage_rms < 0.2 * speed_only.creepage_rms
+    assert with_counts.creep_force_rms < speed_only.creep_force_rms
+
+
+@pytest.mark.parametrize(
+    "condition, case",
+    [("base", 3), ("water", 1), ("water", 3), ("oil", 2), ("oil", 4)],
+)
+def test_chapter_5_programmes(condition, case):
+    sc = load_scenario(f"ch5_{condition}", {"load": {"case": case}, "duration": 15.0})
+    rec = simulate(sc)
+    for ms in ("z1", "z2"):
+        est, report, s = run(sc, rec, measurements=ms)
+        assert s.excited_fraction > 0.3
+        assert s.rms_excited <= 0.02, (condition, case, ms, s.rms_excited)
+        assert report.faults == 0
+
+
+def test_case_0_is_unknown_not_wrong():
+    sc = load_scenario("ch5_base", {"load": {"case": 0}, "duration": 15.0})
+    rec = simulate(sc)
+    est, _, s = run(sc, rec, measurements="z1")
+    assert s.excited_fraction == 0.0
+    assert s.known_fraction < 0.02
+    assert np.median(est["mu0_std"]) > 0.05
+
+
+@pytest.mark.parametrize("rate", [1000.0, 2500.0])
+def test_other_sample_rates(rate):
+    sc = load_scenario("ch5_base", {"load": {"case": 3}, "duration": 10.0, "sample_rate": rate})
+    rec = simulate(sc)
+    assert rec.rate == pytest.approx(rate)
+    _, _, s = run(sc, rec, measurements="z1")
+    assert s.rms_excited <= 0.02
+
+
+def test_another_rig_file(tmp_path, rig_text):
+    # Motor B of thesis Table 3-4 and a heavier wheelset, in a rig file of its own
+    text = rig_text.replace("normal_force = 284.45", "normal_force = 350.0")
+    (tmp_path / "rig-b.toml").write_text(text)
+    over = {"rig": {"file": str(tmp_path / "rig-b.toml"), "motor": "motor_b"}, "load": {"case": 1}, "duration": 15.0}
+    sc = load_scenario("ch5_water", over)
+    assert sc.rig.motor.rotor_resistance == 9.24 and sc.rig.mass.normal_force == 350.0
+    rec = simulate(sc)
+    _, _, s = run(sc, rec, measurements="z2")
+    assert s.rms_excited <= 0.02
+    # the wrong rig (the default one) is worse: the estimator does use the rig it is given
+    est_wrong, _ = estimate_recording(rec, load_rig(), EstimatorSettings(measurements="z2"))
+    wrong = score(rec, est_wrong, sc)
+    assert wrong.rms_excited > s.rms_excited
+
+
+def test_nan_samples_are_skipped_not_propagated(ch4_5):
+    sc, rec = ch4_5
+    cols = {k: v.copy() for k, v in rec.columns.items()}
+    rng = np.random.default_rng(3)
+    for col in ("i_alpha", "omega_motor", "t_load", "u_beta"):
+        for start in rng.integers(1000, len(rec) - 200, 5):
+            cols[col][start : start + 50] = np.nan
+    bad = Recording(cols, rec.metadata)
+    est, report = estimate_recording(bad, sc.rig, EstimatorSettings(measurements="z1"))
+    assert report.nan_samples >= 5 * 50 * 3 * 0.9
+    for col in ("mu0", "mu0_std", "creepage", "creep_force", "t_e", "omega_roller"):
+        assert np.all(np.isfinite(est[col])), col
+    assert score(rec, est, sc).rms_excited <= 0.02
+
+
+def test_a_signal_the_set_needs_is_refused(ch4_5):
+    sc, rec = ch4_5
+    cols = dict(rec.columns)
+    cols["t_load"] = np.full(len(rec), np.nan)
+    with pytest.raises(ParameterError, match="z1 needs 't_load'"):
+        estimate_recording(Recording(cols), sc.rig, EstimatorSettings(measurements="z1"))
+    cols = {k: v for k, v in rec.columns.items() if k not in ("omega_roller", "roller_count")}
+    with pytest.raises(ParameterError, match=r"z2 needs 'omega_roller'.*\(nor roller_count\)"):
+        estimate_recording(Recording(cols), sc.rig, EstimatorSettings(measurements="z2"))
+    cols = {k: v for k, v in rec.columns.items() if k != "u_alpha"}
+    with pytest.raises(RecordingError, match="no column 'u_alpha'"):
+        estimate_recording(Recording(cols), sc.rig, EstimatorSettings())
+
+
+def test_covariance_stays_sound_and_a_broken_one_is_recovered(ch4_5):
+    sc, rec = ch4_5
+    settings = EstimatorSettings()
+    est = KalmanEstimator(sc.rig, settings, sample_period=1e-4)
+    part = rec.slice(20_000, 22_000)
+    z = measurement_matrix(part, sc.rig, True)
+    r = measurement_variances(sc.rig, settings, part.columns, len(part), 0.06)
+    u = np.column_stack([part["u_alpha"], part["u_beta"]])
+    est.initialise(z[0], counts=True)
+    faults = []
+    for k in range(1, len(part)):
+        if k == 1000:
+            est.P[:] = -np.eye(est.n)  # not positive definite: the factorisation fails
+        faults.append(est.step(z[k], r[k], u[k - 1], 1e-4, u_next=u[k])[2])
+        assert np.all(np.isfinite(est.x))
+    assert faults[999] == 1 and sum(f > 0 for f in faults) == 1
+    assert_allclose(est.P, est.P.T, atol=1e-12)
+    assert np.all(np.linalg.eigvalsh(est.P) > 0)
+    e = est.estimate()
+    assert math.isfinite(e["mu0"]) and 0.005 <= e["mu0"] <= 1.2
+
+
+def test_excited_mask_definition(ch4_5):
+    sc, rec = ch4_5
+    m = excited_mask(rec, sc)
+    assert np.all(np.abs(rec["true_creepage"][m]) > 0.005)
+    t = rec["t"]
+    for ts in sc.friction.times[1:]:
+        assert not m[(t >= ts) & (t < ts + 0.5)].any()
+
+
+def test_settings_are_checked():
+    with pytest.raises(ParameterError, match="estimator.measurements"):
+        EstimatorSettings(measurements="z9")
+    with pytest.raises(ParameterError, match="estimator.residual_ratio"):
+        EstimatorSettings(residual_ratio=1.5)
+    assert N_OUT > 10
