@@ -62,3 +62,40 @@ def test_rig_and_scenarios_commands():
     assert "a = 0.506 mm, b = 0.472 mm" in proc.stdout
     assert "Kalker c11          4.40" in proc.stdout
     assert "ch4_5_ukf" in run_cli("scenarios").stdout
+
+
+def test_replay_and_identify_commands(tmp_path):
+    rec_path, est_path, plot = tmp_path / "r.parquet", tmp_path / "e.csv", tmp_path / "fit.png"
+    run_cli("simulate", "ch5_water", "--duration", "6", "--set", "load.case=3", "--quiet", "--out", str(rec_path))
+    proc = run_cli("replay", str(rec_path), "--measurements", "z2", "--rate", "100", "--out", str(est_path), "--quiet")
+    assert "roller angle        from encoder counts" in proc.stdout
+    est = read_recording(est_path, required=["t", "mu0", "mu0_std", "condition"])
+    assert 590 <= len(est) <= 610  # 100 Hz over 6 s
+    assert set(est["condition"]) <= {"low", "very_low", "unknown"}
+    proc = run_cli("identify", str(est_path), "--plot", str(plot))
+    mu0 = float(proc.stdout.split("mu0")[1].split()[0])
+    assert abs(mu0 - 0.08) < 0.02
+    assert plot.stat().st_size > 20_000
+
+
+def test_replay_refuses_a_recording_without_the_signal(tmp_path):
+    rec_path = tmp_path / "r.csv"
+    run_cli("simulate", "ch5_oil", "--duration", "0.3", "--set", 'sensors.unmeasured=["t_load"]', "--quiet",
+            "--out", str(rec_path))  # fmt: skip
+    proc = run_cli("replay", str(rec_path), "--measurements", "z1", check=False)
+    assert proc.returncode == 2
+    assert "z1 needs 't_load'" in proc.stderr
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,i_alpha,i_beta,u_alpha,u_beta,omega_motor\n0,1,1,1,1,1\n0,1,1,1,1,1\n")
+    proc = run_cli("replay", str(bad), check=False)
+    assert proc.returncode == 2 and "row 2, column 't'" in proc.stderr
+
+
+def test_evaluate_quick(tmp_path):
+    out = tmp_path / "eval"
+    run_cli("evaluate", "--quick", "--conditions", "water", "--cases", "1", "--out", str(out), "--quiet")
+    report = (out / "report.md").read_text()
+    for section in ("Table 5-2", "Table 5-3", "Errors against the simulator's truth", "Figure 5-5", "thesis 4.3"):
+        assert section in report
+    assert (out / "fig_4_11_to_4_14.png").stat().st_size > 50_000
+    assert (out / "table_5_2.csv").read_text().startswith("condition,case 1")

@@ -1,0 +1,111 @@
+import numpy as np
+import pytest
+
+from adhesion.contact import CreepModel
+from adhesion.detect import ConditionClassifier, ConditionSettings, classify, low_adhesion_events
+from adhesion.estimators import EstimatorSettings, estimate_recording
+from adhesion.estimators.kf import motor_matrices, run_kf
+from adhesion.evaluate import score
+from adhesion.identify import fit_polach, rolling_speed_of
+from adhesion.params import ParameterError
+from adhesion.plant import motor_derivatives, plant_parameters
+from adhesion.scenario import load_scenario
+from adhesion.simulate import simulate
+
+
+def test_kf_reproduces_the_thesis_0_27():
+    sc = load_scenario("ch4_3_vhz")
+    rec = simulate(sc)
+    est, fit = run_kf(rec, sc.rig)
+    assert fit.identifiable
+    assert fit.mu0 == pytest.approx(0.27, abs=0.01)
+    assert fit.mu0_low <= 0.27 <= fit.mu0_high
+    t = rec["t"]
+    m = t > 1.05
+    assert np.sqrt(np.mean((est["t_e"][m] - rec["true_t_e"][m]) ** 2)) < 0.05  # N m
+
+
+def test_kf_matrices_are_the_plant():
+    sc = load_scenario("ch4_5_ukf")
+    p = plant_parameters(sc.rig)
+    a, b = motor_matrices(60.0, p)
+    x = np.array([1.2, -0.4, 0.8, 0.3])
+    u = np.array([120.0, -40.0])
+    assert np.allclose(a @ x + b @ u, motor_derivatives(*x, 60.0, *u, p), rtol=1e-12)
+
+
+def test_ekf_tracks_the_4_4_programme_from_motor_signals():
+    sc = load_scenario("ch4_4_ekf")
+    rec = simulate(sc)
+    ekf = EstimatorSettings(kind="ekf", formulation="thesis", measurements="motor", load_rate=0.0, load_prior_std=1e-3)
+    est, report = estimate_recording(rec, sc.rig, ekf)
+    s = score(rec, est, sc)
+    assert report.faults == 0
+    assert s.creepage_rms < 0.003
+    assert s.creep_force_rms < 2.0
+    assert s.t_e_rms < 0.02
+    # the roller is estimated from the dynamics alone (4-25 has no roller speed)
+    assert np.sqrt(np.mean((est["omega_roller"] - rec["true_omega_roller"]) ** 2)) < 0.05
+
+
+def test_fit_recovers_a_known_curve(rig):
+    model = CreepModel(rig)
+    rng = np.random.default_rng(0)
+    g = np.concatenate([rng.uniform(0.001, 0.02, 3000), rng.uniform(0.05, 1.0, 3000)])
+    v = rng.uniform(1.5, 3.0, g.size)
+    f = model.force(g, v, 0.12, 0.4) + rng.normal(0, 0.5, g.size)
+    fit = fit_polach(g, f, v, rig)
+    assert fit.identifiable and fit.residual_ratio_fitted
+    assert fit.mu0 == pytest.approx(0.12, abs=0.005)
+    assert fit.mu0_low < 0.12 < fit.mu0_high
+    assert fit.residual_ratio == pytest.approx(0.4, abs=0.1)
+    # braking points fold onto traction: the same curve
+    fit_b = fit_polach(-g, -f, v, rig)
+    assert fit_b.mu0 == pytest.approx(fit.mu0, rel=1e-6)
+
+
+def test_fit_in_the_linear_region_says_not_identifiable(rig):
+    model = CreepModel(rig)
+    g = np.linspace(1e-5, 2e-4, 2000)
+    v = np.full(g.size, 2.0)
+    fit = fit_polach(g, model.force(g, v, 0.3, 0.6), v, rig)
+    assert not fit.identifiable
+    assert fit.mu0_high - fit.mu0_low > 1.0
+
+
+def test_fit_needs_points(rig):
+    with pytest.raises(ParameterError, match="usable points"):
+        fit_polach(np.zeros(10), np.zeros(10), np.ones(10), rig)
+
+
+@pytest.mark.parametrize("condition, case, true_mu0", [("water", 3, 0.08), ("oil", 2, 0.04)])
+def test_identify_from_ukf_estimates(condition, case, true_mu0):
+    sc = load_scenario(f"ch5_{condition}", {"load": {"case": case}, "duration": 15.0})
+    rec = simulate(sc)
+    est, _ = estimate_recording(rec, sc.rig, EstimatorSettings(measurements="z1"))
+    m = est["t"] > 0.5
+    fit = fit_polach(est["creepage"][m], est["creep_force"][m], rolling_speed_of(est, sc.rig)[m], sc.rig)
+    assert fit.mu0 == pytest.approx(true_mu0, abs=0.02)
+
+
+def test_condition_words_and_hysteresis():
+    s = ConditionSettings()
+    words = classify([0.55, 0.30, 0.06, 0.03, 0.30], [0.01, 0.01, 0.005, 0.002, 0.2], s)
+    assert list(words) == ["dry", "wet", "low", "very_low", "unknown"]
+    # hovering around the wet/low threshold (0.134) by less than the band does not flicker
+    clf = ConditionClassifier(s)
+    mu0 = 0.134 * (1 + 0.05 * np.sin(np.linspace(0, 20, 400))) + 0.02  # starts wet, dips to 0.147 .. 0.16
+    assert set(clf.words(mu0, np.full(400, 0.005))) == {"wet"}
+    codes = clf.words(np.full(10, 0.10), np.full(10, 0.005))  # well below: low
+    assert codes[-1] == "low"
+    # a tight absolute std is not enough at low friction: 0.03 +- 0.02 is unknown
+    assert classify([0.03], [0.02], s)[0] == "unknown"
+    with pytest.raises(ParameterError):
+        ConditionSettings(dry_above=0.1, wet_above=0.2)
+
+
+def test_low_adhesion_events():
+    t = np.arange(8) * 0.1
+    words = ["dry", "wet", "low", "low", "unknown", "very_low", "wet", "wet"]
+    ev = low_adhesion_events(t, words)
+    assert [(e.kind, round(e.t, 1), e.condition) for e in ev] == [("onset", 0.2, "low"), ("clearance", 0.6, "wet")]
