@@ -143,12 +143,17 @@ def markdown_table(header: list[str], rows: list[list]) -> str:
     return "\n".join(lines)
 
 
-def estimates_figure(rec: Recording, estimates: dict[str, Recording], title: str = ""):
+def estimates_figure(rec: Recording, estimates: dict[str, Recording], title: str = "", start: float = 0.5):
     """Electric torque, creepage, creep force and mu0: truth and each estimator, with errors
-    (thesis Figures 4-11..4-14 and 5-1..5-3)."""
+    (thesis Figures 4-11..4-14 and 5-1..5-3). Like the thesis's figures they start at 0.5 s,
+    after the filters' start-up; mu0 is drawn faint where the condition is unknown."""
     from adhesion.plotting import _plt
 
     plt = _plt()
+    t_all = np.asarray(rec["t"], float)
+    first = int(np.searchsorted(t_all, start))
+    rec = rec.slice(first, len(t_all))
+    estimates = {k: v.slice(first, len(v)) for k, v in estimates.items()}
     t = np.asarray(rec["t"], float)
     step = max(1, len(t) // 4000)
     fig, ax = plt.subplots(4, 2, figsize=(12, 11), sharex=True, constrained_layout=True)
@@ -161,8 +166,14 @@ def estimates_figure(rec: Recording, estimates: dict[str, Recording], title: str
     for row, (col, truth, label, scale) in enumerate(panels):
         ax[row, 0].plot(t[::step], scale * rec[truth][::step], "k", lw=1.2, label="truth")
         for name, est in estimates.items():
-            ax[row, 0].plot(t[::step], scale * est[col][::step], lw=0.8, label=name)
-            ax[row, 1].plot(t[::step], scale * (est[col] - rec[truth])[::step], lw=0.8, label=name)
+            y = scale * np.asarray(est[col], float)
+            if col == "mu0" and "condition" in est:
+                (line,) = ax[row, 0].plot(t[::step], y[::step], lw=0.6, alpha=0.3)
+                known = np.where(np.asarray(est["condition"]) != "unknown", y, np.nan)
+                ax[row, 0].plot(t[::step], known[::step], lw=1.0, color=line.get_color(), label=name)
+            else:
+                ax[row, 0].plot(t[::step], y[::step], lw=0.8, label=name)
+            ax[row, 1].plot(t[::step], (y - scale * rec[truth])[::step], lw=0.8, label=name)
         ax[row, 0].set_ylabel(label)
         ax[row, 1].set_ylabel("error")
         ax[row, 0].grid(alpha=0.3)
