@@ -122,7 +122,7 @@ def kalker_coefficient(a, b, c11, shear_modulus):
 # ---- the creep law in plain arithmetic (compiled by numba in adhesion.plant) ---------------
 
 
-@register_jitable
+@register_jitable(error_model="numpy")
 def friction_coefficient(mu0, residual_ratio, friction_decay, slip_velocity):
     """Friction falling with slip velocity, mu = mu0 ((1 - D) exp(-B |w|) + D) [-].
 
@@ -136,7 +136,7 @@ def friction_coefficient(mu0, residual_ratio, friction_decay, slip_velocity):
     return mu0 * ((1.0 - residual_ratio) * np.exp(-friction_decay * np.abs(slip_velocity)) + residual_ratio)
 
 
-@register_jitable
+@register_jitable(error_model="numpy")
 def polach_creep_force(creepage, speed, mu0, residual_ratio, normal_force, stiffness, k_a, k_s, friction_decay):
     """Longitudinal creep force of one contact, Polach's model with falling friction.
 
@@ -166,7 +166,7 @@ def polach_creep_force(creepage, speed, mu0, residual_ratio, normal_force, stiff
     return np.sign(creepage) * (2.0 * normal_force * mu / np.pi) * shape
 
 
-@register_jitable
+@register_jitable(error_model="numpy")
 def kalker_jv_creep_force(creepage, mu, normal_force, kalker_f11):
     """Kalker's linear theory saturated by Johnson-Vermeulen (thesis 4-10, 4-11).
 
@@ -184,7 +184,7 @@ def kalker_jv_creep_force(creepage, mu, normal_force, kalker_f11):
 _GOLDEN = 0.6180339887498949
 
 
-@register_jitable
+@register_jitable(error_model="numpy")
 def optimum_creepage_scalar(speed, mu0, residual_ratio, normal_force, stiffness, k_a, k_s, friction_decay):
     """Creepage [-] at which the Polach curve of the condition peaks, by golden section.
 

@@ -97,7 +97,7 @@ def control_parameters(rig: Rig, s: ControlSettings) -> np.ndarray:
     return cp
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def foc_tick(x, w_ref, torque_limit, h, cs, cp, p):
     """One tick of indirect field-oriented control; returns (u_a, u_b) [V] and updates ``cs``.
 
@@ -162,7 +162,7 @@ def foc_tick(x, w_ref, torque_limit, h, cs, cp, p):
     return c * v_d - s * v_q, s * v_d + c * v_q
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def vhz_tick(t, h, cs, cp):
     """One tick of open-loop volts/hertz control (thesis 4-13, 4-14); returns (u_a, u_b) [V]."""
     f0 = cp[CP_F0]
@@ -183,7 +183,7 @@ def vhz_tick(t, h, cs, cp):
     return u_a, u_b
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def control_tick(t, x, w_ref, torque_limit, h, cs, cp, p):
     """Dispatch to the drive controller chosen in ``cp``; returns (u_a, u_b) [V]."""
     if cp[CP_MODE] == VOLTS_PER_HERTZ:

@@ -116,7 +116,7 @@ def plant_parameters(rig: Rig, normal_force: float | None = None) -> np.ndarray:
     return p
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def motor_derivatives(i_a, i_b, psi_a, psi_b, w_m, u_a, u_b, p):
     """d/dt of (i_as, i_bs, psi_ar, psi_br) [A/s, Wb/s], thesis 4-5..4-8 with w_e = n_p w_m."""
     w_e = p[P_NP] * w_m
@@ -133,19 +133,19 @@ def motor_derivatives(i_a, i_b, psi_a, psi_b, w_m, u_a, u_b, p):
     return di_a, di_b, dpsi_a, dpsi_b
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def electric_torque(i_a, i_b, psi_a, psi_b, p):
     """T_e = 1.5 n_p (Lm/Lr) (psi_ar i_bs - psi_br i_as) [N m] (thesis 4-4 with the 1.5 factor)."""
     return p[P_K_TORQUE] * (psi_a * i_b - psi_b * i_a)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rolling_speed(w_m, w_r, p):
     """Mean surface speed V = (R_w w_w + R_r w_r) / 2 [m/s]."""
     return 0.5 * (p[P_RW_GEAR] * w_m + p[P_R_R] * w_r)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def creepage_of(w_m, w_r, p):
     """Longitudinal creepage (R_w w_w - R_r w_r) / V, positive in traction [-].
 
@@ -157,7 +157,7 @@ def creepage_of(w_m, w_r, p):
     return (p[P_RW_GEAR] * w_m - p[P_R_R] * w_r) / v
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def creep_force_of(creepage, speed, mu0, residual_ratio, p):
     """Polach creep force of one contact [N] (thesis 4-17..4-19) for the packed rig."""
     v = abs(speed)
@@ -166,7 +166,7 @@ def creep_force_of(creepage, speed, mu0, residual_ratio, p):
     return polach_creep_force(creepage, v, mu0, residual_ratio, p[P_FN], p[P_STIFF], p[P_KA], p[P_KS], p[P_B])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def mechanics_derivatives(t_e, creep_force, t_load, p):
     """(dw_m/dt, dw_r/dt) [rad/s^2] from the electric torque [N m], the creep force of one
     contact [N] and the load torque on the roller [N m] (corrected thesis 4-1, 4-3)."""
@@ -176,7 +176,7 @@ def mechanics_derivatives(t_e, creep_force, t_load, p):
     return dw_m, dw_r
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def plant_rhs(x, u_a, u_b, mu0, residual_ratio, load_coeff, load_torque, in_contact, p, dx):
     """dx/dt of the plant into ``dx``; returns (creep force [N], electric torque [N m], load [N m]).
 
@@ -208,7 +208,7 @@ def plant_rhs(x, u_a, u_b, mu0, residual_ratio, load_coeff, load_torque, in_cont
     return f, t_e, t_load
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def stiffness_rate(x, in_contact, p):
     """An upper bound of the plant's fastest eigenvalue at x [1/s], to size explicit steps.
 
@@ -227,7 +227,7 @@ def stiffness_rate(x, in_contact, p):
     return max(lam_e, lam_m)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def power_terms(x, u_a, u_b, creep_force, t_load, p, out):
     """Power flows at x [W] into ``out``: input, stator copper, rotor copper, generator, slip.
 

@@ -101,7 +101,7 @@ N_NOISE = 6  # standard normals drawn per sample: i_a, i_b, u_a, u_b, w_m, clamp
 ENERGY_TERMS = ("electrical_input", "stator_copper", "rotor_copper", "generator", "slip")
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _lookup(times, k, t):
     """Index of the programme segment holding t, advancing from k (times increase)."""
     n = times.shape[0]
@@ -112,7 +112,7 @@ def _lookup(times, k, t):
     return k
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _rhs_ext(x, u_a, u_b, mu0, d, lc, lt, contact, p, dx):
     f, te, tl = plant_rhs(x, u_a, u_b, mu0, d, lc, lt, contact, p, dx)
     dx[X_THETA_W] = x[plant.W_M] / p[P_GEAR]
@@ -120,7 +120,7 @@ def _rhs_ext(x, u_a, u_b, mu0, d, lc, lt, contact, p, dx):
     return f, te, tl
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _rk4(x, h, u_a, u_b, mu0, d, lc, lt, contact, p, k1, k2, k3, k4, xt, pw, energy):
     """One classical Runge-Kutta step of the extended state, with the energy flows
     integrated by the same quadrature. Returns (creep force, electric torque, load) at x."""
@@ -146,7 +146,7 @@ def _rk4(x, h, u_a, u_b, mu0, d, lc, lt, contact, p, k1, k2, k3, k4, xt, pw, ene
     return f0, te0, tl0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _advance(
     n,
     k0,

@@ -49,19 +49,18 @@ def time_filterpy(rec, rig, settings, n: int) -> float:
     """Median seconds per predict + update of filterpy's UKF on the very same process model."""
     from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
-    from adhesion.estimators.model import process, substeps
+    from adhesion.estimators.model import process, stage_voltages, substeps
 
     est, z, r, u, t = prepared(rec, rig, settings)
-    d6, k1, k2, k3, k4 = (np.empty(6) for _ in range(5))
+    work = [np.empty(6) for _ in range(5)]
+    us = np.empty((256, 2))
     rows = np.flatnonzero(est.soc >= 0)
     idx = est.soc[rows]
-    state = {"u": (u[0, 0], u[0, 1])}
+    current = {"n_sub": 1}
 
     def fx(x, dt):
         xp = np.empty_like(x)
-        process(
-            x, state["u"][0], state["u"][1], dt, substeps(x, dt, est.p, est.fp), est.p, est.fp, xp, d6, k1, k2, k3, k4
-        )
+        process(x, us, dt, current["n_sub"], est.p, est.fp, xp, *work)
         return xp
 
     def hx(x):
@@ -71,14 +70,16 @@ def time_filterpy(rec, rig, settings, n: int) -> float:
     ukf = UnscentedKalmanFilter(dim_x=est.n, dim_z=len(idx), dt=1e-4, hx=hx, fx=fx, points=pts)
     ukf.x = est.x.copy()
     ukf.P = est.P.copy()
+    ukf.Q = np.diag(est.q_step + est.q_rate * 1e-4 + est.q_rate2 * 1e-8)
     per = []
     for k in range(1, n):
-        state["u"] = (u[k - 1, 0], u[k - 1, 1])
-        ukf.Q = np.diag(est.q_step + est.q_rate * 1e-4 + est.q_rate2 * 1e-8)
-        ukf.R = np.diag(r[k, rows])
+        dt = t[k] - t[k - 1]
         t0 = time.perf_counter()
-        ukf.predict(dt=t[k] - t[k - 1])
-        ukf.update(z[k, rows])
+        uu = np.array([u[k - 1, 0], u[k - 1, 1], u[k, 0], u[k, 1]])
+        current["n_sub"] = substeps(ukf.x, dt, est.p, est.fp)
+        stage_voltages(uu, dt, current["n_sub"], est.fp, us)
+        ukf.predict(dt=dt)
+        ukf.update(z[k, rows], R=np.diag(r[k, rows]))
         per.append(time.perf_counter() - t0)
     return statistics.median(per)
 
@@ -127,13 +128,16 @@ def main() -> None:
         sec = time_batch(rec, rig, s, args.repeats)
         results[label] = sec
         print(f"{label:38s} {1e6 * sec:10.2f} {1e-4 / sec:20.1f}")
-    fp = time_filterpy(rec, rig, compact, args.filterpy_samples)
-    ours = results["compact (10 states), z1, Heun"]
-    print(f"{'filterpy UKF, same model (compact, z1)':38s} {1e6 * fp:10.2f} {1e-4 / fp:20.1f}")
-    print(f"speed-up of the compiled UKF over filterpy: {fp / ours:.0f}x")
+    for label, s, ours in (
+        ("compact, z1", compact, results["compact (10 states), z1, Heun"]),
+        ("thesis, z1", thesis, results["thesis (13 states), z1, Heun"]),
+    ):
+        fp = time_filterpy(rec, rig, s, args.filterpy_samples)
+        print(f"{'filterpy UKF, same model (' + label + ')':38s} {1e6 * fp:10.2f} {1e-4 / fp:20.1f}")
+        print(f"  speed-up of the compiled UKF over filterpy ({label}): {fp / ours:.0f}x")
     print(f"{'axles':>6s} {'samples/s/core':>16s} {'per axle-sample us':>20s}")
     for axles in (1, 8, 32):
-        rate = time_many(rec.slice(0, min(len(rec), 5000)), rig, compact, axles, max(2, args.repeats // 2))
+        rate = time_many(rec.slice(0, min(len(rec), 10_000)), rig, compact, axles, 3)
         print(f"{axles:6d} {rate:16.0f} {1e6 / rate:20.2f}")
 
 

@@ -57,7 +57,7 @@ K_ALPHA, K_BETA, K_KAPPA, K_GATE, N_K = range(5)
 ) = range(13)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def cholesky_lower(a, out):
     """Lower Cholesky factor of a symmetric matrix into ``out``; False if not positive definite."""
     n = a.shape[0]
@@ -79,7 +79,7 @@ def cholesky_lower(a, out):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def merwe_weights(n, alpha, beta, kappa, wm, wc):
     """Weights of Van der Merwe's scaled sigma points; returns lambda."""
     lam = alpha * alpha * (n + kappa) - n
@@ -92,7 +92,7 @@ def merwe_weights(n, alpha, beta, kappa, wm, wc):
     return lam
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def symmetrise(P):
     n = P.shape[0]
     for i in range(n):
@@ -102,7 +102,7 @@ def symmetrise(P):
             P[j, i] = v
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def robust_factor(P, scaled, L, lam):
     """Cholesky of (n + lam) P, with jitter on failure. Returns False if P is beyond repair."""
     n = P.shape[0]
@@ -130,14 +130,14 @@ def robust_factor(P, scaled, L, lam):
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _add_process_noise(P, dt, q_step, q_rate, q_rate2):
     n = P.shape[0]
     for i in range(n):
         P[i, i] += q_step[i] + q_rate[i] * dt + q_rate2[i] * dt * dt
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def ukf_predict(x, P, uu, dt, q_step, q_rate, q_rate2, wm, wc, lam, p, fp, ws):
     """Unscented predict over dt; x, P updated in place. Returns False if P could not be factored.
 
@@ -197,7 +197,7 @@ def ukf_predict(x, P, uu, dt, q_step, q_rate, q_rate2, wm, wc, lam, p, fp, ws):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def ekf_predict(x, P, uu, dt, q_step, q_rate, q_rate2, p, fp, ws):
     """Extended Kalman predict: the Jacobian of the same process function by central differences."""
     sig, sig_f, F, L, xp, d6, k1, k2, k3, k4, xs, _, us = ws
@@ -239,7 +239,7 @@ def ekf_predict(x, P, uu, dt, q_step, q_rate, q_rate2, p, fp, ws):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def linear_update(x, P, z, r, state_of_channel, gate, uw):
     """Joint update with the channels of z that are finite and map to a state.
 
@@ -313,7 +313,7 @@ def linear_update(x, P, z, r, state_of_channel, gate, uw):
     return nis, rejected
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def guard_state(x, P, fp):
     """Keep mu0 in its physical range and its variance below the prior's; bound the load."""
     form = int(fp[F_FORM])
@@ -345,7 +345,7 @@ def guard_state(x, P, fp):
         x[it] = -tl_max
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def mu0_std_of(x, P, fp):
     """Standard deviation of mu0 (by the delta method from log mu0 in the compact formulation)."""
     form = int(fp[F_FORM])
@@ -356,7 +356,7 @@ def mu0_std_of(x, P, fp):
     return sd
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def all_finite(x, P):
     for i in range(x.shape[0]):
         if not np.isfinite(x[i]):
@@ -396,7 +396,7 @@ def make_workspace(n: int):
     return ws, uw
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def filter_step(kind, x, P, x_safe, P0, z, r, uu, dt, q_step, q_rate, q_rate2, wm, wc, lam, kp, p, fp, soc, ws, uw):
     """Predict over dt (skipped when dt <= 0), update with z, guard. Returns (nis, rejected, fault).
 
@@ -438,7 +438,7 @@ def filter_step(kind, x, P, x_safe, P0, z, r, uu, dt, q_step, q_rate, q_rate2, w
     return nis, rejected, fault
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def run_batch(kind, Z, R, U, T, x, P, P0, q_step, q_rate, q_rate2, kp, p, fp, soc, ws, uw, out):
     """Run a filter over a recording: Z (N, N_CH) measurements (NaN = none), R (N, N_CH) their
     variances, U (N, 2) stator voltages (held from each sample to the next), T (N) times.
@@ -472,7 +472,7 @@ def run_batch(kind, Z, R, U, T, x, P, P0, q_step, q_rate, q_rate2, kp, p, fp, so
         row[O_FAULT] = fault
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def run_batch_many(kind, Z, R, U, T, X, PP, P0, q_step, q_rate, q_rate2, kp, p, fp, soc, out):
     """N independent filters (axles) advanced sample by sample, as a train's estimator would:
     Z (A, N, N_CH), R (A, N, N_CH), U (A, N, 2), T (N), X (A, n), PP (A, n, n); out (A, N, N_OUT)."""

@@ -91,7 +91,7 @@ F_FORM, F_D, F_MU_MIN, F_MU_MAX, F_MU_VAR_MAX, F_TL_MAX, F_ORDER, F_INVERTER_RAT
 MAX_SUBSTEPS = 64
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _index(form, name_id):
     """State indices by formulation: (w_m, w_r, mu0, t_load)."""
     if form == COMPACT:
@@ -111,19 +111,19 @@ def _index(form, name_id):
     return 9
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def n_active(fp):
     return 9 if int(fp[F_FORM]) == COMPACT else 10
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def passive_gain(fp):
     """1.0 if a passive state's perturbation is carried through a step (the roller angle), 0.0 if
     the step recomputes the state (the thesis's algebraic states)."""
     return 1.0 if int(fp[F_FORM]) == COMPACT else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def residual_ratio_of(x, fp):
     """D of the friction law: from logit D in the compact formulation, else the setting."""
     if int(fp[F_FORM]) == COMPACT:
@@ -131,7 +131,7 @@ def residual_ratio_of(x, fp):
     return fp[F_D]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def mu0_of(x, fp):
     """mu0 from the state (exp of log mu0 in the compact formulation)."""
     if int(fp[F_FORM]) == COMPACT:
@@ -139,7 +139,7 @@ def mu0_of(x, fp):
     return x[8]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def substeps(x, dt, p, fp):
     """Sub-steps the process integration needs over dt at state x, from the contact's stiffness."""
     form = int(fp[F_FORM])
@@ -157,7 +157,7 @@ def substeps(x, dt, p, fp):
     return n_sub
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def stage_voltages(uu, dt, n_sub, fp, out):
     """The stator voltage at every stage of the process integration over one step, into ``out``.
 
@@ -203,7 +203,7 @@ def stage_voltages(uu, dt, n_sub, fp, out):
             k += 1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def process(x, us, dt, n_sub, p, fp, xp, dx, k1, k2, k3, k4):
     """Propagate state x over dt [s] into ``xp`` on the plant's right-hand side, in ``n_sub``
     sub-steps of Heun's method (fp[F_ORDER] = 2) or classical Runge-Kutta (4).
@@ -309,7 +309,7 @@ def process(x, us, dt, n_sub, p, fp, xp, dx, k1, k2, k3, k4):
         xp[12] = friction_coefficient(mu0, d, p[P_B], gamma * abs(v))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def derived(x, p, fp, out):
     """Quantities of RECORDING.md's estimates from a state, into ``out``:
     [mu0, mu, creepage, creep_force, t_e, t_load, omega_roller, omega_motor]."""
@@ -330,6 +330,6 @@ def derived(x, p, fp, out):
     out[7] = w_m
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def wheel_speed(x, p, fp):
     return x[_index(int(fp[F_FORM]), 0)] / p[P_GEAR]
