@@ -109,14 +109,17 @@ def test_ch4_5_accuracy_and_response(ch4_5, measurements):
         assert np.all(np.isfinite(est[col])), col
 
 
-def test_z3_drifts_and_is_withheld(ch4_5):
-    sc, rec = ch4_5
+def test_z3_drifts_and_is_withheld():
+    # thesis 5.4: without the roller speed its estimate wanders away on the rig tests
+    sc = load_scenario("ch5_base", {"load": {"case": 2}, "duration": 15.0})
+    rec = simulate(sc)
     est1, _, s1 = run(sc, rec, measurements="z1")
     est3, _, s3 = run(sc, rec, measurements="z3")
-    err1 = np.sqrt(np.mean((est1["omega_roller"] - rec["true_omega_roller"]) ** 2))
-    err3 = np.sqrt(np.mean((est3["omega_roller"] - rec["true_omega_roller"]) ** 2))
-    assert err3 > 5 * err1  # the roller speed wanders without its encoder (thesis 4.5.2, 5.4)
-    assert s3.creepage_rms > 10 * s1.creepage_rms
+    after = rec["t"] > 0.5
+    err1 = np.sqrt(np.mean((est1["omega_roller"] - rec["true_omega_roller"])[after] ** 2))
+    err3 = np.sqrt(np.mean((est3["omega_roller"] - rec["true_omega_roller"])[after] ** 2))
+    assert err1 < 0.01 and err3 > 0.5  # rad/s
+    assert s3.creepage_rms > 100 * s1.creepage_rms
     assert set(est3["condition"]) == {"unknown"}
     assert "no roller speed" in est3.metadata["degraded"]
 
@@ -150,7 +153,9 @@ def test_case_0_is_unknown_not_wrong():
     rec = simulate(sc)
     est, _, s = run(sc, rec, measurements="z1")
     assert s.excited_fraction == 0.0
-    assert s.known_fraction < 0.02
+    # mostly unknown; where the speed steps do tell something, what is told is right
+    assert s.known_fraction < 0.10
+    assert s.rms_known < 0.02
     assert np.median(est["mu0_std"]) > 0.05
 
 

@@ -94,7 +94,9 @@ class EstimatorSettings:
     residual_ratio: float = 0.35  # prior mean (compact) or fixed value (thesis) of D [-]
     residual_ratio_logit_std: float = 0.5  # prior standard deviation of logit D (compact) [-]
     residual_ratio_logit_rate: float = 0.0  # random walk of logit D [1/s]
-    log_mu0_rate: float = 0.5  # random walk of log mu0 (compact) [1/s]
+    log_mu0_rate: float = (
+        0.1  # random walk of log mu0 (compact) [1/s]: slow enough that D is learnt across operating points
+    )
     log_mu0_prior_std: float = 1.0  # prior (and largest) standard deviation of log mu0 [-]
     warmup: float = 0.25  # s: the first estimates are "unknown" and mu0 restarts from its prior after
     mu0_initial: float = 0.3  # prior mean of mu0 [-]
