@@ -109,3 +109,29 @@ def test_low_adhesion_events():
     words = ["dry", "wet", "low", "low", "unknown", "very_low", "wet", "wet"]
     ev = low_adhesion_events(t, words)
     assert [(e.kind, round(e.t, 1), e.condition) for e in ev] == [("onset", 0.2, "low"), ("clearance", 0.6, "wet")]
+
+
+@pytest.mark.parametrize("kind", ["kf", "ekf", "ukf"])
+def test_one_interface_for_the_three(kind):
+    from adhesion.estimators import KalmanEstimator
+    from adhesion.estimators.filters import measurement_variances
+    from adhesion.estimators.kf import MotorKalmanFilter
+    from adhesion.estimators.replay import measurement_matrix
+
+    sc = load_scenario("ch4_4_ekf", {"duration": 0.6})
+    rec = simulate(sc)
+    settings = EstimatorSettings(kind="ekf" if kind == "ekf" else "ukf", measurements="z2")
+    est = MotorKalmanFilter(sc.rig) if kind == "kf" else KalmanEstimator(sc.rig, settings)
+    z = measurement_matrix(rec, sc.rig, use_counts=False)
+    r = measurement_variances(sc.rig, settings, rec.columns, len(rec), 0.06)
+    u = np.column_stack([rec["u_alpha"], rec["u_beta"]])
+    est.initialise(z[0])
+    for k in range(1, len(rec)):
+        est.predict(u[k - 1], 1e-4, u_next=u[k])
+        est.update(z[k], r[k])
+    n = len(est.mean)
+    assert est.covariance.shape == (n, n)
+    assert np.allclose(est.covariance, est.covariance.T)
+    assert np.all(np.linalg.eigvalsh(est.covariance) > 0)
+    # every one of them has the electric torque right after 0.6 s
+    assert est.estimate()["t_e"] == pytest.approx(rec["true_t_e"][-1], abs=0.05)

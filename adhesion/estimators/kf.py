@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import savgol_filter
 
+from adhesion.estimators.model import CH_I_A, CH_I_B, CH_W_M, N_CH
 from adhesion.identify import PolachFit, fit_polach
 from adhesion.params import Rig
 from adhesion.plant import electric_torque, motor_derivatives, plant_parameters
@@ -43,6 +44,70 @@ def motor_matrices(w_m: float, p: np.ndarray):
     return a, b
 
 
+class MotorKalmanFilter:
+    """The linear filter of thesis 4.3 behind the interface of the other estimators.
+
+    ``update(z, r)`` takes the channel vector of :mod:`adhesion.estimators.model` (it uses the
+    stator currents and remembers the motor speed, which sets the next prediction's matrix),
+    ``predict(u, dt)`` propagates with the voltage held. ``mean`` = [i_as, i_bs, psi_ar, psi_br].
+    """
+
+    state_names = ("i_alpha", "i_beta", "psi_alpha", "psi_beta")
+
+    def __init__(self, rig: Rig, settings: KFSettings | None = None, sample_period: float = 1e-4):
+        self.rig = rig
+        self.settings = s = settings or KFSettings()
+        self.p = plant_parameters(rig)
+        if s.noise == "thesis":
+            self.q, self.r = np.eye(4) * 1e-6, np.eye(2) * 1e-4
+        else:
+            self.q = np.diag([1e-2, 1e-2, 1e-4, 1e-4]) * sample_period
+            self.r = np.eye(2) * rig.sensors.current_noise_std**2
+        self.h = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]])
+        self.x = np.zeros(4)
+        self.P = np.diag([0.01, 0.01, 1.0, 1.0])
+        self.w_m = 0.0
+
+    @property
+    def mean(self) -> np.ndarray:
+        return self.x
+
+    @property
+    def covariance(self) -> np.ndarray:
+        return self.P
+
+    def initialise(self, z: np.ndarray) -> None:
+        self.x = np.array([z[CH_I_A], z[CH_I_B], 0.0, 0.0])
+        self.w_m = float(z[CH_W_M]) if np.isfinite(z[CH_W_M]) else 0.0
+
+    def predict(self, u: np.ndarray, dt: float, u_next=None) -> bool:
+        ac, bc = motor_matrices(self.w_m, self.p)
+        eye = np.eye(4)
+        ad = eye + dt * ac + 0.5 * dt * dt * ac @ ac
+        bd = (dt * eye + 0.5 * dt * dt * ac) @ bc
+        self.x = ad @ self.x + bd @ np.asarray(u, float)
+        self.P = ad @ self.P @ ad.T + self.q
+        return True
+
+    def update(self, z: np.ndarray, r: np.ndarray | None = None) -> tuple[float, int]:
+        if np.isfinite(z[CH_W_M]):
+            self.w_m = float(z[CH_W_M])
+        zi = np.array([z[CH_I_A], z[CH_I_B]])
+        if not np.all(np.isfinite(zi)):
+            return 0.0, 0
+        rr = self.r if r is None else np.diag([r[CH_I_A], r[CH_I_B]])
+        y = zi - self.h @ self.x
+        S = self.h @ self.P @ self.h.T + rr
+        K = np.linalg.solve(S, self.h @ self.P).T
+        self.x = self.x + K @ y
+        self.P = (np.eye(4) - K @ self.h) @ self.P
+        self.P = 0.5 * (self.P + self.P.T)
+        return float(y @ np.linalg.solve(S, y)), 0
+
+    def estimate(self) -> dict[str, float]:
+        return {"t_e": float(electric_torque(self.x[0], self.x[1], self.x[2], self.x[3], self.p))}
+
+
 def run_kf(rec: Recording, rig: Rig, settings: KFSettings | None = None) -> tuple[Recording, PolachFit | None]:
     """Estimates of the 4.3 method; the fit is None when no point reaches ``min_creepage``."""
     s = settings or KFSettings()
@@ -53,32 +118,16 @@ def run_kf(rec: Recording, rig: Rig, settings: KFSettings | None = None) -> tupl
     i_meas = np.column_stack([rec["i_alpha"], rec["i_beta"]]).astype(float)
     u = np.column_stack([rec["u_alpha"], rec["u_beta"]]).astype(float)
     w_m = np.asarray(rec["omega_motor"], float)
-    if s.noise == "thesis":
-        q, r = np.eye(4) * 1e-6, np.eye(2) * 1e-4
-    else:
-        sens = rig.sensors
-        q = np.diag([1e-2 * dt, 1e-2 * dt, 1e-4 * dt, 1e-4 * dt])
-        r = np.eye(2) * sens.current_noise_std**2
-    h = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]])
-    x = np.array([i_meas[0, 0], i_meas[0, 1], 0.0, 0.0])
-    P = np.diag([0.01, 0.01, 1.0, 1.0])
+    kf = MotorKalmanFilter(rig, s, sample_period=dt)
+    z = np.full((n, N_CH), np.nan)
+    z[:, CH_I_A], z[:, CH_I_B], z[:, CH_W_M] = i_meas[:, 0], i_meas[:, 1], w_m
+    kf.initialise(z[0])
     psi = np.empty((n, 2))
-    eye = np.eye(4)
     for k in range(n):
         if k > 0:
-            ac, bc = motor_matrices(w_m[k - 1], p)
-            ad = eye + dt * ac + 0.5 * dt * dt * ac @ ac
-            bd = (dt * eye + 0.5 * dt * dt * ac) @ bc
-            x = ad @ x + bd @ u[k - 1]
-            P = ad @ P @ ad.T + q
-        if np.all(np.isfinite(i_meas[k])):
-            y = i_meas[k] - h @ x
-            S = h @ P @ h.T + r
-            K = np.linalg.solve(S, h @ P).T
-            x = x + K @ y
-            P = (eye - K @ h) @ P
-            P = 0.5 * (P + P.T)
-        psi[k] = x[2:]
+            kf.predict(u[k - 1], t[k] - t[k - 1])
+        kf.update(z[k])
+        psi[k] = kf.x[2:]
     t_e = np.array([electric_torque(i_meas[k, 0], i_meas[k, 1], psi[k, 0], psi[k, 1], p) for k in range(n)])
     g = rig.geometry
     win = max(5, int(round(s.derivative_window / dt)) | 1)
