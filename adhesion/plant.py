@@ -19,7 +19,7 @@ import math
 import numpy as np
 from numba import njit
 
-from adhesion.contact import creep_stiffness, polach_creep_force
+from adhesion.contact import creep_stiffness, optimum_creepage_scalar, polach_creep_force
 from adhesion.params import Rig
 
 N_STATES = 6
@@ -255,3 +255,14 @@ def stored_energy(x: np.ndarray, p: np.ndarray) -> tuple[float, float]:
     kinetic = 0.5 * p[P_J_EQ] * x[W_M] ** 2 + 0.5 * p[P_J_R] * x[W_R] ** 2
     magnetic = 0.75 * (ls * i @ i + 2.0 * lm * i @ i_r + lr * i_r @ i_r)
     return float(kinetic), float(magnetic)
+
+
+@njit(cache=True, error_model="numpy")
+def creep_optimum(speed, mu0, residual_ratio, p):
+    """(optimum creepage [-], peak creep force of one contact [N]) of a condition at rolling
+    speed [m/s], by maximising the creep curve (golden section; compiled for controllers)."""
+    v = abs(speed)
+    if v < p[P_V_FLOOR]:
+        v = p[P_V_FLOOR]
+    g = optimum_creepage_scalar(v, mu0, residual_ratio, p[P_FN], p[P_STIFF], p[P_KA], p[P_KS], p[P_B])
+    return g, polach_creep_force(g, v, mu0, residual_ratio, p[P_FN], p[P_STIFF], p[P_KA], p[P_KS], p[P_B])

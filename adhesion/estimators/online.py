@@ -1,0 +1,179 @@
+"""A filter fed batch by batch, as a live source delivers samples: the core of the estimator
+service and of the in-process closed loop with the simulator.
+
+Each batch is a dict of RECORDING.md columns. The filter runs on every sample in one compiled
+call per batch; the last estimate, its time and the filter's health are kept for the caller.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from adhesion.detect import ConditionClassifier, ConditionSettings
+from adhesion.estimators import kernels
+from adhesion.estimators.filters import CHANNEL_COLUMN, MEASUREMENT_SETS, EstimatorSettings, KalmanEstimator
+from adhesion.estimators.kernels import N_OUT, O_FAULT, O_MU0_STD, O_REJECTED
+from adhesion.estimators.model import CH_THETA_R, CH_W_R, N_CH
+from adhesion.estimators.replay import OUTPUT_COLUMNS
+from adhesion.params import Rig
+
+DEFAULT_ENCODER_SPEED_VARIANCE = 0.06  # (rad/s)^2: a 10 ms difference of a 1024-pulse encoder
+
+
+@dataclass
+class Latest:
+    """The newest estimate of an online filter."""
+
+    t: float = math.nan  # s
+    mu0: float = math.nan
+    mu0_std: float = math.inf
+    mu: float = math.nan
+    creepage: float = math.nan
+    creep_force: float = math.nan  # N
+    t_e: float = math.nan  # N m
+    t_load: float = math.nan  # N m
+    omega_roller: float = math.nan  # rad/s
+    omega_motor: float = math.nan  # rad/s
+    residual_ratio: float = math.nan  # D of the friction law
+    condition: str = "unknown"
+    degraded: bool = False  # the roller speed is not measured: no definite condition
+
+
+class OnlineEstimator:
+    """One axle's filter, advanced by batches of samples."""
+
+    def __init__(
+        self,
+        rig: Rig,
+        settings: EstimatorSettings | None = None,
+        conditions: ConditionSettings | None = None,
+        sample_period: float | None = None,
+    ):
+        self.rig = rig
+        self.settings = settings or EstimatorSettings()
+        self.filter = KalmanEstimator(rig, self.settings, sample_period=sample_period)
+        self.classifier = ConditionClassifier(conditions)
+        self.latest = Latest()
+        self.samples = 0
+        self.faults = 0
+        self.rejected = 0
+        self.nan_samples = 0
+        self._last_t = math.nan
+        self._last_u = np.full(2, np.nan)
+        self._started_at = math.nan
+        self._warm = False
+        self._warm_index = 0
+        self._since_start = 0
+        self._counts: bool | None = None
+        self.degraded = CH_W_R not in MEASUREMENT_SETS[self.settings.measurements]
+
+    def _matrices(self, batch: dict[str, np.ndarray]):
+        n = len(batch["t"])
+        z = np.full((n, N_CH), np.nan)
+        for ch, col in CHANNEL_COLUMN.items():
+            if ch != CH_THETA_R and col in batch:
+                z[:, ch] = np.asarray(batch[col], float)
+        if self._counts is None:
+            self._counts = bool(
+                self.settings.use_counts and "roller_count" in batch and self.settings.formulation == "compact"
+            )
+        if self._counts:
+            ppr = self.rig.sensors.encoder_pulses_per_rev
+            z[:, CH_THETA_R] = (np.asarray(batch["roller_count"], float) + 0.5) * 2 * math.pi / ppr
+        from adhesion.estimators.filters import measurement_variances
+
+        var = self.settings.encoder_speed_variance or DEFAULT_ENCODER_SPEED_VARIANCE
+        r = measurement_variances(self.rig, self.settings, batch, n, var)
+        u = np.column_stack([np.asarray(batch["u_alpha"], float), np.asarray(batch["u_beta"], float)])
+        return z, r, u
+
+    def process(self, batch: dict[str, np.ndarray]) -> np.ndarray:
+        """Run the filter over a batch; returns the (n, N_OUT) outputs, one row per sample."""
+        t = np.asarray(batch["t"], float)
+        n = len(t)
+        if n == 0:
+            return np.empty((0, N_OUT))
+        if math.isfinite(self._last_t) and not self._warm:
+            # the friction states restart at the warm-up sample itself, as in estimate_recording
+            split = self._warm_index - self._since_start
+            if 0 < split < n:
+                head = self.process({k: v[:split] for k, v in batch.items()})
+                return np.vstack([head, self.process({k: v[split:] for k, v in batch.items()})])
+            if split <= 0:
+                self.filter.restart_friction()
+                self._warm = True
+        z, r, u = self._matrices(batch)
+        used = [CHANNEL_COLUMN[c] for c in MEASUREMENT_SETS[self.settings.measurements] if CHANNEL_COLUMN[c] in batch]
+        self.nan_samples += int(sum(~np.isfinite(np.asarray(batch[c], float)) for c in used).astype(bool).sum())
+        f = self.filter
+        if not math.isfinite(self._last_t):
+            first = int(np.argmax(np.all(np.isfinite(z[:, :5]), axis=1)))
+            f.initialise(z[first], counts=bool(self._counts))
+            self._started_at = t[first]
+            dt = float(np.median(np.diff(t))) if n > 1 else 1.0 / self.rig.sampling.rate
+            self._warm_index = first + max(0, int(round(self.settings.warmup / dt)))
+            self._since_start = 0
+            if self._warm_index < n and self._warm_index > first:
+                # the warm-up ends inside this first batch: run up to it, then the rest
+                head = {k: v[: self._warm_index] for k, v in batch.items()}
+                tail = {k: v[self._warm_index :] for k, v in batch.items()}
+                return np.vstack([self.process(head), self.process(tail)])
+            # the first row starts the filter (no prediction), as in estimate_recording
+            tt, zz, rr, uu = t, z, r, u
+            out = np.empty((n, N_OUT))
+            kernels.run_batch(
+                f.kind, zz, rr, uu, tt, f.x, f.P, f.P0, f.q_step, f.q_rate, f.q_rate2,
+                f.kp, f.p, f.fp, f.soc, f.ws, f.uw, out,
+            )  # fmt: skip
+        else:
+            # prepend the previous sample (its measurements blanked) so the first prediction
+            # spans the gap between batches with that sample's voltage
+            tt = np.concatenate([[self._last_t], t])
+            zz = np.vstack([np.full((1, N_CH), np.nan), z])
+            rr = np.vstack([r[:1], r])
+            uu = np.vstack([self._last_u[None, :], u])
+            full = np.empty((n + 1, N_OUT))
+            kernels.run_batch(
+                f.kind, zz, rr, uu, tt, f.x, f.P, f.P0, f.q_step, f.q_rate, f.q_rate2,
+                f.kp, f.p, f.fp, f.soc, f.ws, f.uw, full,
+            )  # fmt: skip
+            out = full[1:]
+        if not self._warm:
+            out[:, O_MU0_STD] = np.maximum(out[:, O_MU0_STD], self.settings.mu0_prior_std)
+        self._since_start += n
+        self._last_t = t[-1]
+        if np.all(np.isfinite(u[-1])):
+            self._last_u = u[-1].copy()
+        self.samples += n
+        self.faults += int(np.count_nonzero(out[:, O_FAULT]))
+        self.rejected += int(out[:, O_REJECTED].sum())
+        words = self.classifier.words(out[:, 0], out[:, O_MU0_STD])
+        if self.degraded:
+            words[:] = "unknown"
+        self._words = words
+        last = out[-1]
+        d = dict(zip(OUTPUT_COLUMNS, map(float, last[: len(OUTPUT_COLUMNS)]), strict=True))
+        self.latest = Latest(
+            t=float(t[-1]),
+            mu0_std=float(last[O_MU0_STD]),
+            condition=str(words[-1]),
+            degraded=self.degraded,
+            residual_ratio=self.residual_ratio(),
+            **d,
+        )
+        return out
+
+    @property
+    def conditions(self) -> np.ndarray:
+        """Condition words of the last batch, one per sample."""
+        return self._words
+
+    def residual_ratio(self) -> float:
+        """D of the filter's friction law (its estimate in the compact formulation)."""
+        names = self.filter.state_names
+        if "logit_residual_ratio" in names:
+            return float(1.0 / (1.0 + math.exp(-self.filter.x[names.index("logit_residual_ratio")])))
+        return float(self.settings.residual_ratio)

@@ -1,0 +1,236 @@
+"""Re-adhesion control on the UKF estimate (thesis 4.6, Figures 4-15 and 4-16).
+
+From the estimated condition (mu0 and D of the filter) the creep model gives the optimum
+creepage and the peak creep force at the present rolling speed, computed by maximising the
+curve (not interpolated from Figure 2-4). The torque command of the drive is saturated at
+
+    T_limit = (R_w / i) n_c F_opt + J_eq (i R_r / R_w) dw_r/dt          (thesis 4-30, 4-31)
+
+where the inertia term uses the roller's acceleration: the motor torque needed to follow the
+roller in adhesion. (4-30 writes the motor's own acceleration, which in gross slip is the
+slip itself and would raise the limit as the wheel runs away.) A PI regulator on the error
+between the limit and the estimated electric torque trims the limit so the drive's actual
+torque sits on it (Figure 4-16). The limit acts on |T_e*|, so braking is limited alike, and
+it can only lower what the speed controller asks for.
+
+Going past the thesis: a wheel already in gross slip sits on the falling side of the curve,
+where the torque of the peak force still exceeds what the contact gives, so the limit alone
+would leave it spinning. Beyond the optimum creepage the limit is therefore cut in proportion,
+T_limit (1 - slip_gain (|gamma| / gamma_opt - 1)), down to zero: the creep force then brakes
+the wheel back to the peak.
+
+Without a usable estimate (none yet, stale, NaN, or no roller speed) the limit is the one of
+a safe friction ``safe_mu0``; while the filter is healthy but the contact not excited (the
+condition unknown), the limit comes from the upper end of the filter's belief, mu0 + 2 sigma,
+never below the safe one. An unexcited contact is working below its adhesion limit; the
+uncertainty grows while it stays so, which lets the torque back after a patch of low
+friction has passed, and the first slip tells the filter the friction within milliseconds.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from adhesion.estimators import EstimatorSettings
+from adhesion.estimators.online import Latest, OnlineEstimator
+from adhesion.params import ParameterError, Rig
+from adhesion.plant import creep_optimum, plant_parameters
+from adhesion.recording import Recording
+from adhesion.scenario import Scenario
+from adhesion.simulate import Simulator
+
+STATUSES = ("estimate", "unexcited", "safe: no estimate", "safe: stale", "safe: degraded")
+
+
+@dataclass(frozen=True)
+class ReadhesionSettings:
+    enabled: bool = True
+    period: float = 0.002  # s, between updates of the limit (the estimator runs on every sample)
+    kp: float = 0.3  # -, PI on (limit - |estimated T_e|)
+    ki: float = 30.0  # 1/s
+    correction_max: float = 1.0  # N m, bound of the PI's trim of the limit
+    safe_mu0: float = 0.03  # -, friction assumed without a usable estimate
+    safe_residual_ratio: float = 0.35  # -, its D
+    stale_after: float = 0.05  # s: an estimate older than this is stale
+    creepage_ratio: float = 1.0  # -, aim at this fraction of the optimum creepage (<= 1)
+    accel_time_constant: float = 0.02  # s, filter of the roller acceleration for the inertia term
+    slip_gain: float = 1.0  # -, cut of the limit per unit of creepage beyond the optimum (relative)
+    probe_sigmas: float = 2.0  # -, unexcited: the limit of mu0 + probe_sigmas * mu0_std
+
+    def __post_init__(self):
+        checks = {
+            "period": 0 < self.period <= 0.1,
+            "kp": 0 <= self.kp <= 10,
+            "ki": 0 <= self.ki <= 1e4,
+            "correction_max": 0 <= self.correction_max <= 100,
+            "safe_mu0": 0.001 <= self.safe_mu0 <= 1.0,
+            "safe_residual_ratio": 0.0 <= self.safe_residual_ratio <= 1.0,
+            "stale_after": self.stale_after > 0,
+            "creepage_ratio": 0.1 <= self.creepage_ratio <= 1.0,
+            "accel_time_constant": self.accel_time_constant > 0,
+            "slip_gain": 0 <= self.slip_gain <= 100,
+            "probe_sigmas": 0 <= self.probe_sigmas <= 10,
+        }
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            raise ParameterError(f"readhesion.{bad[0]}: value {getattr(self, bad[0])!r} is out of range")
+
+
+def settings_from_table(table: dict, where: str = "readhesion") -> ReadhesionSettings:
+    """ReadhesionSettings from a configuration table, every key checked."""
+    import dataclasses
+
+    names = {f.name for f in dataclasses.fields(ReadhesionSettings)}
+    unknown = sorted(set(table) - names)
+    if unknown:
+        raise ParameterError(f"{where}.{unknown[0]}: unknown key (known: {', '.join(sorted(names))})")
+    for k, v in table.items():
+        if k == "enabled":
+            if not isinstance(v, bool):
+                raise ParameterError(f"{where}.enabled: expected true or false, got {v!r}")
+        elif isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ParameterError(f"{where}.{k}: expected a number, got {v!r}")
+    return ReadhesionSettings(**{k: (v if k == "enabled" else float(v)) for k, v in table.items()})
+
+
+class ReadhesionController:
+    """Computes the torque limit of one axle from its latest estimate."""
+
+    def __init__(self, rig: Rig, settings: ReadhesionSettings | None = None):
+        self.rig = rig
+        self.settings = settings or ReadhesionSettings()
+        self.p = plant_parameters(rig)
+        g = rig.geometry
+        self._force_to_torque = g.contacts * g.wheel_radius / g.gear_ratio
+        self._roller_to_motor = g.gear_ratio * g.roller_radius / g.wheel_radius
+        self._integral = 0.0
+        self._accel = 0.0
+        self._last_wr = math.nan
+        self._last_t = math.nan
+        self.status = "safe: no estimate"
+        self.optimum_creepage = math.nan
+        self.optimum_force = math.nan
+
+    def _rolling_speed(self, e: Latest) -> float:
+        g = self.rig.geometry
+        return 0.5 * (g.wheel_radius * e.omega_motor / g.gear_ratio + g.roller_radius * e.omega_roller)
+
+    def update(self, t: float, e: Latest) -> float:
+        """The torque limit [N m] at time t [s] from the estimate e; ``status`` says on what."""
+        s = self.settings
+        usable = (
+            math.isfinite(e.t)
+            and math.isfinite(e.mu0)
+            and math.isfinite(e.omega_motor)
+            and math.isfinite(e.omega_roller)
+            and math.isfinite(e.t_e)
+        )
+        if not usable:
+            self.status = "safe: no estimate"
+        elif t - e.t > s.stale_after:
+            self.status = "safe: stale"
+        elif e.degraded:
+            self.status = "safe: degraded"
+        elif e.condition == "unknown":
+            self.status = "unexcited"
+        else:
+            self.status = "estimate"
+        if self.status.startswith("safe"):
+            mu0, d = s.safe_mu0, s.safe_residual_ratio
+        else:
+            mu0 = e.mu0
+            if self.status == "unexcited":
+                mu0 = max(e.mu0 + s.probe_sigmas * e.mu0_std, s.safe_mu0)
+            d = e.residual_ratio if math.isfinite(e.residual_ratio) else s.safe_residual_ratio
+        speed = self._rolling_speed(e) if usable else self.rig.geometry.roller_radius * 1.0
+        g_opt, f_opt = creep_optimum(speed, mu0, d, self.p)
+        if s.creepage_ratio < 1.0:
+            from adhesion.plant import creep_force_of
+
+            f_opt = creep_force_of(s.creepage_ratio * g_opt, speed, mu0, d, self.p)
+        self.optimum_creepage, self.optimum_force = float(g_opt), float(f_opt)
+        limit = self._force_to_torque * f_opt
+        # the inertia term of 4-30, from the roller's (filtered) acceleration
+        if usable and math.isfinite(self._last_wr) and t > self._last_t:
+            raw = (e.omega_roller - self._last_wr) / (t - self._last_t)
+            a = min(1.0, (t - self._last_t) / s.accel_time_constant)
+            self._accel += a * (raw - self._accel)
+        if usable:
+            self._last_wr, self._last_t = e.omega_roller, t
+        direction = math.copysign(1.0, e.t_e) if usable and e.t_e != 0 else 1.0
+        inertia = self.rig.equivalent_inertia * self._roller_to_motor * self._accel * direction
+        limit += max(0.0, inertia)
+        # beyond the peak: cut the limit so the creep force brings the wheel back
+        if usable and not self.status.startswith("safe") and math.isfinite(e.creepage) and g_opt > 0:
+            excess = abs(e.creepage) / g_opt - 1.0
+            if excess > 0.0:
+                limit *= max(0.0, 1.0 - s.slip_gain * excess)
+        # PI trim so the drive's torque sits on the limit when the speed controller asks for more
+        if usable and not self.status.startswith("safe") and abs(e.t_e) > 0.8 * limit:
+            err = limit - abs(e.t_e)
+            self._integral += s.ki * err * s.period
+            self._integral = min(max(self._integral, -s.correction_max), s.correction_max)
+            trim = min(max(s.kp * err + self._integral, -s.correction_max), s.correction_max)
+        else:
+            self._integral *= 0.9  # not saturating: let the trim fade
+            trim = 0.0
+        return max(0.0, limit + trim)
+
+
+STATUS_CODE = {name: i for i, name in enumerate(STATUSES)}
+
+
+def run_closed_loop(
+    scenario: Scenario,
+    estimator: EstimatorSettings | None = None,
+    settings: ReadhesionSettings | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    estimate_fault: Callable[[float, Latest], Latest] | None = None,
+) -> Recording:
+    """The simulator, the UKF and the re-adhesion controller in one process (thesis Figure 4-15).
+
+    With ``settings.enabled`` false the same loop runs without limiting the torque.
+    estimate_fault : optional hook that may corrupt the estimate the controller sees
+        (fault tests: a NaN or a missing estimate).
+    Returns the samples with the truth, the estimates (columns est_*), the torque limit and
+    the controller's status (control_status: index into STATUSES).
+    """
+    settings = settings or ReadhesionSettings()
+    sim = Simulator(scenario)
+    online = OnlineEstimator(scenario.rig, estimator, sample_period=sim.dt)
+    ctrl = ReadhesionController(scenario.rig, settings)
+    n_per = max(1, int(round(settings.period / sim.dt)))
+    limit = math.inf
+    parts, est_parts, status_parts = [], [], []
+    while not sim.done:
+        batch = sim.step(n_per, torque_limit=limit)
+        out = online.process(batch)
+        parts.append(batch)
+        est_parts.append(out)
+        seen = online.latest if estimate_fault is None else estimate_fault(sim.t, online.latest)
+        if settings.enabled:
+            limit = ctrl.update(sim.t, seen)
+            code = STATUS_CODE[ctrl.status]
+        else:
+            limit, code = math.inf, -1
+        status_parts.append(np.full(len(batch["t"]), code, dtype=np.int64))
+        if progress is not None:
+            progress(sim.k, sim.n_samples)
+    cols = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    est = np.vstack(est_parts)
+    from adhesion.estimators.replay import OUTPUT_COLUMNS
+
+    for i, name in enumerate(OUTPUT_COLUMNS):
+        cols[f"est_{name}"] = est[:, i]
+    from adhesion.estimators.kernels import O_MU0_STD
+
+    cols["est_mu0_std"] = est[:, O_MU0_STD]
+    # the status during a period applies to the limit used in the next one
+    status = np.concatenate(status_parts)
+    cols["control_status"] = np.concatenate([[STATUS_CODE["safe: no estimate"]], status[:-1]])
+    meta = {**sim.metadata(), "readhesion": "on" if settings.enabled else "off"}
+    return Recording(cols, meta)
