@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 from numba.extending import register_jitable
 from scipy.optimize import brentq
 from scipy.special import ellipe, ellipk
@@ -225,12 +226,20 @@ def optimum_creepage(speed, mu0, residual_ratio, normal_force, stiffness, k_a, k
     :func:`polach_creep_force`.
     """
     v, m, d = np.broadcast_arrays(np.asarray(speed, float), np.asarray(mu0, float), np.asarray(residual_ratio, float))
-    out = np.empty(v.shape)
-    for idx in np.ndindex(v.shape):
-        out[idx] = optimum_creepage_scalar(
-            float(v[idx]), float(m[idx]), float(d[idx]), normal_force, stiffness, k_a, k_s, friction_decay
-        )
+    flat = _optimum_many(
+        np.ascontiguousarray(v).ravel(), np.ascontiguousarray(m).ravel(), np.ascontiguousarray(d).ravel(),
+        float(normal_force), float(stiffness), float(k_a), float(k_s), float(friction_decay),
+    )  # fmt: skip
+    out = flat.reshape(v.shape)
     return float(out) if out.ndim == 0 else out
+
+
+@njit(cache=True, error_model="numpy")
+def _optimum_many(v, m, d, normal_force, stiffness, k_a, k_s, friction_decay):
+    out = np.empty(v.shape[0])
+    for i in range(v.shape[0]):
+        out[i] = optimum_creepage_scalar(v[i], m[i], d[i], normal_force, stiffness, k_a, k_s, friction_decay)
+    return out
 
 
 def peak_creep_force(speed, mu0, residual_ratio, normal_force, stiffness, k_a, k_s, friction_decay):

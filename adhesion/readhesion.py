@@ -200,11 +200,17 @@ def run_closed_loop(
     the controller's status (control_status: index into STATUSES).
     """
     settings = settings or ReadhesionSettings()
-    sim = Simulator(scenario)
+    sim = Simulator(scenario, settle=False)
     online = OnlineEstimator(scenario.rig, estimator, sample_period=sim.dt)
     ctrl = ReadhesionController(scenario.rig, settings)
     n_per = max(1, int(round(settings.period / sim.dt)))
     limit = math.inf
+    # the settle phase runs in the loop too: an axle in service is already under its control
+    while sim.settle_remaining > 0:
+        batch = sim.settle_step(n_per, torque_limit=limit)
+        online.process(batch)
+        if settings.enabled:
+            limit = ctrl.update(float(batch["t"][-1]) + sim.dt, online.latest)
     parts, est_parts, status_parts = [], [], []
     while not sim.done:
         batch = sim.step(n_per, torque_limit=limit)
@@ -234,3 +240,125 @@ def run_closed_loop(
     cols["control_status"] = np.concatenate([[STATUS_CODE["safe: no estimate"]], status[:-1]])
     meta = {**sim.metadata(), "readhesion": "on" if settings.enabled else "off"}
     return Recording(cols, meta)
+
+
+# --- comparing with and without control (thesis 4.6.2) -----------------------------------------
+
+
+def _true_optimum(rec: Recording, rig: Rig):
+    from adhesion.contact import CreepModel
+
+    model = CreepModel(rig)
+    v = np.maximum(np.abs(rec["true_speed"]), 0.05)
+    return model.optimum(v, rec["true_mu0"], rec["true_residual_ratio"])
+
+
+def slip_episodes(rec: Recording, rig: Rig, min_duration: float = 0.02) -> list[tuple[float, float]]:
+    """Intervals where the contact works beyond half its optimum creepage (near or past the peak)."""
+    from adhesion.evaluate import runs_at_least
+
+    g_opt, _ = _true_optimum(rec, rig)
+    mask = runs_at_least(np.abs(rec["true_creepage"]) > 0.5 * g_opt, int(round(min_duration * rec.rate)))
+    t = np.asarray(rec["t"], float)
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return [
+        (float(t[a]), float(t[b - 1])) for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True)
+    ]
+
+
+def time_to_speed(rec: Recording, scenario: Scenario, tolerance: float = 0.01) -> list[tuple[float, float]]:
+    """For each speed step: (step time, seconds until the roller's surface is within tolerance of
+    the commanded wheel surface speed and stays so for 0.1 s; inf if never)."""
+    from adhesion.evaluate import runs_at_least
+
+    g = scenario.rig.geometry
+    t = np.asarray(rec["t"], float)
+    roller = g.roller_radius * np.asarray(rec["true_omega_roller"], float)
+    out = []
+    times = list(scenario.speed_command.times[1:])
+    for i, ts in enumerate(times):
+        end = times[i + 1] if i + 1 < len(times) else t[-1] + 1
+        target = g.wheel_radius * float(scenario.speed_command.at(ts)) / g.gear_ratio
+        idx = np.flatnonzero((t >= ts) & (t < end))
+        ok = runs_at_least(np.abs(roller[idx] - target) <= tolerance * abs(target), int(round(0.1 * rec.rate)))
+        out.append((float(ts), float(t[idx[np.argmax(ok)]] - ts) if ok.any() else math.inf))
+    return out
+
+
+def control_table(without: Recording, with_: Recording, scenario: Scenario) -> list[list]:
+    """Rows (quantity, without control, with control) for thesis 4.6.2 and the issue's figures."""
+    rig = scenario.rig
+    rows = [["peak creepage [%]", 100 * float(np.max(np.abs(without["true_creepage"]))),
+             100 * float(np.max(np.abs(with_["true_creepage"])))]]  # fmt: skip
+    t = np.asarray(without["t"], float)
+    g_opt_w, f_pk_w = _true_optimum(without, rig)
+    g_opt_c, f_pk_c = _true_optimum(with_, rig)
+    # with control, the episode is where the limit holds the drive's torque command down
+    limiting = np.abs(with_["t_e_command"]) >= 0.999 * np.asarray(with_["torque_limit"], float)
+    for a, b in slip_episodes(without, rig):
+        m = (t >= a) & (t <= b)
+        mc = limiting & (t >= a) & (t <= b + 0.5)
+        if not mc.any():
+            mc = m
+        u_w = float(np.mean(np.abs(without["true_creep_force"][m]) / f_pk_w[m]))
+        u_c = float(np.mean(np.abs(with_["true_creep_force"][mc]) / f_pk_c[mc]))
+        rows.append([f"adhesion utilisation, slip {a:.2f}..{b:.2f} s", u_w, u_c])
+        settled_w = m & (t >= a + 0.1)
+        settled_c = mc & (t >= a + 0.1)
+        if settled_w.any() and settled_c.any():
+            dev_w = float(np.mean(np.abs(np.abs(without["true_creepage"][settled_w]) - g_opt_w[settled_w])))
+            dev_c = float(np.mean(np.abs(np.abs(with_["true_creepage"][settled_c]) - g_opt_c[settled_c])))
+            rows.append(["  |creepage - optimum| once settled [points]", 100 * dev_w, 100 * dev_c])
+    for (ts, dw), (_, dc) in zip(time_to_speed(without, scenario), time_to_speed(with_, scenario), strict=True):
+        target = float(scenario.speed_command.at(ts)) / math.pi
+        rows.append([f"roller at the {target:g} pi command after the step at {ts:g} s [s]", dw, dc])
+    return rows
+
+
+def compare_control(
+    scenario: Scenario,
+    estimator: EstimatorSettings | None = None,
+    settings: ReadhesionSettings | None = None,
+) -> tuple[Recording, Recording, list[list]]:
+    """The programme without and with re-adhesion control; their recordings and the table."""
+    import dataclasses
+
+    settings = settings or ReadhesionSettings()
+    without = run_closed_loop(scenario, estimator, dataclasses.replace(settings, enabled=False))
+    with_ = run_closed_loop(scenario, estimator, dataclasses.replace(settings, enabled=True))
+    return without, with_, control_table(without, with_, scenario)
+
+
+def control_figure(without: Recording, with_: Recording, rig: Rig, title: str = ""):
+    """Wheel and roller speed, creepage, creep force and creepage-creep force, with and without
+    the controller (thesis Figures 4-17..4-21)."""
+    from adhesion.plotting import _plt
+
+    plt = _plt()
+    g = rig.geometry
+    fig = plt.figure(figsize=(13, 10), constrained_layout=True)
+    grid = fig.add_gridspec(3, 2)
+    axes = [fig.add_subplot(grid[0, 0]), fig.add_subplot(grid[0, 1]), fig.add_subplot(grid[1, 0]),
+            fig.add_subplot(grid[1, 1]), fig.add_subplot(grid[2, :])]  # fmt: skip
+    for rec, label, style in ((without, "without control", "-"), (with_, "with control", "-")):
+        t = rec["t"]
+        step = max(1, len(t) // 5000)
+        axes[0].plot(t[::step], g.wheel_radius * rec["true_omega_wheel"][::step], style, lw=0.9, label=label)
+        axes[1].plot(t[::step], g.roller_radius * rec["true_omega_roller"][::step], style, lw=0.9, label=label)
+        axes[2].plot(t[::step], 100 * rec["true_creepage"][::step], style, lw=0.9, label=label)
+        axes[3].plot(t[::step], rec["true_creep_force"][::step], style, lw=0.9, label=label)
+        axes[4].plot(100 * rec["true_creepage"][::step], rec["true_creep_force"][::step], ".", ms=1.5, label=label)
+    g_opt, _ = _true_optimum(with_, rig)
+    axes[2].plot(with_["t"][:: max(1, len(g_opt) // 5000)], 100 * g_opt[:: max(1, len(g_opt) // 5000)], "k:", lw=0.8,
+                 label="optimum creepage")  # fmt: skip
+    names = ("(4-17) wheel surface speed [m/s]", "(4-18) roller surface speed [m/s]", "(4-19) creepage [%]",
+             "(4-20) creep force [N]", "(4-21) creep force [N] against creepage [%]")  # fmt: skip
+    for ax, name in zip(axes, names, strict=True):
+        ax.set_title(name, fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    for ax in axes[:4]:
+        ax.set_xlabel("time [s]")
+    if title:
+        fig.suptitle(title)
+    return fig

@@ -322,8 +322,11 @@ class Simulator:
     >>> rec = Simulator(load_scenario("ch5_base")).run()   # the whole programme
     """
 
-    def __init__(self, scenario: Scenario):
+    def __init__(self, scenario: Scenario, settle: bool = True):
+        """settle : run the scenario's settle phase now (uncontrolled); False leaves it to
+        :meth:`settle_step`, so a caller can drive it, e.g. with its torque limit."""
         self.scenario = scenario
+        self._settle_now = settle
         rig = scenario.rig
         self.params = plant_parameters(rig)
         self.control_params = control_parameters(rig, scenario.control)
@@ -380,7 +383,11 @@ class Simulator:
             self.x[plant.I_A] = psi / self.params[P_LM]
             self.cs[CS_THETA] = 0.0
         self._fill_ring()
-        if sc.initial == "settle" and sc.settle_time > 0:
+        self.settle_remaining = 0
+        if sc.initial == "settle" and sc.settle_time > 0 and not self._settle_now:
+            self.settle_remaining = int(round(sc.settle_time / self.dt))
+            self._settle_total = self.settle_remaining
+        elif sc.initial == "settle" and sc.settle_time > 0:
             n = int(round(sc.settle_time / self.dt))
             scratch = np.empty((n, len(COLUMNS)))
             noise = np.zeros((n, N_NOISE))
@@ -391,6 +398,26 @@ class Simulator:
             )  # fmt: skip
             self.ptr[:] = 0
         self.energy[:] = 0.0
+
+    def settle_step(self, n: int, torque_limit: float = math.inf) -> dict[str, np.ndarray]:
+        """Advance n samples of the settle phase (times before 0, the commands of t = 0)."""
+        n = min(int(n), self.settle_remaining)
+        out = np.empty((max(n, 0), len(COLUMNS)))
+        if n <= 0:
+            return self._columns(out)
+        k0 = self._settle_total - self.settle_remaining
+        noise = self.rng.standard_normal((n, N_NOISE))
+        self.ring_pos = _advance(
+            n, k0, -self._settle_total * self.dt, self.dt, self.n_ctrl, self.x, self.cs, self.ptr, self.energy,
+            self.ring, self.ring_pos, *self._speed, *self._friction, *self._load_coeff, *self._load_torque,
+            -math.inf, float(torque_limit), noise, self.sensor_params, self.params, self.control_params, out,
+        )  # fmt: skip
+        self.settle_remaining -= n
+        if self.settle_remaining == 0:
+            self.ptr[:] = 0
+            self.energy[:] = 0.0
+            self.energy_start = self._stored_energy()
+        return self._columns(out)
 
     def _fill_ring(self) -> None:
         ppr = self.sensor_params[S_PPR]

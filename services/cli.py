@@ -249,6 +249,35 @@ def cmd_identify(args) -> int:
     return 0
 
 
+def cmd_compare_control(args) -> int:
+    import csv
+
+    from adhesion.evaluate import markdown_table
+    from adhesion.readhesion import ReadhesionSettings, compare_control, control_figure, settings_from_table
+    from adhesion.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario, _scenario_overrides(args))
+    settings = ReadhesionSettings()
+    if args.config:
+        from adhesion.params import read_toml
+
+        data = read_toml(args.config)
+        settings = settings_from_table(data.get("readhesion", {}), f"{args.config}: [readhesion]")
+    print(f"running {scenario.name} without and with re-adhesion control ...", file=sys.stderr)
+    without, with_, rows = compare_control(scenario, settings=settings)
+    table = markdown_table(["quantity", "without control", "with control"], rows)
+    print(table)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{scenario.name}_control.md").write_text(f"# {scenario.description or scenario.name}\n\n{table}\n")
+    with (out / f"{scenario.name}_control.csv").open("w", newline="") as fh:
+        csv.writer(fh).writerows([["quantity", "without_control", "with_control"], *rows])
+    fig = control_figure(without, with_, scenario.rig, title=scenario.description or scenario.name)
+    fig.savefig(out / f"{scenario.name}_control.png", dpi=100)
+    print(f"table and plots     {out}/{scenario.name}_control.{{md,csv,png}}")
+    return 0
+
+
 def cmd_evaluate(args) -> int:
     from services.evaluation import run_evaluation
 
@@ -292,6 +321,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cases", default="0,1,2,3,4", help="load cases of Table 5-1")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("compare-control", help="a programme with and without re-adhesion control")
+    _add_scenario_options(p)
+    p.add_argument("--config", metavar="CONTROL.toml", help="a [readhesion] table of controller settings")
+    p.add_argument("--out", default="out/control", help="folder for the table and the plots")
+    p.set_defaults(func=cmd_compare_control)
 
     p = sub.add_parser("scenarios", help="list the shipped scenarios")
     p.set_defaults(func=cmd_scenarios)
