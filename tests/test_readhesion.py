@@ -15,6 +15,7 @@ from adhesion.readhesion import (
     ReadhesionController,
     ReadhesionSettings,
     compare_control,
+    run_closed_loop,
     settings_from_table,
     time_to_speed,
 )
@@ -93,9 +94,6 @@ def test_no_estimate_holds_the_safe_limit():
 
     def lose_estimate(t, latest):
         return Latest() if t > 4.4 else latest
-
-    _, rows = None, None
-    from adhesion.readhesion import run_closed_loop
 
     rec = run_closed_loop(sc, settings=settings, estimate_fault=lose_estimate)
     t = rec["t"]
