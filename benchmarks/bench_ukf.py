@@ -98,7 +98,7 @@ def time_many(rec, rig, settings, axles: int, repeats: int) -> float:
         t0 = time.perf_counter()
         kernels.run_batch_many(
             est.kind, Z, R, U, t, X, PP, est.P0, est.q_step, est.q_rate, est.q_rate2, est.kp, est.p, est.fp,
-            est.soc, out,
+            est.soc, est.ws, est.uw, out,
         )  # fmt: skip
         rates.append(axles * len(t) / (time.perf_counter() - t0))
     return statistics.median(rates)

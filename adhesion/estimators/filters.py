@@ -142,7 +142,22 @@ class EstimatorSettings:
         return N_STATE[FORMULATIONS[self.formulation]]
 
 
-class KalmanEstimator:
+class GaussianEstimate:
+    """The explicit state every estimator shows: a mean ``x`` and its covariance ``P``."""
+
+    x: np.ndarray
+    P: np.ndarray
+
+    @property
+    def mean(self) -> np.ndarray:
+        return self.x
+
+    @property
+    def covariance(self) -> np.ndarray:
+        return self.P
+
+
+class KalmanEstimator(GaussianEstimate):
     """An unscented or extended Kalman filter of one axle, stepping sample by sample."""
 
     def __init__(self, rig: Rig, settings: EstimatorSettings | None = None, sample_period: float | None = None):
@@ -180,14 +195,6 @@ class KalmanEstimator:
         self.rejected = 0
 
     # --- the explicit interface -------------------------------------------------------------
-
-    @property
-    def mean(self) -> np.ndarray:
-        return self.x
-
-    @property
-    def covariance(self) -> np.ndarray:
-        return self.P
 
     @property
     def state_names(self) -> tuple[str, ...]:

@@ -473,9 +473,10 @@ def run_batch(kind, Z, R, U, T, x, P, P0, q_step, q_rate, q_rate2, kp, p, fp, so
 
 
 @njit(cache=True, error_model="numpy")
-def run_batch_many(kind, Z, R, U, T, X, PP, P0, q_step, q_rate, q_rate2, kp, p, fp, soc, out):
+def run_batch_many(kind, Z, R, U, T, X, PP, P0, q_step, q_rate, q_rate2, kp, p, fp, soc, ws, uw, out):
     """N independent filters (axles) advanced sample by sample, as a train's estimator would:
-    Z (A, N, N_CH), R (A, N, N_CH), U (A, N, 2), T (N), X (A, n), PP (A, n, n); out (A, N, N_OUT)."""
+    Z (A, N, N_CH), R (A, N, N_CH), U (A, N, 2), T (N), X (A, n), PP (A, n, n); out (A, N, N_OUT).
+    ws, uw : one workspace (make_workspace), shared by the axles in turn."""
     n_axles = X.shape[0]
     n = X.shape[1]
     wm = np.empty(2 * n + 1)
@@ -483,30 +484,7 @@ def run_batch_many(kind, Z, R, U, T, X, PP, P0, q_step, q_rate, q_rate2, kp, p, 
     lam = merwe_weights(n, kp[K_ALPHA], kp[K_BETA], kp[K_KAPPA], wm, wc)
     safe = X.copy()
     d8 = np.empty(8)
-    sig = np.empty((2 * n + 1, n))
-    sig_f = np.empty((n, 2 * n + 1))
-    wdev = np.empty((n, 2 * n + 1))
-    us = np.empty((4 * MAX_SUBSTEPS, 2))
-    scaled = np.empty((n, n))
-    L = np.zeros((n, n))
-    xp = np.empty(n)
-    xs = np.empty(n)
-    d6 = np.empty(6)
-    k1 = np.empty(6)
-    k2 = np.empty(6)
-    k3 = np.empty(6)
-    k4 = np.empty(6)
-    ws = (sig, sig_f, scaled, L, xp, d6, k1, k2, k3, k4, xs, wdev, us)
     uu = np.empty(4)
-    uw = (
-        np.zeros(N_CH, dtype=np.int64),
-        np.empty((N_CH, n)),
-        np.empty((N_CH, N_CH)),
-        np.zeros((N_CH, N_CH)),
-        np.empty((N_CH, n)),
-        np.empty(N_CH),
-        np.empty(N_CH),
-    )
     for k in range(T.shape[0]):
         dt = T[k] - T[k - 1] if k > 0 else 0.0
         kk = k - 1 if k > 0 else 0

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import savgol_filter
 
+from adhesion.estimators.filters import GaussianEstimate
 from adhesion.estimators.model import CH_I_A, CH_I_B, CH_W_M, N_CH
 from adhesion.identify import PolachFit, fit_polach
 from adhesion.params import Rig
@@ -44,7 +45,7 @@ def motor_matrices(w_m: float, p: np.ndarray):
     return a, b
 
 
-class MotorKalmanFilter:
+class MotorKalmanFilter(GaussianEstimate):
     """The linear filter of thesis 4.3 behind the interface of the other estimators.
 
     ``update(z, r)`` takes the channel vector of :mod:`adhesion.estimators.model` (it uses the
@@ -67,14 +68,6 @@ class MotorKalmanFilter:
         self.x = np.zeros(4)
         self.P = np.diag([0.01, 0.01, 1.0, 1.0])
         self.w_m = 0.0
-
-    @property
-    def mean(self) -> np.ndarray:
-        return self.x
-
-    @property
-    def covariance(self) -> np.ndarray:
-        return self.P
 
     def initialise(self, z: np.ndarray) -> None:
         self.x = np.array([z[CH_I_A], z[CH_I_B], 0.0, 0.0])
