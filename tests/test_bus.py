@@ -1,0 +1,155 @@
+"""The bus codec: round trips, and bad payloads refused with a reason (hypothesis)."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from adhesion.scenario import load_scenario
+from adhesion.simulate import Simulator
+from services.bus import (
+    HEADER,
+    SAMPLE_COLUMNS,
+    CodecError,
+    SequenceTracker,
+    decode_message,
+    decode_samples,
+    encode_message,
+    encode_samples,
+    key,
+    parse_key,
+)
+
+
+def sim_batch(n=100):
+    return Simulator(load_scenario("ch5_water", {"duration": 0.05})).step(n)
+
+
+def test_a_simulator_batch_round_trips_exactly():
+    batch = sim_batch()
+    payload = encode_samples(batch, sequence=41)
+    out = decode_samples(payload)
+    assert out.sequence == 41 and out.rows == 100
+    for name in SAMPLE_COLUMNS:
+        if name in batch:
+            assert np.array_equal(out.columns[name], batch[name], equal_nan=True), name
+            assert out.columns[name].dtype == (np.int64 if name.endswith("_count") else np.float64)
+    # compact: 8 bytes a value, a 24-byte header and 2 bytes a column id
+    n_cols = len(out.columns)
+    assert len(payload) == HEADER.size + 2 * n_cols + 8 * 100 * n_cols
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    rows=st.integers(0, 300),
+    cols=st.sets(st.sampled_from(SAMPLE_COLUMNS[1:]), max_size=8),
+    seq=st.integers(0, 2**64 - 1),
+    data=st.data(),
+)
+def test_round_trip_of_any_batch(rows, cols, seq, data):
+    columns = {"t": np.arange(rows) * 1e-4}
+    for c in cols:
+        if c.endswith("_count"):
+            columns[c] = np.array(data.draw(st.lists(st.integers(-(2**62), 2**62), min_size=rows, max_size=rows)))
+        else:
+            columns[c] = np.array(data.draw(st.lists(st.floats(allow_nan=True), min_size=rows, max_size=rows)))
+    out = decode_samples(encode_samples(columns, seq))
+    assert out.sequence == seq and set(out.columns) == set(columns)
+    for c, v in columns.items():
+        assert np.array_equal(out.columns[c], v, equal_nan=True)
+
+
+@settings(max_examples=300, deadline=None)
+@given(cut=st.integers(0, 2000))
+def test_truncated_batches_are_refused(cut):
+    payload = encode_samples(sim_batch(20), 1)
+    if cut >= len(payload):
+        return
+    with pytest.raises(CodecError):
+        decode_samples(payload[:cut])
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.binary(max_size=400))
+def test_random_bytes_are_refused_never_crash(blob):
+    try:
+        decode_samples(blob)
+    except CodecError:
+        pass
+    try:
+        decode_message(blob)
+    except CodecError:
+        pass
+
+
+def test_wrong_version_oversized_and_unknown_columns():
+    payload = bytearray(encode_samples(sim_batch(5), 3))
+    payload[4] = 2
+    with pytest.raises(CodecError, match="version 2: this receiver reads version 1"):
+        decode_samples(bytes(payload))
+    huge = bytearray(encode_samples({"t": np.zeros(1)}, 0))
+    huge[16:20] = (2_000_000).to_bytes(4, "little")
+    with pytest.raises(CodecError, match="over the limit"):
+        decode_samples(bytes(huge))
+    bad = bytearray(encode_samples({"t": np.zeros(2), "i_alpha": np.zeros(2)}, 0))
+    bad[HEADER.size + 2] = 250  # the second column's id
+    with pytest.raises(CodecError, match="unknown column id 250"):
+        decode_samples(bytes(bad))
+    with pytest.raises(CodecError, match="needs the column 't'"):
+        encode_samples({"i_alpha": np.zeros(3)}, 0)
+
+
+def test_sequence_tracker_counts_gaps_duplicates_and_reordering():
+    tr = SequenceTracker()
+    accepted = [tr.accept(s) for s in (0, 1, 2, 5, 5, 6, 4, 7)]
+    assert accepted == [True, True, True, True, False, True, False, True]
+    assert tr.received == 6 and tr.duplicates == 1 and tr.out_of_order == 1
+    assert tr.lost == 1  # 3 never came; 4 came late
+
+
+def test_messages_round_trip_and_never_carry_nan():
+    payload = encode_message(
+        "estimate", "train-1", "axle1", 7, t=1.5, mu0=0.08, mu0_std=math.inf, mu=math.nan, creepage=0.01,
+        creep_force=20.0, t_e=1.0, t_load=5.0, omega_roller=10.0, condition="low",
+    )  # fmt: skip
+    assert b"NaN" not in payload and b"Infinity" not in payload
+    body = decode_message(payload, "estimate")
+    assert body["mu0"] == 0.08 and body["mu0_std"] is None and body["mu"] is None
+    cmd = decode_message(encode_message("command", "v", "a", 1, t=0.1, torque_limit=2.5, status="estimate",
+                                        issuer="estimator-1"))  # fmt: skip
+    assert cmd["torque_limit"] == 2.5
+
+
+@pytest.mark.parametrize(
+    "payload, message",
+    [
+        (b'{"v":2,"kind":"alarm"}', "version 2"),
+        (b'{"v":1,"kind":"gossip","vehicle":"a","axle":"b","seq":1}', "kind 'gossip'"),
+        (b'{"v":1,"kind":"alarm","vehicle":"a","axle":"b","seq":1,"t":1,"event":"onset"}', "missing field 'condition'"),
+        (b'{"v":1,"kind":"alarm","vehicle":"a/b","axle":"b","seq":1}', "'vehicle' missing or not a name"),
+        (
+            b'{"v":1,"kind":"command","vehicle":"a","axle":"b","seq":1,"t":1,"torque_limit":-1,"status":"x",'
+            b'"issuer":"e"}',
+            "negative",
+        ),
+        (b"\xff\xfe", "not UTF-8 JSON"),
+        (b"[1,2]", "not a JSON object"),
+    ],
+)
+def test_bad_messages_name_the_problem(payload, message):
+    with pytest.raises(CodecError, match=message):
+        decode_message(payload)
+
+
+def test_keys():
+    assert key("train-7", "axle2", "samples") == "adhesion/train-7/axle2/samples"
+    assert parse_key("adhesion/train-7/axle2/command") == ("train-7", "axle2", "command")
+    for bad in ("a*", "a/b", "a$b", ""):
+        with pytest.raises(CodecError):
+            key(bad, "axle1", "samples")
+    with pytest.raises(CodecError, match="kind 'torque'"):
+        key("v", "a", "torque")
+    with pytest.raises(CodecError):
+        parse_key("adhesion/v/a")
