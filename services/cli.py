@@ -284,9 +284,17 @@ def cmd_evaluate(args) -> int:
     return run_evaluation(args)
 
 
+SERVICE_MAINS = {
+    "acquire": ("services.acquisition", "the simulator source: sample batches on the bus, torque limits back"),
+    "estimate": ("services.estimator", "the estimator service: estimates, commands and alarms on the bus"),
+}
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="adhesion", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
+    for name, (_, help_text) in SERVICE_MAINS.items():
+        sub.add_parser(name, help=help_text, add_help=False)
 
     p = sub.add_parser("simulate", help="run a scenario and write a recording (RECORDING.md)")
     _add_scenario_options(p)
@@ -347,6 +355,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] in SERVICE_MAINS:
+        # a service parses its own options
+        import importlib
+
+        return importlib.import_module(SERVICE_MAINS[argv[0]][0]).main(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -1,0 +1,136 @@
+"""Acquisition service, simulator source: a scenario published as sample batches, paced in real
+time or N times faster, applying the torque limits that come back on the axle's command key
+(the closed loop of thesis Figure 4-15 across processes).
+
+Commands are accepted only on this axle's own key and only from the configured estimator
+identity; anything else, and anything malformed, is counted and dropped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+import zenoh
+
+from adhesion.scenario import load_scenario
+from adhesion.simulate import Simulator
+from services import bus
+from services.zsession import reliable_publisher, session_config
+
+log = logging.getLogger("adhesion.acquisition")
+
+
+@dataclass
+class SimSourceConfig:
+    vehicle: str = "rig"
+    axle: str = "axle1"
+    scenario: str = "ch5_base"
+    overrides: dict = field(default_factory=dict)
+    batch: float = 0.01  # s of samples per message
+    speed: float = 1.0  # x real time; inf: as fast as the bus takes them
+    accept_commands_from: str = "estimator"  # issuer identity whose commands are applied
+    command_timeout: float = 0.5  # s: without a fresh command the limit lapses to none
+
+
+@dataclass
+class SourceStats:
+    batches: int = 0
+    samples: int = 0
+    commands: int = 0
+    commands_rejected: int = 0
+    last_limit: float = math.inf
+    limits_applied: int = 0
+
+
+class SimSource:
+    def __init__(self, config: SimSourceConfig, session: zenoh.Session):
+        self.config = config
+        self.session = session
+        self.scenario = load_scenario(config.scenario, config.overrides)
+        self.sim = Simulator(self.scenario)
+        self.stats = SourceStats()
+        self._limit = math.inf
+        self._limit_at = -math.inf
+        self._lock = threading.Lock()
+        self.samples_key = bus.key(config.vehicle, config.axle, "samples")
+        self.command_key = bus.key(config.vehicle, config.axle, "command")
+        self.status_key = bus.key(config.vehicle, config.axle, "status")
+
+    def _on_command(self, sample) -> None:
+        try:
+            if str(sample.key_expr) != self.command_key:
+                raise bus.CodecError(f"command on {sample.key_expr}, not on {self.command_key}")
+            msg = bus.decode_message(sample.payload.to_bytes(), "command")
+            if msg["issuer"] != self.config.accept_commands_from:
+                raise bus.CodecError(f"command from {msg['issuer']!r}, accepted only from "
+                                     f"{self.config.accept_commands_from!r}")  # fmt: skip
+            limit = msg["torque_limit"]
+            with self._lock:
+                self._limit = math.inf if limit is None else float(limit)
+                self._limit_at = time.monotonic()
+                self.stats.commands += 1
+        except bus.CodecError as exc:
+            self.stats.commands_rejected += 1
+            log.warning("command dropped: %s", exc)
+
+    def _current_limit(self) -> float:
+        with self._lock:
+            if time.monotonic() - self._limit_at > self.config.command_timeout:
+                return math.inf
+            return self._limit
+
+    def run(self, stop: threading.Event | None = None) -> SourceStats:
+        cfg = self.config
+        stop = stop or threading.Event()
+        n = max(1, int(round(cfg.batch * self.scenario.sample_rate)))
+        pub = reliable_publisher(self.session, self.samples_key)
+        status = self.session.declare_publisher(self.status_key)
+        sub = self.session.declare_subscriber(self.command_key, self._on_command)
+        try:
+            status.put(bus.encode_message("status", cfg.vehicle, cfg.axle, 0, t=0.0, state="running"))
+            start = time.monotonic()
+            seq = 0
+            while not self.sim.done and not stop.is_set():
+                limit = self._current_limit()
+                if math.isfinite(limit):
+                    self.stats.limits_applied += 1
+                self.stats.last_limit = limit
+                batch = self.sim.step(n, torque_limit=limit)
+                pub.put(bus.encode_samples(batch, seq))
+                seq += 1
+                self.stats.batches += 1
+                self.stats.samples += len(batch["t"])
+                if math.isfinite(cfg.speed):
+                    wait = start + self.sim.t / cfg.speed - time.monotonic()
+                    if wait > 0:
+                        stop.wait(wait)
+            status.put(bus.encode_message("status", cfg.vehicle, cfg.axle, 1, t=self.sim.t, state="finished"))
+        finally:
+            sub.undeclare()
+            pub.undeclare()
+            status.undeclare()
+        return self.stats
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="adhesion acquire", description=__doc__)
+    ap.add_argument("--scenario", default="ch5_base")
+    ap.add_argument("--vehicle", default="rig")
+    ap.add_argument("--axle", default="axle1")
+    ap.add_argument("--speed", type=float, default=1.0, help="x real time (inf: as fast as possible)")
+    ap.add_argument("--batch", type=float, default=0.01, help="seconds of samples per message")
+    ap.add_argument("--connect", action="append", help="zenoh endpoint(s), default tcp/127.0.0.1:7447")
+    ap.add_argument("--zenoh-config", help="a zenoh JSON5 configuration file")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO)
+    cfg = SimSourceConfig(vehicle=args.vehicle, axle=args.axle, scenario=args.scenario, batch=args.batch,
+                          speed=args.speed)  # fmt: skip
+    with zenoh.open(session_config("client", connect=args.connect, config_file=args.zenoh_config)) as session:
+        stats = SimSource(cfg, session).run()
+    print(stats)
+    return 0

@@ -1,0 +1,176 @@
+"""Estimator service: sample batches of one or many axles in; estimates (decimated), torque-limit
+commands and low-adhesion alarms out. The library's OnlineEstimator and ReadhesionController
+do the work; this module only moves bytes.
+
+A malformed batch is counted and dropped; gaps, duplicates and reordering are counted by
+sequence number; estimates carry no NaN (null on the wire).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import queue
+import threading
+from dataclasses import dataclass, field
+
+import numpy as np
+import zenoh
+
+from adhesion.detect import ConditionSettings
+from adhesion.estimators import EstimatorSettings
+from adhesion.estimators.online import OnlineEstimator
+from adhesion.params import Rig, load_rig
+from adhesion.readhesion import ReadhesionController, ReadhesionSettings
+from services import bus
+from services.zsession import reliable_publisher, session_config
+
+log = logging.getLogger("adhesion.estimator")
+
+
+@dataclass
+class EstimatorServiceConfig:
+    vehicle: str = "*"  # a vehicle name, or * for all
+    identity: str = "estimator"  # issuer written into commands
+    estimate_rate: float = 100.0  # Hz of published estimates
+    control: bool = True  # publish torque-limit commands
+    estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
+    conditions: ConditionSettings = field(default_factory=ConditionSettings)
+    readhesion: ReadhesionSettings = field(default_factory=ReadhesionSettings)
+
+
+@dataclass
+class AxleStats:
+    batches: int = 0
+    samples: int = 0
+    malformed: int = 0
+    estimates: int = 0
+    commands: int = 0
+    alarms: int = 0
+
+
+class AxleWorker:
+    def __init__(self, vehicle: str, axle: str, rig: Rig, config: EstimatorServiceConfig, session: zenoh.Session):
+        self.vehicle, self.axle, self.config = vehicle, axle, config
+        self.online = OnlineEstimator(rig, config.estimator, config.conditions)
+        self.control = ReadhesionController(rig, config.readhesion)
+        self.tracker = bus.SequenceTracker()
+        self.stats = AxleStats()
+        self.pub_estimate = session.declare_publisher(bus.key(vehicle, axle, "estimate"))
+        self.pub_command = reliable_publisher(session, bus.key(vehicle, axle, "command"))
+        self.pub_alarm = reliable_publisher(session, bus.key(vehicle, axle, "alarm"))
+        self._next_estimate_t = -math.inf
+        self._low = False
+        self._seq = {"estimate": 0, "command": 0, "alarm": 0}
+
+    def _next(self, kind: str) -> int:
+        self._seq[kind] += 1
+        return self._seq[kind] - 1
+
+    def handle(self, batch: bus.SampleBatch) -> None:
+        if not self.tracker.accept(batch.sequence):
+            return
+        self.stats.batches += 1
+        self.stats.samples += batch.rows
+        out = self.online.process(batch.columns)
+        t = np.asarray(batch.columns["t"], float)
+        period = 1.0 / self.config.estimate_rate
+        words = self.online.conditions
+        for k in range(len(t)):
+            if t[k] >= self._next_estimate_t:
+                self._next_estimate_t = t[k] + period
+                row = out[k]
+                self.pub_estimate.put(bus.encode_message(
+                    "estimate", self.vehicle, self.axle, self._next("estimate"), t=t[k], mu0=row[0],
+                    mu0_std=row[8], mu=row[1], creepage=row[2], creep_force=row[3], t_e=row[4], t_load=row[5],
+                    omega_roller=row[6], condition=str(words[k]),
+                ))  # fmt: skip
+                self.stats.estimates += 1
+        latest = self.online.latest
+        low = latest.condition in self.config.conditions.low_adhesion
+        if low != self._low and (low or latest.condition != "unknown"):
+            self.pub_alarm.put(bus.encode_message(
+                "alarm", self.vehicle, self.axle, self._next("alarm"), t=latest.t,
+                event="onset" if low else "clearance", condition=latest.condition,
+            ))  # fmt: skip
+            self._low = low
+            self.stats.alarms += 1
+        if self.config.control:
+            limit = self.control.update(latest.t, latest)
+            self.pub_command.put(bus.encode_message(
+                "command", self.vehicle, self.axle, self._next("command"), t=latest.t, torque_limit=limit,
+                status=self.control.status, issuer=self.config.identity,
+            ))  # fmt: skip
+            self.stats.commands += 1
+
+    def close(self) -> None:
+        for p in (self.pub_estimate, self.pub_command, self.pub_alarm):
+            p.undeclare()
+
+
+class EstimatorService:
+    """Subscribes to the samples of every axle of a vehicle (or of all) and serves each in turn."""
+
+    def __init__(self, config: EstimatorServiceConfig, session: zenoh.Session, rig: Rig | None = None):
+        self.config = config
+        self.session = session
+        self.rig = rig or load_rig()
+        self.workers: dict[tuple[str, str], AxleWorker] = {}
+        self.malformed = 0
+        self._queue: queue.Queue = queue.Queue(maxsize=10_000)
+        self._sub = None
+
+    def _on_samples(self, sample) -> None:
+        # decode in the callback (cheap), estimate in the worker thread
+        try:
+            vehicle, axle, kind = bus.parse_key(str(sample.key_expr))
+            batch = bus.decode_samples(sample.payload.to_bytes())
+        except bus.CodecError as exc:
+            self.malformed += 1
+            log.warning("sample batch dropped: %s", exc)
+            return
+        self._queue.put((vehicle, axle, batch))
+
+    def run(self, stop: threading.Event) -> None:
+        pattern = f"adhesion/{self.config.vehicle}/*/samples"
+        self._sub = self.session.declare_subscriber(pattern, self._on_samples)
+        try:
+            while not stop.is_set() or not self._queue.empty():
+                try:
+                    vehicle, axle, batch = self._queue.get(timeout=0.05)
+                except queue.Empty:
+                    continue
+                worker = self.workers.get((vehicle, axle))
+                if worker is None:
+                    worker = self.workers[(vehicle, axle)] = AxleWorker(vehicle, axle, self.rig, self.config,
+                                                                        self.session)  # fmt: skip
+                try:
+                    worker.handle(batch)
+                except Exception:  # one axle's bad batch must not stop the others
+                    worker.stats.malformed += 1
+                    log.exception("batch of %s/%s could not be processed", vehicle, axle)
+        finally:
+            self._sub.undeclare()
+            for w in self.workers.values():
+                w.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="adhesion estimate", description=__doc__)
+    ap.add_argument("--vehicle", default="*")
+    ap.add_argument("--measurements", default="z2", choices=("z1", "z2", "z3"))
+    ap.add_argument("--no-control", action="store_true")
+    ap.add_argument("--connect", action="append")
+    ap.add_argument("--zenoh-config")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO)
+    cfg = EstimatorServiceConfig(vehicle=args.vehicle, control=not args.no_control,
+                                 estimator=EstimatorSettings(measurements=args.measurements))  # fmt: skip
+    stop = threading.Event()
+    with zenoh.open(session_config("client", connect=args.connect, config_file=args.zenoh_config)) as session:
+        try:
+            EstimatorService(cfg, session).run(stop)
+        except KeyboardInterrupt:
+            stop.set()
+    return 0

@@ -1,0 +1,102 @@
+"""The acquisition and estimator services over real Zenoh sessions on loopback: the closed loop
+of thesis Figure 4-15 across the bus."""
+
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from services import bus
+from services.acquisition import SimSource, SimSourceConfig
+from services.estimator import EstimatorService, EstimatorServiceConfig
+from services.zsession import free_port, open_router, session_config
+
+
+@pytest.fixture()
+def router():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    r = open_router(endpoint)
+    yield endpoint
+    r.close()
+
+
+def client(endpoint):
+    return zenoh.open(session_config("client", connect=[endpoint]))
+
+
+def test_closed_loop_over_the_bus(router):
+    est_session, src_session, obs_session = client(router), client(router), client(router)
+    received = {"estimate": [], "alarm": [], "command": []}
+
+    def observe(sample):
+        _, _, kind = bus.parse_key(str(sample.key_expr))
+        if kind in received:
+            received[kind].append(bus.decode_message(sample.payload.to_bytes(), kind))
+
+    obs = obs_session.declare_subscriber("adhesion/**", observe)
+    stop = threading.Event()
+    service = EstimatorService(EstimatorServiceConfig(vehicle="train1"), est_session)
+    worker = threading.Thread(target=service.run, args=(stop,), daemon=True)
+    worker.start()
+    time.sleep(0.5)
+    # garbage on a samples key is counted and dropped, the service carries on
+    obs_session.put("adhesion/train1/axle1/samples", b"not a batch")
+    source = SimSource(
+        SimSourceConfig(vehicle="train1", axle="axle1", scenario="ch5_water", overrides={"load": {"case": 3},
+                        "duration": 2.0}, speed=4.0),
+        src_session,
+    )  # fmt: skip
+    t0 = time.monotonic()
+    stats = source.run()
+    assert time.monotonic() - t0 < 30
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and len(received["estimate"]) < 195:
+        time.sleep(0.05)
+    stop.set()
+    worker.join(timeout=10)
+    assert not worker.is_alive()
+    obs.undeclare()
+    for s in (est_session, src_session, obs_session):
+        s.close()
+
+    w = service.workers[("train1", "axle1")]
+    assert service.malformed == 1
+    assert stats.batches == 201 and w.stats.batches == 201
+    assert w.tracker.lost == 0 and w.tracker.duplicates == 0
+    # estimates at 100 Hz, no NaN on the wire, and right once the contact is excited
+    est = received["estimate"]
+    assert 190 <= len(est) <= 210
+    late = [e for e in est if e["t"] > 1.0]
+    assert all(e["mu0"] is not None and math.isfinite(e["mu0"]) for e in late)
+    assert abs(np.median([e["mu0"] for e in late]) - 0.08) < 0.03
+    # the low-adhesion alarm, and commands that came back and were applied
+    assert any(a["event"] == "onset" and a["condition"] in ("low", "very_low") for a in received["alarm"])
+    assert received["command"] and stats.commands > 0 and stats.limits_applied > 0
+    assert all(c["issuer"] == "estimator" for c in received["command"])
+
+
+def test_commands_from_a_stranger_are_refused(router):
+    src_session, rogue = client(router), client(router)
+    source = SimSource(SimSourceConfig(vehicle="v", axle="a1", scenario="ch5_base", overrides={"duration": 0.5},
+                                       speed=2.0), src_session)  # fmt: skip
+    stop = threading.Event()
+
+    def attack():
+        while not stop.is_set():
+            rogue.put("adhesion/v/a1/command", bus.encode_message("command", "v", "a1", 0, t=0.0, torque_limit=0.0,
+                                                                  status="x", issuer="mallory"))  # fmt: skip
+            rogue.put("adhesion/v/a1/command", b"{broken")
+            stop.wait(0.02)
+
+    th = threading.Thread(target=attack, daemon=True)
+    th.start()
+    stats = source.run()
+    stop.set()
+    th.join(timeout=5)
+    for s in (src_session, rogue):
+        s.close()
+    assert stats.commands == 0 and stats.commands_rejected > 10
+    assert stats.limits_applied == 0 and math.isinf(stats.last_limit)
