@@ -287,6 +287,7 @@ def cmd_evaluate(args) -> int:
 SERVICE_MAINS = {
     "acquire": ("services.acquisition", "the simulator source: sample batches on the bus, torque limits back"),
     "estimate": ("services.estimator", "the estimator service: estimates, commands and alarms on the bus"),
+    "api": ("services.api", "the API service: REST, SSE and WebSocket of the friction (OpenAPI at /docs)"),
 }
 
 

@@ -1,0 +1,331 @@
+"""API service: the friction of every axle over REST, Server-Sent Events and a WebSocket.
+
+Estimates and alarms arrive from the bus (or are handed to ``app.state.hub.ingest`` in
+process); they are kept live in memory and written to the SQLite store, which survives
+restarts. The API is read-only and binds 127.0.0.1 unless told otherwise. OpenAPI at /docs.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import threading
+import time
+from collections import deque
+from contextlib import asynccontextmanager
+from dataclasses import dataclass, field
+from typing import Annotated
+
+import numpy as np
+from fastapi import FastAPI, HTTPException, Query, WebSocket, WebSocketDisconnect
+from fastapi.sse import EventSourceResponse, ServerSentEvent
+from pydantic import BaseModel
+
+from services import bus
+from services.store import Store
+
+STALE_AFTER = 1.0  # s without a new estimate: the axle is stale
+CURVE_POINTS = 3000
+
+
+@dataclass
+class ApiSettings:
+    db: str = "out/adhesion.sqlite"
+    connect: list[str] = field(default_factory=list)  # zenoh endpoints; empty: no bus
+    host: str = "127.0.0.1"
+    port: int = 8000
+    flush_period: float = 0.1  # s between store commits
+
+
+class Hub:
+    """Latest state per axle, recent curve points, the store writer and the live subscribers."""
+
+    def __init__(self, store: Store, flush_period: float = 0.1):
+        self.store = store
+        self.latest: dict[tuple[str, str], dict] = {}
+        self.received_at: dict[tuple[str, str], float] = {}
+        self.points: dict[tuple[str, str], deque] = {}
+        self.listeners: set[tuple[asyncio.AbstractEventLoop, asyncio.Queue]] = set()
+        self.malformed = 0
+        self._pending: list[dict] = []
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._writer = threading.Thread(target=self._write_loop, args=(flush_period,), daemon=True)
+        self._writer.start()
+
+    def ingest(self, kind: str, msg: dict) -> None:
+        """An estimate or alarm message (decoded); thread-safe."""
+        axle = (msg["vehicle"], msg["axle"])
+        now = time.time()
+        if kind == "estimate":
+            with self._lock:
+                self.latest[axle] = msg
+                self.received_at[axle] = now
+                self._pending.append(msg)
+                if msg.get("creepage") is not None and msg.get("creep_force") is not None:
+                    self.points.setdefault(axle, deque(maxlen=CURVE_POINTS)).append(
+                        (msg["creepage"], msg["creep_force"], msg.get("omega_roller"))
+                    )
+        elif kind == "alarm":
+            self.store.add_alarm(msg, now)
+        for loop, q in list(self.listeners):
+            try:
+                loop.call_soon_threadsafe(q.put_nowait, (kind, msg))
+            except (RuntimeError, asyncio.QueueFull):
+                pass
+
+    def on_bus(self, sample) -> None:
+        try:
+            _, _, kind = bus.parse_key(str(sample.key_expr))
+            if kind not in ("estimate", "alarm"):
+                return
+            self.ingest(kind, bus.decode_message(sample.payload.to_bytes(), kind))
+        except bus.CodecError:
+            self.malformed += 1
+
+    def flush(self) -> None:
+        with self._lock:
+            rows, self._pending = self._pending, []
+        self.store.add_estimates(rows, time.time())
+
+    def _write_loop(self, period: float) -> None:
+        while not self._stop.wait(period):
+            self.flush()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._writer.join(timeout=5)
+        self.flush()
+
+
+class Friction(BaseModel):
+    vehicle: str
+    axle: str
+    t: float | None
+    mu0: float | None
+    mu0_std: float | None
+    condition: str
+    age_s: float
+    stale: bool
+
+
+class AxleSummary(BaseModel):
+    vehicle: str
+    axle: str
+    condition: str
+    mu0: float | None
+    age_s: float | None
+    stale: bool
+
+
+class EstimateRow(BaseModel):
+    t: float | None
+    mu0: float | None
+    mu0_std: float | None
+    mu: float | None
+    creepage: float | None
+    creep_force: float | None
+    t_e: float | None
+    t_load: float | None
+    omega_roller: float | None
+    condition: str | None
+
+
+class History(BaseModel):
+    vehicle: str
+    axle: str
+    estimates: list[EstimateRow]
+    truncated: bool  # more rows matched than the limit returned: page on from the last t
+
+
+class Curve(BaseModel):
+    vehicle: str
+    axle: str
+    points: list[tuple[float, float]]  # (creepage, creep force [N])
+    mu0: float | None  # fitted to the points
+    mu0_low: float | None
+    mu0_high: float | None
+    fitted: list[tuple[float, float]]  # the Polach curve of the fit
+
+
+class Alarm(BaseModel):
+    vehicle: str
+    axle: str
+    t: float | None
+    event: str
+    condition: str
+    received: float
+
+
+class Health(BaseModel):
+    status: str
+    axles: int
+    stored_estimates: int
+    malformed_messages: int
+    bus: bool
+
+
+def create_app(settings: ApiSettings | None = None, rig=None) -> FastAPI:
+    settings = settings or ApiSettings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        store = Store(settings.db)
+        hub = Hub(store, settings.flush_period)
+        app.state.hub = hub
+        app.state.session = None
+        if settings.connect:
+            import zenoh
+
+            from services.zsession import session_config
+
+            session = await asyncio.to_thread(zenoh.open, session_config("client", connect=settings.connect))
+            app.state.session = session
+            app.state.sub = session.declare_subscriber(bus.FLEET, hub.on_bus)
+        try:
+            yield
+        finally:
+            if app.state.session is not None:
+                app.state.sub.undeclare()
+                await asyncio.to_thread(app.state.session.close)
+            hub.close()
+            store.close()
+
+    app = FastAPI(title="adhesion", summary="Wheel-rail adhesion of every axle, live", lifespan=lifespan)
+
+    def find(axle: str, vehicle: str | None) -> tuple[str, str]:
+        hub: Hub = app.state.hub
+        known = set(hub.latest) | set(hub.store.axles())
+        matches = sorted(k for k in known if k[1] == axle and (vehicle is None or k[0] == vehicle))
+        if not matches:
+            raise HTTPException(404, f"no axle {axle!r}" + (f" on vehicle {vehicle!r}" if vehicle else ""))
+        return matches[0]
+
+    @app.get("/health", response_model=Health)
+    def health() -> Health:
+        hub: Hub = app.state.hub
+        return Health(status="ok", axles=len(hub.latest), stored_estimates=hub.store.count(),
+                      malformed_messages=hub.malformed, bus=app.state.session is not None)  # fmt: skip
+
+    @app.get("/axles", response_model=list[AxleSummary])
+    def axles() -> list[AxleSummary]:
+        hub: Hub = app.state.hub
+        now = time.time()
+        out = []
+        for key in sorted(set(hub.latest) | set(hub.store.axles())):
+            msg = hub.latest.get(key)
+            age = now - hub.received_at[key] if key in hub.received_at else None
+            out.append(AxleSummary(vehicle=key[0], axle=key[1], condition=msg["condition"] if msg else "unknown",
+                                   mu0=msg["mu0"] if msg else None, age_s=age,
+                                   stale=age is None or age > STALE_AFTER))  # fmt: skip
+        return out
+
+    @app.get("/axles/{axle}/friction", response_model=Friction)
+    def friction(axle: str, vehicle: str | None = None) -> Friction:
+        key = find(axle, vehicle)
+        hub: Hub = app.state.hub
+        msg = hub.latest.get(key)
+        if msg is None:
+            raise HTTPException(404, f"axle {axle!r} has no estimate since the API started; see its history")
+        age = time.time() - hub.received_at[key]
+        stale = age > STALE_AFTER
+        return Friction(vehicle=key[0], axle=key[1], t=msg["t"], mu0=msg["mu0"], mu0_std=msg["mu0_std"],
+                        condition="unknown" if stale else msg["condition"], age_s=age, stale=stale)  # fmt: skip
+
+    @app.get("/axles/{axle}/history", response_model=History)
+    def history(
+        axle: str,
+        vehicle: str | None = None,
+        start: Annotated[float | None, Query(description="from this estimate time [s]")] = None,
+        end: Annotated[float | None, Query(description="to this estimate time [s]")] = None,
+        limit: Annotated[int, Query(ge=1, le=10_000, description="rows at most (page with start)")] = 1000,
+    ) -> History:
+        start = -math.inf if start is None else start
+        end = math.inf if end is None else end
+        if not start <= end:
+            raise HTTPException(422, [{"loc": ["query", "end"], "msg": "end must not be before start"}])
+        key = find(axle, vehicle)
+        rows, truncated = app.state.hub.store.history(key[0], key[1], start, end, limit)
+        return History(vehicle=key[0], axle=key[1], estimates=[EstimateRow(**r) for r in rows], truncated=truncated)
+
+    @app.get("/axles/{axle}/curve", response_model=Curve)
+    def curve(axle: str, vehicle: str | None = None) -> Curve:
+        from adhesion.identify import fit_polach
+        from adhesion.params import ParameterError, load_rig
+
+        key = find(axle, vehicle)
+        pts = list(app.state.hub.points.get(key, ()))
+        the_rig = rig or load_rig()
+        fit = None
+        fitted: list[tuple[float, float]] = []
+        if len(pts) >= 20:
+            a = np.array([(p[0], p[1], p[2] if p[2] is not None else np.nan) for p in pts], float)
+            speed = the_rig.geometry.roller_radius * a[:, 2]
+            try:
+                fit = fit_polach(a[:, 0], a[:, 1], speed, the_rig)
+            except ParameterError:
+                fit = None
+            if fit is not None:
+                from adhesion.contact import CreepModel
+
+                v = float(np.nanmedian(speed))
+                span = float(np.nanmax(np.abs(a[:, 0])))
+                gg = np.linspace(-span, span, 101)
+                ff = CreepModel(the_rig).force(gg, v, fit.mu0, fit.residual_ratio)
+                fitted = [(float(x), float(y)) for x, y in zip(gg, ff, strict=True)]
+        ok = fit is not None and fit.identifiable
+        return Curve(vehicle=key[0], axle=key[1], points=[(float(p[0]), float(p[1])) for p in pts],
+                     mu0=fit.mu0 if fit else None, mu0_low=fit.mu0_low if ok else None,
+                     mu0_high=fit.mu0_high if ok else None, fitted=fitted)  # fmt: skip
+
+    @app.get("/alarms", response_model=list[Alarm])
+    def alarms(limit: Annotated[int, Query(ge=1, le=10_000)] = 100) -> list[Alarm]:
+        return [Alarm(**a) for a in app.state.hub.store.alarms(limit)]
+
+    async def events():
+        loop = asyncio.get_running_loop()
+        q: asyncio.Queue = asyncio.Queue(maxsize=10_000)
+        hub: Hub = app.state.hub
+        hub.listeners.add((loop, q))
+        try:
+            while True:
+                yield await q.get()
+        finally:
+            hub.listeners.discard((loop, q))
+
+    @app.get("/stream", response_class=EventSourceResponse)
+    async def stream():
+        """Estimates and alarms as they arrive (Server-Sent Events: event 'estimate' or 'alarm')."""
+        async for kind, msg in events():
+            yield ServerSentEvent(data=msg, event=kind)
+
+    @app.websocket("/ws")
+    async def websocket(ws: WebSocket):
+        await ws.accept()
+        try:
+            async for kind, msg in events():
+                await ws.send_json({"event": kind, "data": msg})
+        except WebSocketDisconnect:
+            pass
+
+    return app
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    import uvicorn
+
+    ap = argparse.ArgumentParser(prog="adhesion api", description=__doc__)
+    ap.add_argument("--db", default="out/adhesion.sqlite")
+    ap.add_argument("--connect", action="append", default=None, help="zenoh endpoint(s), default tcp/127.0.0.1:7447")
+    ap.add_argument("--no-bus", action="store_true")
+    ap.add_argument("--host", default="127.0.0.1", help="bind address (127.0.0.1 unless told otherwise)")
+    ap.add_argument("--port", type=int, default=8000)
+    args = ap.parse_args(argv)
+    from services.zsession import DEFAULT_ENDPOINT
+
+    connect = [] if args.no_bus else (args.connect or [DEFAULT_ENDPOINT])
+    app = create_app(ApiSettings(db=args.db, connect=connect, host=args.host, port=args.port))
+    uvicorn.run(app, host=args.host, port=args.port, timeout_graceful_shutdown=2, log_level="info")
+    return 0

@@ -1,0 +1,130 @@
+"""The API through the real uvicorn server on loopback: REST, validation, SSE, the bus, restarts."""
+
+import json
+import threading
+import time
+import urllib.error
+import urllib.request
+
+import pytest
+import uvicorn
+import zenoh
+
+from services import bus
+from services.api import ApiSettings, create_app
+from services.zsession import free_port, open_router, session_config
+
+
+class Server:
+    def __init__(self, settings):
+        self.port = free_port()
+        self.app = create_app(settings)
+        config = uvicorn.Config(self.app, host="127.0.0.1", port=self.port, log_level="warning",
+                                timeout_graceful_shutdown=1)  # fmt: skip
+        self.server = uvicorn.Server(config)
+        self.thread = threading.Thread(target=self.server.run, daemon=True)
+
+    def __enter__(self):
+        self.thread.start()
+        deadline = time.monotonic() + 20
+        while not self.server.started:
+            assert time.monotonic() < deadline, "uvicorn did not start"
+            time.sleep(0.02)
+        return self
+
+    def __exit__(self, *exc):
+        self.server.should_exit = True
+        self.thread.join(timeout=10)
+        assert not self.thread.is_alive()
+
+    def get(self, path):
+        try:
+            with urllib.request.urlopen(f"http://127.0.0.1:{self.port}{path}", timeout=5) as r:
+                return r.status, json.loads(r.read())
+        except urllib.error.HTTPError as e:
+            return e.code, json.loads(e.read())
+
+
+def estimate(t, mu0=0.08, condition="low", axle="axle1"):
+    return bus.decode_message(bus.encode_message(
+        "estimate", "t1", axle, int(t * 100), t=t, mu0=mu0, mu0_std=0.004, mu=mu0, creepage=0.02 + t / 100,
+        creep_force=20.0, t_e=1.0, t_load=5.0, omega_roller=10.0, condition=condition,
+    ))  # fmt: skip
+
+
+def test_rest_validation_sse_and_restart(tmp_path):
+    db = tmp_path / "a.sqlite"
+    with Server(ApiSettings(db=str(db), flush_period=0.02)) as s:
+        hub = s.app.state.hub
+        for k in range(50):
+            hub.ingest("estimate", estimate(k * 0.01))
+        time.sleep(0.2)
+        code, axles = s.get("/axles")
+        assert code == 200 and axles[0]["vehicle"] == "t1" and axles[0]["condition"] == "low"
+        code, fr = s.get("/axles/axle1/friction")
+        assert code == 200 and fr["mu0"] == 0.08 and fr["stale"] is False
+        code, h = s.get("/axles/axle1/history?start=0.1&end=0.3&limit=5")
+        assert code == 200 and len(h["estimates"]) == 5 and h["truncated"] is True
+        assert h["estimates"][0]["t"] == pytest.approx(0.1)
+        code, err = s.get("/axles/axle1/history?limit=0")
+        assert code == 422 and err["detail"][0]["loc"] == ["query", "limit"]
+        code, err = s.get("/axles/axle1/history?start=abc")
+        assert code == 422 and err["detail"][0]["loc"] == ["query", "start"]
+        assert s.get("/axles/nope/friction")[0] == 404
+        code, health = s.get("/health")
+        assert health["stored_estimates"] == 50
+        code, spec = s.get("/openapi.json")
+        assert code == 200 and "/axles/{axle}/history" in spec["paths"]
+        # live events: an alarm shows up on the SSE stream
+        got = []
+
+        def listen():
+            with urllib.request.urlopen(f"http://127.0.0.1:{s.port}/stream", timeout=5) as r:
+                for line in r:
+                    got.append(line.decode())
+                    if line.startswith(b"event: alarm"):
+                        return
+
+        th = threading.Thread(target=listen, daemon=True)
+        th.start()
+        time.sleep(0.3)
+        alarm = {"v": 1, "kind": "alarm", "vehicle": "t1", "axle": "axle1", "seq": 0, "t": 0.5, "event": "onset",
+                 "condition": "low"}  # fmt: skip
+        hub.ingest("alarm", alarm)
+        hub.ingest("estimate", estimate(0.6))
+        th.join(timeout=5)
+        assert any(line.startswith("event: alarm") for line in got)
+        assert s.get("/alarms")[1][0]["event"] == "onset"
+        time.sleep(0.1)
+    # a restart keeps every estimate that was stored
+    with Server(ApiSettings(db=str(db))) as s:
+        code, h = s.get("/axles/axle1/history?limit=10000")
+        assert code == 200 and len(h["estimates"]) == 51 and h["truncated"] is False
+        assert s.get("/axles/axle1/friction")[0] == 404  # no live estimate since the restart
+        assert s.get("/alarms")[1][0]["condition"] == "low"
+
+
+def test_estimates_from_the_bus(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = open_router(endpoint)
+    try:
+        with Server(ApiSettings(db=str(tmp_path / "b.sqlite"), connect=[endpoint])) as s:
+            pub_session = zenoh.open(session_config("client", connect=[endpoint]))
+            try:
+                time.sleep(0.5)
+                pub_session.put("adhesion/t1/axle2/estimate", b"garbage")
+                deadline = time.monotonic() + 10
+                code = 404
+                while code != 200 and time.monotonic() < deadline:
+                    msg = bus.encode_message("estimate", "t1", "axle2", 1, t=1.0, mu0=0.3, mu0_std=0.01, mu=0.29,
+                                             creepage=0.001, creep_force=30.0, t_e=2.0, t_load=10.0,
+                                             omega_roller=10.0, condition="wet")  # fmt: skip
+                    pub_session.put("adhesion/t1/axle2/estimate", msg)
+                    time.sleep(0.1)
+                    code, fr = s.get("/axles/axle2/friction?vehicle=t1")
+                assert code == 200 and fr["condition"] == "wet" and fr["mu0"] == 0.3
+                assert s.get("/health")[1]["malformed_messages"] >= 1
+            finally:
+                pub_session.close()
+    finally:
+        router.close()
