@@ -7,7 +7,7 @@ SCENARIO ?= ch5_base
 export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba_cache
 export MPLBACKEND ?= Agg
 
-.PHONY: install run test lint bench clean
+.PHONY: install run simulate test lint bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -17,6 +17,9 @@ install: $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 
 run: install
+	$(BIN)/adhesion up
+
+simulate: install
 	$(BIN)/adhesion simulate $(SCENARIO) --out $(OUT)/$(SCENARIO).parquet --plot $(OUT)/$(SCENARIO).png
 
 test: install
@@ -25,6 +28,7 @@ test: install
 
 bench: install
 	$(BIN)/python benchmarks/bench_simulate.py
+	$(BIN)/python benchmarks/bench_ukf.py
 
 clean:
 	rm -rf $(OUT) .pytest_cache .numba_cache

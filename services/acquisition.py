@@ -35,6 +35,7 @@ class SimSourceConfig:
     speed: float = 1.0  # x real time; inf: as fast as the bus takes them
     accept_commands_from: str = "estimator"  # issuer identity whose commands are applied
     command_timeout: float = 0.5  # s: without a fresh command the limit lapses to none
+    repeat: bool = False  # run the programme again and again, its times continuing
 
 
 @dataclass
@@ -91,25 +92,34 @@ class SimSource:
         pub = reliable_publisher(self.session, self.samples_key)
         status = self.session.declare_publisher(self.status_key)
         sub = self.session.declare_subscriber(self.command_key, self._on_command)
+        offset = 0.0  # s added to the times of a repeated programme
         try:
             status.put(bus.encode_message("status", cfg.vehicle, cfg.axle, 0, t=0.0, state="running"))
             start = time.monotonic()
             seq = 0
-            while not self.sim.done and not stop.is_set():
+            while not stop.is_set():
+                if self.sim.done:
+                    if not cfg.repeat:
+                        break
+                    offset += self.sim.t
+                    self.sim = Simulator(self.scenario)
                 limit = self._current_limit()
                 if math.isfinite(limit):
                     self.stats.limits_applied += 1
                 self.stats.last_limit = limit
                 batch = self.sim.step(n, torque_limit=limit)
+                if offset:
+                    batch["t"] = batch["t"] + offset
                 pub.put(bus.encode_samples(batch, seq))
                 seq += 1
                 self.stats.batches += 1
                 self.stats.samples += len(batch["t"])
                 if math.isfinite(cfg.speed):
-                    wait = start + self.sim.t / cfg.speed - time.monotonic()
+                    wait = start + (offset + self.sim.t) / cfg.speed - time.monotonic()
                     if wait > 0:
                         stop.wait(wait)
-            status.put(bus.encode_message("status", cfg.vehicle, cfg.axle, 1, t=self.sim.t, state="finished"))
+            status.put(bus.encode_message("status", cfg.vehicle, cfg.axle, seq, t=offset + self.sim.t,
+                                          state="finished"))  # fmt: skip
         finally:
             sub.undeclare()
             pub.undeclare()
@@ -126,11 +136,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--batch", type=float, default=0.01, help="seconds of samples per message")
     ap.add_argument("--connect", action="append", help="zenoh endpoint(s), default tcp/127.0.0.1:7447")
     ap.add_argument("--zenoh-config", help="a zenoh JSON5 configuration file")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scenario override")
+    ap.add_argument("--repeat", action="store_true", help="run the programme again and again")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO)
+    from adhesion.params import assignments_to_table
+
     cfg = SimSourceConfig(vehicle=args.vehicle, axle=args.axle, scenario=args.scenario, batch=args.batch,
-                          speed=args.speed)  # fmt: skip
+                          speed=args.speed, overrides=assignments_to_table(args.set), repeat=args.repeat)  # fmt: skip
+    stop = threading.Event()
     with zenoh.open(session_config("client", connect=args.connect, config_file=args.zenoh_config)) as session:
-        stats = SimSource(cfg, session).run()
+        try:
+            stats = SimSource(cfg, session).run(stop)
+        except KeyboardInterrupt:
+            stop.set()
+            return 0
     print(stats)
     return 0

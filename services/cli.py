@@ -288,6 +288,7 @@ SERVICE_MAINS = {
     "acquire": ("services.acquisition", "the simulator source: sample batches on the bus, torque limits back"),
     "estimate": ("services.estimator", "the estimator service: estimates, commands and alarms on the bus"),
     "api": ("services.api", "the API service: REST, SSE and WebSocket of the friction (OpenAPI at /docs)"),
+    "up": ("services.up", "the whole stack on the simulator: router, acquisition, estimator, API"),
 }
 
 

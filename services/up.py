@@ -1,0 +1,99 @@
+"""`adhesion up`: the whole stack on one machine with embedded defaults.
+
+An in-process Zenoh router on loopback, then the estimator, the API and the simulated
+acquisition (a chapter-5 programme in real time, looping, re-adhesion on), each its own
+process. Prints the URLs; Ctrl-C (or SIGTERM) stops everything within 3 s and leaves no
+process behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+from services.zsession import open_router
+
+STOP_GRACE = 2.5  # s for the children to stop on SIGINT before they are killed
+
+
+def _spawn(args: list[str]) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "services.cli", *args], start_new_session=True)
+
+
+def stop_all(procs: list[subprocess.Popen], grace: float = STOP_GRACE) -> None:
+    for p in procs:
+        if p.poll() is None:
+            try:
+                os.killpg(p.pid, signal.SIGINT)
+            except ProcessLookupError:
+                pass
+    deadline = time.monotonic() + grace
+    for p in procs:
+        try:
+            p.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            pass
+    for p in procs:
+        if p.poll() is None:
+            try:
+                os.killpg(p.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            p.wait(timeout=5)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="adhesion up", description=__doc__)
+    ap.add_argument("--scenario", default="ch5_water", help="the programme the simulated rig runs")
+    ap.add_argument("--set", action="append", default=["load.case=3"], help="scenario overrides")
+    ap.add_argument("--speed", type=float, default=1.0, help="x real time")
+    ap.add_argument("--zenoh-port", type=int, default=7447)
+    ap.add_argument("--api-port", type=int, default=8000)
+    ap.add_argument("--db", default="out/adhesion.sqlite")
+    ap.add_argument("--vehicle", default="rig")
+    ap.add_argument("--axles", type=int, default=1, help="simulated axles, each its own source")
+    ap.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
+    args = ap.parse_args(argv)
+    endpoint = f"tcp/127.0.0.1:{args.zenoh_port}"
+    router = open_router(endpoint)
+    stop = threading.Event()
+
+    def on_signal(signum, frame):
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    procs = [
+        _spawn(["estimate", "--connect", endpoint, "--vehicle", args.vehicle]),
+        _spawn(["api", "--connect", endpoint, "--port", str(args.api_port), "--db", args.db]),
+    ]
+    time.sleep(1.0)  # let the estimator subscribe before the first batch
+    for k in range(args.axles):
+        acq = ["acquire", "--connect", endpoint, "--vehicle", args.vehicle, "--axle", f"axle{k + 1}",
+               "--scenario", args.scenario, "--speed", str(args.speed), "--repeat"]  # fmt: skip
+        for s in args.set:
+            acq += ["--set", s]
+        procs.append(_spawn(acq))
+    print(f"zenoh router        {endpoint}")
+    print(f"API                 http://127.0.0.1:{args.api_port}/axles   (OpenAPI: /docs, live: /stream)")
+    print(f"store               {args.db}")
+    print("Ctrl-C stops everything", flush=True)
+    started = time.monotonic()
+    try:
+        while not stop.is_set():
+            if args.duration is not None and time.monotonic() - started > args.duration:
+                break
+            dead = [p for p in procs if p.poll() is not None]
+            if dead:
+                print(f"a service exited with {dead[0].returncode}; stopping the stack", file=sys.stderr)
+                break
+            stop.wait(0.2)
+    finally:
+        stop_all(procs)
+        router.close()
+    return 0
