@@ -288,7 +288,8 @@ SERVICE_MAINS = {
     "acquire": ("services.acquisition", "the simulator source: sample batches on the bus, torque limits back"),
     "estimate": ("services.estimator", "the estimator service: estimates, commands and alarms on the bus"),
     "api": ("services.api", "the API service: REST, SSE and WebSocket of the friction (OpenAPI at /docs)"),
-    "up": ("services.up", "the whole stack on the simulator: router, acquisition, estimator, API"),
+    "dashboard": ("dashboard.service", "Rerun: the bus logged to an .rrd file and, with --web, a live viewer"),
+    "up": ("services.up", "the whole stack on the simulator: router, acquisition, estimator, API, Rerun"),
 }
 
 

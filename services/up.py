@@ -1,9 +1,9 @@
 """`adhesion up`: the whole stack on one machine with embedded defaults.
 
-An in-process Zenoh router on loopback, then the estimator, the API and the simulated
-acquisition (a chapter-5 programme in real time, looping, re-adhesion on), each its own
-process. Prints the URLs; Ctrl-C (or SIGTERM) stops everything within 3 s and leaves no
-process behind.
+An in-process Zenoh router on loopback, then the estimator, the API, the Rerun dashboard
+(saving the session as an .rrd) and the simulated acquisition (a chapter-5 programme in real
+time, looping, re-adhesion on), each its own process. Prints the URLs; Ctrl-C (or SIGTERM)
+stops everything within 3 s and leaves no process behind.
 """
 
 from __future__ import annotations
@@ -58,6 +58,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--vehicle", default="rig")
     ap.add_argument("--axles", type=int, default=1, help="simulated axles, each its own source")
     ap.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
+    ap.add_argument("--web", action="store_true", help="also serve the Rerun web viewer on 127.0.0.1")
+    ap.add_argument("--rrd", default=f"out/session-{time.strftime('%Y%m%d-%H%M%S')}.rrd", help="Rerun recording")
     args = ap.parse_args(argv)
     endpoint = f"tcp/127.0.0.1:{args.zenoh_port}"
     router = open_router(endpoint)
@@ -71,6 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     procs = [
         _spawn(["estimate", "--connect", endpoint, "--vehicle", args.vehicle]),
         _spawn(["api", "--connect", endpoint, "--port", str(args.api_port), "--db", args.db]),
+        _spawn(["dashboard", "--connect", endpoint, "--rrd", args.rrd] + (["--web"] if args.web else [])),
     ]
     time.sleep(1.0)  # let the estimator subscribe before the first batch
     for k in range(args.axles):
@@ -82,6 +85,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"zenoh router        {endpoint}")
     print(f"API                 http://127.0.0.1:{args.api_port}/axles   (OpenAPI: /docs, live: /stream)")
     print(f"store               {args.db}")
+    print(f"rerun recording     {args.rrd}   (open with: rerun {args.rrd})")
+    if args.web:
+        print("rerun web viewer    http://127.0.0.1:9090/?url=rerun+http://127.0.0.1:9876/proxy")
     print("Ctrl-C stops everything", flush=True)
     started = time.monotonic()
     try:

@@ -21,7 +21,7 @@ def test_up_serves_the_friction_and_stops_on_ctrl_c(tmp_path):
     zport, aport = free_port(), free_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "services.cli", "up", "--speed", "4", "--zenoh-port", str(zport), "--api-port",
-         str(aport), "--db", str(tmp_path / "s.sqlite")],
+         str(aport), "--db", str(tmp_path / "s.sqlite"), "--rrd", str(tmp_path / "s.rrd")],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
     try:
@@ -40,7 +40,7 @@ def test_up_serves_the_friction_and_stops_on_ctrl_c(tmp_path):
         # water (0.08), excited by load case 3: within 0.03 of the truth
         assert abs(friction["mu0"] - 0.08) < 0.03 and friction["condition"] in ("low", "very_low")
         kids = children_of(proc.pid)
-        assert len(kids) == 3
+        assert len(kids) == 4
         t0 = time.monotonic()
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=10)
@@ -48,6 +48,7 @@ def test_up_serves_the_friction_and_stops_on_ctrl_c(tmp_path):
         for pid in kids:
             assert not os.path.exists(f"/proc/{pid}") or open(f"/proc/{pid}/stat").read().split()[2] == "Z"
         assert proc.returncode == 0
+        assert (tmp_path / "s.rrd").stat().st_size > 10_000  # the dashboard saved the session
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -1,0 +1,113 @@
+"""The Rerun dashboard: a blueprint with one panel per axle, and loggers that send batches.
+
+Per axle: mu0 (estimate against truth where known), creepage, creep force, the torque
+command and its limit, as time series over a cursor-relative window, and the
+creepage-creep force points with the fitted Polach curve. Everything goes out in columns
+(`send_columns`): a 10 kHz stream needs batches.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+WINDOW = 20.0  # s of history the time series show, behind the cursor
+TIMELINE = "time"
+
+
+def _window():
+    return [
+        rrb.VisibleTimeRange(
+            TIMELINE,
+            start=rrb.TimeRangeBoundary.cursor_relative(seconds=-WINDOW),
+            end=rrb.TimeRangeBoundary.cursor_relative(),
+        )
+    ]
+
+
+def axle_panel(axle: str):
+    series = [
+        rrb.TimeSeriesView(origin=f"{axle}/{name}", name=f"{axle}: {label}", time_ranges=_window())
+        for name, label in (
+            ("mu0", "mu0, estimate and truth"),
+            ("creepage", "creepage [-]"),
+            ("creep_force", "creep force [N]"),
+            ("torque", "torque command and limit [N m]"),
+        )
+    ]
+    return rrb.Horizontal(
+        rrb.Vertical(*series),
+        rrb.Spatial2DView(origin=f"{axle}/curve", name=f"{axle}: creepage [%] - creep force [N]"),
+        column_shares=[3, 2],
+    )
+
+
+def blueprint(axles: list[str]) -> rrb.Blueprint:
+    panels = [axle_panel(a) for a in axles] or [rrb.TextDocumentView(origin="/", name="waiting for axles")]
+    return rrb.Blueprint(rrb.Tabs(*panels) if len(panels) > 1 else panels[0], collapse_panels=True)
+
+
+def open_recording(app_id: str = "adhesion", rrd: str | None = None, grpc_url: str | None = None):
+    """A recording stream saved to ``rrd`` and/or sent to a viewer at ``grpc_url``."""
+    rec = rr.RecordingStream(app_id)
+    if rrd:
+        rec.save(rrd)
+    if grpc_url:
+        rec.connect_grpc(grpc_url)
+    return rec
+
+
+def _send(rec, path: str, t: np.ndarray, y: np.ndarray) -> None:
+    y = np.asarray(y, float)
+    keep = np.isfinite(y)
+    if keep.any():
+        rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=np.asarray(t, float)[keep])],
+                         columns=rr.Scalars.columns(scalars=y[keep]))  # fmt: skip
+
+
+class AxleLogger:
+    """Logs one axle's samples and estimates to a recording stream."""
+
+    SAMPLE_SERIES = {
+        "true_mu0": "mu0/truth",
+        "true_creepage": "creepage/truth",
+        "true_creep_force": "creep_force/truth",
+        "t_e_command": "torque/command",
+        "torque_limit": "torque/limit",
+    }
+    ESTIMATE_SERIES = {"mu0": "mu0/estimate", "creepage": "creepage/estimate", "creep_force": "creep_force/estimate"}
+
+    def __init__(self, rec, axle: str, decimate: int = 10):
+        self.rec, self.axle, self.decimate = rec, axle, max(1, decimate)
+        self._styled = False
+
+    def _style(self) -> None:
+        for path, colour in (("mu0/truth", [0, 0, 0]), ("torque/limit", [200, 30, 30])):
+            self.rec.log(f"{self.axle}/{path}", rr.SeriesLines(colors=[colour], names=[path]), static=True)
+        self._styled = True
+
+    def samples(self, columns: dict[str, np.ndarray]) -> None:
+        if not self._styled:
+            self._style()
+        t = np.asarray(columns["t"], float)[:: self.decimate]
+        for col, path in self.SAMPLE_SERIES.items():
+            if col in columns:
+                _send(self.rec, f"{self.axle}/{path}", t, np.asarray(columns[col], float)[:: self.decimate])
+
+    def estimates(self, t: np.ndarray, columns: dict[str, np.ndarray]) -> None:
+        if not self._styled:
+            self._style()
+        for col, path in self.ESTIMATE_SERIES.items():
+            if col in columns:
+                _send(self.rec, f"{self.axle}/{path}", t, columns[col])
+
+    def curve(self, t: float, creepage: np.ndarray, force: np.ndarray, fitted: np.ndarray | None = None) -> None:
+        """The recent creepage-creep force points (creepage in per cent) and the fitted curve."""
+        self.rec.set_time(TIMELINE, duration=float(t))
+        pts = np.column_stack([100 * np.asarray(creepage, float), -np.asarray(force, float)])  # y down in 2D views
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        self.rec.log(f"{self.axle}/curve/points", rr.Points2D(pts, radii=0.15))
+        if fitted is not None and len(fitted):
+            line = np.column_stack([100 * fitted[:, 0], -fitted[:, 1]])
+            self.rec.log(f"{self.axle}/curve/fit", rr.LineStrips2D([line], colors=[[220, 120, 0]]))

@@ -1,0 +1,137 @@
+"""Dashboard service: samples and estimates from the bus into Rerun, saved as an .rrd file for
+later review and, with --web, shown live in the web viewer bound to 127.0.0.1."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import queue
+import shutil
+import subprocess
+import threading
+import time
+from collections import deque
+
+import numpy as np
+import zenoh
+
+from dashboard.rerun_view import AxleLogger, blueprint, open_recording
+from services import bus
+from services.zsession import session_config
+
+log = logging.getLogger("adhesion.dashboard")
+CURVE_EVERY = 1.0  # s between redraws of the creepage-creep force picture
+
+
+class Dashboard:
+    def __init__(self, rec, session: zenoh.Session, pattern: str = bus.FLEET):
+        self.rec, self.session, self.pattern = rec, session, pattern
+        self.loggers: dict[str, AxleLogger] = {}
+        self.malformed = 0
+        self._queue: queue.Queue = queue.Queue(maxsize=50_000)
+        self._points: dict[str, deque] = {}
+        self._pending: dict[str, list] = {}
+        self._last_curve: dict[str, float] = {}
+
+    def _on(self, sample) -> None:
+        try:
+            vehicle, axle, kind = bus.parse_key(str(sample.key_expr))
+            payload = sample.payload.to_bytes()
+            if kind == "samples":
+                item = bus.decode_samples(payload).columns
+            elif kind == "estimate":
+                item = bus.decode_message(payload, "estimate")
+            else:
+                return
+        except bus.CodecError:
+            self.malformed += 1
+            return
+        self._queue.put((f"{vehicle}.{axle}", kind, item))
+
+    def _logger(self, name: str) -> AxleLogger:
+        if name not in self.loggers:
+            self.loggers[name] = AxleLogger(self.rec, name)
+            self.rec.send_blueprint(blueprint(sorted(self.loggers)))
+        return self.loggers[name]
+
+    def _flush_estimates(self, name: str) -> None:
+        rows = self._pending.pop(name, [])
+        if not rows:
+            return
+        t = np.array([r["t"] for r in rows], float)
+        cols = {k: np.array([np.nan if r[k] is None else r[k] for r in rows], float)
+                for k in ("mu0", "creepage", "creep_force")}  # fmt: skip
+        lg = self._logger(name)
+        lg.estimates(t, cols)
+        pts = self._points.setdefault(name, deque(maxlen=2000))
+        pts.extend(zip(cols["creepage"], cols["creep_force"], strict=True))
+        if t[-1] - self._last_curve.get(name, -np.inf) >= CURVE_EVERY:
+            self._last_curve[name] = t[-1]
+            a = np.array(pts, float)
+            lg.curve(t[-1], a[:, 0], a[:, 1])
+
+    def run(self, stop: threading.Event) -> None:
+        sub = self.session.declare_subscriber(self.pattern, self._on)
+        try:
+            while not stop.is_set() or not self._queue.empty():
+                try:
+                    name, kind, item = self._queue.get(timeout=0.1)
+                except queue.Empty:
+                    for name in list(self._pending):
+                        self._flush_estimates(name)
+                    continue
+                if kind == "samples":
+                    self._logger(name).samples(item)
+                else:
+                    self._pending.setdefault(name, []).append(item)
+                    if len(self._pending[name]) >= 20:
+                        self._flush_estimates(name)
+            for name in list(self._pending):
+                self._flush_estimates(name)
+        finally:
+            sub.undeclare()
+            self.rec.flush()
+
+
+def start_web_viewer(grpc_port: int, web_port: int) -> subprocess.Popen | None:
+    """The Rerun web viewer on 127.0.0.1 (the SDK's own server listens on every interface)."""
+    exe = shutil.which("rerun")
+    if exe is None:
+        log.warning("no rerun executable: the web viewer is not started")
+        return None
+    return subprocess.Popen([exe, "--serve-web", "--bind", "127.0.0.1", "--port", str(grpc_port),
+                             "--web-viewer-port", str(web_port)])  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="adhesion dashboard", description=__doc__)
+    ap.add_argument("--rrd", default=f"out/session-{time.strftime('%Y%m%d-%H%M%S')}.rrd")
+    ap.add_argument("--web", action="store_true", help="serve the web viewer on 127.0.0.1")
+    ap.add_argument("--grpc-port", type=int, default=9876)
+    ap.add_argument("--web-port", type=int, default=9090)
+    ap.add_argument("--connect", action="append")
+    ap.add_argument("--zenoh-config")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO)
+    from pathlib import Path
+
+    Path(args.rrd).parent.mkdir(parents=True, exist_ok=True)
+    viewer = start_web_viewer(args.grpc_port, args.web_port) if args.web else None
+    url = f"rerun+http://127.0.0.1:{args.grpc_port}/proxy" if viewer else None
+    if viewer:
+        time.sleep(1.0)
+        print(f"rerun web viewer    http://127.0.0.1:{args.web_port}/?url={url}", flush=True)
+    rec = open_recording("adhesion", rrd=args.rrd, grpc_url=url)
+    stop = threading.Event()
+    with zenoh.open(session_config("client", connect=args.connect, config_file=args.zenoh_config)) as session:
+        try:
+            Dashboard(rec, session).run(stop)
+        except KeyboardInterrupt:
+            stop.set()
+        finally:
+            rec.flush()
+            rec.disconnect()  # closes the file sink: the .rrd gets its footer
+            if viewer:
+                viewer.terminate()
+                viewer.wait(timeout=3)
+    return 0

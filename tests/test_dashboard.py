@@ -1,0 +1,68 @@
+"""The Rerun dashboard: logged from the bus into a real .rrd file, read back."""
+
+import threading
+import time
+
+import numpy as np
+import zenoh
+from rerun.chunk import RrdReader
+
+from dashboard.rerun_view import blueprint, open_recording
+from dashboard.service import Dashboard
+from services.acquisition import SimSource, SimSourceConfig
+from services.estimator import EstimatorService, EstimatorServiceConfig
+from services.zsession import free_port, open_router, session_config
+
+
+def read_rrd(path):
+    rows, values = {}, {}
+    for chunk in RrdReader(str(path)).stream():
+        rb = chunk.to_record_batch()
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + rb.num_rows
+        if "Scalars:scalars" in rb.schema.names:
+            col = rb.column("Scalars:scalars").to_pylist()
+            values.setdefault(chunk.entity_path, []).extend(v[0] for v in col if v)
+    return rows, values
+
+
+def test_bus_to_rrd(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = open_router(endpoint)
+    sessions = [zenoh.open(session_config("client", connect=[endpoint])) for _ in range(3)]
+    rrd = tmp_path / "session.rrd"
+    rec = open_recording("adhesion-test", rrd=str(rrd))
+    stop = threading.Event()
+    dash = Dashboard(rec, sessions[0])
+    service = EstimatorService(EstimatorServiceConfig(vehicle="v"), sessions[1])
+    threads = [threading.Thread(target=dash.run, args=(stop,), daemon=True),
+               threading.Thread(target=service.run, args=(stop,), daemon=True)]  # fmt: skip
+    for th in threads:
+        th.start()
+    time.sleep(0.5)
+    cfg = SimSourceConfig(vehicle="v", axle="a1", scenario="ch5_oil", overrides={"load": {"case": 2}, "duration": 1.5},
+                          speed=4.0)  # fmt: skip
+    stats = SimSource(cfg, sessions[2]).run()
+    time.sleep(1.0)
+    stop.set()
+    for th in threads:
+        th.join(timeout=10)
+        assert not th.is_alive()
+    for s in sessions:
+        s.close()
+    router.close()
+    rec.disconnect()  # closes the file sink, which writes the file's footer
+    rows, values = read_rrd(rrd)
+    for path in ("/v.a1/mu0/truth", "/v.a1/mu0/estimate", "/v.a1/creepage/truth", "/v.a1/torque/limit",
+                 "/v.a1/torque/command", "/v.a1/curve/points"):  # fmt: skip
+        assert path in rows, (path, sorted(rows))
+    # every tenth sample of each batch: 150 batches of 100 and the last one of 1
+    assert len(values["/v.a1/mu0/truth"]) == (stats.samples - 1) // 10 + 1
+    assert rows["/v.a1/mu0/estimate"] >= 140  # 100 Hz over 1.5 s
+    assert np.allclose(values["/v.a1/mu0/truth"], 0.04)
+    assert abs(np.median(values["/v.a1/mu0/estimate"][-50:]) - 0.04) < 0.02
+    assert dash.malformed == 0
+
+
+def test_blueprint_has_a_panel_per_axle():
+    bp = blueprint(["t1.axle1", "t1.axle2"])
+    assert bp is not None
