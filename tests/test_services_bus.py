@@ -100,3 +100,33 @@ def test_commands_from_a_stranger_are_refused(router):
         s.close()
     assert stats.commands == 0 and stats.commands_rejected > 10
     assert stats.limits_applied == 0 and math.isinf(stats.last_limit)
+
+
+def test_a_recording_replayed_over_the_bus(router, tmp_path):
+    from adhesion.recording import write_recording
+    from adhesion.simulate import simulate
+    from services.acquisition import ReplaySource
+
+    sc = __import__("adhesion.scenario", fromlist=["load_scenario"]).load_scenario(
+        "ch5_oil", {"load": {"case": 2}, "duration": 1.0, "sample_rate": 2000.0}
+    )
+    path = write_recording(tmp_path / "r.parquet", simulate(sc))
+    est_session, src_session = client(router), client(router)
+    stop = threading.Event()
+    service = EstimatorService(EstimatorServiceConfig(vehicle="lab", control=False), est_session)
+    worker = threading.Thread(target=service.run, args=(stop,), daemon=True)
+    worker.start()
+    time.sleep(0.5)
+    stats = ReplaySource(str(path), "lab", "axle3", src_session, speed=math.inf).run()
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and (
+        ("lab", "axle3") not in service.workers or service.workers[("lab", "axle3")].stats.batches < stats.batches
+    ):
+        time.sleep(0.05)  # fmt: skip
+    stop.set()
+    worker.join(timeout=10)
+    for s in (est_session, src_session):
+        s.close()
+    w = service.workers[("lab", "axle3")]
+    assert w.stats.batches == stats.batches == 101 and w.tracker.lost == 0  # 2 kHz, 20 samples a batch
+    assert abs(w.online.latest.mu0 - 0.04) < 0.02
