@@ -1,0 +1,118 @@
+"""Latency and throughput through the bus: simulated sources in this process (paced at real
+time), the estimator service in its own process, an in-process router on loopback.
+
+Latency of a sample = wall time from publishing the batch that holds it to (a) its estimate
+arriving at a subscriber, (b) the torque command computed from it arriving back at its
+source. Run: python benchmarks/bench_bus.py [--axles 1 8] [--seconds 5] [--batch 0.001]
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import zenoh
+
+from adhesion.scenario import load_scenario
+from adhesion.simulate import Simulator
+from services import bus
+from services.zsession import free_port, open_router, reliable_publisher, session_config
+
+WARMUP = 1.0  # s of programme left out of the statistics: the estimator process loads its kernels
+
+
+def run(axles: int, seconds: float, batch: float, speed: float = 1.0) -> dict:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = open_router(endpoint)
+    est = subprocess.Popen([sys.executable, "-m", "services.cli", "estimate", "--connect", endpoint, "--vehicle",
+                            "bench"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    session = zenoh.open(session_config("client", connect=[endpoint]))
+    sent: dict[tuple[str, float], float] = {}
+    est_lat, cmd_lat = [], []
+    lock = threading.Lock()
+
+    def on_estimate(sample):
+        now = time.perf_counter()
+        msg = bus.decode_message(sample.payload.to_bytes(), "estimate")
+        with lock:
+            t0 = sent.get((msg["axle"], round(msg["t"], 6)))
+        if t0 is not None and msg["t"] > WARMUP:
+            est_lat.append(now - t0)
+
+    def on_command(sample):
+        now = time.perf_counter()
+        msg = bus.decode_message(sample.payload.to_bytes(), "command")
+        with lock:
+            t0 = sent.get((msg["axle"], round(msg["t"], 6)))
+        if t0 is not None and msg["t"] > WARMUP:
+            cmd_lat.append(now - t0)
+
+    subs = [session.declare_subscriber("adhesion/bench/*/estimate", on_estimate),
+            session.declare_subscriber("adhesion/bench/*/command", on_command)]  # fmt: skip
+    time.sleep(2.0)  # the estimator process starts and subscribes
+    sc = load_scenario("ch5_water", {"load": {"case": 3}, "duration": seconds})
+    sims = [Simulator(sc) for _ in range(axles)]
+    pubs = [reliable_publisher(session, bus.key("bench", f"a{k}", "samples")) for k in range(axles)]
+    n = max(1, int(round(batch * sc.sample_rate)))
+    start = time.perf_counter()
+    seq = 0
+    published = 0
+    while not sims[0].done:
+        for k, (sim, pub) in enumerate(zip(sims, pubs, strict=True)):
+            b = sim.step(n)
+            t_pub = time.perf_counter()
+            with lock:
+                for tk in b["t"]:
+                    sent[(f"a{k}", round(float(tk), 6))] = t_pub
+            pub.put(bus.encode_samples(b, seq))
+            published += len(b["t"])
+        seq += 1
+        wait = start + sims[0].t / speed - time.perf_counter()
+        if wait > 0:
+            time.sleep(wait)
+    elapsed = time.perf_counter() - start
+    time.sleep(1.0)
+    for s in subs:
+        s.undeclare()
+    for p in pubs:
+        p.undeclare()
+    session.close()
+    est.terminate()
+    est.wait(timeout=5)
+    router.close()
+
+    def pct(x, q):
+        return 1e3 * float(np.percentile(x, q)) if x else float("nan")
+
+    return {
+        "axles": axles,
+        "published samples/s": published / elapsed,
+        "lag behind real time [s]": elapsed - seconds,
+        "estimate p50 [ms]": pct(est_lat, 50),
+        "estimate p99 [ms]": pct(est_lat, 99),
+        "command p50 [ms]": pct(cmd_lat, 50),
+        "command p99 [ms]": pct(cmd_lat, 99),
+        "estimates": len(est_lat),
+        "commands": len(cmd_lat),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--axles", type=int, nargs="+", default=[1, 8])
+    ap.add_argument("--seconds", type=float, default=5.0)
+    ap.add_argument("--batch", type=float, default=0.001, help="seconds of samples per batch")
+    args = ap.parse_args()
+    rows = [run(a, args.seconds, args.batch) for a in args.axles]
+    keys = list(rows[0])
+    print(" | ".join(f"{k:>22s}" for k in keys))
+    for r in rows:
+        print(" | ".join(f"{r[k]:22.3f}" if isinstance(r[k], float) else f"{r[k]:>22}" for k in keys))
+
+
+if __name__ == "__main__":
+    main()
