@@ -24,8 +24,11 @@ CURVE_EVERY = 1.0  # s between redraws of the creepage-creep force picture
 
 
 class Dashboard:
-    def __init__(self, rec, session: zenoh.Session, pattern: str = bus.FLEET):
+    def __init__(self, rec, session: zenoh.Session, pattern: str = bus.FLEET, rig=None):
+        from adhesion.params import load_rig
+
         self.rec, self.session, self.pattern = rec, session, pattern
+        self.rig = rig or load_rig()
         self.loggers: dict[str, AxleLogger] = {}
         self.malformed = 0
         self._queue: queue.Queue = queue.Queue(maxsize=50_000)
@@ -68,7 +71,24 @@ class Dashboard:
         if t[-1] - self._last_curve.get(name, -np.inf) >= CURVE_EVERY:
             self._last_curve[name] = t[-1]
             a = np.array(pts, float)
-            lg.curve(t[-1], a[:, 0], a[:, 1])
+            lg.curve(t[-1], a[:, 0], a[:, 1], self._fit(a, rows[-1]))
+
+    def _fit(self, a: np.ndarray, last: dict):
+        """The Polach curve fitted to the recent points, at the latest rolling speed (or None)."""
+        from adhesion.contact import CreepModel
+        from adhesion.identify import fit_polach
+        from adhesion.params import ParameterError
+
+        if len(a) < 50 or last.get("omega_roller") is None:
+            return None
+        speed = np.full(len(a), self.rig.geometry.roller_radius * last["omega_roller"])
+        try:
+            fit = fit_polach(a[:, 0], a[:, 1], speed, self.rig)
+        except ParameterError:
+            return None
+        span = float(np.nanmax(np.abs(a[:, 0])))
+        gg = np.linspace(-span, span, 101)
+        return np.column_stack([gg, CreepModel(self.rig).force(gg, speed[0], fit.mu0, fit.residual_ratio)])
 
     def run(self, stop: threading.Event) -> None:
         sub = self.session.declare_subscriber(self.pattern, self._on)

@@ -50,7 +50,9 @@ def stop_all(procs: list[subprocess.Popen], grace: float = STOP_GRACE) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="adhesion up", description=__doc__)
     ap.add_argument("--scenario", default="ch5_water", help="the programme the simulated rig runs")
-    ap.add_argument("--set", action="append", default=["load.case=3"], help="scenario overrides")
+    ap.add_argument(
+        "--set", action="append", default=None, help="scenario overrides (default for ch5_water: load.case=3)"
+    )
     ap.add_argument("--speed", type=float, default=1.0, help="x real time")
     ap.add_argument("--zenoh-port", type=int, default=7447)
     ap.add_argument("--api-port", type=int, default=8000)
@@ -79,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     for k in range(args.axles):
         acq = ["acquire", "--connect", endpoint, "--vehicle", args.vehicle, "--axle", f"axle{k + 1}",
                "--scenario", args.scenario, "--speed", str(args.speed), "--repeat"]  # fmt: skip
-        for s in args.set:
+        for s in args.set if args.set is not None else (["load.case=3"] if args.scenario == "ch5_water" else []):
             acq += ["--set", s]
         procs.append(_spawn(acq))
     print(f"zenoh router        {endpoint}")

@@ -53,7 +53,7 @@ def test_bus_to_rrd(tmp_path):
     rec.disconnect()  # closes the file sink, which writes the file's footer
     rows, values = read_rrd(rrd)
     for path in ("/v.a1/mu0/truth", "/v.a1/mu0/estimate", "/v.a1/creepage/truth", "/v.a1/torque/limit",
-                 "/v.a1/torque/command", "/v.a1/curve/points"):  # fmt: skip
+                 "/v.a1/torque/command", "/v.a1/curve/points", "/v.a1/curve/fit"):  # fmt: skip
         assert path in rows, (path, sorted(rows))
     # every tenth sample of each batch: 150 batches of 100 and the last one of 1
     assert len(values["/v.a1/mu0/truth"]) == (stats.samples - 1) // 10 + 1

@@ -5,6 +5,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 import urllib.error
 import urllib.request
@@ -20,25 +21,55 @@ def children_of(pid):
 def test_up_serves_the_friction_and_stops_on_ctrl_c(tmp_path):
     zport, aport = free_port(), free_port()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "services.cli", "up", "--speed", "4", "--zenoh-port", str(zport), "--api-port",
-         str(aport), "--db", str(tmp_path / "s.sqlite"), "--rrd", str(tmp_path / "s.rrd")],
+        [sys.executable, "-m", "services.cli", "up", "--scenario", "oil_patch", "--speed", "2", "--zenoh-port",
+         str(zport), "--api-port", str(aport), "--db", str(tmp_path / "s.sqlite"), "--rrd", str(tmp_path / "s.rrd")],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
     try:
-        friction = None
         deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
+        while time.monotonic() < deadline:  # the API is up
             try:
-                with urllib.request.urlopen(f"http://127.0.0.1:{aport}/axles/axle1/friction", timeout=2) as r:
-                    friction = json.loads(r.read())
-                    if friction["t"] > 3.0:
-                        break
+                urllib.request.urlopen(f"http://127.0.0.1:{aport}/health", timeout=2).close()
+                break
             except (urllib.error.URLError, ConnectionError, OSError):
-                pass
-            time.sleep(0.3)
-        assert friction is not None and friction["t"] > 3.0
-        # water (0.08), excited by load case 3: within 0.03 of the truth
-        assert abs(friction["mu0"] - 0.08) < 0.03 and friction["condition"] in ("low", "very_low")
+                time.sleep(0.2)
+        sse, ws = [], []
+
+        def listen_sse():
+            with urllib.request.urlopen(f"http://127.0.0.1:{aport}/stream", timeout=30) as r:
+                for line in r:
+                    sse.append(line.decode())
+                    if line.startswith(b"event: alarm"):
+                        return
+
+        def listen_ws():
+            from websockets.sync.client import connect
+
+            with connect(f"ws://127.0.0.1:{aport}/ws", open_timeout=10) as c:
+                while True:
+                    msg = json.loads(c.recv(timeout=30))
+                    ws.append(msg)
+                    if msg["event"] == "alarm":
+                        return
+
+        threads = [threading.Thread(target=f, daemon=True) for f in (listen_sse, listen_ws)]
+        for th in threads:
+            th.start()
+        for th in threads:  # the oil patch at 5.05 s of the programme raises the alarm
+            th.join(timeout=40)
+        assert any(line.startswith("event: estimate") for line in sse)
+        assert any(line.startswith("event: alarm") for line in sse)
+        assert any(m["event"] == "estimate" for m in ws)
+        alarm = [m for m in ws if m["event"] == "alarm"][0]["data"]
+        assert alarm["event"] == "onset" and alarm["condition"] in ("low", "very_low")
+        # on the oil (0.04) the served friction is within 0.03 of the truth
+        friction = {"t": 0.0}
+        deadline = time.monotonic() + 20
+        while friction["t"] < 5.5 and time.monotonic() < deadline:
+            with urllib.request.urlopen(f"http://127.0.0.1:{aport}/axles/axle1/friction", timeout=2) as r:
+                friction = json.loads(r.read())
+            time.sleep(0.1)
+        assert 5.5 <= friction["t"] < 8.0 and abs(friction["mu0"] - 0.04) < 0.03
         kids = children_of(proc.pid)
         assert len(kids) == 4
         t0 = time.monotonic()
