@@ -21,6 +21,7 @@ from services.zsession import session_config
 
 log = logging.getLogger("adhesion.dashboard")
 CURVE_EVERY = 1.0  # s between redraws of the creepage-creep force picture
+SAMPLE_CHUNK = 1000  # samples gathered per axle before they are logged (fewer, larger columns)
 
 
 class Dashboard:
@@ -34,7 +35,14 @@ class Dashboard:
         self._queue: queue.Queue = queue.Queue(maxsize=50_000)
         self._points: dict[str, deque] = {}
         self._pending: dict[str, list] = {}
+        self._samples: dict[str, list] = {}
         self._last_curve: dict[str, float] = {}
+
+    def _flush_samples(self, name: str) -> None:
+        parts = self._samples.pop(name, [])
+        if parts:
+            cols = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if all(k in p for p in parts)}
+            self._logger(name).samples(cols)
 
     def _on(self, sample) -> None:
         try:
@@ -99,15 +107,21 @@ class Dashboard:
                 except queue.Empty:
                     for name in list(self._pending):
                         self._flush_estimates(name)
+                    for name in list(self._samples):
+                        self._flush_samples(name)
                     continue
                 if kind == "samples":
-                    self._logger(name).samples(item)
+                    self._samples.setdefault(name, []).append(item)
+                    if sum(len(p["t"]) for p in self._samples[name]) >= SAMPLE_CHUNK:
+                        self._flush_samples(name)
                 else:
                     self._pending.setdefault(name, []).append(item)
                     if len(self._pending[name]) >= 20:
                         self._flush_estimates(name)
             for name in list(self._pending):
                 self._flush_estimates(name)
+            for name in list(self._samples):
+                self._flush_samples(name)
         finally:
             sub.undeclare()
             self.rec.flush()
