@@ -179,8 +179,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scenario override")
     ap.add_argument("--repeat", action="store_true", help="run the programme again and again")
     ap.add_argument("--replay", metavar="RECORDING", help="publish a recording file instead of simulating")
+    ap.add_argument("--opcua", metavar="URL", help="read the rig's OPC UA gateway instead of simulating")
+    ap.add_argument("--mapping", metavar="NODES.toml", help="node ids of the gateway's signals ([nodes] table)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO)
+    if args.opcua:
+        import asyncio
+
+        from services.opcua_rig import OpcUaSource, default_mapping, load_mapping
+
+        mapping = load_mapping(args.mapping) if args.mapping else default_mapping()
+        with zenoh.open(session_config("client", connect=args.connect, config_file=args.zenoh_config)) as session:
+            source = OpcUaSource(args.opcua, mapping, args.vehicle, args.axle, session)
+            try:
+                asyncio.run(source.run(threading.Event(), idle_timeout=math.inf))
+            except KeyboardInterrupt:
+                pass
+        return 0
     if args.replay:
         with zenoh.open(session_config("client", connect=args.connect, config_file=args.zenoh_config)) as session:
             stats = ReplaySource(args.replay, args.vehicle, args.axle, session, args.batch, args.speed).run()

@@ -288,6 +288,7 @@ SERVICE_MAINS = {
     "acquire": ("services.acquisition", "the simulator source: sample batches on the bus, torque limits back"),
     "estimate": ("services.estimator", "the estimator service: estimates, commands and alarms on the bus"),
     "api": ("services.api", "the API service: REST, SSE and WebSocket of the friction (OpenAPI at /docs)"),
+    "virtual-rig": ("services.opcua_rig:main_virtual_rig", "the simulator served as an OPC UA gateway like the rig's"),
     "dashboard": ("dashboard.service", "Rerun: the bus logged to an .rrd file and, with --web, a live viewer"),
     "up": ("services.up", "the whole stack on the simulator: router, acquisition, estimator, API, Rerun"),
 }
@@ -363,7 +364,8 @@ def main(argv: list[str] | None = None) -> int:
         # a service parses its own options
         import importlib
 
-        return importlib.import_module(SERVICE_MAINS[argv[0]][0]).main(argv[1:])
+        module, _, func = SERVICE_MAINS[argv[0]][0].partition(":")
+        return getattr(importlib.import_module(module), func or "main")(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -1,0 +1,56 @@
+"""The rig path end to end: the simulator behind a real OPC UA server (asyncua), the OPC UA
+source as its client, the bus, the estimator service; against the simulator read directly."""
+
+import asyncio
+import threading
+import time
+
+import zenoh
+
+from adhesion.estimators import EstimatorSettings, estimate_recording
+from adhesion.scenario import load_scenario
+from adhesion.simulate import simulate
+from services.estimator import EstimatorService, EstimatorServiceConfig
+from services.opcua_rig import OpcUaSource, VirtualRig, default_mapping
+from services.zsession import free_port, open_router, session_config
+
+OVER = {"load": {"case": 3}, "duration": 2.0, "sample_rate": 1000.0}
+
+
+def test_opcua_path_gives_the_estimates_of_the_direct_simulator():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = open_router(endpoint)
+    est_session, src_session = (zenoh.open(session_config("client", connect=[endpoint])) for _ in range(2))
+    stop = threading.Event()
+    rig = VirtualRig("ch5_water", OVER, port=free_port(), speed=1.0)
+    service = EstimatorService(EstimatorServiceConfig(vehicle="rig", control=False), est_session)
+    source = OpcUaSource(rig.url, default_mapping(), "rig", "axle1", src_session)
+    threads = [threading.Thread(target=service.run, args=(stop,), daemon=True),
+               threading.Thread(target=rig.run, args=(stop,), daemon=True)]  # fmt: skip
+    threads[0].start()
+    threads[1].start()
+    assert rig.ready.wait(20)
+    src = threading.Thread(target=lambda: asyncio.run(source.run(stop, idle_timeout=2.0)), daemon=True)
+    src.start()
+    src.join(timeout=60)
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and service.workers.get(("rig", "axle1")) is None:
+        time.sleep(0.1)
+    time.sleep(1.0)
+    stop.set()
+    for th in threads:
+        th.join(timeout=10)
+    for s in (est_session, src_session):
+        s.close()
+    router.close()
+    assert rig.samples == 2001
+    # from the first sample after the client subscribed to the end, every one reached the bus
+    assert source.first_t < 0.1 and source.last_t == 2.0
+    assert source.published == round((source.last_t - source.first_t) * 1000) + 1
+    w = service.workers[("rig", "axle1")]
+    assert w.stats.samples == source.published and w.tracker.lost == 0
+    # the same programme read directly, through the same estimator
+    sc = load_scenario("ch5_water", OVER)
+    direct, _ = estimate_recording(simulate(sc), sc.rig, EstimatorSettings())
+    assert abs(w.online.latest.mu0 - direct["mu0"][-1]) < 0.005
+    assert abs(w.online.latest.creep_force - direct["creep_force"][-1]) < 0.5
