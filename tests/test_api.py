@@ -128,3 +128,27 @@ def test_estimates_from_the_bus(tmp_path):
                 pub_session.close()
     finally:
         router.close()
+
+
+def test_stale_axles_and_the_curve(tmp_path):
+    from adhesion.contact import CreepModel
+    from adhesion.params import load_rig
+
+    model = CreepModel(load_rig())
+    with Server(ApiSettings(db=str(tmp_path / "c.sqlite"), flush_period=0.05)) as s:
+        hub = s.app.state.hub
+        for k in range(400):  # points along the water curve at 2.09 m/s
+            g = 0.0005 + 0.4 * k / 400
+            f = float(model.force(g, 2.09, 0.08, 0.2))
+            msg = estimate(k * 0.01, mu0=0.08)
+            msg.update(creepage=g, creep_force=f, omega_roller=2.09 / 0.2)
+            hub.ingest("estimate", msg)
+        code, c = s.get("/axles/axle1/curve")
+        assert code == 200 and len(c["points"]) == 400
+        assert abs(c["mu0"] - 0.08) < 0.005 and c["mu0_low"] < c["mu0"] < c["mu0_high"]
+        assert len(c["fitted"]) == 101
+        # a source that stops: after a second without estimates the axle is stale, condition unknown
+        time.sleep(1.2)
+        code, fr = s.get("/axles/axle1/friction")
+        assert fr["stale"] is True and fr["condition"] == "unknown"
+        assert s.get("/axles")[1][0]["stale"] is True
