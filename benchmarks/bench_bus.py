@@ -25,11 +25,13 @@ from services.zsession import free_port, open_router, reliable_publisher, sessio
 WARMUP = 1.0  # s of programme left out of the statistics: the estimator process loads its kernels
 
 
-def run(axles: int, seconds: float, batch: float, speed: float = 1.0) -> dict:
+def run(axles: int, seconds: float, batch: float, speed: float = 1.0, processes: int = 1) -> dict:
+    """processes : estimator processes; the axles are split between them (vehicles bench0, bench1 ...)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = open_router(endpoint)
-    est = subprocess.Popen([sys.executable, "-m", "services.cli", "estimate", "--connect", endpoint, "--vehicle",
-                            "bench"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    ests = [subprocess.Popen([sys.executable, "-m", "services.cli", "estimate", "--connect", endpoint, "--vehicle",
+                              f"bench{p}"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            for p in range(processes)]  # fmt: skip
     session = zenoh.open(session_config("client", connect=[endpoint]))
     sent: dict[tuple[str, float], float] = {}
     est_lat, cmd_lat = [], []
@@ -51,12 +53,12 @@ def run(axles: int, seconds: float, batch: float, speed: float = 1.0) -> dict:
         if t0 is not None and msg["t"] > WARMUP:
             cmd_lat.append(now - t0)
 
-    subs = [session.declare_subscriber("adhesion/bench/*/estimate", on_estimate),
-            session.declare_subscriber("adhesion/bench/*/command", on_command)]  # fmt: skip
+    subs = [session.declare_subscriber("adhesion/*/*/estimate", on_estimate),
+            session.declare_subscriber("adhesion/*/*/command", on_command)]  # fmt: skip
     time.sleep(2.0)  # the estimator process starts and subscribes
     sc = load_scenario("ch5_water", {"load": {"case": 3}, "duration": seconds})
     sims = [Simulator(sc) for _ in range(axles)]
-    pubs = [reliable_publisher(session, bus.key("bench", f"a{k}", "samples")) for k in range(axles)]
+    pubs = [reliable_publisher(session, bus.key(f"bench{k % processes}", f"a{k}", "samples")) for k in range(axles)]
     n = max(1, int(round(batch * sc.sample_rate)))
     start = time.perf_counter()
     seq = 0
@@ -81,8 +83,9 @@ def run(axles: int, seconds: float, batch: float, speed: float = 1.0) -> dict:
     for p in pubs:
         p.undeclare()
     session.close()
-    est.terminate()
-    est.wait(timeout=5)
+    for est in ests:
+        est.terminate()
+        est.wait(timeout=5)
     router.close()
 
     def pct(x, q):
@@ -90,6 +93,7 @@ def run(axles: int, seconds: float, batch: float, speed: float = 1.0) -> dict:
 
     return {
         "axles": axles,
+        "processes": processes,
         "published samples/s": published / elapsed,
         "lag behind real time [s]": elapsed - seconds,
         "estimate p50 [ms]": pct(est_lat, 50),
@@ -106,8 +110,9 @@ def main() -> None:
     ap.add_argument("--axles", type=int, nargs="+", default=[1, 8])
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--batch", type=float, default=0.001, help="seconds of samples per batch")
+    ap.add_argument("--processes", type=int, nargs="+", default=[1], help="estimator processes to compare")
     args = ap.parse_args()
-    rows = [run(a, args.seconds, args.batch) for a in args.axles]
+    rows = [run(a, args.seconds, args.batch, processes=p) for p in args.processes for a in args.axles]
     keys = list(rows[0])
     print(" | ".join(f"{k:>22s}" for k in keys))
     for r in rows:
