@@ -78,7 +78,7 @@ class AxleLogger:
     }
     ESTIMATE_SERIES = {"mu0": "mu0/estimate", "creepage": "creepage/estimate", "creep_force": "creep_force/estimate"}
 
-    def __init__(self, rec, axle: str, decimate: int = 10):
+    def __init__(self, rec, axle: str, decimate: int = 20):
         self.rec, self.axle, self.decimate = rec, axle, max(1, decimate)
         self._styled = False
 

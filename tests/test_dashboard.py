@@ -55,8 +55,8 @@ def test_bus_to_rrd(tmp_path):
     for path in ("/v.a1/mu0/truth", "/v.a1/mu0/estimate", "/v.a1/creepage/truth", "/v.a1/torque/limit",
                  "/v.a1/torque/command", "/v.a1/curve/points", "/v.a1/curve/fit"):  # fmt: skip
         assert path in rows, (path, sorted(rows))
-    # every tenth sample of each batch: 150 batches of 100 and the last one of 1
-    assert len(values["/v.a1/mu0/truth"]) == (stats.samples - 1) // 10 + 1
+    # every twentieth sample of each logged chunk of 1000 (and the last sample alone)
+    assert len(values["/v.a1/mu0/truth"]) == (stats.samples - 1) // 20 + 1
     assert rows["/v.a1/mu0/estimate"] >= 140  # 100 Hz over 1.5 s
     assert np.allclose(values["/v.a1/mu0/truth"], 0.04)
     assert abs(np.median(values["/v.a1/mu0/estimate"][-50:]) - 0.04) < 0.02
