@@ -39,6 +39,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from adhesion import recording
+
 MAGIC = b"ADHS"
 VERSION = 1
 HEADER = struct.Struct("<4sHHQIHH")
@@ -46,7 +48,8 @@ MAX_ROWS = 1_000_000  # a batch larger than this is refused as oversized
 MAX_JSON_BYTES = 64 * 1024
 
 # column ids of the binary layout: RECORDING.md's sample columns, then the simulator's truth.
-# Ids are never reused; new columns are appended.
+# Listed out rather than taken from adhesion.recording: the ids are a wire format, never
+# reused; new columns are appended.
 SAMPLE_COLUMNS = (
     "t",
     "i_alpha",
@@ -70,7 +73,7 @@ SAMPLE_COLUMNS = (
     "torque_limit",
 )
 COLUMN_ID = {name: i for i, name in enumerate(SAMPLE_COLUMNS)}
-INTEGER_COLUMNS = frozenset({"roller_count", "wheel_count"})
+INTEGER_COLUMNS = frozenset(recording.INTEGER_COLUMNS)
 KINDS = ("samples", "estimate", "command", "alarm", "status")
 _NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 

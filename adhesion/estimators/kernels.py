@@ -439,6 +439,18 @@ def filter_step(kind, x, P, x_safe, P0, z, r, uu, dt, q_step, q_rate, q_rate2, w
 
 
 @njit(cache=True, error_model="numpy")
+def write_output(row, x, P, nis, rejected, fault, p, fp, d8):
+    """One output row of the batch loops: the derived quantities, mu0_std and the health."""
+    derived(x, p, fp, d8)
+    for j in range(8):
+        row[j] = d8[j]
+    row[O_MU0_STD] = mu0_std_of(x, P, fp)
+    row[O_NIS] = nis
+    row[O_REJECTED] = rejected
+    row[O_FAULT] = fault
+
+
+@njit(cache=True, error_model="numpy")
 def run_batch(kind, Z, R, U, T, x, P, P0, q_step, q_rate, q_rate2, kp, p, fp, soc, ws, uw, out):
     """Run a filter over a recording: Z (N, N_CH) measurements (NaN = none), R (N, N_CH) their
     variances, U (N, 2) stator voltages (held from each sample to the next), T (N) times.
@@ -462,14 +474,7 @@ def run_batch(kind, Z, R, U, T, x, P, P0, q_step, q_rate, q_rate2, kp, p, fp, so
         nis, rejected, fault = filter_step(
             kind, x, P, x_safe, P0, Z[k], R[k], uu, dt, q_step, q_rate, q_rate2, wm, wc, lam, kp, p, fp, soc, ws, uw
         )
-        derived(x, p, fp, d8)
-        row = out[k]
-        for j in range(8):
-            row[j] = d8[j]
-        row[O_MU0_STD] = mu0_std_of(x, P, fp)
-        row[O_NIS] = nis
-        row[O_REJECTED] = rejected
-        row[O_FAULT] = fault
+        write_output(out[k], x, P, nis, rejected, fault, p, fp, d8)
 
 
 @njit(cache=True, error_model="numpy")
@@ -497,11 +502,4 @@ def run_batch_many(kind, Z, R, U, T, X, PP, P0, q_step, q_rate, q_rate2, kp, p, 
                 kind, X[a], PP[a], safe[a], P0, Z[a, k], R[a, k], uu, dt,
                 q_step, q_rate, q_rate2, wm, wc, lam, kp, p, fp, soc, ws, uw,
             )  # fmt: skip
-            derived(X[a], p, fp, d8)
-            row = out[a, k]
-            for j in range(8):
-                row[j] = d8[j]
-            row[O_MU0_STD] = mu0_std_of(X[a], PP[a], fp)
-            row[O_NIS] = nis
-            row[O_REJECTED] = rejected
-            row[O_FAULT] = fault
+            write_output(out[a, k], X[a], PP[a], nis, rejected, fault, p, fp, d8)
