@@ -45,11 +45,13 @@ def main() -> None:
     ap.add_argument("--minutes", type=float, default=2.0)
     ap.add_argument("--speed", type=float, default=4.0)
     ap.add_argument("--every", type=float, default=10.0, help="seconds between samples of the memory")
+    ap.add_argument("--rotate-minutes", type=float, default=10.0, help="the dashboard's .rrd parts")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp())
     proc = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--speed", str(args.speed), "--zenoh-port",
                              str(free_port()), "--api-port", str(free_port()), "--db", str(tmp / "m.sqlite"), "--rrd",
-                             str(tmp / "m.rrd")], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+                             str(tmp / "m.rrd"), "--rotate-minutes", str(args.rotate_minutes)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
     time.sleep(8.0)
     kids = children(proc.pid)
     labels = [names(k) for k in kids]

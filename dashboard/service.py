@@ -24,12 +24,28 @@ CURVE_EVERY = 1.0  # s between redraws of the creepage-creep force picture
 SAMPLE_CHUNK = 1000  # samples gathered per axle before they are logged (fewer, larger columns)
 
 
+def part_path(rrd: str, part: int) -> str:
+    """The file of a session's n-th part: session.rrd, session.part2.rrd, ..."""
+    if part <= 1:
+        return rrd
+    stem, dot, ext = rrd.rpartition(".")
+    return f"{stem}.part{part}.{ext}" if dot else f"{rrd}.part{part}"
+
+
 class Dashboard:
-    def __init__(self, rec, session: zenoh.Session, pattern: str = bus.FLEET, rig=None):
+    """Logs the bus to Rerun. With ``rrd`` and ``rotate_every`` the session is saved in parts:
+    closing a recording stream frees what the SDK held of it, so memory stays bounded."""
+
+    def __init__(self, rec, session: zenoh.Session, pattern: str = bus.FLEET, rig=None, rrd: str | None = None,
+                 rotate_every: float = 600.0, grpc_url: str | None = None):  # fmt: skip
         from adhesion.params import load_rig
 
         self.rec, self.session, self.pattern = rec, session, pattern
         self.rig = rig or load_rig()
+        self.rrd, self.rotate_every, self.grpc_url = rrd, rotate_every, grpc_url
+        self.part = 1
+        self.files = [rrd] if rrd else []
+        self._part_started = time.monotonic()
         self.loggers: dict[str, AxleLogger] = {}
         self.malformed = 0
         self._queue: queue.Queue = queue.Queue(maxsize=50_000)
@@ -98,10 +114,30 @@ class Dashboard:
         gg = np.linspace(-span, span, 101)
         return np.column_stack([gg, CreepModel(self.rig).force(gg, speed[0], fit.mu0, fit.residual_ratio)])
 
+    def _rotate(self) -> None:
+        for name in list(self._samples):
+            self._flush_samples(name)
+        for name in list(self._pending):
+            self._flush_estimates(name)
+        self.rec.flush()
+        self.rec.disconnect()
+        self.part += 1
+        path = part_path(self.rrd, self.part)
+        self.files.append(path)
+        self.rec = open_recording("adhesion", rrd=path, grpc_url=self.grpc_url)
+        for lg in self.loggers.values():
+            lg.rec = self.rec
+            lg._styled = False
+        if self.loggers:
+            self.rec.send_blueprint(blueprint(sorted(self.loggers)))
+        self._part_started = time.monotonic()
+
     def run(self, stop: threading.Event) -> None:
         sub = self.session.declare_subscriber(self.pattern, self._on)
         try:
             while not stop.is_set() or not self._queue.empty():
+                if self.rrd and time.monotonic() - self._part_started > self.rotate_every:
+                    self._rotate()
                 try:
                     name, kind, item = self._queue.get(timeout=0.1)
                 except queue.Empty:
@@ -145,6 +181,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--web-port", type=int, default=9090)
     ap.add_argument("--connect", action="append")
     ap.add_argument("--zenoh-config")
+    ap.add_argument("--rotate-minutes", type=float, default=10.0, help="a new part of the .rrd every so often")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO)
     from pathlib import Path
@@ -158,13 +195,14 @@ def main(argv: list[str] | None = None) -> int:
     rec = open_recording("adhesion", rrd=args.rrd, grpc_url=url)
     stop = threading.Event()
     with zenoh.open(session_config("client", connect=args.connect, config_file=args.zenoh_config)) as session:
+        dash = Dashboard(rec, session, rrd=args.rrd, rotate_every=60.0 * args.rotate_minutes, grpc_url=url)
         try:
-            Dashboard(rec, session).run(stop)
+            dash.run(stop)
         except KeyboardInterrupt:
             stop.set()
         finally:
-            rec.flush()
-            rec.disconnect()  # closes the file sink: the .rrd gets its footer
+            dash.rec.flush()
+            dash.rec.disconnect()  # closes the file sink: the .rrd gets its footer
             if viewer:
                 viewer.terminate()
                 viewer.wait(timeout=3)

@@ -62,6 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
     ap.add_argument("--web", action="store_true", help="also serve the Rerun web viewer on 127.0.0.1")
     ap.add_argument("--rrd", default=f"out/session-{time.strftime('%Y%m%d-%H%M%S')}.rrd", help="Rerun recording")
+    ap.add_argument("--rotate-minutes", type=float, default=10.0, help="a new part of the .rrd every so often")
     args = ap.parse_args(argv)
     endpoint = f"tcp/127.0.0.1:{args.zenoh_port}"
     router = open_router(endpoint)
@@ -75,7 +76,10 @@ def main(argv: list[str] | None = None) -> int:
     procs = [
         _spawn(["estimate", "--connect", endpoint, "--vehicle", args.vehicle]),
         _spawn(["api", "--connect", endpoint, "--port", str(args.api_port), "--db", args.db]),
-        _spawn(["dashboard", "--connect", endpoint, "--rrd", args.rrd] + (["--web"] if args.web else [])),
+        _spawn(
+            ["dashboard", "--connect", endpoint, "--rrd", args.rrd, "--rotate-minutes", str(args.rotate_minutes)]
+            + (["--web"] if args.web else [])
+        ),  # fmt: skip
     ]
     time.sleep(1.0)  # let the estimator subscribe before the first batch
     for k in range(args.axles):

@@ -32,7 +32,7 @@ def test_bus_to_rrd(tmp_path):
     rrd = tmp_path / "session.rrd"
     rec = open_recording("adhesion-test", rrd=str(rrd))
     stop = threading.Event()
-    dash = Dashboard(rec, sessions[0])
+    dash = Dashboard(rec, sessions[0], rrd=str(rrd), rotate_every=0.6)
     service = EstimatorService(EstimatorServiceConfig(vehicle="v"), sessions[1])
     threads = [threading.Thread(target=dash.run, args=(stop,), daemon=True),
                threading.Thread(target=service.run, args=(stop,), daemon=True)]  # fmt: skip
@@ -50,8 +50,15 @@ def test_bus_to_rrd(tmp_path):
     for s in sessions:
         s.close()
     router.close()
-    rec.disconnect()  # closes the file sink, which writes the file's footer
-    rows, values = read_rrd(rrd)
+    dash.rec.disconnect()  # closes the file sink, which writes the file's footer
+    assert len(dash.files) >= 2  # the session was saved in parts, each a complete recording
+    rows, values = {}, {}
+    for part in dash.files:
+        r, v = read_rrd(part)
+        for k, n in r.items():
+            rows[k] = rows.get(k, 0) + n
+        for k, vals in v.items():
+            values.setdefault(k, []).extend(vals)
     for path in ("/v.a1/mu0/truth", "/v.a1/mu0/estimate", "/v.a1/creepage/truth", "/v.a1/torque/limit",
                  "/v.a1/torque/command", "/v.a1/curve/points", "/v.a1/curve/fit"):  # fmt: skip
         assert path in rows, (path, sorted(rows))
