@@ -21,8 +21,19 @@ from services.zsession import open_router
 STOP_GRACE = 2.5  # s for the children to stop on SIGINT before they are killed
 
 
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM when `up` dies, however it dies (Linux prctl)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def _spawn(args: list[str]) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "services.cli", *args], start_new_session=True)
+    return subprocess.Popen([sys.executable, "-m", "services.cli", *args], start_new_session=True,
+                            preexec_fn=_die_with_parent)  # fmt: skip
 
 
 def stop_all(procs: list[subprocess.Popen], grace: float = STOP_GRACE) -> None:

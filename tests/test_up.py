@@ -84,3 +84,27 @@ def test_up_serves_the_friction_and_stops_on_ctrl_c(tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_no_service_outlives_a_killed_up(tmp_path):
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "services.cli", "up", "--zenoh-port", str(free_port()), "--api-port",
+         str(free_port()), "--db", str(tmp_path / "k.sqlite"), "--rrd", str(tmp_path / "k.rrd")],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    deadline = time.monotonic() + 30
+    kids = []
+    while len(kids) < 4 and time.monotonic() < deadline:
+        kids = children_of(proc.pid)
+        time.sleep(0.2)
+    assert len(kids) == 4
+    proc.kill()  # SIGKILL: up cannot clean up
+    proc.wait(timeout=5)
+    deadline = time.monotonic() + 10
+    alive = kids
+    while alive and time.monotonic() < deadline:
+        alive = [k for k in kids if os.path.exists(f"/proc/{k}") and open(f"/proc/{k}/stat").read().split()[2] != "Z"]
+        time.sleep(0.2)
+    for k in alive:
+        os.kill(k, signal.SIGKILL)
+    assert not alive
