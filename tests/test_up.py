@@ -75,7 +75,7 @@ def test_up_serves_the_friction_and_stops_on_ctrl_c(tmp_path):
         t0 = time.monotonic()
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=10)
-        assert time.monotonic() - t0 < 3.5
+        assert time.monotonic() - t0 < 3.0  # the issue: within 3 s (2.5 s grace, then SIGKILL)
         for pid in kids:
             assert not os.path.exists(f"/proc/{pid}") or open(f"/proc/{pid}/stat").read().split()[2] == "Z"
         assert proc.returncode == 0
