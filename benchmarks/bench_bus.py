@@ -37,24 +37,21 @@ def run(axles: int, seconds: float, batch: float, speed: float = 1.0, processes:
     est_lat, cmd_lat = [], []
     lock = threading.Lock()
 
-    def on_estimate(sample):
-        now = time.perf_counter()
-        msg = bus.decode_message(sample.payload.to_bytes(), "estimate")
-        with lock:
-            t0 = sent.get((msg["axle"], round(msg["t"], 6)))
-        if t0 is not None and msg["t"] > WARMUP:
-            est_lat.append(now - t0)
+    def latency_to(kind: str, into: list):
+        """A callback that records, for each message of ``kind``, the time since its sample went out."""
 
-    def on_command(sample):
-        now = time.perf_counter()
-        msg = bus.decode_message(sample.payload.to_bytes(), "command")
-        with lock:
-            t0 = sent.get((msg["axle"], round(msg["t"], 6)))
-        if t0 is not None and msg["t"] > WARMUP:
-            cmd_lat.append(now - t0)
+        def record(sample):
+            now = time.perf_counter()
+            msg = bus.decode_message(sample.payload.to_bytes(), kind)
+            with lock:
+                t0 = sent.get((msg["axle"], round(msg["t"], 6)))
+            if t0 is not None and msg["t"] > WARMUP:
+                into.append(now - t0)
 
-    subs = [session.declare_subscriber("adhesion/*/*/estimate", on_estimate),
-            session.declare_subscriber("adhesion/*/*/command", on_command)]  # fmt: skip
+        return record
+
+    subs = [session.declare_subscriber("adhesion/*/*/estimate", latency_to("estimate", est_lat)),
+            session.declare_subscriber("adhesion/*/*/command", latency_to("command", cmd_lat))]  # fmt: skip
     time.sleep(2.0)  # the estimator process starts and subscribes
     sc = load_scenario("ch5_water", {"load": {"case": 3}, "duration": seconds})
     sims = [Simulator(sc) for _ in range(axles)]

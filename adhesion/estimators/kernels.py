@@ -451,6 +451,16 @@ def write_output(row, x, P, nis, rejected, fault, p, fp, d8):
 
 
 @njit(cache=True, error_model="numpy")
+def hold_voltage(U, k, uu):
+    """uu = [u_k-1 (the last finite one), u_k]: the voltages of the step into sample k."""
+    if k > 0 and np.isfinite(U[k - 1, 0]) and np.isfinite(U[k - 1, 1]):
+        uu[0] = U[k - 1, 0]
+        uu[1] = U[k - 1, 1]
+    uu[2] = U[k, 0]
+    uu[3] = U[k, 1]
+
+
+@njit(cache=True, error_model="numpy")
 def run_batch(kind, Z, R, U, T, x, P, P0, q_step, q_rate, q_rate2, kp, p, fp, soc, ws, uw, out):
     """Run a filter over a recording: Z (N, N_CH) measurements (NaN = none), R (N, N_CH) their
     variances, U (N, 2) stator voltages (held from each sample to the next), T (N) times.
@@ -466,11 +476,7 @@ def run_batch(kind, Z, R, U, T, x, P, P0, q_step, q_rate, q_rate2, kp, p, fp, so
     uu[1] = U[0, 1]
     for k in range(Z.shape[0]):
         dt = T[k] - T[k - 1] if k > 0 else 0.0
-        if k > 0 and np.isfinite(U[k - 1, 0]) and np.isfinite(U[k - 1, 1]):
-            uu[0] = U[k - 1, 0]
-            uu[1] = U[k - 1, 1]
-        uu[2] = U[k, 0]
-        uu[3] = U[k, 1]
+        hold_voltage(U, k, uu)
         nis, rejected, fault = filter_step(
             kind, x, P, x_safe, P0, Z[k], R[k], uu, dt, q_step, q_rate, q_rate2, wm, wc, lam, kp, p, fp, soc, ws, uw
         )
@@ -489,17 +495,16 @@ def run_batch_many(kind, Z, R, U, T, X, PP, P0, q_step, q_rate, q_rate2, kp, p, 
     lam = merwe_weights(n, kp[K_ALPHA], kp[K_BETA], kp[K_KAPPA], wm, wc)
     safe = X.copy()
     d8 = np.empty(8)
-    uu = np.empty(4)
+    uu = np.empty((n_axles, 4))  # per axle, the last finite voltage held as in run_batch
+    for a in range(n_axles):
+        uu[a, 0] = U[a, 0, 0]
+        uu[a, 1] = U[a, 0, 1]
     for k in range(T.shape[0]):
         dt = T[k] - T[k - 1] if k > 0 else 0.0
-        kk = k - 1 if k > 0 else 0
         for a in range(n_axles):
-            uu[0] = U[a, kk, 0]
-            uu[1] = U[a, kk, 1]
-            uu[2] = U[a, k, 0]
-            uu[3] = U[a, k, 1]
+            hold_voltage(U[a], k, uu[a])
             nis, rejected, fault = filter_step(
-                kind, X[a], PP[a], safe[a], P0, Z[a, k], R[a, k], uu, dt,
+                kind, X[a], PP[a], safe[a], P0, Z[a, k], R[a, k], uu[a], dt,
                 q_step, q_rate, q_rate2, wm, wc, lam, kp, p, fp, soc, ws, uw,
             )  # fmt: skip
             write_output(out[a, k], X[a], PP[a], nis, rejected, fault, p, fp, d8)
