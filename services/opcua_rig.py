@@ -149,6 +149,8 @@ class OpcUaSource:
         self.published = 0
         self.first_t = math.nan  # s, the first sample published (a gateway keeps no history)
         self.last_t = math.nan
+        self.newest_t = -math.inf  # s, the newest sample time seen in any notification
+        self.late = 0  # rows completed after a later row was already published: dropped
         self.commands = 0
         self.rejected = 0
         self._limit: float | None = None
@@ -165,15 +167,26 @@ class OpcUaSource:
         except bus.CodecError:
             self.rejected += 1
 
+    REORDER_WINDOW = 0.02  # s: a row is published once samples this much newer have been seen
+
     def _row_done(self, t: float, row: dict, pub) -> None:
         self.batch.append({"t": t, **row})
-        if len(self.batch) >= self.batch_rows:
+        if len(self.batch) >= 2 * self.batch_rows:
             self._flush(pub)
 
-    def _flush(self, pub) -> None:
+    def _flush(self, pub, final: bool = False) -> None:
+        """Publish the complete rows in time order. Notifications of one sample can complete
+        after those of a later one; rows wait a reorder window so time never runs backwards."""
         if not self.batch:
             return
-        rows, self.batch = sorted(self.batch, key=lambda r: r["t"]), []
+        horizon = math.inf if final else self.newest_t - self.REORDER_WINDOW
+        self.batch.sort(key=lambda r: r["t"])
+        ready = [r for r in self.batch if r["t"] <= horizon]
+        self.batch = [r for r in self.batch if r["t"] > horizon]
+        rows = [r for r in ready if not r["t"] <= self.last_t]
+        self.late += len(ready) - len(rows)
+        if not rows:
+            return
         cols = {"t": np.array([r["t"] for r in rows])}
         for name in FLOAT_SIGNALS[:-1]:
             cols[name] = np.array([r[name] for r in rows], float)
@@ -204,6 +217,7 @@ class OpcUaSource:
                 t = unstamp(ts)
                 if t > 1e8:  # the variable's initial value, stamped with the wall clock
                     return
+                source.newest_t = max(source.newest_t, t)
                 row = source.rows.setdefault(t, {})
                 row[names[node.nodeid.to_string()]] = val
                 last_data[0] = time.monotonic()
@@ -227,7 +241,7 @@ class OpcUaSource:
                         await limit_node.write_value(ua.DataValue(ua.Variant(limit, ua.VariantType.Double)))
                     self._flush(pub)
                     await asyncio.sleep(0.005)
-                self._flush(pub)
+                self._flush(pub, final=True)
         finally:
             sub_cmd.undeclare()
             pub.undeclare()

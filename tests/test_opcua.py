@@ -46,7 +46,7 @@ def test_opcua_path_gives_the_estimates_of_the_direct_simulator():
     assert rig.samples == 2001
     # from the first sample after the client subscribed to the end, every one reached the bus
     assert source.first_t < 0.1 and source.last_t == 2.0
-    assert source.published == round((source.last_t - source.first_t) * 1000) + 1
+    assert source.late == 0 and source.published == round((source.last_t - source.first_t) * 1000) + 1
     w = service.workers[("rig", "axle1")]
     assert w.stats.samples == source.published and w.tracker.lost == 0
     # the same programme read directly, through the same estimator

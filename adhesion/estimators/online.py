@@ -20,6 +20,7 @@ from adhesion.estimators.model import CH_THETA_R, CH_W_R, N_CH
 from adhesion.estimators.replay import OUTPUT_COLUMNS
 from adhesion.params import Rig
 
+WARMUP_TOLERANCE = 1e-9  # s: sample times carry rounding
 DEFAULT_ENCODER_SPEED_VARIANCE = 0.06  # (rad/s)^2: a 10 ms difference of a 1024-pulse encoder
 
 
@@ -65,8 +66,7 @@ class OnlineEstimator:
         self._last_u = np.full(2, np.nan)
         self._started_at = math.nan
         self._warm = False
-        self._warm_index = 0
-        self._since_start = 0
+        self._warm_until = math.nan  # s: the first sample at or after this restarts the friction
         self._counts: bool | None = None
         self.degraded = CH_W_R not in MEASUREMENT_SETS[self.settings.measurements]
 
@@ -97,8 +97,9 @@ class OnlineEstimator:
         if n == 0:
             return np.empty((0, N_OUT))
         if math.isfinite(self._last_t) and not self._warm:
-            # the friction states restart at the warm-up sample itself, as in estimate_recording
-            split = self._warm_index - self._since_start
+            # the friction states restart at the warm-up sample itself, as in estimate_recording;
+            # by time, so batches of any size (and any sample rate) end the warm-up alike
+            split = int(np.searchsorted(t, self._warm_until - WARMUP_TOLERANCE))
             if 0 < split < n:
                 head = self.process({k: v[:split] for k, v in batch.items()})
                 return np.vstack([head, self.process({k: v[split:] for k, v in batch.items()})])
@@ -113,13 +114,12 @@ class OnlineEstimator:
             first = int(np.argmax(np.all(np.isfinite(z[:, :5]), axis=1)))
             f.initialise(z[first], counts=bool(self._counts))
             self._started_at = t[first]
-            dt = float(np.median(np.diff(t))) if n > 1 else 1.0 / self.rig.sampling.rate
-            self._warm_index = first + max(0, int(round(self.settings.warmup / dt)))
-            self._since_start = 0
-            if self._warm_index < n and self._warm_index > first:
+            self._warm_until = t[first] + self.settings.warmup
+            split = int(np.searchsorted(t, self._warm_until - WARMUP_TOLERANCE))
+            if first < split < n:
                 # the warm-up ends inside this first batch: run up to it, then the rest
-                head = {k: v[: self._warm_index] for k, v in batch.items()}
-                tail = {k: v[self._warm_index :] for k, v in batch.items()}
+                head = {k: v[:split] for k, v in batch.items()}
+                tail = {k: v[split:] for k, v in batch.items()}
                 return np.vstack([self.process(head), self.process(tail)])
             # the first row starts the filter (no prediction), as in estimate_recording
             tt, zz, rr, uu = t, z, r, u
@@ -143,7 +143,6 @@ class OnlineEstimator:
             out = full[1:]
         if not self._warm:
             out[:, O_MU0_STD] = np.maximum(out[:, O_MU0_STD], self.settings.mu0_prior_std)
-        self._since_start += n
         self._last_t = t[-1]
         if np.all(np.isfinite(u[-1])):
             self._last_u = u[-1].copy()
