@@ -190,12 +190,15 @@ def run_closed_loop(
     settings: ReadhesionSettings | None = None,
     progress: Callable[[int, int], None] | None = None,
     estimate_fault: Callable[[float, Latest], Latest] | None = None,
+    sample_fault: Callable[[dict], dict] | None = None,
 ) -> Recording:
     """The simulator, the UKF and the re-adhesion controller in one process (thesis Figure 4-15).
 
     With ``settings.enabled`` false the same loop runs without limiting the torque.
     estimate_fault : optional hook that may corrupt the estimate the controller sees
         (fault tests: a NaN or a missing estimate).
+    sample_fault : optional hook that corrupts each batch on its way to the estimator (a failing
+        sensor, e.g. adhesion.faults.FaultInjector); the plant and the returned samples are sound.
     Returns the samples with the truth, the estimates (columns est_*), the torque limit and
     the controller's status (control_status: index into STATUSES).
     """
@@ -211,12 +214,13 @@ def run_closed_loop(
         online.process(batch)
         if settings.enabled:
             limit = ctrl.update(float(batch["t"][-1]) + sim.dt, online.latest)
-    parts, est_parts, status_parts = [], [], []
+    parts, est_parts, status_parts, degraded_parts = [], [], [], []
     while not sim.done:
         batch = sim.step(n_per, torque_limit=limit)
-        out = online.process(batch)
+        out = online.process(batch if sample_fault is None else sample_fault(batch))
         parts.append(batch)
         est_parts.append(out)
+        degraded_parts.append(np.full(len(batch["t"]), online.latest.degraded))
         seen = online.latest if estimate_fault is None else estimate_fault(sim.t, online.latest)
         if settings.enabled:
             limit = ctrl.update(sim.t, seen)
@@ -235,6 +239,7 @@ def run_closed_loop(
     from adhesion.estimators.kernels import O_MU0_STD
 
     cols["est_mu0_std"] = est[:, O_MU0_STD]
+    cols["est_degraded"] = np.concatenate(degraded_parts)
     # the status during a period applies to the limit used in the next one
     status = np.concatenate(status_parts)
     cols["control_status"] = np.concatenate([[STATUS_CODE["safe: no estimate"]], status[:-1]])

@@ -2,13 +2,19 @@
 
 Estimates and alarms arrive from the bus (or are handed to ``app.state.hub.ingest`` in
 process); they are kept live in memory and written to the SQLite store, which survives
-restarts. The API is read-only and binds 127.0.0.1 unless told otherwise. OpenAPI at /docs.
+restarts. The API binds 127.0.0.1 unless told otherwise. OpenAPI at /docs.
+
+Everything is read-only except acknowledging an alarm, which needs the bearer token of the
+configuration (``--token-file`` or ``ADHESION_API_TOKEN``); without a configured token no
+request may change anything.
 """
 
 from __future__ import annotations
 
 import asyncio
 import math
+import os
+import secrets
 import threading
 import time
 from collections import deque
@@ -17,7 +23,8 @@ from dataclasses import dataclass, field
 from typing import Annotated
 
 import numpy as np
-from fastapi import FastAPI, HTTPException, Query, WebSocket, WebSocketDisconnect
+from fastapi import Depends, FastAPI, HTTPException, Path, Query, WebSocket, WebSocketDisconnect
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 from pydantic import BaseModel
 
@@ -26,6 +33,9 @@ from services.store import Store
 
 STALE_AFTER = 1.0  # s without a new estimate: the axle is stale
 CURVE_POINTS = 3000
+GAP_AFTER = 0.25  # s between consecutive stored estimates that is reported as a gap
+TOKEN_ENV = "ADHESION_API_TOKEN"
+BEARER = HTTPBearer(auto_error=False)
 
 
 @dataclass
@@ -35,6 +45,7 @@ class ApiSettings:
     host: str = "127.0.0.1"
     port: int = 8000
     flush_period: float = 0.1  # s between store commits
+    token: str | None = None  # bearer token for the endpoints that change state; None: they refuse
 
 
 class Hub:
@@ -68,6 +79,8 @@ class Hub:
                     )
         elif kind == "alarm":
             self.store.add_alarm(msg, now)
+        elif kind == "event":
+            self.store.add_event(msg, now)
         for loop, q in list(self.listeners):
             try:
                 loop.call_soon_threadsafe(q.put_nowait, (kind, msg))
@@ -77,7 +90,7 @@ class Hub:
     def on_bus(self, sample) -> None:
         try:
             _, _, kind = bus.parse_key(str(sample.key_expr))
-            if kind not in ("estimate", "alarm"):
+            if kind not in ("estimate", "alarm", "event"):
                 return
             self.ingest(kind, bus.decode_message(sample.payload.to_bytes(), kind))
         except bus.CodecError:
@@ -107,6 +120,9 @@ class Friction(BaseModel):
     condition: str
     age_s: float
     stale: bool
+    degraded: bool  # a sensor fault or no roller speed: the condition is withheld
+    faults: list[str]
+    torque_limit: float | None  # N m, the re-adhesion limit in force (None: no limit or no control)
 
 
 class AxleSummary(BaseModel):
@@ -131,11 +147,18 @@ class EstimateRow(BaseModel):
     condition: str | None
 
 
+class Gap(BaseModel):
+    after: float  # s, the last estimate before the gap
+    before: float  # s, the first estimate after it
+    seconds: float
+
+
 class History(BaseModel):
     vehicle: str
     axle: str
     estimates: list[EstimateRow]
     truncated: bool  # more rows matched than the limit returned: page on from the last t
+    gaps: list[Gap]  # stretches without estimates (a service down, a source lost), never filled in
 
 
 class Curve(BaseModel):
@@ -149,11 +172,27 @@ class Curve(BaseModel):
 
 
 class Alarm(BaseModel):
+    id: int
     vehicle: str
     axle: str
     t: float | None
     event: str
     condition: str
+    received: float
+    acknowledged: float | None  # Unix time of the acknowledgement
+    acknowledged_note: str | None
+
+
+class Acknowledgement(BaseModel):
+    note: str = ""
+
+
+class Event(BaseModel):
+    vehicle: str
+    axle: str
+    t: float | None
+    event: str  # sensor fault onset/clearance, reinitialised, covariance_restart, source_restart
+    detail: str | None
     received: float
 
 
@@ -192,6 +231,14 @@ def create_app(settings: ApiSettings | None = None, rig=None) -> FastAPI:
             store.close()
 
     app = FastAPI(title="adhesion", summary="Wheel-rail adhesion of every axle, live", lifespan=lifespan)
+    token = settings.token if settings.token is not None else os.environ.get(TOKEN_ENV) or None
+
+    def authorised(credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]) -> None:
+        challenge = {"WWW-Authenticate": "Bearer"}
+        if token is None:
+            raise HTTPException(401, "this API has no token configured: nothing may be changed", headers=challenge)
+        if credentials is None or not secrets.compare_digest(credentials.credentials.encode(), token.encode()):
+            raise HTTPException(401, "a valid bearer token is needed to change state", headers=challenge)
 
     def find(axle: str, vehicle: str | None) -> tuple[str, str]:
         hub: Hub = app.state.hub
@@ -230,7 +277,9 @@ def create_app(settings: ApiSettings | None = None, rig=None) -> FastAPI:
         age = time.time() - hub.received_at[key]
         stale = age > STALE_AFTER
         return Friction(vehicle=key[0], axle=key[1], t=msg["t"], mu0=msg["mu0"], mu0_std=msg["mu0_std"],
-                        condition="unknown" if stale else msg["condition"], age_s=age, stale=stale)  # fmt: skip
+                        condition="unknown" if stale else msg["condition"], age_s=age, stale=stale,
+                        degraded=bool(msg.get("degraded", False)), faults=list(msg.get("faults") or []),
+                        torque_limit=msg.get("torque_limit"))  # fmt: skip
 
     @app.get("/axles/{axle}/history", response_model=History)
     def history(
@@ -243,10 +292,16 @@ def create_app(settings: ApiSettings | None = None, rig=None) -> FastAPI:
         start = -math.inf if start is None else start
         end = math.inf if end is None else end
         if not start <= end:
-            raise HTTPException(422, [{"loc": ["query", "end"], "msg": "end must not be before start"}])
+            # shaped as FastAPI's own validation errors, as the OpenAPI document promises
+            raise HTTPException(422, [{"type": "value_error", "loc": ["query", "end"],
+                                       "msg": "end must not be before start", "input": str(end)}])  # fmt: skip
         key = find(axle, vehicle)
         rows, truncated = app.state.hub.store.history(key[0], key[1], start, end, limit)
-        return History(vehicle=key[0], axle=key[1], estimates=[EstimateRow(**r) for r in rows], truncated=truncated)
+        times = np.array([r["t"] for r in rows if r["t"] is not None], float)
+        jumps = np.flatnonzero(np.diff(times) > GAP_AFTER)
+        gaps = [Gap(after=times[j], before=times[j + 1], seconds=times[j + 1] - times[j]) for j in jumps]
+        return History(vehicle=key[0], axle=key[1], estimates=[EstimateRow(**r) for r in rows], truncated=truncated,
+                       gaps=gaps)  # fmt: skip
 
     @app.get("/axles/{axle}/curve", response_model=Curve)
     def curve(axle: str, vehicle: str | None = None) -> Curve:
@@ -281,6 +336,24 @@ def create_app(settings: ApiSettings | None = None, rig=None) -> FastAPI:
     @app.get("/alarms", response_model=list[Alarm])
     def alarms(limit: Annotated[int, Query(ge=1, le=10_000)] = 100) -> list[Alarm]:
         return [Alarm(**a) for a in app.state.hub.store.alarms(limit)]
+
+    @app.post(
+        "/alarms/{alarm_id}/acknowledge",
+        response_model=Alarm,
+        dependencies=[Depends(authorised)],
+        responses={401: {"description": "no or a wrong bearer token"}, 404: {"description": "no such alarm"}},
+    )
+    def acknowledge(alarm_id: Annotated[int, Path(ge=1, le=2**62)], body: Acknowledgement | None = None) -> Alarm:
+        """Acknowledge an alarm (the one change this API allows; needs the configured bearer token)."""
+        done = app.state.hub.store.acknowledge_alarm(alarm_id, time.time(), (body or Acknowledgement()).note[:500])
+        if done is None:
+            raise HTTPException(404, f"no alarm {alarm_id}")
+        return Alarm(**done)
+
+    @app.get("/events", response_model=list[Event])
+    def events_list(limit: Annotated[int, Query(ge=1, le=10_000)] = 100) -> list[Event]:
+        """Sensor faults, filter restarts and source restarts, newest first."""
+        return [Event(**e) for e in app.state.hub.store.events(limit)]
 
     async def events():
         loop = asyncio.get_running_loop()
@@ -322,10 +395,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-bus", action="store_true")
     ap.add_argument("--host", default="127.0.0.1", help="bind address (127.0.0.1 unless told otherwise)")
     ap.add_argument("--port", type=int, default=8000)
+    ap.add_argument("--token-file", help=f"file holding the bearer token for changes (else ${TOKEN_ENV})")
     args = ap.parse_args(argv)
     from services.zsession import DEFAULT_ENDPOINT
 
+    token = None
+    if args.token_file:
+        with open(args.token_file) as fh:
+            token = fh.read().strip() or None
+        if token is None:
+            ap.error(f"--token-file {args.token_file}: the file is empty")
     connect = [] if args.no_bus else (args.connect or [DEFAULT_ENDPOINT])
-    app = create_app(ApiSettings(db=args.db, connect=connect, host=args.host, port=args.port))
+    app = create_app(ApiSettings(db=args.db, connect=connect, host=args.host, port=args.port, token=token))
     uvicorn.run(app, host=args.host, port=args.port, timeout_graceful_shutdown=2, log_level="info")
     return 0

@@ -7,6 +7,7 @@ Keys, one wheelset per axle::
     adhesion/<vehicle>/<axle>/command    torque-limit commands (JSON)
     adhesion/<vehicle>/<axle>/alarm      low-adhesion onsets and clearances (JSON)
     adhesion/<vehicle>/<axle>/status     source and estimator status (JSON)
+    adhesion/<vehicle>/<axle>/event      sensor faults, filter restarts, source restarts (JSON)
 
 ``adhesion/*/**`` (or ``adhesion/**``) subscribes a fleet view. Vehicle and axle names are
 letters, digits, '-' and '_' (no '/', '*', '$': they would change the key's meaning).
@@ -74,7 +75,7 @@ SAMPLE_COLUMNS = (
 )
 COLUMN_ID = {name: i for i, name in enumerate(SAMPLE_COLUMNS)}
 INTEGER_COLUMNS = frozenset(recording.INTEGER_COLUMNS)
-KINDS = ("samples", "estimate", "command", "alarm", "status")
+KINDS = ("samples", "estimate", "command", "alarm", "status", "event")
 _NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
 
@@ -231,6 +232,9 @@ MESSAGE_FIELDS = {
     "command": {"t": float, "torque_limit": float, "status": str, "issuer": str},
     "alarm": {"t": float, "event": str, "condition": str},
     "status": {"t": float, "state": str},
+    # event: "onset"/"clearance" of a sensor fault (detail: its name), "reinitialised",
+    # "covariance_restart", "source_restart"; detail says what happened
+    "event": {"t": float, "event": str, "detail": str},
 }
 CONDITIONS = ("dry", "wet", "low", "very_low", "unknown")
 

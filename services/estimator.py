@@ -48,6 +48,7 @@ class AxleStats:
     estimates: int = 0
     commands: int = 0
     alarms: int = 0
+    events: int = 0
 
 
 class AxleWorker:
@@ -60,21 +61,46 @@ class AxleWorker:
         self.pub_estimate = session.declare_publisher(bus.key(vehicle, axle, "estimate"))
         self.pub_command = reliable_publisher(session, bus.key(vehicle, axle, "command"))
         self.pub_alarm = reliable_publisher(session, bus.key(vehicle, axle, "alarm"))
+        self.pub_event = reliable_publisher(session, bus.key(vehicle, axle, "event"))
+        self.rig = rig
         self._next_estimate_t = -math.inf
+        self._last_t = -math.inf
         self._low = False
-        self._seq = {"estimate": 0, "command": 0, "alarm": 0}
+        self._limit = math.inf
+        self._seq = {"estimate": 0, "command": 0, "alarm": 0, "event": 0}
 
     def _next(self, kind: str) -> int:
         self._seq[kind] += 1
         return self._seq[kind] - 1
 
+    def publish_event(self, t: float, event: str, detail: str) -> None:
+        self.pub_event.put(bus.encode_message("event", self.vehicle, self.axle, self._next("event"), t=t,
+                                              event=event, detail=detail))  # fmt: skip
+        self.stats.events += 1
+        log.info("%s/%s at t=%.4f s: %s (%s)", self.vehicle, self.axle, t, event, detail)
+
+    def _source_restarted(self, batch: bus.SampleBatch) -> bool:
+        # a source numbers its batches from 0 and its times increase; either going back is a new run
+        t0 = float(batch.columns["t"][0])
+        return self.tracker.last is not None and (batch.sequence == 0 or t0 < self._last_t)
+
     def handle(self, batch: bus.SampleBatch) -> None:
+        if self._source_restarted(batch):
+            self.publish_event(float(batch.columns["t"][0]), "source_restart",
+                               f"batch {batch.sequence} after {self.tracker.last}: filter started afresh")  # fmt: skip
+            self.tracker = bus.SequenceTracker()
+            self.online = OnlineEstimator(self.rig, self.config.estimator, self.config.conditions)
+            self.control = ReadhesionController(self.rig, self.config.readhesion)
+            self._next_estimate_t = -math.inf
         if not self.tracker.accept(batch.sequence):
             return
         self.stats.batches += 1
         self.stats.samples += batch.rows
         out = self.online.process(batch.columns)
         t = np.asarray(batch.columns["t"], float)
+        self._last_t = float(t[-1])
+        for e in self.online.pop_events():
+            self.publish_event(e.t, e.event, e.detail)
         period = 1.0 / self.config.estimate_rate
         words = self.online.conditions
         for k in range(len(t)):
@@ -84,7 +110,8 @@ class AxleWorker:
                 self.pub_estimate.put(bus.encode_message(
                     "estimate", self.vehicle, self.axle, self._next("estimate"), t=t[k], mu0=row[0],
                     mu0_std=row[8], mu=row[1], creepage=row[2], creep_force=row[3], t_e=row[4], t_load=row[5],
-                    omega_roller=row[6], condition=str(words[k]),
+                    omega_roller=row[6], condition=str(words[k]), degraded=self.online.latest.degraded,
+                    faults=list(self.online.latest.faults), torque_limit=self._limit if self.config.control else None,
                 ))  # fmt: skip
                 self.stats.estimates += 1
         latest = self.online.latest
@@ -97,7 +124,7 @@ class AxleWorker:
             self._low = low
             self.stats.alarms += 1
         if self.config.control:
-            limit = self.control.update(latest.t, latest)
+            limit = self._limit = self.control.update(latest.t, latest)
             self.pub_command.put(bus.encode_message(
                 "command", self.vehicle, self.axle, self._next("command"), t=latest.t, torque_limit=limit,
                 status=self.control.status, issuer=self.config.identity,
@@ -105,7 +132,7 @@ class AxleWorker:
             self.stats.commands += 1
 
     def close(self) -> None:
-        for p in (self.pub_estimate, self.pub_command, self.pub_alarm):
+        for p in (self.pub_estimate, self.pub_command, self.pub_alarm, self.pub_event):
             p.undeclare()
 
 

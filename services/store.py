@@ -24,7 +24,14 @@ CREATE TABLE IF NOT EXISTS alarms (
     vehicle TEXT NOT NULL, axle TEXT NOT NULL, seq INTEGER, received REAL NOT NULL,
     t REAL, event TEXT, condition TEXT
 );
+CREATE TABLE IF NOT EXISTS events (
+    vehicle TEXT NOT NULL, axle TEXT NOT NULL, seq INTEGER, received REAL NOT NULL,
+    t REAL, event TEXT, detail TEXT
+);
 """
+# columns added after the first release: added to older files when they are opened
+_ADDED_COLUMNS = {"alarms": (("acknowledged", "REAL"), ("acknowledged_note", "TEXT"))}
+ALARM_FIELDS = ("id", "vehicle", "axle", "t", "event", "condition", "received", "acknowledged", "acknowledged_note")
 
 
 class Store:
@@ -36,6 +43,11 @@ class Store:
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=FULL")
         self._db.executescript(_SCHEMA)
+        for table, cols in _ADDED_COLUMNS.items():
+            have = {r[1] for r in self._db.execute(f"PRAGMA table_info({table})")}
+            for name, typ in cols:
+                if name not in have:
+                    self._db.execute(f"ALTER TABLE {table} ADD COLUMN {name} {typ}")
         self._lock = threading.Lock()
 
     def close(self) -> None:
@@ -54,9 +66,36 @@ class Store:
     def add_alarm(self, a: dict, received: float) -> None:
         with self._lock:
             self._db.execute(
-                "INSERT INTO alarms VALUES (?, ?, ?, ?, ?, ?, ?)",
+                "INSERT INTO alarms (vehicle, axle, seq, received, t, event, condition) VALUES (?, ?, ?, ?, ?, ?, ?)",
                 (a["vehicle"], a["axle"], a.get("seq"), received, a.get("t"), a.get("event"), a.get("condition")),
             )
+
+    def acknowledge_alarm(self, alarm_id: int, when: float, note: str) -> dict | None:
+        """Mark an alarm acknowledged; the alarm as now stored, None if there is no such alarm."""
+        with self._lock:
+            cur = self._db.execute(
+                "UPDATE alarms SET acknowledged = ?, acknowledged_note = ? WHERE rowid = ?", (when, note, alarm_id)
+            )
+            if cur.rowcount == 0:
+                return None
+            row = self._db.execute(f"SELECT rowid, {', '.join(ALARM_FIELDS[1:])} FROM alarms WHERE rowid = ?",
+                                   (alarm_id,)).fetchone()  # fmt: skip
+        return dict(zip(ALARM_FIELDS, row, strict=True))
+
+    def add_event(self, e: dict, received: float) -> None:
+        with self._lock:
+            self._db.execute(
+                "INSERT INTO events VALUES (?, ?, ?, ?, ?, ?, ?)",
+                (e["vehicle"], e["axle"], e.get("seq"), received, e.get("t"), e.get("event"), e.get("detail")),
+            )
+
+    def events(self, limit: int) -> list[dict]:
+        names = ("vehicle", "axle", "t", "event", "detail", "received")
+        with self._lock:
+            cur = self._db.execute(
+                f"SELECT {', '.join(names)} FROM events ORDER BY received DESC, rowid DESC LIMIT ?", (limit,)
+            )
+            return [dict(zip(names, r, strict=True)) for r in cur.fetchall()]
 
     def history(self, vehicle: str, axle: str, start: float, end: float, limit: int) -> tuple[list[dict], bool]:
         with self._lock:
@@ -71,12 +110,10 @@ class Store:
     def alarms(self, limit: int) -> list[dict]:
         with self._lock:
             cur = self._db.execute(
-                "SELECT vehicle, axle, t, event, condition, received FROM alarms"
-                " ORDER BY received DESC, rowid DESC LIMIT ?",
+                f"SELECT rowid, {', '.join(ALARM_FIELDS[1:])} FROM alarms ORDER BY received DESC, rowid DESC LIMIT ?",
                 (limit,),
             )
-            return [dict(zip(("vehicle", "axle", "t", "event", "condition", "received"), r, strict=True))
-                    for r in cur.fetchall()]  # fmt: skip
+            return [dict(zip(ALARM_FIELDS, r, strict=True)) for r in cur.fetchall()]
 
     def axles(self) -> list[tuple[str, str]]:
         with self._lock:

@@ -152,3 +152,50 @@ def test_stale_axles_and_the_curve(tmp_path):
         code, fr = s.get("/axles/axle1/friction")
         assert fr["stale"] is True and fr["condition"] == "unknown"
         assert s.get("/axles")[1][0]["stale"] is True
+
+
+def post(port, path, body=None, token=None):
+    req = urllib.request.Request(
+        f"http://127.0.0.1:{port}{path}",
+        method="POST",
+        data=json.dumps(body or {}).encode(),
+        headers={"Content-Type": "application/json"},
+    )
+    if token is not None:
+        req.add_header("Authorization", f"Bearer {token}")
+    try:
+        with urllib.request.urlopen(req, timeout=5) as r:
+            return r.status, json.loads(r.read()), r.headers
+    except urllib.error.HTTPError as e:
+        return e.code, json.loads(e.read()), e.headers
+
+
+def test_changes_need_the_token_and_gaps_show(tmp_path):
+    alarm = {"v": 1, "kind": "alarm", "vehicle": "t1", "axle": "axle1", "seq": 0, "t": 0.5, "event": "onset",
+             "condition": "low"}  # fmt: skip
+    # no token configured: nothing may be changed, whatever is sent
+    with Server(ApiSettings(db=str(tmp_path / "n.sqlite"))) as s:
+        s.app.state.hub.ingest("alarm", alarm)
+        code, err, headers = post(s.port, "/alarms/1/acknowledge", token="anything")
+        assert code == 401 and "no token configured" in err["detail"] and headers["WWW-Authenticate"] == "Bearer"
+    with Server(ApiSettings(db=str(tmp_path / "t.sqlite"), token="s3cret", flush_period=0.02)) as s:
+        hub = s.app.state.hub
+        hub.ingest("alarm", alarm)
+        aid = s.get("/alarms")[1][0]["id"]
+        assert post(s.port, f"/alarms/{aid}/acknowledge")[0] == 401
+        assert post(s.port, f"/alarms/{aid}/acknowledge", token="wrong")[0] == 401
+        assert s.get("/alarms")[1][0]["acknowledged"] is None  # refused requests changed nothing
+        code, done, _ = post(s.port, f"/alarms/{aid}/acknowledge", {"note": "sanded"}, token="s3cret")
+        assert code == 200 and done["acknowledged"] > 0 and done["acknowledged_note"] == "sanded"
+        assert post(s.port, "/alarms/999/acknowledge", token="s3cret")[0] == 404
+        assert post(s.port, "/alarms/0/acknowledge", token="s3cret")[0] == 422
+        # a stretch without estimates is reported as a gap, not filled in
+        for t in [0.0, 0.01, 0.02, 1.52, 1.53]:
+            hub.ingest("estimate", estimate(t))
+        hub.ingest("event", {"v": 1, "kind": "event", "vehicle": "t1", "axle": "axle1", "seq": 0, "t": 1.52,
+                             "event": "source_restart", "detail": "test"})  # fmt: skip
+        time.sleep(0.2)
+        code, h = s.get("/axles/axle1/history")
+        assert code == 200 and len(h["estimates"]) == 5
+        assert h["gaps"] == [{"after": 0.02, "before": 1.52, "seconds": pytest.approx(1.5)}]
+        assert s.get("/events")[1][0]["event"] == "source_restart"

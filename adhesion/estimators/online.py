@@ -15,13 +15,23 @@ import numpy as np
 from adhesion.detect import ConditionClassifier, ConditionSettings
 from adhesion.estimators import kernels
 from adhesion.estimators.filters import CHANNEL_COLUMN, MEASUREMENT_SETS, EstimatorSettings, KalmanEstimator
-from adhesion.estimators.kernels import N_OUT, O_FAULT, O_MU0_STD, O_REJECTED
+from adhesion.estimators.kernels import N_OUT, O_FAULT, O_MU0_STD, O_NIS, O_REJECTED
 from adhesion.estimators.model import CH_THETA_R, CH_W_R, N_CH
 from adhesion.estimators.replay import OUTPUT_COLUMNS
+from adhesion.faults import FaultSettings, SignalMonitor
 from adhesion.params import Rig
 
 WARMUP_TOLERANCE = 1e-9  # s: sample times carry rounding
 DEFAULT_ENCODER_SPEED_VARIANCE = 0.06  # (rad/s)^2: a 10 ms difference of a 1024-pulse encoder
+DIVERGENCE_WINDOW = 0.05  # s of samples whose median NIS decides divergence
+DIVERGENCE_NIS = 1000.0  # median normalised innovation squared beyond which the filter has lost the plant
+
+
+@dataclass(frozen=True)
+class FilterEvent:
+    t: float  # s, sample time
+    event: str  # "reinitialised", "covariance_restart", or a sensor fault's "onset"/"clearance"
+    detail: str  # what happened, for a person
 
 
 @dataclass
@@ -40,7 +50,8 @@ class Latest:
     omega_motor: float = math.nan  # rad/s
     residual_ratio: float = math.nan  # D of the friction law
     condition: str = "unknown"
-    degraded: bool = False  # the roller speed is not measured: no definite condition
+    degraded: bool = False  # no roller speed, or a sensor fault: no definite condition
+    faults: tuple[str, ...] = ()  # active sensor faults (adhesion.faults)
 
 
 class OnlineEstimator:
@@ -52,6 +63,7 @@ class OnlineEstimator:
         settings: EstimatorSettings | None = None,
         conditions: ConditionSettings | None = None,
         sample_period: float | None = None,
+        faults: FaultSettings | None = None,
     ):
         self.rig = rig
         self.settings = settings or EstimatorSettings()
@@ -68,7 +80,33 @@ class OnlineEstimator:
         self._warm = False
         self._warm_until = math.nan  # s: the first sample at or after this restarts the friction
         self._counts: bool | None = None
-        self.degraded = CH_W_R not in MEASUREMENT_SETS[self.settings.measurements]
+        self.without_roller = CH_W_R not in MEASUREMENT_SETS[self.settings.measurements]
+        self.monitor = SignalMonitor(faults or FaultSettings())
+        self.events: list[FilterEvent] = []  # unread; the service publishes and clears them
+        self.reinitialisations = 0
+        self._nis_tail = np.empty(0)  # NIS of the last DIVERGENCE_WINDOW of samples
+        self._t_tail = np.empty(0)
+        self._last_z: np.ndarray | None = None
+
+    @property
+    def degraded(self) -> bool:
+        return self.without_roller or self.monitor.degraded
+
+    def pop_events(self) -> list[FilterEvent]:
+        out, self.events = self.events, []
+        return out
+
+    def reinitialise(self, reason: str) -> None:
+        """Start the filter again from the latest measurements, with a new warm-up."""
+        if self._last_z is None:
+            return
+        self.filter.initialise(self._last_z, counts=bool(self._counts))
+        self._warm = False
+        self._warm_until = self._last_t + self.settings.warmup
+        self._nis_tail = np.empty(0)
+        self._t_tail = np.empty(0)
+        self.reinitialisations += 1
+        self.events.append(FilterEvent(self._last_t, "reinitialised", reason))
 
     def _matrices(self, batch: dict[str, np.ndarray]):
         n = len(batch["t"])
@@ -91,7 +129,62 @@ class OnlineEstimator:
         return z, r, u
 
     def process(self, batch: dict[str, np.ndarray]) -> np.ndarray:
-        """Run the filter over a batch; returns the (n, N_OUT) outputs, one row per sample."""
+        """Run the filter over a batch; returns the (n, N_OUT) outputs, one row per sample.
+
+        Sensor faults are checked first: untrusted channels reach the filter as NaN, and while
+        any fault is active the condition is ``unknown``. A filter that has lost the plant
+        (median NIS beyond DIVERGENCE_NIS over DIVERGENCE_WINDOW) is started again from the
+        latest measurements; a fault clearing on the roller encoder does the same, since its
+        angle has moved on unseen."""
+        if len(batch["t"]) == 0:
+            return np.empty((0, N_OUT))
+        roller_was_lost = "roller_encoder" in self.monitor.active
+        clean = self.monitor.check(batch)
+        for e in self.monitor.pop_events():
+            self.events.append(FilterEvent(e.t, e.event, e.fault))
+        if roller_was_lost and "roller_encoder" not in self.monitor.active:
+            self.reinitialise("roller encoder back")
+        out = self._process(clean)
+        self._watch_divergence(np.asarray(batch["t"], float), out)
+        words = self.classifier.words(out[:, 0], out[:, O_MU0_STD])
+        if self.degraded:
+            words[:] = "unknown"
+        self._words = words
+        last = out[-1]
+        d = dict(zip(OUTPUT_COLUMNS, map(float, last[: len(OUTPUT_COLUMNS)]), strict=True))
+        self.latest = Latest(
+            t=float(batch["t"][-1]),
+            mu0_std=float(last[O_MU0_STD]),
+            condition=str(words[-1]),
+            degraded=self.degraded,
+            faults=tuple(sorted(self.monitor.active)),
+            residual_ratio=self.residual_ratio(),
+            **d,
+        )
+        return out
+
+    def _watch_divergence(self, t: np.ndarray, out: np.ndarray) -> None:
+        restarts = out[:, O_FAULT]
+        hard = np.flatnonzero((restarts == 1) | (restarts == 3))
+        if len(hard):
+            self.events.append(FilterEvent(float(t[hard[0]]), "covariance_restart",
+                                           f"{len(hard)} restart(s) from the last sound state"))  # fmt: skip
+        if self.monitor.degraded:
+            # a sensor fault explains large innovations, and a restart would not cure them:
+            # judge the filter again once the signals are sound
+            self._nis_tail, self._t_tail = np.empty(0), np.empty(0)
+            return
+        self._nis_tail = np.concatenate([self._nis_tail, out[:, O_NIS]])
+        self._t_tail = np.concatenate([self._t_tail, t])
+        keep = self._t_tail >= self._t_tail[-1] - DIVERGENCE_WINDOW
+        self._nis_tail, self._t_tail = self._nis_tail[keep], self._t_tail[keep]
+        span = self._t_tail[-1] - self._t_tail[0]
+        if span >= 0.8 * DIVERGENCE_WINDOW:
+            median = float(np.median(self._nis_tail))
+            if not median <= DIVERGENCE_NIS:  # NaN too
+                self.reinitialise(f"median NIS {median:.3g} over {DIVERGENCE_WINDOW * 1e3:.0f} ms")
+
+    def _process(self, batch: dict[str, np.ndarray]) -> np.ndarray:
         t = np.asarray(batch["t"], float)
         n = len(t)
         if n == 0:
@@ -101,8 +194,8 @@ class OnlineEstimator:
             # by time, so batches of any size (and any sample rate) end the warm-up alike
             split = int(np.searchsorted(t, self._warm_until - WARMUP_TOLERANCE))
             if 0 < split < n:
-                head = self.process({k: v[:split] for k, v in batch.items()})
-                return np.vstack([head, self.process({k: v[split:] for k, v in batch.items()})])
+                head = self._process({k: v[:split] for k, v in batch.items()})
+                return np.vstack([head, self._process({k: v[split:] for k, v in batch.items()})])
             if split <= 0:
                 self.filter.restart_friction()
                 self._warm = True
@@ -120,7 +213,7 @@ class OnlineEstimator:
                 # the warm-up ends inside this first batch: run up to it, then the rest
                 head = {k: v[:split] for k, v in batch.items()}
                 tail = {k: v[split:] for k, v in batch.items()}
-                return np.vstack([self.process(head), self.process(tail)])
+                return np.vstack([self._process(head), self._process(tail)])
             # the first row starts the filter (no prediction), as in estimate_recording
             tt, zz, rr, uu = t, z, r, u
             out = np.empty((n, N_OUT))
@@ -149,20 +242,9 @@ class OnlineEstimator:
         self.samples += n
         self.faults += int(np.count_nonzero(out[:, O_FAULT]))
         self.rejected += int(out[:, O_REJECTED].sum())
-        words = self.classifier.words(out[:, 0], out[:, O_MU0_STD])
-        if self.degraded:
-            words[:] = "unknown"
-        self._words = words
-        last = out[-1]
-        d = dict(zip(OUTPUT_COLUMNS, map(float, last[: len(OUTPUT_COLUMNS)]), strict=True))
-        self.latest = Latest(
-            t=float(t[-1]),
-            mu0_std=float(last[O_MU0_STD]),
-            condition=str(words[-1]),
-            degraded=self.degraded,
-            residual_ratio=self.residual_ratio(),
-            **d,
-        )
+        finite = np.isfinite(z[:, :5]).all(axis=1)
+        if finite.any():
+            self._last_z = z[int(np.flatnonzero(finite)[-1])].copy()
         return out
 
     @property

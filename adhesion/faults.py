@@ -1,0 +1,275 @@
+"""Sensor faults seen in the samples themselves, before any filter trusts them.
+
+A live axle loses its roller encoder, an inverter channel freezes at its last value, a burst
+of samples arrives as NaN, a current sensor's gain steps. None of these must reach the
+estimate as a confident number. :class:`SignalMonitor` watches each batch, names the faults
+that are active, blanks the channels that cannot be trusted (the filter then predicts across
+them) and reports onsets and clearances with their times.
+
+Rules (all times in seconds of sample time, so any sample rate and batch size behave alike):
+
+- ``roller_encoder``: the roller speed is NaN, or its count has not moved for
+  ``encoder_timeout`` while the motor turns faster than ``moving_speed``. Without the roller
+  speed the condition cannot be told (thesis 5.3, z3), so the axle is degraded.
+- ``frozen:<column>``: an inverter signal (current, voltage, motor speed) repeats the same
+  value exactly for ``frozen_after``; measured signals carry noise and never do.
+- ``nan:<column>``: a required signal is NaN.
+- ``current_gain``: the alpha and beta currents, which under field orientation are one
+  rotating vector, differ in RMS by more than ``imbalance_limit`` over a window of at least
+  ``min_half_cycles`` zero crossings: one phase sensor's gain has moved.
+
+A fault clears after ``clear_after`` of sound signal.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from adhesion.params import ParameterError
+
+INVERTER_COLUMNS = ("i_alpha", "i_beta", "u_alpha", "u_beta", "omega_motor")
+ROLLER_COLUMNS = ("omega_roller", "roller_count")
+
+
+@dataclass(frozen=True)
+class FaultSettings:
+    encoder_timeout: float = 0.02  # s without a roller count change while the motor turns
+    moving_speed: float = 10.0  # rad/s of the motor above which the roller must turn (a count per ms or more)
+    frozen_after: float = 0.01  # s an inverter signal may repeat exactly
+    clear_after: float = 0.1  # s of sound signal before a fault clears
+    imbalance_window: float = 0.2  # s of currents compared at a time
+    imbalance_limit: float = 0.2  # relative RMS difference of i_alpha and i_beta
+    min_half_cycles: int = 6  # zero crossings of i_alpha needed to compare RMS
+
+    def __post_init__(self):
+        for name in ("encoder_timeout", "frozen_after", "clear_after", "imbalance_window", "imbalance_limit"):
+            if not getattr(self, name) > 0:
+                raise ParameterError(f"faults.{name}: must be positive, got {getattr(self, name)}")
+        if self.min_half_cycles < 2:
+            raise ParameterError(f"faults.min_half_cycles: at least 2, got {self.min_half_cycles}")
+
+
+@dataclass(frozen=True)
+class FaultEvent:
+    t: float  # s, sample time of the onset or clearance
+    fault: str  # e.g. "roller_encoder", "frozen:i_alpha"
+    event: str  # "onset" or "clearance"
+
+
+@dataclass
+class _Channel:
+    last_value: float = math.nan
+    changed_at: float = math.nan  # s, last sample whose value differed from the one before
+
+
+@dataclass
+class _Imbalance:
+    start: float = math.nan
+    sum_a: float = 0.0
+    sum_b: float = 0.0
+    crossings: int = 0
+    last_sign: float = 0.0
+
+
+@dataclass
+class SignalMonitor:
+    """Per-axle fault detection over consecutive sample batches (dicts of RECORDING.md columns)."""
+
+    settings: FaultSettings = field(default_factory=FaultSettings)
+    active: dict[str, float] = field(default_factory=dict)  # fault -> onset time
+    events: list[FaultEvent] = field(default_factory=list)  # unread onsets and clearances
+    _bad_at: dict[str, float] = field(default_factory=dict)  # fault -> last sample it was seen
+    _channels: dict[str, _Channel] = field(default_factory=dict)
+    _imbalance: _Imbalance = field(default_factory=_Imbalance)
+
+    @property
+    def degraded(self) -> bool:
+        return bool(self.active)
+
+    def pop_events(self) -> list[FaultEvent]:
+        out, self.events = self.events, []
+        return out
+
+    def check(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Update the faults from a batch; returns the batch with untrusted channels blanked (NaN)."""
+        t = np.asarray(batch["t"], float)
+        if len(t) == 0:
+            return batch
+        seen: dict[str, np.ndarray] = {}  # fault -> per-sample flags in this batch
+        for col in INVERTER_COLUMNS:
+            if col in batch:
+                x = np.asarray(batch[col], float)
+                seen[f"nan:{col}"] = ~np.isfinite(x)
+                seen[f"frozen:{col}"] = self._unchanged_for(col, t, x) >= self.settings.frozen_after
+        seen["roller_encoder"] = self._roller_lost(batch, t)
+        gain = self._gain_fault(batch, t)
+        if gain is not None:
+            seen["current_gain"] = gain
+        masks = {name: self._update(name, t, flags) for name, flags in seen.items()}
+        out = dict(batch)
+        for name, mask in masks.items():
+            if not mask.any():
+                continue
+            if name.startswith(("nan:", "frozen:")):
+                col = name.split(":", 1)[1]
+                out[col] = np.where(mask, np.nan, np.asarray(batch[col], float))
+            elif name == "roller_encoder":
+                for col in ROLLER_COLUMNS:
+                    if col in batch:  # counts become float here: NaN marks the untrusted ones
+                        out[col] = np.where(mask, np.nan, np.asarray(batch[col], float))
+        return out
+
+    # --- the rules ------------------------------------------------------------------------------
+
+    def _unchanged_for(self, col: str, t: np.ndarray, x: np.ndarray, reset: np.ndarray | None = None) -> np.ndarray:
+        """Per sample, how long [s] the value has been exactly the same (0 where it moved or is NaN);
+        ``reset`` marks samples that restart the clock whatever the value."""
+        ch = self._channels.setdefault(col, _Channel(changed_at=float(t[0])))
+        prev = np.concatenate([[ch.last_value], x[:-1]])
+        moved = (x != prev) | ~np.isfinite(x)
+        if reset is not None:
+            moved |= reset
+        change_t = np.where(moved, t, -np.inf)
+        change_t[0] = max(change_t[0], ch.changed_at) if not moved[0] else t[0]
+        since = np.maximum.accumulate(change_t)
+        ch.last_value, ch.changed_at = float(x[-1]), float(since[-1])
+        return np.where(np.isfinite(x), t - since, 0.0)
+
+    def _roller_lost(self, batch, t: np.ndarray) -> np.ndarray:
+        s = self.settings
+        lost = np.zeros(len(t), bool)
+        if "omega_roller" in batch:
+            lost |= ~np.isfinite(np.asarray(batch["omega_roller"], float))
+        moving = np.abs(np.nan_to_num(np.asarray(batch.get("omega_motor", np.zeros(len(t))), float))) > s.moving_speed
+        if "roller_count" in batch:
+            # the clock runs only while the motor turns: a roller at rest may keep its count
+            still = self._unchanged_for("roller_count", t, np.asarray(batch["roller_count"], float), ~moving)
+        elif "omega_roller" in batch:
+            # a speed from counts repeats while the count rate is steady; only a stuck zero is a loss
+            w = np.asarray(batch["omega_roller"], float)
+            still = np.where(np.abs(w) < 1e-9, self._unchanged_for("omega_roller", t, w, ~moving), 0.0)
+        else:
+            return lost
+        return lost | (moving & (still >= s.encoder_timeout))
+
+    def _gain_fault(self, batch, t: np.ndarray) -> np.ndarray | None:
+        """Flags at the ends of imbalance windows that closed in this batch, None if none did."""
+        if "i_alpha" not in batch or "i_beta" not in batch:
+            return None
+        s, w = self.settings, self._imbalance
+        a = np.asarray(batch["i_alpha"], float)
+        b = np.asarray(batch["i_beta"], float)
+        flags = np.zeros(len(t), bool)
+        judged = False
+        if not math.isfinite(w.start):
+            w.start = float(t[0])
+        k0 = 0
+        while k0 < len(t):
+            k1 = int(np.searchsorted(t, w.start + s.imbalance_window, side="left"))
+            end = min(max(k1, k0), len(t))
+            seg_a, seg_b = a[k0:end], b[k0:end]
+            ok = np.isfinite(seg_a) & np.isfinite(seg_b)
+            w.sum_a += float(np.sum(seg_a[ok] ** 2))
+            w.sum_b += float(np.sum(seg_b[ok] ** 2))
+            signs = np.sign(seg_a[ok])
+            signs = signs[signs != 0]
+            if len(signs):
+                w.crossings += int(np.count_nonzero(np.diff(signs))) + int(w.last_sign * signs[0] < 0)
+                w.last_sign = float(signs[-1])
+            if end >= len(t):
+                break
+            # the window closes at sample `end`
+            if w.crossings >= s.min_half_cycles and w.sum_b > 0:
+                judged = True
+                ratio = math.sqrt(w.sum_a / w.sum_b)
+                flags[end] = abs(ratio - 1.0) > s.imbalance_limit
+                self._last_ratio = ratio
+            w.start, w.sum_a, w.sum_b, w.crossings = float(t[end]), 0.0, 0.0, 0
+            k0 = end
+        if not judged:
+            return None
+        # a judged window is sound or not for the whole batch until the next window closes
+        if flags.any():
+            return np.ones(len(t), bool)
+        return flags
+
+    def _update(self, name: str, t: np.ndarray, flags: np.ndarray) -> np.ndarray:
+        """Onset/clearance of one fault from its per-sample flags; returns where it is active."""
+        active = np.zeros(len(t), bool)
+        if not flags.any() and name not in self.active:
+            return active
+        first = 0
+        if flags.any():
+            last = len(t) - 1 - int(np.argmax(flags[::-1]))
+            if name not in self.active:
+                first = int(np.argmax(flags))
+                self.active[name] = float(t[first])
+                self.events.append(FaultEvent(float(t[first]), name, "onset"))
+            self._bad_at[name] = float(t[last])
+        # active from the onset (or the batch's start) until clear_after past the last bad sample
+        k = int(np.searchsorted(t, self._bad_at[name] + self.settings.clear_after, side="left"))
+        active[first:k] = True
+        if k < len(t):
+            del self.active[name]
+            self.events.append(FaultEvent(float(t[k]), name, "clearance"))
+        return active
+
+
+# --- injection, for tests, benchmarks and rehearsals -------------------------------------------
+
+INJECTIONS = ("encoder_loss", "frozen", "nan", "gain")
+
+
+@dataclass
+class FaultInjector:
+    """Corrupts sample batches between ``start`` and ``end`` [s] as a failing sensor would.
+
+    kind: ``encoder_loss`` (roller count stops, roller speed reads 0), ``frozen`` (``column``
+    held at its last value before the fault), ``nan`` (``column`` NaN) or ``gain`` (``column``
+    times ``gain``). The batches passed in are not changed; a corrupted copy is returned.
+    """
+
+    kind: str
+    start: float
+    end: float = math.inf
+    column: str = "i_alpha"
+    gain: float = 1.5
+    _held: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.kind not in INJECTIONS:
+            raise ParameterError(f"fault kind {self.kind!r}: expected one of {', '.join(INJECTIONS)}")
+        if not self.end > self.start:
+            raise ParameterError(f"fault {self.kind}: end {self.end} must be after start {self.start}")
+
+    def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        t = np.asarray(batch["t"], float)
+        on = (t >= self.start) & (t < self.end)
+        cols = ROLLER_COLUMNS if self.kind == "encoder_loss" else (self.column,)
+        for col in cols:
+            if col in batch and not on.any():
+                self._held[col] = batch[col][-1]  # the last value before the fault
+        if not on.any():
+            return batch
+        out = dict(batch)
+        for col in cols:
+            if col not in batch:
+                continue
+            x = np.array(batch[col], copy=True)
+            first = int(np.argmax(on))
+            held = self._held.setdefault(col, x[first - 1] if first > 0 else x[first])
+            if self.kind == "encoder_loss":
+                x[on] = 0.0 if col == "omega_roller" else held
+            elif self.kind == "frozen":
+                x[on] = held
+            elif self.kind == "nan":
+                x = x.astype(float)
+                x[on] = np.nan
+            else:
+                x = x.astype(float)
+                x[on] *= self.gain
+            out[col] = x
+        return out

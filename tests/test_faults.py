@@ -1,0 +1,203 @@
+"""Sensor faults and filter divergence, injected into the closed loop of simulator, UKF and
+re-adhesion controller: each is noticed, flagged, kept out of the estimate, and recovered from."""
+
+import math
+
+import numpy as np
+import pytest
+
+from adhesion.estimators import EstimatorSettings
+from adhesion.estimators.kernels import O_MU0_STD
+from adhesion.estimators.online import OnlineEstimator
+from adhesion.faults import FaultInjector, FaultSettings, SignalMonitor
+from adhesion.params import ParameterError
+from adhesion.readhesion import STATUS_CODE, STATUSES, ReadhesionSettings, run_closed_loop
+from adhesion.scenario import load_scenario
+from adhesion.simulate import Simulator
+
+SAFE_DEGRADED = STATUS_CODE["safe: degraded"]
+
+
+@pytest.fixture(scope="module")
+def base_run():
+    """ch5 base, case 3 (excited, settled at 20 pi), 4 s: the samples every fault below corrupts."""
+    sc = load_scenario("ch5_base", {"load": {"case": 3}, "duration": 4.0})
+    return sc, Simulator(sc).run()
+
+
+def feed(rec, online, inject=None, batch=0.01):
+    """Batch a recording through an online estimator; per batch: (t_end, latest, events)."""
+    n = int(round(batch * rec.rate))
+    out = []
+    for k in range(0, len(rec), n):
+        b = {c: v[k : k + n] for c, v in rec.columns.items() if not c.startswith("true_")}
+        rows = online.process(inject(b) if inject else b)
+        assert np.all(np.isfinite(rows[:, 0])), "an estimate went NaN"
+        out.append((float(b["t"][-1]), online.latest, online.pop_events()))
+    return out
+
+
+def first_time(history, predicate):
+    return next((t for t, latest, _ in history if predicate(latest)), math.nan)
+
+
+def events_of(history):
+    return [e for _, _, evs in history for e in evs]
+
+
+def test_roller_encoder_lost_mid_run_closed_loop():
+    """The roller encoder stops for 1 s under a full-torque oil patch: within 0.1 s the axle is
+    degraded and the controller holds its safe limit; after the encoder returns the estimate
+    comes back, and the controller with it."""
+    sc = load_scenario("oil_patch", {"duration": 8.0})
+    lost_at, back_at = 4.0, 5.0
+    rec = run_closed_loop(sc, sample_fault=FaultInjector("encoder_loss", lost_at, back_at))
+    t, degraded, status = rec["t"], rec["est_degraded"].astype(bool), rec["control_status"]
+    noticed = t[np.argmax(degraded & (t >= lost_at))]
+    assert lost_at <= noticed <= lost_at + 0.1
+    assert not degraded[t < lost_at].any(), "flagged before the fault"
+    during = (t > noticed + 0.02) & (t < back_at)
+    assert np.all(status[during] == SAFE_DEGRADED)
+    safe = ReadhesionSettings().safe_mu0
+    assert safe < 0.1
+    assert np.all(np.isfinite(rec["est_mu0"]))
+    # back: degraded clears within clear_after of the encoder's return, control resumes
+    cleared = t[np.argmax(~degraded & (t >= back_at))]
+    assert back_at <= cleared <= back_at + FaultSettings().clear_after + 0.02
+    after = t > cleared + 0.5
+    assert after.any() and not np.any(status[after] == SAFE_DEGRADED)
+    assert {STATUSES[c] for c in np.unique(status[after])} <= {"estimate", "unexcited"}
+
+
+def test_roller_encoder_lost_in_the_estimator(base_run):
+    sc, rec = base_run
+    online = OnlineEstimator(sc.rig, EstimatorSettings(measurements="z1"))
+    hist = feed(rec, online, FaultInjector("encoder_loss", 2.0, 3.0))
+    noticed = first_time(hist, lambda e: "roller_encoder" in e.faults)
+    assert 2.0 <= noticed <= 2.1
+    during = [e for t, e, _ in hist if noticed < t < 3.0]
+    assert all(e.degraded and e.condition == "unknown" for e in during)
+    evs = events_of(hist)
+    kinds = [(e.event, e.detail) for e in evs]
+    assert ("onset", "roller_encoder") in kinds and ("clearance", "roller_encoder") in kinds
+    assert ("reinitialised", "roller encoder back") in kinds
+    # recovered: the last estimates are definite again and near the truth
+    end = hist[-1][1]
+    assert not end.degraded and end.faults == ()
+    assert end.mu0 == pytest.approx(rec["true_mu0"][-1], abs=0.03)
+
+
+@pytest.mark.parametrize("column", ["i_alpha", "u_beta", "omega_motor"])
+def test_frozen_signal_is_flagged_and_blanked(base_run, column):
+    sc, rec = base_run
+    online = OnlineEstimator(sc.rig, EstimatorSettings(measurements="z1"))
+    hist = feed(rec, online, FaultInjector("frozen", 2.0, 2.5, column=column))
+    name = f"frozen:{column}"
+    noticed = first_time(hist, lambda e: name in e.faults)
+    assert 2.0 <= noticed <= 2.0 + FaultSettings().frozen_after + 0.011
+    cleared = next(t for t, e, _ in hist if t > noticed and name not in e.faults)
+    assert 2.5 <= cleared <= 2.5 + FaultSettings().clear_after + 0.011
+    assert all(e.condition == "unknown" for t, e, _ in hist if noticed < t < 2.5)
+    assert not any(e.faults for t, e, _ in hist if t < 2.0)
+
+
+def test_nan_burst_flagged_no_nan_out(base_run):
+    sc, rec = base_run
+    online = OnlineEstimator(sc.rig, EstimatorSettings(measurements="z1"))
+    hist = feed(rec, online, FaultInjector("nan", 2.0, 2.05, column="i_beta"))
+    assert 2.0 <= first_time(hist, lambda e: "nan:i_beta" in e.faults) <= 2.011
+    end = hist[-1][1]
+    assert end.faults == () and math.isfinite(end.mu0)
+    assert end.mu0 == pytest.approx(rec["true_mu0"][-1], abs=0.03)
+
+
+def test_current_gain_step_detected(base_run):
+    """One current sensor's gain steps by 50 %: the alpha and beta currents no longer have the
+    same RMS. Noticed within two comparison windows; the healthy run is never flagged."""
+    sc, rec = base_run
+    online = OnlineEstimator(sc.rig, EstimatorSettings(measurements="z1"))
+    hist = feed(rec, online, FaultInjector("gain", 2.0, column="i_alpha", gain=1.5))
+    noticed = first_time(hist, lambda e: "current_gain" in e.faults)
+    assert 2.0 < noticed <= 2.0 + 2 * FaultSettings().imbalance_window + 0.011
+    assert all(e.condition == "unknown" for t, e, _ in hist if t > noticed)
+    assert online.monitor._last_ratio == pytest.approx(1.5, rel=0.08)
+    healthy = OnlineEstimator(sc.rig, EstimatorSettings(measurements="z1"))
+    assert not any(e.faults for _, e, _ in feed(rec, healthy))
+
+
+def test_forced_divergence_reinitialises(base_run):
+    """The filter is made to believe, with a tiny covariance, a motor speed 300 rad/s wrong:
+    its innovations run far beyond their covariance, it is started again from the latest
+    measurements within the divergence window, an event says so, and it converges again."""
+    sc, rec = base_run
+    online = OnlineEstimator(sc.rig, EstimatorSettings(measurements="z1"))
+    n = int(0.01 * rec.rate)
+    names = online.filter.state_names
+    forced = False
+    hist = []
+    for k in range(0, len(rec), n):
+        b = {c: v[k : k + n] for c, v in rec.columns.items() if not c.startswith("true_")}
+        if not forced and b["t"][0] >= 2.0:
+            f = online.filter
+            f.x[names.index("omega_motor")] += 300.0
+            f.P[:] = np.eye(len(names)) * 1e-12
+            forced, t_forced = True, float(b["t"][0])
+        rows = online.process(b)
+        assert np.all(np.isfinite(rows[:, [0, O_MU0_STD]]))
+        hist.append((float(b["t"][-1]), online.latest, online.pop_events()))
+    reinit = [e for e in events_of(hist) if e.event == "reinitialised"]
+    assert reinit, "divergence went unnoticed"
+    assert t_forced <= reinit[0].t <= t_forced + 0.1
+    assert "NIS" in reinit[0].detail
+    assert online.reinitialisations == len(reinit) <= 2
+    end = hist[-1][1]
+    assert end.omega_motor == pytest.approx(rec["omega_motor"][-1], abs=1.0)
+    assert end.mu0 == pytest.approx(rec["true_mu0"][-1], abs=0.03)
+
+
+def test_broken_covariance_restarts_with_event(base_run):
+    sc, rec = base_run
+    online = OnlineEstimator(sc.rig, EstimatorSettings(measurements="z1"))
+    n = int(0.01 * rec.rate)
+    evs = []
+    for k in range(0, int(2.5 * rec.rate), n):
+        b = {c: v[k : k + n] for c, v in rec.columns.items() if not c.startswith("true_")}
+        if abs(b["t"][0] - 2.0) < 1e-6:
+            online.filter.P[:] = -np.eye(len(online.filter.state_names))
+        online.process(b)
+        evs += online.pop_events()
+    restarts = [e for e in evs if e.event == "covariance_restart"]
+    assert len(restarts) >= 1 and restarts[0].t == pytest.approx(2.0, abs=2e-4)
+    assert math.isfinite(online.latest.mu0)
+
+
+def test_monitor_settings_and_injector_checked():
+    with pytest.raises(ParameterError, match="faults.clear_after"):
+        FaultSettings(clear_after=0)
+    with pytest.raises(ParameterError, match="fault kind 'melt'"):
+        FaultInjector("melt", 1.0)
+    with pytest.raises(ParameterError, match="end"):
+        FaultInjector("nan", 2.0, 1.0)
+
+
+def test_monitor_quiet_at_standstill_and_on_steady_counts():
+    """A roller count that does not move is no fault while the motor stands still."""
+    m = SignalMonitor()
+    t = np.arange(2000) * 1e-4
+    rng = np.random.default_rng(1)
+    batch = {
+        "t": t,
+        "i_alpha": rng.normal(0, 0.05, t.size),
+        "i_beta": rng.normal(0, 0.05, t.size),
+        "u_alpha": rng.normal(0, 0.5, t.size),
+        "u_beta": rng.normal(0, 0.5, t.size),
+        "omega_motor": rng.normal(0, 0.02, t.size),
+        "omega_roller": np.zeros(t.size),
+        "roller_count": np.zeros(t.size, np.int64),
+    }
+    m.check(batch)
+    assert m.active == {} and m.events == []
+    batch["omega_motor"] = batch["omega_motor"] + 30.0  # now turning: the still count is a loss
+    m.check({**batch, "t": t + 0.2})
+    assert "roller_encoder" in m.active
+    assert m.active["roller_encoder"] == pytest.approx(0.2 + FaultSettings().encoder_timeout, abs=2e-4)
