@@ -333,7 +333,41 @@ def condition_from_table(entry: Any, where: str) -> Condition:
     return _build_condition(entry, where)
 
 
+# rig keys that are often written in the wrong unit, with the range a lab rig or a vehicle spans
+_PLAUSIBLE = {
+    ("geometry", "wheel_radius"): (0.02, 1.0, "m"),
+    ("geometry", "roller_radius"): (0.02, 3.0, "m"),
+    ("mass", "normal_force"): (1.0, 2.0e5, "N"),
+    ("motor", "stator_resistance"): (1e-3, 500.0, "ohm"),
+    ("motor", "rotor_resistance"): (1e-3, 500.0, "ohm"),
+    ("motor", "magnetizing_inductance"): (1e-4, 20.0, "H"),
+    ("motor", "stator_leakage_inductance"): (1e-6, 5.0, "H"),
+    ("motor", "rotor_leakage_inductance"): (1e-6, 5.0, "H"),
+    ("motor", "rated_power"): (10.0, 2.0e7, "W"),
+    ("motor", "dc_link_voltage"): (12.0, 5.0e4, "V"),
+    ("sampling", "rate"): (100.0, 1.0e6, "Hz"),
+}
+
+
+def _check_units(rig: Rig) -> None:
+    """A value outside what any rig spans, with the likely unit slip (mm for m, mH for H ...)."""
+    for (section, key), (low, high, unit) in _PLAUSIBLE.items():
+        value = getattr(getattr(rig, section), key)
+        if not math.isfinite(value):
+            continue
+        if low <= value <= high:
+            continue
+        if value > high:
+            hint = next((f"; written in milli-{unit}?" for f in (1000.0,) if low <= value / f <= high), "")
+        else:
+            hint = next((f"; written in kilo-{unit}?" for f in (1000.0,) if low <= value * f <= high), "")
+        raise ParameterError(
+            f"{rig.source}: [{section}] {key} = {value:g} {unit} is outside {low:g} .. {high:g} {unit}{hint}"
+        )
+
+
 def _check_physics(rig: Rig) -> None:
+    _check_units(rig)
     s = rig.source
     mat = rig.material
     if not -1.0 < mat.poisson_ratio < 0.5:

@@ -21,6 +21,7 @@ from adhesion.estimators.kernels import N_OUT, O_FAULT, O_MU0_STD, O_NIS, O_REJE
 from adhesion.estimators.model import CH_T_LOAD, CH_THETA_R, CH_W_R, N_CH
 from adhesion.params import ParameterError, Rig
 from adhesion.recording import REQUIRED_SAMPLE_COLUMNS, Recording, RecordingError
+from adhesion.units import check_recording_units
 
 OUTPUT_COLUMNS = ("mu0", "mu", "creepage", "creep_force", "t_e", "t_load", "omega_roller", "omega_motor")
 
@@ -116,6 +117,7 @@ def estimate_recording(
     if every < 1:
         raise ParameterError(f"every: at least 1, got {every}")
     counts = check_recording_fits(rec, settings)
+    check_recording_units(rec, rig)
     t = np.asarray(rec["t"], float)
     n = len(t)
     dt = float(np.median(np.diff(t))) if n > 1 else 1.0 / rig.sampling.rate
