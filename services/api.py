@@ -46,6 +46,7 @@ class ApiSettings:
     port: int = 8000
     flush_period: float = 0.1  # s between store commits
     token: str | None = None  # bearer token for the endpoints that change state; None: they refuse
+    zenoh_config: str | None = None  # a zenoh JSON5 file (TLS, user and password: docker/secure)
 
 
 class Hub:
@@ -213,12 +214,15 @@ def create_app(settings: ApiSettings | None = None, rig=None) -> FastAPI:
         hub = Hub(store, settings.flush_period)
         app.state.hub = hub
         app.state.session = None
-        if settings.connect:
+        if settings.connect or settings.zenoh_config:
             import zenoh
 
             from services.zsession import session_config
 
-            session = await asyncio.to_thread(zenoh.open, session_config("client", connect=settings.connect))
+            session = await asyncio.to_thread(
+                zenoh.open,
+                session_config("client", connect=settings.connect or None, config_file=settings.zenoh_config),
+            )
             app.state.session = session
             app.state.sub = session.declare_subscriber(bus.FLEET, hub.on_bus)
         try:
@@ -395,6 +399,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-bus", action="store_true")
     ap.add_argument("--host", default="127.0.0.1", help="bind address (127.0.0.1 unless told otherwise)")
     ap.add_argument("--port", type=int, default=8000)
+    ap.add_argument("--zenoh-config", help="a zenoh JSON5 configuration file (e.g. docker/secure/client.json5)")
     ap.add_argument("--token-file", help=f"file holding the bearer token for changes (else ${TOKEN_ENV})")
     args = ap.parse_args(argv)
     from services.zsession import DEFAULT_ENDPOINT
@@ -406,6 +411,10 @@ def main(argv: list[str] | None = None) -> int:
         if token is None:
             ap.error(f"--token-file {args.token_file}: the file is empty")
     connect = [] if args.no_bus else (args.connect or [DEFAULT_ENDPOINT])
-    app = create_app(ApiSettings(db=args.db, connect=connect, host=args.host, port=args.port, token=token))
+    app = create_app(
+        ApiSettings(
+            db=args.db, connect=connect, host=args.host, port=args.port, token=token, zenoh_config=args.zenoh_config
+        )
+    )
     uvicorn.run(app, host=args.host, port=args.port, timeout_graceful_shutdown=2, log_level="info")
     return 0

@@ -28,8 +28,18 @@ class Stack:
         self.commands = {
             "estimate": ["estimate", "--connect", self.endpoint],
             "api": ["api", "--connect", self.endpoint, "--port", str(self.api_port), "--db", str(self.db)],
-            "acquire": ["acquire", "--connect", self.endpoint, "--scenario", "ch5_base", "--set", "load.case=3",
-                        "--speed", "1", "--repeat"],  # fmt: skip
+            "acquire": [
+                "acquire",
+                "--connect",
+                self.endpoint,
+                "--scenario",
+                "ch5_base",
+                "--set",
+                "load.case=3",
+                "--speed",
+                "1",
+                "--repeat",
+            ],  # fmt: skip
         }
 
     def start(self, name):
