@@ -27,6 +27,7 @@ from services import bus
 from services.zsession import reliable_publisher, session_config
 
 log = logging.getLogger("adhesion.estimator")
+STATUS_PERIOD = 0.5  # s of sample time between status messages of an axle
 
 
 @dataclass
@@ -62,12 +63,14 @@ class AxleWorker:
         self.pub_command = reliable_publisher(session, bus.key(vehicle, axle, "command"))
         self.pub_alarm = reliable_publisher(session, bus.key(vehicle, axle, "alarm"))
         self.pub_event = reliable_publisher(session, bus.key(vehicle, axle, "event"))
+        self.pub_status = session.declare_publisher(bus.key(vehicle, axle, "status"))
+        self._next_status_t = -math.inf
         self.rig = rig
         self._next_estimate_t = -math.inf
         self._last_t = -math.inf
         self._low = False
         self._limit = math.inf
-        self._seq = {"estimate": 0, "command": 0, "alarm": 0, "event": 0}
+        self._seq = {"estimate": 0, "command": 0, "alarm": 0, "event": 0, "status": 0}
 
     def _next(self, kind: str) -> int:
         self._seq[kind] += 1
@@ -78,6 +81,16 @@ class AxleWorker:
                                               event=event, detail=detail))  # fmt: skip
         self.stats.events += 1
         log.info("%s/%s at t=%.4f s: %s (%s)", self.vehicle, self.axle, t, event, detail)
+
+    def publish_status(self, t: float) -> None:
+        """What this worker has taken in, up to and including the sample at t (accounting, soak tests)."""
+        tr = self.tracker
+        self.pub_status.put(bus.encode_message(
+            "status", self.vehicle, self.axle, self._next("status"), t=t, state="estimating", role="estimator",
+            batches=self.stats.batches, samples=self.stats.samples, lost=tr.lost, duplicates=tr.duplicates,
+            out_of_order=tr.out_of_order, malformed=self.stats.malformed, faults=list(self.online.latest.faults),
+            reinitialisations=self.online.reinitialisations,
+        ))  # fmt: skip
 
     def _source_restarted(self, batch: bus.SampleBatch) -> bool:
         # a source numbers its batches from 0 and its times increase; either going back is a new run
@@ -123,6 +136,9 @@ class AxleWorker:
             ))  # fmt: skip
             self._low = low
             self.stats.alarms += 1
+        if t[-1] >= self._next_status_t:
+            self._next_status_t = t[-1] + STATUS_PERIOD
+            self.publish_status(float(t[-1]))
         if self.config.control:
             limit = self._limit = self.control.update(latest.t, latest)
             self.pub_command.put(bus.encode_message(
@@ -132,7 +148,7 @@ class AxleWorker:
             self.stats.commands += 1
 
     def close(self) -> None:
-        for p in (self.pub_estimate, self.pub_command, self.pub_alarm, self.pub_event):
+        for p in (self.pub_estimate, self.pub_command, self.pub_alarm, self.pub_event, self.pub_status):
             p.undeclare()
 
 

@@ -1,0 +1,187 @@
+"""Soak: N axles at 10 kHz through the whole stack for a bounded time, with the books kept.
+
+Simulated sources in this process (paced at real time, each its own simulator) publish sample
+batches through a router on loopback to the estimator service and the API service, each in
+its own process. Reported, from what each part says it did:
+
+- samples in (published) against samples estimated (the estimator's status messages count
+  what it took in, up to the time they carry), and batches lost, duplicated or reordered;
+- sample-to-estimate latency, p50 and p99, after the first seconds;
+- estimates published against estimates stored by the API (records lost);
+- resident memory of the estimator and the API near the start and at the end.
+
+Run: python benchmarks/soak.py [--axles 8] [--minutes 2]   (CI runs 2 minutes, tests/test_soak.py)
+"""
+
+from __future__ import annotations
+
+import argparse
+import bisect
+import sqlite3
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from adhesion.scenario import load_scenario
+from adhesion.simulate import Simulator
+from services import bus
+from services.zsession import free_port, open_router, reliable_publisher, session_config
+
+WARMUP = 3.0  # s left out of the latency figures and the first memory reading
+
+
+def rss_mb(pid: int) -> float:
+    with open(f"/proc/{pid}/status") as fh:
+        for line in fh:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def soak(axles: int = 8, seconds: float = 120.0, batch: float = 0.01, processes: int = 2, progress=print) -> dict:
+    """processes : estimator processes, the axles split between them by vehicle (soak0, soak1 ...);
+    one process has a core's worth of filter time, and 8 axles at 10 kHz need about that."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = open_router(endpoint)
+    folder = Path(tempfile.mkdtemp(prefix="adhesion-soak-"))
+    db = folder / "soak.sqlite"
+    cli = [sys.executable, "-m", "services.cli"]
+    log = open(folder / "services.log", "w")
+    ests = [subprocess.Popen([*cli, "estimate", "--connect", endpoint, "--vehicle", f"soak{p}"], stdout=log,
+                             stderr=log) for p in range(processes)]  # fmt: skip
+    api = subprocess.Popen([*cli, "api", "--connect", endpoint, "--port", str(free_port()), "--db", str(db)],
+                           stdout=log, stderr=log)  # fmt: skip
+    session = zenoh.open(session_config("client", connect=[endpoint]))
+    lock = threading.Lock()
+    sent: dict[str, tuple[list[float], list[float]]] = {}  # axle -> (batch end times, publish times)
+    latency: list[float] = []
+    estimates = {"count": 0, "last_t": {}}
+    status: dict[str, dict] = {}
+
+    def on_estimate(sample):
+        now = time.perf_counter()
+        msg = bus.decode_message(sample.payload.to_bytes(), "estimate")
+        with lock:
+            estimates["count"] += 1
+            ends, pubs = sent[msg["axle"]]
+            j = bisect.bisect_left(ends, msg["t"] - 1e-9)  # the batch that held the sample
+            if j < len(ends) and msg["t"] > WARMUP:
+                latency.append(now - pubs[j])
+
+    def on_status(sample):
+        msg = bus.decode_message(sample.payload.to_bytes(), "status")
+        if msg.get("role") == "estimator":
+            with lock:
+                status[msg["axle"]] = msg
+
+    subs = [session.declare_subscriber("adhesion/*/*/estimate", on_estimate),
+            session.declare_subscriber("adhesion/*/*/status", on_status)]  # fmt: skip
+    time.sleep(2.5)  # both services start and subscribe
+    sc = load_scenario("ch5_water", {"load": {"case": 3}, "duration": seconds})
+    sims = [Simulator(sc) for _ in range(axles)]
+    names = [f"axle{k + 1}" for k in range(axles)]
+    pubs = [reliable_publisher(session, bus.key(f"soak{k % processes}", a, "samples")) for k, a in enumerate(names)]
+    for a in names:
+        sent[a] = ([], [])
+    n = max(1, int(round(batch * sc.sample_rate)))
+    published_t = {a: [] for a in names}  # the end time and row count of every batch
+    memory_start = None
+    start = time.perf_counter()
+    seq = 0
+    next_report = 10.0
+    try:
+        while not sims[0].done:
+            for a, sim, pub in zip(names, sims, pubs, strict=True):
+                b = sim.step(n)
+                t_pub = time.perf_counter()
+                with lock:
+                    sent[a][0].append(float(b["t"][-1]))
+                    sent[a][1].append(t_pub)
+                pub.put(bus.encode_samples(b, seq))
+                published_t[a].append((float(b["t"][-1]), len(b["t"])))
+            seq += 1
+            if memory_start is None and sims[0].t >= WARMUP:
+                memory_start = {"estimator": sum(rss_mb(e.pid) for e in ests), "api": rss_mb(api.pid)}
+            if sims[0].t >= next_report:
+                next_report += 10.0
+                progress(f"  soak {sims[0].t:5.0f} / {seconds:.0f} s of programme, "
+                         f"{time.perf_counter() - start - sims[0].t:+.2f} s behind real time")  # fmt: skip
+            wait = start + sims[0].t - time.perf_counter()
+            if wait > 0:
+                time.sleep(wait)
+        elapsed = time.perf_counter() - start
+        time.sleep(2.0)  # the last batches are estimated and stored
+        memory_end = {"estimator": sum(rss_mb(e.pid) for e in ests), "api": rss_mb(api.pid)}
+        alive = all(p.poll() is None for p in (*ests, api))
+    finally:
+        for s in subs:
+            s.undeclare()
+        for p in pubs:
+            p.undeclare()
+        session.close()
+        for p in (*ests, api):
+            p.terminate()
+            p.wait(timeout=10)
+        router.close()
+        log.close()
+    # books: what the estimator says it took in, against what was published up to that time
+    samples_in = samples_estimated = lost = duplicates = out_of_order = 0
+    for a in names:
+        st = status.get(a)
+        if st is None:
+            continue
+        samples_in += sum(rows for t, rows in published_t[a] if t <= st["t"] + 1e-9)
+        samples_estimated += st["samples"]
+        lost += st["lost"]
+        duplicates += st["duplicates"]
+        out_of_order += st["out_of_order"]
+    with sqlite3.connect(db) as con:
+        stored = con.execute("SELECT COUNT(*) FROM estimates").fetchone()[0]
+
+    def pct(q):
+        return 1e3 * float(np.percentile(latency, q)) if latency else float("nan")
+
+    return {
+        "axles": axles,
+        "estimator processes": processes,
+        "seconds": seconds,
+        "services alive": alive,
+        "axles reporting": len(status),
+        "samples published": sum(rows for a in names for _, rows in published_t[a]),
+        "samples in (to the last status)": samples_in,
+        "samples estimated": samples_estimated,
+        "batches lost": lost,
+        "batches duplicated": duplicates,
+        "batches reordered": out_of_order,
+        "lag behind real time [s]": elapsed - seconds,
+        "estimate p50 [ms]": pct(50),
+        "estimate p99 [ms]": pct(99),
+        "estimates received": estimates["count"],
+        "estimates stored by the API": stored,
+        "estimators RSS start [MB]": (memory_start or {}).get("estimator"),
+        "estimators RSS end [MB]": memory_end["estimator"],
+        "API RSS start [MB]": (memory_start or {}).get("api"),
+        "API RSS end [MB]": memory_end["api"],
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--axles", type=int, default=8)
+    ap.add_argument("--minutes", type=float, default=10.0)
+    ap.add_argument("--batch", type=float, default=0.01, help="s of samples per batch")
+    args = ap.parse_args()
+    result = soak(args.axles, args.minutes * 60.0, args.batch)
+    width = max(map(len, result))
+    for k, v in result.items():
+        print(f"{k:<{width}}  {v:.3f}" if isinstance(v, float) else f"{k:<{width}}  {v}")
+
+
+if __name__ == "__main__":
+    main()
