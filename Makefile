@@ -7,7 +7,7 @@ SCENARIO ?= ch5_base
 export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba_cache
 export MPLBACKEND ?= Agg
 
-.PHONY: install run simulate test lint bench clean
+.PHONY: install browser run simulate test lint bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -22,7 +22,13 @@ run: install
 simulate: install
 	$(BIN)/adhesion simulate $(SCENARIO) --out $(OUT)/$(SCENARIO).parquet --plot $(OUT)/$(SCENARIO).png
 
-test: install
+# the overview page's tests drive Debian's Chromium (no browser download); skipped without it
+browser:
+	@command -v chromium >/dev/null 2>&1 || apt-get install -y -q chromium >/dev/null 2>&1 \
+		|| (apt-get update -q >/dev/null 2>&1 && apt-get install -y -q chromium >/dev/null 2>&1) \
+		|| echo "chromium could not be installed: the browser test will be skipped"
+
+test: install browser
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 

@@ -24,9 +24,12 @@ from typing import Annotated
 
 import numpy as np
 from fastapi import Depends, FastAPI, HTTPException, Path, Query, WebSocket, WebSocketDisconnect
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.sse import EventSourceResponse, ServerSentEvent
+from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from services import bus
 from services.store import Store
@@ -36,6 +39,7 @@ CURVE_POINTS = 3000
 GAP_AFTER = 0.25  # s between consecutive stored estimates that is reported as a gap
 TOKEN_ENV = "ADHESION_API_TOKEN"
 BEARER = HTTPBearer(auto_error=False)
+STATIC = __import__("pathlib").Path(__file__).with_name("static")
 
 
 @dataclass
@@ -47,6 +51,7 @@ class ApiSettings:
     flush_period: float = 0.1  # s between store commits
     token: str | None = None  # bearer token for the endpoints that change state; None: they refuse
     zenoh_config: str | None = None  # a zenoh JSON5 file (TLS, user and password: docker/secure)
+    rerun_url: str | None = None  # the Rerun web viewer, linked from the overview's tiles
 
 
 class Hub:
@@ -237,6 +242,27 @@ def create_app(settings: ApiSettings | None = None, rig=None) -> FastAPI:
     app = FastAPI(title="adhesion", summary="Wheel-rail adhesion of every axle, live", lifespan=lifespan)
     token = settings.token if settings.token is not None else os.environ.get(TOKEN_ENV) or None
 
+    app.mount("/static", StaticFiles(directory=STATIC), name="static")
+
+    @app.exception_handler(StarletteHTTPException)
+    async def not_found_page(request, exc: StarletteHTTPException):
+        # a person with a browser gets a page; programs get FastAPI's JSON
+        if exc.status_code == 404 and "text/html" in request.headers.get("accept", ""):
+            from html import escape
+
+            body = (f"<!doctype html><meta charset='utf-8'><title>Not found</title><h1>Not found</h1>"
+                    f"<p>{escape(str(exc.detail))}</p><p><a href='/'>Back to the overview</a></p>")  # fmt: skip
+            return HTMLResponse(body, status_code=404)
+        return JSONResponse({"detail": exc.detail}, status_code=exc.status_code, headers=exc.headers)
+
+    @app.get("/", include_in_schema=False)
+    def overview() -> FileResponse:
+        return FileResponse(STATIC / "index.html")
+
+    @app.get("/overview/config", include_in_schema=False)
+    def overview_config() -> dict:
+        return {"rerun_url": settings.rerun_url, "stale_after": STALE_AFTER}
+
     def authorised(credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]) -> None:
         challenge = {"WWW-Authenticate": "Bearer"}
         if token is None:
@@ -400,6 +426,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--host", default="127.0.0.1", help="bind address (127.0.0.1 unless told otherwise)")
     ap.add_argument("--port", type=int, default=8000)
     ap.add_argument("--zenoh-config", help="a zenoh JSON5 configuration file (e.g. docker/secure/client.json5)")
+    ap.add_argument("--rerun-url", help="the Rerun web viewer's address, linked from the overview page")
     ap.add_argument("--token-file", help=f"file holding the bearer token for changes (else ${TOKEN_ENV})")
     args = ap.parse_args(argv)
     from services.zsession import DEFAULT_ENDPOINT
@@ -413,7 +440,13 @@ def main(argv: list[str] | None = None) -> int:
     connect = [] if args.no_bus else (args.connect or [DEFAULT_ENDPOINT])
     app = create_app(
         ApiSettings(
-            db=args.db, connect=connect, host=args.host, port=args.port, token=token, zenoh_config=args.zenoh_config
+            db=args.db,
+            connect=connect,
+            host=args.host,
+            port=args.port,
+            token=token,
+            zenoh_config=args.zenoh_config,
+            rerun_url=args.rerun_url,
         )
     )
     uvicorn.run(app, host=args.host, port=args.port, timeout_graceful_shutdown=2, log_level="info")

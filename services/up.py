@@ -21,6 +21,9 @@ from services.zsession import open_router
 STOP_GRACE = 2.5  # s for the children to stop on SIGINT before they are killed
 
 
+RERUN_WEB_URL = "http://127.0.0.1:9090/?url=rerun+http://127.0.0.1:9876/proxy"
+
+
 def _die_with_parent() -> None:
     """In the child before exec: SIGTERM when `up` dies, however it dies (Linux prctl)."""
     try:
@@ -86,7 +89,10 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     procs = [
         _spawn(["estimate", "--connect", endpoint, "--vehicle", args.vehicle]),
-        _spawn(["api", "--connect", endpoint, "--port", str(args.api_port), "--db", args.db]),
+        _spawn(
+            ["api", "--connect", endpoint, "--port", str(args.api_port), "--db", args.db]
+            + (["--rerun-url", RERUN_WEB_URL] if args.web else [])
+        ),
         _spawn(
             ["dashboard", "--connect", endpoint, "--rrd", args.rrd, "--rotate-minutes", str(args.rotate_minutes)]
             + (["--web"] if args.web else [])
@@ -100,11 +106,11 @@ def main(argv: list[str] | None = None) -> int:
             acq += ["--set", s]
         procs.append(_spawn(acq))
     print(f"zenoh router        {endpoint}")
-    print(f"API                 http://127.0.0.1:{args.api_port}/axles   (OpenAPI: /docs, live: /stream)")
+    print(f"overview            http://127.0.0.1:{args.api_port}/   (OpenAPI: /docs, live: /stream)")
     print(f"store               {args.db}")
     print(f"rerun recording     {args.rrd}   (open with: rerun {args.rrd})")
     if args.web:
-        print("rerun web viewer    http://127.0.0.1:9090/?url=rerun+http://127.0.0.1:9876/proxy")
+        print(f"rerun web viewer    {RERUN_WEB_URL}")
     print("Ctrl-C stops everything", flush=True)
     started = time.monotonic()
     try:

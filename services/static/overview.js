@@ -1,0 +1,161 @@
+// The overview: one tile per axle, live from the API's Server-Sent Events (/stream); the
+// browser's EventSource reconnects by itself after the API restarts. No polling: the 1 s
+// timer only ages what was received.
+"use strict";
+const STALE_AFTER = 1.0; // s, as the API's
+const SPARK_SECONDS = 60;
+const axles = new Map(); // "vehicle/axle" -> {tile, last, receivedAt, points}
+let config = { rerun_url: null };
+
+function el(tag, cls, text) {
+  const e = document.createElement(tag);
+  if (cls) e.className = cls;
+  if (text !== undefined) e.textContent = text;
+  return e;
+}
+
+function fmt(x, digits) { return x === null || x === undefined ? "–" : Number(x).toFixed(digits); }
+
+function tileFor(vehicle, axle) {
+  const key = vehicle + "/" + axle;
+  let a = axles.get(key);
+  if (a) return a;
+  let group = document.querySelector(`.vehicle[data-vehicle="${CSS.escape(vehicle)}"]`);
+  if (!group) {
+    group = el("div", "vehicle");
+    group.dataset.vehicle = vehicle;
+    group.append(el("h3", null, "Vehicle " + vehicle), el("div", "tiles"));
+    document.getElementById("vehicles").append(group);
+  }
+  const tile = el("article", "tile stale");
+  tile.dataset.axle = key;
+  tile.dataset.condition = "unknown";
+  const head = el("div");
+  head.append(el("span", "name", axle), el("span", "condition", "unknown"));
+  const meta = el("div", "meta");
+  meta.append(el("span", "age", "no estimate yet"), el("span", "limit", ""), el("span", "faults", ""));
+  const canvas = el("canvas");
+  canvas.width = 520; canvas.height = 108;
+  const links = el("div");
+  if (config.rerun_url) {
+    const r = el("a", null, "open in Rerun");
+    r.href = config.rerun_url;
+    r.title = "entity /" + vehicle + "/" + axle;
+    links.append(r);
+  }
+  tile.append(head, el("div", "mu0", "μ0 –"), meta, canvas, links);
+  group.querySelector(".tiles").append(tile);
+  a = { tile, last: null, receivedAt: null, points: [] };
+  axles.set(key, a);
+  document.getElementById("empty").hidden = true;
+  return a;
+}
+
+function onEstimate(msg) {
+  const a = tileFor(msg.vehicle, msg.axle);
+  const now = performance.now() / 1000;
+  a.last = msg;
+  a.receivedAt = now;
+  a.points.push([now, msg.mu0, msg.creepage]);
+  while (a.points.length && a.points[0][0] < now - SPARK_SECONDS) a.points.shift();
+  a.dirty = true;
+}
+
+function render(a) {
+  const m = a.last, t = a.tile;
+  if (!m) return;
+  const cond = m.condition || "unknown";
+  t.dataset.condition = cond;
+  t.querySelector(".condition").textContent = cond.replace("_", " ");
+  const sd = m.mu0_std === null ? "" : " ± " + fmt(2 * m.mu0_std, 3);
+  t.querySelector(".mu0").textContent = "μ0 " + fmt(m.mu0, 3) + sd;
+  t.querySelector(".limit").textContent = m.torque_limit === null || m.torque_limit === undefined ? ""
+    : "torque limit " + fmt(m.torque_limit, 2) + " N m";
+  t.querySelector(".faults").textContent = m.faults && m.faults.length ? "faults: " + m.faults.join(", ")
+    : (m.degraded ? "degraded" : "");
+  drawSpark(t.querySelector("canvas"), a.points);
+  a.dirty = false;
+}
+
+function drawSpark(canvas, pts) {
+  const g = canvas.getContext("2d"), w = canvas.width, h = canvas.height;
+  g.clearRect(0, 0, w, h);
+  if (pts.length < 2) return;
+  const t1 = pts[pts.length - 1][0], t0 = t1 - SPARK_SECONDS;
+  const x = (t) => (t - t0) / SPARK_SECONDS * w;
+  const series = [[1, 0, 0.6, "#0072B2"], [2, 0, null, "#CC79A7"]]; // mu0 on 0..0.6; creepage scaled to its max
+  for (const [col, lo, hiFixed, colour] of series) {
+    let hi = hiFixed;
+    if (hi === null) hi = Math.max(1e-6, ...pts.map((p) => Math.abs(p[col] || 0)));
+    g.strokeStyle = colour; g.lineWidth = 2; g.beginPath();
+    let started = false;
+    for (const p of pts) {
+      if (p[col] === null) { started = false; continue; }
+      const y = h - 4 - (Math.min(Math.max(p[col], lo), hi) - lo) / (hi - lo) * (h - 8);
+      if (started) g.lineTo(x(p[0]), y); else { g.moveTo(x(p[0]), y); started = true; }
+    }
+    g.stroke();
+  }
+}
+
+function tick() {
+  const now = performance.now() / 1000;
+  for (const a of axles.values()) {
+    const age = a.receivedAt === null ? null : now - a.receivedAt;
+    const stale = age === null || age > STALE_AFTER;
+    a.tile.classList.toggle("stale", stale);
+    a.tile.querySelector(".age").textContent = age === null ? "no estimate since this page opened"
+      : (stale ? "STALE: " : "") + fmt(age, 1) + " s ago";
+    if (stale) { a.tile.dataset.condition = "unknown"; a.tile.querySelector(".condition").textContent = "unknown"; }
+  }
+}
+
+// alarms: one row per episode (onset, then its clearance), newest first
+const episodes = new Map();
+function onAlarm(msg) {
+  const key = msg.vehicle + "/" + msg.axle;
+  const body = document.querySelector("#alarms tbody");
+  document.getElementById("no-alarms").hidden = true;
+  if (msg.event === "onset") {
+    const row = el("tr");
+    row.dataset.axle = key;
+    row.append(el("td", null, key), el("td", null, fmt(msg.t, 2) + " s"), el("td", null, "active"),
+      el("td", null, ""), el("td", null, msg.condition.replace("_", " ")));
+    body.prepend(row);
+    episodes.set(key, { row, onset: msg.t });
+  } else {
+    const ep = episodes.get(key);
+    if (!ep) return;
+    ep.row.children[2].textContent = fmt(msg.t, 2) + " s";
+    ep.row.children[3].textContent = fmt(msg.t - ep.onset, 2) + " s";
+    episodes.delete(key);
+  }
+}
+
+function connect() {
+  const state = document.getElementById("link-state");
+  const es = new EventSource("/stream");
+  es.onopen = () => { state.textContent = "live"; state.className = "link-state live"; };
+  es.onerror = () => { state.textContent = "reconnecting…"; state.className = "link-state lost"; };
+  es.addEventListener("estimate", (e) => onEstimate(JSON.parse(e.data)));
+  es.addEventListener("alarm", (e) => onAlarm(JSON.parse(e.data)));
+}
+
+function frame() {
+  for (const a of axles.values()) if (a.dirty) render(a);
+  requestAnimationFrame(frame);
+}
+
+async function start() {
+  try { config = await (await fetch("/overview/config")).json(); } catch (e) { /* defaults */ }
+  const known = await (await fetch("/axles")).json();
+  for (const a of known) tileFor(a.vehicle, a.axle);
+  document.getElementById("empty").hidden = known.length > 0;
+  const alarms = await (await fetch("/alarms?limit=100")).json();
+  for (const a of alarms.slice().reverse()) onAlarm(a);
+  connect();
+  setInterval(tick, 1000);
+  tick();
+  requestAnimationFrame(frame);
+}
+start();

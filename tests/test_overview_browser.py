@@ -1,0 +1,101 @@
+"""The overview page in Debian's Chromium, headless, driven by Playwright against the real
+uvicorn server on loopback: a tile per axle, a tile turns to low within 1 s of the drop, the
+alarm appears, no console errors, a phone width works; screenshots in tests/output/ for a
+person to look at. The page is static and fetches nothing from outside."""
+
+import json
+import shutil
+import threading
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+from test_api import Server, estimate
+
+from services.api import ApiSettings
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+OUTPUT = Path(__file__).resolve().parent / "output"
+ARGS = ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-sync",
+        "--disable-component-update", "--no-first-run", "--disable-quic"]  # fmt: skip
+
+pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed (make test installs it)")
+
+
+def feed(hub, stop, state):
+    """Two axles at 100 Hz: axle1 wet until state['drop'] is set, then low; axle2 dry."""
+    t = 0.0
+    while not stop.is_set():
+        t += 0.01
+        low = state.get("drop") is not None
+        hub.ingest("estimate", {**estimate(t, mu0=0.07 if low else 0.3, condition="low" if low else "wet"),
+                                "torque_limit": 3.2, "degraded": False, "faults": []})  # fmt: skip
+        hub.ingest("estimate", estimate(t, mu0=0.5, condition="dry", axle="axle2"))
+        if low and not state.get("alarmed"):
+            hub.ingest("alarm", {"v": 1, "kind": "alarm", "vehicle": "t1", "axle": "axle1", "seq": 0, "t": t,
+                                 "event": "onset", "condition": "low"})  # fmt: skip
+            state["alarmed"] = True
+        time.sleep(0.01)
+
+
+def test_overview_in_chromium(tmp_path):
+    from playwright.sync_api import sync_playwright
+
+    OUTPUT.mkdir(exist_ok=True)
+    with Server(ApiSettings(db=str(tmp_path / "o.sqlite"))) as s:
+        url = f"http://127.0.0.1:{s.port}/"
+        with urllib.request.urlopen(url, timeout=5) as r:
+            html = r.read().decode()
+        assert "http://" not in html.replace("http://www.w3.org", "") and "https://" not in html  # nothing external
+        stop, state = threading.Event(), {}
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            errors, outside = [], []
+            page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.on("request", lambda r: outside.append(r.url) if not r.url.startswith(url) else None)
+            page.goto(url)
+            assert page.locator("#empty").is_visible()  # an empty store says so
+            feeder = threading.Thread(target=feed, args=(s.app.state.hub, stop, state), daemon=True)
+            feeder.start()
+            try:
+                page.wait_for_selector('.tile[data-axle="t1/axle1"][data-condition="wet"]', timeout=10_000)
+                page.wait_for_selector('.tile[data-axle="t1/axle2"][data-condition="dry"]', timeout=10_000)
+                assert page.locator(".vehicle h3").inner_text() == "Vehicle t1"
+                assert "torque limit 3.20 N m" in page.locator('.tile[data-axle="t1/axle1"]').inner_text()
+                page.wait_for_timeout(1500)  # sparklines fill
+                page.screenshot(path=str(OUTPUT / "overview-1280.png"), full_page=True)
+                state["drop"] = time.monotonic()
+                page.wait_for_selector('.tile[data-axle="t1/axle1"][data-condition="low"]', timeout=1000)
+                turned = time.monotonic() - state["drop"]
+                print(f"\ntile turned to low {turned * 1e3:.0f} ms after the drop")
+                assert turned < 1.0
+                page.wait_for_selector("#alarms tbody tr", timeout=2000)
+                row = page.locator("#alarms tbody tr").first.inner_text()
+                assert "t1/axle1" in row and "active" in row and "low" in row
+                mu0 = page.locator('.tile[data-axle="t1/axle1"] .mu0').inner_text()
+                assert mu0.startswith("μ0 0.070 ± 0.008")
+                page.screenshot(path=str(OUTPUT / "overview-low-1280.png"), full_page=True)
+                page.set_viewport_size({"width": 390, "height": 844})
+                page.wait_for_timeout(300)
+                width = page.evaluate("document.documentElement.scrollWidth")
+                assert width <= 390, f"the page scrolls sideways on a phone: {width} px"
+                page.screenshot(path=str(OUTPUT / "overview-phone.png"), full_page=True)
+            finally:
+                stop.set()
+                feeder.join(timeout=5)
+            # the estimates stop: the tiles go stale by themselves
+            page.wait_for_selector('.tile[data-axle="t1/axle2"].stale', timeout=3000)
+            assert errors == [], errors
+            assert outside == [], outside
+            browser.close()
+        code = urllib.request.Request(f"http://127.0.0.1:{s.port}/axles/nope/friction", headers={"Accept": "text/html"})
+        try:
+            urllib.request.urlopen(code, timeout=5)
+            raise AssertionError("an unknown axle gave no error")
+        except urllib.error.HTTPError as e:
+            assert e.code == 404 and "<h1>Not found</h1>" in e.read().decode()
+        with urllib.request.urlopen(f"http://127.0.0.1:{s.port}/overview/config", timeout=5) as r:
+            assert json.loads(r.read())["stale_after"] == 1.0
