@@ -202,6 +202,15 @@ class Event(BaseModel):
     received: float
 
 
+class Session(BaseModel):
+    id: int
+    vehicle: str
+    started: float  # Unix time of its first stored estimate
+    last: float  # Unix time of its last
+    estimates: int
+    axles: list[str]
+
+
 class Health(BaseModel):
     status: str
     axles: int
@@ -379,6 +388,28 @@ def create_app(settings: ApiSettings | None = None, rig=None) -> FastAPI:
         if done is None:
             raise HTTPException(404, f"no alarm {alarm_id}")
         return Alarm(**done)
+
+    @app.get("/sessions", response_model=list[Session])
+    def sessions(limit: Annotated[int, Query(ge=1, le=10_000)] = 100) -> list[Session]:
+        """Sessions in the store, newest first (a vehicle's estimates until it has been silent a while)."""
+        app.state.hub.flush()
+        return [Session(**s) for s in app.state.hub.store.sessions(limit)]
+
+    @app.get(
+        "/sessions/{session_id}/report",
+        response_class=HTMLResponse,
+        responses={404: {"description": "no such session"}},
+    )
+    def session_report(session_id: Annotated[int, Path(ge=1, le=2**62)]) -> HTMLResponse:
+        """The session's report as one HTML page with its plots inside (as `adhesion report ID`)."""
+        from adhesion.params import load_rig
+        from services import report
+
+        app.state.hub.flush()
+        data = report.session_from_store(app.state.hub.store, session_id, rig or load_rig())
+        if data is None:
+            raise HTTPException(404, f"no session {session_id}")
+        return HTMLResponse(report.render(data))
 
     @app.get("/events", response_model=list[Event])
     def events_list(limit: Annotated[int, Query(ge=1, le=10_000)] = 100) -> list[Event]:

@@ -227,6 +227,34 @@ def _estimates_only_figure(est):
     return fig
 
 
+def cmd_report(args) -> int:
+    from adhesion.params import load_rig
+    from services import report
+
+    rig = load_rig(args.rig, motor=args.motor)
+    if args.session.isdigit():
+        from services.store import Store
+
+        if not Path(args.db).exists():
+            raise ParameterError(f"--db {args.db}: no such store")
+        store = Store(args.db)
+        try:
+            data = report.session_from_store(store, int(args.session), rig)
+        finally:
+            store.close()
+        if data is None:
+            raise ParameterError(f"session {args.session}: not in {args.db} (the API lists its sessions at /sessions)")
+    else:
+        if not Path(args.session).exists():
+            raise ParameterError(f"{args.session}: neither a session id nor a recording file")
+        data = report.session_from_recording(args.session, rig, args.estimates, compare=args.compare)
+    out = Path(args.out or f"out/report-{Path(args.session).stem}.html")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(report.render(data))
+    print(f"report: {out} ({out.stat().st_size / 1e3:.0f} kB)")
+    return 0
+
+
 def cmd_identify(args) -> int:
     import numpy as np
 
@@ -325,6 +353,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--end", type=float, help="leave out estimates after this time [s]")
     p.add_argument("--plot", metavar="FILE.png", help="points with the fitted curve (thesis Figure 5-5)")
     p.set_defaults(func=cmd_identify)
+
+    p = sub.add_parser("report", help="an HTML session report (plots inside) from the API's store or a recording")
+    p.add_argument("session", help="a session id of the store (see /sessions), or a recording file")
+    p.add_argument("--db", default="out/adhesion.sqlite", help="the API's store, for a session id")
+    p.add_argument("--estimates", metavar="FILE", help="estimates of the recording (else the UKF runs on it)")
+    p.add_argument("--compare", action="store_true", help="run UKF z1, UKF z2 and EKF z1 on the recording")
+    p.add_argument("--rig", metavar="RIG.toml")
+    p.add_argument("--motor", metavar="SECTION")
+    p.add_argument("--out", metavar="REPORT.html", help="default: out/report-SESSION.html")
+    p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("evaluate", help="estimators against the simulator's truth: tables and figures")
     p.add_argument("--out", default="out/evaluate", help="folder for the report, tables and figures")

@@ -1,5 +1,9 @@
 """The API's persistent store: estimates and alarms in SQLite (WAL), surviving restarts.
 
+A session is what a lab would call a run: the estimates of one vehicle until it has been
+silent for ``session_gap`` seconds (of wall time). A restarted API continues the session it
+was writing if the vehicle speaks again within the gap.
+
 Writes are batched by the caller; every commit is durable before it returns, so what was
 acknowledged is there after a crash. Reads are paged: a history query returns at most
 ``limit`` rows and says whether it was cut.
@@ -24,19 +28,28 @@ CREATE TABLE IF NOT EXISTS alarms (
     vehicle TEXT NOT NULL, axle TEXT NOT NULL, seq INTEGER, received REAL NOT NULL,
     t REAL, event TEXT, condition TEXT
 );
+CREATE TABLE IF NOT EXISTS sessions (
+    id INTEGER PRIMARY KEY AUTOINCREMENT, vehicle TEXT NOT NULL, started REAL NOT NULL, last REAL NOT NULL
+);
 CREATE TABLE IF NOT EXISTS events (
     vehicle TEXT NOT NULL, axle TEXT NOT NULL, seq INTEGER, received REAL NOT NULL,
     t REAL, event TEXT, detail TEXT
 );
 """
 # columns added after the first release: added to older files when they are opened
-_ADDED_COLUMNS = {"alarms": (("acknowledged", "REAL"), ("acknowledged_note", "TEXT"))}
+_ADDED_COLUMNS = {
+    "alarms": (("acknowledged", "REAL"), ("acknowledged_note", "TEXT")),
+    "estimates": (("session", "INTEGER"),),
+}
+SESSION_GAP = 600.0  # s of silence of a vehicle that ends its session
+SESSION_FIELDS = ("id", "vehicle", "started", "last", "estimates", "axles")
 ALARM_FIELDS = ("id", "vehicle", "axle", "t", "event", "condition", "received", "acknowledged", "acknowledged_note")
 
 
 class Store:
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, session_gap: float = SESSION_GAP):
         self.path = str(path)
+        self.session_gap = session_gap
         if self.path != ":memory:":
             Path(self.path).parent.mkdir(parents=True, exist_ok=True)
         self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
@@ -48,7 +61,26 @@ class Store:
             for name, typ in cols:
                 if name not in have:
                     self._db.execute(f"ALTER TABLE {table} ADD COLUMN {name} {typ}")
+        self._db.execute("CREATE INDEX IF NOT EXISTS estimates_session ON estimates (session, axle, t)")
         self._lock = threading.Lock()
+        # the open session of each vehicle: (id, last received)
+        self._open: dict[str, tuple[int, float]] = {
+            v: (i, last)
+            for i, v, last in self._db.execute(
+                "SELECT id, vehicle, last FROM sessions WHERE id IN (SELECT MAX(id) FROM sessions GROUP BY vehicle)"
+            )
+        }
+
+    def _session_of(self, vehicle: str, received: float) -> int:
+        """The session an estimate of ``vehicle`` received now belongs to (opening one if due)."""
+        sid, last = self._open.get(vehicle, (None, -1e300))
+        if sid is None or received - last > self.session_gap:
+            sid = self._db.execute("INSERT INTO sessions (vehicle, started, last) VALUES (?, ?, ?)",
+                                   (vehicle, received, received)).lastrowid  # fmt: skip
+        else:
+            self._db.execute("UPDATE sessions SET last = ? WHERE id = ?", (received, sid))
+        self._open[vehicle] = (sid, received)
+        return sid
 
     def close(self) -> None:
         with self._lock:
@@ -57,11 +89,58 @@ class Store:
     def add_estimates(self, rows: list[dict], received: float) -> None:
         if not rows:
             return
-        values = [(r["vehicle"], r["axle"], r.get("seq"), received, *(r.get(f) for f in ESTIMATE_FIELDS)) for r in rows]
+        names = ("vehicle", "axle", "seq", "received", *ESTIMATE_FIELDS, "session")
         with self._lock:
             self._db.execute("BEGIN")
-            self._db.executemany(f"INSERT INTO estimates VALUES ({', '.join('?' * 14)})", values)
+            sessions = {v: self._session_of(v, received) for v in {r["vehicle"] for r in rows}}
+            values = [(r["vehicle"], r["axle"], r.get("seq"), received, *(r.get(f) for f in ESTIMATE_FIELDS),
+                       sessions[r["vehicle"]]) for r in rows]  # fmt: skip
+            self._db.executemany(f"INSERT INTO estimates ({', '.join(names)}) VALUES ({', '.join('?' * len(names))})",
+                                 values)  # fmt: skip
             self._db.execute("COMMIT")
+
+    def sessions(self, limit: int = 100) -> list[dict]:
+        """Sessions, newest first, with their estimate counts and axles."""
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT s.id, s.vehicle, s.started, s.last, COUNT(e.rowid), GROUP_CONCAT(DISTINCT e.axle)"
+                " FROM sessions s LEFT JOIN estimates e ON e.session = s.id"
+                " GROUP BY s.id ORDER BY s.id DESC LIMIT ?",
+                (limit,),
+            ).fetchall()
+        out = []
+        for r in rows:
+            d = dict(zip(SESSION_FIELDS, r, strict=True))
+            d["axles"] = sorted((d["axles"] or "").split(",")) if d["axles"] else []
+            out.append(d)
+        return out
+
+    def session(self, session_id: int) -> dict | None:
+        with self._lock:
+            r = self._db.execute(
+                "SELECT id, vehicle, started, last FROM sessions WHERE id = ?", (session_id,)
+            ).fetchone()
+        return dict(zip(SESSION_FIELDS[:4], r, strict=True)) if r else None
+
+    def session_estimates(self, session_id: int, axle: str, limit: int = 2_000_000) -> list[tuple]:
+        """(ESTIMATE_FIELDS...) rows of one axle of a session, in time order."""
+        with self._lock:
+            return self._db.execute(
+                f"SELECT {', '.join(ESTIMATE_FIELDS)} FROM estimates WHERE session = ? AND axle = ? ORDER BY t LIMIT ?",
+                (session_id, axle, limit),
+            ).fetchall()
+
+    def between(self, table: str, vehicle: str, start: float, end: float) -> list[dict]:
+        """Alarms or events of a vehicle received in [start, end], oldest first."""
+        fields = {"alarms": ("axle", "t", "event", "condition", "received"),
+                  "events": ("axle", "t", "event", "detail", "received")}[table]  # fmt: skip
+        with self._lock:
+            cur = self._db.execute(
+                f"SELECT {', '.join(fields)} FROM {table} WHERE vehicle = ? AND received >= ? AND received <= ?"
+                " ORDER BY received, rowid",
+                (vehicle, start, end),
+            )
+            return [dict(zip(fields, r, strict=True)) for r in cur.fetchall()]
 
     def add_alarm(self, a: dict, received: float) -> None:
         with self._lock:

@@ -57,7 +57,7 @@ def test_overview_in_chromium(tmp_path):
             page.on("pageerror", lambda e: errors.append(str(e)))
             page.on("request", lambda r: outside.append(r.url) if not r.url.startswith(url) else None)
             page.goto(url)
-            assert page.locator("#empty").is_visible()  # an empty store says so
+            page.wait_for_selector("#empty", state="visible", timeout=5000)  # an empty store says so
             feeder = threading.Thread(target=feed, args=(s.app.state.hub, stop, state), daemon=True)
             feeder.start()
             try:
@@ -90,6 +90,17 @@ def test_overview_in_chromium(tmp_path):
             page.wait_for_selector('.tile[data-axle="t1/axle2"].stale', timeout=3000)
             assert errors == [], errors
             assert outside == [], outside
+            # the session's report, as a browser shows it: every plot decoded and drawn
+            s.app.state.hub.flush()
+            sid = json.loads(urllib.request.urlopen(url + "sessions", timeout=5).read())[0]["id"]
+            page.set_viewport_size({"width": 1280, "height": 800})
+            page.goto(f"{url}sessions/{sid}/report", timeout=60_000)
+            titles = page.locator("h2").all_inner_texts()
+            assert "Friction over time" in titles and "Low-adhesion alarms" in titles
+            widths = page.eval_on_selector_all("img", "imgs => imgs.map(i => i.complete ? i.naturalWidth : 0)")
+            assert len(widths) >= 1 and min(widths) > 300, widths
+            page.screenshot(path=str(OUTPUT / "report.png"), full_page=True)
+            assert errors == [], errors
             browser.close()
         code = urllib.request.Request(f"http://127.0.0.1:{s.port}/axles/nope/friction", headers={"Accept": "text/html"})
         try:
