@@ -27,11 +27,29 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from adhesion.params import ParameterError
 
 INVERTER_COLUMNS = ("i_alpha", "i_beta", "u_alpha", "u_beta", "omega_motor")
 ROLLER_COLUMNS = ("omega_roller", "roller_count")
+_SCAN_COLUMNS = (*INVERTER_COLUMNS, "roller_count", "omega_roller")
+_FLAG_NAMES = (*(f"nan:{c}" for c in INVERTER_COLUMNS), *(f"frozen:{c}" for c in INVERTER_COLUMNS),
+               "roller_encoder", "current_gain")  # fmt: skip
+# the compiled scan's state vector: last values and change times of the scanned columns, then
+# the imbalance window
+_S_LAST, _S_CHANGED, _S_WSTART, _S_SUMA, _S_SUMB, _S_CROSS, _S_SIGN, _S_RATIO, _S_INIT = (
+    0,
+    7,
+    14,
+    15,
+    16,
+    17,
+    18,
+    19,
+    20,
+)
+_STATE_SIZE = 21
 
 
 @dataclass(frozen=True)
@@ -74,16 +92,97 @@ class _Imbalance:
     last_sign: float = 0.0
 
 
+@njit(cache=True, error_model="numpy")
+def _scan(t, X, present, state, frozen_after, encoder_timeout, moving_speed, window, limit, min_cross, flags):
+    """The rules of SignalMonitor over one batch in one pass (the plain reference is
+    SignalMonitor(compiled=False)). X (n, 7): the _SCAN_COLUMNS (NaN where absent); flags
+    (n, 12): out, the _FLAG_NAMES per sample (current_gain only where a window closes).
+    Returns the number of imbalance windows judged."""
+    n = t.shape[0]
+    if state[_S_INIT] == 0.0:
+        for c in range(7):
+            state[_S_LAST + c] = np.nan
+            state[_S_CHANGED + c] = t[0]
+        state[_S_WSTART] = t[0]
+        state[_S_INIT] = 1.0
+    judged = 0
+    for k in range(n):
+        tk = t[k]
+        for c in range(5):
+            flags[k, c] = False
+            flags[k, 5 + c] = False
+            if not present[c]:
+                continue
+            x = X[k, c]
+            if not np.isfinite(x):
+                flags[k, c] = True
+                state[_S_CHANGED + c] = tk
+            else:
+                if x != state[_S_LAST + c]:
+                    state[_S_CHANGED + c] = tk
+                flags[k, 5 + c] = tk - state[_S_CHANGED + c] >= frozen_after
+            state[_S_LAST + c] = x
+        wm = X[k, 4] if present[4] else 0.0
+        moving = np.isfinite(wm) and abs(wm) > moving_speed
+        lost = present[6] and not np.isfinite(X[k, 6])
+        still = 0.0
+        if present[5]:
+            x = X[k, 5]
+            if x != state[_S_LAST + 5] or not np.isfinite(x) or not moving:
+                state[_S_CHANGED + 5] = tk
+            state[_S_LAST + 5] = x
+            if np.isfinite(x):
+                still = tk - state[_S_CHANGED + 5]
+        elif present[6]:
+            w = X[k, 6]
+            if w != state[_S_LAST + 6] or not np.isfinite(w) or not moving:
+                state[_S_CHANGED + 6] = tk
+            state[_S_LAST + 6] = w
+            if np.isfinite(w) and abs(w) < 1e-9:
+                still = tk - state[_S_CHANGED + 6]
+        flags[k, 10] = lost or (moving and still >= encoder_timeout)
+        flags[k, 11] = False
+        if present[0] and present[1]:
+            if tk >= state[_S_WSTART] + window:
+                if state[_S_CROSS] >= min_cross and state[_S_SUMB] > 0:
+                    judged += 1
+                    ratio = math.sqrt(state[_S_SUMA] / state[_S_SUMB])
+                    flags[k, 11] = abs(ratio - 1.0) > limit
+                    state[_S_RATIO] = ratio
+                state[_S_WSTART] = tk
+                state[_S_SUMA] = 0.0
+                state[_S_SUMB] = 0.0
+                state[_S_CROSS] = 0.0
+            a = X[k, 0]
+            b = X[k, 1]
+            if np.isfinite(a) and np.isfinite(b):
+                state[_S_SUMA] += a * a
+                state[_S_SUMB] += b * b
+                s = 1.0 if a > 0 else (-1.0 if a < 0 else 0.0)
+                if s != 0.0:
+                    if state[_S_SIGN] * s < 0:
+                        state[_S_CROSS] += 1.0
+                    state[_S_SIGN] = s
+    return judged
+
+
 @dataclass
 class SignalMonitor:
-    """Per-axle fault detection over consecutive sample batches (dicts of RECORDING.md columns)."""
+    """Per-axle fault detection over consecutive sample batches (dicts of RECORDING.md columns).
+
+    compiled : run the rules as one compiled pass (default); False runs the plain numpy
+        reference, which a test holds the compiled pass to.
+    """
 
     settings: FaultSettings = field(default_factory=FaultSettings)
+    compiled: bool = True
     active: dict[str, float] = field(default_factory=dict)  # fault -> onset time
     events: list[FaultEvent] = field(default_factory=list)  # unread onsets and clearances
     _bad_at: dict[str, float] = field(default_factory=dict)  # fault -> last sample it was seen
     _channels: dict[str, _Channel] = field(default_factory=dict)
     _imbalance: _Imbalance = field(default_factory=_Imbalance)
+    _state: np.ndarray = field(default_factory=lambda: np.zeros(_STATE_SIZE))
+    _last_ratio: float = math.nan  # alpha/beta RMS ratio of the last judged window
 
     @property
     def degraded(self) -> bool:
@@ -98,6 +197,33 @@ class SignalMonitor:
         t = np.asarray(batch["t"], float)
         if len(t) == 0:
             return batch
+        seen = self._seen_compiled(batch, t) if self.compiled else self._seen_reference(batch, t)
+        return self._apply(batch, t, seen)
+
+    def _seen_compiled(self, batch, t: np.ndarray) -> dict[str, np.ndarray]:
+        s = self.settings
+        n = len(t)
+        X = np.full((n, 7), np.nan)
+        present = np.zeros(7, np.bool_)
+        for j, col in enumerate(_SCAN_COLUMNS):
+            if col in batch:
+                X[:, j] = batch[col]
+                present[j] = True
+        flags = np.empty((n, 12), np.bool_)
+        judged = _scan(t, X, present, self._state, s.frozen_after, s.encoder_timeout, s.moving_speed,
+                       s.imbalance_window, s.imbalance_limit, float(s.min_half_cycles), flags)  # fmt: skip
+        if judged:
+            self._last_ratio = float(self._state[_S_RATIO])
+        flagged = flags.any(axis=0)
+        seen = {}
+        for j, name in enumerate(_FLAG_NAMES[:11]):
+            if (flagged[j] or name in self.active) and (j >= 10 or present[j % 5]):
+                seen[name] = flags[:, j]
+        if judged:  # a judged window is sound or not for the whole batch
+            seen["current_gain"] = np.full(n, bool(flagged[11]))
+        return seen
+
+    def _seen_reference(self, batch, t: np.ndarray) -> dict[str, np.ndarray]:
         seen: dict[str, np.ndarray] = {}  # fault -> per-sample flags in this batch
         for col in INVERTER_COLUMNS:
             if col in batch:
@@ -108,6 +234,9 @@ class SignalMonitor:
         gain = self._gain_fault(batch, t)
         if gain is not None:
             seen["current_gain"] = gain
+        return seen
+
+    def _apply(self, batch, t: np.ndarray, seen: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         masks = {name: self._update(name, t, flags) for name, flags in seen.items()}
         out = dict(batch)
         for name, mask in masks.items():

@@ -201,3 +201,29 @@ def test_monitor_quiet_at_standstill_and_on_steady_counts():
     m.check({**batch, "t": t + 0.2})
     assert "roller_encoder" in m.active
     assert m.active["roller_encoder"] == pytest.approx(0.2 + FaultSettings().encoder_timeout, abs=2e-4)
+
+
+@pytest.mark.parametrize(
+    "inject",
+    [FaultInjector("encoder_loss", 1.0, 2.0), FaultInjector("frozen", 1.0, 1.3, column="u_alpha"),
+     FaultInjector("nan", 1.0, 1.02, column="i_beta"), FaultInjector("gain", 1.5, column="i_alpha", gain=1.5)],
+    ids=lambda f: f.kind,
+)  # fmt: skip
+def test_compiled_monitor_equals_the_reference(base_run, inject):
+    """The compiled pass and the plain numpy rules see the same faults at the same samples,
+    over batches of uneven size."""
+    _, rec = base_run
+    fast, plain = SignalMonitor(), SignalMonitor(compiled=False)
+    sizes = np.random.default_rng(5).integers(1, 400, 200)
+    edges = np.concatenate([[0], np.cumsum(sizes)])
+    edges = edges[edges < len(rec)].tolist() + [len(rec)]
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        batch = inject({c: v[a:b] for c, v in rec.columns.items() if not c.startswith("true_")})
+        out_fast, out_plain = fast.check(batch), plain.check(batch)
+        for col in out_plain:
+            np.testing.assert_array_equal(np.isnan(np.asarray(out_fast[col], float)),
+                                          np.isnan(np.asarray(out_plain[col], float)), err_msg=col)  # fmt: skip
+        assert fast.active == plain.active
+    assert fast.pop_events() == plain.pop_events() != []
+    if inject.kind == "gain":
+        assert fast._last_ratio == pytest.approx(plain._last_ratio, rel=1e-12)

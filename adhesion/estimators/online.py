@@ -8,6 +8,7 @@ call per batch; the last estimate, its time and the filter's health are kept for
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,8 +85,7 @@ class OnlineEstimator:
         self.monitor = SignalMonitor(faults or FaultSettings())
         self.events: list[FilterEvent] = []  # unread; the service publishes and clears them
         self.reinitialisations = 0
-        self._nis_tail = np.empty(0)  # NIS of the last DIVERGENCE_WINDOW of samples
-        self._t_tail = np.empty(0)
+        self._tail: deque = deque()  # (times, NIS) of the batches in the last DIVERGENCE_WINDOW
         self._last_z: np.ndarray | None = None
 
     @property
@@ -103,8 +103,7 @@ class OnlineEstimator:
         self.filter.initialise(self._last_z, counts=bool(self._counts))
         self._warm = False
         self._warm_until = self._last_t + self.settings.warmup
-        self._nis_tail = np.empty(0)
-        self._t_tail = np.empty(0)
+        self._tail.clear()
         self.reinitialisations += 1
         self.events.append(FilterEvent(self._last_t, "reinitialised", reason))
 
@@ -165,22 +164,28 @@ class OnlineEstimator:
 
     def _watch_divergence(self, t: np.ndarray, out: np.ndarray) -> None:
         restarts = out[:, O_FAULT]
-        hard = np.flatnonzero((restarts == 1) | (restarts == 3))
+        hard = np.flatnonzero((restarts == 1) | (restarts == 3)) if restarts.any() else ()
         if len(hard):
             self.events.append(FilterEvent(float(t[hard[0]]), "covariance_restart",
                                            f"{len(hard)} restart(s) from the last sound state"))  # fmt: skip
         if self.monitor.degraded:
             # a sensor fault explains large innovations, and a restart would not cure them:
             # judge the filter again once the signals are sound
-            self._nis_tail, self._t_tail = np.empty(0), np.empty(0)
+            self._tail.clear()
             return
-        self._nis_tail = np.concatenate([self._nis_tail, out[:, O_NIS]])
-        self._t_tail = np.concatenate([self._t_tail, t])
-        keep = self._t_tail >= self._t_tail[-1] - DIVERGENCE_WINDOW
-        self._nis_tail, self._t_tail = self._nis_tail[keep], self._t_tail[keep]
-        span = self._t_tail[-1] - self._t_tail[0]
+        nis = out[:, O_NIS]
+        self._tail.append((t, nis))
+        while self._tail and self._tail[0][0][-1] < t[-1] - DIVERGENCE_WINDOW:
+            self._tail.popleft()
+        # judged only while the newest batch is itself beyond: a filter that has lost the plant
+        # stays lost, and the common case costs one median of a batch
+        if float(np.median(nis)) <= DIVERGENCE_NIS:
+            return
+        tt = np.concatenate([b[0] for b in self._tail])
+        window = np.concatenate([b[1] for b in self._tail])[tt >= t[-1] - DIVERGENCE_WINDOW]
+        span = t[-1] - tt[tt >= t[-1] - DIVERGENCE_WINDOW][0]
         if span >= 0.8 * DIVERGENCE_WINDOW:
-            median = float(np.median(self._nis_tail))
+            median = float(np.median(window))
             if not median <= DIVERGENCE_NIS:  # NaN too
                 self.reinitialise(f"median NIS {median:.3g} over {DIVERGENCE_WINDOW * 1e3:.0f} ms")
 
