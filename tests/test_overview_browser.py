@@ -110,3 +110,67 @@ def test_overview_in_chromium(tmp_path):
             assert e.code == 404 and "<h1>Not found</h1>" in e.read().decode()
         with urllib.request.urlopen(f"http://127.0.0.1:{s.port}/overview/config", timeout=5) as r:
             assert json.loads(r.read())["stale_after"] == 1.0
+
+
+def test_overview_on_the_real_stack(tmp_path):
+    """`adhesion up` with the oil patch (oil 5.05 s into the programme): the estimator's estimates
+    reach the page over the bus and SSE; the tile turns to low within 1 s of programme time
+    after the oil, the alarm row appears, and after the API is killed and started again on
+    its port the page reconnects by itself."""
+    import signal
+    import subprocess
+    import sys
+
+    from playwright.sync_api import sync_playwright
+
+    from services.zsession import free_port
+
+    OUTPUT.mkdir(exist_ok=True)
+    zport, aport = free_port(), free_port()
+    up = subprocess.Popen(
+        [sys.executable, "-m", "services.cli", "up", "--scenario", "oil_patch", "--zenoh-port", str(zport),
+         "--api-port", str(aport), "--db", str(tmp_path / "s.sqlite"), "--rrd", str(tmp_path / "s.rrd")],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    url = f"http://127.0.0.1:{aport}/"
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
+                urllib.request.urlopen(url + "health", timeout=2).close()
+                break
+            except OSError:
+                time.sleep(0.2)
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            errors = []
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.goto(url)
+            tile = '.tile[data-axle="rig/axle1"]'
+            page.wait_for_selector(f"{tile}:not(.stale)", timeout=30_000)
+            page.wait_for_selector(f'{tile}[data-condition="very_low"], {tile}[data-condition="low"]', timeout=30_000)
+            since = float(page.get_attribute(tile, "data-condition-since"))
+            print(f"\ntile low at programme time {since:.3f} s (oil from 5.05 s)")
+            assert 5.05 <= since <= 6.05
+            page.wait_for_selector("#alarms tbody tr", timeout=5000)
+            assert "rig/axle1" in page.locator("#alarms tbody tr").first.inner_text()
+            page.screenshot(path=str(OUTPUT / "overview-stack.png"), full_page=True)
+            # the API goes away (with the stack), then an API comes back on the same port
+            up.send_signal(signal.SIGINT)
+            up.wait(timeout=10)
+            page.wait_for_selector("#link-state.lost", timeout=10_000)
+            again = subprocess.Popen([sys.executable, "-m", "services.cli", "api", "--no-bus", "--port", str(aport),
+                                      "--db", str(tmp_path / "s.sqlite")], stdout=subprocess.DEVNULL,
+                                     stderr=subprocess.DEVNULL)  # fmt: skip
+            try:
+                page.wait_for_selector("#link-state.live", timeout=20_000)  # EventSource retries by itself
+            finally:
+                again.send_signal(signal.SIGINT)
+                again.wait(timeout=10)
+            assert errors == [], errors
+            browser.close()
+    finally:
+        if up.poll() is None:
+            up.kill()
+            up.wait()

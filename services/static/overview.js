@@ -65,7 +65,9 @@ function render(a) {
   const m = a.last, t = a.tile;
   if (!m) return;
   const cond = m.condition || "unknown";
+  if (t.dataset.condition !== cond) t.dataset.conditionSince = m.t; // estimate time of the change
   t.dataset.condition = cond;
+  t.dataset.t = m.t;
   t.querySelector(".condition").textContent = cond.replace("_", " ");
   const sd = m.mu0_std === null ? "" : " ± " + fmt(2 * m.mu0_std, 3);
   t.querySelector(".mu0").textContent = "μ0 " + fmt(m.mu0, 3) + sd;
