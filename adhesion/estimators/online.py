@@ -179,7 +179,7 @@ class OnlineEstimator:
             self._tail.popleft()
         # judged only while the newest batch is itself beyond: a filter that has lost the plant
         # stays lost, and the common case costs one median of a batch
-        if float(np.median(nis)) <= DIVERGENCE_NIS:
+        if 2 * np.count_nonzero(~(nis <= DIVERGENCE_NIS)) <= len(nis):  # its median is not beyond (NaN counts)
             return
         tt = np.concatenate([b[0] for b in self._tail])
         window = np.concatenate([b[1] for b in self._tail])[tt >= t[-1] - DIVERGENCE_WINDOW]
