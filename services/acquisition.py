@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 
 import zenoh
 
+from adhesion.faults import FaultInjector
+from adhesion.params import ParameterError
 from adhesion.scenario import load_scenario
 from adhesion.simulate import Simulator
 from services import bus
@@ -36,6 +38,7 @@ class SimSourceConfig:
     accept_commands_from: str = "estimator"  # issuer identity whose commands are applied
     command_timeout: float = 0.5  # s: without a fresh command the limit lapses to none
     repeat: bool = False  # run the programme again and again, its times continuing
+    faults: tuple = ()  # adhesion.faults.FaultInjector: sensor faults on the published samples (rehearsals)
 
 
 @dataclass
@@ -110,6 +113,8 @@ class SimSource:
                 batch = self.sim.step(n, torque_limit=limit)
                 if offset:
                     batch["t"] = batch["t"] + offset
+                for inject in cfg.faults:  # the plant stays sound; only what the sensors report fails
+                    batch = inject(batch)
                 pub.put(bus.encode_samples(batch, seq))
                 seq += 1
                 self.stats.batches += 1
@@ -167,6 +172,22 @@ class ReplaySource:
         return self.stats
 
 
+def parse_injection(text: str) -> FaultInjector:
+    """``KIND[:COLUMN]@START[:END]`` (times in s of the programme) as a FaultInjector."""
+    what, at, when = text.partition("@")
+    if not at:
+        raise ParameterError(f"--inject {text!r}: expected KIND[:COLUMN]@START[:END], e.g. encoder_loss@4:5")
+    kind, _, column = what.partition(":")
+    try:
+        times = [float(x) for x in when.split(":")]
+    except ValueError:
+        raise ParameterError(f"--inject {text!r}: the times after @ must be numbers of seconds") from None
+    if len(times) not in (1, 2):
+        raise ParameterError(f"--inject {text!r}: give START or START:END after @")
+    extra = {"column": column} if column else {}
+    return FaultInjector(kind, times[0], times[1] if len(times) == 2 else math.inf, **extra)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="adhesion acquire", description=__doc__)
     ap.add_argument("--scenario", default="ch5_base")
@@ -178,6 +199,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--zenoh-config", help="a zenoh JSON5 configuration file")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scenario override")
     ap.add_argument("--repeat", action="store_true", help="run the programme again and again")
+    ap.add_argument("--inject", action="append", default=[], metavar="KIND[:COLUMN]@START[:END]",
+                    help="a sensor fault on the simulated samples, e.g. encoder_loss@4:5, frozen:u_beta@3:3.5, "
+                         "gain:i_alpha@6 (kinds: encoder_loss, frozen, nan, gain)")  # fmt: skip
     ap.add_argument("--replay", metavar="RECORDING", help="publish a recording file instead of simulating")
     ap.add_argument("--opcua", metavar="URL", help="read the rig's OPC UA gateway instead of simulating")
     ap.add_argument("--mapping", metavar="NODES.toml", help="node ids of the gateway's signals ([nodes] table)")
@@ -203,8 +227,13 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     from adhesion.params import assignments_to_table
 
+    try:
+        faults = tuple(parse_injection(text) for text in args.inject)
+    except ParameterError as exc:
+        ap.error(str(exc))
     cfg = SimSourceConfig(vehicle=args.vehicle, axle=args.axle, scenario=args.scenario, batch=args.batch,
-                          speed=args.speed, overrides=assignments_to_table(args.set), repeat=args.repeat)  # fmt: skip
+                          speed=args.speed, overrides=assignments_to_table(args.set), repeat=args.repeat,
+                          faults=faults)  # fmt: skip
     stop = threading.Event()
     with zenoh.open(session_config("client", connect=args.connect, config_file=args.zenoh_config)) as session:
         try:

@@ -1,0 +1,77 @@
+"""A sensor fault rehearsed through the services: the simulated rig's roller encoder stops
+(`adhesion acquire --inject`), and on the bus the estimator reports it, withholds the
+condition, commands the safe limit, and recovers when the encoder comes back."""
+
+import json
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+import zenoh
+
+from services import bus
+from services.acquisition import parse_injection
+from services.zsession import free_port, open_router, session_config
+
+
+def test_encoder_loss_over_the_bus(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = open_router(endpoint)
+    got = {"estimate": [], "command": [], "event": []}
+    lock = threading.Lock()
+
+    def on(sample):
+        _, _, kind = bus.parse_key(str(sample.key_expr))
+        if kind in got:
+            with lock:
+                got[kind].append(json.loads(sample.payload.to_bytes()))
+
+    cli = [sys.executable, "-m", "services.cli"]
+    log = open(tmp_path / "services.log", "w")
+    procs = []
+    try:
+        with zenoh.open(session_config("client", connect=[endpoint])) as session:
+            session.declare_subscriber("adhesion/**", on)
+            procs.append(subprocess.Popen([*cli, "estimate", "--connect", endpoint], stdout=log, stderr=log))
+            time.sleep(2.0)
+            procs.append(subprocess.Popen([*cli, "acquire", "--connect", endpoint, "--scenario", "ch5_base", "--set",
+                                           "load.case=3", "--set", "duration=6", "--speed", "2", "--inject",
+                                           "encoder_loss@3:4"], stdout=log, stderr=log))  # fmt: skip
+            assert procs[1].wait(timeout=60) == 0
+            time.sleep(1.0)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.terminate()
+                p.wait(timeout=10)
+        router.close()
+        log.close()
+    events = [(e["event"], e["detail"], e["t"]) for e in got["event"]]
+    onset = next(t for ev, d, t in events if (ev, d) == ("onset", "roller_encoder"))
+    clearance = next(t for ev, d, t in events if (ev, d) == ("clearance", "roller_encoder"))
+    assert 3.0 <= onset <= 3.1 and 4.0 <= clearance <= 4.2
+    assert any(ev == "reinitialised" and 4.0 <= t <= 4.2 for ev, _, t in events)
+    during = [e for e in got["estimate"] if onset + 0.02 < e["t"] < 4.0]
+    assert during and all(e["degraded"] and e["condition"] == "unknown" and "roller_encoder" in e["faults"]
+                          for e in during)  # fmt: skip
+    assert all(e["mu0"] is None or 0.0 < e["mu0"] < 2.0 for e in got["estimate"])  # never NaN on the wire
+    safe = [c for c in got["command"] if onset + 0.05 < c["t"] < 4.0]
+    assert safe and all(c["status"] == "safe: degraded" for c in safe)
+    after = [c for c in got["command"] if c["t"] > 5.0]
+    assert after and not any(c["status"] == "safe: degraded" for c in after)
+    assert not any(e["degraded"] for e in got["estimate"] if e["t"] > 4.3)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [("encoder_loss", "expected KIND"), ("melt@3", "fault kind 'melt'"), ("nan:i_beta@x", "numbers"),
+     ("gain@5:4", "end 4.0 must be after")],
+)  # fmt: skip
+def test_injection_option_checked(text, message):
+    from adhesion.params import ParameterError
+
+    with pytest.raises(ParameterError, match=message):
+        parse_injection(text)
+    assert parse_injection("frozen:u_beta@3:3.5").column == "u_beta"
