@@ -38,7 +38,11 @@ def axle_panel(axle: str):
     ]
     return rrb.Horizontal(
         rrb.Vertical(*series),
-        rrb.Spatial2DView(origin=f"{axle}/curve", name=f"{axle}: creepage [%] - creep force [N]"),
+        rrb.Vertical(
+            rrb.Spatial2DView(origin=f"{axle}/curve", name=f"{axle}: creepage [%] - creep force [N]"),
+            rrb.TextLogView(origin=f"{axle}/events", name=f"{axle}: alarms and events"),
+            row_shares=[3, 1],
+        ),
         column_shares=[3, 2],
     )
 
@@ -101,6 +105,11 @@ class AxleLogger:
         for col, path in self.ESTIMATE_SERIES.items():
             if col in columns:
                 _send(self.rec, f"{self.axle}/{path}", t, columns[col])
+
+    def event(self, t: float, text: str, level: str = "INFO") -> None:
+        """An alarm or event (sensor fault, filter restart) on the axle's timeline."""
+        self.rec.set_time(TIMELINE, duration=float(t))
+        self.rec.log(f"{self.axle}/events", rr.TextLog(text, level=level))
 
     def curve(self, t: float, creepage: np.ndarray, force: np.ndarray, fitted: np.ndarray | None = None) -> None:
         """The recent creepage-creep force points (creepage in per cent) and the fitted curve."""

@@ -66,14 +66,25 @@ class Dashboard:
             payload = sample.payload.to_bytes()
             if kind == "samples":
                 item = bus.decode_samples(payload).columns
-            elif kind == "estimate":
-                item = bus.decode_message(payload, "estimate")
+            elif kind in ("estimate", "alarm", "event"):
+                item = bus.decode_message(payload, kind)
             else:
                 return
         except bus.CodecError:
             self.malformed += 1
             return
         self._queue.put((f"{vehicle}.{axle}", kind, item))
+
+    def _log_event(self, name: str, kind: str, msg: dict) -> None:
+        if msg.get("t") is None:
+            return
+        if kind == "alarm":
+            text = f"low adhesion {msg['event']}: {msg['condition']}"
+            level = "WARN" if msg["event"] == "onset" else "INFO"
+        else:
+            text = f"{msg['event']}: {msg['detail']}"
+            level = "WARN" if msg["event"] in ("onset", "reinitialised", "covariance_restart") else "INFO"
+        self._logger(name).event(msg["t"], text, level)
 
     def _logger(self, name: str) -> AxleLogger:
         if name not in self.loggers:
@@ -146,7 +157,9 @@ class Dashboard:
                     for name in list(self._samples):
                         self._flush_samples(name)
                     continue
-                if kind == "samples":
+                if kind in ("alarm", "event"):
+                    self._log_event(name, kind, item)
+                elif kind == "samples":
                     self._samples.setdefault(name, []).append(item)
                     if sum(len(p["t"]) for p in self._samples[name]) >= SAMPLE_CHUNK:
                         self._flush_samples(name)

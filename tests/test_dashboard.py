@@ -19,9 +19,10 @@ def read_rrd(path):
     for chunk in RrdReader(str(path)).stream():
         rb = chunk.to_record_batch()
         rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + rb.num_rows
-        if "Scalars:scalars" in rb.schema.names:
-            col = rb.column("Scalars:scalars").to_pylist()
-            values.setdefault(chunk.entity_path, []).extend(v[0] for v in col if v)
+        for name in ("Scalars:scalars", "TextLog:text"):
+            if name in rb.schema.names:
+                col = rb.column(name).to_pylist()
+                values.setdefault(chunk.entity_path, []).extend(v[0] for v in col if v)
     return rows, values
 
 
@@ -60,7 +61,7 @@ def test_bus_to_rrd(tmp_path):
         for k, vals in v.items():
             values.setdefault(k, []).extend(vals)
     for path in ("/v.a1/mu0/truth", "/v.a1/mu0/estimate", "/v.a1/creepage/truth", "/v.a1/torque/limit",
-                 "/v.a1/torque/command", "/v.a1/curve/points", "/v.a1/curve/fit"):  # fmt: skip
+                 "/v.a1/torque/command", "/v.a1/curve/points", "/v.a1/curve/fit", "/v.a1/events"):  # fmt: skip
         assert path in rows, (path, sorted(rows))
     # every twentieth sample of each logged chunk of 1000 (and the last sample alone)
     assert len(values["/v.a1/mu0/truth"]) == (stats.samples - 1) // 20 + 1
@@ -68,6 +69,8 @@ def test_bus_to_rrd(tmp_path):
     assert np.allclose(values["/v.a1/mu0/truth"], 0.04)
     assert abs(np.median(values["/v.a1/mu0/estimate"][-50:]) - 0.04) < 0.02
     assert dash.malformed == 0
+    # the oil raised the alarm, and it is on the axle's timeline as text
+    assert any(text.startswith("low adhesion onset") for text in values["/v.a1/events"]), values["/v.a1/events"]
 
 
 def test_blueprint_has_a_panel_per_axle():
