@@ -52,7 +52,7 @@ def soak(axles: int = 8, seconds: float = 120.0, batch: float = 0.01, processes:
     folder = Path(tempfile.mkdtemp(prefix="adhesion-soak-"))
     db = folder / "soak.sqlite"
     cli = [sys.executable, "-m", "services.cli"]
-    log = open(folder / "services.log", "w")
+    log = open(folder / "services.log", "w", buffering=1)
     ests = [subprocess.Popen([*cli, "estimate", "--connect", endpoint, "--vehicle", f"soak{p}"], stdout=log,
                              stderr=log) for p in range(processes)]  # fmt: skip
     api = subprocess.Popen([*cli, "api", "--connect", endpoint, "--port", str(free_port()), "--db", str(db)],
@@ -82,7 +82,13 @@ def soak(axles: int = 8, seconds: float = 120.0, batch: float = 0.01, processes:
 
     subs = [session.declare_subscriber("adhesion/*/*/estimate", on_estimate),
             session.declare_subscriber("adhesion/*/*/status", on_status)]  # fmt: skip
-    time.sleep(2.5)  # both services start and subscribe
+    # the estimators load their kernels before they subscribe; start the sources once they have
+    deadline = time.monotonic() + 300
+    while (folder / "services.log").read_text().count("kernels ready") < processes:
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"the estimator processes did not start; see {folder / 'services.log'}")
+        time.sleep(0.1)
+    time.sleep(1.0)  # and the API subscribes
     sc = load_scenario("ch5_water", {"load": {"case": 3}, "duration": seconds})
     sims = [Simulator(sc) for _ in range(axles)]
     names = [f"axle{k + 1}" for k in range(axles)]

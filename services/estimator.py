@@ -13,6 +13,7 @@ import logging
 import math
 import queue
 import threading
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -20,7 +21,7 @@ import zenoh
 
 from adhesion.detect import ConditionSettings
 from adhesion.estimators import EstimatorSettings
-from adhesion.estimators.online import OnlineEstimator
+from adhesion.estimators.online import OnlineEstimator, warm_up
 from adhesion.params import Rig, load_rig
 from adhesion.readhesion import ReadhesionController, ReadhesionSettings
 from services import bus
@@ -163,6 +164,7 @@ class EstimatorService:
         self.malformed = 0
         self._queue: queue.Queue = queue.Queue(maxsize=10_000)
         self._sub = None
+        self.ready = threading.Event()  # set once the kernels are loaded and the samples subscribed
 
     def _on_samples(self, sample) -> None:
         # decode in the callback (cheap), estimate in the worker thread
@@ -176,8 +178,12 @@ class EstimatorService:
         self._queue.put((vehicle, axle, batch))
 
     def run(self, stop: threading.Event) -> None:
+        started = time.monotonic()
+        warm_up(self.rig, self.config.estimator)  # before the first batch waits on a compiler
+        log.info("kernels ready in %.2f s", time.monotonic() - started)
         pattern = f"adhesion/{self.config.vehicle}/*/samples"
         self._sub = self.session.declare_subscriber(pattern, self._on_samples)
+        self.ready.set()
         try:
             while not stop.is_set() or not self._queue.empty():
                 try:

@@ -39,7 +39,7 @@ def test_bus_to_rrd(tmp_path):
                threading.Thread(target=service.run, args=(stop,), daemon=True)]  # fmt: skip
     for th in threads:
         th.start()
-    time.sleep(0.5)
+    assert service.ready.wait(180)  # a cold numba cache compiles first
     cfg = SimSourceConfig(vehicle="v", axle="a1", scenario="ch5_oil", overrides={"load": {"case": 2}, "duration": 1.5},
                           speed=4.0)  # fmt: skip
     stats = SimSource(cfg, sessions[2]).run()

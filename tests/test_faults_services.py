@@ -35,7 +35,11 @@ def test_encoder_loss_over_the_bus(tmp_path):
         with zenoh.open(session_config("client", connect=[endpoint])) as session:
             session.declare_subscriber("adhesion/**", on)
             procs.append(subprocess.Popen([*cli, "estimate", "--connect", endpoint], stdout=log, stderr=log))
-            time.sleep(2.0)
+            deadline = time.monotonic() + 300  # the estimator loads its kernels, then subscribes
+            while "kernels ready" not in (tmp_path / "services.log").read_text():
+                assert time.monotonic() < deadline and procs[0].poll() is None, "the estimator did not start"
+                time.sleep(0.1)
+            time.sleep(0.5)
             procs.append(subprocess.Popen([*cli, "acquire", "--connect", endpoint, "--scenario", "ch5_base", "--set",
                                            "load.case=3", "--set", "duration=6", "--speed", "2", "--inject",
                                            "encoder_loss@3:4"], stdout=log, stderr=log))  # fmt: skip

@@ -29,7 +29,7 @@ def test_opcua_path_gives_the_estimates_of_the_direct_simulator():
                threading.Thread(target=rig.run, args=(stop,), daemon=True)]  # fmt: skip
     threads[0].start()
     threads[1].start()
-    assert rig.ready.wait(20)
+    assert rig.ready.wait(20) and service.ready.wait(180)
     src = threading.Thread(target=lambda: asyncio.run(source.run(stop, idle_timeout=2.0)), daemon=True)
     src.start()
     src.join(timeout=60)

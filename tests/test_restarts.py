@@ -114,7 +114,10 @@ def test_sigkill_each_service_and_restart_the_router(tmp_path):
         with sqlite3.connect(stack.db) as db:
             kept = db.execute("SELECT COUNT(*) FROM estimates WHERE t <= ?", (max_t_before,)).fetchone()[0]
         assert kept >= count_before
-        hist = stack.get(f"/axles/axle1/history?start={t0}&limit=10000")
+        # the store, flushed every 0.1 s, holds estimates from after the outage
+        hist = stack.wait_for("stored estimates after the API's outage", lambda: (
+            h := stack.get(f"/axles/axle1/history?start={t0}&limit=10000")) and h["estimates"]
+            and h["estimates"][-1]["t"] > max_t_before + 1.0 and h)  # fmt: skip
         gaps = [(g["after"], g["before"]) for g in hist["gaps"]]
         # the estimator's outage and the API's outage, each a gap of about a second or more
         assert any(a <= t_kill + 0.05 and b >= t_back - 0.05 for a, b in gaps), gaps

@@ -41,7 +41,7 @@ def test_closed_loop_over_the_bus(router):
     service = EstimatorService(EstimatorServiceConfig(vehicle="train1"), est_session)
     worker = threading.Thread(target=service.run, args=(stop,), daemon=True)
     worker.start()
-    time.sleep(0.5)
+    assert service.ready.wait(180)  # a cold numba cache compiles first
     # garbage on a samples key is counted and dropped, the service carries on
     obs_session.put("adhesion/train1/axle1/samples", b"not a batch")
     source = SimSource(
@@ -116,7 +116,7 @@ def test_a_recording_replayed_over_the_bus(router, tmp_path):
     service = EstimatorService(EstimatorServiceConfig(vehicle="lab", control=False), est_session)
     worker = threading.Thread(target=service.run, args=(stop,), daemon=True)
     worker.start()
-    time.sleep(0.5)
+    assert service.ready.wait(180)  # a cold numba cache compiles first
     stats = ReplaySource(str(path), "lab", "axle3", src_session, speed=math.inf).run()
     deadline = time.monotonic() + 10
     while time.monotonic() < deadline and (

@@ -55,6 +55,19 @@ class Latest:
     faults: tuple[str, ...] = ()  # active sensor faults (adhesion.faults)
 
 
+def warm_up(rig: Rig, settings: EstimatorSettings | None = None) -> None:
+    """Compile (or load from numba's cache) every kernel an online filter runs, on a throwaway
+    filter and a still, synthetic batch: a service does this before its first real batch."""
+    n = 64
+    t = np.arange(n) * 1e-4
+    still = np.zeros(n)
+    batch = {"t": t, "i_alpha": still, "i_beta": still, "u_alpha": still, "u_beta": still, "omega_motor": still,
+             "omega_roller": still, "t_load": still, "roller_count": np.zeros(n, np.int64)}  # fmt: skip
+    est = OnlineEstimator(rig, settings)
+    est.process({k: v[: n // 2] for k, v in batch.items()})
+    est.process({k: v[n // 2 :] for k, v in batch.items()})
+
+
 class OnlineEstimator:
     """One axle's filter, advanced by batches of samples."""
 
