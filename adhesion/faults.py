@@ -16,7 +16,8 @@ Rules (all times in seconds of sample time, so any sample rate and batch size be
 - ``nan:<column>``: a required signal is NaN.
 - ``current_gain``: the alpha and beta currents, which under field orientation are one
   rotating vector, differ in RMS by more than ``imbalance_limit`` over a window of at least
-  ``min_half_cycles`` zero crossings: one phase sensor's gain has moved.
+  ``min_half_cycles`` zero crossings, in ``imbalance_windows`` windows running: one phase
+  sensor's gain has moved (a torque transient unbalances one window, never several).
 
 A fault clears after ``clear_after`` of sound signal.
 """
@@ -38,18 +39,9 @@ _FLAG_NAMES = (*(f"nan:{c}" for c in INVERTER_COLUMNS), *(f"frozen:{c}" for c in
                "roller_encoder", "current_gain")  # fmt: skip
 # the compiled scan's state vector: last values and change times of the scanned columns, then
 # the imbalance window
-_S_LAST, _S_CHANGED, _S_WSTART, _S_SUMA, _S_SUMB, _S_CROSS, _S_SIGN, _S_RATIO, _S_INIT = (
-    0,
-    7,
-    14,
-    15,
-    16,
-    17,
-    18,
-    19,
-    20,
-)
-_STATE_SIZE = 21
+_S_LAST, _S_CHANGED = 0, 7
+_S_WSTART, _S_SUMA, _S_SUMB, _S_CROSS, _S_SIGN, _S_RATIO, _S_BADRUN, _S_INIT = 14, 15, 16, 17, 18, 19, 20, 21
+_STATE_SIZE = 22
 
 
 @dataclass(frozen=True)
@@ -61,11 +53,14 @@ class FaultSettings:
     imbalance_window: float = 0.2  # s of currents compared at a time
     imbalance_limit: float = 0.2  # relative RMS difference of i_alpha and i_beta
     min_half_cycles: int = 6  # zero crossings of i_alpha needed to compare RMS
+    imbalance_windows: int = 2  # consecutive unbalanced windows that make the fault
 
     def __post_init__(self):
         for name in ("encoder_timeout", "frozen_after", "clear_after", "imbalance_window", "imbalance_limit"):
             if not getattr(self, name) > 0:
                 raise ParameterError(f"faults.{name}: must be positive, got {getattr(self, name)}")
+        if self.imbalance_windows < 1:
+            raise ParameterError(f"faults.imbalance_windows: at least 1, got {self.imbalance_windows}")
         if self.min_half_cycles < 2:
             raise ParameterError(f"faults.min_half_cycles: at least 2, got {self.min_half_cycles}")
 
@@ -90,10 +85,11 @@ class _Imbalance:
     sum_b: float = 0.0
     crossings: int = 0
     last_sign: float = 0.0
+    bad_run: int = 0  # consecutive unbalanced windows
 
 
 @njit(cache=True, error_model="numpy")
-def _scan(t, X, present, state, frozen_after, encoder_timeout, moving_speed, window, limit, min_cross, flags):
+def _scan(t, X, present, state, frozen_after, encoder_timeout, moving_speed, window, limit, min_cross, runs, flags):
     """The rules of SignalMonitor over one batch in one pass (the plain reference is
     SignalMonitor(compiled=False)). X (n, 7): the _SCAN_COLUMNS (NaN where absent); flags
     (n, 12): out, the _FLAG_NAMES per sample (current_gain only where a window closes).
@@ -147,7 +143,8 @@ def _scan(t, X, present, state, frozen_after, encoder_timeout, moving_speed, win
                 if state[_S_CROSS] >= min_cross and state[_S_SUMB] > 0:
                     judged += 1
                     ratio = math.sqrt(state[_S_SUMA] / state[_S_SUMB])
-                    flags[k, 11] = abs(ratio - 1.0) > limit
+                    state[_S_BADRUN] = state[_S_BADRUN] + 1.0 if abs(ratio - 1.0) > limit else 0.0
+                    flags[k, 11] = state[_S_BADRUN] >= runs
                     state[_S_RATIO] = ratio
                 state[_S_WSTART] = tk
                 state[_S_SUMA] = 0.0
@@ -211,7 +208,8 @@ class SignalMonitor:
                 present[j] = True
         flags = np.empty((n, 12), np.bool_)
         judged = _scan(t, X, present, self._state, s.frozen_after, s.encoder_timeout, s.moving_speed,
-                       s.imbalance_window, s.imbalance_limit, float(s.min_half_cycles), flags)  # fmt: skip
+                       s.imbalance_window, s.imbalance_limit, float(s.min_half_cycles), float(s.imbalance_windows),
+                       flags)  # fmt: skip
         if judged:
             self._last_ratio = float(self._state[_S_RATIO])
         flagged = flags.any(axis=0)
@@ -314,7 +312,8 @@ class SignalMonitor:
             if w.crossings >= s.min_half_cycles and w.sum_b > 0:
                 judged = True
                 ratio = math.sqrt(w.sum_a / w.sum_b)
-                flags[end] = abs(ratio - 1.0) > s.imbalance_limit
+                w.bad_run = w.bad_run + 1 if abs(ratio - 1.0) > s.imbalance_limit else 0
+                flags[end] = w.bad_run >= s.imbalance_windows
                 self._last_ratio = ratio
             w.start, w.sum_a, w.sum_b, w.crossings = float(t[end]), 0.0, 0.0, 0
             k0 = end

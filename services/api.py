@@ -238,12 +238,15 @@ def create_app(settings: ApiSettings | None = None, rig=None) -> FastAPI:
                 session_config("client", connect=settings.connect or None, config_file=settings.zenoh_config),
             )
             app.state.session = session
-            app.state.sub = session.declare_subscriber(bus.FLEET, hub.on_bus)
+            # the kinds it keeps, not adhesion/**: sample batches (MB/s on a train) never reach it
+            app.state.subs = [session.declare_subscriber(f"adhesion/*/*/{kind}", hub.on_bus)
+                              for kind in ("estimate", "alarm", "event")]  # fmt: skip
         try:
             yield
         finally:
             if app.state.session is not None:
-                app.state.sub.undeclare()
+                for sub in app.state.subs:
+                    sub.undeclare()
                 await asyncio.to_thread(app.state.session.close)
             hub.close()
             store.close()

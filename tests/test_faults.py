@@ -113,12 +113,13 @@ def test_nan_burst_flagged_no_nan_out(base_run):
 
 def test_current_gain_step_detected(base_run):
     """One current sensor's gain steps by 50 %: the alpha and beta currents no longer have the
-    same RMS. Noticed within two comparison windows; the healthy run is never flagged."""
+    same RMS. Noticed within imbalance_windows + 1 comparison windows; the healthy run is never flagged."""
     sc, rec = base_run
     online = OnlineEstimator(sc.rig, EstimatorSettings(measurements="z1"))
     hist = feed(rec, online, FaultInjector("gain", 2.0, column="i_alpha", gain=1.5))
     noticed = first_time(hist, lambda e: "current_gain" in e.faults)
-    assert 2.0 < noticed <= 2.0 + 2 * FaultSettings().imbalance_window + 0.011
+    s = FaultSettings()
+    assert 2.0 < noticed <= 2.0 + (s.imbalance_windows + 1) * s.imbalance_window + 0.011
     assert all(e.condition == "unknown" for t, e, _ in hist if t > noticed)
     assert online.monitor._last_ratio == pytest.approx(1.5, rel=0.08)
     healthy = OnlineEstimator(sc.rig, EstimatorSettings(measurements="z1"))

@@ -65,7 +65,8 @@ def test_encoder_loss_over_the_bus(tmp_path):
     assert safe and all(c["status"] == "safe: degraded" for c in safe)
     after = [c for c in got["command"] if c["t"] > 5.0]
     assert after and not any(c["status"] == "safe: degraded" for c in after)
-    assert not any(e["degraded"] for e in got["estimate"] if e["t"] > 4.3)
+    bad = [(e["t"], e["faults"]) for e in got["estimate"] if e["t"] > 4.3 and e["degraded"]]
+    assert not bad, bad[:5]
 
 
 @pytest.mark.parametrize(

@@ -43,7 +43,10 @@ function tileFor(vehicle, axle) {
     r.title = "entity /" + vehicle + "/" + axle;
     links.append(r);
   }
-  tile.append(head, el("div", "mu0", "μ0 –"), meta, canvas, links);
+  const legend = el("div", "legend");
+  legend.innerHTML = '<span class="k mu">μ0 (0 – 0.6)</span> <span class="k cr">creepage (to its max)</span>' +
+    ' over the last minute';
+  tile.append(head, el("div", "mu0", "μ0 –"), meta, canvas, legend, links);
   group.querySelector(".tiles").append(tile);
   a = { tile, last: null, receivedAt: null, points: [] };
   axles.set(key, a);
