@@ -61,6 +61,8 @@ def soak(axles: int = 8, seconds: float = 120.0, batch: float = 0.01, processes:
     lock = threading.Lock()
     sent: dict[str, tuple[list[float], list[float]]] = {}  # axle -> (batch end times, publish times)
     latency: list[float] = []
+    timeline: list[tuple[float, float]] = []  # (estimate time, latency) for the plot
+    memory: list[tuple[float, float, float]] = []  # (programme time, estimators MB, API MB)
     estimates = {"count": 0, "last_t": {}}
     status: dict[str, dict] = {}
 
@@ -73,6 +75,7 @@ def soak(axles: int = 8, seconds: float = 120.0, batch: float = 0.01, processes:
             j = bisect.bisect_left(ends, msg["t"] - 1e-9)  # the batch that held the sample
             if j < len(ends) and msg["t"] > WARMUP:
                 latency.append(now - pubs[j])
+                timeline.append((msg["t"], now - pubs[j]))
 
     def on_status(sample):
         msg = bus.decode_message(sample.payload.to_bytes(), "status")
@@ -116,6 +119,7 @@ def soak(axles: int = 8, seconds: float = 120.0, batch: float = 0.01, processes:
                 memory_start = {"estimator": sum(rss_mb(e.pid) for e in ests), "api": rss_mb(api.pid)}
             if sims[0].t >= next_report:
                 next_report += 10.0
+                memory.append((sims[0].t, sum(rss_mb(e.pid) for e in ests), rss_mb(api.pid)))
                 progress(f"  soak {sims[0].t:5.0f} / {seconds:.0f} s of programme, "
                          f"{time.perf_counter() - start - sims[0].t:+.2f} s behind real time")  # fmt: skip
             wait = start + sims[0].t - time.perf_counter()
@@ -153,7 +157,7 @@ def soak(axles: int = 8, seconds: float = 120.0, batch: float = 0.01, processes:
     def pct(q):
         return 1e3 * float(np.percentile(latency, q)) if latency else float("nan")
 
-    return {
+    result = {
         "axles": axles,
         "estimator processes": processes,
         "seconds": seconds,
@@ -175,6 +179,35 @@ def soak(axles: int = 8, seconds: float = 120.0, batch: float = 0.01, processes:
         "API RSS start [MB]": (memory_start or {}).get("api"),
         "API RSS end [MB]": memory_end["api"],
     }
+    result["_timeline"] = np.array(timeline)
+    result["_memory"] = np.array(memory)
+    return result
+
+
+def soak_figure(result: dict):
+    """Latency of every estimate over the run, and the services' memory."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(2, 1, figsize=(9, 6), sharex=True, constrained_layout=True)
+    tl = result["_timeline"]
+    if len(tl):
+        a.semilogy(tl[:, 0], 1e3 * tl[:, 1], ".", ms=1.5, alpha=0.5)
+    a.set_ylabel("sample -> estimate [ms]")
+    a.set_title(f"{result['axles']} axles at 10 kHz, {result['estimator processes']} estimator processes: "
+                f"p50 {result['estimate p50 [ms]']:.1f} ms, p99 {result['estimate p99 [ms]']:.0f} ms")  # fmt: skip
+    a.grid(alpha=0.3, which="both")
+    mem = result["_memory"]
+    if len(mem):
+        b.plot(mem[:, 0], mem[:, 1], "o-", label="estimators")
+        b.plot(mem[:, 0], mem[:, 2], "s-", label="API")
+    b.set_xlabel("programme time [s]")
+    b.set_ylabel("resident memory [MB]")
+    b.grid(alpha=0.3)
+    b.legend()
+    return fig
 
 
 def main() -> None:
@@ -182,10 +215,16 @@ def main() -> None:
     ap.add_argument("--axles", type=int, default=8)
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--batch", type=float, default=0.01, help="s of samples per batch")
+    ap.add_argument("--processes", type=int, default=2, help="estimator processes")
+    ap.add_argument("--plot", metavar="FILE.png", help="latency and memory over the run")
     args = ap.parse_args()
-    result = soak(args.axles, args.minutes * 60.0, args.batch)
-    width = max(map(len, result))
-    for k, v in result.items():
+    result = soak(args.axles, args.minutes * 60.0, args.batch, args.processes)
+    if args.plot:
+        soak_figure(result).savefig(args.plot, dpi=110)
+        print(f"plot: {args.plot}")
+    shown = {k: v for k, v in result.items() if not k.startswith("_")}
+    width = max(map(len, shown))
+    for k, v in shown.items():
         print(f"{k:<{width}}  {v:.3f}" if isinstance(v, float) else f"{k:<{width}}  {v}")
 
 

@@ -15,7 +15,7 @@ from soak import soak  # noqa: E402
 def test_soak_8_axles_10khz_two_minutes(capsys):
     r = soak(axles=8, seconds=120.0, progress=lambda line: None)
     with capsys.disabled():
-        print("\nsoak:", {k: round(v, 2) if isinstance(v, float) else v for k, v in r.items()})
+        print("\nsoak:", {k: round(v, 2) if isinstance(v, float) else v for k, v in r.items() if k[0] != "_"})
     assert r["services alive"] and r["axles reporting"] == 8
     assert r["batches lost"] == 0 and r["batches duplicated"] == 0 and r["batches reordered"] == 0
     assert r["samples estimated"] == r["samples in (to the last status)"] > 0.25 * r["samples published"]
