@@ -11,8 +11,10 @@ from __future__ import annotations
 import argparse
 import subprocess
 import sys
+import tempfile
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import zenoh
@@ -29,8 +31,10 @@ def run(axles: int, seconds: float, batch: float, speed: float = 1.0, processes:
     """processes : estimator processes; the axles are split between them (vehicles bench0, bench1 ...)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = open_router(endpoint)
+    log_path = Path(tempfile.mkdtemp(prefix="adhesion-bench-")) / "estimators.log"
+    log = open(log_path, "w", buffering=1)
     ests = [subprocess.Popen([sys.executable, "-m", "services.cli", "estimate", "--connect", endpoint, "--vehicle",
-                              f"bench{p}"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                              f"bench{p}"], stdout=log, stderr=log)
             for p in range(processes)]  # fmt: skip
     session = zenoh.open(session_config("client", connect=[endpoint]))
     sent: dict[tuple[str, float], float] = {}
@@ -52,7 +56,12 @@ def run(axles: int, seconds: float, batch: float, speed: float = 1.0, processes:
 
     subs = [session.declare_subscriber("adhesion/*/*/estimate", latency_to("estimate", est_lat)),
             session.declare_subscriber("adhesion/*/*/command", latency_to("command", cmd_lat))]  # fmt: skip
-    time.sleep(2.0)  # the estimator process starts and subscribes
+    deadline = time.monotonic() + 300  # the estimators load their kernels, then subscribe
+    while log_path.read_text().count("kernels ready") < processes:
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"the estimator did not start; see {log_path}")
+        time.sleep(0.1)
+    time.sleep(0.5)
     sc = load_scenario("ch5_water", {"load": {"case": 3}, "duration": seconds})
     sims = [Simulator(sc) for _ in range(axles)]
     pubs = [reliable_publisher(session, bus.key(f"bench{k % processes}", f"a{k}", "samples")) for k in range(axles)]
@@ -83,6 +92,7 @@ def run(axles: int, seconds: float, batch: float, speed: float = 1.0, processes:
     for est in ests:
         est.terminate()
         est.wait(timeout=5)
+    log.close()
     router.close()
 
     def pct(x, q):
