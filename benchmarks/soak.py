@@ -217,12 +217,17 @@ def main() -> None:
     ap.add_argument("--batch", type=float, default=0.01, help="s of samples per batch")
     ap.add_argument("--processes", type=int, default=2, help="estimator processes")
     ap.add_argument("--plot", metavar="FILE.png", help="latency and memory over the run")
+    ap.add_argument("--json", metavar="FILE.json", help="also write the figures as JSON (tests read them)")
     args = ap.parse_args()
     result = soak(args.axles, args.minutes * 60.0, args.batch, args.processes)
     if args.plot:
         soak_figure(result).savefig(args.plot, dpi=110)
         print(f"plot: {args.plot}")
     shown = {k: v for k, v in result.items() if not k.startswith("_")}
+    if args.json:
+        import json
+
+        Path(args.json).write_text(json.dumps(shown, indent=1))
     width = max(map(len, shown))
     for k, v in shown.items():
         print(f"{k:<{width}}  {v:.3f}" if isinstance(v, float) else f"{k:<{width}}  {v}")

@@ -2,21 +2,28 @@
 benchmark script runs longer). The books must balance whatever the machine's speed: no batch
 lost, duplicated or reordered, every sample the estimators took in estimated, every estimate
 published stored by the API, every service alive. Latency and memory are printed, not asserted
-(timing belongs in benchmarks/)."""
+(timing belongs in benchmarks/). The soak runs as its own process, as a user runs it: inside
+the test runner's large heap its sources would share the interpreter with everything the
+earlier tests left behind."""
 
+import json
+import subprocess
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-
-from soak import soak  # noqa: E402
+SOAK = Path(__file__).resolve().parents[1] / "benchmarks" / "soak.py"
 
 
-def test_soak_8_axles_10khz_two_minutes(capsys):
-    r = soak(axles=8, seconds=120.0, progress=lambda line: None)
+def test_soak_8_axles_10khz_two_minutes(tmp_path, capsys):
+    out = tmp_path / "soak.json"
+    args = ["--axles", "8", "--minutes", "2", "--json", str(out), "--plot", str(tmp_path / "soak.png")]
+    done = subprocess.run([sys.executable, str(SOAK), *args], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    r = json.loads(out.read_text())
     with capsys.disabled():
-        print("\nsoak:", {k: round(v, 2) if isinstance(v, float) else v for k, v in r.items() if k[0] != "_"})
+        print("\nsoak:", {k: round(v, 2) if isinstance(v, float) else v for k, v in r.items()})
     assert r["services alive"] and r["axles reporting"] == 8
     assert r["batches lost"] == 0 and r["batches duplicated"] == 0 and r["batches reordered"] == 0
     assert r["samples estimated"] == r["samples in (to the last status)"] > 0.25 * r["samples published"]
     assert r["estimates stored by the API"] >= r["estimates received"] > 0
+    assert (tmp_path / "soak.png").stat().st_size > 10_000
