@@ -37,6 +37,7 @@ class SimSourceConfig:
     speed: float = 1.0  # x real time; inf: as fast as the bus takes them
     accept_commands_from: str = "estimator"  # issuer identity whose commands are applied
     command_timeout: float = 0.5  # s: without a fresh command the limit lapses to none
+    max_command_age: float = 0.1  # s of sample time: a command computed from older samples is refused
     repeat: bool = False  # run the programme again and again, its times continuing
     faults: tuple = ()  # adhesion.faults.FaultInjector: sensor faults on the published samples (rehearsals)
 
@@ -47,6 +48,7 @@ class SourceStats:
     samples: int = 0
     commands: int = 0
     commands_rejected: int = 0
+    commands_stale: int = 0  # computed from samples older than max_command_age: refused
     last_limit: float = math.inf
     limits_applied: int = 0
 
@@ -60,6 +62,7 @@ class SimSource:
         self.stats = SourceStats()
         self._limit = math.inf
         self._limit_at = -math.inf
+        self._published_t = -math.inf  # s, the newest sample time sent
         self._lock = threading.Lock()
         self.samples_key = bus.key(config.vehicle, config.axle, "samples")
         self.command_key = bus.key(config.vehicle, config.axle, "command")
@@ -74,6 +77,11 @@ class SimSource:
                 raise bus.CodecError(f"command from {msg['issuer']!r}, accepted only from "
                                      f"{self.config.accept_commands_from!r}")  # fmt: skip
             limit = msg["torque_limit"]
+            if msg["t"] is None or msg["t"] < self._published_t - self.config.max_command_age:
+                # an estimator running behind: a limit for the contact as it was is not one to apply
+                with self._lock:
+                    self.stats.commands_stale += 1
+                return
             with self._lock:
                 self._limit = math.inf if limit is None else float(limit)
                 self._limit_at = time.monotonic()
@@ -116,6 +124,7 @@ class SimSource:
                 for inject in cfg.faults:  # the plant stays sound; only what the sensors report fails
                     batch = inject(batch)
                 pub.put(bus.encode_samples(batch, seq))
+                self._published_t = float(batch["t"][-1])
                 seq += 1
                 self.stats.batches += 1
                 self.stats.samples += len(batch["t"])

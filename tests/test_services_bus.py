@@ -102,6 +102,32 @@ def test_commands_from_a_stranger_are_refused(router):
     assert stats.limits_applied == 0 and math.isinf(stats.last_limit)
 
 
+def test_stale_commands_are_not_applied(router):
+    """An estimator far behind sends limits computed from samples long gone: refused by their t."""
+    src_session, late = client(router), client(router)
+    source = SimSource(SimSourceConfig(vehicle="v", axle="a1", scenario="ch5_base", overrides={"duration": 2.0},
+                                       speed=2.0), src_session)  # fmt: skip
+    stop = threading.Event()
+
+    def lagging_estimator():
+        while not stop.is_set():
+            lag = max(0.0, source._published_t - 0.5)  # half a second behind the rig
+            late.put("adhesion/v/a1/command", bus.encode_message("command", "v", "a1", 0, t=lag, torque_limit=1.0,
+                                                                 status="estimate", issuer="estimator"))  # fmt: skip
+            stop.wait(0.01)
+
+    th = threading.Thread(target=lagging_estimator, daemon=True)
+    th.start()
+    stats = source.run()
+    stop.set()
+    th.join(timeout=5)
+    for s in (src_session, late):
+        s.close()
+    # only while the rig had sent under 0.6 s of samples could a command be fresh enough
+    assert stats.commands_stale > 50 and stats.commands < stats.commands_stale / 3
+    assert math.isinf(stats.last_limit)  # the last fresh one lapsed (command_timeout): no stale limit applies
+
+
 def test_a_recording_replayed_over_the_bus(router, tmp_path):
     from adhesion.recording import write_recording
     from adhesion.simulate import simulate
