@@ -28,7 +28,9 @@ from services.zsession import reliable_publisher, session_config
 
 log = logging.getLogger("adhesion.estimator")
 STATUS_PERIOD = 0.5  # s of sample time between status messages of an axle
-QUEUE_BATCHES = 10_000  # batches held for the worker; beyond, the bus holds the sources back
+# batches held for the worker. Deep on purpose: once it stays full the bus holds the sources back
+# only for a while and then drops (1 000 lost 616 batches in a 2-minute soak of 8 axles)
+QUEUE_BATCHES = 10_000
 IDLE_POLL = 0.0002  # s between looks at an empty queue
 
 
