@@ -357,10 +357,11 @@ def _check_units(rig: Rig) -> None:
             continue
         if low <= value <= high:
             continue
-        if value > high:
-            hint = next((f"; written in milli-{unit}?" for f in (1000.0,) if low <= value / f <= high), "")
-        else:
-            hint = next((f"; written in kilo-{unit}?" for f in (1000.0,) if low <= value * f <= high), "")
+        hint = ""
+        if value > high and low <= value / 1000.0 <= high:
+            hint = f"; written in milli-{unit}?"
+        elif value < low and low <= value * 1000.0 <= high:
+            hint = f"; written in kilo-{unit}?"
         raise ParameterError(
             f"{rig.source}: [{section}] {key} = {value:g} {unit} is outside {low:g} .. {high:g} {unit}{hint}"
         )

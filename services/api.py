@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import math
 import os
+import pathlib
 import secrets
 import threading
 import time
@@ -39,7 +40,7 @@ CURVE_POINTS = 3000
 GAP_AFTER = 0.25  # s between consecutive stored estimates that is reported as a gap
 TOKEN_ENV = "ADHESION_API_TOKEN"
 BEARER = HTTPBearer(auto_error=False)
-STATIC = __import__("pathlib").Path(__file__).with_name("static")
+STATIC = pathlib.Path(__file__).with_name("static")  # fastapi.Path is the path parameter
 
 
 @dataclass

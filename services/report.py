@@ -61,16 +61,13 @@ def session_from_store(store, session_id: int, rig: Rig) -> SessionData | None:
     s = store.session(session_id)
     if s is None:
         return None
-    info = next((x for x in store.sessions(limit=1_000_000) if x["id"] == session_id), {"axles": []})
     axles = []
-    for axle in info["axles"]:
+    for axle in s["axles"]:
         rows = store.session_estimates(session_id, axle)
-        cols = {name: np.array([r[i] for r in rows], dtype=object if name == "condition" else float)
-                for i, name in enumerate(ESTIMATE_FIELDS)}  # fmt: skip
-        cols["condition"] = np.array([c or "unknown" for c in cols["condition"]], dtype=str)
-        for name in ESTIMATE_FIELDS:
-            if name != "condition":
-                cols[name] = np.asarray([math.nan if v is None else v for v in cols[name]], float)
+        cols = {name: np.array([math.nan if r[i] is None else r[i] for r in rows], float)
+                for i, name in enumerate(ESTIMATE_FIELDS) if name != "condition"}  # fmt: skip
+        at = ESTIMATE_FIELDS.index("condition")
+        cols["condition"] = np.array([r[at] or "unknown" for r in rows], dtype=str)
         axles.append(AxleData(axle, Recording(cols)))
     when = datetime.datetime.fromtimestamp(s["started"], datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     data = SessionData(

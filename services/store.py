@@ -99,28 +99,28 @@ class Store:
                                  values)  # fmt: skip
             self._db.execute("COMMIT")
 
-    def sessions(self, limit: int = 100) -> list[dict]:
-        """Sessions, newest first, with their estimate counts and axles."""
+    def _sessions(self, where: str, params: tuple) -> list[dict]:
         with self._lock:
             rows = self._db.execute(
                 "SELECT s.id, s.vehicle, s.started, s.last, COUNT(e.rowid), GROUP_CONCAT(DISTINCT e.axle)"
-                " FROM sessions s LEFT JOIN estimates e ON e.session = s.id"
-                " GROUP BY s.id ORDER BY s.id DESC LIMIT ?",
-                (limit,),
+                f" FROM sessions s LEFT JOIN estimates e ON e.session = s.id {where}",
+                params,
             ).fetchall()
         out = []
         for r in rows:
             d = dict(zip(SESSION_FIELDS, r, strict=True))
-            d["axles"] = sorted((d["axles"] or "").split(",")) if d["axles"] else []
+            d["axles"] = sorted(d["axles"].split(",")) if d["axles"] else []
             out.append(d)
         return out
 
+    def sessions(self, limit: int = 100) -> list[dict]:
+        """Sessions, newest first, with their estimate counts and axles."""
+        return self._sessions("GROUP BY s.id ORDER BY s.id DESC LIMIT ?", (limit,))
+
     def session(self, session_id: int) -> dict | None:
-        with self._lock:
-            r = self._db.execute(
-                "SELECT id, vehicle, started, last FROM sessions WHERE id = ?", (session_id,)
-            ).fetchone()
-        return dict(zip(SESSION_FIELDS[:4], r, strict=True)) if r else None
+        """One session as :meth:`sessions` lists it; None if there is no such session."""
+        found = self._sessions("WHERE s.id = ? GROUP BY s.id", (session_id,))
+        return found[0] if found else None
 
     def session_estimates(self, session_id: int, axle: str, limit: int = 2_000_000) -> list[tuple]:
         """(ESTIMATE_FIELDS...) rows of one axle of a session, in time order."""

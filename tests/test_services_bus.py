@@ -78,51 +78,49 @@ def test_closed_loop_over_the_bus(router):
     assert all(c["issuer"] == "estimator" for c in received["command"])
 
 
-def test_commands_from_a_stranger_are_refused(router):
-    src_session, rogue = client(router), client(router)
-    source = SimSource(SimSourceConfig(vehicle="v", axle="a1", scenario="ch5_base", overrides={"duration": 0.5},
+def run_source_under_commands(router, duration, send):
+    """Run a simulated source (v/a1, 2x real time) while another client calls send(client, source)
+    every 10 ms; the source's stats."""
+    src_session, other = client(router), client(router)
+    source = SimSource(SimSourceConfig(vehicle="v", axle="a1", scenario="ch5_base", overrides={"duration": duration},
                                        speed=2.0), src_session)  # fmt: skip
     stop = threading.Event()
 
-    def attack():
+    def keep_sending():
         while not stop.is_set():
-            rogue.put("adhesion/v/a1/command", bus.encode_message("command", "v", "a1", 0, t=0.0, torque_limit=0.0,
-                                                                  status="x", issuer="mallory"))  # fmt: skip
-            rogue.put("adhesion/v/a1/command", b"{broken")
-            stop.wait(0.02)
+            send(other, source)
+            stop.wait(0.01)
 
-    th = threading.Thread(target=attack, daemon=True)
+    th = threading.Thread(target=keep_sending, daemon=True)
     th.start()
     stats = source.run()
     stop.set()
     th.join(timeout=5)
-    for s in (src_session, rogue):
+    for s in (src_session, other):
         s.close()
+    return stats
+
+
+def test_commands_from_a_stranger_are_refused(router):
+    def attack(rogue, source):
+        rogue.put("adhesion/v/a1/command", bus.encode_message("command", "v", "a1", 0, t=0.0, torque_limit=0.0,
+                                                              status="x", issuer="mallory"))  # fmt: skip
+        rogue.put("adhesion/v/a1/command", b"{broken")
+
+    stats = run_source_under_commands(router, 0.5, attack)
     assert stats.commands == 0 and stats.commands_rejected > 10
     assert stats.limits_applied == 0 and math.isinf(stats.last_limit)
 
 
 def test_stale_commands_are_not_applied(router):
     """An estimator far behind sends limits computed from samples long gone: refused by their t."""
-    src_session, late = client(router), client(router)
-    source = SimSource(SimSourceConfig(vehicle="v", axle="a1", scenario="ch5_base", overrides={"duration": 2.0},
-                                       speed=2.0), src_session)  # fmt: skip
-    stop = threading.Event()
 
-    def lagging_estimator():
-        while not stop.is_set():
-            lag = max(0.0, source._published_t - 0.5)  # half a second behind the rig
-            late.put("adhesion/v/a1/command", bus.encode_message("command", "v", "a1", 0, t=lag, torque_limit=1.0,
-                                                                 status="estimate", issuer="estimator"))  # fmt: skip
-            stop.wait(0.01)
+    def lagging_estimator(late, source):
+        lag = max(0.0, source._published_t - 0.5)  # half a second behind the rig
+        late.put("adhesion/v/a1/command", bus.encode_message("command", "v", "a1", 0, t=lag, torque_limit=1.0,
+                                                             status="estimate", issuer="estimator"))  # fmt: skip
 
-    th = threading.Thread(target=lagging_estimator, daemon=True)
-    th.start()
-    stats = source.run()
-    stop.set()
-    th.join(timeout=5)
-    for s in (src_session, late):
-        s.close()
+    stats = run_source_under_commands(router, 2.0, lagging_estimator)
     # only while the rig had sent under 0.6 s of samples could a command be fresh enough
     assert stats.commands_stale > 50 and stats.commands < stats.commands_stale / 3
     assert math.isinf(stats.last_limit)  # the last fresh one lapsed (command_timeout): no stale limit applies

@@ -195,10 +195,9 @@ class OnlineEstimator:
         if 2 * np.count_nonzero(~(nis <= DIVERGENCE_NIS)) <= len(nis):  # its median is not beyond (NaN counts)
             return
         tt = np.concatenate([b[0] for b in self._tail])
-        window = np.concatenate([b[1] for b in self._tail])[tt >= t[-1] - DIVERGENCE_WINDOW]
-        span = t[-1] - tt[tt >= t[-1] - DIVERGENCE_WINDOW][0]
-        if span >= 0.8 * DIVERGENCE_WINDOW:
-            median = float(np.median(window))
+        inside = tt >= t[-1] - DIVERGENCE_WINDOW
+        if t[-1] - tt[inside][0] >= 0.8 * DIVERGENCE_WINDOW:
+            median = float(np.median(np.concatenate([b[1] for b in self._tail])[inside]))
             if not median <= DIVERGENCE_NIS:  # NaN too
                 self.reinitialise(f"median NIS {median:.3g} over {DIVERGENCE_WINDOW * 1e3:.0f} ms")
 
