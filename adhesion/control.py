@@ -15,6 +15,7 @@ from numba import njit
 
 from adhesion.params import ParameterError, Rig
 from adhesion.plant import I_A, I_B, P_LM, P_LR, P_NP, P_RR, W_M
+from adhesion.tables import check_fields, spec
 
 FOC, VOLTS_PER_HERTZ = 0, 1
 
@@ -43,29 +44,27 @@ CS_SPEED_INT, CS_ID_INT, CS_IQ_INT, CS_THETA, CS_TORQUE_CMD, N_CS = range(6)
 class ControlSettings:
     """Drive controller settings. Gains left as None are placed from the bandwidths."""
 
-    mode: str = "foc"  # "foc" (indirect field-oriented) or "vhz" (open-loop volts/hertz)
-    speed_bandwidth: float = 30.0  # rad/s, speed loop crossover (with the roller coupled)
-    current_bandwidth: float = 1250.0  # rad/s, current loop crossover
-    speed_kp: float | None = None  # N m s/rad
-    speed_ki: float | None = None  # N m/rad
-    current_kp: float | None = None  # V/A
-    current_ki: float | None = None  # V/(A s)
-    rotor_flux: float | None = None  # Wb, default the rig's rated_rotor_flux
-    torque_limit: float | None = None  # N m, default the rig's torque_limit
+    mode: str = spec("foc", choices=("foc", "vhz"))  # indirect field-oriented, or open-loop volts/hertz
+    speed_bandwidth: float = spec(30.0, unit="rad/s", gt=0.0)  # speed loop crossover (with the roller coupled)
+    current_bandwidth: float = spec(1250.0, unit="rad/s", gt=0.0)  # current loop crossover
+    speed_kp: float | None = spec(None, unit="N m s/rad", gt=0.0)
+    speed_ki: float | None = spec(None, unit="N m/rad", ge=0.0)
+    current_kp: float | None = spec(None, unit="V/A", gt=0.0)
+    current_ki: float | None = spec(None, unit="V/(A s)", ge=0.0)
+    rotor_flux: float | None = spec(None, unit="Wb", gt=0.0)  # default the rig's rated_rotor_flux
+    torque_limit: float | None = spec(None, unit="N m", gt=0.0)  # default the rig's torque_limit
     # volts/hertz (thesis 4-13, 4-14): f = f0 t / ramp for t <= ramp, V_m = v0 + v_per_hz f
-    vhz_frequency: float = 50.0  # Hz, f0
-    vhz_ramp_time: float = 0.25  # s
-    vhz_boost: float = 30.0  # V, v0 (peak phase voltage)
-    vhz_volts_per_hertz: float = 5.0  # V/Hz
+    vhz_frequency: float = spec(50.0, unit="Hz", gt=0.0)  # f0
+    vhz_ramp_time: float = spec(0.25, unit="s", gt=0.0)
+    vhz_boost: float = spec(30.0, unit="V", ge=0.0)  # v0 (peak phase voltage)
+    vhz_volts_per_hertz: float = spec(5.0, unit="V/Hz", ge=0.0)
+
+    def __post_init__(self):
+        check_fields(self, "control")
 
 
 def control_parameters(rig: Rig, s: ControlSettings) -> np.ndarray:
     """Pack controller settings into the vector read by :func:`control_tick`."""
-    if s.mode not in ("foc", "vhz"):
-        raise ParameterError(f"control.mode: expected 'foc' or 'vhz', got {s.mode!r}")
-    for name in ("speed_bandwidth", "current_bandwidth", "vhz_frequency", "vhz_ramp_time"):
-        if not getattr(s, name) > 0:
-            raise ParameterError(f"control.{name}: must be positive, got {getattr(s, name)}")
     m = rig.motor
     g = rig.geometry
     # inertia seen by the motor with the wheel stuck to the roller

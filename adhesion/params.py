@@ -16,7 +16,6 @@ import copy
 import dataclasses
 import math
 import tomllib
-import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -25,38 +24,44 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+from adhesion.tables import ParameterError, check_fields, from_table, spec
+
 DEFAULT_RIG_NAME = "huddersfield-rig.toml"
 
 
-class ParameterError(ValueError):
-    """A parameter file (rig, scenario or configuration) is not acceptable; the message names the key."""
-
-
 # --- the dataclasses -------------------------------------------------------------------------
+# every field: its unit, and the range a rig may take (checked on loading and on construction)
+
+_LEAKAGE_HINT = "Ls = Lls + Lm: a leakage of zero or less means Lm >= Ls"
+
+
+class _Checked:
+    def __post_init__(self):
+        check_fields(self, type(self).__name__.lower())
 
 
 @dataclass(frozen=True)
-class Geometry:
-    wheel_radius: float  # m, rolling radius of the wheel at the contact
-    roller_radius: float  # m, rolling radius of the roller
-    wheel_profile_radius: float  # m, lateral radius of the wheel tread (inf = conical)
-    roller_profile_radius: float  # m, lateral crown radius of the roller
-    gear_ratio: float  # -, motor speed / wheelset speed
-    contacts: int  # -, wheel-roller contacts per wheelset
+class Geometry(_Checked):
+    wheel_radius: float = spec(unit="m", gt=0.0)  # rolling radius of the wheel at the contact
+    roller_radius: float = spec(unit="m", gt=0.0)  # rolling radius of the roller
+    wheel_profile_radius: float = spec(unit="m", gt=0.0, finite=False)  # lateral radius of the tread (inf: conical)
+    roller_profile_radius: float = spec(unit="m", gt=0.0, finite=False)  # lateral crown radius of the roller
+    gear_ratio: float = spec(unit="-", gt=0.0)  # motor speed / wheelset speed
+    contacts: int = spec(unit="-", gt=0)  # wheel-roller contacts per wheelset
 
 
 @dataclass(frozen=True)
-class Mass:
-    normal_force: float  # N, per contact
-    motor_inertia: float  # kg m^2, rotor + pinion
-    wheelset_inertia: float  # kg m^2, axle + wheels + gear wheel
-    roller_inertia: float  # kg m^2, roller axle with rollers and pulley
+class Mass(_Checked):
+    normal_force: float = spec(unit="N", gt=0.0)  # per contact
+    motor_inertia: float = spec(unit="kg m^2", gt=0.0)  # rotor + pinion
+    wheelset_inertia: float = spec(unit="kg m^2", gt=0.0)  # axle + wheels + gear wheel
+    roller_inertia: float = spec(unit="kg m^2", gt=0.0)  # roller axle with rollers and pulley
 
 
 @dataclass(frozen=True)
-class Material:
-    youngs_modulus: float  # Pa
-    poisson_ratio: float  # -
+class Material(_Checked):
+    youngs_modulus: float = spec(unit="Pa", gt=0.0)
+    poisson_ratio: float = spec(unit="-", gt=-1.0, lt=0.5)
 
     @property
     def shear_modulus(self) -> float:
@@ -65,18 +70,18 @@ class Material:
 
 
 @dataclass(frozen=True)
-class Motor:
-    stator_resistance: float  # ohm, Rs
-    rotor_resistance: float  # ohm, Rr (referred to the stator)
-    stator_leakage_inductance: float  # H, Lls
-    rotor_leakage_inductance: float  # H, Llr
-    magnetizing_inductance: float  # H, Lm
-    pole_pairs: int  # -, n_p
-    rated_power: float  # W
-    rated_torque: float  # N m
-    torque_limit: float  # N m, limit of the speed controller's torque command
-    rated_rotor_flux: float  # Wb, rotor flux command of the field-oriented control
-    dc_link_voltage: float  # V; stator voltage magnitude limited to dc_link_voltage / sqrt(3)
+class Motor(_Checked):
+    stator_resistance: float = spec(unit="ohm", gt=0.0)  # Rs
+    rotor_resistance: float = spec(unit="ohm", gt=0.0)  # Rr (referred to the stator)
+    stator_leakage_inductance: float = spec(unit="H", gt=0.0, hint=_LEAKAGE_HINT)  # Lls
+    rotor_leakage_inductance: float = spec(unit="H", gt=0.0, hint=_LEAKAGE_HINT)  # Llr
+    magnetizing_inductance: float = spec(unit="H", gt=0.0)  # Lm
+    pole_pairs: int = spec(unit="-", gt=0)  # n_p
+    rated_power: float = spec(unit="W", gt=0.0)
+    rated_torque: float = spec(unit="N m", gt=0.0)
+    torque_limit: float = spec(unit="N m", gt=0.0)  # limit of the speed controller's torque command
+    rated_rotor_flux: float = spec(unit="Wb", gt=0.0)  # rotor flux command of the field-oriented control
+    dc_link_voltage: float = spec(unit="V", gt=0.0)  # stator voltage magnitude limited to dc_link_voltage / sqrt(3)
 
     @property
     def stator_inductance(self) -> float:
@@ -105,10 +110,10 @@ class Motor:
 
 
 @dataclass(frozen=True)
-class Load:
-    flux_constant: float  # V s/rad, k_phi of the permanent-magnet DC generator
-    armature_resistance: float  # ohm, R_a
-    belt_ratio: float  # -, generator speed / roller speed
+class Load(_Checked):
+    flux_constant: float = spec(unit="V s/rad", gt=0.0)  # k_phi of the permanent-magnet DC generator
+    armature_resistance: float = spec(unit="ohm", ge=0.0)  # R_a
+    belt_ratio: float = spec(unit="-", gt=0.0)  # generator speed / roller speed
 
     def torque_coefficient(self, load_resistance: float) -> float:
         """T_load / w_r = belt^2 k_phi^2 / (R_a + R_L) [N m s/rad]; 0 when R_L = inf (thesis 3-7..3-13)."""
@@ -129,32 +134,32 @@ class Load:
 
 
 @dataclass(frozen=True)
-class Condition:
-    mu0: float  # -, friction coefficient of the condition
-    residual_ratio: float  # -, D: friction at infinite slip velocity / mu0
+class Condition(_Checked):
+    mu0: float = spec(unit="-", gt=0.0, le=2.0)  # friction coefficient of the condition
+    residual_ratio: float = spec(unit="-", ge=0.0, le=1.0)  # D: friction at infinite slip velocity / mu0
 
 
 @dataclass(frozen=True)
-class Creep:
-    k_a: float  # -, Polach reduction factor in the adhesion area
-    k_s: float  # -, Polach reduction factor in the slip area
-    friction_decay: float  # s/m, B: exponential decrease of friction with slip velocity
+class Creep(_Checked):
+    k_a: float = spec(unit="-", ge=0.0)  # Polach reduction factor in the adhesion area
+    k_s: float = spec(unit="-", ge=0.0)  # Polach reduction factor in the slip area
+    friction_decay: float = spec(unit="s/m", ge=0.0)  # B: exponential decrease of friction with slip velocity
     conditions: Mapping[str, Condition] = field(default_factory=dict)  # named contact conditions
 
 
 @dataclass(frozen=True)
-class Sensors:
-    encoder_pulses_per_rev: int  # -, per revolution of each axle encoder
-    hall_clamp_sensitivity: float  # V/A
-    hall_clamp_accuracy: tuple[float, float]  # (-, A): fraction of reading, absolute
-    current_noise_std: float  # A, inverter stator current noise
-    voltage_noise_std: float  # V, inverter stator voltage noise
-    motor_speed_noise_std: float  # rad/s, inverter speed feedback noise
+class Sensors(_Checked):
+    encoder_pulses_per_rev: int = spec(unit="-", gt=0)  # per revolution of each axle encoder
+    hall_clamp_sensitivity: float = spec(unit="V/A", gt=0.0)
+    hall_clamp_accuracy: tuple[float, float] = spec(unit="-, A")  # fraction of reading, absolute
+    current_noise_std: float = spec(unit="A", ge=0.0)  # inverter stator current noise
+    voltage_noise_std: float = spec(unit="V", ge=0.0)  # inverter stator voltage noise
+    motor_speed_noise_std: float = spec(unit="rad/s", ge=0.0)  # inverter speed feedback noise
 
 
 @dataclass(frozen=True)
-class Sampling:
-    rate: float  # Hz
+class Sampling(_Checked):
+    rate: float = spec(unit="Hz", gt=0.0)
 
 
 @dataclass(frozen=True)
@@ -212,22 +217,6 @@ class Rig:
 
 # --- checks ------------------------------------------------------------------------------------
 
-_POSITIVE = "positive"
-_NONNEGATIVE = "non-negative"
-# per (section, key): the physical range a value must lie in
-_RANGES: dict[tuple[str, str], str] = {}
-for _sec, _cls in (("geometry", Geometry), ("mass", Mass), ("motor", Motor), ("load", Load), ("sampling", Sampling)):
-    for _f in dataclasses.fields(_cls):
-        _RANGES[(_sec, _f.name)] = _POSITIVE
-_RANGES[("load", "armature_resistance")] = _NONNEGATIVE
-_RANGES[("material", "youngs_modulus")] = _POSITIVE
-for _k in ("k_a", "k_s", "friction_decay"):
-    _RANGES[("creep", _k)] = _NONNEGATIVE
-for _k in ("current_noise_std", "voltage_noise_std", "motor_speed_noise_std"):
-    _RANGES[("sensors", _k)] = _NONNEGATIVE
-_RANGES[("sensors", "encoder_pulses_per_rev")] = _POSITIVE
-_RANGES[("sensors", "hall_clamp_sensitivity")] = _POSITIVE
-
 _SECTIONS = {
     "geometry": Geometry,
     "mass": Mass,
@@ -238,99 +227,15 @@ _SECTIONS = {
     "sensors": Sensors,
     "sampling": Sampling,
 }
-# keys whose value may be infinite
-_MAY_BE_INF = {("geometry", "wheel_profile_radius"), ("geometry", "roller_profile_radius")}
 
 
 def _where(source: str, section: str, key: str | None = None) -> str:
     return f"{source}: [{section}]" + (f" {key}" if key else "")
 
 
-def _coerce(value: Any, hint: Any, where: str) -> Any:
-    """Check one value against a field's type hint, converting int to float where a float is asked."""
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ParameterError(f"{where}: expected a number, got {type(value).__name__} {value!r}")
-        value = float(value)
-        if math.isnan(value):
-            raise ParameterError(f"{where}: NaN is not a value")
-        return value
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            if isinstance(value, float) and value.is_integer():
-                return int(value)
-            raise ParameterError(f"{where}: expected an integer, got {type(value).__name__} {value!r}")
-        return value
-    if hint is str:
-        if not isinstance(value, str):
-            raise ParameterError(f"{where}: expected text, got {type(value).__name__} {value!r}")
-        return value
-    if typing.get_origin(hint) is tuple:
-        args = typing.get_args(hint)
-        if not isinstance(value, (list, tuple)) or len(value) != len(args):
-            raise ParameterError(f"{where}: expected a list of {len(args)} numbers, got {value!r}")
-        return tuple(_coerce(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True)))
-    raise TypeError(f"no coercion for {hint}")  # a programming error, not a user's
-
-
-def _build_section(cls, table: Any, source: str, section: str):
-    if not isinstance(table, dict):
-        raise ParameterError(f"{_where(source, section)}: expected a table, got {type(table).__name__}")
-    hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls) if f.name != "conditions"]
-    unknown = sorted(set(table) - set(names) - ({"conditions"} if cls is Creep else set()))
-    if unknown:
-        raise ParameterError(f"{_where(source, section, unknown[0])}: unknown key (known keys: {', '.join(names)})")
-    values = {}
-    for name in names:
-        where = _where(source, section, name)
-        if name not in table:
-            raise ParameterError(f"{where}: missing value")
-        v = _coerce(table[name], hints[name], where)
-        if isinstance(v, float) and math.isinf(v) and (section, name) not in _MAY_BE_INF:
-            raise ParameterError(f"{where}: must be finite, got {v}")
-        rule = _RANGES.get((section, name))
-        if rule == _POSITIVE and not v > 0:
-            hint = " (Ls = Lls + Lm: a leakage of zero or less means Lm >= Ls)" if "leakage" in name else ""
-            raise ParameterError(f"{where}: must be positive, got {v}{hint}")
-        if rule == _NONNEGATIVE and not v >= 0:
-            raise ParameterError(f"{where}: must not be negative, got {v}")
-        values[name] = v
-    if cls is Creep:
-        values["conditions"] = _build_conditions(table.get("conditions", {}), source)
-    return cls(**values)
-
-
-def _build_conditions(table: Any, source: str) -> Mapping[str, Condition]:
-    if not isinstance(table, dict):
-        raise ParameterError(f"{_where(source, 'creep.conditions')}: expected a table")
-    out = {}
-    for name, entry in table.items():
-        out[name] = _build_condition(entry, f"{source}: [creep.conditions] {name}")
-    return MappingProxyType(out)
-
-
-def _build_condition(entry: Any, where: str) -> Condition:
-    if not isinstance(entry, dict):
-        raise ParameterError(f"{where}: expected {{ mu0 = ..., residual_ratio = ... }}, got {entry!r}")
-    unknown = sorted(set(entry) - {"mu0", "residual_ratio"})
-    if unknown:
-        raise ParameterError(f"{where}.{unknown[0]}: unknown key (known keys: mu0, residual_ratio)")
-    vals = {}
-    for k in ("mu0", "residual_ratio"):
-        if k not in entry:
-            raise ParameterError(f"{where}.{k}: missing value")
-        vals[k] = _coerce(entry[k], float, f"{where}.{k}")
-    if not 0.0 < vals["mu0"] <= 2.0:
-        raise ParameterError(f"{where}.mu0: must lie in (0, 2], got {vals['mu0']}")
-    if not 0.0 <= vals["residual_ratio"] <= 1.0:
-        raise ParameterError(f"{where}.residual_ratio: must lie in [0, 1], got {vals['residual_ratio']}")
-    return Condition(**vals)
-
-
 def condition_from_table(entry: Any, where: str) -> Condition:
     """A condition given inline, ``{ mu0 = 0.4, residual_ratio = 0.6 }``, checked like the rig's."""
-    return _build_condition(entry, where)
+    return from_table(Condition, entry, where)
 
 
 # rig keys that are often written in the wrong unit, with the range a lab rig or a vehicle spans
@@ -483,7 +388,7 @@ def rig_from_dict(data: Mapping, source: str = "<memory>", motor: str | None = N
     for sec, cls in _SECTIONS.items():
         if sec not in data:
             raise ParameterError(f"{_where(source, sec)}: missing section")
-        sections[sec] = _build_section(cls, data[sec], source, sec)
+        sections[sec] = from_table(cls, data[sec], _where(source, sec))
     for mv_name, mv in variants.items():
         unknown = sorted(set(mv) - {f.name for f in dataclasses.fields(Motor)})
         if unknown:

@@ -236,7 +236,7 @@ def run_closed_loop(
 
     for i, name in enumerate(OUTPUT_COLUMNS):
         cols[f"est_{name}"] = est[:, i]
-    from adhesion.estimators.kernels import O_MU0_STD
+    from adhesion.estimators.steps import O_MU0_STD
 
     cols["est_mu0_std"] = est[:, O_MU0_STD]
     cols["est_degraded"] = np.concatenate(degraded_parts)

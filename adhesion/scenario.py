@@ -61,6 +61,7 @@ from adhesion.params import (
     load_rig,
     read_toml,
 )
+from adhesion.tables import check_fields, from_table, spec
 
 OPTIONAL_MEASUREMENTS = ("omega_roller", "omega_wheel", "t_load", "roller_count", "wheel_count", "t_e_command")
 
@@ -88,8 +89,11 @@ class SensorSettings:
     noise: bool = True  # inverter signals with noise
     encoders: bool = True  # speeds from encoder counts
     hall_clamp: bool = True  # load through the Hall clamp
-    speed_window: float = 0.01  # s
-    unmeasured: tuple[str, ...] = ()  # recording columns written as NaN
+    speed_window: float = spec(0.01, unit="s", gt=0.0)
+    unmeasured: tuple[str, ...] = spec((), choices=OPTIONAL_MEASUREMENTS)  # recording columns written as NaN
+
+    def __post_init__(self):
+        check_fields(self, "sensors")
 
 
 @dataclass(frozen=True)
@@ -296,53 +300,6 @@ def _load_programmes(table: Any, where: str) -> tuple[Programme, Programme]:
     return resistance, grade
 
 
-def _control_settings(table: Any, where: str) -> ControlSettings:
-    if table is None:
-        return ControlSettings()
-    if not isinstance(table, dict):
-        raise ParameterError(f"{where}: expected a table")
-    names = {f.name: f for f in dataclasses.fields(ControlSettings)}
-    unknown = sorted(set(table) - set(names))
-    if unknown:
-        raise ParameterError(f"{where}.{unknown[0]}: unknown key (known: {', '.join(names)})")
-    vals = {}
-    for k, v in table.items():
-        if k == "mode":
-            if v not in ("foc", "vhz"):
-                raise ParameterError(f"{where}.mode: expected 'foc' or 'vhz', got {v!r}")
-            vals[k] = v
-        else:
-            vals[k] = _number(v, f"{where}.{k}")
-    return ControlSettings(**vals)
-
-
-def _sensor_settings(table: Any, where: str) -> SensorSettings:
-    if table is None:
-        return SensorSettings()
-    if not isinstance(table, dict):
-        raise ParameterError(f"{where}: expected a table")
-    names = [f.name for f in dataclasses.fields(SensorSettings)]
-    unknown = sorted(set(table) - set(names))
-    if unknown:
-        raise ParameterError(f"{where}.{unknown[0]}: unknown key (known: {', '.join(names)})")
-    vals: dict[str, Any] = {}
-    for k in ("noise", "encoders", "hall_clamp"):
-        if k in table:
-            if not isinstance(table[k], bool):
-                raise ParameterError(f"{where}.{k}: expected true or false, got {table[k]!r}")
-            vals[k] = table[k]
-    if "speed_window" in table:
-        vals["speed_window"] = _number(table["speed_window"], f"{where}.speed_window", positive=True)
-    if "unmeasured" in table:
-        um = table["unmeasured"]
-        if not isinstance(um, list) or any(c not in OPTIONAL_MEASUREMENTS for c in um):
-            raise ParameterError(
-                f"{where}.unmeasured: expected a list drawn from {', '.join(OPTIONAL_MEASUREMENTS)}, got {um!r}"
-            )
-        vals["unmeasured"] = tuple(um)
-    return SensorSettings(**vals)
-
-
 def scenario_from_dict(data: Mapping, source: str = "<memory>", base_dir: Path | None = None) -> Scenario:
     """Build and check a :class:`Scenario` from parsed TOML tables."""
     data = dict(data)
@@ -395,8 +352,8 @@ def scenario_from_dict(data: Mapping, source: str = "<memory>", base_dir: Path |
         raise ParameterError(f"{w}: [friction]: missing table")
     friction = _friction_programme(data["friction"], rig, f"{w}: [friction]")
     resistance, grade = _load_programmes(data.get("load"), f"{w}: [load]")
-    control = _control_settings(data.get("control"), f"{w}: [control]")
-    sensors = _sensor_settings(data.get("sensors"), f"{w}: [sensors]")
+    control = from_table(ControlSettings, data.get("control") or {}, f"{w}: [control]")
+    sensors = from_table(SensorSettings, data.get("sensors") or {}, f"{w}: [sensors]")
     if sensors.speed_window * rate < 1:
         raise ParameterError(f"{w}: [sensors] speed_window: shorter than one sample at {rate} Hz")
     desc = data.get("description", "")

@@ -12,10 +12,10 @@ import time
 
 import numpy as np
 
-from adhesion.estimators import EstimatorSettings, KalmanEstimator, kernels
+from adhesion.estimators import EstimatorSettings, KalmanEstimator, loops
 from adhesion.estimators.filters import measurement_variances
-from adhesion.estimators.kernels import N_OUT
 from adhesion.estimators.replay import check_recording_fits, encoder_speed_variance, measurement_matrix
+from adhesion.estimators.steps import N_OUT
 from adhesion.scenario import load_scenario
 from adhesion.simulate import simulate
 
@@ -37,10 +37,7 @@ def time_batch(rec, rig, settings, repeats: int) -> float:
         est, z, r, u, t = prepared(rec, rig, settings)
         out = np.empty((len(t), N_OUT))
         t0 = time.perf_counter()
-        kernels.run_batch(
-            est.kind, z, r, u, t, est.x, est.P, est.P0, est.q_step, est.q_rate, est.q_rate2,
-            est.kp, est.p, est.fp, est.soc, est.ws, est.uw, out,
-        )  # fmt: skip
+        loops.run_batch(est.parts, z, r, u, t, out)
         per.append((time.perf_counter() - t0) / len(t))
     return statistics.median(per)
 
@@ -70,7 +67,7 @@ def time_filterpy(rec, rig, settings, n: int) -> float:
     ukf = UnscentedKalmanFilter(dim_x=est.n, dim_z=len(idx), dt=1e-4, hx=hx, fx=fx, points=pts)
     ukf.x = est.x.copy()
     ukf.P = est.P.copy()
-    ukf.Q = np.diag(est.q_step + est.q_rate * 1e-4 + est.q_rate2 * 1e-8)
+    ukf.Q = np.diag(est.noise.step + est.noise.rate * 1e-4 + est.noise.rate2 * 1e-8)
     per = []
     for k in range(1, n):
         dt = t[k] - t[k - 1]
@@ -96,10 +93,7 @@ def time_many(rec, rig, settings, axles: int, repeats: int) -> float:
         PP = np.tile(est.P, (axles, 1, 1))
         out = np.empty((axles, len(t), N_OUT))
         t0 = time.perf_counter()
-        kernels.run_batch_many(
-            est.kind, Z, R, U, t, X, PP, est.P0, est.q_step, est.q_rate, est.q_rate2, est.kp, est.p, est.fp,
-            est.soc, est.ws, est.uw, out,
-        )  # fmt: skip
+        loops.run_batch_many(est.parts, Z, R, U, t, X, PP, out)
         rates.append(axles * len(t) / (time.perf_counter() - t0))
     return statistics.median(rates)
 

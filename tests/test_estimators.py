@@ -8,9 +8,9 @@ from numpy.testing import assert_allclose
 
 from adhesion.estimators import EstimatorSettings, KalmanEstimator, estimate_recording
 from adhesion.estimators.filters import measurement_variances
-from adhesion.estimators.kernels import N_OUT
 from adhesion.estimators.model import process, stage_voltages, substeps
 from adhesion.estimators.replay import measurement_matrix
+from adhesion.estimators.steps import N_OUT
 from adhesion.evaluate import excited_mask, score
 from adhesion.params import ParameterError, load_rig
 from adhesion.recording import Recording, RecordingError
@@ -58,7 +58,7 @@ def test_compiled_ukf_agrees_with_filterpy(ch4_5, formulation):
         points=MerweScaledSigmaPoints(est.n, alpha=settings.alpha, beta=settings.beta, kappa=settings.kappa),
     )  # fmt: skip
     ukf.x, ukf.P = est.x.copy(), est.P.copy()
-    ukf.Q = np.diag(est.q_step + est.q_rate * 1e-4 + est.q_rate2 * 1e-8)
+    ukf.Q = np.diag(est.noise.step + est.noise.rate * 1e-4 + est.noise.rate2 * 1e-8)
     for k in range(1, len(part)):
         dt = part["t"][k] - part["t"][k - 1]
         uu = np.array([u[k - 1, 0], u[k - 1, 1], u[k, 0], u[k, 1]])

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from adhesion.estimators import EstimatorSettings
-from adhesion.estimators.kernels import O_MU0_STD
 from adhesion.estimators.online import OnlineEstimator
+from adhesion.estimators.steps import O_MU0_STD
 from adhesion.faults import FaultInjector, FaultSettings, SignalMonitor
 from adhesion.params import ParameterError
 from adhesion.readhesion import STATUS_CODE, STATUSES, ReadhesionSettings, run_closed_loop

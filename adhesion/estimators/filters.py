@@ -15,23 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from adhesion.estimators import kernels
-from adhesion.estimators.kernels import (
-    EKF,
-    K_ALPHA,
-    K_BETA,
-    K_GATE,
-    K_KAPPA,
-    N_K,
-    N_OUT,
-    O_FAULT,
-    O_MU0_STD,
-    O_NIS,
-    O_REJECTED,
-    UKF,
-    make_workspace,
-    merwe_weights,
-)
+from adhesion.estimators import loops, steps
+from adhesion.estimators.linalg import merwe_weights
 from adhesion.estimators.model import (
     CH_I_A,
     CH_I_B,
@@ -54,12 +39,33 @@ from adhesion.estimators.model import (
     N_CH,
     N_F,
     N_STATE,
+    STATE_INDEX,
     STATE_NAMES,
     STATE_OF_CHANNEL,
     derived,
 )
+from adhesion.estimators.steps import (
+    ESTIMATOR_KINDS,
+    K_ALPHA,
+    K_BETA,
+    K_GATE,
+    K_KAPPA,
+    N_DERIVED,
+    N_K,
+    N_OUT,
+    O_FAULT,
+    O_MU0_STD,
+    O_NIS,
+    O_REJECTED,
+    OUTPUT_NAMES,
+    FilterParts,
+    ProcessNoise,
+    SigmaWeights,
+    make_workspace,
+)
 from adhesion.params import ParameterError, Rig
 from adhesion.plant import plant_parameters
+from adhesion.tables import FieldError, check_fields, spec
 
 MEASUREMENT_SETS = {
     # thesis 5-3..5-5 (the voltage is an input of the compact formulation, a measured state of the thesis one)
@@ -79,63 +85,50 @@ CHANNEL_COLUMN = {
     CH_T_LOAD: "t_load",
     CH_THETA_R: "roller_count",
 }
-DERIVED = ("mu0", "mu", "creepage", "creep_force", "t_e", "t_load", "omega_roller", "omega_motor")
+TIME_TOLERANCE = 1e-9  # s: sample times carry rounding
+DERIVED = OUTPUT_NAMES[:N_DERIVED]  # the quantities of RECORDING.md's estimates a state gives
 
 
 @dataclass(frozen=True)
 class EstimatorSettings:
-    """How a filter is built. Every field can come from a configuration file."""
+    """How a filter is built. Every field can come from a configuration file ([estimator])."""
 
-    kind: str = "ukf"  # "ukf" or "ekf" (the "kf" of thesis 4.3 is adhesion.estimators.kf)
-    formulation: str = "compact"  # "compact" (9 states) or "thesis" (13 states of 4-26)
-    measurements: str = "z1"  # "z1", "z2" or "z3" (thesis 5-3..5-5)
+    kind: str = spec("ukf", choices=tuple(ESTIMATOR_KINDS))  # a registered kind (the thesis 4.3 "kf" is estimators.kf)
+    formulation: str = spec("compact", choices=tuple(FORMULATIONS))  # compact (10 states) or thesis (13 of 4-26)
+    measurements: str = spec("z1", choices=("z1", "z2", "z3", "motor"))  # thesis 5-3..5-5, motor: 4-25
     use_counts: bool = True  # roller encoder counts as an angle measurement where recorded
-    noise: str = "sensors"  # "sensors" (from the rig's sensor specification) or "thesis" (its Q and R)
-    residual_ratio: float = 0.35  # prior mean (compact) or fixed value (thesis) of D [-]
-    residual_ratio_logit_std: float = 0.5  # prior standard deviation of logit D (compact) [-]
-    residual_ratio_logit_rate: float = 0.0  # random walk of logit D [1/s]
-    log_mu0_rate: float = (
-        0.1  # random walk of log mu0 (compact) [1/s]: slow enough that D is learnt across operating points
-    )
-    log_mu0_prior_std: float = 1.0  # prior (and largest) standard deviation of log mu0 [-]
-    warmup: float = 0.25  # s: the first estimates are "unknown" and mu0 restarts from its prior after
-    mu0_initial: float = 0.3  # prior mean of mu0 [-]
-    mu0_prior_std: float = 0.3  # prior (and largest) standard deviation of mu0 [-]
-    mu0_rate: float = 0.05  # random walk of mu0 [1/s]: variance added per second
-    load_rate: float = 25.0  # random walk of the load torque [N^2 m^2 / s]
-    load_prior_std: float = 5.0  # N m, prior standard deviation of the load (0+: a known zero load)
-    mu0_min: float = 0.005
-    mu0_max: float = 1.2
-    load_max: float = 500.0  # N m, bound of the load estimate
-    inverter_rate: float = 10_000.0  # Hz: voltage updates of the inverter (the voltage holds between them)
-    integrator_order: int = 2  # 2: Heun, 4: classical Runge-Kutta (sub-steps sized to the contact either way)
-    alpha: float = 0.1  # sigma-point spread
-    beta: float = 2.0
-    kappa: float = 0.0
-    gate: float = 0.0  # reject innovations beyond gate standard deviations (0: never)
-    encoder_speed_variance: float | None = None  # (rad/s)^2; None: from the recording's quantum
-    overrides_q: dict = field(default_factory=dict)  # state name -> process noise rate [unit^2/s]
-    overrides_r: dict = field(default_factory=dict)  # column name -> measurement variance [unit^2]
+    noise: str = spec("sensors", choices=("sensors", "thesis"))  # Q and R from the rig's sensors, or the thesis's
+    residual_ratio: float = spec(0.35, unit="-", gt=0.0, lt=1.0)  # prior mean (compact) or fixed value (thesis) of D
+    residual_ratio_logit_std: float = spec(0.5, unit="-", gt=0.0)  # prior standard deviation of logit D (compact)
+    residual_ratio_logit_rate: float = spec(0.0, unit="1/s", ge=0.0)  # random walk of logit D
+    # random walk of log mu0 (compact): slow enough that D is learnt across operating points
+    log_mu0_rate: float = spec(0.1, unit="1/s", ge=0.0)
+    log_mu0_prior_std: float = spec(1.0, unit="-", gt=0.0)  # prior (and largest) standard deviation of log mu0
+    warmup: float = spec(0.25, unit="s", ge=0.0)  # the first estimates are "unknown"; mu0 restarts after
+    mu0_initial: float = spec(0.3, unit="-", gt=0.0)  # prior mean of mu0
+    mu0_prior_std: float = spec(0.3, unit="-", gt=0.0)  # prior (and largest) standard deviation of mu0
+    mu0_rate: float = spec(0.05, unit="1/s", ge=0.0)  # random walk of mu0: variance added per second
+    load_rate: float = spec(25.0, unit="N^2 m^2/s", ge=0.0)  # random walk of the load torque
+    load_prior_std: float = spec(5.0, unit="N m", gt=0.0)  # prior standard deviation of the load (0+: known zero)
+    mu0_min: float = spec(0.005, unit="-", gt=0.0)
+    mu0_max: float = spec(1.2, unit="-", gt=0.0)
+    load_max: float = spec(500.0, unit="N m", gt=0.0)  # bound of the load estimate
+    inverter_rate: float = spec(10_000.0, unit="Hz", gt=0.0)  # voltage updates of the inverter (held between)
+    integrator_order: int = spec(2, choices=(2, 4))  # 2: Heun, 4: classical Runge-Kutta (sub-steps from the contact)
+    alpha: float = spec(0.1, unit="-", gt=0.0, le=1.0)  # sigma-point spread
+    beta: float = spec(2.0, unit="-", ge=0.0)
+    kappa: float = spec(0.0, unit="-")
+    gate: float = spec(0.0, unit="-", ge=0.0)  # reject innovations beyond gate standard deviations (0: never)
+    encoder_speed_variance: float | None = spec(None, unit="(rad/s)^2", gt=0.0)  # None: from the recording's quantum
+    overrides_q: dict[str, float] = field(default_factory=dict)  # state name -> process noise rate [unit^2/s]
+    overrides_r: dict[str, float] = field(default_factory=dict)  # column name -> measurement variance [unit^2]
 
     def __post_init__(self):
-        checks = {
-            "kind": self.kind in ("ukf", "ekf"),
-            "formulation": self.formulation in FORMULATIONS,
-            "measurements": self.measurements in MEASUREMENT_SETS,
-            "noise": self.noise in ("sensors", "thesis"),
-            "residual_ratio": 0.0 < self.residual_ratio < 1.0,
-            "mu0_initial": self.mu0_min <= self.mu0_initial <= self.mu0_max,
-            "mu0_prior_std": self.mu0_prior_std > 0,
-            "mu0_rate": self.mu0_rate >= 0,
-            "load_rate": self.load_rate >= 0,
-            "mu0_min": 0 < self.mu0_min < self.mu0_max,
-            "alpha": 0 < self.alpha <= 1,
-            "gate": self.gate >= 0,
-            "integrator_order": self.integrator_order in (2, 4),
-        }
-        bad = [k for k, ok in checks.items() if not ok]
-        if bad:
-            raise ParameterError(f"estimator.{bad[0]}: value {getattr(self, bad[0])!r} is not allowed")
+        check_fields(self, "estimator")
+        if not self.mu0_min < self.mu0_max:
+            raise FieldError("mu0_min", f"{self.mu0_min} must be below mu0_max {self.mu0_max}", "estimator")
+        if not self.mu0_min <= self.mu0_initial <= self.mu0_max:
+            raise FieldError("mu0_initial", f"{self.mu0_initial} must lie in [mu0_min, mu0_max]", "estimator")
 
     @property
     def n_states(self) -> int:
@@ -158,13 +151,14 @@ class GaussianEstimate:
 
 
 class KalmanEstimator(GaussianEstimate):
-    """An unscented or extended Kalman filter of one axle, stepping sample by sample."""
+    """A Kalman filter of one axle of a registered kind (steps.ESTIMATOR_KINDS: unscented or
+    extended), stepping sample by sample or running over a batch in one compiled call."""
 
     def __init__(self, rig: Rig, settings: EstimatorSettings | None = None, sample_period: float | None = None):
         self.rig = rig
         self.settings = s = settings or EstimatorSettings()
         self.form = FORMULATIONS[s.formulation]
-        self.kind = UKF if s.kind == "ukf" else EKF
+        self.kind = ESTIMATOR_KINDS[s.kind].code
         self.n = N_STATE[self.form]
         self.p = plant_parameters(rig)
         fp = np.zeros(N_F)
@@ -180,12 +174,11 @@ class KalmanEstimator(GaussianEstimate):
         kp = np.zeros(N_K)
         kp[K_ALPHA], kp[K_BETA], kp[K_KAPPA], kp[K_GATE] = s.alpha, s.beta, s.kappa, s.gate
         self.kp = kp
-        self.wm = np.empty(2 * self.n + 1)
-        self.wc = np.empty(2 * self.n + 1)
-        self.lam = merwe_weights(self.n, s.alpha, s.beta, s.kappa, self.wm, self.wc)
+        wm, wc = np.empty(2 * self.n + 1), np.empty(2 * self.n + 1)
+        self.weights = SigmaWeights(wm, wc, float(merwe_weights(self.n, s.alpha, s.beta, s.kappa, wm, wc)))
         self.ws, self.uw = make_workspace(self.n)
         dt = sample_period if sample_period is not None else 1.0 / rig.sampling.rate
-        self.q_step, self.q_rate, self.q_rate2 = process_noise(rig, s, self.form, dt)
+        self.noise = ProcessNoise(*process_noise(rig, s, self.form, dt))
         self.P0 = initial_covariance(rig, s, self.form)
         self.x = np.zeros(self.n)
         self.P = self.P0.copy()
@@ -193,6 +186,12 @@ class KalmanEstimator(GaussianEstimate):
         self.soc = channel_map(self.form, s, counts=False)
         self.faults = 0
         self.rejected = 0
+
+    @property
+    def parts(self) -> FilterParts:
+        """The filter as the compiled steps take it (its arrays, not copies)."""
+        return FilterParts(self.kind, self.x, self.P, self.x_safe, self.P0, self.noise, self.weights, self.kp,
+                           self.p, self.fp, self.soc, self.ws, self.uw)  # fmt: skip
 
     # --- the explicit interface -------------------------------------------------------------
 
@@ -218,9 +217,10 @@ class KalmanEstimator(GaussianEstimate):
             "log_mu0": math.log(s.mu0_initial),
             "logit_residual_ratio": math.log(s.residual_ratio / (1.0 - s.residual_ratio)),
         }
+        index = STATE_INDEX[self.form]
         for name, value in prior.items():
-            if name in self.state_names:
-                i = self.state_names.index(name)
+            if name in index:
+                i = index[name]
                 self.x[i] = value
                 self.P[i, :] = 0.0
                 self.P[:, i] = 0.0
@@ -230,38 +230,75 @@ class KalmanEstimator(GaussianEstimate):
     def predict(self, u: np.ndarray, dt: float, u_next: np.ndarray | None = None) -> bool:
         """Propagate mean and covariance over dt [s] from the stator voltage u = (u_a, u_b) [V]
         at the start of the step (and u_next at its end, where known: see stage_voltages)."""
-        uu = _voltages(u, u_next)
-        if self.kind == UKF:
-            return kernels.ukf_predict(
-                self.x, self.P, uu, dt, self.q_step, self.q_rate, self.q_rate2,
-                self.wm, self.wc, self.lam, self.p, self.fp, self.ws,
-            )  # fmt: skip
-        return kernels.ekf_predict(
-            self.x, self.P, uu, dt, self.q_step, self.q_rate, self.q_rate2, self.p, self.fp, self.ws
-        )
+        return steps.predict(self.kind, self.x, self.P, _voltages(u, u_next), dt, self.noise, self.weights,
+                             self.p, self.fp, self.ws)  # fmt: skip
 
     def update(self, z: np.ndarray, r: np.ndarray) -> tuple[float, int]:
         """Correct with measurement vector z and variances r (both N_CH; NaN in z = absent)."""
-        return kernels.linear_update(self.x, self.P, z, r, self.soc, self.kp[K_GATE], self.uw)
+        return steps.linear_update(self.x, self.P, z, r, self.soc, self.kp[K_GATE], self.uw)
 
     def step(self, z: np.ndarray, r: np.ndarray, u: np.ndarray, dt: float, u_next=None) -> tuple[float, int, int]:
         """Predict from the voltage u over dt, update with z (variances r), guard; in one compiled
         call. Returns (nis, rejected, fault)."""
-        uu = _voltages(u, u_next)
-        nis, rej, fault = kernels.filter_step(
-            self.kind, self.x, self.P, self.x_safe, self.P0, z, r, uu, dt, self.q_step, self.q_rate,
-            self.q_rate2, self.wm, self.wc, self.lam, self.kp, self.p, self.fp, self.soc, self.ws, self.uw,
-        )  # fmt: skip
+        nis, rej, fault = steps.filter_step(self.parts, z, r, _voltages(u, u_next), dt)
         self.faults += fault > 0
         self.rejected += rej
         return nis, rej, fault
 
+    def run(self, z: np.ndarray, r: np.ndarray, u: np.ndarray, t: np.ndarray, out: np.ndarray | None = None,
+            continuing: bool = True, last: tuple[float, np.ndarray] | None = None,
+            friction_restart_at: float | None = None) -> np.ndarray:  # fmt: skip
+        """Run over a batch of samples in compiled calls; returns ``out`` (len(t), N_OUT).
+
+        z, r : (N, N_CH) measurements (NaN = none) and their variances; u : (N, 2) stator
+        voltages [V]; t : (N,) times [s].
+        continuing : the first sample follows the filter's previous one, so it is predicted into
+            from ``last`` = (time [s], voltage (2,) [V]) of that sample. Without ``continuing``
+            the first sample is the filter's first (no prediction into it).
+        friction_restart_at : a time [s] (the end of the warm-up): the friction states restart
+            from their priors at the first sample at or after it (:meth:`restart_friction`),
+            if that sample is in this batch. Batches of any size and rate restart alike.
+        """
+        n = len(t)
+        out = np.empty((n, N_OUT)) if out is None else out
+        split = n if friction_restart_at is None else int(np.searchsorted(t, friction_restart_at - TIME_TOLERANCE))
+        if split >= n:  # no restart in this batch
+            self._run_span(z, r, u, t, out, continuing, last)
+            return out
+        if split > 0:
+            self._run_span(z[:split], r[:split], u[:split], t[:split], out[:split], continuing, last)
+            u_held = u[split - 1] if np.all(np.isfinite(u[split - 1])) or last is None else last[1]
+            continuing, last = True, (t[split - 1], u_held)
+        self.restart_friction()
+        self._run_span(z[split:], r[split:], u[split:], t[split:], out[split:], continuing, last)
+        return out
+
+    def _run_span(self, z, r, u, t, out, continuing: bool, last) -> None:
+        n = len(t)
+        if n == 0:
+            return
+        if not continuing:
+            loops.run_batch(self.parts, z, r, u, t, out)
+        else:
+            if last is None:
+                raise ValueError("a continuing run needs the time and voltage of the sample before it")
+            # the previous sample leads the batch, its measurements blanked, so the first prediction
+            # spans the gap with that sample's voltage, exactly as between samples of one batch
+            t_prev, u_prev = last
+            full = np.empty((n + 1, N_OUT))
+            loops.run_batch(self.parts, np.vstack([np.full((1, N_CH), np.nan), z]), np.vstack([r[:1], r]),
+                            np.vstack([np.asarray(u_prev, float)[None, :], u]), np.concatenate([[t_prev], t]),
+                            full)  # fmt: skip
+            out[:] = full[1:]
+        self.faults += int(np.count_nonzero(out[:, O_FAULT]))
+        self.rejected += int(out[:, O_REJECTED].sum())
+
     def estimate(self) -> dict[str, float]:
         """The quantities of RECORDING.md's estimates at the present state."""
-        out = np.empty(8)
+        out = np.empty(N_DERIVED)
         derived(self.x, self.p, self.fp, out)
         d = dict(zip(DERIVED, map(float, out), strict=True))
-        d["mu0_std"] = float(kernels.mu0_std_of(self.x, self.P, self.fp))
+        d["mu0_std"] = float(steps.mu0_std_of(self.x, self.P, self.fp))
         return d
 
 
@@ -277,7 +314,7 @@ def _voltages(u, u_next) -> np.ndarray:
 
 
 def _state_index(form: int, name: str) -> int:
-    return STATE_NAMES[form].index(name)
+    return STATE_INDEX[form][name]
 
 
 def process_noise(rig: Rig, s: EstimatorSettings, form: int, dt: float):

@@ -3,7 +3,7 @@
 Two state layouts ("formulations") share one process function:
 
 ``compact`` (the default):
-    x = [i_as, i_bs, psi_ar, psi_br, w_m, w_r, log mu0, T_load, theta_r, logit D]
+    x = [i_as, i_bs, psi_ar, psi_br, w_m, w_r, log mu0, T_load, logit D, theta_r]
     The stator voltage is an input (it is measured at the inverter); creepage, creep force and
     mu are functions of the state, reported with every estimate. theta_r, the roller angle,
     lets encoder counts be used as an angle measurement. The friction enters as log mu0 and
@@ -68,21 +68,43 @@ STATE_NAMES = {
         "mu",
     ),
 }
-N_STATE = {COMPACT: 10, THESIS: 13}
-# States from N_ACTIVE on are passive: no other state's propagation depends on them (the roller
-# angle only accumulates w_r; the thesis's creepage, creep force and mu are recomputed from the
-# speeds). Their sigma points need no propagation of their own (see kernels.ukf_predict), and
-# PASSIVE_GAIN says how a perturbation of them survives a step: 1 (carried) or 0 (recomputed).
-N_ACTIVE = {COMPACT: 9, THESIS: 10}
+N_STATE = {form: len(names) for form, names in STATE_NAMES.items()}
+# States at the end of a layout that are passive: no other state's propagation depends on them
+# (the roller angle only accumulates w_r; the thesis's creepage, creep force and mu are
+# recomputed from the speeds). Their sigma points need no propagation of their own (see
+# steps.ukf_predict), and passive_gain says how a perturbation of them survives a step: 1
+# (carried) or 0 (recomputed).
+PASSIVE_STATES = {COMPACT: ("theta_roller",), THESIS: ("creepage", "creep_force", "mu")}
+N_ACTIVE = {form: N_STATE[form] - len(PASSIVE_STATES[form]) for form in STATE_NAMES}
+STATE_INDEX = {form: {name: i for i, name in enumerate(names)} for form, names in STATE_NAMES.items()}
+assert all(STATE_NAMES[f][N_ACTIVE[f] :] == PASSIVE_STATES[f] for f in STATE_NAMES), "passive states go last"
+
+
+def _by_form(name: str, missing: int = -1) -> tuple[int, int]:
+    """A state's index in each formulation, (compact, thesis), for the compiled code to read."""
+    return tuple(STATE_INDEX[f].get(name, missing) for f in (COMPACT, THESIS))
+
+
+# state indices the compiled code reads (global tuples are constants to numba), indexed by formulation
+IX_W_M = _by_form("omega_motor")
+IX_W_R = _by_form("omega_roller")
+IX_MU0 = (STATE_INDEX[COMPACT]["log_mu0"], STATE_INDEX[THESIS]["mu0"])  # log mu0 (compact) or mu0 (thesis)
+IX_T_LOAD = _by_form("t_load")
+IX_U = (-1, STATE_INDEX[THESIS]["u_alpha"])  # u_alpha; u_beta follows it
+IX_LOGIT_D = _by_form("logit_residual_ratio")
+IX_THETA_R = _by_form("theta_roller")
+IX_GAMMA = _by_form("creepage")
+IX_FORCE = _by_form("creep_force")
+IX_MU = _by_form("mu")
+N_ACTIVE_OF = (N_ACTIVE[COMPACT], N_ACTIVE[THESIS])
 
 # measurement channels, in the order of the measurement vector the filters take
 CH_I_A, CH_I_B, CH_W_M, CH_U_A, CH_U_B, CH_W_R, CH_T_LOAD, CH_THETA_R, N_CH = range(9)
 CHANNEL_NAMES = ("i_alpha", "i_beta", "omega_motor", "u_alpha", "u_beta", "omega_roller", "t_load", "theta_roller")
 
-# where each channel sits in the state (-1: not a state of that formulation)
+# where each channel sits in the state (-1: not a state of that formulation), from the names
 STATE_OF_CHANNEL = {
-    COMPACT: (0, 1, 4, -1, -1, 5, 7, 9),
-    THESIS: (0, 1, 4, 5, 6, 7, 9, -1),
+    form: tuple(STATE_INDEX[form].get(name, -1) for name in CHANNEL_NAMES) for form in STATE_NAMES
 }
 
 # filter settings vector
@@ -92,28 +114,8 @@ MAX_SUBSTEPS = 64
 
 
 @njit(cache=True, error_model="numpy")
-def _index(form, name_id):
-    """State indices by formulation: (w_m, w_r, mu0, t_load)."""
-    if form == COMPACT:
-        if name_id == 0:
-            return 4
-        if name_id == 1:
-            return 5
-        if name_id == 2:
-            return 6
-        return 7
-    if name_id == 0:
-        return 4
-    if name_id == 1:
-        return 7
-    if name_id == 2:
-        return 8
-    return 9
-
-
-@njit(cache=True, error_model="numpy")
 def n_active(fp):
-    return 9 if int(fp[F_FORM]) == COMPACT else 10
+    return N_ACTIVE_OF[int(fp[F_FORM])]
 
 
 @njit(cache=True, error_model="numpy")
@@ -127,16 +129,17 @@ def passive_gain(fp):
 def residual_ratio_of(x, fp):
     """D of the friction law: from logit D in the compact formulation, else the setting."""
     if int(fp[F_FORM]) == COMPACT:
-        return 1.0 / (1.0 + math.exp(-x[8]))
+        return 1.0 / (1.0 + math.exp(-x[IX_LOGIT_D[COMPACT]]))
     return fp[F_D]
 
 
 @njit(cache=True, error_model="numpy")
 def mu0_of(x, fp):
     """mu0 from the state (exp of log mu0 in the compact formulation)."""
-    if int(fp[F_FORM]) == COMPACT:
-        return math.exp(x[6])
-    return x[8]
+    form = int(fp[F_FORM])
+    if form == COMPACT:
+        return math.exp(x[IX_MU0[form]])
+    return x[IX_MU0[form]]
 
 
 @njit(cache=True, error_model="numpy")
@@ -144,8 +147,8 @@ def substeps(x, dt, p, fp):
     """Sub-steps the process integration needs over dt at state x, from the contact's stiffness."""
     form = int(fp[F_FORM])
     y = np.empty(6)
-    y[4] = x[_index(form, 0)]
-    y[5] = x[_index(form, 1)]
+    y[4] = x[IX_W_M[form]]
+    y[5] = x[IX_W_R[form]]
     lam = stiffness_rate(y, 1.0, p)
     # stable limits on the negative real axis: 2.78 (RK4) and 2 (Heun); sized with a margin
     limit = 2.4 if fp[F_ORDER] >= 4 else 1.6
@@ -214,10 +217,10 @@ def process(x, us, dt, n_sub, p, fp, xp, dx, k1, k2, k3, k4):
     """
     form = int(fp[F_FORM])
     d = residual_ratio_of(x, fp)
-    i_wm = _index(form, 0)
-    i_wr = _index(form, 1)
+    i_wm = IX_W_M[form]
+    i_wr = IX_W_R[form]
     mu0 = mu0_of(x, fp)
-    t_load = x[_index(form, 3)]
+    t_load = x[IX_T_LOAD[form]]
     thesis = form == THESIS
     mu_min = fp[F_MU_MIN]
     if mu0 < mu_min:
@@ -239,8 +242,8 @@ def process(x, us, dt, n_sub, p, fp, xp, dx, k1, k2, k3, k4):
         w_r0 = y[5]
         st = sub * n_st
         if thesis:
-            ua0 = x[5]
-            ub0 = x[6]
+            ua0 = x[IX_U[THESIS]]
+            ub0 = x[IX_U[THESIS] + 1]
             ua1, ub1, ua2, ub2, ua3, ub3 = ua0, ub0, ua0, ub0, ua0, ub0
         else:
             ua0 = us[st, 0]
@@ -279,34 +282,21 @@ def process(x, us, dt, n_sub, p, fp, xp, dx, k1, k2, k3, k4):
                 y[i] += 0.5 * h * (k1[i] + k2[i])
     w_m = y[4]
     w_r = y[5]
+    # the slow states (friction, load, voltage) carry over; the plant's come from the integration
+    for j in range(x.shape[0]):
+        xp[j] = x[j]
+    for j in range(4):
+        xp[j] = y[j]
+    xp[i_wm] = w_m
+    xp[i_wr] = w_r
     if form == COMPACT:
-        xp[0] = y[0]
-        xp[1] = y[1]
-        xp[2] = y[2]
-        xp[3] = y[3]
-        xp[4] = w_m
-        xp[5] = w_r
-        xp[6] = x[6]
-        xp[7] = x[7]
-        xp[8] = x[8]
-        xp[9] = x[9] + theta
+        xp[IX_THETA_R[COMPACT]] = x[IX_THETA_R[COMPACT]] + theta
     else:
-        a0, a1, a2, a3 = y[0], y[1], y[2], y[3]
         gamma = creepage_of(w_m, w_r, p)
         v = rolling_speed(w_m, w_r, p)
-        xp[0] = a0
-        xp[1] = a1
-        xp[2] = a2
-        xp[3] = a3
-        xp[4] = w_m
-        xp[5] = x[5]
-        xp[6] = x[6]
-        xp[7] = w_r
-        xp[8] = x[8]
-        xp[9] = x[9]
-        xp[10] = gamma
-        xp[11] = creep_force_of(gamma, v, mu0, d, p)
-        xp[12] = friction_coefficient(mu0, d, p[P_B], gamma * abs(v))
+        xp[IX_GAMMA[THESIS]] = gamma
+        xp[IX_FORCE[THESIS]] = creep_force_of(gamma, v, mu0, d, p)
+        xp[IX_MU[THESIS]] = friction_coefficient(mu0, d, p[P_B], gamma * abs(v))
 
 
 @njit(cache=True, error_model="numpy")
@@ -314,8 +304,8 @@ def derived(x, p, fp, out):
     """Quantities of RECORDING.md's estimates from a state, into ``out``:
     [mu0, mu, creepage, creep_force, t_e, t_load, omega_roller, omega_motor]."""
     form = int(fp[F_FORM])
-    w_m = x[_index(form, 0)]
-    w_r = x[_index(form, 1)]
+    w_m = x[IX_W_M[form]]
+    w_r = x[IX_W_R[form]]
     mu0 = mu0_of(x, fp)
     d = residual_ratio_of(x, fp)
     gamma = creepage_of(w_m, w_r, p)
@@ -325,11 +315,11 @@ def derived(x, p, fp, out):
     out[2] = gamma
     out[3] = creep_force_of(gamma, v, mu0, d, p)
     out[4] = electric_torque(x[0], x[1], x[2], x[3], p)
-    out[5] = x[_index(form, 3)]
+    out[5] = x[IX_T_LOAD[form]]
     out[6] = w_r
     out[7] = w_m
 
 
 @njit(cache=True, error_model="numpy")
 def wheel_speed(x, p, fp):
-    return x[_index(int(fp[F_FORM]), 0)] / p[P_GEAR]
+    return x[IX_W_M[int(fp[F_FORM])]] / p[P_GEAR]

@@ -14,15 +14,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from adhesion.detect import ConditionClassifier, ConditionSettings
-from adhesion.estimators import kernels
-from adhesion.estimators.filters import CHANNEL_COLUMN, MEASUREMENT_SETS, EstimatorSettings, KalmanEstimator
-from adhesion.estimators.kernels import N_OUT, O_FAULT, O_MU0_STD, O_NIS, O_REJECTED
+from adhesion.estimators.filters import (
+    CHANNEL_COLUMN,
+    MEASUREMENT_SETS,
+    EstimatorSettings,
+    KalmanEstimator,
+)
+from adhesion.estimators.filters import TIME_TOLERANCE as WARMUP_TOLERANCE
 from adhesion.estimators.model import CH_THETA_R, CH_W_R, N_CH
 from adhesion.estimators.replay import OUTPUT_COLUMNS
+from adhesion.estimators.steps import N_OUT, O_FAULT, O_MU0_STD, O_NIS, O_REJECTED
 from adhesion.faults import FaultSettings, SignalMonitor
 from adhesion.params import Rig
 
-WARMUP_TOLERANCE = 1e-9  # s: sample times carry rounding
 DEFAULT_ENCODER_SPEED_VARIANCE = 0.06  # (rad/s)^2: a 10 ms difference of a 1024-pulse encoder
 DIVERGENCE_WINDOW = 0.05  # s of samples whose median NIS decides divergence
 DIVERGENCE_NIS = 1000.0  # median normalised innovation squared beyond which the filter has lost the plant
@@ -206,53 +210,24 @@ class OnlineEstimator:
         n = len(t)
         if n == 0:
             return np.empty((0, N_OUT))
-        if math.isfinite(self._last_t) and not self._warm:
-            # the friction states restart at the warm-up sample itself, as in estimate_recording;
-            # by time, so batches of any size (and any sample rate) end the warm-up alike
-            split = int(np.searchsorted(t, self._warm_until - WARMUP_TOLERANCE))
-            if 0 < split < n:
-                head = self._process({k: v[:split] for k, v in batch.items()})
-                return np.vstack([head, self._process({k: v[split:] for k, v in batch.items()})])
-            if split <= 0:
-                self.filter.restart_friction()
-                self._warm = True
         z, r, u = self._matrices(batch)
         used = [CHANNEL_COLUMN[c] for c in MEASUREMENT_SETS[self.settings.measurements] if CHANNEL_COLUMN[c] in batch]
         self.nan_samples += int(sum(~np.isfinite(np.asarray(batch[c], float)) for c in used).astype(bool).sum())
         f = self.filter
-        if not math.isfinite(self._last_t):
+        starting = not math.isfinite(self._last_t)
+        if starting:
             first = int(np.argmax(np.all(np.isfinite(z[:, :5]), axis=1)))
             f.initialise(z[first], counts=bool(self._counts))
             self._started_at = t[first]
             self._warm_until = t[first] + self.settings.warmup
-            split = int(np.searchsorted(t, self._warm_until - WARMUP_TOLERANCE))
-            if first < split < n:
-                # the warm-up ends inside this first batch: run up to it, then the rest
-                head = {k: v[:split] for k, v in batch.items()}
-                tail = {k: v[split:] for k, v in batch.items()}
-                return np.vstack([self._process(head), self._process(tail)])
-            # the first row starts the filter (no prediction), as in estimate_recording
-            tt, zz, rr, uu = t, z, r, u
-            out = np.empty((n, N_OUT))
-            kernels.run_batch(
-                f.kind, zz, rr, uu, tt, f.x, f.P, f.P0, f.q_step, f.q_rate, f.q_rate2,
-                f.kp, f.p, f.fp, f.soc, f.ws, f.uw, out,
-            )  # fmt: skip
-        else:
-            # prepend the previous sample (its measurements blanked) so the first prediction
-            # spans the gap between batches with that sample's voltage
-            tt = np.concatenate([[self._last_t], t])
-            zz = np.vstack([np.full((1, N_CH), np.nan), z])
-            rr = np.vstack([r[:1], r])
-            uu = np.vstack([self._last_u[None, :], u])
-            full = np.empty((n + 1, N_OUT))
-            kernels.run_batch(
-                f.kind, zz, rr, uu, tt, f.x, f.P, f.P0, f.q_step, f.q_rate, f.q_rate2,
-                f.kp, f.p, f.fp, f.soc, f.ws, f.uw, full,
-            )  # fmt: skip
-            out = full[1:]
+        # the first row of a run starts the filter (no prediction), as in estimate_recording; the
+        # friction restarts at the end of the warm-up, by time, so batches of any size end it alike
+        out = f.run(z, r, u, t, continuing=not starting, last=(self._last_t, self._last_u),
+                    friction_restart_at=None if self._warm else self._warm_until)  # fmt: skip
         if not self._warm:
-            out[:, O_MU0_STD] = np.maximum(out[:, O_MU0_STD], self.settings.mu0_prior_std)
+            cold = t < self._warm_until - WARMUP_TOLERANCE
+            out[cold, O_MU0_STD] = np.maximum(out[cold, O_MU0_STD], self.settings.mu0_prior_std)
+            self._warm = not cold[-1]
         self._last_t = t[-1]
         if np.all(np.isfinite(u[-1])):
             self._last_u = u[-1].copy()

@@ -9,21 +9,21 @@ from dataclasses import dataclass
 import numpy as np
 
 from adhesion.detect import ConditionClassifier, ConditionSettings
-from adhesion.estimators import kernels
 from adhesion.estimators.filters import (
     CHANNEL_COLUMN,
     MEASUREMENT_SETS,
+    TIME_TOLERANCE,
     EstimatorSettings,
     KalmanEstimator,
     measurement_variances,
 )
-from adhesion.estimators.kernels import N_OUT, O_FAULT, O_MU0_STD, O_NIS, O_REJECTED
 from adhesion.estimators.model import CH_T_LOAD, CH_THETA_R, CH_W_R, N_CH
+from adhesion.estimators.steps import N_DERIVED, N_OUT, O_FAULT, O_MU0_STD, O_NIS, O_REJECTED, OUTPUT_NAMES
 from adhesion.params import ParameterError, Rig
 from adhesion.recording import REQUIRED_SAMPLE_COLUMNS, Recording, RecordingError
 from adhesion.units import check_recording_units
 
-OUTPUT_COLUMNS = ("mu0", "mu", "creepage", "creep_force", "t_e", "t_load", "omega_roller", "omega_motor")
+OUTPUT_COLUMNS = OUTPUT_NAMES[:N_DERIVED]  # the estimate columns a state gives, in the outputs' order
 
 
 @dataclass
@@ -137,30 +137,22 @@ def estimate_recording(
     report.nan_samples = int(bad.sum())
     first = int(np.argmax(np.all(np.isfinite(z[:, :5]), axis=1)))
     est.initialise(z[first], counts=counts)
-    out = np.empty((n, N_OUT))
-    # chunk boundaries, one of them at the end of the warm-up, where mu0 restarts from its prior
-    warm = min(n, first + max(0, int(round(settings.warmup / dt))))
-    bounds = sorted({first, warm, n, *range(first, n, chunk)})
-    out[:first] = np.nan
-    for start, stop in zip(bounds[:-1], bounds[1:], strict=True):
-        if start == warm and warm > first:
-            est.restart_friction()
-        lo = max(start - 1, first)
-        out_c = np.empty((stop - lo, N_OUT))
-        if start == first:
-            kernels.run_batch(
-                est.kind, z[lo:stop], r[lo:stop], u[lo:stop], t[lo:stop], est.x, est.P, est.P0, est.q_step,
-                est.q_rate, est.q_rate2, est.kp, est.p, est.fp, est.soc, est.ws, est.uw, out_c,
-            )  # fmt: skip
-            out[start:stop] = out_c
-        else:
-            # the chunk starts with the previous chunk's last sample, so the first prediction
-            # spans the boundary with that sample's voltage, exactly as inside a chunk
-            _run_continuing(est, z[lo:stop], r[lo:stop], u[lo:stop], t[lo:stop], out_c)
-            out[start:stop] = out_c[1:]
+    out = np.full((n, N_OUT), np.nan)
+    # the friction states restart from their priors at the end of the warm-up
+    warm_until = t[first] + settings.warmup
+    pending: float | None = warm_until
+    for start in range(first, n, chunk):
+        stop = min(n, start + chunk)
+        rows = slice(start, stop)
+        last = (t[start - 1], u[start - 1]) if start > first else None
+        est.run(z[rows], r[rows], u[rows], t[rows], out[rows], continuing=start > first, last=last,
+                friction_restart_at=pending)  # fmt: skip
+        if pending is not None and t[stop - 1] >= pending - TIME_TOLERANCE:
+            pending = None
         if progress is not None:
             progress(stop, n)
     # during the warm-up the friction is not known, whatever the filter says
+    warm = int(np.searchsorted(t, warm_until - TIME_TOLERANCE))
     out[first:warm, O_MU0_STD] = np.maximum(out[first:warm, O_MU0_STD], settings.mu0_prior_std)
     report.rejected = int(out[:, O_REJECTED].sum())
     report.faults = int(np.count_nonzero(out[:, O_FAULT]))
@@ -194,15 +186,3 @@ def estimate_recording(
         }
     )
     return Recording(ordered, meta), report
-
-
-def _run_continuing(est: KalmanEstimator, z_c, r_c, u_c, t_c, out_c) -> None:
-    """Continue a filter over a chunk whose first row is the previous chunk's last sample."""
-    # the kernel predicts from row k-1 to row k with the voltage of row k-1; row 0 is the
-    # already-processed sample, so its update is suppressed by blanking its measurements
-    z0 = z_c.copy()
-    z0[0] = np.nan
-    kernels.run_batch(
-        est.kind, z0, r_c, u_c, t_c, est.x, est.P, est.P0, est.q_step, est.q_rate, est.q_rate2,
-        est.kp, est.p, est.fp, est.soc, est.ws, est.uw, out_c,
-    )  # fmt: skip

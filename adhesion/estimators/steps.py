@@ -1,5 +1,5 @@
 """Compiled filter steps: unscented and extended Kalman predict, the linear measurement update,
-and batch loops over a whole recording (one axle or many).
+the guards, and one whole step (predict, update, guard, restart) of one filter.
 
 The UKF follows filterpy 2.0's ``UnscentedKalmanFilter`` with ``MerweScaledSigmaPoints``
 exactly (sigma points from the Cholesky factor of (n + lambda) P, prior from the unscented
@@ -8,15 +8,24 @@ update is the linear one, which equals filterpy's unscented update. Guards that 
 not have keep long runs sound: P symmetrised, a failed Cholesky retried with jitter and, if
 that fails too, the filter re-initialised; mu0 projected into its physical range; non-finite
 results discarded; innovations far beyond their covariance rejected (optional gate).
+
+The estimator kinds are listed once, in :data:`ESTIMATOR_KINDS`; a kind is a predict kernel
+of the common signature ``(x, P, uu, dt, noise, weights, p, fp, ws) -> ok`` and its branch in
+:func:`predict`. (The branch is by code rather than by passing the kernel: numba does not
+cache a kernel that takes another as an argument, and a cold compile costs half a minute.)
+Work arrays travel as named tuples, allocated once per filter by :func:`make_workspace`.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
+from adhesion.estimators.linalg import all_finite, cholesky_lower, robust_factor
 from adhesion.estimators.model import (
     COMPACT,
     F_FORM,
@@ -24,9 +33,11 @@ from adhesion.estimators.model import (
     F_MU_MIN,
     F_MU_VAR_MAX,
     F_TL_MAX,
+    IX_LOGIT_D,
+    IX_MU0,
+    IX_T_LOAD,
     MAX_SUBSTEPS,
     N_CH,
-    _index,
     derived,
     n_active,
     passive_gain,
@@ -37,112 +48,122 @@ from adhesion.estimators.model import (
 
 UKF, EKF = 0, 1
 
+
+@dataclass(frozen=True)
+class EstimatorKind:
+    name: str
+    code: int  # the branch of :func:`predict`
+    description: str
+
+
+ESTIMATOR_KINDS = {
+    k.name: k
+    for k in (
+        EstimatorKind("ukf", UKF, "unscented Kalman filter (thesis 4.5, 5.1): sigma points through the plant"),
+        EstimatorKind("ekf", EKF, "extended Kalman filter (thesis 4.4): the plant's Jacobian by central differences"),
+    )
+}
+
 # filter constants vector
 K_ALPHA, K_BETA, K_KAPPA, K_GATE, N_K = range(5)
-# per-sample outputs of the batch runner
-(
-    O_MU0,
-    O_MU,
-    O_CREEPAGE,
-    O_CREEP_FORCE,
-    O_T_E,
-    O_T_LOAD,
-    O_OMEGA_ROLLER,
-    O_OMEGA_MOTOR,
-    O_MU0_STD,
-    O_NIS,
-    O_REJECTED,
-    O_FAULT,
-    N_OUT,
-) = range(13)
+# per-sample outputs of the batch loops: the derived quantities of model.derived, then the health
+OUTPUT_NAMES = ("mu0", "mu", "creepage", "creep_force", "t_e", "t_load", "omega_roller", "omega_motor",
+                "mu0_std", "nis", "rejected", "fault")  # fmt: skip
+OUTPUT_INDEX = {name: i for i, name in enumerate(OUTPUT_NAMES)}
+(O_MU0, O_MU, O_CREEPAGE, O_CREEP_FORCE, O_T_E, O_T_LOAD, O_OMEGA_ROLLER, O_OMEGA_MOTOR,
+ O_MU0_STD, O_NIS, O_REJECTED, O_FAULT) = range(len(OUTPUT_NAMES))  # fmt: skip
+N_OUT = len(OUTPUT_NAMES)
+N_DERIVED = O_MU0_STD  # the leading outputs that model.derived writes
+
+
+class PredictWork(NamedTuple):
+    """Work arrays of a predict (n states)."""
+
+    sigmas: np.ndarray  # (2n+1, n) sigma points
+    propagated: np.ndarray  # (n, 2n+1) propagated sigma points, state-major
+    scaled: np.ndarray  # (n, n) (n + lambda) P; the Jacobian in the EKF
+    factor: np.ndarray  # (n, n) its Cholesky factor; F P in the EKF
+    x_next: np.ndarray  # (n,)
+    dx: np.ndarray  # (6,) plant derivative and integration stages
+    k1: np.ndarray
+    k2: np.ndarray
+    k3: np.ndarray
+    k4: np.ndarray
+    x_sigma: np.ndarray  # (n,) one sigma point
+    weighted: np.ndarray  # (n, 2n+1) weighted deviations
+    stage_u: np.ndarray  # (4 MAX_SUBSTEPS, 2) stator voltage at every integration stage
+
+
+class UpdateWork(NamedTuple):
+    """Work arrays of a measurement update (n states, at most N_CH channels)."""
+
+    channels: np.ndarray  # (N_CH,) int, the channels used
+    hp: np.ndarray  # (N_CH, n) H P
+    s: np.ndarray  # (N_CH, N_CH) innovation covariance
+    s_factor: np.ndarray  # its Cholesky factor
+    gain_t: np.ndarray  # (N_CH, n) the gain, transposed
+    innovation: np.ndarray  # (N_CH,)
+    whitened: np.ndarray  # (N_CH,) L^-1 y
+
+
+class ProcessNoise(NamedTuple):
+    """Diagonal Q = step + rate dt + rate2 dt^2 (each (n,))."""
+
+    step: np.ndarray
+    rate: np.ndarray
+    rate2: np.ndarray
+
+
+class SigmaWeights(NamedTuple):
+    wm: np.ndarray  # (2n+1,) mean weights
+    wc: np.ndarray  # (2n+1,) covariance weights
+    lam: float  # lambda of the scaled sigma points
+
+
+class FilterParts(NamedTuple):
+    """Everything a compiled step of one filter reads or writes, by name."""
+
+    kind: int  # EstimatorKind.code
+    x: np.ndarray  # (n,) mean
+    P: np.ndarray  # (n, n) covariance
+    x_safe: np.ndarray  # (n,) last sound mean, restarted from on a fault
+    P0: np.ndarray  # (n, n) initial covariance
+    noise: ProcessNoise
+    weights: SigmaWeights
+    kp: np.ndarray  # (N_K,) filter constants
+    p: np.ndarray  # plant parameters (plant.plant_parameters)
+    fp: np.ndarray  # (N_F,) model settings (model.F_*)
+    soc: np.ndarray  # (N_CH,) int, the state of each channel used (-1: not used)
+    ws: PredictWork
+    uw: UpdateWork
+
+
+def make_workspace(n: int) -> tuple[PredictWork, UpdateWork]:
+    """Work arrays for one filter of n states (allocated once, reused every step)."""
+    m = 2 * n + 1
+    ws = PredictWork(np.empty((m, n)), np.empty((n, m)), np.empty((n, n)), np.zeros((n, n)), np.empty(n),
+                     *(np.empty(6) for _ in range(5)), np.empty(n), np.empty((n, m)),
+                     np.empty((4 * MAX_SUBSTEPS, 2)))  # fmt: skip
+    uw = UpdateWork(np.zeros(N_CH, dtype=np.int64), np.empty((N_CH, n)), np.empty((N_CH, N_CH)),
+                    np.zeros((N_CH, N_CH)), np.empty((N_CH, n)), np.empty(N_CH), np.empty(N_CH))  # fmt: skip
+    return ws, uw
 
 
 @njit(cache=True, error_model="numpy")
-def cholesky_lower(a, out):
-    """Lower Cholesky factor of a symmetric matrix into ``out``; False if not positive definite."""
-    n = a.shape[0]
-    for j in range(n):
-        s = a[j, j]
-        for k in range(j):
-            s -= out[j, k] * out[j, k]
-        if not s > 0.0:
-            return False
-        d = math.sqrt(s)
-        out[j, j] = d
-        for i in range(j + 1, n):
-            s = a[i, j]
-            for k in range(j):
-                s -= out[i, k] * out[j, k]
-            out[i, j] = s / d
-        for i in range(j):
-            out[i, j] = 0.0
-    return True
-
-
-@njit(cache=True, error_model="numpy")
-def merwe_weights(n, alpha, beta, kappa, wm, wc):
-    """Weights of Van der Merwe's scaled sigma points; returns lambda."""
-    lam = alpha * alpha * (n + kappa) - n
-    c = 0.5 / (n + lam)
-    for i in range(2 * n + 1):
-        wm[i] = c
-        wc[i] = c
-    wm[0] = lam / (n + lam)
-    wc[0] = lam / (n + lam) + (1.0 - alpha * alpha + beta)
-    return lam
-
-
-@njit(cache=True, error_model="numpy")
-def symmetrise(P):
+def _add_process_noise(P, dt, noise):
     n = P.shape[0]
     for i in range(n):
-        for j in range(i + 1, n):
-            v = 0.5 * (P[i, j] + P[j, i])
-            P[i, j] = v
-            P[j, i] = v
+        P[i, i] += noise.step[i] + noise.rate[i] * dt + noise.rate2[i] * dt * dt
 
 
 @njit(cache=True, error_model="numpy")
-def robust_factor(P, scaled, L, lam):
-    """Cholesky of (n + lam) P, with jitter on failure. Returns False if P is beyond repair."""
-    n = P.shape[0]
-    for i in range(n):
-        for j in range(n):
-            scaled[i, j] = (n + lam) * P[i, j]
-    if cholesky_lower(scaled, L):
-        return True
-    symmetrise(P)
-    big = 0.0
-    for i in range(n):
-        big = max(big, abs(P[i, i]))
-    # jitter up to 1e-6 of the largest variance: enough for rounding, not enough to pass off
-    # a covariance that is really broken (that one is reported, and the filter restarts)
-    jitter = 1e-12 * max(big, 1e-12)
-    for _ in range(4):
-        for i in range(n):
-            P[i, i] += jitter
-        for i in range(n):
-            for j in range(n):
-                scaled[i, j] = (n + lam) * P[i, j]
-        if cholesky_lower(scaled, L):
-            return True
-        jitter *= 100.0
-    return False
-
-
-@njit(cache=True, error_model="numpy")
-def _add_process_noise(P, dt, q_step, q_rate, q_rate2):
-    n = P.shape[0]
-    for i in range(n):
-        P[i, i] += q_step[i] + q_rate[i] * dt + q_rate2[i] * dt * dt
-
-
-@njit(cache=True, error_model="numpy")
-def ukf_predict(x, P, uu, dt, q_step, q_rate, q_rate2, wm, wc, lam, p, fp, ws):
+def ukf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
     """Unscented predict over dt; x, P updated in place. Returns False if P could not be factored.
 
     uu = [u_a, u_b, u_a_next, u_b_next]: the stator voltage at the start and the end of the step."""
-    sig, sig_f, scaled, L, xp, d6, k1, k2, k3, k4, xs, wdev, us = ws
+    sig, sig_f, scaled, L, xp = ws.sigmas, ws.propagated, ws.scaled, ws.factor, ws.x_next
+    xs, wdev, us = ws.x_sigma, ws.weighted, ws.stage_u
+    wm, wc, lam = weights.wm, weights.wc, weights.lam
     n = x.shape[0]
     m = 2 * n + 1
     if not robust_factor(P, scaled, L, lam):
@@ -170,7 +191,7 @@ def ukf_predict(x, P, uu, dt, q_step, q_rate, q_rate2, wm, wc, lam, p, fp, ws):
             continue
         for j in range(n):
             xs[j] = sig[s, j]
-        process(xs, us, dt, n_sub, p, fp, xp, d6, k1, k2, k3, k4)
+        process(xs, us, dt, n_sub, p, fp, xp, ws.dx, ws.k1, ws.k2, ws.k3, ws.k4)
         for j in range(n):
             sig_f[j, s] = xp[j]
     # the transform, state-major so the inner loops run over contiguous sigma points
@@ -193,14 +214,17 @@ def ukf_predict(x, P, uu, dt, q_step, q_rate, q_rate2, wm, wc, lam, p, fp, ws):
                 acc += wrow[s] * row[s]
             P[i, j] = acc
             P[j, i] = acc
-    _add_process_noise(P, dt, q_step, q_rate, q_rate2)
+    _add_process_noise(P, dt, noise)
     return True
 
 
 @njit(cache=True, error_model="numpy")
-def ekf_predict(x, P, uu, dt, q_step, q_rate, q_rate2, p, fp, ws):
-    """Extended Kalman predict: the Jacobian of the same process function by central differences."""
-    sig, sig_f, F, L, xp, d6, k1, k2, k3, k4, xs, _, us = ws
+def ekf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
+    """Extended Kalman predict: the Jacobian of the same process function by central differences.
+    (weights: unused, for the common signature of the predict kernels.)"""
+    sig, sig_f, F, L, xp = ws.sigmas, ws.propagated, ws.scaled, ws.factor, ws.x_next
+    xs, us = ws.x_sigma, ws.stage_u
+    d6, k1, k2, k3, k4 = ws.dx, ws.k1, ws.k2, ws.k3, ws.k4
     n = x.shape[0]
     n_sub = substeps(x, dt, p, fp)
     stage_voltages(uu, dt, n_sub, fp, us)
@@ -235,7 +259,7 @@ def ekf_predict(x, P, uu, dt, q_step, q_rate, q_rate2, p, fp, ws):
             P[j, i] = acc
     for j in range(n):
         x[j] = sig_f[0, j]
-    _add_process_noise(P, dt, q_step, q_rate, q_rate2)
+    _add_process_noise(P, dt, noise)
     return True
 
 
@@ -247,7 +271,7 @@ def linear_update(x, P, z, r, state_of_channel, gate, uw):
     gate : reject a channel whose innovation exceeds gate standard deviations (0 = never).
     Returns (normalised innovation squared, channels rejected); NaN if S is not positive definite.
     """
-    idx, HP, S, Sl, Kt, y, tmp = uw
+    idx, HP, S, Sl, Kt, y, tmp = uw.channels, uw.hp, uw.s, uw.s_factor, uw.gain_t, uw.innovation, uw.whitened
     n = x.shape[0]
     m = 0
     rejected = 0
@@ -317,17 +341,18 @@ def linear_update(x, P, z, r, state_of_channel, gate, uw):
 def guard_state(x, P, fp):
     """Keep mu0 in its physical range and its variance below the prior's; bound the load."""
     form = int(fp[F_FORM])
-    im = _index(form, 2)
-    it = _index(form, 3)
+    im = IX_MU0[form]
+    it = IX_T_LOAD[form]
     lo = fp[F_MU_MIN]
     hi = fp[F_MU_MAX]
     if form == COMPACT:
         lo = math.log(lo)
         hi = math.log(hi)
-        if x[8] > 8.0:  # logit D: keep D in [3e-4, 1 - 3e-4]
-            x[8] = 8.0
-        elif x[8] < -8.0:
-            x[8] = -8.0
+        i_d = IX_LOGIT_D[COMPACT]
+        if x[i_d] > 8.0:  # logit D: keep D in [3e-4, 1 - 3e-4]
+            x[i_d] = 8.0
+        elif x[i_d] < -8.0:
+            x[i_d] = -8.0
     if x[im] < lo:
         x[im] = lo
     elif x[im] > hi:
@@ -349,7 +374,7 @@ def guard_state(x, P, fp):
 def mu0_std_of(x, P, fp):
     """Standard deviation of mu0 (by the delta method from log mu0 in the compact formulation)."""
     form = int(fp[F_FORM])
-    im = _index(form, 2)
+    im = IX_MU0[form]
     sd = math.sqrt(max(P[im, im], 0.0))
     if form == COMPACT:
         return math.exp(x[im]) * sd
@@ -357,48 +382,17 @@ def mu0_std_of(x, P, fp):
 
 
 @njit(cache=True, error_model="numpy")
-def all_finite(x, P):
-    for i in range(x.shape[0]):
-        if not np.isfinite(x[i]):
-            return False
-        for j in range(x.shape[0]):
-            if not np.isfinite(P[i, j]):
-                return False
-    return True
-
-
-def make_workspace(n: int):
-    """Work arrays for one filter of n states (allocated once, reused every step)."""
-    ws = (
-        np.empty((2 * n + 1, n)),  # sigma points
-        np.empty((n, 2 * n + 1)),  # propagated sigma points, state-major
-        np.empty((n, n)),
-        np.zeros((n, n)),
-        np.empty(n),
-        np.empty(6),
-        np.empty(6),
-        np.empty(6),
-        np.empty(6),
-        np.empty(6),
-        np.empty(n),
-        np.empty((n, 2 * n + 1)),  # weighted deviations
-        np.empty((4 * MAX_SUBSTEPS, 2)),  # stage voltages
-    )
-    uw = (
-        np.zeros(N_CH, dtype=np.int64),
-        np.empty((N_CH, n)),
-        np.empty((N_CH, N_CH)),
-        np.zeros((N_CH, N_CH)),
-        np.empty((N_CH, n)),
-        np.empty(N_CH),
-        np.empty(N_CH),
-    )
-    return ws, uw
+def predict(kind, x, P, uu, dt, noise, weights, p, fp, ws):
+    """The predict of an estimator kind (ESTIMATOR_KINDS); False if P could not be factored."""
+    if kind == EKF:
+        return ekf_predict(x, P, uu, dt, noise, weights, p, fp, ws)
+    return ukf_predict(x, P, uu, dt, noise, weights, p, fp, ws)
 
 
 @njit(cache=True, error_model="numpy")
-def filter_step(kind, x, P, x_safe, P0, z, r, uu, dt, q_step, q_rate, q_rate2, wm, wc, lam, kp, p, fp, soc, ws, uw):
-    """Predict over dt (skipped when dt <= 0), update with z, guard. Returns (nis, rejected, fault).
+def step_state(x, P, x_safe, f, z, r, uu, dt):
+    """Predict over dt (skipped when dt <= 0), update with z, guard; on the state (x, P, x_safe)
+    with the rest of the filter from ``f`` (FilterParts). Returns (nis, rejected, fault).
 
     fault: 0 none, 1 predict failed (P not factorable), 2 update failed (S not positive
     definite), 3 non-finite result. On 1 and 3 the filter restarts from the last sound state
@@ -406,19 +400,15 @@ def filter_step(kind, x, P, x_safe, P0, z, r, uu, dt, q_step, q_rate, q_rate2, w
     """
     fault = 0
     if dt > 0.0:
-        if kind == UKF:
-            ok = ukf_predict(x, P, uu, dt, q_step, q_rate, q_rate2, wm, wc, lam, p, fp, ws)
-        else:
-            ok = ekf_predict(x, P, uu, dt, q_step, q_rate, q_rate2, p, fp, ws)
-        if not ok:
+        if not predict(f.kind, x, P, uu, dt, f.noise, f.weights, f.p, f.fp, f.ws):
             fault = 1
     nis = 0.0
     rejected = 0
     if fault == 0:
-        nis, rejected = linear_update(x, P, z, r, soc, kp[K_GATE], uw)
+        nis, rejected = linear_update(x, P, z, r, f.soc, f.kp[K_GATE], f.uw)
         if not np.isfinite(nis):
             fault = 2
-        guard_state(x, P, fp)
+        guard_state(x, P, f.fp)
     if fault == 1 or not all_finite(x, P):
         if fault == 0:
             fault = 3
@@ -426,10 +416,10 @@ def filter_step(kind, x, P, x_safe, P0, z, r, uu, dt, q_step, q_rate, q_rate2, w
         for i in range(n):
             x[i] = x_safe[i]
             for j in range(n):
-                P[i, j] = P0[i, j]
+                P[i, j] = f.P0[i, j]
         # restart from the latest measurements where they are states
-        for c in range(soc.shape[0]):
-            j = soc[c]
+        for c in range(f.soc.shape[0]):
+            j = f.soc[c]
             if j >= 0 and np.isfinite(z[c]):
                 x[j] = z[c]
     else:
@@ -439,72 +429,18 @@ def filter_step(kind, x, P, x_safe, P0, z, r, uu, dt, q_step, q_rate, q_rate2, w
 
 
 @njit(cache=True, error_model="numpy")
-def write_output(row, x, P, nis, rejected, fault, p, fp, d8):
-    """One output row of the batch loops: the derived quantities, mu0_std and the health."""
-    derived(x, p, fp, d8)
-    for j in range(8):
-        row[j] = d8[j]
+def filter_step(f, z, r, uu, dt):
+    """One step of the filter ``f`` on its own state (see :func:`step_state`)."""
+    return step_state(f.x, f.P, f.x_safe, f, z, r, uu, dt)
+
+
+@njit(cache=True, error_model="numpy")
+def write_output(row, x, P, nis, rejected, fault, p, fp, scratch):
+    """One output row (OUTPUT_NAMES): the derived quantities, mu0_std and the health."""
+    derived(x, p, fp, scratch)
+    for j in range(N_DERIVED):
+        row[j] = scratch[j]
     row[O_MU0_STD] = mu0_std_of(x, P, fp)
     row[O_NIS] = nis
     row[O_REJECTED] = rejected
     row[O_FAULT] = fault
-
-
-@njit(cache=True, error_model="numpy")
-def hold_voltage(U, k, uu):
-    """uu = [u_k-1 (the last finite one), u_k]: the voltages of the step into sample k."""
-    if k > 0 and np.isfinite(U[k - 1, 0]) and np.isfinite(U[k - 1, 1]):
-        uu[0] = U[k - 1, 0]
-        uu[1] = U[k - 1, 1]
-    uu[2] = U[k, 0]
-    uu[3] = U[k, 1]
-
-
-@njit(cache=True, error_model="numpy")
-def run_batch(kind, Z, R, U, T, x, P, P0, q_step, q_rate, q_rate2, kp, p, fp, soc, ws, uw, out):
-    """Run a filter over a recording: Z (N, N_CH) measurements (NaN = none), R (N, N_CH) their
-    variances, U (N, 2) stator voltages (held from each sample to the next), T (N) times.
-    Writes N_OUT columns per sample into ``out``; x and P end as the final state."""
-    n = x.shape[0]
-    wm = np.empty(2 * n + 1)
-    wc = np.empty(2 * n + 1)
-    lam = merwe_weights(n, kp[K_ALPHA], kp[K_BETA], kp[K_KAPPA], wm, wc)
-    x_safe = x.copy()
-    d8 = np.empty(8)
-    uu = np.empty(4)
-    uu[0] = U[0, 0]
-    uu[1] = U[0, 1]
-    for k in range(Z.shape[0]):
-        dt = T[k] - T[k - 1] if k > 0 else 0.0
-        hold_voltage(U, k, uu)
-        nis, rejected, fault = filter_step(
-            kind, x, P, x_safe, P0, Z[k], R[k], uu, dt, q_step, q_rate, q_rate2, wm, wc, lam, kp, p, fp, soc, ws, uw
-        )
-        write_output(out[k], x, P, nis, rejected, fault, p, fp, d8)
-
-
-@njit(cache=True, error_model="numpy")
-def run_batch_many(kind, Z, R, U, T, X, PP, P0, q_step, q_rate, q_rate2, kp, p, fp, soc, ws, uw, out):
-    """N independent filters (axles) advanced sample by sample, as a train's estimator would:
-    Z (A, N, N_CH), R (A, N, N_CH), U (A, N, 2), T (N), X (A, n), PP (A, n, n); out (A, N, N_OUT).
-    ws, uw : one workspace (make_workspace), shared by the axles in turn."""
-    n_axles = X.shape[0]
-    n = X.shape[1]
-    wm = np.empty(2 * n + 1)
-    wc = np.empty(2 * n + 1)
-    lam = merwe_weights(n, kp[K_ALPHA], kp[K_BETA], kp[K_KAPPA], wm, wc)
-    safe = X.copy()
-    d8 = np.empty(8)
-    uu = np.empty((n_axles, 4))  # per axle, the last finite voltage held as in run_batch
-    for a in range(n_axles):
-        uu[a, 0] = U[a, 0, 0]
-        uu[a, 1] = U[a, 0, 1]
-    for k in range(T.shape[0]):
-        dt = T[k] - T[k - 1] if k > 0 else 0.0
-        for a in range(n_axles):
-            hold_voltage(U[a], k, uu[a])
-            nis, rejected, fault = filter_step(
-                kind, X[a], PP[a], safe[a], P0, Z[a, k], R[a, k], uu[a], dt,
-                q_step, q_rate, q_rate2, wm, wc, lam, kp, p, fp, soc, ws, uw,
-            )  # fmt: skip
-            write_output(out[a, k], X[a], PP[a], nis, rejected, fault, p, fp, d8)
