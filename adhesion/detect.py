@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from adhesion.params import ParameterError
+from adhesion.tables import FieldError, check_fields, spec
 
 CONDITIONS = ("dry", "wet", "low", "very_low", "unknown")
 DRY, WET, LOW, VERY_LOW, UNKNOWN = range(5)
@@ -22,28 +22,24 @@ DRY, WET, LOW, VERY_LOW, UNKNOWN = range(5)
 
 @dataclass(frozen=True)
 class ConditionSettings:
-    dry_above: float = 0.41  # mu0 above: dry (between wet 0.30 and dry 0.55)
-    wet_above: float = 0.134  # mu0 above: wet (between low 0.06 and wet 0.30)
-    low_above: float = 0.042  # mu0 above: low (between very low 0.03 and low 0.06); below: very_low
-    hysteresis: float = 0.1  # relative band around each threshold
-    unknown_std: float = 0.05  # mu0_std above: unknown
-    known_std: float = 0.035  # mu0_std below: known again
-    unknown_relative: float = 0.25  # mu0_std / mu0 above: unknown (low friction needs a tight estimate)
-    known_relative: float = 0.18  # mu0_std / mu0 below: known again
-    low_adhesion: tuple[str, ...] = ("low", "very_low")  # conditions that raise the alarm
+    dry_above: float = spec(0.41, unit="-", gt=0.0)  # mu0 above: dry (between wet 0.30 and dry 0.55)
+    wet_above: float = spec(0.134, unit="-", gt=0.0)  # mu0 above: wet (between low 0.06 and wet 0.30)
+    low_above: float = spec(0.042, unit="-", gt=0.0)  # mu0 above: low (between very low 0.03 and low 0.06)
+    hysteresis: float = spec(0.1, unit="-", ge=0.0, lt=0.5)  # relative band around each threshold
+    unknown_std: float = spec(0.05, unit="-", gt=0.0)  # mu0_std above: unknown
+    known_std: float = spec(0.035, unit="-", gt=0.0)  # mu0_std below: known again
+    unknown_relative: float = spec(0.25, unit="-", gt=0.0)  # mu0_std / mu0 above: unknown (low friction: tight)
+    known_relative: float = spec(0.18, unit="-", gt=0.0)  # mu0_std / mu0 below: known again
+    low_adhesion: tuple[str, ...] = spec(("low", "very_low"), choices=CONDITIONS[:4])  # conditions that alarm
 
     def __post_init__(self):
-        if not self.dry_above > self.wet_above > self.low_above > 0:
-            raise ParameterError("condition thresholds: need dry_above > wet_above > low_above > 0")
-        if not 0 <= self.hysteresis < 0.5:
-            raise ParameterError(f"condition.hysteresis: {self.hysteresis} must lie in [0, 0.5)")
-        if not 0 < self.known_std <= self.unknown_std:
-            raise ParameterError("condition: need 0 < known_std <= unknown_std")
-        if not 0 < self.known_relative <= self.unknown_relative:
-            raise ParameterError("condition: need 0 < known_relative <= unknown_relative")
-        bad = [c for c in self.low_adhesion if c not in CONDITIONS[:4]]
-        if bad:
-            raise ParameterError(f"condition.low_adhesion: unknown condition {bad[0]!r}")
+        check_fields(self, "condition")
+        if not self.dry_above > self.wet_above > self.low_above:
+            raise FieldError("dry_above", "need dry_above > wet_above > low_above", "condition")
+        if not self.known_std <= self.unknown_std:
+            raise FieldError("known_std", "need known_std <= unknown_std", "condition")
+        if not self.known_relative <= self.unknown_relative:
+            raise FieldError("known_relative", "need known_relative <= unknown_relative", "condition")
 
 
 @njit(cache=True)

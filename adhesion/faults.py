@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from adhesion.params import ParameterError
+from adhesion.tables import ParameterError, check_fields, spec
 
 INVERTER_COLUMNS = ("i_alpha", "i_beta", "u_alpha", "u_beta", "omega_motor")
 ROLLER_COLUMNS = ("omega_roller", "roller_count")
@@ -46,23 +46,17 @@ _STATE_SIZE = 22
 
 @dataclass(frozen=True)
 class FaultSettings:
-    encoder_timeout: float = 0.02  # s without a roller count change while the motor turns
-    moving_speed: float = 10.0  # rad/s of the motor above which the roller must turn (a count per ms or more)
-    frozen_after: float = 0.01  # s an inverter signal may repeat exactly
-    clear_after: float = 0.1  # s of sound signal before a fault clears
-    imbalance_window: float = 0.2  # s of currents compared at a time
-    imbalance_limit: float = 0.2  # relative RMS difference of i_alpha and i_beta
-    min_half_cycles: int = 6  # zero crossings of i_alpha needed to compare RMS
-    imbalance_windows: int = 2  # consecutive unbalanced windows that make the fault
+    encoder_timeout: float = spec(0.02, unit="s", gt=0.0)  # without a roller count change while the motor turns
+    moving_speed: float = spec(10.0, unit="rad/s", ge=0.0)  # motor speed above which the roller must turn
+    frozen_after: float = spec(0.01, unit="s", gt=0.0)  # an inverter signal may repeat exactly this long
+    clear_after: float = spec(0.1, unit="s", gt=0.0)  # of sound signal before a fault clears
+    imbalance_window: float = spec(0.2, unit="s", gt=0.0)  # of currents compared at a time
+    imbalance_limit: float = spec(0.2, unit="-", gt=0.0)  # relative RMS difference of i_alpha and i_beta
+    min_half_cycles: int = spec(6, unit="-", ge=2)  # zero crossings of i_alpha needed to compare RMS
+    imbalance_windows: int = spec(2, unit="-", ge=1)  # consecutive unbalanced windows that make the fault
 
     def __post_init__(self):
-        for name in ("encoder_timeout", "frozen_after", "clear_after", "imbalance_window", "imbalance_limit"):
-            if not getattr(self, name) > 0:
-                raise ParameterError(f"faults.{name}: must be positive, got {getattr(self, name)}")
-        if self.imbalance_windows < 1:
-            raise ParameterError(f"faults.imbalance_windows: at least 1, got {self.imbalance_windows}")
-        if self.min_half_cycles < 2:
-            raise ParameterError(f"faults.min_half_cycles: at least 2, got {self.min_half_cycles}")
+        check_fields(self, "faults")
 
 
 @dataclass(frozen=True)

@@ -37,11 +37,12 @@ import numpy as np
 
 from adhesion.estimators import EstimatorSettings
 from adhesion.estimators.online import Latest, OnlineEstimator
-from adhesion.params import ParameterError, Rig
+from adhesion.params import Rig
 from adhesion.plant import creep_optimum, plant_parameters
 from adhesion.recording import Recording
 from adhesion.scenario import Scenario
 from adhesion.simulate import Simulator
+from adhesion.tables import check_fields, from_table, spec
 
 STATUSES = ("estimate", "unexcited", "safe: no estimate", "safe: stale", "safe: degraded")
 
@@ -49,52 +50,25 @@ STATUSES = ("estimate", "unexcited", "safe: no estimate", "safe: stale", "safe: 
 @dataclass(frozen=True)
 class ReadhesionSettings:
     enabled: bool = True
-    period: float = 0.002  # s, between updates of the limit (the estimator runs on every sample)
-    kp: float = 0.3  # -, PI on (limit - |estimated T_e|)
-    ki: float = 30.0  # 1/s
-    correction_max: float = 1.0  # N m, bound of the PI's trim of the limit
-    safe_mu0: float = 0.03  # -, friction assumed without a usable estimate
-    safe_residual_ratio: float = 0.35  # -, its D
-    stale_after: float = 0.05  # s: an estimate older than this is stale
-    creepage_ratio: float = 1.0  # -, aim at this fraction of the optimum creepage (<= 1)
-    accel_time_constant: float = 0.02  # s, filter of the roller acceleration for the inertia term
-    slip_gain: float = 1.0  # -, cut of the limit per unit of creepage beyond the optimum (relative)
-    probe_sigmas: float = 2.0  # -, unexcited: the limit of mu0 + probe_sigmas * mu0_std
+    period: float = spec(0.002, unit="s", gt=0.0, le=0.1)  # between updates of the limit (the filter runs every sample)
+    kp: float = spec(0.3, unit="-", ge=0.0, le=10.0)  # PI on (limit - |estimated T_e|)
+    ki: float = spec(30.0, unit="1/s", ge=0.0, le=1e4)
+    correction_max: float = spec(1.0, unit="N m", ge=0.0, le=100.0)  # bound of the PI's trim of the limit
+    safe_mu0: float = spec(0.03, unit="-", ge=0.001, le=1.0)  # friction assumed without a usable estimate
+    safe_residual_ratio: float = spec(0.35, unit="-", ge=0.0, le=1.0)  # its D
+    stale_after: float = spec(0.05, unit="s", gt=0.0)  # an estimate older than this is stale
+    creepage_ratio: float = spec(1.0, unit="-", ge=0.1, le=1.0)  # aim at this fraction of the optimum creepage
+    accel_time_constant: float = spec(0.02, unit="s", gt=0.0)  # filter of the roller acceleration (inertia term)
+    slip_gain: float = spec(1.0, unit="-", ge=0.0, le=100.0)  # cut of the limit per unit creepage beyond the optimum
+    probe_sigmas: float = spec(2.0, unit="-", ge=0.0, le=10.0)  # unexcited: the limit of mu0 + probe_sigmas mu0_std
 
     def __post_init__(self):
-        checks = {
-            "period": 0 < self.period <= 0.1,
-            "kp": 0 <= self.kp <= 10,
-            "ki": 0 <= self.ki <= 1e4,
-            "correction_max": 0 <= self.correction_max <= 100,
-            "safe_mu0": 0.001 <= self.safe_mu0 <= 1.0,
-            "safe_residual_ratio": 0.0 <= self.safe_residual_ratio <= 1.0,
-            "stale_after": self.stale_after > 0,
-            "creepage_ratio": 0.1 <= self.creepage_ratio <= 1.0,
-            "accel_time_constant": self.accel_time_constant > 0,
-            "slip_gain": 0 <= self.slip_gain <= 100,
-            "probe_sigmas": 0 <= self.probe_sigmas <= 10,
-        }
-        bad = [k for k, ok in checks.items() if not ok]
-        if bad:
-            raise ParameterError(f"readhesion.{bad[0]}: value {getattr(self, bad[0])!r} is out of range")
+        check_fields(self, "readhesion")
 
 
-def settings_from_table(table: dict, where: str = "readhesion") -> ReadhesionSettings:
+def settings_from_table(table: dict, where: str = "[readhesion]") -> ReadhesionSettings:
     """ReadhesionSettings from a configuration table, every key checked."""
-    import dataclasses
-
-    names = {f.name for f in dataclasses.fields(ReadhesionSettings)}
-    unknown = sorted(set(table) - names)
-    if unknown:
-        raise ParameterError(f"{where}.{unknown[0]}: unknown key (known: {', '.join(sorted(names))})")
-    for k, v in table.items():
-        if k == "enabled":
-            if not isinstance(v, bool):
-                raise ParameterError(f"{where}.enabled: expected true or false, got {v!r}")
-        elif isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise ParameterError(f"{where}.{k}: expected a number, got {v!r}")
-    return ReadhesionSettings(**{k: (v if k == "enabled" else float(v)) for k, v in table.items()})
+    return from_table(ReadhesionSettings, table, where)
 
 
 class ReadhesionController:

@@ -36,7 +36,8 @@ def test_kalker_table_corners_and_interpolation():
     assert contact.kalker_c11(1.0, 0.25) == pytest.approx(4.12)
     assert contact.kalker_c11(0.1, 0.0) == pytest.approx(2.51)
     assert contact.kalker_c11(10.0, 0.5) == pytest.approx(12.9)
-    assert contact.kalker_c11(1 / 0.95, 0.25) == pytest.approx(contact.kalker_c11(1 / 0.95, 0.25))
+    # a/b > 1 is read by b/a: b/a = 0.95 lies half way between the rows b/a = 1.0 and 0.9
+    assert contact.kalker_c11(1 / 0.95, 0.25) == pytest.approx(0.5 * (4.12 + 4.22))
     assert contact.kalker_c11(1.0, 0.3) == pytest.approx(4.12 + 0.2 * (5.20 - 4.12))
     with pytest.raises(ValueError, match="outside Kalker's table"):
         contact.kalker_c11(20.0, 0.3)

@@ -10,7 +10,6 @@ from adhesion.estimators import EstimatorSettings, KalmanEstimator, estimate_rec
 from adhesion.estimators.filters import measurement_variances
 from adhesion.estimators.model import process, stage_voltages, substeps
 from adhesion.estimators.replay import measurement_matrix
-from adhesion.estimators.steps import N_OUT
 from adhesion.evaluate import excited_mask, score
 from adhesion.params import ParameterError, load_rig
 from adhesion.recording import Recording, RecordingError
@@ -249,4 +248,7 @@ def test_settings_are_checked():
         EstimatorSettings(measurements="z9")
     with pytest.raises(ParameterError, match="estimator.residual_ratio"):
         EstimatorSettings(residual_ratio=1.5)
-    assert N_OUT > 10
+    with pytest.raises(ParameterError, match="estimator.encoder_speed_variance: must be positive"):
+        EstimatorSettings(encoder_speed_variance=-1.0)
+    with pytest.raises(ParameterError, match="estimator.kind: 'pf' is not one of ukf, ekf"):
+        EstimatorSettings(kind="pf")

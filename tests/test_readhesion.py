@@ -22,8 +22,11 @@ from adhesion.readhesion import (
 from adhesion.scenario import load_scenario
 
 
-def rows_of(rows, prefix):
-    return [r for r in rows if r[0].strip().startswith(prefix)]
+def rows_of(rows, prefix, at_least=1):
+    """The table's rows of one quantity; there must be some (a loop over none would pass)."""
+    found = [r for r in rows if r[0].strip().startswith(prefix)]
+    assert len(found) >= at_least, f"{len(found)} rows of {prefix!r} in {[r[0] for r in rows]}"
+    return found
 
 
 @pytest.fixture(scope="module")
@@ -37,17 +40,20 @@ def test_thesis_4_6_2(ch4_5):
     peak_w, peak_c = rows_of(rows, "peak creepage")[0][1:]
     assert peak_w > 20.0  # tens of per cent without control (thesis: up to 40 %)
     assert peak_c < 5.5
-    for _, w, c in rows_of(rows, "adhesion utilisation"):
+    # ch4_5 has two low-adhesion slips (from 4.5 s and 7.0 s): both must be in the table
+    for _, w, c in rows_of(rows, "adhesion utilisation", at_least=2):
         assert c >= 0.90 and c > w
-    for _, w, c in rows_of(rows, "|creepage - optimum|"):
+    for _, w, c in rows_of(rows, "|creepage - optimum|", at_least=2):
         assert c <= 1.5 < w
     # the roller gets to its speed sooner after the step into low adhesion, and brakes sooner
     t_w = dict(time_to_speed(without, sc))
     t_c = dict(time_to_speed(with_, sc))
     assert t_c[4.5] < t_w[4.5]
     assert t_c[7.0] < t_w[7.0]
-    # the limit only ever lowers the speed controller's command
-    assert np.all(np.abs(with_["t_e_command"]) <= with_["torque_limit"] + 1e-9)
+    # the limit did the work: it bound the speed controller's command for a good part of the slips
+    binding = np.isclose(np.abs(with_["t_e_command"]), with_["torque_limit"], rtol=1e-9, atol=1e-9)
+    t = with_["t"]
+    assert binding[(t > 4.5) & (t < 6.0)].mean() > 0.2  # measured 0.27
     assert np.all(np.isinf(without["torque_limit"]))
 
 
@@ -127,11 +133,11 @@ def test_stale_and_nan_estimates():
 def test_settings_out_of_range_are_refused_by_key():
     with pytest.raises(ParameterError, match="readhesion.kp"):
         ReadhesionSettings(kp=-1.0)
-    with pytest.raises(ParameterError, match="readhesion.safe_mu0"):
+    with pytest.raises(ParameterError, match=r"\[readhesion\] safe_mu0: must lie in \[0.001, 1\], got 0.0"):
         settings_from_table({"safe_mu0": 0.0})
-    with pytest.raises(ParameterError, match="readhesion.period: expected a number"):
+    with pytest.raises(ParameterError, match=r"\[readhesion\] period: expected a number"):
         settings_from_table({"period": "fast"})
-    with pytest.raises(ParameterError, match="readhesion.gain: unknown key"):
+    with pytest.raises(ParameterError, match=r"\[readhesion\] gain: unknown key"):
         settings_from_table({"gain": 1.0})
     assert settings_from_table({"ki": 10, "enabled": False}).ki == 10.0
 
