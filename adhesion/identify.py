@@ -151,6 +151,31 @@ def fit_polach(
     )
 
 
+MIN_CURVE_POINTS = 20  # points below which no curve is fitted to live points
+
+
+def curve_of_points(creepage, creep_force, omega_roller, rig: Rig, n: int = 101):
+    """A Polach fit to live creepage [-] / creep force [N] points with the roller speed [rad/s]
+    of each, and the fitted curve over the creepage the points span: (fit, creepage, force).
+
+    None for the fit (and empty arrays) with fewer than MIN_CURVE_POINTS points or when no fit
+    can be made; the curve is drawn at the points' median rolling speed.
+    """
+    creepage, creep_force, omega_roller = (np.asarray(a, float) for a in (creepage, creep_force, omega_roller))
+    empty = np.empty(0)
+    if len(creepage) < MIN_CURVE_POINTS:
+        return None, empty, empty
+    speed = rig.geometry.roller_radius * omega_roller
+    try:
+        fit = fit_polach(creepage, creep_force, speed, rig)
+    except ParameterError:
+        return None, empty, empty
+    span = float(np.nanmax(np.abs(creepage)))
+    grid = np.linspace(-span, span, n)
+    force = CreepModel(rig).force(grid, float(np.nanmedian(speed)), fit.mu0, fit.residual_ratio)
+    return fit, grid, np.asarray(force, float)
+
+
 def rolling_speed_of(rec, rig: Rig) -> np.ndarray:
     """Rolling speed V [m/s] of an estimates or samples recording, from its speeds."""
     g = rig.geometry

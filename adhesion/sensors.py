@@ -1,7 +1,7 @@
 """Sensors of the rig: incremental encoders (A/B quadrature), speed from counts, the Hall clamp.
 
 The simulator samples these inside its compiled loop; the functions here are the same
-models for recordings and for the rig path (``services.acquisition``): a quadrature decoder
+models for recordings and for the rig path (``services.sources``): a quadrature decoder
 for A/B channels sampled by a DAQ (thesis 3.4, Figure 3-13), the count of an encoder, the
 speed differenced over a window, the generator current seen through the clamp.
 """

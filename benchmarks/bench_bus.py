@@ -22,7 +22,7 @@ import zenoh
 from adhesion.scenario import load_scenario
 from adhesion.simulate import Simulator
 from services import bus
-from services.zsession import free_port, open_router, reliable_publisher, session_config
+from services.bus.sessions import free_port, open_router, reliable_publisher, session_config
 
 WARMUP = 1.0  # s of programme left out of the statistics: the estimator process loads its kernels
 
@@ -33,7 +33,7 @@ def run(axles: int, seconds: float, batch: float, speed: float = 1.0, processes:
     router = open_router(endpoint)
     log_path = Path(tempfile.mkdtemp(prefix="adhesion-bench-")) / "estimators.log"
     log = open(log_path, "w", buffering=1)
-    ests = [subprocess.Popen([sys.executable, "-m", "services.cli", "estimate", "--connect", endpoint, "--vehicle",
+    ests = [subprocess.Popen([sys.executable, "-m", "services", "estimate", "--connect", endpoint, "--vehicle",
                               f"bench{p}"], stdout=log, stderr=log)
             for p in range(processes)]  # fmt: skip
     session = zenoh.open(session_config("client", connect=[endpoint]))

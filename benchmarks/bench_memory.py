@@ -14,7 +14,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from services.zsession import free_port
+from services.bus.sessions import free_port
 
 
 def rss_mb(pid: int) -> float:
@@ -48,7 +48,7 @@ def main() -> None:
     ap.add_argument("--rotate-minutes", type=float, default=10.0, help="the dashboard's .rrd parts")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp())
-    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--speed", str(args.speed), "--zenoh-port",
+    proc = subprocess.Popen([sys.executable, "-m", "services", "up", "--speed", str(args.speed), "--zenoh-port",
                              str(free_port()), "--api-port", str(free_port()), "--db", str(tmp / "m.sqlite"), "--rrd",
                              str(tmp / "m.rrd"), "--rotate-minutes", str(args.rotate_minutes)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip

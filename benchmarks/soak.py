@@ -31,7 +31,7 @@ import zenoh
 from adhesion.scenario import load_scenario
 from adhesion.simulate import Simulator
 from services import bus
-from services.zsession import free_port, open_router, reliable_publisher, session_config
+from services.bus.sessions import free_port, open_router, reliable_publisher, session_config
 
 WARMUP = 3.0  # s left out of the latency figures and the first memory reading
 
@@ -51,7 +51,7 @@ def soak(axles: int = 8, seconds: float = 120.0, batch: float = 0.01, processes:
     router = open_router(endpoint)
     folder = Path(tempfile.mkdtemp(prefix="adhesion-soak-"))
     db = folder / "soak.sqlite"
-    cli = [sys.executable, "-m", "services.cli"]
+    cli = [sys.executable, "-m", "services"]
     log = open(folder / "services.log", "w", buffering=1)
     ests = [subprocess.Popen([*cli, "estimate", "--connect", endpoint, "--vehicle", f"soak{p}"], stdout=log,
                              stderr=log) for p in range(processes)]  # fmt: skip

@@ -17,7 +17,7 @@ import zenoh
 
 from dashboard.rerun_view import AxleLogger, blueprint, open_recording
 from services import bus
-from services.zsession import session_config
+from services.options import DEFAULT_RERUN_GRPC_PORT, DEFAULT_RERUN_WEB_PORT, add_bus_options, open_session
 
 log = logging.getLogger("adhesion.dashboard")
 CURVE_EVERY = 1.0  # s between redraws of the creepage-creep force picture
@@ -186,15 +186,19 @@ def start_web_viewer(grpc_port: int, web_port: int) -> subprocess.Popen | None:
                              "--web-viewer-port", str(web_port)])  # fmt: skip
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="adhesion dashboard", description=__doc__)
     ap.add_argument("--rrd", default=f"out/session-{time.strftime('%Y%m%d-%H%M%S')}.rrd")
     ap.add_argument("--web", action="store_true", help="serve the web viewer on 127.0.0.1")
-    ap.add_argument("--grpc-port", type=int, default=9876)
-    ap.add_argument("--web-port", type=int, default=9090)
-    ap.add_argument("--connect", action="append")
-    ap.add_argument("--zenoh-config")
+    ap.add_argument("--grpc-port", type=int, default=DEFAULT_RERUN_GRPC_PORT)
+    ap.add_argument("--web-port", type=int, default=DEFAULT_RERUN_WEB_PORT)
+    add_bus_options(ap)
     ap.add_argument("--rotate-minutes", type=float, default=10.0, help="a new part of the .rrd every so often")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO)
     from pathlib import Path
@@ -207,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"rerun web viewer    http://127.0.0.1:{args.web_port}/?url={url}", flush=True)
     rec = open_recording("adhesion", rrd=args.rrd, grpc_url=url)
     stop = threading.Event()
-    with zenoh.open(session_config("client", connect=args.connect, config_file=args.zenoh_config)) as session:
+    with open_session(args) as session:
         dash = Dashboard(rec, session, rrd=args.rrd, rotate_every=60.0 * args.rotate_minutes, grpc_url=url)
         try:
             dash.run(stop)

@@ -12,7 +12,7 @@ import zenoh
 
 from services import bus
 from services.api import ApiSettings, create_app
-from services.zsession import free_port, open_router, session_config
+from services.bus.sessions import free_port, open_router, session_config
 
 
 class Server:

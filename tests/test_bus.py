@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 
 from adhesion.scenario import load_scenario
 from adhesion.simulate import Simulator
+from services import bus
 from services.bus import (
     HEADER,
     SAMPLE_COLUMNS,
@@ -153,3 +154,51 @@ def test_keys():
         key("v", "a", "torque")
     with pytest.raises(CodecError):
         parse_key("adhesion/v/a")
+
+
+# --- the wire format, golden: a reorder or a renumbering of the column ids cannot pass silently ----
+
+GOLDEN_COLUMN_IDS = {
+    "t": 0, "i_alpha": 1, "i_beta": 2, "u_alpha": 3, "u_beta": 4, "omega_motor": 5, "omega_roller": 6,
+    "omega_wheel": 7, "t_load": 8, "roller_count": 9, "wheel_count": 10, "t_e_command": 11, "true_mu0": 12,
+    "true_mu": 13, "true_creepage": 14, "true_creep_force": 15, "true_t_e": 16, "true_t_load": 17,
+    "true_omega_roller": 18, "torque_limit": 19,
+}  # fmt: skip
+# t = [0, 1e-4], i_alpha = [1.5, -2], roller_count = [3, 4], sequence 7, written out by hand from
+# the layout in services/bus/__init__.py: magic, version 1, flags 0, seq, rows, columns, ids, data
+GOLDEN_BATCH = bytes.fromhex(
+    "41444853" "0100" "0000" "0700000000000000" "02000000" "0300" "0000"
+    "0000" "0100" "0900"
+    "0000000000000000" "2d431cebe2361a3f"
+    "000000000000f83f" "00000000000000c0"
+    "0300000000000000" "0400000000000000"
+)  # fmt: skip
+
+
+def test_sample_column_ids_are_the_published_ones():
+    assert bus.COLUMN_ID == GOLDEN_COLUMN_IDS
+    assert bus.INTEGER_COLUMNS == {"roller_count", "wheel_count"}
+
+
+def test_sample_batch_bytes_are_the_published_layout():
+    cols = {"t": np.array([0.0, 1e-4]), "i_alpha": np.array([1.5, -2.0]), "roller_count": np.array([3, 4])}
+    assert bus.encode_samples(cols, 7) == GOLDEN_BATCH
+    back = bus.decode_samples(GOLDEN_BATCH)
+    assert back.sequence == 7 and back.columns["roller_count"].dtype == np.int64
+    assert back.columns["i_alpha"].tolist() == [1.5, -2.0]
+
+
+def test_message_fields_are_the_published_ones():
+    assert bus.encode_message("command", "rig", "axle1", 5, t=0.25, torque_limit=3.5, status="estimate",
+                              issuer="estimator") == (
+        b'{"v":1,"kind":"command","vehicle":"rig","axle":"axle1","seq":5,"t":0.25,"torque_limit":3.5,'
+        b'"status":"estimate","issuer":"estimator"}'
+    )  # fmt: skip
+    assert {k: tuple(v) for k, v in bus.MESSAGE_FIELDS.items()} == {
+        "estimate": ("t", "mu0", "mu0_std", "mu", "creepage", "creep_force", "t_e", "t_load", "omega_roller",
+                     "condition"),
+        "command": ("t", "torque_limit", "status", "issuer"),
+        "alarm": ("t", "event", "condition"),
+        "status": ("t", "state"),
+        "event": ("t", "event", "detail"),
+    }  # fmt: skip

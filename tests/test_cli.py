@@ -8,7 +8,7 @@ from adhesion.recording import read_recording
 
 def run_cli(*args, check=True):
     proc = subprocess.run(
-        [sys.executable, "-m", "services.cli", *args], capture_output=True, text=True, timeout=300, check=False
+        [sys.executable, "-m", "services", *args], capture_output=True, text=True, timeout=300, check=False
     )
     if check:
         assert proc.returncode == 0, proc.stderr

@@ -9,9 +9,9 @@ from rerun.chunk import RrdReader
 
 from dashboard.rerun_view import blueprint, open_recording
 from dashboard.service import Dashboard
-from services.acquisition import SimSource, SimSourceConfig
+from services.bus.sessions import free_port, open_router, session_config
 from services.estimator import EstimatorService, EstimatorServiceConfig
-from services.zsession import free_port, open_router, session_config
+from services.sources import SimSource, SimSourceConfig
 
 
 def read_rrd(path):

@@ -1,10 +1,12 @@
 """docker/ is checked as far as it can be without an engine: YAML, commands, paths."""
 
+import importlib
+import re
 from pathlib import Path
 
 import yaml
 
-from services.cli import SERVICE_MAINS, build_parser
+from services.commands.cli import SERVICE_MAINS, build_parser
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -16,11 +18,10 @@ def test_compose_parses_and_runs_real_commands():
     for name in ("estimator", "api", "acquisition"):
         command = services[name]["command"]
         assert command[0] in SERVICE_MAINS, (name, command[0])
-        # the options given are the service's own
-        module = __import__(SERVICE_MAINS[command[0]][0], fromlist=["main"])
-        src = Path(module.__file__).read_text()
-        for opt in (c for c in command if isinstance(c, str) and c.startswith("--")):
-            assert f'"{opt}"' in src, (name, opt)
+        # the service's own parser takes the command, with compose's ${VAR:-default} at its default
+        args = [re.sub(r"\$\{\w+:-([^}]*)\}", r"\1", str(c)) for c in command[1:]]
+        module = importlib.import_module(SERVICE_MAINS[command[0]][0])
+        module.build_parser().parse_args(args)
     assert services["api"]["ports"][0].startswith("127.0.0.1:")
     assert (ROOT / "docker" / "zenoh-router.json5").exists()
     build_parser()  # the CLI the image's entry point runs

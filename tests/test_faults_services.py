@@ -12,8 +12,8 @@ import pytest
 import zenoh
 
 from services import bus
-from services.acquisition import parse_injection
-from services.zsession import free_port, open_router, session_config
+from services.bus.sessions import free_port, open_router, session_config
+from services.sources import parse_injection
 
 
 def test_encoder_loss_over_the_bus(tmp_path):
@@ -28,7 +28,7 @@ def test_encoder_loss_over_the_bus(tmp_path):
             with lock:
                 got[kind].append(json.loads(sample.payload.to_bytes()))
 
-    cli = [sys.executable, "-m", "services.cli"]
+    cli = [sys.executable, "-m", "services"]
     log = open(tmp_path / "services.log", "w")
     procs = []
     try:

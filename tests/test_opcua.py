@@ -1,7 +1,6 @@
 """The rig path end to end: the simulator behind a real OPC UA server (asyncua), the OPC UA
 source as its client, the bus, the estimator service; against the simulator read directly."""
 
-import asyncio
 import threading
 import time
 
@@ -10,9 +9,10 @@ import zenoh
 from adhesion.estimators import EstimatorSettings, estimate_recording
 from adhesion.scenario import load_scenario
 from adhesion.simulate import simulate
+from services.bus.sessions import free_port, open_router, session_config
 from services.estimator import EstimatorService, EstimatorServiceConfig
-from services.opcua_rig import OpcUaSource, VirtualRig, default_mapping
-from services.zsession import free_port, open_router, session_config
+from services.sources.opcua import OpcUaSource, default_mapping
+from services.sources.virtual_rig import VirtualRig
 
 OVER = {"load": {"case": 3}, "duration": 2.0, "sample_rate": 1000.0}
 
@@ -30,7 +30,7 @@ def test_opcua_path_gives_the_estimates_of_the_direct_simulator():
     threads[0].start()
     threads[1].start()
     assert rig.ready.wait(20) and service.ready.wait(180)
-    src = threading.Thread(target=lambda: asyncio.run(source.run(stop, idle_timeout=2.0)), daemon=True)
+    src = threading.Thread(target=source.run, args=(stop,), daemon=True)  # ends 2 s after the last data
     src.start()
     src.join(timeout=60)
     deadline = time.monotonic() + 10

@@ -123,12 +123,12 @@ def test_overview_on_the_real_stack(tmp_path):
 
     from playwright.sync_api import sync_playwright
 
-    from services.zsession import free_port
+    from services.bus.sessions import free_port
 
     OUTPUT.mkdir(exist_ok=True)
     zport, aport = free_port(), free_port()
     up = subprocess.Popen(
-        [sys.executable, "-m", "services.cli", "up", "--scenario", "oil_patch", "--zenoh-port", str(zport),
+        [sys.executable, "-m", "services", "up", "--scenario", "oil_patch", "--zenoh-port", str(zport),
          "--api-port", str(aport), "--db", str(tmp_path / "s.sqlite"), "--rrd", str(tmp_path / "s.rrd")],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
@@ -160,7 +160,7 @@ def test_overview_on_the_real_stack(tmp_path):
             up.send_signal(signal.SIGINT)
             up.wait(timeout=10)
             page.wait_for_selector("#link-state.lost", timeout=10_000)
-            again = subprocess.Popen([sys.executable, "-m", "services.cli", "api", "--no-bus", "--port", str(aport),
+            again = subprocess.Popen([sys.executable, "-m", "services", "api", "--no-bus", "--port", str(aport),
                                       "--db", str(tmp_path / "s.sqlite")], stdout=subprocess.DEVNULL,
                                      stderr=subprocess.DEVNULL)  # fmt: skip
             try:

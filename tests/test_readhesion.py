@@ -144,7 +144,7 @@ def test_settings_out_of_range_are_refused_by_key():
 
 def test_compare_control_command(tmp_path):
     proc = subprocess.run(
-        [sys.executable, "-m", "services.cli", "compare-control", "oil_patch", "--duration", "6.5", "--out",
+        [sys.executable, "-m", "services", "compare-control", "oil_patch", "--duration", "6.5", "--out",
          str(tmp_path)],
         capture_output=True, text=True, timeout=600, check=False,
     )  # fmt: skip
@@ -155,7 +155,7 @@ def test_compare_control_command(tmp_path):
     bad = tmp_path / "c.toml"
     bad.write_text("[readhesion]\nki = -3\n")
     proc = subprocess.run(
-        [sys.executable, "-m", "services.cli", "compare-control", "oil_patch", "--config", str(bad)],
+        [sys.executable, "-m", "services", "compare-control", "oil_patch", "--config", str(bad)],
         capture_output=True, text=True, timeout=600, check=False,
     )  # fmt: skip
-    assert proc.returncode == 2 and "readhesion.ki" in proc.stderr
+    assert proc.returncode == 2 and "c.toml: [readhesion] ki: must lie in [0, 10000], got -3.0" in proc.stderr

@@ -18,8 +18,8 @@ from adhesion.params import load_rig
 from adhesion.recording import write_recording
 from adhesion.scenario import load_scenario
 from adhesion.simulate import Simulator
-from services import report
 from services.api import ApiSettings
+from services.commands import report
 
 SECTIONS = ("Programme and rig", "Conditions", "Friction over time", "Creep curve (thesis Figure 5-5)",
             "Low-adhesion alarms")  # fmt: skip
@@ -43,7 +43,7 @@ def oil_patch_file(tmp_path_factory):
 
 def test_report_of_a_recording_compares_estimators(oil_patch_file, tmp_path):
     out = tmp_path / "r.html"
-    done = subprocess.run([sys.executable, "-m", "services.cli", "report", str(oil_patch_file), "--compare",
+    done = subprocess.run([sys.executable, "-m", "services", "report", str(oil_patch_file), "--compare",
                            "--out", str(out)], capture_output=True, text=True, timeout=300)  # fmt: skip
     assert done.returncode == 0, done.stderr
     page = out.read_text()
@@ -105,10 +105,10 @@ def test_sessions_and_their_report_over_http(tmp_path):
         assert err.value.code == 404 and "no session 999" in err.value.read().decode()
     # the CLI reads the same store once the API is gone
     out = tmp_path / "cli.html"
-    done = subprocess.run([sys.executable, "-m", "services.cli", "report", str(sid), "--db", str(tmp_path / "s.sqlite"),
+    done = subprocess.run([sys.executable, "-m", "services", "report", str(sid), "--db", str(tmp_path / "s.sqlite"),
                            "--out", str(out)], capture_output=True, text=True, timeout=120)  # fmt: skip
     assert done.returncode == 0, done.stderr
     assert all(t in section_titles(out.read_text()) for t in SECTIONS)
-    done = subprocess.run([sys.executable, "-m", "services.cli", "report", "42", "--db", str(tmp_path / "s.sqlite")],
+    done = subprocess.run([sys.executable, "-m", "services", "report", "42", "--db", str(tmp_path / "s.sqlite")],
                           capture_output=True, text=True, timeout=120)  # fmt: skip
     assert done.returncode == 2 and "session 42: not in" in done.stderr

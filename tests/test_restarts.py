@@ -12,7 +12,7 @@ import time
 import urllib.error
 import urllib.request
 
-from services.zsession import free_port, open_router
+from services.bus.sessions import free_port, open_router
 
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
@@ -44,7 +44,7 @@ class Stack:
 
     def start(self, name):
         log = open(self.logs / f"{name}.log", "a")
-        self.procs[name] = subprocess.Popen([sys.executable, "-m", "services.cli", *self.commands[name]],
+        self.procs[name] = subprocess.Popen([sys.executable, "-m", "services", *self.commands[name]],
                                             stdout=log, stderr=subprocess.STDOUT, env=ENV)  # fmt: skip
         return time.monotonic()
 

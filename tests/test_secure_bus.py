@@ -19,7 +19,7 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
 
 from services import bus
-from services.zsession import free_port
+from services.bus.sessions import free_port
 
 SECURE = Path(__file__).resolve().parents[1] / "docker" / "secure"
 USERS = {"acquire": "a-pw", "estimator": "e-pw", "api": "r-pw", "dashboard": "d-pw"}

@@ -10,9 +10,9 @@ import pytest
 import zenoh
 
 from services import bus
-from services.acquisition import SimSource, SimSourceConfig
+from services.bus.sessions import free_port, open_router, session_config
 from services.estimator import EstimatorService, EstimatorServiceConfig
-from services.zsession import free_port, open_router, session_config
+from services.sources import SimSource, SimSourceConfig
 
 
 @pytest.fixture()
@@ -52,8 +52,12 @@ def test_closed_loop_over_the_bus(router):
     t0 = time.monotonic()
     stats = source.run()
     assert time.monotonic() - t0 < 30
-    deadline = time.monotonic() + 10
-    while time.monotonic() < deadline and len(received["estimate"]) < 195:
+    def taken_in():
+        w = service.workers.get(("train1", "axle1"))
+        return w is not None and w.stats.batches >= stats.batches
+
+    deadline = time.monotonic() + 30  # the estimator has taken every batch in: bounded, not a sleep
+    while time.monotonic() < deadline and not (taken_in() and len(received["estimate"]) >= 195):
         time.sleep(0.05)
     stop.set()
     worker.join(timeout=10)
@@ -116,7 +120,7 @@ def test_stale_commands_are_not_applied(router):
     """An estimator far behind sends limits computed from samples long gone: refused by their t."""
 
     def lagging_estimator(late, source):
-        lag = max(0.0, source._published_t - 0.5)  # half a second behind the rig
+        lag = max(0.0, source.commands.published_t - 0.5)  # half a second behind the rig
         late.put("adhesion/v/a1/command", bus.encode_message("command", "v", "a1", 0, t=lag, torque_limit=1.0,
                                                              status="estimate", issuer="estimator"))  # fmt: skip
 
@@ -129,7 +133,7 @@ def test_stale_commands_are_not_applied(router):
 def test_a_recording_replayed_over_the_bus(router, tmp_path):
     from adhesion.recording import write_recording
     from adhesion.simulate import simulate
-    from services.acquisition import ReplaySource
+    from services.sources import ReplaySource
 
     sc = __import__("adhesion.scenario", fromlist=["load_scenario"]).load_scenario(
         "ch5_oil", {"load": {"case": 2}, "duration": 1.0, "sample_rate": 2000.0}

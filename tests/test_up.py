@@ -10,7 +10,7 @@ import time
 import urllib.error
 import urllib.request
 
-from services.zsession import free_port
+from services.bus.sessions import free_port
 
 
 def children_of(pid):
@@ -21,7 +21,7 @@ def children_of(pid):
 def test_up_serves_the_friction_and_stops_on_ctrl_c(tmp_path):
     zport, aport = free_port(), free_port()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "services.cli", "up", "--scenario", "oil_patch", "--speed", "2", "--zenoh-port",
+        [sys.executable, "-m", "services", "up", "--scenario", "oil_patch", "--speed", "2", "--zenoh-port",
          str(zport), "--api-port", str(aport), "--db", str(tmp_path / "s.sqlite"), "--rrd", str(tmp_path / "s.rrd")],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
@@ -88,7 +88,7 @@ def test_up_serves_the_friction_and_stops_on_ctrl_c(tmp_path):
 
 def test_no_service_outlives_a_killed_up(tmp_path):
     proc = subprocess.Popen(
-        [sys.executable, "-m", "services.cli", "up", "--zenoh-port", str(free_port()), "--api-port",
+        [sys.executable, "-m", "services", "up", "--zenoh-port", str(free_port()), "--api-port",
          str(free_port()), "--db", str(tmp_path / "k.sqlite"), "--rrd", str(tmp_path / "k.rrd")],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip

@@ -18,7 +18,7 @@ from adhesion.estimators.filters import (
     measurement_variances,
 )
 from adhesion.estimators.model import CH_T_LOAD, CH_THETA_R, CH_W_R, N_CH
-from adhesion.estimators.steps import N_DERIVED, N_OUT, O_FAULT, O_MU0_STD, O_NIS, O_REJECTED, OUTPUT_NAMES
+from adhesion.estimators.steps import N_DERIVED, N_OUT, O_FAULT, O_MU0, O_MU0_STD, O_NIS, O_REJECTED, OUTPUT_NAMES
 from adhesion.params import ParameterError, Rig
 from adhesion.recording import REQUIRED_SAMPLE_COLUMNS, Recording, RecordingError
 from adhesion.units import check_recording_units
@@ -135,11 +135,35 @@ def estimate_recording(
     for col in used_cols:
         bad |= ~np.isfinite(np.asarray(rec[col], float))
     report.nan_samples = int(bad.sum())
+    out = _run_over(est, z, r, u, t, counts, settings.warmup, settings.mu0_prior_std, progress, chunk)
+    report.rejected = int(out[:, O_REJECTED].sum())
+    report.faults = int(np.count_nonzero(out[:, O_FAULT]))
+    degraded = CH_W_R not in MEASUREMENT_SETS[settings.measurements]
+    ordered = _estimate_columns(t, out, every, ConditionClassifier(conditions), degraded)
+    meta = dict(rec.metadata)
+    meta.update(
+        {
+            "estimator": settings.kind,
+            "formulation": settings.formulation,
+            "measurements": settings.measurements,
+            "roller_angle_from_counts": str(counts),
+            "nan_samples": str(report.nan_samples),
+            "degraded": "no roller speed: condition withheld" if degraded else "",
+        }
+    )
+    return Recording(ordered, meta), report
+
+
+def _run_over(est: KalmanEstimator, z, r, u, t, counts: bool, warmup: float, prior_std: float, progress,
+              chunk: int) -> np.ndarray:  # fmt: skip
+    """The filter over the whole recording in chunks (for progress); (n, N_OUT), NaN before the
+    first sample with every motor signal."""
+    n = len(t)
     first = int(np.argmax(np.all(np.isfinite(z[:, :5]), axis=1)))
     est.initialise(z[first], counts=counts)
     out = np.full((n, N_OUT), np.nan)
     # the friction states restart from their priors at the end of the warm-up
-    warm_until = t[first] + settings.warmup
+    warm_until = t[first] + warmup
     pending: float | None = warm_until
     for start in range(first, n, chunk):
         stop = min(n, start + chunk)
@@ -153,17 +177,18 @@ def estimate_recording(
             progress(stop, n)
     # during the warm-up the friction is not known, whatever the filter says
     warm = int(np.searchsorted(t, warm_until - TIME_TOLERANCE))
-    out[first:warm, O_MU0_STD] = np.maximum(out[first:warm, O_MU0_STD], settings.mu0_prior_std)
-    report.rejected = int(out[:, O_REJECTED].sum())
-    report.faults = int(np.count_nonzero(out[:, O_FAULT]))
+    out[first:warm, O_MU0_STD] = np.maximum(out[first:warm, O_MU0_STD], prior_std)
+    return out
+
+
+def _estimate_columns(t, out, every: int, classifier: ConditionClassifier, degraded: bool) -> dict[str, np.ndarray]:
+    """RECORDING.md's estimate columns in their order, then omega_motor, nis and fault."""
     keep = slice(None, None, every)
     cols: dict[str, np.ndarray] = {"t": t[keep]}
     for i, name in enumerate(OUTPUT_COLUMNS):
         cols[name] = out[keep, i]
     cols["mu0_std"] = out[keep, O_MU0_STD]
-    classifier = ConditionClassifier(conditions)
-    words = classifier.words(out[:, 0], out[:, O_MU0_STD])
-    degraded = CH_W_R not in MEASUREMENT_SETS[settings.measurements]
+    words = classifier.words(out[:, O_MU0], out[:, O_MU0_STD])
     if degraded:
         # without the roller speed the creepage rests on the model alone (thesis 5.4: z3 drifts),
         # so no definite condition is given; mu0 is still written, to show what it does
@@ -174,15 +199,4 @@ def estimate_recording(
     order = ("t", "mu0", "mu0_std", "mu", "creepage", "creep_force", "t_e", "t_load", "omega_roller", "condition")
     ordered = {k: cols[k] for k in order}
     ordered.update({k: v for k, v in cols.items() if k not in ordered})
-    meta = dict(rec.metadata)
-    meta.update(
-        {
-            "estimator": settings.kind,
-            "formulation": settings.formulation,
-            "measurements": settings.measurements,
-            "roller_angle_from_counts": str(counts),
-            "nan_samples": str(report.nan_samples),
-            "degraded": "no roller speed: condition withheld" if degraded else "",
-        }
-    )
-    return Recording(ordered, meta), report
+    return ordered

@@ -1,5 +1,5 @@
-"""The rig path over OPC UA: `adhesion virtual-rig` (the simulator served like the rig's gateway)
-and the OPC UA acquisition source (a client subscribing to the gateway's tags).
+"""The OPC UA source: a client of the rig's gateway (or of `adhesion virtual-rig`, the simulator
+served like it) subscribing to its tags.
 
 The gateway exposes one scalar variable a signal (stator current and voltage, motor speed,
 encoder counts, the generator current through the Hall clamp) and a writable torque limit.
@@ -25,12 +25,12 @@ import threading
 import time
 
 import numpy as np
+import zenoh
 
 from adhesion.params import ParameterError, read_toml
-from adhesion.scenario import load_scenario
-from adhesion.simulate import Simulator
 from services import bus
-from services.zsession import reliable_publisher
+from services.bus.sessions import reliable_publisher
+from services.sources.base import CommandGate, SourceStats
 
 log = logging.getLogger("adhesion.opcua")
 EPOCH = dt.datetime(2000, 1, 1, tzinfo=dt.UTC)
@@ -68,74 +68,13 @@ def unstamp(ts: dt.datetime) -> float:
     return (ts - EPOCH).total_seconds()
 
 
-class VirtualRig:
-    """The simulator behind an OPC UA server shaped like the rig's gateway."""
-
-    def __init__(self, scenario_name: str, overrides: dict | None = None, port: int = 4840, speed: float = 1.0):
-        self.scenario = load_scenario(scenario_name, overrides or {})
-        self.sim = Simulator(self.scenario)
-        self.port, self.speed = port, speed
-        self.url = f"opc.tcp://127.0.0.1:{port}/adhesion/"
-        self.tpa = self.scenario.rig.load.torque_per_amp
-        self.ready = threading.Event()
-        self.samples = 0
-        self.limits_seen: list[float] = []
-
-    async def serve(self, stop: threading.Event) -> None:
-        from asyncua import Server, ua
-
-        server = Server()
-        await server.init()
-        server.set_endpoint(self.url)
-        server.set_server_name("adhesion virtual rig")
-        idx = await server.register_namespace(NAMESPACE)
-        rig = await server.nodes.objects.add_object(idx, "Rig")
-        nodes = {}
-        for name in FLOAT_SIGNALS:
-            nodes[name] = await rig.add_variable(ua.NodeId(f"Rig.{name}", idx), name, 0.0)
-        for name in INT_SIGNALS:
-            nodes[name] = await rig.add_variable(
-                ua.NodeId(f"Rig.{name}", idx), name, ua.Variant(0, ua.VariantType.Int64)
-            )
-        limit_node = await rig.add_variable(ua.NodeId("Rig.torque_limit", idx), "torque_limit", 1e9)
-        await limit_node.set_writable()
-        async with server:
-            self.ready.set()
-            start = time.monotonic()
-            chunk = max(1, int(round(0.005 * self.scenario.sample_rate)))
-            while not self.sim.done and not stop.is_set():
-                limit = float(await limit_node.read_value())
-                limit = math.inf if limit >= 1e9 else max(0.0, limit)
-                self.limits_seen.append(limit)
-                b = self.sim.step(chunk, torque_limit=limit)
-                current = b["t_load"] / self.tpa  # what the Hall clamp reports [A]
-                for k in range(len(b["t"])):
-                    ts = stamp(float(b["t"][k]))
-                    for name in FLOAT_SIGNALS:
-                        v = current[k] if name == "generator_current" else b[name][k]
-                        await server.write_attribute_value(
-                            nodes[name].nodeid, ua.DataValue(ua.Variant(float(v), ua.VariantType.Double),
-                                                             SourceTimestamp=ts))  # fmt: skip
-                    for name in INT_SIGNALS:
-                        await server.write_attribute_value(
-                            nodes[name].nodeid, ua.DataValue(ua.Variant(int(b[name][k]), ua.VariantType.Int64),
-                                                             SourceTimestamp=ts))  # fmt: skip
-                self.samples += len(b["t"])
-                wait = start + self.sim.t / self.speed - time.monotonic()
-                await asyncio.sleep(max(0.0, wait))
-            # the programme is over; the gateway stays up (with its last values) until stopped
-            while not stop.is_set():
-                await asyncio.sleep(0.05)
-
-    def run(self, stop: threading.Event) -> None:
-        asyncio.run(self.serve(stop))
-
-
 class OpcUaSource:
     """An OPC UA client of the gateway, publishing sample batches and writing torque limits."""
 
+    GATEWAY_NO_LIMIT = 1e9  # N m: what the gateway's torque_limit tag holds for "no limit"
+
     def __init__(self, url: str, mapping: dict[str, str], vehicle: str, axle: str, session, rig=None,
-                 batch_rows: int = 10, accept_commands_from: str = "estimator"):  # fmt: skip
+                 batch_rows: int = 10, accept_commands_from: str = "estimator", idle_timeout: float = 2.0):  # fmt: skip
         from adhesion.params import load_rig
 
         self.url, self.mapping, self.vehicle, self.axle = url, mapping, vehicle, axle
@@ -151,21 +90,9 @@ class OpcUaSource:
         self.last_t = math.nan
         self.newest_t = -math.inf  # s, the newest sample time seen in any notification
         self.late = 0  # rows completed after a later row was already published: dropped
-        self.commands = 0
-        self.rejected = 0
-        self._limit: float | None = None
-        self._lock = threading.Lock()
-
-    def _on_command(self, sample) -> None:
-        try:
-            msg = bus.decode_message(sample.payload.to_bytes(), "command")
-            if msg["issuer"] != self.accept_from:
-                raise bus.CodecError(f"command from {msg['issuer']!r}")
-            with self._lock:
-                self._limit = 1e9 if msg["torque_limit"] is None else float(msg["torque_limit"])
-                self.commands += 1
-        except bus.CodecError:
-            self.rejected += 1
+        self.idle_timeout = idle_timeout  # s without data from the gateway after which the source ends
+        self.stats = SourceStats()
+        self.commands = CommandGate(vehicle, axle, accept_commands_from, self.stats)
 
     REORDER_WINDOW = 0.02  # s: a row is published once samples this much newer have been seen
 
@@ -196,15 +123,22 @@ class OpcUaSource:
         pub.put(bus.encode_samples(cols, self.seq))
         self.seq += 1
         self.published += len(rows)
+        self.stats.batches += 1
+        self.stats.samples += len(rows)
+        self.commands.published_t = float(cols["t"][-1])
         if math.isnan(self.first_t):
             self.first_t = float(cols["t"][0])
         self.last_t = float(cols["t"][-1])
 
-    async def run(self, stop: threading.Event, idle_timeout: float = 2.0) -> None:
+    def run(self, stop: threading.Event | None = None) -> SourceStats:
+        asyncio.run(self.serve(stop or threading.Event()))
+        return self.stats
+
+    async def serve(self, stop: threading.Event) -> None:
         from asyncua import Client, ua
 
         pub = reliable_publisher(self.session, bus.key(self.vehicle, self.axle, "samples"))
-        sub_cmd = self.session.declare_subscriber(bus.key(self.vehicle, self.axle, "command"), self._on_command)
+        sub_cmd = self.session.declare_subscriber(self.commands.key, self.commands.on_sample)
         names = {self.mapping[s]: s for s in SIGNALS}
         last_data = [time.monotonic()]
         source = self
@@ -234,10 +168,10 @@ class OpcUaSource:
                 # is complete only when all its signals have arrived with its timestamp
                 every_write = ua.DataChangeFilter(Trigger=ua.DataChangeTrigger.StatusValueTimestamp)
                 await sub._subscribe(nodes, mfilter=every_write, queuesize=100_000, sampling_interval=0.0)
-                while not stop.is_set() and time.monotonic() - last_data[0] < idle_timeout:
-                    with self._lock:
-                        limit, self._limit = self._limit, None
+                while not stop.is_set() and time.monotonic() - last_data[0] < self.idle_timeout:
+                    limit = self.commands.take()
                     if limit is not None:
+                        limit = min(limit, self.GATEWAY_NO_LIMIT)
                         await limit_node.write_value(ua.DataValue(ua.Variant(limit, ua.VariantType.Double)))
                     self._flush(pub)
                     await asyncio.sleep(0.005)
@@ -247,22 +181,18 @@ class OpcUaSource:
             pub.undeclare()
 
 
-def main_virtual_rig(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="adhesion virtual-rig", description=__doc__)
-    ap.add_argument("--scenario", default="ch5_water")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    ap.add_argument("--port", type=int, default=4840)
-    ap.add_argument("--rate", type=float, default=1000.0, help="samples per second on the gateway")
-    ap.add_argument("--speed", type=float, default=1.0)
-    args = ap.parse_args(argv)
-    from adhesion.params import assignments_to_table
+NAME = "opcua"
 
-    over = {**assignments_to_table(args.set), "sample_rate": args.rate}
-    rig = VirtualRig(args.scenario, over, args.port, args.speed)
-    print(f"virtual rig         {rig.url}", flush=True)
-    stop = threading.Event()
-    try:
-        rig.run(stop)
-    except KeyboardInterrupt:
-        stop.set()
-    return 0
+
+def add_arguments(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--opcua", metavar="URL", help="read the rig's OPC UA gateway instead of simulating")
+    ap.add_argument("--mapping", metavar="NODES.toml", help="node ids of the gateway's signals ([nodes] table)")
+
+
+def selected(args: argparse.Namespace) -> bool:
+    return bool(args.opcua)
+
+
+def from_args(args: argparse.Namespace, session: zenoh.Session) -> OpcUaSource:
+    mapping = load_mapping(args.mapping) if args.mapping else default_mapping()
+    return OpcUaSource(args.opcua, mapping, args.vehicle, args.axle, session, idle_timeout=math.inf)

@@ -1,48 +1,25 @@
-"""Estimator service: sample batches of one or many axles in; estimates (decimated), torque-limit
-commands and low-adhesion alarms out. The library's OnlineEstimator and ReadhesionController
-do the work; this module only moves bytes.
-
-A malformed batch is counted and dropped; gaps, duplicates and reordering are counted by
-sequence number; estimates carry no NaN (null on the wire).
-"""
+"""One axle of the estimator service: its filter, its controller, its books and publishers."""
 
 from __future__ import annotations
 
-import argparse
 import logging
 import math
-import threading
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import zenoh
 
-from adhesion.detect import ConditionSettings
-from adhesion.estimators import EstimatorSettings
-from adhesion.estimators.online import OnlineEstimator, warm_up
-from adhesion.params import Rig, load_rig
-from adhesion.readhesion import ReadhesionController, ReadhesionSettings
+from adhesion.estimators.online import OnlineEstimator
+from adhesion.estimators.steps import OUTPUT_INDEX
+from adhesion.params import Rig
+from adhesion.readhesion import ReadhesionController
 from services import bus
-from services.zsession import reliable_publisher, session_config
+from services.bus.sessions import reliable_publisher
+from services.estimator.config import STATUS_PERIOD, EstimatorServiceConfig
 
 log = logging.getLogger("adhesion.estimator")
-STATUS_PERIOD = 0.5  # s of sample time between status messages of an axle
-# batches held for the worker. Deep on purpose: once it stays full the bus holds the sources back
-# only for a while and then drops (1 000 lost 616 batches in a 2-minute soak of 8 axles)
-QUEUE_BATCHES = 10_000
-IDLE_POLL = 0.0002  # s between looks at an empty queue
-
-
-@dataclass
-class EstimatorServiceConfig:
-    vehicle: str = "*"  # a vehicle name, or * for all
-    identity: str = "estimator"  # issuer written into commands
-    estimate_rate: float = 100.0  # Hz of published estimates
-    control: bool = True  # publish torque-limit commands
-    estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
-    conditions: ConditionSettings = field(default_factory=ConditionSettings)
-    readhesion: ReadhesionSettings = field(default_factory=ReadhesionSettings)
+# the filter outputs an estimate message carries, by name (bus.MESSAGE_FIELDS["estimate"])
+ESTIMATE_OUTPUTS = ("mu0", "mu0_std", "mu", "creepage", "creep_force", "t_e", "t_load", "omega_roller")
 
 
 @dataclass
@@ -125,9 +102,9 @@ class AxleWorker:
                 self._next_estimate_t = t[k] + period
                 row = out[k]
                 self.pub_estimate.put(bus.encode_message(
-                    "estimate", self.vehicle, self.axle, self._next("estimate"), t=t[k], mu0=row[0],
-                    mu0_std=row[8], mu=row[1], creepage=row[2], creep_force=row[3], t_e=row[4], t_load=row[5],
-                    omega_roller=row[6], condition=str(words[k]), degraded=self.online.latest.degraded,
+                    "estimate", self.vehicle, self.axle, self._next("estimate"), t=t[k],
+                    **{name: row[OUTPUT_INDEX[name]] for name in ESTIMATE_OUTPUTS},
+                    condition=str(words[k]), degraded=self.online.latest.degraded,
                     faults=list(self.online.latest.faults), torque_limit=self._limit if self.config.control else None,
                 ))  # fmt: skip
                 self.stats.estimates += 1
@@ -154,80 +131,3 @@ class AxleWorker:
     def close(self) -> None:
         for p in (self.pub_estimate, self.pub_command, self.pub_alarm, self.pub_event, self.pub_status):
             p.undeclare()
-
-
-class EstimatorService:
-    """Subscribes to the samples of every axle of a vehicle (or of all) and serves each in turn."""
-
-    def __init__(self, config: EstimatorServiceConfig, session: zenoh.Session, rig: Rig | None = None):
-        self.config = config
-        self.session = session
-        self.rig = rig or load_rig()
-        self.workers: dict[tuple[str, str], AxleWorker] = {}
-        self.malformed = 0
-        self._sub = None
-        self.ready = threading.Event()  # set once the kernels are loaded and the samples subscribed
-
-    def _decode(self, sample):
-        try:
-            vehicle, axle, _ = bus.parse_key(str(sample.key_expr))
-            return vehicle, axle, bus.decode_samples(sample.payload.to_bytes())
-        except bus.CodecError as exc:
-            self.malformed += 1
-            log.warning("sample batch dropped: %s", exc)
-            return None
-
-    def run(self, stop: threading.Event) -> None:
-        started = time.monotonic()
-        warm_up(self.rig, self.config.estimator)  # before the first batch waits on a compiler
-        log.info("kernels ready in %.2f s", time.monotonic() - started)
-        pattern = f"adhesion/{self.config.vehicle}/*/samples"
-        # pulled from zenoh's own queue by this thread: no Python callback on zenoh's threads, so
-        # the two do not contend for the interpreter at every batch (about a third less CPU)
-        self._sub = self.session.declare_subscriber(pattern, zenoh.handlers.FifoChannel(QUEUE_BATCHES))
-        self.ready.set()
-        try:
-            while True:
-                sample = self._sub.try_recv()
-                if sample is None:
-                    if stop.is_set():
-                        break
-                    stop.wait(IDLE_POLL)
-                    continue
-                item = self._decode(sample)
-                if item is None:
-                    continue
-                vehicle, axle, batch = item
-                worker = self.workers.get((vehicle, axle))
-                if worker is None:
-                    worker = self.workers[(vehicle, axle)] = AxleWorker(vehicle, axle, self.rig, self.config,
-                                                                        self.session)  # fmt: skip
-                try:
-                    worker.handle(batch)
-                except Exception:  # one axle's bad batch must not stop the others
-                    worker.stats.malformed += 1
-                    log.exception("batch of %s/%s could not be processed", vehicle, axle)
-        finally:
-            self._sub.undeclare()
-            for w in self.workers.values():
-                w.close()
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="adhesion estimate", description=__doc__)
-    ap.add_argument("--vehicle", default="*")
-    ap.add_argument("--measurements", default="z2", choices=("z1", "z2", "z3"))
-    ap.add_argument("--no-control", action="store_true")
-    ap.add_argument("--connect", action="append")
-    ap.add_argument("--zenoh-config")
-    args = ap.parse_args(argv)
-    logging.basicConfig(level=logging.INFO)
-    cfg = EstimatorServiceConfig(vehicle=args.vehicle, control=not args.no_control,
-                                 estimator=EstimatorSettings(measurements=args.measurements))  # fmt: skip
-    stop = threading.Event()
-    with zenoh.open(session_config("client", connect=args.connect, config_file=args.zenoh_config)) as session:
-        try:
-            EstimatorService(cfg, session).run(stop)
-        except KeyboardInterrupt:
-            stop.set()
-    return 0

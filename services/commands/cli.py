@@ -9,6 +9,7 @@ from pathlib import Path
 
 from adhesion.params import ParameterError, assignments_to_table, deep_merge
 from adhesion.recording import RecordingError
+from services.options import add_db_option
 
 
 def _scenario_overrides(args) -> dict:
@@ -229,7 +230,7 @@ def _estimates_only_figure(est):
 
 def cmd_report(args) -> int:
     from adhesion.params import load_rig
-    from services import report
+    from services.commands import report
 
     rig = load_rig(args.rig, motor=args.motor)
     if args.session.isdigit():
@@ -307,18 +308,18 @@ def cmd_compare_control(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
-    from services.evaluation import run_evaluation
+    from services.commands.evaluation import run_evaluation
 
     return run_evaluation(args)
 
 
 SERVICE_MAINS = {
-    "acquire": ("services.acquisition", "the simulator source: sample batches on the bus, torque limits back"),
+    "acquire": ("services.sources", "a source (simulator, recording, OPC UA): sample batches on the bus, limits back"),
     "estimate": ("services.estimator", "the estimator service: estimates, commands and alarms on the bus"),
     "api": ("services.api", "the API service: REST, SSE and WebSocket of the friction (OpenAPI at /docs)"),
-    "virtual-rig": ("services.opcua_rig:main_virtual_rig", "the simulator served as an OPC UA gateway like the rig's"),
+    "virtual-rig": ("services.sources.virtual_rig", "the simulator served as an OPC UA gateway like the rig's"),
     "dashboard": ("dashboard.service", "Rerun: the bus logged to an .rrd file and, with --web, a live viewer"),
-    "up": ("services.up", "the whole stack on the simulator: router, acquisition, estimator, API, Rerun"),
+    "up": ("services.commands.up", "the whole stack on the simulator: router, acquisition, estimator, API, Rerun"),
 }
 
 
@@ -356,7 +357,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("report", help="an HTML session report (plots inside) from the API's store or a recording")
     p.add_argument("session", help="a session id of the store (see /sessions), or a recording file")
-    p.add_argument("--db", default="out/adhesion.sqlite", help="the API's store, for a session id")
+    add_db_option(p, "the API's store, for a session id")
     p.add_argument("--estimates", metavar="FILE", help="estimates of the recording (else the UKF runs on it)")
     p.add_argument("--compare", action="store_true", help="run UKF z1, UKF z2 and EKF z1 on the recording")
     p.add_argument("--rig", metavar="RIG.toml")

@@ -111,7 +111,6 @@ def chapter5(out: Path, conditions, cases, quick: bool, say) -> list[str]:
     lines = ["## Chapter 5 programmes (simulated rig tests)", ""]
     t52, t53, truth_rows, ident_rows = [], [], [], []
     for cond in conditions:
-        row52, row53 = [f"case {c}" for c in cases], None
         per_case_52, per_case_53 = [], []
         pooled = {"creepage": [], "creep_force": [], "speed": []}
         mu0_fig = {}
@@ -136,30 +135,35 @@ def chapter5(out: Path, conditions, cases, quick: bool, say) -> list[str]:
             rec_for_fig = (rec, sc)
         t52.append([cond, *per_case_52])
         t53.append([cond, *per_case_53])
-        del row52, row53
-        # identification from the pooled points of estimator 1 (thesis Figure 5-5)
-        g = np.concatenate(pooled["creepage"])
-        f = np.concatenate(pooled["creep_force"])
-        v = np.concatenate(pooled["speed"])
         rec, sc = rec_for_fig
         true_mu0 = float(sc.friction.values[0, 0])
-        try:
-            fit = fit_polach(g, f, v, sc.rig)
-            ident_rows.append(
-                [cond, true_mu0, fit.mu0, fit.mu0_low, fit.mu0_high, fit.residual_ratio, fit.identifiable]
-            )
-            from adhesion.recording import Recording
-
-            pts = Recording({"creepage": g, "creep_force": f, "omega_roller": v / sc.rig.geometry.roller_radius})
-            title = f"{cond}: mu0 = {fit.mu0:.3f} ({fit.mu0_low:.3f} .. {fit.mu0_high:.3f})"
-            name = _save(identify_figure(pts, fit, sc.rig, title), out / f"fig_5_5_{cond}.png")
-        except Exception as exc:  # a condition without usable points is reported, not fatal
-            ident_rows.append([cond, true_mu0, math.nan, math.nan, math.nan, math.nan, f"no fit: {exc}"])
-            name = None
+        row, name = _identify_condition(cond, pooled, sc, true_mu0, out)
+        ident_rows.append(row)
         fig = _mu0_cases_figure(mu0_fig, true_mu0, cond)
         lines += [f"![{cond} mu0 by load case]({_save(fig, out / f'fig_5_1_to_5_3_{cond}.png')})", ""]
         if name:
             lines += [f"![{cond} creep curve]({name})", ""]
+    return lines + _chapter5_tables(out, cases, t52, t53, truth_rows, ident_rows)
+
+
+def _identify_condition(cond: str, pooled: dict, sc, true_mu0: float, out: Path) -> tuple[list, str | None]:
+    """mu0 fitted to the pooled points of estimator 1 (thesis Figure 5-5): a table row and the figure."""
+    from adhesion.recording import Recording
+
+    g, f, v = (np.concatenate(pooled[k]) for k in ("creepage", "creep_force", "speed"))
+    try:
+        fit = fit_polach(g, f, v, sc.rig)
+    except Exception as exc:  # a condition without usable points is reported, not fatal
+        return [cond, true_mu0, math.nan, math.nan, math.nan, math.nan, f"no fit: {exc}"], None
+    pts = Recording({"creepage": g, "creep_force": f, "omega_roller": v / sc.rig.geometry.roller_radius})
+    title = f"{cond}: mu0 = {fit.mu0:.3f} ({fit.mu0_low:.3f} .. {fit.mu0_high:.3f})"
+    name = _save(identify_figure(pts, fit, sc.rig, title), out / f"fig_5_5_{cond}.png")
+    return [cond, true_mu0, fit.mu0, fit.mu0_low, fit.mu0_high, fit.residual_ratio, fit.identifiable], name
+
+
+def _chapter5_tables(out: Path, cases, t52, t53, truth_rows, ident_rows) -> list[str]:
+    """Tables 5-2 and 5-3, the errors against the truth and the identification, as markdown and CSV."""
+    lines: list[str] = []
     head = ["condition", *[f"case {c}" for c in cases]]
     lines += [
         "### Table 5-2: RMS of mu0, estimator 2 (z2) against estimator 1 (z1)",

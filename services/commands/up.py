@@ -16,12 +16,13 @@ import sys
 import threading
 import time
 
-from services.zsession import open_router
+from services.bus.sessions import open_router
+from services.options import DEFAULT_API_PORT, DEFAULT_DB, DEFAULT_PORT, LOOPBACK, rerun_web_url
 
 STOP_GRACE = 2.5  # s for the children to stop on SIGINT before they are killed
 
 
-RERUN_WEB_URL = "http://127.0.0.1:9090/?url=rerun+http://127.0.0.1:9876/proxy"
+RERUN_WEB_URL = rerun_web_url()
 
 
 def _die_with_parent() -> None:
@@ -35,7 +36,7 @@ def _die_with_parent() -> None:
 
 
 def _spawn(args: list[str]) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "services.cli", *args], start_new_session=True,
+    return subprocess.Popen([sys.executable, "-m", "services", *args], start_new_session=True,
                             preexec_fn=_die_with_parent)  # fmt: skip
 
 
@@ -61,24 +62,29 @@ def stop_all(procs: list[subprocess.Popen], grace: float = STOP_GRACE) -> None:
             p.wait(timeout=5)
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="adhesion up", description=__doc__)
     ap.add_argument("--scenario", default="ch5_water", help="the programme the simulated rig runs")
     ap.add_argument(
         "--set", action="append", default=None, help="scenario overrides (default for ch5_water: load.case=3)"
     )
     ap.add_argument("--speed", type=float, default=1.0, help="x real time")
-    ap.add_argument("--zenoh-port", type=int, default=7447)
-    ap.add_argument("--api-port", type=int, default=8000)
-    ap.add_argument("--db", default="out/adhesion.sqlite")
+    ap.add_argument("--zenoh-port", type=int, default=DEFAULT_PORT)
+    ap.add_argument("--api-port", type=int, default=DEFAULT_API_PORT)
+    ap.add_argument("--db", default=DEFAULT_DB)
     ap.add_argument("--vehicle", default="rig")
     ap.add_argument("--axles", type=int, default=1, help="simulated axles, each its own source")
     ap.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
     ap.add_argument("--web", action="store_true", help="also serve the Rerun web viewer on 127.0.0.1")
     ap.add_argument("--rrd", default=f"out/session-{time.strftime('%Y%m%d-%H%M%S')}.rrd", help="Rerun recording")
     ap.add_argument("--rotate-minutes", type=float, default=10.0, help="a new part of the .rrd every so often")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
     args = ap.parse_args(argv)
-    endpoint = f"tcp/127.0.0.1:{args.zenoh_port}"
+    endpoint = f"tcp/{LOOPBACK}:{args.zenoh_port}"
     router = open_router(endpoint)
     stop = threading.Event()
 
@@ -106,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
             acq += ["--set", s]
         procs.append(_spawn(acq))
     print(f"zenoh router        {endpoint}")
-    print(f"overview            http://127.0.0.1:{args.api_port}/   (OpenAPI: /docs, live: /stream)")
+    print(f"overview            http://{LOOPBACK}:{args.api_port}/   (OpenAPI: /docs, live: /stream)")
     print(f"store               {args.db}")
     print(f"rerun recording     {args.rrd}   (open with: rerun {args.rrd})")
     if args.web:

@@ -1,0 +1,70 @@
+"""The API's app factory: the store and the bus at startup, the 404 page, the static files and
+the routers (services.api.routes); no route does numerical work (that is adhesion's)."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+from contextlib import asynccontextmanager
+from html import escape
+
+from fastapi import FastAPI
+from fastapi.responses import HTMLResponse, JSONResponse
+from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from services.api.hub import Hub
+from services.api.routes import ROUTERS
+from services.api.routes.overview import STATIC
+from services.api.settings import TOKEN_ENV, ApiSettings
+from services.store import Store
+
+BUS_KINDS = ("estimate", "alarm", "event")  # what the API keeps: sample batches (MB/s on a train) never reach it
+
+
+@asynccontextmanager
+async def lifespan(app: FastAPI):
+    settings: ApiSettings = app.state.settings
+    store = Store(settings.db)
+    hub = app.state.hub = Hub(store, settings.flush_period)
+    app.state.session, app.state.subs = None, []
+    if settings.connect or settings.zenoh_config:
+        import zenoh
+
+        from services.bus.sessions import session_config
+
+        conf = session_config("client", connect=settings.connect or None, config_file=settings.zenoh_config)
+        app.state.session = await asyncio.to_thread(zenoh.open, conf)
+        app.state.subs = [app.state.session.declare_subscriber(f"adhesion/*/*/{kind}", hub.on_bus)
+                          for kind in BUS_KINDS]  # fmt: skip
+    try:
+        yield
+    finally:
+        for sub in app.state.subs:
+            sub.undeclare()
+        if app.state.session is not None:
+            await asyncio.to_thread(app.state.session.close)
+        hub.close()
+        store.close()
+
+
+async def not_found_page(request, exc: StarletteHTTPException):
+    """A person with a browser gets a page; programs get FastAPI's JSON."""
+    if exc.status_code == 404 and "text/html" in request.headers.get("accept", ""):
+        body = (f"<!doctype html><meta charset='utf-8'><title>Not found</title><h1>Not found</h1>"
+                f"<p>{escape(str(exc.detail))}</p><p><a href='/'>Back to the overview</a></p>")  # fmt: skip
+        return HTMLResponse(body, status_code=404)
+    return JSONResponse({"detail": exc.detail}, status_code=exc.status_code, headers=exc.headers)
+
+
+def create_app(settings: ApiSettings | None = None, rig=None) -> FastAPI:
+    """The API over a store and (if configured) the bus; ``rig`` for the curve fit and reports."""
+    app = FastAPI(title="adhesion", summary="Wheel-rail adhesion of every axle, live", lifespan=lifespan)
+    app.state.settings = settings = settings or ApiSettings()
+    app.state.rig = rig
+    app.state.token = settings.token if settings.token is not None else os.environ.get(TOKEN_ENV) or None
+    app.add_exception_handler(StarletteHTTPException, not_found_page)
+    app.mount("/static", StaticFiles(directory=STATIC), name="static")
+    for router in ROUTERS:
+        app.include_router(router)
+    return app

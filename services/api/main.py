@@ -1,0 +1,37 @@
+"""`adhesion api`: the API service (REST, SSE, WebSocket; OpenAPI at /docs) under uvicorn."""
+
+from __future__ import annotations
+
+import argparse
+
+from services.api.app import create_app
+from services.api.settings import TOKEN_ENV, ApiSettings
+from services.options import DEFAULT_API_PORT, LOOPBACK, add_bus_options, add_db_option, bus_endpoints
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="adhesion api", description=__doc__)
+    add_db_option(ap)
+    add_bus_options(ap, optional=True)
+    ap.add_argument("--host", default=LOOPBACK, help=f"bind address ({LOOPBACK} unless told otherwise)")
+    ap.add_argument("--port", type=int, default=DEFAULT_API_PORT)
+    ap.add_argument("--rerun-url", help="the Rerun web viewer's address, linked from the overview page")
+    ap.add_argument("--token-file", help=f"file holding the bearer token for changes (else ${TOKEN_ENV})")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    import uvicorn
+
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    token = None
+    if args.token_file:
+        with open(args.token_file) as fh:
+            token = fh.read().strip() or None
+        if token is None:
+            ap.error(f"--token-file {args.token_file}: the file is empty")
+    settings = ApiSettings(db=args.db, connect=bus_endpoints(args), host=args.host, port=args.port, token=token,
+                           zenoh_config=args.zenoh_config, rerun_url=args.rerun_url)  # fmt: skip
+    uvicorn.run(create_app(settings), host=args.host, port=args.port, timeout_graceful_shutdown=2, log_level="info")
+    return 0

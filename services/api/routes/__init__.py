@@ -1,0 +1,8 @@
+"""One router module per resource; to add an endpoint, add it to its resource's module (or a new
+module listed here)."""
+
+from services.api.routes import alarms, axles, events, health, live, overview, sessions
+
+ROUTERS = [overview.router, health.router, axles.router, alarms.router, sessions.router, events.router, live.router]
+
+__all__ = ["ROUTERS"]

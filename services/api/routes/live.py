@@ -1,0 +1,40 @@
+"""Estimates, alarms and events as they arrive: Server-Sent Events and a WebSocket."""
+
+from __future__ import annotations
+
+import asyncio
+
+from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
+from fastapi.sse import EventSourceResponse, ServerSentEvent
+
+from services.api.hub import Hub
+
+router = APIRouter(tags=["live"])
+
+
+async def _messages(hub: Hub):
+    loop = asyncio.get_running_loop()
+    q: asyncio.Queue = asyncio.Queue(maxsize=10_000)
+    hub.listeners.add((loop, q))
+    try:
+        while True:
+            yield await q.get()
+    finally:
+        hub.listeners.discard((loop, q))
+
+
+@router.get("/stream", response_class=EventSourceResponse)
+async def stream(request: Request):
+    """Estimates and alarms as they arrive (Server-Sent Events: event 'estimate' or 'alarm')."""
+    async for kind, msg in _messages(request.app.state.hub):
+        yield ServerSentEvent(data=msg, event=kind)
+
+
+@router.websocket("/ws")
+async def websocket(ws: WebSocket):
+    await ws.accept()
+    try:
+        async for kind, msg in _messages(ws.app.state.hub):
+            await ws.send_json({"event": kind, "data": msg})
+    except WebSocketDisconnect:
+        pass

@@ -1,0 +1,23 @@
+"""The API's settings, with their defaults written once (services.options)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from services.options import DEFAULT_API_PORT, DEFAULT_DB, LOOPBACK
+
+STALE_AFTER = 1.0  # s without a new estimate: the axle is stale
+GAP_AFTER = 0.25  # s between consecutive stored estimates that is reported as a gap
+TOKEN_ENV = "ADHESION_API_TOKEN"
+
+
+@dataclass
+class ApiSettings:
+    db: str = DEFAULT_DB
+    connect: list[str] = field(default_factory=list)  # zenoh endpoints; empty: no bus
+    host: str = LOOPBACK
+    port: int = DEFAULT_API_PORT
+    flush_period: float = 0.1  # s between store commits
+    token: str | None = None  # bearer token for the endpoints that change state; None: they refuse
+    zenoh_config: str | None = None  # a zenoh JSON5 file (TLS, user and password: docker/secure)
+    rerun_url: str | None = None  # the Rerun web viewer, linked from the overview's tiles

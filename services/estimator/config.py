@@ -1,0 +1,22 @@
+"""The estimator service's settings."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from adhesion.detect import ConditionSettings
+from adhesion.estimators import EstimatorSettings
+from adhesion.readhesion import ReadhesionSettings
+
+STATUS_PERIOD = 0.5  # s of sample time between status messages of an axle
+
+
+@dataclass
+class EstimatorServiceConfig:
+    vehicle: str = "*"  # a vehicle name, or * for all
+    identity: str = "estimator"  # issuer written into commands
+    estimate_rate: float = 100.0  # Hz of published estimates
+    control: bool = True  # publish torque-limit commands
+    estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
+    conditions: ConditionSettings = field(default_factory=ConditionSettings)
+    readhesion: ReadhesionSettings = field(default_factory=ReadhesionSettings)

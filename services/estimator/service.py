@@ -1,0 +1,110 @@
+"""The estimator service: sample batches of one or many axles in; estimates (decimated), torque-limit
+commands and low-adhesion alarms out. The library's OnlineEstimator and ReadhesionController
+do the work; this module only moves bytes.
+
+A malformed batch is counted and dropped; gaps, duplicates and reordering are counted by
+sequence number; estimates carry no NaN (null on the wire).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import threading
+import time
+
+import zenoh
+
+from adhesion.estimators import EstimatorSettings
+from adhesion.estimators.online import warm_up
+from adhesion.params import Rig, load_rig
+from services import bus
+from services.estimator.config import EstimatorServiceConfig
+from services.estimator.worker import AxleWorker
+from services.options import add_bus_options, open_session
+
+log = logging.getLogger("adhesion.estimator")
+# batches held for the worker. Deep on purpose: once it stays full the bus holds the sources back
+# only for a while and then drops (1 000 lost 616 batches in a 2-minute soak of 8 axles)
+QUEUE_BATCHES = 10_000
+IDLE_POLL = 0.0002  # s between looks at an empty queue
+
+
+class EstimatorService:
+    """Subscribes to the samples of every axle of a vehicle (or of all) and serves each in turn."""
+
+    def __init__(self, config: EstimatorServiceConfig, session: zenoh.Session, rig: Rig | None = None):
+        self.config = config
+        self.session = session
+        self.rig = rig or load_rig()
+        self.workers: dict[tuple[str, str], AxleWorker] = {}
+        self.malformed = 0
+        self._sub = None
+        self.ready = threading.Event()  # set once the kernels are loaded and the samples subscribed
+
+    def _decode(self, sample):
+        try:
+            vehicle, axle, _ = bus.parse_key(str(sample.key_expr))
+            return vehicle, axle, bus.decode_samples(sample.payload.to_bytes())
+        except bus.CodecError as exc:
+            self.malformed += 1
+            log.warning("sample batch dropped: %s", exc)
+            return None
+
+    def run(self, stop: threading.Event) -> None:
+        started = time.monotonic()
+        warm_up(self.rig, self.config.estimator)  # before the first batch waits on a compiler
+        log.info("kernels ready in %.2f s", time.monotonic() - started)
+        pattern = f"adhesion/{self.config.vehicle}/*/samples"
+        # pulled from zenoh's own queue by this thread: no Python callback on zenoh's threads, so
+        # the two do not contend for the interpreter at every batch (about a third less CPU)
+        self._sub = self.session.declare_subscriber(pattern, zenoh.handlers.FifoChannel(QUEUE_BATCHES))
+        self.ready.set()
+        try:
+            while True:
+                sample = self._sub.try_recv()
+                if sample is None:
+                    if stop.is_set():
+                        break
+                    stop.wait(IDLE_POLL)
+                    continue
+                item = self._decode(sample)
+                if item is None:
+                    continue
+                vehicle, axle, batch = item
+                worker = self.workers.get((vehicle, axle))
+                if worker is None:
+                    worker = self.workers[(vehicle, axle)] = AxleWorker(vehicle, axle, self.rig, self.config,
+                                                                        self.session)  # fmt: skip
+                try:
+                    worker.handle(batch)
+                except Exception:  # one axle's bad batch must not stop the others
+                    worker.stats.malformed += 1
+                    log.exception("batch of %s/%s could not be processed", vehicle, axle)
+        finally:
+            self._sub.undeclare()
+            for w in self.workers.values():
+                w.close()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="adhesion estimate", description=__doc__)
+    ap.add_argument("--vehicle", default="*", help="a vehicle's axles, or * for all")
+    ap.add_argument("--measurements", default="z2", choices=("z1", "z2", "z3"))
+    ap.add_argument("--no-control", action="store_true", help="estimate only, publish no torque limits")
+    add_bus_options(ap)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO)
+    cfg = EstimatorServiceConfig(vehicle=args.vehicle, control=not args.no_control,
+                                 estimator=EstimatorSettings(measurements=args.measurements))  # fmt: skip
+    stop = threading.Event()
+    with open_session(args) as session:
+        try:
+            EstimatorService(cfg, session).run(stop)
+        except KeyboardInterrupt:
+            stop.set()
+    return 0

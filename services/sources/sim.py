@@ -1,0 +1,140 @@
+"""The simulator source: a scenario published as sample batches, paced in real time or N times
+faster, applying the torque limits that come back on the axle's command key (the closed loop
+of thesis Figure 4-15 across processes), with sensor faults injected for rehearsals.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+import zenoh
+
+from adhesion.faults import FaultInjector
+from adhesion.params import ParameterError
+from adhesion.scenario import load_scenario
+from adhesion.simulate import Simulator
+from services import bus
+from services.bus.sessions import reliable_publisher
+from services.sources.base import CommandGate, SourceStats
+
+
+@dataclass
+class SimSourceConfig:
+    vehicle: str = "rig"
+    axle: str = "axle1"
+    scenario: str = "ch5_base"
+    overrides: dict = field(default_factory=dict)
+    batch: float = 0.01  # s of samples per message
+    speed: float = 1.0  # x real time; inf: as fast as the bus takes them
+    accept_commands_from: str = "estimator"  # issuer identity whose commands are applied
+    command_timeout: float = 0.5  # s: without a fresh command the limit lapses to none
+    max_command_age: float = 0.1  # s of sample time: a command computed from older samples is refused
+    repeat: bool = False  # run the programme again and again, its times continuing
+    faults: tuple = ()  # adhesion.faults.FaultInjector: sensor faults on the published samples (rehearsals)
+
+
+class SimSource:
+    def __init__(self, config: SimSourceConfig, session: zenoh.Session):
+        self.config = config
+        self.session = session
+        self.scenario = load_scenario(config.scenario, config.overrides)
+        self.sim = Simulator(self.scenario)
+        self.stats = SourceStats()
+        self.commands = CommandGate(config.vehicle, config.axle, config.accept_commands_from, self.stats,
+                                    config.command_timeout, config.max_command_age)  # fmt: skip
+        self.samples_key = bus.key(config.vehicle, config.axle, "samples")
+        self.command_key = self.commands.key
+        self.status_key = bus.key(config.vehicle, config.axle, "status")
+
+    def run(self, stop: threading.Event | None = None) -> SourceStats:
+        cfg = self.config
+        stop = stop or threading.Event()
+        n = max(1, int(round(cfg.batch * self.scenario.sample_rate)))
+        pub = reliable_publisher(self.session, self.samples_key)
+        status = self.session.declare_publisher(self.status_key)
+        sub = self.session.declare_subscriber(self.command_key, self.commands.on_sample)
+        offset = 0.0  # s added to the times of a repeated programme
+        try:
+            status.put(bus.encode_message("status", cfg.vehicle, cfg.axle, 0, t=0.0, state="running"))
+            start = time.monotonic()
+            seq = 0
+            while not stop.is_set():
+                if self.sim.done:
+                    if not cfg.repeat:
+                        break
+                    offset += self.sim.t
+                    self.sim = Simulator(self.scenario)
+                limit = self.commands.limit()
+                if math.isfinite(limit):
+                    self.stats.limits_applied += 1
+                self.stats.last_limit = limit
+                batch = self.sim.step(n, torque_limit=limit)
+                if offset:
+                    batch["t"] = batch["t"] + offset
+                for inject in cfg.faults:  # the plant stays sound; only what the sensors report fails
+                    batch = inject(batch)
+                pub.put(bus.encode_samples(batch, seq))
+                self.commands.published_t = float(batch["t"][-1])
+                seq += 1
+                self.stats.batches += 1
+                self.stats.samples += len(batch["t"])
+                if math.isfinite(cfg.speed):
+                    wait = start + (offset + self.sim.t) / cfg.speed - time.monotonic()
+                    if wait > 0:
+                        stop.wait(wait)
+            status.put(bus.encode_message("status", cfg.vehicle, cfg.axle, seq, t=offset + self.sim.t,
+                                          state="finished"))  # fmt: skip
+        finally:
+            sub.undeclare()
+            pub.undeclare()
+            status.undeclare()
+        return self.stats
+
+
+def parse_injection(text: str) -> FaultInjector:
+    """``KIND[:COLUMN]@START[:END]`` (times in s of the programme) as a FaultInjector."""
+    what, at, when = text.partition("@")
+    if not at:
+        raise ParameterError(f"--inject {text!r}: expected KIND[:COLUMN]@START[:END], e.g. encoder_loss@4:5")
+    kind, _, column = what.partition(":")
+    try:
+        times = [float(x) for x in when.split(":")]
+    except ValueError:
+        raise ParameterError(f"--inject {text!r}: the times after @ must be numbers of seconds") from None
+    if len(times) not in (1, 2):
+        raise ParameterError(f"--inject {text!r}: give START or START:END after @")
+    extra = {"column": column} if column else {}
+    return FaultInjector(kind, times[0], times[1] if len(times) == 2 else math.inf, **extra)
+
+
+
+
+NAME = "sim"
+
+
+def add_arguments(ap: argparse.ArgumentParser) -> None:
+    g = ap.add_argument_group("simulated rig (the default source)")
+    g.add_argument("--scenario", default="ch5_base")
+    g.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scenario override")
+    g.add_argument("--repeat", action="store_true", help="run the programme again and again")
+    g.add_argument("--inject", action="append", default=[], metavar="KIND[:COLUMN]@START[:END]",
+                   help="a sensor fault on the simulated samples, e.g. encoder_loss@4:5, frozen:u_beta@3:3.5, "
+                        "gain:i_alpha@6 (kinds: encoder_loss, frozen, nan, gain)")  # fmt: skip
+
+
+def selected(args: argparse.Namespace) -> bool:
+    return True  # the default, when no other source is asked for
+
+
+def from_args(args: argparse.Namespace, session: zenoh.Session) -> SimSource:
+    from adhesion.params import assignments_to_table
+
+    faults = tuple(parse_injection(text) for text in args.inject)
+    cfg = SimSourceConfig(vehicle=args.vehicle, axle=args.axle, scenario=args.scenario, batch=args.batch,
+                          speed=args.speed, overrides=assignments_to_table(args.set), repeat=args.repeat,
+                          faults=faults)  # fmt: skip
+    return SimSource(cfg, session)

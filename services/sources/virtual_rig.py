@@ -1,0 +1,109 @@
+"""`adhesion virtual-rig`: the simulator behind an OPC UA server shaped like the rig's gateway
+(a tool beside the sources, for rehearsing the OPC UA path without the rig).
+
+Each sample's values share one SourceTimestamp, the sample time (from 2000-01-01 UTC); the
+torque_limit tag is writable and read before every few milliseconds of programme.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import math
+import threading
+import time
+
+from adhesion.scenario import load_scenario
+from adhesion.simulate import Simulator
+from services.options import DEFAULT_OPCUA_PORT
+from services.sources.opcua import FLOAT_SIGNALS, INT_SIGNALS, NAMESPACE, stamp
+
+
+class VirtualRig:
+    """The simulator behind an OPC UA server shaped like the rig's gateway."""
+
+    def __init__(self, scenario_name: str, overrides: dict | None = None, port: int = DEFAULT_OPCUA_PORT,
+                 speed: float = 1.0):  # fmt: skip
+        self.scenario = load_scenario(scenario_name, overrides or {})
+        self.sim = Simulator(self.scenario)
+        self.port, self.speed = port, speed
+        self.url = f"opc.tcp://127.0.0.1:{port}/adhesion/"
+        self.tpa = self.scenario.rig.load.torque_per_amp
+        self.ready = threading.Event()
+        self.samples = 0
+        self.limits_seen: list[float] = []
+
+    async def serve(self, stop: threading.Event) -> None:
+        from asyncua import Server, ua
+
+        server = Server()
+        await server.init()
+        server.set_endpoint(self.url)
+        server.set_server_name("adhesion virtual rig")
+        idx = await server.register_namespace(NAMESPACE)
+        rig = await server.nodes.objects.add_object(idx, "Rig")
+        nodes = {}
+        for name in FLOAT_SIGNALS:
+            nodes[name] = await rig.add_variable(ua.NodeId(f"Rig.{name}", idx), name, 0.0)
+        for name in INT_SIGNALS:
+            nodes[name] = await rig.add_variable(
+                ua.NodeId(f"Rig.{name}", idx), name, ua.Variant(0, ua.VariantType.Int64)
+            )
+        limit_node = await rig.add_variable(ua.NodeId("Rig.torque_limit", idx), "torque_limit", 1e9)
+        await limit_node.set_writable()
+        async with server:
+            self.ready.set()
+            start = time.monotonic()
+            chunk = max(1, int(round(0.005 * self.scenario.sample_rate)))
+            while not self.sim.done and not stop.is_set():
+                limit = float(await limit_node.read_value())
+                limit = math.inf if limit >= 1e9 else max(0.0, limit)
+                self.limits_seen.append(limit)
+                b = self.sim.step(chunk, torque_limit=limit)
+                current = b["t_load"] / self.tpa  # what the Hall clamp reports [A]
+                for k in range(len(b["t"])):
+                    ts = stamp(float(b["t"][k]))
+                    for name in FLOAT_SIGNALS:
+                        v = current[k] if name == "generator_current" else b[name][k]
+                        await server.write_attribute_value(
+                            nodes[name].nodeid, ua.DataValue(ua.Variant(float(v), ua.VariantType.Double),
+                                                             SourceTimestamp=ts))  # fmt: skip
+                    for name in INT_SIGNALS:
+                        await server.write_attribute_value(
+                            nodes[name].nodeid, ua.DataValue(ua.Variant(int(b[name][k]), ua.VariantType.Int64),
+                                                             SourceTimestamp=ts))  # fmt: skip
+                self.samples += len(b["t"])
+                wait = start + self.sim.t / self.speed - time.monotonic()
+                await asyncio.sleep(max(0.0, wait))
+            # the programme is over; the gateway stays up (with its last values) until stopped
+            while not stop.is_set():
+                await asyncio.sleep(0.05)
+
+    def run(self, stop: threading.Event) -> None:
+        asyncio.run(self.serve(stop))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="adhesion virtual-rig", description=__doc__)
+    ap.add_argument("--scenario", default="ch5_water")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--port", type=int, default=DEFAULT_OPCUA_PORT)
+    ap.add_argument("--rate", type=float, default=1000.0, help="samples per second on the gateway")
+    ap.add_argument("--speed", type=float, default=1.0)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    from adhesion.params import assignments_to_table
+
+    over = {**assignments_to_table(args.set), "sample_rate": args.rate}
+    rig = VirtualRig(args.scenario, over, args.port, args.speed)
+    print(f"virtual rig         {rig.url}", flush=True)
+    stop = threading.Event()
+    try:
+        rig.run(stop)
+    except KeyboardInterrupt:
+        stop.set()
+    return 0
