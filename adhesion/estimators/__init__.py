@@ -6,8 +6,8 @@ The kinds of Kalman filter are registered in :data:`ESTIMATOR_KINDS` (steps.py);
 
 from adhesion.estimators import loops, steps
 from adhesion.estimators.filters import MEASUREMENT_SETS, EstimatorSettings, KalmanEstimator
+from adhesion.estimators.kinds import ESTIMATOR_KINDS
 from adhesion.estimators.replay import ReplayReport, estimate_recording
-from adhesion.estimators.steps import ESTIMATOR_KINDS
 
 __all__ = [
     "ESTIMATOR_KINDS",

@@ -19,12 +19,12 @@ Work arrays travel as named tuples, allocated once per filter by :func:`make_wor
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
+from adhesion.estimators.kinds import EKF, ESTIMATOR_KINDS, UKF, EstimatorKind  # noqa: F401 (re-exported)
 from adhesion.estimators.linalg import all_finite, cholesky_lower, robust_factor
 from adhesion.estimators.model import (
     COMPACT,
@@ -45,24 +45,6 @@ from adhesion.estimators.model import (
     stage_voltages,
     substeps,
 )
-
-UKF, EKF = 0, 1
-
-
-@dataclass(frozen=True)
-class EstimatorKind:
-    name: str
-    code: int  # the branch of :func:`predict`
-    description: str
-
-
-ESTIMATOR_KINDS = {
-    k.name: k
-    for k in (
-        EstimatorKind("ukf", UKF, "unscented Kalman filter (thesis 4.5, 5.1): sigma points through the plant"),
-        EstimatorKind("ekf", EKF, "extended Kalman filter (thesis 4.4): the plant's Jacobian by central differences"),
-    )
-}
 
 # filter constants vector
 K_ALPHA, K_BETA, K_KAPPA, K_GATE, N_K = range(5)

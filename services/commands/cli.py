@@ -7,6 +7,7 @@ import math
 import sys
 from pathlib import Path
 
+from adhesion.estimators.kinds import ESTIMATOR_KINDS
 from adhesion.params import ParameterError, assignments_to_table, deep_merge
 from adhesion.recording import RecordingError
 from services.options import add_db_option
@@ -139,7 +140,7 @@ def _estimator_settings(args):
 
     base, conditions = load_estimator_config(args.config) if getattr(args, "config", None) else (None, None)
     changes = {}
-    if args.estimator in ("ukf", "ekf"):
+    if args.estimator in ESTIMATOR_KINDS:
         changes["kind"] = args.estimator
     if args.measurements:
         changes["measurements"] = args.measurements
@@ -158,7 +159,9 @@ def _estimator_settings(args):
 def _add_estimator_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rig", metavar="RIG.toml", help="rig file (default: the shipped Huddersfield rig)")
     p.add_argument("--motor", metavar="SECTION", help="motor variant of the rig file, e.g. motor_b")
-    p.add_argument("--estimator", choices=("kf", "ekf", "ukf"), default="ukf")
+    p.add_argument("--estimator", choices=("kf", *ESTIMATOR_KINDS), default="ukf",
+                   help="kf: the linear filter of thesis 4.3; " + "; ".join(
+                       f"{k.name}: {k.description}" for k in ESTIMATOR_KINDS.values()))  # fmt: skip
     p.add_argument("--measurements", choices=("z1", "z2", "z3", "motor"), help="thesis 5-3..5-5 (motor: 4-25)")
     p.add_argument("--formulation", choices=("compact", "thesis"), help="state layout (default compact)")
     p.add_argument("--noise", choices=("sensors", "thesis"), help="Q and R from the rig's sensors or the thesis")

@@ -1,0 +1,65 @@
+"""The rules of ARCHITECTURE.md that the code can be held to: the library imports no service,
+no function grows past about 80 lines (numba kernels that are one formula excepted, by name),
+and adding an estimator kind takes its registry entry alone on the Python side."""
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("adhesion", "services", "dashboard")
+MAX_LINES = 80
+# compiled kernels whose length is one formula: the filters' process integration (one RK4/Heun
+# of the plant for both formulations) and the simulator's sample (control ticks, sub-steps, energy)
+LONG_KERNELS = {"adhesion/estimators/model.py:process", "adhesion/simulate.py:_advance"}
+
+
+def functions():
+    for package in PACKAGES:
+        for path in sorted((ROOT / package).rglob("*.py")):
+            tree = ast.parse(path.read_text())
+            for node in ast.walk(tree):
+                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    yield path.relative_to(ROOT).as_posix(), node
+
+
+def test_no_function_is_longer_than_80_lines():
+    long = []
+    for where, node in functions():
+        lines = node.end_lineno - node.lineno + 1
+        compiled = any("njit" in ast.unparse(d) for d in node.decorator_list)
+        if lines > MAX_LINES and not (compiled and f"{where}:{node.name}" in LONG_KERNELS):
+            long.append(f"{where}:{node.name} ({lines} lines)")
+    assert not long, long
+
+
+def test_the_library_imports_no_service():
+    for path in (ROOT / "adhesion").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            bad = [n for n in names if n.split(".")[0] in ("services", "dashboard")]
+            assert not bad, (path, bad)
+
+
+def test_estimator_kinds_come_from_one_registry():
+    from adhesion.estimators import ESTIMATOR_KINDS, EstimatorSettings, KalmanEstimator
+    from adhesion.params import load_rig
+    from services.commands.cli import build_parser
+
+    assert set(ESTIMATOR_KINDS) == {"ukf", "ekf"}
+    # the settings, the CLI and the filter read the registry, not lists of their own
+    fields = {f.name: f for f in __import__("dataclasses").fields(EstimatorSettings)}
+    assert fields["kind"].metadata["choices"] == tuple(ESTIMATOR_KINDS)
+    replay = build_parser()._subparsers._group_actions[0].choices["replay"]
+    choice = next(a for a in replay._actions if a.dest == "estimator").choices
+    assert tuple(choice) == ("kf", *ESTIMATOR_KINDS)
+    rig = load_rig()
+    for name, kind in ESTIMATOR_KINDS.items():
+        assert KalmanEstimator(rig, EstimatorSettings(kind=name)).kind == kind.code
+    with pytest.raises(ValueError, match="is not one of"):
+        EstimatorSettings(kind="particle")
