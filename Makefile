@@ -4,7 +4,10 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 OUT    ?= out
 SCENARIO ?= ch5_base
-export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba_cache
+# numba's cache notices a change to a kernel's own file, not to the kernels it inlines from
+# another: one cache per state of the library's sources, so a stale kernel is never loaded
+SRC_HASH := $(shell cat $$(find adhesion -name '*.py' | sort) | sha1sum | cut -c1-12)
+export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba_cache/$(SRC_HASH)
 export MPLBACKEND ?= Agg
 
 .PHONY: install browser run simulate test lint bench clean

@@ -147,54 +147,6 @@ def _rk4(x, h, u_a, u_b, mu0, d, lc, lt, contact, p, k1, k2, k3, k4, xt, pw, ene
 
 
 @njit(cache=True, error_model="numpy")
-def _record_sample(row, noise, t, x, tl, w_ref, mu0, d, gamma, v, c_r, c_w, w_r_counts, w_w_counts, torque_limit,
-                   sp, p):  # fmt: skip
-    """The sensors' view of the plant at one sample, and the truth, into a row of RECORDING
-    columns (the voltages, the torque command, the force and torque are written by the drive)."""
-    w_m = x[plant.W_M]
-    w_r = x[plant.W_R]
-    w_w = w_m / p[P_GEAR]
-    row[0] = t
-    if sp[S_NOISE] > 0.0:
-        row[1] = x[plant.I_A] + sp[S_I_STD] * noise[0]
-        row[2] = x[plant.I_B] + sp[S_I_STD] * noise[1]
-        row[5] = w_m + sp[S_W_STD] * noise[4]
-    else:
-        row[1] = x[plant.I_A]
-        row[2] = x[plant.I_B]
-        row[5] = w_m
-    if sp[S_ENCODERS] > 0.0:
-        row[6] = w_r_counts
-        row[7] = w_w_counts
-    else:
-        row[6] = w_r
-        row[7] = w_w
-    if sp[S_HALL] > 0.0:
-        tpa = sp[S_TORQUE_PER_AMP]
-        current = tl / tpa
-        row[8] = tpa * (current * (1.0 + sp[S_CLAMP_GAIN]) + sp[S_CLAMP_OFFSET] + sp[S_CLAMP_STD] * noise[5])
-    else:
-        row[8] = tl
-    row[9] = c_r
-    row[10] = c_w
-    row[12] = mu0
-    row[13] = friction_coefficient(mu0, d, p[P_B], gamma * (v if v > 0.0 else -v))
-    row[14] = gamma
-    row[17] = tl
-    row[18] = w_r
-    row[19] = w_m
-    row[20] = w_w
-    row[21] = x[plant.I_A]
-    row[22] = x[plant.I_B]
-    row[23] = x[plant.PSI_A]
-    row[24] = x[plant.PSI_B]
-    row[25] = d
-    row[26] = v
-    row[27] = w_ref
-    row[28] = torque_limit
-
-
-@njit(cache=True, error_model="numpy")
 def _advance(
     n,
     k0,
@@ -256,6 +208,7 @@ def _advance(
         tl = lc * x[plant.W_R] + lt
         w_m = x[plant.W_M]
         w_r = x[plant.W_R]
+        w_w = w_m / p[P_GEAR]
         v = plant.rolling_speed(w_m, w_r, p)
         gamma = plant.creepage_of(w_m, w_r, p) if contact > 0.0 else 0.0
 
@@ -269,8 +222,44 @@ def _advance(
         scale = two_pi / (ppr * window * dt)
 
         row = out[j]
-        _record_sample(row, noise[j], t, x, tl, w_ref, mu0, d, gamma, v, c_r, c_w,
-                       (c_r - ring[1, old]) * scale, (c_w - ring[0, old]) * scale, torque_limit, sp, p)  # fmt: skip
+        row[0] = t
+        if sp[S_NOISE] > 0.0:
+            row[1] = x[plant.I_A] + sp[S_I_STD] * noise[j, 0]
+            row[2] = x[plant.I_B] + sp[S_I_STD] * noise[j, 1]
+            row[5] = w_m + sp[S_W_STD] * noise[j, 4]
+        else:
+            row[1] = x[plant.I_A]
+            row[2] = x[plant.I_B]
+            row[5] = w_m
+        if sp[S_ENCODERS] > 0.0:
+            row[6] = (c_r - ring[1, old]) * scale
+            row[7] = (c_w - ring[0, old]) * scale
+        else:
+            row[6] = w_r
+            row[7] = w_w
+        if sp[S_HALL] > 0.0:
+            tpa = sp[S_TORQUE_PER_AMP]
+            current = tl / tpa
+            row[8] = tpa * (current * (1.0 + sp[S_CLAMP_GAIN]) + sp[S_CLAMP_OFFSET] + sp[S_CLAMP_STD] * noise[j, 5])
+        else:
+            row[8] = tl
+        row[9] = c_r
+        row[10] = c_w
+        row[12] = mu0
+        row[13] = friction_coefficient(mu0, d, p[P_B], gamma * (v if v > 0.0 else -v))
+        row[14] = gamma
+        row[17] = tl
+        row[18] = w_r
+        row[19] = w_m
+        row[20] = w_w
+        row[21] = x[plant.I_A]
+        row[22] = x[plant.I_B]
+        row[23] = x[plant.PSI_A]
+        row[24] = x[plant.PSI_B]
+        row[25] = d
+        row[26] = v
+        row[27] = w_ref
+        row[28] = torque_limit
 
         # the drive: n_ctrl control ticks, each integrated in stiffness-sized sub-steps
         for c in range(n_ctrl):

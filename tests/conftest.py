@@ -1,7 +1,12 @@
+import hashlib
 import os
 from pathlib import Path
 
-os.environ.setdefault("NUMBA_CACHE_DIR", str(Path(__file__).resolve().parents[1] / ".numba_cache"))
+ROOT = Path(__file__).resolve().parents[1]
+# one numba cache per state of the library's sources, as the Makefile keys it: numba notices a
+# change to a kernel's own file, not to the kernels it inlines from another
+_SOURCES = hashlib.sha1(b"".join(p.read_bytes() for p in sorted((ROOT / "adhesion").rglob("*.py")))).hexdigest()
+os.environ.setdefault("NUMBA_CACHE_DIR", str(ROOT / ".numba_cache" / _SOURCES[:12]))
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 import pytest  # noqa: E402

@@ -11,7 +11,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("adhesion", "services", "dashboard")
 MAX_LINES = 80
 # compiled kernels whose length is one formula: the filters' process integration (one RK4/Heun
-# of the plant for both formulations) and the simulator's sample (control ticks, sub-steps, energy)
+# of the plant for both formulations) and the simulator's sample (sensors, control ticks,
+# sub-steps); split in two, the simulator ran 5-10 % slower (bench_simulate), so it stays whole
 LONG_KERNELS = {"adhesion/estimators/model.py:process", "adhesion/simulate.py:_advance"}
 
 

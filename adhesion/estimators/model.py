@@ -85,18 +85,37 @@ def _by_form(name: str, missing: int = -1) -> tuple[int, int]:
     return tuple(STATE_INDEX[f].get(name, missing) for f in (COMPACT, THESIS))
 
 
-# state indices the compiled code reads (global tuples are constants to numba), indexed by formulation
-IX_W_M = _by_form("omega_motor")
-IX_W_R = _by_form("omega_roller")
-IX_MU0 = (STATE_INDEX[COMPACT]["log_mu0"], STATE_INDEX[THESIS]["mu0"])  # log mu0 (compact) or mu0 (thesis)
-IX_T_LOAD = _by_form("t_load")
-IX_U = (-1, STATE_INDEX[THESIS]["u_alpha"])  # u_alpha; u_beta follows it
-IX_LOGIT_D = _by_form("logit_residual_ratio")
-IX_THETA_R = _by_form("theta_roller")
-IX_GAMMA = _by_form("creepage")
-IX_FORCE = _by_form("creep_force")
-IX_MU = _by_form("mu")
-N_ACTIVE_OF = (N_ACTIVE[COMPACT], N_ACTIVE[THESIS])
+# state indices the compiled code reads, per formulation (C_: compact, T_: thesis; module ints are
+# constants to numba, and a select between two of them costs nothing, unlike a tuple indexed at run time)
+C_W_M, T_W_M = _by_form("omega_motor")
+C_W_R, T_W_R = _by_form("omega_roller")
+C_MU0, T_MU0 = STATE_INDEX[COMPACT]["log_mu0"], STATE_INDEX[THESIS]["mu0"]  # log mu0 (compact) or mu0 (thesis)
+C_T_LOAD, T_T_LOAD = _by_form("t_load")
+C_LOGIT_D = STATE_INDEX[COMPACT]["logit_residual_ratio"]
+C_THETA_R = STATE_INDEX[COMPACT]["theta_roller"]
+T_U_A, T_U_B = STATE_INDEX[THESIS]["u_alpha"], STATE_INDEX[THESIS]["u_beta"]
+T_GAMMA, T_FORCE, T_MU = (STATE_INDEX[THESIS][k] for k in ("creepage", "creep_force", "mu"))
+N_ACTIVE_C, N_ACTIVE_T = N_ACTIVE[COMPACT], N_ACTIVE[THESIS]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def ix_w_m(form):
+    return C_W_M if form == COMPACT else T_W_M
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def ix_w_r(form):
+    return C_W_R if form == COMPACT else T_W_R
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def ix_mu0(form):
+    return C_MU0 if form == COMPACT else T_MU0
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def ix_t_load(form):
+    return C_T_LOAD if form == COMPACT else T_T_LOAD
 
 # measurement channels, in the order of the measurement vector the filters take
 CH_I_A, CH_I_B, CH_W_M, CH_U_A, CH_U_B, CH_W_R, CH_T_LOAD, CH_THETA_R, N_CH = range(9)
@@ -115,7 +134,7 @@ MAX_SUBSTEPS = 64
 
 @njit(cache=True, error_model="numpy")
 def n_active(fp):
-    return N_ACTIVE_OF[int(fp[F_FORM])]
+    return N_ACTIVE_C if int(fp[F_FORM]) == COMPACT else N_ACTIVE_T
 
 
 @njit(cache=True, error_model="numpy")
@@ -129,7 +148,7 @@ def passive_gain(fp):
 def residual_ratio_of(x, fp):
     """D of the friction law: from logit D in the compact formulation, else the setting."""
     if int(fp[F_FORM]) == COMPACT:
-        return 1.0 / (1.0 + math.exp(-x[IX_LOGIT_D[COMPACT]]))
+        return 1.0 / (1.0 + math.exp(-x[C_LOGIT_D]))
     return fp[F_D]
 
 
@@ -138,8 +157,8 @@ def mu0_of(x, fp):
     """mu0 from the state (exp of log mu0 in the compact formulation)."""
     form = int(fp[F_FORM])
     if form == COMPACT:
-        return math.exp(x[IX_MU0[form]])
-    return x[IX_MU0[form]]
+        return math.exp(x[ix_mu0(form)])
+    return x[ix_mu0(form)]
 
 
 @njit(cache=True, error_model="numpy")
@@ -147,8 +166,8 @@ def substeps(x, dt, p, fp):
     """Sub-steps the process integration needs over dt at state x, from the contact's stiffness."""
     form = int(fp[F_FORM])
     y = np.empty(6)
-    y[4] = x[IX_W_M[form]]
-    y[5] = x[IX_W_R[form]]
+    y[4] = x[ix_w_m(form)]
+    y[5] = x[ix_w_r(form)]
     lam = stiffness_rate(y, 1.0, p)
     # stable limits on the negative real axis: 2.78 (RK4) and 2 (Heun); sized with a margin
     limit = 2.4 if fp[F_ORDER] >= 4 else 1.6
@@ -217,10 +236,10 @@ def process(x, us, dt, n_sub, p, fp, xp, dx, k1, k2, k3, k4):
     """
     form = int(fp[F_FORM])
     d = residual_ratio_of(x, fp)
-    i_wm = IX_W_M[form]
-    i_wr = IX_W_R[form]
+    i_wm = ix_w_m(form)
+    i_wr = ix_w_r(form)
     mu0 = mu0_of(x, fp)
-    t_load = x[IX_T_LOAD[form]]
+    t_load = x[ix_t_load(form)]
     thesis = form == THESIS
     mu_min = fp[F_MU_MIN]
     if mu0 < mu_min:
@@ -242,8 +261,8 @@ def process(x, us, dt, n_sub, p, fp, xp, dx, k1, k2, k3, k4):
         w_r0 = y[5]
         st = sub * n_st
         if thesis:
-            ua0 = x[IX_U[THESIS]]
-            ub0 = x[IX_U[THESIS] + 1]
+            ua0 = x[T_U_A]
+            ub0 = x[T_U_B]
             ua1, ub1, ua2, ub2, ua3, ub3 = ua0, ub0, ua0, ub0, ua0, ub0
         else:
             ua0 = us[st, 0]
@@ -282,21 +301,29 @@ def process(x, us, dt, n_sub, p, fp, xp, dx, k1, k2, k3, k4):
                 y[i] += 0.5 * h * (k1[i] + k2[i])
     w_m = y[4]
     w_r = y[5]
-    # the slow states (friction, load, voltage) carry over; the plant's come from the integration
-    for j in range(x.shape[0]):
-        xp[j] = x[j]
-    for j in range(4):
-        xp[j] = y[j]
+    # the plant's states come from the integration; the slow ones (friction, load, voltage) carry over
+    a0, a1, a2, a3 = y[0], y[1], y[2], y[3]
+    xp[0] = a0
+    xp[1] = a1
+    xp[2] = a2
+    xp[3] = a3
     xp[i_wm] = w_m
     xp[i_wr] = w_r
     if form == COMPACT:
-        xp[IX_THETA_R[COMPACT]] = x[IX_THETA_R[COMPACT]] + theta
+        xp[C_MU0] = x[C_MU0]
+        xp[C_T_LOAD] = x[C_T_LOAD]
+        xp[C_LOGIT_D] = x[C_LOGIT_D]
+        xp[C_THETA_R] = x[C_THETA_R] + theta
     else:
+        xp[T_U_A] = x[T_U_A]
+        xp[T_U_B] = x[T_U_B]
+        xp[T_MU0] = x[T_MU0]
+        xp[T_T_LOAD] = x[T_T_LOAD]
         gamma = creepage_of(w_m, w_r, p)
         v = rolling_speed(w_m, w_r, p)
-        xp[IX_GAMMA[THESIS]] = gamma
-        xp[IX_FORCE[THESIS]] = creep_force_of(gamma, v, mu0, d, p)
-        xp[IX_MU[THESIS]] = friction_coefficient(mu0, d, p[P_B], gamma * abs(v))
+        xp[T_GAMMA] = gamma
+        xp[T_FORCE] = creep_force_of(gamma, v, mu0, d, p)
+        xp[T_MU] = friction_coefficient(mu0, d, p[P_B], gamma * abs(v))
 
 
 @njit(cache=True, error_model="numpy")
@@ -304,8 +331,8 @@ def derived(x, p, fp, out):
     """Quantities of RECORDING.md's estimates from a state, into ``out``:
     [mu0, mu, creepage, creep_force, t_e, t_load, omega_roller, omega_motor]."""
     form = int(fp[F_FORM])
-    w_m = x[IX_W_M[form]]
-    w_r = x[IX_W_R[form]]
+    w_m = x[ix_w_m(form)]
+    w_r = x[ix_w_r(form)]
     mu0 = mu0_of(x, fp)
     d = residual_ratio_of(x, fp)
     gamma = creepage_of(w_m, w_r, p)
@@ -315,11 +342,11 @@ def derived(x, p, fp, out):
     out[2] = gamma
     out[3] = creep_force_of(gamma, v, mu0, d, p)
     out[4] = electric_torque(x[0], x[1], x[2], x[3], p)
-    out[5] = x[IX_T_LOAD[form]]
+    out[5] = x[ix_t_load(form)]
     out[6] = w_r
     out[7] = w_m
 
 
 @njit(cache=True, error_model="numpy")
 def wheel_speed(x, p, fp):
-    return x[IX_W_M[int(fp[F_FORM])]] / p[P_GEAR]
+    return x[ix_w_m(int(fp[F_FORM]))] / p[P_GEAR]

@@ -27,18 +27,18 @@ from numba import njit
 from adhesion.estimators.kinds import EKF, ESTIMATOR_KINDS, UKF, EstimatorKind  # noqa: F401 (re-exported)
 from adhesion.estimators.linalg import all_finite, cholesky_lower, robust_factor
 from adhesion.estimators.model import (
+    C_LOGIT_D,
     COMPACT,
     F_FORM,
     F_MU_MAX,
     F_MU_MIN,
     F_MU_VAR_MAX,
     F_TL_MAX,
-    IX_LOGIT_D,
-    IX_MU0,
-    IX_T_LOAD,
     MAX_SUBSTEPS,
     N_CH,
     derived,
+    ix_mu0,
+    ix_t_load,
     n_active,
     passive_gain,
     process,
@@ -133,9 +133,9 @@ def make_workspace(n: int) -> tuple[PredictWork, UpdateWork]:
 
 @njit(cache=True, error_model="numpy")
 def _add_process_noise(P, dt, noise):
-    n = P.shape[0]
-    for i in range(n):
-        P[i, i] += noise.step[i] + noise.rate[i] * dt + noise.rate2[i] * dt * dt
+    step, rate, rate2 = noise.step, noise.rate, noise.rate2
+    for i in range(P.shape[0]):
+        P[i, i] += step[i] + rate[i] * dt + rate2[i] * dt * dt
 
 
 @njit(cache=True, error_model="numpy")
@@ -145,6 +145,7 @@ def ukf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
     uu = [u_a, u_b, u_a_next, u_b_next]: the stator voltage at the start and the end of the step."""
     sig, sig_f, scaled, L, xp = ws.sigmas, ws.propagated, ws.scaled, ws.factor, ws.x_next
     xs, wdev, us = ws.x_sigma, ws.weighted, ws.stage_u
+    d6, k1, k2, k3, k4 = ws.dx, ws.k1, ws.k2, ws.k3, ws.k4
     wm, wc, lam = weights.wm, weights.wc, weights.lam
     n = x.shape[0]
     m = 2 * n + 1
@@ -173,7 +174,7 @@ def ukf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
             continue
         for j in range(n):
             xs[j] = sig[s, j]
-        process(xs, us, dt, n_sub, p, fp, xp, ws.dx, ws.k1, ws.k2, ws.k3, ws.k4)
+        process(xs, us, dt, n_sub, p, fp, xp, d6, k1, k2, k3, k4)
         for j in range(n):
             sig_f[j, s] = xp[j]
     # the transform, state-major so the inner loops run over contiguous sigma points
@@ -323,14 +324,14 @@ def linear_update(x, P, z, r, state_of_channel, gate, uw):
 def guard_state(x, P, fp):
     """Keep mu0 in its physical range and its variance below the prior's; bound the load."""
     form = int(fp[F_FORM])
-    im = IX_MU0[form]
-    it = IX_T_LOAD[form]
+    im = ix_mu0(form)
+    it = ix_t_load(form)
     lo = fp[F_MU_MIN]
     hi = fp[F_MU_MAX]
     if form == COMPACT:
         lo = math.log(lo)
         hi = math.log(hi)
-        i_d = IX_LOGIT_D[COMPACT]
+        i_d = C_LOGIT_D
         if x[i_d] > 8.0:  # logit D: keep D in [3e-4, 1 - 3e-4]
             x[i_d] = 8.0
         elif x[i_d] < -8.0:
@@ -356,14 +357,14 @@ def guard_state(x, P, fp):
 def mu0_std_of(x, P, fp):
     """Standard deviation of mu0 (by the delta method from log mu0 in the compact formulation)."""
     form = int(fp[F_FORM])
-    im = IX_MU0[form]
+    im = ix_mu0(form)
     sd = math.sqrt(max(P[im, im], 0.0))
     if form == COMPACT:
         return math.exp(x[im]) * sd
     return sd
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def predict(kind, x, P, uu, dt, noise, weights, p, fp, ws):
     """The predict of an estimator kind (ESTIMATOR_KINDS); False if P could not be factored."""
     if kind == EKF:
@@ -371,7 +372,7 @@ def predict(kind, x, P, uu, dt, noise, weights, p, fp, ws):
     return ukf_predict(x, P, uu, dt, noise, weights, p, fp, ws)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def step_state(x, P, x_safe, f, z, r, uu, dt):
     """Predict over dt (skipped when dt <= 0), update with z, guard; on the state (x, P, x_safe)
     with the rest of the filter from ``f`` (FilterParts). Returns (nis, rejected, fault).
@@ -380,17 +381,25 @@ def step_state(x, P, x_safe, f, z, r, uu, dt):
     definite), 3 non-finite result. On 1 and 3 the filter restarts from the last sound state
     with the initial covariance; on 2 the prediction stands.
     """
+    # inlined (as predict and _step are) into the batch loops: a call per sample with the work
+    # tuples as arguments cost 15 % of a step (5.5 -> 6.3 us, bench_ukf); the parts go in as
+    # locals, which measured faster than reading them from the tuple in place (5.6 against 5.9 us)
+    return _step(x, P, x_safe, f.P0, f.kind, f.noise, f.weights, f.kp, f.p, f.fp, f.soc, f.ws, f.uw, z, r, uu, dt)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _step(x, P, x_safe, P0, kind, noise, weights, kp, p, fp, soc, ws, uw, z, r, uu, dt):
     fault = 0
     if dt > 0.0:
-        if not predict(f.kind, x, P, uu, dt, f.noise, f.weights, f.p, f.fp, f.ws):
+        if not predict(kind, x, P, uu, dt, noise, weights, p, fp, ws):
             fault = 1
     nis = 0.0
     rejected = 0
     if fault == 0:
-        nis, rejected = linear_update(x, P, z, r, f.soc, f.kp[K_GATE], f.uw)
+        nis, rejected = linear_update(x, P, z, r, soc, kp[K_GATE], uw)
         if not np.isfinite(nis):
             fault = 2
-        guard_state(x, P, f.fp)
+        guard_state(x, P, fp)
     if fault == 1 or not all_finite(x, P):
         if fault == 0:
             fault = 3
@@ -398,10 +407,10 @@ def step_state(x, P, x_safe, f, z, r, uu, dt):
         for i in range(n):
             x[i] = x_safe[i]
             for j in range(n):
-                P[i, j] = f.P0[i, j]
+                P[i, j] = P0[i, j]
         # restart from the latest measurements where they are states
-        for c in range(f.soc.shape[0]):
-            j = f.soc[c]
+        for c in range(soc.shape[0]):
+            j = soc[c]
             if j >= 0 and np.isfinite(z[c]):
                 x[j] = z[c]
     else:
