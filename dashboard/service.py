@@ -18,6 +18,7 @@ import zenoh
 from dashboard.rerun_view import AxleLogger, blueprint, open_recording
 from services import bus
 from services.options import DEFAULT_RERUN_GRPC_PORT, DEFAULT_RERUN_WEB_PORT, add_bus_options, open_session
+from services.refusals import Refusals
 
 log = logging.getLogger("adhesion.dashboard")
 CURVE_EVERY = 1.0  # s between redraws of the creepage-creep force picture
@@ -48,6 +49,9 @@ class Dashboard:
         self._part_started = time.monotonic()
         self.loggers: dict[str, AxleLogger] = {}
         self.malformed = 0
+        self.dropped = 0  # messages dropped because the logging loop was behind
+        self.failures = 0  # messages that could not be logged (counted, the loop goes on)
+        self.refusals = Refusals(log, "dashboard message")
         self._queue: queue.Queue = queue.Queue(maxsize=50_000)
         self._points: dict[str, deque] = {}
         self._pending: dict[str, list] = {}
@@ -70,10 +74,17 @@ class Dashboard:
                 item = bus.decode_message(payload, kind)
             else:
                 return
-        except bus.CodecError:
+        except bus.CodecError as exc:
             self.malformed += 1
+            self.refusals("codec", f"on {sample.key_expr}: {exc}")
             return
-        self._queue.put((f"{vehicle}.{axle}", kind, item))
+        except Exception as exc:  # a subscriber callback must not die of one message
+            self.refusals("error", f"{type(exc).__name__}: {exc}")
+            return
+        try:
+            self._queue.put_nowait((f"{vehicle}.{axle}", kind, item))
+        except queue.Full:  # the viewer is behind: drop rather than hold zenoh's thread
+            self.dropped += 1
 
     def _log_event(self, name: str, kind: str, msg: dict) -> None:
         if msg.get("t") is None:
@@ -110,20 +121,12 @@ class Dashboard:
 
     def _fit(self, a: np.ndarray, last: dict):
         """The Polach curve fitted to the recent points, at the latest rolling speed (or None)."""
-        from adhesion.contact import CreepModel
-        from adhesion.identify import fit_polach
-        from adhesion.params import ParameterError
+        from adhesion.identify import curve_of_points
 
         if len(a) < 50 or last.get("omega_roller") is None:
             return None
-        speed = np.full(len(a), self.rig.geometry.roller_radius * last["omega_roller"])
-        try:
-            fit = fit_polach(a[:, 0], a[:, 1], speed, self.rig)
-        except ParameterError:
-            return None
-        span = float(np.nanmax(np.abs(a[:, 0])))
-        gg = np.linspace(-span, span, 101)
-        return np.column_stack([gg, CreepModel(self.rig).force(gg, speed[0], fit.mu0, fit.residual_ratio)])
+        fit, grid, force = curve_of_points(a[:, 0], a[:, 1], np.full(len(a), last["omega_roller"]), self.rig)
+        return None if fit is None else np.column_stack([grid, force])
 
     def _rotate(self) -> None:
         for name in list(self._samples):
@@ -143,34 +146,47 @@ class Dashboard:
             self.rec.send_blueprint(blueprint(sorted(self.loggers)))
         self._part_started = time.monotonic()
 
+    def _handle(self, name: str, kind: str, item) -> None:
+        if kind in ("alarm", "event"):
+            self._log_event(name, kind, item)
+        elif kind == "samples":
+            self._samples.setdefault(name, []).append(item)
+            if sum(len(p["t"]) for p in self._samples[name]) >= SAMPLE_CHUNK:
+                self._flush_samples(name)
+        else:
+            self._pending.setdefault(name, []).append(item)
+            if len(self._pending[name]) >= 20:
+                self._flush_estimates(name)
+
+    def _flush_all(self) -> None:
+        for name in list(self._pending):
+            self._flush_estimates(name)
+        for name in list(self._samples):
+            self._flush_samples(name)
+
+    def _guarded(self, what: str, fn, *args) -> None:
+        """Run one step of the loop; a failure is counted and logged, never the end of the loop."""
+        try:
+            fn(*args)
+        except Exception as exc:
+            self.failures += 1
+            self._pending.clear()
+            self._samples.clear()
+            self.refusals("error", f"{what}: {type(exc).__name__}: {exc}")
+
     def run(self, stop: threading.Event) -> None:
         sub = self.session.declare_subscriber(self.pattern, self._on)
         try:
             while not stop.is_set() or not self._queue.empty():
                 if self.rrd and time.monotonic() - self._part_started > self.rotate_every:
-                    self._rotate()
+                    self._guarded("rotating the .rrd", self._rotate)
                 try:
                     name, kind, item = self._queue.get(timeout=0.1)
                 except queue.Empty:
-                    for name in list(self._pending):
-                        self._flush_estimates(name)
-                    for name in list(self._samples):
-                        self._flush_samples(name)
+                    self._guarded("flushing", self._flush_all)
                     continue
-                if kind in ("alarm", "event"):
-                    self._log_event(name, kind, item)
-                elif kind == "samples":
-                    self._samples.setdefault(name, []).append(item)
-                    if sum(len(p["t"]) for p in self._samples[name]) >= SAMPLE_CHUNK:
-                        self._flush_samples(name)
-                else:
-                    self._pending.setdefault(name, []).append(item)
-                    if len(self._pending[name]) >= 20:
-                        self._flush_estimates(name)
-            for name in list(self._pending):
-                self._flush_estimates(name)
-            for name in list(self._samples):
-                self._flush_samples(name)
+                self._guarded(f"logging a {kind} of {name}", self._handle, name, kind, item)
+            self._guarded("flushing", self._flush_all)
         finally:
             sub.undeclare()
             self.rec.flush()

@@ -12,6 +12,7 @@ import argparse
 
 import zenoh
 
+from services.bus.auth import KEY_ENV
 from services.bus.sessions import DEFAULT_ENDPOINT, DEFAULT_PORT, session_config
 
 DEFAULT_DB = "out/adhesion.sqlite"  # the API's store
@@ -32,6 +33,7 @@ __all__ = [
     "LOOPBACK",
     "add_axle_options",
     "add_bus_options",
+    "add_command_key_option",
     "add_db_option",
     "bus_endpoints",
     "open_session",
@@ -48,6 +50,13 @@ def add_bus_options(ap: argparse.ArgumentParser, optional: bool = False) -> None
                    help="a zenoh configuration file (TLS, user and password: docker/secure/client.json5)")  # fmt: skip
     if optional:
         g.add_argument("--no-bus", action="store_true", help="run without the bus")
+
+
+def add_command_key_option(ap: argparse.ArgumentParser) -> None:
+    """--command-key-file: the run's key that signs (estimator) and checks (sources) commands."""
+    ap.add_argument("--command-key-file", metavar="FILE", default=None,
+                    help=f"the key commands are signed with (else ${KEY_ENV}; without one no command is "
+                         "applied); `adhesion up` makes one per run")  # fmt: skip
 
 
 def add_db_option(ap: argparse.ArgumentParser, help_text: str = "the API's store (SQLite)") -> None:

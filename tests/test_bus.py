@@ -58,8 +58,15 @@ def test_round_trip_of_any_batch(rows, cols, seq, data):
             columns[c] = np.array(data.draw(st.lists(st.floats(allow_nan=True), min_size=rows, max_size=rows)))
     out = decode_samples(encode_samples(columns, seq))
     assert out.sequence == seq and set(out.columns) == set(columns)
+    blanked = 0
     for c, v in columns.items():
+        # a value that is no reading (infinite, or beyond 1e12) arrives as missing (NaN), and is counted
+        no_reading = (np.abs(v) > 1e12) & ~(np.isinf(v) if c == "torque_limit" else False) if v.dtype.kind == "f" else 0
+        if c != "t" and v.dtype.kind == "f":
+            blanked += int(np.count_nonzero(no_reading))
+            v = np.where(no_reading, np.nan, v)
         assert np.array_equal(out.columns[c], v, equal_nan=True)
+    assert out.blanked == blanked
 
 
 @settings(max_examples=300, deadline=None)
@@ -133,7 +140,7 @@ def test_messages_round_trip_and_never_carry_nan():
         (
             b'{"v":1,"kind":"command","vehicle":"a","axle":"b","seq":1,"t":1,"torque_limit":-1,"status":"x",'
             b'"issuer":"e"}',
-            "negative",
+            r"'torque_limit' = -1 is outside \[0, 1e\+06\]",
         ),
         (b"\xff\xfe", "not UTF-8 JSON"),
         (b"[1,2]", "not a JSON object"),
@@ -202,3 +209,29 @@ def test_message_fields_are_the_published_ones():
         "status": ("t", "state"),
         "event": ("t", "event", "detail"),
     }  # fmt: skip
+
+
+def test_one_forged_sequence_number_cannot_blind_an_axle():
+    from services.bus.sequence import SequenceTracker
+
+    tr = SequenceTracker()
+    assert all(tr.accept(s) for s in range(10))
+    assert tr.accept(2**64 - 1) and tr.new_epoch  # the forger's number: a new epoch
+    assert tr.accept(10) and tr.new_epoch  # the real source's next batch: taken, another epoch
+    assert all(tr.accept(s) for s in range(11, 20)) and not tr.new_epoch
+    assert tr.epochs == 2 and tr.out_of_order == 0 and tr.lost == 0
+
+
+def test_sample_times_and_values_are_checked():
+    t = np.arange(5) * 1e-4
+    with pytest.raises(CodecError, match="do not increase"):
+        decode_samples(encode_samples({"t": t[::-1].copy()}, 0))
+    with pytest.raises(CodecError, match="not finite"):
+        decode_samples(encode_samples({"t": np.array([0.0, np.nan])}, 0))
+    with pytest.raises(CodecError, match="spanning 3 s"):
+        decode_samples(encode_samples({"t": np.array([0.0, 3.0])}, 0))
+    with pytest.raises(CodecError, match="over the limit of 20000"):
+        encode_samples({"t": np.arange(20_001) * 1e-6}, 0)
+    batch = decode_samples(encode_samples({"t": t, "i_alpha": np.array([1.0, np.inf, np.nan, 1e300, 2.0])}, 0))
+    assert batch.blanked == 2  # inf and 1e300 are no readings: missing, as NaN is
+    assert np.isnan(batch.columns["i_alpha"][[1, 2, 3]]).all() and batch.columns["i_alpha"][4] == 2.0

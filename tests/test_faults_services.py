@@ -12,6 +12,7 @@ import pytest
 import zenoh
 
 from services import bus
+from services.bus.auth import write_key_file
 from services.bus.sessions import free_port, open_router, session_config
 from services.sources import parse_injection
 
@@ -29,22 +30,26 @@ def test_encoder_loss_over_the_bus(tmp_path):
                 got[kind].append(json.loads(sample.payload.to_bytes()))
 
     cli = [sys.executable, "-m", "services"]
+    key = ["--command-key-file", str(write_key_file(tmp_path / "command.key"))]
+    ready = tmp_path / "estimator.ready"
     log = open(tmp_path / "services.log", "w")
     procs = []
     try:
         with zenoh.open(session_config("client", connect=[endpoint])) as session:
             session.declare_subscriber("adhesion/**", on)
-            procs.append(subprocess.Popen([*cli, "estimate", "--connect", endpoint], stdout=log, stderr=log))
-            deadline = time.monotonic() + 300  # the estimator loads its kernels, then subscribes
-            while "kernels ready" not in (tmp_path / "services.log").read_text():
+            procs.append(subprocess.Popen([*cli, "estimate", "--connect", endpoint, *key, "--ready-file", str(ready)],
+                                          stdout=log, stderr=log))  # fmt: skip
+            deadline = time.monotonic() + 300  # the estimator loads its kernels, subscribes, then says so
+            while not ready.exists():
                 assert time.monotonic() < deadline and procs[0].poll() is None, "the estimator did not start"
                 time.sleep(0.1)
-            time.sleep(0.5)
-            procs.append(subprocess.Popen([*cli, "acquire", "--connect", endpoint, "--scenario", "ch5_base", "--set",
-                                           "load.case=3", "--set", "duration=6", "--speed", "2", "--inject",
-                                           "encoder_loss@3:4"], stdout=log, stderr=log))  # fmt: skip
+            procs.append(subprocess.Popen([*cli, "acquire", "--connect", endpoint, *key, "--scenario", "ch5_base",
+                                           "--set", "load.case=3", "--set", "duration=6", "--speed", "2",
+                                           "--inject", "encoder_loss@3:4"], stdout=log, stderr=log))  # fmt: skip
             assert procs[1].wait(timeout=60) == 0
-            time.sleep(1.0)
+            deadline = time.monotonic() + 30  # until the estimates of the programme's last batch are in
+            while time.monotonic() < deadline and not any(e["t"] > 5.95 for e in list(got["estimate"])):
+                time.sleep(0.05)
     finally:
         for p in procs:
             if p.poll() is None:

@@ -12,6 +12,7 @@ import time
 import urllib.error
 import urllib.request
 
+from services.bus.auth import write_key_file
 from services.bus.sessions import free_port, open_router
 
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -25,13 +26,15 @@ class Stack:
         self.logs = tmp_path
         self.router = open_router(self.endpoint)
         self.procs: dict[str, subprocess.Popen] = {}
+        key = ["--command-key-file", str(write_key_file(tmp_path / "command.key"))]
         self.commands = {
-            "estimate": ["estimate", "--connect", self.endpoint],
+            "estimate": ["estimate", "--connect", self.endpoint, *key],
             "api": ["api", "--connect", self.endpoint, "--port", str(self.api_port), "--db", str(self.db)],
             "acquire": [
                 "acquire",
                 "--connect",
                 self.endpoint,
+                *key,
                 "--scenario",
                 "ch5_base",
                 "--set",

@@ -10,6 +10,7 @@ import pytest
 import zenoh
 
 from services import bus
+from services.bus.auth import CommandKey
 from services.bus.sessions import free_port, open_router, session_config
 from services.estimator import EstimatorService, EstimatorServiceConfig
 from services.sources import SimSource, SimSourceConfig
@@ -21,6 +22,9 @@ def router():
     r = open_router(endpoint)
     yield endpoint
     r.close()
+
+
+KEY = CommandKey(bytes(range(32)))  # the run's key, shared by the estimator and the source
 
 
 def client(endpoint):
@@ -38,7 +42,7 @@ def test_closed_loop_over_the_bus(router):
 
     obs = obs_session.declare_subscriber("adhesion/**", observe)
     stop = threading.Event()
-    service = EstimatorService(EstimatorServiceConfig(vehicle="train1"), est_session)
+    service = EstimatorService(EstimatorServiceConfig(vehicle="train1", command_key=KEY), est_session)
     worker = threading.Thread(target=service.run, args=(stop,), daemon=True)
     worker.start()
     assert service.ready.wait(180)  # a cold numba cache compiles first
@@ -46,7 +50,7 @@ def test_closed_loop_over_the_bus(router):
     obs_session.put("adhesion/train1/axle1/samples", b"not a batch")
     source = SimSource(
         SimSourceConfig(vehicle="train1", axle="axle1", scenario="ch5_water", overrides={"load": {"case": 3},
-                        "duration": 2.0}, speed=4.0),
+                        "duration": 2.0}, speed=4.0, command_key=KEY),
         src_session,
     )  # fmt: skip
     t0 = time.monotonic()
@@ -87,7 +91,7 @@ def run_source_under_commands(router, duration, send):
     every 10 ms; the source's stats."""
     src_session, other = client(router), client(router)
     source = SimSource(SimSourceConfig(vehicle="v", axle="a1", scenario="ch5_base", overrides={"duration": duration},
-                                       speed=2.0), src_session)  # fmt: skip
+                                       speed=2.0, command_key=KEY), src_session)  # fmt: skip
     stop = threading.Event()
 
     def keep_sending():
@@ -121,8 +125,9 @@ def test_stale_commands_are_not_applied(router):
 
     def lagging_estimator(late, source):
         lag = max(0.0, source.commands.published_t - 0.5)  # half a second behind the rig
-        late.put("adhesion/v/a1/command", bus.encode_message("command", "v", "a1", 0, t=lag, torque_limit=1.0,
-                                                             status="estimate", issuer="estimator"))  # fmt: skip
+        payload = bus.encode_message("command", "v", "a1", 0, t=lag, torque_limit=1.0, status="estimate",
+                                     issuer="estimator")  # signed: the estimator's own, only late
+        late.put("adhesion/v/a1/command", payload, attachment=KEY.sign(payload))
 
     stats = run_source_under_commands(router, 2.0, lagging_estimator)
     # only while the rig had sent under 0.6 s of samples could a command be fresh enough

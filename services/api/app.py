@@ -16,6 +16,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from services.api.hub import Hub
 from services.api.routes import ROUTERS
 from services.api.routes.overview import STATIC
+from services.api.security import SecurityMiddleware
 from services.api.settings import TOKEN_ENV, ApiSettings
 from services.store import Store
 
@@ -64,6 +65,8 @@ def create_app(settings: ApiSettings | None = None, rig=None) -> FastAPI:
     app.state.rig = rig
     app.state.token = settings.token if settings.token is not None else os.environ.get(TOKEN_ENV) or None
     app.add_exception_handler(StarletteHTTPException, not_found_page)
+    app.add_middleware(SecurityMiddleware, allowed_hosts=tuple(settings.allowed_hosts),
+                       max_streams=settings.max_streams, streams=lambda: len(app.state.hub.listeners))  # fmt: skip
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
     for router in ROUTERS:
         app.include_router(router)

@@ -4,14 +4,21 @@ the live subscribers (SSE, WebSocket)."""
 from __future__ import annotations
 
 import asyncio
+import logging
+import math
 import threading
 import time
 from collections import deque
 
 from services import bus
+from services.refusals import Refusals
 from services.store import Store
 
+log = logging.getLogger("adhesion.api")
+
 CURVE_POINTS = 3000  # creepage-force points kept per axle for /curve
+MAX_PENDING = 500_000  # estimates held for the store while it fails (about 80 min of one axle at 100 Hz)
+BUS_SILENT_AFTER = 10.0  # s without a message from the bus after which /health says so
 
 
 class Hub:
@@ -24,6 +31,13 @@ class Hub:
         self.points: dict[tuple[str, str], deque] = {}
         self.listeners: set[tuple[asyncio.AbstractEventLoop, asyncio.Queue]] = set()
         self.malformed = 0
+        self.refusals = Refusals(log, "bus message")
+        self.store_errors = 0
+        self.dropped = 0  # estimates given up after MAX_PENDING waited for a failing store
+        self.started = time.time()
+        self.last_received = -math.inf  # Unix time of the last message taken in
+        self.last_stored = time.time()
+        self.last_store_error = -math.inf
         self._pending: list[dict] = []
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -33,7 +47,7 @@ class Hub:
     def ingest(self, kind: str, msg: dict) -> None:
         """An estimate or alarm message (decoded); thread-safe."""
         axle = (msg["vehicle"], msg["axle"])
-        now = time.time()
+        now = self.last_received = time.time()
         if kind == "estimate":
             with self._lock:
                 self.latest[axle] = msg
@@ -43,10 +57,8 @@ class Hub:
                     self.points.setdefault(axle, deque(maxlen=CURVE_POINTS)).append(
                         (msg["creepage"], msg["creep_force"], msg.get("omega_roller"))
                     )
-        elif kind == "alarm":
-            self.store.add_alarm(msg, now)
-        elif kind == "event":
-            self.store.add_event(msg, now)
+        elif kind in ("alarm", "event"):
+            self._store_event(kind, msg, now)
         for loop, q in list(self.listeners):
             try:
                 loop.call_soon_threadsafe(q.put_nowait, (kind, msg))
@@ -54,22 +66,64 @@ class Hub:
                 pass
 
     def on_bus(self, sample) -> None:
+        """A zenoh subscriber callback; never raises."""
         try:
             _, _, kind = bus.parse_key(str(sample.key_expr))
             if kind not in ("estimate", "alarm", "event"):
                 return
-            self.ingest(kind, bus.decode_message(sample.payload.to_bytes(), kind))
-        except bus.CodecError:
+            msg = bus.decode_message(sample.payload.to_bytes(), kind)
+        except bus.CodecError as exc:
             self.malformed += 1
+            self.refusals("codec", f"on {sample.key_expr}: {exc}")
+            return
+        try:
+            self.ingest(kind, msg)
+        except Exception as exc:
+            self.refusals("error", f"{type(exc).__name__}: {exc}")
 
-    def flush(self) -> None:
+    def flush(self) -> bool:
+        """Write the pending estimates; on a store error keep them (up to MAX_PENDING, the oldest
+        dropped and counted past it), count the error and say False. Never raises."""
         with self._lock:
             rows, self._pending = self._pending, []
-        self.store.add_estimates(rows, time.time())
+        if not rows:
+            return True
+        try:
+            self.store.add_estimates(rows, time.time())
+        except Exception as exc:  # locked, read-only, full disk, a bad row: the writer lives on
+            with self._lock:
+                self._pending = (rows + self._pending)[-MAX_PENDING:]
+                self.dropped += max(0, len(rows) + len(self._pending) - MAX_PENDING)
+                self.store_errors += 1
+                self.last_store_error = time.time()
+            self.refusals("store", f"{type(exc).__name__}: {exc}; {len(rows)} estimates kept to retry")
+            return False
+        self.last_stored = time.time()
+        return True
 
     def _write_loop(self, period: float) -> None:
-        while not self._stop.wait(period):
-            self.flush()
+        wait = period
+        while not self._stop.wait(wait):
+            # back off while the store fails (a lock held elsewhere, a read-only file), up to 5 s
+            wait = period if self.flush() else min(5.0, 2 * wait)
+
+    def _store_event(self, kind: str, msg: dict, now: float) -> None:
+        try:
+            (self.store.add_alarm if kind == "alarm" else self.store.add_event)(msg, now)
+        except Exception as exc:
+            with self._lock:
+                self.store_errors += 1
+                self.last_store_error = now
+            self.refusals("store", f"{kind} not stored: {type(exc).__name__}: {exc}")
+
+    def problems(self, now: float, bus: bool) -> list[str]:
+        """What is wrong, for /health: the store failing, estimates waiting, the bus silent."""
+        out = []
+        if self.last_store_error > self.last_stored:
+            out.append(f"the store fails ({self.store_errors} errors); {len(self._pending)} estimates wait")
+        if bus and now - max(self.last_received, self.started) > BUS_SILENT_AFTER:
+            out.append(f"nothing from the bus for {now - max(self.last_received, self.started):.0f} s")
+        return out
 
     def close(self) -> None:
         self._stop.set()

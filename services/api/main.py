@@ -17,6 +17,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--port", type=int, default=DEFAULT_API_PORT)
     ap.add_argument("--rerun-url", help="the Rerun web viewer's address, linked from the overview page")
     ap.add_argument("--token-file", help=f"file holding the bearer token for changes (else ${TOKEN_ENV})")
+    ap.add_argument("--allow-host", action="append", default=[], metavar="NAME",
+                    help="a Host name (beside 127.0.0.1/localhost) the API answers to, when bound on a network")
+    ap.add_argument("--max-streams", type=int, default=64, help="concurrent SSE/WebSocket streams at most")
     return ap
 
 
@@ -32,6 +35,8 @@ def main(argv: list[str] | None = None) -> int:
         if token is None:
             ap.error(f"--token-file {args.token_file}: the file is empty")
     settings = ApiSettings(db=args.db, connect=bus_endpoints(args), host=args.host, port=args.port, token=token,
-                           zenoh_config=args.zenoh_config, rerun_url=args.rerun_url)  # fmt: skip
-    uvicorn.run(create_app(settings), host=args.host, port=args.port, timeout_graceful_shutdown=2, log_level="info")
+                           zenoh_config=args.zenoh_config, rerun_url=args.rerun_url,
+                           allowed_hosts=args.allow_host, max_streams=args.max_streams)  # fmt: skip
+    uvicorn.run(create_app(settings), host=args.host, port=args.port, timeout_graceful_shutdown=2, log_level="info",
+                timeout_keep_alive=5, limit_concurrency=256, h11_max_incomplete_event_size=16 * 1024)  # fmt: skip
     return 0

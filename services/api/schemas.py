@@ -100,8 +100,12 @@ class Session(BaseModel):
 
 
 class Health(BaseModel):
-    status: str
+    status: str  # "ok" or "degraded" (then HTTP 503)
+    problems: list[str]  # what is wrong, for a person
     axles: int
     stored_estimates: int
+    pending_estimates: int  # received, waiting for the store
+    store_errors: int
+    dropped_estimates: int  # given up after too many waited for a failing store
     malformed_messages: int
     bus: bool

@@ -21,3 +21,5 @@ class ApiSettings:
     token: str | None = None  # bearer token for the endpoints that change state; None: they refuse
     zenoh_config: str | None = None  # a zenoh JSON5 file (TLS, user and password: docker/secure)
     rerun_url: str | None = None  # the Rerun web viewer, linked from the overview's tiles
+    allowed_hosts: list[str] = field(default_factory=list)  # Host names beside loopback's this API answers to
+    max_streams: int = 64  # concurrent SSE and WebSocket streams; past them 503

@@ -11,6 +11,11 @@ from services.bus.keys import CodecError, is_name, key
 from services.bus.samples import VERSION
 
 MAX_JSON_BYTES = 64 * 1024
+MAX_NUMBER_CHARS = 32  # a number written with more characters than this is refused, not parsed
+MAX_LIST = 64  # items of a list field (faults)
+MAX_TEXT = 1000  # characters of a text field
+MAX_COUNT = 2**53  # integers (sequence numbers, counts) stay exact in a float and in SQLite
+TIME_LIMIT = 1.0e9  # s: |t| beyond this is not a programme or sample time
 
 MESSAGE_FIELDS = {
     "estimate": {
@@ -29,10 +34,48 @@ MESSAGE_FIELDS = {
     "alarm": {"t": float, "event": str, "condition": str},
     "status": {"t": float, "state": str},
     # event: "onset"/"clearance" of a sensor fault (detail: its name), "reinitialised",
-    # "covariance_restart", "source_restart"; detail says what happened
+    # "covariance_restart", "source_restart", "source_epoch"; detail says what happened
     "event": {"t": float, "event": str, "detail": str},
 }
+# fields a kind may carry beside its own; anything else is dropped on decoding
+OPTIONAL_FIELDS = {
+    "estimate": {"degraded": bool, "faults": list, "torque_limit": float},
+    "status": {"role": str, "batches": int, "samples": int, "lost": int, "duplicates": int, "out_of_order": int,
+               "malformed": int, "reinitialisations": int, "epochs": int, "faults": list},  # fmt: skip
+}
+# the physical range of a number field (null is always allowed: "not a number")
+RANGES = {
+    "t": (-TIME_LIMIT, TIME_LIMIT),  # s
+    "mu0": (0.0, 10.0),
+    "mu0_std": (0.0, 1.0e3),
+    "mu": (-10.0, 10.0),
+    "creepage": (-2.5, 2.5),  # |creepage| <= 2 when either body turns
+    "creep_force": (-1.0e7, 1.0e7),  # N
+    "t_e": (-1.0e6, 1.0e6),  # N m
+    "t_load": (-1.0e6, 1.0e6),  # N m
+    "omega_roller": (-1.0e5, 1.0e5),  # rad/s
+    "torque_limit": (0.0, 1.0e6),  # N m; a source holds it to its drive's own limit as well
+}
 CONDITIONS = ("dry", "wet", "low", "very_low", "unknown")
+
+
+def _no_constant(name: str):
+    raise CodecError(f"{name} is not a JSON number")
+
+
+def _bounded_int(text: str) -> int:
+    if len(text) > MAX_NUMBER_CHARS:
+        raise CodecError(f"a number of {len(text)} digits")
+    return int(text)
+
+
+def _bounded_float(text: str) -> float:
+    if len(text) > MAX_NUMBER_CHARS:
+        raise CodecError(f"a number of {len(text)} characters")
+    value = float(text)
+    if not math.isfinite(value):
+        raise CodecError(f"{text} is beyond the range of a number")
+    return value
 
 
 def _clean(value):
@@ -58,17 +101,63 @@ def encode_message(kind: str, vehicle: str, axle: str, sequence: int, **fields) 
     return json.dumps(body, separators=(",", ":"), allow_nan=False).encode()
 
 
-def decode_message(payload: bytes, kind: str | None = None) -> dict:
-    """A JSON message, checked against its kind's fields (CodecError otherwise)."""
-    data = bytes(payload)
+def _parse(data: bytes) -> dict:
     if len(data) > MAX_JSON_BYTES:
         raise CodecError(f"message of {len(data)} bytes is over the limit of {MAX_JSON_BYTES}")
     try:
-        body = json.loads(data.decode("utf-8"))
+        body = json.loads(data.decode("utf-8"), parse_constant=_no_constant, parse_int=_bounded_int,
+                          parse_float=_bounded_float)  # fmt: skip
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise CodecError(f"message is not UTF-8 JSON: {exc}") from None
+    except RecursionError:
+        raise CodecError("message nested too deep") from None
+    except CodecError as exc:
+        raise CodecError(f"message refused: {exc}") from None
     if not isinstance(body, dict):
         raise CodecError("message is not a JSON object")
+    return body
+
+
+def _number(k: str, name: str, v):
+    """A number field: null, or a finite number in its range, as a float."""
+    if v is None:
+        return None
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise CodecError(f"{k} message: field {name!r} is not a number")
+    v = float(v)
+    lo, hi = RANGES.get(name, (-1.0e12, 1.0e12))
+    if not lo <= v <= hi:
+        raise CodecError(f"{k} message: field {name!r} = {v:.6g} is outside [{lo:g}, {hi:g}]")
+    return v
+
+
+def _field(k: str, name: str, typ, v):
+    if typ is float:
+        return _number(k, name, v)
+    if typ is int:
+        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= MAX_COUNT:
+            raise CodecError(f"{k} message: field {name!r} is not a count")
+        return v
+    if typ is bool:
+        if not isinstance(v, bool):
+            raise CodecError(f"{k} message: field {name!r} is not true or false")
+        return v
+    if typ is list:
+        if not isinstance(v, list) or len(v) > MAX_LIST or not all(isinstance(x, str) and len(x) <= 64 for x in v):
+            raise CodecError(f"{k} message: field {name!r} is not a short list of names")
+        return v
+    if not isinstance(v, str) or len(v) > MAX_TEXT:
+        raise CodecError(f"{k} message: field {name!r} is not text (of at most {MAX_TEXT} characters)")
+    return v
+
+
+def decode_message(payload: bytes, kind: str | None = None) -> dict:
+    """A JSON message, checked against its kind's fields (CodecError otherwise).
+
+    Every number is finite and in its field's range (RANGES), NaN and Infinity literals and
+    numbers of more than MAX_NUMBER_CHARS characters are refused before they are parsed, counts
+    are integers up to 2^53, fields outside the kind's own and OPTIONAL_FIELDS are dropped."""
+    body = _parse(bytes(payload))
     if body.get("v") != VERSION:
         raise CodecError(f"message version {body.get('v')!r}: this receiver reads version {VERSION}")
     k = body.get("kind")
@@ -77,21 +166,17 @@ def decode_message(payload: bytes, kind: str | None = None) -> dict:
     for name in ("vehicle", "axle"):
         if not isinstance(body.get(name), str) or not is_name(body[name]):
             raise CodecError(f"{k} message: field {name!r} missing or not a name")
-    if not isinstance(body.get("seq"), int) or isinstance(body.get("seq"), bool) or body["seq"] < 0:
-        raise CodecError(f"{k} message: field 'seq' missing or not a non-negative integer")
+    out = {"v": VERSION, "kind": k, "vehicle": body["vehicle"], "axle": body["axle"],
+           "seq": _field(k, "seq", int, body.get("seq"))}  # fmt: skip
     for name, typ in MESSAGE_FIELDS[k].items():
         if name not in body:
             raise CodecError(f"{k} message: missing field {name!r}")
-        v = body[name]
-        if typ is float:
-            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
-                raise CodecError(f"{k} message: field {name!r} is not a number")
-        elif not isinstance(v, str):
-            raise CodecError(f"{k} message: field {name!r} is not text")
-    if k == "estimate" and body["condition"] not in CONDITIONS:
-        raise CodecError(f"estimate message: condition {body['condition']!r} is not one of {', '.join(CONDITIONS)}")
-    if k == "alarm" and body["event"] not in ("onset", "clearance"):
-        raise CodecError(f"alarm message: event {body['event']!r} is not onset or clearance")
-    if k == "command" and body["torque_limit"] is not None and body["torque_limit"] < 0:
-        raise CodecError("command message: torque_limit is negative")
-    return body
+        out[name] = _field(k, name, typ, body[name])
+    for name, typ in OPTIONAL_FIELDS.get(k, {}).items():
+        if name in body:
+            out[name] = _field(k, name, typ, body[name])
+    if k == "estimate" and out["condition"] not in CONDITIONS:
+        raise CodecError(f"estimate message: condition {out['condition']!r} is not one of {', '.join(CONDITIONS)}")
+    if k == "alarm" and out["event"] not in ("onset", "clearance"):
+        raise CodecError(f"alarm message: event {out['event']!r} is not onset or clearance")
+    return out

@@ -13,7 +13,10 @@ from services.bus.keys import CodecError
 MAGIC = b"ADHS"
 VERSION = 1
 HEADER = struct.Struct("<4sHHQIHH")
-MAX_ROWS = 1_000_000  # a batch larger than this is refused as oversized
+MAX_ROWS = 20_000  # rows of a batch at most: 20 ms at 1 MHz, 2 s at 10 kHz (the default batch is 10 ms)
+MAX_SPAN = 2.0  # s between a batch's first and last sample at most
+TIME_LIMIT = 1.0e9  # s: |t| beyond this is no sample time
+VALUE_LIMIT = 1.0e12  # a sample value beyond this (or infinite) is no reading: blanked to NaN
 
 # column ids of the binary layout: RECORDING.md's sample columns, then the simulator's truth.
 # Listed out rather than taken from adhesion.recording: the ids are a wire format, never
@@ -42,6 +45,7 @@ SAMPLE_COLUMNS = (
 )
 COLUMN_ID = {name: i for i, name in enumerate(SAMPLE_COLUMNS)}
 INTEGER_COLUMNS = frozenset(recording.INTEGER_COLUMNS)
+MAY_BE_INFINITE = frozenset({"torque_limit"})  # the limit applied: inf is "none"
 
 
 
@@ -70,6 +74,7 @@ def encode_samples(columns: dict[str, np.ndarray], sequence: int) -> bytes:
 class SampleBatch:
     sequence: int
     columns: dict[str, np.ndarray] = field(repr=False)
+    blanked: int = 0  # values that were infinite or beyond VALUE_LIMIT, made NaN (missing)
 
     @property
     def rows(self) -> int:
@@ -109,4 +114,25 @@ def decode_samples(payload: bytes) -> SampleBatch:
             np.int64 if name in INTEGER_COLUMNS else np.float64
         )
         offset += 8 * rows
-    return SampleBatch(int(sequence), columns)
+    _check_times(columns["t"])
+    blanked = 0
+    for name, col in columns.items():
+        if name != "t" and name not in INTEGER_COLUMNS:
+            bad = np.abs(col) > VALUE_LIMIT  # inf too; NaN (a missing reading) stays as it is
+            if name in MAY_BE_INFINITE:
+                bad &= np.isfinite(col)
+            if bad.any():
+                blanked += int(np.count_nonzero(bad))
+                col[bad] = np.nan
+    return SampleBatch(int(sequence), columns, blanked)
+
+
+def _check_times(t: np.ndarray) -> None:
+    """Sample times finite, in range, increasing, and no longer a span than a batch can be."""
+    if not np.all(np.isfinite(t)) or (len(t) and np.max(np.abs(t)) > TIME_LIMIT):
+        raise CodecError(f"sample batch with a time that is not finite or beyond {TIME_LIMIT:g} s")
+    if len(t) > 1:
+        if np.any(np.diff(t) <= 0):
+            raise CodecError("sample batch whose times do not increase")
+        if t[-1] - t[0] > MAX_SPAN:
+            raise CodecError(f"sample batch spanning {t[-1] - t[0]:.3g} s, over the limit of {MAX_SPAN} s")

@@ -1,10 +1,18 @@
-"""Gaps, duplicates and reordering in a source's batch numbers."""
+"""Gaps, duplicates and reordering in a source's batch numbers, within source epochs."""
 
 from __future__ import annotations
 
+# a number this far from the last one is no gap or late batch of the same run: a new epoch
+EPOCH_JUMP = 100_000  # batches (1000 s of 10 ms batches)
+
 
 class SequenceTracker:
-    """Counts gaps, duplicates and reordering in the sequence numbers of one source."""
+    """Counts gaps, duplicates and reordering in the sequence numbers of one source.
+
+    A number more than EPOCH_JUMP away from the last (ahead or behind) starts a new epoch: a
+    restarted source, or a forged number, which then cannot make every later real batch look
+    out of order. ``epochs`` counts them; ``new_epoch`` says the last accepted batch began one.
+    """
 
     def __init__(self):
         self.last: int | None = None
@@ -12,10 +20,18 @@ class SequenceTracker:
         self.lost = 0
         self.duplicates = 0
         self.out_of_order = 0
+        self.epochs = 0  # epochs begun after the first
+        self.new_epoch = False
         self._seen_recent: set[int] = set()
 
     def accept(self, sequence: int) -> bool:
         """Record a batch's number; False for a duplicate or a late batch (drop it)."""
+        self.new_epoch = False
+        if self.last is not None and abs(sequence - self.last) > EPOCH_JUMP:
+            self.epochs += 1
+            self.new_epoch = True
+            self.last = None
+            self._seen_recent.clear()
         if sequence in self._seen_recent:
             self.duplicates += 1
             return False

@@ -403,17 +403,21 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] in SERVICE_MAINS:
-        # a service parses its own options
+        # a service parses its own options; its errors go through the same handler as the rest
         import importlib
 
         module, _, func = SERVICE_MAINS[argv[0]][0].partition(":")
-        return getattr(importlib.import_module(module), func or "main")(argv[1:])
-    parser = build_parser()
-    args = parser.parse_args(argv)
+        run = lambda: getattr(importlib.import_module(module), func or "main")(argv[1:])  # noqa: E731
+    else:
+        args = build_parser().parse_args(argv)
+        run = lambda: args.func(args)  # noqa: E731
     try:
-        return args.func(args)
+        return run()
     except (ParameterError, RecordingError) as exc:
         print(f"adhesion: error: {exc}", file=sys.stderr)
+        return 2
+    except (OSError, ValueError) as exc:  # a file that cannot be read, a key or value refused
+        print(f"adhesion: error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

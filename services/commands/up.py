@@ -2,24 +2,39 @@
 
 An in-process Zenoh router on loopback, then the estimator, the API, the Rerun dashboard
 (saving the session as an .rrd) and the simulated acquisition (a chapter-5 programme in real
-time, looping, re-adhesion on), each its own process. Prints the URLs; Ctrl-C (or SIGTERM)
-stops everything within 3 s and leaves no process behind.
+time, looping, re-adhesion on), each its own process. The sources start once the estimator
+says it is ready. Commands are signed with a key made for this run (a file only this user can
+read, removed at the end), handed to the estimator and the sources alone: no other process
+can set a torque limit.
+
+It supervises: a service that exits is started again after a back-off (1, 2, 4 ... s), with an
+event on the bus (``adhesion/<vehicle>/stack/event``); the stack stops when one fails
+MAX_FAILURES times within FAILURE_WINDOW s, on Ctrl-C or SIGTERM (within 3 s, leaving no
+process behind), or, with ``--fail-fast``, at the first exit.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 
+from services import bus
+from services.bus.auth import write_key_file
 from services.bus.sessions import open_router
 from services.options import DEFAULT_API_PORT, DEFAULT_DB, DEFAULT_PORT, LOOPBACK, rerun_web_url
 
 STOP_GRACE = 2.5  # s for the children to stop on SIGINT before they are killed
+READY_TIMEOUT = 300.0  # s for the estimator to load its kernels (a cold numba cache compiles them)
+MAX_FAILURES = 5  # exits of one service within FAILURE_WINDOW that stop the stack
+FAILURE_WINDOW = 60.0  # s
+BACKOFF_MAX = 16.0  # s
 
 
 RERUN_WEB_URL = rerun_web_url()
@@ -62,6 +77,29 @@ def stop_all(procs: list[subprocess.Popen], grace: float = STOP_GRACE) -> None:
             p.wait(timeout=5)
 
 
+class Service:
+    """One child process of the stack, started again after a back-off when it exits."""
+
+    def __init__(self, name: str, args: list[str]):
+        self.name, self.args = name, args
+        self.proc: subprocess.Popen | None = None
+        self.failures: list[float] = []  # monotonic times of its exits
+        self.restart_at = 0.0
+
+    def start(self) -> None:
+        self.proc = _spawn(self.args)
+
+    def exited(self) -> int | None:
+        """Its exit code if it has just been found exited (and not yet restarted), else None."""
+        if self.proc is None or self.proc.poll() is None:
+            return None
+        code, self.proc = self.proc.returncode, None
+        now = time.monotonic()
+        self.failures = [t for t in self.failures if now - t < FAILURE_WINDOW] + [now]
+        self.restart_at = now + min(BACKOFF_MAX, 2.0 ** (len(self.failures) - 1))
+        return code
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="adhesion up", description=__doc__)
     ap.add_argument("--scenario", default="ch5_water", help="the programme the simulated rig runs")
@@ -78,7 +116,63 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--web", action="store_true", help="also serve the Rerun web viewer on 127.0.0.1")
     ap.add_argument("--rrd", default=f"out/session-{time.strftime('%Y%m%d-%H%M%S')}.rrd", help="Rerun recording")
     ap.add_argument("--rotate-minutes", type=float, default=10.0, help="a new part of the .rrd every so often")
+    ap.add_argument("--fail-fast", action="store_true", help="stop the stack when any service exits")
     return ap
+
+
+def _services(args, endpoint: str, key_file: str, ready_file: str) -> tuple[list[Service], list[Service]]:
+    """(the estimator, API and dashboard; the sources), as the commands that start them."""
+    common = ["--connect", endpoint]
+    signed = ["--command-key-file", key_file]
+    first = [
+        Service("estimator", ["estimate", *common, *signed, "--vehicle", args.vehicle, "--ready-file", ready_file]),
+        Service("api", ["api", *common, "--port", str(args.api_port), "--db", args.db]
+                + (["--rerun-url", RERUN_WEB_URL] if args.web else [])),
+        Service("dashboard", ["dashboard", *common, "--rrd", args.rrd, "--rotate-minutes", str(args.rotate_minutes)]
+                + (["--web"] if args.web else [])),
+    ]  # fmt: skip
+    overrides = args.set if args.set is not None else (["load.case=3"] if args.scenario == "ch5_water" else [])
+    sources = []
+    for k in range(args.axles):
+        acq = ["acquire", *common, *signed, "--vehicle", args.vehicle, "--axle", f"axle{k + 1}",
+               "--scenario", args.scenario, "--speed", str(args.speed), "--repeat"]  # fmt: skip
+        for s in overrides:
+            acq += ["--set", s]
+        sources.append(Service(f"acquire axle{k + 1}", acq))
+    return first, sources
+
+
+def _wait_ready(path: str, estimator: Service, stop: threading.Event) -> bool:
+    """Until the estimator has loaded its kernels and subscribed (its ready file), bounded."""
+    deadline = time.monotonic() + READY_TIMEOUT
+    while not stop.is_set() and time.monotonic() < deadline:
+        if os.path.exists(path):
+            return True
+        if estimator.proc is not None and estimator.proc.poll() is not None:
+            return False
+        stop.wait(0.05)
+    return False
+
+
+def _supervise(services: list[Service], stop: threading.Event, args, announce) -> str:
+    """Restart what exits, until a stop, the duration, or a service failing too often."""
+    started = time.monotonic()
+    while not stop.is_set():
+        if args.duration is not None and time.monotonic() - started > args.duration:
+            return "duration reached"
+        for svc in services:
+            code = svc.exited()
+            if code is not None:
+                if args.fail_fast or len(svc.failures) >= MAX_FAILURES:
+                    why = "--fail-fast" if args.fail_fast else f"{len(svc.failures)} exits in {FAILURE_WINDOW:.0f} s"
+                    announce("service_failed", f"{svc.name} exited with {code} ({why}): stopping the stack")
+                    return f"{svc.name} failed"
+                announce("service_restart", f"{svc.name} exited with {code}; restarting it in "
+                                            f"{svc.restart_at - time.monotonic():.0f} s")  # fmt: skip
+            elif svc.proc is None and time.monotonic() >= svc.restart_at:
+                svc.start()
+        stop.wait(0.2)
+    return "stopped"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -87,48 +181,46 @@ def main(argv: list[str] | None = None) -> int:
     endpoint = f"tcp/{LOOPBACK}:{args.zenoh_port}"
     router = open_router(endpoint)
     stop = threading.Event()
+    secrets_dir = tempfile.mkdtemp(prefix="adhesion-run-")  # 0700: this user's alone
+    key_file = str(write_key_file(os.path.join(secrets_dir, "command.key")))
+    ready_file = os.path.join(secrets_dir, "estimator.ready")
+    events = router.declare_publisher(bus.key(args.vehicle, "stack", "event"))
+    seq = [0]
+
+    def announce(event: str, detail: str) -> None:
+        print(f"up: {detail}", file=sys.stderr, flush=True)
+        events.put(bus.encode_message("event", args.vehicle, "stack", seq[0], t=None, event=event, detail=detail))
+        seq[0] += 1
 
     def on_signal(signum, frame):
         stop.set()
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    procs = [
-        _spawn(["estimate", "--connect", endpoint, "--vehicle", args.vehicle]),
-        _spawn(
-            ["api", "--connect", endpoint, "--port", str(args.api_port), "--db", args.db]
-            + (["--rerun-url", RERUN_WEB_URL] if args.web else [])
-        ),
-        _spawn(
-            ["dashboard", "--connect", endpoint, "--rrd", args.rrd, "--rotate-minutes", str(args.rotate_minutes)]
-            + (["--web"] if args.web else [])
-        ),  # fmt: skip
-    ]
-    time.sleep(1.0)  # let the estimator subscribe before the first batch
-    for k in range(args.axles):
-        acq = ["acquire", "--connect", endpoint, "--vehicle", args.vehicle, "--axle", f"axle{k + 1}",
-               "--scenario", args.scenario, "--speed", str(args.speed), "--repeat"]  # fmt: skip
-        for s in args.set if args.set is not None else (["load.case=3"] if args.scenario == "ch5_water" else []):
-            acq += ["--set", s]
-        procs.append(_spawn(acq))
+    first, sources = _services(args, endpoint, key_file, ready_file)
+    try:
+        for svc in first:
+            svc.start()
+        if not _wait_ready(ready_file, first[0], stop) and not stop.is_set():
+            print("up: the estimator did not get ready; stopping", file=sys.stderr)
+            return 1
+        for svc in sources:
+            svc.start()
+        _print_addresses(args, endpoint)
+        reason = _supervise(first + sources, stop, args, announce)
+        return 1 if reason.endswith("failed") else 0
+    finally:
+        stop_all([svc.proc for svc in first + sources if svc.proc is not None])
+        events.undeclare()
+        router.close()
+        shutil.rmtree(secrets_dir, ignore_errors=True)
+
+
+def _print_addresses(args, endpoint: str) -> None:
     print(f"zenoh router        {endpoint}")
     print(f"overview            http://{LOOPBACK}:{args.api_port}/   (OpenAPI: /docs, live: /stream)")
     print(f"store               {args.db}")
     print(f"rerun recording     {args.rrd}   (open with: rerun {args.rrd})")
     if args.web:
         print(f"rerun web viewer    {RERUN_WEB_URL}")
-    print("Ctrl-C stops everything", flush=True)
-    started = time.monotonic()
-    try:
-        while not stop.is_set():
-            if args.duration is not None and time.monotonic() - started > args.duration:
-                break
-            dead = [p for p in procs if p.poll() is not None]
-            if dead:
-                print(f"a service exited with {dead[0].returncode}; stopping the stack", file=sys.stderr)
-                break
-            stop.wait(0.2)
-    finally:
-        stop_all(procs)
-        router.close()
-    return 0
+    print("commands            signed with this run's key; Ctrl-C stops everything", flush=True)

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from adhesion.detect import ConditionSettings
 from adhesion.estimators import EstimatorSettings
 from adhesion.readhesion import ReadhesionSettings
+from services.bus.auth import CommandKey
 
 STATUS_PERIOD = 0.5  # s of sample time between status messages of an axle
 
@@ -20,3 +21,5 @@ class EstimatorServiceConfig:
     estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
     conditions: ConditionSettings = field(default_factory=ConditionSettings)
     readhesion: ReadhesionSettings = field(default_factory=ReadhesionSettings)
+    command_key: CommandKey | None = None  # signs the commands; without it the sources refuse them
+    ready_file: str | None = None  # written once the kernels are loaded and the samples subscribed

@@ -10,18 +10,23 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import threading
 import time
+from pathlib import Path
 
 import zenoh
 
 from adhesion.estimators import EstimatorSettings
-from adhesion.estimators.online import warm_up
+from adhesion.estimators.online import Latest, warm_up
 from adhesion.params import Rig, load_rig
+from adhesion.readhesion import ReadhesionController
 from services import bus
+from services.bus.auth import key_from
 from services.estimator.config import EstimatorServiceConfig
 from services.estimator.worker import AxleWorker
-from services.options import add_bus_options, open_session
+from services.options import add_bus_options, add_command_key_option, open_session
+from services.refusals import Refusals
 
 log = logging.getLogger("adhesion.estimator")
 # batches held for the worker. Deep on purpose: once it stays full the bus holds the sources back
@@ -41,6 +46,7 @@ class EstimatorService:
         self.malformed = 0
         self._sub = None
         self.ready = threading.Event()  # set once the kernels are loaded and the samples subscribed
+        self.refusals = Refusals(log, "sample batch")
 
     def _decode(self, sample):
         try:
@@ -48,18 +54,21 @@ class EstimatorService:
             return vehicle, axle, bus.decode_samples(sample.payload.to_bytes())
         except bus.CodecError as exc:
             self.malformed += 1
-            log.warning("sample batch dropped: %s", exc)
+            self.refusals("codec", f"on {sample.key_expr}: {exc}")
             return None
 
     def run(self, stop: threading.Event) -> None:
         started = time.monotonic()
         warm_up(self.rig, self.config.estimator)  # before the first batch waits on a compiler
+        ReadhesionController(self.rig, self.config.readhesion).update(0.0, Latest())  # its optimum kernel too
         log.info("kernels ready in %.2f s", time.monotonic() - started)
         pattern = f"adhesion/{self.config.vehicle}/*/samples"
         # pulled from zenoh's own queue by this thread: no Python callback on zenoh's threads, so
         # the two do not contend for the interpreter at every batch (about a third less CPU)
         self._sub = self.session.declare_subscriber(pattern, zenoh.handlers.FifoChannel(QUEUE_BATCHES))
         self.ready.set()
+        if self.config.ready_file:
+            Path(self.config.ready_file).write_text(f"{os.getpid()}\n")  # `up` starts the sources on it
         try:
             while True:
                 sample = self._sub.try_recv()
@@ -78,9 +87,9 @@ class EstimatorService:
                                                                         self.session)  # fmt: skip
                 try:
                     worker.handle(batch)
-                except Exception:  # one axle's bad batch must not stop the others
+                except Exception as exc:  # one axle's bad batch must not stop the others
                     worker.stats.malformed += 1
-                    log.exception("batch of %s/%s could not be processed", vehicle, axle)
+                    self.refusals("error", f"{vehicle}/{axle}: {type(exc).__name__}: {exc}")
         finally:
             self._sub.undeclare()
             for w in self.workers.values():
@@ -93,13 +102,24 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--measurements", default="z2", choices=("z1", "z2", "z3"))
     ap.add_argument("--no-control", action="store_true", help="estimate only, publish no torque limits")
     add_bus_options(ap)
+    add_command_key_option(ap)
+    ap.add_argument("--ready-file", metavar="FILE", help="written once the kernels are loaded and samples subscribed")
     return ap
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    ap = build_parser()
+    args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO)
-    cfg = EstimatorServiceConfig(vehicle=args.vehicle, control=not args.no_control,
+    try:
+        key = key_from(args.command_key_file)
+    except ValueError as exc:
+        ap.error(str(exc))
+    if key is None and not args.no_control:
+        log.warning("no command key (--command-key-file or $ADHESION_COMMAND_KEY_FILE): the sources will refuse "
+                    "the torque limits this estimator publishes")  # fmt: skip
+    cfg = EstimatorServiceConfig(vehicle=args.vehicle, control=not args.no_control, command_key=key,
+                                 ready_file=args.ready_file,
                                  estimator=EstimatorSettings(measurements=args.measurements))  # fmt: skip
     stop = threading.Event()
     with open_session(args) as session:

@@ -31,6 +31,7 @@ class AxleStats:
     commands: int = 0
     alarms: int = 0
     events: int = 0
+    blanked: int = 0  # sample values that were infinite or out of range, taken as missing
 
 
 class AxleWorker:
@@ -69,34 +70,53 @@ class AxleWorker:
         self.pub_status.put(bus.encode_message(
             "status", self.vehicle, self.axle, self._next("status"), t=t, state="estimating", role="estimator",
             batches=self.stats.batches, samples=self.stats.samples, lost=tr.lost, duplicates=tr.duplicates,
-            out_of_order=tr.out_of_order, malformed=self.stats.malformed, faults=list(self.online.latest.faults),
+            out_of_order=tr.out_of_order, malformed=self.stats.malformed, epochs=tr.epochs,
+            faults=list(self.online.latest.faults),
             reinitialisations=self.online.reinitialisations,
         ))  # fmt: skip
 
-    def _source_restarted(self, batch: bus.SampleBatch) -> bool:
-        # a source numbers its batches from 0 and its times increase; either going back is a new run
-        t0 = float(batch.columns["t"][0])
-        return self.tracker.last is not None and (batch.sequence == 0 or t0 < self._last_t)
+    def _start_afresh(self, t: float, why: str) -> None:
+        self.publish_event(t, "source_restart", f"{why}: filter started afresh")
+        self.online = OnlineEstimator(self.rig, self.config.estimator, self.config.conditions)
+        self.control = ReadhesionController(self.rig, self.config.readhesion)
+        self._next_estimate_t = -math.inf
 
     def handle(self, batch: bus.SampleBatch) -> None:
-        if self._source_restarted(batch):
-            self.publish_event(float(batch.columns["t"][0]), "source_restart",
-                               f"batch {batch.sequence} after {self.tracker.last}: filter started afresh")  # fmt: skip
+        """One batch of this axle: the filter, then estimates, alarm, status and command out."""
+        t0 = float(batch.columns["t"][0])
+        restarted = self.tracker.last is not None and batch.sequence == 0
+        if restarted:
+            # a source numbers its batches from 0: a 0 after others is a new run
+            self._start_afresh(t0, f"batch 0 after {self.tracker.last}")
             self.tracker = bus.SequenceTracker()
-            self.online = OnlineEstimator(self.rig, self.config.estimator, self.config.conditions)
-            self.control = ReadhesionController(self.rig, self.config.readhesion)
-            self._next_estimate_t = -math.inf
         if not self.tracker.accept(batch.sequence):
             return
+        if self.tracker.new_epoch:
+            self.publish_event(t0, "source_epoch", f"batch {batch.sequence}: its numbers jumped, a new epoch")
+            self._start_afresh(t0, "new epoch")
+        elif t0 < self._last_t and not restarted:
+            self._start_afresh(t0, f"time went back from {self._last_t:.4f} s to {t0:.4f} s")
         self.stats.batches += 1
         self.stats.samples += batch.rows
+        self.stats.blanked += batch.blanked
         out = self.online.process(batch.columns)
         t = np.asarray(batch.columns["t"], float)
         self._last_t = float(t[-1])
         for e in self.online.pop_events():
             self.publish_event(e.t, e.event, e.detail)
+        self._publish_estimates(t, out)
+        self._publish_alarm()
+        if t[-1] >= self._next_status_t:
+            self._next_status_t = t[-1] + STATUS_PERIOD
+            self.publish_status(float(t[-1]))
+        if self.config.control:
+            self._publish_command()
+
+    def _publish_estimates(self, t: np.ndarray, out: np.ndarray) -> None:
+        """Estimates at estimate_rate from a batch's outputs (no NaN on the wire: null)."""
         period = 1.0 / self.config.estimate_rate
         words = self.online.conditions
+        latest = self.online.latest
         for k in range(len(t)):
             if t[k] >= self._next_estimate_t:
                 self._next_estimate_t = t[k] + period
@@ -104,10 +124,12 @@ class AxleWorker:
                 self.pub_estimate.put(bus.encode_message(
                     "estimate", self.vehicle, self.axle, self._next("estimate"), t=t[k],
                     **{name: row[OUTPUT_INDEX[name]] for name in ESTIMATE_OUTPUTS},
-                    condition=str(words[k]), degraded=self.online.latest.degraded,
-                    faults=list(self.online.latest.faults), torque_limit=self._limit if self.config.control else None,
+                    condition=str(words[k]), degraded=latest.degraded,
+                    faults=list(latest.faults), torque_limit=self._limit if self.config.control else None,
                 ))  # fmt: skip
                 self.stats.estimates += 1
+
+    def _publish_alarm(self) -> None:
         latest = self.online.latest
         low = latest.condition in self.config.conditions.low_adhesion
         if low != self._low and (low or latest.condition != "unknown"):
@@ -117,16 +139,18 @@ class AxleWorker:
             ))  # fmt: skip
             self._low = low
             self.stats.alarms += 1
-        if t[-1] >= self._next_status_t:
-            self._next_status_t = t[-1] + STATUS_PERIOD
-            self.publish_status(float(t[-1]))
-        if self.config.control:
-            limit = self._limit = self.control.update(latest.t, latest)
-            self.pub_command.put(bus.encode_message(
-                "command", self.vehicle, self.axle, self._next("command"), t=latest.t, torque_limit=limit,
-                status=self.control.status, issuer=self.config.identity,
-            ))  # fmt: skip
-            self.stats.commands += 1
+
+    def _publish_command(self) -> None:
+        """The torque limit from the latest estimate, signed with the run's key."""
+        latest = self.online.latest
+        # a limit above the motor's own is none: the drive's limit, which a source accepts
+        limit = self._limit = min(self.control.update(latest.t, latest), self.rig.motor.torque_limit)
+        payload = bus.encode_message("command", self.vehicle, self.axle, self._next("command"), t=latest.t,
+                                     torque_limit=limit, status=self.control.status,
+                                     issuer=self.config.identity)  # fmt: skip
+        key = self.config.command_key
+        self.pub_command.put(payload, attachment=key.sign(payload) if key is not None else None)
+        self.stats.commands += 1
 
     def close(self) -> None:
         for p in (self.pub_estimate, self.pub_command, self.pub_alarm, self.pub_event, self.pub_status):

@@ -13,7 +13,7 @@ import argparse
 import logging
 
 from adhesion.params import ParameterError
-from services.options import add_axle_options, add_bus_options, open_session
+from services.options import add_axle_options, add_bus_options, add_command_key_option, open_session
 from services.sources import opcua, replay, sim
 from services.sources.base import CommandGate, Source, SourceStats
 from services.sources.opcua import OpcUaSource
@@ -33,6 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--speed", type=float, default=1.0, help="x real time (inf: as fast as possible)")
     ap.add_argument("--batch", type=float, default=0.01, help="seconds of samples per message")
     add_bus_options(ap)
+    add_command_key_option(ap)
     for kind in SOURCE_KINDS:
         kind.add_arguments(ap)
     return ap
@@ -46,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     with open_session(args) as session:
         try:
             source = kind.from_args(args, session)
-        except ParameterError as exc:
+        except (ParameterError, ValueError) as exc:
             ap.error(str(exc))
         try:
             stats = source.run()

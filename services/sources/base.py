@@ -19,6 +19,8 @@ from typing import Protocol
 import zenoh
 
 from services import bus
+from services.bus.auth import KEY_ENV, CommandKey
+from services.refusals import Refusals
 
 log = logging.getLogger("adhesion.sources")
 
@@ -57,53 +59,92 @@ class SourceKind(Protocol):
 
 
 class CommandGate:
-    """Torque-limit commands of one axle, accepted only on its own key, from the configured
-    issuer, computed from recent samples; anything else is counted and dropped.
+    """Torque-limit commands of one axle: refused unless they come on its own key, carry the tag
+    of the run's command key, name the configured issuer, were computed from recent samples (and
+    not from samples this source has not sent yet), follow the last accepted one in time, and
+    ask for a limit within the drive's own. Each refusal is counted by reason and logged at a
+    bounded rate; a malformed command never raises.
 
+    key : the run's CommandKey; None refuses every command (commands are authenticated).
+    max_limit : N m, the drive's own torque limit; a command for no limit (null) means this.
     timeout : s of wall time without a fresh command after which the limit lapses.
     max_age : s of sample time; a command computed from samples older than the newest sent by
         more than this is refused as stale (an estimator running behind).
     """
 
-    def __init__(self, vehicle: str, axle: str, issuer: str, stats: SourceStats, timeout: float = 0.5,
-                 max_age: float = 0.1):  # fmt: skip
-        self.key = bus.key(vehicle, axle, "command")
-        self.issuer, self.stats = issuer, stats
-        self.timeout, self.max_age = timeout, max_age
+    MAX_LEAD = 0.05  # s: a command may name a sample time this far past the newest sent (clock rounding)
+
+    def __init__(self, vehicle: str, axle: str, issuer: str, stats: SourceStats, key: CommandKey | None,
+                 max_limit: float, timeout: float = 0.5, max_age: float = 0.1):  # fmt: skip
+        self.key_expr = bus.key(vehicle, axle, "command")
+        self.issuer, self.stats, self.command_key = issuer, stats, key
+        self.max_limit, self.timeout, self.max_age = float(max_limit), timeout, max_age
         self.published_t = -math.inf  # s, the newest sample time sent
+        self.refusals = Refusals(log, f"command on {self.key_expr}")
+        self._accepted_t = -math.inf  # s, the sample time of the last accepted command
         self._limit = math.inf
         self._limit_at = -math.inf
-        self._fresh = False  # a command arrived since the last take()
         self._lock = threading.Lock()
+        if key is None:
+            log.warning("%s: no command key (--command-key-file or $%s): every command is refused",
+                        self.key_expr, KEY_ENV)  # fmt: skip
+
+    @property
+    def key(self) -> str:
+        return self.key_expr
 
     def on_sample(self, sample) -> None:
-        """A zenoh subscriber callback on the command key."""
+        """A zenoh subscriber callback on the command key; never raises."""
         try:
-            self.accept(str(sample.key_expr), sample.payload.to_bytes())
-        except bus.CodecError as exc:
-            with self._lock:
-                self.stats.commands_rejected += 1
-            log.warning("command dropped: %s", exc)
+            attachment = sample.attachment.to_bytes() if sample.attachment is not None else None
+            self.accept(str(sample.key_expr), sample.payload.to_bytes(), attachment)
+        except Exception as exc:  # a subscriber callback must not die of one message
+            self._refuse("error", f"{type(exc).__name__}: {exc}")
 
-    def accept(self, key: str, payload: bytes) -> bool:
-        """Apply a command if it passes; False if it was stale. CodecError if it is refused."""
-        if key != self.key:
-            raise bus.CodecError(f"command on {key}, not on {self.key}")
-        msg = bus.decode_message(payload, "command")
-        if msg["issuer"] != self.issuer:
-            raise bus.CodecError(f"command from {msg['issuer']!r}, accepted only from {self.issuer!r}")
-        if msg["t"] is None or msg["t"] < self.published_t - self.max_age:
-            # an estimator running behind: a limit for the contact as it was is not one to apply
-            with self._lock:
-                self.stats.commands_stale += 1
-            return False
-        limit = msg["torque_limit"]
+    def _refuse(self, reason: str, detail: str) -> bool:
         with self._lock:
-            self._limit = math.inf if limit is None else float(limit)
+            self.stats.commands_rejected += 1
+            if reason == "stale":
+                self.stats.commands_stale += 1
+        self.refusals(reason, detail)
+        return False
+
+    def accept(self, key: str, payload: bytes, tag: bytes | None = None) -> bool:
+        """Apply a command if it passes every check; False (counted, logged) if it does not."""
+        if key != self.key_expr:
+            return self._refuse("key", f"on {key}, not on {self.key_expr}")
+        if self.command_key is None:
+            return self._refuse("unauthenticated", "no command key is configured")
+        try:
+            self.command_key.verify(payload, tag)
+            msg = bus.decode_message(payload, "command")
+        except bus.CodecError as exc:
+            return self._refuse("tag" if "tag" in str(exc) else "codec", str(exc))
+        if msg["issuer"] != self.issuer:
+            return self._refuse("issuer", f"from {msg['issuer']!r}, accepted only from {self.issuer!r}")
+        t = msg["t"]
+        if t is None or t > self.published_t + self.MAX_LEAD:
+            return self._refuse("time", f"t = {t} is not a time of the samples sent (newest {self.published_t:.4f} s)")
+        if t < self.published_t - self.max_age:
+            # an estimator running behind: a limit for the contact as it was is not one to apply
+            return self._refuse("stale", f"t = {t:.4f} s, {self.published_t - t:.3f} s behind the samples sent")
+        if t < self._accepted_t:
+            return self._refuse("order", f"t = {t:.4f} s is before the last command's {self._accepted_t:.4f} s")
+        limit = self.max_limit if msg["torque_limit"] is None else msg["torque_limit"]
+        if not 0.0 <= limit <= self.max_limit * (1 + 1e-9):
+            return self._refuse("range", f"limit {limit:.6g} N m outside the drive's [0, {self.max_limit:g}]")
+        with self._lock:
+            self._accepted_t = t
+            self._limit = limit
             self._limit_at = time.monotonic()
-            self._fresh = True
             self.stats.commands += 1
         return True
+
+    def restart(self) -> None:
+        """A new run of the source (its times start again): forget the last command's time."""
+        with self._lock:
+            self._accepted_t = -math.inf
+            self.published_t = -math.inf
 
     def limit(self) -> float:
         """The limit in force [N m] (inf: none)."""
@@ -111,9 +152,3 @@ class CommandGate:
             if time.monotonic() - self._limit_at > self.timeout:
                 return math.inf
             return self._limit
-
-    def take(self) -> float | None:
-        """The limit, if a command arrived since the last call (for a gateway written on change)."""
-        with self._lock:
-            fresh, self._fresh = self._fresh, False
-        return self.limit() if fresh else None

@@ -29,6 +29,7 @@ import zenoh
 
 from adhesion.params import ParameterError, read_toml
 from services import bus
+from services.bus.auth import CommandKey, key_from
 from services.bus.sessions import reliable_publisher
 from services.sources.base import CommandGate, SourceStats
 
@@ -74,12 +75,14 @@ class OpcUaSource:
     GATEWAY_NO_LIMIT = 1e9  # N m: what the gateway's torque_limit tag holds for "no limit"
 
     def __init__(self, url: str, mapping: dict[str, str], vehicle: str, axle: str, session, rig=None,
-                 batch_rows: int = 10, accept_commands_from: str = "estimator", idle_timeout: float = 2.0):  # fmt: skip
+                 batch_rows: int = 10, accept_commands_from: str = "estimator", idle_timeout: float = 2.0,
+                 command_key: CommandKey | None = None):  # fmt: skip
         from adhesion.params import load_rig
 
         self.url, self.mapping, self.vehicle, self.axle = url, mapping, vehicle, axle
         self.session = session
-        self.tpa = (rig or load_rig()).load.torque_per_amp
+        rig = rig or load_rig()
+        self.tpa = rig.load.torque_per_amp
         self.batch_rows = batch_rows
         self.accept_from = accept_commands_from
         self.rows: dict[float, dict] = {}
@@ -92,7 +95,8 @@ class OpcUaSource:
         self.late = 0  # rows completed after a later row was already published: dropped
         self.idle_timeout = idle_timeout  # s without data from the gateway after which the source ends
         self.stats = SourceStats()
-        self.commands = CommandGate(vehicle, axle, accept_commands_from, self.stats)
+        self.commands = CommandGate(vehicle, axle, accept_commands_from, self.stats, command_key,
+                                    rig.motor.torque_limit)  # fmt: skip
 
     REORDER_WINDOW = 0.02  # s: a row is published once samples this much newer have been seen
 
@@ -168,10 +172,12 @@ class OpcUaSource:
                 # is complete only when all its signals have arrived with its timestamp
                 every_write = ua.DataChangeFilter(Trigger=ua.DataChangeTrigger.StatusValueTimestamp)
                 await sub._subscribe(nodes, mfilter=every_write, queuesize=100_000, sampling_interval=0.0)
+                written = None
                 while not stop.is_set() and time.monotonic() - last_data[0] < self.idle_timeout:
-                    limit = self.commands.take()
-                    if limit is not None:
-                        limit = min(limit, self.GATEWAY_NO_LIMIT)
+                    # the limit in force, as on every source: fresh commands, lapsing without them
+                    limit = min(self.commands.limit(), self.GATEWAY_NO_LIMIT)
+                    if limit != written:
+                        written = limit
                         await limit_node.write_value(ua.DataValue(ua.Variant(limit, ua.VariantType.Double)))
                     self._flush(pub)
                     await asyncio.sleep(0.005)
@@ -195,4 +201,5 @@ def selected(args: argparse.Namespace) -> bool:
 
 def from_args(args: argparse.Namespace, session: zenoh.Session) -> OpcUaSource:
     mapping = load_mapping(args.mapping) if args.mapping else default_mapping()
-    return OpcUaSource(args.opcua, mapping, args.vehicle, args.axle, session, idle_timeout=math.inf)
+    return OpcUaSource(args.opcua, mapping, args.vehicle, args.axle, session, idle_timeout=math.inf,
+                       command_key=key_from(args.command_key_file))  # fmt: skip

@@ -18,6 +18,7 @@ from adhesion.params import ParameterError
 from adhesion.scenario import load_scenario
 from adhesion.simulate import Simulator
 from services import bus
+from services.bus.auth import CommandKey, key_from
 from services.bus.sessions import reliable_publisher
 from services.sources.base import CommandGate, SourceStats
 
@@ -35,6 +36,7 @@ class SimSourceConfig:
     max_command_age: float = 0.1  # s of sample time: a command computed from older samples is refused
     repeat: bool = False  # run the programme again and again, its times continuing
     faults: tuple = ()  # adhesion.faults.FaultInjector: sensor faults on the published samples (rehearsals)
+    command_key: CommandKey | None = None  # the run's key: commands without its tag are refused
 
 
 class SimSource:
@@ -45,6 +47,7 @@ class SimSource:
         self.sim = Simulator(self.scenario)
         self.stats = SourceStats()
         self.commands = CommandGate(config.vehicle, config.axle, config.accept_commands_from, self.stats,
+                                    config.command_key, self.scenario.rig.motor.torque_limit,
                                     config.command_timeout, config.max_command_age)  # fmt: skip
         self.samples_key = bus.key(config.vehicle, config.axle, "samples")
         self.command_key = self.commands.key
@@ -136,5 +139,5 @@ def from_args(args: argparse.Namespace, session: zenoh.Session) -> SimSource:
     faults = tuple(parse_injection(text) for text in args.inject)
     cfg = SimSourceConfig(vehicle=args.vehicle, axle=args.axle, scenario=args.scenario, batch=args.batch,
                           speed=args.speed, overrides=assignments_to_table(args.set), repeat=args.repeat,
-                          faults=faults)  # fmt: skip
+                          faults=faults, command_key=key_from(args.command_key_file))  # fmt: skip
     return SimSource(cfg, session)

@@ -32,6 +32,24 @@ class VirtualRig:
         self.ready = threading.Event()
         self.samples = 0
         self.limits_seen: list[float] = []
+        self.limits_refused = 0
+
+    NO_LIMIT = 1e9  # N m: what a client writes for "no limit"
+
+    def _checked_limit(self, value, previous: float) -> float:
+        """The gateway's writable limit as the drive takes it: the "no limit" value is none, and a
+        value that is not a number, negative or above the drive's own limit is refused (counted,
+        the previous limit kept), as a drive would refuse it."""
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            v = math.nan
+        if v >= self.NO_LIMIT:
+            return math.inf
+        if not 0.0 <= v <= self.scenario.rig.motor.torque_limit:
+            self.limits_refused += 1
+            return previous
+        return v
 
     async def serve(self, stop: threading.Event) -> None:
         from asyncua import Server, ua
@@ -55,9 +73,9 @@ class VirtualRig:
             self.ready.set()
             start = time.monotonic()
             chunk = max(1, int(round(0.005 * self.scenario.sample_rate)))
+            limit = math.inf
             while not self.sim.done and not stop.is_set():
-                limit = float(await limit_node.read_value())
-                limit = math.inf if limit >= 1e9 else max(0.0, limit)
+                limit = self._checked_limit(await limit_node.read_value(), limit)
                 self.limits_seen.append(limit)
                 b = self.sim.step(chunk, torque_limit=limit)
                 current = b["t_load"] / self.tpa  # what the Hall clamp reports [A]

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import sqlite3
 import threading
+from contextlib import contextmanager
 from pathlib import Path
 
 ESTIMATE_FIELDS = ("t", "mu0", "mu0_std", "mu", "creepage", "creep_force", "t_e", "t_load", "omega_roller", "condition")
@@ -42,6 +43,7 @@ _ADDED_COLUMNS = {
     "estimates": (("session", "INTEGER"),),
 }
 SESSION_GAP = 600.0  # s of silence of a vehicle that ends its session
+BUSY_TIMEOUT = 2.0  # s a write waits for a lock another process holds
 SESSION_FIELDS = ("id", "vehicle", "started", "last", "estimates", "axles")
 ALARM_FIELDS = ("id", "vehicle", "axle", "t", "event", "condition", "received", "acknowledged", "acknowledged_note")
 
@@ -52,7 +54,8 @@ class Store:
         self.session_gap = session_gap
         if self.path != ":memory:":
             Path(self.path).parent.mkdir(parents=True, exist_ok=True)
-        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+        # another process holding the file waits this long before an error (then the writer retries)
+        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None, timeout=BUSY_TIMEOUT)
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=FULL")
         self._db.executescript(_SCHEMA)
@@ -90,14 +93,29 @@ class Store:
         if not rows:
             return
         names = ("vehicle", "axle", "seq", "received", *ESTIMATE_FIELDS, "session")
-        with self._lock:
-            self._db.execute("BEGIN")
+        with self._lock, self._transaction():
             sessions = {v: self._session_of(v, received) for v in {r["vehicle"] for r in rows}}
             values = [(r["vehicle"], r["axle"], r.get("seq"), received, *(r.get(f) for f in ESTIMATE_FIELDS),
                        sessions[r["vehicle"]]) for r in rows]  # fmt: skip
             self._db.executemany(f"INSERT INTO estimates ({', '.join(names)}) VALUES ({', '.join('?' * len(names))})",
                                  values)  # fmt: skip
+
+    @contextmanager
+    def _transaction(self):
+        """BEGIN ... COMMIT, or ROLLBACK on any error (the open sessions as they were) and re-raise:
+        the caller keeps what it wanted written and tries again."""
+        open_before = dict(self._open)
+        self._db.execute("BEGIN IMMEDIATE")
+        try:
+            yield
             self._db.execute("COMMIT")
+        except BaseException:
+            self._open = open_before
+            try:
+                self._db.execute("ROLLBACK")
+            except sqlite3.Error:
+                pass  # no transaction left to roll back (SQLite ended it itself)
+            raise
 
     def _sessions(self, where: str, params: tuple) -> list[dict]:
         with self._lock:
@@ -143,7 +161,7 @@ class Store:
             return [dict(zip(fields, r, strict=True)) for r in cur.fetchall()]
 
     def add_alarm(self, a: dict, received: float) -> None:
-        with self._lock:
+        with self._lock, self._transaction():
             self._db.execute(
                 "INSERT INTO alarms (vehicle, axle, seq, received, t, event, condition) VALUES (?, ?, ?, ?, ?, ?, ?)",
                 (a["vehicle"], a["axle"], a.get("seq"), received, a.get("t"), a.get("event"), a.get("condition")),
@@ -162,7 +180,7 @@ class Store:
         return dict(zip(ALARM_FIELDS, row, strict=True))
 
     def add_event(self, e: dict, received: float) -> None:
-        with self._lock:
+        with self._lock, self._transaction():
             self._db.execute(
                 "INSERT INTO events VALUES (?, ?, ?, ?, ?, ?, ?)",
                 (e["vehicle"], e["axle"], e.get("seq"), received, e.get("t"), e.get("event"), e.get("detail")),
@@ -176,12 +194,18 @@ class Store:
             )
             return [dict(zip(names, r, strict=True)) for r in cur.fetchall()]
 
-    def history(self, vehicle: str, axle: str, start: float, end: float, limit: int) -> tuple[list[dict], bool]:
+    def history(self, vehicle: str, axle: str, start: float, end: float, limit: int,
+                session: int | None = None) -> tuple[list[dict], bool]:  # fmt: skip
+        """An axle's estimates from start to end [s], of one session if given (a restarted source's
+        times start again, so only within a session are they one timeline)."""
+        where, params = "", ()
+        if session is not None:
+            where, params = " AND session = ?", (session,)
         with self._lock:
             cur = self._db.execute(
                 f"SELECT {', '.join(ESTIMATE_FIELDS)} FROM estimates"
-                " WHERE vehicle = ? AND axle = ? AND t >= ? AND t <= ? ORDER BY t LIMIT ?",
-                (vehicle, axle, start, end, limit + 1),
+                f" WHERE vehicle = ? AND axle = ? AND t >= ? AND t <= ?{where} ORDER BY t LIMIT ?",
+                (vehicle, axle, start, end, *params, limit + 1),
             )
             rows = [dict(zip(ESTIMATE_FIELDS, r, strict=True)) for r in cur.fetchall()]
         return rows[:limit], len(rows) > limit

@@ -53,7 +53,12 @@ def history(
     start: Annotated[float | None, Query(description="from this estimate time [s]")] = None,
     end: Annotated[float | None, Query(description="to this estimate time [s]")] = None,
     limit: Annotated[int, Query(ge=1, le=10_000, description="rows at most (page with start)")] = 1000,
+    session: Annotated[int | None, Query(ge=1, le=2**62, description="of this session only (see /sessions)")] = None,
 ) -> History:
+    for name, value in (("start", start), ("end", end)):
+        if value is not None and not math.isfinite(value):
+            raise HTTPException(422, [{"type": "finite_number", "loc": ["query", name],
+                                       "msg": f"{name} must be a finite time", "input": str(value)}])  # fmt: skip
     start = -math.inf if start is None else start
     end = math.inf if end is None else end
     if not start <= end:
@@ -61,7 +66,7 @@ def history(
         raise HTTPException(422, [{"type": "value_error", "loc": ["query", "end"],
                                    "msg": "end must not be before start", "input": str(end)}])  # fmt: skip
     key = find_axle(hub, axle, vehicle)
-    rows, truncated = hub.store.history(key[0], key[1], start, end, limit)
+    rows, truncated = hub.store.history(key[0], key[1], start, end, limit, session)
     times = np.array([r["t"] for r in rows if r["t"] is not None], float)
     jumps = np.flatnonzero(np.diff(times) > GAP_AFTER)
     gaps = [Gap(after=times[j], before=times[j + 1], seconds=times[j + 1] - times[j]) for j in jumps]

@@ -1,8 +1,10 @@
-"""/health: is the API up, how much does it hold, is its bus connected."""
+"""/health: is the API up and doing its work: storing, hearing the bus. 503 when it is not."""
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Request
+import time
+
+from fastapi import APIRouter, Request, Response
 
 from services.api.deps import HubDep
 from services.api.schemas import Health
@@ -10,7 +12,20 @@ from services.api.schemas import Health
 router = APIRouter(tags=["health"])
 
 
-@router.get("/health", response_model=Health)
-def health(hub: HubDep, request: Request) -> Health:
-    return Health(status="ok", axles=len(hub.latest), stored_estimates=hub.store.count(),
-                  malformed_messages=hub.malformed, bus=request.app.state.session is not None)  # fmt: skip
+@router.get("/health", response_model=Health, responses={503: {"model": Health, "description": "degraded"}})
+def health(hub: HubDep, request: Request, response: Response) -> Health:
+    """``ok``, or ``degraded`` with the problems (the store failing, the bus silent) and HTTP 503,
+    so that a health probe sees it."""
+    on_bus = request.app.state.session is not None
+    problems = hub.problems(time.time(), on_bus)
+    try:
+        stored = hub.store.count()
+    except Exception as exc:  # a locked or broken file: say so, do not fail the probe
+        stored = -1
+        problems.append(f"the store cannot be read: {type(exc).__name__}: {exc}")
+    if problems:
+        response.status_code = 503
+    return Health(status="degraded" if problems else "ok", problems=problems, axles=len(hub.latest),
+                  stored_estimates=stored, pending_estimates=len(hub._pending),
+                  store_errors=hub.store_errors, dropped_estimates=hub.dropped,
+                  malformed_messages=hub.malformed, bus=on_bus)  # fmt: skip

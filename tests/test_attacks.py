@@ -1,0 +1,242 @@
+"""The command path under attack, on the real stack: `adhesion up` on loopback, and what a process
+on the same machine can do with a bare Zenoh client and plain HTTP (issue 12's table). Each
+attack is bounded in count and time; each ends in an outcome asserted here:
+
+forged commands (issuer "estimator", t = 1e300 or NaN, limit 1e308 or NaN) never set the limit;
+a sequence number of 2^64-1 and a 50 MB batch do not stop the estimates; hostile JSON (a huge
+integer, t = 1e26 or Infinity, nesting 30 000 deep, a 5000-digit number) is counted as malformed
+and kills nothing; a foreign Origin or Host is refused; a SIGKILLed API is started again by
+`up`; a database locked by another process delays the store and loses nothing; streams past the
+cap get 503 while /health answers.
+"""
+
+import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import threading
+import time
+import urllib.error
+import urllib.request
+
+import numpy as np
+import pytest
+import zenoh
+
+from services import bus
+from services.bus.sessions import free_port, session_config
+
+FORGED = 0.4321  # N m: a limit no estimator would compute; it must never reach the drive
+
+
+def children(pid: int) -> dict[str, int]:
+    """up's services by name (the command after `-m services`), pid."""
+    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True).stdout
+    kids = {}
+    for p in map(int, out.split()):
+        try:
+            argv = open(f"/proc/{p}/cmdline").read().split("\0")
+        except OSError:
+            continue
+        if "services" in argv:
+            name = argv[argv.index("services") + 1]
+            kids[name if name != "acquire" else f"acquire {argv[argv.index('--axle') + 1]}"] = p
+    return kids
+
+
+def http(port: int, path: str, headers: dict | None = None, timeout: float = 10.0):
+    req = urllib.request.Request(f"http://127.0.0.1:{port}{path}", headers=headers or {})
+    try:
+        with urllib.request.urlopen(req, timeout=timeout) as r:
+            return r.status, r.read()
+    except urllib.error.HTTPError as e:
+        return e.code, e.read()
+    except (urllib.error.URLError, OSError):  # not listening (yet, or again)
+        return None, b"{}"
+
+
+def wait_for(what, check, timeout):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = check()
+        if value:
+            return value
+        time.sleep(0.1)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def health(port):
+    code, body = http(port, "/health")
+    return code, json.loads(body)
+
+
+def friction_t(port, axle="axle1"):
+    code, body = http(port, f"/axles/{axle}/friction")
+    return json.loads(body)["t"] if code == 200 else None
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("attacks")
+    zport, aport = free_port(), free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "services", "up", "--scenario", "ch5_water", "--axles", "2", "--zenoh-port",
+         str(zport), "--api-port", str(aport), "--db", str(tmp / "s.sqlite"), "--rrd", str(tmp / "s.rrd")],
+        stdout=open(tmp / "up.log", "w"), stderr=subprocess.STDOUT,
+    )  # fmt: skip
+    try:
+        wait_for("the first estimates of both axles", lambda: friction_t(aport) and friction_t(aport, "axle2"), 300)
+        with zenoh.open(session_config("client", connect=[f"tcp/127.0.0.1:{zport}"])) as session:
+            yield {"proc": proc, "api": aport, "db": tmp / "s.sqlite", "zenoh": session, "log": tmp / "up.log"}
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+@pytest.fixture(scope="module")
+def limits(stack):
+    """The torque limit the simulated drive applied, sample by sample (the samples' truth column)."""
+    seen = {"t": [], "limit": []}
+    lock = threading.Lock()
+
+    def on(sample):
+        cols = bus.decode_samples(sample.payload.to_bytes()).columns
+        with lock:
+            seen["t"].append(cols["t"])
+            seen["limit"].append(cols["torque_limit"])
+
+    sub = stack["zenoh"].declare_subscriber("adhesion/rig/axle1/samples", on)
+    wait_for("samples", lambda: len(seen["t"]) > 5, 20)
+    yield seen, lock
+    sub.undeclare()
+
+
+def newest_t(seen, lock) -> float:
+    with lock:
+        return float(seen["t"][-1][-1])
+
+
+def test_forged_and_out_of_range_commands_never_set_the_limit(stack, limits):
+    seen, lock = limits
+    z, key = stack["zenoh"], "adhesion/rig/axle1/command"
+    before = children(stack["proc"].pid)
+    end = time.monotonic() + 3.0
+    while time.monotonic() < end:
+        t = newest_t(seen, lock)
+        for fields in ({"t": t, "torque_limit": FORGED}, {"t": 1e300, "torque_limit": FORGED},
+                       {"t": t, "torque_limit": 1e308}):  # fmt: skip
+            z.put(key, bus.encode_message("command", "rig", "axle1", 7, status="estimate", issuer="estimator",
+                                          **fields))  # fmt: skip
+        for literal in (f'"t":NaN,"torque_limit":{FORGED}', f'"t":{t},"torque_limit":NaN'):
+            z.put(key, ('{"v":1,"kind":"command","vehicle":"rig","axle":"axle1","seq":8,' + literal +
+                        ',"status":"estimate","issuer":"estimator"}').encode())  # fmt: skip
+        time.sleep(0.01)
+    t_attack_end = newest_t(seen, lock)
+    wait_for("samples after the attack", lambda: newest_t(seen, lock) > t_attack_end + 1.0, 20)
+    with lock:
+        applied = np.concatenate(seen["limit"])
+    assert not np.any(np.isclose(applied, FORGED)), "a forged limit reached the drive"
+    assert np.isfinite(applied).any()  # the estimator's own (signed) limits still apply
+    assert children(stack["proc"].pid) == before  # no service died, none was restarted
+
+
+def test_a_forged_sequence_number_and_a_huge_batch_do_not_stop_the_estimates(stack, limits):
+    seen, lock = limits
+    z = stack["zenoh"]
+    t = newest_t(seen, lock)
+    rows = np.arange(10) * 1e-4 + t + 1e-4
+    z.put("adhesion/rig/axle1/samples", bus.encode_samples({"t": rows, "i_alpha": np.zeros(10)}, 2**64 - 1))
+    huge = bytearray(bus.HEADER.pack(bus.MAGIC, bus.VERSION, 0, 5, 3_276_800, 2, 0))  # 50 MB declared and sent
+    huge += np.array([0, 1], "<u2").tobytes() + bytes(8 * 3_276_800 * 2)
+    z.put("adhesion/rig/axle2/samples", bytes(huge))
+    t1, t2 = friction_t(stack["api"]), friction_t(stack["api"], "axle2")
+    wait_for("estimates of both axles going on", lambda: friction_t(stack["api"]) > t1 + 1.0
+             and friction_t(stack["api"], "axle2") > t2 + 1.0, 30)  # fmt: skip
+
+
+def test_hostile_json_is_counted_and_kills_nothing(stack):
+    z, port = stack["zenoh"], stack["api"]
+    malformed0 = health(port)[1]["malformed_messages"]
+    stored0 = health(port)[1]["stored_estimates"]
+    base = ('{"v":1,"kind":"estimate","vehicle":"rig","axle":"axle9","seq":%s,"t":%s,"mu0":0.3,"mu0_std":0.01,'
+            '"mu":0.3,"creepage":0.01,"creep_force":1,"t_e":1,"t_load":1,"omega_roller":1,"condition":"dry"}')
+    hostile = [
+        base % (2**64, 1.0), base % (1, "1e26"), base % (1, "Infinity"), base % ("9" * 5000, 1.0),
+        "[" * 30_000 + "]" * 30_000,
+        '{"v":1,"kind":"alarm","vehicle":"rig","axle":"axle1","seq":1,"t":1e26,"event":"onset","condition":"low"}',
+        '{"v":1,"kind":"event","vehicle":"rig","axle":"axle1","seq":1,"t":Infinity,"event":"onset","detail":"x"}',
+    ]  # fmt: skip
+    for text in hostile:
+        kind = json.loads(text)["kind"] if text.startswith('{"v":1,"kind":"a') or '"event"' in text[:40] else "estimate"
+        z.put(f"adhesion/rig/axle1/{kind}", text.encode())
+    wait_for("the API to count them", lambda: health(port)[1]["malformed_messages"] >= malformed0 + len(hostile), 10)
+    wait_for("estimates still stored", lambda: health(port)[1]["stored_estimates"] > stored0 + 100, 10)
+    assert set(children(stack["proc"].pid)) >= {"estimate", "api", "dashboard", "acquire axle1"}
+    assert "axle9" not in http(port, "/axles")[1].decode()
+
+
+def test_foreign_origin_and_host_are_refused(stack):
+    from websockets.exceptions import InvalidStatus
+    from websockets.sync.client import connect
+
+    port = stack["api"]
+    assert http(port, "/health", {"Host": "evil.example"})[0] == 400
+    assert http(port, "/stream", {"Origin": "http://evil.example"}, timeout=3)[0] == 403
+    with pytest.raises((InvalidStatus, OSError, Exception)):
+        with connect(f"ws://127.0.0.1:{port}/ws", origin="http://evil.example", open_timeout=5) as c:
+            c.recv(timeout=3)
+    with connect(f"ws://127.0.0.1:{port}/ws", origin=f"http://127.0.0.1:{port}", open_timeout=5) as c:
+        assert json.loads(c.recv(timeout=10))["event"] in ("estimate", "alarm", "event")
+    code, _ = http(port, "/")
+    assert code == 200
+
+
+def test_streams_past_the_cap_get_503_and_health_answers(stack):
+    import socket
+
+    port, opened, refused = stack["api"], [], 0
+    try:
+        for _ in range(70):
+            s = socket.create_connection(("127.0.0.1", port), timeout=5)
+            s.sendall(f"GET /stream HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n\r\n".encode())
+            head = s.recv(64)
+            refused += b" 503 " in head
+            opened.append(s)
+        assert refused >= 70 - 64
+        assert health(port)[0] in (200, 503)  # it answers (the bus may be quiet for other reasons)
+    finally:
+        for s in opened:
+            s.close()
+
+
+def test_a_locked_database_delays_the_store_and_loses_nothing(stack):
+    port = stack["api"]
+    stored0 = health(port)[1]["stored_estimates"]
+    locker = sqlite3.connect(stack["db"], timeout=1)
+    locker.execute("BEGIN EXCLUSIVE")
+    try:
+        time.sleep(4.0)  # the attack itself: a lock held by another process for 4 s
+    finally:
+        locker.rollback()
+        locker.close()
+    assert "api" in children(stack["proc"].pid)
+    # the estimates received while it was locked were kept and written once it was released
+    wait_for("the store to catch up", lambda: (lambda h: h[0] == 200 and h[1]["pending_estimates"] < 50
+                                               and h[1]["stored_estimates"] > stored0 + 400)(health(port)), 30)
+    assert health(port)[1]["dropped_estimates"] == 0
+
+
+def test_a_killed_api_is_started_again(stack):
+    port = stack["api"]
+    kids = children(stack["proc"].pid)
+    os.kill(kids["api"], signal.SIGKILL)
+    wait_for("the API back", lambda: children(stack["proc"].pid).get("api") not in (None, kids["api"]), 20)
+    t0 = friction_t(port) if health(port) else None
+    wait_for("the API serving again", lambda: (friction_t(port) or 0) > (t0 or 0) + 0.5, 60)
+    assert set(children(stack["proc"].pid)) == set(kids)  # the others were never touched
+    assert "service_restart" in stack["log"].read_text() or "restarting" in stack["log"].read_text()

@@ -1,0 +1,155 @@
+"""The command path and the codec, message by message: what a forger or a broken peer can send,
+and that each is refused, counted, and never raises (the gate and the decoder in process; the
+whole stack under attack is tests/test_attacks.py)."""
+
+import json
+import math
+
+import pytest
+
+from services import bus
+from services.bus.auth import CommandKey, write_key_file
+from services.sources.base import CommandGate, SourceStats
+
+KEY = CommandKey(b"k" * 32)
+DRIVE_LIMIT = 5.5  # N m
+CMD_KEY = "adhesion/rig/axle1/command"
+
+
+def gate(key=KEY):
+    g = CommandGate("rig", "axle1", "estimator", SourceStats(), key, DRIVE_LIMIT)
+    g.published_t = 10.0
+    return g
+
+
+def command(t=10.0, limit=2.0, issuer="estimator", seq=0):
+    return bus.encode_message("command", "rig", "axle1", seq, t=t, torque_limit=limit, status="estimate",
+                              issuer=issuer)  # fmt: skip
+
+
+def raw(body: str) -> bytes:
+    return body.encode()
+
+
+def test_a_signed_fresh_command_is_applied():
+    g = gate()
+    payload = command()
+    assert g.accept(CMD_KEY, payload, KEY.sign(payload))
+    assert g.limit() == 2.0 and g.stats.commands == 1 and g.stats.commands_rejected == 0
+
+
+@pytest.mark.parametrize(
+    ("payload", "tag", "reason"),
+    [
+        (command(issuer="estimator"), None, "tag"),  # the issuer string is no identity
+        (command(), b"hmac-sha256:" + b"0" * 64, "tag"),
+        (command(limit=0.0), KEY.sign(command(limit=2.0)), "tag"),  # a tag of another payload
+        (command(), CommandKey(b"x" * 32).sign(command()), "tag"),  # another run's key
+        (command(t=1e300), None, "tag"),
+    ],
+)
+def test_commands_without_the_runs_tag_are_refused(payload, tag, reason):
+    g = gate()
+    assert not g.accept(CMD_KEY, payload, tag)
+    assert g.refusals.counts[reason] == 1 and g.stats.commands == 0 and math.isinf(g.limit())
+
+
+@pytest.mark.parametrize(
+    ("payload", "reason"),
+    [
+        (command(t=1e300), "codec"),  # t far beyond any sample time
+        (raw('{"v":1,"kind":"command","vehicle":"rig","axle":"axle1","seq":0,"t":NaN,"torque_limit":1,'
+             '"status":"e","issuer":"estimator"}'), "codec"),
+        (raw('{"v":1,"kind":"command","vehicle":"rig","axle":"axle1","seq":0,"t":10,"torque_limit":Infinity,'
+             '"status":"e","issuer":"estimator"}'), "codec"),
+        (command(limit=1e308), "codec"),
+        (command(limit=50.0), "range"),  # above the drive's own limit
+        (command(t=10.5), "time"),  # computed from samples this source has not sent
+        (command(t=9.5), "stale"),  # computed from samples 0.5 s behind
+        (command(issuer="mallory"), "issuer"),
+    ],
+)
+def test_signed_commands_out_of_range_or_time_are_refused(payload, reason):
+    g = gate()
+    assert not g.accept(CMD_KEY, payload, KEY.sign(payload))  # signed: what a compromised peer could do
+    assert g.refusals.counts[reason] == 1 and g.stats.commands == 0 and math.isinf(g.limit())
+
+
+def test_replays_and_other_keys_are_refused_and_null_means_the_drives_limit():
+    g = gate()
+    first, later = command(t=10.0), command(t=10.02, limit=3.0)
+    g.published_t = 10.05
+    assert g.accept(CMD_KEY, later, KEY.sign(later))
+    assert not g.accept(CMD_KEY, first, KEY.sign(first))  # an older command, replayed
+    assert g.refusals.counts["order"] == 1 and g.limit() == 3.0
+    assert not g.accept("adhesion/rig/axle2/command", later, KEY.sign(later))
+    none = command(t=10.04, limit=None)
+    assert g.accept(CMD_KEY, none, KEY.sign(none)) and g.limit() == DRIVE_LIMIT
+
+
+def test_without_a_key_every_command_is_refused():
+    g = gate(key=None)
+    payload = command()
+    assert not g.accept(CMD_KEY, payload, KEY.sign(payload))
+    assert g.refusals.counts["unauthenticated"] == 1 and math.isinf(g.limit())
+
+
+def test_the_subscriber_callback_never_raises():
+    class Sample:
+        key_expr = CMD_KEY
+        attachment = None
+
+        class payload:
+            @staticmethod
+            def to_bytes():
+                raise RuntimeError("a broken payload")
+
+    g = gate()
+    g.on_sample(Sample())
+    assert g.refusals.counts["error"] == 1 and g.stats.commands_rejected == 1
+
+
+@pytest.mark.parametrize(
+    ("payload", "message"),
+    [
+        (b"[" * 30_000 + b"]" * 30_000, "nested too deep|not a JSON object"),
+        (raw('{"v":1,"kind":"estimate","seq":' + "9" * 5000 + "}"), "a number of 5000 digits"),
+        (raw('{"v":1,"kind":"estimate","vehicle":"a","axle":"b","seq":' + str(2**64) + ',"t":1}'), "not a count"),
+        (raw(json.dumps({"v": 1, "kind": "estimate", "vehicle": "a", "axle": "b", "seq": 1, "t": 1.0, "mu0": 2**70,
+                         "mu0_std": 0.1, "mu": 0.1, "creepage": 0.0, "creep_force": 0.0, "t_e": 0.0, "t_load": 0.0,
+                         "omega_roller": 1.0, "condition": "dry"})), "'mu0' = 1.18059e\\+21 is outside"),
+        (raw('{"v":1,"kind":"alarm","vehicle":"a","axle":"b","seq":1,"t":1e26,"event":"onset","condition":"low"}'),
+         "'t' = 1e\\+26 is outside"),
+        (raw('{"v":1,"kind":"alarm","vehicle":"a","axle":"b","seq":1,"t":-Infinity,"event":"onset",'
+             '"condition":"low"}'), "-Infinity is not a JSON number"),
+    ],
+)  # fmt: skip
+def test_hostile_json_is_a_codec_error_not_a_crash(payload, message):
+    with pytest.raises(bus.CodecError, match=message):
+        bus.decode_message(payload)
+
+
+def test_unknown_fields_are_dropped_and_known_extras_checked():
+    body = json.loads(bus.encode_message("estimate", "a", "b", 1, t=1.0, mu0=0.3, mu0_std=0.01, mu=0.29,
+                                         creepage=0.01, creep_force=100.0, t_e=1.0, t_load=0.5, omega_roller=60.0,
+                                         condition="dry", degraded=False, faults=["nan"]))  # fmt: skip
+    body["payload"] = {"nested": [1, 2, 3]}
+    msg = bus.decode_message(json.dumps(body).encode())
+    assert "payload" not in msg and msg["faults"] == ["nan"] and msg["degraded"] is False
+    body["faults"] = [{"deep": 1}]
+    with pytest.raises(bus.CodecError, match="'faults' is not a short list of names"):
+        bus.decode_message(json.dumps(body).encode())
+
+
+def test_key_files_are_private_and_checked(tmp_path):
+    path = write_key_file(tmp_path / "k")
+    assert path.stat().st_mode & 0o777 == 0o600
+    key = CommandKey.from_file(path)
+    assert key.sign(b"x") == CommandKey.from_file(path).sign(b"x")
+    path.chmod(0o644)
+    with pytest.raises(ValueError, match="readable by others"):
+        CommandKey.from_file(path)
+    (tmp_path / "bad").write_text("not hex")
+    (tmp_path / "bad").chmod(0o600)
+    with pytest.raises(ValueError, match="hex digits"):
+        CommandKey.from_file(tmp_path / "bad")
