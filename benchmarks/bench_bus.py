@@ -22,6 +22,7 @@ import zenoh
 from adhesion.scenario import load_scenario
 from adhesion.simulate import Simulator
 from services import bus
+from services.bus.auth import write_key_file
 from services.bus.sessions import free_port, open_router, reliable_publisher, session_config
 
 WARMUP = 1.0  # s of programme left out of the statistics: the estimator process loads its kernels
@@ -31,9 +32,11 @@ def run(axles: int, seconds: float, batch: float, speed: float = 1.0, processes:
     """processes : estimator processes; the axles are split between them (vehicles bench0, bench1 ...)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = open_router(endpoint)
-    log_path = Path(tempfile.mkdtemp(prefix="adhesion-bench-")) / "estimators.log"
+    folder = Path(tempfile.mkdtemp(prefix="adhesion-bench-"))
+    log_path = folder / "estimators.log"
     log = open(log_path, "w", buffering=1)
-    ests = [subprocess.Popen([sys.executable, "-m", "services", "estimate", "--connect", endpoint, "--vehicle",
+    key = ["--command-key-file", str(write_key_file(folder / "command.key"))]  # commands signed, as under `up`
+    ests = [subprocess.Popen([sys.executable, "-m", "services", "estimate", "--connect", endpoint, *key, "--vehicle",
                               f"bench{p}"], stdout=log, stderr=log)
             for p in range(processes)]  # fmt: skip
     session = zenoh.open(session_config("client", connect=[endpoint]))

@@ -31,6 +31,7 @@ import zenoh
 from adhesion.scenario import load_scenario
 from adhesion.simulate import Simulator
 from services import bus
+from services.bus.auth import write_key_file
 from services.bus.sessions import free_port, open_router, reliable_publisher, session_config
 
 WARMUP = 3.0  # s left out of the latency figures and the first memory reading
@@ -53,7 +54,8 @@ def soak(axles: int = 8, seconds: float = 120.0, batch: float = 0.01, processes:
     db = folder / "soak.sqlite"
     cli = [sys.executable, "-m", "services"]
     log = open(folder / "services.log", "w", buffering=1)
-    ests = [subprocess.Popen([*cli, "estimate", "--connect", endpoint, "--vehicle", f"soak{p}"], stdout=log,
+    key = ["--command-key-file", str(write_key_file(folder / "command.key"))]  # commands signed, as under `up`
+    ests = [subprocess.Popen([*cli, "estimate", "--connect", endpoint, *key, "--vehicle", f"soak{p}"], stdout=log,
                              stderr=log) for p in range(processes)]  # fmt: skip
     api = subprocess.Popen([*cli, "api", "--connect", endpoint, "--port", str(free_port()), "--db", str(db)],
                            stdout=log, stderr=log)  # fmt: skip

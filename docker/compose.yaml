@@ -13,7 +13,8 @@ services:
     build: {context: .., dockerfile: docker/Dockerfile}
     image: adhesion:latest
     command: ["estimate", "--connect", "${ZENOH_ENDPOINT:-tcp/router:7447}", "--vehicle", "${VEHICLE:-rig}",
-              "--measurements", "${MEASUREMENTS:-z2}"]
+              "--measurements", "${MEASUREMENTS:-z2}", "--command-key-file", "/run/secrets/command_key"]
+    secrets: [{source: command_key, mode: 0400}]  # the key file must be readable by its owner alone
     depends_on: [router]
     restart: unless-stopped
 
@@ -32,9 +33,16 @@ services:
     image: adhesion:latest
     command: ["acquire", "--connect", "${ZENOH_ENDPOINT:-tcp/router:7447}", "--vehicle", "${VEHICLE:-rig}",
               "--axle", "${AXLE:-axle1}", "--scenario", "${SCENARIO:-ch5_water}", "--set", "load.case=3",
-              "--speed", "${SPEED:-1}", "--repeat"]
+              "--speed", "${SPEED:-1}", "--repeat", "--command-key-file", "/run/secrets/command_key"]
+    secrets: [{source: command_key, mode: 0400}]  # the key file must be readable by its owner alone
     depends_on: [router, estimator]
     restart: unless-stopped
 
 volumes:
   adhesion-data:
+
+# the key that signs torque-limit commands: only the estimator and the sources get it
+# (make it once with `adhesion command-key docker/command.key`; never commit it)
+secrets:
+  command_key:
+    file: ./command.key

@@ -19,6 +19,7 @@ log = logging.getLogger("adhesion.api")
 CURVE_POINTS = 3000  # creepage-force points kept per axle for /curve
 MAX_PENDING = 500_000  # estimates held for the store while it fails (about 80 min of one axle at 100 Hz)
 BUS_SILENT_AFTER = 10.0  # s without a message from the bus after which /health says so
+RESTART_RECENT = 60.0  # s during which /health reports a service that `up` restarted
 
 
 class Hub:
@@ -38,6 +39,7 @@ class Hub:
         self.last_received = -math.inf  # Unix time of the last message taken in
         self.last_stored = time.time()
         self.last_store_error = -math.inf
+        self.last_restart: tuple[float, str] | None = None  # Unix time and detail of `up`'s last restart
         self._pending: list[dict] = []
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -59,6 +61,8 @@ class Hub:
                     )
         elif kind in ("alarm", "event"):
             self._store_event(kind, msg, now)
+            if kind == "event" and msg["event"] in ("service_restart", "service_failed"):
+                self.last_restart = (now, msg["detail"])
         for loop, q in list(self.listeners):
             try:
                 loop.call_soon_threadsafe(q.put_nowait, (kind, msg))
@@ -121,6 +125,8 @@ class Hub:
         out = []
         if self.last_store_error > self.last_stored:
             out.append(f"the store fails ({self.store_errors} errors); {len(self._pending)} estimates wait")
+        if self.last_restart is not None and now - self.last_restart[0] < RESTART_RECENT:
+            out.append(f"{now - self.last_restart[0]:.0f} s ago: {self.last_restart[1]}")
         if bus and now - max(self.last_received, self.started) > BUS_SILENT_AFTER:
             out.append(f"nothing from the bus for {now - max(self.last_received, self.started):.0f} s")
         return out

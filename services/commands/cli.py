@@ -310,6 +310,14 @@ def cmd_compare_control(args) -> int:
     return 0
 
 
+def cmd_command_key(args) -> int:
+    from services.bus.auth import write_key_file
+
+    path = write_key_file(args.file)
+    print(f"command key         {path} (readable by you alone; give it to the estimator and the sources)")
+    return 0
+
+
 def cmd_evaluate(args) -> int:
     from services.commands.evaluation import run_evaluation
 
@@ -381,6 +389,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="CONTROL.toml", help="a [readhesion] table of controller settings")
     p.add_argument("--out", default="out/control", help="folder for the table and the plots")
     p.set_defaults(func=cmd_compare_control)
+
+    p = sub.add_parser("command-key", help="make a key to sign commands with (for services not started by up)")
+    p.add_argument("file", help="the new key file (refused if it exists)")
+    p.set_defaults(func=cmd_command_key)
 
     p = sub.add_parser("scenarios", help="list the shipped scenarios")
     p.set_defaults(func=cmd_scenarios)
