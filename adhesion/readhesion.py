@@ -71,6 +71,18 @@ def settings_from_table(table: dict, where: str = "[readhesion]") -> ReadhesionS
     return from_table(ReadhesionSettings, table, where)
 
 
+def safe_torque_limit(rig: Rig, settings: ReadhesionSettings | None = None, speed: float = 1.0) -> float:
+    """The torque limit [N m] with no usable estimate: the peak of the creep curve of the safe
+    friction (settings.safe_mu0, safe_residual_ratio) at a rolling speed [m/s], at the motor.
+
+    What a drive falls back to when its commands stop or cannot be trusted: low enough that the
+    wheel does not run away on the worst contact the controller is set for."""
+    s = settings or ReadhesionSettings()
+    g = rig.geometry
+    _, f_opt = creep_optimum(speed, s.safe_mu0, s.safe_residual_ratio, plant_parameters(rig))
+    return float(g.contacts * g.wheel_radius / g.gear_ratio * f_opt)
+
+
 class ReadhesionController:
     """Computes the torque limit of one axle from its latest estimate."""
 

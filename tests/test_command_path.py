@@ -13,11 +13,20 @@ from services.sources.base import CommandGate, SourceStats
 
 KEY = CommandKey(b"k" * 32)
 DRIVE_LIMIT = 5.5  # N m
+SAFE_LIMIT = 0.5  # N m: what the drive falls back to without a fresh command
 CMD_KEY = "adhesion/rig/axle1/command"
 
 
-def gate(key=KEY):
-    g = CommandGate("rig", "axle1", "estimator", SourceStats(), key, DRIVE_LIMIT)
+class Clock:
+    now = 100.0
+
+    def __call__(self):
+        return self.now
+
+
+def gate(key=KEY, clock=None, events=None):
+    g = CommandGate("rig", "axle1", "estimator", SourceStats(), key, DRIVE_LIMIT, SAFE_LIMIT, timeout=0.5,
+                    clock=clock or Clock(), on_change=None if events is None else lambda *e: events.append(e))
     g.published_t = 10.0
     return g
 
@@ -51,7 +60,7 @@ def test_a_signed_fresh_command_is_applied():
 def test_commands_without_the_runs_tag_are_refused(payload, tag, reason):
     g = gate()
     assert not g.accept(CMD_KEY, payload, tag)
-    assert g.refusals.counts[reason] == 1 and g.stats.commands == 0 and math.isinf(g.limit())
+    assert g.refusals.counts[reason] == 1 and g.stats.commands == 0 and g.limit() == SAFE_LIMIT
 
 
 @pytest.mark.parametrize(
@@ -72,7 +81,7 @@ def test_commands_without_the_runs_tag_are_refused(payload, tag, reason):
 def test_signed_commands_out_of_range_or_time_are_refused(payload, reason):
     g = gate()
     assert not g.accept(CMD_KEY, payload, KEY.sign(payload))  # signed: what a compromised peer could do
-    assert g.refusals.counts[reason] == 1 and g.stats.commands == 0 and math.isinf(g.limit())
+    assert g.refusals.counts[reason] == 1 and g.stats.commands == 0 and g.limit() == SAFE_LIMIT
 
 
 def test_replays_and_other_keys_are_refused_and_null_means_the_drives_limit():
@@ -91,7 +100,26 @@ def test_without_a_key_every_command_is_refused():
     g = gate(key=None)
     payload = command()
     assert not g.accept(CMD_KEY, payload, KEY.sign(payload))
+    # no command path configured: the drive runs on its own limits, as without re-adhesion control
     assert g.refusals.counts["unauthenticated"] == 1 and math.isinf(g.limit())
+
+
+def test_commands_that_stop_lapse_to_the_safe_limit_never_to_none():
+    clock, events = Clock(), []
+    g = gate(clock=clock, events=events)
+    assert g.limit() == SAFE_LIMIT and not events  # before the first command: safe, not "none"
+    payload = command(limit=3.0)
+    assert g.accept(CMD_KEY, payload, KEY.sign(payload)) and g.limit() == 3.0
+    clock.now += 0.4
+    assert g.limit() == 3.0
+    clock.now += 0.2  # 0.6 s after the last command, past the 0.5 s timeout
+    assert g.limit() == SAFE_LIMIT and g.stats.lapses == 1
+    assert g.limit() == SAFE_LIMIT and g.stats.lapses == 1  # one lapse, one event
+    assert [e[0] for e in events] == ["command_lapse"] and "0.5 N m" in events[0][1]
+    g.published_t = 10.2
+    payload = command(t=10.2, limit=2.5)
+    assert g.accept(CMD_KEY, payload, KEY.sign(payload)) and g.limit() == 2.5
+    assert [e[0] for e in events] == ["command_lapse", "command_resumed"]
 
 
 def test_the_subscriber_callback_never_raises():

@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 import zenoh
 
+from adhesion.params import load_rig
+from adhesion.readhesion import safe_torque_limit
 from services import bus
 from services.bus.auth import CommandKey
 from services.bus.sessions import free_port, open_router, session_config
@@ -117,7 +119,8 @@ def test_commands_from_a_stranger_are_refused(router):
 
     stats = run_source_under_commands(router, 0.5, attack)
     assert stats.commands == 0 and stats.commands_rejected > 10
-    assert stats.limits_applied == 0 and math.isinf(stats.last_limit)
+    # no valid command ever came: the drive ran on the safe limit all along, never on the forger's 0
+    assert stats.last_limit == pytest.approx(safe_torque_limit(load_rig())) and stats.last_limit > 0
 
 
 def test_stale_commands_are_not_applied(router):
@@ -132,7 +135,8 @@ def test_stale_commands_are_not_applied(router):
     stats = run_source_under_commands(router, 2.0, lagging_estimator)
     # only while the rig had sent under 0.6 s of samples could a command be fresh enough
     assert stats.commands_stale > 50 and stats.commands < stats.commands_stale / 3
-    assert math.isinf(stats.last_limit)  # the last fresh one lapsed (command_timeout): no stale limit applies
+    # the last fresh one lapsed (command_timeout) to the safe limit: no stale limit, and not "none"
+    assert stats.last_limit == pytest.approx(safe_torque_limit(load_rig())) and stats.lapses >= 1
 
 
 def test_a_recording_replayed_over_the_bus(router, tmp_path):

@@ -34,6 +34,7 @@ class SourceStats:
     commands_stale: int = 0  # computed from samples older than max_command_age: refused
     last_limit: float = math.inf
     limits_applied: int = 0
+    lapses: int = 0  # times the commands stopped and the safe limit took over
 
 
 class Source(Protocol):
@@ -65,9 +66,14 @@ class CommandGate:
     ask for a limit within the drive's own. Each refusal is counted by reason and logged at a
     bounded rate; a malformed command never raises.
 
-    key : the run's CommandKey; None refuses every command (commands are authenticated).
+    key : the run's CommandKey; None refuses every command (commands are authenticated), and
+        the drive then runs on its own limit: no command path is configured.
     max_limit : N m, the drive's own torque limit; a command for no limit (null) means this.
-    timeout : s of wall time without a fresh command after which the limit lapses.
+    safe_limit : N m, the limit while a command path is configured but no fresh command is in
+        force (none yet, or lapsed): fail safe, never "no limit" because commands stopped.
+    timeout : s of wall time without a fresh command after which the limit lapses to safe_limit.
+    on_change : called with ("command_lapse" | "command_resumed", detail) as the gate falls back
+        to the safe limit or leaves it (the source publishes them as events).
     max_age : s of sample time; a command computed from samples older than the newest sent by
         more than this is refused as stale (an estimator running behind).
     """
@@ -75,10 +81,14 @@ class CommandGate:
     MAX_LEAD = 0.05  # s: a command may name a sample time this far past the newest sent (clock rounding)
 
     def __init__(self, vehicle: str, axle: str, issuer: str, stats: SourceStats, key: CommandKey | None,
-                 max_limit: float, timeout: float = 0.5, max_age: float = 0.1):  # fmt: skip
+                 max_limit: float, safe_limit: float | None = None, timeout: float = 0.5, max_age: float = 0.1,
+                 on_change=None, clock=time.monotonic):  # fmt: skip
         self.key_expr = bus.key(vehicle, axle, "command")
         self.issuer, self.stats, self.command_key = issuer, stats, key
         self.max_limit, self.timeout, self.max_age = float(max_limit), timeout, max_age
+        self.safe_limit = min(float(max_limit), math.inf if safe_limit is None else float(safe_limit))
+        self.on_change, self.clock = on_change, clock
+        self._lapsed = True  # no command has been taken yet
         self.published_t = -math.inf  # s, the newest sample time sent
         self.refusals = Refusals(log, f"command on {self.key_expr}")
         self._accepted_t = -math.inf  # s, the sample time of the last accepted command
@@ -136,7 +146,7 @@ class CommandGate:
         with self._lock:
             self._accepted_t = t
             self._limit = limit
-            self._limit_at = time.monotonic()
+            self._limit_at = self.clock()
             self.stats.commands += 1
         return True
 
@@ -147,8 +157,29 @@ class CommandGate:
             self.published_t = -math.inf
 
     def limit(self) -> float:
-        """The limit in force [N m] (inf: none)."""
+        """The limit in force [N m]: the last fresh command's; the safe limit while a command path
+        is configured and none is fresh; inf only with no command path at all."""
+        if self.command_key is None:
+            return math.inf
         with self._lock:
-            if time.monotonic() - self._limit_at > self.timeout:
-                return math.inf
-            return self._limit
+            fresh = self.clock() - self._limit_at <= self.timeout
+            changed = fresh == self._lapsed
+            self._lapsed = not fresh
+            limit = self._limit if fresh else self.safe_limit
+        if changed and self._limit_at > -math.inf:
+            if fresh:
+                if self.stats.lapses:  # the first command is no resumption
+                    self._announce("command_resumed", f"commands again: limit {limit:.3g} N m")
+            else:
+                self.stats.lapses += 1
+                self._announce("command_lapse", f"no fresh command for {self.timeout:g} s: the safe limit "
+                                                f"{self.safe_limit:.3g} N m applies")  # fmt: skip
+        return limit
+
+    def _announce(self, event: str, detail: str) -> None:
+        log.warning("%s: %s", self.key_expr, detail)
+        if self.on_change is not None:
+            try:
+                self.on_change(event, detail)
+            except Exception as exc:  # an event that cannot be sent must not stop the drive's loop
+                log.warning("event %s not published: %s", event, exc)

@@ -28,6 +28,7 @@ import numpy as np
 import zenoh
 
 from adhesion.params import ParameterError, read_toml
+from adhesion.readhesion import safe_torque_limit
 from services import bus
 from services.bus.auth import CommandKey, key_from
 from services.bus.sessions import reliable_publisher
@@ -96,7 +97,7 @@ class OpcUaSource:
         self.idle_timeout = idle_timeout  # s without data from the gateway after which the source ends
         self.stats = SourceStats()
         self.commands = CommandGate(vehicle, axle, accept_commands_from, self.stats, command_key,
-                                    rig.motor.torque_limit)  # fmt: skip
+                                    rig.motor.torque_limit, safe_torque_limit(rig))  # fmt: skip
 
     REORDER_WINDOW = 0.02  # s: a row is published once samples this much newer have been seen
 
@@ -143,6 +144,10 @@ class OpcUaSource:
 
         pub = reliable_publisher(self.session, bus.key(self.vehicle, self.axle, "samples"))
         sub_cmd = self.session.declare_subscriber(self.commands.key, self.commands.on_sample)
+        events = reliable_publisher(self.session, bus.key(self.vehicle, self.axle, "event"))
+        seq = iter(range(2**53))
+        self.commands.on_change = lambda event, detail: events.put(bus.encode_message(
+            "event", self.vehicle, self.axle, next(seq), t=self.commands.published_t, event=event, detail=detail))
         names = {self.mapping[s]: s for s in SIGNALS}
         last_data = [time.monotonic()]
         source = self
@@ -185,6 +190,7 @@ class OpcUaSource:
         finally:
             sub_cmd.undeclare()
             pub.undeclare()
+            events.undeclare()
 
 
 NAME = "opcua"

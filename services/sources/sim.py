@@ -15,6 +15,7 @@ import zenoh
 
 from adhesion.faults import FaultInjector
 from adhesion.params import ParameterError
+from adhesion.readhesion import safe_torque_limit
 from adhesion.scenario import load_scenario
 from adhesion.simulate import Simulator
 from services import bus
@@ -32,7 +33,7 @@ class SimSourceConfig:
     batch: float = 0.01  # s of samples per message
     speed: float = 1.0  # x real time; inf: as fast as the bus takes them
     accept_commands_from: str = "estimator"  # issuer identity whose commands are applied
-    command_timeout: float = 0.5  # s: without a fresh command the limit lapses to none
+    command_timeout: float = 0.5  # s: without a fresh command the limit lapses to the safe limit
     max_command_age: float = 0.1  # s of sample time: a command computed from older samples is refused
     repeat: bool = False  # run the programme again and again, its times continuing
     faults: tuple = ()  # adhesion.faults.FaultInjector: sensor faults on the published samples (rehearsals)
@@ -48,10 +49,19 @@ class SimSource:
         self.stats = SourceStats()
         self.commands = CommandGate(config.vehicle, config.axle, config.accept_commands_from, self.stats,
                                     config.command_key, self.scenario.rig.motor.torque_limit,
-                                    config.command_timeout, config.max_command_age)  # fmt: skip
+                                    safe_torque_limit(self.scenario.rig), config.command_timeout,
+                                    config.max_command_age, on_change=self._event)  # fmt: skip
+        self._events = None
+        self._event_seq = 0
         self.samples_key = bus.key(config.vehicle, config.axle, "samples")
         self.command_key = self.commands.key
         self.status_key = bus.key(config.vehicle, config.axle, "status")
+
+    def _event(self, event: str, detail: str) -> None:
+        if self._events is not None:
+            self._events.put(bus.encode_message("event", self.config.vehicle, self.config.axle, self._event_seq,
+                                                t=self.commands.published_t, event=event, detail=detail))  # fmt: skip
+            self._event_seq += 1
 
     def run(self, stop: threading.Event | None = None) -> SourceStats:
         cfg = self.config
@@ -60,6 +70,7 @@ class SimSource:
         pub = reliable_publisher(self.session, self.samples_key)
         status = self.session.declare_publisher(self.status_key)
         sub = self.session.declare_subscriber(self.command_key, self.commands.on_sample)
+        self._events = reliable_publisher(self.session, bus.key(cfg.vehicle, cfg.axle, "event"))
         offset = 0.0  # s added to the times of a repeated programme
         try:
             status.put(bus.encode_message("status", cfg.vehicle, cfg.axle, 0, t=0.0, state="running"))
@@ -95,6 +106,8 @@ class SimSource:
             sub.undeclare()
             pub.undeclare()
             status.undeclare()
+            self._events.undeclare()
+            self._events = None
         return self.stats
 
 
