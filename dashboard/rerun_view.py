@@ -53,12 +53,14 @@ def blueprint(axles: list[str]) -> rrb.Blueprint:
 
 
 def open_recording(app_id: str = "adhesion", rrd: str | None = None, grpc_url: str | None = None):
-    """A recording stream saved to ``rrd`` and/or sent to a viewer at ``grpc_url``."""
+    """A recording stream saved to ``rrd`` and/or sent to a viewer at ``grpc_url``.
+
+    Both at once through set_sinks: save() and connect_grpc() each replace the stream's sink,
+    so calling both left the .rrd empty while the web viewer was in use."""
     rec = rr.RecordingStream(app_id)
-    if rrd:
-        rec.save(rrd)
-    if grpc_url:
-        rec.connect_grpc(grpc_url)
+    sinks = ([rr.FileSink(rrd)] if rrd else []) + ([rr.GrpcSink(grpc_url)] if grpc_url else [])
+    if sinks:
+        rec.set_sinks(*sinks)
     return rec
 
 

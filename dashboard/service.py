@@ -1,13 +1,12 @@
 """Dashboard service: samples and estimates from the bus into Rerun, saved as an .rrd file for
-later review and, with --web, shown live in the web viewer bound to 127.0.0.1."""
+later review and, with --web, shown live in the web viewer bound to 127.0.0.1 (silent toward the
+internet: dashboard.webviewer)."""
 
 from __future__ import annotations
 
 import argparse
 import logging
 import queue
-import shutil
-import subprocess
 import threading
 import time
 from collections import deque
@@ -16,6 +15,7 @@ import numpy as np
 import zenoh
 
 from dashboard.rerun_view import AxleLogger, blueprint, open_recording
+from dashboard.webviewer import WebViewer
 from services import bus
 from services.options import DEFAULT_RERUN_GRPC_PORT, DEFAULT_RERUN_WEB_PORT, add_bus_options, open_session
 from services.refusals import Refusals
@@ -192,16 +192,6 @@ class Dashboard:
             self.rec.flush()
 
 
-def start_web_viewer(grpc_port: int, web_port: int) -> subprocess.Popen | None:
-    """The Rerun web viewer on 127.0.0.1 (the SDK's own server listens on every interface)."""
-    exe = shutil.which("rerun")
-    if exe is None:
-        log.warning("no rerun executable: the web viewer is not started")
-        return None
-    return subprocess.Popen([exe, "--serve-web", "--bind", "127.0.0.1", "--port", str(grpc_port),
-                             "--web-viewer-port", str(web_port)])  # fmt: skip
-
-
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="adhesion dashboard", description=__doc__)
     ap.add_argument("--rrd", default=f"out/session-{time.strftime('%Y%m%d-%H%M%S')}.rrd")
@@ -220,11 +210,10 @@ def main(argv: list[str] | None = None) -> int:
     from pathlib import Path
 
     Path(args.rrd).parent.mkdir(parents=True, exist_ok=True)
-    viewer = start_web_viewer(args.grpc_port, args.web_port) if args.web else None
+    viewer = WebViewer(args.grpc_port, args.web_port).start() if args.web else None  # ViewerMissing: one line
     url = f"rerun+http://127.0.0.1:{args.grpc_port}/proxy" if viewer else None
     if viewer:
-        time.sleep(1.0)
-        print(f"rerun web viewer    http://127.0.0.1:{args.web_port}/?url={url}", flush=True)
+        print(f"rerun web viewer    {viewer.url}", flush=True)
     rec = open_recording("adhesion", rrd=args.rrd, grpc_url=url)
     stop = threading.Event()
     with open_session(args) as session:
@@ -237,6 +226,5 @@ def main(argv: list[str] | None = None) -> int:
             dash.rec.flush()
             dash.rec.disconnect()  # closes the file sink: the .rrd gets its footer
             if viewer:
-                viewer.terminate()
-                viewer.wait(timeout=3)
+                viewer.stop()
     return 0

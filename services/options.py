@@ -83,4 +83,4 @@ def open_session(args: argparse.Namespace) -> zenoh.Session:
 
 def rerun_web_url(web_port: int = DEFAULT_RERUN_WEB_PORT, grpc_port: int = DEFAULT_RERUN_GRPC_PORT) -> str:
     """The Rerun web viewer's address with the viewer's data proxy, on loopback."""
-    return f"http://{LOOPBACK}:{web_port}/?url=rerun+http://{LOOPBACK}:{grpc_port}/proxy"
+    return f"http://{LOOPBACK}:{web_port}/?url=rerun%2Bhttp://{LOOPBACK}:{grpc_port}/proxy"

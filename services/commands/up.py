@@ -28,7 +28,15 @@ import time
 from services import bus
 from services.bus.auth import write_key_file
 from services.bus.sessions import open_router
-from services.options import DEFAULT_API_PORT, DEFAULT_DB, DEFAULT_PORT, LOOPBACK, rerun_web_url
+from services.options import (
+    DEFAULT_API_PORT,
+    DEFAULT_DB,
+    DEFAULT_PORT,
+    DEFAULT_RERUN_GRPC_PORT,
+    DEFAULT_RERUN_WEB_PORT,
+    LOOPBACK,
+    rerun_web_url,
+)
 
 STOP_GRACE = 2.5  # s for the children to stop on SIGINT before they are killed
 READY_TIMEOUT = 300.0  # s for the estimator to load its kernels (a cold numba cache compiles them)
@@ -37,7 +45,9 @@ FAILURE_WINDOW = 60.0  # s
 BACKOFF_MAX = 16.0  # s
 
 
-RERUN_WEB_URL = rerun_web_url()
+def web_url(args) -> str:
+    """The Rerun web viewer's address (with its data proxy) as `up` starts it."""
+    return rerun_web_url(args.rerun_web_port, args.rerun_grpc_port)
 
 
 def _die_with_parent() -> None:
@@ -114,6 +124,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--axles", type=int, default=1, help="simulated axles, each its own source")
     ap.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
     ap.add_argument("--web", action="store_true", help="also serve the Rerun web viewer on 127.0.0.1")
+    ap.add_argument("--rerun-web-port", type=int, default=DEFAULT_RERUN_WEB_PORT, help="the web viewer's page")
+    ap.add_argument("--rerun-grpc-port", type=int, default=DEFAULT_RERUN_GRPC_PORT, help="the viewer's data proxy")
     ap.add_argument("--rrd", default=f"out/session-{time.strftime('%Y%m%d-%H%M%S')}.rrd", help="Rerun recording")
     ap.add_argument("--rotate-minutes", type=float, default=10.0, help="a new part of the .rrd every so often")
     ap.add_argument("--fail-fast", action="store_true", help="stop the stack when any service exits")
@@ -127,9 +139,10 @@ def _services(args, endpoint: str, key_file: str, ready_file: str) -> tuple[list
     first = [
         Service("estimator", ["estimate", *common, *signed, "--vehicle", args.vehicle, "--ready-file", ready_file]),
         Service("api", ["api", *common, "--port", str(args.api_port), "--db", args.db]
-                + (["--rerun-url", RERUN_WEB_URL] if args.web else [])),
+                + (["--rerun-url", web_url(args)] if args.web else [])),
         Service("dashboard", ["dashboard", *common, "--rrd", args.rrd, "--rotate-minutes", str(args.rotate_minutes)]
-                + (["--web"] if args.web else [])),
+                + (["--web", "--web-port", str(args.rerun_web_port), "--grpc-port", str(args.rerun_grpc_port)]
+                   if args.web else [])),
     ]  # fmt: skip
     overrides = args.set if args.set is not None else (["load.case=3"] if args.scenario == "ch5_water" else [])
     sources = []
@@ -178,6 +191,14 @@ def _supervise(services: list[Service], stop: threading.Event, args, announce) -
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
+    if args.web:
+        from dashboard.webviewer import ViewerMissing, find_rerun
+
+        try:
+            find_rerun()
+        except ViewerMissing as exc:  # before anything starts, not a dead URL later
+            print(f"adhesion up: error: {exc}", file=sys.stderr)
+            return 2
     endpoint = f"tcp/{LOOPBACK}:{args.zenoh_port}"
     router = open_router(endpoint)
     stop = threading.Event()
@@ -222,5 +243,5 @@ def _print_addresses(args, endpoint: str) -> None:
     print(f"store               {args.db}")
     print(f"rerun recording     {args.rrd}   (open with: rerun {args.rrd})")
     if args.web:
-        print(f"rerun web viewer    {RERUN_WEB_URL}")
+        print(f"rerun web viewer    {web_url(args)}")
     print("commands            signed with this run's key; Ctrl-C stops everything", flush=True)
