@@ -15,11 +15,29 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from services.api.hub import Hub
 from services.api.routes import ROUTERS
+from services.api.routes.docs import ASSETS, ASSETS_URL
 from services.api.routes.overview import STATIC
 from services.api.security import SecurityMiddleware
 from services.api.settings import TOKEN_ENV, ApiSettings
 from services.store import Store
 
+DESCRIPTION = """
+The friction of every axle, as estimated from its traction motor's signals.
+
+**Live streams** (not in the operations below, which OpenAPI cannot describe):
+
+- `GET /stream`: Server-Sent Events, event `estimate`, `alarm` or `event`, data the message as on the bus.
+- `WS /ws`: a WebSocket sending `{"event": "estimate" | "alarm" | "event", "data": {...}}`.
+
+An **estimate** message carries `t` [s, sample time], `mu0` and `mu0_std` [-], `mu` [-], `creepage` [-],
+`creep_force` [N], `t_e` and `t_load` [N m], `omega_roller` [rad/s], `condition` (dry, wet, low,
+very_low, unknown), `degraded` (a sensor fault or no roller speed: the condition is withheld),
+`faults` (active sensor faults) and `torque_limit` [N m, the re-adhesion limit in force; null:
+none or no control]. Values that are not numbers are `null`, never NaN.
+
+A browser opening `/stream` or `/ws` from a page of another origin is refused (403); at most
+`--max-streams` are served at once (503 past them).
+"""
 BUS_KINDS = ("estimate", "alarm", "event")  # what the API keeps: sample batches (MB/s on a train) never reach it
 
 
@@ -60,7 +78,8 @@ async def not_found_page(request, exc: StarletteHTTPException):
 
 def create_app(settings: ApiSettings | None = None, rig=None) -> FastAPI:
     """The API over a store and (if configured) the bus; ``rig`` for the curve fit and reports."""
-    app = FastAPI(title="adhesion", summary="Wheel-rail adhesion of every axle, live", lifespan=lifespan)
+    app = FastAPI(title="adhesion", summary="Wheel-rail adhesion of every axle, live", description=DESCRIPTION,
+                  lifespan=lifespan, docs_url=None, redoc_url=None)  # /docs from files of the project
     app.state.settings = settings = settings or ApiSettings()
     app.state.rig = rig
     app.state.token = settings.token if settings.token is not None else os.environ.get(TOKEN_ENV) or None
@@ -68,6 +87,7 @@ def create_app(settings: ApiSettings | None = None, rig=None) -> FastAPI:
     app.add_middleware(SecurityMiddleware, allowed_hosts=tuple(settings.allowed_hosts),
                        max_streams=settings.max_streams, streams=lambda: len(app.state.hub.listeners))  # fmt: skip
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
+    app.mount(ASSETS_URL, StaticFiles(directory=ASSETS), name="docs-static")
     for router in ROUTERS:
         app.include_router(router)
     return app
