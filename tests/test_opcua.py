@@ -54,3 +54,32 @@ def test_opcua_path_gives_the_estimates_of_the_direct_simulator():
     direct, _ = estimate_recording(simulate(sc), sc.rig, EstimatorSettings())
     assert abs(w.online.latest.mu0 - direct["mu0"][-1]) < 0.005
     assert abs(w.online.latest.creep_force - direct["creep_force"][-1]) < 0.5
+
+
+def test_a_source_started_before_the_gateway_retries_and_a_looping_rig_runs_on_in_time():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = open_router(endpoint)
+    session = zenoh.open(session_config("client", connect=[endpoint]))
+    stop = threading.Event()
+    rig = VirtualRig("ch5_water", {"duration": 0.5, "sample_rate": 1000.0}, port=free_port(), speed=1.0, repeat=True)
+    source = OpcUaSource(rig.url, default_mapping(), "rig", "axle1", session, idle_timeout=20.0)
+    src = threading.Thread(target=source.run, args=(stop,), daemon=True)
+    src.start()  # nothing listens yet: the source retries, backing off, and says so in its books
+    deadline = time.monotonic() + 20
+    while source.refusals.counts["connect"] < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert source.refusals.counts["connect"] >= 2 and src.is_alive()
+    gateway = threading.Thread(target=rig.run, args=(stop,), daemon=True)
+    gateway.start()
+    deadline = time.monotonic() + 60
+    # a gateway keeps no history: from the first sample after the (late) subscription, over 1.2 s,
+    # so across at least two restarts of the 0.5 s programme
+    while not source.last_t > source.first_t + 1.2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    stop.set()
+    src.join(timeout=10)
+    gateway.join(timeout=10)
+    session.close()
+    router.close()
+    assert source.last_t > source.first_t + 1.2 and source.late == 0  # the times ran on across the loops
+    assert source.published >= 0.9 * round((source.last_t - source.first_t) * 1000)  # nothing lost meanwhile

@@ -32,6 +32,7 @@ from adhesion.readhesion import safe_torque_limit
 from services import bus
 from services.bus.auth import CommandKey, key_from
 from services.bus.sessions import reliable_publisher
+from services.refusals import Refusals
 from services.sources.base import CommandGate, SourceStats
 
 log = logging.getLogger("adhesion.opcua")
@@ -96,6 +97,9 @@ class OpcUaSource:
         self.late = 0  # rows completed after a later row was already published: dropped
         self.idle_timeout = idle_timeout  # s without data from the gateway after which the source ends
         self.stats = SourceStats()
+        self.refusals = Refusals(log, "OPC UA gateway", period=30.0)
+        # asyncua logs every publish at INFO (57 MB in 30 s): hours of running need its warnings only
+        logging.getLogger("asyncua").setLevel(max(logging.WARNING, logging.getLogger("asyncua").level))
         self.commands = CommandGate(vehicle, axle, accept_commands_from, self.stats, command_key,
                                     rig.motor.torque_limit, safe_torque_limit(rig))  # fmt: skip
 
@@ -139,9 +143,49 @@ class OpcUaSource:
         asyncio.run(self.serve(stop or threading.Event()))
         return self.stats
 
-    async def serve(self, stop: threading.Event) -> None:
-        from asyncua import Client, ua
+    async def _connect_and_run(self, handler, pub, stop: threading.Event, last_data: list[float]) -> None:
+        """Connect (again and again, backing off from 0.5 to 8 s while the gateway is not there),
+        then take its samples until stopped or idle for idle_timeout."""
+        from asyncua import Client
 
+        attempt = 0
+        while not stop.is_set() and time.monotonic() - last_data[0] < self.idle_timeout:
+            try:
+                async with Client(self.url) as client:
+                    attempt = 0
+                    await self._take_samples(client, handler, pub, stop, last_data)
+                return
+            except (TimeoutError, OSError, ConnectionError) as exc:
+                attempt += 1
+                wait = min(8.0, 0.5 * 2 ** (attempt - 1))
+                self.refusals("connect", f"{self.url}: {type(exc).__name__}: {exc}; trying again in {wait:g} s")
+                deadline = time.monotonic() + wait
+                while not stop.is_set() and time.monotonic() < deadline:
+                    await asyncio.sleep(0.05)
+
+    async def _take_samples(self, client, handler, pub, stop: threading.Event, last_data: list[float]) -> None:
+        from asyncua import ua
+
+        nodes = [client.get_node(self.mapping[s]) for s in SIGNALS]
+        limit_node = client.get_node(self.mapping["torque_limit"])
+        sub = await client.create_subscription(5, handler)
+        # report every write, also of an unchanged value (a count between pulses): a sample
+        # is complete only when all its signals have arrived with its timestamp
+        every_write = ua.DataChangeFilter(Trigger=ua.DataChangeTrigger.StatusValueTimestamp)
+        await sub._subscribe(nodes, mfilter=every_write, queuesize=100_000, sampling_interval=0.0)
+        last_data[0] = time.monotonic()
+        written = None
+        while not stop.is_set() and time.monotonic() - last_data[0] < self.idle_timeout:
+            # the limit in force, as on every source: fresh commands, lapsing without them
+            limit = min(self.commands.limit(), self.GATEWAY_NO_LIMIT)
+            if limit != written:
+                written = limit
+                await limit_node.write_value(ua.DataValue(ua.Variant(limit, ua.VariantType.Double)))
+            self._flush(pub)
+            await asyncio.sleep(0.005)
+        self._flush(pub, final=True)
+
+    async def serve(self, stop: threading.Event) -> None:
         pub = reliable_publisher(self.session, bus.key(self.vehicle, self.axle, "samples"))
         sub_cmd = self.session.declare_subscriber(self.commands.key, self.commands.on_sample)
         events = reliable_publisher(self.session, bus.key(self.vehicle, self.axle, "event"))
@@ -153,6 +197,9 @@ class OpcUaSource:
         source = self
 
         class Handler:
+            def status_change_notification(self, status):  # the gateway's subscription changed state
+                source.refusals("subscription", f"status {status}")
+
             def datachange_notification(self, node, val, data):
                 ts = data.monitored_item.Value.SourceTimestamp
                 if ts is None:
@@ -169,24 +216,7 @@ class OpcUaSource:
                     source._row_done(t, row, pub)
 
         try:
-            async with Client(self.url) as client:
-                nodes = [client.get_node(self.mapping[s]) for s in SIGNALS]
-                limit_node = client.get_node(self.mapping["torque_limit"])
-                sub = await client.create_subscription(5, Handler())
-                # report every write, also of an unchanged value (a count between pulses): a sample
-                # is complete only when all its signals have arrived with its timestamp
-                every_write = ua.DataChangeFilter(Trigger=ua.DataChangeTrigger.StatusValueTimestamp)
-                await sub._subscribe(nodes, mfilter=every_write, queuesize=100_000, sampling_interval=0.0)
-                written = None
-                while not stop.is_set() and time.monotonic() - last_data[0] < self.idle_timeout:
-                    # the limit in force, as on every source: fresh commands, lapsing without them
-                    limit = min(self.commands.limit(), self.GATEWAY_NO_LIMIT)
-                    if limit != written:
-                        written = limit
-                        await limit_node.write_value(ua.DataValue(ua.Variant(limit, ua.VariantType.Double)))
-                    self._flush(pub)
-                    await asyncio.sleep(0.005)
-                self._flush(pub, final=True)
+            await self._connect_and_run(Handler(), pub, stop, last_data)
         finally:
             sub_cmd.undeclare()
             pub.undeclare()

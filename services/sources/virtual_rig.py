@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import logging
 import math
 import threading
 import time
@@ -23,10 +24,10 @@ class VirtualRig:
     """The simulator behind an OPC UA server shaped like the rig's gateway."""
 
     def __init__(self, scenario_name: str, overrides: dict | None = None, port: int = DEFAULT_OPCUA_PORT,
-                 speed: float = 1.0):  # fmt: skip
+                 speed: float = 1.0, repeat: bool = False):  # fmt: skip
         self.scenario = load_scenario(scenario_name, overrides or {})
         self.sim = Simulator(self.scenario)
-        self.port, self.speed = port, speed
+        self.port, self.speed, self.repeat = port, speed, repeat
         self.url = f"opc.tcp://127.0.0.1:{port}/adhesion/"
         self.tpa = self.scenario.rig.load.torque_per_amp
         self.ready = threading.Event()
@@ -51,50 +52,66 @@ class VirtualRig:
             return previous
         return v
 
-    async def serve(self, stop: threading.Event) -> None:
-        from asyncua import Server, ua
-
-        server = Server()
-        await server.init()
-        server.set_endpoint(self.url)
-        server.set_server_name("adhesion virtual rig")
+    async def _nodes(self, server, ua):
         idx = await server.register_namespace(NAMESPACE)
         rig = await server.nodes.objects.add_object(idx, "Rig")
         nodes = {}
         for name in FLOAT_SIGNALS:
             nodes[name] = await rig.add_variable(ua.NodeId(f"Rig.{name}", idx), name, 0.0)
         for name in INT_SIGNALS:
-            nodes[name] = await rig.add_variable(
-                ua.NodeId(f"Rig.{name}", idx), name, ua.Variant(0, ua.VariantType.Int64)
-            )
+            nodes[name] = await rig.add_variable(ua.NodeId(f"Rig.{name}", idx), name,
+                                                 ua.Variant(0, ua.VariantType.Int64))  # fmt: skip
         limit_node = await rig.add_variable(ua.NodeId("Rig.torque_limit", idx), "torque_limit", 1e9)
         await limit_node.set_writable()
+        state = await rig.add_variable(ua.NodeId("Rig.state", idx), "state", "starting")
+        return nodes, limit_node, state
+
+    async def _write_samples(self, server, ua, nodes, b) -> None:
+        current = b["t_load"] / self.tpa  # what the Hall clamp reports [A]
+        for k in range(len(b["t"])):
+            ts = stamp(float(b["t"][k]))
+            for name in FLOAT_SIGNALS:
+                v = current[k] if name == "generator_current" else b[name][k]
+                await server.write_attribute_value(
+                    nodes[name].nodeid, ua.DataValue(ua.Variant(float(v), ua.VariantType.Double), SourceTimestamp=ts))
+            for name in INT_SIGNALS:
+                await server.write_attribute_value(
+                    nodes[name].nodeid, ua.DataValue(ua.Variant(int(b[name][k]), ua.VariantType.Int64),
+                                                     SourceTimestamp=ts))  # fmt: skip
+
+    async def serve(self, stop: threading.Event) -> None:
+        """The gateway; with ``repeat`` the programme runs again and again, its times continuing
+        (the simulated rig never jumps back to rest in time), the tag Rig.state saying which run."""
+        from asyncua import Server, ua
+
+        server = Server()
+        await server.init()
+        server.set_endpoint(self.url)
+        server.set_server_name("adhesion virtual rig")
+        nodes, limit_node, state = await self._nodes(server, ua)
         async with server:
             self.ready.set()
             start = time.monotonic()
             chunk = max(1, int(round(0.005 * self.scenario.sample_rate)))
-            limit = math.inf
-            while not self.sim.done and not stop.is_set():
+            limit, offset, run = math.inf, 0.0, 1
+            await state.write_value(f"running {self.scenario.name}, run {run}")
+            while not stop.is_set():
+                if self.sim.done:
+                    if not self.repeat:
+                        break
+                    offset, run = offset + self.sim.t, run + 1
+                    self.sim = Simulator(self.scenario)
+                    await state.write_value(f"running {self.scenario.name}, run {run}")
                 limit = self._checked_limit(await limit_node.read_value(), limit)
                 self.limits_seen.append(limit)
                 b = self.sim.step(chunk, torque_limit=limit)
-                current = b["t_load"] / self.tpa  # what the Hall clamp reports [A]
-                for k in range(len(b["t"])):
-                    ts = stamp(float(b["t"][k]))
-                    for name in FLOAT_SIGNALS:
-                        v = current[k] if name == "generator_current" else b[name][k]
-                        await server.write_attribute_value(
-                            nodes[name].nodeid, ua.DataValue(ua.Variant(float(v), ua.VariantType.Double),
-                                                             SourceTimestamp=ts))  # fmt: skip
-                    for name in INT_SIGNALS:
-                        await server.write_attribute_value(
-                            nodes[name].nodeid, ua.DataValue(ua.Variant(int(b[name][k]), ua.VariantType.Int64),
-                                                             SourceTimestamp=ts))  # fmt: skip
+                b["t"] = b["t"] + offset
+                await self._write_samples(server, ua, nodes, b)
                 self.samples += len(b["t"])
-                wait = start + self.sim.t / self.speed - time.monotonic()
+                wait = start + (offset + self.sim.t) / self.speed - time.monotonic()
                 await asyncio.sleep(max(0.0, wait))
-            # the programme is over; the gateway stays up (with its last values) until stopped
-            while not stop.is_set():
+            await state.write_value("finished: the last values stay until the gateway stops")
+            while not stop.is_set():  # the gateway stays up, with its last values, until stopped
                 await asyncio.sleep(0.05)
 
     def run(self, stop: threading.Event) -> None:
@@ -108,6 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--port", type=int, default=DEFAULT_OPCUA_PORT)
     ap.add_argument("--rate", type=float, default=1000.0, help="samples per second on the gateway")
     ap.add_argument("--speed", type=float, default=1.0)
+    ap.add_argument("--once", action="store_true", help="run the programme once (default: again and again)")
     return ap
 
 
@@ -117,7 +135,9 @@ def main(argv: list[str] | None = None) -> int:
     from adhesion.params import assignments_to_table
 
     over = {**assignments_to_table(args.set), "sample_rate": args.rate}
-    rig = VirtualRig(args.scenario, over, args.port, args.speed)
+    rig = VirtualRig(args.scenario, over, args.port, args.speed, repeat=not args.once)
+    logging.basicConfig(level=logging.INFO)
+    logging.getLogger("asyncua").setLevel(logging.WARNING)  # it logs every write at INFO
     print(f"virtual rig         {rig.url}", flush=True)
     stop = threading.Event()
     try:
