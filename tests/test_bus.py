@@ -235,3 +235,11 @@ def test_sample_times_and_values_are_checked():
     batch = decode_samples(encode_samples({"t": t, "i_alpha": np.array([1.0, np.inf, np.nan, 1e300, 2.0])}, 0))
     assert batch.blanked == 2  # inf and 1e300 are no readings: missing, as NaN is
     assert np.isnan(batch.columns["i_alpha"][[1, 2, 3]]).all() and batch.columns["i_alpha"][4] == 2.0
+
+
+def test_batches_published_before_anyone_took_them_are_counted():
+    from services.bus.sequence import SequenceTracker
+
+    tr = SequenceTracker()
+    assert tr.accept(1788) and tr.lost == 1788  # a receiver that started late says what it missed
+    assert tr.accept(1789) and tr.lost == 1788

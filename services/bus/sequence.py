@@ -12,6 +12,7 @@ class SequenceTracker:
     A number more than EPOCH_JUMP away from the last (ahead or behind) starts a new epoch: a
     restarted source, or a forged number, which then cannot make every later real batch look
     out of order. ``epochs`` counts them; ``new_epoch`` says the last accepted batch began one.
+    A first batch numbered N counts the N before it as lost: nothing published goes uncounted.
     """
 
     def __init__(self):
@@ -35,6 +36,10 @@ class SequenceTracker:
         if sequence in self._seen_recent:
             self.duplicates += 1
             return False
+        if self.last is None and self.received == 0 and self.epochs == 0 and sequence > 0:
+            # the first batch this receiver sees is not its source's first: those before it were
+            # published before anyone took them (a late start), and are counted as lost
+            self.lost += sequence
         if self.last is not None and sequence < self.last:
             self.out_of_order += 1
             self.lost = max(0, self.lost - 1)  # it was counted as lost when its successor came

@@ -310,6 +310,17 @@ def cmd_compare_control(args) -> int:
     return 0
 
 
+def cmd_demo_scenario(args) -> int:
+    from adhesion.demo import demo_tables, low_adhesion_stretches, to_toml
+
+    tables = demo_tables(args.hours, args.seed)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(to_toml(tables))
+    print(f"demo scenario       {args.out}: {args.hours:g} h, {len(tables['friction']['times'])} contact changes, "
+          f"{len(low_adhesion_stretches(tables))} low-adhesion stretches (run it: adhesion up --scenario {args.out})")
+    return 0
+
+
 def cmd_command_key(args) -> int:
     from services.bus.auth import write_key_file
 
@@ -389,6 +400,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="CONTROL.toml", help="a [readhesion] table of controller settings")
     p.add_argument("--out", default="out/control", help="folder for the table and the plots")
     p.set_defaults(func=cmd_compare_control)
+
+    p = sub.add_parser("demo-scenario", help="write a long, varied drive (adhesion.demo) as a scenario file")
+    p.add_argument("--hours", type=float, default=8.0)
+    p.add_argument("--seed", type=int, default=11)
+    p.add_argument("--out", default="out/demo_drive.toml")
+    p.set_defaults(func=cmd_demo_scenario)
 
     p = sub.add_parser("command-key", help="make a key to sign commands with (for services not started by up)")
     p.add_argument("file", help="the new key file (refused if it exists)")

@@ -112,10 +112,10 @@ class Service:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="adhesion up", description=__doc__)
-    ap.add_argument("--scenario", default="ch5_water", help="the programme the simulated rig runs")
-    ap.add_argument(
-        "--set", action="append", default=None, help="scenario overrides (default for ch5_water: load.case=3)"
-    )
+    ap.add_argument("--scenario", default="demo_drive",
+                    help="the programme the simulated rig runs (default: 8 h of varied drive, adhesion.demo)")
+    ap.add_argument("--set", action="append", default=None,
+                    help="scenario overrides (default for ch5_water: load.case=3)")  # fmt: skip
     ap.add_argument("--speed", type=float, default=1.0, help="x real time")
     ap.add_argument("--zenoh-port", type=int, default=DEFAULT_PORT)
     ap.add_argument("--api-port", type=int, default=DEFAULT_API_PORT)
@@ -157,12 +157,18 @@ def _services(args, endpoint: str, key_file: str, ready_file: str) -> tuple[list
 
 def _wait_ready(path: str, estimator: Service, stop: threading.Event) -> bool:
     """Until the estimator has loaded its kernels and subscribed (its ready file), bounded."""
-    deadline = time.monotonic() + READY_TIMEOUT
-    while not stop.is_set() and time.monotonic() < deadline:
+    started = time.monotonic()
+    said = started
+    print("waiting for the estimator to load its kernels (a first run compiles them: up to a minute)", flush=True)
+    while not stop.is_set() and time.monotonic() - started < READY_TIMEOUT:
         if os.path.exists(path):
+            print(f"estimator ready      after {time.monotonic() - started:.1f} s; starting the sources", flush=True)
             return True
         if estimator.proc is not None and estimator.proc.poll() is not None:
             return False
+        if time.monotonic() - said >= 5.0:
+            said = time.monotonic()
+            print(f"  still waiting for the estimator ({said - started:.0f} s)", flush=True)
         stop.wait(0.05)
     return False
 

@@ -11,6 +11,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 
+import numpy as np
 import zenoh
 
 from adhesion.faults import FaultInjector
@@ -53,14 +54,28 @@ class SimSource:
                                     config.max_command_age, on_change=self._event)  # fmt: skip
         self._events = None
         self._event_seq = 0
+        self._next_contact = 0  # index of the next friction change of the programme to announce
         self.samples_key = bus.key(config.vehicle, config.axle, "samples")
         self.command_key = self.commands.key
         self.status_key = bus.key(config.vehicle, config.axle, "status")
 
-    def _event(self, event: str, detail: str) -> None:
+    def _announce_contact(self, offset: float) -> None:
+        """The programme's contact changes as events, with the truth (page, Rerun and report show
+        them against the estimate); the one in force at the start too."""
+        fr = self.scenario.friction
+        while self._next_contact < len(fr.times) and fr.times[self._next_contact] <= self.sim.t + 1e-9:
+            k = self._next_contact
+            mu0, d = (float(x) for x in np.ravel(fr.values[k])[:2])
+            label = fr.labels[k] if k < len(fr.labels) and fr.labels[k] else "contact"
+            self._event("programme", f"{label}: mu0 {mu0:.3f}, D {d:.2f} from {offset + fr.times[k]:.2f} s",
+                        t=offset + float(fr.times[k]))  # fmt: skip
+            self._next_contact += 1
+
+    def _event(self, event: str, detail: str, t: float | None = None) -> None:
         if self._events is not None:
             self._events.put(bus.encode_message("event", self.config.vehicle, self.config.axle, self._event_seq,
-                                                t=self.commands.published_t, event=event, detail=detail))  # fmt: skip
+                                                t=self.commands.published_t if t is None else t, event=event,
+                                                detail=detail))  # fmt: skip
             self._event_seq += 1
 
     def run(self, stop: threading.Event | None = None) -> SourceStats:
@@ -82,10 +97,12 @@ class SimSource:
                         break
                     offset += self.sim.t
                     self.sim = Simulator(self.scenario)
+                    self._next_contact = 0
                 limit = self.commands.limit()
                 if math.isfinite(limit):
                     self.stats.limits_applied += 1
                 self.stats.last_limit = limit
+                self._announce_contact(offset)
                 batch = self.sim.step(n, torque_limit=limit)
                 if offset:
                     batch["t"] = batch["t"] + offset
