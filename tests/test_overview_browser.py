@@ -10,6 +10,7 @@ import time
 import urllib.request
 from pathlib import Path
 
+import numpy as np
 import pytest
 from test_api import Server, estimate
 
@@ -174,3 +175,48 @@ def test_overview_on_the_real_stack(tmp_path):
         if up.poll() is None:
             up.kill()
             up.wait()
+
+
+def test_a_page_opened_late_is_full_from_the_first_second(tmp_path):
+    """Opened on a running stack: the tile takes the latest estimate and a minute of history, so it
+    is live and its sparklines drawn at once; mu0's axis fits the data; alarms show UTC time."""
+    from playwright.sync_api import sync_playwright
+
+    with Server(ApiSettings(db=str(tmp_path / "late.sqlite"), flush_period=0.02)) as s:
+        hub = s.app.state.hub
+        for k in range(3000):  # 30 s at 100 Hz, mu0 about 0.08, with one creepage spike
+            msg = estimate(k * 0.01, mu0=0.08 + 0.005 * np.sin(k / 50))
+            msg["creepage"] = 0.5 if k == 2500 else 0.02
+            hub.ingest("estimate", msg)
+        hub.ingest("alarm", {"v": 1, "kind": "alarm", "vehicle": "t1", "axle": "axle1", "seq": 0, "t": 12.5,
+                             "event": "onset", "condition": "low"})  # fmt: skip
+        assert hub.flush()
+        stop = threading.Event()
+
+        def go_on():  # the stack goes on estimating at 10 Hz
+            t = 30.0
+            while not stop.wait(0.1):
+                t += 0.1
+                hub.ingest("estimate", estimate(t, mu0=0.08))
+
+        feeder = threading.Thread(target=go_on, daemon=True)
+        feeder.start()
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            page.goto(f"http://127.0.0.1:{s.port}/")
+            tile = '.tile[data-axle="t1/axle1"]'
+            page.wait_for_selector(f"{tile}:not(.stale)", timeout=3000)
+            assert "μ0 0.0" in page.inner_text(f"{tile} .mu0") and "no estimate" not in page.inner_text(tile)
+            drawn = page.evaluate("""() => { const c = document.querySelector('.tile canvas');
+                const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+                let n = 0; for (let i = 3; i < d.length; i += 4) n += d[i] > 0; return n; }""")
+            assert drawn > 500  # a minute of history drawn, not an empty canvas
+            lo, hi = (float(x) for x in page.inner_text(f"{tile} .mu-range").strip("()").split(" – "))
+            assert 0.0 <= lo < 0.075 and 0.085 < hi < 0.2  # around the data, not 0 - 0.6
+            assert float(page.inner_text(f"{tile} .cr-range").split("–")[1].strip(" %)")) < 10  # the spike clipped
+            assert "UTC (t 12.50 s)" in page.locator("#alarms tbody tr").first.inner_text()
+            page.screenshot(path=str(OUTPUT / "overview-opened-late.png"), full_page=True)
+            browser.close()
+        stop.set()
+        feeder.join(timeout=5)

@@ -1,6 +1,8 @@
 // The overview: one tile per axle, live from the API's Server-Sent Events (/stream); the
 // browser's EventSource reconnects by itself after the API restarts. No polling: the 1 s
-// timer only ages what was received.
+// timer only ages what was received. On load each tile takes the latest estimate and the last
+// minute of history from the API, so it is live and its sparklines full from the first second.
+// The sparklines run on estimate (programme) time; alarms show clock time (UTC) and programme time.
 "use strict";
 const STALE_AFTER = 1.0; // s, as the API's
 const SPARK_SECONDS = 60;
@@ -44,8 +46,8 @@ function tileFor(vehicle, axle) {
     links.append(r);
   }
   const legend = el("div", "legend");
-  legend.innerHTML = '<span class="k mu">μ0 (0 – 0.6)</span> <span class="k cr">creepage (to its max)</span>' +
-    ' over the last minute';
+  legend.innerHTML = '<span class="k mu">μ0 <span class="mu-range"></span></span> ' +
+    '<span class="k cr">creepage <span class="cr-range"></span></span> over the last minute';
   tile.append(head, el("div", "mu0", "μ0 –"), meta, canvas, legend, links);
   group.querySelector(".tiles").append(tile);
   a = { tile, last: null, receivedAt: null, points: [] };
@@ -54,14 +56,30 @@ function tileFor(vehicle, axle) {
   return a;
 }
 
-function onEstimate(msg) {
+function onEstimate(msg, ageSeconds) {
   const a = tileFor(msg.vehicle, msg.axle);
   const now = performance.now() / 1000;
+  if (a.last && msg.t !== null && a.last.t !== null && msg.t < a.last.t - SPARK_SECONDS) a.points = []; // a new run
   a.last = msg;
-  a.receivedAt = now;
-  a.points.push([now, msg.mu0, msg.creepage]);
-  while (a.points.length && a.points[0][0] < now - SPARK_SECONDS) a.points.shift();
+  a.receivedAt = now - (ageSeconds || 0);
+  if (msg.t !== null) a.points.push([msg.t, msg.mu0, msg.creepage]);
+  while (a.points.length && a.points[0][0] < msg.t - SPARK_SECONDS) a.points.shift();
   a.dirty = true;
+}
+
+// the latest estimate (with its age) and the last minute of history, before the stream starts
+async function backfill(vehicle, axle) {
+  const q = "?vehicle=" + encodeURIComponent(vehicle);
+  const base = "/axles/" + encodeURIComponent(axle);
+  const f = await fetch(base + "/friction" + q);
+  if (!f.ok) return;
+  const now = await f.json();
+  if (now.t === null) return;
+  const h = await fetch(base + "/history" + q + "&start=" + (now.t - SPARK_SECONDS) + "&limit=10000");
+  const a = tileFor(vehicle, axle);
+  if (h.ok) for (const r of (await h.json()).estimates) if (r.t !== null) a.points.push([r.t, r.mu0, r.creepage]);
+  onEstimate({ ...now, creepage: a.points.length ? a.points[a.points.length - 1][2] : null,
+               vehicle, axle }, now.age_s);
 }
 
 function render(a) {
@@ -78,28 +96,48 @@ function render(a) {
     : "torque limit " + fmt(m.torque_limit, 2) + " N m";
   t.querySelector(".faults").textContent = m.faults && m.faults.length ? "faults: " + m.faults.join(", ")
     : (m.degraded ? "degraded" : "");
-  drawSpark(t.querySelector("canvas"), a.points);
+  drawSpark(t.querySelector("canvas"), a.points, t);
   a.dirty = false;
 }
 
-function drawSpark(canvas, pts) {
+// an axis that fits the data: mu0 around its range (at least 0.1 wide), creepage up to a robust
+// bound (clipped above it, with a marker), so that one spike does not flatten the trace
+function muRange(pts) {
+  const v = pts.map((p) => p[1]).filter((x) => x !== null);
+  if (!v.length) return [0, 0.6];
+  let lo = Math.min(...v), hi = Math.max(...v);
+  const mid = (lo + hi) / 2, half = Math.max((hi - lo) / 2 * 1.15, 0.05);
+  return [Math.max(0, mid - half), mid + half];
+}
+function creepRange(pts) {
+  const v = pts.map((p) => Math.abs(p[2] || 0)).sort((a, b) => a - b);
+  if (!v.length) return [0, 0.01];
+  const q = v[Math.floor(0.95 * (v.length - 1))];
+  return [0, Math.max(0.002, Math.min(v[v.length - 1], 2 * q))];
+}
+
+function drawSpark(canvas, pts, tile) {
   const g = canvas.getContext("2d"), w = canvas.width, h = canvas.height;
   g.clearRect(0, 0, w, h);
   if (pts.length < 2) return;
   const t1 = pts[pts.length - 1][0], t0 = t1 - SPARK_SECONDS;
   const x = (t) => (t - t0) / SPARK_SECONDS * w;
-  const series = [[1, 0, 0.6, "#0072B2"], [2, 0, null, "#CC79A7"]]; // mu0 on 0..0.6; creepage scaled to its max
-  for (const [col, lo, hiFixed, colour] of series) {
-    let hi = hiFixed;
-    if (hi === null) hi = Math.max(1e-6, ...pts.map((p) => Math.abs(p[col] || 0)));
-    g.strokeStyle = colour; g.lineWidth = 2; g.beginPath();
+  const mu = muRange(pts), cr = creepRange(pts);
+  tile.querySelector(".mu-range").textContent = "(" + fmt(mu[0], 2) + " – " + fmt(mu[1], 2) + ")";
+  tile.querySelector(".cr-range").textContent = "(0 – " + fmt(100 * cr[1], 1) + " %)";
+  for (const [col, [lo, hi], colour, abs] of [[1, mu, "#0072B2", false], [2, cr, "#CC79A7", true]]) {
+    g.strokeStyle = colour; g.fillStyle = colour; g.lineWidth = 2; g.beginPath();
     let started = false;
+    const clipped = [];
     for (const p of pts) {
       if (p[col] === null) { started = false; continue; }
-      const y = h - 4 - (Math.min(Math.max(p[col], lo), hi) - lo) / (hi - lo) * (h - 8);
+      const v = abs ? Math.abs(p[col]) : p[col];
+      if (v > hi) clipped.push(x(p[0]));
+      const y = h - 4 - (Math.min(Math.max(v, lo), hi) - lo) / (hi - lo) * (h - 8);
       if (started) g.lineTo(x(p[0]), y); else { g.moveTo(x(p[0]), y); started = true; }
     }
     g.stroke();
+    for (const cx of clipped) { g.beginPath(); g.moveTo(cx - 3, 7); g.lineTo(cx + 3, 7); g.lineTo(cx, 1); g.fill(); }
   }
 }
 
@@ -109,13 +147,18 @@ function tick() {
     const age = a.receivedAt === null ? null : now - a.receivedAt;
     const stale = age === null || age > STALE_AFTER;
     a.tile.classList.toggle("stale", stale);
-    a.tile.querySelector(".age").textContent = age === null ? "no estimate since this page opened"
+    a.tile.querySelector(".age").textContent = age === null ? "no estimate yet"
       : (stale ? "STALE: " : "") + fmt(age, 1) + " s ago";
     if (stale) { a.tile.dataset.condition = "unknown"; a.tile.querySelector(".condition").textContent = "unknown"; }
   }
 }
 
-// alarms: one row per episode (onset, then its clearance), newest first
+// alarms: one row per episode (onset, then its clearance), newest first; clock time in UTC
+// (when the API received it), programme time beside it
+function when(msg) {
+  const clock = new Date(msg.received ? msg.received * 1000 : Date.now()).toISOString().slice(11, 19);
+  return clock + " UTC (t " + fmt(msg.t, 2) + " s)";
+}
 const episodes = new Map();
 function onAlarm(msg) {
   const key = msg.vehicle + "/" + msg.axle;
@@ -124,14 +167,14 @@ function onAlarm(msg) {
   if (msg.event === "onset") {
     const row = el("tr");
     row.dataset.axle = key;
-    row.append(el("td", null, key), el("td", null, fmt(msg.t, 2) + " s"), el("td", null, "active"),
+    row.append(el("td", null, key), el("td", null, when(msg)), el("td", null, "active"),
       el("td", null, ""), el("td", null, msg.condition.replace("_", " ")));
     body.prepend(row);
     episodes.set(key, { row, onset: msg.t });
   } else {
     const ep = episodes.get(key);
     if (!ep) return;
-    ep.row.children[2].textContent = fmt(msg.t, 2) + " s";
+    ep.row.children[2].textContent = when(msg);
     ep.row.children[3].textContent = fmt(msg.t - ep.onset, 2) + " s";
     episodes.delete(key);
   }
@@ -156,6 +199,7 @@ async function start() {
   const known = await (await fetch("/axles")).json();
   for (const a of known) tileFor(a.vehicle, a.axle);
   document.getElementById("empty").hidden = known.length > 0;
+  await Promise.all(known.map((a) => backfill(a.vehicle, a.axle).catch(() => {})));
   const alarms = await (await fetch("/alarms?limit=100")).json();
   for (const a of alarms.slice().reverse()) onAlarm(a);
   connect();
