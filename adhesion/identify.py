@@ -33,13 +33,22 @@ class PolachFit:
     n_points: int  # points used
     n_bins: int
     identifiable: bool  # the points reach the nonlinear part of the curve
+    residual_ratio_low: float = math.nan  # -, 95 % interval of D where it was fitted (within [0, 1])
+    residual_ratio_high: float = math.nan
 
     @property
     def mu0_half_width(self) -> float:
         return 0.5 * (self.mu0_high - self.mu0_low)
 
+    def d_text(self) -> str:
+        """D with its interval, or why it has none."""
+        if not self.residual_ratio_fitted:
+            return f"{self.residual_ratio:.2f} (held at its prior: the slip velocities of the points do not tell it)"
+        lo, hi = self.residual_ratio_low, self.residual_ratio_high
+        return f"{self.residual_ratio:.2f} (95 % interval {lo:.2f} .. {hi:.2f})"
+
     def lines(self) -> list[str]:
-        d = f"{self.residual_ratio:.3f}" + ("" if self.residual_ratio_fitted else " (held at its prior)")
+        d = self.d_text()
         return [
             f"mu0                 {self.mu0:.4f}  (95 % interval {self.mu0_low:.4f} .. {self.mu0_high:.4f})",
             f"residual ratio D    {d}",
@@ -132,8 +141,9 @@ def fit_polach(
     try:
         cov = sigma2 * np.linalg.inv(J.T @ J)
         sd = math.sqrt(max(cov[0, 0], 0.0))
+        sd_d = math.sqrt(max(cov[1, 1], 0.0)) if fit_d else math.nan
     except np.linalg.LinAlgError:
-        sd = math.inf
+        sd, sd_d = math.inf, math.inf
     # identifiable when mu0 moves the curve through the points: its sensitivity there
     sens = np.abs(model.force(g, v, mu0 * 1.05, d) - model.force(g, v, mu0, d)) / (0.05 * mu0)
     identifiable = bool(np.max(sens * mu0) > 0.05 * np.max(np.abs(f))) and math.isfinite(sd) and sd < 0.5 * mu0
@@ -144,6 +154,8 @@ def fit_polach(
         mu0_high=min(MU0_BOUNDS[1], mu0 + half),
         residual_ratio=d,
         residual_ratio_fitted=fit_d,
+        residual_ratio_low=max(0.0, d - 1.96 * sd_d) if fit_d else math.nan,
+        residual_ratio_high=min(1.0, d + 1.96 * sd_d) if fit_d else math.nan,
         rms_residual=float(np.sqrt(np.mean(res**2))),
         n_points=n_points,
         n_bins=len(g),
@@ -152,6 +164,17 @@ def fit_polach(
 
 
 MIN_CURVE_POINTS = 20  # points below which no curve is fitted to live points
+
+
+def points_span(creepage, share: float = 0.005) -> tuple[float, float]:
+    """The creepage range the points cover, leaving out ``share`` at either end (a lone estimate at
+    130 % is no reason to draw the curve there)."""
+    g = np.asarray(creepage, float)
+    g = g[np.isfinite(g)]
+    if g.size == 0:
+        return -0.1, 0.1
+    lo, hi = np.quantile(g, [share, 1 - share])
+    return float(min(lo, 0.0)), float(max(hi, 0.0))
 
 
 def curve_of_points(creepage, creep_force, omega_roller, rig: Rig, n: int = 101):
@@ -170,8 +193,7 @@ def curve_of_points(creepage, creep_force, omega_roller, rig: Rig, n: int = 101)
         fit = fit_polach(creepage, creep_force, speed, rig)
     except ParameterError:
         return None, empty, empty
-    span = float(np.nanmax(np.abs(creepage)))
-    grid = np.linspace(-span, span, n)
+    grid = np.linspace(*points_span(creepage), n)
     force = CreepModel(rig).force(grid, float(np.nanmedian(speed)), fit.mu0, fit.residual_ratio)
     return fit, grid, np.asarray(force, float)
 
@@ -198,8 +220,7 @@ def identify_figure(rec, fit: PolachFit, rig: Rig, title: str = ""):
     fig, ax = plt.subplots(figsize=(8, 5), constrained_layout=True)
     ax.plot(100 * gamma[::step], force[::step], ".", ms=2, alpha=0.4, label="estimated points")
     model = CreepModel(rig)
-    span = np.nanmax(np.abs(gamma)) if np.isfinite(gamma).any() else 0.1
-    gg = np.linspace(-span, span, 801)
+    gg = np.linspace(*points_span(gamma), 801)
     for speed in np.unique(np.round(np.quantile(v[np.isfinite(v)], [0.25, 0.75]), 2)):
         ax.plot(
             100 * gg,

@@ -112,3 +112,30 @@ def test_sessions_and_their_report_over_http(tmp_path):
     done = subprocess.run([sys.executable, "-m", "services", "report", "42", "--db", str(tmp_path / "s.sqlite")],
                           capture_output=True, text=True, timeout=120)  # fmt: skip
     assert done.returncode == 2 and "session 42: not in" in done.stderr
+
+
+def test_truth_from_a_simulated_sources_programme_events():
+    from services.commands.report import truth_from_programme
+
+    events = [{"axle": "axle1", "event": "programme", "t": 0.0, "detail": "dry: mu0 0.550, D 0.60 from 0.00 s"},
+              {"axle": "axle1", "event": "programme", "t": 5.0, "detail": "low: mu0 0.060, D 0.20 from 5.00 s"},
+              {"axle": "axle2", "event": "programme", "t": 1.0, "detail": "wet: mu0 0.300, D 0.20 from 1.00 s"},
+              {"axle": "axle1", "event": "onset", "t": 5.1, "detail": "roller_encoder"}]  # fmt: skip
+    truth = truth_from_programme(events, "axle1", np.array([1.0, 4.99, 5.0, 9.0]))
+    assert truth["true_mu0"].tolist() == [0.55, 0.55, 0.06, 0.06]
+    assert truth_from_programme(events, "axle3", np.array([1.0])) is None  # a real rig announces nothing
+
+
+def test_polach_fit_says_what_it_knows_of_d(rig):
+    from adhesion.identify import fit_polach, points_span
+
+    g = np.concatenate([np.linspace(0.001, 0.05, 300), [1.3]])  # one estimate far out
+    assert points_span(g)[1] < 0.06  # the curve is not drawn out to 130 %
+    from adhesion.contact import CreepModel
+
+    f = CreepModel(rig).force(g, 1.0, 0.3, 0.35)
+    fit = fit_polach(g, f, np.full(g.shape, 1.0), rig)
+    text = fit.d_text()
+    assert ("held at its prior" in text) != ("95 % interval" in text)
+    if fit.residual_ratio_fitted:
+        assert 0.0 <= fit.residual_ratio_low <= fit.residual_ratio <= fit.residual_ratio_high <= 1.0

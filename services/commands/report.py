@@ -17,6 +17,7 @@ import datetime
 import html
 import io
 import math
+import re
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -69,6 +70,9 @@ def session_from_store(store, session_id: int, rig: Rig) -> SessionData | None:
         at = ESTIMATE_FIELDS.index("condition")
         cols["condition"] = np.array([r[at] or "unknown" for r in rows], dtype=str)
         axles.append(AxleData(axle, Recording(cols)))
+    events = store.between("events", s["vehicle"], s["started"] - 5.0, s["last"] + 5.0)
+    for a in axles:  # a simulated source announces its programme's contact with the truth
+        a.samples = truth_from_programme(events, a.axle, np.asarray(a.estimates["t"], float))
     when = datetime.datetime.fromtimestamp(s["started"], datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     data = SessionData(
         title=f"Session {session_id}: vehicle {s['vehicle']}, {when}",
@@ -77,11 +81,26 @@ def session_from_store(store, session_id: int, rig: Rig) -> SessionData | None:
         rig=rig,
         axles=axles,
         alarms=store.between("alarms", s["vehicle"], s["started"] - 5.0, s["last"] + 5.0),
-        events=store.between("events", s["vehicle"], s["started"] - 5.0, s["last"] + 5.0),
+        events=[e for e in events if e["event"] != "programme"],
     )
     if not axles:
         data.missing.append("This session holds no estimates: nothing was estimated while it was open.")
     return data
+
+
+PROGRAMME_EVENT = re.compile(r"mu0 (?P<mu0>[0-9.]+), D (?P<d>[0-9.]+) from (?P<t>-?[0-9.]+) s")
+
+
+def truth_from_programme(events: list[dict], axle: str, t: np.ndarray) -> Recording | None:
+    """The true mu0 at the estimates' times from a simulated source's ``programme`` events (each
+    contact change with its mu0 and D); None where the source announced none (a real rig)."""
+    steps = sorted((float(m["t"]), float(m["mu0"])) for e in events if e["axle"] == axle and e["event"] == "programme"
+                   for m in [PROGRAMME_EVENT.search(e.get("detail") or "")] if m)  # fmt: skip
+    if not steps or len(t) == 0:
+        return None
+    times, values = np.array([x for x, _ in steps]), np.array([v for _, v in steps])
+    idx = np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 1)
+    return Recording({"t": t, "true_mu0": np.where(t >= times[0], values[idx], np.nan)})
 
 
 def session_from_recording(
@@ -238,6 +257,7 @@ def comparison_rows(data: SessionData) -> list[list]:
 
 
 MIN_FIT_POINTS = 20
+NOTABLE_SHARE = 0.02  # a condition named for less of a session than this gets no "could not show" line
 
 
 def _by_condition(est: Recording) -> list[tuple[str | None, Recording]]:
@@ -291,12 +311,13 @@ def render(data: SessionData) -> str:
                         fit = fit_polach(part["creepage"], part["creep_force"], rolling_speed_of(part, data.rig),
                                          data.rig)  # fmt: skip
                     except (ParameterError, KeyError) as exc:
-                        missing.append(f"{what}: no Polach fit ({exc})")
+                        if len(part["t"]) >= NOTABLE_SHARE * max(1, len(a.estimates["t"])):
+                            missing.append(f"{what}: no Polach fit ({exc})")  # not for a trace of a condition
                         continue
                     interval = (f"{fit.mu0_low:.3f} .. {fit.mu0_high:.3f} (95 %)" if fit.identifiable
                                 else "not identifiable: the points stay in the near-linear part")  # fmt: skip
                     parts.append(f"<p>{html.escape(what)}: μ0 = {fit.mu0:.3f}, interval {interval}; "
-                                 f"D = {fit.residual_ratio:.2f}; {fit.n_points} points.</p>")  # fmt: skip
+                                 f"D = {html.escape(fit.d_text())}; {fit.n_points} points.</p>")  # fmt: skip
                     fig = identify_figure(part, fit, data.rig, title=what)
                     parts.append(f"<img alt='creepage-creep force points and Polach fit, {html.escape(what)}' "
                                  f"src='{_png(fig)}'>")  # fmt: skip
