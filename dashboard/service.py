@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import queue
+import subprocess
 import threading
 import time
 from collections import deque
@@ -22,7 +24,8 @@ from services.refusals import Refusals
 
 log = logging.getLogger("adhesion.dashboard")
 CURVE_EVERY = 1.0  # s between redraws of the creepage-creep force picture
-SAMPLE_CHUNK = 1000  # samples gathered per axle before they are logged (fewer, larger columns)
+SAMPLE_CHUNK = 10_000  # samples gathered per axle before they are logged: 1 s at 10 kHz, one chunk a series
+ESTIMATE_CHUNK = 50  # estimates gathered per axle before they are logged (0.5 s at 100 Hz); each send is a chunk
 
 
 def part_path(rrd: str, part: int) -> str:
@@ -31,6 +34,28 @@ def part_path(rrd: str, part: int) -> str:
         return rrd
     stem, dot, ext = rrd.rpartition(".")
     return f"{stem}.part{part}.{ext}" if dot else f"{rrd}.part{part}"
+
+
+def compact_part(path: str) -> bool:
+    """Merge a closed part's small chunks (``rerun rrd optimize``): live logging sends a chunk a
+    series every half second; merged, a 10-minute part is tens of chunks and a sixth smaller
+    (60 s of a 10 kHz axle: 660 chunks, 2.9 MB -> 34 chunks, 2.4 MB). Keeps the part as it was
+    if that fails."""
+    from dashboard.webviewer import ViewerMissing, find_rerun
+
+    try:
+        exe = find_rerun()
+    except ViewerMissing:
+        return False
+    tmp = path + ".optimizing"
+    done = subprocess.run([exe, "rrd", "optimize", path, "-o", tmp], capture_output=True, timeout=600, check=False)
+    if done.returncode != 0 or not os.path.exists(tmp):
+        log.warning("part %s not compacted: %s", path, done.stderr.decode(errors="replace")[-300:])
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        return False
+    os.replace(tmp, path)
+    return True
 
 
 class Dashboard:
@@ -135,6 +160,7 @@ class Dashboard:
             self._flush_estimates(name)
         self.rec.flush()
         self.rec.disconnect()
+        threading.Thread(target=compact_part, args=(self.files[-1],), daemon=True).start()
         self.part += 1
         path = part_path(self.rrd, self.part)
         self.files.append(path)
@@ -155,7 +181,7 @@ class Dashboard:
                 self._flush_samples(name)
         else:
             self._pending.setdefault(name, []).append(item)
-            if len(self._pending[name]) >= 20:
+            if len(self._pending[name]) >= ESTIMATE_CHUNK:
                 self._flush_estimates(name)
 
     def _flush_all(self) -> None:

@@ -76,3 +76,22 @@ def test_bus_to_rrd(tmp_path):
 def test_blueprint_has_a_panel_per_axle():
     bp = blueprint(["t1.axle1", "t1.axle2"])
     assert bp is not None
+
+
+def test_a_closed_part_is_compacted_and_keeps_its_data(tmp_path):
+    import rerun as rr
+
+    from dashboard.service import compact_part
+
+    path = str(tmp_path / "p.rrd")
+    rec = rr.RecordingStream("adhesion")
+    rec.save(path)
+    for k in range(200):  # 200 small sends, as live logging makes them
+        rec.send_columns("v/x", indexes=[rr.TimeColumn("time", duration=np.arange(10) * 0.001 + k * 0.01)],
+                         columns=rr.Scalars.columns(scalars=np.full(10, float(k))))  # fmt: skip
+    rec.flush()
+    rec.disconnect()
+    before = read_rrd(path)[0]["/v/x"]
+    assert compact_part(path)
+    rows, values = read_rrd(path)
+    assert rows["/v/x"] == before == 2000 and sorted(values["/v/x"])[-1] == 199.0

@@ -38,7 +38,7 @@ from services.options import (
     rerun_web_url,
 )
 
-STOP_GRACE = 2.5  # s for the children to stop on SIGINT before they are killed
+STOP_GRACE = 2.0  # s for the children to stop on SIGINT before they are killed (the whole stop: < 3 s)
 READY_TIMEOUT = 300.0  # s for the estimator to load its kernels (a cold numba cache compiles them)
 MAX_FAILURES = 5  # exits of one service within FAILURE_WINDOW that stop the stack
 FAILURE_WINDOW = 60.0  # s
@@ -238,9 +238,11 @@ def main(argv: list[str] | None = None) -> int:
         return 1 if reason.endswith("failed") else 0
     finally:
         stop_all([svc.proc for svc in first + sources if svc.proc is not None])
-        events.undeclare()
-        router.close()
         shutil.rmtree(secrets_dir, ignore_errors=True)
+        # the router's close can wait on its links under load: it is the last thing, and bounded
+        closing = threading.Thread(target=lambda: (events.undeclare(), router.close()), daemon=True)
+        closing.start()
+        closing.join(timeout=0.5)
 
 
 def _print_addresses(args, endpoint: str) -> None:
