@@ -24,3 +24,18 @@ def rig_text():
     from adhesion.params import default_rig_path
 
     return default_rig_path().read_text()
+
+
+def stop_process(proc, grace: float = 10.0) -> None:
+    """Ctrl-C a started service (or `up`), and kill it if it has not gone within ``grace`` s."""
+    import signal
+    import subprocess
+
+    if proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=grace)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()

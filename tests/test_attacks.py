@@ -24,6 +24,7 @@ import urllib.request
 import numpy as np
 import pytest
 import zenoh
+from conftest import stop_process
 
 from services import bus
 from services.bus.sessions import free_port, session_config
@@ -91,11 +92,7 @@ def stack(tmp_path_factory):
         with zenoh.open(session_config("client", connect=[f"tcp/127.0.0.1:{zport}"])) as session:
             yield {"proc": proc, "api": aport, "db": tmp / "s.sqlite", "zenoh": session, "log": tmp / "up.log"}
     finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop_process(proc)
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,6 @@ viewer's page asks Google, GitHub and Rerun's servers for fonts, releases, examp
 analytics unless told otherwise). A screenshot goes to tests/output/ for a person to look at."""
 
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -12,6 +11,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+from conftest import stop_process
 from test_overview_browser import ARGS, CHROMIUM, OUTPUT
 
 from services.bus.sessions import free_port
@@ -66,11 +66,7 @@ def test_up_web_serves_a_viewer_that_stays_on_loopback(tmp_path):
         assert all(h.startswith("127.0.0.1:") for h in hosts), hosts
         assert "tel.rerun.io" not in " ".join(requests) and "api.github.com" not in " ".join(requests)
     finally:
-        up.send_signal(signal.SIGINT)
-        try:
-            up.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            up.kill()
+        stop_process(up)
     # the session is saved to the .rrd as well (it was not, while the web viewer was in use)
     assert Path(tmp_path / "s.rrd").stat().st_size > 10_000
 

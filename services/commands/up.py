@@ -117,6 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--set", action="append", default=None,
                     help="scenario overrides (default for ch5_water: load.case=3)")  # fmt: skip
     ap.add_argument("--speed", type=float, default=1.0, help="x real time")
+    ap.add_argument("--batch", type=float, default=0.01, help="seconds of samples per message of a source")
     ap.add_argument("--zenoh-port", type=int, default=DEFAULT_PORT)
     ap.add_argument("--api-port", type=int, default=DEFAULT_API_PORT)
     ap.add_argument("--db", default=DEFAULT_DB)
@@ -129,15 +130,19 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--rrd", default=f"out/session-{time.strftime('%Y%m%d-%H%M%S')}.rrd", help="Rerun recording")
     ap.add_argument("--rotate-minutes", type=float, default=10.0, help="a new part of the .rrd every so often")
     ap.add_argument("--fail-fast", action="store_true", help="stop the stack when any service exits")
+    ap.add_argument("--no-control", action="store_true",
+                    help="estimate only: no torque limits, the drive on its own limits (no command path)")
     return ap
 
 
 def _services(args, endpoint: str, key_file: str, ready_file: str) -> tuple[list[Service], list[Service]]:
     """(the estimator, API and dashboard; the sources), as the commands that start them."""
     common = ["--connect", endpoint]
-    signed = ["--command-key-file", key_file]
+    signed = [] if args.no_control else ["--command-key-file", key_file]
+    control = ["--no-control"] if args.no_control else []
     first = [
-        Service("estimator", ["estimate", *common, *signed, "--vehicle", args.vehicle, "--ready-file", ready_file]),
+        Service("estimator", ["estimate", *common, *signed, *control, "--vehicle", args.vehicle,
+                              "--ready-file", ready_file]),
         Service("api", ["api", *common, "--port", str(args.api_port), "--db", args.db]
                 + (["--rerun-url", web_url(args)] if args.web else [])),
         Service("dashboard", ["dashboard", *common, "--rrd", args.rrd, "--rotate-minutes", str(args.rotate_minutes)]
@@ -148,7 +153,8 @@ def _services(args, endpoint: str, key_file: str, ready_file: str) -> tuple[list
     sources = []
     for k in range(args.axles):
         acq = ["acquire", *common, *signed, "--vehicle", args.vehicle, "--axle", f"axle{k + 1}",
-               "--scenario", args.scenario, "--speed", str(args.speed), "--repeat"]  # fmt: skip
+               "--scenario", args.scenario, "--speed", str(args.speed), "--batch", str(args.batch),
+               "--repeat"]  # fmt: skip
         for s in overrides:
             acq += ["--set", s]
         sources.append(Service(f"acquire axle{k + 1}", acq))
