@@ -401,6 +401,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out/control", help="folder for the table and the plots")
     p.set_defaults(func=cmd_compare_control)
 
+    _add_tool_commands(sub)
+    return parser
+
+
+def _add_tool_commands(sub) -> None:
+    """The small commands: demo scenarios, command keys, the shipped scenarios, rigs and curves."""
     p = sub.add_parser("demo-scenario", help="write a long, varied drive (adhesion.demo) as a scenario file")
     p.add_argument("--hours", type=float, default=8.0)
     p.add_argument("--seed", type=int, default=11)
@@ -426,7 +432,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=float, default=10.0, help="rolling speed [m/s], default 10")
     p.add_argument("--out", default="out/creep_curves.png")
     p.set_defaults(func=cmd_curves)
-    return parser
 
 
 def main(argv: list[str] | None = None) -> int:
