@@ -218,9 +218,9 @@ def run_closed_loop(
             progress(sim.k, sim.n_samples)
     cols = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     est = np.vstack(est_parts)
-    from adhesion.estimators.replay import OUTPUT_COLUMNS
+    from adhesion.estimators.steps import DERIVED_NAMES
 
-    for i, name in enumerate(OUTPUT_COLUMNS):
+    for i, name in enumerate(DERIVED_NAMES):
         cols[f"est_{name}"] = est[:, i]
     from adhesion.estimators.steps import O_MU0_STD
 

@@ -45,6 +45,7 @@ from adhesion.estimators.model import (
     derived,
 )
 from adhesion.estimators.steps import (
+    DERIVED_NAMES,
     ESTIMATOR_KINDS,
     K_ALPHA,
     K_BETA,
@@ -57,7 +58,6 @@ from adhesion.estimators.steps import (
     O_MU0_STD,
     O_NIS,
     O_REJECTED,
-    OUTPUT_NAMES,
     FilterParts,
     ProcessNoise,
     SigmaWeights,
@@ -86,7 +86,6 @@ CHANNEL_COLUMN = {
     CH_THETA_R: "roller_count",
 }
 TIME_TOLERANCE = 1e-9  # s: sample times carry rounding
-DERIVED = OUTPUT_NAMES[:N_DERIVED]  # the quantities of RECORDING.md's estimates a state gives
 
 
 @dataclass(frozen=True)
@@ -297,7 +296,7 @@ class KalmanEstimator(GaussianEstimate):
         """The quantities of RECORDING.md's estimates at the present state."""
         out = np.empty(N_DERIVED)
         derived(self.x, self.p, self.fp, out)
-        d = dict(zip(DERIVED, map(float, out), strict=True))
+        d = dict(zip(DERIVED_NAMES, map(float, out), strict=True))
         d["mu0_std"] = float(steps.mu0_std_of(self.x, self.P, self.fp))
         return d
 

@@ -22,8 +22,7 @@ from adhesion.estimators.filters import (
 )
 from adhesion.estimators.filters import TIME_TOLERANCE as WARMUP_TOLERANCE
 from adhesion.estimators.model import CH_THETA_R, CH_W_R, N_CH
-from adhesion.estimators.replay import OUTPUT_COLUMNS
-from adhesion.estimators.steps import N_OUT, O_FAULT, O_MU0_STD, O_NIS, O_REJECTED
+from adhesion.estimators.steps import DERIVED_NAMES, N_OUT, O_FAULT, O_MU0_STD, O_NIS, O_REJECTED
 from adhesion.faults import FaultSettings, SignalMonitor
 from adhesion.params import Rig
 
@@ -167,7 +166,7 @@ class OnlineEstimator:
             words[:] = "unknown"
         self._words = words
         last = out[-1]
-        d = dict(zip(OUTPUT_COLUMNS, map(float, last[: len(OUTPUT_COLUMNS)]), strict=True))
+        d = dict(zip(DERIVED_NAMES, map(float, last[: len(DERIVED_NAMES)]), strict=True))
         self.latest = Latest(
             t=float(batch["t"][-1]),
             mu0_std=float(last[O_MU0_STD]),

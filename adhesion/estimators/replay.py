@@ -18,12 +18,10 @@ from adhesion.estimators.filters import (
     measurement_variances,
 )
 from adhesion.estimators.model import CH_T_LOAD, CH_THETA_R, CH_W_R, N_CH
-from adhesion.estimators.steps import N_DERIVED, N_OUT, O_FAULT, O_MU0, O_MU0_STD, O_NIS, O_REJECTED, OUTPUT_NAMES
+from adhesion.estimators.steps import DERIVED_NAMES, N_OUT, O_FAULT, O_MU0, O_MU0_STD, O_NIS, O_REJECTED
 from adhesion.params import ParameterError, Rig
 from adhesion.recording import REQUIRED_SAMPLE_COLUMNS, Recording, RecordingError
 from adhesion.units import check_recording_units
-
-OUTPUT_COLUMNS = OUTPUT_NAMES[:N_DERIVED]  # the estimate columns a state gives, in the outputs' order
 
 
 @dataclass
@@ -185,7 +183,7 @@ def _estimate_columns(t, out, every: int, classifier: ConditionClassifier, degra
     """RECORDING.md's estimate columns in their order, then omega_motor, nis and fault."""
     keep = slice(None, None, every)
     cols: dict[str, np.ndarray] = {"t": t[keep]}
-    for i, name in enumerate(OUTPUT_COLUMNS):
+    for i, name in enumerate(DERIVED_NAMES):
         cols[name] = out[keep, i]
     cols["mu0_std"] = out[keep, O_MU0_STD]
     words = classifier.words(out[:, O_MU0], out[:, O_MU0_STD])

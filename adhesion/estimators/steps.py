@@ -56,6 +56,7 @@ OUTPUT_INDEX = {name: i for i, name in enumerate(OUTPUT_NAMES)}
  O_MU0_STD, O_NIS, O_REJECTED, O_FAULT) = range(len(OUTPUT_NAMES))  # fmt: skip
 N_OUT = len(OUTPUT_NAMES)
 N_DERIVED = O_MU0_STD  # the leading outputs that model.derived writes
+DERIVED_NAMES = OUTPUT_NAMES[:N_DERIVED]  # RECORDING.md's estimate quantities a state gives, in the outputs' order
 
 
 class PredictWork(NamedTuple):

@@ -18,8 +18,8 @@ from services.bus.sessions import reliable_publisher
 from services.estimator.config import STATUS_PERIOD, EstimatorServiceConfig
 
 log = logging.getLogger("adhesion.estimator")
-# the filter outputs an estimate message carries, by name (bus.MESSAGE_FIELDS["estimate"])
-ESTIMATE_OUTPUTS = ("mu0", "mu0_std", "mu", "creepage", "creep_force", "t_e", "t_load", "omega_roller")
+# the filter outputs an estimate message carries: its fields that are outputs, by name
+ESTIMATE_OUTPUTS = tuple(name for name in bus.MESSAGE_FIELDS["estimate"] if name in OUTPUT_INDEX)
 
 
 @dataclass
