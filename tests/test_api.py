@@ -199,3 +199,35 @@ def test_changes_need_the_token_and_gaps_show(tmp_path):
         assert code == 200 and len(h["estimates"]) == 5
         assert h["gaps"] == [{"after": 0.02, "before": 1.52, "seconds": pytest.approx(1.5)}]
         assert s.get("/events")[1][0]["event"] == "source_restart"
+
+
+def test_a_failing_store_keeps_what_it_can_and_counts_what_it_drops(tmp_path, monkeypatch):
+    import services.api.hub as hub_module
+    from services.api.hub import Hub
+    from services.store import Store
+
+    class FailingStore(Store):
+        fail = True
+
+        def add_estimates(self, rows, received):
+            if self.fail:
+                raise OSError("attempt to write a readonly database")
+            super().add_estimates(rows, received)
+
+    monkeypatch.setattr(hub_module, "MAX_PENDING", 25)
+    store = FailingStore(str(tmp_path / "f.sqlite"))
+    hub = Hub(store, flush_period=3600)  # flushed by hand here
+    try:
+        for k in range(10):
+            hub.ingest("estimate", estimate(k * 0.01))
+        assert not hub.flush() and hub.pending == 10 and hub.dropped == 0 and hub.store_errors == 1
+        assert hub.problems(time.time(), bus=False)[0].startswith("the store fails (1 errors); 10 estimates wait")
+        for k in range(10, 30):
+            hub.ingest("estimate", estimate(k * 0.01))
+        assert not hub.flush() and hub.pending == 25 and hub.dropped == 5  # 30 waited, 25 kept: the 5 oldest
+        store.fail = False
+        assert hub.flush() and hub.pending == 0 and store.count() == 25
+        assert hub.problems(time.time(), bus=False) == []
+    finally:
+        hub.close()
+        store.close()

@@ -96,14 +96,21 @@ class Hub:
             self.store.add_estimates(rows, time.time())
         except Exception as exc:  # locked, read-only, full disk, a bad row: the writer lives on
             with self._lock:
-                self._pending = (rows + self._pending)[-MAX_PENDING:]
-                self.dropped += max(0, len(rows) + len(self._pending) - MAX_PENDING)
+                kept = rows + self._pending
+                self.dropped += max(0, len(kept) - MAX_PENDING)  # the oldest go first
+                self._pending = kept[-MAX_PENDING:]
                 self.store_errors += 1
                 self.last_store_error = time.time()
             self.refusals("store", f"{type(exc).__name__}: {exc}; {len(rows)} estimates kept to retry")
             return False
         self.last_stored = time.time()
         return True
+
+    @property
+    def pending(self) -> int:
+        """Estimates received and not yet stored."""
+        with self._lock:
+            return len(self._pending)
 
     def _write_loop(self, period: float) -> None:
         wait = period
@@ -124,7 +131,7 @@ class Hub:
         """What is wrong, for /health: the store failing, estimates waiting, the bus silent."""
         out = []
         if self.last_store_error > self.last_stored:
-            out.append(f"the store fails ({self.store_errors} errors); {len(self._pending)} estimates wait")
+            out.append(f"the store fails ({self.store_errors} errors); {self.pending} estimates wait")
         if self.last_restart is not None and now - self.last_restart[0] < RESTART_RECENT:
             out.append(f"{now - self.last_restart[0]:.0f} s ago: {self.last_restart[1]}")
         if bus and now - max(self.last_received, self.started) > BUS_SILENT_AFTER:

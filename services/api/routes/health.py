@@ -26,6 +26,6 @@ def health(hub: HubDep, request: Request, response: Response) -> Health:
     if problems:
         response.status_code = 503
     return Health(status="degraded" if problems else "ok", problems=problems, axles=len(hub.latest),
-                  stored_estimates=stored, pending_estimates=len(hub._pending),
+                  stored_estimates=stored, pending_estimates=hub.pending,
                   store_errors=hub.store_errors, dropped_estimates=hub.dropped,
                   malformed_messages=hub.malformed, bus=on_bus)  # fmt: skip
