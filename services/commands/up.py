@@ -25,8 +25,8 @@ import tempfile
 import threading
 import time
 
-from services import bus
 from services.bus.auth import write_key_file
+from services.bus.events import EventPublisher
 from services.bus.sessions import open_router
 from services.options import (
     DEFAULT_API_PORT,
@@ -217,13 +217,11 @@ def main(argv: list[str] | None = None) -> int:
     secrets_dir = tempfile.mkdtemp(prefix="adhesion-run-")  # 0700: this user's alone
     key_file = str(write_key_file(os.path.join(secrets_dir, "command.key")))
     ready_file = os.path.join(secrets_dir, "estimator.ready")
-    events = router.declare_publisher(bus.key(args.vehicle, "stack", "event"))
-    seq = [0]
+    events = EventPublisher(router, args.vehicle, "stack")
 
     def announce(event: str, detail: str) -> None:
         print(f"up: {detail}", file=sys.stderr, flush=True)
-        events.put(bus.encode_message("event", args.vehicle, "stack", seq[0], t=None, event=event, detail=detail))
-        seq[0] += 1
+        events.put(None, event, detail)
 
     def on_signal(signum, frame):
         stop.set()

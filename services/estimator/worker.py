@@ -14,6 +14,7 @@ from adhesion.estimators.steps import OUTPUT_INDEX
 from adhesion.params import Rig
 from adhesion.readhesion import ReadhesionController
 from services import bus
+from services.bus.events import EventPublisher
 from services.bus.sessions import reliable_publisher
 from services.estimator.config import STATUS_PERIOD, EstimatorServiceConfig
 
@@ -44,7 +45,7 @@ class AxleWorker:
         self.pub_estimate = session.declare_publisher(bus.key(vehicle, axle, "estimate"))
         self.pub_command = reliable_publisher(session, bus.key(vehicle, axle, "command"))
         self.pub_alarm = reliable_publisher(session, bus.key(vehicle, axle, "alarm"))
-        self.pub_event = reliable_publisher(session, bus.key(vehicle, axle, "event"))
+        self.events = EventPublisher(session, vehicle, axle)
         self.pub_status = session.declare_publisher(bus.key(vehicle, axle, "status"))
         self._next_status_t = -math.inf
         self.rig = rig
@@ -52,15 +53,14 @@ class AxleWorker:
         self._last_t = -math.inf
         self._low = False
         self._limit = math.inf
-        self._seq = {"estimate": 0, "command": 0, "alarm": 0, "event": 0, "status": 0}
+        self._seq = {"estimate": 0, "command": 0, "alarm": 0, "status": 0}
 
     def _next(self, kind: str) -> int:
         self._seq[kind] += 1
         return self._seq[kind] - 1
 
     def publish_event(self, t: float, event: str, detail: str) -> None:
-        self.pub_event.put(bus.encode_message("event", self.vehicle, self.axle, self._next("event"), t=t,
-                                              event=event, detail=detail))  # fmt: skip
+        self.events.put(t, event, detail)
         self.stats.events += 1
         log.info("%s/%s at t=%.4f s: %s (%s)", self.vehicle, self.axle, t, event, detail)
 
@@ -153,5 +153,5 @@ class AxleWorker:
         self.stats.commands += 1
 
     def close(self) -> None:
-        for p in (self.pub_estimate, self.pub_command, self.pub_alarm, self.pub_event, self.pub_status):
+        for p in (self.pub_estimate, self.pub_command, self.pub_alarm, self.events, self.pub_status):
             p.undeclare()

@@ -99,10 +99,6 @@ class CommandGate:
             log.warning("%s: no command key (--command-key-file or $%s): every command is refused",
                         self.key_expr, KEY_ENV)  # fmt: skip
 
-    @property
-    def key(self) -> str:
-        return self.key_expr
-
     def on_sample(self, sample) -> None:
         """A zenoh subscriber callback on the command key; never raises."""
         try:
@@ -149,12 +145,6 @@ class CommandGate:
             self._limit_at = self.clock()
             self.stats.commands += 1
         return True
-
-    def restart(self) -> None:
-        """A new run of the source (its times start again): forget the last command's time."""
-        with self._lock:
-            self._accepted_t = -math.inf
-            self.published_t = -math.inf
 
     def limit(self) -> float:
         """The limit in force [N m]: the last fresh command's; the safe limit while a command path

@@ -31,6 +31,7 @@ from adhesion.params import ParameterError, read_toml
 from adhesion.readhesion import safe_torque_limit
 from services import bus
 from services.bus.auth import CommandKey, key_from
+from services.bus.events import EventPublisher
 from services.bus.sessions import reliable_publisher
 from services.refusals import Refusals
 from services.sources.base import CommandGate, SourceStats
@@ -86,7 +87,6 @@ class OpcUaSource:
         rig = rig or load_rig()
         self.tpa = rig.load.torque_per_amp
         self.batch_rows = batch_rows
-        self.accept_from = accept_commands_from
         self.rows: dict[float, dict] = {}
         self.batch: list[dict] = []
         self.seq = 0
@@ -187,11 +187,9 @@ class OpcUaSource:
 
     async def serve(self, stop: threading.Event) -> None:
         pub = reliable_publisher(self.session, bus.key(self.vehicle, self.axle, "samples"))
-        sub_cmd = self.session.declare_subscriber(self.commands.key, self.commands.on_sample)
-        events = reliable_publisher(self.session, bus.key(self.vehicle, self.axle, "event"))
-        seq = iter(range(2**53))
-        self.commands.on_change = lambda event, detail: events.put(bus.encode_message(
-            "event", self.vehicle, self.axle, next(seq), t=self.commands.published_t, event=event, detail=detail))
+        sub_cmd = self.session.declare_subscriber(self.commands.key_expr, self.commands.on_sample)
+        events = EventPublisher(self.session, self.vehicle, self.axle)
+        self.commands.on_change = lambda event, detail: events.put(self.commands.published_t, event, detail)
         names = {self.mapping[s]: s for s in SIGNALS}
         last_data = [time.monotonic()]
         source = self

@@ -21,6 +21,7 @@ from adhesion.scenario import load_scenario
 from adhesion.simulate import Simulator
 from services import bus
 from services.bus.auth import CommandKey, key_from
+from services.bus.events import EventPublisher
 from services.bus.sessions import reliable_publisher
 from services.sources.base import CommandGate, SourceStats
 
@@ -52,11 +53,9 @@ class SimSource:
                                     config.command_key, self.scenario.rig.motor.torque_limit,
                                     safe_torque_limit(self.scenario.rig), config.command_timeout,
                                     config.max_command_age, on_change=self._event)  # fmt: skip
-        self._events = None
-        self._event_seq = 0
+        self._events: EventPublisher | None = None
         self._next_contact = 0  # index of the next friction change of the programme to announce
         self.samples_key = bus.key(config.vehicle, config.axle, "samples")
-        self.command_key = self.commands.key
         self.status_key = bus.key(config.vehicle, config.axle, "status")
 
     def _announce_contact(self, offset: float) -> None:
@@ -73,10 +72,7 @@ class SimSource:
 
     def _event(self, event: str, detail: str, t: float | None = None) -> None:
         if self._events is not None:
-            self._events.put(bus.encode_message("event", self.config.vehicle, self.config.axle, self._event_seq,
-                                                t=self.commands.published_t if t is None else t, event=event,
-                                                detail=detail))  # fmt: skip
-            self._event_seq += 1
+            self._events.put(self.commands.published_t if t is None else t, event, detail)
 
     def run(self, stop: threading.Event | None = None) -> SourceStats:
         cfg = self.config
@@ -84,8 +80,8 @@ class SimSource:
         n = max(1, int(round(cfg.batch * self.scenario.sample_rate)))
         pub = reliable_publisher(self.session, self.samples_key)
         status = self.session.declare_publisher(self.status_key)
-        sub = self.session.declare_subscriber(self.command_key, self.commands.on_sample)
-        self._events = reliable_publisher(self.session, bus.key(cfg.vehicle, cfg.axle, "event"))
+        sub = self.session.declare_subscriber(self.commands.key_expr, self.commands.on_sample)
+        self._events = EventPublisher(self.session, cfg.vehicle, cfg.axle)
         offset = 0.0  # s added to the times of a repeated programme
         try:
             status.put(bus.encode_message("status", cfg.vehicle, cfg.axle, 0, t=0.0, state="running"))
