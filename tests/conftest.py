@@ -39,3 +39,16 @@ def stop_process(proc, grace: float = 10.0) -> None:
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.wait()
+
+
+def wait_for(what: str, check, timeout: float, poll: float = 0.05, hint: str = ""):
+    """check()'s first true value, polled until ``timeout`` s; AssertionError naming ``what`` after."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = check()
+        if value:
+            return value
+        time.sleep(poll)
+    raise AssertionError(f"timed out waiting for {what}{hint}")

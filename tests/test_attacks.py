@@ -24,7 +24,7 @@ import urllib.request
 import numpy as np
 import pytest
 import zenoh
-from conftest import stop_process
+from conftest import stop_process, wait_for
 
 from services import bus
 from services.bus.sessions import free_port, session_config
@@ -56,16 +56,6 @@ def http(port: int, path: str, headers: dict | None = None, timeout: float = 10.
         return e.code, e.read()
     except (urllib.error.URLError, OSError):  # not listening (yet, or again)
         return None, b"{}"
-
-
-def wait_for(what, check, timeout):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = check()
-        if value:
-            return value
-        time.sleep(0.1)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 def health(port):

@@ -12,6 +12,8 @@ import time
 import urllib.error
 import urllib.request
 
+from conftest import wait_for
+
 from services.bus.auth import write_key_file
 from services.bus.sessions import free_port, open_router
 
@@ -64,13 +66,7 @@ class Stack:
             return None
 
     def wait_for(self, what, predicate, timeout=30.0):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            value = predicate()
-            if value:
-                return value
-            time.sleep(0.02)
-        raise AssertionError(f"timed out waiting for {what}; logs in {self.logs}")
+        return wait_for(what, predicate, timeout, poll=0.02, hint=f"; logs in {self.logs}")
 
     def stored(self):
         with sqlite3.connect(self.db) as db:
