@@ -17,12 +17,12 @@ from adhesion.detect import ConditionClassifier, ConditionSettings
 from adhesion.estimators.filters import (
     CHANNEL_COLUMN,
     MEASUREMENT_SETS,
+    TIME_TOLERANCE,
     EstimatorSettings,
     KalmanEstimator,
 )
-from adhesion.estimators.filters import TIME_TOLERANCE as WARMUP_TOLERANCE
 from adhesion.estimators.model import CH_THETA_R, CH_W_R, N_CH
-from adhesion.estimators.steps import DERIVED_NAMES, N_OUT, O_FAULT, O_MU0_STD, O_NIS, O_REJECTED
+from adhesion.estimators.steps import DERIVED_NAMES, N_OUT, O_FAULT, O_MU0_STD, O_NIS
 from adhesion.faults import FaultSettings, SignalMonitor
 from adhesion.params import Rig
 
@@ -88,8 +88,6 @@ class OnlineEstimator:
         self.classifier = ConditionClassifier(conditions)
         self.latest = Latest()
         self.samples = 0
-        self.faults = 0
-        self.rejected = 0
         self.nan_samples = 0
         self._last_t = math.nan
         self._last_u = np.full(2, np.nan)
@@ -103,6 +101,16 @@ class OnlineEstimator:
         self.reinitialisations = 0
         self._tail: deque = deque()  # (times, NIS) of the batches in the last DIVERGENCE_WINDOW
         self._last_z: np.ndarray | None = None
+
+    @property
+    def faults(self) -> int:
+        """Samples on which the filter restarted (KalmanEstimator.run counts them)."""
+        return self.filter.faults
+
+    @property
+    def rejected(self) -> int:
+        """Measurements the innovation gate refused."""
+        return self.filter.rejected
 
     @property
     def degraded(self) -> bool:
@@ -224,15 +232,13 @@ class OnlineEstimator:
         out = f.run(z, r, u, t, continuing=not starting, last=(self._last_t, self._last_u),
                     friction_restart_at=None if self._warm else self._warm_until)  # fmt: skip
         if not self._warm:
-            cold = t < self._warm_until - WARMUP_TOLERANCE
+            cold = t < self._warm_until - TIME_TOLERANCE
             out[cold, O_MU0_STD] = np.maximum(out[cold, O_MU0_STD], self.settings.mu0_prior_std)
             self._warm = not cold[-1]
         self._last_t = t[-1]
         if np.all(np.isfinite(u[-1])):
             self._last_u = u[-1].copy()
         self.samples += n
-        self.faults += int(np.count_nonzero(out[:, O_FAULT]))
-        self.rejected += int(out[:, O_REJECTED].sum())
         finite = np.isfinite(z[:, :5]).all(axis=1)
         if finite.any():
             self._last_z = z[int(np.flatnonzero(finite)[-1])].copy()
