@@ -26,6 +26,10 @@ KEY_BYTES = 32
 PREFIX = b"hmac-sha256:"
 
 
+class TagError(CodecError):
+    """A command without the tag of the run's key, or with a wrong one."""
+
+
 class CommandKey:
     """The shared secret of the estimator (which signs) and the sources (which verify)."""
 
@@ -38,11 +42,11 @@ class CommandKey:
         return PREFIX + hmac.new(self._secret, payload, hashlib.sha256).hexdigest().encode()
 
     def verify(self, payload: bytes, tag: bytes | None) -> None:
-        """CodecError unless ``tag`` is this key's tag of ``payload``."""
+        """TagError unless ``tag`` is this key's tag of ``payload``."""
         if not tag:
-            raise CodecError("command without an authentication tag")
+            raise TagError("command without an authentication tag")
         if not hmac.compare_digest(bytes(tag), self.sign(payload)):
-            raise CodecError("command with a wrong authentication tag")
+            raise TagError("command with a wrong authentication tag")
 
     @classmethod
     def from_file(cls, path: str | Path) -> CommandKey:

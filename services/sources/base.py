@@ -19,7 +19,7 @@ from typing import Protocol
 import zenoh
 
 from services import bus
-from services.bus.auth import KEY_ENV, CommandKey
+from services.bus.auth import KEY_ENV, CommandKey, TagError
 from services.refusals import Refusals
 
 log = logging.getLogger("adhesion.sources")
@@ -124,8 +124,10 @@ class CommandGate:
         try:
             self.command_key.verify(payload, tag)
             msg = bus.decode_message(payload, "command")
+        except TagError as exc:
+            return self._refuse("tag", str(exc))
         except bus.CodecError as exc:
-            return self._refuse("tag" if "tag" in str(exc) else "codec", str(exc))
+            return self._refuse("codec", str(exc))
         if msg["issuer"] != self.issuer:
             return self._refuse("issuer", f"from {msg['issuer']!r}, accepted only from {self.issuer!r}")
         t = msg["t"]
