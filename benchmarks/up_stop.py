@@ -54,8 +54,9 @@ def main() -> None:
             stops = [one_stop(Path(d) / f"run{k}") for k in range(args.times) if (Path(d) / f"run{k}").mkdir() is None]
     finally:
         if load is not None:
-            load.terminate()
-            load.wait(timeout=30)
+            # Ctrl-C, so the soak stops its own services too (SIGTERM left its estimators running)
+            load.send_signal(signal.SIGINT)
+            load.wait(timeout=60)
     print("stop times [s] " + ", ".join(f"{s:.2f}" for s in stops) + (" (under an 8-axle soak)" if args.load else ""))
 
 
