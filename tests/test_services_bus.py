@@ -52,7 +52,7 @@ def test_closed_loop_over_the_bus(router):
     obs_session.put("adhesion/train1/axle1/samples", b"not a batch")
     source = SimSource(
         SimSourceConfig(vehicle="train1", axle="axle1", scenario="ch5_water", overrides={"load": {"case": 3},
-                        "duration": 2.0}, speed=4.0, command_key=KEY),
+                        "duration": 2.0}, speed=1.0, command_key=KEY),  # real time: commands fresh when busy
         src_session,
     )  # fmt: skip
     t0 = time.monotonic()
