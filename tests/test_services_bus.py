@@ -48,8 +48,6 @@ def test_closed_loop_over_the_bus(router):
     worker = threading.Thread(target=service.run, args=(stop,), daemon=True)
     worker.start()
     assert service.ready.wait(180)  # a cold numba cache compiles first
-    # garbage on a samples key is counted and dropped, the service carries on
-    obs_session.put("adhesion/train1/axle1/samples", b"not a batch")
     source = SimSource(
         SimSourceConfig(vehicle="train1", axle="axle1", scenario="ch5_water", overrides={"load": {"case": 3},
                         "duration": 2.0}, speed=1.0, command_key=KEY),  # real time: commands fresh when busy
@@ -64,6 +62,13 @@ def test_closed_loop_over_the_bus(router):
 
     deadline = time.monotonic() + 30  # the estimator has taken every batch in: bounded, not a sleep
     while time.monotonic() < deadline and not (taken_in() and len(received["estimate"]) >= 195):
+        time.sleep(0.05)
+    # garbage on a samples key is counted and dropped, the service carries on. Sent once the
+    # routes are known to have formed (estimates came through), since a client's put made before
+    # it has heard of the estimator's subscription is filtered at the sender and never arrives.
+    obs_session.put("adhesion/train1/axle1/samples", b"not a batch")
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and service.malformed < 1:
         time.sleep(0.05)
     stop.set()
     worker.join(timeout=10)
