@@ -1,66 +1,67 @@
-"""Re-adhesion control on the UKF estimate (thesis 4.6, Figures 4-15 and 4-16).
+"""Re-adhesion control in two layers: the drive's slip loop and the estimator above it
+(thesis 4.6, Figures 4-15 and 4-16, made to hold with real timing).
 
-From the estimated condition (mu0 and D of the filter) the creep model gives the optimum
-creepage and the peak creep force at the present rolling speed, computed by maximising the
-curve (not interpolated from Figure 2-4). The torque command of the drive is saturated at
+The live system cannot act on an estimate the instant it is made: samples travel in batches,
+the estimator runs behind them, its command travels back. A torque limit computed from an
+estimate tens of milliseconds old lets a wheel spin up before it arrives. So the work is split
+as traction drives split it:
 
-    T_limit = (R_w / i) n_c F_opt + J_eq (i R_r / R_w) dw_r/dt          (thesis 4-30, 4-31)
+- the **slip loop** (:mod:`adhesion.slip`) runs in the drive at the sample rate on the
+  measured motor and roller speeds and holds the creepage at or below a set point, within a
+  torque ceiling. No estimate, no bus: it works when they fail.
+- this **controller** runs on the estimate and moves that set point and ceiling. From the
+  estimated condition (mu0 and D of the filter) the creep model gives the optimum creepage
+  and the peak creep force at the present rolling speed (the curve maximised, not read off
+  Figure 2-4). The set point is ``creepage_ratio`` times the optimum creepage; the ceiling
+  the torque of ``ceiling_margin`` times the peak force plus the inertia term of thesis
+  4-30, 4-31, J_eq (i R_r / R_w) dw_r/dt, from the roller's acceleration (the motor torque
+  needed to follow the roller in adhesion).
 
-where the inertia term uses the roller's acceleration: the motor torque needed to follow the
-roller in adhesion. (4-30 writes the motor's own acceleration, which in gross slip is the
-slip itself and would raise the limit as the wheel runs away.) A PI regulator on the error
-between the limit and the estimated electric torque trims the limit so the drive's actual
-torque sits on it (Figure 4-16). The limit acts on |T_e*|, so braking is limited alike, and
-it can only lower what the speed controller asks for.
-
-Going past the thesis: a wheel already in gross slip sits on the falling side of the curve,
-where the torque of the peak force still exceeds what the contact gives, so the limit alone
-would leave it spinning. Beyond the optimum creepage the limit is therefore cut in proportion,
-T_limit (1 - slip_gain (|gamma| / gamma_opt - 1)), down to zero: the creep force then brakes
-the wheel back to the peak.
-
-Without a usable estimate (none yet, stale, NaN, or no roller speed) the limit is the one of
-a safe friction ``safe_mu0``; while the filter is healthy but the contact not excited (the
-condition unknown), the limit comes from the upper end of the filter's belief, mu0 + 2 sigma,
-never below the safe one. An unexcited contact is working below its adhesion limit; the
-uncertainty grows while it stays so, which lets the torque back after a patch of low
-friction has passed, and the first slip tells the filter the friction within milliseconds.
+Latency then delays only the set point. Without a usable estimate (none yet, stale, NaN,
+degraded, or a contact too little excited for the filter to know its friction: condition
+``unknown``) the command says so: no set point, the drive's own torque limit as ceiling, and
+the slip loop works on its conservative fallback creepage (a conventional slip controller).
+A source whose commands stop does the same (services.sources.CommandGate): fail safe, never
+"no limit".
 """
 
 from __future__ import annotations
 
+import collections
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
+from adhesion import slip
 from adhesion.estimators import EstimatorSettings
 from adhesion.estimators.online import Latest, OnlineEstimator
+from adhesion.estimators.steps import DERIVED_NAMES, O_MU0_STD
 from adhesion.params import Rig
 from adhesion.plant import creep_optimum, plant_parameters
 from adhesion.recording import Recording
 from adhesion.scenario import Scenario
 from adhesion.simulate import Simulator
+from adhesion.slip import SlipLoopSettings
 from adhesion.tables import check_fields, from_table, spec
 
-STATUSES = ("estimate", "unexcited", "safe: no estimate", "safe: stale", "safe: degraded")
+STATUSES = ("estimate", "fallback: unexcited", "fallback: no estimate", "fallback: stale", "fallback: degraded",
+            "fallback: no command", "off")  # fmt: skip
+MODES = ("without", "with", "fallback")
 
 
 @dataclass(frozen=True)
 class ReadhesionSettings:
     enabled: bool = True
-    period: float = spec(0.002, unit="s", gt=0.0, le=0.1)  # between updates of the limit (the filter runs every sample)
-    kp: float = spec(0.3, unit="-", ge=0.0, le=10.0)  # PI on (limit - |estimated T_e|)
-    ki: float = spec(30.0, unit="1/s", ge=0.0, le=1e4)
-    correction_max: float = spec(1.0, unit="N m", ge=0.0, le=100.0)  # bound of the PI's trim of the limit
-    safe_mu0: float = spec(0.03, unit="-", ge=0.001, le=1.0)  # friction assumed without a usable estimate
+    safe_mu0: float = spec(0.03, unit="-", ge=0.001, le=1.0)  # friction of the safe limit (no speed signals)
     safe_residual_ratio: float = spec(0.35, unit="-", ge=0.0, le=1.0)  # its D
     stale_after: float = spec(0.05, unit="s", gt=0.0)  # an estimate older than this is stale
-    creepage_ratio: float = spec(1.0, unit="-", ge=0.1, le=1.0)  # aim at this fraction of the optimum creepage
+    creepage_ratio: float = spec(1.0, unit="-", ge=0.1, le=2.0)  # set point: this times the optimum creepage
+    ceiling_margin: float = spec(2.0, unit="-", ge=1.0, le=10.0)  # ceiling: this times the peak force's torque
     accel_time_constant: float = spec(0.02, unit="s", gt=0.0)  # filter of the roller acceleration (inertia term)
-    slip_gain: float = spec(1.0, unit="-", ge=0.0, le=100.0)  # cut of the limit per unit creepage beyond the optimum
-    probe_sigmas: float = spec(2.0, unit="-", ge=0.0, le=10.0)  # unexcited: the limit of mu0 + probe_sigmas mu0_std
+    command_timeout: float = spec(0.5, unit="s", gt=0.0)  # without a fresh command the loop falls back
+    smoothing: float = spec(0.1, unit="s", ge=0.0, le=10.0)  # time constant of the set point and ceiling
 
     def __post_init__(self):
         check_fields(self, "readhesion")
@@ -72,99 +73,101 @@ def settings_from_table(table: dict, where: str = "[readhesion]") -> ReadhesionS
 
 
 def safe_torque_limit(rig: Rig, settings: ReadhesionSettings | None = None, speed: float = 1.0) -> float:
-    """The torque limit [N m] with no usable estimate: the peak of the creep curve of the safe
+    """The torque limit [N m] with no usable speed signal: the peak of the creep curve of the safe
     friction (settings.safe_mu0, safe_residual_ratio) at a rolling speed [m/s], at the motor.
 
-    What a drive falls back to when its commands stop or cannot be trusted: low enough that the
-    wheel does not run away on the worst contact the controller is set for."""
+    What a drive without a slip loop falls back to when its commands stop or cannot be trusted:
+    low enough that the wheel does not run away on the worst contact the controller is set for."""
     s = settings or ReadhesionSettings()
-    g = rig.geometry
-    _, f_opt = creep_optimum(speed, s.safe_mu0, s.safe_residual_ratio, plant_parameters(rig))
-    return float(g.contacts * g.wheel_radius / g.gear_ratio * f_opt)
+    return slip.safe_torque_limit(rig, s.safe_mu0, s.safe_residual_ratio, speed)
+
+
+@dataclass(frozen=True)
+class Command:
+    """What the estimator tells the drive's slip loop."""
+
+    t: float  # s, the sample time it was computed from
+    torque_limit: float  # N m, the ceiling
+    creepage_setpoint: float  # -, NaN: the loop's own fallback set point
+    status: str
 
 
 class ReadhesionController:
-    """Computes the torque limit of one axle from its latest estimate."""
+    """The set point and ceiling of one axle's slip loop from its latest estimate."""
 
-    def __init__(self, rig: Rig, settings: ReadhesionSettings | None = None):
+    def __init__(self, rig: Rig, settings: ReadhesionSettings | None = None, fallback_setpoint: float | None = None):
+        """fallback_setpoint : the creepage the drive's loop holds without a command (default
+        SlipLoopSettings'), where the smoothed set point starts from."""
         self.rig = rig
         self.settings = settings or ReadhesionSettings()
+        self.fallback_setpoint = fallback_setpoint or SlipLoopSettings().fallback_creepage
         self.p = plant_parameters(rig)
         g = rig.geometry
         self._force_to_torque = g.contacts * g.wheel_radius / g.gear_ratio
         self._roller_to_motor = g.gear_ratio * g.roller_radius / g.wheel_radius
-        self._integral = 0.0
         self._accel = 0.0
         self._last_wr = math.nan
         self._last_t = math.nan
-        self.status = "safe: no estimate"
+        self.status = "fallback: no estimate"
         self.optimum_creepage = math.nan
         self.optimum_force = math.nan
+        self._setpoint = math.nan  # smoothed, while estimates are in force
+        self._ceiling = math.nan
+        self._smoothed_t = math.nan
+
+    def _smooth(self, t: float, setpoint: float, ceiling: float, fallback_setpoint: float, drive_max: float):
+        """The set point (in log) and the ceiling through a first-order filter: a filter's
+        transient after a step of the contact (tens of ms of a wrong mu0) must not throw the
+        loop's set point about; the loop itself catches the slip meanwhile."""
+        if not math.isfinite(self._smoothed_t):
+            self._setpoint, self._ceiling = fallback_setpoint, drive_max  # from where the loop was
+            self._smoothed_t = t
+        a = 1.0 if self.settings.smoothing == 0 else min(1.0, max(0.0, t - self._smoothed_t) / self.settings.smoothing)
+        self._smoothed_t = t
+        self._setpoint = math.exp(math.log(self._setpoint) + a * (math.log(setpoint) - math.log(self._setpoint)))
+        self._ceiling += a * (ceiling - self._ceiling)
+        return self._setpoint, self._ceiling
 
     def _rolling_speed(self, e: Latest) -> float:
         g = self.rig.geometry
         return 0.5 * (g.wheel_radius * e.omega_motor / g.gear_ratio + g.roller_radius * e.omega_roller)
 
-    def update(self, t: float, e: Latest) -> float:
-        """The torque limit [N m] at time t [s] from the estimate e; ``status`` says on what."""
+    def command(self, t: float, e: Latest) -> Command:
+        """The command at time t [s] from the estimate e; ``status`` says on what."""
         s = self.settings
-        usable = (
-            math.isfinite(e.t)
-            and math.isfinite(e.mu0)
-            and math.isfinite(e.omega_motor)
-            and math.isfinite(e.omega_roller)
-            and math.isfinite(e.t_e)
-        )
+        drive_max = self.rig.motor.torque_limit
+        usable = all(math.isfinite(x) for x in (e.t, e.mu0, e.mu0_std, e.omega_motor, e.omega_roller, e.t_e))
         if not usable:
-            self.status = "safe: no estimate"
+            self.status = "fallback: no estimate"
         elif t - e.t > s.stale_after:
-            self.status = "safe: stale"
+            self.status = "fallback: stale"
         elif e.degraded:
-            self.status = "safe: degraded"
+            self.status = "fallback: degraded"
         elif e.condition == "unknown":
-            self.status = "unexcited"
+            self.status = "fallback: unexcited"
         else:
             self.status = "estimate"
-        if self.status.startswith("safe"):
-            mu0, d = s.safe_mu0, s.safe_residual_ratio
-        else:
-            mu0 = e.mu0
-            if self.status == "unexcited":
-                mu0 = max(e.mu0 + s.probe_sigmas * e.mu0_std, s.safe_mu0)
-            d = e.residual_ratio if math.isfinite(e.residual_ratio) else s.safe_residual_ratio
-        speed = self._rolling_speed(e) if usable else self.rig.geometry.roller_radius * 1.0
-        g_opt, f_opt = creep_optimum(speed, mu0, d, self.p)
-        if s.creepage_ratio < 1.0:
-            from adhesion.plant import creep_force_of
-
-            f_opt = creep_force_of(s.creepage_ratio * g_opt, speed, mu0, d, self.p)
-        self.optimum_creepage, self.optimum_force = float(g_opt), float(f_opt)
-        limit = self._force_to_torque * f_opt
-        # the inertia term of 4-30, from the roller's (filtered) acceleration
         if usable and math.isfinite(self._last_wr) and t > self._last_t:
             raw = (e.omega_roller - self._last_wr) / (t - self._last_t)
-            a = min(1.0, (t - self._last_t) / s.accel_time_constant)
-            self._accel += a * (raw - self._accel)
+            self._accel += min(1.0, (t - self._last_t) / s.accel_time_constant) * (raw - self._accel)
         if usable:
             self._last_wr, self._last_t = e.omega_roller, t
-        direction = math.copysign(1.0, e.t_e) if usable and e.t_e != 0 else 1.0
+        t_cmd = e.t if math.isfinite(e.t) else t
+        if self.status != "estimate":
+            self.optimum_creepage = self.optimum_force = math.nan
+            self._smoothed_t = math.nan
+            return Command(t_cmd, drive_max, math.nan, self.status)
+        d = e.residual_ratio if math.isfinite(e.residual_ratio) else s.safe_residual_ratio
+        speed = max(abs(self._rolling_speed(e)), 0.05)
+        g_opt, f_opt = creep_optimum(speed, e.mu0, d, self.p)
+        self.optimum_creepage, self.optimum_force = float(g_opt), float(f_opt)
+        # the ceiling on the upper end of the belief: a low estimate must not starve the wheel
+        _, f_high = creep_optimum(speed, e.mu0 + 2.0 * e.mu0_std, d, self.p)
+        direction = math.copysign(1.0, e.t_e) if e.t_e != 0 else 1.0
         inertia = self.rig.equivalent_inertia * self._roller_to_motor * self._accel * direction
-        limit += max(0.0, inertia)
-        # beyond the peak: cut the limit so the creep force brings the wheel back
-        if usable and not self.status.startswith("safe") and math.isfinite(e.creepage) and g_opt > 0:
-            excess = abs(e.creepage) / g_opt - 1.0
-            if excess > 0.0:
-                limit *= max(0.0, 1.0 - s.slip_gain * excess)
-        # PI trim so the drive's torque sits on the limit when the speed controller asks for more
-        if usable and not self.status.startswith("safe") and abs(e.t_e) > 0.8 * limit:
-            err = limit - abs(e.t_e)
-            self._integral += s.ki * err * s.period
-            self._integral = min(max(self._integral, -s.correction_max), s.correction_max)
-            trim = min(max(s.kp * err + self._integral, -s.correction_max), s.correction_max)
-        else:
-            self._integral *= 0.9  # not saturating: let the trim fade
-            trim = 0.0
-        return max(0.0, limit + trim)
+        ceiling = min(s.ceiling_margin * self._force_to_torque * float(f_high) + max(0.0, inertia), drive_max)
+        setpoint, ceiling = self._smooth(t, s.creepage_ratio * float(g_opt), ceiling, self.fallback_setpoint, drive_max)
+        return Command(t_cmd, ceiling, setpoint, self.status)
 
 
 STATUS_CODE = {name: i for i, name in enumerate(STATUSES)}
@@ -177,59 +180,104 @@ def run_closed_loop(
     progress: Callable[[int, int], None] | None = None,
     estimate_fault: Callable[[float, Latest], Latest] | None = None,
     sample_fault: Callable[[dict], dict] | None = None,
+    mode: str = "with",
+    delay: float = 0.0,
+    batch: float = 0.01,
+    slip_loop: SlipLoopSettings | None = None,
 ) -> Recording:
-    """The simulator, the UKF and the re-adhesion controller in one process (thesis Figure 4-15).
+    """The simulator, the UKF and the two-layer re-adhesion control in one process, with the
+    timing of the live system (thesis Figure 4-15 across a bus).
 
-    With ``settings.enabled`` false the same loop runs without limiting the torque.
+    mode : "without" (no limit at all), "with" (the slip loop on the estimator's commands) or
+        "fallback" (the estimator absent: the slip loop alone on its fallback set point).
+        ``settings.enabled`` false means "without".
+    delay : s from the end of a batch of samples to its command taking effect at the drive
+        (estimation and both trips over the bus). The estimator sees samples in batches of
+        ``batch`` s, as from a source.
     estimate_fault : optional hook that may corrupt the estimate the controller sees
         (fault tests: a NaN or a missing estimate).
     sample_fault : optional hook that corrupts each batch on its way to the estimator (a failing
         sensor, e.g. adhesion.faults.FaultInjector); the plant and the returned samples are sound.
-    Returns the samples with the truth, the estimates (columns est_*), the torque limit and
-    the controller's status (control_status: index into STATUSES).
+    Returns the samples with the truth, the estimates (columns est_*, NaN with no estimator),
+    the torque limit the drive applied, the set point in force (``creepage_setpoint``) and the
+    status of the command in force (``control_status``: index into STATUSES).
     """
+    if mode not in MODES:
+        raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
+    if not (math.isfinite(delay) and delay >= 0):
+        raise ValueError(f"delay: expected a finite number of seconds >= 0, got {delay}")
     settings = settings or ReadhesionSettings()
-    sim = Simulator(scenario, settle=False)
-    online = OnlineEstimator(scenario.rig, estimator, sample_period=sim.dt)
-    ctrl = ReadhesionController(scenario.rig, settings)
-    n_per = max(1, int(round(settings.period / sim.dt)))
-    limit = math.inf
-    # the settle phase runs in the loop too: an axle in service is already under its control
-    while sim.settle_remaining > 0:
-        batch = sim.settle_step(n_per, torque_limit=limit)
-        online.process(batch)
-        if settings.enabled:
-            limit = ctrl.update(float(batch["t"][-1]) + sim.dt, online.latest)
-    parts, est_parts, status_parts, degraded_parts = [], [], [], []
-    while not sim.done:
-        batch = sim.step(n_per, torque_limit=limit)
-        out = online.process(batch if sample_fault is None else sample_fault(batch))
-        parts.append(batch)
-        est_parts.append(out)
-        degraded_parts.append(np.full(len(batch["t"]), online.latest.degraded))
-        seen = online.latest if estimate_fault is None else estimate_fault(sim.t, online.latest)
-        if settings.enabled:
-            limit = ctrl.update(sim.t, seen)
-            code = STATUS_CODE[ctrl.status]
+    if not settings.enabled:
+        mode = "without"
+    loop = slip_loop or SlipLoopSettings()
+    sim = Simulator(scenario, settle=False, slip_loop=loop)
+    online = OnlineEstimator(scenario.rig, estimator, sample_period=sim.dt) if mode != "fallback" else None
+    ctrl = ReadhesionController(scenario.rig, settings, loop.fallback_creepage)
+    n_batch = max(1, int(round(batch / sim.dt)))
+    n_chunk = max(1, min(n_batch, int(round(0.001 / sim.dt))))  # the drive takes commands each ms
+    drive_max = scenario.rig.motor.torque_limit
+    fallback = Command(-math.inf, drive_max, math.nan, "fallback: no command")
+    in_force, received_at = fallback, -math.inf
+    pending: collections.deque = collections.deque()  # (time it takes effect, Command)
+    parts, est_parts, status_parts, setpoint_parts = [], [], [], []
+    collected: list[dict] = []
+
+    def now() -> float:
+        return sim.t if sim.settle_remaining == 0 else -sim.settle_remaining * sim.dt
+
+    def drive_inputs(t: float):
+        nonlocal in_force, received_at
+        while pending and pending[0][0] <= t + 1e-12:
+            in_force, received_at = pending.popleft()[1], t
+        if in_force is not fallback and t - received_at > settings.command_timeout:
+            in_force = fallback  # commands stopped: the loop falls back, never "no limit"
+        if mode == "without":
+            return math.inf, None, -1
+        if mode == "fallback" or not math.isfinite(in_force.creepage_setpoint):
+            setpoint = loop.fallback_creepage
         else:
-            limit, code = math.inf, -1
-        status_parts.append(np.full(len(batch["t"]), code, dtype=np.int64))
-        if progress is not None:
+            setpoint = loop.clip_setpoint(in_force.creepage_setpoint)
+        ceiling = in_force.torque_limit if mode == "with" else drive_max
+        return ceiling, setpoint, STATUS_CODE[in_force.status if mode == "with" else "fallback: no command"]
+
+    def estimate(samples: dict, record: bool) -> None:
+        if online is None:
+            if record:
+                est_parts.append(np.full((len(samples["t"]), len(DERIVED_NAMES) + 1), np.nan))
+            return
+        out = online.process(samples if sample_fault is None else sample_fault(samples))
+        if record:
+            est_parts.append(np.column_stack([out[:, : len(DERIVED_NAMES)], out[:, O_MU0_STD]]))
+        t_end = float(samples["t"][-1]) + sim.dt
+        seen = online.latest if estimate_fault is None else estimate_fault(t_end, online.latest)
+        pending.append((t_end + delay, ctrl.command(t_end, seen)))
+
+    # the settle phase runs in the loop too: an axle in service is already under its control
+    while sim.settle_remaining > 0 or not sim.done:
+        settling = sim.settle_remaining > 0
+        ceiling, setpoint, code = drive_inputs(now())
+        chunk = (sim.settle_step if settling else sim.step)(n_chunk, torque_limit=ceiling, creepage_setpoint=setpoint)
+        if not settling:
+            parts.append(chunk)
+            status_parts.append(np.full(len(chunk["t"]), code, dtype=np.int64))
+            setpoint_parts.append(np.full(len(chunk["t"]), math.nan if setpoint is None else setpoint))
+        collected.append(chunk)
+        if sum(len(c["t"]) for c in collected) >= n_batch or (not settling and sim.done) or (
+            settling and sim.settle_remaining == 0
+        ):
+            samples = {k: np.concatenate([c[k] for c in collected]) for k in collected[0]}
+            collected = []
+            estimate(samples, record=not settling)
+        if progress is not None and not settling:
             progress(sim.k, sim.n_samples)
     cols = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     est = np.vstack(est_parts)
-    from adhesion.estimators.steps import DERIVED_NAMES
-
     for i, name in enumerate(DERIVED_NAMES):
         cols[f"est_{name}"] = est[:, i]
-    from adhesion.estimators.steps import O_MU0_STD
-
-    cols["est_mu0_std"] = est[:, O_MU0_STD]
-    cols["est_degraded"] = np.concatenate(degraded_parts)
-    # the status during a period applies to the limit used in the next one
-    status = np.concatenate(status_parts)
-    cols["control_status"] = np.concatenate([[STATUS_CODE["safe: no estimate"]], status[:-1]])
-    meta = {**sim.metadata(), "readhesion": "on" if settings.enabled else "off"}
+    cols["est_mu0_std"] = est[:, len(DERIVED_NAMES)]
+    cols["creepage_setpoint"] = np.concatenate(setpoint_parts)
+    cols["control_status"] = np.concatenate(status_parts)
+    meta = {**sim.metadata(), "readhesion": mode, "command_delay_s": f"{delay:g}"}
     return Recording(cols, meta)
 
 
@@ -276,53 +324,106 @@ def time_to_speed(rec: Recording, scenario: Scenario, tolerance: float = 0.01) -
     return out
 
 
-def control_table(without: Recording, with_: Recording, scenario: Scenario) -> list[list]:
-    """Rows (quantity, without control, with control) for thesis 4.6.2 and the issue's figures."""
-    rig = scenario.rig
-    rows = [["peak creepage [%]", 100 * float(np.max(np.abs(without["true_creepage"]))),
-             100 * float(np.max(np.abs(with_["true_creepage"])))]]  # fmt: skip
+MIN_SPEED = 0.3  # m/s: creepage is counted from this rolling speed up (at standstill it is 0/0)
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True))
+
+
+def limit_binds(rec: Recording) -> np.ndarray:
+    """True where the drive's torque is held at its limit: it asks for more than it may have."""
+    return np.abs(np.asarray(rec["t_e_command"], float)) >= 0.999 * np.asarray(rec["torque_limit"], float)
+
+
+def control_window(without: Recording, controlled: Recording, rig: Rig) -> np.ndarray:
+    """The samples where the drive asks for more than the contact gives in both runs: the slip
+    episodes of the run without control where the controlled run's limit binds. Every
+    configuration is averaged over this one window (a controlled run that reaches its speed
+    sooner stops asking; those samples measure the demand, not the control)."""
     t = np.asarray(without["t"], float)
-    g_opt_w, f_pk_w = _true_optimum(without, rig)
-    g_opt_c, f_pk_c = _true_optimum(with_, rig)
-    # with control, the episode is where the limit holds the drive's torque command down
-    limiting = np.abs(with_["t_e_command"]) >= 0.999 * np.asarray(with_["torque_limit"], float)
+    window = np.zeros(t.size, bool)
     for a, b in slip_episodes(without, rig):
-        m = (t >= a) & (t <= b)
-        mc = limiting & (t >= a) & (t <= b + 0.5)
-        if not mc.any():
-            mc = m
-        u_w = float(np.mean(np.abs(without["true_creep_force"][m]) / f_pk_w[m]))
-        u_c = float(np.mean(np.abs(with_["true_creep_force"][mc]) / f_pk_c[mc]))
-        rows.append([f"adhesion utilisation, slip {a:.2f}..{b:.2f} s", u_w, u_c])
-        settled_w = m & (t >= a + 0.1)
-        settled_c = mc & (t >= a + 0.1)
-        if settled_w.any() and settled_c.any():
-            dev_w = float(np.mean(np.abs(np.abs(without["true_creepage"][settled_w]) - g_opt_w[settled_w])))
-            dev_c = float(np.mean(np.abs(np.abs(with_["true_creepage"][settled_c]) - g_opt_c[settled_c])))
-            rows.append(["  |creepage - optimum| once settled [points]", 100 * dev_w, 100 * dev_c])
-    for (ts, dw), (_, dc) in zip(time_to_speed(without, scenario), time_to_speed(with_, scenario), strict=True):
+        window |= (t >= a) & (t <= b)
+    return window & limit_binds(controlled)
+
+
+def control_metrics(rec: Recording, rig: Rig, window: np.ndarray, settle: float = 0.1) -> dict[str, float]:
+    """The figures of merit of one closed-loop run (fractions, not per cent).
+
+    peak_creepage : largest |creepage| at a rolling speed of MIN_SPEED or more
+    gross_slip_s : the longest continuous time on the falling side of the curve beyond twice
+        the optimum creepage (the flat top ends there: a run-away, not a wheel at the peak)
+    utilisation : mean of |creep force| / peak force over ``window``
+    from_optimum_points : mean | |creepage| - optimum creepage | in points of creepage over
+        ``window``, from ``settle`` s into each of its episodes
+    """
+    t = np.asarray(rec["t"], float)
+    gam = np.abs(np.asarray(rec["true_creepage"], float))
+    moving = np.abs(np.asarray(rec["true_speed"], float)) >= MIN_SPEED
+    g_opt, f_pk = _true_optimum(rec, rig)
+    runaway = (gam > 2.0 * g_opt) & moving
+    longest = max((b - a for a, b in _runs(runaway)), default=0) / rec.rate
+    util = np.abs(np.asarray(rec["true_creep_force"], float)) / f_pk
+    settled = np.zeros(t.size, bool)
+    for a, b in _runs(window):
+        settled[a:b] = t[a:b] >= t[a] + settle
+    dev = np.abs(gam - g_opt)
+    return {
+        "peak_creepage": float(np.max(gam[moving])) if moving.any() else 0.0,
+        "gross_slip_s": float(longest),
+        "utilisation": float(np.mean(util[window])) if window.any() else math.nan,
+        "from_optimum_points": float(100 * np.mean(dev[settled])) if settled.any() else math.nan,
+    }
+
+
+def run_metrics(runs: dict[str, Recording], rig: Rig) -> dict[str, dict[str, float]]:
+    """control_metrics of each configuration over one window: that of ``without`` against
+    ``with`` (or the first controlled configuration)."""
+    controlled = next((runs[m] for m in ("with", "fallback") if m in runs), None)
+    if "without" in runs and controlled is not None:
+        window = control_window(runs["without"], controlled, rig)
+    else:
+        window = np.ones(len(next(iter(runs.values()))["t"]), bool)
+    return {n: control_metrics(r, rig, window) for n, r in runs.items()}
+
+
+def control_table(runs: dict[str, Recording], scenario: Scenario) -> tuple[list[str], list[list]]:
+    """(header, rows) of the figures of merit per configuration, the same window for all, and
+    the time to reach each speed step (thesis 4.6.2)."""
+    names = list(runs)
+    metrics = run_metrics(runs, scenario.rig)
+    labels = (("peak creepage [%]", "peak_creepage", 100.0), ("longest gross slip [s]", "gross_slip_s", 1.0),
+              ("adhesion utilisation (where both ask for more than the contact gives)", "utilisation", 1.0),
+              ("|creepage - optimum| once settled [points]", "from_optimum_points", 1.0))  # fmt: skip
+    rows = [[label, *(scale * metrics[n][key] for n in names)] for label, key, scale in labels]
+    speeds = {n: time_to_speed(r, scenario) for n, r in runs.items()}
+    for i, (ts, _) in enumerate(speeds[names[0]]):
         target = float(scenario.speed_command.at(ts)) / math.pi
-        rows.append([f"roller at the {target:g} pi command after the step at {ts:g} s [s]", dw, dc])
-    return rows
+        rows.append([f"roller at the {target:g} pi command after the step at {ts:g} s [s]",
+                     *(speeds[n][i][1] for n in names)])  # fmt: skip
+    return ["quantity", *names], rows
 
 
 def compare_control(
     scenario: Scenario,
     estimator: EstimatorSettings | None = None,
     settings: ReadhesionSettings | None = None,
-) -> tuple[Recording, Recording, list[list]]:
-    """The programme without and with re-adhesion control; their recordings and the table."""
-    import dataclasses
+    delay: float = 0.0,
+    modes: tuple[str, ...] = MODES,
+    slip_loop: SlipLoopSettings | None = None,
+) -> tuple[dict[str, Recording], dict[str, dict[str, float]], tuple[list[str], list[list]]]:
+    """The programme in each configuration of ``modes`` with commands ``delay`` s late; the
+    recordings, the metrics per configuration (for JSON) and the table."""
+    runs = {m: run_closed_loop(scenario, estimator, settings, mode=m, delay=delay, slip_loop=slip_loop)
+            for m in modes}  # fmt: skip
+    return runs, run_metrics(runs, scenario.rig), control_table(runs, scenario)
 
-    settings = settings or ReadhesionSettings()
-    without = run_closed_loop(scenario, estimator, dataclasses.replace(settings, enabled=False))
-    with_ = run_closed_loop(scenario, estimator, dataclasses.replace(settings, enabled=True))
-    return without, with_, control_table(without, with_, scenario)
 
-
-def control_figure(without: Recording, with_: Recording, rig: Rig, title: str = ""):
-    """Wheel and roller speed, creepage, creep force and creepage-creep force, with and without
-    the controller (thesis Figures 4-17..4-21)."""
+def control_figure(runs: dict[str, Recording], rig: Rig, title: str = ""):
+    """Wheel and roller speed, creepage, creep force and creepage-creep force in each
+    configuration (thesis Figures 4-17..4-21: without and with the controller)."""
     from adhesion.plotting import _plt
 
     plt = _plt()
@@ -331,7 +432,9 @@ def control_figure(without: Recording, with_: Recording, rig: Rig, title: str = 
     grid = fig.add_gridspec(3, 2)
     axes = [fig.add_subplot(grid[0, 0]), fig.add_subplot(grid[0, 1]), fig.add_subplot(grid[1, 0]),
             fig.add_subplot(grid[1, 1]), fig.add_subplot(grid[2, :])]  # fmt: skip
-    for rec, label, style in ((without, "without control", "-"), (with_, "with control", "-")):
+    labels = {"without": "without control", "with": "with control", "fallback": "slip loop alone (no estimator)"}
+    for name, rec in runs.items():
+        label, style = labels.get(name, name), "-"
         t = rec["t"]
         step = max(1, len(t) // 5000)
         axes[0].plot(t[::step], g.wheel_radius * rec["true_omega_wheel"][::step], style, lw=0.9, label=label)
@@ -339,8 +442,9 @@ def control_figure(without: Recording, with_: Recording, rig: Rig, title: str = 
         axes[2].plot(t[::step], 100 * rec["true_creepage"][::step], style, lw=0.9, label=label)
         axes[3].plot(t[::step], rec["true_creep_force"][::step], style, lw=0.9, label=label)
         axes[4].plot(100 * rec["true_creepage"][::step], rec["true_creep_force"][::step], ".", ms=1.5, label=label)
-    g_opt, _ = _true_optimum(with_, rig)
-    axes[2].plot(with_["t"][:: max(1, len(g_opt) // 5000)], 100 * g_opt[:: max(1, len(g_opt) // 5000)], "k:", lw=0.8,
+    ref = runs.get("with", next(iter(runs.values())))
+    g_opt, _ = _true_optimum(ref, rig)
+    axes[2].plot(ref["t"][:: max(1, len(g_opt) // 5000)], 100 * g_opt[:: max(1, len(g_opt) // 5000)], "k:", lw=0.8,
                  label="optimum creepage")  # fmt: skip
     names = ("(4-17) wheel surface speed [m/s]", "(4-18) roller surface speed [m/s]", "(4-19) creepage [%]",
              "(4-20) creep force [N]", "(4-21) creep force [N] against creepage [%]")  # fmt: skip

@@ -40,6 +40,7 @@ from adhesion.plant import (
 )
 from adhesion.recording import Recording
 from adhesion.scenario import Scenario
+from adhesion.slip import SlipLoopSettings, loop_parameters, new_state, safe_torque_limit, slip_loop_step
 
 MIN_CONTROL_RATE = 10_000.0  # Hz: the inverter's own control rate, whatever the sample rate
 MAX_SUBSTEPS = 4000
@@ -169,6 +170,9 @@ def _advance(
     lt_v,
     contact_time,
     torque_limit,
+    setpoint,
+    ss,
+    lp,
     noise,
     sp,
     p,
@@ -178,6 +182,8 @@ def _advance(
     """Advance ``n`` samples from sample index ``k0``; rows of ``out`` get RECORDING columns.
 
     x, cs, ptr, energy, ring, ring_pos are the simulator's state, updated in place.
+    torque_limit : N m, the limit from outside (the estimator's ceiling); setpoint : the
+    creepage set point of the drive's slip loop (state ss, parameters lp), NaN for no loop.
     """
     k1 = np.empty(N_X)
     k2 = np.empty(N_X)
@@ -259,12 +265,15 @@ def _advance(
         row[25] = d
         row[26] = v
         row[27] = w_ref
-        row[28] = torque_limit
+        applied = torque_limit
+        if setpoint == setpoint:  # the drive's slip loop, on what its sensors measure
+            applied = slip_loop_step(ss, lp, c_r, row[5], cs[CS_TORQUE_CMD], setpoint, torque_limit, dt)
+        row[28] = applied
 
         # the drive: n_ctrl control ticks, each integrated in stiffness-sized sub-steps
         for c in range(n_ctrl):
             tc = tp + c * h
-            u_a, u_b = control_tick(tc, x, w_ref, torque_limit, h, cs, cp, p)
+            u_a, u_b = control_tick(tc, x, w_ref, applied, h, cs, cp, p)
             if c == 0:
                 row[11] = cs[CS_TORQUE_CMD]
                 if sp[S_NOISE] > 0.0:
@@ -322,10 +331,15 @@ class Simulator:
     >>> rec = Simulator(load_scenario("ch5_base")).run()   # the whole programme
     """
 
-    def __init__(self, scenario: Scenario, settle: bool = True):
+    def __init__(self, scenario: Scenario, settle: bool = True, slip_loop: SlipLoopSettings | None = None):
         """settle : run the scenario's settle phase now (uncontrolled); False leaves it to
-        :meth:`settle_step`, so a caller can drive it, e.g. with its torque limit."""
+        :meth:`settle_step`, so a caller can drive it, e.g. with its torque limit.
+        slip_loop : settings of the drive's slip loop (adhesion.slip), which runs on the
+            samples that :meth:`step` is given a creepage set point for."""
         self.scenario = scenario
+        self.slip_settings = slip_loop or SlipLoopSettings()
+        self.slip_state = new_state()
+        self.slip_params = loop_parameters(scenario.rig, self.slip_settings, safe_torque_limit(scenario.rig))
         self._settle_now = settle
         rig = scenario.rig
         self.params = plant_parameters(rig)
@@ -394,13 +408,16 @@ class Simulator:
             self.ring_pos = _advance(
                 n, 0, -n * self.dt, self.dt, self.n_ctrl, self.x, self.cs, self.ptr, self.energy, self.ring,
                 self.ring_pos, *self._speed, *self._friction, *self._load_coeff, *self._load_torque,
-                -math.inf, math.inf, noise, self.sensor_params, self.params, self.control_params, scratch,
+                -math.inf, math.inf, math.nan, self.slip_state, self.slip_params, noise, self.sensor_params,
+                self.params, self.control_params, scratch,
             )  # fmt: skip
             self.ptr[:] = 0
         self.energy[:] = 0.0
 
-    def settle_step(self, n: int, torque_limit: float = math.inf) -> dict[str, np.ndarray]:
+    def settle_step(self, n: int, torque_limit: float = math.inf, creepage_setpoint: float | None = None
+                    ) -> dict[str, np.ndarray]:  # fmt: skip
         """Advance n samples of the settle phase (times before 0, the commands of t = 0)."""
+        setpoint = self._setpoint(creepage_setpoint)
         n = min(int(n), self.settle_remaining)
         out = np.empty((max(n, 0), len(COLUMNS)))
         if n <= 0:
@@ -410,7 +427,8 @@ class Simulator:
         self.ring_pos = _advance(
             n, k0, -self._settle_total * self.dt, self.dt, self.n_ctrl, self.x, self.cs, self.ptr, self.energy,
             self.ring, self.ring_pos, *self._speed, *self._friction, *self._load_coeff, *self._load_torque,
-            -math.inf, float(torque_limit), noise, self.sensor_params, self.params, self.control_params, out,
+            -math.inf, self._ceiling(torque_limit, setpoint), setpoint, self.slip_state, self.slip_params, noise,
+            self.sensor_params, self.params, self.control_params, out,
         )  # fmt: skip
         self.settle_remaining -= n
         if self.settle_remaining == 0:
@@ -446,16 +464,35 @@ class Simulator:
     def remaining(self) -> int:
         return self.n_samples - self.k
 
-    def step(self, n: int = 1, torque_limit: float = math.inf) -> dict[str, np.ndarray]:
-        """Advance ``n`` samples (fewer at the end of the programme); return them as columns.
+    def _setpoint(self, creepage_setpoint: float | None) -> float:
+        if creepage_setpoint is None:
+            return math.nan
+        if not 0.0 < creepage_setpoint <= 1.0:
+            raise ValueError(f"creepage_setpoint must be in (0, 1], got {creepage_setpoint}")
+        return float(creepage_setpoint)
 
-        torque_limit : limit of |T_e*| [N m] applied by the drive over these samples (the
-            re-adhesion controller's output); ``inf`` for none. NaN is refused.
-        """
+    def _ceiling(self, torque_limit: float, setpoint: float) -> float:
         if math.isnan(torque_limit):
             raise ValueError("torque_limit is NaN; pass math.inf for no limit")
         if torque_limit < 0:
             raise ValueError(f"torque_limit must not be negative, got {torque_limit}")
+        if setpoint == setpoint:  # the loop works within the drive's own limit
+            return min(float(torque_limit), self.scenario.rig.motor.torque_limit)
+        return float(torque_limit)
+
+    def step(self, n: int = 1, torque_limit: float = math.inf, creepage_setpoint: float | None = None
+             ) -> dict[str, np.ndarray]:  # fmt: skip
+        """Advance ``n`` samples (fewer at the end of the programme); return them as columns.
+
+        torque_limit : limit of |T_e*| [N m] applied by the drive over these samples (the
+            re-adhesion controller's output, or the ceiling of the slip loop); ``inf`` for none.
+            NaN is refused.
+        creepage_setpoint : the set point [-] of the drive's slip loop (adhesion.slip), which
+            then runs every sample within torque_limit; None for no loop. The column
+            torque_limit records the limit the drive applied.
+        """
+        setpoint = self._setpoint(creepage_setpoint)
+        ceiling = self._ceiling(torque_limit, setpoint)
         n = min(int(n), self.remaining)
         out = np.empty((max(n, 0), len(COLUMNS)))
         if n <= 0:
@@ -464,7 +501,8 @@ class Simulator:
         self.ring_pos = _advance(
             n, self.k, 0.0, self.dt, self.n_ctrl, self.x, self.cs, self.ptr, self.energy, self.ring, self.ring_pos,
             *self._speed, *self._friction, *self._load_coeff, *self._load_torque, self.scenario.contact_time,
-            float(torque_limit), noise, self.sensor_params, self.params, self.control_params, out,
+            ceiling, setpoint, self.slip_state, self.slip_params, noise, self.sensor_params, self.params,
+            self.control_params, out,
         )  # fmt: skip
         self.k += n
         return self._columns(out)

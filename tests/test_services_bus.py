@@ -10,7 +10,7 @@ import pytest
 import zenoh
 
 from adhesion.params import load_rig
-from adhesion.readhesion import safe_torque_limit
+from adhesion.slip import SlipLoopSettings
 from services import bus
 from services.bus.auth import CommandKey
 from services.bus.sessions import free_port, open_router, session_config
@@ -91,6 +91,10 @@ def test_closed_loop_over_the_bus(router):
     assert any(a["event"] == "onset" and a["condition"] in ("low", "very_low") for a in received["alarm"])
     assert received["command"] and stats.commands > 0 and stats.limits_applied > 0
     assert all(c["issuer"] == "estimator" for c in received["command"])
+    # on the water patch the estimator moved the slip loop's set point off its fallback
+    setpoints = [c.get("creepage_setpoint") for c in received["command"]]
+    assert any(sp is not None and 0.005 <= sp <= 0.05 and sp != SlipLoopSettings().fallback_creepage
+               for sp in setpoints)  # fmt: skip
 
 
 def run_source_under_commands(router, duration, send):
@@ -124,8 +128,10 @@ def test_commands_from_a_stranger_are_refused(router):
 
     stats = run_source_under_commands(router, 0.5, attack)
     assert stats.commands == 0 and stats.commands_rejected > 10
-    # no valid command ever came: the drive ran on the safe limit all along, never on the forger's 0
-    assert stats.last_limit == pytest.approx(safe_torque_limit(load_rig())) and stats.last_limit > 0
+    # no valid command ever came: the drive's slip loop held its fallback creepage within the
+    # drive's own limit all along, never the forger's 0
+    assert stats.last_limit == load_rig().motor.torque_limit
+    assert stats.last_setpoint == SlipLoopSettings().fallback_creepage
 
 
 def test_stale_commands_are_not_applied(router):
@@ -140,8 +146,10 @@ def test_stale_commands_are_not_applied(router):
     stats = run_source_under_commands(router, 2.0, lagging_estimator)
     # only while the rig had sent under 0.6 s of samples could a command be fresh enough
     assert stats.commands_stale > 50 and stats.commands < stats.commands_stale / 3
-    # the last fresh one lapsed (command_timeout) to the safe limit: no stale limit, and not "none"
-    assert stats.last_limit == pytest.approx(safe_torque_limit(load_rig())) and stats.lapses >= 1
+    # the last fresh one lapsed (command_timeout) to the slip loop's fallback: no stale limit,
+    # and not "none"
+    assert stats.last_limit == load_rig().motor.torque_limit and stats.lapses >= 1
+    assert stats.last_setpoint == SlipLoopSettings().fallback_creepage
 
 
 def test_a_recording_replayed_over_the_bus(router, tmp_path):

@@ -40,6 +40,8 @@ MESSAGE_FIELDS = {
 # fields a kind may carry beside its own; anything else is dropped on decoding
 OPTIONAL_FIELDS = {
     "estimate": {"degraded": bool, "faults": list, "torque_limit": float},
+    # the creepage set point of the drive's slip loop; absent or null: the loop's own fallback
+    "command": {"creepage_setpoint": float},
     "status": {"role": str, "batches": int, "samples": int, "lost": int, "duplicates": int, "out_of_order": int,
                "malformed": int, "reinitialisations": int, "epochs": int, "faults": list},  # fmt: skip
 }
@@ -55,6 +57,7 @@ RANGES = {
     "t_load": (-1.0e6, 1.0e6),  # N m
     "omega_roller": (-1.0e5, 1.0e5),  # rad/s
     "torque_limit": (0.0, 1.0e6),  # N m; a source holds it to its drive's own limit as well
+    "creepage_setpoint": (1.0e-4, 0.5),  # -; a source holds it to its loop's own bounds as well
 }
 CONDITIONS = ("dry", "wet", "low", "very_low", "unknown")
 

@@ -283,28 +283,41 @@ def cmd_identify(args) -> int:
 
 def cmd_compare_control(args) -> int:
     import csv
+    import json
 
     from adhesion.evaluate import markdown_table
     from adhesion.readhesion import ReadhesionSettings, compare_control, control_figure, settings_from_table
     from adhesion.scenario import load_scenario
+    from adhesion.slip import SlipLoopSettings
+    from adhesion.slip import settings_from_table as loop_from_table
 
     scenario = load_scenario(args.scenario, _scenario_overrides(args))
-    settings = ReadhesionSettings()
+    settings, loop = ReadhesionSettings(), SlipLoopSettings()
     if args.config:
         from adhesion.params import read_toml
 
         data = read_toml(args.config)
         settings = settings_from_table(data.get("readhesion", {}), f"{args.config}: [readhesion]")
-    print(f"running {scenario.name} without and with re-adhesion control ...", file=sys.stderr)
-    without, with_, rows = compare_control(scenario, settings=settings)
-    table = markdown_table(["quantity", "without control", "with control"], rows)
+        loop = loop_from_table(data.get("slip_loop", {}), f"{args.config}: [slip_loop]")
+    if not (args.delay >= 0 and args.delay < 10):
+        raise SystemExit(f"--delay {args.delay}: expected seconds in [0, 10)")
+    print(f"running {scenario.name} without control, with it and with the slip loop alone, commands "
+          f"{1000 * args.delay:g} ms late ...", file=sys.stderr)  # fmt: skip
+    runs, metrics, (header, rows) = compare_control(scenario, settings=settings, delay=args.delay, slip_loop=loop)
+    table = markdown_table(header, rows)
     print(table)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / f"{scenario.name}_control.md").write_text(f"# {scenario.description or scenario.name}\n\n{table}\n")
+    title = scenario.description or scenario.name
+    late = f"commands {1000 * args.delay:g} ms late"
+    (out / f"{scenario.name}_control.md").write_text(f"# {title}\n\n{late}\n\n{table}\n")
     with (out / f"{scenario.name}_control.csv").open("w", newline="") as fh:
-        csv.writer(fh).writerows([["quantity", "without_control", "with_control"], *rows])
-    fig = control_figure(without, with_, scenario.rig, title=scenario.description or scenario.name)
+        csv.writer(fh).writerows([header, *rows])
+    if args.json:
+        doc = {"scenario": scenario.name, "delay_s": args.delay, "configurations": metrics}
+        Path(args.json).write_text(json.dumps(doc, indent=2, allow_nan=False, default=str) + "\n")
+        print(f"figures as JSON     {args.json}", file=sys.stderr)
+    fig = control_figure(runs, scenario.rig, title=scenario.description or scenario.name)
     fig.savefig(out / f"{scenario.name}_control.png", dpi=100)
     print(f"table and plots     {out}/{scenario.name}_control.{{md,csv,png}}")
     return 0
@@ -395,9 +408,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_evaluate)
 
-    p = sub.add_parser("compare-control", help="a programme with and without re-adhesion control")
+    p = sub.add_parser("compare-control", help="a programme without re-adhesion control, with it, and with the "
+                                               "drive's slip loop alone")  # fmt: skip
+    p.add_argument("--delay", type=float, default=0.02, metavar="S",
+                   help="seconds from a batch of samples to its command acting at the drive (default 0.02)")
+    p.add_argument("--json", metavar="FILE", help="write the figures per configuration as JSON")
     _add_scenario_options(p)
-    p.add_argument("--config", metavar="CONTROL.toml", help="a [readhesion] table of controller settings")
+    p.add_argument("--config", metavar="CONTROL.toml", help="[readhesion] and [slip_loop] tables of settings")
     p.add_argument("--out", default="out/control", help="folder for the table and the plots")
     p.set_defaults(func=cmd_compare_control)
 

@@ -60,7 +60,7 @@ class EstimatorService:
     def run(self, stop: threading.Event) -> None:
         started = time.monotonic()
         warm_up(self.rig, self.config.estimator)  # before the first batch waits on a compiler
-        ReadhesionController(self.rig, self.config.readhesion).update(0.0, Latest())  # its optimum kernel too
+        ReadhesionController(self.rig, self.config.readhesion).command(0.0, Latest())  # its optimum kernel too
         log.info("kernels ready in %.2f s", time.monotonic() - started)
         pattern = f"adhesion/{self.config.vehicle}/*/samples"
         # pulled from zenoh's own queue by this thread: no Python callback on zenoh's threads, so

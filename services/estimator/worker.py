@@ -141,12 +141,16 @@ class AxleWorker:
             self.stats.alarms += 1
 
     def _publish_command(self) -> None:
-        """The torque limit from the latest estimate, signed with the run's key."""
+        """The slip loop's set point and torque ceiling from the latest estimate, signed with the
+        run's key."""
         latest = self.online.latest
         # a limit above the motor's own is none: the drive's limit, which a source accepts
-        limit = self._limit = min(self.control.update(latest.t, latest), self.rig.motor.torque_limit)
+        # with no set point (fallback) the drive's loop holds its own conservative creepage
+        cmd = self.control.command(latest.t, latest)
+        limit = self._limit = min(cmd.torque_limit, self.rig.motor.torque_limit)
+        setpoint = cmd.creepage_setpoint if math.isfinite(cmd.creepage_setpoint) else None
         payload = bus.encode_message("command", self.vehicle, self.axle, self._next("command"), t=latest.t,
-                                     torque_limit=limit, status=self.control.status,
+                                     torque_limit=limit, creepage_setpoint=setpoint, status=cmd.status,
                                      issuer=self.config.identity)  # fmt: skip
         key = self.config.command_key
         self.pub_command.put(payload, attachment=key.sign(payload) if key is not None else None)

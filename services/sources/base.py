@@ -33,6 +33,7 @@ class SourceStats:
     commands_rejected: int = 0
     commands_stale: int = 0  # computed from samples older than max_command_age: refused
     last_limit: float = math.inf
+    last_setpoint: float = math.nan  # creepage set point of the drive's slip loop in force (NaN: no loop)
     limits_applied: int = 0
     lapses: int = 0  # times the commands stopped and the safe limit took over
 
@@ -74,6 +75,8 @@ class CommandGate:
     timeout : s of wall time without a fresh command after which the limit lapses to safe_limit.
     on_change : called with ("command_lapse" | "command_resumed", detail) as the gate falls back
         to the safe limit or leaves it (the source publishes them as events).
+    fallback : what the drive does while no fresh command is in force, for the events; a source
+        whose drive runs a slip loop passes its own limit as safe_limit and says so here.
     max_age : s of sample time; a command computed from samples older than the newest sent by
         more than this is refused as stale (an estimator running behind).
     """
@@ -82,7 +85,7 @@ class CommandGate:
 
     def __init__(self, vehicle: str, axle: str, issuer: str, stats: SourceStats, key: CommandKey | None,
                  max_limit: float, safe_limit: float | None = None, timeout: float = 0.5, max_age: float = 0.1,
-                 on_change=None, clock=time.monotonic):  # fmt: skip
+                 on_change=None, clock=time.monotonic, fallback: str | None = None):  # fmt: skip
         self.key_expr = bus.key(vehicle, axle, "command")
         self.issuer, self.stats, self.command_key = issuer, stats, key
         self.max_limit, self.timeout, self.max_age = float(max_limit), timeout, max_age
@@ -93,7 +96,9 @@ class CommandGate:
         self.refusals = Refusals(log, f"command on {self.key_expr}")
         self._accepted_t = -math.inf  # s, the sample time of the last accepted command
         self._limit = math.inf
+        self._setpoint = None
         self._limit_at = -math.inf
+        self.fallback = fallback or f"the safe limit {self.safe_limit:.3g} N m applies"
         self._lock = threading.Lock()
         if key is None:
             log.warning("%s: no command key (--command-key-file or $%s): every command is refused",
@@ -144,6 +149,7 @@ class CommandGate:
         with self._lock:
             self._accepted_t = t
             self._limit = limit
+            self._setpoint = msg.get("creepage_setpoint")
             self._limit_at = self.clock()
             self.stats.commands += 1
         return True
@@ -151,22 +157,27 @@ class CommandGate:
     def limit(self) -> float:
         """The limit in force [N m]: the last fresh command's; the safe limit while a command path
         is configured and none is fresh; inf only with no command path at all."""
+        return self.in_force()[0]
+
+    def in_force(self) -> tuple[float, float | None]:
+        """(limit [N m], creepage set point or None) in force: the last fresh command's; the safe
+        limit and no set point (the slip loop's fallback) while none is fresh."""
         if self.command_key is None:
-            return math.inf
+            return math.inf, None
         with self._lock:
             fresh = self.clock() - self._limit_at <= self.timeout
             changed = fresh == self._lapsed
             self._lapsed = not fresh
             limit = self._limit if fresh else self.safe_limit
+            setpoint = self._setpoint if fresh else None
         if changed and self._limit_at > -math.inf:
             if fresh:
                 if self.stats.lapses:  # the first command is no resumption
                     self._announce("command_resumed", f"commands again: limit {limit:.3g} N m")
             else:
                 self.stats.lapses += 1
-                self._announce("command_lapse", f"no fresh command for {self.timeout:g} s: the safe limit "
-                                                f"{self.safe_limit:.3g} N m applies")  # fmt: skip
-        return limit
+                self._announce("command_lapse", f"no fresh command for {self.timeout:g} s: {self.fallback}")
+        return limit, setpoint
 
     def _announce(self, event: str, detail: str) -> None:
         log.warning("%s: %s", self.key_expr, detail)

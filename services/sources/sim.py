@@ -16,7 +16,6 @@ import zenoh
 
 from adhesion.faults import FaultInjector
 from adhesion.params import ParameterError
-from adhesion.readhesion import safe_torque_limit
 from adhesion.scenario import load_scenario
 from adhesion.simulate import Simulator
 from services import bus
@@ -49,10 +48,15 @@ class SimSource:
         self.scenario = load_scenario(config.scenario, config.overrides)
         self.sim = Simulator(self.scenario)
         self.stats = SourceStats()
+        drive_max = self.scenario.rig.motor.torque_limit
+        loop = self.sim.slip_settings
+        # the drive runs its slip loop: without a fresh command it holds the loop's fallback
+        # creepage within its own torque limit (a conventional slip controller), never "no limit"
         self.commands = CommandGate(config.vehicle, config.axle, config.accept_commands_from, self.stats,
-                                    config.command_key, self.scenario.rig.motor.torque_limit,
-                                    safe_torque_limit(self.scenario.rig), config.command_timeout,
-                                    config.max_command_age, on_change=self._event)  # fmt: skip
+                                    config.command_key, drive_max, drive_max, config.command_timeout,
+                                    config.max_command_age, on_change=self._event,
+                                    fallback=f"the slip loop holds its fallback creepage "
+                                             f"{100 * loop.fallback_creepage:g} %")  # fmt: skip
         self._events: EventPublisher | None = None
         self._next_contact = 0  # index of the next friction change of the programme to announce
         self.samples_key = bus.key(config.vehicle, config.axle, "samples")
@@ -74,6 +78,23 @@ class SimSource:
         if self._events is not None:
             self._events.put(self.commands.published_t if t is None else t, event, detail)
 
+    def _step(self, n: int) -> dict:
+        """n samples, the drive taking the command in force each millisecond (a command that
+        arrives mid-batch acts at once, not at the next batch)."""
+        loop = self.sim.slip_settings
+        n_sub = max(1, min(n, int(round(0.001 * self.scenario.sample_rate))))
+        parts = []
+        for i in range(0, n, n_sub):
+            limit, setpoint = self.commands.in_force()
+            setpoint = loop.clip_setpoint(setpoint)  # None: the fallback creepage
+            if math.isfinite(limit):
+                self.stats.limits_applied += 1
+            self.stats.last_limit, self.stats.last_setpoint = limit, setpoint
+            parts.append(self.sim.step(min(n_sub, n - i), torque_limit=limit, creepage_setpoint=setpoint))
+            if self.sim.done:
+                break
+        return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
     def run(self, stop: threading.Event | None = None) -> SourceStats:
         cfg = self.config
         stop = stop or threading.Event()
@@ -94,12 +115,8 @@ class SimSource:
                     offset += self.sim.t
                     self.sim = Simulator(self.scenario)
                     self._next_contact = 0
-                limit = self.commands.limit()
-                if math.isfinite(limit):
-                    self.stats.limits_applied += 1
-                self.stats.last_limit = limit
                 self._announce_contact(offset)
-                batch = self.sim.step(n, torque_limit=limit)
+                batch = self._step(n)
                 if offset:
                     batch["t"] = batch["t"] + offset
                 for inject in cfg.faults:  # the plant stays sound; only what the sensors report fails
