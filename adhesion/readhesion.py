@@ -193,92 +193,108 @@ def run_closed_loop(
         ``settings.enabled`` false means "without".
     delay : s from the end of a batch of samples to its command taking effect at the drive
         (estimation and both trips over the bus). The estimator sees samples in batches of
-        ``batch`` s, as from a source.
+        ``batch`` s, as from a source; the drive takes the command in force each millisecond.
     estimate_fault : optional hook that may corrupt the estimate the controller sees
         (fault tests: a NaN or a missing estimate).
     sample_fault : optional hook that corrupts each batch on its way to the estimator (a failing
         sensor, e.g. adhesion.faults.FaultInjector); the plant and the returned samples are sound.
     Returns the samples with the truth, the estimates (columns est_*, NaN with no estimator),
     the torque limit the drive applied, the set point in force (``creepage_setpoint``) and the
-    status of the command in force (``control_status``: index into STATUSES).
+    status of the command in force (``control_status``: index into STATUSES, -1 without control).
     """
     if mode not in MODES:
         raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
     if not (math.isfinite(delay) and delay >= 0):
         raise ValueError(f"delay: expected a finite number of seconds >= 0, got {delay}")
     settings = settings or ReadhesionSettings()
-    if not settings.enabled:
-        mode = "without"
-    loop = slip_loop or SlipLoopSettings()
-    sim = Simulator(scenario, settle=False, slip_loop=loop)
-    online = OnlineEstimator(scenario.rig, estimator, sample_period=sim.dt) if mode != "fallback" else None
-    ctrl = ReadhesionController(scenario.rig, settings, loop.fallback_creepage)
-    n_batch = max(1, int(round(batch / sim.dt)))
-    n_chunk = max(1, min(n_batch, int(round(0.001 / sim.dt))))  # the drive takes commands each ms
-    drive_max = scenario.rig.motor.torque_limit
-    fallback = Command(-math.inf, drive_max, math.nan, "fallback: no command")
-    in_force, received_at = fallback, -math.inf
-    pending: collections.deque = collections.deque()  # (time it takes effect, Command)
-    parts, est_parts, status_parts, setpoint_parts = [], [], [], []
-    collected: list[dict] = []
+    loop = _ClosedLoop(scenario, estimator, settings, mode if settings.enabled else "without", delay,
+                       slip_loop or SlipLoopSettings(), estimate_fault, sample_fault)  # fmt: skip
+    return loop.run(batch, progress)
 
-    def now() -> float:
+
+class _ClosedLoop:
+    """The state of one run_closed_loop: the plant with its drive, the estimator, and the
+    commands on their way to the drive."""
+
+    def __init__(self, scenario, estimator, settings, mode, delay, loop, estimate_fault, sample_fault):
+        self.scenario, self.settings, self.mode, self.delay, self.loop = scenario, settings, mode, delay, loop
+        self.estimate_fault, self.sample_fault = estimate_fault, sample_fault
+        self.sim = Simulator(scenario, settle=False, slip_loop=loop)
+        absent = mode == "fallback"
+        self.online = None if absent else OnlineEstimator(scenario.rig, estimator, sample_period=self.sim.dt)
+        self.ctrl = ReadhesionController(scenario.rig, settings, loop.fallback_creepage)
+        self.fallback = Command(-math.inf, scenario.rig.motor.torque_limit, math.nan, "fallback: no command")
+        self.in_force, self.received_at = self.fallback, -math.inf
+        self.pending: collections.deque = collections.deque()  # (time it takes effect, Command)
+        self.est_parts: list[np.ndarray] = []
+        self.degraded_parts: list[np.ndarray] = []
+
+    def now(self) -> float:
+        sim = self.sim
         return sim.t if sim.settle_remaining == 0 else -sim.settle_remaining * sim.dt
 
-    def drive_inputs(t: float):
-        nonlocal in_force, received_at
-        while pending and pending[0][0] <= t + 1e-12:
-            in_force, received_at = pending.popleft()[1], t
-        if in_force is not fallback and t - received_at > settings.command_timeout:
-            in_force = fallback  # commands stopped: the loop falls back, never "no limit"
-        if mode == "without":
+    def drive_inputs(self, t: float) -> tuple[float, float | None, int]:
+        """(ceiling, set point, status code) the drive works on at time t."""
+        while self.pending and self.pending[0][0] <= t + 1e-12:
+            self.in_force, self.received_at = self.pending.popleft()[1], t
+        if self.in_force is not self.fallback and t - self.received_at > self.settings.command_timeout:
+            self.in_force = self.fallback  # commands stopped: the loop falls back, never "no limit"
+        if self.mode == "without":
             return math.inf, None, -1
-        if mode == "fallback" or not math.isfinite(in_force.creepage_setpoint):
-            setpoint = loop.fallback_creepage
-        else:
-            setpoint = loop.clip_setpoint(in_force.creepage_setpoint)
-        ceiling = in_force.torque_limit if mode == "with" else drive_max
-        return ceiling, setpoint, STATUS_CODE[in_force.status if mode == "with" else "fallback: no command"]
+        if self.mode == "fallback":
+            return self.fallback.torque_limit, self.loop.fallback_creepage, STATUS_CODE["fallback: no command"]
+        cmd = self.in_force
+        return cmd.torque_limit, self.loop.clip_setpoint(cmd.creepage_setpoint), STATUS_CODE[cmd.status]
 
-    def estimate(samples: dict, record: bool) -> None:
-        if online is None:
+    def estimate(self, samples: dict, record: bool) -> None:
+        """A batch through the estimator; its command goes on its way to the drive."""
+        n = len(samples["t"])
+        if self.online is None:
             if record:
-                est_parts.append(np.full((len(samples["t"]), len(DERIVED_NAMES) + 1), np.nan))
+                self.est_parts.append(np.full((n, len(DERIVED_NAMES) + 1), np.nan))
+                self.degraded_parts.append(np.zeros(n, bool))
             return
-        out = online.process(samples if sample_fault is None else sample_fault(samples))
+        out = self.online.process(samples if self.sample_fault is None else self.sample_fault(samples))
         if record:
-            est_parts.append(np.column_stack([out[:, : len(DERIVED_NAMES)], out[:, O_MU0_STD]]))
-        t_end = float(samples["t"][-1]) + sim.dt
-        seen = online.latest if estimate_fault is None else estimate_fault(t_end, online.latest)
-        pending.append((t_end + delay, ctrl.command(t_end, seen)))
+            self.est_parts.append(np.column_stack([out[:, : len(DERIVED_NAMES)], out[:, O_MU0_STD]]))
+            self.degraded_parts.append(np.full(n, self.online.latest.degraded))
+        t_end = float(samples["t"][-1]) + self.sim.dt
+        latest = self.online.latest
+        seen = latest if self.estimate_fault is None else self.estimate_fault(t_end, latest)
+        self.pending.append((t_end + self.delay, self.ctrl.command(t_end, seen)))
 
-    # the settle phase runs in the loop too: an axle in service is already under its control
-    while sim.settle_remaining > 0 or not sim.done:
-        settling = sim.settle_remaining > 0
-        ceiling, setpoint, code = drive_inputs(now())
-        chunk = (sim.settle_step if settling else sim.step)(n_chunk, torque_limit=ceiling, creepage_setpoint=setpoint)
-        if not settling:
-            parts.append(chunk)
-            status_parts.append(np.full(len(chunk["t"]), code, dtype=np.int64))
-            setpoint_parts.append(np.full(len(chunk["t"]), math.nan if setpoint is None else setpoint))
-        collected.append(chunk)
-        if sum(len(c["t"]) for c in collected) >= n_batch or (not settling and sim.done) or (
-            settling and sim.settle_remaining == 0
-        ):
-            samples = {k: np.concatenate([c[k] for c in collected]) for k in collected[0]}
-            collected = []
-            estimate(samples, record=not settling)
-        if progress is not None and not settling:
-            progress(sim.k, sim.n_samples)
-    cols = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    est = np.vstack(est_parts)
-    for i, name in enumerate(DERIVED_NAMES):
-        cols[f"est_{name}"] = est[:, i]
-    cols["est_mu0_std"] = est[:, len(DERIVED_NAMES)]
-    cols["creepage_setpoint"] = np.concatenate(setpoint_parts)
-    cols["control_status"] = np.concatenate(status_parts)
-    meta = {**sim.metadata(), "readhesion": mode, "command_delay_s": f"{delay:g}"}
-    return Recording(cols, meta)
+    def run(self, batch: float, progress) -> Recording:
+        sim = self.sim
+        n_batch = max(1, int(round(batch / sim.dt)))
+        n_chunk = max(1, min(n_batch, int(round(0.001 / sim.dt))))
+        parts, status_parts, setpoint_parts, collected = [], [], [], []
+        # the settle phase runs in the loop too: an axle in service is already under its control
+        while sim.settle_remaining > 0 or not sim.done:
+            settling = sim.settle_remaining > 0
+            ceiling, setpoint, code = self.drive_inputs(self.now())
+            step = sim.settle_step if settling else sim.step
+            chunk = step(n_chunk, torque_limit=ceiling, creepage_setpoint=setpoint)
+            if not settling:
+                parts.append(chunk)
+                status_parts.append(np.full(len(chunk["t"]), code, dtype=np.int64))
+                setpoint_parts.append(np.full(len(chunk["t"]), math.nan if setpoint is None else setpoint))
+            collected.append(chunk)
+            ends = sim.done if not settling else sim.settle_remaining == 0
+            if sum(len(c["t"]) for c in collected) >= n_batch or ends:
+                self.estimate({k: np.concatenate([c[k] for c in collected]) for k in collected[0]}, not settling)
+                collected = []
+            if progress is not None and not settling:
+                progress(sim.k, sim.n_samples)
+        cols = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        est = np.vstack(self.est_parts)
+        for i, name in enumerate(DERIVED_NAMES):
+            cols[f"est_{name}"] = est[:, i]
+        cols["est_mu0_std"] = est[:, len(DERIVED_NAMES)]
+        cols["est_degraded"] = np.concatenate(self.degraded_parts)
+        cols["creepage_setpoint"] = np.concatenate(setpoint_parts)
+        cols["control_status"] = np.concatenate(status_parts)
+        meta = {**sim.metadata(), "readhesion": self.mode, "command_delay_s": f"{self.delay:g}"}
+        return Recording(cols, meta)
 
 
 # --- comparing with and without control (thesis 4.6.2) -----------------------------------------

@@ -21,10 +21,11 @@ def drive(minutes: float, rate: float = 10_000.0, progress=print) -> dict:
     sim = Simulator(sc)
     online = OnlineEstimator(sc.rig, EstimatorSettings(measurements="z2"), sample_period=1.0 / rate)
     ctrl = ReadhesionController(sc.rig)
-    n, limit, low, onsets, restarts = max(1, int(round(0.01 * rate))), math.inf, False, [], []
+    n, low, onsets, restarts = max(1, int(round(0.01 * rate))), False, [], []
+    limit, setpoint = math.inf, sim.slip_settings.fallback_creepage  # the drive's slip loop, on the commands
     started, next_report = time.monotonic(), 300.0
     while not sim.done:
-        online.process(sim.step(n, torque_limit=limit))
+        online.process(sim.step(n, torque_limit=limit, creepage_setpoint=setpoint))
         restarts += [e for e in online.pop_events() if e.event in ("reinitialised", "covariance_restart")]
         e = online.latest
         now_low = e.condition in ("low", "very_low")
@@ -32,7 +33,8 @@ def drive(minutes: float, rate: float = 10_000.0, progress=print) -> dict:
             if now_low:
                 onsets.append(e.t)
             low = now_low
-        limit = ctrl.update(e.t, e)
+        cmd = ctrl.command(e.t, e)
+        limit, setpoint = cmd.torque_limit, sim.slip_settings.clip_setpoint(cmd.creepage_setpoint)
         if sim.t >= next_report:
             next_report += 300.0
             progress(f"  {sim.t / 60:4.0f} / {minutes:.0f} min of drive, {time.monotonic() - started:.0f} s")

@@ -181,3 +181,25 @@ def test_key_files_are_private_and_checked(tmp_path):
     (tmp_path / "bad").chmod(0o600)
     with pytest.raises(ValueError, match="hex digits"):
         CommandKey.from_file(tmp_path / "bad")
+
+
+def test_a_commanded_set_point_is_in_force_until_the_commands_stop():
+    clock = Clock()
+    g = gate(clock=clock)
+    assert g.in_force() == (SAFE_LIMIT, None)  # no command yet: the slip loop's own fallback
+    payload = bus.encode_message("command", "rig", "axle1", 0, t=10.0, torque_limit=3.0, creepage_setpoint=0.018,
+                                 status="estimate", issuer="estimator")  # fmt: skip
+    assert g.accept(CMD_KEY, payload, KEY.sign(payload))
+    assert g.in_force() == (3.0, 0.018)
+    clock.now += 0.6
+    assert g.in_force() == (SAFE_LIMIT, None)  # lapsed: the fallback again, never the old set point
+
+
+@pytest.mark.parametrize("setpoint", [0.0, -0.01, 0.9, "0.02", 1e300])
+def test_a_set_point_out_of_range_or_not_a_number_is_refused(setpoint):
+    g = gate()
+    body = json.loads(command())
+    body["creepage_setpoint"] = setpoint
+    payload = json.dumps(body).encode()
+    assert not g.accept(CMD_KEY, payload, KEY.sign(payload))
+    assert g.refusals.counts["codec"] == 1 and g.in_force() == (SAFE_LIMIT, None)

@@ -14,8 +14,9 @@ from adhesion.params import ParameterError
 from adhesion.readhesion import STATUS_CODE, STATUSES, ReadhesionSettings, run_closed_loop
 from adhesion.scenario import load_scenario
 from adhesion.simulate import Simulator
+from adhesion.slip import SlipLoopSettings
 
-SAFE_DEGRADED = STATUS_CODE["safe: degraded"]
+SAFE_DEGRADED = STATUS_CODE["fallback: degraded"]
 
 
 @pytest.fixture(scope="module")
@@ -47,8 +48,8 @@ def events_of(history):
 
 def test_roller_encoder_lost_mid_run_closed_loop():
     """The roller encoder stops for 1 s under a full-torque oil patch: within 0.1 s the axle is
-    degraded and the controller holds its safe limit; after the encoder returns the estimate
-    comes back, and the controller with it."""
+    degraded and the command falls back (the drive's slip loop on its own set point); after the
+    encoder returns the estimate comes back, and the controller with it."""
     sc = load_scenario("oil_patch", {"duration": 8.0})
     lost_at, back_at = 4.0, 5.0
     rec = run_closed_loop(sc, sample_fault=FaultInjector("encoder_loss", lost_at, back_at))
@@ -58,15 +59,16 @@ def test_roller_encoder_lost_mid_run_closed_loop():
     assert not degraded[t < lost_at].any(), "flagged before the fault"
     during = (t > noticed + 0.02) & (t < back_at)
     assert np.all(status[during] == SAFE_DEGRADED)
-    safe = ReadhesionSettings().safe_mu0
-    assert safe < 0.1
+    assert np.all(rec["creepage_setpoint"][during] == SlipLoopSettings().fallback_creepage)
+    assert np.max(np.abs(rec["true_creepage"][during])) < 0.05  # the loop holds the wheel meanwhile
+    assert ReadhesionSettings().safe_mu0 < 0.1
     assert np.all(np.isfinite(rec["est_mu0"]))
     # back: degraded clears within clear_after of the encoder's return, control resumes
     cleared = t[np.argmax(~degraded & (t >= back_at))]
     assert back_at <= cleared <= back_at + FaultSettings().clear_after + 0.02
     after = t > cleared + 0.5
     assert after.any() and not np.any(status[after] == SAFE_DEGRADED)
-    assert {STATUSES[c] for c in np.unique(status[after])} <= {"estimate", "unexcited"}
+    assert {STATUSES[c] for c in np.unique(status[after])} <= {"estimate", "fallback: unexcited"}
 
 
 def test_roller_encoder_lost_in_the_estimator(base_run):

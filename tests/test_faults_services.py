@@ -1,6 +1,7 @@
 """A sensor fault rehearsed through the services: the simulated rig's roller encoder stops
 (`adhesion acquire --inject`), and on the bus the estimator reports it, withholds the
-condition, commands the safe limit, and recovers when the encoder comes back."""
+condition, commands the fallback (the slip loop on its own set point), and recovers when the
+encoder comes back."""
 
 import json
 import subprocess
@@ -67,9 +68,9 @@ def test_encoder_loss_over_the_bus(tmp_path):
                           for e in during)  # fmt: skip
     assert all(e["mu0"] is None or 0.0 < e["mu0"] < 2.0 for e in got["estimate"])  # never NaN on the wire
     safe = [c for c in got["command"] if onset + 0.05 < c["t"] < 4.0]
-    assert safe and all(c["status"] == "safe: degraded" for c in safe)
+    assert safe and all(c["status"] == "fallback: degraded" and c.get("creepage_setpoint") is None for c in safe)
     after = [c for c in got["command"] if c["t"] > 5.0]
-    assert after and not any(c["status"] == "safe: degraded" for c in after)
+    assert after and not any(c["status"] == "fallback: degraded" for c in after)
     bad = [(e["t"], e["faults"]) for e in got["estimate"] if e["t"] > 4.3 and e["degraded"]]
     assert not bad, bad[:5]
 

@@ -43,10 +43,13 @@ def test_thesis_4_6_2_with_commands_20_ms_late(ch4_5):
     assert with_["from_optimum_points"] <= 1.5 < without["from_optimum_points"]
     # the estimator absent: the slip loop alone still holds the wheel
     assert alone["peak_creepage"] <= 0.10 and alone["gross_slip_s"] <= 0.1
-    # the roller gets to its speed sooner after the step into low adhesion, and brakes sooner
-    t_w = dict(time_to_speed(runs["without"], sc))
-    t_c = dict(time_to_speed(runs["with"], sc))
-    assert t_c[4.5] < t_w[4.5] and t_c[7.0] < t_w[7.0]
+    # the roller gets to its speed sooner after the step into low adhesion, and brakes faster
+    # after the step down at 7.0 s (0.5 s before the end: neither gets there)
+    assert dict(time_to_speed(runs["with"], sc))[4.5] < dict(time_to_speed(runs["without"], sc))[4.5]
+    g = sc.rig.geometry
+    target = g.wheel_radius * float(sc.speed_command.at(7.4)) / g.gear_ratio
+    off = {m: abs(g.roller_radius * runs[m]["true_omega_roller"][-1] - target) for m in ("without", "with")}
+    assert off["with"] < off["without"]
     assert np.all(np.isinf(runs["without"]["torque_limit"]))
     # on the low patch the set point in force came from the estimate, near the optimum there
     rec = runs["with"]

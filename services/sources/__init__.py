@@ -34,6 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--batch", type=float, default=0.01, help="seconds of samples per message")
     add_bus_options(ap)
     add_command_key_option(ap)
+    ap.add_argument("--stats-json", metavar="FILE", help="write the source's books as JSON at the end")
     for kind in SOURCE_KINDS:
         kind.add_arguments(ap)
     return ap
@@ -54,4 +55,12 @@ def main(argv: list[str] | None = None) -> int:
         except KeyboardInterrupt:
             return 0
     print(stats)
+    if args.stats_json:
+        import dataclasses
+        import json
+        from pathlib import Path
+
+        books = {k: v for k, v in dataclasses.asdict(stats).items() if k != "command_latency_ms"}
+        books["command_latency_ms"] = stats.latency_percentiles()
+        Path(args.stats_json).write_text(json.dumps(books, default=str) + "\n")
     return 0

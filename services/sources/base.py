@@ -9,11 +9,13 @@ key. Commands take one path on every source: :class:`CommandGate`.
 from __future__ import annotations
 
 import argparse
+import bisect
+import collections
 import logging
 import math
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import zenoh
@@ -36,6 +38,16 @@ class SourceStats:
     last_setpoint: float = math.nan  # creepage set point of the drive's slip loop in force (NaN: no loop)
     limits_applied: int = 0
     lapses: int = 0  # times the commands stopped and the safe limit took over
+    unbounded: int = 0  # steps driven with no limit at all while a command path was configured (must stay 0)
+    peak_creepage: float = math.nan  # -, the truth's largest |creepage| from 0.3 m/s up (simulated sources)
+    command_latency_ms: list = field(default_factory=list, repr=False)  # samples sent -> their command taken
+
+    def latency_percentiles(self) -> dict[str, float]:
+        """p50, p99 and max [ms] of the sample-to-command latency of the commands taken."""
+        if not self.command_latency_ms:
+            return {"p50": math.nan, "p99": math.nan, "max": math.nan}
+        x = sorted(self.command_latency_ms)
+        return {"p50": x[len(x) // 2], "p99": x[min(len(x) - 1, int(0.99 * len(x)))], "max": x[-1]}
 
 
 class Source(Protocol):
@@ -93,6 +105,7 @@ class CommandGate:
         self.on_change, self.clock = on_change, clock
         self._lapsed = True  # no command has been taken yet
         self.published_t = -math.inf  # s, the newest sample time sent
+        self._sent: collections.deque = collections.deque(maxlen=1000)  # (sample time, clock) of batches sent
         self.refusals = Refusals(log, f"command on {self.key_expr}")
         self._accepted_t = -math.inf  # s, the sample time of the last accepted command
         self._limit = math.inf
@@ -152,7 +165,21 @@ class CommandGate:
             self._setpoint = msg.get("creepage_setpoint")
             self._limit_at = self.clock()
             self.stats.commands += 1
+            latency = self._latency(t, self._limit_at)
+            if latency is not None and len(self.stats.command_latency_ms) < 1_000_000:
+                self.stats.command_latency_ms.append(latency)
         return True
+
+    def sent(self, t: float) -> None:
+        """A batch whose newest sample is at t [s] has gone out (now, by the gate's clock)."""
+        self.published_t = t
+        self._sent.append((t, self.clock()))
+
+    def _latency(self, t: float, now: float) -> float | None:
+        """ms from sending the batch that held sample time t to now."""
+        times = [x[0] for x in self._sent]
+        i = bisect.bisect_left(times, t - 1e-9)
+        return 1000.0 * (now - self._sent[i][1]) if i < len(times) else None
 
     def limit(self) -> float:
         """The limit in force [N m]: the last fresh command's; the safe limit while a command path

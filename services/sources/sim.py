@@ -89,11 +89,21 @@ class SimSource:
             setpoint = loop.clip_setpoint(setpoint)  # None: the fallback creepage
             if math.isfinite(limit):
                 self.stats.limits_applied += 1
+            elif self.commands.command_key is not None:
+                self.stats.unbounded += 1
             self.stats.last_limit, self.stats.last_setpoint = limit, setpoint
             parts.append(self.sim.step(min(n_sub, n - i), torque_limit=limit, creepage_setpoint=setpoint))
             if self.sim.done:
                 break
         return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+    def _books(self, batch: dict) -> None:
+        """The truth's peak creepage, kept for the closed-loop measurements (benchmarks)."""
+        moving = np.abs(batch["true_speed"]) >= 0.3
+        if moving.any():
+            peak = float(np.max(np.abs(batch["true_creepage"][moving])))
+            if not peak <= self.stats.peak_creepage:  # NaN at first
+                self.stats.peak_creepage = peak
 
     def run(self, stop: threading.Event | None = None) -> SourceStats:
         cfg = self.config
@@ -122,7 +132,8 @@ class SimSource:
                 for inject in cfg.faults:  # the plant stays sound; only what the sensors report fails
                     batch = inject(batch)
                 pub.put(bus.encode_samples(batch, seq))
-                self.commands.published_t = float(batch["t"][-1])
+                self.commands.sent(float(batch["t"][-1]))
+                self._books(batch)
                 seq += 1
                 self.stats.batches += 1
                 self.stats.samples += len(batch["t"])
