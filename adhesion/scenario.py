@@ -37,6 +37,8 @@ Layout (every table optional but ``[speed_command]`` and ``[friction]``)::
     hall_clamp = true          # generator current through the clamp (else ideal)
     speed_window = 0.01        # s, window of the speed from counts
     unmeasured = []            # recording columns written as NaN, e.g. ["t_load"]
+    [plant]                    # how the plant departs from the rig file (adhesion.departures):
+    rotor_resistance_factor = 1.25   # the estimators keep the rig file
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ from typing import Any
 import numpy as np
 
 from adhesion.control import ControlSettings
+from adhesion.departures import PlantDeparture, departure_from_table
 from adhesion.params import (
     ParameterError,
     Rig,
@@ -109,6 +112,7 @@ class Scenario:
     grade: Programme  # gradient [-] (rise / run) of the equivalent slope
     control: ControlSettings = field(default_factory=ControlSettings)
     sensors: SensorSettings = field(default_factory=SensorSettings)
+    plant: PlantDeparture = field(default_factory=PlantDeparture)  # the plant off the rig file
     initial: str = "settle"
     settle_time: float = 2.0  # s
     contact_time: float = 0.0  # s
@@ -180,6 +184,7 @@ _TOP_KEYS = {
     "friction",
     "load",
     "sensors",
+    "plant",
 }
 
 
@@ -356,6 +361,7 @@ def scenario_from_dict(data: Mapping, source: str = "<memory>", base_dir: Path |
     sensors = from_table(SensorSettings, data.get("sensors") or {}, f"{w}: [sensors]")
     if sensors.speed_window * rate < 1:
         raise ParameterError(f"{w}: [sensors] speed_window: shorter than one sample at {rate} Hz")
+    plant = departure_from_table(data.get("plant") or {}, f"{w}: [plant]")
     desc = data.get("description", "")
     return Scenario(
         name=name,
@@ -369,6 +375,7 @@ def scenario_from_dict(data: Mapping, source: str = "<memory>", base_dir: Path |
         grade=grade,
         control=control,
         sensors=sensors,
+        plant=plant,
         initial=initial,
         settle_time=settle,
         contact_time=contact,

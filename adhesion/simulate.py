@@ -24,6 +24,7 @@ from numba import njit
 from adhesion import plant
 from adhesion.contact import friction_coefficient, polach_creep_force
 from adhesion.control import CP_PSI_REF, CS_THETA, CS_TORQUE_CMD, N_CS, control_parameters, control_tick
+from adhesion.departures import plant_rig
 from adhesion.plant import (
     N_STATES,
     P_B,
@@ -96,8 +97,13 @@ X_THETA_W, X_THETA_R, N_X = N_STATES, N_STATES + 1, N_STATES + 2
     S_CLAMP_STD,
     S_TORQUE_PER_AMP,
     S_WINDOW,
+    S_I_OFFSET,
+    S_I_GAIN,
+    S_DEAD_V,
+    S_PULSE_LOSS,
+    S_DRAG,
     N_S,
-) = range(13)
+) = range(18)
 N_NOISE = 6  # standard normals drawn per sample: i_a, i_b, u_a, u_b, w_m, clamp
 ENERGY_TERMS = ("electrical_input", "stator_copper", "rotor_copper", "generator", "slip")
 
@@ -211,7 +217,8 @@ def _advance(
         contact = 1.0 if tp >= contact_time else 0.0
 
         # the truth at the sample instant (forces from the first Runge-Kutta stage below)
-        tl = lc * x[plant.W_R] + lt
+        tl = lc * x[plant.W_R] + lt  # the generator's (and the gradient's): what the clamp sees
+        drag = sp[S_DRAG]  # bearing drag of a plant off its rig file: unmeasured
         w_m = x[plant.W_M]
         w_r = x[plant.W_R]
         w_w = w_m / p[P_GEAR]
@@ -220,7 +227,7 @@ def _advance(
 
         # encoders: whole-pulse counts and speed from counts over the window
         c_w = math.floor(x[X_THETA_W] * ppr / two_pi)
-        c_r = math.floor(x[X_THETA_R] * ppr / two_pi)
+        c_r = math.floor(x[X_THETA_R] * ppr * (1.0 - sp[S_PULSE_LOSS]) / two_pi)
         ring_pos = (ring_pos + 1) % ring_len
         ring[0, ring_pos] = c_w
         ring[1, ring_pos] = c_r
@@ -229,12 +236,13 @@ def _advance(
 
         row = out[j]
         row[0] = t
+        i_a_meas = x[plant.I_A] * (1.0 + sp[S_I_GAIN]) + sp[S_I_OFFSET]
         if sp[S_NOISE] > 0.0:
-            row[1] = x[plant.I_A] + sp[S_I_STD] * noise[j, 0]
+            row[1] = i_a_meas + sp[S_I_STD] * noise[j, 0]
             row[2] = x[plant.I_B] + sp[S_I_STD] * noise[j, 1]
             row[5] = w_m + sp[S_W_STD] * noise[j, 4]
         else:
-            row[1] = x[plant.I_A]
+            row[1] = i_a_meas
             row[2] = x[plant.I_B]
             row[5] = w_m
         if sp[S_ENCODERS] > 0.0:
@@ -254,7 +262,7 @@ def _advance(
         row[12] = mu0
         row[13] = friction_coefficient(mu0, d, p[P_B], gamma * (v if v > 0.0 else -v))
         row[14] = gamma
-        row[17] = tl
+        row[17] = tl + drag * w_r
         row[18] = w_r
         row[19] = w_m
         row[20] = w_w
@@ -289,8 +297,12 @@ def _advance(
             elif n_sub > MAX_SUBSTEPS:
                 n_sub = MAX_SUBSTEPS
             hs = h / n_sub
+            # inverter dead time: the phase voltage falls short against the current's sign
+            dv = sp[S_DEAD_V]
+            u_pa = u_a - (dv if x[plant.I_A] > 0.0 else -dv if x[plant.I_A] < 0.0 else 0.0)
+            u_pb = u_b - (dv if x[plant.I_B] > 0.0 else -dv if x[plant.I_B] < 0.0 else 0.0)
             for s in range(n_sub):
-                f, te, _ = _rk4(x, hs, u_a, u_b, mu0, d, lc, lt, contact, p, k1, k2, k3, k4, xt, pw, energy)
+                f, te, _ = _rk4(x, hs, u_pa, u_pb, mu0, d, lc + drag, lt, contact, p, k1, k2, k3, k4, xt, pw, energy)
                 if c == 0 and s == 0:
                     row[15] = f
                     row[16] = te
@@ -342,7 +354,9 @@ class Simulator:
         self.slip_params = loop_parameters(scenario.rig, self.slip_settings, safe_torque_limit(scenario.rig))
         self._settle_now = settle
         rig = scenario.rig
-        self.params = plant_parameters(rig)
+        # the plant runs on the rig file as departed ([plant]); the drive's control on the file
+        self.plant_rig = plant_rig(rig, scenario.plant)
+        self.params = plant_parameters(self.plant_rig)
         self.control_params = control_parameters(rig, scenario.control)
         self.dt = 1.0 / scenario.sample_rate
         self.n_ctrl = max(1, int(math.ceil(MIN_CONTROL_RATE / scenario.sample_rate - 1e-9)))
@@ -366,6 +380,12 @@ class Simulator:
         sp[S_TORQUE_PER_AMP] = rig.load.torque_per_amp
         window = max(1, int(round(sens.speed_window * scenario.sample_rate)))
         sp[S_WINDOW] = window
+        dep = scenario.plant
+        sp[S_I_OFFSET] = dep.current_offset
+        sp[S_I_GAIN] = dep.current_gain_error
+        sp[S_DEAD_V] = dep.dead_time_voltage
+        sp[S_PULSE_LOSS] = dep.roller_pulse_loss
+        sp[S_DRAG] = dep.bearing_drag
         self.sensor_params = sp
         self.x = np.zeros(N_X)
         self.cs = np.zeros(N_CS)
@@ -378,7 +398,9 @@ class Simulator:
         fr = scenario.friction
         self._friction = (
             np.asarray(fr.times, float),
-            np.ascontiguousarray(np.asarray(fr.values, float).reshape(-1, 2)),
+            # the contaminant's own D where the plant departs ([plant] residual_ratio_factor)
+            np.ascontiguousarray(np.clip(np.asarray(fr.values, float).reshape(-1, 2) * [1.0, dep.residual_ratio_factor],
+                                         0.0, [np.inf, 1.0])),  # fmt: skip
         )
         lc, lt = scenario.load_programmes()
         self._load_coeff = (lc.times.astype(float), lc.values.astype(float))
@@ -439,11 +461,12 @@ class Simulator:
 
     def _fill_ring(self) -> None:
         ppr = self.sensor_params[S_PPR]
+        ppr_roller = ppr * (1.0 - self.sensor_params[S_PULSE_LOSS])
         lags = np.arange(self.ring.shape[1])[::-1] * self.dt  # oldest first, newest at index -1
-        for row, (idx, w) in enumerate(
-            ((X_THETA_W, self.x[plant.W_M] / self.params[P_GEAR]), (X_THETA_R, self.x[plant.W_R]))
+        for row, (idx, w, counted) in enumerate(
+            ((X_THETA_W, self.x[plant.W_M] / self.params[P_GEAR], ppr), (X_THETA_R, self.x[plant.W_R], ppr_roller))
         ):
-            self.ring[row] = np.floor((self.x[idx] - w * lags) * ppr / (2 * math.pi))
+            self.ring[row] = np.floor((self.x[idx] - w * lags) * counted / (2 * math.pi))
         self.ring_pos = self.ring.shape[1] - 1
 
     def _stored_energy(self) -> tuple[float, float]:
@@ -546,6 +569,7 @@ class Simulator:
             "sample_rate": repr(sc.sample_rate),
             "seed": str(sc.seed),
             "source": "adhesion simulator",
+            **({"plant_departure": sc.plant.describe()} if sc.plant.any else {}),
         }
 
     def energy_balance(self) -> dict[str, float]:

@@ -80,18 +80,21 @@ class SimSource:
 
     def _step(self, n: int) -> dict:
         """n samples, the drive taking the command in force each millisecond (a command that
-        arrives mid-batch acts at once, not at the next batch)."""
+        arrives mid-batch acts at once, not at the next batch). With no command path (no key:
+        `up --no-control`) the drive runs as without re-adhesion control, slip loop off."""
         loop = self.sim.slip_settings
         n_sub = max(1, min(n, int(round(0.001 * self.scenario.sample_rate))))
         parts = []
         for i in range(0, n, n_sub):
             limit, setpoint = self.commands.in_force()
-            setpoint = loop.clip_setpoint(setpoint)  # None: the fallback creepage
+            if self.commands.command_key is not None:  # re-adhesion on: the slip loop always runs
+                setpoint = loop.clip_setpoint(setpoint)  # None: the fallback creepage
             if math.isfinite(limit):
                 self.stats.limits_applied += 1
             elif self.commands.command_key is not None:
                 self.stats.unbounded += 1
-            self.stats.last_limit, self.stats.last_setpoint = limit, setpoint
+            self.stats.last_limit = limit
+            self.stats.last_setpoint = math.nan if setpoint is None else setpoint
             parts.append(self.sim.step(min(n_sub, n - i), torque_limit=limit, creepage_setpoint=setpoint))
             if self.sim.done:
                 break

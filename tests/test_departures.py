@@ -1,0 +1,78 @@
+"""A plant off its rig file ([plant] of a scenario, adhesion.departures): each departure acts
+on the plant or on what the sensors report as its definition says, the estimators keep the rig
+file, and the energy still balances."""
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from adhesion.departures import PlantDeparture, plant_rig
+from adhesion.params import ParameterError
+from adhesion.scenario import load_scenario
+from adhesion.simulate import Simulator
+
+QUIET = {"noise": False, "hall_clamp": False}
+
+
+def run(plant: dict, name="ch5_water", duration=3.0, sensors=None, case=4):
+    sc = load_scenario(name, {"load": {"case": case}, "duration": duration, "plant": plant,
+                              "sensors": sensors or {}})  # fmt: skip
+    sim = Simulator(sc)
+    return sc, sim, sim.run()
+
+
+def test_sensor_errors_act_on_the_samples_not_on_the_plant():
+    _, _, rec = run({"current_offset": 0.05, "current_gain_error": 0.02}, sensors=QUIET)
+    assert_allclose(rec["i_alpha"], 1.02 * rec["true_i_alpha"] + 0.05, atol=1e-12)
+    assert_allclose(rec["i_beta"], rec["true_i_beta"], atol=1e-12)
+    _, _, ref = run({}, sensors=QUIET)
+    assert_allclose(rec["true_omega_motor"], ref["true_omega_motor"], rtol=1e-12)  # the plant is untouched
+
+
+def test_lost_roller_pulses_undercount_the_roller():
+    _, _, rec = run({"roller_pulse_loss": 0.05}, sensors=QUIET, duration=2.0)
+    late = rec["t"] > 1.0
+    ratio = rec["omega_roller"][late].mean() / rec["true_omega_roller"][late].mean()
+    assert ratio == pytest.approx(0.95, abs=0.005)
+
+
+def test_bearing_drag_loads_the_roller_unseen_by_the_clamp():
+    _, _, rec = run({"bearing_drag": 0.02}, sensors=QUIET, case=3)
+    assert_allclose(rec["true_t_load"] - rec["t_load"], 0.02 * rec["true_omega_roller"], atol=1e-9)
+
+
+def test_curve_shape_and_normal_force_depart_in_the_plant():
+    sc, sim, rec = run({"residual_ratio_factor": 0.5, "friction_decay": 0.8, "normal_force_factor": 0.8})
+    assert_allclose(rec["true_residual_ratio"], 0.5 * sc.rig.condition("rig_water").residual_ratio)
+    assert sim.plant_rig.creep.friction_decay == 0.8 and sc.rig.creep.friction_decay != 0.8
+    # in gross slip the creep force per contact is the friction times the plant's own F_N
+    slipping = np.abs(rec["true_creepage"]) > 0.5
+    assert slipping.mean() > 0.3
+    force = np.abs(rec["true_creep_force"][slipping])
+    fn = 0.8 * sc.rig.mass.normal_force
+    assert_allclose(force / (rec["true_mu"][slipping] * fn), 1.0, atol=0.03)
+
+
+def test_motor_departures_change_the_plant_and_the_energy_still_balances():
+    sc, sim, rec = run({"rotor_resistance_factor": 1.3, "stator_resistance_factor": 1.2, "dead_time_voltage": 2.0,
+                        "magnetizing_inductance_factor": 0.9, "bearing_drag": 0.01}, case=3)  # fmt: skip
+    m, pm = sc.rig.motor, sim.plant_rig.motor
+    assert pm.rotor_resistance == pytest.approx(1.3 * m.rotor_resistance)
+    assert pm.magnetizing_inductance == pytest.approx(0.9 * m.magnetizing_inductance)
+    e = sim.energy_balance()
+    accounted = e["stator_copper"] + e["rotor_copper"] + e["kinetic"] + e["magnetic"] + e["generator"] + e["slip"]
+    assert_allclose(accounted, e["electrical_input"], rtol=1e-3)
+    _, _, ref = run({}, case=3)
+    # the hot rotor needs more slip frequency for the same torque: the currents differ
+    assert np.max(np.abs(rec["true_i_alpha"] - ref["true_i_alpha"])) > 0.1
+    assert "rotor_resistance_factor=1.3" in rec.metadata["plant_departure"]
+
+
+def test_departures_are_checked_by_key():
+    with pytest.raises(ParameterError, match=r"\[plant\] rotor_resistance: unknown key"):
+        load_scenario("ch5_water", {"plant": {"rotor_resistance": 1.2}})
+    with pytest.raises(ParameterError, match="plant.normal_force_factor"):
+        PlantDeparture(normal_force_factor=0.0)
+    assert not PlantDeparture().any and PlantDeparture(k_a=0.5).any
+    sc = load_scenario("ch5_water")
+    assert plant_rig(sc.rig, PlantDeparture()) == sc.rig
