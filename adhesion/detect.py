@@ -1,14 +1,17 @@
 """Contact condition from the estimated mu0, with hysteresis, and low-adhesion alarms.
 
-The condition is ``unknown`` while the filter's own uncertainty of mu0 is large: with little
-creepage the creep curve is nearly linear and does not depend on mu0 (the thesis's case 0),
-and the filter's covariance says so. Otherwise the estimate is compared with thresholds
-(defaults: the geometric means of neighbouring conditions of thesis Table 2-1), with a band
-of hysteresis so the word does not flicker at a boundary.
+The condition is ``unknown`` while the uncertainty of mu0 is large: with little creepage the
+creep curve is nearly linear and does not depend on mu0 (the thesis's case 0), and mu0_std
+says so; unless the whole interval mu0 e^(+-2 sigma / mu0) lies in one band, or within low
+adhesion (low or very low: either way an alarm), which is known however wide it is.
+Otherwise the estimate is compared with thresholds (defaults: the geometric means of
+neighbouring conditions of thesis Table 2-1), with a band of hysteresis so the word does not
+flicker at a boundary.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,10 +69,20 @@ def classify_codes(mu0, mu0_std, thresholds, hysteresis, limits, start):
         s = mu0_std[k]
         if not (np.isfinite(m) and np.isfinite(s)) or m <= 0.0:
             state = UNKNOWN
-        elif state == UNKNOWN:
+            out[k] = state
+            continue
+        # known without the precision the thresholds ask for: the whole interval m e^(+-2 s/m)
+        # in one band, or within low adhesion (low or very low, either way an alarm)
+        r = 2.0 * s / m
+        lo = _level(m * math.exp(r), thresholds)  # level codes grow as mu0 falls
+        hi = _level(m * math.exp(-r), thresholds)
+        bounded = lo == hi or lo >= LOW
+        if state == UNKNOWN:
             if s < known_std and s < known_rel * m:
                 state = _level(m, thresholds)
-        elif s > unknown_std or s > unknown_rel * m:
+            elif bounded:
+                state = lo  # what the interval is sure of: low, not very low, if it spans both
+        elif (s > unknown_std or s > unknown_rel * m) and not bounded:
             state = UNKNOWN
         else:
             new = _level(m, thresholds)

@@ -55,7 +55,9 @@ def signal_bounds(rig: Rig) -> dict[str, tuple[float, str]]:
 
 def _speed_ratio_problems(rec: Recording, rig: Rig) -> list[str]:
     """Motor and roller speeds must agree through the gear and the radii (creepage is small
-    beside a factor of 9.5 or 1000); a disagreement by such a factor is a unit slip."""
+    beside a factor of 9.5 or 1000); a disagreement by such a factor is a unit slip. A wheel in
+    sustained gross slip can run at any ratio to the roller, so a recording where they roll
+    together (within 3 %) for a twentieth of the time or more agrees in its units."""
     if "omega_motor" not in rec or "omega_roller" not in rec:
         return []
     g = rig.geometry
@@ -64,7 +66,10 @@ def _speed_ratio_problems(rec: Recording, rig: Rig) -> list[str]:
     ok = np.isfinite(wm) & np.isfinite(wr) & (np.abs(wm) > 1e-3) & (np.abs(wr) > 1e-3)
     if ok.sum() < 10:
         return []
-    ratio = float(np.median(wr[ok] * g.roller_radius * g.gear_ratio / (wm[ok] * g.wheel_radius)))
+    ratios = wr[ok] * g.roller_radius * g.gear_ratio / (wm[ok] * g.wheel_radius)
+    if np.mean(np.abs(ratios - 1.0) < 0.03) >= 0.05:
+        return []
+    ratio = float(np.median(ratios))
     for factor, name in _FACTORS:
         for r, big, small in ((1.0 / factor, "omega_motor", "omega_roller"), (factor, "omega_roller", "omega_motor")):
             if abs(ratio / r - 1.0) < 0.15:
@@ -73,6 +78,35 @@ def _speed_ratio_problems(rec: Recording, rig: Rig) -> list[str]:
                     f"(ratio {g.gear_ratio:g}) and the radii: {big} recorded in {name} rather than rad/s?"
                 ]
     return []
+
+
+def _count_problems(rec: Recording, rig: Rig) -> list[str] | None:
+    """Each shaft's speed against its own encoder's counts (no slip between them): the speed
+    of omega_roller against roller_count, omega_motor / i against wheel_count. None when the
+    counts are not there to tell."""
+    if not {"t", "roller_count", "wheel_count", "omega_roller", "omega_motor"} <= set(rec.columns):
+        return None
+    t = np.asarray(rec["t"], float)
+    if len(t) < 10 or not t[-1] > t[0]:
+        return None
+    ppr = rig.sensors.encoder_pulses_per_rev
+    problems = []
+    for col, count, scale in (("omega_roller", "roller_count", 1.0), ("omega_motor", "wheel_count",
+                                                                      1.0 / rig.geometry.gear_ratio)):  # fmt: skip
+        c = np.asarray(rec[count], float)
+        w = np.asarray(rec[col], float) * scale
+        if not (np.isfinite(c[[0, -1]]).all() and np.isfinite(w).mean() > 0.9):
+            return None
+        from_counts = (c[-1] - c[0]) * 2 * np.pi / (ppr * (t[-1] - t[0]))
+        mean = float(np.nanmean(w))
+        if abs(from_counts) < 0.5 or abs(mean) < 1e-3:
+            return None  # standing still: the counts cannot tell
+        ratio = mean / from_counts
+        for factor, name in _FACTORS:
+            if abs(ratio / factor - 1.0) < 0.15:
+                problems.append(f"column {col!r} is {factor:.4g} times the speed of its encoder's counts "
+                                f"({count!r}): recorded in {name} rather than rad/s?")  # fmt: skip
+    return problems
 
 
 def check_recording_units(rec: Recording, rig: Rig, min_rate: float = 100.0) -> None:
@@ -91,7 +125,10 @@ def check_recording_units(rec: Recording, rig: Rig, min_rate: float = 100.0) -> 
                 f"column {col!r}: values up to {typical:.4g} (99th percentile) but this rig cannot exceed "
                 f"{high:.4g} {unit}" + _suggestion(typical, high, unit)
             )
-    problems += _speed_ratio_problems(rec, rig)
+    # each speed against its own encoder where the counts are recorded (a slipping wheel runs
+    # at any ratio to the roller), else motor against roller
+    by_counts = _count_problems(rec, rig)
+    problems += _speed_ratio_problems(rec, rig) if by_counts is None else by_counts
     t = np.asarray(rec["t"], float) if "t" in rec else np.empty(0)
     if len(t) > 2:
         dt = float(np.median(np.diff(t)))

@@ -152,9 +152,13 @@ def test_case_0_is_unknown_not_wrong():
     rec = simulate(sc)
     est, _, s = run(sc, rec, measurements="z1")
     assert s.excited_fraction == 0.0
-    # mostly unknown; where the speed steps do tell something, what is told is right
+    # mostly unknown; where the speed steps do tell something, what is told is right: the word
+    # is the truth's, and the truth lies within the 2 sigma it claims
     assert s.known_fraction < 0.10
-    assert s.rms_known < 0.02
+    known = np.asarray(est["condition"]) != "unknown"
+    assert known.any() and set(np.asarray(est["condition"])[known]) == {"wet"}  # rig_base, mu0 0.28
+    covered = np.abs(est["mu0"][known] - rec["true_mu0"][known]) <= 2 * est["mu0_std"][known]
+    assert covered.mean() >= 0.9
     assert np.median(est["mu0_std"]) > 0.05
 
 

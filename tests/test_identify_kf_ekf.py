@@ -98,8 +98,13 @@ def test_condition_words_and_hysteresis():
     assert set(clf.words(mu0, np.full(400, 0.005))) == {"wet"}
     codes = clf.words(np.full(10, 0.10), np.full(10, 0.005))  # well below: low
     assert codes[-1] == "low"
-    # a tight absolute std is not enough at low friction: 0.03 +- 0.02 is unknown
-    assert classify([0.03], [0.02], s)[0] == "unknown"
+    # a tight absolute std is not enough at low friction: 0.10 +- 0.04 spans low and wet, unknown
+    assert classify([0.10], [0.04], s)[0] == "unknown"
+    # but however wide, an interval wholly in low adhesion is known to be that: 0.03 +- 0.02 lies
+    # within 0.008 .. 0.11, below wet, and says the milder "low" (not "very low") it is sure of
+    assert classify([0.03], [0.02], s)[0] == "low"
+    assert classify([0.30], [0.045], s)[0] == "wet"  # 0.22 .. 0.41: too wide for the thresholds, but all wet
+    assert classify([0.25], [0.07], s)[0] == "unknown"  # 0.14 .. 0.44: wet or dry
     with pytest.raises(ParameterError):
         ConditionSettings(dry_above=0.1, wet_above=0.2)
 

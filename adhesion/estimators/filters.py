@@ -27,13 +27,18 @@ from adhesion.estimators.model import (
     CH_W_M,
     CH_W_R,
     COMPACT,
+    F_B_SPREAD,
     F_D,
+    F_D_HIGH,
+    F_D_LOW,
+    F_FN_STD,
     F_FORM,
     F_INVERTER_RATE,
     F_MU_MAX,
     F_MU_MIN,
     F_MU_VAR_MAX,
     F_ORDER,
+    F_SLOPE_STD,
     F_TL_MAX,
     FORMULATIONS,
     N_CH,
@@ -118,6 +123,16 @@ class EstimatorSettings:
     beta: float = spec(2.0, unit="-", ge=0.0)
     kappa: float = spec(0.0, unit="-")
     gate: float = spec(0.0, unit="-", ge=0.0)  # reject innovations beyond gate standard deviations (0: never)
+    # what the rig file does not know, carried into mu0_std (not into the filter's state): see
+    # steps.mu0_std_of and ../IDENTIFIABILITY notes
+    # creep force per creepage (F_N, k_A, the drive's torque) known to this: off until the filter
+    # keeps what an excitation taught it (applied as is, it erases that when the contact rests)
+    model_slope_rel_std: float = spec(0.0, unit="-", ge=0.0, le=1.0)
+    normal_force_rel_std: float = spec(0.1, unit="-", ge=0.0, le=1.0)  # the normal force not what was set
+    # the curve's shape in gross slip: D a contaminant may have and B within [B / s, B s]; off
+    # (the filter's own D, B known) until the condition word in gross slip follows mu(w)
+    residual_ratio_range: tuple[float, float] | None = spec(None, unit="-")
+    friction_decay_spread: float = spec(1.0, unit="-", ge=1.0, le=10.0)
     encoder_speed_variance: float | None = spec(None, unit="(rad/s)^2", gt=0.0)  # None: from the recording's quantum
     overrides_q: dict[str, float] = field(default_factory=dict)  # state name -> process noise rate [unit^2/s]
     overrides_r: dict[str, float] = field(default_factory=dict)  # column name -> measurement variance [unit^2]
@@ -126,6 +141,11 @@ class EstimatorSettings:
         check_fields(self, "estimator")
         if not self.mu0_min < self.mu0_max:
             raise FieldError("mu0_min", f"{self.mu0_min} must be below mu0_max {self.mu0_max}", "estimator")
+        if self.residual_ratio_range is not None:
+            lo, hi = self.residual_ratio_range
+            if not 0.0 <= lo < hi <= 1.0:
+                raise FieldError("residual_ratio_range", f"need 0 <= low < high <= 1, got {self.residual_ratio_range}",
+                                 "estimator")  # fmt: skip
         if not self.mu0_min <= self.mu0_initial <= self.mu0_max:
             raise FieldError("mu0_initial", f"{self.mu0_initial} must lie in [mu0_min, mu0_max]", "estimator")
 
@@ -169,6 +189,11 @@ class KalmanEstimator(GaussianEstimate):
         fp[F_TL_MAX] = s.load_max
         fp[F_ORDER] = s.integrator_order
         fp[F_INVERTER_RATE] = s.inverter_rate
+        fp[F_SLOPE_STD] = s.model_slope_rel_std
+        fp[F_FN_STD] = s.normal_force_rel_std
+        # no range: D as the filter has it (the spread term then comes from B alone)
+        fp[F_D_LOW], fp[F_D_HIGH] = s.residual_ratio_range or (-1.0, -1.0)
+        fp[F_B_SPREAD] = s.friction_decay_spread
         self.fp = fp
         kp = np.zeros(N_K)
         kp[K_ALPHA], kp[K_BETA], kp[K_KAPPA], kp[K_GATE] = s.alpha, s.beta, s.kappa, s.gate
@@ -297,7 +322,7 @@ class KalmanEstimator(GaussianEstimate):
         out = np.empty(N_DERIVED)
         derived(self.x, self.p, self.fp, out)
         d = dict(zip(DERIVED_NAMES, map(float, out), strict=True))
-        d["mu0_std"] = float(steps.mu0_std_of(self.x, self.P, self.fp))
+        d["mu0_std"] = float(steps.mu0_std_of(self.x, self.P, self.fp, self.p))
         return d
 
 

@@ -29,22 +29,32 @@ from adhesion.estimators.linalg import all_finite, cholesky_lower, robust_factor
 from adhesion.estimators.model import (
     C_LOGIT_D,
     COMPACT,
+    F_B_SPREAD,
+    F_D_HIGH,
+    F_D_LOW,
+    F_FN_STD,
     F_FORM,
     F_MU_MAX,
     F_MU_MIN,
     F_MU_VAR_MAX,
+    F_SLOPE_STD,
     F_TL_MAX,
     MAX_SUBSTEPS,
     N_CH,
     derived,
     ix_mu0,
     ix_t_load,
+    ix_w_m,
+    ix_w_r,
+    mu0_of,
     n_active,
     passive_gain,
     process,
+    residual_ratio_of,
     stage_voltages,
     substeps,
 )
+from adhesion.plant import P_B, creep_force_of, creepage_of, rolling_speed
 
 # filter constants vector
 K_ALPHA, K_BETA, K_KAPPA, K_GATE, N_K = range(5)
@@ -355,14 +365,59 @@ def guard_state(x, P, fp):
 
 
 @njit(cache=True, error_model="numpy")
-def mu0_std_of(x, P, fp):
-    """Standard deviation of mu0 (by the delta method from log mu0 in the compact formulation)."""
+def mu0_std_of(x, P, fp, p):
+    """Standard deviation of mu0: the filter's own (by the delta method from log mu0 in the
+    compact formulation), with what the rig file cannot know added in quadrature (in log mu0):
+
+    - the slope of the creep curve (F_N, Polach's k_A and k_S, the drive's torque) known to a
+      relative sigma_C: in adhesion mu0 shows only in the curve's small departure delta from
+      its initial slope, ln mu0 = const - ln(delta) / 2, so sigma_C / (2 delta), which is large
+      near the origin (unexcited: the condition becomes unknown) and small past the peak;
+    - the normal force known to a relative sigma_FN: the level of mu0 scales with it;
+    - the curve's shape: the data fix mu(w) = mu0 ((1 - D) e^{-B w} + D) at the slip velocity w,
+      so over the admissible D (F_D_LOW..F_D_HIGH) and B (/ and x F_B_SPREAD) the spread of
+      ln mu0 = ln mu(w) - ln g(D, B), taken as +-2 sigma (nothing in adhesion, where g -> 1).
+    """
     form = int(fp[F_FORM])
     im = ix_mu0(form)
-    sd = math.sqrt(max(P[im, im], 0.0))
-    if form == COMPACT:
-        return math.exp(x[im]) * sd
-    return sd
+    var = max(P[im, im], 0.0)
+    mu0 = mu0_of(x, fp)
+    if form != COMPACT:
+        var = var / max(mu0 * mu0, 1e-12)  # to log mu0
+    w_m = x[ix_w_m(form)]
+    w_r = x[ix_w_r(form)]
+    gamma = creepage_of(w_m, w_r, p)
+    v = rolling_speed(w_m, w_r, p)
+    d = residual_ratio_of(x, fp)
+    # departure of the curve from its initial slope at this creepage
+    g_abs = abs(gamma)
+    tiny = 1e-6
+    if g_abs > 10.0 * tiny:
+        f_lin = creep_force_of(tiny, v, mu0, d, p) / tiny * g_abs
+        f = abs(creep_force_of(g_abs, v, mu0, d, p))
+        delta = 1.0 - f / f_lin if f_lin > 0.0 else 1.0
+    else:
+        delta = 0.0
+    if delta < 1e-6:
+        delta = 1e-6
+    slope_term = 0.5 * fp[F_SLOPE_STD] / delta
+    var += slope_term * slope_term + fp[F_FN_STD] * fp[F_FN_STD]
+    # the curve's shape at the slip velocity
+    w = abs(gamma * v)
+    b = p[P_B]
+    ref = math.log((1.0 - d) * math.exp(-b * w) + d)
+    spread = 0.0
+    d_low = fp[F_D_LOW] if fp[F_D_LOW] >= 0.0 else d
+    d_high = fp[F_D_HIGH] if fp[F_D_HIGH] >= 0.0 else d
+    for dc in (d_low, d_high):
+        for bc in (b / fp[F_B_SPREAD], b * fp[F_B_SPREAD]):
+            s = abs(math.log((1.0 - dc) * math.exp(-bc * w) + dc) - ref)
+            if s > spread:
+                spread = s
+    var += 0.25 * spread * spread
+    if var > fp[F_MU_VAR_MAX]:
+        var = fp[F_MU_VAR_MAX]
+    return mu0 * math.sqrt(var)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -432,7 +487,7 @@ def write_output(row, x, P, nis, rejected, fault, p, fp, scratch):
     derived(x, p, fp, scratch)
     for j in range(N_DERIVED):
         row[j] = scratch[j]
-    row[O_MU0_STD] = mu0_std_of(x, P, fp)
+    row[O_MU0_STD] = mu0_std_of(x, P, fp, p)
     row[O_NIS] = nis
     row[O_REJECTED] = rejected
     row[O_FAULT] = fault

@@ -215,6 +215,40 @@ def _mu0_cases_figure(ests: dict, true_mu0: float, cond: str):
     return fig
 
 
+def mismatch(out: Path, quick: bool, say) -> list[str]:
+    """The calibration of the UKF on plants off their rig file (adhesion.calibration)."""
+    from adhesion.calibration import HEADER, MISMATCH_SUITE, family_rows, reliability, reliability_figure, run_suite
+
+    cases = MISMATCH_SUITE
+    if quick:
+        import dataclasses
+
+        cases = tuple(dataclasses.replace(c, overrides={**c.overrides, "duration": 4.0}) for c in cases)
+    results, pairs = run_suite(cases, progress=say)
+    rows = [r.row() for r in results]
+    families = family_rows(results)
+    _write_csv(out / "calibration.csv", HEADER, rows)
+    _write_csv(out / "calibration_families.csv", HEADER, families)
+    fig = _save(reliability_figure(reliability(pairs), "mu0_std against the actual error, mismatch suite"),
+                out / "reliability.png")  # fmt: skip
+    return [
+        "## Off the model: the mismatch suite (the plant departs from the rig file the UKF is given)",
+        "",
+        "Scored after 0.5 s, leaving out 0.5 s after each friction step. Coverage: of the time a definite",
+        "condition is claimed, the share with the true mu0 within mu0 +- 2 sigma (goal >= 0.90); wrong",
+        "definite: of that time, the share whose word is not the truth's (goal <= 0.05).",
+        "",
+        markdown_table(HEADER, rows),
+        "",
+        "By family (shares weighted by each recording's definite time):",
+        "",
+        markdown_table(HEADER, families),
+        "",
+        f"![reliability]({fig})",
+        "",
+    ]
+
+
 def run_evaluation(args) -> int:
     from tqdm import tqdm
 
@@ -226,7 +260,9 @@ def run_evaluation(args) -> int:
     if bad:
         print(f"adhesion: error: --conditions: unknown condition {bad[0]!r} (base, water, oil)", file=sys.stderr)
         return 2
-    total = 5 + len(conditions) * len(cases)
+    from adhesion.calibration import MISMATCH_SUITE
+
+    total = 5 + len(conditions) * len(cases) + len(MISMATCH_SUITE)
     bar = tqdm(total=total, desc="evaluate", unit="run", disable=args.quiet, file=sys.stderr)
 
     def say(label: str) -> None:
@@ -237,6 +273,7 @@ def run_evaluation(args) -> int:
         lines = ["# Evaluation of the estimators on simulated programmes", ""]
         lines += chapter4(out, args.quick, say)
         lines += chapter5(out, conditions, cases, args.quick, say)
+        lines += mismatch(out, args.quick, say)
     report = out / "report.md"
     report.write_text("\n".join(lines) + "\n")
     print(f"report              {report}")

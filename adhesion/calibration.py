@@ -1,0 +1,224 @@
+"""Calibration of the friction estimate: does its sigma cover its error, and is a definite
+condition right? Scored on recordings whose plant departs from the rig file the estimator is
+given (the mismatch suite, :data:`MISMATCH_SUITE`), and on the model-plant programmes.
+
+For one recording, over the scored samples (after 0.5 s, leaving out 0.5 s after each
+friction step, where no estimator can know the new contact yet):
+
+- ``definite_share``: share of the scored time with a definite condition (not ``unknown``)
+- ``coverage``: of the definite time, the share in which the true mu0 lies within mu0 +- 2
+  sigma (goal >= 0.90)
+- ``wrong_definite``: of the definite time, the share whose condition word differs from the
+  truth's (goal <= 0.05)
+- ``median_z``: the median |error| / sigma over the definite time (about 0.67 for a
+  calibrated Gaussian)
+- ``rms_definite``: mu0 RMS over the definite time
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from adhesion.detect import CONDITIONS, ConditionSettings
+from adhesion.evaluate import AFTER_STEP
+from adhesion.recording import Recording
+from adhesion.scenario import Scenario
+
+START = 0.5  # s: the filters' start-up is not scored
+
+
+@dataclass(frozen=True)
+class MismatchCase:
+    label: str
+    family: str  # what departs: "matched", "temperature", "load", "sensors", "curve", "drive"
+    scenario: str
+    overrides: dict
+
+    def load(self) -> Scenario:
+        from adhesion.scenario import load_scenario
+
+        return load_scenario(self.scenario, self.overrides)
+
+
+def _case(label, family, scenario, plant=None, **over) -> MismatchCase:
+    return MismatchCase(label, family, scenario, {**over, **({"plant": plant} if plant else {})})
+
+
+_WATER0 = {"load": {"case": 0}, "duration": 10.0}  # the generator disconnected: the contact unexcited
+_WATER4 = {"load": {"case": 4}, "duration": 10.0}  # gross slip through the programme
+_BASE3 = {"load": {"case": 3}, "duration": 10.0}
+_OIL2 = {"load": {"case": 2}, "duration": 10.0}
+
+# Plants that are not the rig file, across the thesis programmes: a dozen and more recordings.
+MISMATCH_SUITE: tuple[MismatchCase, ...] = (
+    _case("water case 0, matched", "matched", "ch5_water", None, **_WATER0),
+    _case("water case 4, matched", "matched", "ch5_water", None, **_WATER4),
+    _case("base case 3, matched", "matched", "ch5_base", None, **_BASE3),
+    _case("water case 0, hot rotor (Rr x1.25)", "temperature", "ch5_water", {"rotor_resistance_factor": 1.25},
+          **_WATER0),
+    _case("base case 3, hot motor (Rs x1.2, Rr x1.3)", "temperature", "ch5_base",
+          {"stator_resistance_factor": 1.2, "rotor_resistance_factor": 1.3}, **_BASE3),
+    _case("oil case 2, F_N x0.85", "load", "ch5_oil", {"normal_force_factor": 0.85}, **_OIL2),
+    _case("water case 4, F_N x1.15", "load", "ch5_water", {"normal_force_factor": 1.15}, **_WATER4),
+    _case("base case 3, bearing drag 0.02 N m s/rad", "load", "ch5_base", {"bearing_drag": 0.02}, **_BASE3),
+    _case("water case 4, D x0.5, B 0.8 s/m", "curve", "ch5_water", {"residual_ratio_factor": 0.5,
+                                                                    "friction_decay": 0.8}, **_WATER4),
+    _case("oil case 2, D x2, B 0.2 s/m", "curve", "ch5_oil", {"residual_ratio_factor": 2.0, "friction_decay": 0.2},
+          **_OIL2),
+    _case("base case 3, k_A 0.6, k_S 0.2", "curve", "ch5_base", {"k_a": 0.6, "k_s": 0.2}, **_BASE3),
+    _case("water case 4, current offset 0.05 A", "sensors", "ch5_water", {"current_offset": 0.05}, **_WATER4),
+    _case("base case 3, current gain +3 %", "sensors", "ch5_base", {"current_gain_error": 0.03}, **_BASE3),
+    _case("oil case 2, 1 % roller pulses lost", "sensors", "ch5_oil", {"roller_pulse_loss": 0.01}, **_OIL2),
+    _case("water case 4, dead time 2 V", "drive", "ch5_water", {"dead_time_voltage": 2.0}, **_WATER4),
+    _case("ch4_5 programme, hot rotor and F_N x0.9", "drive", "ch4_5_ukf",
+          {"rotor_resistance_factor": 1.2, "normal_force_factor": 0.9}),
+)
+
+
+@dataclass
+class Calibration:
+    label: str
+    family: str
+    definite_share: float
+    coverage: float
+    wrong_definite: float
+    median_z: float
+    rms_definite: float
+    scored_s: float
+
+    def row(self) -> list:
+        return [self.label, self.family, self.definite_share, self.coverage, self.wrong_definite, self.median_z,
+                self.rms_definite]  # fmt: skip
+
+
+HEADER = ["recording", "family", "definite share", "coverage 2 sigma", "wrong definite", "median |err|/sigma",
+          "mu0 RMS definite"]  # fmt: skip
+
+
+def true_condition(mu0: np.ndarray, settings: ConditionSettings | None = None) -> np.ndarray:
+    """The condition word of the true mu0 (the classifier's thresholds, no hysteresis)."""
+    s = settings or ConditionSettings()
+    mu0 = np.asarray(mu0, float)
+    codes = np.select([mu0 > s.dry_above, mu0 > s.wet_above, mu0 > s.low_above], [0, 1, 2], 3)
+    return np.asarray(CONDITIONS, dtype=object)[codes]
+
+
+def scored_mask(rec: Recording, scenario: Scenario) -> np.ndarray:
+    t = np.asarray(rec["t"], float)
+    mask = t > START
+    for ts in scenario.friction.times[1:]:
+        mask &= ~((t >= ts) & (t < ts + AFTER_STEP))
+    return mask
+
+
+def calibration(rec: Recording, est: Recording, scenario: Scenario, label: str = "", family: str = "",
+                settings: ConditionSettings | None = None) -> Calibration:  # fmt: skip
+    """The calibration of an estimate recording (one row per sample) against its truth."""
+    if len(est) != len(rec):
+        raise ValueError("calibration: estimates must not be decimated (one row per sample)")
+    scored = scored_mask(rec, scenario)
+    words = np.asarray(est["condition"], dtype=object)
+    definite = scored & (words != "unknown")
+    truth = np.asarray(rec["true_mu0"], float)
+    mu0 = np.asarray(est["mu0"], float)
+    sigma = np.asarray(est["mu0_std"], float)
+    err = np.abs(mu0 - truth)
+    n_def = int(definite.sum())
+    nan = math.nan
+    if n_def == 0:
+        return Calibration(label, family, 0.0, nan, nan, nan, nan, float(scored.sum() / rec.rate))
+    covered = err[definite] <= 2.0 * sigma[definite]
+    wrong = words[definite] != true_condition(truth[definite], settings)
+    z = err[definite] / np.maximum(sigma[definite], 1e-12)
+    return Calibration(
+        label=label,
+        family=family,
+        definite_share=float(n_def / max(1, int(scored.sum()))),
+        coverage=float(np.mean(covered)),
+        wrong_definite=float(np.mean(wrong)),
+        median_z=float(np.median(z)),
+        rms_definite=float(np.sqrt(np.mean(err[definite] ** 2))),
+        scored_s=float(scored.sum() / rec.rate),
+    )
+
+
+def family_rows(results: list[Calibration]) -> list[list]:
+    """One row per family: shares weighted by the definite time of each recording."""
+    rows = []
+    for family in dict.fromkeys(r.family for r in results):
+        group = [r for r in results if r.family == family]
+        weights = np.array([r.definite_share * r.scored_s for r in group])
+        w = weights / weights.sum() if weights.sum() > 0 else np.full(len(group), math.nan)
+
+        def avg(name, group=group, w=w):
+            vals = np.array([getattr(r, name) for r in group], float)
+            ok = np.isfinite(vals) & np.isfinite(w)
+            return float(np.sum(vals[ok] * w[ok]) / np.sum(w[ok])) if ok.any() and np.sum(w[ok]) > 0 else math.nan
+
+        share = float(np.mean([r.definite_share for r in group]))
+        rows.append([f"{family} ({len(group)})", family, share, avg("coverage"), avg("wrong_definite"),
+                     avg("median_z"), avg("rms_definite")])  # fmt: skip
+    return rows
+
+
+def reliability(pairs: list[tuple[Recording, Recording, Scenario]], bins: int = 10):
+    """(claimed sigma, RMS of the actual error, samples) per bin of claimed sigma, over the
+    definite scored samples of all recordings."""
+    sig, err = [], []
+    for rec, est, sc in pairs:
+        m = scored_mask(rec, sc) & (np.asarray(est["condition"], dtype=object) != "unknown")
+        sig.append(np.asarray(est["mu0_std"], float)[m])
+        err.append(np.abs(np.asarray(est["mu0"], float) - np.asarray(rec["true_mu0"], float))[m])
+    sig, err = np.concatenate(sig), np.concatenate(err)
+    ok = np.isfinite(sig) & np.isfinite(err) & (sig > 0)
+    sig, err = sig[ok], err[ok]
+    if sig.size == 0:
+        return np.zeros((0, 3))
+    edges = np.quantile(sig, np.linspace(0, 1, bins + 1))
+    rows = []
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        m = (sig >= a) & (sig <= b)
+        if m.sum() > 10:
+            rows.append((float(np.sqrt(np.mean(sig[m] ** 2))), float(np.sqrt(np.mean(err[m] ** 2))), int(m.sum())))
+    return np.array(rows)
+
+
+def reliability_figure(table: np.ndarray, title: str = "reliability of mu0_std"):
+    """Claimed sigma against the RMS of the actual error (calibrated: on the diagonal)."""
+    from adhesion.plotting import _plt
+
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.5, 5), constrained_layout=True)
+    if len(table):
+        top = float(max(table[:, 0].max(), table[:, 1].max())) * 1.2
+        ax.plot([0, top], [0, top], "k--", lw=1, label="calibrated")
+        ax.plot(table[:, 0], table[:, 1], "o-", label="estimate (bins of claimed sigma)")
+        ax.set_xlim(0, top)
+        ax.set_ylim(0, top)
+    ax.set_xlabel("claimed mu0 sigma (RMS in bin)")
+    ax.set_ylabel("actual |mu0 error| (RMS in bin)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return fig
+
+
+def run_suite(cases=MISMATCH_SUITE, estimator=None, progress=None):
+    """Simulate each case, replay the UKF with the **rig file** (not the plant's), score its
+    calibration. Returns (results, pairs) with pairs (recording, estimates, scenario)."""
+    from adhesion.estimators import EstimatorSettings, estimate_recording
+    from adhesion.simulate import simulate
+
+    results, pairs = [], []
+    for case in cases:
+        sc = case.load()
+        rec = simulate(sc)
+        est, _ = estimate_recording(rec, sc.rig, estimator or EstimatorSettings())
+        results.append(calibration(rec, est, sc, case.label, case.family))
+        pairs.append((rec, est, sc))
+        if progress is not None:
+            progress(case.label)
+    return results, pairs
