@@ -95,7 +95,11 @@ def test_evaluate_quick(tmp_path):
     out = tmp_path / "eval"
     run_cli("evaluate", "--quick", "--conditions", "water", "--cases", "1", "--out", str(out), "--quiet")
     report = (out / "report.md").read_text()
-    for section in ("Table 5-2", "Table 5-3", "Errors against the simulator's truth", "Figure 5-5", "thesis 4.3"):
+    for section in ("Table 5-2", "Table 5-3", "Errors against the simulator's truth", "Figure 5-5", "thesis 4.3",
+                    "the mismatch suite"):  # fmt: skip
         assert section in report
     assert (out / "fig_4_11_to_4_14.png").stat().st_size > 50_000
+    assert (out / "reliability.png").stat().st_size > 10_000
+    rows = (out / "calibration.csv").read_text().splitlines()
+    assert rows[0].startswith("recording,family,definite share,coverage 2 sigma") and len(rows) >= 13
     assert (out / "table_5_2.csv").read_text().startswith("condition,case 1")
