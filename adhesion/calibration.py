@@ -13,6 +13,9 @@ friction step, where no estimator can know the new contact yet):
 - ``median_z``: the median |error| / sigma over the definite time (about 0.67 for a
   calibrated Gaussian)
 - ``rms_definite``: mu0 RMS over the definite time
+- ``nis_window_p99``: the 99th percentile of the innovations' NIS averaged over 0.2 s (what a
+  consistency monitor would see: about the number of measured channels when the model explains
+  the data; a motor off its rig file shows, a curve or a load off it does not)
 """
 
 from __future__ import annotations
@@ -88,14 +91,16 @@ class Calibration:
     median_z: float
     rms_definite: float
     scored_s: float
+    nis_window_p99: float = math.nan
 
     def row(self) -> list:
         return [self.label, self.family, self.definite_share, self.coverage, self.wrong_definite, self.median_z,
-                self.rms_definite]  # fmt: skip
+                self.rms_definite, self.nis_window_p99]  # fmt: skip
 
 
 HEADER = ["recording", "family", "definite share", "coverage 2 sigma", "wrong definite", "median |err|/sigma",
-          "mu0 RMS definite"]  # fmt: skip
+          "mu0 RMS definite", "NIS over 0.2 s, p99"]  # fmt: skip
+NIS_WINDOW = 0.2  # s
 
 
 def true_condition(mu0: np.ndarray, settings: ConditionSettings | None = None) -> np.ndarray:
@@ -128,8 +133,9 @@ def calibration(rec: Recording, est: Recording, scenario: Scenario, label: str =
     err = np.abs(mu0 - truth)
     n_def = int(definite.sum())
     nan = math.nan
+    nis_p99 = _nis_window_p99(est, scored, rec.rate)
     if n_def == 0:
-        return Calibration(label, family, 0.0, nan, nan, nan, nan, float(scored.sum() / rec.rate))
+        return Calibration(label, family, 0.0, nan, nan, nan, nan, float(scored.sum() / rec.rate), nis_p99)
     covered = err[definite] <= 2.0 * sigma[definite]
     wrong = words[definite] != true_condition(truth[definite], settings)
     z = err[definite] / np.maximum(sigma[definite], 1e-12)
@@ -142,7 +148,20 @@ def calibration(rec: Recording, est: Recording, scenario: Scenario, label: str =
         median_z=float(np.median(z)),
         rms_definite=float(np.sqrt(np.mean(err[definite] ** 2))),
         scored_s=float(scored.sum() / rec.rate),
+        nis_window_p99=nis_p99,
     )
+
+
+def _nis_window_p99(est: Recording, scored: np.ndarray, rate: float) -> float:
+    if "nis" not in est:
+        return math.nan
+    nis = np.asarray(est["nis"], float)[scored]
+    nis = nis[np.isfinite(nis)]
+    w = max(1, int(round(NIS_WINDOW * rate)))
+    if nis.size < w:
+        return math.nan
+    rolling = np.convolve(nis, np.ones(w) / w, mode="valid")
+    return float(np.percentile(rolling, 99))
 
 
 def family_rows(results: list[Calibration]) -> list[list]:
@@ -159,8 +178,9 @@ def family_rows(results: list[Calibration]) -> list[list]:
             return float(np.sum(vals[ok] * w[ok]) / np.sum(w[ok])) if ok.any() and np.sum(w[ok]) > 0 else math.nan
 
         share = float(np.mean([r.definite_share for r in group]))
+        nis = max((r.nis_window_p99 for r in group if math.isfinite(r.nis_window_p99)), default=math.nan)
         rows.append([f"{family} ({len(group)})", family, share, avg("coverage"), avg("wrong_definite"),
-                     avg("median_z"), avg("rms_definite")])  # fmt: skip
+                     avg("median_z"), avg("rms_definite"), nis])  # fmt: skip
     return rows
 
 

@@ -62,6 +62,15 @@ def test_the_unloaded_contact_stays_unknown_even_with_a_hot_rotor(suite):
         assert by[label].definite_share < 0.1, label  # the thesis's unloaded case: no information
 
 
+def test_the_innovations_tell_a_motor_off_its_rig_file_and_not_a_curve(suite):
+    results, _ = suite
+    by = {r.label: r.nis_window_p99 for r in results}
+    matched = max(by[r.label] for r in results if r.family == "matched")
+    assert 3.0 < matched < 5.0  # about the four measured channels of z1
+    assert by["base case 3, hot motor (Rs x1.2, Rr x1.3)"] > 3 * matched  # the model no longer explains the data
+    assert by["water case 4, D x0.5, B 0.8 s/m"] < 1.2 * matched  # the data absorb the curve's shape
+
+
 def test_sigma_covers_the_error_off_the_model(suite):
     results, pairs = suite
     fam = {row[1]: row for row in family_rows(results)}
