@@ -384,37 +384,42 @@ def mu0_std_of(x, P, fp, p):
     mu0 = mu0_of(x, fp)
     if form != COMPACT:
         var = var / max(mu0 * mu0, 1e-12)  # to log mu0
-    w_m = x[ix_w_m(form)]
-    w_r = x[ix_w_r(form)]
-    gamma = creepage_of(w_m, w_r, p)
-    v = rolling_speed(w_m, w_r, p)
-    d = residual_ratio_of(x, fp)
-    # departure of the curve from its initial slope at this creepage
-    g_abs = abs(gamma)
-    tiny = 1e-6
-    if g_abs > 10.0 * tiny:
-        f_lin = creep_force_of(tiny, v, mu0, d, p) / tiny * g_abs
-        f = abs(creep_force_of(g_abs, v, mu0, d, p))
-        delta = 1.0 - f / f_lin if f_lin > 0.0 else 1.0
-    else:
-        delta = 0.0
-    if delta < 1e-6:
-        delta = 1e-6
-    slope_term = 0.5 * fp[F_SLOPE_STD] / delta
-    var += slope_term * slope_term + fp[F_FN_STD] * fp[F_FN_STD]
-    # the curve's shape at the slip velocity
-    w = abs(gamma * v)
-    b = p[P_B]
-    ref = math.log((1.0 - d) * math.exp(-b * w) + d)
-    spread = 0.0
-    d_low = fp[F_D_LOW] if fp[F_D_LOW] >= 0.0 else d
-    d_high = fp[F_D_HIGH] if fp[F_D_HIGH] >= 0.0 else d
-    for dc in (d_low, d_high):
-        for bc in (b / fp[F_B_SPREAD], b * fp[F_B_SPREAD]):
-            s = abs(math.log((1.0 - dc) * math.exp(-bc * w) + dc) - ref)
-            if s > spread:
-                spread = s
-    var += 0.25 * spread * spread
+    var += fp[F_FN_STD] * fp[F_FN_STD]
+    slope_on = fp[F_SLOPE_STD] > 0.0
+    shape_on = fp[F_D_LOW] >= 0.0 or fp[F_B_SPREAD] > 1.0
+    if slope_on or shape_on:  # once per output row: skipped while both terms are off (the default)
+        w_m = x[ix_w_m(form)]
+        w_r = x[ix_w_r(form)]
+        gamma = creepage_of(w_m, w_r, p)
+        v = rolling_speed(w_m, w_r, p)
+        d = residual_ratio_of(x, fp)
+        if slope_on:
+            # departure of the curve from its initial slope at this creepage
+            g_abs = abs(gamma)
+            tiny = 1e-6
+            delta = 0.0
+            if g_abs > 10.0 * tiny:
+                f_lin = creep_force_of(tiny, v, mu0, d, p) / tiny * g_abs
+                f = abs(creep_force_of(g_abs, v, mu0, d, p))
+                delta = 1.0 - f / f_lin if f_lin > 0.0 else 1.0
+            if delta < 1e-6:
+                delta = 1e-6
+            slope_term = 0.5 * fp[F_SLOPE_STD] / delta
+            var += slope_term * slope_term
+        if shape_on:
+            # the curve's shape at the slip velocity
+            w = abs(gamma * v)
+            b = p[P_B]
+            ref = math.log((1.0 - d) * math.exp(-b * w) + d)
+            spread = 0.0
+            d_low = fp[F_D_LOW] if fp[F_D_LOW] >= 0.0 else d
+            d_high = fp[F_D_HIGH] if fp[F_D_HIGH] >= 0.0 else d
+            for dc in (d_low, d_high):
+                for bc in (b / fp[F_B_SPREAD], b * fp[F_B_SPREAD]):
+                    s = abs(math.log((1.0 - dc) * math.exp(-bc * w) + dc) - ref)
+                    if s > spread:
+                        spread = s
+            var += 0.25 * spread * spread
     if var > fp[F_MU_VAR_MAX]:
         var = fp[F_MU_VAR_MAX]
     return mu0 * math.sqrt(var)
