@@ -24,14 +24,18 @@ SETTLED_ERROR = 0.02
 SETTLED_HOLD = 0.1  # s
 
 
+def runs_of(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(start, stop) index pairs of the runs of True in mask, stop exclusive."""
+    d = np.diff(np.concatenate([[0], np.asarray(mask).astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True))
+
+
 def runs_at_least(mask: np.ndarray, n: int) -> np.ndarray:
     """True where mask is True in a run of at least n samples."""
     out = np.zeros_like(mask, dtype=bool)
     if n <= 1:
         return mask.copy()
-    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
-    starts, stops = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
-    for a, b in zip(starts, stops, strict=True):
+    for a, b in runs_of(mask):
         if b - a >= n:
             out[a:b] = True
     return out

@@ -38,6 +38,7 @@ from adhesion import slip
 from adhesion.estimators import EstimatorSettings
 from adhesion.estimators.online import Latest, OnlineEstimator
 from adhesion.estimators.steps import DERIVED_NAMES, O_MU0_STD
+from adhesion.evaluate import runs_at_least, runs_of
 from adhesion.params import Rig
 from adhesion.plant import creep_optimum, plant_parameters
 from adhesion.recording import Recording
@@ -115,12 +116,12 @@ class ReadhesionController:
         self._ceiling = math.nan
         self._smoothed_t = math.nan
 
-    def _smooth(self, t: float, setpoint: float, ceiling: float, fallback_setpoint: float, drive_max: float):
+    def _smooth(self, t: float, setpoint: float, ceiling: float):
         """The set point (in log) and the ceiling through a first-order filter: a filter's
         transient after a step of the contact (tens of ms of a wrong mu0) must not throw the
         loop's set point about; the loop itself catches the slip meanwhile."""
         if not math.isfinite(self._smoothed_t):
-            self._setpoint, self._ceiling = fallback_setpoint, drive_max  # from where the loop was
+            self._setpoint, self._ceiling = self.fallback_setpoint, self.rig.motor.torque_limit  # where the loop was
             self._smoothed_t = t
         a = 1.0 if self.settings.smoothing == 0 else min(1.0, max(0.0, t - self._smoothed_t) / self.settings.smoothing)
         self._smoothed_t = t
@@ -166,7 +167,7 @@ class ReadhesionController:
         direction = math.copysign(1.0, e.t_e) if e.t_e != 0 else 1.0
         inertia = self.rig.equivalent_inertia * self._roller_to_motor * self._accel * direction
         ceiling = min(s.ceiling_margin * self._force_to_torque * float(f_high) + max(0.0, inertia), drive_max)
-        setpoint, ceiling = self._smooth(t, s.creepage_ratio * float(g_opt), ceiling, self.fallback_setpoint, drive_max)
+        setpoint, ceiling = self._smooth(t, s.creepage_ratio * float(g_opt), ceiling)
         return Command(t_cmd, ceiling, setpoint, self.status)
 
 
@@ -310,22 +311,15 @@ def _true_optimum(rec: Recording, rig: Rig):
 
 def slip_episodes(rec: Recording, rig: Rig, min_duration: float = 0.02) -> list[tuple[float, float]]:
     """Intervals where the contact works beyond half its optimum creepage (near or past the peak)."""
-    from adhesion.evaluate import runs_at_least
-
     g_opt, _ = _true_optimum(rec, rig)
     mask = runs_at_least(np.abs(rec["true_creepage"]) > 0.5 * g_opt, int(round(min_duration * rec.rate)))
     t = np.asarray(rec["t"], float)
-    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
-    return [
-        (float(t[a]), float(t[b - 1])) for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True)
-    ]
+    return [(float(t[a]), float(t[b - 1])) for a, b in runs_of(mask)]
 
 
 def time_to_speed(rec: Recording, scenario: Scenario, tolerance: float = 0.01) -> list[tuple[float, float]]:
     """For each speed step: (step time, seconds until the roller's surface is within tolerance of
     the commanded wheel surface speed and stays so for 0.1 s; inf if never)."""
-    from adhesion.evaluate import runs_at_least
-
     g = scenario.rig.geometry
     t = np.asarray(rec["t"], float)
     roller = g.roller_radius * np.asarray(rec["true_omega_roller"], float)
@@ -341,11 +335,6 @@ def time_to_speed(rec: Recording, scenario: Scenario, tolerance: float = 0.01) -
 
 
 MIN_SPEED = 0.3  # m/s: creepage is counted from this rolling speed up (at standstill it is 0/0)
-
-
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
-    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True))
 
 
 def limit_binds(rec: Recording) -> np.ndarray:
@@ -380,10 +369,10 @@ def control_metrics(rec: Recording, rig: Rig, window: np.ndarray, settle: float 
     moving = np.abs(np.asarray(rec["true_speed"], float)) >= MIN_SPEED
     g_opt, f_pk = _true_optimum(rec, rig)
     runaway = (gam > 2.0 * g_opt) & moving
-    longest = max((b - a for a, b in _runs(runaway)), default=0) / rec.rate
+    longest = max((b - a for a, b in runs_of(runaway)), default=0) / rec.rate
     util = np.abs(np.asarray(rec["true_creep_force"], float)) / f_pk
     settled = np.zeros(t.size, bool)
-    for a, b in _runs(window):
+    for a, b in runs_of(window):
         settled[a:b] = t[a:b] >= t[a] + settle
     dev = np.abs(gam - g_opt)
     return {
@@ -405,11 +394,13 @@ def run_metrics(runs: dict[str, Recording], rig: Rig) -> dict[str, dict[str, flo
     return {n: control_metrics(r, rig, window) for n, r in runs.items()}
 
 
-def control_table(runs: dict[str, Recording], scenario: Scenario) -> tuple[list[str], list[list]]:
-    """(header, rows) of the figures of merit per configuration, the same window for all, and
-    the time to reach each speed step (thesis 4.6.2)."""
+def control_table(runs: dict[str, Recording], scenario: Scenario,
+                  metrics: dict[str, dict[str, float]] | None = None) -> tuple[list[str], list[list]]:  # fmt: skip
+    """(header, rows) of the figures of merit per configuration, the same window for all
+    (``metrics`` as run_metrics gives them, computed if not given), and the time to reach each
+    speed step (thesis 4.6.2)."""
     names = list(runs)
-    metrics = run_metrics(runs, scenario.rig)
+    metrics = metrics if metrics is not None else run_metrics(runs, scenario.rig)
     labels = (("peak creepage [%]", "peak_creepage", 100.0), ("longest gross slip [s]", "gross_slip_s", 1.0),
               ("adhesion utilisation (where both ask for more than the contact gives)", "utilisation", 1.0),
               ("|creepage - optimum| once settled [points]", "from_optimum_points", 1.0))  # fmt: skip
@@ -434,7 +425,8 @@ def compare_control(
     recordings, the metrics per configuration (for JSON) and the table."""
     runs = {m: run_closed_loop(scenario, estimator, settings, mode=m, delay=delay, slip_loop=slip_loop)
             for m in modes}  # fmt: skip
-    return runs, run_metrics(runs, scenario.rig), control_table(runs, scenario)
+    metrics = run_metrics(runs, scenario.rig)
+    return runs, metrics, control_table(runs, scenario, metrics)
 
 
 def control_figure(runs: dict[str, Recording], rig: Rig, title: str = ""):

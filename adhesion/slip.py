@@ -46,8 +46,7 @@ from adhesion.params import Rig
 from adhesion.tables import check_fields, from_table, spec
 
 # loop state vector
-(SS_ANGLE, SS_SPEED, SS_ACCEL, SS_WHEEL, SS_LIMIT, SS_ACTIVE, SS_READY, SS_SLIP, SS_SLIP_LAG, SS_WHEEL_LAG,
- N_SS) = range(11)  # fmt: skip
+SS_ANGLE, SS_SPEED, SS_ACCEL, SS_WHEEL, SS_LIMIT, SS_ACTIVE, SS_READY, SS_SLIP_LAG, SS_WHEEL_LAG, N_SS = range(10)
 # loop parameter vector
 (
     SP_MIN_SLIP,
@@ -177,7 +176,6 @@ def slip_loop_step(ss, sp, roller_count, motor_speed, torque_now, setpoint, ceil
     v_wheel = sp[SP_WHEEL_PER_MOTOR] * ss[SS_WHEEL]
     v_roller = sp[SP_ROLLER_RADIUS] * ss[SS_SPEED]
     slip = v_wheel - v_roller
-    ss[SS_SLIP] = slip
     # is the slip already falling back? (its rate through a first-order lag)
     falling = abs(slip) < abs(ss[SS_SLIP_LAG])
     lag = dt / (sp[SP_SLIP_TC] + dt)
