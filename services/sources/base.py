@@ -173,13 +173,13 @@ class CommandGate:
     def sent(self, t: float) -> None:
         """A batch whose newest sample is at t [s] has gone out (now, by the gate's clock)."""
         self.published_t = t
-        self._sent.append((t, self.clock()))
+        with self._lock:  # the subscriber's thread searches these
+            self._sent.append((t, self.clock()))
 
     def _latency(self, t: float, now: float) -> float | None:
-        """ms from sending the batch that held sample time t to now."""
-        times = [x[0] for x in self._sent]
-        i = bisect.bisect_left(times, t - 1e-9)
-        return 1000.0 * (now - self._sent[i][1]) if i < len(times) else None
+        """ms from sending the batch that held sample time t to now (called under the lock)."""
+        i = bisect.bisect_left(self._sent, t - 1e-9, key=lambda sent: sent[0])
+        return 1000.0 * (now - self._sent[i][1]) if i < len(self._sent) else None
 
     def limit(self) -> float:
         """The limit in force [N m]: the last fresh command's; the safe limit while a command path
