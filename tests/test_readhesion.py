@@ -175,3 +175,21 @@ def test_compare_control_command(tmp_path):
         capture_output=True, text=True, timeout=600, check=False,
     )  # fmt: skip
     assert proc.returncode == 2 and "c.toml: [slip_loop] ki: must lie in [0, 100000], got -3.0" in proc.stderr
+    for delay in ("-0.01", "nan"):
+        proc = subprocess.run([sys.executable, "-m", "services", "compare-control", "oil_patch", "--delay", delay],
+                              capture_output=True, text=True, timeout=600, check=False)  # fmt: skip
+        assert proc.returncode == 2 and f"--delay {float(delay)}: expected seconds in [0, 10)" in proc.stderr
+
+
+def test_compare_control_json_of_a_programme_that_never_slips(tmp_path):
+    """No slip episode, so no window to average utilisation over: null in the JSON, not a crash."""
+    out = tmp_path / "base.json"
+    proc = subprocess.run(
+        [sys.executable, "-m", "services", "compare-control", "ch5_base", "--set", "load.case=3", "--duration", "2",
+         "--out", str(tmp_path), "--json", str(out)],
+        capture_output=True, text=True, timeout=900, check=False,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(out.read_text())
+    assert doc["configurations"]["with"]["utilisation"] is None
+    assert 0.0 <= doc["configurations"]["with"]["peak_creepage"] < 0.01

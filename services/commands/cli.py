@@ -300,7 +300,7 @@ def cmd_compare_control(args) -> int:
         settings = settings_from_table(data.get("readhesion", {}), f"{args.config}: [readhesion]")
         loop = loop_from_table(data.get("slip_loop", {}), f"{args.config}: [slip_loop]")
     if not (args.delay >= 0 and args.delay < 10):
-        raise SystemExit(f"--delay {args.delay}: expected seconds in [0, 10)")
+        raise ParameterError(f"--delay {args.delay}: expected seconds in [0, 10)")
     print(f"running {scenario.name} without control, with it and with the slip loop alone, commands "
           f"{1000 * args.delay:g} ms late ...", file=sys.stderr)  # fmt: skip
     runs, metrics, (header, rows) = compare_control(scenario, settings=settings, delay=args.delay, slip_loop=loop)
@@ -314,7 +314,9 @@ def cmd_compare_control(args) -> int:
     with (out / f"{scenario.name}_control.csv").open("w", newline="") as fh:
         csv.writer(fh).writerows([header, *rows])
     if args.json:
-        doc = {"scenario": scenario.name, "delay_s": args.delay, "configurations": metrics}
+        # a figure with nothing to average over (no slip episode: no utilisation) is null
+        configurations = {m: {k: v if math.isfinite(v) else None for k, v in row.items()} for m, row in metrics.items()}
+        doc = {"scenario": scenario.name, "delay_s": args.delay, "configurations": configurations}
         Path(args.json).write_text(json.dumps(doc, indent=2, allow_nan=False, default=str) + "\n")
         print(f"figures as JSON     {args.json}", file=sys.stderr)
     fig = control_figure(runs, scenario.rig, title=scenario.description or scenario.name)
