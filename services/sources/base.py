@@ -40,7 +40,9 @@ class SourceStats:
     lapses: int = 0  # times the commands stopped and the safe limit took over
     unbounded: int = 0  # steps driven with no limit at all while a command path was configured (must stay 0)
     peak_creepage: float = math.nan  # -, the truth's largest |creepage| from 0.3 m/s up (simulated sources)
-    command_latency_ms: list = field(default_factory=list, repr=False)  # samples sent -> their command taken
+    # ms from sending samples to taking their command, the latest 100 000 commands (a bounded window)
+    command_latency_ms: collections.deque = field(default_factory=lambda: collections.deque(maxlen=100_000),
+                                                  repr=False)  # fmt: skip
 
     def latency_percentiles(self) -> dict[str, float]:
         """p50, p99 and max [ms] of the sample-to-command latency of the commands taken."""
@@ -166,7 +168,7 @@ class CommandGate:
             self._limit_at = self.clock()
             self.stats.commands += 1
             latency = self._latency(t, self._limit_at)
-            if latency is not None and len(self.stats.command_latency_ms) < 1_000_000:
+            if latency is not None:
                 self.stats.command_latency_ms.append(latency)
         return True
 
