@@ -55,8 +55,8 @@ MODES = ("without", "with", "fallback")
 @dataclass(frozen=True)
 class ReadhesionSettings:
     enabled: bool = True
-    safe_mu0: float = spec(0.03, unit="-", ge=0.001, le=1.0)  # friction of the safe limit (no speed signals)
-    safe_residual_ratio: float = spec(0.35, unit="-", ge=0.0, le=1.0)  # its D
+    safe_mu0: float = spec(slip.SAFE_MU0, unit="-", ge=0.001, le=1.0)  # friction of the safe limit (no speed signals)
+    safe_residual_ratio: float = spec(slip.SAFE_RESIDUAL_RATIO, unit="-", ge=0.0, le=1.0)  # its D
     stale_after: float = spec(0.05, unit="s", gt=0.0)  # an estimate older than this is stale
     creepage_ratio: float = spec(1.0, unit="-", ge=0.1, le=2.0)  # set point: this times the optimum creepage
     ceiling_margin: float = spec(2.0, unit="-", ge=1.0, le=10.0)  # ceiling: this times the peak force's torque
