@@ -5,7 +5,8 @@ given (the mismatch suite, :data:`MISMATCH_SUITE`), and on the model-plant progr
 For one recording, over the scored samples (after 0.5 s, leaving out 0.5 s after each
 friction step, where no estimator can know the new contact yet):
 
-- ``definite_share``: share of the scored time with a definite condition (not ``unknown``)
+- ``definite_share``: share of the scored time with a definite condition (certainty
+  ``definite``: not ``unknown``, nor a bound such as "low (uncertain)")
 - ``coverage``: of the definite time, the share in which the true mu0 lies within mu0 +- 2
   sigma (goal >= 0.90)
 - ``wrong_definite``: of the definite time, the share whose condition word differs from the
@@ -13,6 +14,9 @@ friction step, where no estimator can know the new contact yet):
 - ``median_z``: the median |error| / sigma over the definite time (about 0.67 for a
   calibrated Gaussian)
 - ``rms_definite``: mu0 RMS over the definite time
+- ``uncertain_share``: share of the scored time with an uncertain word ("low": low or very low)
+- ``uncertain_wrong``: of that time, the share in which neither the true mu0 nor the true
+  friction at the slip velocity (the adhesion available) lies within low adhesion
 - ``nis_window_p99``: the 99th percentile of the innovations' NIS averaged over 0.2 s (what a
   consistency monitor would see: about the number of measured channels when the model explains
   the data; a motor off its rig file shows, a curve or a load off it does not)
@@ -92,14 +96,16 @@ class Calibration:
     rms_definite: float
     scored_s: float
     nis_window_p99: float = math.nan
+    uncertain_share: float = 0.0
+    uncertain_wrong: float = math.nan
 
     def row(self) -> list:
         return [self.label, self.family, self.definite_share, self.coverage, self.wrong_definite, self.median_z,
-                self.rms_definite, self.nis_window_p99]  # fmt: skip
+                self.rms_definite, self.uncertain_share, self.uncertain_wrong, self.nis_window_p99]  # fmt: skip
 
 
 HEADER = ["recording", "family", "definite share", "coverage 2 sigma", "wrong definite", "median |err|/sigma",
-          "mu0 RMS definite", "NIS over 0.2 s, p99"]  # fmt: skip
+          "mu0 RMS definite", "uncertain share", "uncertain wrong", "NIS over 0.2 s, p99"]  # fmt: skip
 NIS_WINDOW = 0.2  # s
 
 
@@ -126,7 +132,10 @@ def calibration(rec: Recording, est: Recording, scenario: Scenario, label: str =
         raise ValueError("calibration: estimates must not be decimated (one row per sample)")
     scored = scored_mask(rec, scenario)
     words = np.asarray(est["condition"], dtype=object)
-    definite = scored & (words != "unknown")
+    certainty = np.asarray(est["certainty"], dtype=object) if "certainty" in est else np.where(
+        words == "unknown", "unknown", "definite")  # fmt: skip
+    definite = scored & (certainty == "definite")
+    uncertain = scored & (certainty == "uncertain")
     truth = np.asarray(rec["true_mu0"], float)
     mu0 = np.asarray(est["mu0"], float)
     sigma = np.asarray(est["mu0_std"], float)
@@ -134,21 +143,30 @@ def calibration(rec: Recording, est: Recording, scenario: Scenario, label: str =
     n_def = int(definite.sum())
     nan = math.nan
     nis_p99 = _nis_window_p99(est, scored, rec.rate)
+    n_scored = max(1, int(scored.sum()))
+    wet_above = (settings or ConditionSettings()).wet_above
+    true_mu = np.asarray(rec["true_mu"], float) if "true_mu" in rec else truth
+    bound_wrong = (truth[uncertain] >= wet_above) & (true_mu[uncertain] >= wet_above)
+    u_share = float(uncertain.sum() / n_scored)
+    u_wrong = float(np.mean(bound_wrong)) if uncertain.any() else nan
     if n_def == 0:
-        return Calibration(label, family, 0.0, nan, nan, nan, nan, float(scored.sum() / rec.rate), nis_p99)
+        return Calibration(label, family, 0.0, nan, nan, nan, nan, float(scored.sum() / rec.rate), nis_p99,
+                           u_share, u_wrong)  # fmt: skip
     covered = err[definite] <= 2.0 * sigma[definite]
     wrong = words[definite] != true_condition(truth[definite], settings)
     z = err[definite] / np.maximum(sigma[definite], 1e-12)
     return Calibration(
         label=label,
         family=family,
-        definite_share=float(n_def / max(1, int(scored.sum()))),
+        definite_share=float(n_def / n_scored),
         coverage=float(np.mean(covered)),
         wrong_definite=float(np.mean(wrong)),
         median_z=float(np.median(z)),
         rms_definite=float(np.sqrt(np.mean(err[definite] ** 2))),
         scored_s=float(scored.sum() / rec.rate),
         nis_window_p99=nis_p99,
+        uncertain_share=u_share,
+        uncertain_wrong=u_wrong,
     )
 
 
@@ -178,9 +196,14 @@ def family_rows(results: list[Calibration]) -> list[list]:
             return float(np.sum(vals[ok] * w[ok]) / np.sum(w[ok])) if ok.any() and np.sum(w[ok]) > 0 else math.nan
 
         share = float(np.mean([r.definite_share for r in group]))
+        u_share = float(np.mean([r.uncertain_share for r in group]))
+        u_w = np.array([r.uncertain_share * r.scored_s for r in group])
+        u_vals = np.array([r.uncertain_wrong for r in group], float)
+        ok = np.isfinite(u_vals) & (u_w > 0)
+        u_wrong = float(np.sum(u_vals[ok] * u_w[ok]) / np.sum(u_w[ok])) if ok.any() else math.nan
         nis = max((r.nis_window_p99 for r in group if math.isfinite(r.nis_window_p99)), default=math.nan)
         rows.append([f"{family} ({len(group)})", family, share, avg("coverage"), avg("wrong_definite"),
-                     avg("median_z"), avg("rms_definite"), nis])  # fmt: skip
+                     avg("median_z"), avg("rms_definite"), u_share, u_wrong, nis])  # fmt: skip
     return rows
 
 
@@ -189,7 +212,9 @@ def reliability(pairs: list[tuple[Recording, Recording, Scenario]], bins: int = 
     definite scored samples of all recordings."""
     sig, err = [], []
     for rec, est, sc in pairs:
-        m = scored_mask(rec, sc) & (np.asarray(est["condition"], dtype=object) != "unknown")
+        definite = (np.asarray(est["certainty"], dtype=object) == "definite") if "certainty" in est else (
+            np.asarray(est["condition"], dtype=object) != "unknown")  # fmt: skip
+        m = scored_mask(rec, sc) & definite
         sig.append(np.asarray(est["mu0_std"], float)[m])
         err.append(np.abs(np.asarray(est["mu0"], float) - np.asarray(rec["true_mu0"], float))[m])
     sig, err = np.concatenate(sig), np.concatenate(err)

@@ -2,8 +2,11 @@
 
 The condition is ``unknown`` while the uncertainty of mu0 is large: with little creepage the
 creep curve is nearly linear and does not depend on mu0 (the thesis's case 0), and mu0_std
-says so; unless the whole interval mu0 e^(+-2 sigma / mu0) lies in one band, or within low
-adhesion (low or very low: either way an alarm), which is known however wide it is.
+says so; unless the whole interval mu0 e^(+-2 sigma / mu0) lies in one band (definite), or
+within low adhesion (low or very low: either way an alarm), which is known however wide it is
+(the word "low" then, its certainty "uncertain"); in gross slip the adhesion available at the
+slip may tell that bound when mu0 cannot. While the filter's innovations say the model no
+longer explains the data (inconsistent), the condition is unknown.
 Otherwise the estimate is compared with thresholds (defaults: the geometric means of
 neighbouring conditions of thesis Table 2-1), with a band of hysteresis so the word does not
 flicker at a boundary.
@@ -21,6 +24,9 @@ from adhesion.tables import FieldError, check_fields, spec
 
 CONDITIONS = ("dry", "wet", "low", "very_low", "unknown")
 DRY, WET, LOW, VERY_LOW, UNKNOWN = range(5)
+# how much a condition word claims: the band itself, a bound ("low": low or very low), nothing
+CERTAINTIES = ("definite", "uncertain", "unknown")
+DEFINITE, UNCERTAIN, UNSURE = range(3)
 
 
 @dataclass(frozen=True)
@@ -57,73 +63,131 @@ def _level(mu0, thresholds):
 
 
 @njit(cache=True)
-def classify_codes(mu0, mu0_std, thresholds, hysteresis, limits, start):
-    """Condition codes for a sequence of estimates; ``start`` is the code before the first.
+def classify_codes(mu0, mu0_std, mu, mu_std, inconsistent, thresholds, hysteresis, limits, state):
+    """Condition and certainty codes for a sequence of estimates.
 
-    limits = (unknown_std, known_std, unknown_relative, known_relative)."""
-    out = np.empty(mu0.shape[0], dtype=np.int64)
-    state = start
+    mu, mu_std : the friction at the operating slip velocity (the adhesion available there) and
+        its standard deviation; NaN where not known.
+    inconsistent : 1 where the filter's innovations say the model does not explain the data.
+    limits = (unknown_std, known_std, unknown_relative, known_relative).
+    state = [code, tight]: the code before the first sample and whether mu0_std was within the
+        known limits (hysteresis between them); updated in place.
+    Certainty: DEFINITE where mu0 is known to the thresholds' precision or its whole interval
+    mu0 e^(+-2 sigma / mu0) lies in one band; UNCERTAIN where only a bound is known: the interval
+    lies within low adhesion (low or very low), or the adhesion available at the operating slip,
+    mu e^(2 sigma_mu / mu), lies below the wet threshold (gross slip, where mu0 and the curve's
+    shape are not told apart): the word is then "low", meaning low or very low.
+    """
+    n = mu0.shape[0]
+    codes = np.empty(n, dtype=np.int64)
+    cert = np.empty(n, dtype=np.int64)
     unknown_std, known_std, unknown_rel, known_rel = limits[0], limits[1], limits[2], limits[3]
-    for k in range(mu0.shape[0]):
+    code = int(state[0])
+    tight = state[1] != 0.0
+    for k in range(n):
         m = mu0[k]
         s = mu0_std[k]
-        if not (np.isfinite(m) and np.isfinite(s)) or m <= 0.0:
-            state = UNKNOWN
-            out[k] = state
+        if not (np.isfinite(m) and np.isfinite(s)) or m <= 0.0 or inconsistent[k] != 0.0:
+            code = UNKNOWN
+            tight = False
+            codes[k] = UNKNOWN
+            cert[k] = UNSURE
             continue
-        # known without the precision the thresholds ask for: the whole interval m e^(+-2 s/m)
-        # in one band, or within low adhesion (low or very low, either way an alarm)
+        if tight:
+            tight = not (s > unknown_std or s > unknown_rel * m)
+        else:
+            tight = s < known_std and s < known_rel * m
         r = 2.0 * s / m
         lo = _level(m * math.exp(r), thresholds)  # level codes grow as mu0 falls
         hi = _level(m * math.exp(-r), thresholds)
-        bounded = lo == hi or lo >= LOW
-        if state == UNKNOWN:
-            if s < known_std and s < known_rel * m:
-                state = _level(m, thresholds)
-            elif bounded:
-                state = lo  # what the interval is sure of: low, not very low, if it spans both
-        elif (s > unknown_std or s > unknown_rel * m) and not bounded:
-            state = UNKNOWN
-        else:
+        c = DEFINITE
+        if tight:
             new = _level(m, thresholds)
-            if abs(new - state) > 1:
-                state = new  # a jump over a whole band is no flicker
-            elif new != state:
+            if code == UNKNOWN or abs(new - code) > 1:
+                code = new  # a jump over a whole band is no flicker
+            elif new != code:
                 # the threshold between adjacent levels j and j + 1 is thresholds[j]
-                thr = thresholds[min(new, state)]
-                if new < state and m > thr * (1.0 + hysteresis):
-                    state = new
-                elif new > state and m < thr * (1.0 - hysteresis):
-                    state = new
-        out[k] = state
-    return out
+                thr = thresholds[min(new, code)]
+                if new < code and m > thr * (1.0 + hysteresis):
+                    code = new
+                elif new > code and m < thr * (1.0 - hysteresis):
+                    code = new
+            if code >= LOW and lo != hi and lo >= LOW:
+                code = LOW  # precise, but at the boundary within low adhesion: low or very low
+                c = UNCERTAIN
+        elif lo == hi:
+            code = lo
+        elif lo >= LOW:
+            code = LOW
+            c = UNCERTAIN
+        elif np.isfinite(mu[k]) and np.isfinite(mu_std[k]) and 0.0 < mu[k] and (
+                mu[k] * math.exp(2.0 * mu_std[k] / mu[k]) <= thresholds[1]):  # fmt: skip
+            code = LOW
+            c = UNCERTAIN
+        else:
+            code = UNKNOWN
+            c = UNSURE
+        codes[k] = code
+        cert[k] = c
+    state[0] = code
+    state[1] = 1.0 if tight else 0.0
+    return codes, cert
 
 
 class ConditionClassifier:
-    """Streaming classifier: feed estimates in order, get condition words."""
+    """Streaming classifier: feed estimates in order, get condition words and their certainty."""
 
     def __init__(self, settings: ConditionSettings | None = None):
         self.settings = s = settings or ConditionSettings()
         self.thresholds = np.array([s.dry_above, s.wet_above, s.low_above])
-        self.state = UNKNOWN
+        self.limits = np.array([s.unknown_std, s.known_std, s.unknown_relative, s.known_relative])
+        self._state = np.array([float(UNKNOWN), 0.0])
+
+    @property
+    def state(self) -> int:
+        """The code of the latest condition."""
+        return int(self._state[0])
+
+    def judge_codes(self, mu0, mu0_std, mu=None, mu_std=None, inconsistent=None) -> tuple[np.ndarray, np.ndarray]:
+        """(condition codes, certainty codes), one per estimate (see :func:`classify_codes`)."""
+        mu0 = np.asarray(mu0, float)
+        nan = np.full(mu0.shape, np.nan)
+        return classify_codes(
+            mu0,
+            np.asarray(mu0_std, float),
+            nan if mu is None else np.asarray(mu, float),
+            nan if mu_std is None else np.asarray(mu_std, float),
+            np.zeros(mu0.shape) if inconsistent is None else np.asarray(inconsistent, float),
+            self.thresholds,
+            self.settings.hysteresis,
+            self.limits,
+            self._state,
+        )
+
+    def judge(self, mu0, mu0_std, mu=None, mu_std=None, inconsistent=None) -> tuple[np.ndarray, np.ndarray]:
+        """(condition words, certainty words: 'definite', 'uncertain', 'unknown')."""
+        codes, cert = self.judge_codes(mu0, mu0_std, mu, mu_std, inconsistent)
+        return _WORDS[codes], _CERTAINTY_WORDS[cert]
 
     def codes(self, mu0, mu0_std) -> np.ndarray:
-        s = self.settings
-        limits = np.array([s.unknown_std, s.known_std, s.unknown_relative, s.known_relative])
-        codes = classify_codes(
-            np.asarray(mu0, float), np.asarray(mu0_std, float), self.thresholds, s.hysteresis, limits, self.state
-        )
-        if codes.size:
-            self.state = int(codes[-1])
-        return codes
+        return self.judge_codes(mu0, mu0_std)[0]
 
     def words(self, mu0, mu0_std) -> np.ndarray:
-        return np.array(CONDITIONS, dtype=object)[self.codes(mu0, mu0_std)]
+        return _WORDS[self.codes(mu0, mu0_std)]
+
+
+_WORDS = np.array(CONDITIONS, dtype=object)
+_CERTAINTY_WORDS = np.array(CERTAINTIES, dtype=object)
 
 
 def classify(mu0, mu0_std, settings: ConditionSettings | None = None) -> np.ndarray:
     """Condition words ('dry', 'wet', 'low', 'very_low', 'unknown') for arrays of estimates."""
     return ConditionClassifier(settings).words(mu0, mu0_std)
+
+
+def shown(condition: str, certainty: str) -> str:
+    """The condition as a person reads it: 'low (uncertain)' where only a bound is known."""
+    return f"{condition} (uncertain)" if certainty == "uncertain" and condition != "unknown" else condition
 
 
 @dataclass(frozen=True)

@@ -91,9 +91,10 @@ def time_many(rec, rig, settings, axles: int, repeats: int) -> float:
     for _ in range(repeats):
         X = np.tile(est.x, (axles, 1))
         PP = np.tile(est.P, (axles, 1, 1))
+        MON = np.tile(est.mon, (axles, 1))
         out = np.empty((axles, len(t), N_OUT))
         t0 = time.perf_counter()
-        loops.run_batch_many(est.parts, Z, R, U, t, X, PP, out)
+        loops.run_batch_many(est.parts, Z, R, U, t, X, PP, MON, out)
         rates.append(axles * len(t) / (time.perf_counter() - t0))
     return statistics.median(rates)
 

@@ -83,9 +83,12 @@ def test_roller_encoder_lost_in_the_estimator(base_run):
     kinds = [(e.event, e.detail) for e in evs]
     assert ("onset", "roller_encoder") in kinds and ("clearance", "roller_encoder") in kinds
     assert ("reinitialised", "roller encoder back") in kinds
-    # recovered: the last estimates are definite again and near the truth
+    # recovered: the last estimates say what they said before the fault (this contact is barely
+    # excited: unknown), and are near the truth
+    before = [e for t, e, _ in hist if 1.5 < t < 2.0][-1]
     end = hist[-1][1]
     assert not end.degraded and end.faults == ()
+    assert (end.condition, end.certainty) == (before.condition, before.certainty)
     assert end.mu0 == pytest.approx(rec["true_mu0"][-1], abs=0.03)
 
 

@@ -33,10 +33,15 @@ from adhesion.estimators.model import (
     F_D_LOW,
     F_FN_STD,
     F_FORM,
+    F_INFLATE,
     F_INVERTER_RATE,
+    F_MEMORY_RATE,
     F_MU_MAX,
     F_MU_MIN,
     F_MU_VAR_MAX,
+    F_NIS_HIGH,
+    F_NIS_LOW,
+    F_NIS_WINDOW,
     F_ORDER,
     F_SLOPE_STD,
     F_TL_MAX,
@@ -124,15 +129,21 @@ class EstimatorSettings:
     kappa: float = spec(0.0, unit="-")
     gate: float = spec(0.0, unit="-", ge=0.0)  # reject innovations beyond gate standard deviations (0: never)
     # what the rig file does not know, carried into mu0_std (not into the filter's state): see
-    # steps.mu0_std_of and ../IDENTIFIABILITY notes
-    # creep force per creepage (F_N, k_A, the drive's torque) known to this: off until the filter
-    # keeps what an excitation taught it (applied as is, it erases that when the contact rests)
-    model_slope_rel_std: float = spec(0.0, unit="-", ge=0.0, le=1.0)
+    # steps.mu0_std_of and IDENTIFIABILITY.md. The creep force per creepage known to this
+    # (Polach's k_A 0.6..1 and k_S 0.2..0.4 of contaminants, F_N, the drive's torque constant):
+    model_slope_rel_std: float = spec(0.25, unit="-", ge=0.0, le=1.0)
     normal_force_rel_std: float = spec(0.1, unit="-", ge=0.0, le=1.0)  # the normal force not what was set
-    # the curve's shape in gross slip: D a contaminant may have and B within [B / s, B s]; off
-    # (the filter's own D, B known) until the condition word in gross slip follows mu(w)
-    residual_ratio_range: tuple[float, float] | None = spec(None, unit="-")
-    friction_decay_spread: float = spec(1.0, unit="-", ge=1.0, le=10.0)
+    # the curve's shape in gross slip: the D a contaminant may have (thesis Table 2-1: 0.1..0.6;
+    # None: the filter's own D) and B within [B / s, B s] (s = 1: B known)
+    residual_ratio_range: tuple[float, float] | None = spec((0.1, 0.6), unit="-")
+    friction_decay_spread: float = spec(2.0, unit="-", ge=1.0, le=10.0)
+    # the consistency monitor (steps.watch): the NIS per measured channel averaged over the
+    # window; inconsistent beyond nis_high until below nis_low, the variance of ln mu0 growing
+    # at inconsistent_inflation meanwhile
+    nis_window: float = spec(0.2, unit="s", gt=0.0)
+    nis_high: float = spec(1.6, unit="-", gt=0.0)
+    nis_low: float = spec(1.2, unit="-", gt=0.0)
+    inconsistent_inflation: float = spec(1.0, unit="1/s", ge=0.0)
     encoder_speed_variance: float | None = spec(None, unit="(rad/s)^2", gt=0.0)  # None: from the recording's quantum
     overrides_q: dict[str, float] = field(default_factory=dict)  # state name -> process noise rate [unit^2/s]
     overrides_r: dict[str, float] = field(default_factory=dict)  # column name -> measurement variance [unit^2]
@@ -146,6 +157,8 @@ class EstimatorSettings:
             if not 0.0 <= lo < hi <= 1.0:
                 raise FieldError("residual_ratio_range", f"need 0 <= low < high <= 1, got {self.residual_ratio_range}",
                                  "estimator")  # fmt: skip
+        if not self.nis_low <= self.nis_high:
+            raise FieldError("nis_low", f"{self.nis_low} must not exceed nis_high {self.nis_high}", "estimator")
         if not self.mu0_min <= self.mu0_initial <= self.mu0_max:
             raise FieldError("mu0_initial", f"{self.mu0_initial} must lie in [mu0_min, mu0_max]", "estimator")
 
@@ -194,7 +207,12 @@ class KalmanEstimator(GaussianEstimate):
         # no range: D as the filter has it (the spread term then comes from B alone)
         fp[F_D_LOW], fp[F_D_HIGH] = s.residual_ratio_range or (-1.0, -1.0)
         fp[F_B_SPREAD] = s.friction_decay_spread
+        fp[F_NIS_WINDOW], fp[F_NIS_HIGH], fp[F_NIS_LOW] = s.nis_window, s.nis_high, s.nis_low
+        fp[F_INFLATE] = s.inconsistent_inflation
+        # the excitation memory forgets as the filter's random walk of ln mu0 does
+        fp[F_MEMORY_RATE] = s.log_mu0_rate if self.form == COMPACT else s.mu0_rate / s.mu0_initial**2
         self.fp = fp
+        self.mon = steps.new_monitor(fp)
         kp = np.zeros(N_K)
         kp[K_ALPHA], kp[K_BETA], kp[K_KAPPA], kp[K_GATE] = s.alpha, s.beta, s.kappa, s.gate
         self.kp = kp
@@ -215,7 +233,7 @@ class KalmanEstimator(GaussianEstimate):
     def parts(self) -> FilterParts:
         """The filter as the compiled steps take it (its arrays, not copies)."""
         return FilterParts(self.kind, self.x, self.P, self.x_safe, self.P0, self.noise, self.weights, self.kp,
-                           self.p, self.fp, self.soc, self.ws, self.uw)  # fmt: skip
+                           self.p, self.fp, self.soc, self.mon, self.ws, self.uw)  # fmt: skip
 
     # --- the explicit interface -------------------------------------------------------------
 
@@ -229,6 +247,7 @@ class KalmanEstimator(GaussianEstimate):
         self.x = initial_state(self.rig, self.settings, self.form, z)
         self.P = self.P0.copy()
         self.x_safe = self.x.copy()
+        steps.reset_monitor(self.mon, self.fp, quiet=self.settings.warmup)
 
     def restart_friction(self) -> None:
         """Forget what was learnt of mu0 (and D): back to their priors, uncorrelated with the rest.
@@ -250,6 +269,7 @@ class KalmanEstimator(GaussianEstimate):
                 self.P[:, i] = 0.0
                 self.P[i, i] = self.P0[i, i]
         self.x_safe[:] = self.x
+        steps.reset_monitor(self.mon, self.fp, memory_only=True)
 
     def predict(self, u: np.ndarray, dt: float, u_next: np.ndarray | None = None) -> bool:
         """Propagate mean and covariance over dt [s] from the stator voltage u = (u_a, u_b) [V]
@@ -322,7 +342,8 @@ class KalmanEstimator(GaussianEstimate):
         out = np.empty(N_DERIVED)
         derived(self.x, self.p, self.fp, out)
         d = dict(zip(DERIVED_NAMES, map(float, out), strict=True))
-        d["mu0_std"] = float(steps.mu0_std_of(self.x, self.P, self.fp, self.p))
+        d["mu0_std"] = float(steps.mu0_std_of(self.x, self.P, self.fp, self.p, self.mon[steps.MON_MODEL]))
+        d["mu_std"] = float(steps.mu_std_of(self.x, self.P, self.fp, self.p, self.mon[steps.MON_MODEL]))
         return d
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from adhesion.estimators.steps import N_DERIVED, step_state, write_output
+from adhesion.estimators.steps import N_DERIVED, step_state, watch, write_output
 
 
 @njit(cache=True, error_model="numpy")
@@ -32,14 +32,16 @@ def run_batch(f, Z, R, U, T, out):
         dt = T[k] - T[k - 1] if k > 0 else 0.0
         hold_voltage(U, k, uu)
         nis, rejected, fault = step_state(f.x, f.P, f.x_safe, f, Z[k], R[k], uu, dt)
-        write_output(out[k], f.x, f.P, nis, rejected, fault, f.p, f.fp, scratch)
+        watch(f.x, f.P, Z[k], f.soc, nis, rejected, fault, dt, f.fp, f.p, f.mon)
+        write_output(out[k], f.x, f.P, nis, rejected, fault, f.p, f.fp, scratch, f.mon)
 
 
 @njit(cache=True, error_model="numpy")
-def run_batch_many(f, Z, R, U, T, X, PP, out):
+def run_batch_many(f, Z, R, U, T, X, PP, MON, out):
     """N independent filters (axles) of the same settings advanced sample by sample, as a train's
-    estimator would: Z (A, N, N_CH), R (A, N, N_CH), U (A, N, 2), T (N), X (A, n), PP (A, n, n);
-    out (A, N, N_OUT). The work arrays of ``f`` serve the axles in turn; f's own state is unused."""
+    estimator would: Z (A, N, N_CH), R (A, N, N_CH), U (A, N, 2), T (N), X (A, n), PP (A, n, n),
+    MON (A, N_MON) their monitors (steps.watch); out (A, N, N_OUT). The work arrays of ``f``
+    serve the axles in turn; f's own state is unused."""
     n_axles = X.shape[0]
     safe = X.copy()
     scratch = np.empty(N_DERIVED)
@@ -52,4 +54,5 @@ def run_batch_many(f, Z, R, U, T, X, PP, out):
         for a in range(n_axles):
             hold_voltage(U[a], k, uu[a])
             nis, rejected, fault = step_state(X[a], PP[a], safe[a], f, Z[a, k], R[a, k], uu[a], dt)
-            write_output(out[a, k], X[a], PP[a], nis, rejected, fault, f.p, f.fp, scratch)
+            watch(X[a], PP[a], Z[a, k], f.soc, nis, rejected, fault, dt, f.fp, f.p, MON[a])
+            write_output(out[a, k], X[a], PP[a], nis, rejected, fault, f.p, f.fp, scratch, MON[a])

@@ -128,7 +128,8 @@ STATE_OF_CHANNEL = {
 
 # filter settings vector
 (F_FORM, F_D, F_MU_MIN, F_MU_MAX, F_MU_VAR_MAX, F_TL_MAX, F_ORDER, F_INVERTER_RATE, F_SLOPE_STD, F_FN_STD,
- F_D_LOW, F_D_HIGH, F_B_SPREAD, N_F) = range(14)  # fmt: skip
+ F_D_LOW, F_D_HIGH, F_B_SPREAD, F_NIS_WINDOW, F_NIS_HIGH, F_NIS_LOW, F_INFLATE, F_MEMORY_RATE,
+ N_F) = range(19)  # fmt: skip
 
 MAX_SUBSTEPS = 64
 

@@ -22,7 +22,17 @@ from adhesion.estimators.filters import (
     KalmanEstimator,
 )
 from adhesion.estimators.model import CH_THETA_R, CH_W_R, N_CH
-from adhesion.estimators.steps import DERIVED_NAMES, N_OUT, O_FAULT, O_MU0_STD, O_NIS
+from adhesion.estimators.replay import hold_unknown_while_warm, judge_rows
+from adhesion.estimators.steps import (
+    DERIVED_NAMES,
+    N_OUT,
+    O_FAULT,
+    O_INCONSISTENT,
+    O_MU0_STD,
+    O_MU_STD,
+    O_NIS,
+    O_NIS_WINDOW,
+)
 from adhesion.faults import FaultSettings, SignalMonitor
 from adhesion.params import Rig
 
@@ -34,7 +44,9 @@ DIVERGENCE_NIS = 1000.0  # median normalised innovation squared beyond which the
 @dataclass(frozen=True)
 class FilterEvent:
     t: float  # s, sample time
-    event: str  # "reinitialised", "covariance_restart", or a sensor fault's "onset"/"clearance"
+    # "reinitialised", "covariance_restart", "model_inconsistent" / "model_consistent", or a
+    # sensor fault's "onset" / "clearance"
+    event: str
     detail: str  # what happened, for a person
 
 
@@ -45,7 +57,8 @@ class Latest:
     t: float = math.nan  # s
     mu0: float = math.nan
     mu0_std: float = math.inf
-    mu: float = math.nan
+    mu: float = math.nan  # the friction at the operating slip velocity: the adhesion available there
+    mu_std: float = math.inf
     creepage: float = math.nan
     creep_force: float = math.nan  # N
     t_e: float = math.nan  # N m
@@ -54,6 +67,9 @@ class Latest:
     omega_motor: float = math.nan  # rad/s
     residual_ratio: float = math.nan  # D of the friction law
     condition: str = "unknown"
+    certainty: str = "unknown"  # "definite", "uncertain" (the word is a bound: low = low or very low), "unknown"
+    inconsistent: bool = False  # the innovations say the model does not explain the data
+    nis_window: float = math.nan  # NIS per measured channel over the monitor's window (about 1: consistent)
     degraded: bool = False  # no roller speed, or a sensor fault: no definite condition
     faults: tuple[str, ...] = ()  # active sensor faults (adhesion.faults)
 
@@ -101,6 +117,7 @@ class OnlineEstimator:
         self.reinitialisations = 0
         self._tail: deque = deque()  # (times, NIS) of the batches in the last DIVERGENCE_WINDOW
         self._last_z: np.ndarray | None = None
+        self._inconsistent = 0.0  # the consistency monitor's flag after the last batch
 
     @property
     def faults(self) -> int:
@@ -169,22 +186,40 @@ class OnlineEstimator:
             self.reinitialise("roller encoder back")
         out = self._process(clean)
         self._watch_divergence(np.asarray(batch["t"], float), out)
-        words = self.classifier.words(out[:, 0], out[:, O_MU0_STD])
-        if self.degraded:
-            words[:] = "unknown"
-        self._words = words
+        words, certainty = judge_rows(self.classifier, out, self.degraded)
+        self._words, self._certainty = words, certainty
+        self._watch_consistency(np.asarray(batch["t"], float), out)
         last = out[-1]
         d = dict(zip(DERIVED_NAMES, map(float, last[: len(DERIVED_NAMES)]), strict=True))
         self.latest = Latest(
             t=float(batch["t"][-1]),
             mu0_std=float(last[O_MU0_STD]),
+            mu_std=float(last[O_MU_STD]),
             condition=str(words[-1]),
+            certainty=str(certainty[-1]),
+            inconsistent=bool(last[O_INCONSISTENT] == 1.0),
+            nis_window=float(last[O_NIS_WINDOW]),
             degraded=self.degraded,
             faults=tuple(sorted(self.monitor.active)),
             residual_ratio=self.residual_ratio(),
             **d,
         )
         return out
+
+    def _watch_consistency(self, t: np.ndarray, out: np.ndarray) -> None:
+        """An event when the innovations stop (or start again) to be explained by the model."""
+        flag = np.nan_to_num(out[:, O_INCONSISTENT])
+        changes = np.flatnonzero(np.diff(np.concatenate([[self._inconsistent], flag])))
+        for k in changes:
+            ratio = float(out[k, O_NIS_WINDOW])
+            if flag[k]:
+                detail = (f"NIS per channel {ratio:.2f} over {self.settings.nis_window:g} s (above "
+                          f"{self.settings.nis_high:g}): the model does not explain the data")  # fmt: skip
+                self.events.append(FilterEvent(float(t[k]), "model_inconsistent", detail))
+            else:
+                detail = f"NIS per channel {ratio:.2f} (below {self.settings.nis_low:g}): consistent again"
+                self.events.append(FilterEvent(float(t[k]), "model_consistent", detail))
+        self._inconsistent = float(flag[-1])
 
     def _watch_divergence(self, t: np.ndarray, out: np.ndarray) -> None:
         restarts = out[:, O_FAULT]
@@ -233,7 +268,7 @@ class OnlineEstimator:
                     friction_restart_at=None if self._warm else self._warm_until)  # fmt: skip
         if not self._warm:
             cold = t < self._warm_until - TIME_TOLERANCE
-            out[cold, O_MU0_STD] = np.maximum(out[cold, O_MU0_STD], self.settings.mu0_prior_std)
+            hold_unknown_while_warm(out, cold, self.settings.mu0_prior_std)
             self._warm = not cold[-1]
         self._last_t = t[-1]
         if np.all(np.isfinite(u[-1])):
@@ -248,6 +283,11 @@ class OnlineEstimator:
     def conditions(self) -> np.ndarray:
         """Condition words of the last batch, one per sample."""
         return self._words
+
+    @property
+    def certainty(self) -> np.ndarray:
+        """Certainty words of the last batch's conditions (detect.CERTAINTIES), one per sample."""
+        return self._certainty
 
     def residual_ratio(self) -> float:
         """D of the filter's friction law (its estimate in the compact formulation)."""

@@ -18,7 +18,19 @@ from adhesion.estimators.filters import (
     measurement_variances,
 )
 from adhesion.estimators.model import CH_T_LOAD, CH_THETA_R, CH_W_R, N_CH
-from adhesion.estimators.steps import DERIVED_NAMES, N_OUT, O_FAULT, O_MU0, O_MU0_STD, O_NIS, O_REJECTED
+from adhesion.estimators.steps import (
+    DERIVED_NAMES,
+    N_OUT,
+    O_FAULT,
+    O_INCONSISTENT,
+    O_MU,
+    O_MU0,
+    O_MU0_STD,
+    O_MU_STD,
+    O_NIS,
+    O_NIS_WINDOW,
+    O_REJECTED,
+)
 from adhesion.params import ParameterError, Rig
 from adhesion.recording import REQUIRED_SAMPLE_COLUMNS, Recording, RecordingError
 from adhesion.units import check_recording_units
@@ -175,26 +187,46 @@ def _run_over(est: KalmanEstimator, z, r, u, t, counts: bool, warmup: float, pri
             progress(stop, n)
     # during the warm-up the friction is not known, whatever the filter says
     warm = int(np.searchsorted(t, warm_until - TIME_TOLERANCE))
-    out[first:warm, O_MU0_STD] = np.maximum(out[first:warm, O_MU0_STD], prior_std)
+    hold_unknown_while_warm(out, slice(first, warm), prior_std)
     return out
 
 
+def hold_unknown_while_warm(out: np.ndarray, rows, prior_std: float) -> None:
+    """The ``rows`` (a slice or mask) of ``out`` in the warm-up: the friction not known, whatever
+    the filter says."""
+    for col in (O_MU0_STD, O_MU_STD):
+        out[rows, col] = np.maximum(out[rows, col], prior_std)
+
+
 def _estimate_columns(t, out, every: int, classifier: ConditionClassifier, degraded: bool) -> dict[str, np.ndarray]:
-    """RECORDING.md's estimate columns in their order, then omega_motor, nis and fault."""
+    """RECORDING.md's estimate columns in their order, then mu_std, certainty, omega_motor, the
+    innovations' health (nis, nis_window, inconsistent) and fault."""
     keep = slice(None, None, every)
     cols: dict[str, np.ndarray] = {"t": t[keep]}
     for i, name in enumerate(DERIVED_NAMES):
         cols[name] = out[keep, i]
     cols["mu0_std"] = out[keep, O_MU0_STD]
-    words = classifier.words(out[:, O_MU0], out[:, O_MU0_STD])
-    if degraded:
-        # without the roller speed the creepage rests on the model alone (thesis 5.4: z3 drifts),
-        # so no definite condition is given; mu0 is still written, to show what it does
-        words[:] = "unknown"
+    words, certainty = judge_rows(classifier, out, degraded)
     cols["condition"] = words[keep]
+    cols["mu_std"] = out[keep, O_MU_STD]
+    cols["certainty"] = certainty[keep]
     cols["nis"] = out[keep, O_NIS]
+    cols["nis_window"] = out[keep, O_NIS_WINDOW]
+    cols["inconsistent"] = np.nan_to_num(out[keep, O_INCONSISTENT]).astype(np.int64)
     cols["fault"] = out[keep, O_FAULT].astype(np.int64)
     order = ("t", "mu0", "mu0_std", "mu", "creepage", "creep_force", "t_e", "t_load", "omega_roller", "condition")
     ordered = {k: cols[k] for k in order}
     ordered.update({k: v for k, v in cols.items() if k not in ordered})
     return ordered
+
+
+def judge_rows(classifier: ConditionClassifier, out: np.ndarray, degraded: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Condition and certainty words of filter output rows (replay and online alike)."""
+    words, certainty = classifier.judge(out[:, O_MU0], out[:, O_MU0_STD], out[:, O_MU], out[:, O_MU_STD],
+                                        np.nan_to_num(out[:, O_INCONSISTENT]))  # fmt: skip
+    if degraded:
+        # without the roller speed the creepage rests on the model alone (thesis 5.4: z3 drifts),
+        # so no definite condition is given; mu0 is still written, to show what it does
+        words[:] = "unknown"
+        certainty[:] = "unknown"
+    return words, certainty

@@ -34,9 +34,14 @@ from adhesion.estimators.model import (
     F_D_LOW,
     F_FN_STD,
     F_FORM,
+    F_INFLATE,
+    F_MEMORY_RATE,
     F_MU_MAX,
     F_MU_MIN,
     F_MU_VAR_MAX,
+    F_NIS_HIGH,
+    F_NIS_LOW,
+    F_NIS_WINDOW,
     F_SLOPE_STD,
     F_TL_MAX,
     MAX_SUBSTEPS,
@@ -60,10 +65,10 @@ from adhesion.plant import P_B, creep_force_of, creepage_of, rolling_speed
 K_ALPHA, K_BETA, K_KAPPA, K_GATE, N_K = range(5)
 # per-sample outputs of the batch loops: the derived quantities of model.derived, then the health
 OUTPUT_NAMES = ("mu0", "mu", "creepage", "creep_force", "t_e", "t_load", "omega_roller", "omega_motor",
-                "mu0_std", "nis", "rejected", "fault")  # fmt: skip
+                "mu0_std", "mu_std", "nis", "nis_window", "inconsistent", "rejected", "fault")  # fmt: skip
 OUTPUT_INDEX = {name: i for i, name in enumerate(OUTPUT_NAMES)}
 (O_MU0, O_MU, O_CREEPAGE, O_CREEP_FORCE, O_T_E, O_T_LOAD, O_OMEGA_ROLLER, O_OMEGA_MOTOR,
- O_MU0_STD, O_NIS, O_REJECTED, O_FAULT) = range(len(OUTPUT_NAMES))  # fmt: skip
+ O_MU0_STD, O_MU_STD, O_NIS, O_NIS_WINDOW, O_INCONSISTENT, O_REJECTED, O_FAULT) = range(len(OUTPUT_NAMES))  # fmt: skip
 N_OUT = len(OUTPUT_NAMES)
 N_DERIVED = O_MU0_STD  # the leading outputs that model.derived writes
 DERIVED_NAMES = OUTPUT_NAMES[:N_DERIVED]  # RECORDING.md's estimate quantities a state gives, in the outputs' order
@@ -127,6 +132,7 @@ class FilterParts(NamedTuple):
     p: np.ndarray  # plant parameters (plant.plant_parameters)
     fp: np.ndarray  # (N_F,) model settings (model.F_*)
     soc: np.ndarray  # (N_CH,) int, the state of each channel used (-1: not used)
+    mon: np.ndarray  # (N_MON,) consistency monitor and excitation memory (watch)
     ws: PredictWork
     uw: UpdateWork
 
@@ -365,64 +371,192 @@ def guard_state(x, P, fp):
 
 
 @njit(cache=True, error_model="numpy")
-def mu0_std_of(x, P, fp, p):
-    """Standard deviation of mu0: the filter's own (by the delta method from log mu0 in the
-    compact formulation), with what the rig file cannot know added in quadrature (in log mu0):
+def model_variance(x, fp, p):
+    """What the rig file's uncertain creep curve leaves of ln mu0 at this state, in quadrature:
+    the normal force known to a relative sigma_FN and the curve's slope (Polach's k_A and k_S,
+    the drive's torque constant) to sigma_C. The force is F = F_N mu0 f(c gamma / mu0), so with
+    eta = d ln F / d ln gamma, the curve's local log-slope, a relative error e of F_N moves the
+    mu0 that explains a measured force by e / (1 - eta) and one of the slope c by e eta / (1 - eta):
+    var = (sigma_FN^2 + sigma_C^2 eta^2) / (1 - eta)^2. Near the origin the curve is linear
+    (eta -> 1) and does not tell mu0 at all (unexcited: unknown); at the peak eta = 0 and only
+    F_N counts; past it (eta < 0) the force tells mu0 well. (For small departures delta from
+    the initial slope, 1 - eta = 2 delta: IDENTIFIABILITY.md's ln mu0 = const - ln(delta) / 2.)"""
+    if fp[F_SLOPE_STD] <= 0.0 and fp[F_FN_STD] <= 0.0:
+        return 0.0
+    form = int(fp[F_FORM])
+    w_m = x[ix_w_m(form)]
+    w_r = x[ix_w_r(form)]
+    gamma = abs(creepage_of(w_m, w_r, p))
+    v = rolling_speed(w_m, w_r, p)
+    mu0 = mu0_of(x, fp)
+    d = residual_ratio_of(x, fp)
+    eta = 1.0
+    if gamma > 1e-5:
+        f = abs(creep_force_of(gamma, v, mu0, d, p))
+        f_up = abs(creep_force_of(gamma * _ETA_STEP, v, mu0, d, p))
+        if f > 0.0 and f_up > 0.0:
+            eta = math.log(f_up / f) / math.log(_ETA_STEP)
+    flat = max(1.0 - eta, 1e-3)
+    var = (fp[F_FN_STD] ** 2 + (fp[F_SLOPE_STD] * eta) ** 2) / (flat * flat)
+    return min(var, fp[F_MU_VAR_MAX])
 
-    - the slope of the creep curve (F_N, Polach's k_A and k_S, the drive's torque) known to a
-      relative sigma_C: in adhesion mu0 shows only in the curve's small departure delta from
-      its initial slope, ln mu0 = const - ln(delta) / 2, so sigma_C / (2 delta), which is large
-      near the origin (unexcited: the condition becomes unknown) and small past the peak;
-    - the normal force known to a relative sigma_FN: the level of mu0 scales with it;
-    - the curve's shape: the data fix mu(w) = mu0 ((1 - D) e^{-B w} + D) at the slip velocity w,
-      so over the admissible D (F_D_LOW..F_D_HIGH) and B (/ and x F_B_SPREAD) the spread of
-      ln mu0 = ln mu(w) - ln g(D, B), taken as +-2 sigma (nothing in adhesion, where g -> 1).
-    """
+
+_ETA_STEP = 1.01  # the relative step of creepage over which the curve's log-slope is taken
+
+
+@njit(cache=True, error_model="numpy")
+def _shape_variance(x, fp, p):
+    """The curve's shape in gross slip: the data fix mu(w) = mu0 ((1 - D) e^{-B w} + D) at the
+    slip velocity w, so over the admissible D (F_D_LOW..F_D_HIGH) and B (/ and x F_B_SPREAD) the
+    spread of ln mu0 = ln mu(w) - ln g(D, B), taken as +-2 sigma (nothing in adhesion, g -> 1)."""
+    if not (fp[F_D_LOW] >= 0.0 or fp[F_B_SPREAD] > 1.0):
+        return 0.0
+    form = int(fp[F_FORM])
+    w_m = x[ix_w_m(form)]
+    w_r = x[ix_w_r(form)]
+    w = abs(creepage_of(w_m, w_r, p) * rolling_speed(w_m, w_r, p))
+    d = residual_ratio_of(x, fp)
+    b = p[P_B]
+    ref = math.log((1.0 - d) * math.exp(-b * w) + d)
+    spread = 0.0
+    d_low = fp[F_D_LOW] if fp[F_D_LOW] >= 0.0 else d
+    d_high = fp[F_D_HIGH] if fp[F_D_HIGH] >= 0.0 else d
+    for dc in (d_low, d_high):
+        for bc in (b / fp[F_B_SPREAD], b * fp[F_B_SPREAD]):
+            s = abs(math.log((1.0 - dc) * math.exp(-bc * w) + dc) - ref)
+            if s > spread:
+                spread = s
+    return 0.25 * spread * spread
+
+
+@njit(cache=True, error_model="numpy")
+def _own_log_variance(x, P, fp):
+    """The filter's own variance of ln mu0 (by the delta method in the thesis formulation)."""
     form = int(fp[F_FORM])
     im = ix_mu0(form)
     var = max(P[im, im], 0.0)
-    mu0 = mu0_of(x, fp)
     if form != COMPACT:
-        var = var / max(mu0 * mu0, 1e-12)  # to log mu0
-    var += fp[F_FN_STD] * fp[F_FN_STD]
-    slope_on = fp[F_SLOPE_STD] > 0.0
-    shape_on = fp[F_D_LOW] >= 0.0 or fp[F_B_SPREAD] > 1.0
-    if slope_on or shape_on:  # once per output row: skipped while both terms are off (the default)
-        w_m = x[ix_w_m(form)]
-        w_r = x[ix_w_r(form)]
-        gamma = creepage_of(w_m, w_r, p)
-        v = rolling_speed(w_m, w_r, p)
-        d = residual_ratio_of(x, fp)
-        if slope_on:
-            # departure of the curve from its initial slope at this creepage
-            g_abs = abs(gamma)
-            tiny = 1e-6
-            delta = 0.0
-            if g_abs > 10.0 * tiny:
-                f_lin = creep_force_of(tiny, v, mu0, d, p) / tiny * g_abs
-                f = abs(creep_force_of(g_abs, v, mu0, d, p))
-                delta = 1.0 - f / f_lin if f_lin > 0.0 else 1.0
-            if delta < 1e-6:
-                delta = 1e-6
-            slope_term = 0.5 * fp[F_SLOPE_STD] / delta
-            var += slope_term * slope_term
-        if shape_on:
-            # the curve's shape at the slip velocity
-            w = abs(gamma * v)
-            b = p[P_B]
-            ref = math.log((1.0 - d) * math.exp(-b * w) + d)
-            spread = 0.0
-            d_low = fp[F_D_LOW] if fp[F_D_LOW] >= 0.0 else d
-            d_high = fp[F_D_HIGH] if fp[F_D_HIGH] >= 0.0 else d
-            for dc in (d_low, d_high):
-                for bc in (b / fp[F_B_SPREAD], b * fp[F_B_SPREAD]):
-                    s = abs(math.log((1.0 - dc) * math.exp(-bc * w) + dc) - ref)
-                    if s > spread:
-                        spread = s
-            var += 0.25 * spread * spread
+        mu0 = mu0_of(x, fp)
+        var = var / max(mu0 * mu0, 1e-12)
+    return var
+
+
+@njit(cache=True, error_model="numpy")
+def mu0_std_of(x, P, fp, p, model_var):
+    """Standard deviation of mu0: the filter's own, with what the rig file cannot know added in
+    quadrature (in ln mu0): ``model_var``, the normal force and the curve's slope of
+    :func:`model_variance` as the excitation memory keeps it (:func:`watch`); and in gross slip
+    the curve's shape (D, B), which leaves mu0 ambiguous where mu(w) is known."""
+    var = _own_log_variance(x, P, fp) + model_var + _shape_variance(x, fp, p)
     if var > fp[F_MU_VAR_MAX]:
         var = fp[F_MU_VAR_MAX]
-    return mu0 * math.sqrt(var)
+    return mu0_of(x, fp) * linear_half_width(var)
+
+
+@njit(cache=True, error_model="numpy")
+def _mu_of(x, fp, p):
+    form = int(fp[F_FORM])
+    w_m = x[ix_w_m(form)]
+    w_r = x[ix_w_r(form)]
+    w = abs(creepage_of(w_m, w_r, p) * rolling_speed(w_m, w_r, p))
+    d = residual_ratio_of(x, fp)
+    return mu0_of(x, fp) * ((1.0 - d) * math.exp(-p[P_B] * w) + d)
+
+
+@njit(cache=True, error_model="numpy")
+def mu_std_of(x, P, fp, p, model_var):
+    """Standard deviation of mu(w), the friction at the operating slip velocity (the adhesion
+    available there): ln mu = ln mu0 + ln g(D, w) with the filter's covariance of ln mu0 and
+    logit D (compact) and the model term, but not the curve's shape, which mu(w) does not depend
+    on where the data fix it (gross slip)."""
+    form = int(fp[F_FORM])
+    var = _own_log_variance(x, P, fp)
+    if form == COMPACT:
+        w_m = x[ix_w_m(form)]
+        w_r = x[ix_w_r(form)]
+        w = abs(creepage_of(w_m, w_r, p) * rolling_speed(w_m, w_r, p))
+        d = residual_ratio_of(x, fp)
+        decay = math.exp(-p[P_B] * w)
+        g = (1.0 - d) * decay + d
+        a = (1.0 - decay) * d * (1.0 - d) / g  # d ln g / d logit D
+        im = ix_mu0(form)
+        var = max(var + 2.0 * a * P[im, C_LOGIT_D] + a * a * P[C_LOGIT_D, C_LOGIT_D], 0.0)
+    var += model_var
+    if var > fp[F_MU_VAR_MAX]:
+        var = fp[F_MU_VAR_MAX]
+    return _mu_of(x, fp, p) * linear_half_width(var)
+
+
+@njit(cache=True, error_model="numpy")
+def linear_half_width(log_var):
+    """A standard deviation of q from the variance of ln q, per unit q: the upper half of the
+    log-normal's 2-sigma interval, (e^(2 s) - 1) / 2, so that q +- 2 sigma covers q e^(2 s) (a
+    wide interval in ln q is lopsided, and its upper end is what a plain q s leaves out); s
+    itself when small."""
+    s = math.sqrt(max(log_var, 0.0))
+    return 0.5 * math.expm1(2.0 * s)
+
+
+# the consistency monitor and excitation memory of one filter (FilterParts.mon)
+MON_NIS, MON_BAD, MON_MODEL, MON_QUIET, N_MON = range(5)
+
+
+def new_monitor(fp) -> np.ndarray:
+    mon = np.zeros(N_MON)
+    reset_monitor(mon, fp)
+    return mon
+
+
+def reset_monitor(mon, fp, memory_only: bool = False, quiet: float = 0.0) -> None:
+    """Forget what an excitation taught (the model term's memory at its largest); and, unless
+    ``memory_only``, the innovations' history, judging them again only after ``quiet`` s (a
+    start's transient is no inconsistency)."""
+    mon[MON_MODEL] = fp[F_MU_VAR_MAX]
+    if not memory_only:
+        mon[MON_NIS] = 1.0
+        mon[MON_BAD] = 0.0
+        mon[MON_QUIET] = quiet
+
+
+@njit(cache=True, error_model="numpy")
+def watch(x, P, z, soc, nis, rejected, fault, dt, fp, p, mon):
+    """After a step: the consistency monitor and the excitation memory, on ``mon`` (N_MON).
+
+    - The NIS per measured channel, averaged over F_NIS_WINDOW (exponentially): about 1 while
+      the model explains the data (a chi-square of m channels has mean m). Beyond F_NIS_HIGH
+      the filter is ``inconsistent`` until it falls below F_NIS_LOW; while it is, the
+      variance of ln mu0 grows at F_INFLATE per second, so the estimate shows what the
+      innovations say: the model no longer explains the data. Not judged in the quiet time
+      after a start (MON_QUIET, the warm-up).
+    - The model term of mu0_std as the filter learnt it: min(memory + rate dt, the term now),
+      the memory growing as the filter's own random walk of ln mu0 does, so what an excitation
+      taught is forgotten as fast as the filter itself forgets it, not the moment it rests.
+      A restart forgets it at once."""
+    if fault == 1 or fault == 3:
+        mon[MON_MODEL] = fp[F_MU_VAR_MAX]
+    m = 0
+    for c in range(soc.shape[0]):
+        if soc[c] >= 0 and np.isfinite(z[c]):
+            m += 1
+    m -= rejected
+    if mon[MON_QUIET] > 0.0:
+        mon[MON_QUIET] -= max(dt, 0.0)
+    elif m > 0 and dt > 0.0 and np.isfinite(nis):
+        a = min(1.0, dt / fp[F_NIS_WINDOW])
+        mon[MON_NIS] += a * (nis / m - mon[MON_NIS])
+    if mon[MON_BAD] == 0.0:
+        if mon[MON_NIS] > fp[F_NIS_HIGH]:
+            mon[MON_BAD] = 1.0
+    elif mon[MON_NIS] < fp[F_NIS_LOW]:
+        mon[MON_BAD] = 0.0
+    form = int(fp[F_FORM])
+    if mon[MON_BAD] != 0.0 and dt > 0.0 and fp[F_INFLATE] > 0.0:
+        im = ix_mu0(form)
+        scale = 1.0 if form == COMPACT else mu0_of(x, fp) ** 2
+        P[im, im] = min(P[im, im] + fp[F_INFLATE] * scale * dt, fp[F_MU_VAR_MAX] * scale)
+    now = model_variance(x, fp, p)
+    grown = mon[MON_MODEL] + fp[F_MEMORY_RATE] * max(dt, 0.0)
+    mon[MON_MODEL] = min(grown, now, fp[F_MU_VAR_MAX])
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -482,17 +616,23 @@ def _step(x, P, x_safe, P0, kind, noise, weights, kp, p, fp, soc, ws, uw, z, r, 
 
 @njit(cache=True, error_model="numpy")
 def filter_step(f, z, r, uu, dt):
-    """One step of the filter ``f`` on its own state (see :func:`step_state`)."""
-    return step_state(f.x, f.P, f.x_safe, f, z, r, uu, dt)
+    """One step of the filter ``f`` on its own state (see :func:`step_state`), then its monitor."""
+    nis, rejected, fault = step_state(f.x, f.P, f.x_safe, f, z, r, uu, dt)
+    watch(f.x, f.P, z, f.soc, nis, rejected, fault, dt, f.fp, f.p, f.mon)
+    return nis, rejected, fault
 
 
 @njit(cache=True, error_model="numpy")
-def write_output(row, x, P, nis, rejected, fault, p, fp, scratch):
-    """One output row (OUTPUT_NAMES): the derived quantities, mu0_std and the health."""
+def write_output(row, x, P, nis, rejected, fault, p, fp, scratch, mon):
+    """One output row (OUTPUT_NAMES): the derived quantities, their standard deviations and the
+    health (``mon``: the monitor of :func:`watch`, after this step)."""
     derived(x, p, fp, scratch)
     for j in range(N_DERIVED):
         row[j] = scratch[j]
-    row[O_MU0_STD] = mu0_std_of(x, P, fp, p)
+    row[O_MU0_STD] = mu0_std_of(x, P, fp, p, mon[MON_MODEL])
+    row[O_MU_STD] = mu_std_of(x, P, fp, p, mon[MON_MODEL])
     row[O_NIS] = nis
+    row[O_NIS_WINDOW] = mon[MON_NIS]
+    row[O_INCONSISTENT] = mon[MON_BAD]
     row[O_REJECTED] = rejected
     row[O_FAULT] = fault

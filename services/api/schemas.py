@@ -11,7 +11,12 @@ class Friction(BaseModel):
     t: float | None
     mu0: float | None
     mu0_std: float | None
+    mu: float | None  # the friction at the slip velocity: the adhesion available where the wheel works
+    mu_std: float | None
     condition: str
+    certainty: str  # definite; uncertain: the word is a bound ("low" = low or very low); unknown
+    shown: str  # the condition as a person reads it: "low (uncertain)"
+    inconsistent: bool  # the innovations say the model does not explain the data: condition unknown
     age_s: float
     stale: bool
     degraded: bool  # a sensor fault or no roller speed: the condition is withheld
@@ -39,6 +44,8 @@ class EstimateRow(BaseModel):
     t_load: float | None
     omega_roller: float | None
     condition: str | None
+    mu_std: float | None = None
+    certainty: str | None = None
 
 
 class Gap(BaseModel):
@@ -75,6 +82,7 @@ class Alarm(BaseModel):
     received: float
     acknowledged: float | None  # Unix time of the acknowledgement
     acknowledged_note: str | None
+    certainty: str | None = None  # of the condition that raised it (uncertain: low or very low)
 
 
 class Acknowledgement(BaseModel):

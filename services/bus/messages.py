@@ -39,7 +39,12 @@ MESSAGE_FIELDS = {
 }
 # fields a kind may carry beside its own; anything else is dropped on decoding
 OPTIONAL_FIELDS = {
-    "estimate": {"degraded": bool, "faults": list, "torque_limit": float},
+    # mu_std: of mu, the friction at the slip velocity; certainty: how much the condition word
+    # claims (definite, uncertain: a bound such as "low" = low or very low, unknown);
+    # inconsistent: the innovations say the model does not explain the data
+    "estimate": {"degraded": bool, "faults": list, "torque_limit": float, "mu_std": float, "certainty": str,
+                 "inconsistent": bool},
+    "alarm": {"certainty": str},
     # the creepage set point of the drive's slip loop; absent or null: the loop's own fallback
     "command": {"creepage_setpoint": float},
     "status": {"role": str, "batches": int, "samples": int, "lost": int, "duplicates": int, "out_of_order": int,
@@ -50,6 +55,7 @@ RANGES = {
     "t": (-TIME_LIMIT, TIME_LIMIT),  # s
     "mu0": (0.0, 10.0),
     "mu0_std": (0.0, 1.0e3),
+    "mu_std": (0.0, 1.0e3),
     "mu": (-10.0, 10.0),
     "creepage": (-2.5, 2.5),  # |creepage| <= 2 when either body turns
     "creep_force": (-1.0e7, 1.0e7),  # N
@@ -60,6 +66,7 @@ RANGES = {
     "creepage_setpoint": (1.0e-4, 0.5),  # -; a source holds it to its loop's own bounds as well
 }
 CONDITIONS = ("dry", "wet", "low", "very_low", "unknown")
+CERTAINTIES = ("definite", "uncertain", "unknown")
 
 
 def _no_constant(name: str):
@@ -180,6 +187,8 @@ def decode_message(payload: bytes, kind: str | None = None) -> dict:
             out[name] = _field(k, name, typ, body[name])
     if k == "estimate" and out["condition"] not in CONDITIONS:
         raise CodecError(f"estimate message: condition {out['condition']!r} is not one of {', '.join(CONDITIONS)}")
+    if "certainty" in out and out["certainty"] not in CERTAINTIES:
+        raise CodecError(f"{k} message: certainty {out['certainty']!r} is not one of {', '.join(CERTAINTIES)}")
     if k == "alarm" and out["event"] not in ("onset", "clearance"):
         raise CodecError(f"alarm message: event {out['event']!r} is not onset or clearance")
     return out

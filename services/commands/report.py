@@ -65,10 +65,14 @@ def session_from_store(store, session_id: int, rig: Rig) -> SessionData | None:
     axles = []
     for axle in s["axles"]:
         rows = store.session_estimates(session_id, axle)
+        words = ("condition", "certainty")
         cols = {name: np.array([math.nan if r[i] is None else r[i] for r in rows], float)
-                for i, name in enumerate(ESTIMATE_FIELDS) if name != "condition"}  # fmt: skip
-        at = ESTIMATE_FIELDS.index("condition")
-        cols["condition"] = np.array([r[at] or "unknown" for r in rows], dtype=str)
+                for i, name in enumerate(ESTIMATE_FIELDS) if name not in words}  # fmt: skip
+        for name in words:
+            at = ESTIMATE_FIELDS.index(name)
+            # rows stored before certainty was recorded claimed what their word said
+            default = "unknown" if name == "condition" else "definite"
+            cols[name] = np.array([r[at] or default for r in rows], dtype=str)
         axles.append(AxleData(axle, Recording(cols)))
     events = store.between("events", s["vehicle"], s["started"] - 5.0, s["last"] + 5.0)
     for a in axles:  # a simulated source announces its programme's contact with the truth
@@ -135,7 +139,9 @@ def session_from_recording(
             raise ParameterError(f"{path}: no estimator could run on this recording: " + "; ".join(missing))
     main = next(iter(comparison.values()))
     t = np.asarray(main["t"], float)
-    alarms = [{"axle": axle, "t": e.t, "event": e.kind, "condition": e.condition}
+    certainty = np.asarray(main["certainty"]) if "certainty" in main else np.full(len(t), "definite")
+    alarms = [{"axle": axle, "t": e.t, "event": e.kind, "condition": e.condition,
+               "certainty": str(certainty[min(np.searchsorted(t, e.t), len(t) - 1)])}
               for e in low_adhesion_events(t, main["condition"])]  # fmt: skip
     meta = rec.metadata
     return SessionData(
@@ -225,9 +231,15 @@ def alarm_rows(alarms: list[dict]) -> list[list]:
             open_[a["axle"]] = a
         elif a["axle"] in open_:
             o = open_.pop(a["axle"])
-            rows.append([a["axle"], _f(o["t"], 2), _f(a["t"], 2), _f(a["t"] - o["t"], 2), o["condition"]])
-    rows += [[o["axle"], _f(o["t"], 2), "not cleared", "–", o["condition"]] for o in open_.values()]
+            rows.append([a["axle"], _f(o["t"], 2), _f(a["t"], 2), _f(a["t"] - o["t"], 2), _shown(o)])
+    rows += [[o["axle"], _f(o["t"], 2), "not cleared", "–", _shown(o)] for o in open_.values()]
     return rows
+
+
+def _shown(alarm: dict) -> str:
+    from adhesion.detect import shown
+
+    return shown(alarm["condition"], alarm.get("certainty") or "definite")
 
 
 def comparison_rows(data: SessionData) -> list[list]:

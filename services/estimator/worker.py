@@ -10,7 +10,7 @@ import numpy as np
 import zenoh
 
 from adhesion.estimators.online import OnlineEstimator
-from adhesion.estimators.steps import OUTPUT_INDEX
+from adhesion.estimators.steps import O_INCONSISTENT, O_MU_STD, OUTPUT_INDEX
 from adhesion.params import Rig
 from adhesion.readhesion import ReadhesionController
 from services import bus
@@ -115,7 +115,7 @@ class AxleWorker:
     def _publish_estimates(self, t: np.ndarray, out: np.ndarray) -> None:
         """Estimates at estimate_rate from a batch's outputs (no NaN on the wire: null)."""
         period = 1.0 / self.config.estimate_rate
-        words = self.online.conditions
+        words, certainty = self.online.conditions, self.online.certainty
         latest = self.online.latest
         for k in range(len(t)):
             if t[k] >= self._next_estimate_t:
@@ -124,7 +124,8 @@ class AxleWorker:
                 self.pub_estimate.put(bus.encode_message(
                     "estimate", self.vehicle, self.axle, self._next("estimate"), t=t[k],
                     **{name: row[OUTPUT_INDEX[name]] for name in ESTIMATE_OUTPUTS},
-                    condition=str(words[k]), degraded=latest.degraded,
+                    condition=str(words[k]), certainty=str(certainty[k]), mu_std=row[O_MU_STD],
+                    inconsistent=bool(row[O_INCONSISTENT] == 1.0), degraded=latest.degraded,
                     faults=list(latest.faults), torque_limit=self._limit if self.config.control else None,
                 ))  # fmt: skip
                 self.stats.estimates += 1
@@ -135,7 +136,7 @@ class AxleWorker:
         if low != self._low and (low or latest.condition != "unknown"):
             self.pub_alarm.put(bus.encode_message(
                 "alarm", self.vehicle, self.axle, self._next("alarm"), t=latest.t,
-                event="onset" if low else "clearance", condition=latest.condition,
+                event="onset" if low else "clearance", condition=latest.condition, certainty=latest.certainty,
             ))  # fmt: skip
             self._low = low
             self.stats.alarms += 1

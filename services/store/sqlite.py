@@ -16,7 +16,8 @@ import threading
 from contextlib import contextmanager
 from pathlib import Path
 
-ESTIMATE_FIELDS = ("t", "mu0", "mu0_std", "mu", "creepage", "creep_force", "t_e", "t_load", "omega_roller", "condition")
+ESTIMATE_FIELDS = ("t", "mu0", "mu0_std", "mu", "creepage", "creep_force", "t_e", "t_load", "omega_roller", "condition",
+                   "mu_std", "certainty")  # fmt: skip
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS estimates (
@@ -39,13 +40,14 @@ CREATE TABLE IF NOT EXISTS events (
 """
 # columns added after the first release: added to older files when they are opened
 _ADDED_COLUMNS = {
-    "alarms": (("acknowledged", "REAL"), ("acknowledged_note", "TEXT")),
-    "estimates": (("session", "INTEGER"),),
+    "alarms": (("acknowledged", "REAL"), ("acknowledged_note", "TEXT"), ("certainty", "TEXT")),
+    "estimates": (("session", "INTEGER"), ("mu_std", "REAL"), ("certainty", "TEXT")),
 }
 SESSION_GAP = 600.0  # s of silence of a vehicle that ends its session
 BUSY_TIMEOUT = 2.0  # s a write waits for a lock another process holds
 SESSION_FIELDS = ("id", "vehicle", "started", "last", "estimates", "axles")
-ALARM_FIELDS = ("id", "vehicle", "axle", "t", "event", "condition", "received", "acknowledged", "acknowledged_note")
+ALARM_FIELDS = ("id", "vehicle", "axle", "t", "event", "condition", "received", "acknowledged", "acknowledged_note",
+                "certainty")  # fmt: skip
 
 
 class Store:
@@ -163,8 +165,10 @@ class Store:
     def add_alarm(self, a: dict, received: float) -> None:
         with self._lock, self._transaction():
             self._db.execute(
-                "INSERT INTO alarms (vehicle, axle, seq, received, t, event, condition) VALUES (?, ?, ?, ?, ?, ?, ?)",
-                (a["vehicle"], a["axle"], a.get("seq"), received, a.get("t"), a.get("event"), a.get("condition")),
+                "INSERT INTO alarms (vehicle, axle, seq, received, t, event, condition, certainty)"
+                " VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                (a["vehicle"], a["axle"], a.get("seq"), received, a.get("t"), a.get("event"), a.get("condition"),
+                 a.get("certainty")),  # fmt: skip
             )
 
     def acknowledge_alarm(self, alarm_id: int, when: float, note: str) -> dict | None:

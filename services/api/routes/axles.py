@@ -9,6 +9,7 @@ from typing import Annotated
 import numpy as np
 from fastapi import APIRouter, HTTPException, Query
 
+from adhesion.detect import shown
 from adhesion.identify import curve_of_points
 from services.api.deps import HubDep, RigDep, find_axle
 from services.api.schemas import AxleSummary, Curve, EstimateRow, Friction, Gap, History
@@ -39,8 +40,12 @@ def friction(hub: HubDep, axle: str, vehicle: str | None = None) -> Friction:
         raise HTTPException(404, f"axle {axle!r} has no estimate since the API started; see its history")
     age = time.time() - hub.received_at[key]
     stale = age > STALE_AFTER
+    condition = "unknown" if stale else msg["condition"]
+    certainty = "unknown" if condition == "unknown" else msg.get("certainty", "definite")
     return Friction(vehicle=key[0], axle=key[1], t=msg["t"], mu0=msg["mu0"], mu0_std=msg["mu0_std"],
-                    condition="unknown" if stale else msg["condition"], age_s=age, stale=stale,
+                    mu=msg.get("mu"), mu_std=msg.get("mu_std"), condition=condition, certainty=certainty,
+                    shown=shown(condition, certainty), inconsistent=bool(msg.get("inconsistent", False)),
+                    age_s=age, stale=stale,
                     degraded=bool(msg.get("degraded", False)), faults=list(msg.get("faults") or []),
                     torque_limit=msg.get("torque_limit"))  # fmt: skip
 

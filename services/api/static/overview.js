@@ -82,20 +82,27 @@ async function backfill(vehicle, axle) {
                vehicle, axle }, now.age_s);
 }
 
+// the condition as a person reads it: "low (uncertain)" where only a bound is known (low or very low)
+function shown(cond, certainty) {
+  const word = (cond || "unknown").replace("_", " ");
+  return certainty === "uncertain" && cond !== "unknown" ? word + " (uncertain)" : word;
+}
+
 function render(a) {
   const m = a.last, t = a.tile;
   if (!m) return;
   const cond = m.condition || "unknown";
   if (t.dataset.condition !== cond) t.dataset.conditionSince = m.t; // estimate time of the change
   t.dataset.condition = cond;
+  t.dataset.certainty = m.certainty || "definite";
   t.dataset.t = m.t;
-  t.querySelector(".condition").textContent = cond.replace("_", " ");
+  t.querySelector(".condition").textContent = shown(cond, m.certainty);
   const sd = m.mu0_std === null ? "" : " ± " + fmt(2 * m.mu0_std, 3);
   t.querySelector(".mu0").textContent = "μ0 " + fmt(m.mu0, 3) + sd;
   t.querySelector(".limit").textContent = m.torque_limit === null || m.torque_limit === undefined ? ""
     : "torque limit " + fmt(m.torque_limit, 2) + " N m";
   t.querySelector(".faults").textContent = m.faults && m.faults.length ? "faults: " + m.faults.join(", ")
-    : (m.degraded ? "degraded" : "");
+    : (m.degraded ? "degraded" : (m.inconsistent ? "model inconsistent with the data" : ""));
   drawSpark(t.querySelector("canvas"), a.points, t);
   a.dirty = false;
 }
@@ -168,7 +175,7 @@ function onAlarm(msg) {
     const row = el("tr");
     row.dataset.axle = key;
     row.append(el("td", null, key), el("td", null, when(msg)), el("td", null, "active"),
-      el("td", null, ""), el("td", null, msg.condition.replace("_", " ")));
+      el("td", null, ""), el("td", null, shown(msg.condition, msg.certainty)));
     body.prepend(row);
     episodes.set(key, { row, onset: msg.t });
   } else {
