@@ -2,7 +2,7 @@
 
 The condition is ``unknown`` while the uncertainty of mu0 is large: with little creepage the
 creep curve is nearly linear and does not depend on mu0 (the thesis's case 0), and mu0_std
-says so; unless the whole interval mu0 e^(+-2 sigma / mu0) lies in one band (definite), or
+says so; unless the whole 2-sigma interval lies in one band (definite), or
 within low adhesion (low or very low: either way an alarm), which is known however wide it is
 (the word "low" then, its certainty "uncertain"); in gross slip the adhesion available at the
 slip may tell that bound when mu0 cannot. While the filter's innovations say the model no
@@ -14,7 +14,6 @@ flicker at a boundary.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -72,11 +71,12 @@ def classify_codes(mu0, mu0_std, mu, mu_std, inconsistent, thresholds, hysteresi
     limits = (unknown_std, known_std, unknown_relative, known_relative).
     state = [code, tight]: the code before the first sample and whether mu0_std was within the
         known limits (hysteresis between them); updated in place.
-    Certainty: DEFINITE where mu0 is known to the thresholds' precision or its whole interval
-    mu0 e^(+-2 sigma / mu0) lies in one band; UNCERTAIN where only a bound is known: the interval
-    lies within low adhesion (low or very low), or the adhesion available at the operating slip,
-    mu e^(2 sigma_mu / mu), lies below the wet threshold (gross slip, where mu0 and the curve's
-    shape are not told apart): the word is then "low", meaning low or very low.
+    Certainty: DEFINITE where mu0 is known to the thresholds' precision or its whole 2-sigma
+    interval (log-normal: mu0^2 / (mu0 + 2 sigma) .. mu0 + 2 sigma) lies in one band; UNCERTAIN
+    where only a bound is known: the interval lies within low adhesion (low or very low), or
+    the adhesion available at the operating slip, mu + 2 sigma_mu, lies below the wet threshold
+    (gross slip, where mu0 and the curve's shape are not told apart): the word is then "low",
+    meaning low or very low.
     """
     n = mu0.shape[0]
     codes = np.empty(n, dtype=np.int64)
@@ -97,9 +97,11 @@ def classify_codes(mu0, mu0_std, mu, mu_std, inconsistent, thresholds, hysteresi
             tight = not (s > unknown_std or s > unknown_rel * m)
         else:
             tight = s < known_std and s < known_rel * m
-        r = 2.0 * s / m
-        lo = _level(m * math.exp(r), thresholds)  # level codes grow as mu0 falls
-        hi = _level(m * math.exp(-r), thresholds)
+        # the 2-sigma interval of the log-normal sigma stands for (steps.linear_half_width):
+        # m e^(+-2 s_log), whose upper end is m + 2 s
+        upper = m + 2.0 * s
+        lo = _level(upper, thresholds)  # level codes grow as mu0 falls
+        hi = _level(m * m / upper, thresholds)
         c = DEFINITE
         if tight:
             new = _level(m, thresholds)
@@ -121,7 +123,7 @@ def classify_codes(mu0, mu0_std, mu, mu_std, inconsistent, thresholds, hysteresi
             code = LOW
             c = UNCERTAIN
         elif np.isfinite(mu[k]) and np.isfinite(mu_std[k]) and 0.0 < mu[k] and (
-                mu[k] * math.exp(2.0 * mu_std[k] / mu[k]) <= thresholds[1]):  # fmt: skip
+                mu[k] + 2.0 * mu_std[k] <= thresholds[1]):  # fmt: skip
             code = LOW
             c = UNCERTAIN
         else:

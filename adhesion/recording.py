@@ -37,7 +37,7 @@ ESTIMATE_COLUMNS = (
     "omega_roller",
     "condition",
 )
-TEXT_COLUMNS = ("condition",)
+TEXT_COLUMNS = ("condition", "certainty")
 INTEGER_COLUMNS = ("roller_count", "wheel_count")
 
 

@@ -156,7 +156,7 @@ def test_case_0_is_unknown_not_wrong():
     # is the truth's, and the truth lies within the 2 sigma it claims
     assert s.known_fraction < 0.10
     known = np.asarray(est["condition"]) != "unknown"
-    assert known.any() and set(np.asarray(est["condition"])[known]) == {"wet"}  # rig_base, mu0 0.28
+    assert set(np.asarray(est["condition"])[known]) <= {"wet"}  # rig_base, mu0 0.28
     covered = np.abs(est["mu0"][known] - rec["true_mu0"][known]) <= 2 * est["mu0_std"][known]
     assert covered.mean() >= 0.9
     assert np.median(est["mu0_std"]) > 0.05

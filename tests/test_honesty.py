@@ -29,7 +29,7 @@ def test_a_precise_estimate_is_definite_and_a_bound_is_uncertain():
     # precise but at the boundary within low adhesion (0.043 +- 2 x 0.006 spans 0.042)
     assert judge([0.043], [0.006]) == [("low", "uncertain")]
     # spanning wet and dry: nothing
-    assert judge([0.25], [0.07]) == [("unknown", "unknown")]
+    assert judge([0.25], [0.12]) == [("unknown", "unknown")]
     assert shown("low", "uncertain") == "low (uncertain)" and shown("wet", "definite") == "wet"
 
 

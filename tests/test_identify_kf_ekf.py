@@ -104,7 +104,7 @@ def test_condition_words_and_hysteresis():
     # within 0.008 .. 0.11, below wet, and says the milder "low" (not "very low") it is sure of
     assert classify([0.03], [0.02], s)[0] == "low"
     assert classify([0.30], [0.045], s)[0] == "wet"  # 0.22 .. 0.41: too wide for the thresholds, but all wet
-    assert classify([0.25], [0.07], s)[0] == "unknown"  # 0.14 .. 0.44: wet or dry
+    assert classify([0.25], [0.12], s)[0] == "unknown"  # 0.13 .. 0.49 (log-normal 2 sigma): wet or dry
     with pytest.raises(ParameterError):
         ConditionSettings(dry_above=0.1, wet_above=0.2)
 
