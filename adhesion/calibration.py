@@ -19,7 +19,7 @@ friction step, where no estimator can know the new contact yet):
   friction at the slip velocity (the adhesion available) lies within low adhesion
 - ``nis_window_p99``: the 99th percentile of the innovations' NIS averaged over 0.2 s (what a
   consistency monitor would see: about the number of measured channels when the model explains
-  the data; a motor off its rig file shows, a curve or a load off it does not)
+  the data; a motor beyond its rig file's temperatures shows, a curve or a load off it does not)
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ START = 0.5  # s: the filters' start-up is not scored
 @dataclass(frozen=True)
 class MismatchCase:
     label: str
-    family: str  # what departs: "matched", "temperature", "load", "sensors", "curve", "drive"
+    family: str  # what departs: "matched", "temperature", "load", "sensors", "curve", "drive", "motor"
     scenario: str
     overrides: dict
 
@@ -82,6 +82,10 @@ MISMATCH_SUITE: tuple[MismatchCase, ...] = (
     _case("water case 4, dead time 2 V", "drive", "ch5_water", {"dead_time_voltage": 2.0}, **_WATER4),
     _case("ch4_5 programme, hot rotor and F_N x0.9", "drive", "ch4_5_ukf",
           {"rotor_resistance_factor": 1.2, "normal_force_factor": 0.9}),
+    # the rig file of another motor: beyond what temperature explains, the model cannot follow
+    _case("base case 3, another motor (Rs x2, Rr x2.5, Lm x0.7)", "motor", "ch5_base",
+          {"stator_resistance_factor": 2.0, "rotor_resistance_factor": 2.5, "magnetizing_inductance_factor": 0.7},
+          **_BASE3),
 )
 
 

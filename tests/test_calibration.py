@@ -70,12 +70,15 @@ def test_the_unloaded_contact_stays_unknown_even_with_a_hot_rotor(suite):
         assert by[label].definite_share < 0.1, label  # the thesis's unloaded case: no information
 
 
-def test_the_innovations_tell_a_motor_off_its_rig_file_and_not_a_curve(suite):
+def test_the_innovations_tell_another_motor_and_not_a_hot_one_nor_a_curve(suite):
     results, _ = suite
     by = {r.label: r.nis_window_p99 for r in results}
     matched = max(by[r.label] for r in results if r.family == "matched")
     assert 3.0 < matched < 5.0  # about the four measured channels of z1
-    assert by["base case 3, hot motor (Rs x1.2, Rr x1.3)"] > 3 * matched  # the model no longer explains the data
+    # a hot motor is followed (the rotor resistance is a state): the innovations stay in band
+    assert by["base case 3, hot motor (Rs x1.2, Rr x1.3)"] < 1.5 * matched
+    # another motor's rig file is not: the model no longer explains the data
+    assert by["base case 3, another motor (Rs x2, Rr x2.5, Lm x0.7)"] > 5 * matched
     assert by["water case 4, D x0.5, B 0.8 s/m"] < 1.2 * matched  # the data absorb the curve's shape
 
 
@@ -85,16 +88,17 @@ def test_sigma_covers_the_error_off_the_model(suite):
     # coverage of 2 sigma over the definite time and wrong definite words, by family: the motor's,
     # the load's, the sensors' and the curve's departures are all covered now that mu0_std carries
     # the curve's slope (remembered from the last excitation) and its shape in gross slip
-    for family in ("matched", "temperature", "load", "curve", "sensors"):
+    for family in ("matched", "temperature", "load", "curve", "sensors", "drive"):
         row = fam[family]
         assert np.isnan(row[3]) or row[3] >= 0.95, (family, row)
         assert np.isnan(row[4]) or row[4] <= 0.05, (family, row)
     # an uncertain word ("low": low or very low) is never said of a contact that is neither
     for row in fam.values():
         assert np.isnan(row[8]) or row[8] <= 0.05, row
-    # the hot rotor with F_N 10 % low on 4.5 is the one left: the estimate after each friction
-    # step learns through a biased torque, and the innovations stay under the monitor's band
-    assert fam["drive"][3] >= 0.6
+    # and the hot rotor with F_N 10 % low on 4.5, and the dead time, now that R_r is a state
+    assert fam["drive"][3] >= 0.95 and fam["drive"][4] <= 0.05, fam["drive"]
+    # another motor claims nothing definite
+    assert fam["motor"][2] < 0.05
     claimed = [p for p, r in zip(pairs, results, strict=True) if r.family in ("matched", "load", "sensors")]
     table = reliability(claimed)
     assert len(table) >= 3 and np.median(table[:, 1] / table[:, 0]) <= 1.0
@@ -118,15 +122,15 @@ def test_what_the_data_cannot_tell_is_said_so(suite):
     assert np.median(np.asarray(est["mu0_std"])[m] / np.asarray(est["mu_std"])[m]) > 2.0
 
 
-def test_the_consistency_monitor_turns_a_hot_motor_unknown(suite):
-    """A motor 20-30 % hotter than its rig file: the innovations leave their band, the filter says
+def test_the_consistency_monitor_turns_another_motor_unknown(suite):
+    """The rig file of another motor: the innovations leave their band, the filter says
     inconsistent and the condition unknown; no matched plant is ever inconsistent."""
     results, pairs = suite
     for r, (_, est, _) in zip(results, pairs, strict=True):
         inconsistent = np.asarray(est["inconsistent"])[len(est) // 10 :]
         if r.family == "matched":
             assert not inconsistent.any(), r.label
-        if r.label == "base case 3, hot motor (Rs x1.2, Rr x1.3)":
+        if r.label == "base case 3, another motor (Rs x2, Rr x2.5, Lm x0.7)":
             assert inconsistent.mean() > 0.9
             words = np.asarray(est["condition"])[len(est) // 10 :]
             assert set(words[inconsistent == 1]) == {"unknown"}

@@ -8,7 +8,7 @@ from numpy.testing import assert_allclose
 
 from adhesion.estimators import EstimatorSettings, KalmanEstimator, estimate_recording
 from adhesion.estimators.filters import measurement_variances
-from adhesion.estimators.model import process, stage_voltages, substeps
+from adhesion.estimators.model import process, rotor_resistance_into, stage_voltages, substeps
 from adhesion.estimators.replay import measurement_matrix
 from adhesion.evaluate import excited_mask, score
 from adhesion.params import ParameterError, load_rig
@@ -33,7 +33,9 @@ def test_compiled_ukf_agrees_with_filterpy(ch4_5, formulation):
     from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
     sc, rec = ch4_5
-    settings = EstimatorSettings(formulation=formulation, measurements="z1", use_counts=formulation == "compact")
+    # the rotor resistance always corrected (filterpy has no consider state)
+    settings = EstimatorSettings(formulation=formulation, measurements="z1", use_counts=formulation == "compact",
+                                 rotor_resistance_torque_share=0.0)  # fmt: skip
     est = KalmanEstimator(sc.rig, settings, sample_period=1e-4)
     start = int(4.45 * 10_000)  # into the low-adhesion slip at 4.5 s
     part = rec.slice(start, start + 200)
@@ -44,12 +46,13 @@ def test_compiled_ukf_agrees_with_filterpy(ch4_5, formulation):
     rows = np.flatnonzero(est.soc >= 0)
     idx = est.soc[rows]
     work = [np.empty(6) for _ in range(5)]
+    p_point = np.empty_like(est.p)
     us = np.empty((256, 2))
     current = {}
 
     def fx(x, dt):
         xp = np.empty_like(x)
-        process(x, us, dt, current["n_sub"], est.p, est.fp, xp, *work)
+        process(x, us, dt, current["n_sub"], rotor_resistance_into(x, est.p, est.fp, p_point), est.fp, xp, *work)
         return xp
 
     ukf = UnscentedKalmanFilter(

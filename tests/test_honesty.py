@@ -127,3 +127,29 @@ def test_the_monitor_flags_innovations_beyond_their_band_with_hysteresis(filt):
     # and while it stood, the variance of ln mu0 grew at the inflation rate
     on_s = flags.sum() * 1e-3
     assert P[im, im] - 0.01 == pytest.approx(s.inconsistent_inflation * on_s, rel=0.01)
+
+
+def test_a_hot_rotor_is_learnt_under_load_and_held_at_rest():
+    """The rotor resistance 30 % above the rig file's (a hot motor), ch5 base case 3: once the
+    motor carries torque the filter's R_r factor comes to the plant's within its 2 sigma; at rest
+    (the unloaded case 0 at its first steady speed, before its speed step) it is not corrected
+    and keeps its prior."""
+    from adhesion.calibration import MismatchCase
+    from adhesion.estimators.model import C_LOG_RR
+    from adhesion.estimators.online import OnlineEstimator
+    from adhesion.simulate import simulate
+
+    for case_no, duration, expect_learnt in ((3, 10.0, True), (0, 4.5, False)):
+        sc = MismatchCase("", "", "ch5_base", {"load": {"case": case_no}, "duration": duration,
+                                               "plant": {"rotor_resistance_factor": 1.3}}).load()  # fmt: skip
+        rec = simulate(sc)
+        online = OnlineEstimator(sc.rig, EstimatorSettings())
+        n = int(0.01 * rec.rate)
+        for k in range(0, len(rec), n):
+            online.process({c: v[k : k + n] for c, v in rec.columns.items() if not c.startswith("true_")})
+        factor = math.exp(online.filter.x[C_LOG_RR])
+        sd = math.sqrt(online.filter.P[C_LOG_RR, C_LOG_RR])
+        if expect_learnt:
+            assert abs(math.log(factor / 1.3)) <= 2 * sd and sd < 0.05, (factor, sd)
+        else:
+            assert factor == pytest.approx(1.0, abs=0.02) and sd > 0.1, (factor, sd)

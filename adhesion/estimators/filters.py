@@ -43,6 +43,7 @@ from adhesion.estimators.model import (
     F_NIS_LOW,
     F_NIS_WINDOW,
     F_ORDER,
+    F_RR_TORQUE,
     F_SLOPE_STD,
     F_TL_MAX,
     FORMULATIONS,
@@ -110,6 +111,12 @@ class EstimatorSettings:
     residual_ratio: float = spec(0.35, unit="-", gt=0.0, lt=1.0)  # prior mean (compact) or fixed value (thesis) of D
     residual_ratio_logit_std: float = spec(0.5, unit="-", gt=0.0)  # prior standard deviation of logit D (compact)
     residual_ratio_logit_rate: float = spec(0.0, unit="1/s", ge=0.0)  # random walk of logit D
+    # the rotor resistance (compact): its log against the rig file's, a slow random walk. Copper
+    # gains 0.39 %/K, so a motor 75 K above the file's temperature has R_r 30 % up: 2 sigma
+    rotor_resistance_log_std: float = spec(0.15, unit="-", gt=0.0)
+    rotor_resistance_log_rate: float = spec(1e-3, unit="1/s", ge=0.0)
+    # ... corrected only while the motor's torque is above this share of its rated torque (below, held)
+    rotor_resistance_torque_share: float = spec(0.1, unit="-", ge=0.0, le=1.0)
     # random walk of log mu0 (compact): slow enough that D is learnt across operating points
     log_mu0_rate: float = spec(0.1, unit="1/s", ge=0.0)
     log_mu0_prior_std: float = spec(1.0, unit="-", gt=0.0)  # prior (and largest) standard deviation of log mu0
@@ -209,6 +216,7 @@ class KalmanEstimator(GaussianEstimate):
         fp[F_B_SPREAD] = s.friction_decay_spread
         fp[F_NIS_WINDOW], fp[F_NIS_HIGH], fp[F_NIS_LOW] = s.nis_window, s.nis_high, s.nis_low
         fp[F_INFLATE] = s.inconsistent_inflation
+        fp[F_RR_TORQUE] = s.rotor_resistance_torque_share * rig.motor.rated_torque
         # the excitation memory forgets as the filter's random walk of ln mu0 does
         fp[F_MEMORY_RATE] = s.log_mu0_rate if self.form == COMPACT else s.mu0_rate / s.mu0_initial**2
         self.fp = fp
@@ -381,6 +389,7 @@ def process_noise(rig: Rig, s: EstimatorSettings, form: int, dt: float):
         by_name = dict(zip(order_4_26, thesis13, strict=True))
         by_name["theta_roller"] = 1e-8
         by_name["logit_residual_ratio"] = 1e-8
+        by_name["log_rotor_resistance"] = 1e-8
         by_name["log_mu0"] = 1e-2 / 0.09  # the thesis's 1e-2 on mu0, relative at mu0 = 0.3
         for i, name in enumerate(names):
             q_step[i] = by_name[name]
@@ -398,6 +407,7 @@ def process_noise(rig: Rig, s: EstimatorSettings, form: int, dt: float):
             "t_load": s.load_rate,
             "theta_roller": 1e-10,
             "logit_residual_ratio": s.residual_ratio_logit_rate,
+            "log_rotor_resistance": s.rotor_resistance_log_rate,
             "log_mu0": s.log_mu0_rate,
             # the thesis formulation's extra states: the voltage turns at the stator frequency,
             # gamma, F and mu are recomputed each step and need only a little spread
@@ -434,6 +444,7 @@ def initial_covariance(rig: Rig, s: EstimatorSettings, form: int) -> np.ndarray:
         "t_load": s.load_prior_std,
         "theta_roller": 0.01,
         "logit_residual_ratio": s.residual_ratio_logit_std,
+        "log_rotor_resistance": s.rotor_resistance_log_std,
         "log_mu0": s.log_mu0_prior_std,
         "u_alpha": 5.0,
         "u_beta": 5.0,
@@ -483,6 +494,7 @@ def initial_state(rig: Rig, s: EstimatorSettings, form: int, z: np.ndarray) -> n
         "t_load": val(CH_T_LOAD),
         "theta_roller": val(CH_THETA_R),
         "logit_residual_ratio": math.log(s.residual_ratio / (1.0 - s.residual_ratio)),
+        "log_rotor_resistance": 0.0,
         "log_mu0": math.log(s.mu0_initial),
         "u_alpha": val(CH_U_A),
         "u_beta": val(CH_U_B),

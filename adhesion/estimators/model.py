@@ -3,7 +3,7 @@
 Two state layouts ("formulations") share one process function:
 
 ``compact`` (the default):
-    x = [i_as, i_bs, psi_ar, psi_br, w_m, w_r, log mu0, T_load, logit D, theta_r]
+    x = [i_as, i_bs, psi_ar, psi_br, w_m, w_r, log mu0, T_load, logit D, ln(R_r / R_r,file), theta_r]
     The stator voltage is an input (it is measured at the inverter); creepage, creep force and
     mu are functions of the state, reported with every estimate. theta_r, the roller angle,
     lets encoder counts be used as an angle measurement. The friction enters as log mu0 and
@@ -11,6 +11,8 @@ Two state layouts ("formulations") share one process function:
     and becomes observable, only in gross slip): both stay in range without clipping, and the
     log of the gross-slip force is nearly additive in them, so the unscented transform does
     not drift along the valley mu0 (a + b D) = const where only their product is observed.
+    The rotor resistance is a slow state (a random walk of its log): it heats with the motor,
+    and the torque a model with the cold one infers is off by as much as the friction it seeks.
 ``thesis``: x = [i_as, i_bs, psi_ar, psi_br, w_m, u_as, u_bs, gamma, F, w_r, mu, mu0, T_load]
     thesis 4-26 / 5-2: the voltage is a state that is measured, gamma, F and mu are states
     recomputed from the propagated speeds at each step.
@@ -29,6 +31,16 @@ from adhesion.contact import friction_coefficient
 from adhesion.plant import (
     P_B,
     P_GEAR,
+    P_INV_SIGMA_LS,
+    P_INV_TAU,
+    P_K_I,
+    P_K_PSI_TAU,
+    P_LAMBDA_E,
+    P_LM_TAU,
+    P_RR,
+    P_RS,
+    P_SIGMA,
+    P_TAU_R,
     creep_force_of,
     creepage_of,
     electric_torque,
@@ -50,6 +62,7 @@ STATE_NAMES = {
         "log_mu0",
         "t_load",
         "logit_residual_ratio",
+        "log_rotor_resistance",
         "theta_roller",
     ),
     THESIS: (
@@ -92,6 +105,7 @@ C_W_R, T_W_R = _by_form("omega_roller")
 C_MU0, T_MU0 = STATE_INDEX[COMPACT]["log_mu0"], STATE_INDEX[THESIS]["mu0"]  # log mu0 (compact) or mu0 (thesis)
 C_T_LOAD, T_T_LOAD = _by_form("t_load")
 C_LOGIT_D = STATE_INDEX[COMPACT]["logit_residual_ratio"]
+C_LOG_RR = STATE_INDEX[COMPACT]["log_rotor_resistance"]  # ln(R_r / R_r of the rig file): it heats up
 C_THETA_R = STATE_INDEX[COMPACT]["theta_roller"]
 T_U_A, T_U_B = STATE_INDEX[THESIS]["u_alpha"], STATE_INDEX[THESIS]["u_beta"]
 T_GAMMA, T_FORCE, T_MU = (STATE_INDEX[THESIS][k] for k in ("creepage", "creep_force", "mu"))
@@ -129,7 +143,7 @@ STATE_OF_CHANNEL = {
 # filter settings vector
 (F_FORM, F_D, F_MU_MIN, F_MU_MAX, F_MU_VAR_MAX, F_TL_MAX, F_ORDER, F_INVERTER_RATE, F_SLOPE_STD, F_FN_STD,
  F_D_LOW, F_D_HIGH, F_B_SPREAD, F_NIS_WINDOW, F_NIS_HIGH, F_NIS_LOW, F_INFLATE, F_MEMORY_RATE,
- N_F) = range(19)  # fmt: skip
+ F_RR_TORQUE, N_F) = range(20)  # fmt: skip
 
 MAX_SUBSTEPS = 64
 
@@ -228,13 +242,34 @@ def stage_voltages(uu, dt, n_sub, fp, out):
 
 
 @njit(cache=True, error_model="numpy")
+def rotor_resistance_into(x, p, fp, pw):
+    """The plant parameters ``p`` with the rotor resistance of state x (compact formulation),
+    into the work array ``pw``; returns the parameters to integrate with (``p`` itself in the
+    thesis formulation). R_r enters through 1 / tau_r = R_r / L_r only."""
+    if int(fp[F_FORM]) != COMPACT:
+        return p
+    k = math.exp(x[C_LOG_RR])
+    for i in range(p.shape[0]):
+        pw[i] = p[i]
+    pw[P_RR] = p[P_RR] * k
+    pw[P_TAU_R] = p[P_TAU_R] / k
+    pw[P_K_I] = p[P_RS] * p[P_INV_SIGMA_LS] + (1.0 - p[P_SIGMA]) * k / (p[P_SIGMA] * p[P_TAU_R])
+    pw[P_K_PSI_TAU] = p[P_K_PSI_TAU] * k
+    pw[P_LM_TAU] = p[P_LM_TAU] * k
+    pw[P_INV_TAU] = p[P_INV_TAU] * k
+    pw[P_LAMBDA_E] = pw[P_K_I]
+    return pw
+
+
+@njit(cache=True, error_model="numpy")
 def process(x, us, dt, n_sub, p, fp, xp, dx, k1, k2, k3, k4):
     """Propagate state x over dt [s] into ``xp`` on the plant's right-hand side, in ``n_sub``
     sub-steps of Heun's method (fp[F_ORDER] = 2) or classical Runge-Kutta (4).
 
     us : the stator voltage at each stage [V], from :func:`stage_voltages` (compact
         formulation; the thesis formulation holds its own voltage states).
-        Work arrays: dx, k1..k4 of length 6.
+        Work arrays: dx, k1..k4 of length 6. ``p`` holds the state's rotor resistance
+        (:func:`rotor_resistance_into`).
     """
     form = int(fp[F_FORM])
     d = residual_ratio_of(x, fp)
@@ -315,6 +350,7 @@ def process(x, us, dt, n_sub, p, fp, xp, dx, k1, k2, k3, k4):
         xp[C_MU0] = x[C_MU0]
         xp[C_T_LOAD] = x[C_T_LOAD]
         xp[C_LOGIT_D] = x[C_LOGIT_D]
+        xp[C_LOG_RR] = x[C_LOG_RR]
         xp[C_THETA_R] = x[C_THETA_R] + theta
     else:
         xp[T_U_A] = x[T_U_A]

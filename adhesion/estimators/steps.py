@@ -27,6 +27,7 @@ from numba import njit
 from adhesion.estimators.kinds import EKF, ESTIMATOR_KINDS, UKF, EstimatorKind  # noqa: F401 (re-exported)
 from adhesion.estimators.linalg import all_finite, cholesky_lower, robust_factor
 from adhesion.estimators.model import (
+    C_LOG_RR,
     C_LOGIT_D,
     COMPACT,
     F_B_SPREAD,
@@ -42,6 +43,7 @@ from adhesion.estimators.model import (
     F_NIS_HIGH,
     F_NIS_LOW,
     F_NIS_WINDOW,
+    F_RR_TORQUE,
     F_SLOPE_STD,
     F_TL_MAX,
     MAX_SUBSTEPS,
@@ -56,11 +58,14 @@ from adhesion.estimators.model import (
     passive_gain,
     process,
     residual_ratio_of,
+    rotor_resistance_into,
     stage_voltages,
     substeps,
 )
-from adhesion.plant import P_B, creep_force_of, creepage_of, rolling_speed
+from adhesion.plant import N_PARAMS, P_B, creep_force_of, creepage_of, electric_torque, rolling_speed
 
+_LOG_RR_MAX = math.log(1.8)
+_LOG_RR_MIN = math.log(0.6)
 # filter constants vector
 K_ALPHA, K_BETA, K_KAPPA, K_GATE, N_K = range(5)
 # per-sample outputs of the batch loops: the derived quantities of model.derived, then the health
@@ -90,6 +95,7 @@ class PredictWork(NamedTuple):
     x_sigma: np.ndarray  # (n,) one sigma point
     weighted: np.ndarray  # (n, 2n+1) weighted deviations
     stage_u: np.ndarray  # (4 MAX_SUBSTEPS, 2) stator voltage at every integration stage
+    p_point: np.ndarray  # (N_PARAMS,) the plant parameters with a sigma point's rotor resistance
 
 
 class UpdateWork(NamedTuple):
@@ -142,7 +148,7 @@ def make_workspace(n: int) -> tuple[PredictWork, UpdateWork]:
     m = 2 * n + 1
     ws = PredictWork(np.empty((m, n)), np.empty((n, m)), np.empty((n, n)), np.zeros((n, n)), np.empty(n),
                      *(np.empty(6) for _ in range(5)), np.empty(n), np.empty((n, m)),
-                     np.empty((4 * MAX_SUBSTEPS, 2)))  # fmt: skip
+                     np.empty((4 * MAX_SUBSTEPS, 2)), np.empty(N_PARAMS))  # fmt: skip
     uw = UpdateWork(np.zeros(N_CH, dtype=np.int64), np.empty((N_CH, n)), np.empty((N_CH, N_CH)),
                     np.zeros((N_CH, N_CH)), np.empty((N_CH, n)), np.empty(N_CH), np.empty(N_CH))  # fmt: skip
     return ws, uw
@@ -191,7 +197,7 @@ def ukf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
             continue
         for j in range(n):
             xs[j] = sig[s, j]
-        process(xs, us, dt, n_sub, p, fp, xp, d6, k1, k2, k3, k4)
+        process(xs, us, dt, n_sub, rotor_resistance_into(xs, p, fp, ws.p_point), fp, xp, d6, k1, k2, k3, k4)
         for j in range(n):
             sig_f[j, s] = xp[j]
     # the transform, state-major so the inner loops run over contiguous sigma points
@@ -228,7 +234,7 @@ def ekf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
     n = x.shape[0]
     n_sub = substeps(x, dt, p, fp)
     stage_voltages(uu, dt, n_sub, fp, us)
-    process(x, us, dt, n_sub, p, fp, xp, d6, k1, k2, k3, k4)
+    process(x, us, dt, n_sub, rotor_resistance_into(x, p, fp, ws.p_point), fp, xp, d6, k1, k2, k3, k4)
     for j in range(n):
         sig_f[0, j] = xp[j]
     for k in range(n):
@@ -236,11 +242,11 @@ def ekf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
         for j in range(n):
             xs[j] = x[j]
         xs[k] = x[k] + h
-        process(xs, us, dt, n_sub, p, fp, xp, d6, k1, k2, k3, k4)
+        process(xs, us, dt, n_sub, rotor_resistance_into(xs, p, fp, ws.p_point), fp, xp, d6, k1, k2, k3, k4)
         for j in range(n):
             sig[0, j] = xp[j]
         xs[k] = x[k] - h
-        process(xs, us, dt, n_sub, p, fp, xp, d6, k1, k2, k3, k4)
+        process(xs, us, dt, n_sub, rotor_resistance_into(xs, p, fp, ws.p_point), fp, xp, d6, k1, k2, k3, k4)
         for j in range(n):
             F[j, k] = (sig[0, j] - xp[j]) / (2.0 * h)
     # P = F P F^T
@@ -264,11 +270,14 @@ def ekf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
 
 
 @njit(cache=True, error_model="numpy")
-def linear_update(x, P, z, r, state_of_channel, gate, uw):
+def linear_update(x, P, z, r, state_of_channel, gate, uw, consider=-1):
     """Joint update with the channels of z that are finite and map to a state.
 
     z, r : measurement and its variance per channel (N_CH); NaN in z = not measured.
     gate : reject a channel whose innovation exceeds gate standard deviations (0 = never).
+    consider : a state held as a Schmidt "consider" state in this update (-1: none): its
+        uncertainty is carried into the others' covariance, but it is not corrected and its
+        own variance not reduced (for the optimal gain its cross-covariances update alike).
     Returns (normalised innovation squared, channels rejected); NaN if S is not positive definite.
     """
     idx, HP, S, Sl, Kt, y, tmp = uw.channels, uw.hp, uw.s, uw.s_factor, uw.gain_t, uw.innovation, uw.whitened
@@ -321,6 +330,8 @@ def linear_update(x, P, z, r, state_of_channel, gate, uw):
                 s -= Lv[b, a] * Kt[b, j]
             Kt[a, j] = s / Lv[a, a]
     for i in range(n):
+        if i == consider:
+            continue
         acc = 0.0
         for a in range(m):
             acc += Kt[a, i] * y[a]
@@ -328,6 +339,8 @@ def linear_update(x, P, z, r, state_of_channel, gate, uw):
     # P -= K S K^T = K (H P)
     for i in range(n):
         for j in range(i, n):
+            if i == consider and j == consider:
+                continue
             acc = 0.0
             for a in range(m):
                 acc += Kt[a, i] * HP[a, j]
@@ -335,6 +348,18 @@ def linear_update(x, P, z, r, state_of_channel, gate, uw):
             P[i, j] = v
             P[j, i] = v
     return nis, rejected
+
+
+@njit(cache=True, error_model="numpy")
+def held_state(x, p, fp):
+    """The state an update holds as a consider state: the rotor resistance (compact) while the
+    motor's torque is below F_RR_TORQUE, where R_r shows in nothing measured (no rotor current)
+    and a correction would only absorb what else the model misses; -1: none."""
+    if int(fp[F_FORM]) != COMPACT:
+        return -1
+    if abs(electric_torque(x[0], x[1], x[2], x[3], p)) < fp[F_RR_TORQUE]:
+        return C_LOG_RR
+    return -1
 
 
 @njit(cache=True, error_model="numpy")
@@ -353,6 +378,11 @@ def guard_state(x, P, fp):
             x[i_d] = 8.0
         elif x[i_d] < -8.0:
             x[i_d] = -8.0
+        # R_r within what copper's temperature allows: -100 K .. +200 K about the file's (x 0.6 .. 1.8)
+        if x[C_LOG_RR] > _LOG_RR_MAX:
+            x[C_LOG_RR] = _LOG_RR_MAX
+        elif x[C_LOG_RR] < _LOG_RR_MIN:
+            x[C_LOG_RR] = _LOG_RR_MIN
     if x[im] < lo:
         x[im] = lo
     elif x[im] > hi:
@@ -591,7 +621,7 @@ def _step(x, P, x_safe, P0, kind, noise, weights, kp, p, fp, soc, ws, uw, z, r, 
     nis = 0.0
     rejected = 0
     if fault == 0:
-        nis, rejected = linear_update(x, P, z, r, soc, kp[K_GATE], uw)
+        nis, rejected = linear_update(x, P, z, r, soc, kp[K_GATE], uw, held_state(x, p, fp))
         if not np.isfinite(nis):
             fault = 2
         guard_state(x, P, fp)
