@@ -82,6 +82,9 @@ MISMATCH_SUITE: tuple[MismatchCase, ...] = (
     _case("water case 4, dead time 2 V", "drive", "ch5_water", {"dead_time_voltage": 2.0}, **_WATER4),
     _case("ch4_5 programme, hot rotor and F_N x0.9", "drive", "ch4_5_ukf",
           {"rotor_resistance_factor": 1.2, "normal_force_factor": 0.9}),
+    # a torsionally compliant wheelset (a 50 Hz mode, damping ratio 0.02), which the filters take as rigid
+    _case("ch4_5 programme, compliant wheelset (50 Hz)", "drive", "ch4_5_ukf",
+          {"wheelset_torsional_stiffness": 1800.0, "wheelset_torsional_damping": 0.25}),
     # the rig file of another motor: beyond what temperature explains, the model cannot follow
     _case("base case 3, another motor (Rs x2, Rr x2.5, Lm x0.7)", "motor", "ch5_base",
           {"stator_resistance_factor": 2.0, "rotor_resistance_factor": 2.5, "magnetizing_inductance_factor": 0.7},

@@ -43,6 +43,10 @@ class PlantDeparture:
     current_gain_error: float = spec(0.0, unit="-", ge=-0.5, le=0.5)  # of the measured i_alpha
     dead_time_voltage: float = spec(0.0, unit="V", ge=0.0, le=50.0)  # lost per phase against the current
     roller_pulse_loss: float = spec(0.0, unit="-", ge=0.0, le=0.2)  # share of the roller's pulses not counted
+    # a torsionally compliant wheelset (0: rigid, as the estimators take it): the axle between the
+    # motor's side and the wheels twists; the wheelset's inertia turns on the wheels' side
+    wheelset_torsional_stiffness: float = spec(0.0, unit="N m/rad", ge=0.0, le=1.0e6)
+    wheelset_torsional_damping: float = spec(0.0, unit="N m s/rad", ge=0.0, le=1.0e3)
 
     def __post_init__(self):
         check_fields(self, "plant")

@@ -30,9 +30,14 @@ from adhesion.plant import (
     P_B,
     P_FN,
     P_GEAR,
+    P_INV_J_R,
+    P_J_R,
     P_KA,
     P_KS,
     P_LM,
+    P_NC,
+    P_R_R,
+    P_R_W,
     P_STIFF,
     plant_parameters,
     plant_rhs,
@@ -81,8 +86,9 @@ COLUMNS = (
 COL = {name: i for i, name in enumerate(COLUMNS)}
 INTEGER_COLUMNS = ("roller_count", "wheel_count")
 
-# extended state: the plant's six, then the wheel and roller angles for the encoders
-X_THETA_W, X_THETA_R, N_X = N_STATES, N_STATES + 1, N_STATES + 2
+# extended state: the plant's six, then the wheel and roller angles for the encoders, and for a
+# torsionally compliant wheelset ([plant]) the wheels' own speed and the axle's twist
+X_THETA_W, X_THETA_R, X_W_WHEEL, X_TWIST, N_X = N_STATES, N_STATES + 1, N_STATES + 2, N_STATES + 3, N_STATES + 4
 # sensor settings vector
 (
     S_NOISE,
@@ -102,10 +108,15 @@ X_THETA_W, X_THETA_R, N_X = N_STATES, N_STATES + 1, N_STATES + 2
     S_DEAD_V,
     S_PULSE_LOSS,
     S_DRAG,
+    S_TORSION_K,
+    S_TORSION_C,
+    S_J_MOTOR,
+    S_J_WHEEL,
+    S_TORSION_RATE,
     N_S,
-) = range(18)
+) = range(23)
 N_NOISE = 6  # standard normals drawn per sample: i_a, i_b, u_a, u_b, w_m, clamp
-ENERGY_TERMS = ("electrical_input", "stator_copper", "rotor_copper", "generator", "slip")
+ENERGY_TERMS = ("electrical_input", "stator_copper", "rotor_copper", "generator", "slip", "axle_damping")
 
 
 @njit(cache=True, error_model="numpy")
@@ -120,32 +131,67 @@ def _lookup(times, k, t):
 
 
 @njit(cache=True, error_model="numpy")
-def _rhs_ext(x, u_a, u_b, mu0, d, lc, lt, contact, p, dx):
+def _rhs_ext(x, u_a, u_b, mu0, d, lc, lt, contact, p, sp, dx):
+    """The plant's right-hand side with the encoders' angles; with a torsionally compliant
+    wheelset (sp[S_TORSION_K] > 0) the motor side (rotor, pinion: J_motor) and the wheels
+    (the wheelset: J_wheel) turn apart, joined by the axle's twist: T_s = k phi + c dphi/dt."""
     f, te, tl = plant_rhs(x, u_a, u_b, mu0, d, lc, lt, contact, p, dx)
-    dx[X_THETA_W] = x[plant.W_M] / p[P_GEAR]
+    gear = p[P_GEAR]
+    if sp[S_TORSION_K] > 0.0:
+        w_w = x[X_W_WHEEL]
+        w_r = x[plant.W_R]
+        f = 0.0
+        if contact > 0.0:
+            wm_rigid = w_w * gear  # the motor speed of a rigid axle: the creepage is the wheels'
+            f = plant.creep_force_of(plant.creepage_of(wm_rigid, w_r, p), plant.rolling_speed(wm_rigid, w_r, p), mu0,
+                                     d, p)  # fmt: skip
+        twist_rate = x[plant.W_M] / gear - w_w
+        t_s = sp[S_TORSION_K] * x[X_TWIST] + sp[S_TORSION_C] * twist_rate
+        nc = p[P_NC]
+        dx[plant.W_M] = (te - t_s / gear) / sp[S_J_MOTOR]
+        dx[X_W_WHEEL] = (t_s - nc * p[P_R_W] * f) / sp[S_J_WHEEL]
+        dx[plant.W_R] = (nc * p[P_R_R] * f - tl) * p[P_INV_J_R]
+        dx[X_TWIST] = twist_rate
+        dx[X_THETA_W] = w_w
+    else:
+        dx[X_W_WHEEL] = dx[plant.W_M] / gear
+        dx[X_TWIST] = 0.0
+        dx[X_THETA_W] = x[plant.W_M] / gear
     dx[X_THETA_R] = x[plant.W_R]
     return f, te, tl
 
 
 @njit(cache=True, error_model="numpy")
-def _rk4(x, h, u_a, u_b, mu0, d, lc, lt, contact, p, k1, k2, k3, k4, xt, pw, energy):
+def _power(x, u_a, u_b, f, tl, p, sp, out):
+    """Power flows at x (plant.power_terms), the slip at the wheels' own speed and the axle's
+    damping with a compliant wheelset."""
+    power_terms(x, u_a, u_b, f, tl, p, out)
+    out[5] = 0.0
+    if sp[S_TORSION_K] > 0.0:
+        out[4] = p[P_NC] * f * (p[P_R_W] * x[X_W_WHEEL] - p[P_R_R] * x[plant.W_R])
+        twist_rate = x[plant.W_M] / p[P_GEAR] - x[X_W_WHEEL]
+        out[5] = sp[S_TORSION_C] * twist_rate * twist_rate
+
+
+@njit(cache=True, error_model="numpy")
+def _rk4(x, h, u_a, u_b, mu0, d, lc, lt, contact, p, sp, k1, k2, k3, k4, xt, pw, energy):
     """One classical Runge-Kutta step of the extended state, with the energy flows
     integrated by the same quadrature. Returns (creep force, electric torque, load) at x."""
     n = x.shape[0]
-    f0, te0, tl0 = _rhs_ext(x, u_a, u_b, mu0, d, lc, lt, contact, p, k1)
-    power_terms(x, u_a, u_b, f0, tl0, p, pw[0])
+    f0, te0, tl0 = _rhs_ext(x, u_a, u_b, mu0, d, lc, lt, contact, p, sp, k1)
+    _power(x, u_a, u_b, f0, tl0, p, sp, pw[0])
     for i in range(n):
         xt[i] = x[i] + 0.5 * h * k1[i]
-    f, _, tl = _rhs_ext(xt, u_a, u_b, mu0, d, lc, lt, contact, p, k2)
-    power_terms(xt, u_a, u_b, f, tl, p, pw[1])
+    f, _, tl = _rhs_ext(xt, u_a, u_b, mu0, d, lc, lt, contact, p, sp, k2)
+    _power(xt, u_a, u_b, f, tl, p, sp, pw[1])
     for i in range(n):
         xt[i] = x[i] + 0.5 * h * k2[i]
-    f, _, tl = _rhs_ext(xt, u_a, u_b, mu0, d, lc, lt, contact, p, k3)
-    power_terms(xt, u_a, u_b, f, tl, p, pw[2])
+    f, _, tl = _rhs_ext(xt, u_a, u_b, mu0, d, lc, lt, contact, p, sp, k3)
+    _power(xt, u_a, u_b, f, tl, p, sp, pw[2])
     for i in range(n):
         xt[i] = x[i] + h * k3[i]
-    f, _, tl = _rhs_ext(xt, u_a, u_b, mu0, d, lc, lt, contact, p, k4)
-    power_terms(xt, u_a, u_b, f, tl, p, pw[3])
+    f, _, tl = _rhs_ext(xt, u_a, u_b, mu0, d, lc, lt, contact, p, sp, k4)
+    _power(xt, u_a, u_b, f, tl, p, sp, pw[3])
     for i in range(n):
         x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
     for j in range(energy.shape[0]):
@@ -221,9 +267,11 @@ def _advance(
         drag = sp[S_DRAG]  # bearing drag of a plant off its rig file: unmeasured
         w_m = x[plant.W_M]
         w_r = x[plant.W_R]
-        w_w = w_m / p[P_GEAR]
-        v = plant.rolling_speed(w_m, w_r, p)
-        gamma = plant.creepage_of(w_m, w_r, p) if contact > 0.0 else 0.0
+        compliant = sp[S_TORSION_K] > 0.0
+        w_w = x[X_W_WHEEL] if compliant else w_m / p[P_GEAR]
+        wm_rigid = w_w * p[P_GEAR] if compliant else w_m  # the contact sees the wheels' speed
+        v = plant.rolling_speed(wm_rigid, w_r, p)
+        gamma = plant.creepage_of(wm_rigid, w_r, p) if contact > 0.0 else 0.0
 
         # encoders: whole-pulse counts and speed from counts over the window
         c_w = math.floor(x[X_THETA_W] * ppr / two_pi)
@@ -291,6 +339,9 @@ def _advance(
                     row[3] = u_a
                     row[4] = u_b
             lam = stiffness_rate(x, contact, p)
+            if sp[S_TORSION_K] > 0.0:
+                # the axle's torsional mode, and the wheels' slip dynamics on their own inertia
+                lam = max(1.5 * lam, sp[S_TORSION_RATE])
             n_sub = int(math.ceil(h * lam / 2.0))
             if n_sub < 1:
                 n_sub = 1
@@ -302,7 +353,8 @@ def _advance(
             u_pa = u_a - (dv if x[plant.I_A] > 0.0 else -dv if x[plant.I_A] < 0.0 else 0.0)
             u_pb = u_b - (dv if x[plant.I_B] > 0.0 else -dv if x[plant.I_B] < 0.0 else 0.0)
             for s in range(n_sub):
-                f, te, _ = _rk4(x, hs, u_pa, u_pb, mu0, d, lc + drag, lt, contact, p, k1, k2, k3, k4, xt, pw, energy)
+                f, te, _ = _rk4(x, hs, u_pa, u_pb, mu0, d, lc + drag, lt, contact, p, sp, k1, k2, k3, k4, xt, pw,
+                                energy)  # fmt: skip
                 if c == 0 and s == 0:
                     row[15] = f
                     row[16] = te
@@ -386,6 +438,17 @@ class Simulator:
         sp[S_DEAD_V] = dep.dead_time_voltage
         sp[S_PULSE_LOSS] = dep.roller_pulse_loss
         sp[S_DRAG] = dep.bearing_drag
+        # a torsionally compliant wheelset: the wheelset's inertia on the wheels' side of the twist
+        pm = self.plant_rig.mass
+        sp[S_TORSION_K] = dep.wheelset_torsional_stiffness
+        sp[S_TORSION_C] = dep.wheelset_torsional_damping
+        sp[S_J_MOTOR] = pm.motor_inertia
+        sp[S_J_WHEEL] = pm.wheelset_inertia
+        if dep.wheelset_torsional_stiffness > 0.0:
+            j_m_at_wheel = pm.motor_inertia * self.plant_rig.geometry.gear_ratio**2
+            omega_n = math.sqrt(dep.wheelset_torsional_stiffness * (1.0 / pm.wheelset_inertia + 1.0 / j_m_at_wheel))
+            sp[S_TORSION_RATE] = 2.0 * omega_n + dep.wheelset_torsional_damping * (
+                1.0 / pm.wheelset_inertia + 1.0 / j_m_at_wheel)  # fmt: skip
         self.sensor_params = sp
         self.x = np.zeros(N_X)
         self.cs = np.zeros(N_CS)
@@ -470,7 +533,14 @@ class Simulator:
         self.ring_pos = self.ring.shape[1] - 1
 
     def _stored_energy(self) -> tuple[float, float]:
-        return plant.stored_energy(self.x[:N_STATES], self.params)
+        kinetic, magnetic = plant.stored_energy(self.x[:N_STATES], self.params)
+        sp = self.sensor_params
+        if sp[S_TORSION_K] > 0.0:
+            # the motor side and the wheels apart, and the axle's twist
+            x = self.x
+            kinetic = 0.5 * (sp[S_J_MOTOR] * x[plant.W_M] ** 2 + sp[S_J_WHEEL] * x[X_W_WHEEL] ** 2
+                             + self.params[P_J_R] * x[plant.W_R] ** 2 + sp[S_TORSION_K] * x[X_TWIST] ** 2)
+        return kinetic, magnetic
 
     # --- stepping -----------------------------------------------------------------------------
 
@@ -575,7 +645,8 @@ class Simulator:
     def energy_balance(self) -> dict[str, float]:
         """Energies since t = 0 [J]: the flows integrated with the plant, and the stored changes.
 
-        electrical_input = stator_copper + rotor_copper + kinetic + magnetic + generator + slip.
+        electrical_input = stator_copper + rotor_copper + kinetic + magnetic + generator + slip
+        + axle_damping (a compliant wheelset's; 0 for a rigid one).
         """
         kinetic, magnetic = self._stored_energy()
         out = dict(zip(ENERGY_TERMS, map(float, self.energy), strict=True))

@@ -45,10 +45,11 @@ class Server:
             return e.code, json.loads(e.read())
 
 
-def estimate(t, mu0=0.08, condition="low", axle="axle1"):
+def estimate(t, mu0=0.08, condition="low", axle="axle1", certainty="definite"):
     return bus.decode_message(bus.encode_message(
         "estimate", "t1", axle, int(t * 100), t=t, mu0=mu0, mu0_std=0.004, mu=mu0, creepage=0.02 + t / 100,
-        creep_force=20.0, t_e=1.0, t_load=5.0, omega_roller=10.0, condition=condition,
+        creep_force=20.0, t_e=1.0, t_load=5.0, omega_roller=10.0, condition=condition, certainty=certainty,
+        mu_std=0.003,
     ))  # fmt: skip
 
 
@@ -63,6 +64,10 @@ def test_rest_validation_sse_and_restart(tmp_path):
         assert code == 200 and axles[0]["vehicle"] == "t1" and axles[0]["condition"] == "low"
         code, fr = s.get("/axles/axle1/friction")
         assert code == 200 and fr["mu0"] == 0.08 and fr["stale"] is False
+        assert (fr["certainty"], fr["shown"], fr["mu_std"]) == ("definite", "low", 0.003)
+        hub.ingest("estimate", estimate(0.6, certainty="uncertain"))
+        code, fr = s.get("/axles/axle1/friction")
+        assert (fr["condition"], fr["certainty"], fr["shown"]) == ("low", "uncertain", "low (uncertain)")
         code, h = s.get("/axles/axle1/history?start=0.1&end=0.3&limit=5")
         assert code == 200 and len(h["estimates"]) == 5 and h["truncated"] is True
         assert h["estimates"][0]["t"] == pytest.approx(0.1)

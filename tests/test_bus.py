@@ -125,6 +125,14 @@ def test_messages_round_trip_and_never_carry_nan():
     assert b"NaN" not in payload and b"Infinity" not in payload
     body = decode_message(payload, "estimate")
     assert body["mu0"] == 0.08 and body["mu0_std"] is None and body["mu"] is None
+    # what the condition claims, and the adhesion available at the slip with its sigma
+    payload = encode_message(
+        "estimate", "train-1", "axle1", 8, t=1.6, mu0=0.06, mu0_std=0.03, mu=0.04, mu_std=0.004, creepage=0.3,
+        creep_force=12.0, t_e=1.0, t_load=5.0, omega_roller=10.0, condition="low", certainty="uncertain",
+        inconsistent=False,
+    )  # fmt: skip
+    body = decode_message(payload, "estimate")
+    assert (body["certainty"], body["mu_std"], body["inconsistent"]) == ("uncertain", 0.004, False)
     cmd = decode_message(encode_message("command", "v", "a", 1, t=0.1, torque_limit=2.5, status="estimate",
                                         issuer="estimator-1"))  # fmt: skip
     assert cmd["torque_limit"] == 2.5
@@ -141,6 +149,11 @@ def test_messages_round_trip_and_never_carry_nan():
             b'{"v":1,"kind":"command","vehicle":"a","axle":"b","seq":1,"t":1,"torque_limit":-1,"status":"x",'
             b'"issuer":"e"}',
             r"'torque_limit' = -1 is outside \[0, 1e\+06\]",
+        ),
+        (
+            b'{"v":1,"kind":"alarm","vehicle":"a","axle":"b","seq":1,"t":1,"event":"onset","condition":"low",'
+            b'"certainty":"sure"}',
+            "certainty 'sure' is not one of definite, uncertain, unknown",
         ),
         (b"\xff\xfe", "not UTF-8 JSON"),
         (b"[1,2]", "not a JSON object"),

@@ -2,6 +2,8 @@
 on the plant or on what the sensors report as its definition says, the estimators keep the rig
 file, and the energy still balances."""
 
+import math
+
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
@@ -76,3 +78,33 @@ def test_departures_are_checked_by_key():
     assert not PlantDeparture().any and PlantDeparture(k_a=0.5).any
     sc = load_scenario("ch5_water")
     assert plant_rig(sc.rig, PlantDeparture()) == sc.rig
+
+
+def test_a_compliant_wheelset_twists_at_its_own_frequency_and_the_energy_balances():
+    """The axle between the motor's side and the wheels as a torsional spring (k 1800 N m/rad, c
+    0.25 N m s/rad): the wheels and the motor turn apart at the mode's frequency
+    sqrt(k (1/J_wheel + 1/(J_motor i^2))) / 2 pi, the damper takes its share of the energy, and
+    electrical input = losses + stored to 1e-6."""
+    from adhesion.simulate import Simulator
+
+    plant = {"wheelset_torsional_stiffness": 1800.0, "wheelset_torsional_damping": 0.25}
+    sc = load_scenario("ch4_5_ukf", {"duration": 3.0, "plant": plant})
+    sim = Simulator(sc)
+    rec = sim.run()
+    m, gear = sc.rig.mass, sc.rig.geometry.gear_ratio
+    f_mode = math.sqrt(1800.0 * (1 / m.wheelset_inertia + 1 / (m.motor_inertia * gear**2))) / (2 * math.pi)
+    twist_rate = np.asarray(rec["true_omega_motor"]) / gear - np.asarray(rec["true_omega_wheel"])
+    assert np.max(np.abs(twist_rate)) > 0.1  # rad/s: the wheels do not follow the motor rigidly
+    spectrum = np.abs(np.fft.rfft(twist_rate - twist_rate.mean()))
+    freqs = np.fft.rfftfreq(len(twist_rate), 1.0 / rec.rate)
+    assert freqs[np.argmax(spectrum[1:]) + 1] == pytest.approx(f_mode, rel=0.1)
+    e = sim.energy_balance()
+    assert e["axle_damping"] > 0
+    accounted = sum(e[k] for k in ("stator_copper", "rotor_copper", "kinetic", "magnetic", "generator", "slip",
+                                   "axle_damping"))  # fmt: skip
+    assert_allclose(accounted, e["electrical_input"], rtol=1e-6)
+    # the wheel encoder counts the wheels, not the motor's side
+    ppr = sc.rig.sensors.encoder_pulses_per_rev
+    counted = np.diff(np.asarray(rec["wheel_count"], float)) * 2 * math.pi / ppr * rec.rate
+    assert np.mean(np.abs(counted - np.asarray(rec["true_omega_wheel"])[1:])) < np.mean(
+        np.abs(counted - np.asarray(rec["true_omega_motor"])[1:] / gear))

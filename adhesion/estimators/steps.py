@@ -557,7 +557,8 @@ def watch(x, P, z, soc, nis, rejected, fault, dt, fp, p, mon):
       the filter is ``inconsistent`` until it falls below F_NIS_LOW; while it is, the
       variance of ln mu0 grows at F_INFLATE per second, so the estimate shows what the
       innovations say: the model no longer explains the data. Not judged in the quiet time
-      after a start (MON_QUIET, the warm-up).
+      after a start (MON_QUIET, the warm-up). mu0 held at a bound of its range (the guard) is
+      inconsistent too: the data push it beyond anything physical.
     - The model term of mu0_std as the filter learnt it: min(memory + rate dt, the term now),
       the memory growing as the filter's own random walk of ln mu0 does, so what an excitation
       taught is forgotten as fast as the filter itself forgets it, not the moment it rests.
@@ -569,15 +570,20 @@ def watch(x, P, z, soc, nis, rejected, fault, dt, fp, p, mon):
         if soc[c] >= 0 and np.isfinite(z[c]):
             m += 1
     m -= rejected
+    # mu0 held at a bound of its range: the data push it beyond anything physical
+    mu0 = mu0_of(x, fp)
+    at_bound = False
     if mon[MON_QUIET] > 0.0:
         mon[MON_QUIET] -= max(dt, 0.0)
-    elif m > 0 and dt > 0.0 and np.isfinite(nis):
-        a = min(1.0, dt / fp[F_NIS_WINDOW])
-        mon[MON_NIS] += a * (nis / m - mon[MON_NIS])
+    else:
+        at_bound = mu0 <= fp[F_MU_MIN] * 1.001 or mu0 >= fp[F_MU_MAX] * 0.999
+        if m > 0 and dt > 0.0 and np.isfinite(nis):
+            a = min(1.0, dt / fp[F_NIS_WINDOW])
+            mon[MON_NIS] += a * (nis / m - mon[MON_NIS])
     if mon[MON_BAD] == 0.0:
-        if mon[MON_NIS] > fp[F_NIS_HIGH]:
+        if mon[MON_NIS] > fp[F_NIS_HIGH] or at_bound:
             mon[MON_BAD] = 1.0
-    elif mon[MON_NIS] < fp[F_NIS_LOW]:
+    elif mon[MON_NIS] < fp[F_NIS_LOW] and not at_bound:
         mon[MON_BAD] = 0.0
     form = int(fp[F_FORM])
     if mon[MON_BAD] != 0.0 and dt > 0.0 and fp[F_INFLATE] > 0.0:

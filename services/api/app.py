@@ -29,9 +29,12 @@ The friction of every axle, as estimated from its traction motor's signals.
 - `GET /stream`: Server-Sent Events, event `estimate`, `alarm` or `event`, data the message as on the bus.
 - `WS /ws`: a WebSocket sending `{"event": "estimate" | "alarm" | "event", "data": {...}}`.
 
-An **estimate** message carries `t` [s, sample time], `mu0` and `mu0_std` [-], `mu` [-], `creepage` [-],
+An **estimate** message carries `t` [s, sample time], `mu0` and `mu0_std` [-], `mu` and `mu_std` [-,
+the friction at the slip velocity: the adhesion available there], `creepage` [-],
 `creep_force` [N], `t_e` and `t_load` [N m], `omega_roller` [rad/s], `condition` (dry, wet, low,
-very_low, unknown), `degraded` (a sensor fault or no roller speed: the condition is withheld),
+very_low, unknown), `certainty` (definite; uncertain: the word is a bound, "low" meaning low or
+very low, shown "low (uncertain)"; unknown), `inconsistent` (the innovations say the model does
+not explain the data: condition unknown), `degraded` (a sensor fault or no roller speed: the condition is withheld),
 `faults` (active sensor faults) and `torque_limit` [N m, the re-adhesion limit in force; null:
 none or no control]. Values that are not numbers are `null`, never NaN.
 

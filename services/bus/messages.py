@@ -34,7 +34,8 @@ MESSAGE_FIELDS = {
     "alarm": {"t": float, "event": str, "condition": str},
     "status": {"t": float, "state": str},
     # event: "onset"/"clearance" of a sensor fault (detail: its name), "reinitialised",
-    # "covariance_restart", "source_restart", "source_epoch"; detail says what happened
+    # "covariance_restart", "model_inconsistent" / "model_consistent" (the consistency monitor),
+    # "source_restart", "source_epoch"; detail says what happened
     "event": {"t": float, "event": str, "detail": str},
 }
 # fields a kind may carry beside its own; anything else is dropped on decoding
