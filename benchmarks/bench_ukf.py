@@ -116,15 +116,15 @@ def main() -> None:
     print(f"{'filter':38s} {'us/sample':>10s} {'x real time @10kHz':>20s}")
     results = {}
     for label, s in (
-        ("compact (10 states), z1, Heun", compact),
-        ("compact (10 states), z1, RK4", EstimatorSettings(measurements="z1", integrator_order=4)),
+        ("compact (11 states), z1, Heun", compact),
+        ("compact (11 states), z1, RK4", EstimatorSettings(measurements="z1", integrator_order=4)),
         ("thesis (13 states), z1, Heun", thesis),
     ):
         sec = time_batch(rec, rig, s, args.repeats)
         results[label] = sec
         print(f"{label:38s} {1e6 * sec:10.2f} {1e-4 / sec:20.1f}")
     for label, s, ours in (
-        ("compact, z1", compact, results["compact (10 states), z1, Heun"]),
+        ("compact, z1", compact, results["compact (11 states), z1, Heun"]),
         ("thesis, z1", thesis, results["thesis (13 states), z1, Heun"]),
     ):
         fp = time_filterpy(rec, rig, s, args.filterpy_samples)

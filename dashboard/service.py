@@ -16,6 +16,7 @@ from collections import deque
 import numpy as np
 import zenoh
 
+from adhesion.detect import shown
 from dashboard.rerun_view import AxleLogger, blueprint, open_recording
 from dashboard.webviewer import WebViewer
 from services import bus
@@ -115,11 +116,12 @@ class Dashboard:
         if msg.get("t") is None:
             return
         if kind == "alarm":
-            text = f"low adhesion {msg['event']}: {msg['condition']}"
+            text = f"low adhesion {msg['event']}: {shown(msg['condition'], msg.get('certainty') or 'definite')}"
             level = "WARN" if msg["event"] == "onset" else "INFO"
         else:
             text = f"{msg['event']}: {msg['detail']}"
-            level = "WARN" if msg["event"] in ("onset", "reinitialised", "covariance_restart") else "INFO"
+            warn = ("onset", "reinitialised", "covariance_restart", "model_inconsistent")
+            level = "WARN" if msg["event"] in warn else "INFO"
         self._logger(name).event(msg["t"], text, level)
 
     def _logger(self, name: str) -> AxleLogger:

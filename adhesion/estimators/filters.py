@@ -104,7 +104,7 @@ class EstimatorSettings:
     """How a filter is built. Every field can come from a configuration file ([estimator])."""
 
     kind: str = spec("ukf", choices=tuple(ESTIMATOR_KINDS))  # a registered kind (the thesis 4.3 "kf" is estimators.kf)
-    formulation: str = spec("compact", choices=tuple(FORMULATIONS))  # compact (10 states) or thesis (13 of 4-26)
+    formulation: str = spec("compact", choices=tuple(FORMULATIONS))  # compact (11 states) or thesis (13 of 4-26)
     measurements: str = spec("z1", choices=("z1", "z2", "z3", "motor"))  # thesis 5-3..5-5, motor: 4-25
     use_counts: bool = True  # roller encoder counts as an angle measurement where recorded
     noise: str = spec("sensors", choices=("sensors", "thesis"))  # Q and R from the rig's sensors, or the thesis's
