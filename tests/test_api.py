@@ -65,9 +65,6 @@ def test_rest_validation_sse_and_restart(tmp_path):
         code, fr = s.get("/axles/axle1/friction")
         assert code == 200 and fr["mu0"] == 0.08 and fr["stale"] is False
         assert (fr["certainty"], fr["shown"], fr["mu_std"]) == ("definite", "low", 0.003)
-        hub.ingest("estimate", estimate(0.6, certainty="uncertain"))
-        code, fr = s.get("/axles/axle1/friction")
-        assert (fr["condition"], fr["certainty"], fr["shown"]) == ("low", "uncertain", "low (uncertain)")
         code, h = s.get("/axles/axle1/history?start=0.1&end=0.3&limit=5")
         assert code == 200 and len(h["estimates"]) == 5 and h["truncated"] is True
         assert h["estimates"][0]["t"] == pytest.approx(0.1)
@@ -96,9 +93,12 @@ def test_rest_validation_sse_and_restart(tmp_path):
         alarm = {"v": 1, "kind": "alarm", "vehicle": "t1", "axle": "axle1", "seq": 0, "t": 0.5, "event": "onset",
                  "condition": "low"}  # fmt: skip
         hub.ingest("alarm", alarm)
-        hub.ingest("estimate", estimate(0.6))
+        hub.ingest("estimate", estimate(0.6, certainty="uncertain"))
         th.join(timeout=5)
         assert any(line.startswith("event: alarm") for line in got)
+        # only a bound known: the friction says so, as a person reads it
+        code, fr = s.get("/axles/axle1/friction")
+        assert (fr["condition"], fr["certainty"], fr["shown"]) == ("low", "uncertain", "low (uncertain)")
         assert s.get("/alarms")[1][0]["event"] == "onset"
         time.sleep(0.1)
     # a restart keeps every estimate that was stored
