@@ -588,8 +588,12 @@ def watch(x, P, z, soc, nis, rejected, fault, dt, fp, p, mon):
     form = int(fp[F_FORM])
     if mon[MON_BAD] != 0.0 and dt > 0.0 and fp[F_INFLATE] > 0.0:
         im = ix_mu0(form)
-        scale = 1.0 if form == COMPACT else mu0_of(x, fp) ** 2
-        P[im, im] = min(P[im, im] + fp[F_INFLATE] * scale * dt, fp[F_MU_VAR_MAX] * scale)
+        # in ln mu0 (compact) or mu0 itself (thesis: the rate times mu0^2); never past the prior's
+        # variance, and never down (a diagonal entry lowered alone leaves P indefinite)
+        scale = 1.0 if form == COMPACT else mu0 * mu0
+        grown = min(P[im, im] + fp[F_INFLATE] * scale * dt, fp[F_MU_VAR_MAX])
+        if grown > P[im, im]:
+            P[im, im] = grown
     now = model_variance(x, fp, p)
     grown = mon[MON_MODEL] + fp[F_MEMORY_RATE] * max(dt, 0.0)
     mon[MON_MODEL] = min(grown, now, fp[F_MU_VAR_MAX])

@@ -188,8 +188,13 @@ def mu0_figure(axles: list[AxleData]):
         e = a.estimates
         t, mu0, sd = (np.asarray(e[c], float) for c in ("t", "mu0", "mu0_std"))
         words = np.asarray(e["condition"]).astype(str)
-        for start, end, word in condition_runs(t, words):
-            ax.axvspan(start, end, color=CONDITION_COLOURS.get(word, "#BBBBBB"), alpha=0.18, lw=0)
+        certainty = np.asarray(e["certainty"]).astype(str) if "certainty" in e else np.full(len(words), "definite")
+        # a bound ("low (uncertain)": low or very low) in a paler shade of its word's colour
+        seen = np.where(certainty == "uncertain", np.char.add(words, " (uncertain)"), words)
+        for start, end, word in condition_runs(t, seen):
+            base = word.split(" ")[0]
+            ax.axvspan(start, end, color=CONDITION_COLOURS.get(base, "#BBBBBB"), alpha=0.18 if base == word else 0.07,
+                       lw=0)  # fmt: skip
         ax.fill_between(t, mu0 - 2 * sd, mu0 + 2 * sd, facecolor="none", edgecolor="#555555", hatch="///", lw=0,
                         alpha=0.5, label="±2σ")  # fmt: skip
         ax.plot(t, mu0, color="k", lw=1.3, label="estimated μ0")
@@ -197,14 +202,17 @@ def mu0_figure(axles: list[AxleData]):
             ax.plot(a.samples["t"], a.samples["true_mu0"], color="#CC79A7", lw=1.2, ls="--", label="true μ0")
         ax.set_ylim(0, max(0.7, float(np.nanpercentile(mu0, 99)) * 1.2 if np.isfinite(mu0).any() else 0.7))
         ax.set_ylabel("μ0")
-        ax.set_title(f"axle {a.axle}: shaded by condition", loc="left", fontsize=10)
+        ax.set_title(f"axle {a.axle}: shaded by condition (pale: uncertain)", loc="left", fontsize=10)
         ax.grid(alpha=0.3)
         handles, labels = ax.get_legend_handles_labels()
         import matplotlib.patches as mpatches
 
-        present = [w for w in CONDITIONS if w in set(words)]
+        present = [w for w in CONDITIONS if w in set(seen)]
         handles += [mpatches.Patch(color=CONDITION_COLOURS[w], alpha=0.4) for w in present]
         labels += [w.replace("_", " ") for w in present]
+        if "low (uncertain)" in set(seen):
+            handles.append(mpatches.Patch(color=CONDITION_COLOURS["low"], alpha=0.15))
+            labels.append("low (uncertain)")
         ax.legend(handles, labels, fontsize=8, ncol=4, loc="upper right")
     axs[-1, 0].set_xlabel("time [s]")
     return fig
