@@ -63,7 +63,9 @@ def test_half_an_hour_of_demo_on_the_page_and_in_the_report(tmp_path):
             page.wait_for_selector("#alarms tbody tr", timeout=5000)
             assert "UTC (t " in page.locator("#alarms tbody tr").first.inner_text()
             page.screenshot(path=str(OUTPUT / "overview-after-half-an-hour.png"), full_page=True)
-            page.goto(f"http://127.0.0.1:{aport}/sessions/{session['id']}/report")
+            # the report of half an hour is rendered while the stack still runs at ten times real
+            # time on two cores: bounded, but not by playwright's 30 s default
+            page.goto(f"http://127.0.0.1:{aport}/sessions/{session['id']}/report", timeout=180_000)
             page.wait_for_selector("h2#friction", timeout=60_000)
             assert page.locator("img").count() >= 2
             page.screenshot(path=str(OUTPUT / "report-after-half-an-hour.png"), full_page=False)
