@@ -24,6 +24,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from adhesion.contact import friction_coefficient
 from adhesion.estimators.kinds import EKF, ESTIMATOR_KINDS, UKF, EstimatorKind  # noqa: F401 (re-exported)
 from adhesion.estimators.linalg import all_finite, cholesky_lower, robust_factor
 from adhesion.estimators.model import (
@@ -441,10 +442,7 @@ def _shape_variance(x, fp, p):
     spread of ln mu0 = ln mu(w) - ln g(D, B), taken as +-2 sigma (nothing in adhesion, g -> 1)."""
     if not (fp[F_D_LOW] >= 0.0 or fp[F_B_SPREAD] > 1.0):
         return 0.0
-    form = int(fp[F_FORM])
-    w_m = x[ix_w_m(form)]
-    w_r = x[ix_w_r(form)]
-    w = abs(creepage_of(w_m, w_r, p) * rolling_speed(w_m, w_r, p))
+    w = _slip_velocity(x, fp, p)
     d = residual_ratio_of(x, fp)
     b = p[P_B]
     ref = math.log((1.0 - d) * math.exp(-b * w) + d)
@@ -484,13 +482,12 @@ def mu0_std_of(x, P, fp, p, model_var):
 
 
 @njit(cache=True, error_model="numpy")
-def _mu_of(x, fp, p):
+def _slip_velocity(x, fp, p):
+    """|w| = |gamma V| [m/s] at state x."""
     form = int(fp[F_FORM])
     w_m = x[ix_w_m(form)]
     w_r = x[ix_w_r(form)]
-    w = abs(creepage_of(w_m, w_r, p) * rolling_speed(w_m, w_r, p))
-    d = residual_ratio_of(x, fp)
-    return mu0_of(x, fp) * ((1.0 - d) * math.exp(-p[P_B] * w) + d)
+    return abs(creepage_of(w_m, w_r, p) * rolling_speed(w_m, w_r, p))
 
 
 @njit(cache=True, error_model="numpy")
@@ -501,11 +498,9 @@ def mu_std_of(x, P, fp, p, model_var):
     on where the data fix it (gross slip)."""
     form = int(fp[F_FORM])
     var = _own_log_variance(x, P, fp)
+    w = _slip_velocity(x, fp, p)
+    d = residual_ratio_of(x, fp)
     if form == COMPACT:
-        w_m = x[ix_w_m(form)]
-        w_r = x[ix_w_r(form)]
-        w = abs(creepage_of(w_m, w_r, p) * rolling_speed(w_m, w_r, p))
-        d = residual_ratio_of(x, fp)
         decay = math.exp(-p[P_B] * w)
         g = (1.0 - d) * decay + d
         a = (1.0 - decay) * d * (1.0 - d) / g  # d ln g / d logit D
@@ -514,7 +509,7 @@ def mu_std_of(x, P, fp, p, model_var):
     var += model_var
     if var > fp[F_MU_VAR_MAX]:
         var = fp[F_MU_VAR_MAX]
-    return _mu_of(x, fp, p) * linear_half_width(var)
+    return friction_coefficient(mu0_of(x, fp), d, p[P_B], w) * linear_half_width(var)
 
 
 @njit(cache=True, error_model="numpy")
