@@ -37,7 +37,7 @@ def time_batch(rec, rig, settings, repeats: int) -> float:
         est, z, r, u, t = prepared(rec, rig, settings)
         out = np.empty((len(t), N_OUT))
         t0 = time.perf_counter()
-        loops.run_batch(est.parts, z, r, u, t, out)
+        loops.run_batch(est.parts, z, r, u, t, out, est.period, est.clock, est.last_row, est.block)
         per.append((time.perf_counter() - t0) / len(t))
     return statistics.median(per)
 
@@ -94,7 +94,7 @@ def time_many(rec, rig, settings, axles: int, repeats: int) -> float:
         MON = np.tile(est.mon, (axles, 1))
         out = np.empty((axles, len(t), N_OUT))
         t0 = time.perf_counter()
-        loops.run_batch_many(est.parts, Z, R, U, t, X, PP, MON, out)
+        loops.run_batch_many(est.parts, Z, R, U, t, X, PP, MON, out, est.block)
         rates.append(axles * len(t) / (time.perf_counter() - t0))
     return statistics.median(rates)
 

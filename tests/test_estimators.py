@@ -28,14 +28,16 @@ def run(sc, rec, **kw):
     return est, report, score(rec, est, sc)
 
 
-@pytest.mark.parametrize("formulation", ["compact", "thesis"])
-def test_compiled_ukf_agrees_with_filterpy(ch4_5, formulation):
+@pytest.mark.parametrize("formulation, stiff", [("compact", True), ("compact", False), ("thesis", True)])
+def test_compiled_ukf_agrees_with_filterpy(ch4_5, formulation, stiff):
+    """Both integrations of the slip mode (exponential where it is stiff against the step, and
+    explicit sub-steps) step for step as filterpy's UKF on the same process function."""
     from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
     sc, rec = ch4_5
     # the rotor resistance always corrected (filterpy has no consider state)
     settings = EstimatorSettings(formulation=formulation, measurements="z1", use_counts=formulation == "compact",
-                                 rotor_resistance_torque_share=0.0)  # fmt: skip
+                                 rotor_resistance_torque_share=0.0, stiff_integration=stiff)  # fmt: skip
     est = KalmanEstimator(sc.rig, settings, sample_period=1e-4)
     start = int(4.45 * 10_000)  # into the low-adhesion slip at 4.5 s
     part = rec.slice(start, start + 200)
@@ -60,12 +62,20 @@ def test_compiled_ukf_agrees_with_filterpy(ch4_5, formulation):
         points=MerweScaledSigmaPoints(est.n, alpha=settings.alpha, beta=settings.beta, kappa=settings.kappa),
     )  # fmt: skip
     ukf.x, ukf.P = est.x.copy(), est.P.copy()
-    ukf.Q = np.diag(est.noise.step + est.noise.rate * 1e-4 + est.noise.rate2 * 1e-8)
+    q = np.diag(est.noise.step + est.noise.rate * 1e-4 + est.noise.rate2 * 1e-8)
+    speeds = [est.state_names.index(name) for name in ("omega_motor", "omega_roller")]
+    stiff_steps = 0
     for k in range(1, len(part)):
         dt = part["t"][k] - part["t"][k - 1]
         uu = np.array([u[k - 1, 0], u[k - 1, 1], u[k, 0], u[k, 1]])
         current["n_sub"] = substeps(ukf.x, dt, est.p, est.fp)
         stage_voltages(uu, dt, current["n_sub"], est.fp, us)
+        # a step long against the slip mode (n_sub < 0) takes the speeds' noise before it
+        ukf.Q = q.copy()
+        if current["n_sub"] < 0:
+            stiff_steps += 1
+            ukf.P[speeds, speeds] += q[speeds, speeds]
+            ukf.Q[speeds, speeds] = 0.0
         ukf.predict(dt=dt)
         ukf.update(z[k, rows], R=np.diag(r[k, rows]))
         est.predict(u[k - 1], dt, u_next=u[k])
@@ -73,6 +83,7 @@ def test_compiled_ukf_agrees_with_filterpy(ch4_5, formulation):
         scale = np.maximum(np.abs(ukf.x), 1.0)
         assert_allclose(est.x, ukf.x, rtol=1e-8, atol=1e-8 * scale.max())
         assert_allclose(est.P, ukf.P, rtol=1e-7, atol=1e-8 * np.abs(ukf.P).max())
+    assert stiff_steps == (len(part) - 1 if stiff else 0), "the slip at 4.5 s is stiff against 0.1 ms"
 
 
 def test_stepping_equals_the_batch(ch4_5):

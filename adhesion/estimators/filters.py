@@ -45,6 +45,7 @@ from adhesion.estimators.model import (
     F_ORDER,
     F_RR_TORQUE,
     F_SLOPE_STD,
+    F_STIFF,
     F_TL_MAX,
     FORMULATIONS,
     N_CH,
@@ -130,7 +131,13 @@ class EstimatorSettings:
     mu0_max: float = spec(1.2, unit="-", gt=0.0)
     load_max: float = spec(500.0, unit="N m", gt=0.0)  # bound of the load estimate
     inverter_rate: float = spec(10_000.0, unit="Hz", gt=0.0)  # voltage updates of the inverter (held between)
+    # steps of the filter: at most this often, the samples between only held (None: every sample).
+    # The measurements of the step's sample, the voltage turning between steps (stage_voltages)
+    filter_rate: float | None = spec(None, unit="Hz", gt=0.0)
     integrator_order: int = spec(2, choices=(2, 4))  # 2: Heun, 4: classical Runge-Kutta (sub-steps from the contact)
+    # Heun: where the contact's slip mode is too stiff for one explicit sub-step, that mode is
+    # integrated exponentially (model.process) and the sub-steps set by the electrical part alone
+    stiff_integration: bool = True
     alpha: float = spec(0.1, unit="-", gt=0.0, le=1.0)  # sigma-point spread
     beta: float = spec(2.0, unit="-", ge=0.0)
     kappa: float = spec(0.0, unit="-")
@@ -209,6 +216,7 @@ class KalmanEstimator(GaussianEstimate):
         fp[F_TL_MAX] = s.load_max
         fp[F_ORDER] = s.integrator_order
         fp[F_INVERTER_RATE] = s.inverter_rate
+        fp[F_STIFF] = 1.0 if s.stiff_integration else 0.0
         fp[F_SLOPE_STD] = s.model_slope_rel_std
         fp[F_FN_STD] = s.normal_force_rel_std
         # no range: D as the filter has it (the spread term then comes from B alone)
@@ -236,6 +244,12 @@ class KalmanEstimator(GaussianEstimate):
         self.soc = channel_map(self.form, s, counts=False)
         self.faults = 0
         self.rejected = 0
+        # the least time between steps (0: every sample), and the time of the state and the
+        # voltage held from it, then the last step's outputs, carried from batch to batch
+        self.period = 0.0 if s.filter_rate is None else 1.0 / s.filter_rate
+        self.clock = np.full(loops.N_CLOCK, np.nan)
+        self.last_row = np.full(N_OUT, np.nan)
+        self.block = steps.make_block(self.n)
 
     @property
     def parts(self) -> FilterParts:
@@ -287,61 +301,55 @@ class KalmanEstimator(GaussianEstimate):
 
     def update(self, z: np.ndarray, r: np.ndarray) -> tuple[float, int]:
         """Correct with measurement vector z and variances r (both N_CH; NaN in z = absent)."""
-        return steps.linear_update(self.x, self.P, z, r, self.soc, self.kp[K_GATE], self.uw)
+        b = self.block
+        b.aux_of[:] = -1
+        return steps.linear_update(self.x, self.P, z, r, self.soc, self.kp[K_GATE], self.uw, -1, b.aux_of, b.aux_rows,
+                                   b.aux_means, b.aux_cov)  # fmt: skip
 
     def step(self, z: np.ndarray, r: np.ndarray, u: np.ndarray, dt: float, u_next=None) -> tuple[float, int, int]:
         """Predict from the voltage u over dt, update with z (variances r), guard; in one compiled
         call. Returns (nis, rejected, fault)."""
-        nis, rej, fault = steps.filter_step(self.parts, z, r, _voltages(u, u_next), dt)
+        nis, rej, fault = steps.filter_step(self.parts, z, r, _voltages(u, u_next), dt, self.block)
         self.faults += fault > 0
         self.rejected += rej
         return nis, rej, fault
 
     def run(self, z: np.ndarray, r: np.ndarray, u: np.ndarray, t: np.ndarray, out: np.ndarray | None = None,
-            continuing: bool = True, last: tuple[float, np.ndarray] | None = None,
-            friction_restart_at: float | None = None) -> np.ndarray:  # fmt: skip
+            continuing: bool = True, friction_restart_at: float | None = None) -> np.ndarray:  # fmt: skip
         """Run over a batch of samples in compiled calls; returns ``out`` (len(t), N_OUT).
 
         z, r : (N, N_CH) measurements (NaN = none) and their variances; u : (N, 2) stator
         voltages [V]; t : (N,) times [s].
-        continuing : the first sample follows the filter's previous one, so it is predicted into
-            from ``last`` = (time [s], voltage (2,) [V]) of that sample. Without ``continuing``
-            the first sample is the filter's first (no prediction into it).
+        continuing : the first sample follows the filter's previous batch: the filter predicts
+            from its last step (:attr:`clock`). Without it the first sample is the filter's
+            first (no prediction into it).
         friction_restart_at : a time [s] (the end of the warm-up): the friction states restart
             from their priors at the first sample at or after it (:meth:`restart_friction`),
             if that sample is in this batch. Batches of any size and rate restart alike.
+
+        With a filter rate (EstimatorSettings.filter_rate) the filter steps at most that often,
+        and the rows between its steps hold its last outputs (loops.run_batch).
         """
         n = len(t)
         out = np.empty((n, N_OUT)) if out is None else out
+        if not continuing:
+            self.clock[:] = np.nan
+        elif not math.isfinite(self.clock[loops.CLOCK_T]):
+            raise ValueError("a continuing run needs a filter that has run before")
         split = n if friction_restart_at is None else int(np.searchsorted(t, friction_restart_at - TIME_TOLERANCE))
         if split >= n:  # no restart in this batch
-            self._run_span(z, r, u, t, out, continuing, last)
+            self._run_span(z, r, u, t, out)
             return out
         if split > 0:
-            self._run_span(z[:split], r[:split], u[:split], t[:split], out[:split], continuing, last)
-            u_held = u[split - 1] if np.all(np.isfinite(u[split - 1])) or last is None else last[1]
-            continuing, last = True, (t[split - 1], u_held)
+            self._run_span(z[:split], r[:split], u[:split], t[:split], out[:split])
         self.restart_friction()
-        self._run_span(z[split:], r[split:], u[split:], t[split:], out[split:], continuing, last)
+        self._run_span(z[split:], r[split:], u[split:], t[split:], out[split:])
         return out
 
-    def _run_span(self, z, r, u, t, out, continuing: bool, last) -> None:
-        n = len(t)
-        if n == 0:
+    def _run_span(self, z, r, u, t, out) -> None:
+        if len(t) == 0:
             return
-        if not continuing:
-            loops.run_batch(self.parts, z, r, u, t, out)
-        else:
-            if last is None:
-                raise ValueError("a continuing run needs the time and voltage of the sample before it")
-            # the previous sample leads the batch, its measurements blanked, so the first prediction
-            # spans the gap with that sample's voltage, exactly as between samples of one batch
-            t_prev, u_prev = last
-            full = np.empty((n + 1, N_OUT))
-            loops.run_batch(self.parts, np.vstack([np.full((1, N_CH), np.nan), z]), np.vstack([r[:1], r]),
-                            np.vstack([np.asarray(u_prev, float)[None, :], u]), np.concatenate([[t_prev], t]),
-                            full)  # fmt: skip
-            out[:] = full[1:]
+        loops.run_batch(self.parts, z, r, u, t, out, self.period, self.clock, self.last_row, self.block)
         self.faults += int(np.count_nonzero(out[:, O_FAULT]))
         self.rejected += int(out[:, O_REJECTED].sum())
 

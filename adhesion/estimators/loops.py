@@ -2,10 +2,20 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
-from adhesion.estimators.steps import N_DERIVED, step_state, watch, write_output
+from adhesion.estimators.model import F_INVERTER_RATE
+from adhesion.estimators.steps import MAX_BLOCK, N_DERIVED, O_FAULT, O_REJECTED, step_state, watch, write_output
+
+# the filter's clock between batches (KalmanEstimator.clock): the time of its state and the stator
+# voltage held from it; the last sample's time and the voltage held from that; the integral of the
+# voltage since the state's time; the samples taken since (in the Block)
+(CLOCK_T, CLOCK_UA, CLOCK_UB, CLOCK_T_LAST, CLOCK_VA, CLOCK_VB, CLOCK_SA, CLOCK_SB, CLOCK_COUNT,
+ N_CLOCK) = range(10)  # fmt: skip
+STEP_TOLERANCE = 1e-6  # of a filter period: sample times carry rounding
 
 
 @njit(cache=True, error_model="numpy")
@@ -19,29 +29,113 @@ def hold_voltage(U, k, uu):
 
 
 @njit(cache=True, error_model="numpy")
-def run_batch(f, Z, R, U, T, out):
-    """Run the filter ``f`` (steps.FilterParts) over samples: Z (N, N_CH) measurements (NaN =
-    none), R (N, N_CH) their variances, U (N, 2) stator voltages (held from each sample to the
-    next), T (N) times [s]. Writes N_OUT columns per sample into ``out``; f.x and f.P end as the
-    final state. The first row is not predicted into (dt = 0)."""
-    scratch = np.empty(N_DERIVED)
-    uu = np.empty(4)
-    uu[0] = U[0, 0]
-    uu[1] = U[0, 1]
-    for k in range(Z.shape[0]):
-        dt = T[k] - T[k - 1] if k > 0 else 0.0
-        hold_voltage(U, k, uu)
-        nis, rejected, fault = step_state(f.x, f.P, f.x_safe, f, Z[k], R[k], uu, dt)
-        watch(f.x, f.P, Z[k], f.soc, nis, rejected, fault, dt, f.fp, f.p, f.mon)
-        write_output(out[k], f.x, f.P, nis, rejected, fault, f.p, f.fp, scratch, f.mon)
+def block_voltages(clock, u_end, dt, inverter_rate, uu):
+    """uu = [u_start, u_end] for a step over dt whose samples held other voltages between: the
+    turn of model.stage_voltages from the voltage at the step's start toward ``u_end`` (angle
+    Phi, the fraction frac of it over the step), with its start u0 chosen so that the turn's mean
+    equals the voltage's mean over the step (its integral in the clock): the mean of a turn
+    through theta = frac Phi is u0 e^(i theta/2) sinc(theta/2). The samples' voltages are taken
+    as held over their intervals (an inverter at the sample rate)."""
+    m_a = clock[CLOCK_SA] / dt
+    m_b = clock[CLOCK_SB] / dt
+    ua = clock[CLOCK_UA]
+    ub = clock[CLOCK_UB]
+    n_upd = inverter_rate * dt
+    if not (np.isfinite(u_end[0]) and np.isfinite(u_end[1])) or n_upd <= 1.5 or ua * ua + ub * ub == 0.0:
+        uu[0] = m_a
+        uu[1] = m_b
+        uu[2] = math.nan
+        uu[3] = math.nan
+        return
+    phi = math.atan2(ua * u_end[1] - ub * u_end[0], ua * u_end[0] + ub * u_end[1])
+    theta = (1.0 - 1.0 / math.floor(n_upd + 0.5)) * phi
+    half = 0.5 * theta
+    gain = 1.0 if abs(half) < 1e-9 else half / math.sin(half)
+    c = math.cos(-half) * gain
+    sn = math.sin(-half) * gain
+    u0a = c * m_a - sn * m_b
+    u0b = sn * m_a + c * m_b
+    uu[0] = u0a
+    uu[1] = u0b
+    uu[2] = math.cos(phi) * u0a - math.sin(phi) * u0b
+    uu[3] = math.sin(phi) * u0a + math.cos(phi) * u0b
 
 
 @njit(cache=True, error_model="numpy")
-def run_batch_many(f, Z, R, U, T, X, PP, MON, out):
+def run_batch(f, Z, R, U, T, out, period, clock, last_row, block):
+    """Run the filter ``f`` (steps.FilterParts) over samples: Z (N, N_CH) measurements (NaN =
+    none), R (N, N_CH) their variances, U (N, 2) stator voltages (held from each sample to the
+    next), T (N) times [s]. Writes N_OUT columns per sample into ``out``; f.x and f.P end as the
+    state at the filter's last step.
+
+    period : s, the least time between filter steps; 0 steps at every sample. A multi-rate
+        filter steps at the first sample at least ``period`` after its last step (or when its
+        block is full, steps.MAX_BLOCK): the voltage over the step is the samples' mean with
+        the inverter's turn between (:func:`block_voltages`), the currents and motor speed the
+        block's mean innovation (steps.block_measurement), the other channels this sample's.
+        The rows between steps hold the last step's outputs (with no fault or rejection).
+    clock : (N_CLOCK,) the filter's clock (CLOCK_*), carried from batch to batch; a NaN time
+        makes the first sample the filter's first (updated, not predicted into).
+    last_row : (N_OUT,) the outputs of the last step, carried likewise; block : steps.Block.
+    """
+    scratch = np.empty(N_DERIVED)
+    uu = np.empty(4)
+    tol = STEP_TOLERANCE * period
+    inverter_rate = f.fp[F_INVERTER_RATE]
+    for k in range(Z.shape[0]):
+        t_state = clock[CLOCK_T]
+        started = np.isfinite(t_state)
+        dt = 0.0
+        count = 0
+        if started:
+            held = T[k] - clock[CLOCK_T_LAST]
+            clock[CLOCK_SA] += clock[CLOCK_VA] * held
+            clock[CLOCK_SB] += clock[CLOCK_VB] * held
+            clock[CLOCK_T_LAST] = T[k]
+            dt = T[k] - t_state
+            count = int(clock[CLOCK_COUNT])
+            if dt < period - tol and count < MAX_BLOCK:
+                for c in range(Z.shape[1]):
+                    block.z[count, c] = Z[k, c]
+                block.t[count] = T[k]
+                clock[CLOCK_COUNT] = count + 1
+                if np.isfinite(U[k, 0]) and np.isfinite(U[k, 1]):
+                    clock[CLOCK_VA] = U[k, 0]
+                    clock[CLOCK_VB] = U[k, 1]
+                for j in range(out.shape[1]):
+                    out[k, j] = last_row[j]
+                out[k, O_REJECTED] = 0.0
+                out[k, O_FAULT] = 0.0
+                continue
+            if count > 0 and dt > 0.0:
+                block_voltages(clock, U[k], dt, inverter_rate, uu)
+            else:  # one sample per step: its voltage held from the last (model.stage_voltages)
+                uu[0] = clock[CLOCK_UA]
+                uu[1] = clock[CLOCK_UB]
+                uu[2] = U[k, 0]
+                uu[3] = U[k, 1]
+        nis, rejected, fault = step_state(f.x, f.P, f.x_safe, f, Z[k], R[k], uu, dt, block, count, t_state)
+        watch(f.x, f.P, block.z_used, f.soc, nis, rejected, fault, dt, f.fp, f.p, f.mon)
+        write_output(out[k], f.x, f.P, nis, rejected, fault, f.p, f.fp, scratch, f.mon)
+        for j in range(out.shape[1]):
+            last_row[j] = out[k, j]
+        if (np.isfinite(U[k, 0]) and np.isfinite(U[k, 1])) or not started:
+            clock[CLOCK_UA] = clock[CLOCK_VA] = U[k, 0]
+            clock[CLOCK_UB] = clock[CLOCK_VB] = U[k, 1]
+        else:
+            clock[CLOCK_UA] = clock[CLOCK_VA]
+            clock[CLOCK_UB] = clock[CLOCK_VB]
+        clock[CLOCK_T] = clock[CLOCK_T_LAST] = T[k]
+        clock[CLOCK_SA] = clock[CLOCK_SB] = 0.0
+        clock[CLOCK_COUNT] = 0
+
+
+@njit(cache=True, error_model="numpy")
+def run_batch_many(f, Z, R, U, T, X, PP, MON, out, block):
     """N independent filters (axles) of the same settings advanced sample by sample, as a train's
     estimator would: Z (A, N, N_CH), R (A, N, N_CH), U (A, N, 2), T (N), X (A, n), PP (A, n, n),
     MON (A, N_MON) their monitors (steps.watch); out (A, N, N_OUT). The work arrays of ``f``
-    serve the axles in turn; f's own state is unused."""
+    and ``block`` (steps.Block) serve the axles in turn; f's own state is unused."""
     n_axles = X.shape[0]
     safe = X.copy()
     scratch = np.empty(N_DERIVED)
@@ -53,6 +147,6 @@ def run_batch_many(f, Z, R, U, T, X, PP, MON, out):
         dt = T[k] - T[k - 1] if k > 0 else 0.0
         for a in range(n_axles):
             hold_voltage(U[a], k, uu[a])
-            nis, rejected, fault = step_state(X[a], PP[a], safe[a], f, Z[a, k], R[a, k], uu[a], dt)
+            nis, rejected, fault = step_state(X[a], PP[a], safe[a], f, Z[a, k], R[a, k], uu[a], dt, block, 0, 0.0)
             watch(X[a], PP[a], Z[a, k], f.soc, nis, rejected, fault, dt, f.fp, f.p, MON[a])
             write_output(out[a, k], X[a], PP[a], nis, rejected, fault, f.p, f.fp, scratch, MON[a])

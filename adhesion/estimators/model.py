@@ -31,16 +31,22 @@ from adhesion.contact import friction_coefficient
 from adhesion.plant import (
     P_B,
     P_GEAR,
+    P_INV_J_EQ,
+    P_INV_J_R,
     P_INV_SIGMA_LS,
     P_INV_TAU,
     P_K_I,
     P_K_PSI_TAU,
     P_LAMBDA_E,
     P_LM_TAU,
+    P_NC,
+    P_R_R,
     P_RR,
     P_RS,
+    P_RW_GEAR,
     P_SIGMA,
     P_TAU_R,
+    P_V_FLOOR,
     creep_force_of,
     creepage_of,
     electric_torque,
@@ -131,21 +137,21 @@ def ix_mu0(form):
 def ix_t_load(form):
     return C_T_LOAD if form == COMPACT else T_T_LOAD
 
+
 # measurement channels, in the order of the measurement vector the filters take
 CH_I_A, CH_I_B, CH_W_M, CH_U_A, CH_U_B, CH_W_R, CH_T_LOAD, CH_THETA_R, N_CH = range(9)
 CHANNEL_NAMES = ("i_alpha", "i_beta", "omega_motor", "u_alpha", "u_beta", "omega_roller", "t_load", "theta_roller")
 
 # where each channel sits in the state (-1: not a state of that formulation), from the names
-STATE_OF_CHANNEL = {
-    form: tuple(STATE_INDEX[form].get(name, -1) for name in CHANNEL_NAMES) for form in STATE_NAMES
-}
+STATE_OF_CHANNEL = {form: tuple(STATE_INDEX[form].get(name, -1) for name in CHANNEL_NAMES) for form in STATE_NAMES}
 
 # filter settings vector
 (F_FORM, F_D, F_MU_MIN, F_MU_MAX, F_MU_VAR_MAX, F_TL_MAX, F_ORDER, F_INVERTER_RATE, F_SLOPE_STD, F_FN_STD,
  F_D_LOW, F_D_HIGH, F_B_SPREAD, F_NIS_WINDOW, F_NIS_HIGH, F_NIS_LOW, F_INFLATE, F_MEMORY_RATE,
- F_RR_TORQUE, N_F) = range(20)  # fmt: skip
+ F_RR_TORQUE, F_STIFF, N_F) = range(21)  # fmt: skip
 
 MAX_SUBSTEPS = 64
+STIFF_STEP = 1.0  # the step times the slip mode's rate beyond which that mode is integrated exponentially
 
 
 @njit(cache=True, error_model="numpy")
@@ -179,7 +185,14 @@ def mu0_of(x, fp):
 
 @njit(cache=True, error_model="numpy")
 def substeps(x, dt, p, fp):
-    """Sub-steps the process integration needs over dt at state x, from the contact's stiffness."""
+    """Sub-steps the process integration needs over dt at state x, from the contact's stiffness.
+
+    Negative: that many sub-steps with the contact's slip mode integrated exponentially (Heun
+    with fp[F_STIFF] set, where the slip mode would decay by more than e^-STIFF_STEP in the
+    step: see :func:`process`); their number is then set by the electrical part. Explicit
+    steps that long are stable with sub-steps, but they relax the slip mode at the wrong rate
+    (Heun keeps 1 + z + z^2/2 of it, 0.51 against e^z = 0.31 at z = -1.2), and the filter's
+    creepage then carries the measurement noise its corrections put in."""
     form = int(fp[F_FORM])
     y = np.empty(6)
     y[4] = x[ix_w_m(form)]
@@ -188,11 +201,85 @@ def substeps(x, dt, p, fp):
     # stable limits on the negative real axis: 2.78 (RK4) and 2 (Heun); sized with a margin
     limit = 2.4 if fp[F_ORDER] >= 4 else 1.6
     n_sub = int(math.ceil(dt * lam / limit))
+    if dt * lam > STIFF_STEP and fp[F_STIFF] > 0.0 and fp[F_ORDER] < 4:
+        electrical = stiffness_rate(y, 0.0, p)  # without the contact
+        if electrical < lam:
+            # the slip mode's rate here is integrated exactly; how far it changes as the
+            # creepage halves or doubles (the creep curve's bend) is left to the explicit part
+            bend = _slip_rate_change(y, x, fp, p)
+            rest = max(electrical, bend)
+            return -min(max(int(math.ceil(dt * rest / limit)), 1), MAX_SUBSTEPS)
     if n_sub < 1:
         return 1
     if n_sub > MAX_SUBSTEPS:
         return MAX_SUBSTEPS
     return n_sub
+
+
+@njit(cache=True, error_model="numpy")
+def _slip_mode(y, f0, mu0, d, p):
+    """The contact's slip mode at y (creep force f0 there): the speeds' Jacobian through the
+    creep force is of rank one, J = u v^T with v = (R_w / i, -R_r) (the slip velocity) and
+    u = -(dF/dw) n_c (R_w / (i J_eq), -R_r / J_r); returns (u_m, u_r, lambda = v^T u <= 0), the
+    creep curve's slope taken by a difference and as 0 past the peak (only the stable, stiff
+    side needs the exponential treatment)."""
+    w_m = y[4]
+    w_r = y[5]
+    v = abs(rolling_speed(w_m, w_r, p))
+    if v < p[P_V_FLOOR]:
+        v = p[P_V_FLOOR]
+    gamma = creepage_of(w_m, w_r, p)
+    step = 1e-6 + 1e-3 * abs(gamma)
+    slope = (creep_force_of(gamma + step, v, mu0, d, p) - f0) / step
+    if not slope > 0.0:
+        slope = 0.0
+    a = p[P_RW_GEAR]
+    b = p[P_R_R]
+    k = p[P_NC] * slope / v  # dF/d(slip velocity) of all contacts
+    u_m = -k * a * p[P_INV_J_EQ]
+    u_r = k * b * p[P_INV_J_R]
+    return u_m, u_r, a * u_m - b * u_r
+
+
+@njit(cache=True, error_model="numpy")
+def _slip_rate_change(y, x, fp, p):
+    """The largest change [1/s] of the slip mode's rate (_slip_mode) between the creepage of y
+    and twice it, and down to none (in adhesion, where the slip may relax all the way) or half
+    of it (past the peak): small on the curve's straight start and far past its peak, large
+    where it bends."""
+    mu0 = max(mu0_of(x, fp), fp[F_MU_MIN])
+    d = residual_ratio_of(x, fp)
+    w_m = y[4]
+    w_r = y[5]
+    v = rolling_speed(w_m, w_r, p)
+    gamma = creepage_of(w_m, w_r, p)
+    f0 = creep_force_of(gamma, v, mu0, d, p)
+    _, _, here = _slip_mode(y, f0, mu0, d, p)
+    # the same speeds' sum with the slip velocity scaled: y moved along v = (R_w / i, -R_r)
+    a = p[P_RW_GEAR]
+    b = p[P_R_R]
+    slip = a * w_m - b * w_r
+    z = np.empty(6)
+    worst = 0.0
+    for scale in (0.0 if here < 0.0 else 0.5, 2.0):
+        delta = (scale - 1.0) * slip
+        z[4] = w_m + 0.5 * delta / a
+        z[5] = w_r - 0.5 * delta / b
+        g = creepage_of(z[4], z[5], p)
+        _, _, there = _slip_mode(z, creep_force_of(g, rolling_speed(z[4], z[5], p), mu0, d, p), mu0, d, p)
+        worst = max(worst, abs(there - here))
+    return worst
+
+
+@njit(cache=True, error_model="numpy")
+def _phi_gains(h, lam):
+    """(phi_1(h lam) - 1) / lam and (phi_2(h lam) - 1/2) / lam [s], with phi_1(z) = (e^z - 1)/z and
+    phi_2(z) = (e^z - 1 - z)/z^2 (their series near 0)."""
+    z = h * lam
+    if abs(z) < 1e-4:
+        return h * (0.5 + z / 6.0), h * (1.0 / 6.0 + z / 24.0)
+    e = math.expm1(z)
+    return h * (e / z - 1.0) / z, h * ((e - z) / (z * z) - 0.5) / z
 
 
 @njit(cache=True, error_model="numpy")
@@ -206,6 +293,7 @@ def stage_voltages(uu, dt, n_sub, fp, out):
     N = 1 (the recording samples at the inverter's rate) is the zero-order hold; without a
     finite u_next the voltage is held.
     """
+    n_sub = abs(n_sub)  # negative: sub-steps of the linearly implicit speeds (substeps)
     u_a = uu[0]
     u_b = uu[1]
     frac = 0.0
@@ -272,6 +360,9 @@ def process(x, us, dt, n_sub, p, fp, xp, dx, k1, k2, k3, k4):
         (:func:`rotor_resistance_into`).
     """
     form = int(fp[F_FORM])
+    implicit = n_sub < 0
+    if implicit:
+        n_sub = -n_sub
     d = residual_ratio_of(x, fp)
     i_wm = ix_w_m(form)
     i_wr = ix_w_r(form)
@@ -312,8 +403,29 @@ def process(x, us, dt, n_sub, p, fp, xp, dx, k1, k2, k3, k4):
                 ub2 = us[st + 2, 1]
                 ua3 = us[st + 3, 0]
                 ub3 = us[st + 3, 1]
-        plant_rhs(y, ua0, ub0, mu0, d, 0.0, t_load, 1.0, p, k1)
-        if rk4:
+        f0, _, _ = plant_rhs(y, ua0, ub0, mu0, d, 0.0, t_load, 1.0, p, k1)
+        if implicit:
+            # exponential Heun (ETD2RK, Cox and Matthews 2002) with the slip mode's rank-one J:
+            # Heun for every other direction, the slip mode's own decay e^(h lambda) for it
+            u_m, u_r, lam = _slip_mode(y, f0, mu0, d, p)
+            g1, g2 = _phi_gains(h, lam)
+            a_w = p[P_RW_GEAR]
+            b_w = p[P_R_R]
+            s1 = g1 * (a_w * k1[4] - b_w * k1[5])
+            for i in range(6):
+                yt[i] = y[i] + h * k1[i]
+            yt[4] += h * s1 * u_m
+            yt[5] += h * s1 * u_r
+            plant_rhs(yt, ua1, ub1, mu0, d, 0.0, t_load, 1.0, p, k2)
+            # y+ = yt + h phi_2(hJ) (k2 - k1 - J (yt - y)), J (yt - y) = u v^T (yt - y)
+            dv = a_w * (yt[4] - y[4]) - b_w * (yt[5] - y[5])
+            s2 = g2 * (a_w * (k2[4] - k1[4]) - b_w * (k2[5] - k1[5]) - lam * dv) - 0.5 * dv
+            for i in range(6):
+                y[i] += 0.5 * h * (k1[i] + k2[i])
+            y[4] += h * (s1 + s2) * u_m
+            y[5] += h * (s1 + s2) * u_r
+            theta += 0.5 * h * (w_r0 + y[5])
+        elif rk4:
             for i in range(6):
                 yt[i] = y[i] + 0.5 * h * k1[i]
             plant_rhs(yt, ua1, ub1, mu0, d, 0.0, t_load, 1.0, p, k2)

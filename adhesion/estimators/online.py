@@ -106,7 +106,6 @@ class OnlineEstimator:
         self.samples = 0
         self.nan_samples = 0
         self._last_t = math.nan
-        self._last_u = np.full(2, np.nan)
         self._started_at = math.nan
         self._warm = False
         self._warm_until = math.nan  # s: the first sample at or after this restarts the friction
@@ -264,15 +263,12 @@ class OnlineEstimator:
             self._warm_until = t[first] + self.settings.warmup
         # the first row of a run starts the filter (no prediction), as in estimate_recording; the
         # friction restarts at the end of the warm-up, by time, so batches of any size end it alike
-        out = f.run(z, r, u, t, continuing=not starting, last=(self._last_t, self._last_u),
-                    friction_restart_at=None if self._warm else self._warm_until)  # fmt: skip
+        out = f.run(z, r, u, t, continuing=not starting, friction_restart_at=None if self._warm else self._warm_until)
         if not self._warm:
             cold = t < self._warm_until - TIME_TOLERANCE
             hold_unknown_while_warm(out, cold, self.settings.mu0_prior_std)
             self._warm = not cold[-1]
         self._last_t = t[-1]
-        if np.all(np.isfinite(u[-1])):
-            self._last_u = u[-1].copy()
         self.samples += n
         finite = np.isfinite(z[:, :5]).all(axis=1)
         if finite.any():

@@ -178,9 +178,7 @@ def _run_over(est: KalmanEstimator, z, r, u, t, counts: bool, warmup: float, pri
     for start in range(first, n, chunk):
         stop = min(n, start + chunk)
         rows = slice(start, stop)
-        last = (t[start - 1], u[start - 1]) if start > first else None
-        est.run(z[rows], r[rows], u[rows], t[rows], out[rows], continuing=start > first, last=last,
-                friction_restart_at=pending)  # fmt: skip
+        est.run(z[rows], r[rows], u[rows], t[rows], out[rows], continuing=start > first, friction_restart_at=pending)
         if pending is not None and t[stop - 1] >= pending - TIME_TOLERANCE:
             pending = None
         if progress is not None:

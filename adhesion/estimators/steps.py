@@ -30,6 +30,11 @@ from adhesion.estimators.linalg import all_finite, cholesky_lower, robust_factor
 from adhesion.estimators.model import (
     C_LOG_RR,
     C_LOGIT_D,
+    C_THETA_R,
+    CH_I_A,
+    CH_I_B,
+    CH_THETA_R,
+    CH_W_M,
     COMPACT,
     F_B_SPREAD,
     F_D_HIGH,
@@ -97,6 +102,7 @@ class PredictWork(NamedTuple):
     weighted: np.ndarray  # (n, 2n+1) weighted deviations
     stage_u: np.ndarray  # (4 MAX_SUBSTEPS, 2) stator voltage at every integration stage
     p_point: np.ndarray  # (N_PARAMS,) the plant parameters with a sigma point's rotor resistance
+    cross: np.ndarray  # (n, N_MEAN) Cov(x after the step, MEAN_CHANNELS' states before it): for a block's means
 
 
 class UpdateWork(NamedTuple):
@@ -109,6 +115,37 @@ class UpdateWork(NamedTuple):
     gain_t: np.ndarray  # (N_CH, n) the gain, transposed
     innovation: np.ndarray  # (N_CH,)
     whitened: np.ndarray  # (N_CH,) L^-1 y
+
+
+MAX_BLOCK = 64  # samples a multi-rate step takes at most (the filter steps early rather than drop any)
+# channels a multi-rate step takes as the mean of its block (block_measurement): the motor speed
+# and the roller angle, each the state of its own name
+MEAN_CHANNELS = (CH_W_M, CH_THETA_R)
+N_MEAN = len(MEAN_CHANNELS)
+
+
+class Block(NamedTuple):
+    """The samples a multi-rate filter takes between two steps (loops.run_batch), and the
+    measurement its step updates with (:func:`block_measurement`)."""
+
+    z: np.ndarray  # (MAX_BLOCK, N_CH) the measurements of the samples since the last step
+    t: np.ndarray  # (MAX_BLOCK,) their times [s]
+    x_start: np.ndarray  # (n,) the state at the last step
+    z_used: np.ndarray  # (N_CH,) the measurement of the step, and its variances
+    r_used: np.ndarray
+    # the block's means as linear_update's auxiliary channels (block_measurement)
+    aux_of: np.ndarray  # (N_CH,) int: the slot of a channel measured as a mean, -1 the others
+    aux_rows: np.ndarray  # (N_MEAN, n) their covariance with the state
+    aux_means: np.ndarray  # (N_MEAN,) their prediction
+    aux_cov: np.ndarray  # (N_MEAN, N_MEAN) their covariance
+    p_start: np.ndarray  # (N_MEAN, N_MEAN) the covariance of their states before the step
+    s_bar: np.ndarray  # (N_MEAN,) the mean place of their samples in the step (0 start, 1 end; -1 none)
+
+
+def make_block(n: int) -> Block:
+    return Block(np.empty((MAX_BLOCK, N_CH)), np.empty(MAX_BLOCK), np.empty(n), np.empty(N_CH), np.empty(N_CH),
+                 np.full(N_CH, -1, dtype=np.int64), np.zeros((N_MEAN, n)), np.zeros(N_MEAN),
+                 np.zeros((N_MEAN, N_MEAN)), np.zeros((N_MEAN, N_MEAN)), np.zeros(N_MEAN))  # fmt: skip
 
 
 class ProcessNoise(NamedTuple):
@@ -149,17 +186,37 @@ def make_workspace(n: int) -> tuple[PredictWork, UpdateWork]:
     m = 2 * n + 1
     ws = PredictWork(np.empty((m, n)), np.empty((n, m)), np.empty((n, n)), np.zeros((n, n)), np.empty(n),
                      *(np.empty(6) for _ in range(5)), np.empty(n), np.empty((n, m)),
-                     np.empty((4 * MAX_SUBSTEPS, 2)), np.empty(N_PARAMS))  # fmt: skip
+                     np.empty((4 * MAX_SUBSTEPS, 2)), np.empty(N_PARAMS), np.zeros((n, N_MEAN)))  # fmt: skip
     uw = UpdateWork(np.zeros(N_CH, dtype=np.int64), np.empty((N_CH, n)), np.empty((N_CH, N_CH)),
                     np.zeros((N_CH, N_CH)), np.empty((N_CH, n)), np.empty(N_CH), np.empty(N_CH))  # fmt: skip
     return ws, uw
 
 
 @njit(cache=True, error_model="numpy")
-def _add_process_noise(P, dt, noise):
+def _add_process_noise(P, dt, noise, fp, speeds):
+    """Q over dt onto P's diagonal: of the speeds alone (speeds > 0), of the others alone
+    (speeds < 0) or of all (0)."""
     step, rate, rate2 = noise.step, noise.rate, noise.rate2
+    form = int(fp[F_FORM])
+    i_wm = ix_w_m(form)
+    i_wr = ix_w_r(form)
     for i in range(P.shape[0]):
+        is_speed = i == i_wm or i == i_wr
+        if (speeds > 0 and not is_speed) or (speeds < 0 and is_speed):
+            continue
         P[i, i] += step[i] + rate[i] * dt + rate2[i] * dt * dt
+
+
+@njit(cache=True, error_model="numpy")
+def _noise_before(P, dt, noise, fp, n_sub):
+    """Where the step is long against the contact's slip mode (n_sub < 0, model.substeps), the
+    speeds' process noise enters before the propagation, which relaxes it as the contact does:
+    added after, it would stand in the slip velocity unrelaxed and make the creepage of the
+    estimate as noisy as the step is long. Returns the part left for after the step."""
+    if n_sub < 0:
+        _add_process_noise(P, dt, noise, fp, 1)
+        return -1
+    return 0
 
 
 @njit(cache=True, error_model="numpy")
@@ -173,9 +230,10 @@ def ukf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
     wm, wc, lam = weights.wm, weights.wc, weights.lam
     n = x.shape[0]
     m = 2 * n + 1
+    n_sub = substeps(x, dt, p, fp)
+    after = _noise_before(P, dt, noise, fp, n_sub)
     if not robust_factor(P, scaled, L, lam):
         return False
-    n_sub = substeps(x, dt, p, fp)
     stage_voltages(uu, dt, n_sub, fp, us)
     for j in range(n):
         sig[0, j] = x[j]
@@ -221,7 +279,19 @@ def ukf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
                 acc += wrow[s] * row[s]
             P[i, j] = acc
             P[j, i] = acc
-    _add_process_noise(P, dt, noise)
+    # Cov(x after, the block means' states before) from the same points (block_measurement)
+    cross = ws.cross
+    for q in range(N_MEAN):
+        j0 = mean_state(q, fp)
+        if j0 < 0:
+            continue
+        for i in range(n):
+            wrow = wdev[i]
+            acc = 0.0
+            for s in range(m):
+                acc += wrow[s] * (sig[s, j0] - sig[0, j0])
+            cross[i, q] = acc
+    _add_process_noise(P, dt, noise, fp, after)
     return True
 
 
@@ -234,6 +304,7 @@ def ekf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
     d6, k1, k2, k3, k4 = ws.dx, ws.k1, ws.k2, ws.k3, ws.k4
     n = x.shape[0]
     n_sub = substeps(x, dt, p, fp)
+    after = _noise_before(P, dt, noise, fp, n_sub)
     stage_voltages(uu, dt, n_sub, fp, us)
     process(x, us, dt, n_sub, rotor_resistance_into(x, p, fp, ws.p_point), fp, xp, d6, k1, k2, k3, k4)
     for j in range(n):
@@ -266,12 +337,17 @@ def ekf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
             P[j, i] = acc
     for j in range(n):
         x[j] = sig_f[0, j]
-    _add_process_noise(P, dt, noise)
+    for q in range(N_MEAN):
+        j0 = mean_state(q, fp)
+        if j0 >= 0:
+            for i in range(n):
+                ws.cross[i, q] = L[i, j0]  # (F P)[:, j0] = Cov(x after, state j0 before)
+    _add_process_noise(P, dt, noise, fp, after)
     return True
 
 
 @njit(cache=True, error_model="numpy")
-def linear_update(x, P, z, r, state_of_channel, gate, uw, consider=-1):
+def linear_update(x, P, z, r, state_of_channel, gate, uw, consider, aux_of, aux_rows, aux_means, aux_cov):
     """Joint update with the channels of z that are finite and map to a state.
 
     z, r : measurement and its variance per channel (N_CH); NaN in z = not measured.
@@ -279,6 +355,10 @@ def linear_update(x, P, z, r, state_of_channel, gate, uw, consider=-1):
     consider : a state held as a Schmidt "consider" state in this update (-1: none): its
         uncertainty is carried into the others' covariance, but it is not corrected and its
         own variance not reduced (for the optimal gain its cross-covariances update alike).
+    aux_of : (N_CH,) int, per channel -1, or the slot q of a channel that measures not a state
+        but a linear function of the state before and after the step (a block's mean,
+        block_measurement), given by its prediction aux_means[q], covariance with the state
+        aux_rows[q] (n,) and with the others aux_cov[q, :].
     Returns (normalised innovation squared, channels rejected); NaN if S is not positive definite.
     """
     idx, HP, S, Sl, Kt, y, tmp = uw.channels, uw.hp, uw.s, uw.s_factor, uw.gain_t, uw.innovation, uw.whitened
@@ -289,8 +369,10 @@ def linear_update(x, P, z, r, state_of_channel, gate, uw, consider=-1):
         j = state_of_channel[c]
         if j < 0 or not np.isfinite(z[c]):
             continue
-        innov = z[c] - x[j]
-        if gate > 0.0 and innov * innov > gate * gate * (P[j, j] + r[c]):
+        q = aux_of[c]
+        innov = z[c] - (aux_means[q] if q >= 0 else x[j])
+        prior_var = aux_cov[q, q] if q >= 0 else P[j, j]
+        if gate > 0.0 and innov * innov > gate * gate * (prior_var + r[c]):
             rejected += 1
             continue
         idx[m] = c
@@ -299,12 +381,24 @@ def linear_update(x, P, z, r, state_of_channel, gate, uw, consider=-1):
     if m == 0:
         return 0.0, rejected
     for a in range(m):
-        ja = state_of_channel[idx[a]]
-        for j in range(n):
-            HP[a, j] = P[ja, j]
+        qa = aux_of[idx[a]]
+        if qa >= 0:
+            for j in range(n):
+                HP[a, j] = aux_rows[qa, j]
+        else:
+            ja = state_of_channel[idx[a]]
+            for j in range(n):
+                HP[a, j] = P[ja, j]
     for a in range(m):
+        qa = aux_of[idx[a]]
         for b in range(m):
-            S[a, b] = HP[a, state_of_channel[idx[b]]]
+            qb = aux_of[idx[b]]
+            if qb < 0:
+                S[a, b] = HP[a, state_of_channel[idx[b]]]
+            elif qa >= 0:
+                S[a, b] = aux_cov[qa, qb]
+            else:
+                S[a, b] = aux_rows[qb, state_of_channel[idx[a]]]
         S[a, a] += r[idx[a]]
     Sv = S[:m, :m]
     Lv = Sl[:m, :m]
@@ -603,9 +697,13 @@ def predict(kind, x, P, uu, dt, noise, weights, p, fp, ws):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def step_state(x, P, x_safe, f, z, r, uu, dt):
+def step_state(x, P, x_safe, f, z, r, uu, dt, block, count, t_state):
     """Predict over dt (skipped when dt <= 0), update with z, guard; on the state (x, P, x_safe)
     with the rest of the filter from ``f`` (FilterParts). Returns (nis, rejected, fault).
+
+    block, count, t_state : the ``count`` samples of ``block`` (Block) since the filter's last
+    step at t_state, which a multi-rate step takes with this one (:func:`block_measurement`);
+    count 0 for a step at every sample. block.z_used ends as the measurement updated with.
 
     fault: 0 none, 1 predict failed (P not factorable), 2 update failed (S not positive
     definite), 3 non-finite result. On 1 and 3 the filter restarts from the last sound state
@@ -614,19 +712,32 @@ def step_state(x, P, x_safe, f, z, r, uu, dt):
     # inlined (as predict and _step are) into the batch loops: a call per sample with the work
     # tuples as arguments cost 15 % of a step (5.5 -> 6.3 us, bench_ukf); the parts go in as
     # locals, which measured faster than reading them from the tuple in place (5.6 against 5.9 us)
-    return _step(x, P, x_safe, f.P0, f.kind, f.noise, f.weights, f.kp, f.p, f.fp, f.soc, f.ws, f.uw, z, r, uu, dt)
+    return _step(x, P, x_safe, f.P0, f.kind, f.noise, f.weights, f.kp, f.p, f.fp, f.soc, f.ws, f.uw, z, r, uu, dt,
+                 block, count, t_state)  # fmt: skip
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _step(x, P, x_safe, P0, kind, noise, weights, kp, p, fp, soc, ws, uw, z, r, uu, dt):
+def _step(x, P, x_safe, P0, kind, noise, weights, kp, p, fp, soc, ws, uw, z, r, uu, dt, block, count, t_state):
     fault = 0
+    x_start = block.x_start
+    if count > 0:
+        for i in range(x.shape[0]):
+            x_start[i] = x[i]
+        for qa in range(N_MEAN):
+            ja = mean_state(qa, fp)
+            for qb in range(N_MEAN):
+                jb = mean_state(qb, fp)
+                block.p_start[qa, qb] = P[ja, jb] if ja >= 0 and jb >= 0 else 0.0
     if dt > 0.0:
         if not predict(kind, x, P, uu, dt, noise, weights, p, fp, ws):
             fault = 1
+    zz = block.z_used
+    block_measurement(x_start, x, P, ws.cross, z, r, dt, block, count, t_state, soc, fp, zz, block.r_used)
     nis = 0.0
     rejected = 0
     if fault == 0:
-        nis, rejected = linear_update(x, P, z, r, soc, kp[K_GATE], uw, held_state(x, p, fp))
+        nis, rejected = linear_update(x, P, zz, block.r_used, soc, kp[K_GATE], uw, held_state(x, p, fp),
+                                      block.aux_of, block.aux_rows, block.aux_means, block.aux_cov)  # fmt: skip
         if not np.isfinite(nis):
             fault = 2
         guard_state(x, P, fp)
@@ -641,8 +752,8 @@ def _step(x, P, x_safe, P0, kind, noise, weights, kp, p, fp, soc, ws, uw, z, r, 
         # restart from the latest measurements where they are states
         for c in range(soc.shape[0]):
             j = soc[c]
-            if j >= 0 and np.isfinite(z[c]):
-                x[j] = z[c]
+            if j >= 0 and np.isfinite(zz[c]):
+                x[j] = zz[c]
     else:
         for i in range(x.shape[0]):
             x_safe[i] = x[i]
@@ -650,9 +761,112 @@ def _step(x, P, x_safe, P0, kind, noise, weights, kp, p, fp, soc, ws, uw, z, r, 
 
 
 @njit(cache=True, error_model="numpy")
-def filter_step(f, z, r, uu, dt):
+def block_measurement(x_start, x_end, P_end, cross, z, r, dt, block, count, t_state, soc, fp, zz, rr):
+    """The measurement a multi-rate step updates with, into zz and rr (N_CH): z and r of its own
+    sample, except where every sample of the block is taken, with the variance divided by the
+    samples taken (as the filter would take them one by one):
+
+    - MEAN_CHANNELS, the motor speed and the roller angle: the block's mean, and as its
+      prediction the mean of the state at the samples' times on the straight line from before
+      the step (x_start, block.p_start) to after it (x_end, P_end), with the cross-covariance
+      ``cross`` of the predict (PredictWork.cross). So the mean is taken for what it is, not as
+      the state at the step's end: linear_update's auxiliary channels (block.aux_*); over a
+      millisecond the line is exact to a fraction of the sensors' resolution.
+    - The currents, which turn at the stator frequency: the mean of the innovations of every
+      sample against the prediction at its time (interpolated in magnitude and angle from
+      x_start to x_end) as the innovation at the step's end.
+    """
+    for c in range(N_CH):
+        zz[c] = z[c]
+        rr[c] = r[c]
+        block.aux_of[c] = -1
+    if count == 0 or not dt > 0.0:
+        return
+    ja = soc[CH_I_A]
+    jb = soc[CH_I_B]
+    if ja >= 0 and jb >= 0:
+        m_s = math.hypot(x_start[ja], x_start[jb])
+        m_e = math.hypot(x_end[ja], x_end[jb])
+        a_s = math.atan2(x_start[jb], x_start[ja])
+        d_a = math.atan2(x_start[ja] * x_end[jb] - x_start[jb] * x_end[ja],
+                         x_start[ja] * x_end[ja] + x_start[jb] * x_end[jb])  # fmt: skip
+        for c in (CH_I_A, CH_I_B):
+            j = soc[c]
+            acc = 0.0
+            m = 0
+            if np.isfinite(z[c]):
+                acc += z[c] - x_end[j]
+                m += 1
+            for b in range(count):
+                v = block.z[b, c]
+                if not np.isfinite(v):
+                    continue
+                s = (block.t[b] - t_state) / dt
+                mag = m_s + s * (m_e - m_s)
+                ang = a_s + s * d_a
+                acc += v - mag * (math.cos(ang) if c == CH_I_A else math.sin(ang))
+                m += 1
+            if m > 0:
+                zz[c] = x_end[j] + acc / m
+                rr[c] = r[c] / m
+    s_bar = block.s_bar
+    for q in range(N_MEAN):
+        c = MEAN_CHANNELS[q]
+        j = soc[c]
+        s_bar[q] = -1.0
+        if j < 0 or mean_state(q, fp) != j:
+            continue
+        total = 0.0
+        s_sum = 0.0
+        m = 0
+        if np.isfinite(z[c]):
+            total += z[c]
+            s_sum += 1.0
+            m += 1
+        for b in range(count):
+            v = block.z[b, c]
+            if np.isfinite(v):
+                total += v
+                s_sum += (block.t[b] - t_state) / dt
+                m += 1
+        if m == 0:
+            continue
+        s_bar[q] = s_sum / m
+        zz[c] = total / m
+        rr[c] = r[c] / m
+        block.aux_of[c] = q
+        w0 = 1.0 - s_bar[q]
+        for i in range(x_end.shape[0]):
+            block.aux_rows[q, i] = w0 * cross[i, q] + s_bar[q] * P_end[i, j]
+        block.aux_means[q] = w0 * x_start[j] + s_bar[q] * x_end[j]
+    # the covariance of the means: (1 - s_a)(1 - s_b) P0[a, b] + (1 - s_a) s_b C(b_end, a_0) + ...
+    for qa in range(N_MEAN):
+        if s_bar[qa] < 0.0:
+            continue
+        ja = mean_state(qa, fp)
+        for qb in range(N_MEAN):
+            if s_bar[qb] < 0.0:
+                continue
+            jb = mean_state(qb, fp)
+            sa = s_bar[qa]
+            sb = s_bar[qb]
+            block.aux_cov[qa, qb] = ((1.0 - sa) * (1.0 - sb) * block.p_start[qa, qb] + (1.0 - sa) * sb * cross[jb, qa]
+                                     + sa * (1.0 - sb) * cross[ja, qb] + sa * sb * P_end[ja, jb])  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy")
+def mean_state(q, fp):
+    """The state of MEAN_CHANNELS[q] in the filter's formulation (-1: none)."""
+    form = int(fp[F_FORM])
+    if q == 0:
+        return ix_w_m(form)
+    return C_THETA_R if form == COMPACT else -1
+
+
+@njit(cache=True, error_model="numpy")
+def filter_step(f, z, r, uu, dt, block):
     """One step of the filter ``f`` on its own state (see :func:`step_state`), then its monitor."""
-    nis, rejected, fault = step_state(f.x, f.P, f.x_safe, f, z, r, uu, dt)
+    nis, rejected, fault = step_state(f.x, f.P, f.x_safe, f, z, r, uu, dt, block, 0, 0.0)
     watch(f.x, f.P, z, f.soc, nis, rejected, fault, dt, f.fp, f.p, f.mon)
     return nis, rejected, fault
 

@@ -150,6 +150,10 @@ def _estimator_settings(args):
         changes["use_counts"] = False
     if args.noise:
         changes["noise"] = args.noise
+    if getattr(args, "filter_rate", None) is not None:
+        if args.filter_rate < 0:
+            raise SystemExit(f"--filter-rate: 0 (every sample) or a rate in Hz, got {args.filter_rate}")
+        changes["filter_rate"] = args.filter_rate or None
     import dataclasses
 
     settings = dataclasses.replace(base or EstimatorSettings(), **changes)
@@ -167,6 +171,9 @@ def _add_estimator_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--noise", choices=("sensors", "thesis"), help="Q and R from the rig's sensors or the thesis")
     p.add_argument("--no-counts", action="store_true", help="use omega_roller even where encoder counts exist")
     p.add_argument("--config", metavar="ESTIMATOR.toml", help="[estimator] and [condition] settings")
+    p.add_argument("--filter-rate", type=float, metavar="HZ",
+                   help="step the filter at most this often, the samples between taken as blocks (0: every sample, "
+                        "the default; benchmarks/filter_rate.py measures what a rate costs)")  # fmt: skip
 
 
 def cmd_replay(args) -> int:
@@ -331,8 +338,10 @@ def cmd_demo_scenario(args) -> int:
     tables = demo_tables(args.hours, args.seed)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(to_toml(tables))
-    print(f"demo scenario       {args.out}: {args.hours:g} h, {len(tables['friction']['times'])} contact changes, "
-          f"{len(low_adhesion_stretches(tables))} low-adhesion stretches (run it: adhesion up --scenario {args.out})")
+    print(
+        f"demo scenario       {args.out}: {args.hours:g} h, {len(tables['friction']['times'])} contact changes, "
+        f"{len(low_adhesion_stretches(tables))} low-adhesion stretches (run it: adhesion up --scenario {args.out})"
+    )
     return 0
 
 
@@ -412,8 +421,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("compare-control", help="a programme without re-adhesion control, with it, and with the "
                                                "drive's slip loop alone")  # fmt: skip
-    p.add_argument("--delay", type=float, default=0.02, metavar="S",
-                   help="seconds from a batch of samples to its command acting at the drive (default 0.02)")
+    p.add_argument(
+        "--delay",
+        type=float,
+        default=0.02,
+        metavar="S",
+        help="seconds from a batch of samples to its command acting at the drive (default 0.02)",
+    )
     p.add_argument("--json", metavar="FILE", help="write the figures per configuration as JSON")
     _add_scenario_options(p)
     p.add_argument("--config", metavar="CONTROL.toml", help="[readhesion] and [slip_loop] tables of settings")

@@ -33,6 +33,10 @@ log = logging.getLogger("adhesion.estimator")
 # only for a while and then drops (1 000 lost 616 batches in a 2-minute soak of 8 axles)
 QUEUE_BATCHES = 10_000
 IDLE_POLL = 0.0002  # s between looks at an empty queue
+# filter steps per second of the service: within 0.003 of the full-rate mu0 RMS on every programme
+# and mismatch case whose condition the filter states, at a quarter of the cost
+# (benchmarks/filter_rate.py); offline replay takes every sample
+SERVICE_FILTER_RATE = 2000.0
 
 
 class EstimatorService:
@@ -101,6 +105,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--vehicle", default="*", help="a vehicle's axles, or * for all")
     ap.add_argument("--measurements", default="z2", choices=("z1", "z2", "z3"))
     ap.add_argument("--no-control", action="store_true", help="estimate only, publish no torque limits")
+    ap.add_argument("--filter-rate", type=float, default=SERVICE_FILTER_RATE, metavar="HZ",
+                    help=f"filter steps per second at most, the samples between taken as blocks (default "
+                         f"{SERVICE_FILTER_RATE:g}; 0: every sample)")  # fmt: skip
     add_bus_options(ap)
     add_command_key_option(ap)
     ap.add_argument("--ready-file", metavar="FILE", help="written once the kernels are loaded and samples subscribed")
@@ -118,9 +125,11 @@ def main(argv: list[str] | None = None) -> int:
     if key is None and not args.no_control:
         log.warning("no command key (--command-key-file or $ADHESION_COMMAND_KEY_FILE): the sources will refuse "
                     "the torque limits this estimator publishes")  # fmt: skip
+    if args.filter_rate < 0:
+        ap.error(f"--filter-rate: 0 (every sample) or a rate in Hz, got {args.filter_rate}")
+    settings = EstimatorSettings(measurements=args.measurements, filter_rate=args.filter_rate or None)
     cfg = EstimatorServiceConfig(vehicle=args.vehicle, control=not args.no_control, command_key=key,
-                                 ready_file=args.ready_file,
-                                 estimator=EstimatorSettings(measurements=args.measurements))  # fmt: skip
+                                 ready_file=args.ready_file, estimator=settings)  # fmt: skip
     stop = threading.Event()
     with open_session(args) as session:
         try:

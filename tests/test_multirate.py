@@ -1,0 +1,133 @@
+"""The multi-rate filter: blocks of samples per step, and the exponential slip mode that lets a
+step be long. Held to the full-rate filter, to closed forms, and to itself across batch sizes."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from adhesion.calibration import MISMATCH_SUITE, calibration
+from adhesion.detect import low_adhesion_events
+from adhesion.estimators import EstimatorSettings, KalmanEstimator, estimate_recording, loops
+from adhesion.estimators.model import F_INVERTER_RATE, process, rotor_resistance_into, stage_voltages, substeps
+from adhesion.estimators.online import OnlineEstimator
+from adhesion.evaluate import excited_mask
+from adhesion.plant import P_R_R, P_RW_GEAR, creepage_of
+from adhesion.scenario import load_scenario
+from adhesion.simulate import simulate
+
+
+@pytest.fixture(scope="module")
+def oil2():
+    case = next(c for c in MISMATCH_SUITE if c.label == "oil case 2, 1 % roller pulses lost")
+    sc = case.load()
+    return sc, simulate(sc)
+
+
+def _onsets(est):
+    return [e.t for e in low_adhesion_events(est["t"], est["condition"]) if e.kind == "onset"]
+
+
+def test_a_filter_rate_of_the_sample_rate_is_the_full_rate_filter():
+    sc = load_scenario("ch4_5_ukf", {"duration": 1.0})
+    rec = simulate(sc)
+    full, _ = estimate_recording(rec, sc.rig, EstimatorSettings())
+    same, _ = estimate_recording(rec, sc.rig, EstimatorSettings(filter_rate=rec.rate))
+    for name in ("mu0", "mu0_std", "creepage", "nis"):
+        np.testing.assert_array_equal(np.asarray(same[name]), np.asarray(full[name]), err_msg=name)
+
+
+def test_two_kilohertz_keeps_the_full_rate_accuracy_and_detection(oil2):
+    """mu0 over the excited time within 0.002 of the full-rate filter, the same claims, the
+    low-adhesion onset within 0.1 s, and one step in five (the rows between hold)."""
+    sc, rec = oil2
+    excited = excited_mask(rec, sc)
+    results = {}
+    for rate in (None, 2000.0):
+        est, _ = estimate_recording(rec, sc.rig, EstimatorSettings(filter_rate=rate))
+        err = (np.asarray(est["mu0"], float) - rec["true_mu0"])[excited]
+        results[rate] = (est, math.sqrt(float(np.mean(err * err))), calibration(rec, est, sc))
+    (full, rms_full, cal_full), (multi, rms_multi, cal_multi) = results[None], results[2000.0]
+    assert excited.mean() > 0.5
+    assert abs(rms_multi - rms_full) < 0.002, (rms_full, rms_multi)
+    # the same claims, and none wrong: a definite one covers the truth, an uncertain one bounds it
+    for share in ("definite_share", "uncertain_share"):
+        assert abs(getattr(cal_multi, share) - getattr(cal_full, share)) < 0.02, share
+    assert not cal_multi.wrong_definite > 0.0 and cal_multi.uncertain_wrong == 0.0
+    on_full, on_multi = _onsets(full), _onsets(multi)
+    assert len(on_full) == len(on_multi) >= 1
+    assert max(abs(a - b) for a, b in zip(on_full, on_multi, strict=True)) < 0.1
+    changes = np.count_nonzero(np.diff(np.asarray(multi["mu0"], float)))
+    assert changes <= len(rec) / 5 + 1, "the filter steps at most every 5th sample of 10 kHz"
+
+
+def test_blocks_do_not_depend_on_how_the_samples_are_batched():
+    """A block straddles batches: the online filter fed 37 samples at a time gives what the
+    replay of the whole recording gives, sample for sample."""
+    sc = load_scenario("oil_patch", {"duration": 0.6})
+    rec = simulate(sc)
+    settings = EstimatorSettings(filter_rate=2000.0, warmup=0.1)
+    replayed, _ = estimate_recording(rec, sc.rig, settings)
+    online = OnlineEstimator(sc.rig, settings)
+    cols = {c: np.asarray(rec[c]) for c in rec.names if not c.startswith("true_")}
+    outs = []
+    for a in range(0, len(rec), 37):
+        outs.append(online.process({k: v[a : a + 37] for k, v in cols.items()}))
+    out = np.vstack(outs)
+    np.testing.assert_allclose(out[:, 0], np.asarray(replayed["mu0"], float), rtol=1e-12)
+    np.testing.assert_allclose(out[:, 2], np.asarray(replayed["creepage"], float), rtol=1e-12, atol=1e-15)
+
+
+def test_the_block_voltage_has_the_samples_mean():
+    """Samples of a voltage vector turning at 60 Hz, each held for its interval: the turn a step
+    integrates with (model.stage_voltages from loops.block_voltages) has their mean."""
+    est = KalmanEstimator(load_scenario("ch5_base").rig, EstimatorSettings())
+    fs, m, f_e = 10_000.0, 5, 60.0
+    angles = 2 * math.pi * f_e * np.arange(m + 1) / fs + 0.3
+    u = 300.0 * np.column_stack([np.cos(angles), np.sin(angles)])  # samples 0..m, m is the step's end
+    dt = m / fs
+    clock = np.zeros(loops.N_CLOCK)
+    clock[loops.CLOCK_UA], clock[loops.CLOCK_UB] = u[0]
+    clock[loops.CLOCK_SA], clock[loops.CLOCK_SB] = u[:m].sum(axis=0) / fs  # held over each interval
+    uu = np.empty(4)
+    loops.block_voltages(clock, u[m], dt, est.fp[F_INVERTER_RATE], uu)
+    n_sub = 64
+    stages = np.empty((4 * n_sub, 2))
+    stage_voltages(uu, dt, n_sub, est.fp, stages)
+    # Heun's stages at the start and end of each sub-step: their trapezoid is the turn's mean
+    turn_mean = 0.5 * (stages[0 : 2 * n_sub : 2] + stages[1 : 2 * n_sub : 2]).mean(axis=0)
+    np.testing.assert_allclose(turn_mean, u[:m].mean(axis=0), atol=1e-3)
+    assert np.linalg.norm(u[:m].mean(axis=0) - u[0]) > 10.0, "the voltage turns noticeably in the step"
+
+
+def test_the_slip_mode_decays_as_the_contact_makes_it_in_one_long_step():
+    """A wheel slipping 0.2 % faster than it rolls, no torque: over 1 ms (ten times the slip
+    mode's time constant) one exponential step leaves what 64 explicit sub-steps leave."""
+    sc = load_scenario("ch5_base")
+    est = KalmanEstimator(sc.rig, EstimatorSettings())
+    names = est.state_names
+    x = np.zeros(est.n)
+    x[names.index("omega_roller")] = 10.0
+    w_rolling = 10.0 * est.p[P_R_R] / est.p[P_RW_GEAR]
+    x[names.index("omega_motor")] = w_rolling * 1.002
+    x[names.index("log_mu0")] = math.log(0.3)
+    x[names.index("logit_residual_ratio")] = 0.0
+    dt = 1e-3
+    n_sub = substeps(x, dt, est.p, est.fp)
+    assert n_sub < 0, "1 ms is long against the slip mode: the exponential integration"
+    us = np.zeros((256, 2))
+    work = [np.empty(6) for _ in range(5)]
+    pw = np.empty_like(est.p)
+
+    def creepage_after(n):
+        xp = np.empty_like(x)
+        process(x, us, dt, n, rotor_resistance_into(x, est.p, est.fp, pw), est.fp, xp, *work)
+        return creepage_of(xp[names.index("omega_motor")], xp[names.index("omega_roller")], est.p)
+
+    start = creepage_of(x[names.index("omega_motor")], x[names.index("omega_roller")], est.p)
+    reference = creepage_after(64)
+    exponential = creepage_after(n_sub)
+    assert abs(reference) < 0.05 * abs(start), "the slip has decayed in the reference"
+    assert abs(exponential - reference) < 0.01 * abs(start), (start, reference, exponential)
