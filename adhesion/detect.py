@@ -87,7 +87,7 @@ def classify_codes(mu0, mu0_std, mu, mu_std, inconsistent, thresholds, hysteresi
     for k in range(n):
         m = mu0[k]
         s = mu0_std[k]
-        if not (np.isfinite(m) and np.isfinite(s)) or m <= 0.0 or inconsistent[k] != 0.0:
+        if not (np.isfinite(m) and np.isfinite(s)) or m <= 0.0 or inconsistent[k] > 0.0:
             code = UNKNOWN
             tight = False
             codes[k] = UNKNOWN
@@ -180,6 +180,16 @@ class ConditionClassifier:
 
 _WORDS = np.array(CONDITIONS, dtype=object)
 _CERTAINTY_WORDS = np.array(CERTAINTIES, dtype=object)
+
+
+def condition_words(codes) -> np.ndarray:
+    """Condition words of condition codes (indices of CONDITIONS)."""
+    return _WORDS[codes]
+
+
+def certainty_words(codes) -> np.ndarray:
+    """Certainty words of certainty codes (indices of CERTAINTIES)."""
+    return _CERTAINTY_WORDS[codes]
 
 
 def classify(mu0, mu0_std, settings: ConditionSettings | None = None) -> np.ndarray:

@@ -515,6 +515,14 @@ def initial_state(rig: Rig, s: EstimatorSettings, form: int, z: np.ndarray) -> n
     return x
 
 
+def load_variance(rig: Rig, t_load) -> np.ndarray:
+    """Variance [N^2 m^2] of the load torque the Hall clamp gives: an absolute and a relative part."""
+    rel, absolute = rig.sensors.hall_clamp_accuracy
+    t_load = np.asarray(t_load, float)
+    t_load = np.where(np.isfinite(t_load), t_load, 0.0)  # (nan_to_num costs several times more)
+    return (rig.load.torque_per_amp * absolute) ** 2 + (rel * t_load) ** 2
+
+
 def measurement_variances(rig: Rig, s: EstimatorSettings, columns: dict, n: int, encoder_window_speed_var: float):
     """Variance of each channel per sample (n, N_CH) from the sensor specification."""
     sens = rig.sensors
@@ -526,10 +534,7 @@ def measurement_variances(rig: Rig, s: EstimatorSettings, columns: dict, n: int,
         r[:, CH_W_M] = sens.motor_speed_noise_std**2
         r[:, CH_U_A] = r[:, CH_U_B] = sens.voltage_noise_std**2
         r[:, CH_W_R] = encoder_window_speed_var
-        tpa = rig.load.torque_per_amp
-        rel, absolute = sens.hall_clamp_accuracy
-        t_load = np.nan_to_num(np.asarray(columns.get("t_load", np.zeros(n)), float))
-        r[:, CH_T_LOAD] = (tpa * absolute) ** 2 + (rel * t_load) ** 2
+        r[:, CH_T_LOAD] = load_variance(rig, columns.get("t_load", np.zeros(n)))
     # the count is an angle: quantisation of one pulse, uniform
     r[:, CH_THETA_R] = (2 * math.pi / sens.encoder_pulses_per_rev) ** 2 / 12.0
     for name, value in s.overrides_r.items():

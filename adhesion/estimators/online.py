@@ -13,16 +13,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from adhesion.detect import ConditionClassifier, ConditionSettings
+from adhesion.detect import CERTAINTIES, CONDITIONS, ConditionClassifier, ConditionSettings, certainty_words, condition_words
 from adhesion.estimators.filters import (
     CHANNEL_COLUMN,
     MEASUREMENT_SETS,
     TIME_TOLERANCE,
     EstimatorSettings,
     KalmanEstimator,
+    load_variance,
+    measurement_variances,
 )
-from adhesion.estimators.model import CH_THETA_R, CH_W_R, N_CH
-from adhesion.estimators.replay import hold_unknown_while_warm, judge_rows
+from adhesion.estimators.model import CH_T_LOAD, CH_THETA_R, CH_W_R, N_CH
+from adhesion.estimators.replay import hold_unknown_while_warm, judge_row_codes
 from adhesion.estimators.steps import (
     DERIVED_NAMES,
     N_OUT,
@@ -117,6 +119,8 @@ class OnlineEstimator:
         self._tail: deque = deque()  # (times, NIS) of the batches in the last DIVERGENCE_WINDOW
         self._last_z: np.ndarray | None = None
         self._inconsistent = 0.0  # the consistency monitor's flag after the last batch
+        self._r_row: np.ndarray | None = None  # measurement variances of a sample (_matrices)
+        self._load_varies = False
 
     @property
     def faults(self) -> int:
@@ -160,11 +164,16 @@ class OnlineEstimator:
         if self._counts:
             ppr = self.rig.sensors.encoder_pulses_per_rev
             z[:, CH_THETA_R] = (np.asarray(batch["roller_count"], float) + 0.5) * 2 * math.pi / ppr
-        from adhesion.estimators.filters import measurement_variances
-
-        var = self.settings.encoder_speed_variance or DEFAULT_ENCODER_SPEED_VARIANCE
-        r = measurement_variances(self.rig, self.settings, batch, n, var)
-        u = np.column_stack([np.asarray(batch["u_alpha"], float), np.asarray(batch["u_beta"], float)])
+        if self._r_row is None:  # the variances of a sample, but for the load's, which its value sets
+            var = self.settings.encoder_speed_variance or DEFAULT_ENCODER_SPEED_VARIANCE
+            self._r_row = measurement_variances(self.rig, self.settings, {}, 1, var)[0]
+            self._load_varies = self.settings.noise == "sensors" and "t_load" not in self.settings.overrides_r
+        r = np.repeat(self._r_row[None, :], n, axis=0)
+        if self._load_varies and "t_load" in batch:
+            r[:, CH_T_LOAD] = load_variance(self.rig, batch["t_load"])
+        u = np.empty((n, 2))
+        u[:, 0] = batch["u_alpha"]
+        u[:, 1] = batch["u_beta"]
         return z, r, u
 
     def process(self, batch: dict[str, np.ndarray]) -> np.ndarray:
@@ -185,8 +194,8 @@ class OnlineEstimator:
             self.reinitialise("roller encoder back")
         out = self._process(clean)
         self._watch_divergence(np.asarray(batch["t"], float), out)
-        words, certainty = judge_rows(self.classifier, out, self.degraded)
-        self._words, self._certainty = words, certainty
+        # codes per sample; words only for the rows a caller reads (conditions, condition_at)
+        self._codes, self._certainty_codes = judge_row_codes(self.classifier, out, self.degraded)
         self._watch_consistency(np.asarray(batch["t"], float), out)
         last = out[-1]
         d = dict(zip(DERIVED_NAMES, map(float, last[: len(DERIVED_NAMES)]), strict=True))
@@ -194,8 +203,8 @@ class OnlineEstimator:
             t=float(batch["t"][-1]),
             mu0_std=float(last[O_MU0_STD]),
             mu_std=float(last[O_MU_STD]),
-            condition=str(words[-1]),
-            certainty=str(certainty[-1]),
+            condition=CONDITIONS[self._codes[-1]],
+            certainty=CERTAINTIES[self._certainty_codes[-1]],
             inconsistent=bool(last[O_INCONSISTENT] == 1.0),
             nis_window=float(last[O_NIS_WINDOW]),
             degraded=self.degraded,
@@ -207,8 +216,11 @@ class OnlineEstimator:
 
     def _watch_consistency(self, t: np.ndarray, out: np.ndarray) -> None:
         """An event when the innovations stop (or start again) to be explained by the model."""
-        flag = np.nan_to_num(out[:, O_INCONSISTENT])
-        changes = np.flatnonzero(np.diff(np.concatenate([[self._inconsistent], flag])))
+        flag = out[:, O_INCONSISTENT] > 0.0  # NaN: not judged, consistent
+        last = float(flag[-1])
+        if last == self._inconsistent and flag.all() == flag.any():
+            return  # no change in the batch (the common case, without the arrays below)
+        changes = np.flatnonzero(np.diff(np.concatenate([[self._inconsistent > 0.0], flag])))
         for k in changes:
             ratio = float(out[k, O_NIS_WINDOW])
             if flag[k]:
@@ -218,7 +230,7 @@ class OnlineEstimator:
             else:
                 detail = f"NIS per channel {ratio:.2f} (below {self.settings.nis_low:g}): consistent again"
                 self.events.append(FilterEvent(float(t[k]), "model_consistent", detail))
-        self._inconsistent = float(flag[-1])
+        self._inconsistent = last
 
     def _watch_divergence(self, t: np.ndarray, out: np.ndarray) -> None:
         restarts = out[:, O_FAULT]
@@ -252,8 +264,8 @@ class OnlineEstimator:
         if n == 0:
             return np.empty((0, N_OUT))
         z, r, u = self._matrices(batch)
-        used = [CHANNEL_COLUMN[c] for c in MEASUREMENT_SETS[self.settings.measurements] if CHANNEL_COLUMN[c] in batch]
-        self.nan_samples += int(sum(~np.isfinite(np.asarray(batch[c], float)) for c in used).astype(bool).sum())
+        used = [c for c in MEASUREMENT_SETS[self.settings.measurements] if CHANNEL_COLUMN[c] in batch]
+        self.nan_samples += int(np.count_nonzero(~np.isfinite(z[:, used]).all(axis=1)))
         f = self.filter
         starting = not math.isfinite(self._last_t)
         if starting:
@@ -278,12 +290,16 @@ class OnlineEstimator:
     @property
     def conditions(self) -> np.ndarray:
         """Condition words of the last batch, one per sample."""
-        return self._words
+        return condition_words(self._codes)
 
     @property
     def certainty(self) -> np.ndarray:
         """Certainty words of the last batch's conditions (detect.CERTAINTIES), one per sample."""
-        return self._certainty
+        return certainty_words(self._certainty_codes)
+
+    def condition_at(self, k: int) -> tuple[str, str]:
+        """(condition, certainty) of sample k of the last batch."""
+        return CONDITIONS[self._codes[k]], CERTAINTIES[self._certainty_codes[k]]
 
     def residual_ratio(self) -> float:
         """D of the filter's friction law (its estimate in the compact formulation)."""

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from adhesion.detect import ConditionClassifier, ConditionSettings
+from adhesion.detect import UNKNOWN, UNSURE, ConditionClassifier, ConditionSettings, certainty_words, condition_words
 from adhesion.estimators.filters import (
     CHANNEL_COLUMN,
     MEASUREMENT_SETS,
@@ -220,11 +220,18 @@ def _estimate_columns(t, out, every: int, classifier: ConditionClassifier, degra
 
 def judge_rows(classifier: ConditionClassifier, out: np.ndarray, degraded: bool) -> tuple[np.ndarray, np.ndarray]:
     """Condition and certainty words of filter output rows (replay and online alike)."""
-    words, certainty = classifier.judge(out[:, O_MU0], out[:, O_MU0_STD], out[:, O_MU], out[:, O_MU_STD],
-                                        np.nan_to_num(out[:, O_INCONSISTENT]))  # fmt: skip
+    codes, certainty = judge_row_codes(classifier, out, degraded)
+    return condition_words(codes), certainty_words(certainty)
+
+
+def judge_row_codes(classifier: ConditionClassifier, out: np.ndarray, degraded: bool) -> tuple[np.ndarray, np.ndarray]:
+    """judge_rows as codes (detect.CONDITIONS and CERTAINTIES indices): what a live filter keeps,
+    turning into words only the rows it publishes."""
+    codes, certainty = classifier.judge_codes(out[:, O_MU0], out[:, O_MU0_STD], out[:, O_MU], out[:, O_MU_STD],
+                                              out[:, O_INCONSISTENT])  # fmt: skip
     if degraded:
         # without the roller speed the creepage rests on the model alone (thesis 5.4: z3 drifts),
         # so no definite condition is given; mu0 is still written, to show what it does
-        words[:] = "unknown"
-        certainty[:] = "unknown"
-    return words, certainty
+        codes[:] = UNKNOWN
+        certainty[:] = UNSURE
+    return codes, certainty

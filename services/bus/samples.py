@@ -6,6 +6,7 @@ import struct
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from adhesion import recording
 from services.bus.keys import CodecError
@@ -98,41 +99,77 @@ def decode_samples(payload: bytes) -> SampleBatch:
     expected = HEADER.size + 2 * n_cols + 8 * rows * n_cols
     if len(data) != expected:
         raise CodecError(f"sample batch of {rows} rows x {n_cols} columns needs {expected} bytes, got {len(data)}")
-    ids = np.frombuffer(data, dtype="<u2", count=n_cols, offset=HEADER.size)
-    if np.any(ids >= len(SAMPLE_COLUMNS)):
-        raise CodecError(f"unknown column id {int(ids.max())} in a version-{VERSION} batch")
-    if len(set(ids.tolist())) != n_cols:
+    ids = tuple(struct.unpack_from(f"<{n_cols}H", data, HEADER.size))
+    layout = _LAYOUTS.get(ids)
+    if layout is None:
+        layout = _LAYOUTS[ids] = _layout(ids)
+    names, kinds, t_row = layout
+    # all columns in one copy (columns x rows), checked in one compiled pass: a batch is decoded
+    # for every axle every 10 ms, and checked column by column in numpy it cost 60 us
+    offset = HEADER.size + 2 * n_cols
+    block = np.frombuffer(data, dtype="<f8", count=rows * n_cols, offset=offset).reshape(n_cols, rows).copy()
+    result = _check_block(block, t_row, kinds, TIME_LIMIT, MAX_SPAN, VALUE_LIMIT)
+    if result == -3:
+        t = block[t_row]
+        raise CodecError(f"sample batch spanning {t[-1] - t[0]:.3g} s, over the limit of {MAX_SPAN} s")
+    if result < 0:
+        raise CodecError(_TIME_ERRORS[-result])
+    ints = block.view(np.int64)
+    columns = {name: (ints[j] if kinds[j] == _INTEGER else block[j]) for j, name in enumerate(names)}
+    return SampleBatch(int(sequence), columns, int(result))
+
+
+_INTEGER, _TIME, _VALUE, _VALUE_OR_INF = range(4)  # what a column of a batch is, for _check_block
+_TIME_ERRORS = {
+    1: f"sample batch with a time that is not finite or beyond {TIME_LIMIT:g} s",
+    2: "sample batch whose times do not increase",
+}
+_LAYOUTS: dict[tuple[int, ...], tuple] = {}  # column ids -> (names, kinds, row of t): a source sends one
+
+
+def _layout(ids: tuple[int, ...]):
+    if any(i >= len(SAMPLE_COLUMNS) for i in ids):
+        raise CodecError(f"unknown column id {max(ids)} in a version-{VERSION} batch")
+    if len(set(ids)) != len(ids):
         raise CodecError("a column appears twice in the batch")
-    names = [SAMPLE_COLUMNS[i] for i in ids]
+    names = tuple(SAMPLE_COLUMNS[i] for i in ids)
     if "t" not in names:
         raise CodecError("sample batch without the column 't'")
-    columns = {}
-    offset = HEADER.size + 2 * n_cols
-    for name in names:
-        dtype = "<i8" if name in INTEGER_COLUMNS else "<f8"
-        columns[name] = np.frombuffer(data, dtype=dtype, count=rows, offset=offset).astype(
-            np.int64 if name in INTEGER_COLUMNS else np.float64
-        )
-        offset += 8 * rows
-    _check_times(columns["t"])
+
+    def kind(name):
+        if name in INTEGER_COLUMNS:
+            return _INTEGER
+        if name == "t":
+            return _TIME
+        return _VALUE_OR_INF if name in MAY_BE_INFINITE else _VALUE
+
+    if len(_LAYOUTS) > 64:  # layouts are few; a stream of odd ones is no reason to grow
+        _LAYOUTS.clear()
+    return names, np.array([kind(n) for n in names], dtype=np.int64), names.index("t")
+
+
+@njit(cache=True)
+def _check_block(block, t_row, kinds, time_limit, max_span, value_limit):
+    """Times finite, within the limit, increasing, over no more than max_span (-1, -2, -3 if not);
+    values beyond value_limit (or infinite, but where allowed) made NaN: returns how many."""
+    t = block[t_row]
+    n = t.shape[0]
+    for k in range(n):
+        if not (abs(t[k]) <= time_limit):
+            return -1
+        if k > 0 and not t[k] > t[k - 1]:
+            return -2
+    if n > 1 and t[n - 1] - t[0] > max_span:
+        return -3
     blanked = 0
-    for name, col in columns.items():
-        if name != "t" and name not in INTEGER_COLUMNS:
-            bad = np.abs(col) > VALUE_LIMIT  # inf too; NaN (a missing reading) stays as it is
-            if name in MAY_BE_INFINITE:
-                bad &= np.isfinite(col)
-            if bad.any():
-                blanked += int(np.count_nonzero(bad))
-                col[bad] = np.nan
-    return SampleBatch(int(sequence), columns, blanked)
-
-
-def _check_times(t: np.ndarray) -> None:
-    """Sample times finite, in range, increasing, and no longer a span than a batch can be."""
-    if not np.all(np.isfinite(t)) or (len(t) and np.max(np.abs(t)) > TIME_LIMIT):
-        raise CodecError(f"sample batch with a time that is not finite or beyond {TIME_LIMIT:g} s")
-    if len(t) > 1:
-        if np.any(np.diff(t) <= 0):
-            raise CodecError("sample batch whose times do not increase")
-        if t[-1] - t[0] > MAX_SPAN:
-            raise CodecError(f"sample batch spanning {t[-1] - t[0]:.3g} s, over the limit of {MAX_SPAN} s")
+    for j in range(block.shape[0]):
+        kind = kinds[j]
+        if kind != _VALUE and kind != _VALUE_OR_INF:
+            continue
+        row = block[j]
+        for k in range(n):
+            v = row[k]
+            if abs(v) > value_limit and not (kind == _VALUE_OR_INF and not np.isfinite(v)):
+                row[k] = np.nan  # NaN (a missing reading) stays as it is
+                blanked += 1
+    return blanked

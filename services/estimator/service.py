@@ -65,6 +65,7 @@ class EstimatorService:
         started = time.monotonic()
         warm_up(self.rig, self.config.estimator)  # before the first batch waits on a compiler
         ReadhesionController(self.rig, self.config.readhesion).command(0.0, Latest())  # its optimum kernel too
+        bus.decode_samples(bus.encode_samples({"t": [0.0, 1e-4], "i_alpha": [0.0, 0.0]}, 0))  # and the codec's check
         log.info("kernels ready in %.2f s", time.monotonic() - started)
         pattern = f"adhesion/{self.config.vehicle}/*/samples"
         # pulled from zenoh's own queue by this thread: no Python callback on zenoh's threads, so

@@ -115,20 +115,21 @@ class AxleWorker:
     def _publish_estimates(self, t: np.ndarray, out: np.ndarray) -> None:
         """Estimates at estimate_rate from a batch's outputs (no NaN on the wire: null)."""
         period = 1.0 / self.config.estimate_rate
-        words, certainty = self.online.conditions, self.online.certainty
         latest = self.online.latest
-        for k in range(len(t)):
-            if t[k] >= self._next_estimate_t:
-                self._next_estimate_t = t[k] + period
-                row = out[k]
-                self.pub_estimate.put(bus.encode_message(
-                    "estimate", self.vehicle, self.axle, self._next("estimate"), t=t[k],
-                    **{name: row[OUTPUT_INDEX[name]] for name in ESTIMATE_OUTPUTS},
-                    condition=str(words[k]), certainty=str(certainty[k]), mu_std=row[O_MU_STD],
-                    inconsistent=bool(row[O_INCONSISTENT] == 1.0), degraded=latest.degraded,
-                    faults=list(latest.faults), torque_limit=self._limit if self.config.control else None,
-                ))  # fmt: skip
-                self.stats.estimates += 1
+        k = int(np.searchsorted(t, self._next_estimate_t))  # the first sample due
+        while k < len(t):
+            self._next_estimate_t = t[k] + period
+            row = out[k]
+            condition, certainty = self.online.condition_at(k)
+            self.pub_estimate.put(bus.encode_message(
+                "estimate", self.vehicle, self.axle, self._next("estimate"), t=t[k],
+                **{name: row[OUTPUT_INDEX[name]] for name in ESTIMATE_OUTPUTS},
+                condition=condition, certainty=certainty, mu_std=row[O_MU_STD],
+                inconsistent=bool(row[O_INCONSISTENT] == 1.0), degraded=latest.degraded,
+                faults=list(latest.faults), torque_limit=self._limit if self.config.control else None,
+            ))  # fmt: skip
+            self.stats.estimates += 1
+            k += int(np.searchsorted(t[k:], self._next_estimate_t))
 
     def _publish_alarm(self) -> None:
         latest = self.online.latest
