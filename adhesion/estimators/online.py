@@ -13,7 +13,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from adhesion.detect import CERTAINTIES, CONDITIONS, ConditionClassifier, ConditionSettings, certainty_words, condition_words
+from adhesion.detect import (
+    CERTAINTIES,
+    CONDITIONS,
+    ConditionClassifier,
+    ConditionSettings,
+    certainty_words,
+    condition_words,
+)
 from adhesion.estimators.filters import (
     CHANNEL_COLUMN,
     MEASUREMENT_SETS,

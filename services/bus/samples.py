@@ -49,7 +49,6 @@ INTEGER_COLUMNS = frozenset(recording.INTEGER_COLUMNS)
 MAY_BE_INFINITE = frozenset({"torque_limit"})  # the limit applied: inf is "none"
 
 
-
 def encode_samples(columns: dict[str, np.ndarray], sequence: int) -> bytes:
     """A batch of samples (columns of equal length; names outside SAMPLE_COLUMNS are left out)."""
     names = [n for n in SAMPLE_COLUMNS if n in columns]
