@@ -123,6 +123,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--db", default=DEFAULT_DB)
     ap.add_argument("--vehicle", default="rig")
     ap.add_argument("--axles", type=int, default=1, help="simulated axles, each its own source")
+    ap.add_argument("--estimators", type=int, default=1,
+                    help="estimator processes, the axles shared between them by key expression (one core each)")
     ap.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
     ap.add_argument("--web", action="store_true", help="also serve the Rerun web viewer on 127.0.0.1")
     ap.add_argument("--rerun-web-port", type=int, default=DEFAULT_RERUN_WEB_PORT, help="the web viewer's page")
@@ -135,14 +137,23 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def _services(args, endpoint: str, key_file: str, ready_file: str) -> tuple[list[Service], list[Service]]:
-    """(the estimator, API and dashboard; the sources), as the commands that start them."""
+def _services(args, endpoint: str, key_file: str, ready_files: list[str]) -> tuple[list[Service], list[Service]]:
+    """(the estimators, API and dashboard; the sources), as the commands that start them. With
+    several estimators, estimator i serves axles i, i + n, ... by their key expressions."""
     common = ["--connect", endpoint]
     signed = [] if args.no_control else ["--command-key-file", key_file]
     control = ["--no-control"] if args.no_control else []
+    n = len(ready_files)
+    estimators = []
+    for i, ready_file in enumerate(ready_files):
+        if n == 1:
+            serve = ["--vehicle", args.vehicle]
+        else:
+            serve = [a for k in range(i, args.axles, n) for a in ("--axles", f"adhesion/{args.vehicle}/axle{k + 1}")]
+        estimators.append(Service("estimator" if n == 1 else f"estimator {i + 1}",
+                                  ["estimate", *common, *signed, *control, *serve, "--ready-file", ready_file]))
     first = [
-        Service("estimator", ["estimate", *common, *signed, *control, "--vehicle", args.vehicle,
-                              "--ready-file", ready_file]),
+        *estimators,
         Service("api", ["api", *common, "--port", str(args.api_port), "--db", args.db]
                 + (["--rerun-url", web_url(args)] if args.web else [])),
         Service("dashboard", ["dashboard", *common, "--rrd", args.rrd, "--rotate-minutes", str(args.rotate_minutes)]
@@ -161,16 +172,16 @@ def _services(args, endpoint: str, key_file: str, ready_file: str) -> tuple[list
     return first, sources
 
 
-def _wait_ready(path: str, estimator: Service, stop: threading.Event) -> bool:
-    """Until the estimator has loaded its kernels and subscribed (its ready file), bounded."""
+def _wait_ready(paths: list[str], estimators: list[Service], stop: threading.Event) -> bool:
+    """Until every estimator has loaded its kernels and subscribed (its ready file), bounded."""
     started = time.monotonic()
     said = started
     print("waiting for the estimator to load its kernels (a first run compiles them: up to a minute)", flush=True)
     while not stop.is_set() and time.monotonic() - started < READY_TIMEOUT:
-        if os.path.exists(path):
+        if all(os.path.exists(path) for path in paths):
             print(f"estimator ready      after {time.monotonic() - started:.1f} s; starting the sources", flush=True)
             return True
-        if estimator.proc is not None and estimator.proc.poll() is not None:
+        if any(e.proc is not None and e.proc.poll() is not None for e in estimators):
             return False
         if time.monotonic() - said >= 5.0:
             said = time.monotonic()
@@ -203,6 +214,8 @@ def _supervise(services: list[Service], stop: threading.Event, args, announce) -
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
+    if not 1 <= args.estimators <= max(1, args.axles):
+        ap.error(f"--estimators: 1 to the number of axles ({args.axles}), got {args.estimators}")
     if args.web:
         from dashboard.webviewer import ViewerMissing, find_rerun
 
@@ -216,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     secrets_dir = tempfile.mkdtemp(prefix="adhesion-run-")  # 0700: this user's alone
     key_file = str(write_key_file(os.path.join(secrets_dir, "command.key")))
-    ready_file = os.path.join(secrets_dir, "estimator.ready")
+    ready_files = [os.path.join(secrets_dir, f"estimator{i}.ready") for i in range(args.estimators)]
     events = EventPublisher(router, args.vehicle, "stack")
 
     def announce(event: str, detail: str) -> None:
@@ -228,11 +241,11 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    first, sources = _services(args, endpoint, key_file, ready_file)
+    first, sources = _services(args, endpoint, key_file, ready_files)
     try:
         for svc in first:
             svc.start()
-        if not _wait_ready(ready_file, first[0], stop) and not stop.is_set():
+        if not _wait_ready(ready_files, first[: args.estimators], stop) and not stop.is_set():
             print("up: the estimator did not get ready; stopping", file=sys.stderr)
             return 1
         for svc in sources:

@@ -14,7 +14,11 @@ STATUS_PERIOD = 0.5  # s of sample time between status messages of an axle
 
 @dataclass
 class EstimatorServiceConfig:
-    vehicle: str = "*"  # a vehicle name, or * for all
+    vehicle: str = "*"  # a vehicle name, or * for all (unless axles says which)
+    # Zenoh key expressions of the axles this estimator serves (adhesion/<vehicle>/<axle>, with
+    # wildcards: adhesion/train7/*, adhesion/*/axle1); empty: every axle of ``vehicle``
+    axles: tuple[str, ...] = ()
+    shard: tuple[int, int] | None = None  # (i, n): only the axles whose name hashes to i of n
     identity: str = "estimator"  # issuer written into commands
     estimate_rate: float = 100.0  # Hz of published estimates
     control: bool = True  # publish torque-limit commands

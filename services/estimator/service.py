@@ -13,6 +13,7 @@ import logging
 import os
 import threading
 import time
+import zlib
 from pathlib import Path
 
 import zenoh
@@ -33,14 +34,44 @@ log = logging.getLogger("adhesion.estimator")
 # only for a while and then drops (1 000 lost 616 batches in a 2-minute soak of 8 axles)
 QUEUE_BATCHES = 10_000
 IDLE_POLL = 0.0002  # s between looks at an empty queue
+QUIET_AFTER = 0.5  # s without a batch of an axle after which its books are published (flush_status)
 # filter steps per second of the service: within 0.003 of the full-rate mu0 RMS on every programme
 # and mismatch case whose condition the filter states, at a quarter of the cost
 # (benchmarks/filter_rate.py); offline replay takes every sample
 SERVICE_FILTER_RATE = 2000.0
 
 
+def sample_patterns(config: EstimatorServiceConfig) -> list[str]:
+    """The key expressions of the samples an estimator subscribes to: its axles' (each checked to
+    be a Zenoh key expression under adhesion/), else every axle of its vehicle."""
+    if not config.axles:
+        return [f"adhesion/{config.vehicle}/*/samples"]
+    patterns = []
+    for expr in config.axles:
+        expr = expr.rstrip("/")
+        if not expr.startswith("adhesion/"):
+            raise ValueError(f"axles {expr!r}: a key expression under adhesion/ (adhesion/<vehicle>/<axle>)")
+        pattern = expr if expr.endswith("/samples") else f"{expr}/samples"
+        try:
+            zenoh.KeyExpr(pattern)
+        except Exception as exc:  # zenoh raises its own ZError
+            raise ValueError(f"axles {expr!r}: not a Zenoh key expression ({exc})") from None
+        patterns.append(pattern)
+    return patterns
+
+
+def in_shard(vehicle: str, axle: str, shard: tuple[int, int] | None) -> bool:
+    """Whether an axle falls to shard (i, n): by a stable hash of its name (the same in every
+    process and on every host), so n estimators share a fleet without a scheduler."""
+    if shard is None:
+        return True
+    i, n = shard
+    return zlib.crc32(f"{vehicle}/{axle}".encode()) % n == i
+
+
 class EstimatorService:
-    """Subscribes to the samples of every axle of a vehicle (or of all) and serves each in turn."""
+    """Subscribes to the samples of its axles (key expressions, a shard of them, or every axle of
+    a vehicle) and serves each in turn."""
 
     def __init__(self, config: EstimatorServiceConfig, session: zenoh.Session, rig: Rig | None = None):
         self.config = config
@@ -48,13 +79,18 @@ class EstimatorService:
         self.rig = rig or load_rig()
         self.workers: dict[tuple[str, str], AxleWorker] = {}
         self.malformed = 0
-        self._sub = None
+        self.not_ours = 0  # batches of axles of another shard (received, not decoded)
+        self._next_flush = 0.0  # monotonic time of the next look for quiet axles
+        self._subs: list = []
         self.ready = threading.Event()  # set once the kernels are loaded and the samples subscribed
         self.refusals = Refusals(log, "sample batch")
 
     def _decode(self, sample):
         try:
             vehicle, axle, _ = bus.parse_key(str(sample.key_expr))
+            if not in_shard(vehicle, axle, self.config.shard):
+                self.not_ours += 1
+                return None
             return vehicle, axle, bus.decode_samples(sample.payload.to_bytes())
         except bus.CodecError as exc:
             self.malformed += 1
@@ -67,19 +103,28 @@ class EstimatorService:
         ReadhesionController(self.rig, self.config.readhesion).command(0.0, Latest())  # its optimum kernel too
         bus.decode_samples(bus.encode_samples({"t": [0.0, 1e-4], "i_alpha": [0.0, 0.0]}, 0))  # and the codec's check
         log.info("kernels ready in %.2f s", time.monotonic() - started)
-        pattern = f"adhesion/{self.config.vehicle}/*/samples"
-        # pulled from zenoh's own queue by this thread: no Python callback on zenoh's threads, so
+        # pulled from zenoh's own queues by this thread: no Python callback on zenoh's threads, so
         # the two do not contend for the interpreter at every batch (about a third less CPU)
-        self._sub = self.session.declare_subscriber(pattern, zenoh.handlers.FifoChannel(QUEUE_BATCHES))
+        self._subs = [self.session.declare_subscriber(pattern, zenoh.handlers.FifoChannel(QUEUE_BATCHES))
+                      for pattern in sample_patterns(self.config)]  # fmt: skip
+        log.info("serving %s%s", ", ".join(sample_patterns(self.config)),
+                 f" (shard {self.config.shard[0]} of {self.config.shard[1]})" if self.config.shard else "")
         self.ready.set()
         if self.config.ready_file:
             Path(self.config.ready_file).write_text(f"{os.getpid()}\n")  # `up` starts the sources on it
+        turn = 0
         try:
             while True:
-                sample = self._sub.try_recv()
+                sample = None
+                for j in range(len(self._subs)):  # each subscription in turn: none starves the others
+                    sample = self._subs[(turn + j) % len(self._subs)].try_recv()
+                    if sample is not None:
+                        turn = (turn + j + 1) % len(self._subs)
+                        break
                 if sample is None:
                     if stop.is_set():
                         break
+                    self._flush_quiet()
                     stop.wait(IDLE_POLL)
                     continue
                 item = self._decode(sample)
@@ -96,14 +141,30 @@ class EstimatorService:
                     worker.stats.malformed += 1
                     self.refusals("error", f"{vehicle}/{axle}: {type(exc).__name__}: {exc}")
         finally:
-            self._sub.undeclare()
+            for sub in self._subs:
+                sub.undeclare()
             for w in self.workers.values():
                 w.close()
+
+
+    def _flush_quiet(self) -> None:
+        """The final books of axles that went quiet (no batch for QUIET_AFTER s)."""
+        now = time.monotonic()
+        if now < self._next_flush:
+            return
+        self._next_flush = now + 0.1 * QUIET_AFTER
+        for w in self.workers.values():
+            if now - w.last_batch_at > QUIET_AFTER:
+                w.flush_status()
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="adhesion estimate", description=__doc__)
     ap.add_argument("--vehicle", default="*", help="a vehicle's axles, or * for all")
+    ap.add_argument("--axles", action="append", metavar="KEYEXPR",
+                    help="the axles to serve, as Zenoh key expressions (repeatable): adhesion/train7/*, "
+                         "adhesion/*/axle1, adhesion/train7/**; instead of --vehicle")  # fmt: skip
+    ap.add_argument("--shard", metavar="I/N", help="serve only the axles whose name hashes to I of N (0 <= I < N)")
     ap.add_argument("--measurements", default="z2", choices=("z1", "z2", "z3"))
     ap.add_argument("--no-control", action="store_true", help="estimate only, publish no torque limits")
     ap.add_argument("--filter-rate", type=float, default=SERVICE_FILTER_RATE, metavar="HZ",
@@ -129,8 +190,22 @@ def main(argv: list[str] | None = None) -> int:
     if args.filter_rate < 0:
         ap.error(f"--filter-rate: 0 (every sample) or a rate in Hz, got {args.filter_rate}")
     settings = EstimatorSettings(measurements=args.measurements, filter_rate=args.filter_rate or None)
-    cfg = EstimatorServiceConfig(vehicle=args.vehicle, control=not args.no_control, command_key=key,
-                                 ready_file=args.ready_file, estimator=settings)  # fmt: skip
+    shard = None
+    if args.shard:
+        try:
+            i, n = (int(v) for v in args.shard.split("/"))
+        except ValueError:
+            ap.error(f"--shard: I/N with integers, got {args.shard!r}")
+        if not 0 <= i < n:
+            ap.error(f"--shard: need 0 <= I < N, got {args.shard!r}")
+        shard = (i, n)
+    cfg = EstimatorServiceConfig(vehicle=args.vehicle, axles=tuple(args.axles or ()), shard=shard,
+                                 control=not args.no_control, command_key=key, ready_file=args.ready_file,
+                                 estimator=settings)  # fmt: skip
+    try:
+        sample_patterns(cfg)
+    except ValueError as exc:
+        ap.error(str(exc))
     stop = threading.Event()
     with open_session(args) as session:
         try:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,6 +49,8 @@ class AxleWorker:
         self.events = EventPublisher(session, vehicle, axle)
         self.pub_status = session.declare_publisher(bus.key(vehicle, axle, "status"))
         self._next_status_t = -math.inf
+        self._unreported = False  # batches taken in since the last status
+        self.last_batch_at = math.inf  # monotonic clock of the last batch taken in
         self.rig = rig
         self._next_estimate_t = -math.inf
         self._last_t = -math.inf
@@ -64,8 +67,15 @@ class AxleWorker:
         self.stats.events += 1
         log.info("%s/%s at t=%.4f s: %s (%s)", self.vehicle, self.axle, t, event, detail)
 
+    def flush_status(self) -> None:
+        """A status for what came in since the last one (the service calls this once an axle has
+        gone quiet, so its final books are known: a source's last batch seldom ends a period)."""
+        if self._unreported and math.isfinite(self._last_t):
+            self.publish_status(self._last_t)
+
     def publish_status(self, t: float) -> None:
         """What this worker has taken in, up to and including the sample at t (accounting, soak tests)."""
+        self._unreported = False
         tr = self.tracker
         self.pub_status.put(bus.encode_message(
             "status", self.vehicle, self.axle, self._next("status"), t=t, state="estimating", role="estimator",
@@ -106,6 +116,8 @@ class AxleWorker:
             self.publish_event(e.t, e.event, e.detail)
         self._publish_estimates(t, out)
         self._publish_alarm()
+        self._unreported = True
+        self.last_batch_at = time.monotonic()
         if t[-1] >= self._next_status_t:
             self._next_status_t = t[-1] + STATUS_PERIOD
             self.publish_status(float(t[-1]))
