@@ -10,7 +10,7 @@ SRC_HASH := $(shell cat $$(find adhesion -name '*.py' | sort) | sha1sum | cut -c
 export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba_cache/$(SRC_HASH)
 export MPLBACKEND ?= Agg
 
-.PHONY: install browser run simulate test lint bench clean
+.PHONY: install browser postgres run simulate test lint bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -31,7 +31,15 @@ browser:
 		|| (apt-get update -q >/dev/null 2>&1 && apt-get install -y -q chromium >/dev/null 2>&1) \
 		|| echo "chromium could not be installed: the browser test will be skipped"
 
-test: install browser
+# the store's tests also run on a throw-away PostgreSQL server (initdb, pg_ctl in a temporary
+# folder) from Debian's packages; skipped without it
+postgres:
+	@command -v initdb >/dev/null 2>&1 || ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 \
+		|| apt-get install -y -q postgresql >/dev/null 2>&1 \
+		|| (apt-get update -q >/dev/null 2>&1 && apt-get install -y -q postgresql >/dev/null 2>&1) \
+		|| echo "postgresql could not be installed: the store's PostgreSQL tests will be skipped"
+
+test: install browser postgres
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 

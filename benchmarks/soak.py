@@ -10,13 +10,19 @@ its own process. Reported, from what each part says it did:
 - estimates published against estimates stored by the API (records lost);
 - resident memory of the estimator and the API near the start and at the end.
 
+- sample-to-command latency likewise, from the commands the estimators sign (of the first four axles);
+- CPU (in cores) of the estimators, the API and the sources, and the cost per axle.
+
 Run: python benchmarks/soak.py [--axles 8] [--minutes 2]   (CI runs 2 minutes, tests/test_soak.py)
+     python benchmarks/soak.py --axles 1 8 16 32 64 --minutes 1   (a table, in markdown at the end)
 """
 
 from __future__ import annotations
 
 import argparse
 import bisect
+import json
+import os
 import sqlite3
 import subprocess
 import sys
@@ -45,6 +51,13 @@ def rss_mb(pid: int) -> float:
     return float("nan")
 
 
+def cpu_seconds(pid: int) -> float:
+    """User and system CPU time [s] a process has used (/proc/PID/stat)."""
+    with open(f"/proc/{pid}/stat") as fh:
+        fields = fh.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def soak(axles: int = 8, seconds: float = 120.0, batch: float = 0.01, processes: int = 2, progress=print) -> dict:
     """processes : estimator processes, the axles split between them by vehicle (soak0, soak1 ...);
     one process has a core's worth of filter time, and 8 axles at 10 kHz need about that."""
@@ -63,6 +76,7 @@ def soak(axles: int = 8, seconds: float = 120.0, batch: float = 0.01, processes:
     lock = threading.Lock()
     sent: dict[str, tuple[list[float], list[float]]] = {}  # axle -> (batch end times, publish times)
     latency: list[float] = []
+    command_latency: list[float] = []
     timeline: list[tuple[float, float]] = []  # (estimate time, latency) for the plot
     memory: list[tuple[float, float, float]] = []  # (programme time, estimators MB, API MB)
     estimates = {"count": 0, "last_t": {}}
@@ -79,6 +93,15 @@ def soak(axles: int = 8, seconds: float = 120.0, batch: float = 0.01, processes:
                 latency.append(now - pubs[j])
                 timeline.append((msg["t"], now - pubs[j]))
 
+    def on_command(sample):
+        now = time.perf_counter()
+        msg = bus.decode_message(sample.payload.to_bytes(), "command")
+        with lock:
+            ends, pubs = sent[msg["axle"]]
+            j = bisect.bisect_left(ends, msg["t"] - 1e-9)  # the batch whose last sample it answers
+            if j < len(ends) and msg["t"] > WARMUP:
+                command_latency.append(now - pubs[j])
+
     def on_status(sample):
         msg = bus.decode_message(sample.payload.to_bytes(), "status")
         if msg.get("role") == "estimator":
@@ -86,6 +109,10 @@ def soak(axles: int = 8, seconds: float = 120.0, batch: float = 0.01, processes:
                 status[msg["axle"]] = msg
 
     subs = [session.declare_subscriber("adhesion/*/*/estimate", on_estimate),
+            # the commands of the first four axles: their latency, without the observer's own load
+            # (a Python callback per command of every axle) weighing on the sources in this process
+            *(session.declare_subscriber(bus.key(f"soak{k % processes}", f"axle{k + 1}", "command"), on_command)
+              for k in range(min(axles, 4))),
             session.declare_subscriber("adhesion/*/*/status", on_status)]  # fmt: skip
     # the estimators load their kernels before they subscribe; start the sources once they have
     deadline = time.monotonic() + 300
@@ -119,6 +146,8 @@ def soak(axles: int = 8, seconds: float = 120.0, batch: float = 0.01, processes:
             seq += 1
             if memory_start is None and sims[0].t >= WARMUP:
                 memory_start = {"estimator": sum(rss_mb(e.pid) for e in ests), "api": rss_mb(api.pid)}
+                cpu_start = ([cpu_seconds(e.pid) for e in ests], cpu_seconds(api.pid), sum(os.times()[:2]),
+                             time.perf_counter())  # fmt: skip
             if sims[0].t >= next_report:
                 next_report += 10.0
                 memory.append((sims[0].t, sum(rss_mb(e.pid) for e in ests), rss_mb(api.pid)))
@@ -128,6 +157,13 @@ def soak(axles: int = 8, seconds: float = 120.0, batch: float = 0.01, processes:
             if wait > 0:
                 time.sleep(wait)
         elapsed = time.perf_counter() - start
+        # CPU over the run after the warm-up, in cores: the estimators', the API's, the sources' (this process)
+        span = time.perf_counter() - cpu_start[3]
+        cpu_used = [cpu_seconds(e.pid) - c0 for e, c0 in zip(ests, cpu_start[0], strict=True)]
+        cpu = {"estimators": [c / span for c in cpu_used], "api": (cpu_seconds(api.pid) - cpu_start[1]) / span,
+               "sources": (sum(os.times()[:2]) - cpu_start[2]) / span, "estimator_seconds": sum(cpu_used)}
+        # the samples of the warm-up, before the CPU was first read
+        cpu["warmup_samples"] = sum(rows for a in names for t, rows in published_t[a] if t <= WARMUP)
         time.sleep(2.0)  # the last batches are estimated and stored
         memory_end = {"estimator": sum(rss_mb(e.pid) for e in ests), "api": rss_mb(api.pid)}
         alive = all(p.poll() is None for p in (*ests, api))
@@ -156,30 +192,41 @@ def soak(axles: int = 8, seconds: float = 120.0, batch: float = 0.01, processes:
     with sqlite3.connect(db) as con:
         stored = con.execute("SELECT COUNT(*) FROM estimates").fetchone()[0]
 
-    def pct(q):
-        return 1e3 * float(np.percentile(latency, q)) if latency else float("nan")
+    def pct(q, values=latency):
+        return 1e3 * float(np.percentile(values, q)) if values else float("nan")
 
     result = {
         "axles": axles,
-        "estimator processes": processes,
+        "estimator_processes": processes,
         "seconds": seconds,
-        "services alive": alive,
-        "axles reporting": len(status),
-        "samples published": sum(rows for a in names for _, rows in published_t[a]),
-        "samples in (to the last status)": samples_in,
-        "samples estimated": samples_estimated,
-        "batches lost": lost,
-        "batches duplicated": duplicates,
-        "batches reordered": out_of_order,
-        "lag behind real time [s]": elapsed - seconds,
-        "estimate p50 [ms]": pct(50),
-        "estimate p99 [ms]": pct(99),
-        "estimates received": estimates["count"],
-        "estimates stored by the API": stored,
-        "estimators RSS start [MB]": (memory_start or {}).get("estimator"),
-        "estimators RSS end [MB]": memory_end["estimator"],
-        "API RSS start [MB]": (memory_start or {}).get("api"),
-        "API RSS end [MB]": memory_end["api"],
+        "services_alive": alive,
+        "axles_reporting": len(status),
+        "samples_published": sum(rows for a in names for _, rows in published_t[a]),
+        "samples_in": samples_in,  # published up to the time of each axle's last status
+        "samples_estimated": samples_estimated,
+        "batches_lost": lost,
+        "batches_duplicated": duplicates,
+        "batches_reordered": out_of_order,
+        "lag_behind_real_time_s": elapsed - seconds,
+        "estimate_p50_ms": pct(50),
+        "estimate_p99_ms": pct(99),
+        "command_p50_ms": pct(50, command_latency),
+        "command_p99_ms": pct(99, command_latency),
+        "commands_received": len(command_latency),
+        "estimates_received": estimates["count"],
+        "estimates_stored": stored,
+        "cpu_estimators_cores": sum(cpu["estimators"]),
+        "cpu_per_estimator_cores": cpu["estimators"],
+        "cpu_per_axle_cores": sum(cpu["estimators"]) / axles,
+        # what a sample costs the estimators, all in (filter, Python, Zenoh's threads, idle polls):
+        # the cost per axle whether or not the run kept up
+        "estimator_us_per_sample": 1e6 * cpu["estimator_seconds"] / max(samples_estimated - cpu["warmup_samples"], 1),
+        "cpu_api_cores": cpu["api"],
+        "cpu_sources_cores": cpu["sources"],
+        "rss_estimators_start_mb": (memory_start or {}).get("estimator"),
+        "rss_estimators_end_mb": memory_end["estimator"],
+        "rss_api_start_mb": (memory_start or {}).get("api"),
+        "rss_api_end_mb": memory_end["api"],
     }
     result["_timeline"] = np.array(timeline)
     result["_memory"] = np.array(memory)
@@ -198,8 +245,8 @@ def soak_figure(result: dict):
     if len(tl):
         a.semilogy(tl[:, 0], 1e3 * tl[:, 1], ".", ms=1.5, alpha=0.5)
     a.set_ylabel("sample -> estimate [ms]")
-    a.set_title(f"{result['axles']} axles at 10 kHz, {result['estimator processes']} estimator processes: "
-                f"p50 {result['estimate p50 [ms]']:.1f} ms, p99 {result['estimate p99 [ms]']:.0f} ms")  # fmt: skip
+    a.set_title(f"{result['axles']} axles at 10 kHz, {result['estimator_processes']} estimator processes: "
+                f"p50 {result['estimate_p50_ms']:.1f} ms, p99 {result['estimate_p99_ms']:.0f} ms")  # fmt: skip
     a.grid(alpha=0.3, which="both")
     mem = result["_memory"]
     if len(mem):
@@ -212,27 +259,47 @@ def soak_figure(result: dict):
     return fig
 
 
+TABLE_COLUMNS = ("axles", "estimator_processes", "lag_behind_real_time_s", "batches_lost", "estimate_p50_ms",
+                 "estimate_p99_ms", "command_p50_ms", "command_p99_ms", "cpu_estimators_cores",
+                 "estimator_us_per_sample", "cpu_sources_cores", "cpu_api_cores", "rss_estimators_start_mb",
+                 "rss_estimators_end_mb")  # fmt: skip
+
+
+def markdown(results: list[dict]) -> str:
+    def cell(v):
+        return f"{v:.3g}" if isinstance(v, float) else str(v)
+
+    lines = ["| " + " | ".join(TABLE_COLUMNS) + " |", "|" + "---|" * len(TABLE_COLUMNS)]
+    lines += ["| " + " | ".join(cell(r[c]) for c in TABLE_COLUMNS) + " |" for r in results]
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--axles", type=int, default=8)
+    ap.add_argument("--axles", type=int, nargs="+", default=[8], help="one soak per count given (a table)")
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--batch", type=float, default=0.01, help="s of samples per batch")
-    ap.add_argument("--processes", type=int, default=2, help="estimator processes")
-    ap.add_argument("--plot", metavar="FILE.png", help="latency and memory over the run")
-    ap.add_argument("--json", metavar="FILE.json", help="also write the figures as JSON (tests read them)")
+    ap.add_argument("--processes", type=int, help="estimator processes (default: one per core, at most one per axle)")
+    ap.add_argument("--plot", metavar="FILE.png", help="latency and memory over the (last) run")
+    ap.add_argument("--json", metavar="FILE.json", help="also write the figures as JSON (one soak: an object)")
     args = ap.parse_args()
-    result = soak(args.axles, args.minutes * 60.0, args.batch, args.processes)
+    results = []
+    for axles in args.axles:
+        processes = args.processes or max(1, min(axles, os.cpu_count() or 1))
+        print(f"soak: {axles} axles at 10 kHz, {processes} estimator processes, {args.minutes:g} min", flush=True)
+        result = soak(axles, args.minutes * 60.0, args.batch, processes)
+        shown = {k: v for k, v in result.items() if not k.startswith("_")}
+        results.append(shown)
+        width = max(map(len, shown))
+        for k, v in shown.items():
+            print(f"{k:<{width}}  {v:.3f}" if isinstance(v, float) else f"{k:<{width}}  {v}", flush=True)
     if args.plot:
         soak_figure(result).savefig(args.plot, dpi=110)
         print(f"plot: {args.plot}")
-    shown = {k: v for k, v in result.items() if not k.startswith("_")}
     if args.json:
-        import json
-
-        Path(args.json).write_text(json.dumps(shown, indent=1))
-    width = max(map(len, shown))
-    for k, v in shown.items():
-        print(f"{k:<{width}}  {v:.3f}" if isinstance(v, float) else f"{k:<{width}}  {v}")
+        Path(args.json).write_text(json.dumps(results[0] if len(results) == 1 else results, indent=1))
+    if len(results) > 1:
+        print(markdown(results))
 
 
 if __name__ == "__main__":

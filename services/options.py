@@ -59,7 +59,10 @@ def add_command_key_option(ap: argparse.ArgumentParser) -> None:
                          "applied); `adhesion up` makes one per run")  # fmt: skip
 
 
-def add_db_option(ap: argparse.ArgumentParser, help_text: str = "the API's store (SQLite)") -> None:
+DB_HELP = "the API's store: an SQLite file or a postgresql:// URL"
+
+
+def add_db_option(ap: argparse.ArgumentParser, help_text: str = DB_HELP) -> None:
     ap.add_argument("--db", default=DEFAULT_DB, help=f"{help_text}, default {DEFAULT_DB}")
 
 

@@ -52,3 +52,79 @@ def wait_for(what: str, check, timeout: float, poll: float = 0.05, hint: str = "
             return value
         time.sleep(poll)
     raise AssertionError(f"timed out waiting for {what}{hint}")
+
+
+def _postgres_bin() -> Path | None:
+    """The folder of the distribution's initdb and pg_ctl (PATH, or Debian's /usr/lib/postgresql/N/bin)."""
+    import shutil
+
+    found = shutil.which("initdb")
+    if found and shutil.which("pg_ctl"):
+        return Path(found).resolve().parent
+    for candidate in sorted(Path("/usr/lib/postgresql").glob("*/bin"), reverse=True):
+        if (candidate / "initdb").exists() and (candidate / "pg_ctl").exists():
+            return candidate
+    return None
+
+
+@pytest.fixture(scope="session")
+def postgres_server():
+    """A throw-away PostgreSQL server on 127.0.0.1 and an ephemeral port, in a temporary folder
+    (initdb, pg_ctl), stopped at the end; its URL without a database. Skipped, saying why, where
+    the distribution's server is not installed (`make postgres` installs it)."""
+    import subprocess
+
+    from services.bus.sessions import free_port
+
+    bin_dir = _postgres_bin()
+    if bin_dir is None:
+        pytest.skip("PostgreSQL's initdb and pg_ctl are not installed (make postgres): the store tests ran on SQLite")
+    pytest.importorskip("psycopg", reason="psycopg is not installed (make install)")
+    import shutil
+    import tempfile
+
+    # a folder of its own under the system's temporary folder: the server's user must reach it
+    # (pytest's are private to the user running the tests)
+    folder = Path(tempfile.mkdtemp(prefix="adhesion-postgres-"))
+    data, sockets = folder / "data", folder / "sockets"
+    sockets.mkdir()
+    run_as = []
+    if os.geteuid() == 0:  # initdb refuses root: the server runs as the distribution's postgres user
+        import pwd
+
+        try:
+            pw = pwd.getpwnam("postgres")
+        except KeyError:
+            pytest.skip("running as root without a postgres user: initdb cannot run")
+        os.chown(folder, pw.pw_uid, pw.pw_gid)
+        os.chown(sockets, pw.pw_uid, pw.pw_gid)
+        run_as = ["runuser", "-u", "postgres", "--"]
+    port = free_port()
+
+    def run(*args):
+        done = subprocess.run([*run_as, *map(str, args)], capture_output=True, text=True, timeout=120)
+        if done.returncode != 0:
+            raise RuntimeError(f"{args[0]} failed: {done.stderr[-2000:]}")
+
+    run(bin_dir / "initdb", "-D", data, "-A", "trust", "-U", "adhesion", "--no-sync")
+    options = f"-p {port} -k {sockets} -c listen_addresses=127.0.0.1 -c fsync=off"
+    run(bin_dir / "pg_ctl", "-D", data, "-o", options, "-l", folder / "server.log", "-w", "-t", "60", "start")
+    try:
+        yield f"postgresql://adhesion@127.0.0.1:{port}"
+    finally:
+        subprocess.run([*run_as, str(bin_dir / "pg_ctl"), "-D", str(data), "-m", "fast", "-w", "stop"],
+                       capture_output=True, timeout=60)  # fmt: skip
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+@pytest.fixture()
+def postgres_url(postgres_server, request):
+    """A new, empty database on the throw-away server for one test."""
+    import uuid
+
+    import psycopg
+
+    name = f"t_{uuid.uuid4().hex[:12]}"
+    with psycopg.connect(f"{postgres_server}/postgres", autocommit=True) as con:
+        con.execute(f"CREATE DATABASE {name}")
+    return f"{postgres_server}/{name}"

@@ -22,8 +22,9 @@ def test_soak_8_axles_10khz_two_minutes(tmp_path, capsys):
     r = json.loads(out.read_text())
     with capsys.disabled():
         print("\nsoak:", {k: round(v, 2) if isinstance(v, float) else v for k, v in r.items()})
-    assert r["services alive"] and r["axles reporting"] == 8
-    assert r["batches lost"] == 0 and r["batches duplicated"] == 0 and r["batches reordered"] == 0
-    assert r["samples estimated"] == r["samples in (to the last status)"] > 0.25 * r["samples published"]
-    assert r["estimates stored by the API"] >= r["estimates received"] > 0
+    assert r["services_alive"] and r["axles_reporting"] == 8
+    assert r["batches_lost"] == 0 and r["batches_duplicated"] == 0 and r["batches_reordered"] == 0
+    assert r["samples_estimated"] == r["samples_in"] > 0.25 * r["samples_published"]
+    assert r["estimates_stored"] >= r["estimates_received"] > 0
+    assert r["commands_received"] > 0 and r["cpu_estimators_cores"] > 0
     assert (tmp_path / "soak.png").stat().st_size > 10_000

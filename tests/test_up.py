@@ -108,3 +108,18 @@ def test_no_service_outlives_a_killed_up(tmp_path):
     for k in alive:
         os.kill(k, signal.SIGKILL)
     assert not alive
+
+
+def test_up_shares_the_axles_between_estimators_by_key_expression():
+    from services.commands.up import _services, build_parser
+
+    args = build_parser().parse_args(["--axles", "5", "--estimators", "2", "--vehicle", "t7"])
+    first, sources = _services(args, "tcp/127.0.0.1:7447", "/k", ["/r0", "/r1"])
+    estimators = [svc for svc in first if svc.name.startswith("estimator")]
+    served = [[a for flag, a in zip(svc.args, svc.args[1:], strict=False) if flag == "--axles"] for svc in estimators]
+    assert served == [["adhesion/t7/axle1", "adhesion/t7/axle3", "adhesion/t7/axle5"],
+                      ["adhesion/t7/axle2", "adhesion/t7/axle4"]]  # fmt: skip
+    assert [svc.args[svc.args.index("--ready-file") + 1] for svc in estimators] == ["/r0", "/r1"]
+    assert len(sources) == 5
+    one, _ = _services(build_parser().parse_args(["--vehicle", "t7"]), "tcp/127.0.0.1:7447", "/k", ["/r0"])
+    assert "--vehicle" in one[0].args and "--axles" not in one[0].args

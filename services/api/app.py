@@ -19,7 +19,7 @@ from services.api.routes.docs import ASSETS, ASSETS_URL
 from services.api.routes.overview import STATIC
 from services.api.security import SecurityMiddleware
 from services.api.settings import TOKEN_ENV, ApiSettings
-from services.store import Store
+from services.store import open_store
 
 DESCRIPTION = """
 The friction of every axle, as estimated from its traction motor's signals.
@@ -47,7 +47,7 @@ BUS_KINDS = ("estimate", "alarm", "event")  # what the API keeps: sample batches
 @asynccontextmanager
 async def lifespan(app: FastAPI):
     settings: ApiSettings = app.state.settings
-    store = Store(settings.db)
+    store = open_store(settings.db)
     hub = app.state.hub = Hub(store, settings.flush_period)
     app.state.session, app.state.subs = None, []
     if settings.connect or settings.zenoh_config:

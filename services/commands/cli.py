@@ -244,11 +244,11 @@ def cmd_report(args) -> int:
 
     rig = load_rig(args.rig, motor=args.motor)
     if args.session.isdigit():
-        from services.store import Store
+        from services.store import is_postgres_url, open_store
 
-        if not Path(args.db).exists():
+        if not is_postgres_url(args.db) and not Path(args.db).exists():
             raise ParameterError(f"--db {args.db}: no such store")
-        store = Store(args.db)
+        store = open_store(args.db)
         try:
             data = report.session_from_store(store, int(args.session), rig)
         finally:

@@ -33,7 +33,8 @@ log = logging.getLogger("adhesion.estimator")
 # batches held for the worker. Deep on purpose: once it stays full the bus holds the sources back
 # only for a while and then drops (1 000 lost 616 batches in a 2-minute soak of 8 axles)
 QUEUE_BATCHES = 10_000
-IDLE_POLL = 0.0002  # s between looks at an empty queue
+IDLE_POLL = 0.0002  # s between looks at an empty queue, at first ...
+IDLE_POLL_MAX = 0.001  # ... doubling while it stays empty up to this: a waiting estimator took 7 % of a core
 QUIET_AFTER = 0.5  # s without a batch of an axle after which its books are published (flush_status)
 # filter steps per second of the service: within 0.003 of the full-rate mu0 RMS on every programme
 # and mismatch case whose condition the filter states, at a quarter of the cost
@@ -113,6 +114,7 @@ class EstimatorService:
         if self.config.ready_file:
             Path(self.config.ready_file).write_text(f"{os.getpid()}\n")  # `up` starts the sources on it
         turn = 0
+        idle = IDLE_POLL
         try:
             while True:
                 sample = None
@@ -125,8 +127,10 @@ class EstimatorService:
                     if stop.is_set():
                         break
                     self._flush_quiet()
-                    stop.wait(IDLE_POLL)
+                    stop.wait(idle)
+                    idle = min(2.0 * idle, IDLE_POLL_MAX)
                     continue
+                idle = IDLE_POLL
                 item = self._decode(sample)
                 if item is None:
                     continue

@@ -68,10 +68,13 @@ class Store:
                     self._db.execute(f"ALTER TABLE {table} ADD COLUMN {name} {typ}")
         self._db.execute("CREATE INDEX IF NOT EXISTS estimates_session ON estimates (session, axle, t)")
         self._lock = threading.Lock()
+        self._load_open_sessions()
+
+    def _load_open_sessions(self) -> None:
         # the open session of each vehicle: (id, last received)
-        self._open: dict[str, tuple[int, float]] = {
+        self._open = {
             v: (i, last)
-            for i, v, last in self._db.execute(
+            for i, v, last in self._x(
                 "SELECT id, vehicle, last FROM sessions WHERE id IN (SELECT MAX(id) FROM sessions GROUP BY vehicle)"
             )
         }
@@ -80,12 +83,27 @@ class Store:
         """The session an estimate of ``vehicle`` received now belongs to (opening one if due)."""
         sid, last = self._open.get(vehicle, (None, -1e300))
         if sid is None or received - last > self.session_gap:
-            sid = self._db.execute("INSERT INTO sessions (vehicle, started, last) VALUES (?, ?, ?)",
-                                   (vehicle, received, received)).lastrowid  # fmt: skip
+            sid = self._insert_session(vehicle, received)
         else:
-            self._db.execute("UPDATE sessions SET last = ? WHERE id = ?", (received, sid))
+            self._x("UPDATE sessions SET last = ? WHERE id = ?", (received, sid))
         self._open[vehicle] = (sid, received)
         return sid
+
+    # --- what differs between the SQL dialects (services.store.postgres overrides these) ---------
+
+    def _x(self, sql: str, params: tuple = ()):
+        return self._db.execute(sql, params)
+
+    def _many(self, sql: str, rows: list[tuple]) -> None:
+        self._db.executemany(sql, rows)
+
+    def _insert_session(self, vehicle: str, received: float) -> int:
+        return self._x("INSERT INTO sessions (vehicle, started, last) VALUES (?, ?, ?)",
+                       (vehicle, received, received)).lastrowid  # fmt: skip
+
+    _BEGIN = "BEGIN IMMEDIATE"
+    _AXLE_LIST = "GROUP_CONCAT(DISTINCT e.axle)"
+    _ERRORS: tuple[type[BaseException], ...] = (sqlite3.Error,)
 
     def close(self) -> None:
         with self._lock:
@@ -99,7 +117,7 @@ class Store:
             sessions = {v: self._session_of(v, received) for v in {r["vehicle"] for r in rows}}
             values = [(r["vehicle"], r["axle"], r.get("seq"), received, *(r.get(f) for f in ESTIMATE_FIELDS),
                        sessions[r["vehicle"]]) for r in rows]  # fmt: skip
-            self._db.executemany(f"INSERT INTO estimates ({', '.join(names)}) VALUES ({', '.join('?' * len(names))})",
+            self._many(f"INSERT INTO estimates ({', '.join(names)}) VALUES ({', '.join('?' * len(names))})",
                                  values)  # fmt: skip
 
     @contextmanager
@@ -107,22 +125,22 @@ class Store:
         """BEGIN ... COMMIT, or ROLLBACK on any error (the open sessions as they were) and re-raise:
         the caller keeps what it wanted written and tries again."""
         open_before = dict(self._open)
-        self._db.execute("BEGIN IMMEDIATE")
+        self._x(self._BEGIN)
         try:
             yield
-            self._db.execute("COMMIT")
+            self._x("COMMIT")
         except BaseException:
             self._open = open_before
             try:
-                self._db.execute("ROLLBACK")
-            except sqlite3.Error:
-                pass  # no transaction left to roll back (SQLite ended it itself)
+                self._x("ROLLBACK")
+            except self._ERRORS:
+                pass  # no transaction left to roll back (the database ended it itself)
             raise
 
     def _sessions(self, where: str, params: tuple) -> list[dict]:
         with self._lock:
-            rows = self._db.execute(
-                "SELECT s.id, s.vehicle, s.started, s.last, COUNT(e.rowid), GROUP_CONCAT(DISTINCT e.axle)"
+            rows = self._x(
+                f"SELECT s.id, s.vehicle, s.started, s.last, COUNT(e.received), {self._AXLE_LIST}"
                 f" FROM sessions s LEFT JOIN estimates e ON e.session = s.id {where}",
                 params,
             ).fetchall()
@@ -145,7 +163,7 @@ class Store:
     def session_estimates(self, session_id: int, axle: str, limit: int = 2_000_000) -> list[tuple]:
         """(ESTIMATE_FIELDS...) rows of one axle of a session, in time order."""
         with self._lock:
-            return self._db.execute(
+            return self._x(
                 f"SELECT {', '.join(ESTIMATE_FIELDS)} FROM estimates WHERE session = ? AND axle = ? ORDER BY t LIMIT ?",
                 (session_id, axle, limit),
             ).fetchall()
@@ -155,7 +173,7 @@ class Store:
         fields = {"alarms": ("axle", "t", "event", "condition", "received"),
                   "events": ("axle", "t", "event", "detail", "received")}[table]  # fmt: skip
         with self._lock:
-            cur = self._db.execute(
+            cur = self._x(
                 f"SELECT {', '.join(fields)} FROM {table} WHERE vehicle = ? AND received >= ? AND received <= ?"
                 " ORDER BY received, rowid",
                 (vehicle, start, end),
@@ -164,7 +182,7 @@ class Store:
 
     def add_alarm(self, a: dict, received: float) -> None:
         with self._lock, self._transaction():
-            self._db.execute(
+            self._x(
                 "INSERT INTO alarms (vehicle, axle, seq, received, t, event, condition, certainty)"
                 " VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
                 (a["vehicle"], a["axle"], a.get("seq"), received, a.get("t"), a.get("event"), a.get("condition"),
@@ -174,26 +192,26 @@ class Store:
     def acknowledge_alarm(self, alarm_id: int, when: float, note: str) -> dict | None:
         """Mark an alarm acknowledged; the alarm as now stored, None if there is no such alarm."""
         with self._lock:
-            cur = self._db.execute(
+            cur = self._x(
                 "UPDATE alarms SET acknowledged = ?, acknowledged_note = ? WHERE rowid = ?", (when, note, alarm_id)
             )
             if cur.rowcount == 0:
                 return None
-            row = self._db.execute(f"SELECT rowid, {', '.join(ALARM_FIELDS[1:])} FROM alarms WHERE rowid = ?",
+            row = self._x(f"SELECT rowid, {', '.join(ALARM_FIELDS[1:])} FROM alarms WHERE rowid = ?",
                                    (alarm_id,)).fetchone()  # fmt: skip
         return dict(zip(ALARM_FIELDS, row, strict=True))
 
     def add_event(self, e: dict, received: float) -> None:
         with self._lock, self._transaction():
-            self._db.execute(
-                "INSERT INTO events VALUES (?, ?, ?, ?, ?, ?, ?)",
+            self._x(
+                "INSERT INTO events (vehicle, axle, seq, received, t, event, detail) VALUES (?, ?, ?, ?, ?, ?, ?)",
                 (e["vehicle"], e["axle"], e.get("seq"), received, e.get("t"), e.get("event"), e.get("detail")),
             )
 
     def events(self, limit: int) -> list[dict]:
         names = ("vehicle", "axle", "t", "event", "detail", "received")
         with self._lock:
-            cur = self._db.execute(
+            cur = self._x(
                 f"SELECT {', '.join(names)} FROM events ORDER BY received DESC, rowid DESC LIMIT ?", (limit,)
             )
             return [dict(zip(names, r, strict=True)) for r in cur.fetchall()]
@@ -206,7 +224,7 @@ class Store:
         if session is not None:
             where, params = " AND session = ?", (session,)
         with self._lock:
-            cur = self._db.execute(
+            cur = self._x(
                 f"SELECT {', '.join(ESTIMATE_FIELDS)} FROM estimates"
                 f" WHERE vehicle = ? AND axle = ? AND t >= ? AND t <= ?{where} ORDER BY t LIMIT ?",
                 (vehicle, axle, start, end, *params, limit + 1),
@@ -216,7 +234,7 @@ class Store:
 
     def alarms(self, limit: int) -> list[dict]:
         with self._lock:
-            cur = self._db.execute(
+            cur = self._x(
                 f"SELECT rowid, {', '.join(ALARM_FIELDS[1:])} FROM alarms ORDER BY received DESC, rowid DESC LIMIT ?",
                 (limit,),
             )
@@ -224,8 +242,8 @@ class Store:
 
     def axles(self) -> list[tuple[str, str]]:
         with self._lock:
-            return [tuple(r) for r in self._db.execute("SELECT DISTINCT vehicle, axle FROM estimates ORDER BY 1, 2")]
+            return [tuple(r) for r in self._x("SELECT DISTINCT vehicle, axle FROM estimates ORDER BY 1, 2")]
 
     def count(self) -> int:
         with self._lock:
-            return int(self._db.execute("SELECT COUNT(*) FROM estimates").fetchone()[0])
+            return int(self._x("SELECT COUNT(*) FROM estimates").fetchone()[0])
