@@ -380,26 +380,7 @@ def linear_update(x, P, z, r, state_of_channel, gate, uw, consider, aux_of, aux_
         m += 1
     if m == 0:
         return 0.0, rejected
-    for a in range(m):
-        qa = aux_of[idx[a]]
-        if qa >= 0:
-            for j in range(n):
-                HP[a, j] = aux_rows[qa, j]
-        else:
-            ja = state_of_channel[idx[a]]
-            for j in range(n):
-                HP[a, j] = P[ja, j]
-    for a in range(m):
-        qa = aux_of[idx[a]]
-        for b in range(m):
-            qb = aux_of[idx[b]]
-            if qb < 0:
-                S[a, b] = HP[a, state_of_channel[idx[b]]]
-            elif qa >= 0:
-                S[a, b] = aux_cov[qa, qb]
-            else:
-                S[a, b] = aux_rows[qb, state_of_channel[idx[a]]]
-        S[a, a] += r[idx[a]]
+    _innovation_covariance(P, r, state_of_channel, idx, m, aux_of, aux_rows, aux_cov, HP, S)
     Sv = S[:m, :m]
     Lv = Sl[:m, :m]
     if not cholesky_lower(Sv, Lv):
@@ -443,6 +424,33 @@ def linear_update(x, P, z, r, state_of_channel, gate, uw, consider, aux_of, aux_
             P[i, j] = v
             P[j, i] = v
     return nis, rejected
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _innovation_covariance(P, r, state_of_channel, idx, m, aux_of, aux_rows, aux_cov, HP, S):
+    """H P (m, n) and S = H P H^T + R (m, m) of the m channels idx[:m], a channel measuring a
+    state or an auxiliary one (linear_update's aux_*)."""
+    n = P.shape[0]
+    for a in range(m):
+        qa = aux_of[idx[a]]
+        if qa >= 0:
+            for j in range(n):
+                HP[a, j] = aux_rows[qa, j]
+        else:
+            ja = state_of_channel[idx[a]]
+            for j in range(n):
+                HP[a, j] = P[ja, j]
+    for a in range(m):
+        qa = aux_of[idx[a]]
+        for b in range(m):
+            qb = aux_of[idx[b]]
+            if qb < 0:
+                S[a, b] = HP[a, state_of_channel[idx[b]]]
+            elif qa >= 0:
+                S[a, b] = aux_cov[qa, qb]
+            else:
+                S[a, b] = aux_rows[qb, state_of_channel[idx[a]]]
+        S[a, a] += r[idx[a]]
 
 
 @njit(cache=True, error_model="numpy")
@@ -782,6 +790,13 @@ def block_measurement(x_start, x_end, P_end, cross, z, r, dt, block, count, t_st
         block.aux_of[c] = -1
     if count == 0 or not dt > 0.0:
         return
+    _block_currents(x_start, x_end, z, r, dt, block, count, t_state, soc, zz, rr)
+    _block_means(x_start, x_end, P_end, cross, z, r, dt, block, count, t_state, soc, fp, zz, rr)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _block_currents(x_start, x_end, z, r, dt, block, count, t_state, soc, zz, rr):
+    """block_measurement's currents: the mean innovation of the block's samples."""
     ja = soc[CH_I_A]
     jb = soc[CH_I_B]
     if ja >= 0 and jb >= 0:
@@ -809,6 +824,11 @@ def block_measurement(x_start, x_end, P_end, cross, z, r, dt, block, count, t_st
             if m > 0:
                 zz[c] = x_end[j] + acc / m
                 rr[c] = r[c] / m
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _block_means(x_start, x_end, P_end, cross, z, r, dt, block, count, t_state, soc, fp, zz, rr):
+    """block_measurement's MEAN_CHANNELS: the block's means as auxiliary channels (block.aux_*)."""
     s_bar = block.s_bar
     for q in range(N_MEAN):
         c = MEAN_CHANNELS[q]
