@@ -169,13 +169,13 @@ class ConditionClassifier:
     def judge(self, mu0, mu0_std, mu=None, mu_std=None, inconsistent=None) -> tuple[np.ndarray, np.ndarray]:
         """(condition words, certainty words: 'definite', 'uncertain', 'unknown')."""
         codes, cert = self.judge_codes(mu0, mu0_std, mu, mu_std, inconsistent)
-        return _WORDS[codes], _CERTAINTY_WORDS[cert]
+        return condition_words(codes), certainty_words(cert)
 
     def codes(self, mu0, mu0_std) -> np.ndarray:
         return self.judge_codes(mu0, mu0_std)[0]
 
     def words(self, mu0, mu0_std) -> np.ndarray:
-        return _WORDS[self.codes(mu0, mu0_std)]
+        return condition_words(self.codes(mu0, mu0_std))
 
 
 _WORDS = np.array(CONDITIONS, dtype=object)

@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 
 import zenoh
 
@@ -35,6 +36,7 @@ __all__ = [
     "add_bus_options",
     "add_command_key_option",
     "add_db_option",
+    "add_filter_rate_option",
     "bus_endpoints",
     "open_session",
     "rerun_web_url",
@@ -64,6 +66,22 @@ DB_HELP = "the API's store: an SQLite file or a postgresql:// URL"
 
 def add_db_option(ap: argparse.ArgumentParser, help_text: str = DB_HELP) -> None:
     ap.add_argument("--db", default=DEFAULT_DB, help=f"{help_text}, default {DEFAULT_DB}")
+
+
+def _filter_rate(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0.0):
+        raise argparse.ArgumentTypeError(f"0 (every sample) or a rate in Hz, got {text!r}")
+    return value
+
+
+def add_filter_rate_option(ap: argparse.ArgumentParser, default: float | None, help_text: str) -> None:
+    """--filter-rate HZ: the filter's steps a second at most (0: every sample), checked to be finite and
+    not negative; EstimatorSettings.filter_rate is ``args.filter_rate or None``."""
+    ap.add_argument("--filter-rate", type=_filter_rate, default=default, metavar="HZ", help=help_text)
 
 
 def add_axle_options(ap: argparse.ArgumentParser, vehicle: str = "rig", axle: str | None = "axle1") -> None:

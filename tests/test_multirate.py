@@ -131,3 +131,15 @@ def test_the_slip_mode_decays_as_the_contact_makes_it_in_one_long_step():
     exponential = creepage_after(n_sub)
     assert abs(reference) < 0.05 * abs(start), "the slip has decayed in the reference"
     assert abs(exponential - reference) < 0.01 * abs(start), (start, reference, exponential)
+
+
+@pytest.mark.parametrize("bad", ["nan", "-1", "inf", "fast"])
+def test_a_bad_filter_rate_is_refused_by_name(bad, capsys):
+    from services.estimator.service import SERVICE_FILTER_RATE, build_parser
+
+    ap = build_parser()
+    assert ap.parse_args([]).filter_rate == SERVICE_FILTER_RATE
+    assert ap.parse_args(["--filter-rate", "0"]).filter_rate == 0.0  # every sample
+    with pytest.raises(SystemExit):
+        ap.parse_args(["--filter-rate", bad])
+    assert "--filter-rate" in capsys.readouterr().err

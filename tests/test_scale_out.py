@@ -10,7 +10,7 @@ import sys
 
 import pytest
 import zenoh
-from conftest import wait_for
+from conftest import stop_process, wait_for
 
 from services import bus
 from services.bus.auth import write_key_file
@@ -108,13 +108,7 @@ def test_two_routers_two_estimators_nothing_lost(tmp_path):
         for s in (observer, probe):
             s.close()
         for p in procs:
-            if p.poll() is None:
-                p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                p.kill()
+            stop_process(p)
         router_b.close()
         router_a.close()
         log.close()

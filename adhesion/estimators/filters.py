@@ -131,8 +131,8 @@ class EstimatorSettings:
     mu0_max: float = spec(1.2, unit="-", gt=0.0)
     load_max: float = spec(500.0, unit="N m", gt=0.0)  # bound of the load estimate
     inverter_rate: float = spec(10_000.0, unit="Hz", gt=0.0)  # voltage updates of the inverter (held between)
-    # steps of the filter: at most this often, the samples between only held (None: every sample).
-    # The measurements of the step's sample, the voltage turning between steps (stage_voltages)
+    # steps of the filter: at most this often, each taking the samples since the last as a block
+    # (loops.run_batch, steps.block_measurement); the rows between hold its outputs (None: every sample)
     filter_rate: float | None = spec(None, unit="Hz", gt=0.0)
     integrator_order: int = spec(2, choices=(2, 4))  # 2: Heun, 4: classical Runge-Kutta (sub-steps from the contact)
     # Heun: where the contact's slip mode is too stiff for one explicit sub-step, that mode is

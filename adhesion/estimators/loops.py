@@ -71,8 +71,8 @@ def run_batch(f, Z, R, U, T, out, period, clock, last_row, block):
     period : s, the least time between filter steps; 0 steps at every sample. A multi-rate
         filter steps at the first sample at least ``period`` after its last step (or when its
         block is full, steps.MAX_BLOCK): the voltage over the step is the samples' mean with
-        the inverter's turn between (:func:`block_voltages`), the currents and motor speed the
-        block's mean innovation (steps.block_measurement), the other channels this sample's.
+        the inverter's turn between (:func:`block_voltages`), the currents, motor speed and roller
+        angle taken over the block (steps.block_measurement), the other channels this sample's.
         The rows between steps hold the last step's outputs (with no fault or rejection).
     clock : (N_CLOCK,) the filter's clock (CLOCK_*), carried from batch to batch; a NaN time
         makes the first sample the filter's first (updated, not predicted into).
@@ -120,11 +120,10 @@ def run_batch(f, Z, R, U, T, out, period, clock, last_row, block):
         for j in range(out.shape[1]):
             last_row[j] = out[k, j]
         if (np.isfinite(U[k, 0]) and np.isfinite(U[k, 1])) or not started:
-            clock[CLOCK_UA] = clock[CLOCK_VA] = U[k, 0]
-            clock[CLOCK_UB] = clock[CLOCK_VB] = U[k, 1]
-        else:
-            clock[CLOCK_UA] = clock[CLOCK_VA]
-            clock[CLOCK_UB] = clock[CLOCK_VB]
+            clock[CLOCK_VA] = U[k, 0]
+            clock[CLOCK_VB] = U[k, 1]
+        clock[CLOCK_UA] = clock[CLOCK_VA]  # the voltage held from the step on: the last finite one
+        clock[CLOCK_UB] = clock[CLOCK_VB]
         clock[CLOCK_T] = clock[CLOCK_T_LAST] = T[k]
         clock[CLOCK_SA] = clock[CLOCK_SB] = 0.0
         clock[CLOCK_COUNT] = 0

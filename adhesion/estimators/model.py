@@ -293,7 +293,7 @@ def stage_voltages(uu, dt, n_sub, fp, out):
     N = 1 (the recording samples at the inverter's rate) is the zero-order hold; without a
     finite u_next the voltage is held.
     """
-    n_sub = abs(n_sub)  # negative: sub-steps of the linearly implicit speeds (substeps)
+    n_sub = abs(n_sub)  # negative: sub-steps with the slip mode integrated exponentially (substeps)
     u_a = uu[0]
     u_b = uu[1]
     frac = 0.0
@@ -360,8 +360,8 @@ def process(x, us, dt, n_sub, p, fp, xp, dx, k1, k2, k3, k4):
         (:func:`rotor_resistance_into`).
     """
     form = int(fp[F_FORM])
-    implicit = n_sub < 0
-    if implicit:
+    exponential = n_sub < 0  # the slip mode's own decay (substeps)
+    if exponential:
         n_sub = -n_sub
     d = residual_ratio_of(x, fp)
     i_wm = ix_w_m(form)
@@ -404,7 +404,7 @@ def process(x, us, dt, n_sub, p, fp, xp, dx, k1, k2, k3, k4):
                 ua3 = us[st + 3, 0]
                 ub3 = us[st + 3, 1]
         f0, _, _ = plant_rhs(y, ua0, ub0, mu0, d, 0.0, t_load, 1.0, p, k1)
-        if implicit:
+        if exponential:
             # exponential Heun (ETD2RK, Cox and Matthews 2002) with the slip mode's rank-one J:
             # Heun for every other direction, the slip mode's own decay e^(h lambda) for it
             u_m, u_r, lam = _slip_mode(y, f0, mu0, d, p)

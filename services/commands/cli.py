@@ -10,7 +10,7 @@ from pathlib import Path
 from adhesion.estimators.kinds import ESTIMATOR_KINDS
 from adhesion.params import ParameterError, assignments_to_table, deep_merge
 from adhesion.recording import RecordingError
-from services.options import add_db_option
+from services.options import add_db_option, add_filter_rate_option
 
 
 def _scenario_overrides(args) -> dict:
@@ -151,8 +151,6 @@ def _estimator_settings(args):
     if args.noise:
         changes["noise"] = args.noise
     if getattr(args, "filter_rate", None) is not None:
-        if args.filter_rate < 0:
-            raise SystemExit(f"--filter-rate: 0 (every sample) or a rate in Hz, got {args.filter_rate}")
         changes["filter_rate"] = args.filter_rate or None
     import dataclasses
 
@@ -171,9 +169,8 @@ def _add_estimator_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--noise", choices=("sensors", "thesis"), help="Q and R from the rig's sensors or the thesis")
     p.add_argument("--no-counts", action="store_true", help="use omega_roller even where encoder counts exist")
     p.add_argument("--config", metavar="ESTIMATOR.toml", help="[estimator] and [condition] settings")
-    p.add_argument("--filter-rate", type=float, metavar="HZ",
-                   help="step the filter at most this often, the samples between taken as blocks (0: every sample, "
-                        "the default; benchmarks/filter_rate.py measures what a rate costs)")  # fmt: skip
+    add_filter_rate_option(p, None, "step the filter at most this often, the samples between taken as blocks (0: every "
+                           "sample, the default; benchmarks/filter_rate.py measures what a rate costs)")
 
 
 def cmd_replay(args) -> int:

@@ -26,7 +26,7 @@ from services import bus
 from services.bus.auth import key_from
 from services.estimator.config import EstimatorServiceConfig
 from services.estimator.worker import AxleWorker
-from services.options import add_bus_options, add_command_key_option, open_session
+from services.options import add_bus_options, add_command_key_option, add_filter_rate_option, open_session
 from services.refusals import Refusals
 
 log = logging.getLogger("adhesion.estimator")
@@ -36,7 +36,7 @@ QUEUE_BATCHES = 10_000
 IDLE_POLL = 0.0002  # s between looks at an empty queue, at first ...
 IDLE_POLL_MAX = 0.001  # ... doubling while it stays empty up to this: a waiting estimator took 7 % of a core
 QUIET_AFTER = 0.5  # s without a batch of an axle after which its books are published (flush_status)
-# filter steps per second of the service: within 0.003 of the full-rate mu0 RMS on every programme
+# filter steps per second of the service: within 0.002 of the full-rate mu0 RMS on every programme
 # and mismatch case whose condition the filter states, at a quarter of the cost
 # (benchmarks/filter_rate.py); offline replay takes every sample
 SERVICE_FILTER_RATE = 2000.0
@@ -106,9 +106,10 @@ class EstimatorService:
         log.info("kernels ready in %.2f s", time.monotonic() - started)
         # pulled from zenoh's own queues by this thread: no Python callback on zenoh's threads, so
         # the two do not contend for the interpreter at every batch (about a third less CPU)
+        patterns = sample_patterns(self.config)
         self._subs = [self.session.declare_subscriber(pattern, zenoh.handlers.FifoChannel(QUEUE_BATCHES))
-                      for pattern in sample_patterns(self.config)]  # fmt: skip
-        log.info("serving %s%s", ", ".join(sample_patterns(self.config)),
+                      for pattern in patterns]  # fmt: skip
+        log.info("serving %s%s", ", ".join(patterns),
                  f" (shard {self.config.shard[0]} of {self.config.shard[1]})" if self.config.shard else "")
         self.ready.set()
         if self.config.ready_file:
@@ -150,7 +151,6 @@ class EstimatorService:
             for w in self.workers.values():
                 w.close()
 
-
     def _flush_quiet(self) -> None:
         """The final books of axles that went quiet (no batch for QUIET_AFTER s)."""
         now = time.monotonic()
@@ -171,9 +171,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--shard", metavar="I/N", help="serve only the axles whose name hashes to I of N (0 <= I < N)")
     ap.add_argument("--measurements", default="z2", choices=("z1", "z2", "z3"))
     ap.add_argument("--no-control", action="store_true", help="estimate only, publish no torque limits")
-    ap.add_argument("--filter-rate", type=float, default=SERVICE_FILTER_RATE, metavar="HZ",
-                    help=f"filter steps per second at most, the samples between taken as blocks (default "
-                         f"{SERVICE_FILTER_RATE:g}; 0: every sample)")  # fmt: skip
+    add_filter_rate_option(ap, SERVICE_FILTER_RATE, f"filter steps per second at most, the samples between taken "
+                                                    f"as blocks (default {SERVICE_FILTER_RATE:g}; 0: every sample)")
     add_bus_options(ap)
     add_command_key_option(ap)
     ap.add_argument("--ready-file", metavar="FILE", help="written once the kernels are loaded and samples subscribed")
@@ -191,8 +190,6 @@ def main(argv: list[str] | None = None) -> int:
     if key is None and not args.no_control:
         log.warning("no command key (--command-key-file or $ADHESION_COMMAND_KEY_FILE): the sources will refuse "
                     "the torque limits this estimator publishes")  # fmt: skip
-    if args.filter_rate < 0:
-        ap.error(f"--filter-rate: 0 (every sample) or a rate in Hz, got {args.filter_rate}")
     settings = EstimatorSettings(measurements=args.measurements, filter_rate=args.filter_rate or None)
     shard = None
     if args.shard:
