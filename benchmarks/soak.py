@@ -1,6 +1,7 @@
 """Soak: N axles at 10 kHz through the whole stack for a bounded time, with the books kept.
 
-Simulated sources in this process (paced at real time, each its own simulator) publish sample
+Sources in this process (paced at real time: by default one programme simulated before the soak
+and published for every axle, with --live-sources a simulator per axle stepped as it runs) publish sample
 batches through a router on loopback to the estimator service and the API service, each in
 its own process. Reported, from what each part says it did:
 
@@ -58,9 +59,23 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def soak(axles: int = 8, seconds: float = 120.0, batch: float = 0.01, processes: int = 2, progress=print) -> dict:
+def soak(
+    axles: int = 8,
+    seconds: float = 120.0,
+    batch: float = 0.01,
+    processes: int = 2,
+    progress=print,
+    live_sources: bool = False,
+) -> dict:
     """processes : estimator processes, the axles split between them by vehicle (soak0, soak1 ...);
-    one process has a core's worth of filter time, and 8 axles at 10 kHz need about that."""
+    one process has a core's worth of filter time, and 8 axles at 10 kHz need about that.
+
+    live_sources : a simulator per axle stepped as the soak runs, on this machine's cores beside the
+        services (about 1 us a sample, 0.3 cores at 32 axles). By default the programme is
+        simulated once before the soak and its batches published, encoded once a round, for every
+        axle (the same samples a simulator per axle gives here, since they share the programme):
+        the soak then measures the services, as on a vehicle whose acquisition has its own
+        computer, and not the load generator."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = open_router(endpoint)
     folder = Path(tempfile.mkdtemp(prefix="adhesion-soak-"))
@@ -122,7 +137,8 @@ def soak(axles: int = 8, seconds: float = 120.0, batch: float = 0.01, processes:
         time.sleep(0.1)
     time.sleep(1.0)  # and the API subscribes
     sc = load_scenario("ch5_water", {"load": {"case": 3}, "duration": seconds})
-    sims = [Simulator(sc) for _ in range(axles)]
+    sims = [Simulator(sc) for _ in range(axles if live_sources else 1)]
+    recorded = None if live_sources else sims[0].run()
     names = [f"axle{k + 1}" for k in range(axles)]
     pubs = [reliable_publisher(session, bus.key(f"soak{k % processes}", a, "samples")) for k, a in enumerate(names)]
     for a in names:
@@ -134,34 +150,47 @@ def soak(axles: int = 8, seconds: float = 120.0, batch: float = 0.01, processes:
     seq = 0
     next_report = 10.0
     try:
-        while not sims[0].done:
-            for a, sim, pub in zip(names, sims, pubs, strict=True):
-                b = sim.step(n)
+        programme_t = 0.0
+        while programme_t < seconds - 0.5 / sc.sample_rate:
+            shared = None
+            if recorded is not None:
+                rows = slice(seq * n, (seq + 1) * n)
+                shared = {c: recorded[c][rows] for c in recorded.columns}
+                payload = bus.encode_samples(shared, seq)
+            for k, (a, pub) in enumerate(zip(names, pubs, strict=True)):
+                b = shared if shared is not None else sims[k].step(n)
                 t_pub = time.perf_counter()
                 with lock:
                     sent[a][0].append(float(b["t"][-1]))
                     sent[a][1].append(t_pub)
-                pub.put(bus.encode_samples(b, seq))
+                pub.put(payload if shared is not None else bus.encode_samples(b, seq))
                 published_t[a].append((float(b["t"][-1]), len(b["t"])))
             seq += 1
-            if memory_start is None and sims[0].t >= WARMUP:
+            programme_t = float(b["t"][-1]) + 1.0 / sc.sample_rate
+            if len(b["t"]) < n:
+                break
+            if memory_start is None and programme_t >= WARMUP:
                 memory_start = {"estimator": sum(rss_mb(e.pid) for e in ests), "api": rss_mb(api.pid)}
                 cpu_start = ([cpu_seconds(e.pid) for e in ests], cpu_seconds(api.pid), sum(os.times()[:2]),
                              time.perf_counter())  # fmt: skip
-            if sims[0].t >= next_report:
+            if programme_t >= next_report:
                 next_report += 10.0
-                memory.append((sims[0].t, sum(rss_mb(e.pid) for e in ests), rss_mb(api.pid)))
-                progress(f"  soak {sims[0].t:5.0f} / {seconds:.0f} s of programme, "
-                         f"{time.perf_counter() - start - sims[0].t:+.2f} s behind real time")  # fmt: skip
-            wait = start + sims[0].t - time.perf_counter()
+                memory.append((programme_t, sum(rss_mb(e.pid) for e in ests), rss_mb(api.pid)))
+                progress(f"  soak {programme_t:5.0f} / {seconds:.0f} s of programme, "
+                         f"{time.perf_counter() - start - programme_t:+.2f} s behind real time")  # fmt: skip
+            wait = start + programme_t - time.perf_counter()
             if wait > 0:
                 time.sleep(wait)
         elapsed = time.perf_counter() - start
         # CPU over the run after the warm-up, in cores: the estimators', the API's, the sources' (this process)
         span = time.perf_counter() - cpu_start[3]
         cpu_used = [cpu_seconds(e.pid) - c0 for e, c0 in zip(ests, cpu_start[0], strict=True)]
-        cpu = {"estimators": [c / span for c in cpu_used], "api": (cpu_seconds(api.pid) - cpu_start[1]) / span,
-               "sources": (sum(os.times()[:2]) - cpu_start[2]) / span, "estimator_seconds": sum(cpu_used)}
+        cpu = {
+            "estimators": [c / span for c in cpu_used],
+            "api": (cpu_seconds(api.pid) - cpu_start[1]) / span,
+            "sources": (sum(os.times()[:2]) - cpu_start[2]) / span,
+            "estimator_seconds": sum(cpu_used),
+        }
         # the samples of the warm-up, before the CPU was first read
         cpu["warmup_samples"] = sum(rows for a in names for t, rows in published_t[a] if t <= WARMUP)
         time.sleep(2.0)  # the last batches are estimated and stored
@@ -198,6 +227,7 @@ def soak(axles: int = 8, seconds: float = 120.0, batch: float = 0.01, processes:
     result = {
         "axles": axles,
         "estimator_processes": processes,
+        "sources": "live" if live_sources else "recorded",
         "seconds": seconds,
         "services_alive": alive,
         "axles_reporting": len(status),
@@ -280,6 +310,11 @@ def main() -> None:
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--batch", type=float, default=0.01, help="s of samples per batch")
     ap.add_argument("--processes", type=int, help="estimator processes (default: one per core, at most one per axle)")
+    ap.add_argument(
+        "--live-sources",
+        action="store_true",
+        help="a simulator per axle stepped during the soak, on the same cores (default: simulated before)",
+    )
     ap.add_argument("--plot", metavar="FILE.png", help="latency and memory over the (last) run")
     ap.add_argument("--json", metavar="FILE.json", help="also write the figures as JSON (one soak: an object)")
     args = ap.parse_args()
@@ -287,7 +322,7 @@ def main() -> None:
     for axles in args.axles:
         processes = args.processes or max(1, min(axles, os.cpu_count() or 1))
         print(f"soak: {axles} axles at 10 kHz, {processes} estimator processes, {args.minutes:g} min", flush=True)
-        result = soak(axles, args.minutes * 60.0, args.batch, processes)
+        result = soak(axles, args.minutes * 60.0, args.batch, processes, live_sources=args.live_sources)
         shown = {k: v for k, v in result.items() if not k.startswith("_")}
         results.append(shown)
         width = max(map(len, shown))
