@@ -105,15 +105,7 @@ def foc_tick(x, w_ref, torque_limit, h, cs, cp, p):
     torque_limit : external limit of |T_e*| [N m] (re-adhesion), inf when none
     h : tick period [s]
     """
-    lm = p[P_LM]
-    lr = p[P_LR]
-    n_p = p[P_NP]
-    psi_ref = cp[CP_PSI_REF]
-    limit = cp[CP_T_MAX]
-    if torque_limit < limit:
-        limit = torque_limit
-    if limit < 0.0:
-        limit = 0.0
+    limit = _torque_ceiling(torque_limit, cp)
     # speed PI with conditional integration (no wind-up against the torque limit)
     err = w_ref - x[W_M]
     integ = cs[CS_SPEED_INT] + cp[CP_KI_W] * err * h
@@ -128,8 +120,42 @@ def foc_tick(x, w_ref, torque_limit, h, cs, cp, p):
         cs[CS_SPEED_INT] = limit
     elif cs[CS_SPEED_INT] < -limit:
         cs[CS_SPEED_INT] = -limit
+    return foc_current_loop(x, t_ref, h, cs, cp, p)
+
+
+@njit(cache=True, error_model="numpy")
+def foc_torque_tick(x, t_ref, torque_limit, h, cs, cp, p):
+    """One tick of field-oriented control under a torque command [N m] (a traction drive: the
+    driver's effort, no speed loop), within the drive's limit and ``torque_limit``; returns
+    (u_a, u_b) [V] and updates ``cs``."""
+    limit = _torque_ceiling(torque_limit, cp)
+    if t_ref > limit:
+        t_ref = limit
+    elif t_ref < -limit:
+        t_ref = -limit
+    return foc_current_loop(x, t_ref, h, cs, cp, p)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _torque_ceiling(torque_limit, cp):
+    limit = cp[CP_T_MAX]
+    if torque_limit < limit:
+        limit = torque_limit
+    if limit < 0.0:
+        limit = 0.0
+    return limit
+
+
+@njit(cache=True, error_model="numpy")
+def foc_current_loop(x, t_ref, h, cs, cp, p):
+    """The current loops of field-oriented control for the torque reference t_ref [N m]: current
+    references and slip frequency (thesis 2-39..2-42), PI in the rotor-flux frame with
+    decoupling, the voltage limit; returns (u_a, u_b) [V] and updates ``cs``."""
+    lm = p[P_LM]
+    lr = p[P_LR]
+    n_p = p[P_NP]
+    psi_ref = cp[CP_PSI_REF]
     cs[CS_TORQUE_CMD] = t_ref
-    # current references and slip frequency (thesis 2-39..2-42)
     i_d_ref = psi_ref / lm
     i_q_ref = t_ref * lr / (1.5 * n_p * lm * psi_ref)
     w_slip = p[P_RR] * i_q_ref / (lr * i_d_ref)

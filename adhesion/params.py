@@ -48,6 +48,9 @@ class Geometry(_Checked):
     roller_profile_radius: float = spec(unit="m", gt=0.0, finite=False)  # lateral crown radius of the roller
     gear_ratio: float = spec(unit="-", gt=0.0)  # motor speed / wheelset speed
     contacts: int = spec(unit="-", gt=0)  # wheel-roller contacts per wheelset
+    # the wheel runs on a straight rail, not a roller: the contact's rolling curvature is the
+    # wheel's alone (a vehicle's axle, adhesion.vehicle: its "roller" stands for the vehicle)
+    rail: bool = False
 
 
 @dataclass(frozen=True)
@@ -194,7 +197,7 @@ class Rig:
         g, m = self.geometry, self.material
         a, b, p0 = contact.hertz_ellipse(
             normal_force=self.mass.normal_force,
-            curvature_rolling=0.5 * (1.0 / g.wheel_radius + 1.0 / g.roller_radius),
+            curvature_rolling=0.5 * (1.0 / g.wheel_radius + (0.0 if g.rail else 1.0 / g.roller_radius)),
             curvature_lateral=0.5 * (1.0 / g.wheel_profile_radius + 1.0 / g.roller_profile_radius),
             youngs_modulus=m.youngs_modulus,
             poisson_ratio=m.poisson_ratio,

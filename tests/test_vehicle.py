@@ -1,0 +1,241 @@
+"""The vehicle model (adhesion.vehicle, adhesion.vehicle_sim): its file, its physics against
+closed forms and invariants, its line and its sensors."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from adhesion.contact import polach_creep_force
+from adhesion.params import ParameterError, read_toml
+from adhesion.vehicle import (
+    G,
+    axle_loads,
+    contamination,
+    default_vehicle_path,
+    load_vehicle,
+    running_resistance,
+    vehicle_from_dict,
+)
+from adhesion.vehicle_sim import (
+    N_Y,
+    Y_S,
+    Y_V,
+    VehicleSimulator,
+    axle_column,
+    list_vehicle_scenarios,
+    load_vehicle_scenario,
+    quasi_static_loads,
+    vehicle_parameters,
+    vehicle_rhs,
+)
+
+
+@pytest.fixture(scope="module")
+def vehicle():
+    return load_vehicle()
+
+
+@pytest.fixture(scope="module")
+def autumn():
+    sc = load_vehicle_scenario("vehicle_autumn", {"sensors": {"noise": False}})
+    return sc, VehicleSimulator(sc).run()
+
+
+def test_vehicle_file_values_and_scaled_motor(vehicle):
+    m, base = vehicle.motor, vehicle.base_rig.motor
+    k = vehicle.drive.motor_scale
+    assert m.rated_power == pytest.approx(base.rated_power * k)
+    assert m.stator_resistance == pytest.approx(base.stator_resistance / k)
+    # same flux and speed: the time constants do not change with the scale
+    assert m.rotor_time_constant == pytest.approx(base.rotor_time_constant)
+    assert m.leakage_coefficient == pytest.approx(base.leakage_coefficient)
+    rig = vehicle.axle_rig
+    assert rig.mass.normal_force == pytest.approx(40000.0 * G / 4 / 2)
+    # wheel on a flat rail: Hertz with the wheel's rolling curvature alone; a full-scale ellipse
+    c = rig.contact
+    assert 4e-3 < c.b < c.a < 7e-3 and 0.8e9 < c.max_pressure < 1.3e9
+    assert vehicle.tractive_effort_limit == pytest.approx(2000.0 * 2.3 / 0.42)
+
+
+@pytest.mark.parametrize(
+    "change, named",
+    [
+        ({"body": {"mass": -5.0}}, "[body] mass"),
+        ({"body": {"pivot_height": 2.0}}, "pivot_height"),
+        ({"axle": {"gear": 2.0}}, "[axle] gear: unknown key"),
+        ({"drive": {"motor_scale": float("nan")}}, "[drive] motor_scale"),
+        ({"wheels": {}}, "[wheels]: unknown section"),
+    ],
+)
+def test_vehicle_file_errors_name_the_key(change, named):
+    data = read_toml(default_vehicle_path())
+    for sec, table in change.items():
+        data[sec] = {**data.get(sec, {}), **table}
+    with pytest.raises(ParameterError, match=named.replace("[", r"\[").replace("]", r"\]")):
+        vehicle_from_dict(data, source="car.toml")
+
+
+def test_axle_loads_sum_to_the_weight_and_shift_with_traction(vehicle):
+    body = vehicle.body
+    static = vehicle.static_axle_load
+    for forces in ([10e3] * 4, [-8e3, -8e3, -6e3, -6e3], [0, 5e3, 0, 3e3]):
+        assert axle_loads(forces, body).sum() == pytest.approx(body.mass * G)
+    traction = axle_loads([10e3] * 4, body)
+    # closed form: the body's pitch 40 kN (1.4 - 0.6) / 14 m per pivot, each bogie 20 kN 0.6 / 2.5 m
+    pivot = 40e3 * 0.8 / 14.0
+    bogie = 20e3 * 0.6 / 2.5
+    assert traction == pytest.approx(static + np.array([-pivot / 2 - bogie, -pivot / 2 + bogie,
+                                                        pivot / 2 - bogie, pivot / 2 + bogie]))  # fmt: skip
+    assert traction[0] < static < traction[3]  # the leading axle unloads in traction ...
+    braking = axle_loads([-10e3] * 4, body)
+    assert braking[0] > static > braking[3]  # ... and loads in braking
+    out = np.empty(4)
+    quasi_static_loads(np.full(4, 5e3), 2.0, body.mass * G, vehicle_parameters(vehicle), out)
+    assert 2.0 * out == pytest.approx(traction)  # the compiled loads (per contact) are the same
+
+
+def test_compiled_right_hand_side_against_a_plain_evaluation(vehicle):
+    """vehicle_rhs against numpy: the rig's motor equations, Polach on each axle's own load
+    with its stiffness as N^(2/3), and the car's force balance with Davis and the grade."""
+    from adhesion import plant
+
+    p = plant.plant_parameters(vehicle.axle_rig)
+    vp = vehicle_parameters(vehicle)
+    rng = np.random.default_rng(3)
+    y = np.zeros(N_Y)
+    v = 20.0
+    for k in range(4):
+        y[5 * k : 5 * k + 4] = rng.normal(0, [300.0, 300.0, 0.7, 0.7])
+        y[5 * k + 4] = v * (1 + rng.uniform(-0.01, 0.05)) * 2.3 / 0.42
+    y[Y_V], y[Y_S] = v, 3100.0
+    u = rng.normal(0, 200.0, (4, 2))
+    mu0 = np.array([0.05, 0.1, 0.2, 0.35])
+    d = np.array([0.3, 0.4, 0.5, 0.6])
+    loads = np.array([46e3, 50e3, 48e3, 52e3])
+    grade_force = 40000.0 * G * 0.008
+    dy = np.empty(N_Y)
+    forces = np.empty(4)
+    vehicle_rhs(y, u, mu0, d, loads, grade_force, p, vp, dy, forces)
+    rig = vehicle.axle_rig
+    wheel = y[4::5][:4] * 0.42 / 2.3
+    speed = 0.5 * (wheel + v)
+    creep = (wheel - v) / speed
+    stiff = p[plant.P_STIFF] * (loads / rig.mass.normal_force) ** (2 / 3)
+    f = np.array([polach_creep_force(creep[k], speed[k], mu0[k], d[k], loads[k], stiff[k], 1.0, 0.4, 0.4)
+                  for k in range(4)])  # fmt: skip
+    assert forces == pytest.approx(f, rel=1e-12)
+    m = vehicle.motor
+    for k in range(4):
+        i_a, i_b, psi_a, psi_b, w_m = y[5 * k : 5 * k + 5]
+        t_e = 1.5 * m.pole_pairs * m.magnetizing_inductance / m.rotor_inductance * (psi_a * i_b - psi_b * i_a)
+        assert dy[5 * k + 4] == pytest.approx((t_e - 2 * 0.42 / 2.3 * f[k]) / rig.equivalent_inertia, rel=1e-10)
+    resistance = running_resistance(v, vehicle.resistance)
+    assert dy[Y_V] == pytest.approx((2 * f.sum() - resistance - grade_force) / 40000.0, rel=1e-10)
+    assert dy[Y_S] == v
+
+
+def test_coast_down_follows_davis_with_the_wheelsets_inertia():
+    """Zero effort on level dry rail: (M + 4 J_eq (i/R)^2) dv/dt = -(A + B v + C v^2), the
+    motors idling and each axle's rotation carried with it."""
+    level = {"stretches": [], "gradient": {"km": [0.0], "permille": [0.0]}}
+    sc = load_vehicle_scenario("vehicle_autumn", {"driver": {"times": [0.0], "effort": [0.0]}, "duration": 20.0,
+                                                  "line": level, "sensors": {"noise": False},
+                                                  "initial_speed": 25.0})  # fmt: skip
+    rec = VehicleSimulator(sc).run()
+    veh = sc.vehicle
+    m_eff = veh.body.mass + 4 * veh.axle_rig.equivalent_inertia * (2.3 / 0.42) ** 2
+    sol = solve_ivp(lambda t, v: -running_resistance(v, veh.resistance) / m_eff, (0, 20.0), [25.0],
+                    t_eval=rec["t"][::2000], rtol=1e-10, atol=1e-10)  # fmt: skip
+    got = rec["true_speed"][::2000]
+    # the motors held at zero torque are no drag: within 2 mm/s over the 20 s and 1.9 m/s lost
+    assert np.max(np.abs(got - sol.y[0])) < 2e-3
+    assert got[0] - got[-1] > 1.5
+
+
+def test_speed_change_is_the_integral_of_the_force_balance(autumn):
+    """v(t1) - v(t0) = integral of (sum of rail forces - resistance - M g sin) / M, from the
+    recorded truth, through traction, slip on the leaf film and braking."""
+    sc, rec = autumn
+    veh = sc.vehicle
+    f = sum(2.0 * rec[axle_column(k, "true_creep_force")] for k in range(1, 5))
+    grade = rec["true_gradient"]
+    acc = (f - rec["true_resistance"] - veh.body.mass * G * grade / np.sqrt(1 + grade**2)) / veh.body.mass
+    assert acc == pytest.approx(rec["true_acceleration"], abs=1e-9)
+    v = rec["true_speed"]
+    dv = np.cumsum(0.5 * (acc[1:] + acc[:-1]) * np.diff(rec["t"]))
+    assert np.max(np.abs(v[1:] - v[0] - dv)) < 0.01  # 1 cm/s over 60 s and 26 m/s of change
+
+
+def test_each_axle_meets_the_stretch_at_its_place_and_finds_it_partly_cleaned(autumn):
+    sc, rec = autumn
+    stretch = sc.stretches[0]
+    s = rec["true_position"]
+    offsets = sc.vehicle.axle_offsets
+    for k in range(4):
+        mu0 = rec[axle_column(k + 1, "true_mu0")]
+        inside = (s - offsets[k] >= stretch.start) & (s - offsets[k] < stretch.end)
+        left = contamination(k, stretch.cleaning)
+        expected = sc.base_mu0 + (stretch.mu0 - sc.base_mu0) * left
+        assert np.all(mu0[inside] == pytest.approx(expected))
+        first = int(np.argmax(inside))
+        # entered where the axle's own position crosses the start, a sample's travel at most late
+        assert s[first] - offsets[k] - stretch.start < rec["true_speed"][first] / sc.sample_rate + 1e-9
+    assert contamination(3, 0.2) == pytest.approx(0.8**3)
+
+
+def test_the_leading_axle_slips_on_the_film_and_the_cleaned_ones_do_not(autumn):
+    _, rec = autumn
+    slip = [np.abs(rec[axle_column(k, "true_creepage")]) > 0.02 for k in range(1, 5)]
+    assert slip[0].mean() > 0.1
+    assert not any(s.any() for s in slip[2:])
+
+
+def test_all_axles_slip_together_on_an_uncleaned_film():
+    sc = load_vehicle_scenario("vehicle_all_axles_slip")
+    rec = VehicleSimulator(sc).run()
+    creep = np.array([rec[axle_column(k, "true_creepage")] for k in range(1, 5)])
+    together = (creep > 0.02).all(axis=0)
+    assert together.sum() / sc.sample_rate > 5.0
+    # the slowest wheel then runs well ahead of the car: the wheels no longer tell its speed
+    wheels = np.array([rec[axle_column(k, "true_omega_motor")] for k in range(1, 5)]) * 0.42 / 2.3
+    assert np.min(wheels[:, together], axis=0).mean() > 1.05 * rec["true_speed"][together].mean()
+
+
+def test_onboard_sensors_rates_dropouts_and_accelerometer():
+    sc = load_vehicle_scenario("vehicle_sensor_dropouts")
+    rec = VehicleSimulator(sc).run()
+    t = rec["t"]
+    fixes = t[np.isfinite(rec["gps_speed"])]
+    # a fix every second (1 Hz), none inside a dropout, every one outside
+    seconds = np.arange(0.0, sc.duration)
+    out = np.ones(seconds.size, bool)
+    for a, b in sc.gps_dropouts:
+        out &= ~((seconds >= a) & (seconds < b))
+    assert fixes == pytest.approx(seconds[out], abs=0.5 / sc.sample_rate)
+    radar = np.isfinite(rec["radar_speed"])
+    for a, b in sc.radar_dropouts:
+        assert not radar[(t >= a) & (t < b)].any()
+    assert radar[(t < 12.0) | ((t >= 20.0) & (t < 44.0))].all()
+    err = rec["gps_speed"][np.isfinite(rec["gps_speed"])] - rec["true_speed"][np.isfinite(rec["gps_speed"])]
+    assert np.std(err) < 3 * sc.vehicle.sensors.gps_speed_std
+    grade = rec["true_gradient"]
+    specific = rec["true_acceleration"] + G * grade / np.sqrt(1 + grade**2)
+    bias = np.mean(rec["acceleration"] - specific)
+    assert abs(bias) <= sc.vehicle.sensors.accelerometer_bias + 3 * 0.03 / math.sqrt(len(t))
+
+
+def test_vehicle_scenarios_are_listed_and_refuse_bad_keys():
+    assert {"vehicle_autumn", "vehicle_all_axles_slip", "vehicle_sensor_dropouts"} <= set(list_vehicle_scenarios())
+    with pytest.raises(ParameterError, match="end_km"):
+        load_vehicle_scenario("vehicle_autumn", {"line": {"stretches": [{"start_km": 3.0, "end_km": 2.0,
+                                                                         "condition": "leaves"}]}})  # fmt: skip
+    with pytest.raises(ParameterError, match="unknown contact condition 'ice'"):
+        load_vehicle_scenario("vehicle_autumn", {"line": {"base": "ice"}})
+    with pytest.raises(ParameterError, match="gps_dropouts"):
+        load_vehicle_scenario("vehicle_autumn", {"sensors": {"gps_dropouts": [[5.0, 1.0]]}})
+    with pytest.raises(ValueError, match="torque_limits"):
+        VehicleSimulator(load_vehicle_scenario("vehicle_autumn")).step(10, torque_limits=[1.0, float("nan"), 1, 1])
