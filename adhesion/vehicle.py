@@ -89,6 +89,8 @@ class Axle(_Checked):
     gear_ratio: float = spec(unit="-", gt=0.0)
     contacts: int = spec(unit="-", gt=0)
     wheelset_inertia: float = spec(unit="kg m^2", gt=0.0)
+    # how well the rolling radius is known (wear between calibrations): the wheels' speeds read off by as much
+    wheel_radius_tolerance: float = spec(0.01, unit="-", ge=0.0, lt=0.2)
 
 
 @dataclass(frozen=True)

@@ -31,6 +31,7 @@ from adhesion.contact import friction_coefficient, polach_creep_force
 from adhesion.control import (
     CP_PSI_REF,
     CP_T_MAX,
+    CS_THETA,
     CS_TORQUE_CMD,
     N_CS,
     ControlSettings,
@@ -56,7 +57,7 @@ Y_V, Y_S, N_Y = 4 * N_AX, 4 * N_AX + 1, 4 * N_AX + 2  # then the car's speed [m/
  S_ACC_STD, S_ACC_BIAS, N_SP) = range(12)  # fmt: skip
 N_NOISE = 4 * 5 + 4  # per axle i_a, i_b, u_a, u_b, w_m; radar, accelerometer, GPS speed, GPS position
 
-AXLE_SIGNALS = ("i_alpha", "i_beta", "u_alpha", "u_beta", "omega_motor", "t_e_command", "torque_limit")
+AXLE_SIGNALS = ("i_alpha", "i_beta", "u_alpha", "u_beta", "omega_motor", "t_e_command", "torque_limit", "t_e_drive")
 AXLE_TRUTH = ("true_mu0", "true_mu", "true_residual_ratio", "true_creepage", "true_creep_force", "true_normal_force",
               "true_t_e", "true_omega_motor")  # fmt: skip
 VEHICLE_SIGNALS = ("gps_speed", "gps_position", "radar_speed", "acceleration", "effort")
@@ -384,14 +385,14 @@ def _sample_row(row, t, dt, y, dy, mu0, d, loads, drv, grade, torque_limits, noi
         row[c + 4] = y[jj + 4] + (sp[S_W_STD] * noise_j[5 * k + 4] if noisy else 0.0)
         row[c + 6] = torque_limits[k]
         gamma, speed, f = axle_force(y, k, mu0[k], d[k], loads[k], p, vp)
-        row[c + 7] = mu0[k]
-        row[c + 8] = friction_coefficient(mu0[k], d[k], vp[V_B], abs(gamma * speed))
-        row[c + 9] = d[k]
-        row[c + 10] = gamma
-        row[c + 11] = f
-        row[c + 12] = loads[k]
-        row[c + 13] = plant.electric_torque(y[jj], y[jj + 1], y[jj + 2], y[jj + 3], p)
-        row[c + 14] = y[jj + 4]
+        row[c + 8] = mu0[k]
+        row[c + 9] = friction_coefficient(mu0[k], d[k], vp[V_B], abs(gamma * speed))
+        row[c + 10] = d[k]
+        row[c + 11] = gamma
+        row[c + 12] = f
+        row[c + 13] = loads[k]
+        row[c + 14] = plant.electric_torque(y[jj], y[jj + 1], y[jj + 2], y[jj + 3], p)
+        row[c + 15] = y[jj + 4]
     v = y[Y_V]
     s = y[Y_S]
     acc = dy[Y_V]
@@ -415,6 +416,25 @@ def _sample_row(row, t, dt, y, dy, mu0, d, loads, drv, grade, torque_limits, noi
     row[_V0 + 7] = acc
     row[_V0 + 8] = grade
     row[_V0 + 9] = davis(v, vp)
+
+
+@njit(cache=True, error_model="numpy")
+def drive_torque_estimate(u_a, u_b, i_a, i_b, theta_before, theta_after, h, cp, p):
+    """The torque a drive reports [N m]: the air-gap power over the stator frequency it imposes,
+    n_p (1.5 u.i - 1.5 Rs |i|^2) / w_e, from its voltage command and measured currents; it
+    holds where the voltage runs out and the flux falls short of its reference. Below a few
+    hertz, where that quotient is noise, the flux reference times the torque current."""
+    dth = theta_after - theta_before
+    if dth > math.pi:
+        dth -= 2.0 * math.pi
+    elif dth < -math.pi:
+        dth += 2.0 * math.pi
+    w_e = dth / h
+    if abs(w_e) > 2.0 * math.pi * 5.0:
+        p_gap = 1.5 * (u_a * i_a + u_b * i_b) - 1.5 * p[plant.P_RS] * (i_a * i_a + i_b * i_b)
+        return p[plant.P_NP] * p_gap / w_e
+    i_q = -math.sin(theta_before) * i_a + math.cos(theta_before) * i_b
+    return p[plant.P_K_TORQUE] * cp[CP_PSI_REF] * i_q
 
 
 @njit(cache=True, error_model="numpy")
@@ -474,12 +494,15 @@ def _advance_vehicle(n, k0, dt, n_ctrl, y, cs, loads, drv, ptr, base, st_start, 
                 wheel = p[P_RW_GEAR] * y[jj + 4]
                 if t_ref < 0.0 and wheel < BRAKE_FADE_SPEED:  # the electric brake fades with its wheel's speed
                     t_ref *= max(wheel, 0.0) / BRAKE_FADE_SPEED
+                th = cs[k, CS_THETA]
                 u[k, 0], u[k, 1] = foc_torque_tick(xs, t_ref, torque_limits[k], h, cs[k], cp, p)
                 if c_tick == 0:
                     c = 1 + k * N_PER_AXLE
                     row[c + 2] = u[k, 0] + (sp[S_U_STD] * noise[j, 5 * k + 2] if sp[S_NOISE] > 0.0 else 0.0)
                     row[c + 3] = u[k, 1] + (sp[S_U_STD] * noise[j, 5 * k + 3] if sp[S_NOISE] > 0.0 else 0.0)
                     row[c + 5] = cs[k, CS_TORQUE_CMD]
+                    row[c + 7] = drive_torque_estimate(u[k, 0], u[k, 1], row[c + 0], row[c + 1], th,
+                                                       cs[k, CS_THETA], h, cp, p)  # fmt: skip
                 lam = max(lam, 1.4 * plant.stiffness_rate(xs, 1.0, p))  # load transfer stiffens a contact
             n_sub = min(max(int(math.ceil(h * lam / 2.0)), 1), MAX_SUBSTEPS)
             for _ in range(n_sub):

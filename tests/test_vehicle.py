@@ -239,3 +239,152 @@ def test_vehicle_scenarios_are_listed_and_refuse_bad_keys():
         load_vehicle_scenario("vehicle_autumn", {"sensors": {"gps_dropouts": [[5.0, 1.0]]}})
     with pytest.raises(ValueError, match="torque_limits"):
         VehicleSimulator(load_vehicle_scenario("vehicle_autumn")).step(10, torque_limits=[1.0, float("nan"), 1, 1])
+
+
+# --- the vehicle's estimators --------------------------------------------------------------------
+
+from adhesion.estimators.vehicle_speed import (  # noqa: E402
+    N_MEMORY,
+    OUT_NAMES,
+    VehicleSpeedSettings,
+    estimate_vehicle_speed,
+    filter_constants,
+    initial_state,
+    new_memory,
+    run_vehicle_speed,
+)
+from adhesion.vehicle_adhesion import axle_adhesion, low_adhesion_stretches  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def runs():
+    """Each shipped vehicle programme (with noise), simulated once."""
+    out = {}
+    for name in ("vehicle_autumn", "vehicle_all_axles_slip", "vehicle_sensor_dropouts"):
+        sc = load_vehicle_scenario(name)
+        out[name] = (sc, VehicleSimulator(sc).run())
+    return out
+
+
+def _speed(sc, rec, **settings):
+    return estimate_vehicle_speed(rec, sc.vehicle, sc.gradient_positions, sc.gradients,
+                                  VehicleSpeedSettings(**settings), initial_position=sc.start_position)  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "name, sensors, rms_max",
+    [
+        ("vehicle_autumn", {}, 0.01),
+        # without GPS or radar the wheels' radius is known to its tolerance (1 %) only
+        ("vehicle_autumn", {"use_gps": False, "use_radar": False}, 0.1),
+        ("vehicle_autumn", {"use_gps": False, "use_radar": False, "use_accelerometer": False}, 0.1),
+        ("vehicle_sensor_dropouts", {}, 0.02),
+        ("vehicle_all_axles_slip", {}, 0.05),
+        ("vehicle_all_axles_slip", {"use_gps": False}, 0.1),
+        ("vehicle_all_axles_slip", {"use_gps": False, "use_accelerometer": False}, 0.15),
+    ],
+)
+def test_vehicle_speed_error_and_its_sigma(runs, name, sensors, rms_max):
+    """The car's speed within rms_max [m/s], its sigma covering the error (95 % inside 2 sigma),
+    with the axles refused while they all slip."""
+    sc, rec = runs[name]
+    out = _speed(sc, rec, **sensors)
+    err = out["speed"] - rec["true_speed"]
+    assert np.sqrt(np.mean(err**2)) < rms_max
+    assert np.mean(np.abs(err) <= 2.0 * out["speed_std"]) > 0.95
+    pos = out["position"] - rec["true_position"]
+    assert np.mean(np.abs(pos) <= 2.0 * out["position_std"] + 0.5) > 0.95
+    assert np.all(np.isfinite(out["speed"])) and np.all(out["speed_std"] > 0)
+
+
+def test_all_axles_slip_is_detected_and_only_then(runs):
+    for name, (sc, rec) in runs.items():
+        out = _speed(sc, rec)
+        creep = np.array([rec[axle_column(k, "true_creepage")] for k in range(1, 5)])
+        together = (creep > 0.02).all(axis=0)
+        flagged = out["all_axles_slip"] > 0
+        if together.any():
+            assert flagged[together].mean() > 0.95
+        assert flagged[~together].sum() / sc.sample_rate < 0.5, name  # at most half a second beside it
+
+
+def test_without_any_speed_sensor_the_slip_widens_the_sigma(runs):
+    """All axles slipping, no GPS, radar or accelerometer: only the force balance is left, and
+    the speed's sigma grows through the slip (it does not stay at its adhering size, the wheels'
+    radius tolerance) and covers the error there."""
+    sc, rec = runs["vehicle_all_axles_slip"]
+    out = _speed(sc, rec, use_gps=False, use_radar=False, use_accelerometer=False)
+    creep = np.array([rec[axle_column(k, "true_creepage")] for k in range(1, 5)])
+    together = np.flatnonzero((creep > 0.02).all(axis=0))
+    before = out["speed_std"][together[0] - 1]
+    assert out["speed_std"][together[-1]] > before + 0.1
+    err = np.abs(out["speed"] - rec["true_speed"])[together]
+    assert np.mean(err <= 2.0 * out["speed_std"][together]) > 0.95
+    assert np.all(out["all_axles_slip"][together[len(together) // 10 :]] > 0)
+
+
+def test_compiled_speed_filter_equals_its_python(runs):
+    sc, rec = runs["vehicle_autumn"]
+    n = 4000
+    w_m = np.column_stack([rec[axle_column(a, "omega_motor")][:n] for a in range(1, 5)])
+    torque = np.column_stack([rec[axle_column(a, "t_e_drive")][:n] for a in range(1, 5)])
+    cols = [rec[c][:n] for c in ("gps_speed", "gps_position", "radar_speed", "acceleration")]
+    k = filter_constants(sc.vehicle, VehicleSpeedSettings())
+    outs = []
+    for fn in (run_vehicle_speed, run_vehicle_speed.py_func):
+        x, P = initial_state(w_m, cols[0], cols[1], cols[2], sc.vehicle, VehicleSpeedSettings())
+        memory = new_memory()
+        assert memory.shape == (N_MEMORY,)
+        out = np.empty((n, len(OUT_NAMES)))
+        fn(rec["t"][:n], w_m, torque, *cols, sc.gradient_positions, sc.gradients, x, P, memory, k, out)
+        outs.append(out)
+    assert outs[0] == pytest.approx(outs[1], rel=1e-9, abs=1e-12)
+
+
+def test_axle_adhesion_is_honest_and_maps_the_films(runs):
+    """mu0's interval holds the truth where an axle slips, its lower bound where it adheres;
+    the friction found at the slip holds the true mu(w); the films come out as stretches
+    within 20 m of where they lie (the goal at 20 m/s)."""
+    for name in ("vehicle_autumn", "vehicle_all_axles_slip"):
+        sc, rec = runs[name]
+        speed = _speed(sc, rec, use_gps=False, use_radar=False)
+        axles = axle_adhesion(rec, sc.vehicle, speed, sc.gradient_positions, sc.gradients)
+        for k, a in axles.items():
+            i = np.searchsorted(rec["t"], a["t"])
+            mu0 = rec[axle_column(k, "true_mu0")][i]
+            mu = rec[axle_column(k, "true_mu")][i]
+            slip = a["slipping"]
+            assert np.all(mu0[~slip] >= a["mu0_low"][~slip])
+            if slip.any():
+                assert np.mean((mu0[slip] >= a["mu0_low"][slip]) & (mu0[slip] <= a["mu0_high"][slip])) > 0.95
+                assert np.mean((mu[slip] >= a["mu_slip_low"][slip]) & (mu[slip] <= a["mu_slip_high"][slip])) > 0.9
+            assert not np.any(a["low_adhesion"] & (mu0 > 0.2))  # no dry rail called low
+        found = low_adhesion_stretches(axles)
+        films = [s for s in sc.stretches if s.mu0 < 0.1]
+        assert len(found) == len(films), found
+        for f, s in zip(found, films, strict=True):
+            assert abs(f.start - s.start) < 20.0 and abs(f.end - s.end) < 20.0
+            assert f.mu_high < 0.134
+
+
+@pytest.mark.parametrize("plant", [{"body": {"mass": 46000.0}}, {"resistance": {"a": 1800.0, "c": 6.0}},
+                                   {"axle": {"wheel_radius": 0.415}}])  # fmt: skip
+def test_estimators_on_a_car_that_is_not_their_file(plant):
+    """The car carries 15 % more payload, runs against 50 % more resistance, or has worn wheels
+    (1.2 % smaller): the estimators keep the nominal file. Without GPS, radar or accelerometer
+    the speed's sigma still covers its error (85 % within 2 sigma: the worn wheel's bias is the
+    hardest), and the films are mapped within 20 m."""
+    sc = load_vehicle_scenario("vehicle_autumn", {"vehicle_set": plant})
+    rec = VehicleSimulator(sc).run()
+    nominal = load_vehicle()
+    settings = VehicleSpeedSettings(use_gps=False, use_radar=False, use_accelerometer=False)
+    out = estimate_vehicle_speed(rec, nominal, sc.gradient_positions, sc.gradients, settings,
+                                 initial_position=sc.start_position)  # fmt: skip
+    err = out["speed"] - rec["true_speed"]
+    assert np.mean(np.abs(err) <= 2.0 * out["speed_std"]) > 0.85
+    assert np.sqrt(np.mean(err**2)) < 0.35
+    found = low_adhesion_stretches(axle_adhesion(rec, nominal, out, sc.gradient_positions, sc.gradients))
+    films = [s for s in sc.stretches if s.mu0 < 0.1]
+    assert len(found) == len(films)
+    for f, s in zip(found, films, strict=True):
+        assert abs(f.start - s.start) < 20.0 and abs(f.end - s.end) < 20.0

@@ -534,6 +534,10 @@ def measurement_variances(rig: Rig, s: EstimatorSettings, columns: dict, n: int,
         r[:, CH_W_M] = sens.motor_speed_noise_std**2
         r[:, CH_U_A] = r[:, CH_U_B] = sens.voltage_noise_std**2
         r[:, CH_W_R] = encoder_window_speed_var
+        # a source that knows its "roller" speed's own uncertainty (a vehicle's speed estimate) gives it
+        given = np.asarray(columns.get("omega_roller_variance", ()), float)
+        if given.shape == (n,):
+            r[:, CH_W_R] = np.where(np.isfinite(given) & (given > 0), given, encoder_window_speed_var)
         r[:, CH_T_LOAD] = load_variance(rig, columns.get("t_load", np.zeros(n)))
     # the count is an angle: quantisation of one pulse, uniform
     r[:, CH_THETA_R] = (2 * math.pi / sens.encoder_pulses_per_rev) ** 2 / 12.0

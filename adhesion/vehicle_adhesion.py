@@ -1,0 +1,230 @@
+"""Per-axle adhesion on a vehicle from its speed estimate, and the line's low-adhesion map.
+
+On the car's speed estimate (adhesion.estimators.vehicle_speed) each axle's state follows from
+its own signals:
+
+- **creepage** from its wheel's speed and the car's, its sigma from the speed's;
+- **adhesion used**, mu_used = F / N: the force at the rail from the drive's torque estimate
+  less the axle's own angular acceleration, over the axle's load (the weight shifted by the
+  traction, adhesion.vehicle.axle_loads, lagged by the suspension);
+- **mu0**, as the data allow (``../shared/reference/IDENTIFIABILITY.md``): while the axle adheres
+  the contact carries at least mu_used and says no more (a lower bound; mu0 ``unknown``); once
+  it slips (creepage beyond ``slip_creepage`` and three sigma) the friction is saturated, the
+  force gives mu(w) at the slip velocity w, and mu0 = mu(w) / ((1 - D) e^(-B w) + D) over the
+  admissible D: an interval, narrow at the onset of a slip (w small), wide in gross slip.
+
+The condition follows the mu0 interval (detect.ConditionSettings' thresholds): ``low`` or
+``very_low`` only where the whole interval lies there, ``unknown`` where it spans bands (in
+gross slip, mostly). **Low adhesion**, what traction and braking meet, is told apart: an axle
+that slips and finds friction mu(w) (2 sigma) below a wet rail's (``wet_above``), whatever
+mu0 is. :func:`low_adhesion_stretches` turns the low adhesion of all axles into stretches of
+the line (start and end positions, the friction found, which axles and when): the map.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from adhesion.contact import polach_creep_force
+from adhesion.detect import ConditionSettings
+from adhesion.plant import P_STIFF, plant_parameters
+from adhesion.tables import check_fields, spec
+from adhesion.vehicle import N_AXLES, G, Vehicle, axle_loads
+
+
+@dataclass(frozen=True)
+class VehicleAdhesionSettings:
+    slip_creepage: float = spec(0.01, unit="-", gt=0.0)  # |creepage| beyond which an axle slips (or slides) ...
+    slip_velocity: float = spec(0.1, unit="m/s", gt=0.0)  # ... with a slip velocity beyond this (not at a crawl)
+    residual_ratio_low: float = spec(0.05, unit="-", gt=0.0, le=1.0)  # the admissible D ...
+    residual_ratio_high: float = spec(0.7, unit="-", gt=0.0, le=1.0)  # ... of a contaminant
+    force_relative_std: float = spec(0.05, unit="-", ge=0.0)  # of the drive's torque and the axle's inertia terms
+    load_relative_std: float = spec(0.03, unit="-", ge=0.0)  # of an axle's load (the car's payload)
+    rate: float = spec(100.0, unit="Hz", gt=0.0)  # of the estimates (each the mean of its block of samples)
+    merge_gap: float = spec(30.0, unit="m", ge=0.0)  # low-adhesion events closer than this are one stretch
+
+    def __post_init__(self):
+        check_fields(self, "vehicle_adhesion")
+
+
+AXLE_OUTPUTS = ("creepage", "creepage_std", "mu_used", "mu_used_std", "slipping", "mu_slip_low", "mu_slip_high",
+                "low_adhesion", "mu0", "mu0_low", "mu0_high", "condition", "position", "position_std")  # fmt: skip
+
+
+def _blocks(x: np.ndarray, m: int) -> np.ndarray:
+    """Means of consecutive blocks of m samples (the last, shorter one too)."""
+    n = len(x)
+    edges = np.arange(0, n, m)
+    return np.add.reduceat(x, edges) / np.diff(np.append(edges, n))
+
+
+def _classify(low: np.ndarray, high: np.ndarray, c: ConditionSettings) -> np.ndarray:
+    """The condition whose band holds the whole interval [low, high] (high NaN: no upper bound)."""
+    out = np.full(low.shape, "unknown", dtype=object)
+    bounded = np.isfinite(high)
+    out[bounded & (high < c.low_above)] = "very_low"
+    out[bounded & (high < c.wet_above) & (low >= c.low_above)] = "low"
+    out[bounded & (high < c.wet_above) & (low < c.low_above) & (high >= c.low_above)] = "low"  # low or very low
+    out[bounded & (low >= c.wet_above) & (high < c.dry_above)] = "wet"
+    out[np.isfinite(low) & (low >= c.dry_above)] = "dry"  # carries more than a wet rail can
+    return out
+
+
+def _lagged_loads(forces, s, vehicle: Vehicle, gradient_positions, gradients, dt: float) -> np.ndarray:
+    """The axles' loads (4, n) [N]: the weight shifted by the rail forces (4, n), following them
+    through the suspension, on the gradient under the car at positions s."""
+    g_pos = np.asarray([0.0] if gradient_positions is None else gradient_positions, float)
+    g_val = np.asarray([0.0] if gradients is None else gradients, float)
+    grade = g_val[np.clip(np.searchsorted(g_pos, s, side="right") - 1, 0, len(g_val) - 1)]
+    loads = np.empty_like(forces)
+    lag = 1.0 - math.exp(-dt / vehicle.body.suspension_time_constant)
+    state = np.full(N_AXLES, vehicle.static_axle_load)
+    for i in range(forces.shape[1]):
+        state += lag * (axle_loads(forces[:, i], vehicle.body, float(grade[i])) - state)
+        loads[:, i] = state
+    return loads
+
+
+def axle_adhesion(rec, vehicle: Vehicle, speed: dict, gradient_positions=None, gradients=None,
+                  settings: VehicleAdhesionSettings | None = None,
+                  conditions: ConditionSettings | None = None) -> dict[int, dict[str, np.ndarray]]:  # fmt: skip
+    """Per axle (1..4) the AXLE_OUTPUTS at settings.rate over a vehicle recording, on the car's
+    speed estimate ``speed`` (estimate_vehicle_speed's columns); also ``t``."""
+    from adhesion.vehicle_sim import axle_column
+
+    settings = settings or VehicleAdhesionSettings()
+    conditions = conditions or ConditionSettings()
+    t = np.asarray(rec["t"], float)
+    dt = float(np.median(np.diff(t)))
+    m = max(1, int(round(1.0 / (settings.rate * dt))))
+    tb = t[::m]
+    v = _blocks(np.asarray(speed["speed"], float), m)
+    v_std = _blocks(np.asarray(speed["speed_std"], float), m)
+    s = _blocks(np.asarray(speed["position"], float), m)
+    r_gear = vehicle.axle.wheel_radius / vehicle.axle.gear_ratio
+    j_eq = vehicle.axle_rig.equivalent_inertia
+    wheels, forces, scales = [], [], []
+    for k in range(1, N_AXLES + 1):
+        w_m = np.asarray(rec[axle_column(k, "omega_motor")], float)
+        torque = axle_column(k, "t_e_drive") if axle_column(k, "t_e_drive") in rec else axle_column(k, "t_e_command")
+        tq = _blocks(np.asarray(rec[torque], float), m)
+        wb = _blocks(w_m, m)
+        # the axle's angular acceleration: the slope of the block means (a block is 1 / rate, longer
+        # than the wheels' smoothing of the speed filter)
+        wdot = np.gradient(wb, tb)
+        f = (tq - j_eq * wdot) / r_gear  # at the rail, the axle's two contacts together [N]
+        wheels.append(wb * r_gear)
+        forces.append(f)
+        scales.append((np.abs(tq) + np.abs(j_eq * wdot)) / r_gear)
+    forces = np.array(forces)
+    # the axles' loads: the weight shifted by the traction, following it through the suspension
+    loads = _lagged_loads(forces, s, vehicle, gradient_positions, gradients, m * dt)
+    p = plant_parameters(vehicle.axle_rig)
+    creep = vehicle.creep
+    d_lo, d_hi = settings.residual_ratio_low, settings.residual_ratio_high
+    out = {}
+    for k in range(N_AXLES):
+        w = wheels[k]
+        mean = np.maximum(0.5 * np.abs(w + v), 0.01)
+        gamma = (w - v) / mean
+        gamma_std = np.abs(4.0 * w / np.maximum((w + v) ** 2, 1e-4)) * v_std
+        mu_used = forces[k] / loads[k]
+        mu_std = np.hypot(settings.force_relative_std * scales[k] / loads[k], settings.load_relative_std * mu_used)
+        slipping = ((np.abs(gamma) > settings.slip_creepage) & (np.abs(gamma) > 3.0 * gamma_std)
+                    & (np.abs(w - v) > settings.slip_velocity))  # fmt: skip
+        # friction at the slip: the force over the load, over the curve's shape there (near 1 past the peak)
+        n_contact = loads[k] / vehicle.axle.contacts
+        mu_abs = np.maximum(np.abs(mu_used), 1e-4)
+        shape = np.abs(polach_creep_force(gamma, mean, mu_abs, 1.0, n_contact, p[P_STIFF] *
+                                          (n_contact / vehicle.axle_rig.mass.normal_force) ** (2 / 3),
+                                          creep.k_a, creep.k_s, 0.0)) / (mu_abs * n_contact)  # fmt: skip
+        shape = np.clip(shape, 0.5, 1.0)
+        w_slip = np.abs(gamma) * mean
+        decay = np.exp(-creep.friction_decay * w_slip)
+        mu_w_lo = np.maximum(mu_abs - 2 * mu_std, 0.0) / shape
+        mu_w_hi = (mu_abs + 2 * mu_std) / shape
+        mu0_low = np.where(slipping, mu_w_lo / ((1 - d_hi) * decay + d_hi), np.maximum(mu_abs - 2 * mu_std, 0.0))
+        mu0_high = np.where(slipping, mu_w_hi / ((1 - d_lo) * decay + d_lo), np.nan)
+        mu0 = np.where(slipping, np.sqrt(mu0_low * mu0_high), np.nan)  # the interval's geometric middle
+        out[k + 1] = {
+            "t": tb, "creepage": gamma, "creepage_std": gamma_std, "mu_used": mu_used, "mu_used_std": mu_std,
+            "slipping": slipping, "mu_slip_low": np.where(slipping, mu_w_lo, np.nan),
+            "mu_slip_high": np.where(slipping, mu_w_hi, np.nan),
+            # the friction the slipping wheel found is below a wet rail's, however mu0 splits it
+            "low_adhesion": slipping & (mu_w_hi < conditions.wet_above),
+            "mu0": mu0, "mu0_low": mu0_low, "mu0_high": mu0_high,
+            "condition": _classify(mu0_low, mu0_high, conditions),
+            "position": s - vehicle.axle_offsets[k], "position_std": _blocks(np.asarray(speed["position_std"]), m),
+        }  # fmt: skip
+    return out
+
+
+@dataclass(frozen=True)
+class Stretch:
+    """A low-adhesion stretch of the line as a vehicle found it."""
+
+    start: float  # m, where the first axle met it
+    end: float  # m, where the last one left it
+    mu: float  # the friction the slipping axles found there (mu(w)): the median over the stretch ...
+    mu_low: float  # ... and the median of its 2-sigma interval's ends
+    mu_high: float
+    axles: tuple[int, ...]
+    t_start: float  # s
+    t_end: float  # s
+    position_std: float  # m, of the car's position then
+
+    @property
+    def start_km(self) -> float:
+        return self.start / 1000.0
+
+    @property
+    def end_km(self) -> float:
+        return self.end / 1000.0
+
+
+def low_adhesion_stretches(axles: dict[int, dict[str, np.ndarray]], merge_gap: float = 30.0) -> list[Stretch]:
+    """The line's stretches of low adhesion: each axle's runs of ``low_adhesion``, as positions
+    along the line, merged across axles where they overlap or lie within merge_gap [m]."""
+    events = []
+    for k, a in axles.items():
+        flag = np.asarray(a["low_adhesion"], bool)
+        if not flag.any():
+            continue
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], flag.astype(int), [0]])))
+        for i0, i1 in zip(edges[::2], edges[1::2], strict=True):
+            pos = a["position"][i0:i1]
+            events.append(
+                (
+                    float(pos.min()),
+                    float(pos.max()),
+                    a["mu_slip_low"][i0:i1],
+                    a["mu_slip_high"][i0:i1],
+                    k,
+                    float(a["t"][i0]),
+                    float(a["t"][i1 - 1]),
+                    float(np.max(a["position_std"][i0:i1])),
+                )
+            )
+    events.sort(key=lambda e: e[0])
+    groups: list[list] = []
+    for e in events:
+        if groups and e[0] <= groups[-1][0][1] + merge_gap:
+            g = groups[-1]
+            g[0] = (g[0][0], max(g[0][1], e[1]))
+            g.append(e)
+        else:
+            groups.append([(e[0], e[1]), e])
+    out = []
+    for span, *members in groups:
+        lo = np.concatenate([m[2] for m in members])
+        hi = np.concatenate([m[3] for m in members])
+        out.append(Stretch(span[0], span[1], float(np.median(0.5 * (lo + hi))), float(np.median(lo)),
+                           float(np.median(hi)), tuple(sorted({m[4] for m in members})), min(m[5] for m in members),
+                           max(m[6] for m in members), max(m[7] for m in members)))  # fmt: skip
+    return out
+
+
+__all__ = ["AXLE_OUTPUTS", "G", "Stretch", "VehicleAdhesionSettings", "axle_adhesion", "low_adhesion_stretches"]
