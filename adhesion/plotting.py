@@ -80,3 +80,83 @@ def creep_curves_figure(
     ax.legend()
     ax.grid(alpha=0.3)
     return fig
+
+
+def vehicle_figure(rec: Recording, est: Recording | None = None, stretches=(), title: str = ""):
+    """A vehicle run: the car's speed (and its estimate with 2 sigma), each axle's wheel speed,
+    creepage and friction, and the line as a strip with its contaminated stretches (the truth
+    from the recording's conditions where it has them; the stretches found drawn over)."""
+    plt = _plt()
+    t = rec["t"]
+    fig, ax = plt.subplots(4, 1, figsize=(10, 11), sharex=False, constrained_layout=True,
+                           gridspec_kw={"height_ratios": [3, 2, 2, 1.2]})  # fmt: skip
+    truth = "true_speed" in rec
+    if truth:
+        ax[0].plot(t, rec["true_speed"], "k", lw=1.2, label="car (truth)")
+    for k in range(1, 5):
+        name = f"axle{k}_omega_motor"
+        if name in rec:
+            ax[0].plot(t, rec[name] * _rim_per_motor(rec), lw=0.6, alpha=0.7, label=f"wheel {k}")
+    if est is not None:
+        te = est["t"]
+        ax[0].plot(te, est["speed"], "C3--", lw=1.0, label="car (estimate)")
+        ax[0].fill_between(te, est["speed"] - 2 * est["speed_std"], est["speed"] + 2 * est["speed_std"],
+                           color="C3", alpha=0.25, label="2 sigma")  # fmt: skip
+        if "all_axles_slip" in est:
+            slip = np.asarray(est["all_axles_slip"], bool)
+            if slip.any():
+                ax[0].fill_between(te, 0, 1, where=slip, transform=ax[0].get_xaxis_transform(), color="C1",
+                                   alpha=0.15, label="all axles slip (detected)")  # fmt: skip
+    ax[0].set_ylabel("speed [m/s]")
+    ax[0].set_ylim(0, max(5.0, 1.3 * float(np.nanmax(rec["true_speed"] if truth else est["speed"]))))
+    ax[0].legend(loc="upper right", ncol=3, fontsize=8)
+    ax[0].set_title("(a) the car and its wheels")
+    for k in range(1, 5):
+        if f"axle{k}_true_creepage" in rec:
+            ax[1].plot(t, 100 * rec[f"axle{k}_true_creepage"], lw=0.7, label=f"axle {k}")
+    ax[1].set_ylabel("creepage [%]")
+    ax[1].set_ylim(-100, 100)
+    ax[1].legend(loc="upper right", ncol=4, fontsize=8)
+    ax[1].set_title("(b) creepage (truth)")
+    for k in range(1, 5):
+        if f"axle{k}_true_mu0" in rec:
+            ax[2].plot(t, rec[f"axle{k}_true_mu0"], lw=0.8, label=f"mu0 axle {k}")
+        if est is not None and f"axle{k}_mu_used" in est:
+            ax[2].plot(est["t"], np.abs(est[f"axle{k}_mu_used"]), ":", lw=0.8, color=f"C{k - 1}",
+                       label=f"adhesion used {k}")  # fmt: skip
+    ax[2].set_ylabel("coefficient [-]")
+    ax[2].set_xlabel("time [s]")
+    ax[2].legend(loc="upper right", ncol=4, fontsize=8)
+    ax[2].set_title("(c) friction of each axle's contact, and the adhesion it used")
+    _line_strip(ax[3], rec, est, stretches)
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def _rim_per_motor(rec: Recording) -> float:
+    """Wheel rim speed per motor speed [m/rad], from the truth where the recording has it."""
+    if "true_speed" in rec and "axle4_true_omega_motor" in rec:
+        w = np.asarray(rec["axle4_true_omega_motor"], float)
+        ok = w > 1.0
+        if ok.any():
+            return float(np.median(np.asarray(rec["true_speed"], float)[ok] / w[ok]))
+    return float("nan")
+
+
+def _line_strip(ax, rec: Recording, est, stretches) -> None:
+    """The line as a strip in km: the leading axle's true condition where the recording has it,
+    the stretches found as bars with their friction."""
+    if "true_position" in rec and "axle1_true_mu0" in rec:
+        km = np.asarray(rec["true_position"], float) / 1000.0
+        ax.scatter(km[::200], np.full(km[::200].shape, 1.0), c=rec["axle1_true_mu0"][::200], cmap="RdYlGn",
+                   vmin=0.0, vmax=0.4, s=12, marker="s", label="the rail the leading axle met (mu0)")  # fmt: skip
+    for i, s in enumerate(stretches):
+        ax.barh(0.0, s.end_km - s.start_km, left=s.start_km, height=0.6, color="C3", alpha=0.7,
+                label="low adhesion found" if i == 0 else None)  # fmt: skip
+        ax.annotate(f"{s.mu:.3f}", (0.5 * (s.start_km + s.end_km), 0.35), ha="center", fontsize=8)
+    ax.set_yticks([0.0, 1.0], ["found", "truth"])
+    ax.set_ylim(-0.6, 1.6)
+    ax.set_xlabel("position along the line [km]")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title("(d) the line: contaminated stretches")

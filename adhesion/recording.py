@@ -212,7 +212,7 @@ def _column_to_numpy(path: Path, name: str, col) -> np.ndarray:
     import pyarrow as pa
     import pyarrow.compute as pc
 
-    if name in TEXT_COLUMNS:
+    if name in TEXT_COLUMNS or name.rsplit("_", 1)[-1] in TEXT_COLUMNS:  # a vehicle's axle2_condition too
         return np.array([("" if v is None else v) for v in col.to_pylist()], dtype=object)
     if pa.types.is_string(col.type) or pa.types.is_large_string(col.type):
         stripped = pc.utf8_trim_whitespace(col)

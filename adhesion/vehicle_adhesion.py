@@ -228,3 +228,104 @@ def low_adhesion_stretches(axles: dict[int, dict[str, np.ndarray]], merge_gap: f
 
 
 __all__ = ["AXLE_OUTPUTS", "G", "Stretch", "VehicleAdhesionSettings", "axle_adhesion", "low_adhesion_stretches"]
+
+
+@dataclass
+class VehicleReport:
+    """What an estimate over a vehicle recording found, in a test engineer's words."""
+
+    samples: int
+    sample_rate: float
+    sensors: tuple[str, ...]
+    stretches: list[Stretch]
+    all_axles_slip_s: float
+    speed_rms: float = math.nan  # against the truth, where the recording has it
+    speed_bias: float = math.nan
+    speed_within_2_sigma: float = math.nan
+
+    def lines(self) -> list[str]:
+        out = [f"samples             {self.samples} at {self.sample_rate:.0f} Hz",
+               f"car sensors used    {', '.join(self.sensors) or 'none (the axles and the force balance)'}",
+               f"all axles slipping  {self.all_axles_slip_s:.2f} s"]  # fmt: skip
+        if math.isfinite(self.speed_rms):
+            out.append(f"speed against truth rms {self.speed_rms:.3f} m/s, bias {self.speed_bias:+.3f} m/s, "
+                       f"{100 * self.speed_within_2_sigma:.1f} % within 2 sigma")  # fmt: skip
+        for s in self.stretches:
+            out.append(f"low adhesion        km {s.start_km:.3f} - {s.end_km:.3f}: friction {s.mu:.3f} "
+                       f"[{s.mu_low:.3f}, {s.mu_high:.3f}], axles {','.join(map(str, s.axles))}, "
+                       f"t {s.t_start:.1f} - {s.t_end:.1f} s")  # fmt: skip
+        if not self.stretches:
+            out.append("low adhesion        none found (no axle slipped on low friction)")
+        return out
+
+
+def route_of(rec) -> tuple[np.ndarray | None, np.ndarray | None, float | None]:
+    """(gradient positions [m], gradients [-], start position [m]) a vehicle recording carries
+    as route knowledge (docs/VEHICLE.md: metadata), each None where it is absent."""
+    meta = rec.metadata
+    try:
+        g_pos = g_val = None
+        if "gradient_km" in meta:
+            g_pos = np.array([float(v) * 1000.0 for v in meta["gradient_km"].split(",")])
+            g_val = np.array([float(v) / 1000.0 for v in meta["gradient_permille"].split(",")])
+        start = float(meta["start_position_m"]) if "start_position_m" in meta else None
+    except (ValueError, KeyError) as exc:
+        from adhesion.recording import RecordingError
+
+        raise RecordingError(f"vehicle recording metadata: route not readable ({exc})") from None
+    if g_pos is not None and (g_val is None or g_pos.shape != g_val.shape):
+        from adhesion.recording import RecordingError
+
+        raise RecordingError("vehicle recording metadata: gradient_km and gradient_permille differ in length")
+    return g_pos, g_val, start
+
+
+def estimate_vehicle_recording(rec, vehicle: Vehicle | None = None, speed_settings=None,
+                               settings: VehicleAdhesionSettings | None = None,
+                               conditions: ConditionSettings | None = None):  # fmt: skip
+    """The car's speed, each axle's adhesion and the line's low-adhesion stretches over a
+    vehicle recording; (estimates as a Recording at settings.rate, VehicleReport)."""
+    from adhesion.estimators.vehicle_speed import VehicleSpeedSettings, estimate_vehicle_speed
+    from adhesion.recording import Recording, RecordingError
+    from adhesion.vehicle import load_vehicle
+    from adhesion.vehicle_sim import axle_column
+
+    missing = [c for k in range(1, N_AXLES + 1) for c in (axle_column(k, n) for n in ("i_alpha", "omega_motor"))
+               if c not in rec]  # fmt: skip
+    if "t" not in rec or missing:
+        raise RecordingError(f"not a vehicle recording: no column {(missing or ['t'])[0]!r} (docs/VEHICLE.md)")
+    vehicle = vehicle or load_vehicle(rec.metadata.get("vehicle_file"))
+    settings = settings or VehicleAdhesionSettings()
+    speed_settings = speed_settings or VehicleSpeedSettings()
+    g_pos, g_val, start = route_of(rec)
+    speed = estimate_vehicle_speed(rec, vehicle, g_pos, g_val, speed_settings, initial_position=start)
+    axles = axle_adhesion(rec, vehicle, speed, g_pos, g_val, settings, conditions)
+    stretches = low_adhesion_stretches(axles, settings.merge_gap)
+    t = np.asarray(rec["t"], float)
+    m = max(1, int(round(1.0 / (settings.rate * float(np.median(np.diff(t)))))))
+    cols = {"t": axles[1]["t"]}
+    for name in ("speed", "speed_std", "position", "position_std", "wheel_radius_error"):
+        cols[name] = _blocks(np.asarray(speed[name], float), m)
+    # flags as 0/1, so that a CSV reads back as numbers
+    cols["all_axles_slip"] = np.maximum.reduceat(np.asarray(speed["all_axles_slip"]), np.arange(0, len(t), m))
+    for k, a in axles.items():
+        for name in AXLE_OUTPUTS:
+            v = a[name]
+            cols[axle_column(k, name)] = v.astype(float) if v.dtype == bool else v
+    sensors = tuple(name for name, col in (("GPS", "gps_speed"), ("radar", "radar_speed"),
+                                           ("accelerometer", "acceleration"))
+                    if col in rec and np.isfinite(np.asarray(rec[col], float)).any())  # fmt: skip
+    report = VehicleReport(
+        samples=len(t),
+        sample_rate=1.0 / float(np.median(np.diff(t))),
+        sensors=sensors,
+        stretches=stretches,
+        all_axles_slip_s=float(np.sum(speed["all_axles_slip"])) * float(np.median(np.diff(t))),
+    )
+    if "true_speed" in rec:
+        err = np.asarray(speed["speed"]) - np.asarray(rec["true_speed"], float)
+        report.speed_rms = float(np.sqrt(np.mean(err**2)))
+        report.speed_bias = float(np.mean(err))
+        report.speed_within_2_sigma = float(np.mean(np.abs(err) <= 2.0 * np.asarray(speed["speed_std"])))
+    meta = {**rec.metadata, "estimator": "vehicle speed filter + per-axle adhesion", "sensors": ",".join(sensors)}
+    return Recording(cols, meta), report

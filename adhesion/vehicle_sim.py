@@ -613,8 +613,13 @@ class VehicleSimulator:
     def metadata(self) -> dict[str, str]:
         sc = self.scenario
         return {"kind": "vehicle", "scenario": sc.name, "vehicle": sc.vehicle.name, "axles": str(N_AXLES),
-                "sample_rate": repr(sc.sample_rate), "seed": str(sc.seed), "source": "adhesion vehicle simulator",
-                "axle_offsets_m": ",".join(f"{x:g}" for x in sc.vehicle.axle_offsets)}  # fmt: skip
+                "vehicle_file": Path(sc.vehicle.source).stem, "sample_rate": repr(sc.sample_rate),
+                "seed": str(sc.seed), "source": "adhesion vehicle simulator",
+                "axle_offsets_m": ",".join(f"{x:g}" for x in sc.vehicle.axle_offsets),
+                # route knowledge a train has: where it starts, the line's gradient profile
+                "start_position_m": repr(sc.start_position),
+                "gradient_km": ",".join(f"{x / 1000.0:g}" for x in sc.gradient_positions),
+                "gradient_permille": ",".join(f"{1000.0 * x:g}" for x in sc.gradients)}  # fmt: skip
 
 
 def simulate_vehicle(scenario: VehicleScenario, progress=None) -> Recording:

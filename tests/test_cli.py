@@ -103,3 +103,25 @@ def test_evaluate_quick(tmp_path):
     rows = (out / "calibration.csv").read_text().splitlines()
     assert rows[0].startswith("recording,family,definite share,coverage 2 sigma") and len(rows) >= 13
     assert (out / "table_5_2.csv").read_text().startswith("condition,case 1")
+
+
+def test_vehicle_simulate_and_replay_through_the_command_line(tmp_path):
+    """A vehicle programme simulated to a file and replayed: the car's speed, the leaf film
+    mapped where it lies, the estimates written and read back, both plots drawn."""
+    rec_path, est_path = tmp_path / "car.parquet", tmp_path / "car-est.csv"
+    proc = run_cli("simulate", "vehicle_autumn", "--duration", "30", "--out", str(rec_path), "--quiet",
+                   "--plot", str(tmp_path / "sim.png"))  # fmt: skip
+    assert "axle 1" in proc.stdout and "all together 0.0 s" in proc.stdout
+    rec = read_recording(rec_path, required=("t", "axle1_i_alpha", "gps_speed", "true_speed"))
+    assert rec.metadata["kind"] == "vehicle" and rec.metadata["gradient_km"] == "0,3.6"
+    proc = run_cli("replay", str(rec_path), "--out", str(est_path), "--plot", str(tmp_path / "est.png"))
+    assert "car sensors used    GPS, radar, accelerometer" in proc.stdout
+    line = next(x for x in proc.stdout.splitlines() if x.startswith("low adhesion"))
+    start, end = (float(v) for v in line.split("km ")[1].split(":")[0].split(" - "))
+    assert abs(start - 3.20) < 0.02 and abs(end - 3.45) < 0.02
+    est = read_recording(est_path, required=("t", "speed", "speed_std", "axle1_low_adhesion", "axle4_mu0_low"))
+    i = np.searchsorted(rec["t"], est["t"])
+    assert np.sqrt(np.mean((est["speed"] - rec["true_speed"][i]) ** 2)) < 0.05
+    assert (tmp_path / "sim.png").stat().st_size > 30_000 and (tmp_path / "est.png").stat().st_size > 30_000
+    proc = run_cli("scenarios")
+    assert "vehicle_all_axles_slip" in proc.stdout and "ch5_base" in proc.stdout

@@ -63,6 +63,10 @@ def cmd_simulate(args) -> int:
     from adhesion.recording import write_recording
     from adhesion.scenario import load_scenario
     from adhesion.simulate import Simulator, summarise
+    from adhesion.vehicle_sim import is_vehicle_scenario
+
+    if is_vehicle_scenario(args.scenario):
+        return _simulate_vehicle(args)
 
     scenario = load_scenario(args.scenario, _scenario_overrides(args))
     sim = Simulator(scenario)
@@ -88,12 +92,55 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def _simulate_vehicle(args) -> int:
+    """A vehicle scenario (docs/VEHICLE.md): the car on its line, every axle and the car's sensors."""
+    import numpy as np
+
+    from adhesion.recording import write_recording
+    from adhesion.vehicle_sim import VehicleSimulator, axle_column, load_vehicle_scenario
+
+    over = assignments_to_table(args.set) if args.set else {}
+    for key in ("duration", "seed"):
+        if getattr(args, key, None) is not None:
+            over[key] = getattr(args, key)
+    if getattr(args, "rig", None) or getattr(args, "rig_set", None) or getattr(args, "sample_rate", None):
+        raise SystemExit("adhesion simulate: --rig, --rig-set and --sample-rate are for a rig's scenario; a vehicle's "
+                         "takes --set vehicle_set.TABLE.KEY=VALUE (its vehicle file's keys)")  # fmt: skip
+    sc = load_vehicle_scenario(args.scenario, over)
+    sim = VehicleSimulator(sc)
+    bar, update = _progress_bar(sim.n_samples, sc.name, args.quiet)
+    with bar:
+        rec = sim.run(progress=update)
+    slip = np.array([np.abs(rec[axle_column(k, "true_creepage")]) > 0.02 for k in range(1, 5)])
+    print(f"scenario            {sc.name} ({sc.vehicle.name}, {sc.sample_rate:g} Hz)")
+    print(f"duration            {sc.duration:.1f} s, km {rec['true_position'][0] / 1000:.3f} -> "
+          f"{rec['true_position'][-1] / 1000:.3f}, speed {rec['true_speed'].min():.1f} .. "
+          f"{rec['true_speed'].max():.1f} m/s")  # fmt: skip
+    print("time in slip        " + ", ".join(f"axle {k + 1} {s.mean() * sc.duration:.1f} s" for k, s in enumerate(slip))
+          + f"; all together {slip.all(axis=0).mean() * sc.duration:.1f} s")  # fmt: skip
+    if args.out:
+        path = write_recording(args.out, rec)
+        print(f"recording           {path} ({len(rec)} rows, {len(rec.names)} columns)")
+    if args.plot:
+        from adhesion.plotting import vehicle_figure
+
+        fig = vehicle_figure(rec, title=sc.description or sc.name)
+        Path(args.plot).parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(args.plot, dpi=110)
+        print(f"plot                {args.plot}")
+    return 0
+
+
 def cmd_scenarios(args) -> int:
     from adhesion.scenario import list_scenarios, load_scenario
+    from adhesion.vehicle_sim import list_vehicle_scenarios, load_vehicle_scenario
 
     for name in list_scenarios():
         sc = load_scenario(name)
         print(f"{name:14s} {sc.duration:6.1f} s  {sc.description}")
+    for name in list_vehicle_scenarios():
+        vs = load_vehicle_scenario(name)
+        print(f"{name:14s} {vs.duration:6.1f} s  {vs.description}")
     return 0
 
 
@@ -179,8 +226,11 @@ def cmd_replay(args) -> int:
     from adhesion.params import load_rig
     from adhesion.recording import read_recording, write_recording
 
-    rig = load_rig(args.rig, motor=args.motor)
+    rec = read_recording(args.recording, required=("t",))
+    if rec.metadata.get("kind") == "vehicle" or "axle1_i_alpha" in rec:
+        return _replay_vehicle(args, rec)
     rec = read_recording(args.recording)
+    rig = load_rig(args.rig, motor=args.motor)
     if "gaps" in rec.metadata:
         print(f"warning: time gaps at {rec.metadata['gaps']}", file=sys.stderr)
     if args.estimator == "kf":
@@ -213,6 +263,26 @@ def cmd_replay(args) -> int:
             fig = estimates_figure(rec, {args.estimator: est}, title=str(args.recording))
         else:
             fig = _estimates_only_figure(est)
+        Path(args.plot).parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(args.plot, dpi=110)
+        print(f"plot                {args.plot}")
+    return 0
+
+
+def _replay_vehicle(args, rec) -> int:
+    """A vehicle recording: the car's speed, each axle's adhesion, the line's low-adhesion stretches."""
+    from adhesion.recording import write_recording
+    from adhesion.vehicle_adhesion import estimate_vehicle_recording
+
+    est, report = estimate_vehicle_recording(rec)
+    print("\n".join(report.lines()))
+    if args.out:
+        path = write_recording(args.out, est)
+        print(f"estimates           {path} ({len(est)} rows)")
+    if args.plot:
+        from adhesion.plotting import vehicle_figure
+
+        fig = vehicle_figure(rec, est, report.stretches, title=str(args.recording))
         Path(args.plot).parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(args.plot, dpi=110)
         print(f"plot                {args.plot}")
