@@ -216,8 +216,12 @@ def _add_estimator_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--noise", choices=("sensors", "thesis"), help="Q and R from the rig's sensors or the thesis")
     p.add_argument("--no-counts", action="store_true", help="use omega_roller even where encoder counts exist")
     p.add_argument("--config", metavar="ESTIMATOR.toml", help="[estimator] and [condition] settings")
-    add_filter_rate_option(p, None, "step the filter at most this often, the samples between taken as blocks (0: every "
-                           "sample, the default; benchmarks/filter_rate.py measures what a rate costs)")
+    add_filter_rate_option(
+        p,
+        None,
+        "step the filter at most this often, the samples between taken as blocks (0: every "
+        "sample, the default; benchmarks/filter_rate.py measures what a rate costs)",
+    )
 
 
 def cmd_replay(args) -> int:
@@ -266,6 +270,44 @@ def cmd_replay(args) -> int:
         Path(args.plot).parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(args.plot, dpi=110)
         print(f"plot                {args.plot}")
+    return 0
+
+
+def _compare_vehicle_control(args) -> int:
+    """A vehicle programme without per-axle re-adhesion and with it (adhesion.vehicle_control)."""
+    import json
+
+    from adhesion.evaluate import markdown_table
+    from adhesion.tables import from_table
+    from adhesion.vehicle_control import AxleLimiterSettings, compare_vehicle_control
+    from adhesion.vehicle_sim import load_vehicle_scenario
+
+    over = assignments_to_table(args.set) if args.set else {}
+    if args.duration is not None:
+        over["duration"] = args.duration
+    scenario = load_vehicle_scenario(args.scenario, over)
+    settings = AxleLimiterSettings()
+    if args.config:
+        from adhesion.params import read_toml
+
+        settings = from_table(AxleLimiterSettings, read_toml(args.config).get("axle_limiter", {}),
+                              f"{args.config}: [axle_limiter]")  # fmt: skip
+    print(f"running {scenario.name} without per-axle re-adhesion and with it (limits a batch late) ...",
+          file=sys.stderr)  # fmt: skip
+    runs, metrics, (header, rows) = compare_vehicle_control(scenario, settings)
+    table = markdown_table(header, rows)
+    print(table)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{scenario.name}_control.md").write_text(f"# {scenario.description or scenario.name}\n\n{table}\n")
+    if args.json:
+        Path(args.json).write_text(json.dumps(metrics, indent=1))
+    from adhesion.plotting import vehicle_figure
+
+    for mode, rec in runs.items():
+        fig = vehicle_figure(rec, title=f"{scenario.name}: {mode} per-axle re-adhesion")
+        fig.savefig(out / f"{scenario.name}_{mode}.png", dpi=100)
+    print(f"table and plots     {out}")
     return 0
 
 
@@ -364,7 +406,10 @@ def cmd_compare_control(args) -> int:
     from adhesion.scenario import load_scenario
     from adhesion.slip import SlipLoopSettings
     from adhesion.slip import settings_from_table as loop_from_table
+    from adhesion.vehicle_sim import is_vehicle_scenario
 
+    if is_vehicle_scenario(args.scenario):
+        return _compare_vehicle_control(args)
     scenario = load_scenario(args.scenario, _scenario_overrides(args))
     settings, loop = ReadhesionSettings(), SlipLoopSettings()
     if args.config:
