@@ -51,7 +51,8 @@ class VehicleAdhesionSettings:
 
 
 AXLE_OUTPUTS = ("creepage", "creepage_std", "mu_used", "mu_used_std", "slipping", "mu_slip_low", "mu_slip_high",
-                "low_adhesion", "mu0", "mu0_low", "mu0_high", "condition", "position", "position_std")  # fmt: skip
+                "low_adhesion", "mu0", "mu0_low", "mu0_high", "condition", "creep_force", "position",
+                "position_std")  # fmt: skip
 
 
 def _blocks(x: np.ndarray, m: int) -> np.ndarray:
@@ -73,19 +74,21 @@ def _classify(low: np.ndarray, high: np.ndarray, c: ConditionSettings) -> np.nda
     return out
 
 
-def _lagged_loads(forces, s, vehicle: Vehicle, gradient_positions, gradients, dt: float) -> np.ndarray:
-    """The axles' loads (4, n) [N]: the weight shifted by the rail forces (4, n), following them
-    through the suspension, on the gradient under the car at positions s."""
+def lagged_loads(forces, s, vehicle: Vehicle, gradient_positions, gradients, dt: float,
+                 state: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """The axles' loads (4, n) [N]: the weight shifted by the rail forces (4, n) [N], following
+    them through the suspension (rows dt [s] apart), on the gradient under the car at positions
+    s [m]; and the loads after the last row (``state`` to carry into the next call)."""
     g_pos = np.asarray([0.0] if gradient_positions is None else gradient_positions, float)
     g_val = np.asarray([0.0] if gradients is None else gradients, float)
     grade = g_val[np.clip(np.searchsorted(g_pos, s, side="right") - 1, 0, len(g_val) - 1)]
     loads = np.empty_like(forces)
     lag = 1.0 - math.exp(-dt / vehicle.body.suspension_time_constant)
-    state = np.full(N_AXLES, vehicle.static_axle_load)
+    state = np.full(N_AXLES, vehicle.static_axle_load) if state is None else np.array(state, float)
     for i in range(forces.shape[1]):
         state += lag * (axle_loads(forces[:, i], vehicle.body, float(grade[i])) - state)
         loads[:, i] = state
-    return loads
+    return loads, state
 
 
 def axle_adhesion(rec, vehicle: Vehicle, speed: dict, gradient_positions=None, gradients=None,
@@ -96,43 +99,63 @@ def axle_adhesion(rec, vehicle: Vehicle, speed: dict, gradient_positions=None, g
     from adhesion.vehicle_sim import axle_column
 
     settings = settings or VehicleAdhesionSettings()
-    conditions = conditions or ConditionSettings()
     t = np.asarray(rec["t"], float)
     dt = float(np.median(np.diff(t)))
     m = max(1, int(round(1.0 / (settings.rate * dt))))
     tb = t[::m]
-    v = _blocks(np.asarray(speed["speed"], float), m)
-    v_std = _blocks(np.asarray(speed["speed_std"], float), m)
-    s = _blocks(np.asarray(speed["position"], float), m)
+    car = {name: _blocks(np.asarray(speed[name], float), m) for name in ("speed", "speed_std", "position",
+                                                                         "position_std")}  # fmt: skip
+    w_m = np.array([_blocks(np.asarray(rec[axle_column(k, "omega_motor")], float), m) for k in range(1, N_AXLES + 1)])
+    torque = np.array([_blocks(np.asarray(rec[drive_torque_column(rec, k)], float), m) for k in range(1, N_AXLES + 1)])
+    # the axles' angular acceleration: the slope of the block means (a block is 1 / rate, longer
+    # than the wheels' smoothing of the speed filter)
+    wdot = np.gradient(w_m, tb, axis=1)
+    forces = rail_forces(vehicle, torque, wdot)
+    # the axles' loads: the weight shifted by the traction, following it through the suspension
+    loads, _ = lagged_loads(forces, car["position"], vehicle, gradient_positions, gradients, m * dt)
+    out = axle_states(vehicle, w_m, torque, wdot, loads, car, settings, conditions)
+    for a in out.values():
+        a["t"] = tb
+    return out
+
+
+def drive_torque_column(columns, k: int) -> str:
+    """The column of axle k's torque: the drive's own estimate, else its command."""
+    from adhesion.vehicle_sim import axle_column
+
+    return axle_column(k, "t_e_drive") if axle_column(k, "t_e_drive") in columns else axle_column(k, "t_e_command")
+
+
+def rail_forces(vehicle: Vehicle, torque: np.ndarray, wdot: np.ndarray) -> np.ndarray:
+    """Force at the rail of each axle, its two contacts together [N]: the drive's torque less what
+    spins the wheelset up, over the wheel radius per gear ratio; (4, n) from (4, n) [N m], [rad/s^2]."""
+    r_gear = vehicle.axle.wheel_radius / vehicle.axle.gear_ratio
+    return (torque - vehicle.axle_rig.equivalent_inertia * wdot) / r_gear
+
+
+def axle_states(vehicle: Vehicle, w_m, torque, wdot, loads, car: dict, settings: VehicleAdhesionSettings | None = None,
+                conditions: ConditionSettings | None = None) -> dict[int, dict[str, np.ndarray]]:  # fmt: skip
+    """AXLE_OUTPUTS per axle from (4, n) motor speeds [rad/s], drive torques [N m], motor
+    accelerations [rad/s^2] and axle loads [N], on the car's speed, position and their sigmas
+    (``car``, arrays of n); the same formulas for a recording (axle_adhesion) and a live batch."""
+    settings = settings or VehicleAdhesionSettings()
+    conditions = conditions or ConditionSettings()
     r_gear = vehicle.axle.wheel_radius / vehicle.axle.gear_ratio
     j_eq = vehicle.axle_rig.equivalent_inertia
-    wheels, forces, scales = [], [], []
-    for k in range(1, N_AXLES + 1):
-        w_m = np.asarray(rec[axle_column(k, "omega_motor")], float)
-        torque = axle_column(k, "t_e_drive") if axle_column(k, "t_e_drive") in rec else axle_column(k, "t_e_command")
-        tq = _blocks(np.asarray(rec[torque], float), m)
-        wb = _blocks(w_m, m)
-        # the axle's angular acceleration: the slope of the block means (a block is 1 / rate, longer
-        # than the wheels' smoothing of the speed filter)
-        wdot = np.gradient(wb, tb)
-        f = (tq - j_eq * wdot) / r_gear  # at the rail, the axle's two contacts together [N]
-        wheels.append(wb * r_gear)
-        forces.append(f)
-        scales.append((np.abs(tq) + np.abs(j_eq * wdot)) / r_gear)
-    forces = np.array(forces)
-    # the axles' loads: the weight shifted by the traction, following it through the suspension
-    loads = _lagged_loads(forces, s, vehicle, gradient_positions, gradients, m * dt)
+    v, v_std, s = car["speed"], car["speed_std"], car["position"]
+    forces = rail_forces(vehicle, torque, wdot)
     p = plant_parameters(vehicle.axle_rig)
     creep = vehicle.creep
     d_lo, d_hi = settings.residual_ratio_low, settings.residual_ratio_high
     out = {}
     for k in range(N_AXLES):
-        w = wheels[k]
+        w = w_m[k] * r_gear
         mean = np.maximum(0.5 * np.abs(w + v), 0.01)
         gamma = (w - v) / mean
         gamma_std = np.abs(4.0 * w / np.maximum((w + v) ** 2, 1e-4)) * v_std
         mu_used = forces[k] / loads[k]
-        mu_std = np.hypot(settings.force_relative_std * scales[k] / loads[k], settings.load_relative_std * mu_used)
+        scale = (np.abs(torque[k]) + np.abs(j_eq * wdot[k])) / r_gear
+        mu_std = np.hypot(settings.force_relative_std * scale / loads[k], settings.load_relative_std * mu_used)
         slipping = ((np.abs(gamma) > settings.slip_creepage) & (np.abs(gamma) > 3.0 * gamma_std)
                     & (np.abs(w - v) > settings.slip_velocity))  # fmt: skip
         # friction at the slip: the force over the load, over the curve's shape there (near 1 past the peak)
@@ -142,22 +165,21 @@ def axle_adhesion(rec, vehicle: Vehicle, speed: dict, gradient_positions=None, g
                                           (n_contact / vehicle.axle_rig.mass.normal_force) ** (2 / 3),
                                           creep.k_a, creep.k_s, 0.0)) / (mu_abs * n_contact)  # fmt: skip
         shape = np.clip(shape, 0.5, 1.0)
-        w_slip = np.abs(gamma) * mean
-        decay = np.exp(-creep.friction_decay * w_slip)
+        decay = np.exp(-creep.friction_decay * np.abs(gamma) * mean)
         mu_w_lo = np.maximum(mu_abs - 2 * mu_std, 0.0) / shape
         mu_w_hi = (mu_abs + 2 * mu_std) / shape
         mu0_low = np.where(slipping, mu_w_lo / ((1 - d_hi) * decay + d_hi), np.maximum(mu_abs - 2 * mu_std, 0.0))
         mu0_high = np.where(slipping, mu_w_hi / ((1 - d_lo) * decay + d_lo), np.nan)
         mu0 = np.where(slipping, np.sqrt(mu0_low * mu0_high), np.nan)  # the interval's geometric middle
         out[k + 1] = {
-            "t": tb, "creepage": gamma, "creepage_std": gamma_std, "mu_used": mu_used, "mu_used_std": mu_std,
+            "creepage": gamma, "creepage_std": gamma_std, "mu_used": mu_used, "mu_used_std": mu_std,
             "slipping": slipping, "mu_slip_low": np.where(slipping, mu_w_lo, np.nan),
             "mu_slip_high": np.where(slipping, mu_w_hi, np.nan),
             # the friction the slipping wheel found is below a wet rail's, however mu0 splits it
             "low_adhesion": slipping & (mu_w_hi < conditions.wet_above),
             "mu0": mu0, "mu0_low": mu0_low, "mu0_high": mu0_high,
-            "condition": _classify(mu0_low, mu0_high, conditions),
-            "position": s - vehicle.axle_offsets[k], "position_std": _blocks(np.asarray(speed["position_std"]), m),
+            "condition": _classify(mu0_low, mu0_high, conditions), "creep_force": forces[k] / vehicle.axle.contacts,
+            "position": s - vehicle.axle_offsets[k], "position_std": car["position_std"],
         }  # fmt: skip
     return out
 
@@ -329,3 +351,76 @@ def estimate_vehicle_recording(rec, vehicle: Vehicle | None = None, speed_settin
         report.speed_within_2_sigma = float(np.mean(np.abs(err) <= 2.0 * np.asarray(speed["speed_std"])))
     meta = {**rec.metadata, "estimator": "vehicle speed filter + per-axle adhesion", "sensors": ",".join(sensors)}
     return Recording(cols, meta), report
+
+
+@dataclass(frozen=True)
+class LineStretch:
+    """A stretch of the line where vehicles found low adhesion, from their placed alarms."""
+
+    start: float  # m
+    end: float  # m
+    mu: float  # the friction found: the median of its reports' intervals' middles (NaN: none given)
+    mu_low: float
+    mu_high: float
+    reporters: tuple[str, ...]  # "vehicle/axle" of each axle that found it
+    first_t: float  # s (the vehicles' own clocks)
+    last_t: float
+    first_received: float  # Unix time
+    last_received: float
+    open: bool  # an alarm in it still in force
+
+
+def stretches_from_alarms(alarms: list[dict], merge_gap: float = 30.0) -> list[LineStretch]:
+    """The line's low-adhesion stretches from placed alarms (dicts with vehicle, axle, t,
+    event onset/clearance, position [m], mu_low, mu_high, received): each axle's onset to its
+    clearance (placed where it last found low adhesion), merged across axles and vehicles where
+    they overlap or lie within merge_gap [m]. An onset not yet cleared is a stretch of its own
+    length so far (its start)."""
+    runs = []
+    open_runs: dict[tuple[str, str], dict] = {}
+    for a in sorted(alarms, key=lambda a: (a.get("received") or 0.0, a.get("t") or 0.0)):
+        pos = a.get("position")
+        if pos is None or not math.isfinite(pos):
+            continue
+        who = (a["vehicle"], a["axle"])
+        if a["event"] == "onset":
+            if who in open_runs:
+                runs.append(open_runs.pop(who))
+            open_runs[who] = {"start": pos, "end": pos, "lo": [a.get("mu_low")], "hi": [a.get("mu_high")],
+                              "who": f"{who[0]}/{who[1]}", "t0": a.get("t"), "t1": a.get("t"),
+                              "r0": a.get("received"), "r1": a.get("received"), "open": True}  # fmt: skip
+        elif a["event"] == "clearance" and who in open_runs:
+            run = open_runs.pop(who)
+            run["start"], run["end"] = min(run["start"], pos), max(run["start"], pos)
+            run["t1"], run["r1"], run["open"] = a.get("t"), a.get("received"), False
+            runs.append(run)
+    runs.extend(open_runs.values())
+    runs.sort(key=lambda r: r["start"])
+    groups: list[list[dict]] = []
+    for r in runs:
+        if groups and r["start"] <= max(g["end"] for g in groups[-1]) + merge_gap:
+            groups[-1].append(r)
+        else:
+            groups.append([r])
+    out = []
+    for g in groups:
+        lo = np.array([x for r in g for x in r["lo"] if x is not None], float)
+        hi = np.array([x for r in g for x in r["hi"] if x is not None], float)
+        mid = 0.5 * (lo + hi) if lo.size == hi.size and lo.size else np.array([])
+        out.append(LineStretch(
+            start=min(r["start"] for r in g), end=max(r["end"] for r in g),
+            mu=float(np.median(mid)) if mid.size else math.nan,
+            mu_low=float(np.median(lo)) if lo.size else math.nan, mu_high=float(np.median(hi)) if hi.size else math.nan,
+            reporters=tuple(sorted({r["who"] for r in g})), first_t=min(r["t0"] for r in g),
+            last_t=max(r["t1"] for r in g), first_received=min(r["r0"] for r in g),
+            last_received=max(r["r1"] for r in g), open=any(r["open"] for r in g)))  # fmt: skip
+    return out
+
+
+def stretches_ahead(position: float, speed: float, stretches: list[LineStretch], horizon: float = 30.0,
+                    min_distance: float = 300.0) -> list[tuple[LineStretch, float]]:  # fmt: skip
+    """The stretches a vehicle at position [m] running forward at speed [m/s] reaches within
+    horizon [s] (or min_distance [m], whichever is further), with the distance to each [m];
+    none it is already in or past."""
+    reach = max(min_distance, horizon * max(speed, 0.0))
+    return [(s, s.start - position) for s in stretches if 0.0 < s.start - position <= reach]

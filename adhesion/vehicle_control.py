@@ -70,6 +70,7 @@ class OnlineVehicleSpeed:
         self.x = self.P = None
         self.memory = new_memory()
         self.last = dict.fromkeys(OUT_NAMES, math.nan)
+        self.columns: dict[str, np.ndarray] = {}  # the last batch's outputs, one row a sample
 
     def process(self, batch: dict[str, np.ndarray]) -> dict[str, float]:
         n = len(batch["t"])
@@ -88,6 +89,7 @@ class OnlineVehicleSpeed:
         out = np.empty((n, N_OUT))
         run_vehicle_speed(np.asarray(batch["t"], float), w_m, torque, gps_v, gps_s, radar, acc, self.g_pos,
                           self.g_val, self.x, self.P, self.memory, self.k, out)  # fmt: skip
+        self.columns = {name: out[:, i] for i, name in enumerate(OUT_NAMES)}
         self.last = dict(zip(OUT_NAMES, map(float, out[-1]), strict=True))
         self.last["all_axles_slip"] = float(out[:, OUT_NAMES.index("all_axles_slip")].max())
         return self.last

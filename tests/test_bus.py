@@ -61,7 +61,9 @@ def test_round_trip_of_any_batch(rows, cols, seq, data):
     blanked = 0
     for c, v in columns.items():
         # a value that is no reading (infinite, or beyond 1e12) arrives as missing (NaN), and is counted
-        no_reading = (np.abs(v) > 1e12) & ~(np.isinf(v) if c == "torque_limit" else False) if v.dtype.kind == "f" else 0
+        no_reading = (
+            (np.abs(v) > 1e12) & ~(np.isinf(v) if c.endswith("torque_limit") else False) if v.dtype.kind == "f" else 0
+        )
         if c != "t" and v.dtype.kind == "f":
             blanked += int(np.count_nonzero(no_reading))
             v = np.where(no_reading, np.nan, v)
@@ -183,6 +185,12 @@ GOLDEN_COLUMN_IDS = {
     "omega_wheel": 7, "t_load": 8, "roller_count": 9, "wheel_count": 10, "t_e_command": 11, "true_mu0": 12,
     "true_mu": 13, "true_creepage": 14, "true_creep_force": 15, "true_t_e": 16, "true_t_load": 17,
     "true_omega_roller": 18, "torque_limit": 19,
+    # a vehicle's, appended (docs/VEHICLE.md)
+    "t_e_drive": 20, "gps_speed": 21, "gps_position": 22, "radar_speed": 23, "acceleration": 24, "effort": 25,
+    "true_speed": 26, "true_position": 27,
+    **{f"axle{k}_{name}": 28 + 13 * (k - 1) + j for k in range(1, 5) for j, name in enumerate((
+        "i_alpha", "i_beta", "u_alpha", "u_beta", "omega_motor", "t_e_command", "t_e_drive", "torque_limit",
+        "true_mu0", "true_mu", "true_creepage", "true_creep_force", "true_normal_force"))},
 }  # fmt: skip
 # t = [0, 1e-4], i_alpha = [1.5, -2], roller_count = [3, 4], sequence 7, written out by hand from
 # the layout in services/bus/__init__.py: magic, version 1, flags 0, seq, rows, columns, ids, data

@@ -13,6 +13,7 @@ from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from services import bus
 from services.api.hub import Hub
 from services.api.routes import ROUTERS
 from services.api.routes.docs import ASSETS, ASSETS_URL
@@ -59,6 +60,7 @@ async def lifespan(app: FastAPI):
         app.state.session = await asyncio.to_thread(zenoh.open, conf)
         app.state.subs = [app.state.session.declare_subscriber(f"adhesion/*/*/{kind}", hub.on_bus)
                           for kind in BUS_KINDS]  # fmt: skip
+        hub.warn = _warner(app.state.session)
     try:
         yield
     finally:
@@ -68,6 +70,20 @@ async def lifespan(app: FastAPI):
             await asyncio.to_thread(app.state.session.close)
         hub.close()
         store.close()
+
+
+def _warner(session):
+    """warn(vehicle, t, detail): a "low_adhesion_ahead" event on the vehicle's car key."""
+    from services.bus.events import EventPublisher
+
+    publishers: dict[str, EventPublisher] = {}
+
+    def warn(vehicle: str, t: float, detail: str) -> None:
+        if vehicle not in publishers:
+            publishers[vehicle] = EventPublisher(session, vehicle, bus.CAR)
+        publishers[vehicle].put(t, "low_adhesion_ahead", detail)
+
+    return warn
 
 
 async def not_found_page(request, exc: StarletteHTTPException):
@@ -81,8 +97,14 @@ async def not_found_page(request, exc: StarletteHTTPException):
 
 def create_app(settings: ApiSettings | None = None, rig=None) -> FastAPI:
     """The API over a store and (if configured) the bus; ``rig`` for the curve fit and reports."""
-    app = FastAPI(title="adhesion", summary="Wheel-rail adhesion of every axle, live", description=DESCRIPTION,
-                  lifespan=lifespan, docs_url=None, redoc_url=None)  # /docs from files of the project
+    app = FastAPI(
+        title="adhesion",
+        summary="Wheel-rail adhesion of every axle, live",
+        description=DESCRIPTION,
+        lifespan=lifespan,
+        docs_url=None,
+        redoc_url=None,
+    )  # /docs from files of the project
     app.state.settings = settings = settings or ApiSettings()
     app.state.rig = rig
     app.state.token = settings.token if settings.token is not None else os.environ.get(TOKEN_ENV) or None

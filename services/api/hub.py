@@ -10,6 +10,7 @@ import threading
 import time
 from collections import deque
 
+from adhesion.vehicle_adhesion import LineStretch, stretches_ahead, stretches_from_alarms
 from services import bus
 from services.refusals import Refusals
 from services.store import Store
@@ -20,6 +21,7 @@ CURVE_POINTS = 3000  # creepage-force points kept per axle for /curve
 MAX_PENDING = 500_000  # estimates held for the store while it fails (about 80 min of one axle at 100 Hz)
 BUS_SILENT_AFTER = 10.0  # s without a message from the bus after which /health says so
 RESTART_RECENT = 60.0  # s during which /health reports a service that `up` restarted
+WARN_HORIZON = 30.0  # s of running ahead within which a vehicle is warned of a known low-adhesion stretch
 
 
 class Hub:
@@ -41,6 +43,10 @@ class Hub:
         self.last_store_error = -math.inf
         self.last_restart: tuple[float, str] | None = None  # Unix time and detail of `up`'s last restart
         self._pending: list[dict] = []
+        # the line's low-adhesion map from the vehicles' placed alarms, and the warnings sent ahead
+        self.line: list[LineStretch] = self._map()
+        self.warned: set[tuple[str, int]] = set()  # (vehicle, stretch start [m]) already warned
+        self.warn = None  # warn(vehicle, t, detail): publishes a "low_adhesion_ahead" event (the bus's)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._writer = threading.Thread(target=self._write_loop, args=(flush_period,), daemon=True)
@@ -59,8 +65,12 @@ class Hub:
                     self.points.setdefault(axle, deque(maxlen=CURVE_POINTS)).append(
                         (msg["creepage"], msg["creep_force"], msg.get("omega_roller"))
                     )
+            if msg["axle"] == bus.CAR and msg.get("position") is not None and msg.get("speed") is not None:
+                self._warn_ahead(msg)
         elif kind in ("alarm", "event"):
             self._store_event(kind, msg, now)
+            if kind == "alarm" and msg.get("position") is not None:
+                self.line = self._map()
             if kind == "event" and msg["event"] in ("service_restart", "service_failed"):
                 self.last_restart = (now, msg["detail"])
         for loop, q in list(self.listeners):
@@ -68,6 +78,30 @@ class Hub:
                 loop.call_soon_threadsafe(q.put_nowait, (kind, msg))
             except (RuntimeError, asyncio.QueueFull):
                 pass
+
+    def _map(self) -> list[LineStretch]:
+        try:
+            return stretches_from_alarms(self.store.placed_alarms())
+        except Exception as exc:  # a store that fails keeps the map it had
+            self.refusals("store", f"the line's map not read: {type(exc).__name__}: {exc}")
+            return getattr(self, "line", [])
+
+    def _warn_ahead(self, car: dict) -> None:
+        """A vehicle running toward a stretch others found is warned once, before it gets there."""
+        if self.warn is None:
+            return
+        for s, distance in stretches_ahead(car["position"], car["speed"], self.line, WARN_HORIZON):
+            key = (car["vehicle"], int(round(s.start)))
+            if key in self.warned:
+                continue
+            self.warned.add(key)
+            found = ", ".join(s.reporters)
+            detail = (f"low adhesion {distance:.0f} m ahead: km {s.start / 1000:.3f} - {s.end / 1000:.3f}, friction "
+                      f"{s.mu:.3f} [{s.mu_low:.3f}, {s.mu_high:.3f}] found by {found}")  # fmt: skip
+            try:
+                self.warn(car["vehicle"], float(car["t"]), detail)
+            except Exception as exc:
+                self.refusals("warn", f"{type(exc).__name__}: {exc}")
 
     def on_bus(self, sample) -> None:
         """A zenoh subscriber callback; never raises."""

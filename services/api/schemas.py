@@ -83,6 +83,26 @@ class Alarm(BaseModel):
     acknowledged: float | None  # Unix time of the acknowledgement
     acknowledged_note: str | None
     certainty: str | None = None  # of the condition that raised it (uncertain: low or very low)
+    position: float | None = None  # m along the line, where a vehicle's axle met it
+    mu_low: float | None = None  # the friction it found there, 2-sigma interval
+    mu_high: float | None = None
+
+
+class LineStretch(BaseModel):
+    """A stretch of the line where vehicles found low adhesion (docs/VEHICLE.md)."""
+
+    start_km: float
+    end_km: float
+    mu: float | None  # the friction found, the median over its reports
+    mu_low: float | None  # the median of their 2-sigma intervals
+    mu_high: float | None
+    vehicles: list[str]
+    axles: list[str]  # vehicle/axle
+    first_t: float  # s, the vehicles' own time of the first report
+    last_t: float
+    first_received: float  # Unix time
+    last_received: float
+    open: bool  # an axle's alarm still in force: its end is where it last found low adhesion
 
 
 class Acknowledgement(BaseModel):

@@ -30,7 +30,7 @@ Estimates, commands, alarms and status are UTF-8 JSON objects with ``"v": 1`` an
 Decoding checks everything and raises :class:`CodecError`; a receiver counts and drops.
 """
 
-from services.bus.keys import FLEET, KINDS, CodecError, is_name, key, parse_key
+from services.bus.keys import CAR, FLEET, KINDS, CodecError, is_name, key, parse_key
 from services.bus.messages import CONDITIONS, MAX_JSON_BYTES, MESSAGE_FIELDS, decode_message, encode_message
 from services.bus.samples import (
     COLUMN_ID,
@@ -47,6 +47,7 @@ from services.bus.samples import (
 from services.bus.sequence import SequenceTracker
 
 __all__ = [
+    "CAR",
     "COLUMN_ID",
     "CONDITIONS",
     "FLEET",

@@ -7,6 +7,9 @@ import re
 KINDS = ("samples", "estimate", "command", "alarm", "status", "event")
 _NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 FLEET = "adhesion/**"
+# the axle name a vehicle's own batches travel under (its axles' signals and the car's sensors
+# together, docs/VEHICLE.md): a rig estimator leaves it to the vehicle estimator
+CAR = "car"
 
 
 class CodecError(ValueError):
@@ -16,7 +19,6 @@ class CodecError(ValueError):
 def is_name(text) -> bool:
     """A vehicle or axle name: 1-64 letters, digits, '-' or '_'."""
     return isinstance(text, str) and bool(_NAME.match(text))
-
 
 
 def key(vehicle: str, axle: str, kind: str) -> str:

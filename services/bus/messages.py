@@ -43,13 +43,41 @@ OPTIONAL_FIELDS = {
     # mu_std: of mu, the friction at the slip velocity; certainty: how much the condition word
     # claims (definite, uncertain: a bound such as "low" = low or very low, unknown);
     # inconsistent: the innovations say the model does not explain the data
-    "estimate": {"degraded": bool, "faults": list, "torque_limit": float, "mu_std": float, "certainty": str,
-                 "inconsistent": bool},
-    "alarm": {"certainty": str},
+    "estimate": {
+        "degraded": bool,
+        "faults": list,
+        "torque_limit": float,
+        "mu_std": float,
+        "certainty": str,
+        "inconsistent": bool,
+        # a vehicle's (docs/VEHICLE.md): the car's speed and position, and an axle's place on
+        # the line, mu0's interval, its adhesion used, whether it slips on low adhesion
+        "speed": float,
+        "speed_std": float,
+        "position": float,
+        "position_std": float,
+        "mu0_low": float,
+        "mu0_high": float,
+        "mu_used": float,
+        "low_adhesion": bool,
+        "all_axles_slip": bool,
+    },
+    # position: where on the line a vehicle's axle met it (m); mu_low, mu_high: the friction it found
+    "alarm": {"certainty": str, "position": float, "mu_low": float, "mu_high": float},
     # the creepage set point of the drive's slip loop; absent or null: the loop's own fallback
     "command": {"creepage_setpoint": float},
-    "status": {"role": str, "batches": int, "samples": int, "lost": int, "duplicates": int, "out_of_order": int,
-               "malformed": int, "reinitialisations": int, "epochs": int, "faults": list},  # fmt: skip
+    "status": {
+        "role": str,
+        "batches": int,
+        "samples": int,
+        "lost": int,
+        "duplicates": int,
+        "out_of_order": int,
+        "malformed": int,
+        "reinitialisations": int,
+        "epochs": int,
+        "faults": list,
+    },  # fmt: skip
 }
 # the physical range of a number field (null is always allowed: "not a number")
 RANGES = {
@@ -65,6 +93,15 @@ RANGES = {
     "omega_roller": (-1.0e5, 1.0e5),  # rad/s
     "torque_limit": (0.0, 1.0e6),  # N m; a source holds it to its drive's own limit as well
     "creepage_setpoint": (1.0e-4, 0.5),  # -; a source holds it to its loop's own bounds as well
+    "speed": (-200.0, 200.0),  # m/s
+    "speed_std": (0.0, 1.0e3),
+    "position": (-1.0e8, 1.0e8),  # m along a line
+    "position_std": (0.0, 1.0e8),
+    "mu0_low": (0.0, 10.0),
+    "mu0_high": (0.0, 10.0),
+    "mu_used": (-10.0, 10.0),
+    "mu_low": (0.0, 10.0),
+    "mu_high": (0.0, 10.0),
 }
 CONDITIONS = ("dry", "wet", "low", "very_low", "unknown")
 CERTAINTIES = ("definite", "uncertain", "unknown")

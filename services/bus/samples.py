@@ -43,10 +43,23 @@ SAMPLE_COLUMNS = (
     "true_t_load",
     "true_omega_roller",
     "torque_limit",
-)
+    # a vehicle (docs/VEHICLE.md): the car's own signals, then each axle's, on the "car" axle's key
+    "t_e_drive",
+    "gps_speed",
+    "gps_position",
+    "radar_speed",
+    "acceleration",
+    "effort",
+    "true_speed",
+    "true_position",
+    *(f"axle{k}_{name}" for k in range(1, 5) for name in (
+        "i_alpha", "i_beta", "u_alpha", "u_beta", "omega_motor", "t_e_command", "t_e_drive", "torque_limit",
+        "true_mu0", "true_mu", "true_creepage", "true_creep_force", "true_normal_force")),
+)  # fmt: skip
 COLUMN_ID = {name: i for i, name in enumerate(SAMPLE_COLUMNS)}
 INTEGER_COLUMNS = frozenset(recording.INTEGER_COLUMNS)
-MAY_BE_INFINITE = frozenset({"torque_limit"})  # the limit applied: inf is "none"
+# the limit applied: inf is "none"
+MAY_BE_INFINITE = frozenset({"torque_limit", *(f"axle{k}_torque_limit" for k in range(1, 5))})
 
 
 def encode_samples(columns: dict[str, np.ndarray], sequence: int) -> bytes:

@@ -112,8 +112,11 @@ class Service:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="adhesion up", description=__doc__)
-    ap.add_argument("--scenario", default="demo_drive",
-                    help="the programme the simulated rig runs (default: 8 h of varied drive, adhesion.demo)")
+    ap.add_argument(
+        "--scenario",
+        default="demo_drive",
+        help="the programme the simulated rig runs (default: 8 h of varied drive, adhesion.demo)",
+    )
     ap.add_argument("--set", action="append", default=None,
                     help="scenario overrides (default for ch5_water: load.case=3)")  # fmt: skip
     ap.add_argument("--speed", type=float, default=1.0, help="x real time")
@@ -123,8 +126,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--db", default=DEFAULT_DB)
     ap.add_argument("--vehicle", default="rig")
     ap.add_argument("--axles", type=int, default=1, help="simulated axles, each its own source")
-    ap.add_argument("--estimators", type=int, default=1,
-                    help="estimator processes, the axles shared between them by key expression (one core each)")
+    ap.add_argument(
+        "--estimators",
+        type=int,
+        default=1,
+        help="estimator processes, the axles shared between them by key expression (one core each)",
+    )
     ap.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
     ap.add_argument("--web", action="store_true", help="also serve the Rerun web viewer on 127.0.0.1")
     ap.add_argument("--rerun-web-port", type=int, default=DEFAULT_RERUN_WEB_PORT, help="the web viewer's page")
@@ -132,8 +139,23 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--rrd", default=f"out/session-{time.strftime('%Y%m%d-%H%M%S')}.rrd", help="Rerun recording")
     ap.add_argument("--rotate-minutes", type=float, default=10.0, help="a new part of the .rrd every so often")
     ap.add_argument("--fail-fast", action="store_true", help="stop the stack when any service exits")
-    ap.add_argument("--no-control", action="store_true",
-                    help="estimate only: no torque limits, the drive on its own limits (no command path)")
+    ap.add_argument("--vehicle-scenario", metavar="NAME",
+                    help="run vehicles on a line instead of the rig: a vehicle programme (vehicle_autumn ...; "
+                         "docs/VEHICLE.md), its cars named train1, train2 ...")  # fmt: skip
+    ap.add_argument(
+        "--trains", type=int, default=1, help="with --vehicle-scenario: cars on the line, one after another"
+    )
+    ap.add_argument(
+        "--train-gap",
+        type=float,
+        default=30.0,
+        help="with --vehicle-scenario: seconds between one car's start and the next's",
+    )
+    ap.add_argument(
+        "--no-control",
+        action="store_true",
+        help="estimate only: no torque limits, the drive on its own limits (no command path)",
+    )
     return ap
 
 
@@ -146,12 +168,18 @@ def _services(args, endpoint: str, key_file: str, ready_files: list[str]) -> tup
     n = len(ready_files)
     estimators = []
     for i, ready_file in enumerate(ready_files):
-        if n == 1:
+        if args.vehicle_scenario:  # every car of the line, its route known
+            serve = ["--vehicle", "*", "--vehicle-route", args.vehicle_scenario] if i == 0 else []
+        elif n == 1:
             serve = ["--vehicle", args.vehicle]
         else:
             serve = [a for k in range(i, args.axles, n) for a in ("--axles", f"adhesion/{args.vehicle}/axle{k + 1}")]
-        estimators.append(Service("estimator" if n == 1 else f"estimator {i + 1}",
-                                  ["estimate", *common, *signed, *control, *serve, "--ready-file", ready_file]))
+        estimators.append(
+            Service(
+                "estimator" if n == 1 else f"estimator {i + 1}",
+                ["estimate", *common, *signed, *control, *serve, "--ready-file", ready_file],
+            )
+        )
     first = [
         *estimators,
         Service("api", ["api", *common, "--port", str(args.api_port), "--db", args.db]
@@ -160,6 +188,8 @@ def _services(args, endpoint: str, key_file: str, ready_files: list[str]) -> tup
                 + (["--web", "--web-port", str(args.rerun_web_port), "--grpc-port", str(args.rerun_grpc_port)]
                    if args.web else [])),
     ]  # fmt: skip
+    if args.vehicle_scenario:
+        return _vehicle_services(args, first, common, signed)
     overrides = args.set if args.set is not None else (["load.case=3"] if args.scenario == "ch5_water" else [])
     sources = []
     for k in range(args.axles):
@@ -169,6 +199,32 @@ def _services(args, endpoint: str, key_file: str, ready_files: list[str]) -> tup
         for s in overrides:
             acq += ["--set", s]
         sources.append(Service(f"acquire axle{k + 1}", acq))
+    return first, sources
+
+
+def _vehicle_services(args, first: list[Service], common: list[str], signed: list[str]):
+    """A vehicle line: a source per car (the estimator serves every car, told the route), each
+    car started train_gap s after the one before (the later ones warned of what the first found)."""
+    sources = []
+    for k in range(args.trains):
+        acq = [
+            "acquire",
+            *common,
+            *signed,
+            "--vehicle",
+            f"train{k + 1}",
+            "--vehicle-scenario",
+            args.vehicle_scenario,
+            "--speed",
+            str(args.speed),
+            "--batch",
+            str(args.batch),
+            "--start-delay",
+            str(k * args.train_gap),
+        ]
+        for s in args.set or []:
+            acq += ["--set", s]
+        sources.append(Service(f"acquire train{k + 1}", acq))
     return first, sources
 
 
@@ -214,6 +270,13 @@ def _supervise(services: list[Service], stop: threading.Event, args, announce) -
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
+    if args.vehicle_scenario:
+        from adhesion.vehicle_sim import list_vehicle_scenarios
+
+        if args.vehicle_scenario not in list_vehicle_scenarios():
+            ap.error(f"--vehicle-scenario {args.vehicle_scenario!r}: one of {', '.join(list_vehicle_scenarios())}")
+        if args.estimators != 1 or not 1 <= args.trains <= 16 or not 0 <= args.train_gap < 3600:
+            ap.error("--vehicle-scenario: one estimator, 1 to 16 --trains, a --train-gap of 0 to 3600 s")
     if not 1 <= args.estimators <= max(1, args.axles):
         ap.error(f"--estimators: 1 to the number of axles ({args.axles}), got {args.estimators}")
     if args.web:

@@ -27,3 +27,6 @@ class EstimatorServiceConfig:
     readhesion: ReadhesionSettings = field(default_factory=ReadhesionSettings)
     command_key: CommandKey | None = None  # signs the commands; without it the sources refuse them
     ready_file: str | None = None  # written once the kernels are loaded and the samples subscribed
+    # a vehicle scenario whose line (gradient profile) and start are a vehicle's route knowledge
+    # (docs/VEHICLE.md); None: level track, the position from GPS
+    vehicle_route: str | None = None

@@ -25,6 +25,7 @@ from adhesion.readhesion import ReadhesionController
 from services import bus
 from services.bus.auth import key_from
 from services.estimator.config import EstimatorServiceConfig
+from services.estimator.vehicle import VehicleWorker, warm_up_vehicle
 from services.estimator.worker import AxleWorker
 from services.options import add_bus_options, add_command_key_option, add_filter_rate_option, open_session
 from services.refusals import Refusals
@@ -103,14 +104,18 @@ class EstimatorService:
         warm_up(self.rig, self.config.estimator)  # before the first batch waits on a compiler
         ReadhesionController(self.rig, self.config.readhesion).command(0.0, Latest())  # its optimum kernel too
         bus.decode_samples(bus.encode_samples({"t": [0.0, 1e-4], "i_alpha": [0.0, 0.0]}, 0))  # and the codec's check
+        warm_up_vehicle()  # and a vehicle's speed filter
         log.info("kernels ready in %.2f s", time.monotonic() - started)
         # pulled from zenoh's own queues by this thread: no Python callback on zenoh's threads, so
         # the two do not contend for the interpreter at every batch (about a third less CPU)
         patterns = sample_patterns(self.config)
         self._subs = [self.session.declare_subscriber(pattern, zenoh.handlers.FifoChannel(QUEUE_BATCHES))
                       for pattern in patterns]  # fmt: skip
-        log.info("serving %s%s", ", ".join(patterns),
-                 f" (shard {self.config.shard[0]} of {self.config.shard[1]})" if self.config.shard else "")
+        log.info(
+            "serving %s%s",
+            ", ".join(patterns),
+            f" (shard {self.config.shard[0]} of {self.config.shard[1]})" if self.config.shard else "",
+        )
         self.ready.set()
         if self.config.ready_file:
             Path(self.config.ready_file).write_text(f"{os.getpid()}\n")  # `up` starts the sources on it
@@ -138,8 +143,11 @@ class EstimatorService:
                 vehicle, axle, batch = item
                 worker = self.workers.get((vehicle, axle))
                 if worker is None:
-                    worker = self.workers[(vehicle, axle)] = AxleWorker(vehicle, axle, self.rig, self.config,
-                                                                        self.session)  # fmt: skip
+                    if axle == bus.CAR:  # a vehicle's batches: its axles and its own sensors together
+                        worker = self.workers[(vehicle, axle)] = VehicleWorker(vehicle, self.config, self.session)
+                    else:
+                        worker = self.workers[(vehicle, axle)] = AxleWorker(vehicle, axle, self.rig, self.config,
+                                                                            self.session)  # fmt: skip
                 try:
                     worker.handle(batch)
                 except Exception as exc:  # one axle's bad batch must not stop the others
@@ -171,11 +179,20 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--shard", metavar="I/N", help="serve only the axles whose name hashes to I of N (0 <= I < N)")
     ap.add_argument("--measurements", default="z2", choices=("z1", "z2", "z3"))
     ap.add_argument("--no-control", action="store_true", help="estimate only, publish no torque limits")
-    add_filter_rate_option(ap, SERVICE_FILTER_RATE, f"filter steps per second at most, the samples between taken "
-                                                    f"as blocks (default {SERVICE_FILTER_RATE:g}; 0: every sample)")
+    add_filter_rate_option(
+        ap,
+        SERVICE_FILTER_RATE,
+        f"filter steps per second at most, the samples between taken "
+        f"as blocks (default {SERVICE_FILTER_RATE:g}; 0: every sample)",
+    )
     add_bus_options(ap)
     add_command_key_option(ap)
     ap.add_argument("--ready-file", metavar="FILE", help="written once the kernels are loaded and samples subscribed")
+    ap.add_argument(
+        "--vehicle-route",
+        metavar="SCENARIO",
+        help="a vehicle scenario whose line and start are the vehicles' route knowledge (docs/VEHICLE.md)",
+    )
     return ap
 
 
@@ -202,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
         shard = (i, n)
     cfg = EstimatorServiceConfig(vehicle=args.vehicle, axles=tuple(args.axles or ()), shard=shard,
                                  control=not args.no_control, command_key=key, ready_file=args.ready_file,
-                                 estimator=settings)  # fmt: skip
+                                 estimator=settings, vehicle_route=args.vehicle_route)  # fmt: skip
     try:
         sample_patterns(cfg)
     except ValueError as exc:

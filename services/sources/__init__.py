@@ -5,6 +5,8 @@ write its module and list it in SOURCE_KINDS (the first selected one wins; sim i
   sim          the simulated rig, closed loop with the torque limits (sensor faults injectable)
   replay       a recording file (RECORDING.md)
   opcua        the rig's OPC UA gateway (or virtual_rig, the simulator served like it)
+  vehicle      a simulated vehicle: its axles and its own sensors on the "car" axle, closed
+               loop with each axle's torque limit (docs/VEHICLE.md)
 """
 
 from __future__ import annotations
@@ -14,13 +16,13 @@ import logging
 
 from adhesion.params import ParameterError
 from services.options import add_axle_options, add_bus_options, add_command_key_option, open_session
-from services.sources import opcua, replay, sim
+from services.sources import opcua, replay, sim, vehicle
 from services.sources.base import CommandGate, Source, SourceStats
 from services.sources.opcua import OpcUaSource
 from services.sources.replay import ReplaySource
 from services.sources.sim import SimSource, SimSourceConfig, parse_injection
 
-SOURCE_KINDS = (opcua, replay, sim)  # asked in turn; sim last: the default
+SOURCE_KINDS = (opcua, replay, vehicle, sim)  # asked in turn; sim last: the default
 
 __all__ = ["SOURCE_KINDS", "CommandGate", "OpcUaSource", "ReplaySource", "SimSource", "SimSourceConfig", "Source",
            "SourceStats", "main", "parse_injection"]  # fmt: skip

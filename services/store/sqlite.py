@@ -40,14 +40,22 @@ CREATE TABLE IF NOT EXISTS events (
 """
 # columns added after the first release: added to older files when they are opened
 _ADDED_COLUMNS = {
-    "alarms": (("acknowledged", "REAL"), ("acknowledged_note", "TEXT"), ("certainty", "TEXT")),
+    "alarms": (
+        ("acknowledged", "REAL"),
+        ("acknowledged_note", "TEXT"),
+        ("certainty", "TEXT"),
+        # a vehicle's: where on the line [m] and the friction found there
+        ("position", "REAL"),
+        ("mu_low", "REAL"),
+        ("mu_high", "REAL"),
+    ),
     "estimates": (("session", "INTEGER"), ("mu_std", "REAL"), ("certainty", "TEXT")),
 }
 SESSION_GAP = 600.0  # s of silence of a vehicle that ends its session
 BUSY_TIMEOUT = 2.0  # s a write waits for a lock another process holds
 SESSION_FIELDS = ("id", "vehicle", "started", "last", "estimates", "axles")
 ALARM_FIELDS = ("id", "vehicle", "axle", "t", "event", "condition", "received", "acknowledged", "acknowledged_note",
-                "certainty")  # fmt: skip
+                "certainty", "position", "mu_low", "mu_high")  # fmt: skip
 
 
 class Store:
@@ -183,10 +191,21 @@ class Store:
     def add_alarm(self, a: dict, received: float) -> None:
         with self._lock, self._transaction():
             self._x(
-                "INSERT INTO alarms (vehicle, axle, seq, received, t, event, condition, certainty)"
-                " VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-                (a["vehicle"], a["axle"], a.get("seq"), received, a.get("t"), a.get("event"), a.get("condition"),
-                 a.get("certainty")),  # fmt: skip
+                "INSERT INTO alarms (vehicle, axle, seq, received, t, event, condition, certainty, position, mu_low,"
+                " mu_high) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (
+                    a["vehicle"],
+                    a["axle"],
+                    a.get("seq"),
+                    received,
+                    a.get("t"),
+                    a.get("event"),
+                    a.get("condition"),
+                    a.get("certainty"),
+                    a.get("position"),
+                    a.get("mu_low"),
+                    a.get("mu_high"),
+                ),  # fmt: skip
             )
 
     def acknowledge_alarm(self, alarm_id: int, when: float, note: str) -> dict | None:
@@ -211,9 +230,7 @@ class Store:
     def events(self, limit: int) -> list[dict]:
         names = ("vehicle", "axle", "t", "event", "detail", "received")
         with self._lock:
-            cur = self._x(
-                f"SELECT {', '.join(names)} FROM events ORDER BY received DESC, rowid DESC LIMIT ?", (limit,)
-            )
+            cur = self._x(f"SELECT {', '.join(names)} FROM events ORDER BY received DESC, rowid DESC LIMIT ?", (limit,))
             return [dict(zip(names, r, strict=True)) for r in cur.fetchall()]
 
     def history(self, vehicle: str, axle: str, start: float, end: float, limit: int,
@@ -236,6 +253,16 @@ class Store:
         with self._lock:
             cur = self._x(
                 f"SELECT rowid, {', '.join(ALARM_FIELDS[1:])} FROM alarms ORDER BY received DESC, rowid DESC LIMIT ?",
+                (limit,),
+            )
+            return [dict(zip(ALARM_FIELDS, r, strict=True)) for r in cur.fetchall()]
+
+    def placed_alarms(self, limit: int = 100_000) -> list[dict]:
+        """Alarms that carry a place on the line (a vehicle's), oldest first: the map's material."""
+        with self._lock:
+            cur = self._x(
+                f"SELECT rowid, {', '.join(ALARM_FIELDS[1:])} FROM alarms WHERE position IS NOT NULL"
+                " ORDER BY received, rowid LIMIT ?",
                 (limit,),
             )
             return [dict(zip(ALARM_FIELDS, r, strict=True)) for r in cur.fetchall()]

@@ -1,0 +1,205 @@
+"""One vehicle of the estimator service (docs/VEHICLE.md): its batches on the "car" axle in;
+per axle an estimate, an alarm where it slips on low adhesion (with its place on the line)
+and a signed torque limit out; the car's speed and position as the "car" axle's estimate.
+
+The library does the work: the car's speed filter batch by batch
+(adhesion.vehicle_control.OnlineVehicleSpeed), each axle's state on it
+(adhesion.vehicle_adhesion.axle_states, the formulas a replay uses) and the per-axle limiter
+(AxleLimiter: fail safe while the speed cannot tell a slip).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+
+import numpy as np
+import zenoh
+
+from adhesion.vehicle import N_AXLES, load_vehicle
+from adhesion.vehicle_adhesion import axle_states, drive_torque_column, lagged_loads, rail_forces
+from adhesion.vehicle_control import AxleLimiter, OnlineVehicleSpeed
+from adhesion.vehicle_sim import axle_column, load_vehicle_scenario
+from services import bus
+from services.bus.events import EventPublisher
+from services.bus.sessions import reliable_publisher
+from services.estimator.config import STATUS_PERIOD, EstimatorServiceConfig
+from services.estimator.worker import AxleStats
+
+log = logging.getLogger("adhesion.estimator")
+CLEAR_AFTER = 2.0  # s of sample time without low adhesion before an axle's alarm clears
+
+
+def warm_up_vehicle() -> None:
+    """Compile (or load from numba's cache) the vehicle's speed filter on a still, synthetic
+    batch: the service does this before its first real batch, as for a rig's filter."""
+    model = load_vehicle()
+    n = 40
+    cols = {"t": np.arange(n) / model.sampling.rate, "acceleration": np.zeros(n), "radar_speed": np.full(n, 10.0)}
+    for k in range(1, N_AXLES + 1):
+        for name in ("i_alpha", "t_e_drive"):
+            cols[axle_column(k, name)] = np.zeros(n)
+        cols[axle_column(k, "omega_motor")] = np.full(n, 10.0 / (model.axle.wheel_radius / model.axle.gear_ratio))
+    speed = OnlineVehicleSpeed(model)
+    speed.process({k: v[: n // 2] for k, v in cols.items()})
+    speed.process({k: v[n // 2 :] for k, v in cols.items()})
+
+
+class VehicleWorker:
+    """A vehicle's estimates, alarms and commands from its "car" batches."""
+
+    def __init__(self, vehicle: str, config: EstimatorServiceConfig, session: zenoh.Session):
+        self.name, self.config = vehicle, config
+        route = load_vehicle_scenario(config.vehicle_route) if config.vehicle_route else None
+        self.model = route.vehicle if route is not None else load_vehicle()
+        self._route = (route.gradient_positions, route.gradients, route.start_position) if route else (None, None, None)
+        self.axle = f"{bus.CAR}"  # the service's books file this worker under its key's axle
+        self.stats = AxleStats()
+        self.tracker = bus.SequenceTracker()
+        self.last_batch_at = math.inf
+        self._reset()
+        self.demand = 0.0
+        self.pubs = {k: session.declare_publisher(bus.key(vehicle, f"axle{k}", "estimate")) for k in range(1, 5)}
+        self.pub_car = session.declare_publisher(bus.key(vehicle, bus.CAR, "estimate"))
+        self.pub_command = {k: reliable_publisher(session, bus.key(vehicle, f"axle{k}", "command"))
+                            for k in range(1, N_AXLES + 1)}  # fmt: skip
+        self.pub_alarm = {k: reliable_publisher(session, bus.key(vehicle, f"axle{k}", "alarm"))
+                          for k in range(1, N_AXLES + 1)}  # fmt: skip
+        self.pub_status = session.declare_publisher(bus.key(vehicle, bus.CAR, "status"))
+        self.events = EventPublisher(session, vehicle, bus.CAR)
+        self._seq: dict[str, int] = {}
+        self._next_status_t = -math.inf
+
+    def _reset(self) -> None:
+        g_pos, g_val, start = self._route
+        self.speed = OnlineVehicleSpeed(self.model, None, g_pos, g_val, start)
+        self.limiter = AxleLimiter(self.model)
+        self.loads = None
+        self.prev = None  # (mean time, mean motor speeds) of the last batch
+        self.low = [False] * N_AXLES  # an axle's low-adhesion alarm in force
+        self.low_since_t = [-math.inf] * N_AXLES  # s, the last time it found low adhesion ...
+        self.low_at = [math.nan] * N_AXLES  # ... and where [m]
+
+    def _next(self, what: str) -> int:
+        self._seq[what] = self._seq.get(what, -1) + 1
+        return self._seq[what]
+
+    def handle(self, batch: bus.SampleBatch) -> None:
+        cols = batch.columns
+        if self.tracker.last is not None and batch.sequence == 0:
+            self.events.put(float(cols["t"][0]), "source_restart", "batch 0 again: the filters started afresh")
+            self._reset()
+            self.tracker = bus.SequenceTracker()
+        if not self.tracker.accept(batch.sequence):
+            return
+        missing = [c for k in range(1, N_AXLES + 1) for c in (axle_column(k, "omega_motor"), axle_column(k, "i_alpha"))
+                   if c not in cols]  # fmt: skip
+        if missing:
+            raise bus.CodecError(f"a vehicle batch without {missing[0]!r}")
+        self.stats.batches += 1
+        self.stats.samples += batch.rows
+        self.last_batch_at = time.monotonic()
+        last = self.speed.process(cols)
+        # the torque the driver asks of each axle [N m]
+        effort = abs(float(np.nanmean(cols["effort"]))) if "effort" in cols else 0.0
+        self.demand = effort * self.model.motor.torque_limit
+        t = np.asarray(cols["t"], float)
+        t_mean = float(t.mean())
+        w = np.array([[np.nanmean(cols[axle_column(k, "omega_motor")])] for k in range(1, N_AXLES + 1)])
+        tq = np.array([[np.nanmean(cols[drive_torque_column(cols, k)])] for k in range(1, N_AXLES + 1)])
+        wdot = np.zeros_like(w) if self.prev is None else (w - self.prev[1]) / max(t_mean - self.prev[0], 1e-6)
+        self.prev = (t_mean, w)
+        car = {name: np.array([float(np.mean(self.speed.columns[name]))]) for name in
+               ("speed", "speed_std", "position", "position_std")}  # fmt: skip
+        g_pos, g_val, _ = self._route
+        loads, self.loads = lagged_loads(rail_forces(self.model, tq, wdot), car["position"], self.model, g_pos, g_val,
+                                         float(t[-1] - t[0]) + 1.0 / self.model.sampling.rate, self.loads)  # fmt: skip
+        axles = axle_states(self.model, w, tq, wdot, loads, car, conditions=self.config.conditions)
+        now_t = float(t[-1])
+        self._publish(now_t, last, car, axles, tq[:, 0])
+        if self.config.control:
+            self._command(now_t, cols, last)
+        if now_t >= self._next_status_t:
+            self._next_status_t = now_t + STATUS_PERIOD
+            self.pub_status.put(bus.encode_message(
+                "status", self.name, bus.CAR, self._next("status"), t=now_t, state="estimating", role="estimator",
+                batches=self.stats.batches, samples=self.stats.samples, lost=self.tracker.lost,
+                duplicates=self.tracker.duplicates, out_of_order=self.tracker.out_of_order,
+                malformed=self.stats.malformed, epochs=self.tracker.epochs))  # fmt: skip
+
+    def _publish(self, t: float, last: dict, car: dict, axles: dict, torque: np.ndarray) -> None:
+        speed, speed_std = car["speed"][0], car["speed_std"][0]
+        self.pub_car.put(bus.encode_message(
+            "estimate", self.name, bus.CAR, self._next("car"), t=t, mu0=None, mu0_std=None, mu=None, creepage=None,
+            creep_force=None, t_e=None, t_load=None, omega_roller=speed, condition="unknown", certainty="unknown",
+            speed=speed, speed_std=speed_std, position=car["position"][0], position_std=car["position_std"][0],
+            all_axles_slip=bool(last["all_axles_slip"] > 0)))  # fmt: skip
+        for k, a in axles.items():
+            lo, hi = float(a["mu0_low"][0]), float(a["mu0_high"][0])
+            std = 0.25 * (hi - lo) if math.isfinite(hi) else None
+            slipping = bool(a["slipping"][0])
+            mu = 0.5 * (a["mu_slip_low"][0] + a["mu_slip_high"][0]) if slipping else None
+            self.pubs[k].put(bus.encode_message(
+                "estimate", self.name, f"axle{k}", self._next(f"axle{k}"), t=t, mu0=a["mu0"][0], mu0_std=std, mu=mu,
+                creepage=a["creepage"][0], creep_force=a["creep_force"][0], t_e=torque[k - 1], t_load=None,
+                omega_roller=speed, condition=str(a["condition"][0]),
+                certainty="definite" if a["condition"][0] != "unknown" else "unknown",
+                mu0_low=lo, mu0_high=hi, mu_used=a["mu_used"][0], low_adhesion=bool(a["low_adhesion"][0]),
+                speed=speed, speed_std=speed_std, position=a["position"][0], position_std=a["position_std"][0],
+                torque_limit=float(self.limiter.limits[k - 1]) if self.config.control else None))  # fmt: skip
+            self.stats.estimates += 1
+            self._alarm(k, t, a)
+
+    def _alarm(self, k: int, t: float, a: dict) -> None:
+        """Onset when axle k slips on low adhesion; clearance once it has not for CLEAR_AFTER, or
+        carries more than a wet rail can: placed where it last found low adhesion (the stretch's
+        end), not where the wait ended. A wheel held at its peak by the limiter flickers across
+        the slip threshold; the wait keeps that one stretch."""
+        i = k - 1
+        # low adhesion: slipping on it, or (under control) held by the limiter below what the
+        # driver asks while the axle carries less than a wet rail can (the wheel kept at its peak)
+        mu_hi = abs(a["mu_used"][0]) + 2 * a["mu_used_std"][0]
+        limited = self.config.control and self.limiter.limits[i] < 0.9 * self.demand
+        low = bool(a["low_adhesion"][0]) or (limited and mu_hi < self.config.conditions.wet_above)
+        if low:
+            self.low_since_t[i] = t
+            self.low_at[i] = float(a["position"][0])
+        if low and not self.low[i]:
+            self.low[i] = True
+            lo, hi = a["mu_slip_low"][0], a["mu_slip_high"][0]
+            if not math.isfinite(hi):  # held at its peak: the adhesion used is what the rail gives
+                lo, hi = max(abs(a["mu_used"][0]) - 2 * a["mu_used_std"][0], 0.0), mu_hi
+            self._put_alarm(k, t, "onset", float(a["position"][0]), lo, hi)
+            return
+        carries = a["mu_used"][0] - 2 * a["mu_used_std"][0] > self.config.conditions.wet_above
+        if self.low[i] and not low and (t - self.low_since_t[i] >= CLEAR_AFTER or carries):
+            self.low[i] = False
+            self._put_alarm(k, t, "clearance", self.low_at[i], None, None)
+
+    def _put_alarm(self, k: int, t: float, event: str, position: float, mu_low, mu_high) -> None:
+        self.pub_alarm[k].put(bus.encode_message(
+            "alarm", self.name, f"axle{k}", self._next(f"alarm{k}"), t=t, event=event,
+            condition="low" if event == "onset" else "unknown", certainty="uncertain", position=position,
+            mu_low=mu_low, mu_high=mu_high))  # fmt: skip
+        self.stats.alarms += 1
+
+    def _command(self, t: float, cols: dict, last: dict) -> None:
+        limits = self.limiter.step(cols, last, float(cols["t"][-1] - cols["t"][0]) + 1.0 / self.model.sampling.rate)
+        unknown = self.limiter.held_safe and limits.max() <= self.limiter.safe
+        status = "fallback: speed unknown" if unknown else "estimate"
+        key = self.config.command_key
+        for k in range(1, N_AXLES + 1):
+            payload = bus.encode_message("command", self.name, f"axle{k}", self._next(f"command{k}"), t=t,
+                                         torque_limit=float(limits[k - 1]), status=status,
+                                         issuer=self.config.identity)  # fmt: skip
+            self.pub_command[k].put(payload, attachment=key.sign(payload) if key is not None else None)
+            self.stats.commands += 1
+
+    def flush_status(self) -> None:
+        pass  # the vehicle's status goes with every STATUS_PERIOD of its batches
+
+    def close(self) -> None:
+        for p in (*self.pubs.values(), self.pub_car, *self.pub_command.values(), *self.pub_alarm.values(),
+                  self.pub_status, self.events):  # fmt: skip
+            p.undeclare()
