@@ -220,3 +220,55 @@ def test_a_page_opened_late_is_full_from_the_first_second(tmp_path):
             browser.close()
         stop.set()
         feeder.join(timeout=5)
+
+
+def test_the_line_map_on_the_page_from_a_vehicle_line(tmp_path):
+    """`adhesion up --vehicle-scenario vehicle_autumn`: the car's leading axle slips on the leaf
+    film at km 3.20; its placed alarm reaches the API and the page draws the stretch on the
+    line's strip, with its row in the table, without a reload."""
+    import signal
+    import subprocess
+    import sys
+
+    from playwright.sync_api import sync_playwright
+
+    from services.bus.sessions import free_port
+
+    OUTPUT.mkdir(exist_ok=True)
+    zport, aport = free_port(), free_port()
+    up = subprocess.Popen(
+        [sys.executable, "-m", "services", "up", "--vehicle-scenario", "vehicle_autumn", "--set", "duration=25",
+         "--zenoh-port", str(zport), "--api-port", str(aport), "--db", str(tmp_path / "line.sqlite"),
+         "--rrd", str(tmp_path / "line.rrd")],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    url = f"http://127.0.0.1:{aport}/"
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            try:
+                urllib.request.urlopen(url + "line", timeout=2).close()
+                break
+            except OSError:
+                time.sleep(0.2)
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            page = browser.new_page(viewport={"width": 1280, "height": 900})
+            errors = []
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.goto(url)
+            page.wait_for_selector("#line-strip rect.stretch", timeout=90_000)
+            row = page.locator("#line tbody tr").first.inner_text()
+            assert row.startswith("3.20") and "train1/axle1" in row, row
+            assert not page.locator("#line-section").is_hidden()
+            page.screenshot(path=str(OUTPUT / "overview-line.png"), full_page=True)
+            assert errors == [], errors
+            browser.close()
+    finally:
+        if up.poll() is None:
+            up.send_signal(signal.SIGINT)
+            try:
+                up.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                up.kill()
+                up.wait()

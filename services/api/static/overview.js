@@ -187,13 +187,56 @@ function onAlarm(msg) {
   }
 }
 
+// the line's map (/line): stretches along the line as bars on a strip, and a table; redrawn
+// when an alarm that carries a place arrives
+const SVG = "http://www.w3.org/2000/svg";
+function svgEl(tag, attrs, text) {
+  const e = document.createElementNS(SVG, tag);
+  for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, v);
+  if (text !== undefined) e.textContent = text;
+  return e;
+}
+async function drawLine() {
+  let stretches;
+  try { stretches = await (await fetch("/line")).json(); } catch (e) { return; }
+  const section = document.getElementById("line-section");
+  section.hidden = stretches.length === 0;
+  if (!stretches.length) return;
+  const svg = document.getElementById("line-strip");
+  const width = svg.clientWidth || 800;
+  svg.replaceChildren();
+  const lo = Math.min(...stretches.map((s) => s.start_km)) - 0.2;
+  const hi = Math.max(...stretches.map((s) => s.end_km)) + 0.2;
+  const x = (km) => 10 + (width - 20) * (km - lo) / (hi - lo);
+  svg.append(svgEl("line", { x1: 10, x2: width - 10, y1: 30, y2: 30, class: "rail" }));
+  svg.append(svgEl("text", { x: 10, y: 58 }, "km " + lo.toFixed(2)), svgEl("text", { x: width - 60, y: 58 }, "km " + hi.toFixed(2)));
+  const body = document.querySelector("#line tbody");
+  body.replaceChildren();
+  for (const s of stretches) {
+    const cls = s.mu_high !== null && s.mu_high < 0.042 ? "stretch very_low" : "stretch";
+    const bar = svgEl("rect", { x: x(s.start_km), y: 20, width: Math.max(3, x(s.end_km) - x(s.start_km)), height: 20, class: cls });
+    bar.append(svgEl("title", {}, "km " + s.start_km.toFixed(3) + " - " + s.end_km.toFixed(3) + ": friction " + fmt(s.mu, 3)));
+    svg.append(bar, svgEl("text", { x: x(s.start_km), y: 14 }, fmt(s.mu, 3)));
+    const row = el("tr");
+    row.append(el("td", null, s.start_km.toFixed(3) + " – " + s.end_km.toFixed(3) + (s.open ? " (open)" : "")),
+      el("td", null, fmt(s.mu, 3) + " [" + fmt(s.mu_low, 3) + ", " + fmt(s.mu_high, 3) + "]"),
+      el("td", null, s.axles.join(", ")),
+      el("td", null, new Date(s.last_received * 1000).toISOString().slice(11, 19) + " UTC"));
+    body.append(row);
+  }
+}
+
 function connect() {
   const state = document.getElementById("link-state");
   const es = new EventSource("/stream");
   es.onopen = () => { state.textContent = "live"; state.className = "link-state live"; };
   es.onerror = () => { state.textContent = "reconnecting…"; state.className = "link-state lost"; };
   es.addEventListener("estimate", (e) => onEstimate(JSON.parse(e.data)));
-  es.addEventListener("alarm", (e) => onAlarm(JSON.parse(e.data)));
+  es.addEventListener("alarm", (e) => {
+    const msg = JSON.parse(e.data);
+    onAlarm(msg);
+    if (msg.position !== undefined && msg.position !== null) drawLine();
+  });
 }
 
 function frame() {
@@ -209,6 +252,7 @@ async function start() {
   await Promise.all(known.map((a) => backfill(a.vehicle, a.axle).catch(() => {})));
   const alarms = await (await fetch("/alarms?limit=100")).json();
   for (const a of alarms.slice().reverse()) onAlarm(a);
+  drawLine();
   connect();
   setInterval(tick, 1000);
   tick();
