@@ -47,8 +47,35 @@ def axle_panel(axle: str):
     )
 
 
+def vehicle_panel(vehicle: str, axles: list[str]):
+    """A vehicle (docs/VEHICLE.md): its speed, the estimate (with 2 sigma) against the truth, over
+    its axles side by side, each with its creepage and its friction (mu0 of the contact, the
+    adhesion it used, mu0's estimate where it slips)."""
+    columns = [
+        rrb.Vertical(
+            rrb.TimeSeriesView(origin=f"{a}/creepage", name=f"{a.split('.')[-1]}: creepage [-]", time_ranges=_window()),
+            rrb.TimeSeriesView(origin=f"{a}/mu0", name=f"{a.split('.')[-1]}: friction [-]", time_ranges=_window()),
+            rrb.TextLogView(origin=f"{a}/events", name=f"{a.split('.')[-1]}: alarms"),
+            row_shares=[2, 2, 1],
+        )
+        for a in axles
+    ]
+    return rrb.Vertical(
+        rrb.TimeSeriesView(
+            origin=f"{vehicle}.car/speed", name=f"{vehicle}: speed [m/s], estimate and truth", time_ranges=_window()
+        ),  # fmt: skip
+        rrb.Horizontal(*columns),
+        row_shares=[1, 3],
+        name=vehicle,
+    )
+
+
 def blueprint(axles: list[str]) -> rrb.Blueprint:
-    panels = [axle_panel(a) for a in axles] or [rrb.TextDocumentView(origin="/", name="waiting for axles")]
+    """A tab per rig axle and one per vehicle (its car and axles together, side by side)."""
+    cars = sorted(a[: -len(".car")] for a in axles if a.endswith(".car"))
+    panels = [vehicle_panel(v, [a for a in axles if a.startswith(f"{v}.") and a != f"{v}.car"]) for v in cars]
+    panels += [axle_panel(a) for a in axles if not any(a.startswith(f"{v}.") for v in cars)]
+    panels = panels or [rrb.TextDocumentView(origin="/", name="waiting for axles")]
     return rrb.Blueprint(rrb.Tabs(*panels) if len(panels) > 1 else panels[0], collapse_panels=True)
 
 
@@ -81,15 +108,19 @@ class AxleLogger:
         "true_creep_force": "creep_force/truth",
         "t_e_command": "torque/command",
         "torque_limit": "torque/limit",
+        "true_speed": "speed/truth",  # a vehicle's car
     }
-    ESTIMATE_SERIES = {"mu0": "mu0/estimate", "creepage": "creepage/estimate", "creep_force": "creep_force/estimate"}
+    ESTIMATE_SERIES = {"mu0": "mu0/estimate", "creepage": "creepage/estimate", "creep_force": "creep_force/estimate",
+                       # a vehicle's axle: the adhesion it used; the car: its speed and 2 sigma about it
+                       "mu_used": "mu0/adhesion_used", "speed": "speed/estimate", "speed_low": "speed/minus_2_sigma",
+                       "speed_high": "speed/plus_2_sigma"}  # fmt: skip
 
     def __init__(self, rec, axle: str, decimate: int = 20):
         self.rec, self.axle, self.decimate = rec, axle, max(1, decimate)
         self._styled = False
 
     def _style(self) -> None:
-        for path, colour in (("mu0/truth", [0, 0, 0]), ("torque/limit", [200, 30, 30])):
+        for path, colour in (("mu0/truth", [0, 0, 0]), ("torque/limit", [200, 30, 30]), ("speed/truth", [0, 0, 0])):
             self.rec.log(f"{self.axle}/{path}", rr.SeriesLines(colors=[colour], names=[path]), static=True)
         self._styled = True
 

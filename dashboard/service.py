@@ -137,6 +137,12 @@ class Dashboard:
         t = np.array([r["t"] for r in rows], float)
         cols = {k: np.array([np.nan if r[k] is None else r[k] for r in rows], float)
                 for k in ("mu0", "creepage", "creep_force")}  # fmt: skip
+        for k in ("mu_used", "speed", "speed_std"):  # a vehicle's
+            if any(r.get(k) is not None for r in rows):
+                cols[k] = np.array([np.nan if r.get(k) is None else r[k] for r in rows], float)
+        if "speed" in cols and "speed_std" in cols:
+            cols["speed_low"] = cols["speed"] - 2 * cols["speed_std"]
+            cols["speed_high"] = cols["speed"] + 2 * cols["speed_std"]
         lg = self._logger(name)
         lg.estimates(t, cols)
         pts = self._points.setdefault(name, deque(maxlen=2000))
@@ -150,7 +156,7 @@ class Dashboard:
         """The Polach curve fitted to the recent points, at the latest rolling speed (or None)."""
         from adhesion.identify import curve_of_points
 
-        if len(a) < 50 or last.get("omega_roller") is None:
+        if len(a) < 50 or last.get("omega_roller") is None or last.get("speed") is not None:  # not a car's axle
             return None
         fit, grid, force = curve_of_points(a[:, 0], a[:, 1], np.full(len(a), last["omega_roller"]), self.rig)
         return None if fit is None else np.column_stack([grid, force])
@@ -177,6 +183,8 @@ class Dashboard:
     def _handle(self, name: str, kind: str, item) -> None:
         if kind in ("alarm", "event"):
             self._log_event(name, kind, item)
+        elif kind == "samples" and name.endswith(f".{bus.CAR}"):
+            self._car_samples(name, item)
         elif kind == "samples":
             self._samples.setdefault(name, []).append(item)
             if sum(len(p["t"]) for p in self._samples[name]) >= SAMPLE_CHUNK:
@@ -185,6 +193,20 @@ class Dashboard:
             self._pending.setdefault(name, []).append(item)
             if len(self._pending[name]) >= ESTIMATE_CHUNK:
                 self._flush_estimates(name)
+
+    def _car_samples(self, name: str, cols: dict) -> None:
+        """A vehicle's batch (its axles and its car together): each axle's truth and torques to its
+        own logger, the car's speed to the car's."""
+        vehicle = name[: -len(bus.CAR) - 1]
+        prefix_names = ("true_mu0", "true_creepage", "true_creep_force", "t_e_command", "torque_limit")
+        for k in range(1, 5):
+            part = {"t": cols["t"]}
+            part.update({n: cols[f"axle{k}_{n}"] for n in prefix_names if f"axle{k}_{n}" in cols})
+            self._handle(f"{vehicle}.axle{k}", "samples", part)
+        car = {n: cols[n] for n in ("t", "true_speed") if n in cols}
+        self._samples.setdefault(name, []).append(car)
+        if sum(len(p["t"]) for p in self._samples[name]) >= SAMPLE_CHUNK:
+            self._flush_samples(name)
 
     def _flush_all(self) -> None:
         for name in list(self._pending):

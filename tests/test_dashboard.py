@@ -95,3 +95,43 @@ def test_a_closed_part_is_compacted_and_keeps_its_data(tmp_path):
     assert compact_part(path)
     rows, values = read_rrd(path)
     assert rows["/v/x"] == before == 2000 and sorted(values["/v/x"])[-1] == 199.0
+
+
+def test_a_vehicle_to_rrd_its_axles_side_by_side(tmp_path):
+    """A car on the bus: its speed (estimate and truth) on the car's entity, each axle's truth
+    split out of the car's batches onto the axle's entity beside its estimates and the adhesion
+    it used; one tab for the vehicle."""
+    from services.sources.vehicle import VehicleSource, VehicleSourceConfig
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = open_router(endpoint)
+    sessions = [zenoh.open(session_config("client", connect=[endpoint])) for _ in range(3)]
+    rrd = tmp_path / "car.rrd"
+    stop = threading.Event()
+    dash = Dashboard(open_recording("adhesion-test", rrd=str(rrd)), sessions[0], rrd=str(rrd), rotate_every=600)
+    service = EstimatorService(EstimatorServiceConfig(vehicle="train1", vehicle_route="vehicle_autumn"), sessions[1])
+    threads = [threading.Thread(target=dash.run, args=(stop,), daemon=True),
+               threading.Thread(target=service.run, args=(stop,), daemon=True)]  # fmt: skip
+    for th in threads:
+        th.start()
+    assert service.ready.wait(180)
+    VehicleSource(VehicleSourceConfig(vehicle="train1", overrides={"duration": 3.0}, speed=4.0), sessions[2]).run()
+    time.sleep(1.0)
+    stop.set()
+    for th in threads:
+        th.join(timeout=10)
+    for s in sessions:
+        s.close()
+    router.close()
+    dash.rec.disconnect()
+    rows, values = read_rrd(rrd)
+    for path in ("/train1.car/speed/truth", "/train1.car/speed/estimate", "/train1.car/speed/plus_2_sigma",
+                 "/train1.axle1/mu0/truth", "/train1.axle1/creepage/truth", "/train1.axle1/creepage/estimate",
+                 "/train1.axle4/mu0/adhesion_used"):  # fmt: skip
+        assert path in rows, (path, sorted(rows))
+    # the autumn car sets off at 15 m/s on dry rail (mu0 0.35)
+    assert abs(np.median(values["/train1.car/speed/estimate"]) - np.median(values["/train1.car/speed/truth"])) < 0.2
+    assert np.allclose(values["/train1.axle1/mu0/truth"], 0.35)
+    assert dash.malformed == 0 and dash.failures == 0
+    bp = blueprint(sorted(dash.loggers))
+    assert bp is not None and "train1.car" in dash.loggers
