@@ -120,7 +120,7 @@ ENERGY_TERMS = ("electrical_input", "stator_copper", "rotor_copper", "generator"
 
 
 @njit(cache=True, error_model="numpy")
-def _lookup(times, k, t):
+def segment_index(times, k, t):
     """Index of the programme segment holding t, advancing from k (times increase)."""
     n = times.shape[0]
     while k + 1 < n and t >= times[k + 1]:
@@ -251,10 +251,10 @@ def _advance(
     for j in range(n):
         t = t_offset + (k0 + j) * dt
         tp = t if t > 0.0 else 0.0
-        ptr[0] = _lookup(speed_t, ptr[0], tp)
-        ptr[1] = _lookup(fric_t, ptr[1], tp)
-        ptr[2] = _lookup(lc_t, ptr[2], tp)
-        ptr[3] = _lookup(lt_t, ptr[3], tp)
+        ptr[0] = segment_index(speed_t, ptr[0], tp)
+        ptr[1] = segment_index(fric_t, ptr[1], tp)
+        ptr[2] = segment_index(lc_t, ptr[2], tp)
+        ptr[3] = segment_index(lt_t, ptr[3], tp)
         w_ref = speed_v[ptr[0]]
         mu0 = fric_v[ptr[1], 0]
         d = fric_v[ptr[1], 1]

@@ -56,6 +56,13 @@ class AxleLimiterSettings:
         check_fields(self, "axle_limiter")
 
 
+def safe_torque_limit(vehicle: Vehicle, settings: AxleLimiterSettings | None = None) -> float:
+    """The torque of ``safe_mu`` adhesion on an axle's static load [N m]: what an axle may apply
+    while the car's speed cannot tell a slip, or no fresh limit has come."""
+    settings = settings or AxleLimiterSettings()
+    return settings.safe_mu * vehicle.static_axle_load * vehicle.axle.wheel_radius / vehicle.axle.gear_ratio
+
+
 class OnlineVehicleSpeed:
     """The car's speed filter stepped batch by batch (the same compiled filter as a replay)."""
 
@@ -105,7 +112,7 @@ class AxleLimiter:
         self.limits = np.full(N_AXLES, self.drive_limit)
         self.r_gear = vehicle.axle.wheel_radius / vehicle.axle.gear_ratio
         self.j_eq = vehicle.axle_rig.equivalent_inertia
-        self.safe = self.settings.safe_mu * vehicle.static_axle_load * self.r_gear
+        self.safe = safe_torque_limit(vehicle, self.settings)
         self.held_safe = 0  # steps at the safe limit (the speed unknown)
 
     def step(self, batch: dict[str, np.ndarray], speed: dict[str, float], dt: float) -> np.ndarray:

@@ -41,6 +41,7 @@ from adhesion.control import (
 from adhesion.params import ParameterError, deep_merge, read_toml
 from adhesion.plant import P_GEAR, P_INV_J_EQ, P_LM, P_NC, P_R_W, P_RW_GEAR, plant_parameters
 from adhesion.recording import Recording
+from adhesion.simulate import segment_index
 from adhesion.vehicle import N_AXLES, G, Vehicle, load_vehicle
 
 CONTROL_RATE = 10_000.0  # Hz, the drives' control
@@ -276,16 +277,6 @@ def vehicle_parameters(vehicle: Vehicle) -> np.ndarray:
 
 
 @njit(cache=True, error_model="numpy")
-def _lookup(times, k, t):
-    n = times.shape[0]
-    while k + 1 < n and t >= times[k + 1]:
-        k += 1
-    while k > 0 and t < times[k]:
-        k -= 1
-    return k
-
-
-@njit(cache=True, error_model="numpy")
 def _inside(intervals, t):
     for i in range(intervals.shape[0]):
         if intervals[i, 0] <= t < intervals[i, 1]:
@@ -471,11 +462,11 @@ def _advance_vehicle(n, k0, dt, n_ctrl, y, cs, loads, drv, ptr, base, st_start, 
     for j in range(n):
         t = (k0 + j) * dt
         _conditions(y[Y_S], vp, base, st_start, st_end, st_mu0, st_d, st_clean, mu0, d)
-        ptr[1] = _lookup(g_pos, ptr[1], y[Y_S] - 0.5 * vp[V_OFF4])  # the gradient under the car's middle
+        ptr[1] = segment_index(g_pos, ptr[1], y[Y_S] - 0.5 * vp[V_OFF4])  # the gradient under the car's middle
         grade = g_val[ptr[1]]
         weight = vp[V_MASS] * G / math.sqrt(1.0 + grade * grade)
         grade_force = weight * grade
-        ptr[0] = _lookup(e_t, ptr[0], t)
+        ptr[0] = segment_index(e_t, ptr[0], t)
         step = e_rate * dt
         drv[0] += min(max(e_v[ptr[0]] - drv[0], -step), step)
         vehicle_rhs(y, u, mu0, d, loads, grade_force, p, vp, dy, forces)

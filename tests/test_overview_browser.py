@@ -24,6 +24,29 @@ ARGS = ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-background
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed (make test installs it)")
 
 
+def _start_up(args: list[str], tmp_path, ready_path: str, timeout: float):
+    """`adhesion up` with ``args`` on free ports, waited for until the API answers ``ready_path``
+    (bounded by ``timeout`` s); (process, page URL, API port)."""
+    import subprocess
+    import sys
+
+    from services.bus.sessions import free_port
+
+    zport, aport = free_port(), free_port()
+    up = subprocess.Popen([sys.executable, "-m", "services", "up", *args, "--zenoh-port", str(zport), "--api-port",
+                           str(aport), "--db", str(tmp_path / "s.sqlite"), "--rrd", str(tmp_path / "s.rrd")],
+                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    url = f"http://127.0.0.1:{aport}/"
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            urllib.request.urlopen(url + ready_path, timeout=2).close()
+            break
+        except OSError:
+            time.sleep(0.2)
+    return up, url, aport
+
+
 def feed(hub, stop, state):
     """Two axles at 100 Hz: axle1 wet until state['drop'] is set, then low; axle2 dry."""
     t = 0.0
@@ -124,24 +147,9 @@ def test_overview_on_the_real_stack(tmp_path):
 
     from playwright.sync_api import sync_playwright
 
-    from services.bus.sessions import free_port
-
     OUTPUT.mkdir(exist_ok=True)
-    zport, aport = free_port(), free_port()
-    up = subprocess.Popen(
-        [sys.executable, "-m", "services", "up", "--scenario", "oil_patch", "--zenoh-port", str(zport),
-         "--api-port", str(aport), "--db", str(tmp_path / "s.sqlite"), "--rrd", str(tmp_path / "s.rrd")],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )  # fmt: skip
-    url = f"http://127.0.0.1:{aport}/"
+    up, url, aport = _start_up(["--scenario", "oil_patch"], tmp_path, "health", 60)
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            try:
-                urllib.request.urlopen(url + "health", timeout=2).close()
-                break
-            except OSError:
-                time.sleep(0.2)
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
             page = browser.new_page(viewport={"width": 1280, "height": 800})
@@ -153,7 +161,9 @@ def test_overview_on_the_real_stack(tmp_path):
             page.wait_for_selector(f'{tile}[data-condition="very_low"], {tile}[data-condition="low"]', timeout=30_000)
             since = float(page.get_attribute(tile, "data-condition-since"))
             print(f"\ntile low at programme time {since:.3f} s (oil from 5.05 s)")
-            assert 5.05 <= since <= 6.05
+            # up repeats the 10 s programme (its times running on): a page that opens late on a
+            # busy machine meets a later oil patch, 5.05 s into a later repetition
+            assert 5.05 <= since % 10.0 <= 6.05
             page.wait_for_selector("#alarms tbody tr", timeout=5000)
             assert "rig/axle1" in page.locator("#alarms tbody tr").first.inner_text()
             page.screenshot(path=str(OUTPUT / "overview-stack.png"), full_page=True)
@@ -228,29 +238,12 @@ def test_the_line_map_on_the_page_from_a_vehicle_line(tmp_path):
     line's strip, with its row in the table, without a reload."""
     import signal
     import subprocess
-    import sys
 
     from playwright.sync_api import sync_playwright
 
-    from services.bus.sessions import free_port
-
     OUTPUT.mkdir(exist_ok=True)
-    zport, aport = free_port(), free_port()
-    up = subprocess.Popen(
-        [sys.executable, "-m", "services", "up", "--vehicle-scenario", "vehicle_autumn", "--set", "duration=25",
-         "--zenoh-port", str(zport), "--api-port", str(aport), "--db", str(tmp_path / "line.sqlite"),
-         "--rrd", str(tmp_path / "line.rrd")],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )  # fmt: skip
-    url = f"http://127.0.0.1:{aport}/"
+    up, url, _ = _start_up(["--vehicle-scenario", "vehicle_autumn", "--set", "duration=25"], tmp_path, "line", 120)
     try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:
-            try:
-                urllib.request.urlopen(url + "line", timeout=2).close()
-                break
-            except OSError:
-                time.sleep(0.2)
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
             page = browser.new_page(viewport={"width": 1280, "height": 900})

@@ -54,7 +54,6 @@ class VehicleWorker:
         route = load_vehicle_scenario(config.vehicle_route) if config.vehicle_route else None
         self.model = route.vehicle if route is not None else load_vehicle()
         self._route = (route.gradient_positions, route.gradients, route.start_position) if route else (None, None, None)
-        self.axle = f"{bus.CAR}"  # the service's books file this worker under its key's axle
         self.stats = AxleStats()
         self.tracker = bus.SequenceTracker()
         self.last_batch_at = math.inf
@@ -70,6 +69,7 @@ class VehicleWorker:
         self.events = EventPublisher(session, vehicle, bus.CAR)
         self._seq: dict[str, int] = {}
         self._next_status_t = -math.inf
+        self._last_t, self._unreported = -math.inf, False
 
     def _reset(self) -> None:
         g_pos, g_val, start = self._route
@@ -120,13 +120,19 @@ class VehicleWorker:
         self._publish(now_t, last, car, axles, tq[:, 0])
         if self.config.control:
             self._command(now_t, cols, last)
+        self._last_t, self._unreported = now_t, True
         if now_t >= self._next_status_t:
             self._next_status_t = now_t + STATUS_PERIOD
-            self.pub_status.put(bus.encode_message(
-                "status", self.name, bus.CAR, self._next("status"), t=now_t, state="estimating", role="estimator",
-                batches=self.stats.batches, samples=self.stats.samples, lost=self.tracker.lost,
-                duplicates=self.tracker.duplicates, out_of_order=self.tracker.out_of_order,
-                malformed=self.stats.malformed, epochs=self.tracker.epochs))  # fmt: skip
+            self._status(now_t)
+
+    def _status(self, t: float) -> None:
+        """What this worker has taken in, up to the sample at t (accounting, soak tests)."""
+        self._unreported = False
+        self.pub_status.put(bus.encode_message(
+            "status", self.name, bus.CAR, self._next("status"), t=t, state="estimating", role="estimator",
+            batches=self.stats.batches, samples=self.stats.samples, lost=self.tracker.lost,
+            duplicates=self.tracker.duplicates, out_of_order=self.tracker.out_of_order,
+            malformed=self.stats.malformed, epochs=self.tracker.epochs))  # fmt: skip
 
     def _publish(self, t: float, last: dict, car: dict, axles: dict, torque: np.ndarray) -> None:
         speed, speed_std = car["speed"][0], car["speed_std"][0]
@@ -197,7 +203,9 @@ class VehicleWorker:
             self.stats.commands += 1
 
     def flush_status(self) -> None:
-        pass  # the vehicle's status goes with every STATUS_PERIOD of its batches
+        """The final books once the car has gone quiet (its last batch seldom ends a period)."""
+        if self._unreported:
+            self._status(self._last_t)
 
     def close(self) -> None:
         for p in (*self.pubs.values(), self.pub_car, *self.pub_command.values(), *self.pub_alarm.values(),

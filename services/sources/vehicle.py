@@ -21,7 +21,7 @@ import numpy as np
 import zenoh
 
 from adhesion.vehicle import N_AXLES
-from adhesion.vehicle_control import AxleLimiterSettings
+from adhesion.vehicle_control import safe_torque_limit
 from adhesion.vehicle_sim import VehicleSimulator, load_vehicle_scenario
 from services import bus
 from services.bus.auth import CommandKey, key_from
@@ -53,7 +53,7 @@ class VehicleSource:
         self.stats = SourceStats()
         veh = self.scenario.vehicle
         drive_max = veh.motor.torque_limit
-        safe = AxleLimiterSettings().safe_mu * veh.static_axle_load * veh.axle.wheel_radius / veh.axle.gear_ratio
+        safe = safe_torque_limit(veh)
         self.gates = [CommandGate(config.vehicle, f"axle{k}", config.accept_commands_from, self.stats,
                                   config.command_key, drive_max, safe, config.command_timeout,
                                   config.max_command_age, on_change=self._event)
