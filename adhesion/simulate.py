@@ -633,6 +633,7 @@ class Simulator:
 
     def metadata(self) -> dict[str, str]:
         sc = self.scenario
+        resistance = np.asarray(sc.load_resistance.values, float).tolist()
         return {
             "scenario": sc.name,
             "rig": sc.rig.name,
@@ -640,6 +641,10 @@ class Simulator:
             "seed": str(sc.seed),
             "source": "adhesion simulator",
             **({"plant_departure": sc.plant.describe()} if sc.plant.any else {}),
+            # the test's set-up, as its experimenter knows it: the generator's load resistance
+            # (where it is the only load and held through the run)
+            **({"load_resistance": repr(float(resistance[0]))} if len(set(resistance)) == 1 and not any(
+                np.asarray(sc.grade.values, float)) else {}),
         }
 
     def energy_balance(self) -> dict[str, float]:

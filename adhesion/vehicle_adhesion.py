@@ -3,21 +3,12 @@
 On the car's speed estimate (adhesion.estimators.vehicle_speed) each axle's state follows from
 its own signals:
 
-- **creepage** from its wheel's speed and the car's, its sigma from the speed's;
-- **adhesion used**, mu_used = F / N: the force at the rail from the drive's torque estimate
-  less the axle's own angular acceleration, over the axle's load (the weight shifted by the
-  traction, adhesion.vehicle.axle_loads, lagged by the suspension);
-- **mu0**, as the data allow (``../shared/reference/IDENTIFIABILITY.md``): while the axle adheres
-  the contact carries at least mu_used and says no more (a lower bound; mu0 ``unknown``); once
-  it slips (creepage beyond ``slip_creepage`` and three sigma) the friction is saturated, the
-  force gives mu(w) at the slip velocity w, and mu0 = mu(w) / ((1 - D) e^(-B w) + D) over the
-  admissible D: an interval, narrow at the onset of a slip (w small), wide in gross slip.
+- **creepage**, **adhesion used** (mu_used = F / N) and **mu0** by adhesion.contact_state's
+  formulas: the force at the rail from the drive's torque estimate less the axle's own angular
+  acceleration, the axle's load the weight shifted by the traction (adhesion.vehicle.axle_loads,
+  lagged by the suspension); mu0 a lower bound while the axle adheres, an interval once it slips.
 
-The condition follows the mu0 interval (detect.ConditionSettings' thresholds): ``low`` or
-``very_low`` only where the whole interval lies there, ``unknown`` where it spans bands (in
-gross slip, mostly). **Low adhesion**, what traction and braking meet, is told apart: an axle
-that slips and finds friction mu(w) (2 sigma) below a wet rail's (``wet_above``), whatever
-mu0 is. :func:`low_adhesion_stretches` turns the low adhesion of all axles into stretches of
+:func:`low_adhesion_stretches` turns the low adhesion of all axles into stretches of
 the line (start and end positions, the friction found, which axles and when): the map.
 """
 
@@ -28,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from adhesion.contact import polach_creep_force
+from adhesion.contact_state import CONTACT_OUTPUTS, contact_state
 from adhesion.detect import ConditionSettings
 from adhesion.plant import P_STIFF, plant_parameters
 from adhesion.tables import check_fields, spec
@@ -43,6 +34,7 @@ class VehicleAdhesionSettings:
     residual_ratio_high: float = spec(0.7, unit="-", gt=0.0, le=1.0)  # ... of a contaminant
     force_relative_std: float = spec(0.05, unit="-", ge=0.0)  # of the drive's torque and the axle's inertia terms
     load_relative_std: float = spec(0.03, unit="-", ge=0.0)  # of an axle's load (the car's payload)
+    friction_decay_factor: float = spec(2.0, unit="-", ge=1.0)  # B of a contaminant within x/ this of the file's
     rate: float = spec(100.0, unit="Hz", gt=0.0)  # of the estimates (each the mean of its block of samples)
     merge_gap: float = spec(30.0, unit="m", ge=0.0)  # low-adhesion events closer than this are one stretch
 
@@ -50,9 +42,7 @@ class VehicleAdhesionSettings:
         check_fields(self, "vehicle_adhesion")
 
 
-AXLE_OUTPUTS = ("creepage", "creepage_std", "mu_used", "mu_used_std", "slipping", "mu_slip_low", "mu_slip_high",
-                "low_adhesion", "mu0", "mu0_low", "mu0_high", "condition", "creep_force", "position",
-                "position_std")  # fmt: skip
+AXLE_OUTPUTS = (*CONTACT_OUTPUTS, "position", "position_std")
 
 
 def _blocks(x: np.ndarray, m: int) -> np.ndarray:
@@ -60,18 +50,6 @@ def _blocks(x: np.ndarray, m: int) -> np.ndarray:
     n = len(x)
     edges = np.arange(0, n, m)
     return np.add.reduceat(x, edges) / np.diff(np.append(edges, n))
-
-
-def _classify(low: np.ndarray, high: np.ndarray, c: ConditionSettings) -> np.ndarray:
-    """The condition whose band holds the whole interval [low, high] (high NaN: no upper bound)."""
-    out = np.full(low.shape, "unknown", dtype=object)
-    bounded = np.isfinite(high)
-    out[bounded & (high < c.low_above)] = "very_low"
-    out[bounded & (high < c.wet_above) & (low >= c.low_above)] = "low"
-    out[bounded & (high < c.wet_above) & (low < c.low_above) & (high >= c.low_above)] = "low"  # low or very low
-    out[bounded & (low >= c.wet_above) & (high < c.dry_above)] = "wet"
-    out[np.isfinite(low) & (low >= c.dry_above)] = "dry"  # carries more than a wet rail can
-    return out
 
 
 def lagged_loads(forces, s, vehicle: Vehicle, gradient_positions, gradients, dt: float,
@@ -139,48 +117,21 @@ def axle_states(vehicle: Vehicle, w_m, torque, wdot, loads, car: dict, settings:
     accelerations [rad/s^2] and axle loads [N], on the car's speed, position and their sigmas
     (``car``, arrays of n); the same formulas for a recording (axle_adhesion) and a live batch."""
     settings = settings or VehicleAdhesionSettings()
-    conditions = conditions or ConditionSettings()
     r_gear = vehicle.axle.wheel_radius / vehicle.axle.gear_ratio
     j_eq = vehicle.axle_rig.equivalent_inertia
     v, v_std, s = car["speed"], car["speed_std"], car["position"]
     forces = rail_forces(vehicle, torque, wdot)
-    p = plant_parameters(vehicle.axle_rig)
-    creep = vehicle.creep
-    d_lo, d_hi = settings.residual_ratio_low, settings.residual_ratio_high
+    stiffness = plant_parameters(vehicle.axle_rig)[P_STIFF]
     out = {}
     for k in range(N_AXLES):
-        w = w_m[k] * r_gear
-        mean = np.maximum(0.5 * np.abs(w + v), 0.01)
-        gamma = (w - v) / mean
-        gamma_std = np.abs(4.0 * w / np.maximum((w + v) ** 2, 1e-4)) * v_std
-        mu_used = forces[k] / loads[k]
-        scale = (np.abs(torque[k]) + np.abs(j_eq * wdot[k])) / r_gear
-        mu_std = np.hypot(settings.force_relative_std * scale / loads[k], settings.load_relative_std * mu_used)
-        slipping = ((np.abs(gamma) > settings.slip_creepage) & (np.abs(gamma) > 3.0 * gamma_std)
-                    & (np.abs(w - v) > settings.slip_velocity))  # fmt: skip
-        # friction at the slip: the force over the load, over the curve's shape there (near 1 past the peak)
         n_contact = loads[k] / vehicle.axle.contacts
-        mu_abs = np.maximum(np.abs(mu_used), 1e-4)
-        shape = np.abs(polach_creep_force(gamma, mean, mu_abs, 1.0, n_contact, p[P_STIFF] *
-                                          (n_contact / vehicle.axle_rig.mass.normal_force) ** (2 / 3),
-                                          creep.k_a, creep.k_s, 0.0)) / (mu_abs * n_contact)  # fmt: skip
-        shape = np.clip(shape, 0.5, 1.0)
-        decay = np.exp(-creep.friction_decay * np.abs(gamma) * mean)
-        mu_w_lo = np.maximum(mu_abs - 2 * mu_std, 0.0) / shape
-        mu_w_hi = (mu_abs + 2 * mu_std) / shape
-        mu0_low = np.where(slipping, mu_w_lo / ((1 - d_hi) * decay + d_hi), np.maximum(mu_abs - 2 * mu_std, 0.0))
-        mu0_high = np.where(slipping, mu_w_hi / ((1 - d_lo) * decay + d_lo), np.nan)
-        mu0 = np.where(slipping, np.sqrt(mu0_low * mu0_high), np.nan)  # the interval's geometric middle
-        out[k + 1] = {
-            "creepage": gamma, "creepage_std": gamma_std, "mu_used": mu_used, "mu_used_std": mu_std,
-            "slipping": slipping, "mu_slip_low": np.where(slipping, mu_w_lo, np.nan),
-            "mu_slip_high": np.where(slipping, mu_w_hi, np.nan),
-            # the friction the slipping wheel found is below a wet rail's, however mu0 splits it
-            "low_adhesion": slipping & (mu_w_hi < conditions.wet_above),
-            "mu0": mu0, "mu0_low": mu0_low, "mu0_high": mu0_high,
-            "condition": _classify(mu0_low, mu0_high, conditions), "creep_force": forces[k] / vehicle.axle.contacts,
-            "position": s - vehicle.axle_offsets[k], "position_std": car["position_std"],
-        }  # fmt: skip
+        a = contact_state(w_m[k] * r_gear, v, v_std, forces[k], (np.abs(torque[k]) + np.abs(j_eq * wdot[k])) / r_gear,
+                          loads[k], vehicle.axle.contacts,
+                          stiffness * (n_contact / vehicle.axle_rig.mass.normal_force) ** (2 / 3), vehicle.creep,
+                          settings, conditions)  # fmt: skip
+        a["position"] = s - vehicle.axle_offsets[k]
+        a["position_std"] = car["position_std"]
+        out[k + 1] = a
     return out
 
 

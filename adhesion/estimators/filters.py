@@ -130,6 +130,9 @@ class EstimatorSettings:
     mu0_min: float = spec(0.005, unit="-", gt=0.0)
     mu0_max: float = spec(1.2, unit="-", gt=0.0)
     load_max: float = spec(500.0, unit="N m", gt=0.0)  # bound of the load estimate
+    # the generator's load resistance where the test set it and the recording does not say
+    # (metadata load_resistance); z3 then tells the roller's speed from the load read by its law
+    load_resistance: float | None = spec(None, unit="ohm", ge=0.0, finite=False)
     inverter_rate: float = spec(10_000.0, unit="Hz", gt=0.0)  # voltage updates of the inverter (held between)
     # steps of the filter: at most this often, each taking the samples since the last as a block
     # (loops.run_batch, steps.block_measurement); the rows between hold its outputs (None: every sample)

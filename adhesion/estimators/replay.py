@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from adhesion.contact_state import SlipFrictionSettings
 from adhesion.detect import UNKNOWN, UNSURE, ConditionClassifier, ConditionSettings, certainty_words, condition_words
 from adhesion.estimators.filters import (
     CHANNEL_COLUMN,
@@ -18,6 +19,7 @@ from adhesion.estimators.filters import (
     measurement_variances,
 )
 from adhesion.estimators.model import CH_T_LOAD, CH_THETA_R, CH_W_R, N_CH
+from adhesion.estimators.roller_speed import RollerSpeedSettings, adhesion_without_roller
 from adhesion.estimators.steps import (
     DERIVED_NAMES,
     N_OUT,
@@ -30,6 +32,7 @@ from adhesion.estimators.steps import (
     O_NIS,
     O_NIS_WINDOW,
     O_REJECTED,
+    O_T_E,
 )
 from adhesion.params import ParameterError, Rig
 from adhesion.recording import REQUIRED_SAMPLE_COLUMNS, Recording, RecordingError
@@ -150,6 +153,20 @@ def estimate_recording(
     report.faults = int(np.count_nonzero(out[:, O_FAULT]))
     degraded = CH_W_R not in MEASUREMENT_SETS[settings.measurements]
     ordered = _estimate_columns(t, out, every, ConditionClassifier(conditions), degraded)
+    if degraded:
+        load_resistance = recording_load_resistance(rec, settings)
+        # the filter's torque from the currents, but during its warm-up (its first estimates
+        # are not yet its best) the drive's own command where the recording has it
+        torque = out[:, O_T_E].copy()
+        if rec.measured("t_e_command"):
+            warm = t < t[0] + settings.warmup
+            torque[warm] = np.asarray(rec["t_e_command"], float)[warm]
+        without = adhesion_without_roller(
+            t, np.asarray(rec["omega_motor"], float), torque,
+            np.asarray(rec["t_load"], float) if rec.measured("t_load") else None, rig,
+            RollerSpeedSettings(load_resistance=load_resistance), RIG_SLIP_FRICTION, conditions)  # fmt: skip
+        without["slipping"] = held_for(np.asarray(without["slipping"], bool), int(round(SLIP_HOLD / dt)))
+        apply_without_roller(ordered, without, every, settings.mu0_prior_std)
     meta = dict(rec.metadata)
     meta.update(
         {
@@ -158,10 +175,89 @@ def estimate_recording(
             "measurements": settings.measurements,
             "roller_angle_from_counts": str(counts),
             "nan_samples": str(report.nan_samples),
-            "degraded": "no roller speed: condition withheld" if degraded else "",
+            "degraded": WITHOUT_ROLLER if degraded else "",
         }
     )
     return Recording(ordered, meta), report
+
+
+WITHOUT_ROLLER = ("no roller speed: the roller's from the motor's side and the load (estimators.roller_speed); "
+                  "mu0 and the condition only where the wheel slips")  # fmt: skip
+
+
+SLIP_HOLD = 0.02  # s a slip must last to be read (a wheelset's torsion rings at tens of hertz)
+
+
+def held_for(flag: np.ndarray, samples: int) -> np.ndarray:
+    """flag where it has held for at least ``samples`` samples in a row."""
+    if samples <= 1 or not flag.any():
+        return flag
+    run = np.zeros(len(flag), dtype=np.int64)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], flag.astype(np.int8), [0]])))
+    for i0, i1 in zip(edges[::2], edges[1::2], strict=True):
+        run[i0:i1] = np.arange(1, i1 - i0 + 1)
+    return run >= samples
+
+
+# a rig's normal force is set, not measured: 10 % (as the UKF's mu0_std carries it)
+RIG_SLIP_FRICTION = SlipFrictionSettings(load_relative_std=0.10)
+
+
+def recording_load_resistance(rec: Recording, settings: EstimatorSettings) -> float | None:
+    """The generator's load resistance [ohm] of the test: the recording's metadata, else the
+    settings' (None: not known)."""
+    text = rec.metadata.get("load_resistance")
+    if text is None:
+        return settings.load_resistance
+    try:
+        value = float(text)
+    except ValueError:
+        raise ParameterError(f"metadata load_resistance: a number of ohms (inf: disconnected), got {text!r}") from None
+    if not value >= 0.0:
+        raise ParameterError(f"metadata load_resistance: at least 0 ohm, got {text!r}")
+    return value
+
+
+def band_codes(mu0: np.ndarray, settings: ConditionSettings | None = None) -> np.ndarray:
+    """The band of each mu0 (detect.CONDITIONS' order: dry, wet, low, very low); NaN: -1."""
+    s = settings or ConditionSettings()
+    mu0 = np.asarray(mu0, float)
+    codes = np.select([mu0 > s.dry_above, mu0 > s.wet_above, mu0 > s.low_above], [0, 1, 2], 3)
+    return np.where(np.isfinite(mu0), codes, -1)
+
+
+def apply_without_roller(cols: dict, without: dict, every: int, prior_std: float) -> None:
+    """Estimate columns of z3 from adhesion_without_roller's: the roller's speed and the creepage
+    with their sigmas; the creep force and mu from the motor's side (mu the adhesion used); mu0
+    as its interval allows: where the wheel slips, the interval's middle
+    (its sigma half the way to the upper end, so 2 sigma spans it) and the condition the whole
+    interval lies in; where it adheres, the filter's mu0, as unknown (its sigma at least the prior)."""
+    keep = slice(None, None, every)
+    slipping = np.asarray(without["slipping"], bool)[keep]
+    low, high = without["mu0_low"][keep], without["mu0_high"][keep]
+    middle = without["mu0"][keep]
+    cols["omega_roller"] = without["omega_roller"][keep]
+    cols["creepage"] = without["creepage"][keep]
+    # the filter's mu and creep force follow its own creepage, which drifts without the roller:
+    # the force from the motor's side instead, and the adhesion it uses
+    cols["creep_force"] = without["creep_force"][keep]
+    cols["mu"] = np.abs(without["mu_used"][keep])
+    cols["mu_std"] = without["mu_used_std"][keep]
+    cols["mu0"] = np.where(slipping, middle, cols["mu0"])
+    cols["mu0_std"] = np.where(slipping, 0.5 * (high - middle), np.maximum(cols["mu0_std"], prior_std))
+    words = np.where(slipping, without["condition"][keep], "unknown").astype(object)
+    # definite where the whole interval lies in one band; "low" across low and very low is not
+    one_band = band_codes(low) == band_codes(high)
+    certainty = np.where(words == "unknown", "unknown", np.where(one_band, "definite", "uncertain")).astype(object)
+    # mu0 spans bands but the friction the slip found is below a wet rail's: low, uncertain
+    low_adhesion = np.asarray(without["low_adhesion"], bool)[keep] & (words == "unknown")
+    words[low_adhesion], certainty[low_adhesion] = "low", "uncertain"
+    cols["condition"], cols["certainty"] = words, certainty
+    cols["omega_roller_std"] = without["omega_roller_std"][keep]
+    cols["creepage_std"] = without["creepage_std"][keep]
+    cols["mu0_low"] = low
+    cols["mu0_high"] = np.where(slipping, high, np.nan)
+    cols["wheel_slipping"] = slipping.astype(np.int64)
 
 
 def _run_over(est: KalmanEstimator, z, r, u, t, counts: bool, warmup: float, prior_std: float, progress,
