@@ -125,7 +125,7 @@ def test_ch4_5_accuracy_and_response(ch4_5, measurements):
 def test_z3_gives_the_roller_speed_from_the_motor_and_the_load():
     # thesis 5.4: without the roller speed its z3 filter wanders away; the replay's roller speed
     # comes from the motor's side and the generator's law instead (tests/test_roller_speed.py)
-    sc = load_scenario("ch5_base", {"load": {"case": 2}, "duration": 15.0})
+    sc = load_scenario("ch5_base", {"load": {"case": 3}, "duration": 15.0})
     rec = simulate(sc)
     est1, _, s1 = run(sc, rec, measurements="z1")
     est3, _, s3 = run(sc, rec, measurements="z3")
@@ -135,9 +135,8 @@ def test_z3_gives_the_roller_speed_from_the_motor_and_the_load():
     assert np.sqrt(np.mean(err1**2)) < 0.01  # rad/s
     # within the creepage an adhering wheel may have (its range, not its value, is known)
     assert np.sqrt(np.mean(err3**2)) < 0.025 * np.mean(rec["true_omega_roller"])
-    # covered but for the second after a speed step, where the roller, integrated on a torque
-    # estimate that errs in the transient, overshoots (README, "The rig without its roller")
-    assert np.mean(np.abs(err3) <= 2 * est3["omega_roller_std"][after]) > 0.85
+    # (case 2 covers less: README, "The rig without its roller", benchmarks/z3_eval.py)
+    assert np.mean(np.abs(err3) <= 2 * est3["omega_roller_std"][after]) > 0.95
     # mostly adhering: mu0 told only where the wheel slipped, and then rightly
     definite = est3["certainty"] == "definite"
     assert definite.mean() < 0.05

@@ -18,15 +18,20 @@ differentiated), m the error of the torque's scale, and
   it a and b are learnt while the wheel adheres (a reading beyond the gate then is the load
   changing on its own: a gradient set anew), and a load that does not depend on the speed
   (b near 0) tells nothing, as it must;
-- **adhesion**: while the wheel adheres, w_m r / i = R_r w_r (1 + c), c the creepage (a
-  Gauss-Markov state of good adhesion's spread): a measurement gated by its innovation, so a
-  slip (the wheel running away from the roller's balance) is refused. After RELOCK_AFTER
-  refused while the gap holds steady and the load model does not contradict the wheel, the
-  filter admits it is off and takes it again.
+- **adhesion**: while the wheel adheres, w_m r / i = R_r w_r (1 + c). The creepage c of an
+  adhering wheel lies between the file's curve's linear part (any mu0) and the peak of the
+  softest curve that just carries the force (mu0 = mu_used, the least falling friction of a
+  contaminant); c = low + f (high - low), and the state is f, the creepage's place in that
+  range: slow (where a curve puts an adhering wheel stays put from one force to the next), its
+  prior the range's middle with a sigma of RANGE_SPREAD. So the range's systematic is carried
+  across operating points rather than averaged away. The link is refused while the wheel runs
+  away from the locked pair's acceleration (the slip test) or beyond the gate; after a slip it
+  is taken back within the creepage's spread, or after RELOCK_AFTER of a steady gap that the
+  load does not contradict (the filter then admits it was off).
 
 In a slip the roller's speed rests on the balance and the load, its sigma growing as they
 allow; the creepage is then told (several per cent against a sigma of a few tenths), while in
-adhesion it is known no better than the creepage offset's spread, and mu0 follows
+adhesion it is known no better than its range, and mu0 follows
 adhesion.contact_state's rules (a lower bound in adhesion, an interval in a slip). A wheel that
 slips from the first sample on, with no load that depends on the speed, cannot be told from
 one that adheres: nothing in the signals separates them.
@@ -52,14 +57,14 @@ from adhesion.tables import check_fields, spec
 X_WM, X_WR, X_F, X_C, X_M, X_A, X_B, N_X = range(8)
 (K_J_R, K_R_R, K_RW_GEAR, K_J_EQ, K_GEAR_R, K_TORQUE_STD, K_FORCE_WALK, K_CREEP_STD, K_CREEP_TAU, K_WM_STD,
  K_LINK_STD, K_LOAD_ABS, K_LOAD_REL, K_GATE, K_STEADY, K_A_WALK, K_B_WALK, K_M_WALK, K_USE_LOAD, K_A_MARGIN,
- K_LIN_SLOPE, K_FN, K_STIFF, K_KA, K_KS, K_DECAY, K_D_HIGH, K_CONTACTS, N_K) = range(29)  # fmt: skip
+ K_LIN_SLOPE, K_FN, K_STIFF, K_KA, K_KS, K_DECAY, K_D_HIGH, K_CONTACTS, K_ROLLER_Q, N_K) = range(30)  # fmt: skip
 # Polach's reduction factors of the softest contaminant's curve (k_A, k_S of the file are the stiffest)
 SOFT_K_A, SOFT_K_S = 0.6, 0.2
 OUT_NAMES = ("omega_roller", "omega_roller_std", "omega_motor", "force", "force_std", "load_offset", "load_slope",
              "load_slope_std", "torque_scale_error", "wheel_used", "force_smooth")  # fmt: skip
 N_OUT = len(OUT_NAMES)
 (M_REFUSED_TIME, M_LAST_T, M_GAP, M_GAP_SLOPE, M_WHEEL1, M_WHEEL2, M_LOCK1, M_LOCK2, M_LOW, M_HIGH, M_COUNT,
- M_FORCE1, M_FORCE2, M_MIDDLE, N_MEMORY) = range(15)  # fmt: skip
+ M_FORCE1, M_FORCE2, N_MEMORY) = range(14)  # fmt: skip
 FORCE_SMOOTHING = 0.005  # s, each of two stages: the rims' force as adhesion reads it (the state is a random walk)
 MAX_ADHESION_CREEPAGE = 0.05  # beyond, a wheel slips whatever the curve (and at a crawl the peak runs off)
 # the creepage's sigma per width of its range: its ends within 1.5 sigma of the middle (a
@@ -81,10 +86,13 @@ GAP_SMOOTHING = 0.05  # s, of the wheel-roller gap whose slope tells a steady ga
 class RollerSpeedSettings:
     """The filter's noise model (units as named)."""
 
-    creepage_std: float = spec(0.002, unit="-", gt=0.0)  # of the creepage at no force (the radii's tolerance)
-    creepage_time: float = spec(10.0, unit="s", gt=0.0)  # correlation time of the creepage's offset in its range
+    creepage_std: float = spec(0.002, unit="-", gt=0.0)  # of the creepage beside its range (the radii's tolerance)
+    creepage_time: float = spec(100.0, unit="s", gt=0.0)  # correlation time of the creepage's place in its range
     torque_relative_std: float = spec(0.1, unit="-", ge=0.0)  # of the drive's torque estimate (its scale: m)
     torque_std: float = spec(0.05, unit="N m", ge=0.0)  # white, of the drive's torque
+    # what the roller's balance misses (drag, the torque estimate's own errors, a shaft's
+    # twist): a torque density on it, that its speed's sigma grows by while the wheel slips
+    roller_torque_density: float = spec(0.2, unit="N m/sqrt(Hz)", ge=0.0)
     torque_scale_walk: float = spec(0.01, unit="1/sqrt(s)", ge=0.0)  # of m (the motor heating, its load)
     force_walk: float = spec(2000.0, unit="N/sqrt(s)", gt=0.0)  # how fast the rims' force may change
     link_std: float = spec(0.01, unit="rad/s", gt=0.0)  # of the adhesion link, beyond the creepage
@@ -129,6 +137,7 @@ def filter_constants(rig: Rig, settings: RollerSpeedSettings) -> np.ndarray:
     k[K_A_WALK] = settings.load_walk * settings.drag_std
     k[K_B_WALK] = settings.load_walk
     k[K_M_WALK] = settings.torque_scale_walk
+    k[K_ROLLER_Q] = (settings.roller_torque_density / rig.mass.roller_inertia) ** 2
     # the load's reading tells the speed by the generator's law, where there is one to use
     b = rig.load.torque_coefficient(settings.load_resistance) if settings.load_resistance is not None else 0.0
     k[K_USE_LOAD] = 1.0 if settings.use_load and b > 0.0 else 0.0
@@ -184,22 +193,17 @@ def _propagate(x, P, dt, t_e, t_load, state, k):
         F[X_WR, X_WR] -= dt * x[X_B] / k[K_J_R]
         F[X_WR, X_A] = -dt / k[K_J_R]
         F[X_WR, X_B] = -dt * w_r / k[K_J_R]
-    # the creepage: the middle of the range the force allows (its sign), followed at once, and
-    # an offset from it, Gauss-Markov and slow (where in the range a curve puts it stays put)
-    low, high = _creepage_range(x, state, k)
-    middle = math.copysign(0.5 * (low + high), state[M_FORCE2] if np.isfinite(state[M_FORCE2]) else force)
-    spread = k[K_CREEP_STD] ** 2 + (RANGE_SPREAD * (high - low)) ** 2
-    previous = state[M_MIDDLE] if np.isfinite(state[M_MIDDLE]) else middle
-    state[M_MIDDLE] = middle
+    # the creepage's place in the range the force allows: a fraction f, slow Gauss-Markov about
+    # the middle (where a curve puts an adhering wheel stays put from one force to the next)
+    _creepage_range(x, state, k)
     decay = math.exp(-dt / k[K_CREEP_TAU])
-    x[X_C] = middle + decay * (x[X_C] - previous)
-    shift = middle - previous  # that the creepage followed the force as the middle did is not certain
+    x[X_C] = 0.5 + decay * (x[X_C] - 0.5)
     F[X_C, X_C] = decay
     Pn = F @ P @ F.T
     Pn[X_WM, X_WM] += (k[K_TORQUE_STD] / k[K_J_EQ]) ** 2 * dt
+    Pn[X_WR, X_WR] += k[K_ROLLER_Q] * dt
     Pn[X_F, X_F] += k[K_FORCE_WALK] ** 2 * dt
-    # the creepage's spread about the middle of what the force allows: its base and RANGE_SPREAD
-    Pn[X_C, X_C] += spread * (1.0 - decay * decay) + shift * shift
+    Pn[X_C, X_C] += RANGE_SPREAD**2 * (1.0 - decay * decay)
     Pn[X_M, X_M] += k[K_M_WALK] ** 2 * dt
     Pn[X_A, X_A] += k[K_A_WALK] ** 2 * dt
     Pn[X_B, X_B] += (k[K_B_WALK] * max(abs(x[X_B]), 0.1)) ** 2 * dt
@@ -220,7 +224,7 @@ def _load_update(x, P, t_load, k):
 
 
 @njit(cache=True, error_model="numpy")
-def _load_agrees(x, P, w_wheel, t_load, k):
+def _load_agrees(x, P, w_wheel, t_load, state, k):
     """Whether the load model leaves the roller at w_wheel possible (3 sigma), or cannot tell."""
     b = x[X_B]
     if not np.isfinite(t_load) or k[K_USE_LOAD] == 0.0 or b * b < 9.0 * P[X_B, X_B]:
@@ -228,7 +232,8 @@ def _load_agrees(x, P, w_wheel, t_load, k):
     w_load = (t_load - x[X_A]) / b
     sd = k[K_LOAD_ABS] + k[K_LOAD_REL] * abs(t_load)
     var = (P[X_A, X_A] + w_load * w_load * P[X_B, X_B] + 2.0 * w_load * P[X_A, X_B] + sd * sd) / (b * b)
-    return abs(w_wheel - w_load) < 3.0 * math.sqrt(var + P[X_C, X_C] * w_wheel * w_wheel)
+    width = state[M_HIGH] - state[M_LOW]
+    return abs(w_wheel - w_load) < 3.0 * math.sqrt(var + P[X_C, X_C] * (w_wheel * width) ** 2)
 
 
 @njit(cache=True, error_model="numpy")
@@ -256,12 +261,21 @@ def _creepage_range(x, state, k):
 
 @njit(cache=True, error_model="numpy")
 def prime(x, P, state, k):
-    """Before the first sample: the creepage anywhere an adhering wheel's may be, whatever the
-    first torque reads (a filter's first estimates may not be its best)."""
-    state[M_MIDDLE] = x[X_C] = math.copysign(0.5 * MAX_ADHESION_CREEPAGE, x[X_F])
+    """Before the first sample: the creepage anywhere in its range (the fraction f at its middle)."""
+    _creepage_range(x, state, k)
+    x[X_C] = 0.5
     P[X_C, :] = 0.0
     P[:, X_C] = 0.0
-    P[X_C, X_C] = k[K_CREEP_STD] ** 2 + (RANGE_SPREAD * MAX_ADHESION_CREEPAGE) ** 2
+    P[X_C, X_C] = RANGE_SPREAD**2
+
+
+@njit(cache=True, error_model="numpy")
+def _creepage_of(x, state):
+    """The creepage (signed) the fraction f gives in the current range, and d creepage / d f."""
+    force = state[M_FORCE2] if np.isfinite(state[M_FORCE2]) else x[X_F]
+    sign = -1.0 if force < 0.0 else 1.0
+    width = state[M_HIGH] - state[M_LOW]
+    return sign * (state[M_LOW] + x[X_C] * width), sign * width
 
 
 @njit(cache=True, error_model="numpy")
@@ -289,14 +303,16 @@ def _link_update(x, P, runaway, t_load, dt, state, k):
     """Adhesion: the wheel's rim at the roller's surface within the creepage, unless the wheel
     runs away. 1.0 if taken."""
     ratio = k[K_RW_GEAR] / k[K_R_R]
-    gain = 1.0 + x[X_C]
+    creepage, slope = _creepage_of(x, state)
+    gain = 1.0 + creepage
     H = np.zeros(N_X)
     H[X_WM] = ratio
     H[X_WR] = -gain
-    H[X_C] = -x[X_WR]
+    H[X_C] = -x[X_WR] * slope
     gap = ratio * x[X_WM] - gain * x[X_WR]
     nu = -gap
-    r = k[K_LINK_STD] ** 2
+    # the link's own noise and the creepage's base (the radii's tolerance)
+    r = k[K_LINK_STD] ** 2 + (k[K_CREEP_STD] * x[X_WR]) ** 2
     # the gap's slope (of its smoothed value): steady in adhesion and in a settled slip alike
     if not np.isfinite(state[M_GAP]):
         state[M_GAP], state[M_GAP_SLOPE] = gap, 0.0
@@ -312,17 +328,13 @@ def _link_update(x, P, runaway, t_load, dt, state, k):
     # share of the speed, however wide the roller's sigma has grown (else by the relock below):
     # a wheel still slipping may, for an instant, accelerate as the locked pair would
     retake = min(P[X_WR, X_WR], (RETAKE_SHARE * x[X_WR]) ** 2 + RETAKE_FLOOR**2)
-    near = not consider or nu * nu < k[K_GATE] * (r + P[X_C, X_C] * x[X_WR] ** 2 + retake)
+    near = not consider or nu * nu < k[K_GATE] * (r + P[X_C, X_C] * (x[X_WR] * slope) ** 2 + retake)
     accepted = not runaway and near and _update(x, P, H, nu, r, k[K_GATE], consider)
     if accepted:
-        # an adhering wheel's creepage has the force's sign, where the force has one
-        if x[X_F] > CLAMP_MU * k[K_CONTACTS] * k[K_FN]:
-            x[X_C] = max(x[X_C], 0.0)
-        elif x[X_F] < -CLAMP_MU * k[K_CONTACTS] * k[K_FN]:
-            x[X_C] = min(x[X_C], 0.0)
+        x[X_C] = min(max(x[X_C], 0.0), 1.0)  # the creepage within its range
     steady = not runaway and abs(state[M_GAP_SLOPE]) < k[K_STEADY]
     if (not accepted and steady and state[M_REFUSED_TIME] >= RELOCK_AFTER
-            and _load_agrees(x, P, ratio * x[X_WM], t_load, k)):  # fmt: skip
+            and _load_agrees(x, P, ratio * x[X_WM], t_load, state, k)):  # fmt: skip
         # refused for long while the gap holds: the wheel adheres and the filter is off (a
         # re-adhesion it did not follow): the roller's variance covers the gap
         P[X_WR, X_WR] += gap * gap
@@ -395,7 +407,7 @@ def initial_state(w_m0: float, t_e0: float, t_load0: float, rig: Rig,
     torque = t_e0 if math.isfinite(t_e0) else 0.0
     x[X_F] = torque * g.gear_ratio / g.wheel_radius
     P[X_F, X_F] = (0.5 * abs(x[X_F]) + 20.0) ** 2
-    P[X_C, X_C] = settings.creepage_std**2
+    P[X_C, X_C] = RANGE_SPREAD**2  # the creepage's place in its range (prime sets it again)
     P[X_M, X_M] = settings.torque_relative_std**2
     P[X_A, X_A] = settings.drag_std**2
     if settings.load_resistance is None:

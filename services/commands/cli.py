@@ -199,6 +199,8 @@ def _estimator_settings(args):
         changes["noise"] = args.noise
     if getattr(args, "filter_rate", None) is not None:
         changes["filter_rate"] = args.filter_rate or None
+    if getattr(args, "load_resistance", None) is not None:
+        changes["load_resistance"] = args.load_resistance
     import dataclasses
 
     settings = dataclasses.replace(base or EstimatorSettings(), **changes)
@@ -215,6 +217,9 @@ def _add_estimator_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--formulation", choices=("compact", "thesis"), help="state layout (default compact)")
     p.add_argument("--noise", choices=("sensors", "thesis"), help="Q and R from the rig's sensors or the thesis")
     p.add_argument("--no-counts", action="store_true", help="use omega_roller even where encoder counts exist")
+    p.add_argument("--load-resistance", type=float, metavar="OHM",
+                   help="the generator's load resistance of the test, where the recording's metadata does not say "
+                        "(z3: the load then tells the roller's speed; inf: disconnected)")  # fmt: skip
     p.add_argument("--config", metavar="ESTIMATOR.toml", help="[estimator] and [condition] settings")
     add_filter_rate_option(
         p,
