@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from adhesion.contact_state import CONTACT_OUTPUTS, contact_state
+from adhesion.contact_state import CONTACT_OUTPUTS, SlipFrictionSettings, contact_state
 from adhesion.detect import ConditionSettings
 from adhesion.plant import P_STIFF, plant_parameters
 from adhesion.tables import check_fields, spec
@@ -27,14 +27,9 @@ from adhesion.vehicle import N_AXLES, G, Vehicle, axle_loads
 
 
 @dataclass(frozen=True)
-class VehicleAdhesionSettings:
-    slip_creepage: float = spec(0.01, unit="-", gt=0.0)  # |creepage| beyond which an axle slips (or slides) ...
-    slip_velocity: float = spec(0.1, unit="m/s", gt=0.0)  # ... with a slip velocity beyond this (not at a crawl)
-    residual_ratio_low: float = spec(0.05, unit="-", gt=0.0, le=1.0)  # the admissible D ...
-    residual_ratio_high: float = spec(0.7, unit="-", gt=0.0, le=1.0)  # ... of a contaminant
-    force_relative_std: float = spec(0.05, unit="-", ge=0.0)  # of the drive's torque and the axle's inertia terms
-    load_relative_std: float = spec(0.03, unit="-", ge=0.0)  # of an axle's load (the car's payload)
-    friction_decay_factor: float = spec(2.0, unit="-", ge=1.0)  # B of a contaminant within x/ this of the file's
+class VehicleAdhesionSettings(SlipFrictionSettings):
+    """SlipFrictionSettings (an axle's load: the car's payload) and the estimates' rate, the map's merging."""
+
     rate: float = spec(100.0, unit="Hz", gt=0.0)  # of the estimates (each the mean of its block of samples)
     merge_gap: float = spec(30.0, unit="m", ge=0.0)  # low-adhesion events closer than this are one stretch
 

@@ -28,8 +28,8 @@ from adhesion.simulate import simulate
 
 PROGRAMMES = (
     ("ch5_base case 3 (1.0 ohm)", "ch5_base", {"load": {"case": 3}, "duration": 15.0}),
-    ("ch5_water case 4 (0 ohm: gross slip)", "ch5_water", {"load": {"case": 4}, "duration": 15.0}),
-    ("ch5_oil case 2 (1.5 ohm)", "ch5_oil", {"load": {"case": 2}, "duration": 15.0}),
+    ("ch5_water case 4 (1.0 ohm: gross slip)", "ch5_water", {"load": {"case": 4}, "duration": 15.0}),
+    ("ch5_oil case 2 (4.5 ohm)", "ch5_oil", {"load": {"case": 2}, "duration": 15.0}),
     ("ch5_water case 0 (no load)", "ch5_water", {"load": {"case": 0}, "duration": 15.0}),
     ("oil_patch (no load)", "oil_patch", {}),
     ("braking_low (no load)", "braking_low", {}),

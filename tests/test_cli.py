@@ -78,6 +78,23 @@ def test_replay_and_identify_commands(tmp_path):
     assert plot.stat().st_size > 20_000
 
 
+def test_replay_without_the_roller_speed(tmp_path):
+    """z3 through the command line: the recording's metadata says the load resistance (1 ohm),
+    the roller's speed comes with its sigma, the gross slip reads as low adhesion; a negative
+    resistance given by hand is refused with its name."""
+    rec_path, est_path = tmp_path / "r.parquet", tmp_path / "e.parquet"
+    run_cli("simulate", "ch5_water", "--duration", "3", "--set", "load.case=4", "--quiet", "--out", str(rec_path))
+    run_cli("replay", str(rec_path), "--measurements", "z3", "--rate", "100", "--out", str(est_path), "--quiet")
+    est = read_recording(est_path, required=["t", "omega_roller", "omega_roller_std", "creepage_std", "mu0_low"])
+    rec = read_recording(rec_path)
+    late = est["t"] > 0.5
+    truth = np.interp(est["t"], rec["t"], rec["true_omega_roller"])
+    assert np.all(np.abs(est["omega_roller"] - truth)[late] <= 2 * est["omega_roller_std"][late])
+    assert np.mean(est["condition"][late] == "low") > 0.95
+    proc = run_cli("replay", str(rec_path), "--measurements", "z3", "--load-resistance", "-1", check=False)
+    assert proc.returncode == 2 and "load_resistance" in proc.stderr
+
+
 def test_replay_refuses_a_recording_without_the_signal(tmp_path):
     rec_path = tmp_path / "r.csv"
     run_cli("simulate", "ch5_oil", "--duration", "0.3", "--set", 'sensors.unmeasured=["t_load"]', "--quiet",

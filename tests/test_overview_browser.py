@@ -158,7 +158,9 @@ def test_overview_on_the_real_stack(tmp_path):
             page.goto(url)
             tile = '.tile[data-axle="rig/axle1"]'
             page.wait_for_selector(f"{tile}:not(.stale)", timeout=30_000)
-            page.wait_for_selector(f'{tile}[data-condition="very_low"], {tile}[data-condition="low"]', timeout=30_000)
+            # the programme repeats every 10 s; on a busy machine the stack may run behind it
+            low = f'{tile}[data-condition="very_low"], {tile}[data-condition="low"]'
+            page.wait_for_selector(low, timeout=90_000)
             since = float(page.get_attribute(tile, "data-condition-since"))
             print(f"\ntile low at programme time {since:.3f} s (oil from 5.05 s)")
             # up repeats the 10 s programme (its times running on): a page that opens late on a

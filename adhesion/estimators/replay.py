@@ -153,7 +153,7 @@ def estimate_recording(
     report.faults = int(np.count_nonzero(out[:, O_FAULT]))
     degraded = CH_W_R not in MEASUREMENT_SETS[settings.measurements]
     ordered = _estimate_columns(t, out, every, ConditionClassifier(conditions), degraded)
-    if degraded:
+    if settings.measurements == "z3":  # (the thesis's motor-only EKF of 4-25 stays as it was)
         load_resistance = recording_load_resistance(rec, settings)
         # the filter's torque from the currents, but during its warm-up (its first estimates
         # are not yet its best) the drive's own command where the recording has it
@@ -175,12 +175,13 @@ def estimate_recording(
             "measurements": settings.measurements,
             "roller_angle_from_counts": str(counts),
             "nan_samples": str(report.nan_samples),
-            "degraded": WITHOUT_ROLLER if degraded else "",
+            "degraded": WITHOUT_ROLLER if settings.measurements == "z3" else WITHHELD if degraded else "",
         }
     )
     return Recording(ordered, meta), report
 
 
+WITHHELD = "no roller speed: condition withheld"
 WITHOUT_ROLLER = ("no roller speed: the roller's from the motor's side and the load (estimators.roller_speed); "
                   "mu0 and the condition only where the wheel slips")  # fmt: skip
 
@@ -256,7 +257,7 @@ def apply_without_roller(cols: dict, without: dict, every: int, prior_std: float
     cols["omega_roller_std"] = without["omega_roller_std"][keep]
     cols["creepage_std"] = without["creepage_std"][keep]
     cols["mu0_low"] = low
-    cols["mu0_high"] = np.where(slipping, high, np.nan)
+    cols["mu0_high"] = np.where(slipping, high, np.inf)  # adhering: no upper bound
     cols["wheel_slipping"] = slipping.astype(np.int64)
 
 
