@@ -7,17 +7,16 @@ filter on the two bodies and what links them,
 
     J_eq dw_m/dt = T_e (1 + m) - F r / i       the motor and wheelset (T_e the drive's torque)
     J_r  dw_r/dt = R_r F - T_load              the roller
-    x = [w_m, w_r, F, c, m, a, b]
+    x = [w_m, w_r, F, f, m, a, b]
 
 F the force at the rims (both contacts, a random walk: the wheel's speed tells it, no speed is
-differentiated), m the error of the torque's scale, and
+differentiated), m the error of the torque's scale (learnt while the wheel adheres), and
 
-- **the load model**: the load torque measured is a + b w_r (the DC generator's b = belt^2
-  k_phi^2 / (R_a + R_L); a, bearing drag and brushes). With the test's load resistance given,
-  b is known to its tolerance and the load reading tells the roller's speed in a slip; without
-  it a and b are learnt while the wheel adheres (a reading beyond the gate then is the load
-  changing on its own: a gradient set anew), and a load that does not depend on the speed
-  (b near 0) tells nothing, as it must;
+- **the load model**: the load torque read is a + b w_r by the DC generator's law (b = belt^2
+  k_phi^2 / (R_a + R_L) to its tolerance; a, bearing drag and brushes). With the test's load
+  resistance given, the load read tells the roller's speed in a slip; without it, or with the
+  generator disconnected, it only enters the balance (a load that does not depend on the speed
+  tells nothing of it);
 - **adhesion**: while the wheel adheres, w_m r / i = R_r w_r (1 + c). The creepage c of an
   adhering wheel lies between the file's curve's linear part (any mu0) and the peak of the
   softest curve that just carries the force (mu0 = mu_used, the least falling friction of a
