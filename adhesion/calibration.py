@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from adhesion.detect import CONDITIONS, ConditionSettings
+from adhesion.detect import CONDITIONS, ConditionSettings, band_codes
 from adhesion.evaluate import AFTER_STEP
 from adhesion.recording import Recording
 from adhesion.scenario import Scenario
@@ -118,10 +118,7 @@ NIS_WINDOW = 0.2  # s
 
 def true_condition(mu0: np.ndarray, settings: ConditionSettings | None = None) -> np.ndarray:
     """The condition word of the true mu0 (the classifier's thresholds, no hysteresis)."""
-    s = settings or ConditionSettings()
-    mu0 = np.asarray(mu0, float)
-    codes = np.select([mu0 > s.dry_above, mu0 > s.wet_above, mu0 > s.low_above], [0, 1, 2], 3)
-    return np.asarray(CONDITIONS, dtype=object)[codes]
+    return np.asarray(CONDITIONS, dtype=object)[band_codes(mu0, settings)]
 
 
 def scored_mask(rec: Recording, scenario: Scenario) -> np.ndarray:

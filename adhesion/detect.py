@@ -50,6 +50,14 @@ class ConditionSettings:
             raise FieldError("known_relative", "need known_relative <= unknown_relative", "condition")
 
 
+def band_codes(mu0, settings: ConditionSettings | None = None) -> np.ndarray:
+    """The band each mu0 lies in by the thresholds alone (no hysteresis, no sigma): indices of
+    CONDITIONS, DRY .. VERY_LOW."""
+    s = settings or ConditionSettings()
+    mu0 = np.asarray(mu0, float)
+    return np.select([mu0 > s.dry_above, mu0 > s.wet_above, mu0 > s.low_above], [DRY, WET, LOW], VERY_LOW)
+
+
 @njit(cache=True)
 def _level(mu0, thresholds):
     if mu0 > thresholds[0]:

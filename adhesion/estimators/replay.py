@@ -9,7 +9,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from adhesion.contact_state import SlipFrictionSettings
-from adhesion.detect import UNKNOWN, UNSURE, ConditionClassifier, ConditionSettings, certainty_words, condition_words
+from adhesion.detect import (
+    UNKNOWN,
+    UNSURE,
+    ConditionClassifier,
+    ConditionSettings,
+    band_codes,
+    certainty_words,
+    condition_words,
+)
 from adhesion.estimators.filters import (
     CHANNEL_COLUMN,
     MEASUREMENT_SETS,
@@ -217,14 +225,6 @@ def recording_load_resistance(rec: Recording, settings: EstimatorSettings) -> fl
     if not value >= 0.0:
         raise ParameterError(f"metadata load_resistance: at least 0 ohm, got {text!r}")
     return value
-
-
-def band_codes(mu0: np.ndarray, settings: ConditionSettings | None = None) -> np.ndarray:
-    """The band of each mu0 (detect.CONDITIONS' order: dry, wet, low, very low); NaN: -1."""
-    s = settings or ConditionSettings()
-    mu0 = np.asarray(mu0, float)
-    codes = np.select([mu0 > s.dry_above, mu0 > s.wet_above, mu0 > s.low_above], [0, 1, 2], 3)
-    return np.where(np.isfinite(mu0), codes, -1)
 
 
 def apply_without_roller(cols: dict, without: dict, every: int, prior_std: float) -> None:

@@ -278,6 +278,16 @@ def _creepage_of(x, state):
 
 
 @njit(cache=True, error_model="numpy")
+def _smooth_twice(state, first, value, alpha):
+    """Two first-order stages in state[first] and state[first + 1] (each M_*1 with its M_*2 next
+    to it), started at the first value; alpha = dt / tau of each."""
+    if not np.isfinite(state[first]):
+        state[first] = state[first + 1] = value
+    state[first] += alpha * (value - state[first])
+    state[first + 1] += alpha * (state[first] - state[first + 1])
+
+
+@njit(cache=True, error_model="numpy")
 def _runaway(x, t_e, t_load, w_m, dt, state, k):
     """Whether the wheel accelerates off what it and the roller would do locked together,
     ((i R_r / r) T_e (1 + m) - T_load) / (J_r + J_eq (i R_r / r)^2), by more than the margin
@@ -285,14 +295,9 @@ def _runaway(x, t_e, t_load, w_m, dt, state, k):
     n_ratio = k[K_R_R] / k[K_RW_GEAR]  # motor speed per roller speed, locked
     load = t_load if np.isfinite(t_load) else x[X_A] + x[X_B] * x[X_WR]
     a_lock = (n_ratio * t_e * (1.0 + x[X_M]) - load) / (k[K_J_R] + k[K_J_EQ] * n_ratio * n_ratio)
-    if not np.isfinite(state[M_WHEEL1]):
-        state[M_WHEEL1] = state[M_WHEEL2] = w_m
-        state[M_LOCK1] = state[M_LOCK2] = a_lock
     alpha = min(dt / ACCELERATION_SMOOTHING, 1.0)
-    state[M_WHEEL1] += alpha * (w_m - state[M_WHEEL1])
-    state[M_WHEEL2] += alpha * (state[M_WHEEL1] - state[M_WHEEL2])
-    state[M_LOCK1] += alpha * (a_lock - state[M_LOCK1])
-    state[M_LOCK2] += alpha * (state[M_LOCK1] - state[M_LOCK2])
+    _smooth_twice(state, M_WHEEL1, w_m, alpha)
+    _smooth_twice(state, M_LOCK1, a_lock, alpha)
     wheel_acc = (state[M_WHEEL1] - state[M_WHEEL2]) / ACCELERATION_SMOOTHING / n_ratio
     return abs(wheel_acc - state[M_LOCK2]) > k[K_A_MARGIN]
 
@@ -376,11 +381,7 @@ def run_roller_speed(t, w_m, t_e, t_load, x, P, state, k, out):
         row[7] = math.sqrt(max(P[X_B, X_B], 0.0))
         row[8] = x[X_M]
         row[9] = used
-        if not np.isfinite(state[M_FORCE1]):
-            state[M_FORCE1] = state[M_FORCE2] = x[X_F]
-        beta = min(dt / FORCE_SMOOTHING, 1.0)
-        state[M_FORCE1] += beta * (x[X_F] - state[M_FORCE1])
-        state[M_FORCE2] += beta * (state[M_FORCE1] - state[M_FORCE2])
+        _smooth_twice(state, M_FORCE1, x[X_F], min(dt / FORCE_SMOOTHING, 1.0))
         row[10] = state[M_FORCE2]
 
 
