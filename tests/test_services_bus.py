@@ -56,6 +56,7 @@ def test_closed_loop_over_the_bus(router):
     t0 = time.monotonic()
     stats = source.run()
     assert time.monotonic() - t0 < 30
+
     def taken_in():
         w = service.workers.get(("train1", "axle1"))
         return w is not None and w.stats.batches >= stats.batches
@@ -139,8 +140,9 @@ def test_stale_commands_are_not_applied(router):
 
     def lagging_estimator(late, source):
         lag = max(0.0, source.commands.published_t - 0.5)  # half a second behind the rig
-        payload = bus.encode_message("command", "v", "a1", 0, t=lag, torque_limit=1.0, status="estimate",
-                                     issuer="estimator")  # signed: the estimator's own, only late
+        payload = bus.encode_message(
+            "command", "v", "a1", 0, t=lag, torque_limit=1.0, status="estimate", issuer="estimator"
+        )  # signed: the estimator's own, only late
         late.put("adhesion/v/a1/command", payload, attachment=KEY.sign(payload))
 
     stats = run_source_under_commands(router, 2.0, lagging_estimator)
@@ -180,3 +182,71 @@ def test_a_recording_replayed_over_the_bus(router, tmp_path):
     w = service.workers[("lab", "axle3")]
     assert w.stats.batches == stats.batches == 101 and w.tracker.lost == 0  # 2 kHz, 20 samples a batch
     assert abs(w.online.latest.mu0 - 0.04) < 0.02
+
+
+def test_a_backlog_is_taken_in_one_filter_call_with_the_same_estimates(router):
+    """An estimator that has fallen behind runs an axle's queued batches through one filter call
+    (AxleWorker.handle_many): the same estimates, to the digit, and the same books (a gap and a
+    duplicate inside the backlog counted as one by one), with fewer commands (one per call),
+    the last the same."""
+    from adhesion.scenario import load_scenario
+    from adhesion.simulate import simulate
+    from services.estimator.worker import AxleWorker
+
+    sc = load_scenario("ch5_water", {"load": {"case": 3}, "duration": 0.6})
+    rec = simulate(sc)
+    columns = ("t", "i_alpha", "i_beta", "u_alpha", "u_beta", "omega_motor", "omega_roller", "t_load", "roller_count")
+    batches = [bus.decode_samples(bus.encode_samples({c: np.asarray(rec[c])[a : a + 100] for c in columns}, i))
+               for i, a in enumerate(range(0, len(rec), 100))]  # fmt: skip
+    arrived = batches[:20] + batches[21:33] + [batches[32]] + batches[33:]  # 20 lost, 32 twice
+    pub_session, obs_session = client(router), client(router)
+    got: dict[str, list[dict]] = {"one": [], "many": []}
+    commands: dict[str, list[dict]] = {"one": [], "many": []}
+
+    probed = threading.Event()
+
+    def observe(sample):
+        if str(sample.key_expr).endswith("probe/estimate"):
+            probed.set()
+            return
+        msg = bus.decode_message(sample.payload.to_bytes())
+        (got if msg["kind"] == "estimate" else commands)[msg["axle"]].append(msg)
+
+    subs = [obs_session.declare_subscriber(f"adhesion/lab/*/{kind}", observe) for kind in ("estimate", "command")]
+    # the routes have formed once a probe on the same key expression comes through (a put made
+    # before the publisher's session has heard of the subscription is dropped at the sender)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and not probed.wait(0.05):
+        pub_session.put("adhesion/lab/probe/estimate", b"{}")
+    assert probed.is_set()
+    cfg = EstimatorServiceConfig(vehicle="lab", command_key=KEY)
+    one = AxleWorker("lab", "one", sc.rig, cfg, pub_session)
+    many = AxleWorker("lab", "many", sc.rig, cfg, pub_session)
+    for b in arrived:
+        one.handle(b)
+    for k in range(0, len(arrived), 7):  # backlogs of 7 batches, 0.05 s of samples at most per call
+        many.handle_many(arrived[k : k + 7])
+    deadline = time.monotonic() + 30  # bounded: every estimate arrives
+    while time.monotonic() < deadline and min(len(got["one"]), len(got["many"])) < one.stats.estimates:
+        time.sleep(0.05)
+    for s in subs:
+        s.undeclare()
+    one.close()
+    many.close()
+    pub_session.close()
+    obs_session.close()
+    taken = len(batches) - 1  # all but the one lost
+    assert len(got["one"]) == len(got["many"]) == one.stats.estimates == many.stats.estimates >= taken - 1
+    for a, b in zip(got["one"], got["many"], strict=True):
+        assert {k: v for k, v in a.items() if k not in ("axle", "seq", "torque_limit")} == {
+            k: v for k, v in b.items() if k not in ("axle", "seq", "torque_limit")
+        }
+    for w in (one, many):
+        assert (w.stats.batches, w.tracker.lost, w.tracker.duplicates) == (taken, 1, 1)
+    # one command per call: a backlog of 7 runs as 5 batches (MERGE_SECONDS) and 2
+    groups = math.ceil(len(arrived) / 7)
+    assert len(commands["one"]) == taken and taken / 5 <= len(commands["many"]) <= 2 * groups
+    last_one, last_many = commands["one"][-1], commands["many"][-1]
+    assert (last_one["t"], last_one["status"]) == (last_many["t"], last_many["status"])
+    # the controller smooths by time constants stepped at each call: a few % apart, not the same
+    assert last_many["torque_limit"] == pytest.approx(last_one["torque_limit"], rel=0.03)

@@ -44,7 +44,7 @@ from services.bus.samples import (
     decode_samples,
     encode_samples,
 )
-from services.bus.sequence import SequenceTracker
+from services.bus.sequence import EPOCH_JUMP, SequenceTracker
 
 __all__ = [
     "CAR",
@@ -60,6 +60,7 @@ __all__ = [
     "MESSAGE_FIELDS",
     "SAMPLE_COLUMNS",
     "VERSION",
+    "EPOCH_JUMP",
     "CodecError",
     "SampleBatch",
     "SequenceTracker",

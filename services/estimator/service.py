@@ -36,6 +36,9 @@ log = logging.getLogger("adhesion.estimator")
 QUEUE_BATCHES = 10_000
 IDLE_POLL = 0.0002  # s between looks at an empty queue, at first ...
 IDLE_POLL_MAX = 0.001  # ... doubling while it stays empty up to this: a waiting estimator took 7 % of a core
+# batches taken off the subscriptions at most before they are served: a bound on a round, so a
+# backlog is served in rounds that each end with every axle's command
+DRAIN_BATCHES = 256
 QUIET_AFTER = 0.5  # s without a batch of an axle after which its books are published (flush_status)
 # filter steps per second of the service: within 0.002 of the full-rate mu0 RMS on every programme
 # and mismatch case whose condition the filter states, at a quarter of the cost
@@ -123,13 +126,20 @@ class EstimatorService:
         idle = IDLE_POLL
         try:
             while True:
-                sample = None
-                for j in range(len(self._subs)):  # each subscription in turn: none starves the others
-                    sample = self._subs[(turn + j) % len(self._subs)].try_recv()
-                    if sample is not None:
-                        turn = (turn + j + 1) % len(self._subs)
-                        break
-                if sample is None:
+                # what has queued up, each subscription in turn so none starves the others, up
+                # to DRAIN_BATCHES: an estimator that has fallen behind takes several batches of
+                # an axle in one filter call (AxleWorker.handle_many)
+                taken: list = []
+                empty = 0
+                while len(taken) < DRAIN_BATCHES and empty < len(self._subs):
+                    sample = self._subs[turn].try_recv()
+                    turn = (turn + 1) % len(self._subs)
+                    if sample is None:
+                        empty += 1
+                    else:
+                        empty = 0
+                        taken.append(sample)
+                if not taken:
                     if stop.is_set():
                         break
                     self._flush_quiet()
@@ -137,27 +147,37 @@ class EstimatorService:
                     idle = min(2.0 * idle, IDLE_POLL_MAX)
                     continue
                 idle = IDLE_POLL
-                item = self._decode(sample)
-                if item is None:
-                    continue
-                vehicle, axle, batch = item
-                worker = self.workers.get((vehicle, axle))
-                if worker is None:
-                    if axle == bus.CAR:  # a vehicle's batches: its axles and its own sensors together
-                        worker = self.workers[(vehicle, axle)] = VehicleWorker(vehicle, self.config, self.session)
-                    else:
-                        worker = self.workers[(vehicle, axle)] = AxleWorker(vehicle, axle, self.rig, self.config,
-                                                                            self.session)  # fmt: skip
-                try:
-                    worker.handle(batch)
-                except Exception as exc:  # one axle's bad batch must not stop the others
-                    worker.stats.malformed += 1
-                    self.refusals("error", f"{vehicle}/{axle}: {type(exc).__name__}: {exc}")
+                by_axle: dict[tuple[str, str], list[bus.SampleBatch]] = {}
+                for sample in taken:
+                    item = self._decode(sample)
+                    if item is not None:
+                        by_axle.setdefault(item[:2], []).append(item[2])
+                for (vehicle, axle), batches in by_axle.items():
+                    self._serve(vehicle, axle, batches)
         finally:
             for sub in self._subs:
                 sub.undeclare()
             for w in self.workers.values():
                 w.close()
+
+    def _serve(self, vehicle: str, axle: str, batches: list[bus.SampleBatch]) -> None:
+        worker = self.workers.get((vehicle, axle))
+        if worker is None:
+            if axle == bus.CAR:  # a vehicle's batches: its axles and its own sensors together
+                worker = self.workers[(vehicle, axle)] = VehicleWorker(vehicle, self.config, self.session)
+            else:
+                worker = self.workers[(vehicle, axle)] = AxleWorker(vehicle, axle, self.rig, self.config, self.session)
+        # a vehicle's filters take their batches one by one (their books are per batch)
+        groups = [batches] if isinstance(worker, AxleWorker) else [[b] for b in batches]
+        for group in groups:
+            try:
+                if isinstance(worker, AxleWorker):
+                    worker.handle_many(group)
+                else:
+                    worker.handle(group[0])
+            except Exception as exc:  # one axle's bad batch must not stop the others
+                worker.stats.malformed += 1
+                self.refusals("error", f"{vehicle}/{axle}: {type(exc).__name__}: {exc}")
 
     def _flush_quiet(self) -> None:
         """The final books of axles that went quiet (no batch for QUIET_AFTER s)."""

@@ -22,6 +22,14 @@ from services.estimator.config import STATUS_PERIOD, EstimatorServiceConfig
 log = logging.getLogger("adhesion.estimator")
 # the filter outputs an estimate message carries: its fields that are outputs, by name
 ESTIMATE_OUTPUTS = tuple(name for name in bus.MESSAGE_FIELDS["estimate"] if name in OUTPUT_INDEX)
+# s of samples that one filter call takes at most when batches have queued up (handle_many): a
+# command at least this often while the estimator catches up
+MERGE_SECONDS = 0.05
+
+
+def _seconds(first: bus.SampleBatch, last: bus.SampleBatch) -> float:
+    """The span [s] from the first sample of one batch to the last of another."""
+    return float(last.columns["t"][-1]) - float(first.columns["t"][0])
 
 
 @dataclass
@@ -93,6 +101,37 @@ class AxleWorker:
 
     def handle(self, batch: bus.SampleBatch) -> None:
         """One batch of this axle: the filter, then estimates, alarm, status and command out."""
+        self.handle_many([batch])
+
+    def handle_many(self, batches: list[bus.SampleBatch]) -> None:
+        """This axle's batches in the order they came, each counted and checked as one, run
+        through the filter together where they follow one another (one call, one command for the
+        latest), since the filter's result does not depend on how its samples are batched: an
+        estimator that has fallen behind pays its fixed cost per batch once for all it catches
+        up on. A restart, a new epoch, time going back or other columns split the run; so does
+        MERGE_SECONDS of samples, which bounds the time between commands."""
+        run: list[bus.SampleBatch] = []
+        for batch in batches:
+            if run and (self._starts_afresh(batch) or batch.columns.keys() != run[0].columns.keys()
+                        or _seconds(run[0], batch) > MERGE_SECONDS):  # fmt: skip
+                self._run(run)
+                run = []
+            if self._admit(batch):
+                run.append(batch)
+        if run:
+            self._run(run)
+
+    def _starts_afresh(self, batch: bus.SampleBatch) -> bool:
+        last = self.tracker.last
+        if last is None:
+            return False
+        return (batch.sequence == 0 or abs(batch.sequence - last) > bus.EPOCH_JUMP
+                or float(batch.columns["t"][0]) < self._last_t)  # fmt: skip
+
+    def _admit(self, batch: bus.SampleBatch) -> bool:
+        """The books of one batch; False if it is dropped (a duplicate or late). A batch that
+        begins a new run of its source (numbered 0 again, a new epoch, time back) starts the
+        filter afresh."""
         t0 = float(batch.columns["t"][0])
         restarted = self.tracker.last is not None and batch.sequence == 0
         if restarted:
@@ -100,7 +139,7 @@ class AxleWorker:
             self._start_afresh(t0, f"batch 0 after {self.tracker.last}")
             self.tracker = bus.SequenceTracker()
         if not self.tracker.accept(batch.sequence):
-            return
+            return False
         if self.tracker.new_epoch:
             self.publish_event(t0, "source_epoch", f"batch {batch.sequence}: its numbers jumped, a new epoch")
             self._start_afresh(t0, "new epoch")
@@ -109,9 +148,16 @@ class AxleWorker:
         self.stats.batches += 1
         self.stats.samples += batch.rows
         self.stats.blanked += batch.blanked
-        out = self.online.process(batch.columns)
-        t = np.asarray(batch.columns["t"], float)
-        self._last_t = float(t[-1])
+        self._last_t = float(batch.columns["t"][-1])
+        return True
+
+    def _run(self, run: list[bus.SampleBatch]) -> None:
+        if len(run) == 1:
+            columns = run[0].columns
+        else:
+            columns = {name: np.concatenate([b.columns[name] for b in run]) for name in run[0].columns}
+        out = self.online.process(columns)
+        t = np.asarray(columns["t"], float)
         for e in self.online.pop_events():
             self.publish_event(e.t, e.event, e.detail)
         self._publish_estimates(t, out)
