@@ -22,6 +22,7 @@ from adhesion.simulate import simulate
 from services import bus
 from services.bus.sessions import session_config
 from services.estimator.config import EstimatorServiceConfig
+from services.estimator.service import SERVICE_FILTER_RATE
 from services.estimator.worker import AxleWorker
 
 COLUMNS = ("t", "i_alpha", "i_beta", "u_alpha", "u_beta", "omega_motor", "omega_roller", "t_load", "roller_count")
@@ -83,7 +84,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     payloads = batches(args.seconds)
     with zenoh.open(session_config("peer")) as session:
-        rows = [run(payloads, rate, session, args.profile) for rate in (None, 2000.0)]
+        rows = [run(payloads, rate, session, args.profile) for rate in (None, 2000.0, SERVICE_FILTER_RATE)]
     print(f"{'filter rate':>14} {'us/sample':>10} {'decode':>8} {'online':>8} {'worker':>8}")
     for r in rows:
         print(f"{r['filter_rate']!s:>14} {r['us_per_sample']:10.2f} {r['decode_us']:8.2f} {r['online_us']:8.2f} "

@@ -11,7 +11,8 @@ its own process. Reported, from what each part says it did:
 - estimates published against estimates stored by the API (records lost);
 - resident memory of the estimator and the API near the start and at the end.
 
-- sample-to-command latency likewise, from the commands the estimators sign (of the first four axles);
+- sample-to-command latency likewise, from the commands the estimators sign (of four axles spread
+  over the order the sources publish in; the estimates' latency of eight);
 - CPU (in cores) of the estimators, the API and the sources, and the cost per axle.
 
 Run: python benchmarks/soak.py [--axles 8] [--minutes 2]   (CI runs 2 minutes, tests/test_soak.py)
@@ -42,6 +43,7 @@ from services.bus.auth import write_key_file
 from services.bus.sessions import free_port, open_router, reliable_publisher, session_config
 
 WARMUP = 3.0  # s left out of the latency figures and the first memory reading
+LATENCY_AXLES = 8  # the axles whose estimates are decoded for their latency (the others are counted)
 
 
 def rss_mb(pid: int) -> float:
@@ -97,11 +99,20 @@ def soak(
     estimates = {"count": 0, "last_t": {}}
     status: dict[str, dict] = {}
 
+    # the axles timed, spread over the order the sources publish in (each round's first batches
+    # are served first): estimates of LATENCY_AXLES of them, commands of four
+    timed = {f"axle{k + 1}" for k in range(0, axles, max(1, axles // LATENCY_AXLES))}
+    commanded = range(0, axles, max(1, axles // 4))[:4]
+
     def on_estimate(sample):
         now = time.perf_counter()
-        msg = bus.decode_message(sample.payload.to_bytes(), "estimate")
+        axle = str(sample.key_expr).split("/")[2]
         with lock:
             estimates["count"] += 1
+        if axle not in timed:  # counted, not decoded: the observer's own load stays small
+            return
+        msg = bus.decode_message(sample.payload.to_bytes(), "estimate")
+        with lock:
             ends, pubs = sent[msg["axle"]]
             j = bisect.bisect_left(ends, msg["t"] - 1e-9)  # the batch that held the sample
             if j < len(ends) and msg["t"] > WARMUP:
@@ -124,10 +135,10 @@ def soak(
                 status[msg["axle"]] = msg
 
     subs = [session.declare_subscriber("adhesion/*/*/estimate", on_estimate),
-            # the commands of the first four axles: their latency, without the observer's own load
-            # (a Python callback per command of every axle) weighing on the sources in this process
+            # the commands of four axles: their latency, without the observer's own load (a
+            # Python callback per command of every axle) weighing on the sources in this process
             *(session.declare_subscriber(bus.key(f"soak{k % processes}", f"axle{k + 1}", "command"), on_command)
-              for k in range(min(axles, 4))),
+              for k in commanded),
             session.declare_subscriber("adhesion/*/*/status", on_status)]  # fmt: skip
     # the estimators load their kernels before they subscribe; start the sources once they have
     deadline = time.monotonic() + 300
