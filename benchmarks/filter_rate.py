@@ -22,14 +22,18 @@ from adhesion.calibration import MISMATCH_SUITE, START, MismatchCase
 from adhesion.detect import low_adhesion_events
 from adhesion.estimators import EstimatorSettings, estimate_recording
 from adhesion.evaluate import excited_mask, markdown_table
+from adhesion.readhesion import run_closed_loop
 from adhesion.simulate import simulate
+from services.estimator.service import SERVICE_FILTER_RATE
 
 # the model-plant programmes beyond the suite's matched cases
 PROGRAMMES = (
     MismatchCase("ch4_5 programme, matched", "programme", "ch4_5_ukf", {}),
     MismatchCase("oil patch, matched", "programme", "oil_patch", {}),
     MismatchCase("oil case 2, matched", "programme", "ch5_oil", {"load": {"case": 2}, "duration": 10.0}),
+    MismatchCase("oil patch under re-adhesion control", "programme", "oil_patch", {}),
 )
+CLOSED_LOOP = ("oil patch under re-adhesion control",)  # recorded with the controller in the loop
 
 
 def onsets(est) -> np.ndarray:
@@ -55,15 +59,21 @@ def _rms(x) -> float:
     return float(np.sqrt(np.mean(x * x))) if x.size else math.nan
 
 
-def compare(case: MismatchCase, rates: list[float | None]) -> list[dict]:
+def closed_loop_recording(sc):
+    """The programme run under re-adhesion control on the service's own filter (its commands every
+    10 ms, 5 ms late): the slip held small, the drive's torque moving within the filter's steps."""
+    return run_closed_loop(sc, estimator=EstimatorSettings(filter_rate=SERVICE_FILTER_RATE), delay=0.005)
+
+
+def compare(case: MismatchCase, rates: list[float | None], measurements: str = "z2") -> list[dict]:
     sc = case.load()
-    rec = simulate(sc)
+    rec = closed_loop_recording(sc) if case.label in CLOSED_LOOP else simulate(sc)
     t = np.asarray(rec["t"], float)
     scored = t > START
     excited = excited_mask(rec, sc)
     rows, full = [], None
     for rate in rates:
-        settings = EstimatorSettings(filter_rate=rate)
+        settings = EstimatorSettings(measurements=measurements, filter_rate=rate)
         t0 = time.perf_counter()
         est, _ = estimate_recording(rec, sc.rig, settings)
         seconds = time.perf_counter() - t0
@@ -93,6 +103,8 @@ def compare(case: MismatchCase, rates: list[float | None]) -> list[dict]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rates", type=float, nargs="+", default=[5000.0, 2500.0, 2000.0, 1000.0])
+    ap.add_argument("--measurements", default="z2", choices=("z1", "z2"),
+                    help="the filter's measurements (default z2, the estimator service's)")  # fmt: skip
     ap.add_argument("--json", metavar="FILE")
     ap.add_argument("--quick", action="store_true", help="the programmes and the matched cases only")
     args = ap.parse_args(argv)
@@ -101,7 +113,7 @@ def main(argv=None) -> int:
     rows: list[dict] = []
     for i, case in enumerate(cases):
         started = time.perf_counter()
-        rows += compare(case, rates)
+        rows += compare(case, rates, args.measurements)
         print(f"[{i + 1}/{len(cases)}] {case.label} ({time.perf_counter() - started:.0f} s)", flush=True)
     header = ["case", "filter rate Hz", "us/sample", "mu0 RMS excited", "change", "from full, excited",
               "mu0 RMS known", "known share", "onsets", "onset shift s"]  # fmt: skip

@@ -68,6 +68,7 @@ def soak(
     processes: int = 2,
     progress=print,
     live_sources: bool = False,
+    estimate_rate: float | None = None,
 ) -> dict:
     """processes : estimator processes, the axles split between them by vehicle (soak0, soak1 ...);
     one process has a core's worth of filter time, and 8 axles at 10 kHz need about that.
@@ -85,8 +86,9 @@ def soak(
     cli = [sys.executable, "-m", "services"]
     log = open(folder / "services.log", "w", buffering=1)
     key = ["--command-key-file", str(write_key_file(folder / "command.key"))]  # commands signed, as under `up`
-    ests = [subprocess.Popen([*cli, "estimate", "--connect", endpoint, *key, "--vehicle", f"soak{p}"], stdout=log,
-                             stderr=log) for p in range(processes)]  # fmt: skip
+    rate = ["--estimate-rate", str(estimate_rate)] if estimate_rate else []
+    ests = [subprocess.Popen([*cli, "estimate", "--connect", endpoint, *key, *rate, "--vehicle", f"soak{p}"],
+                             stdout=log, stderr=log) for p in range(processes)]  # fmt: skip
     api = subprocess.Popen([*cli, "api", "--connect", endpoint, "--port", str(free_port()), "--db", str(db)],
                            stdout=log, stderr=log)  # fmt: skip
     session = zenoh.open(session_config("client", connect=[endpoint]))
@@ -238,6 +240,7 @@ def soak(
     result = {
         "axles": axles,
         "estimator_processes": processes,
+        "estimate_rate_hz": estimate_rate or 100.0,
         "sources": "live" if live_sources else "recorded",
         "seconds": seconds,
         "services_alive": alive,
@@ -326,6 +329,7 @@ def main() -> None:
         action="store_true",
         help="a simulator per axle stepped during the soak, on the same cores (default: simulated before)",
     )
+    ap.add_argument("--estimate-rate", type=float, metavar="HZ", help="the estimators' (default theirs, 100 Hz)")
     ap.add_argument("--plot", metavar="FILE.png", help="latency and memory over the (last) run")
     ap.add_argument("--json", metavar="FILE.json", help="also write the figures as JSON (one soak: an object)")
     args = ap.parse_args()
@@ -333,7 +337,8 @@ def main() -> None:
     for axles in args.axles:
         processes = args.processes or max(1, min(axles, os.cpu_count() or 1))
         print(f"soak: {axles} axles at 10 kHz, {processes} estimator processes, {args.minutes:g} min", flush=True)
-        result = soak(axles, args.minutes * 60.0, args.batch, processes, live_sources=args.live_sources)
+        result = soak(axles, args.minutes * 60.0, args.batch, processes, live_sources=args.live_sources,
+                      estimate_rate=args.estimate_rate)  # fmt: skip
         shown = {k: v for k, v in result.items() if not k.startswith("_")}
         results.append(shown)
         width = max(map(len, shown))

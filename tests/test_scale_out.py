@@ -16,7 +16,7 @@ from services import bus
 from services.bus.auth import write_key_file
 from services.bus.sessions import free_port, open_router, session_config
 from services.estimator.config import EstimatorServiceConfig
-from services.estimator.service import in_shard, sample_patterns
+from services.estimator.service import build_parser, in_shard, sample_patterns
 
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 AXLES = ("axle1", "axle2", "axle3")
@@ -39,6 +39,18 @@ def test_axle_selection_by_key_expression_and_shard():
         assert all(len(o) == 1 for o in owners)
         counts = [sum(o == [i] for o in owners) for i in range(n)]
         assert min(counts) > 0.5 * len(names) / n, counts  # a hash, not all on one
+
+
+def test_the_estimate_rate_is_an_option_checked_by_name(capsys):
+    """A train's estimator may publish fewer estimates than the rig's 100 Hz (its commands follow
+    every batch whatever the rate); a rate that is no rate is refused by the option's name."""
+    ap = build_parser()
+    assert ap.parse_args([]).estimate_rate == EstimatorServiceConfig.estimate_rate == 100.0
+    assert ap.parse_args(["--estimate-rate", "25"]).estimate_rate == 25.0
+    for bad in ("0", "nan", "inf", "-5", "fast"):
+        with pytest.raises(SystemExit):
+            ap.parse_args(["--estimate-rate", bad])
+        assert "--estimate-rate" in capsys.readouterr().err
 
 
 def _spawn(args, log):

@@ -192,6 +192,16 @@ class EstimatorService:
                 w.flush_status()
 
 
+def _estimate_rate(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (0.1 <= value <= 10_000.0):  # NaN too
+        raise argparse.ArgumentTypeError(f"a rate in Hz between 0.1 and 10000, got {text!r}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="adhesion estimate", description=__doc__)
     ap.add_argument("--vehicle", default="*", help="a vehicle's axles, or * for all")
@@ -207,6 +217,9 @@ def build_parser() -> argparse.ArgumentParser:
         f"filter steps per second at most, the samples between taken "
         f"as blocks (default {SERVICE_FILTER_RATE:g}; 0: every sample)",
     )
+    ap.add_argument("--estimate-rate", type=_estimate_rate, default=EstimatorServiceConfig.estimate_rate, metavar="HZ",
+                    help="estimates published a second per axle (default %(default)g); the commands follow every "
+                         "batch whatever this is")  # fmt: skip
     add_bus_options(ap)
     add_command_key_option(ap)
     ap.add_argument("--ready-file", metavar="FILE", help="written once the kernels are loaded and samples subscribed")
@@ -241,7 +254,8 @@ def main(argv: list[str] | None = None) -> int:
         shard = (i, n)
     cfg = EstimatorServiceConfig(vehicle=args.vehicle, axles=tuple(args.axles or ()), shard=shard,
                                  control=not args.no_control, command_key=key, ready_file=args.ready_file,
-                                 estimator=settings, vehicle_route=args.vehicle_route)  # fmt: skip
+                                 estimator=settings, vehicle_route=args.vehicle_route,
+                                 estimate_rate=args.estimate_rate)  # fmt: skip
     try:
         sample_patterns(cfg)
     except ValueError as exc:
