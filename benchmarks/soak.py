@@ -303,6 +303,41 @@ def soak_figure(result: dict):
     return fig
 
 
+def scaling_figure(results: list[dict]):
+    """How the soaks scale with the axles: the cores each part takes against the machine's, the
+    estimators' cost per sample, and the p99 latency (log) against the 20 ms asked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = [r["axles"] for r in results]
+    fig, (a, b, c) = plt.subplots(1, 3, figsize=(13, 4), constrained_layout=True)
+    est = [r["cpu_estimators_cores"] for r in results]
+    src = [r["cpu_sources_cores"] for r in results]
+    api = [r["cpu_api_cores"] for r in results]
+    a.stackplot(n, est, src, api, labels=("estimators", "sources + router", "API"), alpha=0.8)
+    a.axhline(os.cpu_count() or 1, color="k", ls="--", lw=1, label="the machine's cores")
+    a.set_xlabel("axles at 10 kHz")
+    a.set_ylabel("cores")
+    a.legend(loc="lower right", fontsize=8)
+    b.plot(n, [r["estimator_us_per_sample"] for r in results], "o-")
+    b.set_xlabel("axles at 10 kHz")
+    b.set_ylabel("estimator cost [us a sample, all in]")
+    b.set_ylim(bottom=0)
+    for key, label in (("estimate_p99_ms", "sample -> estimate"), ("command_p99_ms", "sample -> command")):
+        c.semilogy(n, [r[key] for r in results], "o-", label=label)
+    c.axhline(20.0, color="k", ls="--", lw=1, label="20 ms (issue 16)")
+    kept = [r["axles"] for r in results if r["estimate_p99_ms"] < 1000.0]
+    c.set_title(f"kept up to {max(kept) if kept else 0} axles", fontsize=10)
+    c.set_xlabel("axles at 10 kHz")
+    c.set_ylabel("p99 latency [ms]")
+    c.legend(fontsize=8)
+    for ax in (a, b, c):
+        ax.grid(alpha=0.3, which="both")
+    return fig
+
+
 TABLE_COLUMNS = ("axles", "estimator_processes", "lag_behind_real_time_s", "batches_lost", "estimate_p50_ms",
                  "estimate_p99_ms", "command_p50_ms", "command_p99_ms", "cpu_estimators_cores",
                  "estimator_us_per_sample", "cpu_sources_cores", "cpu_api_cores", "rss_estimators_start_mb",
@@ -331,6 +366,7 @@ def main() -> None:
     )
     ap.add_argument("--estimate-rate", type=float, metavar="HZ", help="the estimators' (default theirs, 100 Hz)")
     ap.add_argument("--plot", metavar="FILE.png", help="latency and memory over the (last) run")
+    ap.add_argument("--scaling-plot", metavar="FILE.png", help="cores, cost and p99 against the axles (several counts)")
     ap.add_argument("--json", metavar="FILE.json", help="also write the figures as JSON (one soak: an object)")
     args = ap.parse_args()
     results = []
@@ -347,6 +383,9 @@ def main() -> None:
     if args.plot:
         soak_figure(result).savefig(args.plot, dpi=110)
         print(f"plot: {args.plot}")
+    if args.scaling_plot:
+        scaling_figure(results).savefig(args.scaling_plot, dpi=110)
+        print(f"plot: {args.scaling_plot}")
     if args.json:
         Path(args.json).write_text(json.dumps(results[0] if len(results) == 1 else results, indent=1))
     if len(results) > 1:
