@@ -195,8 +195,8 @@ def test_a_backlog_is_taken_in_one_filter_call_with_the_same_estimates(router):
 
     sc = load_scenario("ch5_water", {"load": {"case": 3}, "duration": 0.6})
     rec = simulate(sc)
-    columns = ("t", "i_alpha", "i_beta", "u_alpha", "u_beta", "omega_motor", "omega_roller", "t_load", "roller_count")
-    batches = [bus.decode_samples(bus.encode_samples({c: np.asarray(rec[c])[a : a + 100] for c in columns}, i))
+    # what a simulator source publishes: encode_samples keeps the bus's columns of the recording
+    batches = [bus.decode_samples(bus.encode_samples({c: np.asarray(rec[c])[a : a + 100] for c in rec.columns}, i))
                for i, a in enumerate(range(0, len(rec), 100))]  # fmt: skip
     arrived = batches[:20] + batches[21:33] + [batches[32]] + batches[33:]  # 20 lost, 32 twice
     pub_session, obs_session = client(router), client(router)

@@ -44,7 +44,7 @@ from services.bus.samples import (
     decode_samples,
     encode_samples,
 )
-from services.bus.sequence import EPOCH_JUMP, SequenceTracker
+from services.bus.sequence import SequenceTracker
 
 __all__ = [
     "CAR",
@@ -60,7 +60,6 @@ __all__ = [
     "MESSAGE_FIELDS",
     "SAMPLE_COLUMNS",
     "VERSION",
-    "EPOCH_JUMP",
     "CodecError",
     "SampleBatch",
     "SequenceTracker",

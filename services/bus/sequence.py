@@ -25,10 +25,14 @@ class SequenceTracker:
         self.new_epoch = False
         self._seen_recent: set[int] = set()
 
+    def starts_epoch(self, sequence: int) -> bool:
+        """Whether a batch of this number would begin a new epoch (see the class)."""
+        return self.last is not None and abs(sequence - self.last) > EPOCH_JUMP
+
     def accept(self, sequence: int) -> bool:
         """Record a batch's number; False for a duplicate or a late batch (drop it)."""
         self.new_epoch = False
-        if self.last is not None and abs(sequence - self.last) > EPOCH_JUMP:
+        if self.starts_epoch(sequence):
             self.epochs += 1
             self.new_epoch = True
             self.last = None

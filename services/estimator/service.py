@@ -169,14 +169,13 @@ class EstimatorService:
                 worker = self.workers[(vehicle, axle)] = VehicleWorker(vehicle, self.config, self.session)
             else:
                 worker = self.workers[(vehicle, axle)] = AxleWorker(vehicle, axle, self.rig, self.config, self.session)
-        # a vehicle's filters take their batches one by one (their books are per batch)
-        groups = [batches] if isinstance(worker, AxleWorker) else [[b] for b in batches]
-        for group in groups:
+        if isinstance(worker, AxleWorker):
+            calls = [(worker.handle_many, batches)]
+        else:  # a vehicle's filters take their batches one by one (their books are per batch)
+            calls = [(worker.handle, b) for b in batches]
+        for call, arg in calls:
             try:
-                if isinstance(worker, AxleWorker):
-                    worker.handle_many(group)
-                else:
-                    worker.handle(group[0])
+                call(arg)
             except Exception as exc:  # one axle's bad batch must not stop the others
                 worker.stats.malformed += 1
                 self.refusals("error", f"{vehicle}/{axle}: {type(exc).__name__}: {exc}")

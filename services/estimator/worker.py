@@ -122,10 +122,11 @@ class AxleWorker:
             self._run(run)
 
     def _starts_afresh(self, batch: bus.SampleBatch) -> bool:
-        last = self.tracker.last
-        if last is None:
+        """Whether _admit will start the filter afresh on this batch (so the run before it is
+        served by the filter it belongs to)."""
+        if self.tracker.last is None:
             return False
-        return (batch.sequence == 0 or abs(batch.sequence - last) > bus.EPOCH_JUMP
+        return (batch.sequence == 0 or self.tracker.starts_epoch(batch.sequence)
                 or float(batch.columns["t"][0]) < self._last_t)  # fmt: skip
 
     def _admit(self, batch: bus.SampleBatch) -> bool:
