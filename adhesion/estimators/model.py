@@ -152,6 +152,11 @@ STATE_OF_CHANNEL = {form: tuple(STATE_INDEX[form].get(name, -1) for name in CHAN
 
 MAX_SUBSTEPS = 64
 STIFF_STEP = 1.0  # the step times the slip mode's rate beyond which that mode is integrated exponentially
+# the step times the electrical rate (model.substeps) that the exponential Heun sub-steps keep to:
+# its error in the currents grows as the cube of the step, and at 0.2 (0.8 ms at 94 rad/s on the
+# rig) it was as large as the block mean's noise (the filter's NIS per channel 1.6 where 0.6 is
+# right); at 0.1 it is an eighth of that
+ELECTRICAL_STEP = 0.1
 
 
 @njit(cache=True, error_model="numpy")
@@ -205,10 +210,11 @@ def substeps(x, dt, p, fp):
         electrical = stiffness_rate(y, 0.0, p)  # without the contact
         if electrical < lam:
             # the slip mode's rate here is integrated exactly; how far it changes as the
-            # creepage halves or doubles (the creep curve's bend) is left to the explicit part
+            # creepage halves or doubles (the creep curve's bend) is left to the explicit part,
+            # in steps it is stable with, and the electrical part in steps it is accurate with
             bend = _slip_rate_change(y, x, fp, p)
-            rest = max(electrical, bend)
-            return -min(max(int(math.ceil(dt * rest / limit)), 1), MAX_SUBSTEPS)
+            n_explicit = max(math.ceil(dt * bend / limit), math.ceil(dt * electrical / ELECTRICAL_STEP))
+            return -min(max(int(n_explicit), 1), MAX_SUBSTEPS)
     if n_sub < 1:
         return 1
     if n_sub > MAX_SUBSTEPS:
@@ -336,9 +342,18 @@ def rotor_resistance_into(x, p, fp, pw):
     thesis formulation). R_r enters through 1 / tau_r = R_r / L_r only."""
     if int(fp[F_FORM]) != COMPACT:
         return p
-    k = math.exp(x[C_LOG_RR])
     for i in range(p.shape[0]):
         pw[i] = p[i]
+    return rotor_resistance_onto(x, p, fp, pw)
+
+
+@njit(cache=True, error_model="numpy")
+def rotor_resistance_onto(x, p, fp, pw):
+    """:func:`rotor_resistance_into` where ``pw`` holds ``p`` already but for the entries the
+    rotor resistance sets: a predict copies the parameters once, not once per sigma point."""
+    if int(fp[F_FORM]) != COMPACT:
+        return p
+    k = math.exp(x[C_LOG_RR])
     pw[P_RR] = p[P_RR] * k
     pw[P_TAU_R] = p[P_TAU_R] / k
     pw[P_K_I] = p[P_RS] * p[P_INV_SIGMA_LS] + (1.0 - p[P_SIGMA]) * k / (p[P_SIGMA] * p[P_TAU_R])

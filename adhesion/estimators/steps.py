@@ -65,6 +65,7 @@ from adhesion.estimators.model import (
     process,
     residual_ratio_of,
     rotor_resistance_into,
+    rotor_resistance_onto,
     stage_voltages,
     substeps,
 )
@@ -243,6 +244,7 @@ def ukf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
             sig[n + k + 1, j] = x[j] - L[j, k]
     na = n_active(fp)
     gain = passive_gain(fp)
+    p_point = rotor_resistance_into(x, p, fp, ws.p_point)
     for s in range(2 * n + 1):
         k = (s - 1) % n  # the column of L this sigma point stands on
         if s > 0 and k >= na:
@@ -256,7 +258,7 @@ def ukf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
             continue
         for j in range(n):
             xs[j] = sig[s, j]
-        process(xs, us, dt, n_sub, rotor_resistance_into(xs, p, fp, ws.p_point), fp, xp, d6, k1, k2, k3, k4)
+        process(xs, us, dt, n_sub, rotor_resistance_onto(xs, p, fp, p_point), fp, xp, d6, k1, k2, k3, k4)
         for j in range(n):
             sig_f[j, s] = xp[j]
     # the transform, state-major so the inner loops run over contiguous sigma points
