@@ -11,7 +11,7 @@ import pytest
 from adhesion.calibration import MISMATCH_SUITE, calibration
 from adhesion.detect import low_adhesion_events
 from adhesion.estimators import EstimatorSettings, KalmanEstimator, estimate_recording, loops
-from adhesion.estimators.model import F_INVERTER_RATE, process, rotor_resistance_into, stage_voltages, substeps
+from adhesion.estimators.model import F_INVERTER_RATE, F_ORDER, process, rotor_resistance_into, stage_voltages, substeps
 from adhesion.estimators.online import OnlineEstimator
 from adhesion.evaluate import excited_mask
 from adhesion.plant import P_R_R, P_RW_GEAR, creepage_of
@@ -131,6 +131,44 @@ def test_the_slip_mode_decays_as_the_contact_makes_it_in_one_long_step():
     exponential = creepage_after(n_sub)
     assert abs(reference) < 0.05 * abs(start), "the slip has decayed in the reference"
     assert abs(exponential - reference) < 0.01 * abs(start), (start, reference, exponential)
+
+
+def test_a_long_step_predicts_the_currents_to_within_a_fraction_of_their_noise():
+    """After the oil patch's speed step (94 rad/s), one step of a 1.25 kHz filter predicts the
+    stator currents as 64 Runge-Kutta sub-steps do, to within 0.15 of the noise of the block's
+    mean current: the error of the exponential Heun sub-steps grows as the cube of their length,
+    and one sub-step over the whole 0.8 ms left about half that noise, on every step (the
+    consistency test then found the innovations too large and withheld the condition)."""
+    sc = load_scenario("oil_patch", {"duration": 6.0})
+    rec = simulate(sc)
+    online = OnlineEstimator(sc.rig, EstimatorSettings(measurements="z2", filter_rate=1250.0))
+    online.process({c: np.asarray(v) for c, v in rec.columns.items() if not c.startswith("true_")})
+    f = online.filter
+    x = f.x.copy()
+    assert abs(x[f.state_names.index("omega_motor")]) > 90.0, "after the speed step"
+    dt = 8e-4
+    k = len(rec) - 1
+    uu = np.array([rec["u_alpha"][k], rec["u_beta"][k], math.nan, math.nan])
+    work = [np.empty(6) for _ in range(5)]
+    pw = np.empty_like(f.p)
+
+    def currents_after(n_sub, order):
+        fp = f.fp.copy()
+        fp[F_ORDER] = order
+        stages = np.empty((4 * 64, 2))
+        stage_voltages(uu, dt, n_sub, fp, stages)
+        xp = np.empty_like(x)
+        process(x, stages, dt, n_sub, rotor_resistance_into(x, f.p, fp, pw), fp, xp, *work)
+        return xp[:2]
+
+    n_sub = substeps(x, dt, f.p, f.fp)
+    assert n_sub < -1, "the exponential integration, in more than one sub-step"
+    reference = currents_after(64, 4)
+    sized = np.abs(currents_after(n_sub, 2) - reference).max()
+    one = np.abs(currents_after(-1, 2) - reference).max()
+    block_noise = sc.rig.sensors.current_noise_std / math.sqrt(dt * rec.rate)
+    assert sized < 0.15 * block_noise, (sized, block_noise)
+    assert one > 2 * sized, "one sub-step is the less accurate"
 
 
 @pytest.mark.parametrize("bad", ["nan", "-1", "inf", "fast"])

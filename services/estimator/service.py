@@ -42,9 +42,11 @@ DRAIN_BATCHES = 256
 QUIET_AFTER = 0.5  # s without a batch of an axle after which its books are published (flush_status)
 # filter steps per second of the service: within 0.002 of the full-rate mu0 RMS on every programme
 # and mismatch case whose condition the filter states, at a quarter of the cost
-# (benchmarks/filter_rate.py); offline replay takes every sample. Not lower: 1.25 kHz is as
-# close on those open-loop replays, but under re-adhesion control on the oil patch (the slip held
-# small, little excitation) it never states the low adhesion that 2 kHz states at 5.53 s
+# (benchmarks/filter_rate.py); offline replay takes every sample. Not lower yet: since the
+# exponential sub-steps keep to model.ELECTRICAL_STEP, 1.25 kHz is as close and consistent under
+# re-adhesion control too, but on a recording sampled at 2 kHz it steps in blocks of two samples
+# whose voltage is taken as held between them, while the inverter turns it five times as often:
+# its consistency test then flaps (2 634 changes in 120 s of the demo, against 87 at 2 kHz)
 SERVICE_FILTER_RATE = 2000.0
 
 
