@@ -133,6 +133,23 @@ def test_the_slip_mode_decays_as_the_contact_makes_it_in_one_long_step():
     assert abs(exponential - reference) < 0.01 * abs(start), (start, reference, exponential)
 
 
+def test_the_voltage_between_samples_is_the_mean_of_the_inverter_s_updates():
+    """Samples at 2 kHz of a 10 kHz inverter whose voltage turns at 188 rad/s: the mean voltage a
+    block takes between two samples is the mean of the inverter's five held updates (a closed
+    form), not the first sample held, which lags it by 0.04 rad (a 2 kHz recording filtered in
+    blocks of two samples then failed its consistency test 2 634 times in 120 s of the demo)."""
+    w, rate, inverter, amplitude = 188.0, 2000.0, 10_000.0, 120.0
+    held = 1.0 / rate
+    u = [amplitude * np.array([math.cos(w * t), math.sin(w * t)]) for t in (0.0, held)]
+    updates = [amplitude * np.array([math.cos(w * j / inverter), math.sin(w * j / inverter)]) for j in range(5)]
+    expected = np.mean(updates, axis=0)
+    got = np.array(loops.interval_voltage(u[0][0], u[0][1], u[1], held, inverter))
+    assert np.linalg.norm(got - expected) < 1e-3 * amplitude, (got, expected)
+    assert np.linalg.norm(u[0] - expected) > 30 * np.linalg.norm(got - expected), "holding the first is far off"
+    # an inverter at the sample rate holds each sample: the first one's voltage is the mean
+    assert loops.interval_voltage(u[0][0], u[0][1], u[1], held, rate) == (u[0][0], u[0][1])
+
+
 def test_a_long_step_predicts_the_currents_to_within_a_fraction_of_their_noise():
     """After the oil patch's speed step (94 rad/s), one step of a 1.25 kHz filter predicts the
     stator currents as 64 Runge-Kutta sub-steps do, to within 0.15 of the noise of the block's

@@ -29,13 +29,35 @@ def hold_voltage(U, k, uu):
 
 
 @njit(cache=True, error_model="numpy")
+def interval_voltage(v_a, v_b, u_next, held, inverter_rate):
+    """The mean stator voltage [V] between two samples: the first one's (v_a, v_b) held, where the
+    inverter updates at the sample rate; where it updates N times between them, the mean of the
+    turn model.stage_voltages makes from it toward the next one's ``u_next`` (by 1 - 1/N of the
+    angle and the magnitude between them), so that a block's mean voltage is what a step of
+    every sample would take. The mean of a turn through theta is u e^(i theta/2) sinc(theta/2)."""
+    n_upd = inverter_rate * held
+    m0 = math.sqrt(v_a * v_a + v_b * v_b)
+    if not (np.isfinite(u_next[0]) and np.isfinite(u_next[1])) or n_upd <= 1.5 or m0 == 0.0:
+        return v_a, v_b
+    frac = 1.0 - 1.0 / math.floor(n_upd + 0.5)
+    phi = math.atan2(v_a * u_next[1] - v_b * u_next[0], v_a * u_next[0] + v_b * u_next[1])
+    half = 0.5 * frac * phi
+    m1 = math.sqrt(u_next[0] * u_next[0] + u_next[1] * u_next[1])
+    # the magnitude moves linearly with the angle (stage_voltages): its mean over the turn, to
+    # the first order in the turn, is the mean magnitude
+    gain = (1.0 + 0.5 * frac * (m1 - m0) / m0) * (1.0 if abs(half) < 1e-9 else math.sin(half) / half)
+    c = math.cos(half) * gain
+    sn = math.sin(half) * gain
+    return c * v_a - sn * v_b, sn * v_a + c * v_b
+
+
+@njit(cache=True, error_model="numpy")
 def block_voltages(clock, u_end, dt, inverter_rate, uu):
     """uu = [u_start, u_end] for a step over dt whose samples held other voltages between: the
     turn of model.stage_voltages from the voltage at the step's start toward ``u_end`` (angle
     Phi, the fraction frac of it over the step), with its start u0 chosen so that the turn's mean
-    equals the voltage's mean over the step (its integral in the clock): the mean of a turn
-    through theta = frac Phi is u0 e^(i theta/2) sinc(theta/2). The samples' voltages are taken
-    as held over their intervals (an inverter at the sample rate)."""
+    equals the voltage's mean over the step (its integral in the clock, :func:`interval_voltage`):
+    the mean of a turn through theta = frac Phi is u0 e^(i theta/2) sinc(theta/2)."""
     m_a = clock[CLOCK_SA] / dt
     m_b = clock[CLOCK_SB] / dt
     ua = clock[CLOCK_UA]
@@ -89,8 +111,9 @@ def run_batch(f, Z, R, U, T, out, period, clock, last_row, block):
         count = 0
         if started:
             held = T[k] - clock[CLOCK_T_LAST]
-            clock[CLOCK_SA] += clock[CLOCK_VA] * held
-            clock[CLOCK_SB] += clock[CLOCK_VB] * held
+            m_a, m_b = interval_voltage(clock[CLOCK_VA], clock[CLOCK_VB], U[k], held, inverter_rate)
+            clock[CLOCK_SA] += m_a * held
+            clock[CLOCK_SB] += m_b * held
             clock[CLOCK_T_LAST] = T[k]
             dt = T[k] - t_state
             count = int(clock[CLOCK_COUNT])
