@@ -400,6 +400,9 @@ def process(x, us, dt, n_sub, p, fp, xp, dx, k1, k2, k3, k4):
     yt = xp  # use the output as scratch for the stage state (first 6 entries)
     rk4 = fp[F_ORDER] >= 4
     n_st = 4 if rk4 else 2
+    a_w = p[P_RW_GEAR]
+    b_w = p[P_R_R]
+    u_m = u_r = lam = g1 = g2 = 0.0
     for sub in range(n_sub):
         w_r0 = y[5]
         st = sub * n_st
@@ -422,10 +425,12 @@ def process(x, us, dt, n_sub, p, fp, xp, dx, k1, k2, k3, k4):
         if exponential:
             # exponential Heun (ETD2RK, Cox and Matthews 2002) with the slip mode's rank-one J:
             # Heun for every other direction, the slip mode's own decay e^(h lambda) for it
-            u_m, u_r, lam = _slip_mode(y, f0, mu0, d, p)
-            g1, g2 = _phi_gains(h, lam)
-            a_w = p[P_RW_GEAR]
-            b_w = p[P_R_R]
+            if sub == 0:
+                # the mode of the step's start for all its sub-steps: ETD2RK is of second order
+                # with any linear part, and how far the mode moves within the step is the
+                # explicit part's (substeps sizes them for the curve's bend)
+                u_m, u_r, lam = _slip_mode(y, f0, mu0, d, p)
+                g1, g2 = _phi_gains(h, lam)
             s1 = g1 * (a_w * k1[4] - b_w * k1[5])
             for i in range(6):
                 yt[i] = y[i] + h * k1[i]
