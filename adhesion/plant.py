@@ -186,12 +186,17 @@ def plant_rhs(x, u_a, u_b, mu0, residual_ratio, load_coeff, load_torque, in_cont
         load on the roller (a gradient) [N m]; T_load = load_coeff w_r + load_torque
     in_contact : 1.0 with the wheel on the roller, 0.0 lifted off
     """
-    i_a = x[I_A]
-    i_b = x[I_B]
-    psi_a = x[PSI_A]
-    psi_b = x[PSI_B]
-    w_m = x[W_M]
-    w_r = x[W_R]
+    (dx[I_A], dx[I_B], dx[PSI_A], dx[PSI_B], dx[W_M], dx[W_R], f, t_e, t_load) = plant_derivatives(
+        x[I_A], x[I_B], x[PSI_A], x[PSI_B], x[W_M], x[W_R], u_a, u_b, mu0, residual_ratio, load_coeff, load_torque,
+        in_contact, p)  # fmt: skip
+    return f, t_e, t_load
+
+
+@njit(cache=True, error_model="numpy")
+def plant_derivatives(i_a, i_b, psi_a, psi_b, w_m, w_r, u_a, u_b, mu0, residual_ratio, load_coeff, load_torque,
+                      in_contact, p):  # fmt: skip
+    """:func:`plant_rhs` on the states one by one: (di_a, di_b, dpsi_a, dpsi_b, dw_m, dw_r, creep
+    force, electric torque, load), for callers that hold many plants' states side by side."""
     di_a, di_b, dpsi_a, dpsi_b = motor_derivatives(i_a, i_b, psi_a, psi_b, w_m, u_a, u_b, p)
     t_e = electric_torque(i_a, i_b, psi_a, psi_b, p)
     f = 0.0
@@ -199,13 +204,7 @@ def plant_rhs(x, u_a, u_b, mu0, residual_ratio, load_coeff, load_torque, in_cont
         f = creep_force_of(creepage_of(w_m, w_r, p), rolling_speed(w_m, w_r, p), mu0, residual_ratio, p)
     t_load = load_coeff * w_r + load_torque
     dw_m, dw_r = mechanics_derivatives(t_e, f, t_load, p)
-    dx[I_A] = di_a
-    dx[I_B] = di_b
-    dx[PSI_A] = dpsi_a
-    dx[PSI_B] = dpsi_b
-    dx[W_M] = dw_m
-    dx[W_R] = dw_r
-    return f, t_e, t_load
+    return di_a, di_b, dpsi_a, dpsi_b, dw_m, dw_r, f, t_e, t_load
 
 
 @njit(cache=True, error_model="numpy")

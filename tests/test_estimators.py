@@ -8,7 +8,14 @@ from numpy.testing import assert_allclose
 
 from adhesion.estimators import EstimatorSettings, KalmanEstimator, estimate_recording
 from adhesion.estimators.filters import measurement_variances
-from adhesion.estimators.model import process, rotor_resistance_into, stage_voltages, substeps
+from adhesion.estimators.model import (
+    make_lane_work,
+    process,
+    process_lanes,
+    rotor_resistance_into,
+    stage_voltages,
+    substeps,
+)
 from adhesion.estimators.replay import measurement_matrix
 from adhesion.evaluate import excited_mask, score
 from adhesion.params import ParameterError, load_rig
@@ -84,6 +91,37 @@ def test_compiled_ukf_agrees_with_filterpy(ch4_5, formulation, stiff):
         assert_allclose(est.x, ukf.x, rtol=1e-8, atol=1e-8 * scale.max())
         assert_allclose(est.P, ukf.P, rtol=1e-7, atol=1e-8 * np.abs(ukf.P).max())
     assert stiff_steps == (len(part) - 1 if stiff else 0), "the slip at 4.5 s is stiff against 0.1 ms"
+
+
+@pytest.mark.parametrize("n_sub", [-1, -3, 2])
+def test_sigma_points_side_by_side_propagate_as_one_by_one(ch4_5, n_sub):
+    """process_lanes, which the UKF's predict takes for its sigma points, gives each point the
+    very numbers process gives it alone (exponential Heun in one and in three sub-steps, and
+    plain Heun), with each point's own rotor resistance, in the low-adhesion slip at 4.5 s."""
+    sc, rec = ch4_5
+    est = KalmanEstimator(sc.rig, EstimatorSettings(), sample_period=1e-4)
+    part = rec.slice(int(4.5 * 10_000), int(4.5 * 10_000) + 1)
+    est.initialise(measurement_matrix(part, sc.rig, True)[0], counts=True)
+    m = 2 * est.n + 1
+    spread = np.sqrt(np.diag(est.P))
+    sig = est.x + np.random.default_rng(7).standard_normal((m, est.n)) * spread
+    dt = 8e-4
+    uu = np.array([part["u_alpha"][0], part["u_beta"][0], part["u_alpha"][0] * 0.99, part["u_beta"][0] * 1.01])
+    us = np.empty((256, 2))
+    stage_voltages(uu, dt, n_sub, est.fp, us)
+    lw = make_lane_work(m)
+    lw.points[:] = np.arange(m)
+    for s in range(m):
+        rotor_resistance_into(sig[s], est.p, est.fp, lw.params[s])
+    out = np.full((est.n, m), np.nan)
+    process_lanes(sig, m, us, dt, n_sub, est.fp, out, lw)
+    work = [np.empty(6) for _ in range(5)]
+    pw = np.empty_like(est.p)
+    alone = np.empty(est.n)
+    for s in range(m):
+        process(sig[s], us, dt, n_sub, rotor_resistance_into(sig[s], est.p, est.fp, pw), est.fp, alone, *work)
+        np.testing.assert_array_equal(out[:, s], alone, err_msg=f"sigma point {s}")
+    assert np.ptp(out[est.state_names.index("omega_motor")]) > 0.0, "the points differ"
 
 
 def test_stepping_equals_the_batch(ch4_5):

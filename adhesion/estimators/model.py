@@ -23,12 +23,14 @@ mu0 and T_load are random walks. In the thesis formulation D is a setting of the
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
 from adhesion.contact import friction_coefficient
 from adhesion.plant import (
+    N_PARAMS,
     P_B,
     P_GEAR,
     P_INV_J_EQ,
@@ -50,6 +52,7 @@ from adhesion.plant import (
     creep_force_of,
     creepage_of,
     electric_torque,
+    plant_derivatives,
     plant_rhs,
     rolling_speed,
     stiffness_rate,
@@ -223,14 +226,12 @@ def substeps(x, dt, p, fp):
 
 
 @njit(cache=True, error_model="numpy")
-def _slip_mode(y, f0, mu0, d, p):
-    """The contact's slip mode at y (creep force f0 there): the speeds' Jacobian through the
+def _slip_mode(w_m, w_r, f0, mu0, d, p):
+    """The contact's slip mode at the speeds w_m, w_r [rad/s] (creep force f0 there): the speeds' Jacobian through the
     creep force is of rank one, J = u v^T with v = (R_w / i, -R_r) (the slip velocity) and
     u = -(dF/dw) n_c (R_w / (i J_eq), -R_r / J_r); returns (u_m, u_r, lambda = v^T u <= 0), the
     creep curve's slope taken by a difference and as 0 past the peak (only the stable, stiff
     side needs the exponential treatment)."""
-    w_m = y[4]
-    w_r = y[5]
     v = abs(rolling_speed(w_m, w_r, p))
     if v < p[P_V_FLOOR]:
         v = p[P_V_FLOOR]
@@ -260,19 +261,18 @@ def _slip_rate_change(y, x, fp, p):
     v = rolling_speed(w_m, w_r, p)
     gamma = creepage_of(w_m, w_r, p)
     f0 = creep_force_of(gamma, v, mu0, d, p)
-    _, _, here = _slip_mode(y, f0, mu0, d, p)
+    _, _, here = _slip_mode(w_m, w_r, f0, mu0, d, p)
     # the same speeds' sum with the slip velocity scaled: y moved along v = (R_w / i, -R_r)
     a = p[P_RW_GEAR]
     b = p[P_R_R]
     slip = a * w_m - b * w_r
-    z = np.empty(6)
     worst = 0.0
     for scale in (0.0 if here < 0.0 else 0.5, 2.0):
         delta = (scale - 1.0) * slip
-        z[4] = w_m + 0.5 * delta / a
-        z[5] = w_r - 0.5 * delta / b
-        g = creepage_of(z[4], z[5], p)
-        _, _, there = _slip_mode(z, creep_force_of(g, rolling_speed(z[4], z[5], p), mu0, d, p), mu0, d, p)
+        z_m = w_m + 0.5 * delta / a
+        z_r = w_r - 0.5 * delta / b
+        g = creepage_of(z_m, z_r, p)
+        _, _, there = _slip_mode(z_m, z_r, creep_force_of(g, rolling_speed(z_m, z_r, p), mu0, d, p), mu0, d, p)
         worst = max(worst, abs(there - here))
     return worst
 
@@ -429,7 +429,7 @@ def process(x, us, dt, n_sub, p, fp, xp, dx, k1, k2, k3, k4):
                 # the mode of the step's start for all its sub-steps: ETD2RK is of second order
                 # with any linear part, and how far the mode moves within the step is the
                 # explicit part's (substeps sizes them for the curve's bend)
-                u_m, u_r, lam = _slip_mode(y, f0, mu0, d, p)
+                u_m, u_r, lam = _slip_mode(y[4], y[5], f0, mu0, d, p)
                 g1, g2 = _phi_gains(h, lam)
             s1 = g1 * (a_w * k1[4] - b_w * k1[5])
             for i in range(6):
@@ -494,6 +494,131 @@ def process(x, us, dt, n_sub, p, fp, xp, dx, k1, k2, k3, k4):
         xp[T_GAMMA] = gamma
         xp[T_FORCE] = creep_force_of(gamma, v, mu0, d, p)
         xp[T_MU] = friction_coefficient(mu0, d, p[P_B], gamma * abs(v))
+
+
+class LaneWork(NamedTuple):
+    """Work arrays of :func:`process_lanes` for m sigma points: the plant's states, the stage
+    states and derivatives (6, m), per point its parameters (m, N_PARAMS), the point's slow
+    states and its slip mode (m each), the points taken (m,)."""
+
+    y: np.ndarray
+    yt: np.ndarray
+    k1: np.ndarray
+    k2: np.ndarray
+    params: np.ndarray
+    mu0: np.ndarray
+    d: np.ndarray
+    t_load: np.ndarray
+    theta: np.ndarray
+    w_r0: np.ndarray
+    f0: np.ndarray
+    u_m: np.ndarray
+    u_r: np.ndarray
+    lam: np.ndarray
+    g1: np.ndarray
+    g2: np.ndarray
+    s1: np.ndarray
+    points: np.ndarray
+
+
+def make_lane_work(m: int) -> LaneWork:
+    return LaneWork(*(np.empty((6, m)) for _ in range(4)), np.empty((m, N_PARAMS)),
+                    *(np.empty(m) for _ in range(12)), np.zeros(m, dtype=np.int64))  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy")
+def lanes_apply(fp):
+    """Whether :func:`process_lanes` propagates this formulation (compact, Heun's order)."""
+    return int(fp[F_FORM]) == COMPACT and fp[F_ORDER] < 4
+
+
+@njit(cache=True, error_model="numpy")
+def process_lanes(sig, n_points, us, dt, n_sub, fp, out, lw):
+    """:func:`process` of the sigma points ``sig[lw.points[:n_points]]`` (rows of sig) side by
+    side, into the columns of ``out`` (n, 2n+1) of the same points, with the parameters of each
+    point in ``lw.params`` (rotor_resistance_onto). The same operations in the same order as
+    :func:`process`, so the same numbers; but a point's step is one long chain of dependent
+    operations (exp, atan, divisions), and one sub-step stage taken for every point in turn
+    gives the processor independent work to overlap: the right-hand side costs half as much a
+    point (29 against 62 ns on this machine). Compact formulation, Heun's order (lanes_apply)."""
+    exponential = n_sub < 0
+    if exponential:
+        n_sub = -n_sub
+    Y, YT, K1, K2, PL = lw.y, lw.yt, lw.k1, lw.k2, lw.params
+    mu0, d, tl, theta, w_r0, f0 = lw.mu0, lw.d, lw.t_load, lw.theta, lw.w_r0, lw.f0
+    u_m, u_r, lam, g1, g2, s1 = lw.u_m, lw.u_r, lw.lam, lw.g1, lw.g2, lw.s1
+    pts = lw.points
+    mu_min = fp[F_MU_MIN]
+    for q in range(n_points):
+        x = sig[pts[q]]
+        d[q] = residual_ratio_of(x, fp)
+        m = mu0_of(x, fp)
+        mu0[q] = mu_min if m < mu_min else m
+        tl[q] = x[C_T_LOAD]
+        for i in range(4):
+            Y[i, q] = x[i]
+        Y[4, q] = x[C_W_M]
+        Y[5, q] = x[C_W_R]
+        theta[q] = 0.0
+    h = dt / n_sub
+    for sub in range(n_sub):
+        st = 2 * sub
+        ua0 = us[st, 0]
+        ub0 = us[st, 1]
+        ua1 = us[st + 1, 0]
+        ub1 = us[st + 1, 1]
+        for q in range(n_points):
+            w_r0[q] = Y[5, q]
+            (K1[0, q], K1[1, q], K1[2, q], K1[3, q], K1[4, q], K1[5, q], f0[q], _, _) = plant_derivatives(
+                Y[0, q], Y[1, q], Y[2, q], Y[3, q], Y[4, q], Y[5, q], ua0, ub0, mu0[q], d[q], 0.0, tl[q], 1.0,
+                PL[pts[q]])  # fmt: skip
+        if exponential:
+            for q in range(n_points):
+                p = PL[pts[q]]
+                if sub == 0:  # process: the mode of the step's start for all its sub-steps
+                    u_m[q], u_r[q], lam[q] = _slip_mode(Y[4, q], Y[5, q], f0[q], mu0[q], d[q], p)
+                    g1[q], g2[q] = _phi_gains(h, lam[q])
+                s1[q] = g1[q] * (p[P_RW_GEAR] * K1[4, q] - p[P_R_R] * K1[5, q])
+                for i in range(6):
+                    YT[i, q] = Y[i, q] + h * K1[i, q]
+                YT[4, q] += h * s1[q] * u_m[q]
+                YT[5, q] += h * s1[q] * u_r[q]
+        else:
+            for q in range(n_points):
+                for i in range(6):
+                    YT[i, q] = Y[i, q] + h * K1[i, q]
+        for q in range(n_points):
+            (K2[0, q], K2[1, q], K2[2, q], K2[3, q], K2[4, q], K2[5, q], _, _, _) = plant_derivatives(
+                YT[0, q], YT[1, q], YT[2, q], YT[3, q], YT[4, q], YT[5, q], ua1, ub1, mu0[q], d[q], 0.0, tl[q],
+                1.0, PL[pts[q]])  # fmt: skip
+        for q in range(n_points):
+            if exponential:
+                p = PL[pts[q]]
+                a_w = p[P_RW_GEAR]
+                b_w = p[P_R_R]
+                dv = a_w * (YT[4, q] - Y[4, q]) - b_w * (YT[5, q] - Y[5, q])
+                s2 = g2[q] * (a_w * (K2[4, q] - K1[4, q]) - b_w * (K2[5, q] - K1[5, q]) - lam[q] * dv) - 0.5 * dv
+                for i in range(6):
+                    Y[i, q] += 0.5 * h * (K1[i, q] + K2[i, q])
+                Y[4, q] += h * (s1[q] + s2) * u_m[q]
+                Y[5, q] += h * (s1[q] + s2) * u_r[q]
+                theta[q] += 0.5 * h * (w_r0[q] + Y[5, q])
+            else:
+                theta[q] += h * (w_r0[q] + 0.5 * h * K1[5, q])
+                for i in range(6):
+                    Y[i, q] += 0.5 * h * (K1[i, q] + K2[i, q])
+    for q in range(n_points):
+        s = pts[q]
+        x = sig[s]
+        for i in range(4):
+            out[i, s] = Y[i, q]
+        out[C_W_M, s] = Y[4, q]
+        out[C_W_R, s] = Y[5, q]
+        out[C_MU0, s] = x[C_MU0]
+        out[C_T_LOAD, s] = x[C_T_LOAD]
+        out[C_LOGIT_D, s] = x[C_LOGIT_D]
+        out[C_LOG_RR, s] = x[C_LOG_RR]
+        out[C_THETA_R, s] = x[C_THETA_R] + theta[q]
 
 
 @njit(cache=True, error_model="numpy")

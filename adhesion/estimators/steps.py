@@ -54,15 +54,19 @@ from adhesion.estimators.model import (
     F_TL_MAX,
     MAX_SUBSTEPS,
     N_CH,
+    LaneWork,
     derived,
     ix_mu0,
     ix_t_load,
     ix_w_m,
     ix_w_r,
+    lanes_apply,
+    make_lane_work,
     mu0_of,
     n_active,
     passive_gain,
     process,
+    process_lanes,
     residual_ratio_of,
     rotor_resistance_into,
     rotor_resistance_onto,
@@ -104,6 +108,7 @@ class PredictWork(NamedTuple):
     stage_u: np.ndarray  # (4 MAX_SUBSTEPS, 2) stator voltage at every integration stage
     p_point: np.ndarray  # (N_PARAMS,) the plant parameters with a sigma point's rotor resistance
     cross: np.ndarray  # (n, N_MEAN) Cov(x after the step, MEAN_CHANNELS' states before it): for a block's means
+    lanes: LaneWork  # the sigma points propagated side by side (model.process_lanes)
 
 
 class UpdateWork(NamedTuple):
@@ -187,7 +192,8 @@ def make_workspace(n: int) -> tuple[PredictWork, UpdateWork]:
     m = 2 * n + 1
     ws = PredictWork(np.empty((m, n)), np.empty((n, m)), np.empty((n, n)), np.zeros((n, n)), np.empty(n),
                      *(np.empty(6) for _ in range(5)), np.empty(n), np.empty((n, m)),
-                     np.empty((4 * MAX_SUBSTEPS, 2)), np.empty(N_PARAMS), np.zeros((n, N_MEAN)))  # fmt: skip
+                     np.empty((4 * MAX_SUBSTEPS, 2)), np.empty(N_PARAMS), np.zeros((n, N_MEAN)),
+                     make_lane_work(m))  # fmt: skip
     uw = UpdateWork(np.zeros(N_CH, dtype=np.int64), np.empty((N_CH, n)), np.empty((N_CH, N_CH)),
                     np.zeros((N_CH, N_CH)), np.empty((N_CH, n)), np.empty(N_CH), np.empty(N_CH))  # fmt: skip
     return ws, uw
@@ -245,8 +251,23 @@ def ukf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
     na = n_active(fp)
     gain = passive_gain(fp)
     p_point = rotor_resistance_into(x, p, fp, ws.p_point)
+    lanes = lanes_apply(fp)
+    if lanes:
+        # the points that need a propagation of their own, side by side (process_lanes)
+        lw = ws.lanes
+        n_points = 0
+        for s in range(2 * n + 1):
+            if s == 0 or (s - 1) % n < na:
+                lw.points[n_points] = s
+                n_points += 1
+                for i in range(p.shape[0]):
+                    lw.params[s, i] = p[i]
+                rotor_resistance_onto(sig[s], p, fp, lw.params[s])
+        process_lanes(sig, n_points, us, dt, n_sub, fp, sig_f, lw)
     for s in range(2 * n + 1):
         k = (s - 1) % n  # the column of L this sigma point stands on
+        if lanes and (s == 0 or k < na):
+            continue  # propagated above
         if s > 0 and k >= na:
             # a column of passive states only (L is lower triangular, passive states last):
             # the point propagates as the mean does, its offset carried or recomputed
