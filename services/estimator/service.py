@@ -41,13 +41,10 @@ IDLE_POLL_MAX = 0.001  # ... doubling while it stays empty up to this: a waiting
 DRAIN_BATCHES = 256
 QUIET_AFTER = 0.5  # s without a batch of an axle after which its books are published (flush_status)
 # filter steps per second of the service: within 0.002 of the full-rate mu0 RMS on every programme
-# and mismatch case whose condition the filter states, at a quarter of the cost
-# (benchmarks/filter_rate.py); offline replay takes every sample. Not lower yet: since the
-# exponential sub-steps keep to model.ELECTRICAL_STEP, 1.25 kHz is as close and consistent under
-# re-adhesion control too, but on a recording sampled at 2 kHz it steps in blocks of two samples
-# whose voltage is taken as held between them, while the inverter turns it five times as often:
-# its consistency test then flaps (2 634 changes in 120 s of the demo, against 87 at 2 kHz)
-SERVICE_FILTER_RATE = 2000.0
+# and mismatch case whose condition the filter states, onsets within 7 ms, and the low adhesion
+# stated under re-adhesion control, at a fifth of the cost (benchmarks/filter_rate.py); offline
+# replay takes every sample. 1 kHz states none under control, and is 0.0035 off on water
+SERVICE_FILTER_RATE = 1250.0
 
 
 def sample_patterns(config: EstimatorServiceConfig) -> list[str]:
