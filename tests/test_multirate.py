@@ -133,6 +133,23 @@ def test_the_slip_mode_decays_as_the_contact_makes_it_in_one_long_step():
     assert abs(exponential - reference) < 0.01 * abs(start), (start, reference, exponential)
 
 
+def test_the_rows_after_the_warm_up_hold_the_restarted_friction_not_the_warm_up_s():
+    """At the warm-up's end the friction restarts from its prior; a filter at 1.25 kHz on 10 kHz
+    samples is between two steps then (0.2496 and 0.2504 s), and the rows until its next step
+    must show the restarted state. They showed the warm-up's last outputs, and on the oil patch
+    under re-adhesion control that was mu0 0.047 +- 0.026 at 0.25 s: a false low-adhesion onset."""
+    sc = load_scenario("ch5_base", {"duration": 0.3})
+    rec = simulate(sc)
+    settings = EstimatorSettings(measurements="z2", filter_rate=1250.0)
+    est, _ = estimate_recording(rec, sc.rig, settings)
+    t, mu0 = np.asarray(est["t"]), np.asarray(est["mu0"])
+    start = t[0] + settings.warmup
+    between = (t >= start - 1e-9) & (t < start + 3.5e-4)
+    assert between.sum() == 4, "the warm-up ends between two steps"
+    np.testing.assert_allclose(mu0[between], settings.mu0_initial, rtol=1e-12)
+    assert mu0[np.flatnonzero(between)[0] - 1] != pytest.approx(settings.mu0_initial, rel=1e-9), "the warm-up moved it"
+
+
 def test_the_voltage_between_samples_is_the_mean_of_the_inverter_s_updates():
     """Samples at 2 kHz of a 10 kHz inverter whose voltage turns at 188 rad/s: the mean voltage a
     block takes between two samples is the mean of the inverter's five held updates (a closed

@@ -295,6 +295,11 @@ class KalmanEstimator(GaussianEstimate):
                 self.P[i, i] = self.P0[i, i]
         self.x_safe[:] = self.x
         steps.reset_monitor(self.mon, self.fp, memory_only=True)
+        if np.isfinite(self.last_row[0]):
+            # a multi-rate filter's rows until its next step hold its last outputs: they are the
+            # restarted state's now, not what the warm-up had taught (a false claim otherwise)
+            steps.write_output(self.last_row, self.x, self.P, float(self.last_row[O_NIS]), 0, 0, self.p, self.fp,
+                               np.empty(N_DERIVED), self.mon)  # fmt: skip
 
     def predict(self, u: np.ndarray, dt: float, u_next: np.ndarray | None = None) -> bool:
         """Propagate mean and covariance over dt [s] from the stator voltage u = (u_a, u_b) [V]
