@@ -27,9 +27,12 @@ def test_opcua_path_gives_the_estimates_of_the_direct_simulator():
     source = OpcUaSource(rig.url, default_mapping(), "rig", "axle1", src_session)
     threads = [threading.Thread(target=service.run, args=(stop,), daemon=True),
                threading.Thread(target=rig.run, args=(stop,), daemon=True)]  # fmt: skip
+    # the rig runs its programme from the moment it is up: it starts once the estimator is
+    # ready (its kernels loaded, or compiled on a cold cache), so the source sees it from the start
     threads[0].start()
+    assert service.ready.wait(180)
     threads[1].start()
-    assert rig.ready.wait(20) and service.ready.wait(180)
+    assert rig.ready.wait(20)
     src = threading.Thread(target=source.run, args=(stop,), daemon=True)  # ends 2 s after the last data
     src.start()
     src.join(timeout=60)

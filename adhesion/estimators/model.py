@@ -402,7 +402,6 @@ def process(x, us, dt, n_sub, p, fp, xp, dx, k1, k2, k3, k4):
     n_st = 4 if rk4 else 2
     a_w = p[P_RW_GEAR]
     b_w = p[P_R_R]
-    u_m = u_r = lam = g1 = g2 = 0.0
     for sub in range(n_sub):
         w_r0 = y[5]
         st = sub * n_st
@@ -425,12 +424,8 @@ def process(x, us, dt, n_sub, p, fp, xp, dx, k1, k2, k3, k4):
         if exponential:
             # exponential Heun (ETD2RK, Cox and Matthews 2002) with the slip mode's rank-one J:
             # Heun for every other direction, the slip mode's own decay e^(h lambda) for it
-            if sub == 0:
-                # the mode of the step's start for all its sub-steps: ETD2RK is of second order
-                # with any linear part, and how far the mode moves within the step is the
-                # explicit part's (substeps sizes them for the curve's bend)
-                u_m, u_r, lam = _slip_mode(y[4], y[5], f0, mu0, d, p)
-                g1, g2 = _phi_gains(h, lam)
+            u_m, u_r, lam = _slip_mode(y[4], y[5], f0, mu0, d, p)
+            g1, g2 = _phi_gains(h, lam)
             s1 = g1 * (a_w * k1[4] - b_w * k1[5])
             for i in range(6):
                 yt[i] = y[i] + h * k1[i]
@@ -548,18 +543,7 @@ def process_lanes(sig, n_points, us, dt, n_sub, fp, out, lw):
     mu0, d, tl, theta, w_r0, f0 = lw.mu0, lw.d, lw.t_load, lw.theta, lw.w_r0, lw.f0
     u_m, u_r, lam, g1, g2, s1 = lw.u_m, lw.u_r, lw.lam, lw.g1, lw.g2, lw.s1
     pts = lw.points
-    mu_min = fp[F_MU_MIN]
-    for q in range(n_points):
-        x = sig[pts[q]]
-        d[q] = residual_ratio_of(x, fp)
-        m = mu0_of(x, fp)
-        mu0[q] = mu_min if m < mu_min else m
-        tl[q] = x[C_T_LOAD]
-        for i in range(4):
-            Y[i, q] = x[i]
-        Y[4, q] = x[C_W_M]
-        Y[5, q] = x[C_W_R]
-        theta[q] = 0.0
+    _load_lanes(sig, n_points, fp, lw)
     h = dt / n_sub
     for sub in range(n_sub):
         st = 2 * sub
@@ -575,9 +559,8 @@ def process_lanes(sig, n_points, us, dt, n_sub, fp, out, lw):
         if exponential:
             for q in range(n_points):
                 p = PL[pts[q]]
-                if sub == 0:  # process: the mode of the step's start for all its sub-steps
-                    u_m[q], u_r[q], lam[q] = _slip_mode(Y[4, q], Y[5, q], f0[q], mu0[q], d[q], p)
-                    g1[q], g2[q] = _phi_gains(h, lam[q])
+                u_m[q], u_r[q], lam[q] = _slip_mode(Y[4, q], Y[5, q], f0[q], mu0[q], d[q], p)
+                g1[q], g2[q] = _phi_gains(h, lam[q])
                 s1[q] = g1[q] * (p[P_RW_GEAR] * K1[4, q] - p[P_R_R] * K1[5, q])
                 for i in range(6):
                     YT[i, q] = Y[i, q] + h * K1[i, q]
@@ -607,18 +590,41 @@ def process_lanes(sig, n_points, us, dt, n_sub, fp, out, lw):
                 theta[q] += h * (w_r0[q] + 0.5 * h * K1[5, q])
                 for i in range(6):
                     Y[i, q] += 0.5 * h * (K1[i, q] + K2[i, q])
+    _store_lanes(sig, n_points, out, lw)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _load_lanes(sig, n_points, fp, lw):
+    """process_lanes' start: each point's plant states and slow states, as process takes them."""
+    mu_min = fp[F_MU_MIN]
     for q in range(n_points):
-        s = pts[q]
+        x = sig[lw.points[q]]
+        lw.d[q] = residual_ratio_of(x, fp)
+        m = mu0_of(x, fp)
+        lw.mu0[q] = mu_min if m < mu_min else m
+        lw.t_load[q] = x[C_T_LOAD]
+        for i in range(4):
+            lw.y[i, q] = x[i]
+        lw.y[4, q] = x[C_W_M]
+        lw.y[5, q] = x[C_W_R]
+        lw.theta[q] = 0.0
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _store_lanes(sig, n_points, out, lw):
+    """process_lanes' end: each point's state after the step into its column of out."""
+    for q in range(n_points):
+        s = lw.points[q]
         x = sig[s]
         for i in range(4):
-            out[i, s] = Y[i, q]
-        out[C_W_M, s] = Y[4, q]
-        out[C_W_R, s] = Y[5, q]
+            out[i, s] = lw.y[i, q]
+        out[C_W_M, s] = lw.y[4, q]
+        out[C_W_R, s] = lw.y[5, q]
         out[C_MU0, s] = x[C_MU0]
         out[C_T_LOAD, s] = x[C_T_LOAD]
         out[C_LOGIT_D, s] = x[C_LOGIT_D]
         out[C_LOG_RR, s] = x[C_LOG_RR]
-        out[C_THETA_R, s] = x[C_THETA_R] + theta[q]
+        out[C_THETA_R, s] = x[C_THETA_R] + lw.theta[q]
 
 
 @njit(cache=True, error_model="numpy")

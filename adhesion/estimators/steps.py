@@ -253,17 +253,7 @@ def ukf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
     p_point = rotor_resistance_into(x, p, fp, ws.p_point)
     lanes = lanes_apply(fp)
     if lanes:
-        # the points that need a propagation of their own, side by side (process_lanes)
-        lw = ws.lanes
-        n_points = 0
-        for s in range(2 * n + 1):
-            if s == 0 or (s - 1) % n < na:
-                lw.points[n_points] = s
-                n_points += 1
-                for i in range(p.shape[0]):
-                    lw.params[s, i] = p[i]
-                rotor_resistance_onto(sig[s], p, fp, lw.params[s])
-        process_lanes(sig, n_points, us, dt, n_sub, fp, sig_f, lw)
+        _propagate_side_by_side(sig, us, dt, n_sub, p, fp, na, sig_f, ws.lanes)
     for s in range(2 * n + 1):
         k = (s - 1) % n  # the column of L this sigma point stands on
         if lanes and (s == 0 or k < na):
@@ -316,6 +306,22 @@ def ukf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
             cross[i, q] = acc
     _add_process_noise(P, dt, noise, fp, after)
     return True
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _propagate_side_by_side(sig, us, dt, n_sub, p, fp, na, sig_f, lw):
+    """ukf_predict's points that need a propagation of their own (the mean and those on the
+    active states' columns), each with its own rotor resistance, side by side (process_lanes)."""
+    n = sig.shape[1]
+    n_points = 0
+    for s in range(2 * n + 1):
+        if s == 0 or (s - 1) % n < na:
+            lw.points[n_points] = s
+            n_points += 1
+            for i in range(p.shape[0]):
+                lw.params[s, i] = p[i]
+            rotor_resistance_onto(sig[s], p, fp, lw.params[s])
+    process_lanes(sig, n_points, us, dt, n_sub, fp, sig_f, lw)
 
 
 @njit(cache=True, error_model="numpy")
