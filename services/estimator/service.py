@@ -41,10 +41,12 @@ IDLE_POLL_MAX = 0.001  # ... doubling while it stays empty up to this: a waiting
 DRAIN_BATCHES = 256
 QUIET_AFTER = 0.5  # s without a batch of an axle after which its books are published (flush_status)
 # filter steps per second of the service: within 0.002 of the full-rate mu0 RMS on every programme
-# and mismatch case whose condition the filter states, onsets within 7 ms, and the low adhesion
-# stated under re-adhesion control, at a fifth of the cost (benchmarks/filter_rate.py); offline
-# replay takes every sample. 1 kHz states none under control, and is 0.0035 off on water
-SERVICE_FILTER_RATE = 1250.0
+# and mismatch case whose condition the filter states, onsets within 8 ms, at a third of the cost
+# (benchmarks/filter_rate.py); offline replay takes every sample. Not lower: since the exponential
+# sub-steps keep to model.ELECTRICAL_STEP, 1.25 kHz is as close and consistent, but on the oil
+# patch under re-adhesion control (the slip held small) it states the low adhesion for 3 % of
+# 5-8 s, against 13 % at 2 kHz and 29 % at every sample
+SERVICE_FILTER_RATE = 2000.0
 
 
 def sample_patterns(config: EstimatorServiceConfig) -> list[str]:
