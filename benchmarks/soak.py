@@ -41,6 +41,7 @@ from adhesion.simulate import Simulator
 from services import bus
 from services.bus.auth import write_key_file
 from services.bus.sessions import free_port, open_router, reliable_publisher, session_config
+from services.estimator.service import SERVICE_FILTER_RATE
 
 WARMUP = 3.0  # s left out of the latency figures and the first memory reading
 LATENCY_AXLES = 8  # the axles whose estimates are decoded for their latency (the others are counted)
@@ -69,6 +70,7 @@ def soak(
     progress=print,
     live_sources: bool = False,
     estimate_rate: float | None = None,
+    filter_rate: float | None = None,
 ) -> dict:
     """processes : estimator processes, the axles split between them by vehicle (soak0, soak1 ...);
     one process has a core's worth of filter time, and 8 axles at 10 kHz need about that.
@@ -87,6 +89,8 @@ def soak(
     log = open(folder / "services.log", "w", buffering=1)
     key = ["--command-key-file", str(write_key_file(folder / "command.key"))]  # commands signed, as under `up`
     rate = ["--estimate-rate", str(estimate_rate)] if estimate_rate else []
+    if filter_rate is not None:
+        rate += ["--filter-rate", str(filter_rate)]
     ests = [subprocess.Popen([*cli, "estimate", "--connect", endpoint, *key, *rate, "--vehicle", f"soak{p}"],
                              stdout=log, stderr=log) for p in range(processes)]  # fmt: skip
     api = subprocess.Popen([*cli, "api", "--connect", endpoint, "--port", str(free_port()), "--db", str(db)],
@@ -241,6 +245,7 @@ def soak(
         "axles": axles,
         "estimator_processes": processes,
         "estimate_rate_hz": estimate_rate or 100.0,
+        "filter_rate_hz": filter_rate if filter_rate is not None else SERVICE_FILTER_RATE,
         "sources": "live" if live_sources else "recorded",
         "seconds": seconds,
         "services_alive": alive,
@@ -365,6 +370,8 @@ def main() -> None:
         help="a simulator per axle stepped during the soak, on the same cores (default: simulated before)",
     )
     ap.add_argument("--estimate-rate", type=float, metavar="HZ", help="the estimators' (default theirs, 100 Hz)")
+    ap.add_argument("--filter-rate", type=float, metavar="HZ",
+                    help=f"the estimators' (default {SERVICE_FILTER_RATE:g}; 0: every sample)")  # fmt: skip
     ap.add_argument("--plot", metavar="FILE.png", help="latency and memory over the (last) run")
     ap.add_argument("--scaling-plot", metavar="FILE.png", help="cores, cost and p99 against the axles (several counts)")
     ap.add_argument("--json", metavar="FILE.json", help="also write the figures as JSON (one soak: an object)")
@@ -374,7 +381,7 @@ def main() -> None:
         processes = args.processes or max(1, min(axles, os.cpu_count() or 1))
         print(f"soak: {axles} axles at 10 kHz, {processes} estimator processes, {args.minutes:g} min", flush=True)
         result = soak(axles, args.minutes * 60.0, args.batch, processes, live_sources=args.live_sources,
-                      estimate_rate=args.estimate_rate)  # fmt: skip
+                      estimate_rate=args.estimate_rate, filter_rate=args.filter_rate)  # fmt: skip
         shown = {k: v for k, v in result.items() if not k.startswith("_")}
         results.append(shown)
         width = max(map(len, shown))
