@@ -171,7 +171,7 @@ def test_a_long_step_predicts_the_currents_to_within_a_fraction_of_their_noise()
     """After the oil patch's speed step (94 rad/s), one step of a 1.25 kHz filter predicts the
     stator currents as 64 Runge-Kutta sub-steps do, to within 0.15 of the noise of the block's
     mean current: the error of the exponential Heun sub-steps grows as the cube of their length,
-    and one sub-step over the whole 0.8 ms left about half that noise, on every step (the
+    and one sub-step over the whole 0.8 ms left about a third of that noise, on every step (the
     consistency test then found the innovations too large and withheld the condition)."""
     sc = load_scenario("oil_patch", {"duration": 6.0})
     rec = simulate(sc)

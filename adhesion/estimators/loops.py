@@ -7,7 +7,7 @@ import math
 import numpy as np
 from numba import njit
 
-from adhesion.estimators.model import F_INVERTER_RATE
+from adhesion.estimators.model import F_INVERTER_RATE, turn_fraction
 from adhesion.estimators.steps import MAX_BLOCK, N_DERIVED, O_FAULT, O_REJECTED, step_state, watch, write_output
 
 # the filter's clock between batches (KalmanEstimator.clock): the time of its state and the stator
@@ -35,11 +35,10 @@ def interval_voltage(v_a, v_b, u_next, held, inverter_rate):
     turn model.stage_voltages makes from it toward the next one's ``u_next`` (by 1 - 1/N of the
     angle and the magnitude between them), so that a block's mean voltage is what a step of
     every sample would take. The mean of a turn through theta is u e^(i theta/2) sinc(theta/2)."""
-    n_upd = inverter_rate * held
+    frac = turn_fraction(inverter_rate, held)
     m0 = math.sqrt(v_a * v_a + v_b * v_b)
-    if not (np.isfinite(u_next[0]) and np.isfinite(u_next[1])) or n_upd <= 1.5 or m0 == 0.0:
+    if not (np.isfinite(u_next[0]) and np.isfinite(u_next[1])) or frac == 0.0 or m0 == 0.0:
         return v_a, v_b
-    frac = 1.0 - 1.0 / math.floor(n_upd + 0.5)
     phi = math.atan2(v_a * u_next[1] - v_b * u_next[0], v_a * u_next[0] + v_b * u_next[1])
     half = 0.5 * frac * phi
     m1 = math.sqrt(u_next[0] * u_next[0] + u_next[1] * u_next[1])
@@ -62,15 +61,15 @@ def block_voltages(clock, u_end, dt, inverter_rate, uu):
     m_b = clock[CLOCK_SB] / dt
     ua = clock[CLOCK_UA]
     ub = clock[CLOCK_UB]
-    n_upd = inverter_rate * dt
-    if not (np.isfinite(u_end[0]) and np.isfinite(u_end[1])) or n_upd <= 1.5 or ua * ua + ub * ub == 0.0:
+    frac = turn_fraction(inverter_rate, dt)
+    if not (np.isfinite(u_end[0]) and np.isfinite(u_end[1])) or frac == 0.0 or ua * ua + ub * ub == 0.0:
         uu[0] = m_a
         uu[1] = m_b
         uu[2] = math.nan
         uu[3] = math.nan
         return
     phi = math.atan2(ua * u_end[1] - ub * u_end[0], ua * u_end[0] + ub * u_end[1])
-    theta = (1.0 - 1.0 / math.floor(n_upd + 0.5)) * phi
+    theta = frac * phi
     half = 0.5 * theta
     gain = 1.0 if abs(half) < 1e-9 else half / math.sin(half)
     c = math.cos(-half) * gain

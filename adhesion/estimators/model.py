@@ -227,8 +227,8 @@ def substeps(x, dt, p, fp):
 
 @njit(cache=True, error_model="numpy")
 def _slip_mode(w_m, w_r, f0, mu0, d, p):
-    """The contact's slip mode at the speeds w_m, w_r [rad/s] (creep force f0 there): the speeds' Jacobian through the
-    creep force is of rank one, J = u v^T with v = (R_w / i, -R_r) (the slip velocity) and
+    """The contact's slip mode at the speeds w_m, w_r [rad/s] (creep force f0 there): the speeds'
+    Jacobian through the creep force is of rank one, J = u v^T with v = (R_w / i, -R_r) (the slip velocity) and
     u = -(dF/dw) n_c (R_w / (i J_eq), -R_r / J_r); returns (u_m, u_r, lambda = v^T u <= 0), the
     creep curve's slope taken by a difference and as 0 past the peak (only the stable, stiff
     side needs the exponential treatment)."""
@@ -289,6 +289,18 @@ def _phi_gains(h, lam):
 
 
 @njit(cache=True, error_model="numpy")
+def turn_fraction(inverter_rate, dt):
+    """The fraction 1 - 1/N of the angle between the voltages at the start and the end of dt [s]
+    by which an inverter that updates N = round(inverter_rate dt) times in it turns its voltage
+    (stage_voltages); 0 where it updates once (N = 1, the zero-order hold). The one rule of the
+    turn for a step, a block's mean voltage and the voltage between samples (loops)."""
+    n_upd = inverter_rate * dt
+    if not n_upd > 1.5:
+        return 0.0
+    return 1.0 - 1.0 / math.floor(n_upd + 0.5)
+
+
+@njit(cache=True, error_model="numpy")
 def stage_voltages(uu, dt, n_sub, fp, out):
     """The stator voltage at every stage of the process integration over one step, into ``out``.
 
@@ -303,9 +315,8 @@ def stage_voltages(uu, dt, n_sub, fp, out):
     u_a = uu[0]
     u_b = uu[1]
     frac = 0.0
-    n_upd = fp[F_INVERTER_RATE] * dt
-    if np.isfinite(uu[2]) and np.isfinite(uu[3]) and n_upd > 1.5:
-        frac = 1.0 - 1.0 / math.floor(n_upd + 0.5)
+    if np.isfinite(uu[2]) and np.isfinite(uu[3]):
+        frac = turn_fraction(fp[F_INVERTER_RATE], dt)
     m0 = math.sqrt(u_a * u_a + u_b * u_b)
     d_phi = 0.0
     d_m = 0.0
@@ -534,8 +545,8 @@ def process_lanes(sig, n_points, us, dt, n_sub, fp, out, lw):
     point in ``lw.params`` (rotor_resistance_onto). The same operations in the same order as
     :func:`process`, so the same numbers; but a point's step is one long chain of dependent
     operations (exp, atan, divisions), and one sub-step stage taken for every point in turn
-    gives the processor independent work to overlap: the right-hand side costs half as much a
-    point (29 against 62 ns on this machine). Compact formulation, Heun's order (lanes_apply)."""
+    gives the processor independent work to overlap: the right-hand side costs about half as
+    much a point (benchmarks/bench_lanes.py). Compact formulation, Heun's order (lanes_apply)."""
     exponential = n_sub < 0
     if exponential:
         n_sub = -n_sub

@@ -43,9 +43,10 @@ QUIET_AFTER = 0.5  # s without a batch of an axle after which its books are publ
 # filter steps per second of the service: within 0.002 of the full-rate mu0 RMS on every programme
 # and mismatch case whose condition the filter states, onsets within 8 ms, at a third of the cost
 # (benchmarks/filter_rate.py); offline replay takes every sample. Not lower: since the exponential
-# sub-steps keep to model.ELECTRICAL_STEP, 1.25 kHz is as close and consistent, but on the oil
-# patch under re-adhesion control (the slip held small) it states the low adhesion for 3 % of
-# 5-8 s, against 13 % at 2 kHz and 29 % at every sample
+# sub-steps keep to model.ELECTRICAL_STEP, 1.25 kHz is as close and consistent in replay, but a
+# 1.25 kHz filter in the re-adhesion loop on the oil patch states the low adhesion for 3 % of
+# 5-8 s, where a 2 kHz filter in the loop states it for 30 %: the filter in the loop sets the slip
+# the controller holds, and with it what the data can tell
 SERVICE_FILTER_RATE = 2000.0
 
 
