@@ -253,9 +253,7 @@ def ukf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
     lanes = lanes_apply(fp)
     if lanes:
         _propagate_side_by_side(sig, us, dt, n_sub, p, fp, na, sig_f, ws.lanes)
-        p_point = p  # unused: the loop below has only the passive points left
-    else:
-        p_point = rotor_resistance_into(x, p, fp, ws.p_point)
+    p_point = p if lanes else rotor_resistance_into(x, p, fp, ws.p_point)  # lanes: only passive points left
     for s in range(2 * n + 1):
         k = (s - 1) % n  # the column of L this sigma point stands on
         if lanes and (s == 0 or k < na):
