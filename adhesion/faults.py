@@ -83,12 +83,25 @@ class _Imbalance:
 
 
 @njit(cache=True, error_model="numpy")
-def _scan(t, X, present, state, frozen_after, encoder_timeout, moving_speed, window, limit, min_cross, runs, flags):
+def _scan(t, c0, c1, c2, c3, c4, c5, c6, state, frozen_after, encoder_timeout, moving_speed, window, limit,
+          min_cross, runs, flags):  # fmt: skip
     """The rules of SignalMonitor over one batch in one pass (the plain reference is
-    SignalMonitor(compiled=False)). X (n, 7): the _SCAN_COLUMNS (NaN where absent); flags
+    SignalMonitor(compiled=False)). c0 ... c6: the _SCAN_COLUMNS (empty where absent); flags
     (n, 12): out, the _FLAG_NAMES per sample (current_gain only where a window closes).
-    Returns the number of imbalance windows judged."""
+    Returns (the number of imbalance windows judged, a bit per flag raised on any sample)."""
     n = t.shape[0]
+    X = np.empty((n, 7))
+    present = np.zeros(7, np.bool_)
+    for j, col in enumerate((c0, c1, c2, c3, c4)):
+        present[j] = col.shape[0] > 0
+        for k in range(col.shape[0]):
+            X[k, j] = col[k]
+    present[5] = c5.shape[0] > 0  # the counts, of their own type
+    for k in range(c5.shape[0]):
+        X[k, 5] = c5[k]
+    present[6] = c6.shape[0] > 0
+    for k in range(c6.shape[0]):
+        X[k, 6] = c6[k]
     if state[_S_INIT] == 0.0:
         for c in range(7):
             state[_S_LAST + c] = np.nan
@@ -154,7 +167,29 @@ def _scan(t, X, present, state, frozen_after, encoder_timeout, moving_speed, win
                     if state[_S_SIGN] * s < 0:
                         state[_S_CROSS] += 1.0
                     state[_S_SIGN] = s
-    return judged
+    raised = 0
+    for k in range(n):
+        for j in range(12):
+            if flags[k, j]:
+                raised |= 1 << j
+    return judged, raised
+
+
+_NOT_SCANNED = np.empty(0)
+
+
+def _scanned(batch, name: str, n: int) -> np.ndarray:
+    """A column for _scan: as it is where it has a number type (float, or the counts' integers),
+    else as float; empty where the batch has none."""
+    col = batch.get(name)
+    if col is None:
+        return _NOT_SCANNED
+    col = np.asarray(col)
+    if col.dtype.kind not in "fi":
+        col = col.astype(np.float64)
+    if col.shape != (n,):
+        raise ValueError(f"column {name!r}: {col.shape} values in a batch of {n} times")
+    return np.ascontiguousarray(col)
 
 
 @dataclass
@@ -194,25 +229,20 @@ class SignalMonitor:
     def _seen_compiled(self, batch, t: np.ndarray) -> dict[str, np.ndarray]:
         s = self.settings
         n = len(t)
-        X = np.full((n, 7), np.nan)
-        present = np.zeros(7, np.bool_)
-        for j, col in enumerate(_SCAN_COLUMNS):
-            if col in batch:
-                X[:, j] = batch[col]
-                present[j] = True
+        columns = [_scanned(batch, col, n) for col in _SCAN_COLUMNS]
         flags = np.empty((n, 12), np.bool_)
-        judged = _scan(t, X, present, self._state, s.frozen_after, s.encoder_timeout, s.moving_speed,
-                       s.imbalance_window, s.imbalance_limit, float(s.min_half_cycles), float(s.imbalance_windows),
-                       flags)  # fmt: skip
+        judged, raised = _scan(t, *columns, self._state, s.frozen_after, s.encoder_timeout, s.moving_speed,
+                               s.imbalance_window, s.imbalance_limit, float(s.min_half_cycles),
+                               float(s.imbalance_windows), flags)  # fmt: skip
         if judged:
             self._last_ratio = float(self._state[_S_RATIO])
-        flagged = flags.any(axis=0)
         seen = {}
-        for j, name in enumerate(_FLAG_NAMES[:11]):
-            if (flagged[j] or name in self.active) and (j >= 10 or present[j % 5]):
-                seen[name] = flags[:, j]
+        if raised or self.active:
+            for j, name in enumerate(_FLAG_NAMES[:11]):
+                if (raised >> j & 1 or name in self.active) and (j >= 10 or len(columns[j % 5])):
+                    seen[name] = flags[:, j]
         if judged:  # a judged window is sound or not for the whole batch
-            seen["current_gain"] = np.full(n, bool(flagged[11]))
+            seen["current_gain"] = np.full(n, bool(raised >> 11 & 1))
         return seen
 
     def _seen_reference(self, batch, t: np.ndarray) -> dict[str, np.ndarray]:

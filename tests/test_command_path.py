@@ -140,8 +140,8 @@ def test_the_subscriber_callback_never_raises():
 @pytest.mark.parametrize(
     ("payload", "message"),
     [
-        (b"[" * 30_000 + b"]" * 30_000, "nested too deep|not a JSON object"),
-        (raw('{"v":1,"kind":"estimate","seq":' + "9" * 5000 + "}"), "a number of 5000 digits"),
+        (b"[" * 30_000 + b"]" * 30_000, "depth limit exceeded"),
+        (raw('{"v":1,"kind":"estimate","seq":' + "9" * 5000 + "}"), "number is infinity"),
         (raw('{"v":1,"kind":"estimate","vehicle":"a","axle":"b","seq":' + str(2**64) + ',"t":1}'), "not a count"),
         (raw(json.dumps({"v": 1, "kind": "estimate", "vehicle": "a", "axle": "b", "seq": 1, "t": 1.0, "mu0": 2**70,
                          "mu0_std": 0.1, "mu": 0.1, "creepage": 0.0, "creep_force": 0.0, "t_e": 0.0, "t_load": 0.0,
@@ -149,7 +149,7 @@ def test_the_subscriber_callback_never_raises():
         (raw('{"v":1,"kind":"alarm","vehicle":"a","axle":"b","seq":1,"t":1e26,"event":"onset","condition":"low"}'),
          "'t' = 1e\\+26 is outside"),
         (raw('{"v":1,"kind":"alarm","vehicle":"a","axle":"b","seq":1,"t":-Infinity,"event":"onset",'
-             '"condition":"low"}'), "-Infinity is not a JSON number"),
+             '"condition":"low"}'), "not UTF-8 JSON: no digit after sign"),
     ],
 )  # fmt: skip
 def test_hostile_json_is_a_codec_error_not_a_crash(payload, message):

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from adhesion.estimators import loops, steps
@@ -253,6 +254,7 @@ class KalmanEstimator(GaussianEstimate):
         self.clock = np.full(loops.N_CLOCK, np.nan)
         self.last_row = np.full(N_OUT, np.nan)
         self.block = steps.make_block(self.n)
+        self._run_batch = None  # loops.run_batch's compiled entry point for this filter's types
 
     @property
     def parts(self) -> FilterParts:
@@ -338,8 +340,11 @@ class KalmanEstimator(GaussianEstimate):
         With a filter rate (EstimatorSettings.filter_rate) the filter steps at most that often,
         and the rows between its steps hold its last outputs (loops.run_batch).
         """
+        z, r, u, t = _floats(z, 2, "z"), _floats(r, 2, "r"), _floats(u, 2, "u"), _floats(t, 1, "t")
         n = len(t)
         out = np.empty((n, N_OUT)) if out is None else out
+        if out.dtype != np.float64 or out.ndim != 2 or not (out.flags.c_contiguous and out.flags.writeable):
+            raise ValueError("out: a writable C-contiguous (N, N_OUT) array of float64")
         if not continuing:
             self.clock[:] = np.nan
         elif not math.isfinite(self.clock[loops.CLOCK_T]):
@@ -357,7 +362,13 @@ class KalmanEstimator(GaussianEstimate):
     def _run_span(self, z, r, u, t, out) -> None:
         if len(t) == 0:
             return
-        loops.run_batch(self.parts, z, r, u, t, out, self.period, self.clock, self.last_row, self.block)
+        args = (self.parts, z, r, u, t, out, self.period, self.clock, self.last_row, self.block)
+        if self._run_batch is None:
+            self._run_batch = loops.run_batch.compile(tuple(map(numba.typeof, args)))
+        # the compiled entry point itself: numba's dispatcher would match the types of the
+        # filter's nested tuples of arrays on every call (15 us a batch, against 5 us); they are
+        # the same by construction (float64 arrays of fixed ranks), and run() coerces the rest
+        self._run_batch(*args)
         self.faults += int(np.count_nonzero(out[:, O_FAULT]))
         self.rejected += int(out[:, O_REJECTED].sum())
 
@@ -369,6 +380,15 @@ class KalmanEstimator(GaussianEstimate):
         d["mu0_std"] = float(steps.mu0_std_of(self.x, self.P, self.fp, self.p, self.mon[steps.MON_MODEL]))
         d["mu_std"] = float(steps.mu_std_of(self.x, self.P, self.fp, self.p, self.mon[steps.MON_MODEL]))
         return d
+
+
+def _floats(a, ndim: int, name: str) -> np.ndarray:
+    """An argument of the compiled run as a C-contiguous float64 array of its rank (a copy only
+    where it is not one already)."""
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    if a.ndim != ndim:
+        raise ValueError(f"{name}: an array of {ndim} dimension(s), got {a.ndim}")
+    return a
 
 
 def _voltages(u, u_next) -> np.ndarray:
@@ -523,12 +543,19 @@ def initial_state(rig: Rig, s: EstimatorSettings, form: int, z: np.ndarray) -> n
     return x
 
 
-def load_variance(rig: Rig, t_load) -> np.ndarray:
-    """Variance [N^2 m^2] of the load torque the Hall clamp gives: an absolute and a relative part."""
+def load_variance_terms(rig: Rig) -> tuple[float, float]:
+    """(floor [N^2 m^2], rel): the variance of the load torque the Hall clamp gives is
+    floor + (rel t_load)^2, an absolute and a relative part (:func:`load_variance`)."""
     rel, absolute = rig.sensors.hall_clamp_accuracy
+    return (rig.load.torque_per_amp * absolute) ** 2, rel
+
+
+def load_variance(rig: Rig, t_load) -> np.ndarray:
+    """Variance [N^2 m^2] of the load torque the Hall clamp gives (NaN loads: the floor)."""
+    floor, rel = load_variance_terms(rig)
     t_load = np.asarray(t_load, float)
     t_load = np.where(np.isfinite(t_load), t_load, 0.0)  # (nan_to_num costs several times more)
-    return (rig.load.torque_per_amp * absolute) ** 2 + (rel * t_load) ** 2
+    return floor + (rel * t_load) ** 2
 
 
 def measurement_variances(rig: Rig, s: EstimatorSettings, columns: dict, n: int, encoder_window_speed_var: float):

@@ -12,6 +12,7 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from adhesion.detect import (
     CERTAINTIES,
@@ -27,10 +28,10 @@ from adhesion.estimators.filters import (
     TIME_TOLERANCE,
     EstimatorSettings,
     KalmanEstimator,
-    load_variance,
+    load_variance_terms,
     measurement_variances,
 )
-from adhesion.estimators.model import CH_T_LOAD, CH_THETA_R, CH_W_R, N_CH
+from adhesion.estimators.model import CH_I_A, CH_I_B, CH_T_LOAD, CH_THETA_R, CH_U_A, CH_U_B, CH_W_M, CH_W_R, N_CH
 from adhesion.estimators.replay import hold_unknown_while_warm, judge_row_codes
 from adhesion.estimators.steps import (
     DERIVED_NAMES,
@@ -93,7 +94,80 @@ def warm_up(rig: Rig, settings: EstimatorSettings | None = None) -> None:
              "omega_roller": still, "t_load": still, "roller_count": np.zeros(n, np.int64)}  # fmt: skip
     est = OnlineEstimator(rig, settings)
     est.process({k: v[: n // 2] for k, v in batch.items()})
-    est.process({k: v[n // 2 :] for k, v in batch.items()})
+    # a batch of one sample too: its columns of the outputs are contiguous, another signature
+    est.process({k: v[n // 2 : n // 2 + 1] for k, v in batch.items()})
+    est.process({k: v[n // 2 + 1 :] for k, v in batch.items()})
+
+
+# the channels _fill_matrices fills from columns, in its arguments' order (the roller angle comes from counts)
+_FILLED = (CH_I_A, CH_I_B, CH_W_M, CH_U_A, CH_U_B, CH_W_R, CH_T_LOAD)
+_ABSENT = np.empty(0)
+_NO_COUNTS = np.empty(0)
+
+
+def _column(batch: dict, name: str) -> np.ndarray:
+    """A batch's column as float64 (no copy where it is one), or an empty array where it has none."""
+    col = batch.get(name)
+    return _ABSENT if col is None else np.asarray(col, dtype=np.float64)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _put(z, c, col):
+    for k in range(col.shape[0]):
+        z[k, c] = col[k]
+
+
+@njit(cache=True, error_model="numpy")
+def _fill_matrices(i_a, i_b, w_m, u_a, u_b, w_r, t_load, counts, angle_per_count, r_row, used, load_floor,
+                   load_rel, z, r, u):  # fmt: skip
+    """OnlineEstimator._matrices's pass: z, r, u of a batch from its columns (empty: not
+    sampled, NaN), the roller angle from counts (empty: none) at the middle of their pulse, the
+    load's variance from its value where load_floor is finite. Returns (rows with a NaN on a
+    used channel of a column the batch has, first and last row whose currents, speed and
+    voltages are all finite, -1 if none). A batch arrives at every 10 ms of every axle, and
+    this in numpy was a dozen calls."""
+    n = z.shape[0]
+    for k in range(n):
+        for c in range(N_CH):
+            z[k, c] = math.nan
+            r[k, c] = r_row[c]
+        u[k, 0] = u_a[k]
+        u[k, 1] = u_b[k]
+    # column by column, each its own loop: a tuple of the columns indexed per sample cost 10 us
+    _put(z, CH_I_A, i_a)
+    _put(z, CH_I_B, i_b)
+    _put(z, CH_W_M, w_m)
+    _put(z, CH_U_A, u_a)
+    _put(z, CH_U_B, u_b)
+    _put(z, CH_W_R, w_r)
+    _put(z, CH_T_LOAD, t_load)
+    if counts.shape[0] > 0:
+        for k in range(n):
+            z[k, CH_THETA_R] = (counts[k] + 0.5) * angle_per_count
+    if np.isfinite(load_floor) and t_load.shape[0] > 0:
+        for k in range(n):
+            v = t_load[k] if np.isfinite(t_load[k]) else 0.0
+            r[k, CH_T_LOAD] = load_floor + (load_rel * v) ** 2
+    sampled = np.zeros(N_CH, np.bool_)  # the used channels the batch has a column of
+    for c, col in ((CH_I_A, i_a), (CH_I_B, i_b), (CH_W_M, w_m), (CH_U_A, u_a), (CH_U_B, u_b), (CH_W_R, w_r),
+                   (CH_T_LOAD, t_load), (CH_THETA_R, counts)):  # fmt: skip
+        sampled[c] = used[c] and col.shape[0] > 0
+    nan_rows = 0
+    first = -1
+    last = -1
+    for k in range(n):
+        for c in range(N_CH):
+            if sampled[c] and not np.isfinite(z[k, c]):
+                nan_rows += 1
+                break
+        motor = True
+        for c in (CH_I_A, CH_I_B, CH_W_M, CH_U_A, CH_U_B):
+            motor = motor and np.isfinite(z[k, c])
+        if motor:
+            if first < 0:
+                first = k
+            last = k
+    return nan_rows, first, last
 
 
 class OnlineEstimator:
@@ -159,29 +233,33 @@ class OnlineEstimator:
         self.events.append(FilterEvent(self._last_t, "reinitialised", reason))
 
     def _matrices(self, batch: dict[str, np.ndarray]):
+        """(z, r, u) of a batch and, over its used channels, (rows with a NaN, the first and the
+        last row whose motor channels are all finite, -1 if none): in one compiled pass."""
         n = len(batch["t"])
-        z = np.full((n, N_CH), np.nan)
-        for ch, col in CHANNEL_COLUMN.items():
-            if ch != CH_THETA_R and col in batch:
-                z[:, ch] = np.asarray(batch[col], float)
         if self._counts is None:
             self._counts = bool(
                 self.settings.use_counts and "roller_count" in batch and self.settings.formulation == "compact"
             )
-        if self._counts:
-            ppr = self.rig.sensors.encoder_pulses_per_rev
-            z[:, CH_THETA_R] = (np.asarray(batch["roller_count"], float) + 0.5) * 2 * math.pi / ppr
         if self._r_row is None:  # the variances of a sample, but for the load's, which its value sets
             var = self.settings.encoder_speed_variance or DEFAULT_ENCODER_SPEED_VARIANCE
             self._r_row = measurement_variances(self.rig, self.settings, {}, 1, var)[0]
             self._load_varies = self.settings.noise == "sensors" and "t_load" not in self.settings.overrides_r
-        r = np.repeat(self._r_row[None, :], n, axis=0)
-        if self._load_varies and "t_load" in batch:
-            r[:, CH_T_LOAD] = load_variance(self.rig, batch["t_load"])
-        u = np.empty((n, 2))
-        u[:, 0] = batch["u_alpha"]
-        u[:, 1] = batch["u_beta"]
-        return z, r, u
+            used = MEASUREMENT_SETS[self.settings.measurements]
+            self._used = np.array([c in used for c in range(N_CH)])
+        columns = [_column(batch, CHANNEL_COLUMN[c]) for c in _FILLED]
+        counts = batch.get("roller_count") if self._counts else None
+        counts = _NO_COUNTS if counts is None else np.asarray(counts)
+        for c, col in zip((*_FILLED, CH_THETA_R), (*columns, counts), strict=True):
+            if len(col) != n and (len(col) or c in (CH_U_A, CH_U_B)):  # the voltages are the filter's inputs
+                raise ValueError(f"column {CHANNEL_COLUMN[c]!r}: {len(col)} values in a batch of {n} times")
+        load_floor, rel = load_variance_terms(self.rig)
+        load_floor = load_floor if self._load_varies else math.nan  # NaN: the load's variance is r_row's
+        z, r, u = np.empty((n, N_CH)), np.empty((n, N_CH)), np.empty((n, 2))
+        angle = 2 * math.pi / self.rig.sensors.encoder_pulses_per_rev
+        counts_f = counts if counts.dtype == np.float64 else counts.astype(np.float64)  # NaN: untrusted counts
+        nan_rows, first, last = _fill_matrices(*columns, counts_f, angle, self._r_row, self._used, load_floor, rel,
+                                               z, r, u)  # fmt: skip
+        return z, r, u, nan_rows, first, last
 
     def process(self, batch: dict[str, np.ndarray]) -> np.ndarray:
         """Run the filter over a batch; returns the (n, N_OUT) outputs, one row per sample.
@@ -270,14 +348,12 @@ class OnlineEstimator:
         n = len(t)
         if n == 0:
             return np.empty((0, N_OUT))
-        z, r, u = self._matrices(batch)
-        used = [c for c in MEASUREMENT_SETS[self.settings.measurements] if CHANNEL_COLUMN[c] in batch]
-        self.nan_samples += int(np.count_nonzero(~np.isfinite(z[:, used]).all(axis=1)))
+        z, r, u, nan_rows, first, last = self._matrices(batch)
+        self.nan_samples += nan_rows
         f = self.filter
         starting = not math.isfinite(self._last_t)
         if starting:
-            first = int(np.argmax(np.all(np.isfinite(z[:, :5]), axis=1)))
-            f.initialise(z[first], counts=bool(self._counts))
+            f.initialise(z[max(first, 0)], counts=bool(self._counts))
             self._started_at = t[first]
             self._warm_until = t[first] + self.settings.warmup
         # the first row of a run starts the filter (no prediction), as in estimate_recording; the
@@ -289,9 +365,8 @@ class OnlineEstimator:
             self._warm = not cold[-1]
         self._last_t = t[-1]
         self.samples += n
-        finite = np.isfinite(z[:, :5]).all(axis=1)
-        if finite.any():
-            self._last_z = z[int(np.flatnonzero(finite)[-1])].copy()
+        if last >= 0:
+            self._last_z = z[last].copy()
         return out
 
     @property

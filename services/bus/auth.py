@@ -12,7 +12,6 @@ holds also where it does not.
 
 from __future__ import annotations
 
-import hashlib
 import hmac
 import os
 import secrets
@@ -39,7 +38,8 @@ class CommandKey:
         self._secret = bytes(secret)
 
     def sign(self, payload: bytes) -> bytes:
-        return PREFIX + hmac.new(self._secret, payload, hashlib.sha256).hexdigest().encode()
+        # hmac.digest: OpenSSL's one-shot HMAC, a third of hmac.new's cost (a command a batch and axle)
+        return PREFIX + hmac.digest(self._secret, payload, "sha256").hex().encode()
 
     def verify(self, payload: bytes, tag: bytes | None) -> None:
         """TagError unless ``tag`` is this key's tag of ``payload``."""
