@@ -97,6 +97,7 @@ def warm_up(rig: Rig, settings: EstimatorSettings | None = None) -> None:
     # a batch of one sample too: its columns of the outputs are contiguous, another signature
     est.process({k: v[n // 2 : n // 2 + 1] for k, v in batch.items()})
     est.process({k: v[n // 2 + 1 :] for k, v in batch.items()})
+    est.filter.restart_friction()  # as at the warm-up's end: its kernels called from Python
 
 
 # the channels _fill_matrices fills from columns, in its arguments' order (the roller angle comes from counts)
@@ -168,6 +169,31 @@ def _fill_matrices(i_a, i_b, w_m, u_a, u_b, w_r, t_load, counts, angle_per_count
                 first = k
             last = k
     return nan_rows, first, last
+
+
+@njit(cache=True, error_model="numpy")
+def _row_summary(out, nis_limit):
+    """What the watches of OnlineEstimator.process read of a batch's outputs, in one pass:
+    (hard restarts (fault 1 or 3), the first of them or -1, samples whose NIS is not within
+    nis_limit (NaN counts), whether the model was judged inconsistent at any sample, at every
+    sample)."""
+    hard = 0
+    first_hard = -1
+    beyond = 0
+    any_bad = False
+    all_bad = True
+    for k in range(out.shape[0]):
+        fault = out[k, O_FAULT]
+        if fault == 1.0 or fault == 3.0:
+            if first_hard < 0:
+                first_hard = k
+            hard += 1
+        if not out[k, O_NIS] <= nis_limit:
+            beyond += 1
+        bad = out[k, O_INCONSISTENT] > 0.0  # NaN: not judged, consistent
+        any_bad = any_bad or bad
+        all_bad = all_bad and bad
+    return hard, first_hard, beyond, any_bad, all_bad
 
 
 class OnlineEstimator:
@@ -278,10 +304,12 @@ class OnlineEstimator:
         if roller_was_lost and "roller_encoder" not in self.monitor.active:
             self.reinitialise("roller encoder back")
         out = self._process(clean)
-        self._watch_divergence(np.asarray(batch["t"], float), out)
+        t = np.asarray(batch["t"], float)
+        summary = _row_summary(out, DIVERGENCE_NIS)
+        self._watch_divergence(t, out, summary)
         # codes per sample; words only for the rows a caller reads (conditions, condition_at)
         self._codes, self._certainty_codes = judge_row_codes(self.classifier, out, self.degraded)
-        self._watch_consistency(np.asarray(batch["t"], float), out)
+        self._watch_consistency(t, out, summary)
         last = out[-1]
         d = dict(zip(DERIVED_NAMES, map(float, last[: len(DERIVED_NAMES)]), strict=True))
         self.latest = Latest(
@@ -299,12 +327,13 @@ class OnlineEstimator:
         )
         return out
 
-    def _watch_consistency(self, t: np.ndarray, out: np.ndarray) -> None:
+    def _watch_consistency(self, t: np.ndarray, out: np.ndarray, summary: tuple) -> None:
         """An event when the innovations stop (or start again) to be explained by the model."""
-        flag = out[:, O_INCONSISTENT] > 0.0  # NaN: not judged, consistent
-        last = float(flag[-1])
-        if last == self._inconsistent and flag.all() == flag.any():
+        any_bad, all_bad = summary[3], summary[4]
+        last = 1.0 if out[-1, O_INCONSISTENT] > 0.0 else 0.0
+        if last == self._inconsistent and all_bad == any_bad:
             return  # no change in the batch (the common case, without the arrays below)
+        flag = out[:, O_INCONSISTENT] > 0.0  # NaN: not judged, consistent
         changes = np.flatnonzero(np.diff(np.concatenate([[self._inconsistent > 0.0], flag])))
         for k in changes:
             ratio = float(out[k, O_NIS_WINDOW])
@@ -317,12 +346,11 @@ class OnlineEstimator:
                 self.events.append(FilterEvent(float(t[k]), "model_consistent", detail))
         self._inconsistent = last
 
-    def _watch_divergence(self, t: np.ndarray, out: np.ndarray) -> None:
-        restarts = out[:, O_FAULT]
-        hard = np.flatnonzero((restarts == 1) | (restarts == 3)) if restarts.any() else ()
-        if len(hard):
-            self.events.append(FilterEvent(float(t[hard[0]]), "covariance_restart",
-                                           f"{len(hard)} restart(s) from the last sound state"))  # fmt: skip
+    def _watch_divergence(self, t: np.ndarray, out: np.ndarray, summary: tuple) -> None:
+        hard, first_hard, beyond = summary[0], summary[1], summary[2]
+        if hard:
+            self.events.append(FilterEvent(float(t[first_hard]), "covariance_restart",
+                                           f"{hard} restart(s) from the last sound state"))  # fmt: skip
         if self.monitor.degraded:
             # a sensor fault explains large innovations, and a restart would not cure them:
             # judge the filter again once the signals are sound
@@ -334,7 +362,7 @@ class OnlineEstimator:
             self._tail.popleft()
         # judged only while the newest batch is itself beyond: a filter that has lost the plant
         # stays lost, and the common case costs one median of a batch
-        if 2 * np.count_nonzero(~(nis <= DIVERGENCE_NIS)) <= len(nis):  # its median is not beyond (NaN counts)
+        if 2 * beyond <= len(nis):  # its median is not beyond (NaN counts)
             return
         tt = np.concatenate([b[0] for b in self._tail])
         inside = tt >= t[-1] - DIVERGENCE_WINDOW
