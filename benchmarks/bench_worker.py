@@ -1,6 +1,8 @@
 """The estimator service's cost per batch, split: decoding, the library's online filter, and the
 worker around it (books, estimates, alarm, command), on 10 ms batches of a simulated 10 kHz
 axle through a real (unconnected) Zenoh session; every sample or at a filter rate, side by side.
+Times are the thread's CPU time (time.thread_time): on a shared machine, wall time also holds
+what other processes and the hypervisor took.
 
 Run: python benchmarks/bench_worker.py [--seconds 5] [--profile]
 """
@@ -32,8 +34,10 @@ def batches(seconds: float, rows: int = 100) -> list[bytes]:
     sc = load_scenario("ch5_base", {"duration": seconds})
     rec = simulate(sc)
     cols = {c: np.asarray(rec[c]) for c in COLUMNS}
+    # whole batches only: a short last one is another signature for some kernels (a compile
+    # that the service's warm-up does, not this run)
     return [bus.encode_samples({c: v[a : a + rows] for c, v in cols.items()}, i)
-            for i, a in enumerate(range(0, len(rec), rows))]  # fmt: skip
+            for i, a in enumerate(range(0, len(rec) - rows + 1, rows))]  # fmt: skip
 
 
 def run(payloads: list[bytes], rate: float | None, session, profile: bool = False) -> dict:
@@ -48,23 +52,23 @@ def run(payloads: list[bytes], rate: float | None, session, profile: bool = Fals
     spent = {"online": 0.0}
 
     def timed_process(columns):
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         out = online_process(columns)
-        spent["online"] += time.perf_counter() - t0
+        spent["online"] += time.thread_time() - t0
         return out
 
     prof = cProfile.Profile() if profile else None
     for p in payloads[1:]:
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         b = bus.decode_samples(p)
-        t1 = time.perf_counter()
+        t1 = time.thread_time()
         worker.online.process = timed_process
         if prof:
             prof.enable()
         worker.handle(b)
         if prof:
             prof.disable()
-        t2 = time.perf_counter()
+        t2 = time.thread_time()
         t_decode += t1 - t0
         t_total += t2 - t0
     t_online = spent["online"]
