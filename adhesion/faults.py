@@ -82,6 +82,28 @@ class _Imbalance:
     bad_run: int = 0  # consecutive unbalanced windows
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _scan_column(X, present, j, col):
+    present[j] = col.shape[0] > 0
+    for k in range(col.shape[0]):
+        X[k, j] = col[k]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _scan_matrix(n, c0, c1, c2, c3, c4, c5, c6):
+    """(X (n, 7), present (7)) of _scan from its columns, each of its own type (counts: integers)."""
+    X = np.empty((n, 7))
+    present = np.zeros(7, np.bool_)
+    _scan_column(X, present, 0, c0)
+    _scan_column(X, present, 1, c1)
+    _scan_column(X, present, 2, c2)
+    _scan_column(X, present, 3, c3)
+    _scan_column(X, present, 4, c4)
+    _scan_column(X, present, 5, c5)
+    _scan_column(X, present, 6, c6)
+    return X, present
+
+
 @njit(cache=True, error_model="numpy")
 def _scan(t, c0, c1, c2, c3, c4, c5, c6, state, frozen_after, encoder_timeout, moving_speed, window, limit,
           min_cross, runs, flags):  # fmt: skip
@@ -90,18 +112,7 @@ def _scan(t, c0, c1, c2, c3, c4, c5, c6, state, frozen_after, encoder_timeout, m
     (n, 12): out, the _FLAG_NAMES per sample (current_gain only where a window closes).
     Returns (the number of imbalance windows judged, a bit per flag raised on any sample)."""
     n = t.shape[0]
-    X = np.empty((n, 7))
-    present = np.zeros(7, np.bool_)
-    for j, col in enumerate((c0, c1, c2, c3, c4)):
-        present[j] = col.shape[0] > 0
-        for k in range(col.shape[0]):
-            X[k, j] = col[k]
-    present[5] = c5.shape[0] > 0  # the counts, of their own type
-    for k in range(c5.shape[0]):
-        X[k, 5] = c5[k]
-    present[6] = c6.shape[0] > 0
-    for k in range(c6.shape[0]):
-        X[k, 6] = c6[k]
+    X, present = _scan_matrix(n, c0, c1, c2, c3, c4, c5, c6)
     if state[_S_INIT] == 0.0:
         for c in range(7):
             state[_S_LAST + c] = np.nan

@@ -80,6 +80,24 @@ def test_blocks_do_not_depend_on_how_the_samples_are_batched():
     np.testing.assert_allclose(out[:, 2], np.asarray(replayed["creepage"], float), rtol=1e-12, atol=1e-15)
 
 
+def test_columns_of_any_layout_and_number_type_give_the_same_outputs():
+    """A source's columns may be strided views (a simulator's, a table's) or of other number
+    types: the compiled passes take them as the contiguous float64 they hold, to the bit."""
+    sc = load_scenario("oil_patch", {"duration": 0.3})
+    rec = simulate(sc)
+    cols = {c: np.asarray(rec[c]) for c in rec.names if not c.startswith("true_")}
+    wide = {k: np.repeat(v, 2)[::2] for k, v in cols.items()}  # the same values, every other element
+    wide["roller_count"] = wide["roller_count"].astype(np.int32)
+    assert not wide["i_alpha"].flags.c_contiguous
+    settings = EstimatorSettings(filter_rate=2000.0, warmup=0.1)
+    plain, strided = OnlineEstimator(sc.rig, settings), OnlineEstimator(sc.rig, settings)
+    for a in range(0, len(rec), 100):
+        expected = plain.process({k: v[a : a + 100] for k, v in cols.items()})
+        got = strided.process({k: v[a : a + 100] for k, v in wide.items()})
+        np.testing.assert_array_equal(got, expected)
+    assert plain.latest.condition == strided.latest.condition and np.isfinite(plain.latest.mu0)
+
+
 def test_the_block_voltage_has_the_samples_mean():
     """Samples of a voltage vector turning at 60 Hz, each held for its interval: the turn a step
     integrates with (model.stage_voltages from loops.block_voltages) has their mean."""

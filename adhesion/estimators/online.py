@@ -107,9 +107,10 @@ _NO_COUNTS = np.empty(0)
 
 
 def _column(batch: dict, name: str) -> np.ndarray:
-    """A batch's column as float64 (no copy where it is one), or an empty array where it has none."""
+    """A batch's column as contiguous float64 (no copy where it is one: one signature of the
+    compiled pass for every source), or an empty array where it has none."""
     col = batch.get(name)
-    return _ABSENT if col is None else np.asarray(col, dtype=np.float64)
+    return _ABSENT if col is None else np.ascontiguousarray(col, dtype=np.float64)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -119,14 +120,15 @@ def _put(z, c, col):
 
 
 @njit(cache=True, error_model="numpy")
-def _fill_matrices(i_a, i_b, w_m, u_a, u_b, w_r, t_load, counts, angle_per_count, r_row, used, load_floor,
+def _fill_matrices(i_a, i_b, w_m, u_a, u_b, w_r, t_load, counts, angle_per_count, r_row, checked, load_floor,
                    load_rel, z, r, u):  # fmt: skip
     """OnlineEstimator._matrices's pass: z, r, u of a batch from its columns (empty: not
     sampled, NaN), the roller angle from counts (empty: none) at the middle of their pulse, the
-    load's variance from its value where load_floor is finite. Returns (rows with a NaN on a
-    used channel of a column the batch has, first and last row whose currents, speed and
-    voltages are all finite, -1 if none). A batch arrives at every 10 ms of every axle, and
-    this in numpy was a dozen calls."""
+    load's variance from its value where load_floor is finite (filters.load_variance).
+    checked (N_CH): the used channels the batch has a column of. Returns (rows with a NaN on a
+    checked channel, the first and the last row whose currents, speed and voltages are all
+    finite, -1 if none). A batch arrives at every 10 ms of every axle; in numpy this was a
+    dozen calls."""
     n = z.shape[0]
     for k in range(n):
         for c in range(N_CH):
@@ -149,16 +151,12 @@ def _fill_matrices(i_a, i_b, w_m, u_a, u_b, w_r, t_load, counts, angle_per_count
         for k in range(n):
             v = t_load[k] if np.isfinite(t_load[k]) else 0.0
             r[k, CH_T_LOAD] = load_floor + (load_rel * v) ** 2
-    sampled = np.zeros(N_CH, np.bool_)  # the used channels the batch has a column of
-    for c, col in ((CH_I_A, i_a), (CH_I_B, i_b), (CH_W_M, w_m), (CH_U_A, u_a), (CH_U_B, u_b), (CH_W_R, w_r),
-                   (CH_T_LOAD, t_load), (CH_THETA_R, counts)):  # fmt: skip
-        sampled[c] = used[c] and col.shape[0] > 0
     nan_rows = 0
     first = -1
     last = -1
     for k in range(n):
         for c in range(N_CH):
-            if sampled[c] and not np.isfinite(z[k, c]):
+            if checked[c] and not np.isfinite(z[k, c]):
                 nan_rows += 1
                 break
         motor = True
@@ -275,15 +273,17 @@ class OnlineEstimator:
         columns = [_column(batch, CHANNEL_COLUMN[c]) for c in _FILLED]
         counts = batch.get("roller_count") if self._counts else None
         counts = _NO_COUNTS if counts is None else np.asarray(counts)
+        checked = np.zeros(N_CH, np.bool_)  # the used channels the batch has a column of
         for c, col in zip((*_FILLED, CH_THETA_R), (*columns, counts), strict=True):
             if len(col) != n and (len(col) or c in (CH_U_A, CH_U_B)):  # the voltages are the filter's inputs
                 raise ValueError(f"column {CHANNEL_COLUMN[c]!r}: {len(col)} values in a batch of {n} times")
+            checked[c] = self._used[c] and len(col) > 0
         load_floor, rel = load_variance_terms(self.rig)
         load_floor = load_floor if self._load_varies else math.nan  # NaN: the load's variance is r_row's
         z, r, u = np.empty((n, N_CH)), np.empty((n, N_CH)), np.empty((n, 2))
         angle = 2 * math.pi / self.rig.sensors.encoder_pulses_per_rev
-        counts_f = counts if counts.dtype == np.float64 else counts.astype(np.float64)  # NaN: untrusted counts
-        nan_rows, first, last = _fill_matrices(*columns, counts_f, angle, self._r_row, self._used, load_floor, rel,
+        counts_f = np.ascontiguousarray(counts, dtype=np.float64)  # NaN: untrusted counts
+        nan_rows, first, last = _fill_matrices(*columns, counts_f, angle, self._r_row, checked, load_floor, rel,
                                                z, r, u)  # fmt: skip
         return z, r, u, nan_rows, first, last
 
