@@ -98,6 +98,22 @@ def test_columns_of_any_layout_and_number_type_give_the_same_outputs():
     assert plain.latest.condition == strided.latest.condition and np.isfinite(plain.latest.mu0)
 
 
+def test_the_warm_up_runs_from_the_first_sample_when_no_first_row_is_sound():
+    """A first batch whose currents are all missing (a clamp that starts late): the filter
+    starts from its first row, and the warm-up runs from that row's time, not the batch's last."""
+    sc = load_scenario("ch5_base", {"duration": 0.05})
+    rec = simulate(sc)
+    cols = {c: np.asarray(rec[c]) for c in rec.names if not c.startswith("true_")}
+    first = {k: v[:100].copy() for k, v in cols.items()}
+    first["i_alpha"][:] = np.nan
+    settings = EstimatorSettings(filter_rate=2000.0)
+    est = OnlineEstimator(sc.rig, settings)
+    est.process(first)
+    assert est._warm_until == pytest.approx(cols["t"][0] + settings.warmup, abs=1e-12)
+    out = est.process({k: v[100:200] for k, v in cols.items()})
+    assert np.isfinite(out[:, 0]).all()
+
+
 def test_the_block_voltage_has_the_samples_mean():
     """Samples of a voltage vector turning at 60 Hz, each held for its interval: the turn a step
     integrates with (model.stage_voltages from loops.block_voltages) has their mean."""

@@ -103,7 +103,6 @@ def warm_up(rig: Rig, settings: EstimatorSettings | None = None) -> None:
 # the channels _fill_matrices fills from columns, in its arguments' order (the roller angle comes from counts)
 _FILLED = (CH_I_A, CH_I_B, CH_W_M, CH_U_A, CH_U_B, CH_W_R, CH_T_LOAD)
 _ABSENT = np.empty(0)
-_NO_COUNTS = np.empty(0)
 
 
 def _column(batch: dict, name: str) -> np.ndarray:
@@ -270,21 +269,21 @@ class OnlineEstimator:
             self._load_varies = self.settings.noise == "sensors" and "t_load" not in self.settings.overrides_r
             used = MEASUREMENT_SETS[self.settings.measurements]
             self._used = np.array([c in used for c in range(N_CH)])
+            floor, self._load_rel = load_variance_terms(self.rig)
+            self._load_floor = floor if self._load_varies else math.nan  # NaN: the load's variance is r_row's
+            self._angle_per_count = 2 * math.pi / self.rig.sensors.encoder_pulses_per_rev
         columns = [_column(batch, CHANNEL_COLUMN[c]) for c in _FILLED]
         counts = batch.get("roller_count") if self._counts else None
-        counts = _NO_COUNTS if counts is None else np.asarray(counts)
+        counts = _ABSENT if counts is None else np.asarray(counts)
         checked = np.zeros(N_CH, np.bool_)  # the used channels the batch has a column of
         for c, col in zip((*_FILLED, CH_THETA_R), (*columns, counts), strict=True):
             if len(col) != n and (len(col) or c in (CH_U_A, CH_U_B)):  # the voltages are the filter's inputs
                 raise ValueError(f"column {CHANNEL_COLUMN[c]!r}: {len(col)} values in a batch of {n} times")
             checked[c] = self._used[c] and len(col) > 0
-        load_floor, rel = load_variance_terms(self.rig)
-        load_floor = load_floor if self._load_varies else math.nan  # NaN: the load's variance is r_row's
         z, r, u = np.empty((n, N_CH)), np.empty((n, N_CH)), np.empty((n, 2))
-        angle = 2 * math.pi / self.rig.sensors.encoder_pulses_per_rev
         counts_f = np.ascontiguousarray(counts, dtype=np.float64)  # NaN: untrusted counts
-        nan_rows, first, last = _fill_matrices(*columns, counts_f, angle, self._r_row, checked, load_floor, rel,
-                                               z, r, u)  # fmt: skip
+        nan_rows, first, last = _fill_matrices(*columns, counts_f, self._angle_per_count, self._r_row, checked,
+                                               self._load_floor, self._load_rel, z, r, u)  # fmt: skip
         return z, r, u, nan_rows, first, last
 
     def process(self, batch: dict[str, np.ndarray]) -> np.ndarray:
@@ -381,7 +380,8 @@ class OnlineEstimator:
         f = self.filter
         starting = not math.isfinite(self._last_t)
         if starting:
-            f.initialise(z[max(first, 0)], counts=bool(self._counts))
+            first = max(first, 0)  # no sound row: the first, as before any row is sound
+            f.initialise(z[first], counts=bool(self._counts))
             self._started_at = t[first]
             self._warm_until = t[first] + self.settings.warmup
         # the first row of a run starts the filter (no prediction), as in estimate_recording; the
