@@ -15,26 +15,33 @@ from numba import njit
 
 from adhesion import plant
 from adhesion.estimators import EstimatorSettings, KalmanEstimator
-from adhesion.estimators.model import make_lane_work, process, process_lanes, rotor_resistance_into, stage_voltages
+from adhesion.estimators.model import (
+    frame_rate,
+    make_lane_work,
+    process,
+    process_lanes,
+    rotor_resistance_into,
+    stage_voltages,
+)
 from adhesion.estimators.replay import measurement_matrix
 from adhesion.scenario import load_scenario
 from adhesion.simulate import simulate
 
 
 @njit(cache=True)
-def _one_by_one(sig, us, dt, n_sub, params, fp, out, xp, w0, w1, w2, w3, w4, repeats):
+def _one_by_one(sig, us, dt, n_sub, w_f, params, fp, out, xp, w0, w1, w2, w3, w4, repeats):
     for _ in range(repeats):
         for s in range(sig.shape[0]):
-            process(sig[s], us, dt, n_sub, params[s], fp, xp, w0, w1, w2, w3, w4)
+            process(sig[s], us, dt, n_sub, w_f, params[s], fp, xp, w0, w1, w2, w3, w4)
             for j in range(xp.shape[0]):
                 out[j, s] = xp[j]
     return out[0, 0]
 
 
 @njit(cache=True)
-def _side_by_side(sig, us, dt, n_sub, fp, out, lw, repeats):
+def _side_by_side(sig, us, dt, n_sub, w_f, fp, out, lw, repeats):
     for _ in range(repeats):
-        process_lanes(sig, sig.shape[0], us, dt, n_sub, fp, out, lw)
+        process_lanes(sig, sig.shape[0], us, dt, n_sub, w_f, fp, out, lw)
     return out[0, 0]
 
 
@@ -81,8 +88,9 @@ def main(argv=None) -> int:
     sig = est.x + np.random.default_rng(1).standard_normal((m, est.n)) * np.sqrt(np.diag(est.P))
     u = (rec["u_alpha"][k], rec["u_beta"][k])
     uu = np.array([u[0], u[1], 0.99 * u[0], 1.01 * u[1]])
-    print(f"{'sub-steps':>10} {'one by one [us]':>16} {'side by side [us]':>18} {'ratio':>6}   ({m} points, 0.8 ms)")
-    for n_sub in (-1, -2, 2):
+    print(f"{'sub-steps':>22} {'one by one [us]':>16} {'side by side [us]':>18} {'ratio':>6}   ({m} points, 0.8 ms)")
+    w_flux = frame_rate(est.x, est.p, est.fp)
+    for n_sub, w_f in ((-1, 0.0), (-1, w_flux), (-2, 0.0), (2, 0.0)):
         us = np.empty((256, 2))
         stage_voltages(uu, 8e-4, n_sub, est.fp, us)
         lw = make_lane_work(m)
@@ -91,11 +99,11 @@ def main(argv=None) -> int:
             rotor_resistance_into(sig[s], est.p, est.fp, lw.params[s])
         out = np.empty((est.n, m))
         work = [np.empty(6) for _ in range(5)]
-        alone = best_of(_one_by_one, sig, us, 8e-4, n_sub, lw.params, est.fp, out, np.empty(est.n), *work,
+        alone = best_of(_one_by_one, sig, us, 8e-4, n_sub, w_f, lw.params, est.fp, out, np.empty(est.n), *work,
                         args.repeats)  # fmt: skip
-        lanes = best_of(_side_by_side, sig, us, 8e-4, n_sub, est.fp, out, lw, args.repeats)
-        label = f"{abs(n_sub)} {'exp.' if n_sub < 0 else 'Heun'}"
-        print(f"{label:>10} {1e6 * alone / args.repeats:16.2f} {1e6 * lanes / args.repeats:18.2f} "
+        lanes = best_of(_side_by_side, sig, us, 8e-4, n_sub, w_f, est.fp, out, lw, args.repeats)
+        label = f"{abs(n_sub)} {'exp.' if n_sub < 0 else 'Heun'}{', flux frame' if w_f else ''}"
+        print(f"{label:>22} {1e6 * alone / args.repeats:16.2f} {1e6 * lanes / args.repeats:18.2f} "
               f"{alone / lanes:6.2f}")  # fmt: skip
     y = np.array(est.x[:6], float)
     Y = np.tile(y, (m, 1))

@@ -46,18 +46,18 @@ def time_filterpy(rec, rig, settings, n: int) -> float:
     """Median seconds per predict + update of filterpy's UKF on the very same process model."""
     from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
-    from adhesion.estimators.model import process, stage_voltages, substeps
+    from adhesion.estimators.model import frame_rate, process, stage_voltages, substeps
 
     est, z, r, u, t = prepared(rec, rig, settings)
     work = [np.empty(6) for _ in range(5)]
     us = np.empty((256, 2))
     rows = np.flatnonzero(est.soc >= 0)
     idx = est.soc[rows]
-    current = {"n_sub": 1}
+    current = {"n_sub": 1, "w_f": 0.0}
 
     def fx(x, dt):
         xp = np.empty_like(x)
-        process(x, us, dt, current["n_sub"], est.p, est.fp, xp, *work)
+        process(x, us, dt, current["n_sub"], current["w_f"], est.p, est.fp, xp, *work)
         return xp
 
     def hx(x):
@@ -73,7 +73,8 @@ def time_filterpy(rec, rig, settings, n: int) -> float:
         dt = t[k] - t[k - 1]
         t0 = time.perf_counter()
         uu = np.array([u[k - 1, 0], u[k - 1, 1], u[k, 0], u[k, 1]])
-        current["n_sub"] = substeps(ukf.x, dt, est.p, est.fp)
+        current["n_sub"] = substeps(ukf.x, uu, dt, est.p, est.fp)
+        current["w_f"] = frame_rate(ukf.x, est.p, est.fp)
         stage_voltages(uu, dt, current["n_sub"], est.fp, us)
         ukf.predict(dt=dt)
         ukf.update(z[k, rows], R=np.diag(r[k, rows]))

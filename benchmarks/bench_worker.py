@@ -4,7 +4,9 @@ axle through a real (unconnected) Zenoh session; every sample or at a filter rat
 Times are the thread's CPU time (time.thread_time): on a shared machine, wall time also holds
 what other processes and the hypervisor took.
 
-Run: python benchmarks/bench_worker.py [--seconds 5] [--profile]
+Run: python benchmarks/bench_worker.py [--seconds 5] [--profile] [--scenario ch5_water --load-case 3]
+(the soak's programme: its second half runs at 94 rad/s, where the filter's sub-steps are set by
+the electrical part)
 """
 
 from __future__ import annotations
@@ -30,8 +32,9 @@ from services.estimator.worker import AxleWorker
 COLUMNS = ("t", "i_alpha", "i_beta", "u_alpha", "u_beta", "omega_motor", "omega_roller", "t_load", "roller_count")
 
 
-def batches(seconds: float, rows: int = 100) -> list[bytes]:
-    sc = load_scenario("ch5_base", {"duration": seconds})
+def batches(seconds: float, rows: int = 100, scenario: str = "ch5_base", load_case: int | None = None) -> list[bytes]:
+    overrides = {"duration": seconds} | ({"load": {"case": load_case}} if load_case is not None else {})
+    sc = load_scenario(scenario, overrides)
     rec = simulate(sc)
     cols = {c: np.asarray(rec[c]) for c in COLUMNS}
     # whole batches only: a short last one is another signature for some kernels (a compile
@@ -85,8 +88,10 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--scenario", default="ch5_base", help="the programme simulated (its first --seconds)")
+    ap.add_argument("--load-case", type=int, help="the programme's load case (the soak's: ch5_water, 3)")
     args = ap.parse_args(argv)
-    payloads = batches(args.seconds)
+    payloads = batches(args.seconds, scenario=args.scenario, load_case=args.load_case)
     with zenoh.open(session_config("peer")) as session:
         rows = [run(payloads, rate, session, args.profile) for rate in (None, 2000.0, SERVICE_FILTER_RATE)]
     print(f"{'filter rate':>14} {'us/sample':>10} {'decode':>8} {'online':>8} {'worker':>8}")

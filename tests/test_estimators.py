@@ -9,6 +9,7 @@ from numpy.testing import assert_allclose
 from adhesion.estimators import EstimatorSettings, KalmanEstimator, estimate_recording
 from adhesion.estimators.filters import measurement_variances
 from adhesion.estimators.model import (
+    frame_rate,
     make_lane_work,
     process,
     process_lanes,
@@ -61,7 +62,8 @@ def test_compiled_ukf_agrees_with_filterpy(ch4_5, formulation, stiff):
 
     def fx(x, dt):
         xp = np.empty_like(x)
-        process(x, us, dt, current["n_sub"], rotor_resistance_into(x, est.p, est.fp, p_point), est.fp, xp, *work)
+        pw = rotor_resistance_into(x, est.p, est.fp, p_point)
+        process(x, us, dt, current["n_sub"], current["w_f"], pw, est.fp, xp, *work)
         return xp
 
     ukf = UnscentedKalmanFilter(
@@ -75,7 +77,8 @@ def test_compiled_ukf_agrees_with_filterpy(ch4_5, formulation, stiff):
     for k in range(1, len(part)):
         dt = part["t"][k] - part["t"][k - 1]
         uu = np.array([u[k - 1, 0], u[k - 1, 1], u[k, 0], u[k, 1]])
-        current["n_sub"] = substeps(ukf.x, dt, est.p, est.fp)
+        current["n_sub"] = substeps(ukf.x, uu, dt, est.p, est.fp)
+        current["w_f"] = frame_rate(ukf.x, est.p, est.fp)  # the mean's, for every point
         stage_voltages(uu, dt, current["n_sub"], est.fp, us)
         # a step long against the slip mode (n_sub < 0) takes the speeds' noise before it
         ukf.Q = q.copy()
@@ -93,11 +96,12 @@ def test_compiled_ukf_agrees_with_filterpy(ch4_5, formulation, stiff):
     assert stiff_steps == (len(part) - 1 if stiff else 0), "the slip at 4.5 s is stiff against 0.1 ms"
 
 
-@pytest.mark.parametrize("n_sub", [-1, -3, 2])
-def test_sigma_points_side_by_side_propagate_as_one_by_one(ch4_5, n_sub):
+@pytest.mark.parametrize(("n_sub", "turned"), [(-1, True), (-3, True), (-1, False), (2, True)])
+def test_sigma_points_side_by_side_propagate_as_one_by_one(ch4_5, n_sub, turned):
     """process_lanes, which the UKF's predict takes for its sigma points, gives each point the
-    very numbers process gives it alone (exponential Heun in one and in three sub-steps, and
-    plain Heun), with each point's own rotor resistance, in the low-adhesion slip at 4.5 s."""
+    very numbers process gives it alone (exponential Heun in one and in three sub-steps, in the
+    rotor flux's frame and in the stator's, and plain Heun), with each point's own rotor
+    resistance, in the low-adhesion slip at 4.5 s."""
     sc, rec = ch4_5
     est = KalmanEstimator(sc.rig, EstimatorSettings(), sample_period=1e-4)
     part = rec.slice(int(4.5 * 10_000), int(4.5 * 10_000) + 1)
@@ -114,12 +118,14 @@ def test_sigma_points_side_by_side_propagate_as_one_by_one(ch4_5, n_sub):
     for s in range(m):
         rotor_resistance_into(sig[s], est.p, est.fp, lw.params[s])
     out = np.full((est.n, m), np.nan)
-    process_lanes(sig, m, us, dt, n_sub, est.fp, out, lw)
+    w_f = frame_rate(est.x, est.p, est.fp) if turned else 0.0
+    assert w_f > 100.0 or not turned, "the flux turns at about the stator frequency"
+    process_lanes(sig, m, us, dt, n_sub, w_f, est.fp, out, lw)
     work = [np.empty(6) for _ in range(5)]
     pw = np.empty_like(est.p)
     alone = np.empty(est.n)
     for s in range(m):
-        process(sig[s], us, dt, n_sub, rotor_resistance_into(sig[s], est.p, est.fp, pw), est.fp, alone, *work)
+        process(sig[s], us, dt, n_sub, w_f, rotor_resistance_into(sig[s], est.p, est.fp, pw), est.fp, alone, *work)
         np.testing.assert_array_equal(out[:, s], alone, err_msg=f"sigma point {s}")
     assert np.ptp(out[est.state_names.index("omega_motor")]) > 0.0, "the points differ"
 

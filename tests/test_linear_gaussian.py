@@ -81,7 +81,7 @@ def test_plant_filters_are_the_exact_kalman_filter_on_a_linear_system(system, ki
     est.P[:4, :4] = p0
     est.x_safe[:] = est.x
     est.noise.step[:4] = q  # Q of the electrical states per step, as the exact filter's
-    n_sub = substeps(est.x, DT, est.p, est.fp)
+    n_sub = substeps(est.x, np.full(4, np.nan), DT, est.p, est.fp)
     for k in range(1, STEPS):
         zz, rr = measurement(z[k], r)
         nis, rejected, fault = est.step(zz, rr, u[k - 1], DT)

@@ -11,7 +11,15 @@ import pytest
 from adhesion.calibration import MISMATCH_SUITE, calibration
 from adhesion.detect import low_adhesion_events
 from adhesion.estimators import EstimatorSettings, KalmanEstimator, estimate_recording, loops
-from adhesion.estimators.model import F_INVERTER_RATE, F_ORDER, process, rotor_resistance_into, stage_voltages, substeps
+from adhesion.estimators.model import (
+    F_INVERTER_RATE,
+    F_ORDER,
+    frame_rate,
+    process,
+    rotor_resistance_into,
+    stage_voltages,
+    substeps,
+)
 from adhesion.estimators.online import OnlineEstimator
 from adhesion.evaluate import excited_mask
 from adhesion.plant import P_R_R, P_RW_GEAR, creepage_of
@@ -149,7 +157,7 @@ def test_the_slip_mode_decays_as_the_contact_makes_it_in_one_long_step():
     x[names.index("log_mu0")] = math.log(0.3)
     x[names.index("logit_residual_ratio")] = 0.0
     dt = 1e-3
-    n_sub = substeps(x, dt, est.p, est.fp)
+    n_sub = substeps(x, np.zeros(4), dt, est.p, est.fp)
     assert n_sub < 0, "1 ms is long against the slip mode: the exponential integration"
     us = np.zeros((256, 2))
     work = [np.empty(6) for _ in range(5)]
@@ -157,7 +165,7 @@ def test_the_slip_mode_decays_as_the_contact_makes_it_in_one_long_step():
 
     def creepage_after(n):
         xp = np.empty_like(x)
-        process(x, us, dt, n, rotor_resistance_into(x, est.p, est.fp, pw), est.fp, xp, *work)
+        process(x, us, dt, n, 0.0, rotor_resistance_into(x, est.p, est.fp, pw), est.fp, xp, *work)
         return creepage_of(xp[names.index("omega_motor")], xp[names.index("omega_roller")], est.p)
 
     start = creepage_of(x[names.index("omega_motor")], x[names.index("omega_roller")], est.p)
@@ -205,8 +213,10 @@ def test_a_long_step_predicts_the_currents_to_within_a_fraction_of_their_noise()
     """After the oil patch's speed step (94 rad/s), one step of a 1.25 kHz filter predicts the
     stator currents as 64 Runge-Kutta sub-steps do, to within 0.15 of the noise of the block's
     mean current: the error of the exponential Heun sub-steps grows as the cube of their length,
-    and one sub-step over the whole 0.8 ms left about a third of that noise, on every step (the
-    consistency test then found the innovations too large and withheld the condition)."""
+    and one sub-step over the whole 0.8 ms in the stator's frame left about a third of that
+    noise, on every step (the consistency test then found the innovations too large and
+    withheld the condition). In the rotor flux's frame the currents stand nearly still, and
+    one sub-step is as accurate as two in the stator's frame were."""
     sc = load_scenario("oil_patch", {"duration": 6.0})
     rec = simulate(sc)
     online = OnlineEstimator(sc.rig, EstimatorSettings(measurements="z2", filter_rate=1250.0))
@@ -216,27 +226,34 @@ def test_a_long_step_predicts_the_currents_to_within_a_fraction_of_their_noise()
     assert abs(x[f.state_names.index("omega_motor")]) > 90.0, "after the speed step"
     dt = 8e-4
     k = len(rec) - 1
-    uu = np.array([rec["u_alpha"][k], rec["u_beta"][k], math.nan, math.nan])
+    # the step's voltage as the filter takes it (loops.block_voltages): the last one, turning as
+    # the recording's voltage turned over the step before
+    u0 = np.array([rec["u_alpha"][k], rec["u_beta"][k]])
+    back = np.array([rec["u_alpha"][k - 8], rec["u_beta"][k - 8]])
+    phi = math.atan2(back[0] * u0[1] - back[1] * u0[0], back @ u0)
+    uu = np.array([*u0, math.cos(phi) * u0[0] - math.sin(phi) * u0[1], math.sin(phi) * u0[0] + math.cos(phi) * u0[1]])
     work = [np.empty(6) for _ in range(5)]
     pw = np.empty_like(f.p)
 
-    def currents_after(n_sub, order):
+    def currents_after(n_sub, order, w_f):
         fp = f.fp.copy()
         fp[F_ORDER] = order
         stages = np.empty((4 * 64, 2))
         stage_voltages(uu, dt, n_sub, fp, stages)
         xp = np.empty_like(x)
-        process(x, stages, dt, n_sub, rotor_resistance_into(x, f.p, fp, pw), fp, xp, *work)
+        process(x, stages, dt, n_sub, w_f, rotor_resistance_into(x, f.p, fp, pw), fp, xp, *work)
         return xp[:2]
 
-    n_sub = substeps(x, dt, f.p, f.fp)
-    assert n_sub < -1, "the exponential integration, in more than one sub-step"
-    reference = currents_after(64, 4)
-    sized = np.abs(currents_after(n_sub, 2) - reference).max()
-    one = np.abs(currents_after(-1, 2) - reference).max()
+    w_f = frame_rate(x, f.p, f.fp)
+    assert w_f == pytest.approx(2 * x[f.state_names.index("omega_motor")], rel=0.1), "n_p w_m and the slip"
+    n_sub = substeps(x, uu, dt, f.p, f.fp)
+    assert n_sub == -1, "one exponential sub-step in the flux's frame"
+    reference = currents_after(64, 4, 0.0)
     block_noise = sc.rig.sensors.current_noise_std / math.sqrt(dt * rec.rate)
-    assert sized < 0.15 * block_noise, (sized, block_noise)
-    assert one > 2 * sized, "one sub-step is the less accurate"
+    framed = np.abs(currents_after(n_sub, 2, w_f) - reference).max()
+    assert framed < 0.15 * block_noise, (framed, block_noise)
+    assert np.abs(currents_after(-1, 2, 0.0) - reference).max() > 3 * framed, "one sub-step in the stator's frame"
+    assert np.abs(currents_after(-2, 2, 0.0) - reference).max() > framed, "two in the stator's frame"
 
 
 @pytest.mark.parametrize("bad", ["nan", "-1", "inf", "fast"])

@@ -42,6 +42,7 @@ from adhesion.plant import (
     P_LAMBDA_E,
     P_LM_TAU,
     P_NC,
+    P_NP,
     P_R_R,
     P_RR,
     P_RS,
@@ -154,11 +155,12 @@ STATE_OF_CHANNEL = {form: tuple(STATE_INDEX[form].get(name, -1) for name in CHAN
  F_RR_TORQUE, F_STIFF, N_F) = range(21)  # fmt: skip
 
 MAX_SUBSTEPS = 64
+FRAME_FLUX = 1e-3  # Wb: below this rotor flux the electrical states have no frame of their own (frame_rate)
 STIFF_STEP = 1.0  # the step times the slip mode's rate beyond which that mode is integrated exponentially
-# the step times the electrical rate (model.substeps) that the exponential Heun sub-steps keep to:
-# its error in the currents grows as the cube of the step, and at 0.2 (0.8 ms at 94 rad/s on the
-# rig) it was as large as the block mean's noise (the filter's NIS per channel 1.6 where 0.6 is
-# right); at 0.1 it is an eighth of that
+# the step times the electrical rate (model.substeps, in the rotor flux's frame) that the
+# exponential Heun sub-steps keep to: its error in the currents grows as the cube of the step,
+# and at 0.2 (0.8 ms at 94 rad/s on the rig, in the stator's frame) it was as large as the block
+# mean's noise (the filter's NIS per channel 1.6 where 0.6 is right); at 0.1 it is an eighth of that
 ELECTRICAL_STEP = 0.1
 
 
@@ -192,7 +194,41 @@ def mu0_of(x, fp):
 
 
 @njit(cache=True, error_model="numpy")
-def substeps(x, dt, p, fp):
+def frame_rate(x, p, fp):
+    """The rate [rad/s] at which the rotor flux of state x turns: n_p w_m plus the slip
+    frequency (L_m / tau_r) (psi x i) / |psi|^2, with the state's rotor resistance; 0 where the
+    motor holds no flux. Long sub-steps (:func:`process`, the exponential ones) take the
+    electrical states in a frame turning at this rate, where they stand nearly still: Heun's
+    error then grows with how fast they change in that frame, not with the stator frequency."""
+    form = int(fp[F_FORM])
+    psi_a = x[2]
+    psi_b = x[3]
+    m2 = psi_a * psi_a + psi_b * psi_b
+    if not m2 > FRAME_FLUX**2:
+        return 0.0
+    k = math.exp(x[C_LOG_RR]) if form == COMPACT else 1.0
+    w = p[P_NP] * x[ix_w_m(form)] + p[P_LM_TAU] * k * (psi_a * x[1] - psi_b * x[0]) / m2
+    return w if math.isfinite(w) else 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def input_rate(uu, dt, w_f, fp):
+    """How fast [1/s] the stator voltage over a step (uu as :func:`stage_voltages` takes it)
+    moves in the frame turning at w_f [rad/s]: the difference of its turn from the frame's and
+    the relative rate of its magnitude. A held voltage stands still in the stator's frame."""
+    frac = 0.0
+    if np.isfinite(uu[2]) and np.isfinite(uu[3]):
+        frac = turn_fraction(fp[F_INVERTER_RATE], dt)
+    m0 = math.sqrt(uu[0] * uu[0] + uu[1] * uu[1])
+    if frac == 0.0 or not m0 > 0.0:
+        return abs(w_f)
+    m1 = math.sqrt(uu[2] * uu[2] + uu[3] * uu[3])
+    d_phi = math.atan2(uu[0] * uu[3] - uu[1] * uu[2], uu[0] * uu[2] + uu[1] * uu[3])
+    return abs(frac * d_phi / dt - w_f) + frac * abs(m1 - m0) / (m0 * dt)
+
+
+@njit(cache=True, error_model="numpy")
+def substeps(x, uu, dt, p, fp):
     """Sub-steps the process integration needs over dt at state x, from the contact's stiffness.
 
     Negative: that many sub-steps with the contact's slip mode integrated exponentially (Heun
@@ -210,7 +246,10 @@ def substeps(x, dt, p, fp):
     limit = 2.4 if fp[F_ORDER] >= 4 else 1.6
     n_sub = int(math.ceil(dt * lam / limit))
     if dt * lam > STIFF_STEP and fp[F_STIFF] > 0.0 and fp[F_ORDER] < 4:
-        electrical = stiffness_rate(y, 0.0, p)  # without the contact
+        # without the contact, and in the frame of the rotor flux (process): its decay and how
+        # far the speed's part of the turn differs from the flux's (the slip frequency)
+        w_f = frame_rate(x, p, fp)
+        electrical = p[P_LAMBDA_E] + abs(p[P_NP] * y[4] - w_f) + input_rate(uu, dt, w_f, fp)
         if electrical < lam:
             # the slip mode's rate here is integrated exactly; how far it changes as the
             # creepage halves or doubles (the creep curve's bend) is left to the explicit part,
@@ -376,12 +415,16 @@ def rotor_resistance_onto(x, p, fp, pw):
 
 
 @njit(cache=True, error_model="numpy")
-def process(x, us, dt, n_sub, p, fp, xp, dx, k1, k2, k3, k4):
+def process(x, us, dt, n_sub, w_f, p, fp, xp, dx, k1, k2, k3, k4):
     """Propagate state x over dt [s] into ``xp`` on the plant's right-hand side, in ``n_sub``
     sub-steps of Heun's method (fp[F_ORDER] = 2) or classical Runge-Kutta (4).
 
     us : the stator voltage at each stage [V], from :func:`stage_voltages` (compact
         formulation; the thesis formulation holds its own voltage states).
+    w_f : the rate [rad/s] of the frame the exponential sub-steps (n_sub < 0) take the currents
+        and fluxes in (:func:`frame_rate` of the filter's mean, one frame for all its sigma
+        points; 0: the stator's frame). Heun's method on dy/dt = w J y + N(y) with the turn
+        w J taken exactly (Lawson's integrating factor): exact for states that turn at w_f.
         Work arrays: dx, k1..k4 of length 6. ``p`` holds the state's rotor resistance
         (:func:`rotor_resistance_into`).
     """
@@ -413,6 +456,9 @@ def process(x, us, dt, n_sub, p, fp, xp, dx, k1, k2, k3, k4):
     n_st = 4 if rk4 else 2
     a_w = p[P_RW_GEAR]
     b_w = p[P_R_R]
+    turn = exponential and w_f != 0.0
+    c_f = math.cos(w_f * h)
+    s_f = math.sin(w_f * h)
     for sub in range(n_sub):
         w_r0 = y[5]
         st = sub * n_st
@@ -440,14 +486,23 @@ def process(x, us, dt, n_sub, p, fp, xp, dx, k1, k2, k3, k4):
             s1 = g1 * (a_w * k1[4] - b_w * k1[5])
             for i in range(6):
                 yt[i] = y[i] + h * k1[i]
+            if turn:
+                yt[0], yt[1] = _turned_stage(y[0], y[1], k1[0], k1[1], h, w_f, c_f, s_f)
+                yt[2], yt[3] = _turned_stage(y[2], y[3], k1[2], k1[3], h, w_f, c_f, s_f)
             yt[4] += h * s1 * u_m
             yt[5] += h * s1 * u_r
             plant_rhs(yt, ua1, ub1, mu0, d, 0.0, t_load, 1.0, p, k2)
             # y+ = yt + h phi_2(hJ) (k2 - k1 - J (yt - y)), J (yt - y) = u v^T (yt - y)
             dv = a_w * (yt[4] - y[4]) - b_w * (yt[5] - y[5])
             s2 = g2 * (a_w * (k2[4] - k1[4]) - b_w * (k2[5] - k1[5]) - lam * dv) - 0.5 * dv
-            for i in range(6):
-                y[i] += 0.5 * h * (k1[i] + k2[i])
+            if turn:
+                y[0], y[1] = _turned_end(y[0], y[1], k1[0], k1[1], yt[0], yt[1], k2[0], k2[1], h, w_f, c_f, s_f)
+                y[2], y[3] = _turned_end(y[2], y[3], k1[2], k1[3], yt[2], yt[3], k2[2], k2[3], h, w_f, c_f, s_f)
+                for i in range(4, 6):
+                    y[i] += 0.5 * h * (k1[i] + k2[i])
+            else:
+                for i in range(6):
+                    y[i] += 0.5 * h * (k1[i] + k2[i])
             y[4] += h * (s1 + s2) * u_m
             y[5] += h * (s1 + s2) * u_r
             theta += 0.5 * h * (w_r0 + y[5])
@@ -502,6 +557,24 @@ def process(x, us, dt, n_sub, p, fp, xp, dx, k1, k2, k3, k4):
         xp[T_MU] = friction_coefficient(mu0, d, p[P_B], gamma * abs(v))
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _turned_stage(a, b, da, db, h, w, c, s):
+    """Heun's first stage of a pair (a, b) of states [a, b] with derivative (da, db), the turn
+    w J (c, s: cos and sin of w h) taken out of the derivative and applied exactly."""
+    va = a + h * (da + w * b)
+    vb = b + h * (db - w * a)
+    return c * va - s * vb, s * va + c * vb
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _turned_end(a, b, da, db, ta, tb, dta, dtb, h, w, c, s):
+    """Heun's end of the pair from (a, b) with its stage (ta, tb) and their derivatives
+    (_turned_stage): the turned mean of the two slopes without the turn."""
+    va = a + 0.5 * h * (da + w * b)
+    vb = b + 0.5 * h * (db - w * a)
+    return c * va - s * vb + 0.5 * h * (dta + w * tb), s * va + c * vb + 0.5 * h * (dtb - w * ta)
+
+
 class LaneWork(NamedTuple):
     """Work arrays of :func:`process_lanes` for m sigma points: the plant's states, the stage
     states and derivatives (6, m), per point its parameters (m, N_PARAMS), the point's slow
@@ -539,7 +612,7 @@ def lanes_apply(fp):
 
 
 @njit(cache=True, error_model="numpy")
-def process_lanes(sig, n_points, us, dt, n_sub, fp, out, lw):
+def process_lanes(sig, n_points, us, dt, n_sub, w_f, fp, out, lw):
     """:func:`process` of the sigma points ``sig[lw.points[:n_points]]`` (rows of sig) side by
     side, into the columns of ``out`` (n, 2n+1) of the same points, with the parameters of each
     point in ``lw.params`` (rotor_resistance_onto). The same operations in the same order as
@@ -556,6 +629,9 @@ def process_lanes(sig, n_points, us, dt, n_sub, fp, out, lw):
     pts = lw.points
     _load_lanes(sig, n_points, fp, lw)
     h = dt / n_sub
+    turn = exponential and w_f != 0.0
+    c_f = math.cos(w_f * h)
+    s_f = math.sin(w_f * h)
     for sub in range(n_sub):
         st = 2 * sub
         ua0 = us[st, 0]
@@ -575,6 +651,9 @@ def process_lanes(sig, n_points, us, dt, n_sub, fp, out, lw):
                 s1[q] = g1[q] * (p[P_RW_GEAR] * K1[4, q] - p[P_R_R] * K1[5, q])
                 for i in range(6):
                     YT[i, q] = Y[i, q] + h * K1[i, q]
+                if turn:
+                    YT[0, q], YT[1, q] = _turned_stage(Y[0, q], Y[1, q], K1[0, q], K1[1, q], h, w_f, c_f, s_f)
+                    YT[2, q], YT[3, q] = _turned_stage(Y[2, q], Y[3, q], K1[2, q], K1[3, q], h, w_f, c_f, s_f)
                 YT[4, q] += h * s1[q] * u_m[q]
                 YT[5, q] += h * s1[q] * u_r[q]
         else:
@@ -592,8 +671,16 @@ def process_lanes(sig, n_points, us, dt, n_sub, fp, out, lw):
                 b_w = p[P_R_R]
                 dv = a_w * (YT[4, q] - Y[4, q]) - b_w * (YT[5, q] - Y[5, q])
                 s2 = g2[q] * (a_w * (K2[4, q] - K1[4, q]) - b_w * (K2[5, q] - K1[5, q]) - lam[q] * dv) - 0.5 * dv
-                for i in range(6):
-                    Y[i, q] += 0.5 * h * (K1[i, q] + K2[i, q])
+                if turn:
+                    Y[0, q], Y[1, q] = _turned_end(Y[0, q], Y[1, q], K1[0, q], K1[1, q], YT[0, q], YT[1, q],
+                                                   K2[0, q], K2[1, q], h, w_f, c_f, s_f)  # fmt: skip
+                    Y[2, q], Y[3, q] = _turned_end(Y[2, q], Y[3, q], K1[2, q], K1[3, q], YT[2, q], YT[3, q],
+                                                   K2[2, q], K2[3, q], h, w_f, c_f, s_f)  # fmt: skip
+                    for i in range(4, 6):
+                        Y[i, q] += 0.5 * h * (K1[i, q] + K2[i, q])
+                else:
+                    for i in range(6):
+                        Y[i, q] += 0.5 * h * (K1[i, q] + K2[i, q])
                 Y[4, q] += h * (s1[q] + s2) * u_m[q]
                 Y[5, q] += h * (s1[q] + s2) * u_r[q]
                 theta[q] += 0.5 * h * (w_r0[q] + Y[5, q])

@@ -56,6 +56,7 @@ from adhesion.estimators.model import (
     N_CH,
     LaneWork,
     derived,
+    frame_rate,
     ix_mu0,
     ix_t_load,
     ix_w_m,
@@ -237,7 +238,8 @@ def ukf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
     wm, wc, lam = weights.wm, weights.wc, weights.lam
     n = x.shape[0]
     m = 2 * n + 1
-    n_sub = substeps(x, dt, p, fp)
+    n_sub = substeps(x, uu, dt, p, fp)
+    w_f = frame_rate(x, p, fp)  # one frame for every point: the transform of one function
     after = _noise_before(P, dt, noise, fp, n_sub)
     if not robust_factor(P, scaled, L, lam):
         return False
@@ -252,7 +254,7 @@ def ukf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
     gain = passive_gain(fp)
     lanes = lanes_apply(fp)
     if lanes:
-        _propagate_side_by_side(sig, us, dt, n_sub, p, fp, na, sig_f, ws.lanes)
+        _propagate_side_by_side(sig, us, dt, n_sub, w_f, p, fp, na, sig_f, ws.lanes)
     p_point = p if lanes else rotor_resistance_into(x, p, fp, ws.p_point)  # lanes: only passive points left
     for s in range(2 * n + 1):
         k = (s - 1) % n  # the column of L this sigma point stands on
@@ -269,7 +271,7 @@ def ukf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
             continue
         for j in range(n):
             xs[j] = sig[s, j]
-        process(xs, us, dt, n_sub, rotor_resistance_onto(xs, p, fp, p_point), fp, xp, d6, k1, k2, k3, k4)
+        process(xs, us, dt, n_sub, w_f, rotor_resistance_onto(xs, p, fp, p_point), fp, xp, d6, k1, k2, k3, k4)
         for j in range(n):
             sig_f[j, s] = xp[j]
     # the transform, state-major so the inner loops run over contiguous sigma points
@@ -309,7 +311,7 @@ def ukf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _propagate_side_by_side(sig, us, dt, n_sub, p, fp, na, sig_f, lw):
+def _propagate_side_by_side(sig, us, dt, n_sub, w_f, p, fp, na, sig_f, lw):
     """ukf_predict's points that need a propagation of their own (the mean and those on the
     active states' columns), each with its own rotor resistance, side by side (process_lanes)."""
     n = sig.shape[1]
@@ -321,7 +323,7 @@ def _propagate_side_by_side(sig, us, dt, n_sub, p, fp, na, sig_f, lw):
             for i in range(p.shape[0]):
                 lw.params[s, i] = p[i]
             rotor_resistance_onto(sig[s], p, fp, lw.params[s])
-    process_lanes(sig, n_points, us, dt, n_sub, fp, sig_f, lw)
+    process_lanes(sig, n_points, us, dt, n_sub, w_f, fp, sig_f, lw)
 
 
 @njit(cache=True, error_model="numpy")
@@ -332,10 +334,11 @@ def ekf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
     xs, us = ws.x_sigma, ws.stage_u
     d6, k1, k2, k3, k4 = ws.dx, ws.k1, ws.k2, ws.k3, ws.k4
     n = x.shape[0]
-    n_sub = substeps(x, dt, p, fp)
+    n_sub = substeps(x, uu, dt, p, fp)
+    w_f = frame_rate(x, p, fp)
     after = _noise_before(P, dt, noise, fp, n_sub)
     stage_voltages(uu, dt, n_sub, fp, us)
-    process(x, us, dt, n_sub, rotor_resistance_into(x, p, fp, ws.p_point), fp, xp, d6, k1, k2, k3, k4)
+    process(x, us, dt, n_sub, w_f, rotor_resistance_into(x, p, fp, ws.p_point), fp, xp, d6, k1, k2, k3, k4)
     for j in range(n):
         sig_f[0, j] = xp[j]
     for k in range(n):
@@ -343,11 +346,11 @@ def ekf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
         for j in range(n):
             xs[j] = x[j]
         xs[k] = x[k] + h
-        process(xs, us, dt, n_sub, rotor_resistance_into(xs, p, fp, ws.p_point), fp, xp, d6, k1, k2, k3, k4)
+        process(xs, us, dt, n_sub, w_f, rotor_resistance_into(xs, p, fp, ws.p_point), fp, xp, d6, k1, k2, k3, k4)
         for j in range(n):
             sig[0, j] = xp[j]
         xs[k] = x[k] - h
-        process(xs, us, dt, n_sub, rotor_resistance_into(xs, p, fp, ws.p_point), fp, xp, d6, k1, k2, k3, k4)
+        process(xs, us, dt, n_sub, w_f, rotor_resistance_into(xs, p, fp, ws.p_point), fp, xp, d6, k1, k2, k3, k4)
         for j in range(n):
             F[j, k] = (sig[0, j] - xp[j]) / (2.0 * h)
     # P = F P F^T
