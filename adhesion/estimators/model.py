@@ -578,7 +578,7 @@ def _turned_end(a, b, da, db, ta, tb, dta, dtb, h, w, c, s):
 class LaneWork(NamedTuple):
     """Work arrays of :func:`process_lanes` for m sigma points: the plant's states, the stage
     states and derivatives (6, m), per point its parameters (m, N_PARAMS), the point's slow
-    states and its slip mode (m each), the points taken (m,)."""
+    states and its slip mode (m each), the points taken (m,), the parameters the rows hold."""
 
     y: np.ndarray
     yt: np.ndarray
@@ -598,11 +598,13 @@ class LaneWork(NamedTuple):
     g2: np.ndarray
     s1: np.ndarray
     points: np.ndarray
+    base: np.ndarray  # (N_PARAMS,) the parameters the rows of ``params`` were filled from (NaN: none yet)
 
 
 def make_lane_work(m: int) -> LaneWork:
     return LaneWork(*(np.empty((6, m)) for _ in range(4)), np.empty((m, N_PARAMS)),
-                    *(np.empty(m) for _ in range(12)), np.zeros(m, dtype=np.int64))  # fmt: skip
+                    *(np.empty(m) for _ in range(12)), np.zeros(m, dtype=np.int64),
+                    np.full(N_PARAMS, np.nan))  # fmt: skip
 
 
 @njit(cache=True, error_model="numpy")

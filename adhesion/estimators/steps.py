@@ -237,7 +237,6 @@ def ukf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
     d6, k1, k2, k3, k4 = ws.dx, ws.k1, ws.k2, ws.k3, ws.k4
     wm, wc, lam = weights.wm, weights.wc, weights.lam
     n = x.shape[0]
-    m = 2 * n + 1
     n_sub = substeps(x, uu, dt, p, fp)
     w_f = frame_rate(x, p, fp)  # one frame for every point: the transform of one function
     after = _noise_before(P, dt, noise, fp, n_sub)
@@ -274,7 +273,20 @@ def ukf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
         process(xs, us, dt, n_sub, w_f, rotor_resistance_onto(xs, p, fp, p_point), fp, xp, d6, k1, k2, k3, k4)
         for j in range(n):
             sig_f[j, s] = xp[j]
-    # the transform, state-major so the inner loops run over contiguous sigma points
+    _unscented_transform(sig, sig_f, wm, wc, x, P, wdev, ws.cross, fp)
+    _add_process_noise(P, dt, noise, fp, after)
+    return True
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _unscented_transform(sig, sig_f, wm, wc, x, P, wdev, cross, fp):
+    """The propagated points' mean into x and covariance into P, and Cov(x after, the block
+    means' states before) into ``cross`` (block_measurement), from the points before (sig,
+    sigma-major) and after (sig_f, state-major; left as their deviations from the mean, and
+    ``wdev`` as those weighted). Each sum runs over the points in their order, four entries'
+    sums side by side: one sum alone is a chain of additions the processor waits on."""
+    n = x.shape[0]
+    m = 2 * n + 1
     for j in range(n):
         row = sig_f[j]
         acc = 0.0
@@ -287,27 +299,51 @@ def ukf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
             wrow[s] = wc[s] * row[s]
     for i in range(n):
         wrow = wdev[i]
-        for j in range(i, n):
+        j = i
+        while j + 3 < n:
+            r0, r1, r2, r3 = sig_f[j], sig_f[j + 1], sig_f[j + 2], sig_f[j + 3]
+            a0 = a1 = a2 = a3 = 0.0
+            for s in range(m):
+                w = wrow[s]
+                a0 += w * r0[s]
+                a1 += w * r1[s]
+                a2 += w * r2[s]
+                a3 += w * r3[s]
+            P[i, j] = P[j, i] = a0
+            P[i, j + 1] = P[j + 1, i] = a1
+            P[i, j + 2] = P[j + 2, i] = a2
+            P[i, j + 3] = P[j + 3, i] = a3
+            j += 4
+        while j < n:
             row = sig_f[j]
             acc = 0.0
             for s in range(m):
                 acc += wrow[s] * row[s]
-            P[i, j] = acc
-            P[j, i] = acc
-    # Cov(x after, the block means' states before) from the same points (block_measurement)
-    cross = ws.cross
+            P[i, j] = P[j, i] = acc
+            j += 1
     for q in range(N_MEAN):
         j0 = mean_state(q, fp)
         if j0 < 0:
             continue
-        for i in range(n):
+        i = 0
+        while i + 3 < n:
+            w0, w1, w2, w3 = wdev[i], wdev[i + 1], wdev[i + 2], wdev[i + 3]
+            a0 = a1 = a2 = a3 = 0.0
+            for s in range(m):
+                b = sig[s, j0] - sig[0, j0]
+                a0 += w0[s] * b
+                a1 += w1[s] * b
+                a2 += w2[s] * b
+                a3 += w3[s] * b
+            cross[i, q], cross[i + 1, q], cross[i + 2, q], cross[i + 3, q] = a0, a1, a2, a3
+            i += 4
+        while i < n:
             wrow = wdev[i]
             acc = 0.0
             for s in range(m):
                 acc += wrow[s] * (sig[s, j0] - sig[0, j0])
             cross[i, q] = acc
-    _add_process_noise(P, dt, noise, fp, after)
-    return True
+            i += 1
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -315,13 +351,22 @@ def _propagate_side_by_side(sig, us, dt, n_sub, w_f, p, fp, na, sig_f, lw):
     """ukf_predict's points that need a propagation of their own (the mean and those on the
     active states' columns), each with its own rotor resistance, side by side (process_lanes)."""
     n = sig.shape[1]
+    m = 2 * n + 1
+    # the rows hold p but for the entries a point's rotor resistance sets: filled once, and
+    # again only if p is not what they were filled from
+    for i in range(p.shape[0]):
+        if lw.base[i] != p[i]:
+            for s in range(m):
+                for j in range(p.shape[0]):
+                    lw.params[s, j] = p[j]
+            for j in range(p.shape[0]):
+                lw.base[j] = p[j]
+            break
     n_points = 0
-    for s in range(2 * n + 1):
+    for s in range(m):
         if s == 0 or (s - 1) % n < na:
             lw.points[n_points] = s
             n_points += 1
-            for i in range(p.shape[0]):
-                lw.params[s, i] = p[i]
             rotor_resistance_onto(sig[s], p, fp, lw.params[s])
     process_lanes(sig, n_points, us, dt, n_sub, w_f, fp, sig_f, lw)
 
@@ -425,18 +470,22 @@ def linear_update(x, P, z, r, state_of_channel, gate, uw, consider, aux_of, aux_
             s -= Lv[a, b] * tmp[b]
         tmp[a] = s / Lv[a, a]
         nis += tmp[a] * tmp[a]
-    # K^T = S^-1 (H P), column by column: forward then back substitution with L
-    for j in range(n):
-        for a in range(m):
+    # K^T = S^-1 (H P): forward then back substitution with L, every column at once (the
+    # columns' sums are independent: the processor overlaps them), each sum in its own order
+    for a in range(m):
+        inv = Lv[a, a]
+        for j in range(n):
             s = HP[a, j]
             for b in range(a):
                 s -= Lv[a, b] * Kt[b, j]
-            Kt[a, j] = s / Lv[a, a]
-        for a in range(m - 1, -1, -1):
+            Kt[a, j] = s / inv
+    for a in range(m - 1, -1, -1):
+        inv = Lv[a, a]
+        for j in range(n):
             s = Kt[a, j]
             for b in range(a + 1, m):
                 s -= Lv[b, a] * Kt[b, j]
-            Kt[a, j] = s / Lv[a, a]
+            Kt[a, j] = s / inv
     for i in range(n):
         if i == consider:
             continue
