@@ -32,6 +32,7 @@ PROGRAMMES = (
     MismatchCase("oil patch, matched", "programme", "oil_patch", {}),
     MismatchCase("oil case 2, matched", "programme", "ch5_oil", {"load": {"case": 2}, "duration": 10.0}),
     MismatchCase("oil patch under re-adhesion control", "programme", "oil_patch", {}),
+    MismatchCase("braking on low adhesion, matched", "programme", "braking_low", {}),
 )
 CLOSED_LOOP = ("oil patch under re-adhesion control",)  # recorded with the controller in the loop
 

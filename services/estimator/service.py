@@ -42,11 +42,11 @@ DRAIN_BATCHES = 256
 QUIET_AFTER = 0.5  # s without a batch of an axle after which its books are published (flush_status)
 # filter steps per second of the service: within 0.002 of the full-rate mu0 RMS on every programme
 # and mismatch case whose condition the filter states, onsets within 8 ms, at a third of the cost
-# (benchmarks/filter_rate.py); offline replay takes every sample. Not lower: since the exponential
-# sub-steps keep to model.ELECTRICAL_STEP, 1.25 kHz is as close and consistent in replay, but a
-# 1.25 kHz filter in the re-adhesion loop on the oil patch states the low adhesion for 3 % of
-# 5-8 s, where a 2 kHz filter in the loop states it for 30 %: the filter in the loop sets the slip
-# the controller holds, and with it what the data can tell
+# (benchmarks/filter_rate.py); offline replay takes every sample. Not lower: 1.25 kHz is as close
+# in replay, and since the sub-steps take the currents in the rotor flux's frame it states the oil
+# patch's low adhesion in the re-adhesion loop as often as 2 kHz does (25 % of 5-8 s against 25 %;
+# 3 % before), but braking on low adhesion it states the onset 0.18 s after the every-sample and
+# the 2 kHz filter (0.68 against 0.50 s), in the loop or replayed
 SERVICE_FILTER_RATE = 2000.0
 
 
