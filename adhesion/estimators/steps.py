@@ -470,22 +470,7 @@ def linear_update(x, P, z, r, state_of_channel, gate, uw, consider, aux_of, aux_
             s -= Lv[a, b] * tmp[b]
         tmp[a] = s / Lv[a, a]
         nis += tmp[a] * tmp[a]
-    # K^T = S^-1 (H P): forward then back substitution with L, every column at once (the
-    # columns' sums are independent: the processor overlaps them), each sum in its own order
-    for a in range(m):
-        inv = Lv[a, a]
-        for j in range(n):
-            s = HP[a, j]
-            for b in range(a):
-                s -= Lv[a, b] * Kt[b, j]
-            Kt[a, j] = s / inv
-    for a in range(m - 1, -1, -1):
-        inv = Lv[a, a]
-        for j in range(n):
-            s = Kt[a, j]
-            for b in range(a + 1, m):
-                s -= Lv[b, a] * Kt[b, j]
-            Kt[a, j] = s / inv
+    _solve_gain(Lv, HP, Kt, m, n)
     for i in range(n):
         if i == consider:
             continue
@@ -505,6 +490,27 @@ def linear_update(x, P, z, r, state_of_channel, gate, uw, consider, aux_of, aux_
             P[i, j] = v
             P[j, i] = v
     return nis, rejected
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _solve_gain(Lv, HP, Kt, m, n):
+    """K^T = S^-1 (H P) into Kt (m, n), S = Lv Lv^T: forward then back substitution, every
+    column at once (the columns' sums are independent: the processor overlaps them), each sum
+    in the order of one column alone."""
+    for a in range(m):
+        d = Lv[a, a]
+        for j in range(n):
+            s = HP[a, j]
+            for b in range(a):
+                s -= Lv[a, b] * Kt[b, j]
+            Kt[a, j] = s / d
+    for a in range(m - 1, -1, -1):
+        d = Lv[a, a]
+        for j in range(n):
+            s = Kt[a, j]
+            for b in range(a + 1, m):
+                s -= Lv[b, a] * Kt[b, j]
+            Kt[a, j] = s / d
 
 
 @njit(cache=True, error_model="numpy", inline="always")
