@@ -9,6 +9,7 @@ sequence number; estimates carry no NaN (null on the wire).
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import os
 import threading
@@ -113,6 +114,11 @@ class EstimatorService:
         bus.decode_samples(bus.encode_samples({"t": [0.0, 1e-4], "i_alpha": [0.0, 0.0]}, 0))  # and the codec's check
         warm_up_vehicle()  # and a vehicle's speed filter
         log.info("kernels ready in %.2f s", time.monotonic() - started)
+        # what the imports and the kernels left (about 150 000 objects) is kept for good: the
+        # collector's full passes then scan only what serving makes, not all of it (one such
+        # pass took 53 ms, a command that late; benchmarks/gc_pauses.py)
+        gc.collect()
+        gc.freeze()
         # pulled from zenoh's own queues by this thread: no Python callback on zenoh's threads, so
         # the two do not contend for the interpreter at every batch (about a third less CPU)
         patterns = sample_patterns(self.config)
