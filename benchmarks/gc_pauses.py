@@ -18,8 +18,6 @@ import subprocess
 import sys
 import time
 
-import numpy as np
-
 
 def serve(axles: int, seconds: float, freeze: bool) -> dict:
     import zenoh
