@@ -96,6 +96,31 @@ def test_compiled_ukf_agrees_with_filterpy(ch4_5, formulation, stiff):
     assert stiff_steps == (len(part) - 1 if stiff else 0), "the slip at 4.5 s is stiff against 0.1 ms"
 
 
+def test_the_sigma_points_take_the_filters_parameters_as_they_are_now(ch4_5):
+    """The points' parameter rows are filled once per filter, not at every predict: a filter
+    whose parameters change in place (the motor's inertia here) predicts as a filter built
+    with them does, and not as it did with the old ones."""
+    from adhesion.plant import P_INV_J_EQ
+
+    sc, rec = ch4_5
+    part = rec.slice(int(4.5 * 10_000), int(4.5 * 10_000) + 1)
+    z = measurement_matrix(part, sc.rig, True)[0]
+    u = np.array([part["u_alpha"][0], part["u_beta"][0]])
+    changed, fresh = (KalmanEstimator(sc.rig, EstimatorSettings(), sample_period=5e-4) for _ in range(2))
+    for est in (changed, fresh):
+        est.initialise(z, counts=True)
+    changed.predict(u, 5e-4, u_next=u)  # its rows filled with the file's parameters
+    changed.initialise(z, counts=True)
+    before = changed.x.copy()
+    for est in (changed, fresh):
+        est.p[P_INV_J_EQ] *= 0.5
+    for est in (changed, fresh):
+        est.predict(u, 5e-4, u_next=u)
+    np.testing.assert_array_equal(changed.x, fresh.x)
+    np.testing.assert_array_equal(changed.P, fresh.P)
+    assert not np.array_equal(changed.x, before), "the step moved the state"
+
+
 @pytest.mark.parametrize(("n_sub", "turned"), [(-1, True), (-3, True), (-1, False), (2, True)])
 def test_sigma_points_side_by_side_propagate_as_one_by_one(ch4_5, n_sub, turned):
     """process_lanes, which the UKF's predict takes for its sigma points, gives each point the

@@ -425,8 +425,8 @@ def process(x, us, dt, n_sub, w_f, p, fp, xp, dx, k1, k2, k3, k4):
         and fluxes in (:func:`frame_rate` of the filter's mean, one frame for all its sigma
         points; 0: the stator's frame). Heun's method on dy/dt = w J y + N(y) with the turn
         w J taken exactly (Lawson's integrating factor): exact for states that turn at w_f.
-        Work arrays: dx, k1..k4 of length 6. ``p`` holds the state's rotor resistance
-        (:func:`rotor_resistance_into`).
+    Work arrays: dx, k1..k4 of length 6. ``p`` holds the state's rotor resistance
+    (:func:`rotor_resistance_into`).
     """
     form = int(fp[F_FORM])
     exponential = n_sub < 0  # the slip mode's own decay (substeps)
