@@ -254,6 +254,14 @@ def test_a_long_step_predicts_the_currents_to_within_a_fraction_of_their_noise()
     assert framed < 0.15 * block_noise, (framed, block_noise)
     assert np.abs(currents_after(-1, 2, 0.0) - reference).max() > 3 * framed, "one sub-step in the stator's frame"
     assert np.abs(currents_after(-2, 2, 0.0) - reference).max() > framed, "two in the stator's frame"
+    # a voltage that moves in that frame (its magnitude 30 % up within the step, as after a
+    # torque step) takes more sub-steps, and they keep the currents as close
+    uu[2:] *= 1.3
+    n_sub = substeps(x, uu, dt, f.p, f.fp)
+    assert n_sub < -1, "more sub-steps for a voltage that moves in the flux's frame"
+    reference = currents_after(64, 4, 0.0)
+    assert np.abs(currents_after(n_sub, 2, w_f) - reference).max() < 0.15 * block_noise
+    assert np.abs(currents_after(-1, 2, w_f) - reference).max() > 0.15 * block_noise, "one is not enough"
 
 
 @pytest.mark.parametrize("bad", ["nan", "-1", "inf", "fast"])
