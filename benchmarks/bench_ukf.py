@@ -73,8 +73,8 @@ def time_filterpy(rec, rig, settings, n: int) -> float:
         dt = t[k] - t[k - 1]
         t0 = time.perf_counter()
         uu = np.array([u[k - 1, 0], u[k - 1, 1], u[k, 0], u[k, 1]])
-        current["n_sub"] = substeps(ukf.x, uu, dt, est.p, est.fp)
         current["w_f"] = frame_rate(ukf.x, est.p, est.fp)
+        current["n_sub"] = substeps(ukf.x, uu, dt, current["w_f"], est.p, est.fp)
         stage_voltages(uu, dt, current["n_sub"], est.fp, us)
         ukf.predict(dt=dt)
         ukf.update(z[k, rows], R=np.diag(r[k, rows]))

@@ -72,14 +72,15 @@ def main(argv=None) -> int:
         for dt, row in found.items():
             kn = min(k + int(round(dt * rec.rate)), len(rec) - 1)
             uu = np.array([rec["u_alpha"][k], rec["u_beta"][k], rec["u_alpha"][kn], rec["u_beta"][kn]])
-            n_flux = substeps(x, uu, dt, f.p, f.fp)
+            w_f = frame_rate(x, f.p, f.fp)
+            n_flux = substeps(x, uu, dt, w_f, f.p, f.fp)
             if n_flux > 0:
                 continue  # not a long step against the contact: no exponential sub-steps
             n_stator = stator_frame_substeps(x, dt, f)
             reference = currents_after(x, uu, dt, 64, 0.0, 4)
             noise = sc.rig.sensors.current_noise_std / math.sqrt(dt * rec.rate)
             row["stator"].append(np.abs(currents_after(x, uu, dt, n_stator, 0.0, 2) - reference).max() / noise)
-            row["flux"].append(np.abs(currents_after(x, uu, dt, n_flux, frame_rate(x, f.p, f.fp), 2) - reference).max()
+            row["flux"].append(np.abs(currents_after(x, uu, dt, n_flux, w_f, 2) - reference).max()
                                / noise)  # fmt: skip
             row["stator_n"].append(-n_stator)
             row["flux_n"].append(-n_flux)

@@ -77,8 +77,8 @@ def test_compiled_ukf_agrees_with_filterpy(ch4_5, formulation, stiff):
     for k in range(1, len(part)):
         dt = part["t"][k] - part["t"][k - 1]
         uu = np.array([u[k - 1, 0], u[k - 1, 1], u[k, 0], u[k, 1]])
-        current["n_sub"] = substeps(ukf.x, uu, dt, est.p, est.fp)
         current["w_f"] = frame_rate(ukf.x, est.p, est.fp)  # the mean's, for every point
+        current["n_sub"] = substeps(ukf.x, uu, dt, current["w_f"], est.p, est.fp)
         stage_voltages(uu, dt, current["n_sub"], est.fp, us)
         # a step long against the slip mode (n_sub < 0) takes the speeds' noise before it
         ukf.Q = q.copy()

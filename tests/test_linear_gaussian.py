@@ -17,7 +17,7 @@ from numpy.testing import assert_allclose
 
 from adhesion.estimators import EstimatorSettings, KalmanEstimator
 from adhesion.estimators.kf import MotorKalmanFilter, motor_matrices
-from adhesion.estimators.model import CH_I_A, CH_I_B, N_CH, substeps
+from adhesion.estimators.model import CH_I_A, CH_I_B, N_CH, frame_rate, substeps
 from adhesion.params import load_rig
 from adhesion.plant import plant_parameters
 
@@ -81,7 +81,7 @@ def test_plant_filters_are_the_exact_kalman_filter_on_a_linear_system(system, ki
     est.P[:4, :4] = p0
     est.x_safe[:] = est.x
     est.noise.step[:4] = q  # Q of the electrical states per step, as the exact filter's
-    n_sub = substeps(est.x, np.full(4, np.nan), DT, est.p, est.fp)
+    n_sub = substeps(est.x, np.full(4, np.nan), DT, frame_rate(est.x, est.p, est.fp), est.p, est.fp)
     for k in range(1, STEPS):
         zz, rr = measurement(z[k], r)
         nis, rejected, fault = est.step(zz, rr, u[k - 1], DT)

@@ -157,7 +157,7 @@ def test_the_slip_mode_decays_as_the_contact_makes_it_in_one_long_step():
     x[names.index("log_mu0")] = math.log(0.3)
     x[names.index("logit_residual_ratio")] = 0.0
     dt = 1e-3
-    n_sub = substeps(x, np.zeros(4), dt, est.p, est.fp)
+    n_sub = substeps(x, np.zeros(4), dt, 0.0, est.p, est.fp)
     assert n_sub < 0, "1 ms is long against the slip mode: the exponential integration"
     us = np.zeros((256, 2))
     work = [np.empty(6) for _ in range(5)]
@@ -246,7 +246,7 @@ def test_a_long_step_predicts_the_currents_to_within_a_fraction_of_their_noise()
 
     w_f = frame_rate(x, f.p, f.fp)
     assert w_f == pytest.approx(2 * x[f.state_names.index("omega_motor")], rel=0.1), "n_p w_m and the slip"
-    n_sub = substeps(x, uu, dt, f.p, f.fp)
+    n_sub = substeps(x, uu, dt, w_f, f.p, f.fp)
     assert n_sub == -1, "one exponential sub-step in the flux's frame"
     reference = currents_after(64, 4, 0.0)
     block_noise = sc.rig.sensors.current_noise_std / math.sqrt(dt * rec.rate)
@@ -257,7 +257,7 @@ def test_a_long_step_predicts_the_currents_to_within_a_fraction_of_their_noise()
     # a voltage that moves in that frame (its magnitude 30 % up within the step, as after a
     # torque step) takes more sub-steps, and they keep the currents as close
     uu[2:] *= 1.3
-    n_sub = substeps(x, uu, dt, f.p, f.fp)
+    n_sub = substeps(x, uu, dt, w_f, f.p, f.fp)
     assert n_sub < -1, "more sub-steps for a voltage that moves in the flux's frame"
     reference = currents_after(64, 4, 0.0)
     assert np.abs(currents_after(n_sub, 2, w_f) - reference).max() < 0.15 * block_noise

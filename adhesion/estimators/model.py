@@ -216,19 +216,14 @@ def input_rate(uu, dt, w_f, fp):
     """How fast [1/s] the stator voltage over a step (uu as :func:`stage_voltages` takes it)
     moves in the frame turning at w_f [rad/s]: the difference of its turn from the frame's and
     the relative rate of its magnitude. A held voltage stands still in the stator's frame."""
-    frac = 0.0
-    if np.isfinite(uu[2]) and np.isfinite(uu[3]):
-        frac = turn_fraction(fp[F_INVERTER_RATE], dt)
-    m0 = math.sqrt(uu[0] * uu[0] + uu[1] * uu[1])
-    if frac == 0.0 or not m0 > 0.0:
+    frac, m0, d_phi, d_m = voltage_turn(uu, dt, fp)
+    if not (frac > 0.0 and m0 > 0.0):
         return abs(w_f)
-    m1 = math.sqrt(uu[2] * uu[2] + uu[3] * uu[3])
-    d_phi = math.atan2(uu[0] * uu[3] - uu[1] * uu[2], uu[0] * uu[2] + uu[1] * uu[3])
-    return abs(frac * d_phi / dt - w_f) + frac * abs(m1 - m0) / (m0 * dt)
+    return abs(frac * d_phi / dt - w_f) + frac * abs(d_m) / (m0 * dt)
 
 
 @njit(cache=True, error_model="numpy")
-def substeps(x, uu, dt, p, fp):
+def substeps(x, uu, dt, w_f, p, fp):
     """Sub-steps the process integration needs over dt at state x, from the contact's stiffness.
 
     Negative: that many sub-steps with the contact's slip mode integrated exponentially (Heun
@@ -236,7 +231,10 @@ def substeps(x, uu, dt, p, fp):
     step: see :func:`process`); their number is then set by the electrical part. Explicit
     steps that long are stable with sub-steps, but they relax the slip mode at the wrong rate
     (Heun keeps 1 + z + z^2/2 of it, 0.51 against e^z = 0.31 at z = -1.2), and the filter's
-    creepage then carries the measurement noise its corrections put in."""
+    creepage then carries the measurement noise its corrections put in.
+
+    uu : the step's voltage (:func:`stage_voltages`); w_f : the frame of the electrical states
+    (:func:`frame_rate` of x), in which the electrical part's rate is taken."""
     form = int(fp[F_FORM])
     y = np.empty(6)
     y[4] = x[ix_w_m(form)]
@@ -248,7 +246,6 @@ def substeps(x, uu, dt, p, fp):
     if dt * lam > STIFF_STEP and fp[F_STIFF] > 0.0 and fp[F_ORDER] < 4:
         # without the contact, and in the frame of the rotor flux (process): its decay and how
         # far the speed's part of the turn differs from the flux's (the slip frequency)
-        w_f = frame_rate(x, p, fp)
         electrical = p[P_LAMBDA_E] + abs(p[P_NP] * y[4] - w_f) + input_rate(uu, dt, w_f, fp)
         if electrical < lam:
             # the slip mode's rate here is integrated exactly; how far it changes as the
@@ -339,6 +336,25 @@ def turn_fraction(inverter_rate, dt):
     return 1.0 - 1.0 / math.floor(n_upd + 0.5)
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def voltage_turn(uu, dt, fp):
+    """(frac, m0, d_phi, d_m) of a step's voltage uu = [u_a, u_b, u_a_next, u_b_next]: the
+    fraction of the turn an inverter makes in dt (turn_fraction; 0 without a finite u_next),
+    the start's magnitude [V], and the angle [rad] and the change of magnitude [V] from the
+    start to the end (0 unless frac and m0 are above 0)."""
+    frac = 0.0
+    if np.isfinite(uu[2]) and np.isfinite(uu[3]):
+        frac = turn_fraction(fp[F_INVERTER_RATE], dt)
+    m0 = math.sqrt(uu[0] * uu[0] + uu[1] * uu[1])
+    d_phi = 0.0
+    d_m = 0.0
+    if frac > 0.0 and m0 > 0.0:
+        m1 = math.sqrt(uu[2] * uu[2] + uu[3] * uu[3])
+        d_phi = math.atan2(uu[0] * uu[3] - uu[1] * uu[2], uu[0] * uu[2] + uu[1] * uu[3])
+        d_m = m1 - m0
+    return frac, m0, d_phi, d_m
+
+
 @njit(cache=True, error_model="numpy")
 def stage_voltages(uu, dt, n_sub, fp, out):
     """The stator voltage at every stage of the process integration over one step, into ``out``.
@@ -353,16 +369,7 @@ def stage_voltages(uu, dt, n_sub, fp, out):
     n_sub = abs(n_sub)  # negative: sub-steps with the slip mode integrated exponentially (substeps)
     u_a = uu[0]
     u_b = uu[1]
-    frac = 0.0
-    if np.isfinite(uu[2]) and np.isfinite(uu[3]):
-        frac = turn_fraction(fp[F_INVERTER_RATE], dt)
-    m0 = math.sqrt(u_a * u_a + u_b * u_b)
-    d_phi = 0.0
-    d_m = 0.0
-    if frac > 0.0 and m0 > 0.0:
-        m1 = math.sqrt(uu[2] * uu[2] + uu[3] * uu[3])
-        d_phi = math.atan2(u_a * uu[3] - u_b * uu[2], u_a * uu[2] + u_b * uu[3])
-        d_m = m1 - m0
+    frac, m0, d_phi, d_m = voltage_turn(uu, dt, fp)
     rk4 = fp[F_ORDER] >= 4
     h = dt / n_sub
     k = 0
@@ -457,8 +464,8 @@ def process(x, us, dt, n_sub, w_f, p, fp, xp, dx, k1, k2, k3, k4):
     a_w = p[P_RW_GEAR]
     b_w = p[P_R_R]
     turn = exponential and w_f != 0.0
-    c_f = math.cos(w_f * h)
-    s_f = math.sin(w_f * h)
+    c_f = math.cos(w_f * h) if turn else 1.0
+    s_f = math.sin(w_f * h) if turn else 0.0
     for sub in range(n_sub):
         w_r0 = y[5]
         st = sub * n_st
@@ -632,8 +639,8 @@ def process_lanes(sig, n_points, us, dt, n_sub, w_f, fp, out, lw):
     _load_lanes(sig, n_points, fp, lw)
     h = dt / n_sub
     turn = exponential and w_f != 0.0
-    c_f = math.cos(w_f * h)
-    s_f = math.sin(w_f * h)
+    c_f = math.cos(w_f * h) if turn else 1.0
+    s_f = math.sin(w_f * h) if turn else 0.0
     for sub in range(n_sub):
         st = 2 * sub
         ua0 = us[st, 0]

@@ -237,8 +237,8 @@ def ukf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
     d6, k1, k2, k3, k4 = ws.dx, ws.k1, ws.k2, ws.k3, ws.k4
     wm, wc, lam = weights.wm, weights.wc, weights.lam
     n = x.shape[0]
-    n_sub = substeps(x, uu, dt, p, fp)
     w_f = frame_rate(x, p, fp)  # one frame for every point: the transform of one function
+    n_sub = substeps(x, uu, dt, w_f, p, fp)
     after = _noise_before(P, dt, noise, fp, n_sub)
     if not robust_factor(P, scaled, L, lam):
         return False
@@ -379,8 +379,8 @@ def ekf_predict(x, P, uu, dt, noise, weights, p, fp, ws):
     xs, us = ws.x_sigma, ws.stage_u
     d6, k1, k2, k3, k4 = ws.dx, ws.k1, ws.k2, ws.k3, ws.k4
     n = x.shape[0]
-    n_sub = substeps(x, uu, dt, p, fp)
     w_f = frame_rate(x, p, fp)
+    n_sub = substeps(x, uu, dt, w_f, p, fp)
     after = _noise_before(P, dt, noise, fp, n_sub)
     stage_voltages(uu, dt, n_sub, fp, us)
     process(x, us, dt, n_sub, w_f, rotor_resistance_into(x, p, fp, ws.p_point), fp, xp, d6, k1, k2, k3, k4)
