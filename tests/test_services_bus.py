@@ -226,8 +226,13 @@ def test_a_backlog_is_taken_in_one_filter_call_with_the_same_estimates(router):
         one.handle(b)
     for k in range(0, len(arrived), 7):  # backlogs of 7 batches, 0.05 s of samples at most per call
         many.handle_many(arrived[k : k + 7])
-    deadline = time.monotonic() + 30  # bounded: every estimate arrives
-    while time.monotonic() < deadline and min(len(got["one"]), len(got["many"])) < one.stats.estimates:
+    deadline = time.monotonic() + 30  # bounded: every estimate and every command arrives
+
+    def all_in() -> bool:
+        estimates = min(len(got["one"]), len(got["many"])) >= one.stats.estimates
+        return estimates and all(len(commands[w.axle]) >= w.stats.commands for w in (one, many))
+
+    while time.monotonic() < deadline and not all_in():
         time.sleep(0.05)
     for s in subs:
         s.undeclare()
