@@ -13,7 +13,7 @@ from adhesion.params import load_rig
 from adhesion.slip import SlipLoopSettings
 from services import bus
 from services.bus.auth import CommandKey
-from services.bus.sessions import free_port, open_router, session_config
+from services.bus.sessions import Outbox, free_port, open_router, reliable_publisher, session_config
 from services.estimator import EstimatorService, EstimatorServiceConfig
 from services.sources import SimSource, SimSourceConfig
 
@@ -255,3 +255,63 @@ def test_a_backlog_is_taken_in_one_filter_call_with_the_same_estimates(router):
     assert (last_one["t"], last_one["status"]) == (last_many["t"], last_many["status"])
     # the controller smooths by time constants stepped at each call: a few % apart, not the same
     assert last_many["torque_limit"] == pytest.approx(last_one["torque_limit"], rel=0.03)
+
+
+def test_an_outbox_holds_puts_until_flushed_and_keeps_their_order(router):
+    """The estimator service's outbox: what its publishers put goes out at `flush`, all of it, in
+    the order it was put (estimates and signed commands alike), and not before."""
+    pub_session, sub_session = client(router), client(router)
+    sub = sub_session.declare_subscriber("adhesion/**", zenoh.handlers.FifoChannel(1000))
+    direct = pub_session.declare_publisher("adhesion/t/axle1/status")
+    got = []
+
+    def receive_until(done, timeout=30.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not done():
+            s = sub.try_recv()
+            if s is None:
+                time.sleep(0.01)
+                continue
+            att = s.attachment.to_bytes() if s.attachment is not None else None
+            got.append((str(s.key_expr).rsplit("/", 1)[-1], s.payload.to_bytes(), att))
+        return done()
+
+    # the route must have formed first: a client's put before it knows the subscriber is dropped
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and not got:
+        direct.put(b"hello")
+        receive_until(lambda: bool(got), timeout=0.2)
+    assert got, "no route to the subscriber"
+    receive_until(lambda: False, timeout=0.3)
+    got.clear()
+
+    outbox = Outbox(pub_session, hold=3600.0)
+    estimates = outbox.declare_publisher("adhesion/t/axle1/estimate")
+    commands = reliable_publisher(outbox, "adhesion/t/axle1/command")
+    for n in range(25):
+        estimates.put(b"e%d" % n)
+        commands.put(b"c%d" % n, attachment=b"tag%d" % n)
+    assert len(outbox) == 50 and not outbox.due()
+    direct.put(b"marker")  # on the same link after them: had they gone, they would come first
+    assert receive_until(lambda: any(p == b"marker" for _, p, _ in got))
+    assert got == [("status", b"marker", None)], "held messages went out before the flush"
+    got.clear()
+    outbox.flush()
+    assert len(outbox) == 0
+    assert receive_until(lambda: len(got) >= 50)
+    expected = [m for n in range(25) for m in (("estimate", b"e%d" % n, None), ("command", b"c%d" % n, b"tag%d" % n))]
+    assert got == expected
+    # due once the oldest held message has waited `hold`; undeclaring a publisher puts what is held
+    quick = Outbox(pub_session, hold=0.0)
+    assert not quick.due()
+    last = quick.declare_publisher("adhesion/t/axle2/estimate")
+    last.put(b"last")
+    assert quick.due()
+    got.clear()
+    last.undeclare()
+    assert receive_until(lambda: got == [("estimate", b"last", None)])
+    for p in (estimates, commands, direct):
+        p.undeclare()
+    sub.undeclare()
+    for s in (pub_session, sub_session):
+        s.close()

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import socket
+import time
 from pathlib import Path
 
 import zenoh
@@ -56,3 +57,55 @@ def reliable_publisher(session: zenoh.Session, key: str):
     return session.declare_publisher(
         key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
     )
+
+
+class Outbox:
+    """Stands in for a session's publishers and holds what they put until `flush`, which puts it
+    all back to back, in the order it was put.
+
+    A put on an idle link costs its thread about 19 us (zenoh wakes its writer and the message
+    goes out alone); puts back to back share the wake-up and the write, about 2 us each
+    (`benchmarks/bench_puts.py`). An estimator serving many axles holds a pass's messages and
+    puts them together; `due` says when the oldest has waited `hold` s, so none is held longer
+    than that and one axle's filter call. The router and the subscribers then take them in
+    bursts too: at 16 axles the API and the router took 0.1 core less.
+    """
+
+    def __init__(self, session: zenoh.Session, hold: float = 0.002):
+        self.session = session
+        self.hold = hold
+        self._held: list[tuple[object, object, object]] = []
+        self._since = 0.0  # monotonic time of the oldest held message
+        self.flushes = 0
+
+    def declare_publisher(self, key: str, **options) -> _HeldPublisher:
+        return _HeldPublisher(self, self.session.declare_publisher(key, **options))
+
+    def _hold(self, publisher, payload, attachment) -> None:
+        if not self._held:
+            self._since = time.monotonic()
+        self._held.append((publisher, payload, attachment))
+
+    def __len__(self) -> int:
+        return len(self._held)
+
+    def due(self) -> bool:
+        return bool(self._held) and time.monotonic() - self._since >= self.hold
+
+    def flush(self) -> None:
+        held, self._held = self._held, []
+        for publisher, payload, attachment in held:
+            publisher.put(payload, attachment=attachment)
+        self.flushes += bool(held)
+
+
+class _HeldPublisher:
+    def __init__(self, outbox: Outbox, publisher):
+        self._outbox, self._publisher = outbox, publisher
+
+    def put(self, payload, attachment=None) -> None:
+        self._outbox._hold(self._publisher, payload, attachment)
+
+    def undeclare(self) -> None:
+        self._outbox.flush()  # what it holds goes out first
+        self._publisher.undeclare()

@@ -25,6 +25,7 @@ from adhesion.params import Rig, load_rig
 from adhesion.readhesion import ReadhesionController
 from services import bus
 from services.bus.auth import key_from
+from services.bus.sessions import Outbox
 from services.estimator.config import EstimatorServiceConfig
 from services.estimator.vehicle import VehicleWorker, warm_up_vehicle
 from services.estimator.worker import AxleWorker
@@ -86,6 +87,8 @@ class EstimatorService:
     def __init__(self, config: EstimatorServiceConfig, session: zenoh.Session, rig: Rig | None = None):
         self.config = config
         self.session = session
+        # the workers' publishers: a pass's messages go out together (a put alone costs 10x)
+        self.outbox = Outbox(session)
         self.rig = rig or load_rig()
         self.workers: dict[tuple[str, str], AxleWorker] = {}
         self.malformed = 0
@@ -153,6 +156,7 @@ class EstimatorService:
                     if stop.is_set():
                         break
                     self._flush_quiet()
+                    self.outbox.flush()
                     stop.wait(idle)
                     idle = min(2.0 * idle, IDLE_POLL_MAX)
                     continue
@@ -164,6 +168,9 @@ class EstimatorService:
                         by_axle.setdefault(item[:2], []).append(item[2])
                 for (vehicle, axle), batches in by_axle.items():
                     self._serve(vehicle, axle, batches)
+                    if self.outbox.due():
+                        self.outbox.flush()
+                self.outbox.flush()
         finally:
             for sub in self._subs:
                 sub.undeclare()
@@ -174,9 +181,9 @@ class EstimatorService:
         worker = self.workers.get((vehicle, axle))
         if worker is None:
             if axle == bus.CAR:  # a vehicle's batches: its axles and its own sensors together
-                worker = self.workers[(vehicle, axle)] = VehicleWorker(vehicle, self.config, self.session)
+                worker = self.workers[(vehicle, axle)] = VehicleWorker(vehicle, self.config, self.outbox)
             else:
-                worker = self.workers[(vehicle, axle)] = AxleWorker(vehicle, axle, self.rig, self.config, self.session)
+                worker = self.workers[(vehicle, axle)] = AxleWorker(vehicle, axle, self.rig, self.config, self.outbox)
         if isinstance(worker, AxleWorker):
             calls = [(worker.handle_many, batches)]
         else:  # a vehicle's filters take their batches one by one (their books are per batch)

@@ -23,7 +23,7 @@ from adhesion.vehicle_control import AxleLimiter, OnlineVehicleSpeed
 from adhesion.vehicle_sim import axle_column, load_vehicle_scenario
 from services import bus
 from services.bus.events import EventPublisher
-from services.bus.sessions import reliable_publisher
+from services.bus.sessions import Outbox, reliable_publisher
 from services.estimator.config import STATUS_PERIOD, EstimatorServiceConfig
 from services.estimator.worker import AxleStats
 
@@ -49,7 +49,7 @@ def warm_up_vehicle() -> None:
 class VehicleWorker:
     """A vehicle's estimates, alarms and commands from its "car" batches."""
 
-    def __init__(self, vehicle: str, config: EstimatorServiceConfig, session: zenoh.Session):
+    def __init__(self, vehicle: str, config: EstimatorServiceConfig, session: zenoh.Session | Outbox):
         self.name, self.config = vehicle, config
         route = load_vehicle_scenario(config.vehicle_route) if config.vehicle_route else None
         self.model = route.vehicle if route is not None else load_vehicle()

@@ -16,7 +16,7 @@ from adhesion.params import Rig
 from adhesion.readhesion import ReadhesionController
 from services import bus
 from services.bus.events import EventPublisher
-from services.bus.sessions import reliable_publisher
+from services.bus.sessions import Outbox, reliable_publisher
 from services.estimator.config import STATUS_PERIOD, EstimatorServiceConfig
 
 log = logging.getLogger("adhesion.estimator")
@@ -45,7 +45,9 @@ class AxleStats:
 
 
 class AxleWorker:
-    def __init__(self, vehicle: str, axle: str, rig: Rig, config: EstimatorServiceConfig, session: zenoh.Session):
+    def __init__(
+        self, vehicle: str, axle: str, rig: Rig, config: EstimatorServiceConfig, session: zenoh.Session | Outbox
+    ):
         self.vehicle, self.axle, self.config = vehicle, axle, config
         self.online = OnlineEstimator(rig, config.estimator, config.conditions)
         self.control = ReadhesionController(rig, config.readhesion)
