@@ -43,6 +43,7 @@ A browser opening `/stream` or `/ws` from a page of another origin is refused (4
 `--max-streams` are served at once (503 past them).
 """
 BUS_KINDS = ("estimate", "alarm", "event")  # what the API keeps: sample batches (MB/s on a train) never reach it
+BUS_QUEUE = 65536  # messages of a kind queued for the hub's reader (20 s of 32 axles' estimates)
 
 
 @asynccontextmanager
@@ -53,17 +54,20 @@ async def lifespan(app: FastAPI):
     app.state.session, app.state.subs = None, []
     if settings.connect or settings.zenoh_config:
         import zenoh
+        from zenoh.handlers import FifoChannel
 
         from services.bus.sessions import session_config
 
         conf = session_config("client", connect=settings.connect or None, config_file=settings.zenoh_config)
         app.state.session = await asyncio.to_thread(zenoh.open, conf)
-        app.state.subs = [app.state.session.declare_subscriber(f"adhesion/*/*/{kind}", hub.on_bus)
+        app.state.subs = [app.state.session.declare_subscriber(f"adhesion/*/*/{kind}", FifoChannel(BUS_QUEUE))
                           for kind in BUS_KINDS]  # fmt: skip
+        hub.listen(app.state.subs)
         hub.warn = _warner(app.state.session)
     try:
         yield
     finally:
+        hub.stop_listening()
         for sub in app.state.subs:
             sub.undeclare()
         if app.state.session is not None:

@@ -22,6 +22,10 @@ MAX_PENDING = 500_000  # estimates held for the store while it fails (about 80 m
 BUS_SILENT_AFTER = 10.0  # s without a message from the bus after which /health says so
 RESTART_RECENT = 60.0  # s during which /health reports a service that `up` restarted
 WARN_HORIZON = 30.0  # s of running ahead within which a vehicle is warned of a known low-adhesion stretch
+# the bus reader's pause after a pass that took messages, and at most after passes that found none:
+# messages are taken in bursts from zenoh's queues by one thread, not each on a thread of its own
+READ_PERIOD = 0.005
+READ_IDLE_MAX = 0.05
 
 
 class Hub:
@@ -51,6 +55,8 @@ class Hub:
         self._stop = threading.Event()
         self._writer = threading.Thread(target=self._write_loop, args=(flush_period,), daemon=True)
         self._writer.start()
+        self._reader: threading.Thread | None = None
+        self._stop_reading = threading.Event()
 
     def ingest(self, kind: str, msg: dict) -> None:
         """An estimate or alarm message (decoded); thread-safe."""
@@ -118,6 +124,30 @@ class Hub:
             self.ingest(kind, msg)
         except Exception as exc:
             self.refusals("error", f"{type(exc).__name__}: {exc}")
+
+    def listen(self, subscriptions: list) -> None:
+        """Take the bus's messages from these subscriptions' queues (zenoh FifoChannel handlers)
+        on one thread, all that has queued at each pass. A Python callback per subscription
+        woke a thread of its own for every message and handed the interpreter over each time:
+        at 32 axles (3 200 estimates a second) that was most of the API's CPU."""
+        self._reader = threading.Thread(target=self._read_loop, args=(subscriptions,), daemon=True)
+        self._reader.start()
+
+    def _read_loop(self, subscriptions: list) -> None:
+        wait = READ_PERIOD
+        while not self._stop_reading.wait(wait):
+            took = 0
+            for sub in subscriptions:
+                while (sample := sub.try_recv()) is not None:
+                    self.on_bus(sample)
+                    took += 1
+            wait = READ_PERIOD if took else min(2.0 * wait, READ_IDLE_MAX)
+
+    def stop_listening(self) -> None:
+        """Stop taking messages (before the subscriptions are undeclared)."""
+        self._stop_reading.set()
+        if self._reader is not None:
+            self._reader.join(timeout=5)
 
     def flush(self) -> bool:
         """Write the pending estimates; on a store error keep them (up to MAX_PENDING, the oldest
