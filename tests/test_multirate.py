@@ -71,6 +71,24 @@ def test_two_kilohertz_keeps_the_full_rate_accuracy_and_detection(oil2):
     assert changes <= len(rec) / 5 + 1, "the filter steps at most every 5th sample of 10 kHz"
 
 
+def test_a_braking_torque_step_inside_long_blocks_is_detected_as_at_every_sample():
+    """Braking on low adhesion: the drive's current loop ramps the currents 0.6 -> 2.3 A along a
+    near-straight line in 1.6 ms. Each 1.25 kHz block's samples are compared with the cubic
+    through the currents before and after the step with the model's slopes; interpolated in
+    magnitude and angle instead they were 51 of their sigmas off, the NIS window stayed above
+    nis_high for 0.18 s and the onset came 0.18 s late."""
+    sc = load_scenario("braking_low")
+    rec = simulate(sc)
+    full, _ = estimate_recording(rec, sc.rig, EstimatorSettings(measurements="z2"))
+    slow, _ = estimate_recording(rec, sc.rig, EstimatorSettings(measurements="z2", filter_rate=1250.0))
+    on_full, on_slow = _onsets(full), _onsets(slow)
+    assert len(on_full) == len(on_slow) == 1
+    assert abs(on_slow[0] - on_full[0]) < 0.01, (on_full, on_slow)
+    t = np.asarray(rec["t"])
+    after = (t > on_full[0]) & (t < on_full[0] + 0.2)
+    assert np.asarray(slow["inconsistent"])[after].mean() < 0.05  # was 1.0 through the 0.18 s
+
+
 def test_blocks_do_not_depend_on_how_the_samples_are_batched():
     """A block straddles batches: the online filter fed 37 samples at a time gives what the
     replay of the whole recording gives, sample for sample."""

@@ -100,7 +100,9 @@ def run_batch(f, Z, R, U, T, out, period, clock, last_row, block):
     last_row : (N_OUT,) the outputs of the last step, carried likewise; block : steps.Block.
     """
     scratch = np.empty(N_DERIVED)
-    uu = np.empty(4)
+    # the step's voltage (block_voltages: a turn from uu[0:2] toward uu[2:4]) and, for a block,
+    # the samples' own at its ends: held from its start (uu[4:6]) and into its end (uu[6:8])
+    uu = np.empty(8)
     tol = STEP_TOLERANCE * period
     inverter_rate = f.fp[F_INVERTER_RATE]
     for k in range(Z.shape[0]):
@@ -131,6 +133,10 @@ def run_batch(f, Z, R, U, T, out, period, clock, last_row, block):
                 continue
             if count > 0 and dt > 0.0:
                 block_voltages(clock, U[k], dt, inverter_rate, uu)
+                uu[4] = clock[CLOCK_UA]
+                uu[5] = clock[CLOCK_UB]
+                uu[6] = clock[CLOCK_VA]
+                uu[7] = clock[CLOCK_VB]
             else:  # one sample per step: its voltage held from the last (model.stage_voltages)
                 uu[0] = clock[CLOCK_UA]
                 uu[1] = clock[CLOCK_UB]

@@ -54,6 +54,9 @@ from adhesion.estimators.model import (
     F_TL_MAX,
     MAX_SUBSTEPS,
     N_CH,
+    T_U_A,
+    T_U_B,
+    THESIS,
     LaneWork,
     derived,
     frame_rate,
@@ -74,7 +77,15 @@ from adhesion.estimators.model import (
     stage_voltages,
     substeps,
 )
-from adhesion.plant import N_PARAMS, P_B, creep_force_of, creepage_of, electric_torque, rolling_speed
+from adhesion.plant import (
+    N_PARAMS,
+    P_B,
+    creep_force_of,
+    creepage_of,
+    electric_torque,
+    motor_derivatives,
+    rolling_speed,
+)
 
 _LOG_RR_MAX = math.log(1.8)
 _LOG_RR_MIN = math.log(0.6)
@@ -827,7 +838,8 @@ def _step(x, P, x_safe, P0, kind, noise, weights, kp, p, fp, soc, ws, uw, z, r, 
         if not predict(kind, x, P, uu, dt, noise, weights, p, fp, ws):
             fault = 1
     zz = block.z_used
-    block_measurement(x_start, x, P, ws.cross, z, r, dt, block, count, t_state, soc, fp, zz, block.r_used)
+    block_measurement(x_start, x, P, ws.cross, z, r, dt, block, count, t_state, soc, uu, p, fp, ws.p_point, zz,
+                      block.r_used)  # fmt: skip
     nis = 0.0
     rejected = 0
     if fault == 0:
@@ -856,7 +868,7 @@ def _step(x, P, x_safe, P0, kind, noise, weights, kp, p, fp, soc, ws, uw, z, r, 
 
 
 @njit(cache=True, error_model="numpy")
-def block_measurement(x_start, x_end, P_end, cross, z, r, dt, block, count, t_state, soc, fp, zz, rr):
+def block_measurement(x_start, x_end, P_end, cross, z, r, dt, block, count, t_state, soc, uu, p, fp, pw, zz, rr):
     """The measurement a multi-rate step updates with, into zz and rr (N_CH): z and r of its own
     sample, except where every sample of the block is taken, with the variance divided by the
     samples taken (as the filter would take them one by one):
@@ -868,8 +880,10 @@ def block_measurement(x_start, x_end, P_end, cross, z, r, dt, block, count, t_st
       the state at the step's end: linear_update's auxiliary channels (block.aux_*); over a
       millisecond the line is exact to a fraction of the sensors' resolution.
     - The currents, which turn at the stator frequency: the mean of the innovations of every
-      sample against the prediction at its time (interpolated in magnitude and angle from
-      x_start to x_end) as the innovation at the step's end.
+      sample against the prediction at its time (Hermite's cubic from x_start to x_end with
+      the model's slopes of the currents at both ends, under the step's voltage ``uu``: the
+      parameters ``p`` with the state's rotor resistance, in the work array ``pw``) as the
+      innovation at the step's end.
     """
     for c in range(N_CH):
         zz[c] = z[c]
@@ -877,23 +891,38 @@ def block_measurement(x_start, x_end, P_end, cross, z, r, dt, block, count, t_st
         block.aux_of[c] = -1
     if count == 0 or not dt > 0.0:
         return
-    _block_currents(x_start, x_end, z, r, dt, block, count, t_state, soc, zz, rr)
+    _block_currents(x_start, x_end, z, r, dt, block, count, t_state, soc, uu, p, fp, pw, zz, rr)
     _block_means(x_start, x_end, P_end, cross, z, r, dt, block, count, t_state, soc, fp, zz, rr)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _block_currents(x_start, x_end, z, r, dt, block, count, t_state, soc, zz, rr):
-    """block_measurement's currents: the mean innovation of the block's samples."""
+def _current_slopes(x, u_a, u_b, p, fp, pw):
+    """d/dt of the stator currents [A/s] at state x under the voltage (u_a, u_b) [V], the model's
+    own (the state's rotor resistance; the thesis formulation's voltage states)."""
+    if int(fp[F_FORM]) == THESIS:
+        u_a = x[T_U_A]
+        u_b = x[T_U_B]
+    pp = rotor_resistance_into(x, p, fp, pw)
+    di_a, di_b, _, _ = motor_derivatives(x[0], x[1], x[2], x[3], x[ix_w_m(int(fp[F_FORM]))], u_a, u_b, pp)
+    return di_a, di_b
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _block_currents(x_start, x_end, z, r, dt, block, count, t_state, soc, uu, p, fp, pw, zz, rr):
+    """block_measurement's currents: the mean innovation of the block's samples, each against
+    the cubic through the currents before and after the step with the model's slopes at both
+    ends (Hermite's: a turn at the stator frequency and a current loop's ramp alike), under the
+    samples' own voltages there (uu[4:8], loops.run_batch): the step's turn has the block's
+    mean, not its ends."""
     ja = soc[CH_I_A]
     jb = soc[CH_I_B]
     if ja >= 0 and jb >= 0:
-        m_s = math.hypot(x_start[ja], x_start[jb])
-        m_e = math.hypot(x_end[ja], x_end[jb])
-        a_s = math.atan2(x_start[jb], x_start[ja])
-        d_a = math.atan2(x_start[ja] * x_end[jb] - x_start[jb] * x_end[ja],
-                         x_start[ja] * x_end[ja] + x_start[jb] * x_end[jb])  # fmt: skip
+        d0a, d0b = _current_slopes(x_start, uu[4], uu[5], p, fp, pw)
+        d1a, d1b = _current_slopes(x_end, uu[6], uu[7], p, fp, pw)
         for c in (CH_I_A, CH_I_B):
             j = soc[c]
+            d0 = dt * (d0a if c == CH_I_A else d0b)
+            d1 = dt * (d1a if c == CH_I_A else d1b)
             acc = 0.0
             m = 0
             if np.isfinite(z[c]):
@@ -904,9 +933,9 @@ def _block_currents(x_start, x_end, z, r, dt, block, count, t_state, soc, zz, rr
                 if not np.isfinite(v):
                     continue
                 s = (block.t[b] - t_state) / dt
-                mag = m_s + s * (m_e - m_s)
-                ang = a_s + s * d_a
-                acc += v - mag * (math.cos(ang) if c == CH_I_A else math.sin(ang))
+                q = 1.0 - s
+                acc += v - ((1.0 + 2.0 * s) * q * q * x_start[j] + s * q * q * d0
+                            + s * s * (3.0 - 2.0 * s) * x_end[j] - s * s * q * d1)  # fmt: skip
                 m += 1
             if m > 0:
                 zz[c] = x_end[j] + acc / m
