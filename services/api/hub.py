@@ -129,7 +129,7 @@ class Hub:
         """Take the bus's messages from these subscriptions' queues (zenoh FifoChannel handlers)
         on one thread, all that has queued at each pass. A Python callback per subscription
         woke a thread of its own for every message and handed the interpreter over each time:
-        at 32 axles (3 200 estimates a second) that was most of the API's CPU."""
+        at 16 axles (1 600 estimates a second) the API took a tenth more CPU so."""
         self._reader = threading.Thread(target=self._read_loop, args=(subscriptions,), daemon=True)
         self._reader.start()
 
