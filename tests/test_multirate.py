@@ -89,6 +89,19 @@ def test_a_braking_torque_step_inside_long_blocks_is_detected_as_at_every_sample
     assert np.asarray(slow["inconsistent"])[after].mean() < 0.05  # was 1.0 through the 0.18 s
 
 
+def test_a_voltage_dropout_inside_blocks_gives_finite_estimates():
+    """The block's currents take the model's slopes under the samples' voltages at its ends:
+    through 50 ms without a voltage reading those are the last ones read, as for the predict."""
+    sc = load_scenario("ch5_water", {"load": {"case": 3}, "duration": 0.6})
+    rec = simulate(sc)
+    t = np.asarray(rec["t"])
+    for name in ("u_alpha", "u_beta"):
+        rec[name][(t > 0.3) & (t < 0.35)] = np.nan
+    est, _ = estimate_recording(rec, sc.rig, EstimatorSettings(filter_rate=2000.0))
+    for name in ("mu0", "mu0_std", "creepage", "nis"):
+        assert np.isfinite(np.asarray(est[name], float)).all(), name
+
+
 def test_blocks_do_not_depend_on_how_the_samples_are_batched():
     """A block straddles batches: the online filter fed 37 samples at a time gives what the
     replay of the whole recording gives, sample for sample."""

@@ -881,9 +881,9 @@ def block_measurement(x_start, x_end, P_end, cross, z, r, dt, block, count, t_st
       millisecond the line is exact to a fraction of the sensors' resolution.
     - The currents, which turn at the stator frequency: the mean of the innovations of every
       sample against the prediction at its time (Hermite's cubic from x_start to x_end with
-      the model's slopes of the currents at both ends, under the step's voltage ``uu``: the
-      parameters ``p`` with the state's rotor resistance, in the work array ``pw``) as the
-      innovation at the step's end.
+      the model's slopes of the currents at both ends, under the samples' voltages there,
+      uu[4:8]: the parameters ``p`` with the state's rotor resistance, in the work array
+      ``pw``) as the innovation at the step's end.
     """
     for c in range(N_CH):
         zz[c] = z[c]
@@ -919,10 +919,14 @@ def _block_currents(x_start, x_end, z, r, dt, block, count, t_state, soc, uu, p,
     if ja >= 0 and jb >= 0:
         d0a, d0b = _current_slopes(x_start, uu[4], uu[5], p, fp, pw)
         d1a, d1b = _current_slopes(x_end, uu[6], uu[7], p, fp, pw)
+        sloped = np.isfinite(d0a) and np.isfinite(d0b) and np.isfinite(d1a) and np.isfinite(d1b)
         for c in (CH_I_A, CH_I_B):
             j = soc[c]
-            d0 = dt * (d0a if c == CH_I_A else d0b)
-            d1 = dt * (d1a if c == CH_I_A else d1b)
+            # no voltage known yet at an end (a recording that starts without one): the chord
+            d0 = d1 = x_end[j] - x_start[j]
+            if sloped:
+                d0 = dt * (d0a if c == CH_I_A else d0b)
+                d1 = dt * (d1a if c == CH_I_A else d1b)
             acc = 0.0
             m = 0
             if np.isfinite(z[c]):
