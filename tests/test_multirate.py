@@ -102,6 +102,25 @@ def test_a_voltage_dropout_inside_blocks_gives_finite_estimates():
         assert np.isfinite(np.asarray(est[name], float)).all(), name
 
 
+@pytest.mark.parametrize("rate", [None, 2000.0])
+def test_a_recording_that_starts_without_voltages_is_estimated_from_its_first_sound_sample(rate):
+    """Its first 50 ms carry no voltage: those rows have no estimate (NaN, unknown, no fault),
+    the report counts the rest, and every row after has finite estimates. The replay failed
+    on such a recording (its books summed the rows it never ran)."""
+    sc = load_scenario("ch5_water", {"load": {"case": 3}, "duration": 0.6})
+    rec = simulate(sc)
+    t = np.asarray(rec["t"])
+    for name in ("u_alpha", "u_beta"):
+        rec[name][t < 0.05] = np.nan
+    est, report = estimate_recording(rec, sc.rig, EstimatorSettings(filter_rate=rate))
+    before = t < 0.05 - 1e-9
+    mu0 = np.asarray(est["mu0"], float)
+    assert np.isnan(mu0[before]).all() and np.isfinite(mu0[~before]).all()
+    assert set(np.asarray(est["condition"])[before]) == {"unknown"}
+    assert (np.asarray(est["fault"])[before] == 0).all()
+    assert report.faults == 0 and report.rejected >= 0
+
+
 def test_blocks_do_not_depend_on_how_the_samples_are_batched():
     """A block straddles batches: the online filter fed 37 samples at a time gives what the
     replay of the whole recording gives, sample for sample."""

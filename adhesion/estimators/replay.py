@@ -157,8 +157,9 @@ def estimate_recording(
         bad |= ~np.isfinite(np.asarray(rec[col], float))
     report.nan_samples = int(bad.sum())
     out = _run_over(est, z, r, u, t, counts, settings.warmup, settings.mu0_prior_std, progress, chunk)
-    report.rejected = int(out[:, O_REJECTED].sum())
-    report.faults = int(np.count_nonzero(out[:, O_FAULT]))
+    # the rows before the first sample with every motor signal were not run (NaN): no books
+    report.rejected = int(np.nansum(out[:, O_REJECTED]))
+    report.faults = int(np.count_nonzero(np.nan_to_num(out[:, O_FAULT])))
     degraded = CH_W_R not in MEASUREMENT_SETS[settings.measurements]
     ordered = _estimate_columns(t, out, every, ConditionClassifier(conditions), degraded)
     if settings.measurements == "z3":  # (the thesis's motor-only EKF of 4-25 stays as it was)
@@ -308,7 +309,7 @@ def _estimate_columns(t, out, every: int, classifier: ConditionClassifier, degra
     cols["nis"] = out[keep, O_NIS]
     cols["nis_window"] = out[keep, O_NIS_WINDOW]
     cols["inconsistent"] = np.nan_to_num(out[keep, O_INCONSISTENT]).astype(np.int64)
-    cols["fault"] = out[keep, O_FAULT].astype(np.int64)
+    cols["fault"] = np.nan_to_num(out[keep, O_FAULT]).astype(np.int64)
     order = ("t", "mu0", "mu0_std", "mu", "creepage", "creep_force", "t_e", "t_load", "omega_roller", "condition")
     ordered = {k: cols[k] for k in order}
     ordered.update({k: v for k, v in cols.items() if k not in ordered})
