@@ -18,12 +18,9 @@ import numpy as np
 from adhesion.estimators.config import EstimatorSettings
 from adhesion.estimators.model import (
     ELECTRICAL_STEP,
-    F_ORDER,
     _slip_rate_change,
     frame_rate,
-    process,
-    rotor_resistance_into,
-    stage_voltages,
+    propagate,
     substeps,
 )
 from adhesion.estimators.online import OnlineEstimator
@@ -51,17 +48,8 @@ def main(argv=None) -> int:
     cols = {c: np.asarray(v) for c, v in rec.columns.items() if not c.startswith("true_")}
     online = OnlineEstimator(sc.rig, EstimatorSettings(measurements="z2", filter_rate=2000.0))
     f = online.filter
-    work = [np.empty(6) for _ in range(5)]
-    pw = np.empty_like(f.p)
-
     def currents_after(x, uu, dt, n_sub, w_f, order):
-        fp = f.fp.copy()
-        fp[F_ORDER] = order
-        stages = np.empty((4 * 64, 2))
-        stage_voltages(uu, dt, n_sub, fp, stages)
-        xp = np.empty_like(x)
-        process(x, stages, dt, n_sub, w_f, rotor_resistance_into(x, f.p, fp, pw), fp, xp, *work)
-        return xp[:2]
+        return propagate(x, uu, dt, n_sub, w_f, f.p, f.fp, order)[:2]
 
     found = {dt: {"stator": [], "flux": [], "stator_n": [], "flux_n": []} for dt in (5e-4, 8e-4)}
     every = int(round(0.2 * rec.rate))

@@ -13,9 +13,9 @@ from adhesion.detect import low_adhesion_events
 from adhesion.estimators import EstimatorSettings, KalmanEstimator, estimate_recording, loops
 from adhesion.estimators.model import (
     F_INVERTER_RATE,
-    F_ORDER,
     frame_rate,
     process,
+    propagate,
     rotor_resistance_into,
     stage_voltages,
     substeps,
@@ -282,17 +282,8 @@ def test_a_long_step_predicts_the_currents_to_within_a_fraction_of_their_noise()
     back = np.array([rec["u_alpha"][k - 8], rec["u_beta"][k - 8]])
     phi = math.atan2(back[0] * u0[1] - back[1] * u0[0], back @ u0)
     uu = np.array([*u0, math.cos(phi) * u0[0] - math.sin(phi) * u0[1], math.sin(phi) * u0[0] + math.cos(phi) * u0[1]])
-    work = [np.empty(6) for _ in range(5)]
-    pw = np.empty_like(f.p)
-
     def currents_after(n_sub, order, w_f):
-        fp = f.fp.copy()
-        fp[F_ORDER] = order
-        stages = np.empty((4 * 64, 2))
-        stage_voltages(uu, dt, n_sub, fp, stages)
-        xp = np.empty_like(x)
-        process(x, stages, dt, n_sub, w_f, rotor_resistance_into(x, f.p, fp, pw), fp, xp, *work)
-        return xp[:2]
+        return propagate(x, uu, dt, n_sub, w_f, f.p, f.fp, order)[:2]
 
     w_f = frame_rate(x, f.p, f.fp)
     assert w_f == pytest.approx(2 * x[f.state_names.index("omega_motor")], rel=0.1), "n_p w_m and the slip"

@@ -608,6 +608,21 @@ class LaneWork(NamedTuple):
     base: np.ndarray  # (N_PARAMS,) the parameters the rows of ``params`` were filled from (NaN: none yet)
 
 
+def propagate(x, uu, dt, n_sub, w_f, p, fp, order: int | None = None) -> np.ndarray:
+    """State x after one step of :func:`process` over dt [s] under the step's voltage ``uu``
+    (:func:`stage_voltages`), with x's rotor resistance; ``order`` 2 (Heun) or 4 (Runge-Kutta)
+    in place of fp's. Makes its own work arrays: for tests and benchmarks, not the filters."""
+    if order is not None:
+        fp = fp.copy()
+        fp[F_ORDER] = order
+    stages = np.empty((4 * abs(n_sub), 2))
+    stage_voltages(uu, dt, n_sub, fp, stages)
+    xp = np.empty_like(x)
+    pw = np.empty_like(p)
+    process(x, stages, dt, n_sub, w_f, rotor_resistance_into(x, p, fp, pw), fp, xp, *(np.empty(6) for _ in range(5)))
+    return xp
+
+
 def make_lane_work(m: int) -> LaneWork:
     return LaneWork(*(np.empty((6, m)) for _ in range(4)), np.empty((m, N_PARAMS)),
                     *(np.empty(m) for _ in range(12)), np.zeros(m, dtype=np.int64),
