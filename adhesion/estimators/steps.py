@@ -899,11 +899,12 @@ def block_measurement(x_start, x_end, P_end, cross, z, r, dt, block, count, t_st
 def _current_slopes(x, u_a, u_b, p, fp, pw):
     """d/dt of the stator currents [A/s] at state x under the voltage (u_a, u_b) [V], the model's
     own (the state's rotor resistance; the thesis formulation's voltage states)."""
-    if int(fp[F_FORM]) == THESIS:
+    form = int(fp[F_FORM])
+    if form == THESIS:
         u_a = x[T_U_A]
         u_b = x[T_U_B]
     pp = rotor_resistance_into(x, p, fp, pw)
-    di_a, di_b, _, _ = motor_derivatives(x[0], x[1], x[2], x[3], x[ix_w_m(int(fp[F_FORM]))], u_a, u_b, pp)
+    di_a, di_b, _, _ = motor_derivatives(x[0], x[1], x[2], x[3], x[ix_w_m(form)], u_a, u_b, pp)
     return di_a, di_b
 
 

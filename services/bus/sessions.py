@@ -76,7 +76,6 @@ class Outbox:
         self.hold = hold
         self._held: list[tuple[object, object, object]] = []
         self._since = 0.0  # monotonic time of the oldest held message
-        self.flushes = 0
 
     def declare_publisher(self, key: str, **options) -> _HeldPublisher:
         return _HeldPublisher(self, self.session.declare_publisher(key, **options))
@@ -96,7 +95,6 @@ class Outbox:
         held, self._held = self._held, []
         for publisher, payload, attachment in held:
             publisher.put(payload, attachment=attachment)
-        self.flushes += bool(held)
 
 
 class _HeldPublisher:
