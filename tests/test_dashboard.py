@@ -14,7 +14,9 @@ from services.estimator import EstimatorService, EstimatorServiceConfig
 from services.sources import SimSource, SimSourceConfig
 
 
-def read_rrd(path):
+def read_rrd(path, times=None):
+    """(rows, values) per entity of a recording; with a dict as ``times``, each scalar's time on
+    the timeline [s] into it too, side by side with its value."""
     rows, values = {}, {}
     for chunk in RrdReader(str(path)).stream():
         rb = chunk.to_record_batch()
@@ -23,6 +25,10 @@ def read_rrd(path):
             if name in rb.schema.names:
                 col = rb.column(name).to_pylist()
                 values.setdefault(chunk.entity_path, []).extend(v[0] for v in col if v)
+                if times is not None and name == "Scalars:scalars" and "time" in rb.schema.names:
+                    ns = rb.column("time").cast("int64").to_pylist()  # a duration in ns
+                    times.setdefault(chunk.entity_path, []).extend(
+                        d * 1e-9 for d, v in zip(ns, col, strict=True) if v)
     return rows, values
 
 
@@ -115,8 +121,12 @@ def test_a_vehicle_to_rrd_its_axles_side_by_side(tmp_path):
     for th in threads:
         th.start()
     assert service.ready.wait(180)
-    VehicleSource(VehicleSourceConfig(vehicle="train1", overrides={"duration": 3.0}, speed=4.0), sessions[2]).run()
-    time.sleep(1.0)
+    source = VehicleSource(VehicleSourceConfig(vehicle="train1", overrides={"duration": 3.0}, speed=4.0), sessions[2])
+    source.run()
+    last_t = source.sim.t - 1.5 / source.scenario.sample_rate  # the last sample's time, within half a period
+    deadline = time.monotonic() + 60  # until the estimator has served the car's last batch
+    while time.monotonic() < deadline and getattr(service.workers.get(("train1", "car")), "_last_t", 0.0) < last_t:
+        time.sleep(0.05)
     stop.set()
     for th in threads:
         th.join(timeout=10)
@@ -124,13 +134,17 @@ def test_a_vehicle_to_rrd_its_axles_side_by_side(tmp_path):
         s.close()
     router.close()
     dash.rec.disconnect()
-    rows, values = read_rrd(rrd)
+    times: dict = {}
+    rows, values = read_rrd(rrd, times)
     for path in ("/train1.car/speed/truth", "/train1.car/speed/estimate", "/train1.car/speed/plus_2_sigma",
                  "/train1.axle1/mu0/truth", "/train1.axle1/creepage/truth", "/train1.axle1/creepage/estimate",
                  "/train1.axle4/mu0/adhesion_used"):  # fmt: skip
         assert path in rows, (path, sorted(rows))
     # the autumn car sets off at 15 m/s on dry rail (mu0 0.35)
-    assert abs(np.median(values["/train1.car/speed/estimate"]) - np.median(values["/train1.car/speed/truth"])) < 0.2
+    # the estimate against the truth at its own times (over what arrived, however much that is)
+    t_est, t_true = times["/train1.car/speed/estimate"], times["/train1.car/speed/truth"]
+    truth = np.interp(t_est, t_true, values["/train1.car/speed/truth"])
+    assert len(t_est) > 20 and np.median(np.abs(np.array(values["/train1.car/speed/estimate"]) - truth)) < 0.05
     assert np.allclose(values["/train1.axle1/mu0/truth"], 0.35)
     assert dash.malformed == 0 and dash.failures == 0
     bp = blueprint(sorted(dash.loggers))

@@ -4,6 +4,7 @@ source as its client, the bus, the estimator service; against the simulator read
 import threading
 import time
 
+import numpy as np
 import zenoh
 
 from adhesion.estimators import EstimatorSettings, estimate_recording
@@ -47,14 +48,18 @@ def test_opcua_path_gives_the_estimates_of_the_direct_simulator():
         s.close()
     router.close()
     assert rig.samples == 2001
-    # from the first sample after the client subscribed to the end, every one reached the bus
-    assert source.first_t < 0.1 and source.last_t == 2.0
+    # from the first sample after the client subscribed (a gateway keeps no history: how soon
+    # that is depends on the machine's load) to the end, every one reached the bus
+    assert source.first_t < 1.0 and source.last_t == 2.0
     assert source.late == 0 and source.published == round((source.last_t - source.first_t) * 1000) + 1
     w = service.workers[("rig", "axle1")]
     assert w.stats.samples == source.published and w.tracker.lost == 0
-    # the same programme read directly, through the same estimator
+    # the same samples read directly from the simulator, through the same estimator
     sc = load_scenario("ch5_water", OVER)
-    direct, _ = estimate_recording(simulate(sc), sc.rig, EstimatorSettings())
+    rec = simulate(sc)
+    first = int(np.searchsorted(rec.columns["t"], source.first_t - 1e-9))
+    assert first == len(rec.columns["t"]) - source.published
+    direct, _ = estimate_recording(rec.slice(first, len(rec.columns["t"])), sc.rig, EstimatorSettings())
     assert abs(w.online.latest.mu0 - direct["mu0"][-1]) < 0.005
     assert abs(w.online.latest.creep_force - direct["creep_force"][-1]) < 0.5
 
