@@ -225,13 +225,14 @@ def soak(
         router.close()
         log.close()
     # books: what the estimator says it took in, against what was published up to that time
-    samples_in = samples_estimated = lost = duplicates = out_of_order = 0
+    samples_in = samples_estimated = lost = duplicates = out_of_order = shed = 0
     for a in names:
         st = status.get(a)
         if st is None:
             continue
         samples_in += sum(rows for t, rows in published_t[a] if t <= st["t"] + 1e-9)
-        samples_estimated += st["samples"]
+        shed += st.get("shed") or 0
+        samples_estimated += st["samples"] - (st.get("shed") or 0) * n  # shed batches are whole ones
         lost += st["lost"]
         duplicates += st["duplicates"]
         out_of_order += st["out_of_order"]
@@ -253,9 +254,11 @@ def soak(
         "samples_published": sum(rows for a in names for _, rows in published_t[a]),
         "samples_in": samples_in,  # published up to the time of each axle's last status
         "samples_estimated": samples_estimated,
+        "samples_shed": shed * n,
         "batches_lost": lost,
         "batches_duplicated": duplicates,
         "batches_reordered": out_of_order,
+        "batches_shed": shed,  # taken in but not estimated: the estimator was behind by over its max_lag
         "lag_behind_real_time_s": elapsed - seconds,
         "estimate_p50_ms": pct(50),
         "estimate_p99_ms": pct(99),
@@ -343,7 +346,8 @@ def scaling_figure(results: list[dict]):
     return fig
 
 
-TABLE_COLUMNS = ("axles", "estimator_processes", "lag_behind_real_time_s", "batches_lost", "estimate_p50_ms",
+TABLE_COLUMNS = ("axles", "estimator_processes", "lag_behind_real_time_s", "batches_lost", "batches_shed",
+                 "estimate_p50_ms",
                  "estimate_p99_ms", "command_p50_ms", "command_p99_ms", "cpu_estimators_cores",
                  "estimator_us_per_sample", "cpu_sources_cores", "cpu_api_cores", "rss_estimators_start_mb",
                  "rss_estimators_end_mb")  # fmt: skip

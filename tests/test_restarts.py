@@ -119,7 +119,8 @@ def test_sigkill_each_service_and_restart_the_router(tmp_path):
             and h["estimates"][-1]["t"] > max_t_before + 1.0 and h)  # fmt: skip
         gaps = [(g["after"], g["before"]) for g in hist["gaps"]]
         # the estimator's outage and the API's outage, each a gap of about a second or more
-        assert any(a <= t_kill + 0.05 and b >= t_back - 0.05 for a, b in gaps), gaps
+        # (it ends at the restarted estimator's first estimate, at or before the one polled first)
+        assert any(a <= t_kill + 0.05 and t_kill + 0.9 < b <= t_back for a, b in gaps), (gaps, t_kill, t_back)
         assert any(a <= max_t_before + 0.05 and b - a > 0.9 for a, b in gaps), gaps
 
         # --- the router: stopped for a second; every client reconnects by itself

@@ -1,6 +1,7 @@
 """Soak: 8 axles at 10 kHz through router, estimator services and API for 2 minutes (the
 benchmark script runs longer). The books must balance whatever the machine's speed: no batch
-lost, duplicated or reordered, every sample the estimators took in estimated, every estimate
+lost, duplicated or reordered, every sample the estimators took in estimated (or shed and
+counted, if they fell behind by over their max_lag), every estimate
 published stored by the API, every service alive. Latency and memory are printed, not asserted
 (timing belongs in benchmarks/). The soak runs as its own process, as a user runs it: inside
 the test runner's large heap its sources would share the interpreter with everything the
@@ -24,7 +25,8 @@ def test_soak_8_axles_10khz_two_minutes(tmp_path, capsys):
         print("\nsoak:", {k: round(v, 2) if isinstance(v, float) else v for k, v in r.items()})
     assert r["services_alive"] and r["axles_reporting"] == 8
     assert r["batches_lost"] == 0 and r["batches_duplicated"] == 0 and r["batches_reordered"] == 0
-    assert r["samples_estimated"] == r["samples_in"] > 0.25 * r["samples_published"]
+    # every sample taken in is estimated, or shed and counted (an estimator over 1 s behind)
+    assert r["samples_estimated"] + r["samples_shed"] == r["samples_in"] > 0.25 * r["samples_published"]
     assert r["estimates_stored"] >= r["estimates_received"] > 0
     assert r["commands_received"] > 0 and r["cpu_estimators_cores"] > 0
     assert (tmp_path / "soak.png").stat().st_size > 10_000

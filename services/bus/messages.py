@@ -33,7 +33,8 @@ MESSAGE_FIELDS = {
     "status": {"t": float, "state": str},
     # event: "onset"/"clearance" of a sensor fault (detail: its name), "reinitialised",
     # "covariance_restart", "model_inconsistent" / "model_consistent" (the consistency monitor),
-    # "source_restart", "source_epoch"; detail says what happened
+    # "source_restart", "source_epoch", "overload_shed" / "overload_resumed" (an estimator
+    # behind its source by over max_lag); detail says what happened
     "event": {"t": float, "event": str, "detail": str},
 }
 # fields a kind may carry beside its own; anything else is dropped on decoding
@@ -75,6 +76,7 @@ OPTIONAL_FIELDS = {
         "reinitialisations": int,
         "epochs": int,
         "faults": list,
+        "shed": int,  # batches an estimator took in and shed, behind its source by over max_lag
     },  # fmt: skip
 }
 # the physical range of a number field (null is always allowed: "not a number")

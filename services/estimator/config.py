@@ -21,6 +21,9 @@ class EstimatorServiceConfig:
     shard: tuple[int, int] | None = None  # (i, n): only the axles whose name hashes to i of n
     identity: str = "estimator"  # issuer written into commands
     estimate_rate: float = 100.0  # Hz of published estimates
+    # s an axle's batches may queue behind its source before the oldest are shed (backlog.py);
+    # 0: never (every batch estimated, however late)
+    max_lag: float = 1.0
     control: bool = True  # publish torque-limit commands
     estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
     conditions: ConditionSettings = field(default_factory=ConditionSettings)

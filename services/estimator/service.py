@@ -26,6 +26,7 @@ from adhesion.readhesion import ReadhesionController
 from services import bus
 from services.bus.auth import key_from
 from services.bus.sessions import Outbox
+from services.estimator.backlog import LagClock
 from services.estimator.config import EstimatorServiceConfig
 from services.estimator.vehicle import VehicleWorker, warm_up_vehicle
 from services.estimator.worker import AxleWorker
@@ -44,11 +45,9 @@ DRAIN_BATCHES = 256
 QUIET_AFTER = 0.5  # s without a batch of an axle after which its books are published (flush_status)
 # filter steps per second of the service: within 0.002 of the full-rate mu0 RMS on every programme
 # and mismatch case whose condition the filter states, onsets within 8 ms, at a third of the cost
-# (benchmarks/filter_rate.py); offline replay takes every sample. Not lower: 1.25 kHz is as close
-# in replay, and since the sub-steps take the currents in the rotor flux's frame it states the oil
-# patch's low adhesion in the re-adhesion loop as often as 2 kHz does (25 % of 5-8 s against 25 %;
-# 3 % before), but braking on low adhesion it states the onset 0.18 s after the every-sample and
-# the 2 kHz filter (0.68 against 0.50 s), in the loop or replayed
+# (benchmarks/filter_rate.py, docs/filter_rate.json); offline replay takes every sample. Not
+# lower: 1.25 kHz states every onset within 6.4 ms of the every-sample filter's, in the
+# re-adhesion loop too, but on the ch4_5 programme its mu0 RMS is 0.0026 above the full rate's
 SERVICE_FILTER_RATE = 2000.0
 
 
@@ -90,7 +89,8 @@ class EstimatorService:
         # the workers' publishers: a pass's messages go out together (a put alone costs 10x)
         self.outbox = Outbox(session)
         self.rig = rig or load_rig()
-        self.workers: dict[tuple[str, str], AxleWorker] = {}
+        self.workers: dict[tuple[str, str], AxleWorker | VehicleWorker] = {}
+        self.lag: dict[tuple[str, str], LagClock] = {}  # how far each axle's batches queue behind its source
         self.malformed = 0
         self.not_ours = 0  # batches of axles of another shard (received, not decoded)
         self._next_flush = 0.0  # monotonic time of the next look for quiet axles
@@ -161,30 +161,51 @@ class EstimatorService:
                     idle = min(2.0 * idle, IDLE_POLL_MAX)
                     continue
                 idle = IDLE_POLL
-                by_axle: dict[tuple[str, str], list[bus.SampleBatch]] = {}
-                for sample in taken:
-                    item = self._decode(sample)
-                    if item is not None:
-                        by_axle.setdefault(item[:2], []).append(item[2])
-                for (vehicle, axle), batches in by_axle.items():
-                    self._serve(vehicle, axle, batches)
-                    if self.outbox.due():
-                        self.outbox.flush()
-                self.outbox.flush()
+                self._pass(taken, drained=len(taken) < DRAIN_BATCHES)
         finally:
             for sub in self._subs:
                 sub.undeclare()
             for w in self.workers.values():
                 w.close()
 
-    def _serve(self, vehicle: str, axle: str, batches: list[bus.SampleBatch]) -> None:
+    def _pass(self, taken: list, drained: bool) -> None:
+        """One pass over what was taken off the queue: each axle's batches, the stale ones shed
+        (unless the queue was emptied, the newest of an axle is not the newest there is)."""
+        now = time.monotonic()
+        by_axle: dict[tuple[str, str], list[bus.SampleBatch]] = {}
+        for sample in taken:
+            item = self._decode(sample)
+            if item is not None:
+                by_axle.setdefault(item[:2], []).append(item[2])
+        for (vehicle, axle), batches in by_axle.items():
+            clock = self.lag.setdefault((vehicle, axle), LagClock())
+            shed, lag = clock.stale([float(b.columns["t"][-1]) for b in batches], now, self.config.max_lag,
+                                    more_queued=not drained)  # fmt: skip
+            if shed:
+                self._serve(vehicle, axle, batches[:shed], lag)
+            if shed < len(batches):
+                self._serve(vehicle, axle, batches[shed:])
+            if drained:
+                clock.caught_up(now)
+            if self.outbox.due():
+                self.outbox.flush()
+        self.outbox.flush()
+
+    def _worker(self, vehicle: str, axle: str) -> AxleWorker | VehicleWorker:
         worker = self.workers.get((vehicle, axle))
         if worker is None:
             if axle == bus.CAR:  # a vehicle's batches: its axles and its own sensors together
                 worker = self.workers[(vehicle, axle)] = VehicleWorker(vehicle, self.config, self.outbox)
             else:
                 worker = self.workers[(vehicle, axle)] = AxleWorker(vehicle, axle, self.rig, self.config, self.outbox)
-        if isinstance(worker, AxleWorker):
+        return worker
+
+    def _serve(self, vehicle: str, axle: str, batches: list[bus.SampleBatch], shed_lag: float | None = None) -> None:
+        """An axle's batches to its worker; with shed_lag, to be shed (they are that far behind)."""
+        worker = self._worker(vehicle, axle)
+        if shed_lag is not None:
+            calls = [(lambda bs: worker.shed(bs, shed_lag), batches)]
+        elif isinstance(worker, AxleWorker):
             calls = [(worker.handle_many, batches)]
         else:  # a vehicle's filters take their batches one by one (their books are per batch)
             calls = [(worker.handle, b) for b in batches]
@@ -216,6 +237,16 @@ def _estimate_rate(text: str) -> float:
     return value
 
 
+def _max_lag(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (0.0 <= value <= 3600.0):  # NaN too
+        raise argparse.ArgumentTypeError(f"seconds between 0 (never shed) and 3600, got {text!r}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="adhesion estimate", description=__doc__)
     ap.add_argument("--vehicle", default="*", help="a vehicle's axles, or * for all")
@@ -234,6 +265,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--estimate-rate", type=_estimate_rate, default=EstimatorServiceConfig.estimate_rate, metavar="HZ",
                     help="estimates published a second per axle (default %(default)g); the commands follow every "
                          "batch whatever this is")  # fmt: skip
+    ap.add_argument("--max-lag", type=_max_lag, default=EstimatorServiceConfig.max_lag, metavar="S",
+                    help="seconds an axle's samples may queue behind its source before the oldest are shed, with "
+                         "an event (default %(default)g; 0: never, every batch estimated however late, for a "
+                         "replay that must lose nothing)")  # fmt: skip
     add_bus_options(ap)
     add_command_key_option(ap)
     ap.add_argument("--ready-file", metavar="FILE", help="written once the kernels are loaded and samples subscribed")
@@ -269,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = EstimatorServiceConfig(vehicle=args.vehicle, axles=tuple(args.axles or ()), shard=shard,
                                  control=not args.no_control, command_key=key, ready_file=args.ready_file,
                                  estimator=settings, vehicle_route=args.vehicle_route,
-                                 estimate_rate=args.estimate_rate)  # fmt: skip
+                                 estimate_rate=args.estimate_rate, max_lag=args.max_lag)  # fmt: skip
     try:
         sample_patterns(cfg)
     except ValueError as exc:

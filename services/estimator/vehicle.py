@@ -24,6 +24,7 @@ from adhesion.vehicle_sim import axle_column, load_vehicle_scenario
 from services import bus
 from services.bus.events import EventPublisher
 from services.bus.sessions import Outbox, reliable_publisher
+from services.estimator.backlog import ShedRun, shed_detail
 from services.estimator.config import STATUS_PERIOD, EstimatorServiceConfig
 from services.estimator.worker import AxleStats
 
@@ -57,6 +58,7 @@ class VehicleWorker:
         self.stats = AxleStats()
         self.tracker = bus.SequenceTracker()
         self.last_batch_at = math.inf
+        self.shed_run = ShedRun()
         self._reset()
         self.demand = 0.0
         self.pubs = {k: session.declare_publisher(bus.key(vehicle, f"axle{k}", "estimate")) for k in range(1, 5)}
@@ -93,6 +95,10 @@ class VehicleWorker:
             self.tracker = bus.SequenceTracker()
         if not self.tracker.accept(batch.sequence):
             return
+        resumed = self.shed_run.end()
+        if resumed:
+            self.events.put(float(cols["t"][0]), "overload_resumed", resumed)
+            self._reset()
         missing = [c for k in range(1, N_AXLES + 1) for c in (axle_column(k, "omega_motor"), axle_column(k, "i_alpha"))
                    if c not in cols]  # fmt: skip
         if missing:
@@ -132,7 +138,7 @@ class VehicleWorker:
             "status", self.name, bus.CAR, self._next("status"), t=t, state="estimating", role="estimator",
             batches=self.stats.batches, samples=self.stats.samples, lost=self.tracker.lost,
             duplicates=self.tracker.duplicates, out_of_order=self.tracker.out_of_order,
-            malformed=self.stats.malformed, epochs=self.tracker.epochs))  # fmt: skip
+            malformed=self.stats.malformed, epochs=self.tracker.epochs, shed=self.stats.shed))  # fmt: skip
 
     def _publish(self, t: float, last: dict, car: dict, axles: dict, torque: np.ndarray) -> None:
         speed, speed_std = car["speed"][0], car["speed_std"][0]
@@ -201,6 +207,16 @@ class VehicleWorker:
                                          issuer=self.config.identity)  # fmt: skip
             self.pub_command[k].put(payload, attachment=key.sign(payload) if key is not None else None)
             self.stats.commands += 1
+
+    def shed(self, batches: list[bus.SampleBatch], lag: float) -> None:
+        """Batches taken in but not estimated (AxleWorker.shed): the car's filters start afresh
+        on the next batch estimated."""
+        taken = [b for b in batches if self.tracker.accept(b.sequence)]
+        if self.shed_run.add(taken):
+            self.events.put(float(taken[0].columns["t"][0]), "overload_shed", shed_detail(lag, self.config.max_lag))
+        self.stats.batches += len(taken)
+        self.stats.samples += sum(b.rows for b in taken)
+        self.stats.shed += len(taken)
 
     def flush_status(self) -> None:
         """The final books once the car has gone quiet (its last batch seldom ends a period)."""

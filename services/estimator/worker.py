@@ -17,6 +17,7 @@ from adhesion.readhesion import ReadhesionController
 from services import bus
 from services.bus.events import EventPublisher
 from services.bus.sessions import Outbox, reliable_publisher
+from services.estimator.backlog import ShedRun, shed_detail
 from services.estimator.config import STATUS_PERIOD, EstimatorServiceConfig
 
 log = logging.getLogger("adhesion.estimator")
@@ -42,6 +43,7 @@ class AxleStats:
     alarms: int = 0
     events: int = 0
     blanked: int = 0  # sample values that were infinite or out of range, taken as missing
+    shed: int = 0  # batches taken in but not estimated: the estimator was behind by over max_lag
 
 
 class AxleWorker:
@@ -67,6 +69,7 @@ class AxleWorker:
         self._low = False
         self._limit = math.inf
         self._seq = {"estimate": 0, "command": 0, "alarm": 0, "status": 0}
+        self.shed_run = ShedRun()
 
     def _next(self, kind: str) -> int:
         self._seq[kind] += 1
@@ -92,14 +95,26 @@ class AxleWorker:
             batches=self.stats.batches, samples=self.stats.samples, lost=tr.lost, duplicates=tr.duplicates,
             out_of_order=tr.out_of_order, malformed=self.stats.malformed, epochs=tr.epochs,
             faults=list(self.online.latest.faults),
-            reinitialisations=self.online.reinitialisations,
+            reinitialisations=self.online.reinitialisations, shed=self.stats.shed,
         ))  # fmt: skip
 
     def _start_afresh(self, t: float, why: str) -> None:
         self.publish_event(t, "source_restart", f"{why}: filter started afresh")
+        self._fresh_filter()
+
+    def _fresh_filter(self) -> None:
         self.online = OnlineEstimator(self.rig, self.config.estimator, self.config.conditions)
         self.control = ReadhesionController(self.rig, self.config.readhesion)
         self._next_estimate_t = -math.inf
+
+    def shed(self, batches: list[bus.SampleBatch], lag: float) -> None:
+        """Batches taken in but not estimated, the first lag s behind its source (over max_lag):
+        in the books, and said at the start of a run of them; the filter starts afresh on the
+        next batch estimated, since the samples between are gone."""
+        taken = [b for b in batches if self._admit(b)]
+        if self.shed_run.add(taken):
+            self.publish_event(float(taken[0].columns["t"][0]), "overload_shed", shed_detail(lag, self.config.max_lag))
+        self.stats.shed += len(taken)
 
     def handle(self, batch: bus.SampleBatch) -> None:
         """One batch of this axle: the filter, then estimates, alarm, status and command out."""
@@ -155,6 +170,10 @@ class AxleWorker:
         return True
 
     def _run(self, run: list[bus.SampleBatch]) -> None:
+        resumed = self.shed_run.end()
+        if resumed:
+            self.publish_event(float(run[0].columns["t"][0]), "overload_resumed", resumed)
+            self._fresh_filter()
         if len(run) == 1:
             columns = run[0].columns
         else:

@@ -1,0 +1,229 @@
+"""An estimator behind its sources: the lag measured without a shared clock, the stale batches
+shed with an event and counted, a replay published as fast as it goes never shed."""
+
+import numpy as np
+import pytest
+
+from services.estimator.backlog import FRESH_SHARE, LagClock
+
+BATCH = 0.01  # s of samples a batch
+
+
+def _ends(first: int, count: int) -> list[float]:
+    """Last sample times of batches first .. first + count - 1 of 10 ms (10 kHz)."""
+    return [(k + 1) * BATCH - 1e-4 for k in range(first, first + count)]
+
+
+def test_a_live_source_served_on_time_has_no_lag_whatever_the_transport_delay():
+    clock = LagClock()
+    delay = 0.003  # s from the sample to the estimator, constant
+    for k in range(200):
+        t_end = _ends(k, 1)[0]
+        shed, lag = clock.stale([t_end], 100.0 + t_end + delay, max_lag=1.0, more_queued=False)
+        clock.caught_up(100.0 + t_end + delay)
+        assert shed == 0 and lag == pytest.approx(0.0, abs=1e-9)
+
+
+def test_a_backlog_over_max_lag_is_shed_down_to_fresh_batches_the_newest_kept():
+    clock = LagClock()
+    for k in range(10):  # on time at first
+        t_end = _ends(k, 1)[0]
+        clock.stale([t_end], t_end + 0.002, 1.0, False)
+        clock.caught_up(t_end + 0.002)
+    # then 2 s of batches wait in the queue: taken at once, the oldest 2 s behind
+    ends = _ends(10, 200)
+    now = ends[-1] + 0.002
+    shed, lag = clock.stale(ends, now, max_lag=1.0, more_queued=False)
+    assert lag == pytest.approx(ends[-1] - ends[0], abs=1e-6)
+    kept = ends[shed:]
+    # every batch more than FRESH_SHARE of max_lag behind is shed; the rest are estimated
+    assert now - 0.002 - kept[0] <= FRESH_SHARE * 1.0 + 1e-9
+    assert now - 0.002 - ends[shed - 1] > FRESH_SHARE * 1.0
+    assert len(kept) == round(FRESH_SHARE / BATCH) + 1
+
+
+def test_a_backlog_within_max_lag_is_estimated_in_full():
+    clock = LagClock()
+    clock.stale(_ends(0, 1), _ends(0, 1)[0] + 0.002, 1.0, False)
+    clock.caught_up(_ends(0, 1)[0] + 0.002)
+    ends = _ends(1, 90)  # 0.9 s queued
+    shed, lag = clock.stale(ends, ends[-1] + 0.002, max_lag=1.0, more_queued=True)
+    assert shed == 0 and lag == pytest.approx(0.89, abs=1e-6)
+
+
+def test_all_stale_batches_in_hand_are_shed_while_newer_ones_wait_and_the_newest_there_is_kept():
+    clock = LagClock()
+    clock.stale(_ends(0, 1), _ends(0, 1)[0], 1.0, False)
+    clock.caught_up(_ends(0, 1)[0])
+    now = 5.0  # 5 s behind: this pass holds 16 batches of 4.99 s ago, more are queued
+    shed, _ = clock.stale(_ends(1, 16), now, 1.0, more_queued=True)
+    assert shed == 16 and clock.shedding
+    # the next pass: still stale (above FRESH_SHARE, though below max_lag): shed on down
+    shed, _ = clock.stale(_ends(400, 16), now + 0.01, 1.0, more_queued=True)
+    assert shed == 16
+    # the queue emptied: its newest batch is estimated however late
+    shed, _ = clock.stale(_ends(416, 3), now + 0.02, 1.0, more_queued=False)
+    assert shed == 2 and not clock.shedding
+
+
+def test_a_replay_published_faster_than_real_time_is_never_shed():
+    clock = LagClock()
+    wall, lags = 0.0, []
+    for k in range(0, 3000, 100):  # 100 batches (1 s of samples) a pass, 0.05 s of wall time each
+        shed, lag = clock.stale(_ends(k, 100), wall, max_lag=0.5, more_queued=True)
+        assert shed == 0
+        lags.append(lag)
+        wall += 0.05
+    # at most the wall time between two passes, never growing: the samples run ahead of the clock
+    assert max(lags) <= 0.05 - BATCH + 1e-9
+
+
+def test_a_source_that_paused_or_started_again_is_not_taken_as_a_backlog():
+    clock = LagClock()
+    for k in range(10):
+        clock.stale(_ends(k, 1), _ends(k, 1)[0], 1.0, False)
+        clock.caught_up(_ends(k, 1)[0])
+    # the source paused for 3 s and goes on where its times left off: once the queue is found
+    # empty its batches are as fresh as they come
+    pause = 3.0
+    t_end = _ends(10, 1)[0]
+    clock.stale([t_end], t_end + pause, 1.0, False)
+    clock.caught_up(t_end + pause)
+    shed, lag = clock.stale(_ends(11, 2), _ends(12, 1)[0] + pause, 1.0, more_queued=False)
+    assert shed == 0 and lag == pytest.approx(BATCH, abs=1e-9)  # the first of the two, a batch behind
+    # a new run of the source from t = 0, 2 s queued with it: not judged against the old times
+    shed, lag = clock.stale(_ends(0, 200), 200.0, 1.0, more_queued=True)
+    assert shed == 0
+
+
+def test_max_lag_zero_never_sheds():
+    clock = LagClock()
+    clock.stale(_ends(0, 1), 0.01, 0.0, False)
+    clock.caught_up(0.01)
+    shed, lag = clock.stale(_ends(1, 500), 100.0, max_lag=0.0, more_queued=True)
+    assert shed == 0 and lag > 99.0
+
+
+@pytest.mark.parametrize("pass_batches", [1, 3, 16])
+def test_the_lag_of_a_steady_backlog_grows_with_the_time_behind(pass_batches):
+    """An estimator at half the speed of its source: the lag it reports is the time it is behind."""
+    clock = LagClock()
+    clock.stale(_ends(0, 1), _ends(0, 1)[0], 10.0, False)
+    clock.caught_up(_ends(0, 1)[0])
+    lags, behind, k, wall = [], [], 1, _ends(0, 1)[0]
+    for _ in range(100):
+        ends = _ends(k, pass_batches)
+        wall += 2 * BATCH * pass_batches  # half the speed: a batch takes two batches' time
+        lags.append(clock.stale(ends, wall, 10.0, more_queued=True)[1])
+        behind.append(wall - ends[0])
+        k += pass_batches
+    assert np.allclose(lags, behind, atol=1e-6)
+
+
+def test_an_estimator_held_back_sheds_its_stale_batches_says_so_and_estimates_the_fresh_ones(tmp_path):
+    """The estimator process held to a tenth of the time (SIGSTOP and SIGCONT) for 2.5 s while
+    four axles' samples come at 10 kHz and real time: it falls behind, sheds what is older than
+    max_lag with an event, counts it, and once let run estimates up to the last sample."""
+    import os
+    import re
+    import signal
+    import subprocess
+    import sys
+    import threading
+    import time
+
+    import zenoh
+    from conftest import wait_for
+
+    from adhesion.scenario import load_scenario
+    from adhesion.simulate import simulate
+    from services import bus
+    from services.bus.sessions import free_port, open_router, reliable_publisher, session_config
+
+    axles = [f"axle{k}" for k in range(1, 5)]
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = open_router(endpoint)
+    ready = tmp_path / "ready"
+    log = open(tmp_path / "estimator.log", "w")
+    # every sample (no filter rate): four axles need about half a core, so a tenth is too little
+    est = subprocess.Popen([sys.executable, "-m", "services", "estimate", "--connect", endpoint, "--no-control",
+                            "--vehicle", "ovl", "--filter-rate", "0", "--max-lag", "0.5", "--ready-file", str(ready)],
+                           stdout=log, stderr=subprocess.STDOUT)  # fmt: skip
+    session = zenoh.open(session_config("client", connect=[endpoint]))
+    lock = threading.Lock()
+    got = {"event": [], "status": {}, "estimate": {a: [] for a in axles}}
+
+    def on_message(sample):
+        kind = str(sample.key_expr).rsplit("/", 1)[1]
+        msg = bus.decode_message(sample.payload.to_bytes(), kind)
+        with lock:
+            if kind == "event":
+                got["event"].append(msg)
+            elif kind == "status":
+                got["status"][msg["axle"]] = msg
+            else:
+                got["estimate"][msg["axle"]].append(msg["t"])
+
+    subs = [session.declare_subscriber(f"adhesion/ovl/*/{kind}", on_message)
+            for kind in ("event", "status", "estimate")]
+    sc = load_scenario("ch5_water", {"load": {"case": 3}, "duration": 5.0})
+    rec = simulate(sc)
+    n = round(BATCH * sc.sample_rate)
+    batches = [{c: v[a : a + n] for c, v in rec.columns.items()} for a in range(0, len(rec.columns["t"]) - n + 1, n)]
+    pubs = [reliable_publisher(session, bus.key("ovl", a, "samples")) for a in axles]
+    try:
+        wait_for("the estimator's kernels", ready.exists, timeout=300, hint=f"; see {tmp_path / 'estimator.log'}")
+        start = time.monotonic()
+        held = threading.Thread(target=_hold_back, args=(est.pid, start + 1.0, start + 3.5), daemon=True)
+        held.start()
+        for seq, b in enumerate(batches):  # paced at real time, as a rig's samples come
+            payload = bus.encode_samples(b, seq)
+            for pub in pubs:
+                pub.put(payload)
+            wait = start + float(b["t"][-1]) - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+        held.join()
+        wait_for("every batch in the estimator's books", lambda: all(
+            got["status"].get(a, {}).get("batches") == len(batches) for a in axles), timeout=60)  # fmt: skip
+    finally:
+        os.kill(est.pid, signal.SIGCONT)
+        est.terminate()
+        est.wait(timeout=30)
+        for s in subs:
+            s.undeclare()
+        session.close()
+        router.close()
+    last_t = float(batches[-1]["t"][-1])
+    for a in axles:
+        status = got["status"][a]
+        assert status["lost"] == 0 and status["shed"] > 0, status
+        events = [e for e in got["event"] if e["axle"] == a]
+        kinds = [e["event"] for e in events]
+        assert "overload_shed" in kinds and "overload_resumed" in kinds[kinds.index("overload_shed"):], kinds
+        # no estimate of a shed sample; the last estimate is of the last sample
+        spans = [tuple(map(float, re.search(r"from ([\d.]+) to ([\d.]+) s", e["detail"]).groups()))
+                 for e in events if e["event"] == "overload_resumed"]  # fmt: skip
+        t_est = np.array(got["estimate"][a])
+        assert not any(((t_est > lo + 1e-6) & (t_est < hi - 1e-6)).any() for lo, hi in spans), spans
+        assert sum(hi - lo for lo, hi in spans) > 0.5  # more than max_lag of samples shed
+        assert t_est.max() == pytest.approx(last_t, abs=BATCH)
+
+
+def _hold_back(pid: int, begin: float, end: float, stopped: float = 0.09, running: float = 0.01) -> None:
+    """The process stopped for ``stopped`` s of every ``stopped + running`` from ``begin`` to ``end``
+    (monotonic clock): a tenth of the time, as on a machine with too much to do."""
+    import os
+    import signal
+    import time
+
+    while time.monotonic() < begin:
+        time.sleep(0.005)
+    try:
+        while time.monotonic() < end:
+            os.kill(pid, signal.SIGSTOP)
+            time.sleep(stopped)
+            os.kill(pid, signal.SIGCONT)
+            time.sleep(running)
+    finally:
+        os.kill(pid, signal.SIGCONT)
