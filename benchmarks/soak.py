@@ -44,7 +44,7 @@ from services.bus.sessions import free_port, open_router, reliable_publisher, se
 from services.estimator.service import SERVICE_FILTER_RATE
 
 WARMUP = 3.0  # s left out of the latency figures and the first memory reading
-LATENCY_AXLES = 8  # the axles whose estimates are decoded for their latency (the others are counted)
+LATENCY_AXLES = 8  # the axles whose estimates are taken for their latency (the books count every one)
 
 
 def rss_mb(pid: int) -> float:
@@ -102,21 +102,15 @@ def soak(
     command_latency: list[float] = []
     timeline: list[tuple[float, float]] = []  # (estimate time, latency) for the plot
     memory: list[tuple[float, float, float]] = []  # (programme time, estimators MB, API MB)
-    estimates = {"count": 0, "last_t": {}}
     status: dict[str, dict] = {}
 
     # the axles timed, spread over the order the sources publish in (each round's first batches
     # are served first): estimates of LATENCY_AXLES of them, commands of four
-    timed = {f"axle{k + 1}" for k in range(0, axles, max(1, axles // LATENCY_AXLES))}
+    timed_k = range(0, axles, max(1, axles // LATENCY_AXLES))
     commanded = range(0, axles, max(1, axles // 4))[:4]
 
     def on_estimate(sample):
         now = time.perf_counter()
-        axle = str(sample.key_expr).split("/")[2]
-        with lock:
-            estimates["count"] += 1
-        if axle not in timed:  # counted, not decoded: the observer's own load stays small
-            return
         msg = bus.decode_message(sample.payload.to_bytes(), "estimate")
         with lock:
             ends, pubs = sent[msg["axle"]]
@@ -140,7 +134,10 @@ def soak(
             with lock:
                 status[msg["axle"]] = msg
 
-    subs = [session.declare_subscriber("adhesion/*/*/estimate", on_estimate),
+    # the estimates of the timed axles only: how many were published the estimators' books say,
+    # and a Python callback for each of every axle's would weigh on the sources in this process
+    subs = [*(session.declare_subscriber(bus.key(f"soak{k % processes}", f"axle{k + 1}", "estimate"), on_estimate)
+              for k in timed_k),
             # the commands of four axles: their latency, without the observer's own load (a
             # Python callback per command of every axle) weighing on the sources in this process
             *(session.declare_subscriber(bus.key(f"soak{k % processes}", f"axle{k + 1}", "command"), on_command)
@@ -225,7 +222,7 @@ def soak(
         router.close()
         log.close()
     # books: what the estimator says it took in, against what was published up to that time
-    samples_in = samples_estimated = lost = duplicates = out_of_order = shed = 0
+    samples_in = samples_estimated = lost = duplicates = out_of_order = shed = estimates_published = 0
     for a in names:
         st = status.get(a)
         if st is None:
@@ -236,6 +233,7 @@ def soak(
         lost += st["lost"]
         duplicates += st["duplicates"]
         out_of_order += st["out_of_order"]
+        estimates_published += st.get("estimates") or 0
     with sqlite3.connect(db) as con:
         stored = con.execute("SELECT COUNT(*) FROM estimates").fetchone()[0]
 
@@ -265,7 +263,7 @@ def soak(
         "command_p50_ms": pct(50, command_latency),
         "command_p99_ms": pct(99, command_latency),
         "commands_received": len(command_latency),
-        "estimates_received": estimates["count"],
+        "estimates_published": estimates_published,  # the estimators' books
         "estimates_stored": stored,
         "cpu_estimators_cores": sum(cpu["estimators"]),
         "cpu_per_estimator_cores": cpu["estimators"],

@@ -27,6 +27,6 @@ def test_soak_8_axles_10khz_two_minutes(tmp_path, capsys):
     assert r["batches_lost"] == 0 and r["batches_duplicated"] == 0 and r["batches_reordered"] == 0
     # every sample taken in is estimated, or shed and counted (an estimator over 1 s behind)
     assert r["samples_estimated"] + r["samples_shed"] == r["samples_in"] > 0.25 * r["samples_published"]
-    assert r["estimates_stored"] >= r["estimates_received"] > 0
+    assert r["estimates_stored"] == r["estimates_published"] > 0
     assert r["commands_received"] > 0 and r["cpu_estimators_cores"] > 0
     assert (tmp_path / "soak.png").stat().st_size > 10_000

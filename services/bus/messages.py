@@ -77,6 +77,7 @@ OPTIONAL_FIELDS = {
         "epochs": int,
         "faults": list,
         "shed": int,  # batches an estimator took in and shed, behind its source by over max_lag
+        "estimates": int,  # estimate messages an estimator published
     },  # fmt: skip
 }
 # the physical range of a number field (null is always allowed: "not a number")

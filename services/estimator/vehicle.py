@@ -138,7 +138,8 @@ class VehicleWorker:
             "status", self.name, bus.CAR, self._next("status"), t=t, state="estimating", role="estimator",
             batches=self.stats.batches, samples=self.stats.samples, lost=self.tracker.lost,
             duplicates=self.tracker.duplicates, out_of_order=self.tracker.out_of_order,
-            malformed=self.stats.malformed, epochs=self.tracker.epochs, shed=self.stats.shed))  # fmt: skip
+            malformed=self.stats.malformed, epochs=self.tracker.epochs, shed=self.stats.shed,
+            estimates=self.stats.estimates))  # fmt: skip
 
     def _publish(self, t: float, last: dict, car: dict, axles: dict, torque: np.ndarray) -> None:
         speed, speed_std = car["speed"][0], car["speed_std"][0]

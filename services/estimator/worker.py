@@ -95,7 +95,7 @@ class AxleWorker:
             batches=self.stats.batches, samples=self.stats.samples, lost=tr.lost, duplicates=tr.duplicates,
             out_of_order=tr.out_of_order, malformed=self.stats.malformed, epochs=tr.epochs,
             faults=list(self.online.latest.faults),
-            reinitialisations=self.online.reinitialisations, shed=self.stats.shed,
+            reinitialisations=self.online.reinitialisations, shed=self.stats.shed, estimates=self.stats.estimates,
         ))  # fmt: skip
 
     def _start_afresh(self, t: float, why: str) -> None:
