@@ -200,6 +200,19 @@ class GaussianEstimate:
         return self.P
 
 
+
+@numba.njit(cache=True)
+def _tallies(out):
+    """(rows with a fault code, NaN counting, and the measurements the gate refused) of a run's
+    outputs, in one pass: two numpy reductions over a column cost more than the pass."""
+    faults = 0
+    rejected = 0.0
+    for k in range(out.shape[0]):
+        if out[k, O_FAULT] != 0.0:
+            faults += 1
+        rejected += out[k, O_REJECTED]
+    return faults, rejected
+
 class KalmanEstimator(GaussianEstimate):
     """A Kalman filter of one axle of a registered kind (steps.ESTIMATOR_KINDS: unscented or
     extended), stepping sample by sample or running over a batch in one compiled call."""
@@ -369,8 +382,9 @@ class KalmanEstimator(GaussianEstimate):
         # filter's nested tuples of arrays on every call (15 us a batch, against 5 us); they are
         # the same by construction (float64 arrays of fixed ranks), and run() coerces the rest
         self._run_batch(*args)
-        self.faults += int(np.count_nonzero(out[:, O_FAULT]))
-        self.rejected += int(out[:, O_REJECTED].sum())
+        faults, rejected = _tallies(out)
+        self.faults += faults
+        self.rejected += int(rejected)
 
     def estimate(self) -> dict[str, float]:
         """The quantities of RECORDING.md's estimates at the present state."""

@@ -225,6 +225,7 @@ class OnlineEstimator:
         self._inconsistent = 0.0  # the consistency monitor's flag after the last batch
         self._r_row: np.ndarray | None = None  # measurement variances of a sample (_matrices)
         self._load_varies = False
+        self._d_index: int | None = None  # of the residual ratio's state; -1: none (residual_ratio)
 
     @property
     def faults(self) -> int:
@@ -309,16 +310,16 @@ class OnlineEstimator:
         # codes per sample; words only for the rows a caller reads (conditions, condition_at)
         self._codes, self._certainty_codes = judge_row_codes(self.classifier, out, self.degraded)
         self._watch_consistency(t, out, summary)
-        last = out[-1]
-        d = dict(zip(DERIVED_NAMES, map(float, last[: len(DERIVED_NAMES)]), strict=True))
+        last = out[-1].tolist()  # Python floats at once: a numpy scalar a field costs more
+        d = dict(zip(DERIVED_NAMES, last, strict=False))
         self.latest = Latest(
-            t=float(batch["t"][-1]),
-            mu0_std=float(last[O_MU0_STD]),
-            mu_std=float(last[O_MU_STD]),
+            t=float(t[-1]),
+            mu0_std=last[O_MU0_STD],
+            mu_std=last[O_MU_STD],
             condition=CONDITIONS[self._codes[-1]],
             certainty=CERTAINTIES[self._certainty_codes[-1]],
-            inconsistent=bool(last[O_INCONSISTENT] == 1.0),
-            nis_window=float(last[O_NIS_WINDOW]),
+            inconsistent=last[O_INCONSISTENT] == 1.0,
+            nis_window=last[O_NIS_WINDOW],
             degraded=self.degraded,
             faults=tuple(sorted(self.monitor.active)),
             residual_ratio=self.residual_ratio(),
@@ -413,7 +414,9 @@ class OnlineEstimator:
 
     def residual_ratio(self) -> float:
         """D of the filter's friction law (its estimate in the compact formulation)."""
-        names = self.filter.state_names
-        if "logit_residual_ratio" in names:
-            return float(1.0 / (1.0 + math.exp(-self.filter.x[names.index("logit_residual_ratio")])))
+        if self._d_index is None:
+            names = self.filter.state_names
+            self._d_index = names.index("logit_residual_ratio") if "logit_residual_ratio" in names else -1
+        if self._d_index >= 0:
+            return float(1.0 / (1.0 + math.exp(-self.filter.x[self._d_index])))
         return float(self.settings.residual_ratio)

@@ -21,8 +21,9 @@ from services.estimator.backlog import ShedRun, shed_detail
 from services.estimator.config import STATUS_PERIOD, EstimatorServiceConfig
 
 log = logging.getLogger("adhesion.estimator")
-# the filter outputs an estimate message carries: its fields that are outputs, by name
-ESTIMATE_OUTPUTS = tuple(name for name in bus.MESSAGE_FIELDS["estimate"] if name in OUTPUT_INDEX)
+# the filter outputs an estimate message carries: (its field, the output's column) for its fields
+# that are outputs
+ESTIMATE_OUTPUTS = tuple((name, OUTPUT_INDEX[name]) for name in bus.MESSAGE_FIELDS["estimate"] if name in OUTPUT_INDEX)
 # s of samples that one filter call takes at most when batches have queued up (handle_many): a
 # command at least this often while the estimator catches up
 MERGE_SECONDS = 0.05
@@ -196,19 +197,22 @@ class AxleWorker:
         """Estimates at estimate_rate from a batch's outputs (no NaN on the wire: null)."""
         period = 1.0 / self.config.estimate_rate
         latest = self.online.latest
-        k = int(np.searchsorted(t, self._next_estimate_t))  # the first sample due
+        # the first sample due (most batches: their first, and then no other)
+        k = 0 if t[0] >= self._next_estimate_t else int(np.searchsorted(t, self._next_estimate_t))
         while k < len(t):
             self._next_estimate_t = t[k] + period
-            row = out[k]
+            row = out[k].tolist()  # Python floats: quicker to pick and to encode than numpy's scalars
             condition, certainty = self.online.condition_at(k)
             self.pub_estimate.put(bus.encode_message(
                 "estimate", self.vehicle, self.axle, self._next("estimate"), t=t[k],
-                **{name: row[OUTPUT_INDEX[name]] for name in ESTIMATE_OUTPUTS},
+                **{name: row[i] for name, i in ESTIMATE_OUTPUTS},
                 condition=condition, certainty=certainty, mu_std=row[O_MU_STD],
-                inconsistent=bool(row[O_INCONSISTENT] == 1.0), degraded=latest.degraded,
+                inconsistent=row[O_INCONSISTENT] == 1.0, degraded=latest.degraded,
                 faults=list(latest.faults), torque_limit=self._limit if self.config.control else None,
             ))  # fmt: skip
             self.stats.estimates += 1
+            if t[-1] < self._next_estimate_t:
+                break
             k += int(np.searchsorted(t[k:], self._next_estimate_t))
 
     def _publish_alarm(self) -> None:
