@@ -68,14 +68,23 @@ def add_db_option(ap: argparse.ArgumentParser, help_text: str = DB_HELP) -> None
     ap.add_argument("--db", default=DEFAULT_DB, help=f"{help_text}, default {DEFAULT_DB}")
 
 
-def _filter_rate(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value >= 0.0):
-        raise argparse.ArgumentTypeError(f"0 (every sample) or a rate in Hz, got {text!r}")
-    return value
+def bounded_number(lo: float, hi: float, what: str):
+    """An argparse type: a number from lo to hi (NaN and text refused), else an error saying
+    ``what`` it should be."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not lo <= value <= hi:  # NaN too
+            raise argparse.ArgumentTypeError(f"{what}, got {text!r}")
+        return value
+
+    return parse
+
+
+_filter_rate = bounded_number(0.0, 1.0e9, "0 (every sample) or a rate in Hz")
 
 
 def add_filter_rate_option(ap: argparse.ArgumentParser, default: float | None, help_text: str) -> None:

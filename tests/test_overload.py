@@ -227,3 +227,16 @@ def _hold_back(pid: int, begin: float, end: float, stopped: float = 0.09, runnin
             time.sleep(running)
     finally:
         os.kill(pid, signal.SIGCONT)
+
+
+def test_max_lag_is_an_option_checked_by_name(capsys):
+    from services.estimator.config import EstimatorServiceConfig
+    from services.estimator.service import build_parser
+
+    ap = build_parser()
+    assert ap.parse_args([]).max_lag == EstimatorServiceConfig.max_lag == 1.0
+    assert ap.parse_args(["--max-lag", "0"]).max_lag == 0.0  # never shed
+    for bad in ("-1", "nan", "inf", "1e9", "late"):
+        with pytest.raises(SystemExit):
+            ap.parse_args(["--max-lag", bad])
+        assert "--max-lag" in capsys.readouterr().err

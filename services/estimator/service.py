@@ -30,7 +30,13 @@ from services.estimator.backlog import LagClock
 from services.estimator.config import EstimatorServiceConfig
 from services.estimator.vehicle import VehicleWorker, warm_up_vehicle
 from services.estimator.worker import AxleWorker
-from services.options import add_bus_options, add_command_key_option, add_filter_rate_option, open_session
+from services.options import (
+    add_bus_options,
+    add_command_key_option,
+    add_filter_rate_option,
+    bounded_number,
+    open_session,
+)
 from services.refusals import Refusals
 
 log = logging.getLogger("adhesion.estimator")
@@ -227,24 +233,8 @@ class EstimatorService:
                 w.flush_status()
 
 
-def _estimate_rate(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = float("nan")
-    if not (0.1 <= value <= 10_000.0):  # NaN too
-        raise argparse.ArgumentTypeError(f"a rate in Hz between 0.1 and 10000, got {text!r}")
-    return value
-
-
-def _max_lag(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = float("nan")
-    if not (0.0 <= value <= 3600.0):  # NaN too
-        raise argparse.ArgumentTypeError(f"seconds between 0 (never shed) and 3600, got {text!r}")
-    return value
+_estimate_rate = bounded_number(0.1, 10_000.0, "a rate in Hz between 0.1 and 10000")
+_max_lag = bounded_number(0.0, 3600.0, "seconds between 0 (never shed) and 3600")
 
 
 def build_parser() -> argparse.ArgumentParser:
