@@ -240,3 +240,46 @@ def test_max_lag_is_an_option_checked_by_name(capsys):
         with pytest.raises(SystemExit):
             ap.parse_args(["--max-lag", bad])
         assert "--max-lag" in capsys.readouterr().err
+
+
+def test_a_vehicle_worker_sheds_with_its_books_kept_and_starts_its_filters_afresh():
+    """The car's batches (its four axles and its own sensors) shed as an axle's are: taken into
+    the books, said at the start and at the end of the run, and the speed filter started again."""
+    import time
+
+    import zenoh
+
+    from adhesion.vehicle_sim import VehicleSimulator, load_vehicle_scenario
+    from services import bus
+    from services.bus.sessions import session_config
+    from services.estimator.config import EstimatorServiceConfig
+    from services.estimator.vehicle import VehicleWorker
+
+    scenario = load_vehicle_scenario("vehicle_autumn", {"duration": 1.0})
+    sim = VehicleSimulator(scenario)
+    n = round(BATCH * scenario.sample_rate)
+    batches = [bus.decode_samples(bus.encode_samples(sim.step(n), seq)) for seq in range(60)]
+    events = []
+    with zenoh.open(session_config("peer")) as session:
+        sub = session.declare_subscriber("adhesion/train1/car/event",
+                                         lambda s: events.append(bus.decode_message(s.payload.to_bytes(), "event")))
+        worker = VehicleWorker("train1", EstimatorServiceConfig(vehicle="train1", control=False), session)
+        for b in batches[:20]:
+            worker.handle(b)
+        speed_filter = worker.speed
+        worker.shed(batches[20:50], lag=1.7)
+        for b in batches[50:]:
+            worker.handle(b)
+        # a local subscriber of the same session: its events arrive on zenoh's thread
+        deadline = time.monotonic() + 10
+        while len(events) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        sub.undeclare()
+        worker.close()
+    assert worker.stats.shed == 30 and worker.stats.batches == 60 and worker.tracker.lost == 0
+    assert worker.speed is not speed_filter  # started afresh on the first batch after the run
+    kinds = [e["event"] for e in events]
+    assert kinds == ["overload_shed", "overload_resumed"], kinds
+    assert "1.70 s behind" in events[0]["detail"]
+    t_first, t_last = float(batches[20].columns["t"][0]), float(batches[49].columns["t"][-1])
+    assert f"30 batches shed, samples from {t_first:.3f} to {t_last:.3f} s" in events[1]["detail"]
