@@ -200,7 +200,6 @@ class GaussianEstimate:
         return self.P
 
 
-
 @numba.njit(cache=True)
 def _tallies(out):
     """(rows with a fault code, NaN counting, and the measurements the gate refused) of a run's
@@ -212,6 +211,7 @@ def _tallies(out):
             faults += 1
         rejected += out[k, O_REJECTED]
     return faults, rejected
+
 
 class KalmanEstimator(GaussianEstimate):
     """A Kalman filter of one axle of a registered kind (steps.ESTIMATOR_KINDS: unscented or

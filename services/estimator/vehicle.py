@@ -87,13 +87,18 @@ class VehicleWorker:
         self._seq[what] = self._seq.get(what, -1) + 1
         return self._seq[what]
 
-    def handle(self, batch: bus.SampleBatch) -> None:
-        cols = batch.columns
+    def _admit(self, batch: bus.SampleBatch) -> bool:
+        """The batch's number in the books; False if it is dropped (a duplicate or late). Batch 0
+        after others is a new run of the source: the filters start afresh."""
         if self.tracker.last is not None and batch.sequence == 0:
-            self.events.put(float(cols["t"][0]), "source_restart", "batch 0 again: the filters started afresh")
+            self.events.put(float(batch.columns["t"][0]), "source_restart", "batch 0 again: the filters started afresh")
             self._reset()
             self.tracker = bus.SequenceTracker()
-        if not self.tracker.accept(batch.sequence):
+        return self.tracker.accept(batch.sequence)
+
+    def handle(self, batch: bus.SampleBatch) -> None:
+        cols = batch.columns
+        if not self._admit(batch):
             return
         resumed = self.shed_run.end()
         if resumed:
@@ -212,7 +217,7 @@ class VehicleWorker:
     def shed(self, batches: list[bus.SampleBatch], lag: float) -> None:
         """Batches taken in but not estimated (AxleWorker.shed): the car's filters start afresh
         on the next batch estimated."""
-        taken = [b for b in batches if self.tracker.accept(b.sequence)]
+        taken = [b for b in batches if self._admit(b)]
         if self.shed_run.add(taken):
             self.events.put(float(taken[0].columns["t"][0]), "overload_shed", shed_detail(lag, self.config.max_lag))
         self.stats.batches += len(taken)
