@@ -101,7 +101,7 @@ def decode_samples(payload: bytes) -> SampleBatch:
         raise CodecError(f"sample batch truncated: {len(data)} bytes, the header alone is {HEADER.size}")
     magic, version, flags, sequence, rows, n_cols, _ = HEADER.unpack_from(data, 0)
     if magic != MAGIC:
-        raise CodecError(f"not a sample batch (magic {magic!r})")
+        raise CodecError(f"not a sample batch (magic {magic!r}, {len(data)} bytes)")
     if version != VERSION:
         raise CodecError(f"sample batch version {version}: this receiver reads version {VERSION}")
     if flags != 0:

@@ -38,6 +38,12 @@ def session_config(
         conf.insert_json5("mode", json.dumps(mode))
         conf.insert_json5("scouting/multicast/enabled", "false")
         conf.insert_json5("scouting/gossip/enabled", "false")
+        # no shared memory between the processes of a host: zenoh (1.10) puts every message over
+        # 3 KB (a sample batch) in a shared pool by default, and takes a buffer back from a
+        # receiver that stops confirming it (its watchdog), so an estimator stalled for a while
+        # read a batch of zeros: refused by its codec, but a buffer reused for another axle's
+        # batch would pass. Over loopback TCP a batch costs a copy, and is the bytes sent
+        conf.insert_json5("transport/shared_memory/enabled", "false")
         if mode != "router" and not connect:
             connect = [DEFAULT_ENDPOINT]
     if connect:
