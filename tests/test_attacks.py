@@ -108,6 +108,14 @@ def newest_t(seen, lock) -> float:
         return float(seen["t"][-1][-1])
 
 
+def _put(session, key: str, payload) -> None:
+    """An attacker's message, put so that it arrives (a put by default is dropped when the link is
+    busy, and a refusal of what never came would prove nothing)."""
+    import zenoh
+
+    session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+
+
 def test_forged_and_out_of_range_commands_never_set_the_limit(stack, limits):
     seen, lock = limits
     z, key = stack["zenoh"], "adhesion/rig/axle1/command"
@@ -117,10 +125,10 @@ def test_forged_and_out_of_range_commands_never_set_the_limit(stack, limits):
         t = newest_t(seen, lock)
         for fields in ({"t": t, "torque_limit": FORGED}, {"t": 1e300, "torque_limit": FORGED},
                        {"t": t, "torque_limit": 1e308}):  # fmt: skip
-            z.put(key, bus.encode_message("command", "rig", "axle1", 7, status="estimate", issuer="estimator",
+            _put(z, key, bus.encode_message("command", "rig", "axle1", 7, status="estimate", issuer="estimator",
                                           **fields))  # fmt: skip
         for literal in (f'"t":NaN,"torque_limit":{FORGED}', f'"t":{t},"torque_limit":NaN'):
-            z.put(key, ('{"v":1,"kind":"command","vehicle":"rig","axle":"axle1","seq":8,' + literal +
+            _put(z, key, ('{"v":1,"kind":"command","vehicle":"rig","axle":"axle1","seq":8,' + literal +
                         ',"status":"estimate","issuer":"estimator"}').encode())  # fmt: skip
         time.sleep(0.01)
     t_attack_end = newest_t(seen, lock)
@@ -137,10 +145,10 @@ def test_a_forged_sequence_number_and_a_huge_batch_do_not_stop_the_estimates(sta
     z = stack["zenoh"]
     t = newest_t(seen, lock)
     rows = np.arange(10) * 1e-4 + t + 1e-4
-    z.put("adhesion/rig/axle1/samples", bus.encode_samples({"t": rows, "i_alpha": np.zeros(10)}, 2**64 - 1))
+    _put(z, "adhesion/rig/axle1/samples", bus.encode_samples({"t": rows, "i_alpha": np.zeros(10)}, 2**64 - 1))
     huge = bytearray(bus.HEADER.pack(bus.MAGIC, bus.VERSION, 0, 5, 3_276_800, 2, 0))  # 50 MB declared and sent
     huge += np.array([0, 1], "<u2").tobytes() + bytes(8 * 3_276_800 * 2)
-    z.put("adhesion/rig/axle2/samples", bytes(huge))
+    _put(z, "adhesion/rig/axle2/samples", bytes(huge))
     t1, t2 = friction_t(stack["api"]), friction_t(stack["api"], "axle2")
     wait_for("estimates of both axles going on", lambda: friction_t(stack["api"]) > t1 + 1.0
              and friction_t(stack["api"], "axle2") > t2 + 1.0, 30)  # fmt: skip
@@ -160,7 +168,7 @@ def test_hostile_json_is_counted_and_kills_nothing(stack):
     ]  # fmt: skip
     for text in hostile:
         kind = json.loads(text)["kind"] if text.startswith('{"v":1,"kind":"a') or '"event"' in text[:40] else "estimate"
-        z.put(f"adhesion/rig/axle1/{kind}", text.encode())
+        _put(z, f"adhesion/rig/axle1/{kind}", text.encode())
     wait_for("the API to count them", lambda: health(port)[1]["malformed_messages"] >= malformed0 + len(hostile), 10)
     wait_for("estimates still stored", lambda: health(port)[1]["stored_estimates"] > stored0 + 100, 10)
     assert set(children(stack["proc"].pid)) >= {"estimate", "api", "dashboard", "acquire axle1"}
