@@ -161,11 +161,12 @@ class ConditionClassifier:
     def judge_codes(self, mu0, mu0_std, mu=None, mu_std=None, inconsistent=None) -> tuple[np.ndarray, np.ndarray]:
         """(condition codes, certainty codes), one per estimate (see :func:`classify_codes`)."""
         mu0 = np.asarray(mu0, float)
+        nan = np.full(mu0.shape, np.nan) if mu is None or mu_std is None else None  # only where one is missing
         return classify_codes(
             mu0,
             np.asarray(mu0_std, float),
-            np.full(mu0.shape, np.nan) if mu is None else np.asarray(mu, float),
-            np.full(mu0.shape, np.nan) if mu_std is None else np.asarray(mu_std, float),
+            nan if mu is None else np.asarray(mu, float),
+            nan if mu_std is None else np.asarray(mu_std, float),
             np.zeros(mu0.shape) if inconsistent is None else np.asarray(inconsistent, float),
             self.thresholds,
             self.settings.hysteresis,

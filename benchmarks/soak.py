@@ -228,8 +228,9 @@ def soak(
         if st is None:
             continue
         samples_in += sum(rows for t, rows in published_t[a] if t <= st["t"] + 1e-9)
-        shed += st.get("shed") or 0
-        samples_estimated += st["samples"] - (st.get("shed") or 0) * n  # shed batches are whole ones
+        axle_shed = st.get("shed") or 0
+        shed += axle_shed
+        samples_estimated += st["samples"] - axle_shed * n  # shed batches are whole ones
         lost += st["lost"]
         duplicates += st["duplicates"]
         out_of_order += st["out_of_order"]

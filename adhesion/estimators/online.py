@@ -311,7 +311,7 @@ class OnlineEstimator:
         self._codes, self._certainty_codes = judge_row_codes(self.classifier, out, self.degraded)
         self._watch_consistency(t, out, summary)
         last = out[-1].tolist()  # Python floats at once: a numpy scalar a field costs more
-        d = dict(zip(DERIVED_NAMES, last, strict=False))
+        d = dict(zip(DERIVED_NAMES, last[: len(DERIVED_NAMES)], strict=True))
         self.latest = Latest(
             t=float(t[-1]),
             mu0_std=last[O_MU0_STD],

@@ -176,7 +176,8 @@ class EstimatorService:
 
     def _pass(self, taken: list, drained: bool) -> None:
         """One pass over what was taken off the queue: each axle's batches, the stale ones shed
-        (unless the queue was emptied, the newest of an axle is not the newest there is)."""
+        (``drained``: the queue was emptied, so an axle's newest batch here is the newest there
+        is, kept however late, and the lag's baseline is taken afresh)."""
         now = time.monotonic()
         by_axle: dict[tuple[str, str], list[bus.SampleBatch]] = {}
         for sample in taken:
