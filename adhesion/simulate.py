@@ -22,6 +22,7 @@ import numpy as np
 from numba import njit
 
 from adhesion import plant
+from adhesion.borrowed import borrowed
 from adhesion.contact import friction_coefficient, polach_creep_force
 from adhesion.control import CP_PSI_REF, CS_THETA, CS_TORQUE_CMD, N_CS, control_parameters, control_tick
 from adhesion.departures import plant_rig
@@ -237,6 +238,11 @@ def _advance(
     torque_limit : N m, the limit from outside (the estimator's ceiling); setpoint : the
     creepage set point of the drive's slip loop (state ss, parameters lp), NaN for no loop.
     """
+    # the caller holds every array for the call: uncounted, they cost no atomic operations (adhesion.borrowed)
+    (x, cs, ptr, energy, ring, ring_pos, speed_t, speed_v, fric_t, fric_v, lc_t, lc_v, lt_t, lt_v, contact_time,
+     torque_limit, setpoint, ss, lp, noise, sp, p, cp, out) = borrowed(
+        (x, cs, ptr, energy, ring, ring_pos, speed_t, speed_v, fric_t, fric_v, lc_t, lc_v, lt_t, lt_v, contact_time,
+         torque_limit, setpoint, ss, lp, noise, sp, p, cp, out))  # fmt: skip
     k1 = np.empty(N_X)
     k2 = np.empty(N_X)
     k3 = np.empty(N_X)

@@ -27,6 +27,7 @@ import numpy as np
 from numba import njit
 
 from adhesion import plant
+from adhesion.borrowed import borrowed
 from adhesion.contact import friction_coefficient, polach_creep_force
 from adhesion.control import (
     CP_PSI_REF,
@@ -452,6 +453,11 @@ def _advance_vehicle(n, k0, dt, n_ctrl, y, cs, loads, drv, ptr, base, st_start, 
     """Advance n samples from sample index k0; rows of out get COLUMNS. y (N_Y), cs (4, N_CS),
     loads (4, per contact) and drv ([effort, bias, last GPS fix time]) are the car's state.
     flags : [gps, radar, accelerometer] 1.0 when fitted."""
+    # the caller holds every array for the call: uncounted, they cost no atomic operations (adhesion.borrowed)
+    (y, cs, loads, drv, ptr, base, st_start, st_end, st_mu0, st_d, st_clean, g_pos, g_val, e_t, e_v, e_rate,
+     torque_limits, gps_off, radar_off, flags, noise, sp, p, vp, cp, out) = borrowed(
+        (y, cs, loads, drv, ptr, base, st_start, st_end, st_mu0, st_d, st_clean, g_pos, g_val, e_t, e_v, e_rate,
+         torque_limits, gps_off, radar_off, flags, noise, sp, p, vp, cp, out))  # fmt: skip
     h = dt / n_ctrl
     work = np.empty((6, N_Y))
     k1, k2, k3, k4, yt, dy = work[0], work[1], work[2], work[3], work[4], work[5]

@@ -7,6 +7,7 @@ import math
 import numpy as np
 from numba import njit
 
+from adhesion.borrowed import borrowed
 from adhesion.estimators.model import F_INVERTER_RATE, turn_fraction
 from adhesion.estimators.steps import MAX_BLOCK, N_DERIVED, O_FAULT, O_REJECTED, step_state, watch, write_output
 
@@ -99,6 +100,8 @@ def run_batch(f, Z, R, U, T, out, period, clock, last_row, block):
         makes the first sample the filter's first (updated, not predicted into).
     last_row : (N_OUT,) the outputs of the last step, carried likewise; block : steps.Block.
     """
+    # the caller holds every array for the call: uncounted, they cost no atomic operations
+    f, Z, R, U, T, out, clock, last_row, block = borrowed((f, Z, R, U, T, out, clock, last_row, block))
     scratch = np.empty(N_DERIVED)
     # the step's voltage (block_voltages: a turn from uu[0:2] toward uu[2:4]) and, for a block,
     # the samples' own at its ends: held from its start (uu[4:6]) and into its end (uu[6:8])
@@ -163,6 +166,8 @@ def run_batch_many(f, Z, R, U, T, X, PP, MON, out, block):
     estimator would: Z (A, N, N_CH), R (A, N, N_CH), U (A, N, 2), T (N), X (A, n), PP (A, n, n),
     MON (A, N_MON) their monitors (steps.watch); out (A, N, N_OUT). The work arrays of ``f``
     and ``block`` (steps.Block) serve the axles in turn; f's own state is unused."""
+    # the caller holds every array for the call: uncounted, they cost no atomic operations (adhesion.borrowed)
+    f, Z, R, U, T, X, PP, MON, out, block = borrowed((f, Z, R, U, T, X, PP, MON, out, block))
     n_axles = X.shape[0]
     safe = X.copy()
     scratch = np.empty(N_DERIVED)

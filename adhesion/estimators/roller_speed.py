@@ -46,6 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from adhesion.borrowed import borrowed
 from adhesion.contact import optimum_creepage_scalar, polach_creep_force
 from adhesion.contact_state import SlipFrictionSettings, contact_state
 from adhesion.detect import ConditionSettings
@@ -355,6 +356,8 @@ def run_roller_speed(t, w_m, t_e, t_load, x, P, state, k, out):
     """The filter over samples: w_m (N) motor speed [rad/s], t_e (N) the drive's torque [N m],
     t_load (N) the load torque read [N m] (NaN: none); x, P the state (X_*) updated in place;
     state the filter's memory (M_*, :func:`new_memory`); out (N, N_OUT)."""
+    # the caller holds every array for the call: uncounted, they cost no atomic operations (adhesion.borrowed)
+    t, w_m, t_e, t_load, x, P, state, k, out = borrowed((t, w_m, t_e, t_load, x, P, state, k, out))
     for n in range(t.shape[0]):
         dt = t[n] - state[M_LAST_T] if np.isfinite(state[M_LAST_T]) else 0.0
         state[M_LAST_T] = t[n]

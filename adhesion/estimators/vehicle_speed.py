@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from adhesion.borrowed import borrowed
 from adhesion.tables import check_fields, spec
 from adhesion.vehicle import N_AXLES, G, Vehicle
 
@@ -255,6 +256,9 @@ def run_vehicle_speed(t, w_m, torque, gps_v, gps_s, radar, acc, g_pos, g_val, x,
     """The filter over samples: w_m (N, 4) motor speeds [rad/s], torque (N, 4) the drives'
     torques [N m], gps_v, gps_s, radar, acc (N) the car's sensors (NaN: none); x, P the state
     (X_*) updated in place; state the filter's memory (M_*, :func:`new_memory`); out (N, N_OUT)."""
+    # the caller holds every array for the call: uncounted, they cost no atomic operations (adhesion.borrowed)
+    t, w_m, torque, gps_v, gps_s, radar, acc, g_pos, g_val, x, P, state, k, out = borrowed(
+        (t, w_m, torque, gps_v, gps_s, radar, acc, g_pos, g_val, x, P, state, k, out))
     wheel = np.empty(N_AXLES)
     rim_acc = np.empty(N_AXLES)
     for n in range(t.shape[0]):
