@@ -209,17 +209,24 @@ def plant_derivatives(i_a, i_b, psi_a, psi_b, w_m, w_r, u_a, u_b, mu0, residual_
 
 @njit(cache=True, error_model="numpy")
 def stiffness_rate(x, in_contact, p):
-    """An upper bound of the plant's fastest eigenvalue at x [1/s], to size explicit steps.
+    """An upper bound of the plant's fastest eigenvalue at x [1/s], to size explicit steps
+    (:func:`stiffness_rate_at` of its speeds)."""
+    return stiffness_rate_at(x[W_M], x[W_R], in_contact, p)
+
+
+@njit(cache=True, error_model="numpy")
+def stiffness_rate_at(w_m, w_r, in_contact, p):
+    """An upper bound of the plant's fastest eigenvalue [1/s] at the speeds w_m, w_r [rad/s].
 
     The slip-velocity dynamics have the rate n_c (R_w^2/(i^2 J_eq) + R_r^2/J_r) dF/dw with
     dF/dw <= 2 (k_a + k_s) stiffness / (pi V), the slope of the creep curve at zero creepage;
     the electrical part decays at about Rs/(sigma Ls) + (1-sigma)/(sigma tau_r) and rotates
     at n_p w_m.
     """
-    lam_e = p[P_LAMBDA_E] + abs(p[P_NP] * x[W_M])
+    lam_e = p[P_LAMBDA_E] + abs(p[P_NP] * w_m)
     lam_m = 0.0
     if in_contact > 0.0:
-        v = abs(rolling_speed(x[W_M], x[W_R], p))
+        v = abs(rolling_speed(w_m, w_r, p))
         if v < p[P_V_FLOOR]:
             v = p[P_V_FLOOR]
         lam_m = p[P_LAMBDA_M0] / v

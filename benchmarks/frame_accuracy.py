@@ -31,9 +31,7 @@ from adhesion.simulate import simulate
 
 def stator_frame_substeps(x, dt, f) -> int:
     """The exponential sub-steps as they were sized in the stator's frame (negative)."""
-    y = np.zeros(6)
-    y[4], y[5] = x[4], x[5]
-    bend = _slip_rate_change(y, x, f.fp, f.p)
+    bend = _slip_rate_change(x[4], x[5], x, f.fp, f.p)
     electrical = f.p[P_LAMBDA_E] + abs(f.p[P_NP] * x[4])
     return -max(1, math.ceil(dt * bend / 1.6), math.ceil(dt * electrical / ELECTRICAL_STEP))
 

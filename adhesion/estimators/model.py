@@ -56,7 +56,7 @@ from adhesion.plant import (
     plant_derivatives,
     plant_rhs,
     rolling_speed,
-    stiffness_rate,
+    stiffness_rate_at,
 )
 
 COMPACT, THESIS = 0, 1
@@ -236,22 +236,21 @@ def substeps(x, uu, dt, w_f, p, fp):
     uu : the step's voltage (:func:`stage_voltages`); w_f : the frame of the electrical states
     (:func:`frame_rate` of x), in which the electrical part's rate is taken."""
     form = int(fp[F_FORM])
-    y = np.empty(6)
-    y[4] = x[ix_w_m(form)]
-    y[5] = x[ix_w_r(form)]
-    lam = stiffness_rate(y, 1.0, p)
+    w_m = x[ix_w_m(form)]
+    w_r = x[ix_w_r(form)]
+    lam = stiffness_rate_at(w_m, w_r, 1.0, p)
     # stable limits on the negative real axis: 2.78 (RK4) and 2 (Heun); sized with a margin
     limit = 2.4 if fp[F_ORDER] >= 4 else 1.6
     n_sub = int(math.ceil(dt * lam / limit))
     if dt * lam > STIFF_STEP and fp[F_STIFF] > 0.0 and fp[F_ORDER] < 4:
         # without the contact, and in the frame of the rotor flux (process): its decay and how
         # far the speed's part of the turn differs from the flux's (the slip frequency)
-        electrical = p[P_LAMBDA_E] + abs(p[P_NP] * y[4] - w_f) + input_rate(uu, dt, w_f, fp)
+        electrical = p[P_LAMBDA_E] + abs(p[P_NP] * w_m - w_f) + input_rate(uu, dt, w_f, fp)
         if electrical < lam:
             # the slip mode's rate here is integrated exactly; how far it changes as the
             # creepage halves or doubles (the creep curve's bend) is left to the explicit part,
             # in steps it is stable with, and the electrical part in steps it is accurate with
-            bend = _slip_rate_change(y, x, fp, p)
+            bend = _slip_rate_change(w_m, w_r, x, fp, p)
             n_explicit = max(math.ceil(dt * bend / limit), math.ceil(dt * electrical / ELECTRICAL_STEP))
             return -min(max(int(n_explicit), 1), MAX_SUBSTEPS)
     if n_sub < 1:
@@ -285,15 +284,13 @@ def _slip_mode(w_m, w_r, f0, mu0, d, p):
 
 
 @njit(cache=True, error_model="numpy")
-def _slip_rate_change(y, x, fp, p):
-    """The largest change [1/s] of the slip mode's rate (_slip_mode) between the creepage of y
-    and twice it, and down to none (in adhesion, where the slip may relax all the way) or half
-    of it (past the peak): small on the curve's straight start and far past its peak, large
-    where it bends."""
+def _slip_rate_change(w_m, w_r, x, fp, p):
+    """The largest change [1/s] of the slip mode's rate (_slip_mode) between the creepage of the
+    speeds w_m, w_r [rad/s] and twice it, and down to none (in adhesion, where the slip may
+    relax all the way) or half of it (past the peak): small on the curve's straight start and
+    far past its peak, large where it bends."""
     mu0 = max(mu0_of(x, fp), fp[F_MU_MIN])
     d = residual_ratio_of(x, fp)
-    w_m = y[4]
-    w_r = y[5]
     v = rolling_speed(w_m, w_r, p)
     gamma = creepage_of(w_m, w_r, p)
     f0 = creep_force_of(gamma, v, mu0, d, p)
