@@ -8,8 +8,9 @@ under perf, a quarter of the filter's (benchmarks/bench_worker.py). An array who
 record is null is not counted (numba's NRT_incref tests for it first), so a batch loop that
 borrows its arguments at its start works on them uncounted.
 
-Safe where the borrowed arrays are neither kept nor returned past the call: their memory
-belongs to the caller's own (counted) arrays, which live at least as long as the call.
+Safe where the borrowed arrays are neither kept, returned nor handed to Python (printed,
+boxed) past the call: their memory belongs to the caller's own (counted) arrays, which live at
+least as long as the call. Only a kernel's arguments are borrowed, never its own allocations.
 """
 
 from __future__ import annotations
