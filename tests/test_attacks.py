@@ -111,8 +111,6 @@ def newest_t(seen, lock) -> float:
 def _put(session, key: str, payload) -> None:
     """An attacker's message, put so that it arrives (a put by default is dropped when the link is
     busy, and a refusal of what never came would prove nothing)."""
-    import zenoh
-
     session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
 
 
@@ -126,10 +124,10 @@ def test_forged_and_out_of_range_commands_never_set_the_limit(stack, limits):
         for fields in ({"t": t, "torque_limit": FORGED}, {"t": 1e300, "torque_limit": FORGED},
                        {"t": t, "torque_limit": 1e308}):  # fmt: skip
             _put(z, key, bus.encode_message("command", "rig", "axle1", 7, status="estimate", issuer="estimator",
-                                          **fields))  # fmt: skip
+                                            **fields))  # fmt: skip
         for literal in (f'"t":NaN,"torque_limit":{FORGED}', f'"t":{t},"torque_limit":NaN'):
             _put(z, key, ('{"v":1,"kind":"command","vehicle":"rig","axle":"axle1","seq":8,' + literal +
-                        ',"status":"estimate","issuer":"estimator"}').encode())  # fmt: skip
+                          ',"status":"estimate","issuer":"estimator"}').encode())  # fmt: skip
         time.sleep(0.01)
     t_attack_end = newest_t(seen, lock)
     wait_for("samples after the attack", lambda: newest_t(seen, lock) > t_attack_end + 1.0, 20)
