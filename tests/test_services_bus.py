@@ -13,7 +13,7 @@ from adhesion.params import load_rig
 from adhesion.slip import SlipLoopSettings
 from services import bus
 from services.bus.auth import CommandKey
-from services.bus.sessions import Outbox, free_port, open_router, reliable_publisher, session_config
+from services.bus.sessions import Inbox, Outbox, free_port, open_router, reliable_publisher, session_config
 from services.estimator import EstimatorService, EstimatorServiceConfig
 from services.sources import SimSource, SimSourceConfig
 
@@ -313,5 +313,60 @@ def test_an_outbox_holds_puts_until_flushed_and_keeps_their_order(router):
     for p in (estimates, commands, direct):
         p.undeclare()
     sub.undeclare()
+    for s in (pub_session, sub_session):
+        s.close()
+
+
+def test_an_inbox_sleeps_until_a_sample_comes_and_keeps_each_queues_order(router):
+    """The estimator service's inbox: the taker sleeps on empty queues (no polling) and a sample
+    wakes it; what the waiter thread took comes before the rest of its queue, so over many
+    sleeps and wakes every sample of two subscriptions is taken once, in the order sent."""
+    pub_session, sub_session = client(router), client(router)
+    subs = [sub_session.declare_subscriber(f"adhesion/t/axle{a}/samples", zenoh.handlers.FifoChannel(10_000))
+            for a in (1, 2)]  # fmt: skip
+    pubs = [reliable_publisher(pub_session, f"adhesion/t/axle{a}/samples") for a in (1, 2)]
+    inbox = Inbox(subs)
+    got: dict[int, list[int]] = {0: [], 1: []}
+
+    def take_all():
+        for sample in inbox.take(64):
+            axle, n = divmod(int(sample.payload.to_bytes()), 1_000_000)
+            got[axle].append(n)
+
+    # the route forms first: a put before the router knows the subscriber is dropped
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and not got[0]:
+        pubs[0].put(b"0")
+        inbox.wait(0.2)
+        take_all()
+    assert got[0], "no route to the subscriber"
+    while inbox.take(64):
+        pass
+    got = {0: [], 1: []}
+    for n in range(1, 301):
+        # bursts of two to ten samples, each into a taker that has gone to sleep on the queues
+        for axle in (0, 1) if n % 3 else (1,):
+            pubs[axle].put(b"%d" % (axle * 1_000_000 + n))
+        if n % 5 == 0:
+            started = time.monotonic()
+            inbox.wait(120.0)
+            assert time.monotonic() - started < 120.0, "a sample did not wake the inbox"
+        take_all()
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and (len(got[0]) < 200 or len(got[1]) < 300):
+        inbox.wait(0.5)
+        take_all()
+    assert got[0] == [n for n in range(1, 301) if n % 3]
+    assert got[1] == list(range(1, 301))
+    # closing lets the waiters go; undeclaring ends the one in recv
+    inbox.wait(0.01)
+    inbox.close()
+    for sub in subs:
+        sub.undeclare()
+    for w in inbox._waiters:
+        w.join(timeout=10)
+    assert not any(w.is_alive() for w in inbox._waiters)
+    for p in pubs:
+        p.undeclare()
     for s in (pub_session, sub_session):
         s.close()

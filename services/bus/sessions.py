@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import socket
+import threading
 import time
 from pathlib import Path
 
@@ -113,3 +114,92 @@ class _HeldPublisher:
     def undeclare(self) -> None:
         self._outbox.flush()  # what it holds goes out first
         self._publisher.undeclare()
+
+
+class Inbox:
+    """The samples of several subscriptions (zenoh FifoChannel handlers) for one thread, taken
+    in the order each queue holds them, with a wait that sleeps until one comes.
+
+    Polling empty queues costs the thread a wake-up at every look: an idle estimator looking
+    every millisecond took 6 % of a core, and one that looked less often answered its next batch
+    later. Here a thread per subscription blocks in its queue's own ``recv`` (which lets go of
+    the interpreter), but only while the taker waits: it hands the one sample it got over and
+    rings. While the taker is busy it takes with ``try_recv`` and the queue is its alone, so
+    there is one hand-over per idle spell, not one per sample (a Python callback per sample on
+    zenoh's threads cost a third more CPU), and the order of a queue is kept.
+    """
+
+    def __init__(self, subscriptions: list):
+        self._subs = list(subscriptions)
+        n = len(self._subs)
+        self._bell = threading.Event()
+        self._armed = [threading.Event() for _ in range(n)]  # the taker waits: look at the queue
+        self._locks = [threading.Lock() for _ in range(n)]  # held by a waiter while in recv
+        self._held: list = [None] * n  # the sample a waiter took: before the rest of its queue
+        self._closed = False
+        self._turn = 0
+        self._waiters = [threading.Thread(target=self._wait_on, args=(i,), daemon=True, name=f"inbox-{i}")
+                         for i in range(n)]  # fmt: skip
+        for w in self._waiters:
+            w.start()
+
+    def _wait_on(self, i: int) -> None:
+        handler, armed, lock = self._subs[i].handler, self._armed[i], self._locks[i]
+        while True:
+            armed.wait()
+            armed.clear()
+            if self._closed:
+                return
+            with lock:
+                if self._held[i] is not None:
+                    continue  # not taken yet: the taker comes for it first
+                try:
+                    sample = handler.recv()
+                except Exception:  # zenoh.ZError: the subscription was undeclared
+                    return
+                self._held[i] = sample
+            self._bell.set()
+
+    def _next(self, i: int):
+        lock = self._locks[i]
+        if not lock.acquire(blocking=False):
+            return None  # its waiter is in recv: the queue was empty then, and what comes is rung
+        try:
+            sample = self._held[i]
+            if sample is None:
+                return self._subs[i].try_recv()
+            self._held[i] = None
+            return sample
+        finally:
+            lock.release()
+
+    def take(self, limit: int) -> list:
+        """What has queued, up to ``limit`` samples, the subscriptions in turn so that none
+        starves the others."""
+        taken: list = []
+        empty = 0
+        n = len(self._subs)
+        while len(taken) < limit and empty < n:
+            sample = self._next(self._turn)
+            self._turn = (self._turn + 1) % n
+            if sample is None:
+                empty += 1
+            else:
+                empty = 0
+                taken.append(sample)
+        return taken
+
+    def wait(self, timeout: float) -> None:
+        """Sleep until a sample comes to one of the queues, or ``timeout`` s."""
+        self._bell.clear()
+        if any(s is not None for s in self._held):
+            return  # rung before the clear
+        for armed in self._armed:
+            armed.set()
+        self._bell.wait(timeout)
+
+    def close(self) -> None:
+        """Let the waiters go (before the subscriptions are undeclared, which ends a recv)."""
+        self._closed = True
+        for armed in self._armed:
+            armed.set()

@@ -25,7 +25,7 @@ from adhesion.params import Rig, load_rig
 from adhesion.readhesion import ReadhesionController
 from services import bus
 from services.bus.auth import key_from
-from services.bus.sessions import Outbox
+from services.bus.sessions import Inbox, Outbox
 from services.estimator.backlog import LagClock
 from services.estimator.config import EstimatorServiceConfig
 from services.estimator.vehicle import VehicleWorker, warm_up_vehicle
@@ -44,7 +44,10 @@ log = logging.getLogger("adhesion.estimator")
 # only for a while and then drops (1 000 lost 616 batches in a 2-minute soak of 8 axles)
 QUEUE_BATCHES = 10_000
 IDLE_POLL = 0.0002  # s between looks at an empty queue, at first ...
-IDLE_POLL_MAX = 0.001  # ... doubling while it stays empty up to this: a waiting estimator took 7 % of a core
+IDLE_POLL_MAX = 0.001  # ... doubling while it stays empty up to this: the rest of a burst of batches
+# ... and then asleep until a batch comes (Inbox.wait), or this many s at most: how soon an idle
+# estimator sees a stop and publishes the books of axles gone quiet
+IDLE_WAIT = 0.05
 # batches taken off the subscriptions at most before they are served: a bound on a round, so a
 # backlog is served in rounds that each end with every axle's command
 DRAIN_BATCHES = 256
@@ -141,34 +144,31 @@ class EstimatorService:
         self.ready.set()
         if self.config.ready_file:
             Path(self.config.ready_file).write_text(f"{os.getpid()}\n")  # `up` starts the sources on it
-        turn = 0
+        inbox = Inbox(self._subs)
         idle = IDLE_POLL
         try:
             while True:
-                # what has queued up, each subscription in turn so none starves the others, up
-                # to DRAIN_BATCHES: an estimator that has fallen behind takes several batches of
-                # an axle in one filter call (AxleWorker.handle_many)
-                taken: list = []
-                empty = 0
-                while len(taken) < DRAIN_BATCHES and empty < len(self._subs):
-                    sample = self._subs[turn].try_recv()
-                    turn = (turn + 1) % len(self._subs)
-                    if sample is None:
-                        empty += 1
-                    else:
-                        empty = 0
-                        taken.append(sample)
+                # what has queued up, each subscription in turn, up to DRAIN_BATCHES: an
+                # estimator that has fallen behind takes several batches of an axle in one
+                # filter call (AxleWorker.handle_many)
+                taken = inbox.take(DRAIN_BATCHES)
                 if not taken:
                     if stop.is_set():
                         break
                     self._flush_quiet()
                     self.outbox.flush()
-                    stop.wait(idle)
-                    idle = min(2.0 * idle, IDLE_POLL_MAX)
+                    # the batches of a burst come one by one: a look soon after is cheaper than
+                    # the waiter's hand-over; a queue empty for longer is slept on
+                    if idle <= IDLE_POLL_MAX:
+                        stop.wait(idle)
+                        idle *= 2.0
+                    else:
+                        inbox.wait(IDLE_WAIT)
                     continue
                 idle = IDLE_POLL
                 self._pass(taken, drained=len(taken) < DRAIN_BATCHES)
         finally:
+            inbox.close()
             for sub in self._subs:
                 sub.undeclare()
             for w in self.workers.values():
