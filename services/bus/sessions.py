@@ -7,6 +7,7 @@ router on this machine by default), so nothing is discovered or exposed by accid
 from __future__ import annotations
 
 import json
+import logging
 import socket
 import threading
 import time
@@ -14,6 +15,7 @@ from pathlib import Path
 
 import zenoh
 
+log = logging.getLogger("adhesion.bus")
 DEFAULT_PORT = 7447
 DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
 
@@ -155,7 +157,9 @@ class Inbox:
                     continue  # not taken yet: the taker comes for it first
                 try:
                     sample = handler.recv()
-                except Exception:  # zenoh.ZError: the subscription was undeclared
+                except Exception as exc:  # zenoh.ZError: the subscription was undeclared
+                    if not self._closed:  # the taker still finds it at its looks (IDLE_WAIT)
+                        log.warning("inbox: the waiter of %s ended: %s", self._subs[i].key_expr, exc)
                     return
                 self._held[i] = sample
             self._bell.set()
