@@ -331,18 +331,18 @@ def test_an_inbox_sleeps_until_a_sample_comes_and_keeps_each_queues_order(router
     def take_all():
         for sample in inbox.take(64):
             axle, n = divmod(int(sample.payload.to_bytes()), 1_000_000)
-            got[axle].append(n)
+            if n:  # 0: a probe of the route, however late it comes
+                got[axle].append(n)
 
     # the route forms first: a put before the router knows the subscriber is dropped
     deadline = time.monotonic() + 30
-    while time.monotonic() < deadline and not got[0]:
-        pubs[0].put(b"0")
+    routed: set[int] = set()
+    while time.monotonic() < deadline and len(routed) < 2:
+        for axle in (0, 1):
+            pubs[axle].put(b"%d" % (axle * 1_000_000))
         inbox.wait(0.2)
-        take_all()
-    assert got[0], "no route to the subscriber"
-    while inbox.take(64):
-        pass
-    got = {0: [], 1: []}
+        routed |= {int(s.payload.to_bytes()) // 1_000_000 for s in inbox.take(64)}
+    assert routed == {0, 1}, "no route to the subscribers"
     for n in range(1, 301):
         # bursts of two to ten samples, each into a taker that has gone to sleep on the queues
         for axle in (0, 1) if n % 3 else (1,):
