@@ -42,6 +42,23 @@ def test_a_simulator_batch_round_trips_exactly():
     assert len(payload) == HEADER.size + 2 * n_cols + 8 * 100 * n_cols
 
 
+def test_batches_that_queued_up_join_in_one_copy_as_column_by_column():
+    """bus.joined_columns, as the estimator joins an axle's queued batches: the same values and
+    types (the counts int64) as joining each column, and the same for batches built by hand."""
+    sim = Simulator(load_scenario("ch5_water", {"duration": 0.05}))
+    batches = [decode_samples(encode_samples(sim.step(n), sequence=k)) for k, n in enumerate((100, 37, 100))]
+    assert all(b.block is not None for b in batches) and "roller_count" in batches[0].columns
+    joined = bus.joined_columns(batches)
+    assert list(joined) == list(batches[0].columns)
+    for name, col in joined.items():
+        expected = np.concatenate([b.columns[name] for b in batches])
+        assert col.dtype == expected.dtype and np.array_equal(col, expected, equal_nan=True), name
+    assert np.all(np.diff(joined["t"]) > 0) and len(joined["t"]) == 237
+    by_hand = [bus.SampleBatch(b.sequence, dict(b.columns)) for b in batches]  # no block: column by column
+    for name, col in bus.joined_columns(by_hand).items():
+        assert col.dtype == joined[name].dtype and np.array_equal(col, joined[name], equal_nan=True), name
+
+
 @settings(max_examples=200, deadline=None)
 @given(
     rows=st.integers(0, 300),

@@ -43,6 +43,7 @@ from services.bus.samples import (
     SampleBatch,
     decode_samples,
     encode_samples,
+    joined_columns,
 )
 from services.bus.sequence import SequenceTracker
 
@@ -68,6 +69,7 @@ __all__ = [
     "encode_message",
     "encode_samples",
     "is_name",
+    "joined_columns",
     "key",
     "parse_key",
 ]

@@ -88,10 +88,27 @@ class SampleBatch:
     sequence: int
     columns: dict[str, np.ndarray] = field(repr=False)
     blanked: int = 0  # values that were infinite or beyond VALUE_LIMIT, made NaN (missing)
+    # (columns, rows) float64 whose rows the columns are, in their order (counts: as int64), if
+    # decoded: batches that queued up are joined in one copy (joined_columns)
+    block: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def rows(self) -> int:
         return len(self.columns["t"])
+
+
+def joined_columns(batches: list[SampleBatch]) -> dict[str, np.ndarray]:
+    """The columns of batches of the same columns, one after another: one copy of their blocks
+    where they were decoded alike (7 us for a few batches of ten columns, against 9-11 us a
+    column at a time), else column by column."""
+    first = batches[0]
+    if first.block is not None and all(b.block is not None and b.block.shape[0] == first.block.shape[0]
+                                       and b.columns.keys() == first.columns.keys() for b in batches):  # fmt: skip
+        joined = np.concatenate([b.block for b in batches], axis=1)
+        ints = joined.view(np.int64)
+        return {name: (ints[j] if col.dtype == np.int64 else joined[j])
+                for j, (name, col) in enumerate(first.columns.items())}  # fmt: skip
+    return {name: np.concatenate([b.columns[name] for b in batches]) for name in first.columns}
 
 
 def decode_samples(payload: bytes) -> SampleBatch:
@@ -128,7 +145,7 @@ def decode_samples(payload: bytes) -> SampleBatch:
         raise CodecError(_TIME_ERRORS[-result])
     ints = block.view(np.int64)
     columns = {name: (ints[j] if kinds[j] == _INTEGER else block[j]) for j, name in enumerate(names)}
-    return SampleBatch(int(sequence), columns, int(result))
+    return SampleBatch(int(sequence), columns, int(result), block)
 
 
 _INTEGER, _TIME, _VALUE, _VALUE_OR_INF = range(4)  # what a column of a batch is, for _check_block

@@ -175,10 +175,7 @@ class AxleWorker:
         if resumed:
             self.publish_event(float(run[0].columns["t"][0]), "overload_resumed", resumed)
             self._fresh_filter()
-        if len(run) == 1:
-            columns = run[0].columns
-        else:
-            columns = {name: np.concatenate([b.columns[name] for b in run]) for name in run[0].columns}
+        columns = run[0].columns if len(run) == 1 else bus.joined_columns(run)
         out = self.online.process(columns)
         t = np.asarray(columns["t"], float)
         for e in self.online.pop_events():
