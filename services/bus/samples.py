@@ -89,7 +89,8 @@ class SampleBatch:
     columns: dict[str, np.ndarray] = field(repr=False)
     blanked: int = 0  # values that were infinite or beyond VALUE_LIMIT, made NaN (missing)
     # (columns, rows) float64 whose rows the columns are, in their order (counts: as int64), if
-    # decoded: batches that queued up are joined in one copy (joined_columns)
+    # decoded: batches that queued up are joined in one copy (joined_columns). Nothing replaces
+    # a decoded batch's columns; whatever did would have to set this to None
     block: np.ndarray | None = field(default=None, repr=False)
 
     @property
