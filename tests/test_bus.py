@@ -57,6 +57,23 @@ def test_batches_that_queued_up_join_in_one_copy_as_column_by_column():
     by_hand = [bus.SampleBatch(b.sequence, dict(b.columns)) for b in batches]  # no block: column by column
     for name, col in bus.joined_columns(by_hand).items():
         assert col.dtype == joined[name].dtype and np.array_equal(col, joined[name], equal_nan=True), name
+    # a sender that orders its columns otherwise in one batch, and a batch with a column replaced
+    # since it was decoded: joined by name, never by the blocks' rows
+    payload = bytearray(encode_samples(sim.step(100), sequence=3))
+    n_cols, rows = len(batches[0].columns), 100
+    ids = np.frombuffer(payload, "<u2", n_cols, HEADER.size).copy()
+    values = np.frombuffer(payload, "<f8", n_cols * rows, HEADER.size + 2 * n_cols).reshape(n_cols, rows)
+    payload[HEADER.size : HEADER.size + 2 * n_cols] = ids[::-1].tobytes()
+    payload[HEADER.size + 2 * n_cols :] = values[::-1].tobytes()
+    reordered = decode_samples(bytes(payload))
+    assert list(reordered.columns) == list(batches[0].columns)[::-1]
+    replaced = decode_samples(encode_samples(sim.step(100), sequence=4))
+    replaced.columns["i_alpha"] = replaced.columns["i_alpha"] + 1.0
+    for odd in (reordered, replaced):
+        mixed = bus.joined_columns([batches[0], odd])
+        for name, col in mixed.items():
+            expected = np.concatenate([batches[0].columns[name], odd.columns[name]])
+            assert col.dtype == expected.dtype and np.array_equal(col, expected, equal_nan=True), name
 
 
 @settings(max_examples=200, deadline=None)

@@ -89,8 +89,7 @@ class SampleBatch:
     columns: dict[str, np.ndarray] = field(repr=False)
     blanked: int = 0  # values that were infinite or beyond VALUE_LIMIT, made NaN (missing)
     # (columns, rows) float64 whose rows the columns are, in their order (counts: as int64), if
-    # decoded: batches that queued up are joined in one copy (joined_columns). Nothing replaces
-    # a decoded batch's columns; whatever did would have to set this to None
+    # decoded: batches that queued up are joined in one copy (joined_columns)
     block: np.ndarray | None = field(default=None, repr=False)
 
     @property
@@ -98,13 +97,21 @@ class SampleBatch:
         return len(self.columns["t"])
 
 
+def _rows_of_block(batch: SampleBatch, names: list[str]) -> bool:
+    """Whether the batch's columns are, in this order, the rows of its block (as decoded, and
+    none replaced since)."""
+    return (batch.block is not None and list(batch.columns) == names
+            and all(col.base is batch.block for col in batch.columns.values()))  # fmt: skip
+
+
 def joined_columns(batches: list[SampleBatch]) -> dict[str, np.ndarray]:
     """The columns of batches of the same columns, one after another: one copy of their blocks
-    where they were decoded alike (7 us for a few batches of ten columns, against 9-11 us a
-    column at a time), else column by column."""
+    where each batch's columns are its block's rows in the same order (7 us for a few batches of
+    ten columns, against 9-11 us a column at a time), else column by column, by name (a sender
+    may order its columns otherwise from one batch to the next)."""
     first = batches[0]
-    if first.block is not None and all(b.block is not None and b.block.shape[0] == first.block.shape[0]
-                                       and b.columns.keys() == first.columns.keys() for b in batches):  # fmt: skip
+    names = list(first.columns)
+    if all(_rows_of_block(b, names) for b in batches):
         joined = np.concatenate([b.block for b in batches], axis=1)
         ints = joined.view(np.int64)
         return {name: (ints[j] if col.dtype == np.int64 else joined[j])
