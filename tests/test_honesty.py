@@ -129,6 +129,58 @@ def test_the_monitor_flags_innovations_beyond_their_band_with_hysteresis(filt):
     assert P[im, im] - 0.01 == pytest.approx(s.inconsistent_inflation * on_s, rel=0.01)
 
 
+def test_mu0_at_a_bound_is_inconsistent_only_where_the_data_tell_it_and_clears_a_window_after(filt):
+    """At the top of its range with its prior's spread (near zero creepage the random walk goes
+    there: the data tell nothing) the estimate is unknown, not inconsistent; told to +-10 % it is
+    inconsistent, and a graze of the bound stands for nis_window after mu0 has left it."""
+    f = filt
+    s = f.settings
+    im = f.state_names.index("log_mu0")
+    z = np.zeros(9)
+    m = int(np.sum(f.soc >= 0))
+    at_top, below = _state_at(f, 0.01, mu0=s.mu0_max), _state_at(f, 0.01, mu0=0.9 * s.mu0_max)
+
+    def run(x, P, seconds, mon):
+        flags = []
+        for _ in range(int(round(seconds / 1e-3))):
+            steps.watch(x, P, z, f.soc, 1.0 * m, 0, 0, 1e-3, f.fp, f.p, mon)
+            flags.append(mon[steps.MON_BAD])
+        return np.array(flags)
+
+    untold = f.P.copy()
+    untold[im, im] = s.log_mu0_prior_std**2  # what the data left of the prior: all of it
+    assert not run(at_top, untold, 1.0, steps.new_monitor(f.fp)).any()
+    mon = steps.new_monitor(f.fp)
+    told = f.P.copy()
+    told[im, im] = 0.1**2
+    on = run(at_top, told, 0.001, mon)
+    # one sample at the bound, then off it with the innovations explained: the flag holds
+    off = run(below, told, 2 * s.nis_window, mon)
+    assert on[-1] == 1.0
+    held = np.argmin(off) * 1e-3  # the flag's first sample down
+    assert held == pytest.approx(s.nis_window, abs=2e-3)
+    assert off[-1] == 0.0
+
+
+def test_an_event_names_what_made_the_filter_inconsistent():
+    """The consistency events say their cause: mu0 held at a bound gives its value and range,
+    and not a NIS ratio 'above' a threshold it is below."""
+    from adhesion.estimators.online import OnlineEstimator
+    from adhesion.estimators.steps import N_OUT, O_INCONSISTENT, O_MU0, O_NIS_WINDOW
+
+    on = OnlineEstimator(load_rig(), EstimatorSettings())
+    out = np.zeros((4, N_OUT))
+    out[:, O_MU0], out[:, O_NIS_WINDOW] = 1.2, 0.7
+    out[1:3, O_INCONSISTENT] = 1.0
+    on._watch_consistency(np.array([0.0, 1.0, 2.0, 3.0]), out, (0, -1, 0, True, False))
+    events = on.pop_events()
+    assert [(e.t, e.event) for e in events] == [(1.0, "model_inconsistent"), (3.0, "model_consistent")]
+    assert "held at a bound of its range [0.005, 1.2]" in events[0].detail and "above" not in events[0].detail
+    out[1:3, O_NIS_WINDOW] = 2.5
+    on._watch_consistency(np.array([4.0, 5.0, 6.0, 7.0]), out, (0, -1, 0, True, False))
+    assert "NIS per channel 2.50 over 0.2 s (above 1.6)" in on.pop_events()[0].detail
+
+
 def test_a_hot_rotor_is_learnt_under_load_and_held_at_rest():
     """The rotor resistance 30 % above the rig file's (a hot motor), ch5 base case 3: once the
     motor carries torque the filter's R_r factor comes to the plant's within its 2 sigma; at rest

@@ -38,6 +38,7 @@ from adhesion.estimators.steps import (
     N_OUT,
     O_FAULT,
     O_INCONSISTENT,
+    O_MU0,
     O_MU0_STD,
     O_MU_STD,
     O_NIS,
@@ -335,15 +336,20 @@ class OnlineEstimator:
             return  # no change in the batch (the common case, without the arrays below)
         flag = out[:, O_INCONSISTENT] > 0.0  # NaN: not judged, consistent
         changes = np.flatnonzero(np.diff(np.concatenate([[self._inconsistent > 0.0], flag])))
+        s = self.settings
         for k in changes:
             ratio = float(out[k, O_NIS_WINDOW])
-            if flag[k]:
-                detail = (f"NIS per channel {ratio:.2f} over {self.settings.nis_window:g} s (above "
-                          f"{self.settings.nis_high:g}): the model does not explain the data")  # fmt: skip
-                self.events.append(FilterEvent(float(t[k]), "model_inconsistent", detail))
+            if flag[k] and ratio > s.nis_high:
+                detail = (f"NIS per channel {ratio:.2f} over {s.nis_window:g} s (above {s.nis_high:g}): "
+                          "the model does not explain the data")  # fmt: skip
+            elif flag[k]:  # steps.watch's other cause
+                detail = (f"mu0 {out[k, O_MU0]:.3g} held at a bound of its range [{s.mu0_min:g}, {s.mu0_max:g}] "
+                          f"(NIS per channel {ratio:.2f}): the data push it beyond anything physical")  # fmt: skip
             else:
-                detail = f"NIS per channel {ratio:.2f} (below {self.settings.nis_low:g}): consistent again"
-                self.events.append(FilterEvent(float(t[k]), "model_consistent", detail))
+                detail = (f"NIS per channel {ratio:.2f} (below {s.nis_low:g}) and mu0 {out[k, O_MU0]:.3g} off the "
+                          f"bounds of its range for {s.nis_window:g} s: consistent again")  # fmt: skip
+            event = "model_inconsistent" if flag[k] else "model_consistent"
+            self.events.append(FilterEvent(float(t[k]), event, detail))
         self._inconsistent = last
 
     def _watch_divergence(self, t: np.ndarray, out: np.ndarray, summary: tuple) -> None:

@@ -722,8 +722,14 @@ def linear_half_width(log_var):
     return 0.5 * math.expm1(2.0 * s)
 
 
-# the consistency monitor and excitation memory of one filter (FilterParts.mon)
-MON_NIS, MON_BAD, MON_MODEL, MON_QUIET, N_MON = range(5)
+# the consistency monitor and excitation memory of one filter (FilterParts.mon); MON_HOLD: s
+# before an inconsistency raised by mu0 at a bound of its range may clear
+MON_NIS, MON_BAD, MON_MODEL, MON_QUIET, MON_HOLD, N_MON = range(6)
+# mu0 at a bound of its range is the data pushing it beyond anything physical only where they
+# tell it: its variance below this share of the prior's (its std half the prior's). Where they do
+# not (near zero creepage), the random walk may take it to the bound, and the estimate is
+# unknown, not inconsistent
+BOUND_TOLD_VARIANCE = 0.25
 
 
 def new_monitor(fp) -> np.ndarray:
@@ -741,6 +747,7 @@ def reset_monitor(mon, fp, memory_only: bool = False, quiet: float = 0.0) -> Non
         mon[MON_NIS] = 1.0
         mon[MON_BAD] = 0.0
         mon[MON_QUIET] = quiet
+        mon[MON_HOLD] = 0.0
 
 
 @njit(cache=True, error_model="numpy")
@@ -752,8 +759,10 @@ def watch(x, P, z, soc, nis, rejected, fault, dt, fp, p, mon):
       the filter is ``inconsistent`` until it falls below F_NIS_LOW; while it is, the
       variance of ln mu0 grows at F_INFLATE per second, so the estimate shows what the
       innovations say: the model no longer explains the data. Not judged in the quiet time
-      after a start (MON_QUIET, the warm-up). mu0 held at a bound of its range (the guard) is
-      inconsistent too: the data push it beyond anything physical.
+      after a start (MON_QUIET, the warm-up). mu0 held at a bound of its range (the guard) while
+      the data tell it (BOUND_TOLD_VARIANCE) is inconsistent too: they push it beyond anything
+      physical; that clears only once mu0 has been off the bound for F_NIS_WINDOW (MON_HOLD),
+      so an estimate that grazes the bound is one inconsistency, not one per touch.
     - The model term of mu0_std as the filter learnt it: min(memory + rate dt, the term now),
       the memory growing as the filter's own random walk of ln mu0 does, so what an excitation
       taught is forgotten as fast as the filter itself forgets it, not the moment it rests.
@@ -765,24 +774,29 @@ def watch(x, P, z, soc, nis, rejected, fault, dt, fp, p, mon):
         if soc[c] >= 0 and np.isfinite(z[c]):
             m += 1
     m -= rejected
-    # mu0 held at a bound of its range: the data push it beyond anything physical
+    # mu0 held at a bound of its range while the data tell it: they push it beyond anything physical
     mu0 = mu0_of(x, fp)
+    form = int(fp[F_FORM])
+    im = ix_mu0(form)
     at_bound = False
     if mon[MON_QUIET] > 0.0:
         mon[MON_QUIET] -= max(dt, 0.0)
     else:
-        at_bound = mu0 <= fp[F_MU_MIN] * 1.001 or mu0 >= fp[F_MU_MAX] * 0.999
+        at_bound = ((mu0 <= fp[F_MU_MIN] * 1.001 or mu0 >= fp[F_MU_MAX] * 0.999)
+                    and P[im, im] < BOUND_TOLD_VARIANCE * fp[F_MU_VAR_MAX])  # fmt: skip
         if m > 0 and dt > 0.0 and np.isfinite(nis):
             a = min(1.0, dt / fp[F_NIS_WINDOW])
             mon[MON_NIS] += a * (nis / m - mon[MON_NIS])
+    if at_bound:
+        mon[MON_HOLD] = fp[F_NIS_WINDOW]
+    elif mon[MON_HOLD] > 0.0:
+        mon[MON_HOLD] -= max(dt, 0.0)
     if mon[MON_BAD] == 0.0:
         if mon[MON_NIS] > fp[F_NIS_HIGH] or at_bound:
             mon[MON_BAD] = 1.0
-    elif mon[MON_NIS] < fp[F_NIS_LOW] and not at_bound:
+    elif mon[MON_NIS] < fp[F_NIS_LOW] and mon[MON_HOLD] <= 0.0:
         mon[MON_BAD] = 0.0
-    form = int(fp[F_FORM])
     if mon[MON_BAD] != 0.0 and dt > 0.0 and fp[F_INFLATE] > 0.0:
-        im = ix_mu0(form)
         # in ln mu0 (compact) or mu0 itself (thesis: the rate times mu0^2); never past the prior's
         # variance, and never down (a diagonal entry lowered alone leaves P indefinite)
         scale = 1.0 if form == COMPACT else mu0 * mu0
