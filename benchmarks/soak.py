@@ -62,6 +62,15 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def machine_ticks() -> tuple[float, float]:
+    """The machine's busy and stolen CPU time [s] since boot (/proc/stat): steal is the time the
+    hypervisor ran something else while this machine had work for its cores."""
+    with open("/proc/stat") as fh:
+        user, nice, system, idle, iowait, irq, softirq, steal = (int(v) for v in fh.readline().split()[1:9])
+    tick = os.sysconf("SC_CLK_TCK")
+    return (user + nice + system + irq + softirq) / tick, steal / tick
+
+
 def soak(
     axles: int = 8,
     seconds: float = 120.0,
@@ -71,6 +80,7 @@ def soak(
     live_sources: bool = False,
     estimate_rate: float | None = None,
     filter_rate: float | None = None,
+    min_filter_rate: float | None = None,
 ) -> dict:
     """processes : estimator processes, the axles split between them by vehicle (soak0, soak1 ...);
     one process has a core's worth of filter time, and 8 axles at 10 kHz need about that.
@@ -91,6 +101,8 @@ def soak(
     rate = ["--estimate-rate", str(estimate_rate)] if estimate_rate else []
     if filter_rate is not None:
         rate += ["--filter-rate", str(filter_rate)]
+    if min_filter_rate is not None:  # the estimators' own default otherwise (an older build has none)
+        rate += ["--min-filter-rate", str(min_filter_rate)]
     ests = [subprocess.Popen([*cli, "estimate", "--connect", endpoint, *key, *rate, "--vehicle", f"soak{p}"],
                              stdout=log, stderr=log) for p in range(processes)]  # fmt: skip
     api = subprocess.Popen([*cli, "api", "--connect", endpoint, "--port", str(free_port()), "--db", str(db)],
@@ -186,7 +198,7 @@ def soak(
             if memory_start is None and programme_t >= WARMUP:
                 memory_start = {"estimator": sum(rss_mb(e.pid) for e in ests), "api": rss_mb(api.pid)}
                 cpu_start = ([cpu_seconds(e.pid) for e in ests], cpu_seconds(api.pid), sum(os.times()[:2]),
-                             time.perf_counter())  # fmt: skip
+                             time.perf_counter(), machine_ticks())  # fmt: skip
             if programme_t >= next_report:
                 next_report += 10.0
                 memory.append((programme_t, sum(rss_mb(e.pid) for e in ests), rss_mb(api.pid)))
@@ -204,6 +216,7 @@ def soak(
             "api": (cpu_seconds(api.pid) - cpu_start[1]) / span,
             "sources": (sum(os.times()[:2]) - cpu_start[2]) / span,
             "estimator_seconds": sum(cpu_used),
+            "machine": [(b - a) / span for a, b in zip(cpu_start[4], machine_ticks(), strict=True)],
         }
         # the samples of the warm-up, before the CPU was first read
         cpu["warmup_samples"] = sum(rows for a in names for t, rows in published_t[a] if t <= WARMUP)
@@ -237,6 +250,9 @@ def soak(
         estimates_published += st.get("estimates") or 0
     with sqlite3.connect(db) as con:
         stored = con.execute("SELECT COUNT(*) FROM estimates").fetchone()[0]
+        # the estimators' filter-rate ladder (backlog.FilterRateLadder): its steps, an event per axle
+        steps = dict(con.execute("SELECT event, COUNT(*) FROM events WHERE event LIKE 'filter_rate_%' "
+                                 "GROUP BY event").fetchall())  # fmt: skip
 
     def pct(q, values=latency):
         return 1e3 * float(np.percentile(values, q)) if values else float("nan")
@@ -266,6 +282,9 @@ def soak(
         "commands_received": len(command_latency),
         "estimates_published": estimates_published,  # the estimators' books
         "estimates_stored": stored,
+        "filter_rate_lowered_events": steps.get("filter_rate_lowered", 0),  # one an axle a step
+        "filter_rate_restored_events": steps.get("filter_rate_restored", 0),
+        "filter_rate_end_hz": sorted({st.get("filter_rate") for st in status.values()} - {None}),
         "cpu_estimators_cores": sum(cpu["estimators"]),
         "cpu_per_estimator_cores": cpu["estimators"],
         "cpu_per_axle_cores": sum(cpu["estimators"]) / axles,
@@ -274,6 +293,8 @@ def soak(
         "estimator_us_per_sample": 1e6 * cpu["estimator_seconds"] / max(samples_estimated - cpu["warmup_samples"], 1),
         "cpu_api_cores": cpu["api"],
         "cpu_sources_cores": cpu["sources"],
+        "cpu_machine_busy_cores": cpu["machine"][0],  # every process of the machine's, this run's and others'
+        "cpu_machine_steal_cores": cpu["machine"][1],
         "rss_estimators_start_mb": (memory_start or {}).get("estimator"),
         "rss_estimators_end_mb": memory_end["estimator"],
         "rss_api_start_mb": (memory_start or {}).get("api"),
@@ -348,7 +369,8 @@ def scaling_figure(results: list[dict]):
 TABLE_COLUMNS = ("axles", "estimator_processes", "lag_behind_real_time_s", "batches_lost", "batches_shed",
                  "estimate_p50_ms",
                  "estimate_p99_ms", "command_p50_ms", "command_p99_ms", "cpu_estimators_cores",
-                 "estimator_us_per_sample", "cpu_sources_cores", "cpu_api_cores", "rss_estimators_start_mb",
+                 "estimator_us_per_sample", "cpu_sources_cores", "cpu_api_cores", "cpu_machine_steal_cores",
+                 "filter_rate_lowered_events", "rss_estimators_start_mb",
                  "rss_estimators_end_mb")  # fmt: skip
 
 
@@ -375,6 +397,8 @@ def main() -> None:
     ap.add_argument("--estimate-rate", type=float, metavar="HZ", help="the estimators' (default theirs, 100 Hz)")
     ap.add_argument("--filter-rate", type=float, metavar="HZ",
                     help=f"the estimators' (default {SERVICE_FILTER_RATE:g}; 0: every sample)")  # fmt: skip
+    ap.add_argument("--min-filter-rate", type=float, metavar="HZ",
+                    help="the least rate the estimators' filters step down to when behind (0: never; default theirs)")
     ap.add_argument("--plot", metavar="FILE.png", help="latency and memory over the (last) run")
     ap.add_argument("--scaling-plot", metavar="FILE.png", help="cores, cost and p99 against the axles (several counts)")
     ap.add_argument("--json", metavar="FILE.json", help="also write the figures as JSON (one soak: an object)")
@@ -384,7 +408,8 @@ def main() -> None:
         processes = args.processes or max(1, min(axles, os.cpu_count() or 1))
         print(f"soak: {axles} axles at 10 kHz, {processes} estimator processes, {args.minutes:g} min", flush=True)
         result = soak(axles, args.minutes * 60.0, args.batch, processes, live_sources=args.live_sources,
-                      estimate_rate=args.estimate_rate, filter_rate=args.filter_rate)  # fmt: skip
+                      estimate_rate=args.estimate_rate, filter_rate=args.filter_rate,
+                      min_filter_rate=args.min_filter_rate)  # fmt: skip
         shown = {k: v for k, v in result.items() if not k.startswith("_")}
         results.append(shown)
         width = max(map(len, shown))

@@ -120,7 +120,8 @@ class Dashboard:
             level = "WARN" if msg["event"] == "onset" else "INFO"
         else:
             text = f"{msg['event']}: {msg['detail']}"
-            warn = ("onset", "reinitialised", "covariance_restart", "model_inconsistent", "overload_shed")
+            warn = ("onset", "reinitialised", "covariance_restart", "model_inconsistent", "overload_shed",
+                    "filter_rate_lowered")
             level = "WARN" if msg["event"] in warn else "INFO"
         self._logger(name).event(msg["t"], text, level)
 

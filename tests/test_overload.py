@@ -120,12 +120,12 @@ def test_the_lag_of_a_steady_backlog_grows_with_the_time_behind(pass_batches):
     assert np.allclose(lags, behind, atol=1e-6)
 
 
-def test_an_estimator_held_back_sheds_its_stale_batches_says_so_and_estimates_the_fresh_ones(tmp_path):
-    """The estimator process held to a tenth of the time (SIGSTOP and SIGCONT) for 2.5 s while
-    four axles' samples come at 10 kHz and real time: it falls behind, sheds what is older than
-    max_lag with an event, counts it, and once let run estimates up to the last sample."""
+def _serve_held_back(tmp_path, options: list[str], seconds: float, hold: tuple[float, float],
+                     stopped: float = 0.09, running: float = 0.01) -> tuple[dict, list]:
+    """An estimator process serving four axles of ch5_water case 3 at 10 kHz, paced at real time,
+    held back (_hold_back) over ``hold`` (s from the first batch); returns what it published
+    (events, each axle's last status and its estimates' times) and the batches sent."""
     import os
-    import re
     import signal
     import subprocess
     import sys
@@ -145,9 +145,8 @@ def test_an_estimator_held_back_sheds_its_stale_batches_says_so_and_estimates_th
     router = open_router(endpoint)
     ready = tmp_path / "ready"
     log = open(tmp_path / "estimator.log", "w")
-    # every sample (no filter rate): four axles need about half a core, so a tenth is too little
     est = subprocess.Popen([sys.executable, "-m", "services", "estimate", "--connect", endpoint, "--no-control",
-                            "--vehicle", "ovl", "--filter-rate", "0", "--max-lag", "0.5", "--ready-file", str(ready)],
+                            "--vehicle", "ovl", *options, "--ready-file", str(ready)],
                            stdout=log, stderr=subprocess.STDOUT)  # fmt: skip
     session = zenoh.open(session_config("client", connect=[endpoint]))
     lock = threading.Lock()
@@ -166,7 +165,7 @@ def test_an_estimator_held_back_sheds_its_stale_batches_says_so_and_estimates_th
 
     subs = [session.declare_subscriber(f"adhesion/ovl/*/{kind}", on_message)
             for kind in ("event", "status", "estimate")]
-    sc = load_scenario("ch5_water", {"load": {"case": 3}, "duration": 5.0})
+    sc = load_scenario("ch5_water", {"load": {"case": 3}, "duration": seconds})
     rec = simulate(sc)
     n = round(BATCH * sc.sample_rate)
     batches = [{c: v[a : a + n] for c, v in rec.columns.items()} for a in range(0, len(rec.columns["t"]) - n + 1, n)]
@@ -174,7 +173,8 @@ def test_an_estimator_held_back_sheds_its_stale_batches_says_so_and_estimates_th
     try:
         wait_for("the estimator's kernels", ready.exists, timeout=300, hint=f"; see {tmp_path / 'estimator.log'}")
         start = time.monotonic()
-        held = threading.Thread(target=_hold_back, args=(est.pid, start + 1.0, start + 3.5), daemon=True)
+        held = threading.Thread(target=_hold_back, args=(est.pid, start + hold[0], start + hold[1], stopped, running),
+                                daemon=True)  # fmt: skip
         held.start()
         for seq, b in enumerate(batches):  # paced at real time, as a rig's samples come
             payload = bus.encode_samples(b, seq)
@@ -194,8 +194,19 @@ def test_an_estimator_held_back_sheds_its_stale_batches_says_so_and_estimates_th
             s.undeclare()
         session.close()
         router.close()
+    return got, batches
+
+
+def test_an_estimator_held_back_sheds_its_stale_batches_says_so_and_estimates_the_fresh_ones(tmp_path):
+    """The estimator process held to a tenth of the time (SIGSTOP and SIGCONT) for 2.5 s while
+    four axles' samples come at 10 kHz and real time: it falls behind, sheds what is older than
+    max_lag with an event, counts it, and once let run estimates up to the last sample."""
+    import re
+
+    # every sample (no filter rate): four axles need about half a core, so a tenth is too little
+    got, batches = _serve_held_back(tmp_path, ["--filter-rate", "0", "--max-lag", "0.5"], 5.0, (1.0, 3.5))
     last_t = float(batches[-1]["t"][-1])
-    for a in axles:
+    for a in got["status"]:
         status = got["status"][a]
         assert status["lost"] == 0 and status["shed"] > 0, status
         events = [e for e in got["event"] if e["axle"] == a]
@@ -208,11 +219,86 @@ def test_an_estimator_held_back_sheds_its_stale_batches_says_so_and_estimates_th
         assert not any(((t_est > lo + 1e-6) & (t_est < hi - 1e-6)).any() for lo, hi in spans), spans
         assert sum(hi - lo for lo, hi in spans) > 0.5  # more than max_lag of samples shed
         assert t_est.max() == pytest.approx(last_t, abs=BATCH)
+    assert len(got["status"]) == 4
+
+
+def test_an_estimator_held_back_steps_its_filters_slower_sheds_nothing_and_steps_back_once_it_keeps_up(tmp_path):
+    """Held to a quarter of the time for 2 s (stopped 0.15 s of every 0.2: passes 0.15 s behind,
+    never the 1 s of max_lag): each axle's filter steps at 1 kHz instead of 2 with an event, no
+    batch is shed, and after CALM_FOR of keeping up it steps at 2 kHz again."""
+    from services.estimator.backlog import CALM_FOR
+
+    got, batches = _serve_held_back(tmp_path, ["--filter-rate", "2000", "--min-filter-rate", "1000"], 9.0,
+                                    (1.0, 3.0), stopped=0.15, running=0.05)  # fmt: skip
+    assert len(got["status"]) == 4
+    for a, status in got["status"].items():
+        assert status["lost"] == 0 and status["shed"] == 0 and status["filter_rate"] == 2000.0, status
+        events = [e for e in got["event"] if e["axle"] == a and e["event"].startswith("filter_rate")]
+        kinds = [e["event"] for e in events]
+        assert kinds[:2] == ["filter_rate_lowered", "filter_rate_restored"], kinds
+        assert "steps at 1000 Hz (from 2000 Hz)" in events[0]["detail"]
+        assert 0.9 <= events[0]["t"] <= 3.1 + 0.2  # while held back
+        assert events[1]["t"] - events[0]["t"] >= CALM_FOR - 0.1  # the calm it waits for
+        assert kinds[-1] == "filter_rate_restored"
+        assert len(got["estimate"][a]) >= 0.9 * 100 * 9.0  # estimates at 100 Hz throughout
+
+
+def test_the_filter_rate_ladder_halves_when_behind_settles_and_doubles_back_after_the_calm():
+    from services.estimator.backlog import CALM_FOR, SETTLE, FilterRateLadder
+
+    ladder = FilterRateLadder(2000.0, 250.0, lower_lag=0.05)
+    assert ladder.observe(0.0, 0.01) is None and ladder.rate == 2000.0
+    assert ladder.observe(1.0, 0.06) == 1000.0
+    assert ladder.observe(1.0 + 0.5 * SETTLE, 0.3) is None  # the queue has not told yet
+    assert ladder.observe(1.0 + SETTLE, 0.3) == 500.0
+    # between calm and lower_lag: neither, and the calm counts from the next calm pass
+    assert ladder.observe(3.0, 0.03) is None
+    assert ladder.observe(4.0, 0.01) is None
+    assert ladder.observe(4.0 + CALM_FOR - 0.01, 0.0) is None
+    assert ladder.observe(4.0 + CALM_FOR, 0.0) == 1000.0  # one rung a calm
+    assert ladder.observe(4.0 + 2 * CALM_FOR - 0.01, 0.0) is None
+    assert ladder.observe(4.0 + 2 * CALM_FOR, 0.0) == 2000.0
+    assert ladder.observe(4.0 + 3 * CALM_FOR, 0.0) is None  # at the top
+
+
+def test_a_step_up_that_does_not_hold_makes_the_next_wait_twice_as_long():
+    from services.estimator.backlog import CALM_FOR, FilterRateLadder
+
+    ladder = FilterRateLadder(2000.0, 1000.0)
+    assert ladder.observe(0.0, 0.2) == 1000.0
+    assert ladder.observe(0.1, 0.0) is None
+    assert ladder.observe(0.1 + CALM_FOR, 0.0) == 2000.0
+    t = 0.1 + CALM_FOR + 1.0
+    assert ladder.observe(t, 0.2) == 1000.0  # behind again at once
+    assert ladder.observe(t + 0.1, 0.0) is None
+    assert ladder.observe(t + 0.1 + CALM_FOR, 0.0) is None  # not after one calm ...
+    assert ladder.observe(t + 0.1 + 2 * CALM_FOR, 0.0) == 2000.0  # ... after two
+    with pytest.raises(ValueError, match="min_filter_rate 3000 Hz"):
+        FilterRateLadder(2000.0, 3000.0)
+
+
+def test_the_ladder_is_there_only_where_it_can_step_and_steps_before_max_lag():
+    from adhesion.estimators import EstimatorSettings
+    from services.estimator.config import EstimatorServiceConfig
+    from services.estimator.service import build_parser, filter_rate_ladder
+
+    def ladder(rate, floor, max_lag=1.0):
+        return filter_rate_ladder(EstimatorServiceConfig(estimator=EstimatorSettings(filter_rate=rate),
+                                                         min_filter_rate=floor, max_lag=max_lag))  # fmt: skip
+
+    assert ladder(None, 1000.0) is None and ladder(2000.0, None) is None and ladder(2000.0, 2000.0) is None
+    assert (ladder(2000.0, 1000.0).floor, ladder(2000.0, 1000.0).lower_lag) == (1000.0, 0.05)
+    assert ladder(2000.0, 500.0, max_lag=0.1).lower_lag == pytest.approx(0.025)
+    ap = build_parser()
+    assert ap.parse_args([]).min_filter_rate == EstimatorServiceConfig.min_filter_rate == 1000.0
+    for bad in ("-5", "nan", "fast"):
+        with pytest.raises(SystemExit):
+            ap.parse_args(["--min-filter-rate", bad])
 
 
 def _hold_back(pid: int, begin: float, end: float, stopped: float = 0.09, running: float = 0.01) -> None:
     """The process stopped for ``stopped`` s of every ``stopped + running`` from ``begin`` to ``end``
-    (monotonic clock): a tenth of the time, as on a machine with too much to do."""
+    (monotonic clock): by default a tenth of the time, as on a machine with too much to do."""
     import os
     import signal
     import time

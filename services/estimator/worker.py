@@ -71,6 +71,8 @@ class AxleWorker:
         self._limit = math.inf
         self._seq = {"estimate": 0, "command": 0, "alarm": 0, "status": 0}
         self.shed_run = ShedRun()
+        # Hz the filter steps at (the service's FilterRateLadder may lower it); None: every sample
+        self.filter_rate = config.estimator.filter_rate
 
     def _next(self, kind: str) -> int:
         self._seq[kind] += 1
@@ -97,6 +99,7 @@ class AxleWorker:
             out_of_order=tr.out_of_order, malformed=self.stats.malformed, epochs=tr.epochs,
             faults=list(self.online.latest.faults),
             reinitialisations=self.online.reinitialisations, shed=self.stats.shed, estimates=self.stats.estimates,
+            filter_rate=self.filter_rate,
         ))  # fmt: skip
 
     def _start_afresh(self, t: float, why: str) -> None:
@@ -107,6 +110,16 @@ class AxleWorker:
         self.online = OnlineEstimator(self.rig, self.config.estimator, self.config.conditions)
         self.control = ReadhesionController(self.rig, self.config.readhesion)
         self._next_estimate_t = -math.inf
+        if self.filter_rate is not None:
+            self.online.filter.period = 1.0 / self.filter_rate
+
+    def set_filter_rate(self, rate: float, event: str | None = None, detail: str = "") -> None:
+        """The filter steps at ``rate`` [Hz] from the next sample on (each step takes the samples
+        since the last as a block: none is lost); with ``event``, said so."""
+        self.filter_rate = rate
+        self.online.filter.period = 1.0 / rate
+        if event is not None:
+            self.publish_event(self._last_t if math.isfinite(self._last_t) else 0.0, event, detail)
 
     def shed(self, batches: list[bus.SampleBatch], lag: float) -> None:
         """Batches taken in but not estimated, the first lag s behind its source (over max_lag):
