@@ -6,7 +6,9 @@ what other processes and the hypervisor took.
 
 Run: python benchmarks/bench_worker.py [--seconds 5] [--profile] [--scenario ch5_water --load-case 3]
 (the soak's programme: its second half runs at 94 rad/s, where the filter's sub-steps are set by
-the electrical part)
+the electrical part) [--pace 0.01] (the thread sleeps that long before each batch, as a service
+whose batch comes every 10 ms does: the same code then costs what it costs coming back to a
+core that has done something else meanwhile)
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ def batches(seconds: float, rows: int = 100, scenario: str = "ch5_base", load_ca
             for i, a in enumerate(range(0, len(rec) - rows + 1, rows))]  # fmt: skip
 
 
-def run(payloads: list[bytes], rate: float | None, session, profile: bool = False) -> dict:
+def run(payloads: list[bytes], rate: float | None, session, profile: bool = False, pace: float = 0.0) -> dict:
     sc = load_scenario("ch5_base")
     cfg = EstimatorServiceConfig(estimator=EstimatorSettings(measurements="z2", filter_rate=rate))
     warm_up(sc.rig, cfg.estimator)
@@ -62,6 +64,8 @@ def run(payloads: list[bytes], rate: float | None, session, profile: bool = Fals
 
     prof = cProfile.Profile() if profile else None
     for p in payloads[1:]:
+        if pace:
+            time.sleep(pace)
         t0 = time.thread_time()
         b = bus.decode_samples(p)
         t1 = time.thread_time()
@@ -88,12 +92,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--pace", type=float, default=0.0, metavar="S", help="s slept before each batch (default none)")
     ap.add_argument("--scenario", default="ch5_base", help="the programme simulated (its first --seconds)")
     ap.add_argument("--load-case", type=int, help="the programme's load case (the soak's: ch5_water, 3)")
     args = ap.parse_args(argv)
     payloads = batches(args.seconds, scenario=args.scenario, load_case=args.load_case)
     with zenoh.open(session_config("peer")) as session:
-        rows = [run(payloads, rate, session, args.profile) for rate in (None, 2000.0, SERVICE_FILTER_RATE)]
+        rows = [run(payloads, rate, session, args.profile, args.pace) for rate in (None, 2000.0, SERVICE_FILTER_RATE)]
     print(f"{'filter rate':>14} {'us/sample':>10} {'decode':>8} {'online':>8} {'worker':>8}")
     for r in rows:
         print(f"{r['filter_rate']!s:>14} {r['us_per_sample']:10.2f} {r['decode_us']:8.2f} {r['online_us']:8.2f} "

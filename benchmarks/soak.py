@@ -81,6 +81,7 @@ def soak(
     estimate_rate: float | None = None,
     filter_rate: float | None = None,
     min_filter_rate: float | None = None,
+    min_estimate_rate: float | None = None,
 ) -> dict:
     """processes : estimator processes, the axles split between them by vehicle (soak0, soak1 ...);
     one process has a core's worth of filter time, and 8 axles at 10 kHz need about that.
@@ -103,6 +104,8 @@ def soak(
         rate += ["--filter-rate", str(filter_rate)]
     if min_filter_rate is not None:  # the estimators' own default otherwise (an older build has none)
         rate += ["--min-filter-rate", str(min_filter_rate)]
+    if min_estimate_rate is not None:
+        rate += ["--min-estimate-rate", str(min_estimate_rate)]
     ests = [subprocess.Popen([*cli, "estimate", "--connect", endpoint, *key, *rate, "--vehicle", f"soak{p}"],
                              stdout=log, stderr=log) for p in range(processes)]  # fmt: skip
     api = subprocess.Popen([*cli, "api", "--connect", endpoint, "--port", str(free_port()), "--db", str(db)],
@@ -250,8 +253,8 @@ def soak(
         estimates_published += st.get("estimates") or 0
     with sqlite3.connect(db) as con:
         stored = con.execute("SELECT COUNT(*) FROM estimates").fetchone()[0]
-        # the estimators' filter-rate ladder (backlog.FilterRateLadder): its steps, an event per axle
-        steps = dict(con.execute("SELECT event, COUNT(*) FROM events WHERE event LIKE 'filter_rate_%' "
+        # the estimators' work ladder (backlog.WorkLadder): its steps, an event per axle
+        steps = dict(con.execute("SELECT event, COUNT(*) FROM events WHERE event LIKE 'work_%' "
                                  "GROUP BY event").fetchall())  # fmt: skip
 
     def pct(q, values=latency):
@@ -282,9 +285,10 @@ def soak(
         "commands_received": len(command_latency),
         "estimates_published": estimates_published,  # the estimators' books
         "estimates_stored": stored,
-        "filter_rate_lowered_events": steps.get("filter_rate_lowered", 0),  # one an axle a step
-        "filter_rate_restored_events": steps.get("filter_rate_restored", 0),
+        "work_lowered_events": steps.get("work_lowered", 0),  # one an axle a step
+        "work_restored_events": steps.get("work_restored", 0),
         "filter_rate_end_hz": sorted({st.get("filter_rate") for st in status.values()} - {None}),
+        "estimate_rate_end_hz": sorted({st.get("estimate_rate") for st in status.values()} - {None}),
         "cpu_estimators_cores": sum(cpu["estimators"]),
         "cpu_per_estimator_cores": cpu["estimators"],
         "cpu_per_axle_cores": sum(cpu["estimators"]) / axles,
@@ -370,7 +374,7 @@ TABLE_COLUMNS = ("axles", "estimator_processes", "lag_behind_real_time_s", "batc
                  "estimate_p50_ms",
                  "estimate_p99_ms", "command_p50_ms", "command_p99_ms", "cpu_estimators_cores",
                  "estimator_us_per_sample", "cpu_sources_cores", "cpu_api_cores", "cpu_machine_steal_cores",
-                 "filter_rate_lowered_events", "rss_estimators_start_mb",
+                 "work_lowered_events", "rss_estimators_start_mb",
                  "rss_estimators_end_mb")  # fmt: skip
 
 
@@ -399,6 +403,8 @@ def main() -> None:
                     help=f"the estimators' (default {SERVICE_FILTER_RATE:g}; 0: every sample)")  # fmt: skip
     ap.add_argument("--min-filter-rate", type=float, metavar="HZ",
                     help="the least rate the estimators' filters step down to when behind (0: never; default theirs)")
+    ap.add_argument("--min-estimate-rate", type=float, metavar="HZ",
+                    help="the estimate rate the estimators step down to first when behind (0: never; default theirs)")
     ap.add_argument("--plot", metavar="FILE.png", help="latency and memory over the (last) run")
     ap.add_argument("--scaling-plot", metavar="FILE.png", help="cores, cost and p99 against the axles (several counts)")
     ap.add_argument("--json", metavar="FILE.json", help="also write the figures as JSON (one soak: an object)")
@@ -409,7 +415,7 @@ def main() -> None:
         print(f"soak: {axles} axles at 10 kHz, {processes} estimator processes, {args.minutes:g} min", flush=True)
         result = soak(axles, args.minutes * 60.0, args.batch, processes, live_sources=args.live_sources,
                       estimate_rate=args.estimate_rate, filter_rate=args.filter_rate,
-                      min_filter_rate=args.min_filter_rate)  # fmt: skip
+                      min_filter_rate=args.min_filter_rate, min_estimate_rate=args.min_estimate_rate)  # fmt: skip
         shown = {k: v for k, v in result.items() if not k.startswith("_")}
         results.append(shown)
         width = max(map(len, shown))

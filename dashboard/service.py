@@ -121,7 +121,7 @@ class Dashboard:
         else:
             text = f"{msg['event']}: {msg['detail']}"
             warn = ("onset", "reinitialised", "covariance_restart", "model_inconsistent", "overload_shed",
-                    "filter_rate_lowered")
+                    "work_lowered")
             level = "WARN" if msg["event"] in warn else "INFO"
         self._logger(name).event(msg["t"], text, level)
 

@@ -204,7 +204,9 @@ def test_an_estimator_held_back_sheds_its_stale_batches_says_so_and_estimates_th
     import re
 
     # every sample (no filter rate): four axles need about half a core, so a tenth is too little
-    got, batches = _serve_held_back(tmp_path, ["--filter-rate", "0", "--max-lag", "0.5"], 5.0, (1.0, 3.5))
+    # the ladder off: shedding alone (a ladder whose estimates are down ends on a sample it did not publish)
+    got, batches = _serve_held_back(tmp_path, ["--filter-rate", "0", "--max-lag", "0.5", "--min-estimate-rate", "0"],
+                                    5.0, (1.0, 3.5))
     last_t = float(batches[-1]["t"][-1])
     for a in got["status"]:
         status = got["status"][a]
@@ -222,78 +224,95 @@ def test_an_estimator_held_back_sheds_its_stale_batches_says_so_and_estimates_th
     assert len(got["status"]) == 4
 
 
-def test_an_estimator_held_back_steps_its_filters_slower_sheds_nothing_and_steps_back_once_it_keeps_up(tmp_path):
+def test_an_estimator_held_back_does_less_a_rung_at_a_time_sheds_nothing_and_steps_back_once_it_keeps_up(tmp_path):
     """Held to a quarter of the time for 2 s (stopped 0.15 s of every 0.2: passes 0.15 s behind,
-    never the 1 s of max_lag): each axle's filter steps at 1 kHz instead of 2 with an event, no
-    batch is shed, and after CALM_FOR of keeping up it steps at 2 kHz again."""
-    from services.estimator.backlog import CALM_FOR
+    never the 1 s of max_lag): each axle's estimates come at 25 Hz instead of 100, then its filter
+    steps at 1 kHz instead of 2, each step an event; no batch is shed; once it keeps up, after
+    CALM_FOR the filter is back at 2 kHz, and after another the estimates at 100 Hz."""
+    from services.estimator.backlog import CALM_FOR, SETTLE
 
-    got, batches = _serve_held_back(tmp_path, ["--filter-rate", "2000", "--min-filter-rate", "1000"], 9.0,
-                                    (1.0, 3.0), stopped=0.15, running=0.05)  # fmt: skip
+    got, batches = _serve_held_back(tmp_path, [], 14.0, (1.0, 3.0), stopped=0.15, running=0.05)
     assert len(got["status"]) == 4
     for a, status in got["status"].items():
-        assert status["lost"] == 0 and status["shed"] == 0 and status["filter_rate"] == 2000.0, status
-        events = [e for e in got["event"] if e["axle"] == a and e["event"].startswith("filter_rate")]
+        assert status["lost"] == 0 and status["shed"] == 0, status
+        assert (status["filter_rate"], status["estimate_rate"]) == (2000.0, 100.0), status
+        events = [e for e in got["event"] if e["axle"] == a and e["event"].startswith("work_")]
         kinds = [e["event"] for e in events]
-        assert kinds[:2] == ["filter_rate_lowered", "filter_rate_restored"], kinds
-        assert "steps at 1000 Hz (from 2000 Hz)" in events[0]["detail"]
-        assert 0.9 <= events[0]["t"] <= 3.1 + 0.2  # while held back
-        assert events[1]["t"] - events[0]["t"] >= CALM_FOR - 0.1  # the calm it waits for
-        assert kinds[-1] == "filter_rate_restored"
-        assert len(got["estimate"][a]) >= 0.9 * 100 * 9.0  # estimates at 100 Hz throughout
+        assert kinds == ["work_lowered", "work_lowered", "work_restored", "work_restored"], kinds
+        details = [e["detail"] for e in events]
+        assert "estimates at 25 Hz, the filter at 2000 Hz (from estimates at 100 Hz" in details[0]
+        assert "estimates at 25 Hz, the filter at 1000 Hz (from estimates at 25 Hz" in details[1]
+        assert details[2].startswith("estimates at 25 Hz, the filter at 2000 Hz again")
+        assert details[3].startswith("estimates at 100 Hz, the filter at 2000 Hz again")
+        t = [e["t"] for e in events]
+        assert 0.9 <= t[0] and t[1] - t[0] >= SETTLE - 0.1 and t[1] <= 3.0 + 0.3  # while held back
+        assert t[2] - 3.0 >= CALM_FOR - 0.3 and t[3] - t[2] >= CALM_FOR - 0.1  # the calm each waits for
+        est = np.array(got["estimate"][a])
+        low = (est > t[0] + 0.1) & (est < t[3] - 0.1)
+        assert np.diff(est[low]).min() >= 1 / 25 - 1e-6  # 25 Hz while lowered ...
+        assert np.diff(est[est > t[3] + 0.1]).max() <= 1 / 100 + 1e-6  # ... 100 Hz after
 
 
-def test_the_filter_rate_ladder_halves_when_behind_settles_and_doubles_back_after_the_calm():
-    from services.estimator.backlog import CALM_FOR, SETTLE, FilterRateLadder
+def test_the_work_ladder_steps_down_settles_and_steps_back_after_the_calm():
+    from services.estimator.backlog import CALM_FOR, SETTLE, Rung, WorkLadder, work_rungs
 
-    ladder = FilterRateLadder(2000.0, 250.0, lower_lag=0.05)
-    assert ladder.observe(0.0, 0.01) is None and ladder.rate == 2000.0
-    assert ladder.observe(1.0, 0.06) == 1000.0
+    rungs = work_rungs(100.0, 2000.0, 25.0, 500.0)
+    assert rungs == [Rung(100.0, 2000.0), Rung(25.0, 2000.0), Rung(25.0, 1000.0), Rung(25.0, 500.0)]
+    ladder = WorkLadder(rungs, lower_lag=0.05)
+    assert ladder.observe(0.0, 0.01) is None and ladder.rung == rungs[0]
+    assert ladder.observe(1.0, 0.06) == rungs[1]
     assert ladder.observe(1.0 + 0.5 * SETTLE, 0.3) is None  # the queue has not told yet
-    assert ladder.observe(1.0 + SETTLE, 0.3) == 500.0
+    assert ladder.observe(1.0 + SETTLE, 0.3) == rungs[2]
     # between calm and lower_lag: neither, and the calm counts from the next calm pass
     assert ladder.observe(3.0, 0.03) is None
     assert ladder.observe(4.0, 0.01) is None
     assert ladder.observe(4.0 + CALM_FOR - 0.01, 0.0) is None
-    assert ladder.observe(4.0 + CALM_FOR, 0.0) == 1000.0  # one rung a calm
+    assert ladder.observe(4.0 + CALM_FOR, 0.0) == rungs[1]  # one rung a calm
     assert ladder.observe(4.0 + 2 * CALM_FOR - 0.01, 0.0) is None
-    assert ladder.observe(4.0 + 2 * CALM_FOR, 0.0) == 2000.0
+    assert ladder.observe(4.0 + 2 * CALM_FOR, 0.0) == rungs[0]
     assert ladder.observe(4.0 + 3 * CALM_FOR, 0.0) is None  # at the top
+    assert ladder.observe(float("nan"), float("nan")) is None  # NaN lag: not calm, no step
 
 
 def test_a_step_up_that_does_not_hold_makes_the_next_wait_twice_as_long():
-    from services.estimator.backlog import CALM_FOR, FilterRateLadder
+    from services.estimator.backlog import CALM_FOR, WorkLadder, work_rungs
 
-    ladder = FilterRateLadder(2000.0, 1000.0)
-    assert ladder.observe(0.0, 0.2) == 1000.0
+    ladder = WorkLadder(work_rungs(100.0, 2000.0, None, 1000.0))
+    assert ladder.observe(0.0, 0.2).filter_rate == 1000.0
     assert ladder.observe(0.1, 0.0) is None
-    assert ladder.observe(0.1 + CALM_FOR, 0.0) == 2000.0
+    assert ladder.observe(0.1 + CALM_FOR, 0.0).filter_rate == 2000.0
     t = 0.1 + CALM_FOR + 1.0
-    assert ladder.observe(t, 0.2) == 1000.0  # behind again at once
+    assert ladder.observe(t, 0.2).filter_rate == 1000.0  # behind again at once
     assert ladder.observe(t + 0.1, 0.0) is None
     assert ladder.observe(t + 0.1 + CALM_FOR, 0.0) is None  # not after one calm ...
-    assert ladder.observe(t + 0.1 + 2 * CALM_FOR, 0.0) == 2000.0  # ... after two
-    with pytest.raises(ValueError, match="min_filter_rate 3000 Hz"):
-        FilterRateLadder(2000.0, 3000.0)
+    assert ladder.observe(t + 0.1 + 2 * CALM_FOR, 0.0).filter_rate == 2000.0  # ... after two
 
 
 def test_the_ladder_is_there_only_where_it_can_step_and_steps_before_max_lag():
     from adhesion.estimators import EstimatorSettings
+    from services.estimator.backlog import Rung, work_rungs
     from services.estimator.config import EstimatorServiceConfig
-    from services.estimator.service import build_parser, filter_rate_ladder
+    from services.estimator.service import build_parser, work_ladder
 
-    def ladder(rate, floor, max_lag=1.0):
-        return filter_rate_ladder(EstimatorServiceConfig(estimator=EstimatorSettings(filter_rate=rate),
-                                                         min_filter_rate=floor, max_lag=max_lag))  # fmt: skip
+    def ladder(rate, floor, low_estimates=None, max_lag=1.0):
+        return work_ladder(EstimatorServiceConfig(estimator=EstimatorSettings(filter_rate=rate), max_lag=max_lag,
+                                                  min_filter_rate=floor, min_estimate_rate=low_estimates))  # fmt: skip
 
     assert ladder(None, 1000.0) is None and ladder(2000.0, None) is None and ladder(2000.0, 2000.0) is None
-    assert (ladder(2000.0, 1000.0).floor, ladder(2000.0, 1000.0).lower_lag) == (1000.0, 0.05)
+    assert ladder(500.0, 1000.0) is None  # a floor above the rate: never stepped down
+    assert ladder(2000.0, 1000.0).rungs == [Rung(100.0, 2000.0), Rung(100.0, 1000.0)]
+    assert ladder(None, None, 25.0).rungs == [Rung(100.0, None), Rung(25.0, None)]  # every sample, fewer estimates
+    assert ladder(2000.0, 1000.0).lower_lag == 0.05
     assert ladder(2000.0, 500.0, max_lag=0.1).lower_lag == pytest.approx(0.025)
+    assert work_rungs(100.0, 2000.0, 100.0, 300.0) == [Rung(100.0, 2000.0), Rung(100.0, 1000.0), Rung(100.0, 500.0)]
     ap = build_parser()
-    assert ap.parse_args([]).min_filter_rate == EstimatorServiceConfig.min_filter_rate == 1000.0
-    for bad in ("-5", "nan", "fast"):
-        with pytest.raises(SystemExit):
-            ap.parse_args(["--min-filter-rate", bad])
+    args = ap.parse_args([])
+    assert args.min_filter_rate == EstimatorServiceConfig.min_filter_rate == 1000.0
+    assert args.min_estimate_rate == EstimatorServiceConfig.min_estimate_rate == 25.0
+    for option in ("--min-filter-rate", "--min-estimate-rate"):
+        for bad in ("-5", "nan", "fast"):
+            with pytest.raises(SystemExit):
+                ap.parse_args([option, bad])
 
 
 def _hold_back(pid: int, begin: float, end: float, stopped: float = 0.09, running: float = 0.01) -> None:

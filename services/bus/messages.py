@@ -34,8 +34,9 @@ MESSAGE_FIELDS = {
     # event: "onset"/"clearance" of a sensor fault (detail: its name), "reinitialised",
     # "covariance_restart", "model_inconsistent" / "model_consistent" (the consistency monitor),
     # "source_restart", "source_epoch", "overload_shed" / "overload_resumed" (an estimator
-    # behind its source by over max_lag), "filter_rate_lowered" / "filter_rate_restored" (an
-    # estimator falling behind steps its filters more slowly first); detail says what happened
+    # behind its source by over max_lag), "work_lowered" / "work_restored" (an estimator falling
+    # behind publishes fewer estimates, then steps its filters more slowly, before it sheds);
+    # detail says what happened
     "event": {"t": float, "event": str, "detail": str},
 }
 # fields a kind may carry beside its own; anything else is dropped on decoding
@@ -80,6 +81,7 @@ OPTIONAL_FIELDS = {
         "shed": int,  # batches an estimator took in and shed, behind its source by over max_lag
         "estimates": int,  # estimate messages an estimator published
         "filter_rate": float,  # Hz an estimator's filter steps at now; null: every sample
+        "estimate_rate": float,  # Hz of the estimates it publishes now
     },  # fmt: skip
 }
 # the physical range of a number field (null is always allowed: "not a number")
@@ -106,6 +108,7 @@ RANGES = {
     "mu_low": (0.0, 10.0),
     "mu_high": (0.0, 10.0),
     "filter_rate": (0.0, 1.0e6),  # Hz
+    "estimate_rate": (0.0, 1.0e6),  # Hz
 }
 CONDITIONS = ("dry", "wet", "low", "very_low", "unknown")
 CERTAINTIES = ("definite", "uncertain", "unknown")

@@ -6,11 +6,14 @@ limit, and working through the queue only delays the first fresh command. Past `
 oldest batches are shed, counted and announced, down to those within FRESH_SHARE of it, and the
 filter starts afresh on what is kept.
 
-Before it sheds, an estimator that falls behind steps its filters more slowly
-(:class:`FilterRateLadder`): a filter step at 1 kHz costs about half of one at 2 kHz, and loses
-no sample (each step takes the samples since the last as a block), where shedding loses them all
-and starts the filters afresh. Its estimates are then those of docs/filter_rate.json's 1 kHz
-rows: mu0 within 0.0035 RMS of 2 kHz's on the model-plant and mismatch cases.
+Before it sheds, an estimator that falls behind does less for each axle (:class:`WorkLadder`):
+first it publishes fewer estimates (25 Hz, not 100: the filter runs on every sample as before,
+and the bus, the router and the store carry a quarter of the messages), then its filters step at
+half the rate (a step at 1 kHz costs about half of one at 2 kHz, and loses no sample: each takes
+the samples since the last as a block), where shedding loses them all and starts the filters
+afresh. At 1 kHz the estimates are those of benchmarks/filter_rate.py's 1 kHz rows: mu0 within
+0.0035 RMS of 2 kHz's on the model-plant and mismatch cases, but the oil patch's slip not
+detected (README, Capacity).
 
 The lag needs no clock shared with the source. A live source's sample time runs with the wall
 clock, so ``clock - sample time`` is a constant plus the lag; the constant is taken whenever the
@@ -111,67 +114,95 @@ def shed_detail(lag: float, max_lag: float) -> str:
     return f"{lag:.2f} s behind the source, over the {max_lag:g} s allowed (max_lag): shedding the oldest batches"
 
 
-# s behind the source beyond which an estimator steps its filters at half the rate (five
-# batches of 10 ms: a live estimator that keeps up is within 20 ms at its p99)
+# s behind the source beyond which an estimator takes the next rung down (five batches of 10
+# ms: a live estimator that keeps up is within 20 ms at its p99)
 LOWER_LAG = 0.05
 CALM_LAG = 0.02  # s: a pass at most this far behind is calm
-CALM_FOR = 5.0  # s of calm passes before the rate steps back up one rung ...
+CALM_FOR = 5.0  # s of calm passes before the ladder steps back up one rung ...
 CALM_FOR_MAX = 80.0  # ... twice as long each time a step up had to be taken back, up to this
 SETTLE = 1.0  # s after a step down before another: the queue takes that long to tell
+LOW_ESTIMATE_RATE = 25.0  # Hz: the estimates of an estimator short of time (its first rung down)
+
+
+@dataclass(frozen=True)
+class Rung:
+    """What an estimator does for each axle: estimates published a second, filter steps a
+    second (None: every sample)."""
+
+    estimate_rate: float
+    filter_rate: float | None
+
+    def describe(self) -> str:
+        steps = "every sample" if self.filter_rate is None else f"{self.filter_rate:g} Hz"
+        return f"estimates at {self.estimate_rate:g} Hz, the filter at {steps}"
+
+
+def work_rungs(estimate_rate: float, filter_rate: float | None, min_estimate_rate: float | None,
+               min_filter_rate: float | None) -> list[Rung]:  # fmt: skip
+    """The rungs from the configured work down: first fewer estimates (down to
+    ``min_estimate_rate``: what costs the estimates nothing but their rate, and the bus and the
+    store the most), then the filter rate halved down to ``min_filter_rate`` (what costs some
+    accuracy). None (or a floor at or above the rate) leaves that rate as it is."""
+    rungs = [Rung(estimate_rate, filter_rate)]
+    if min_estimate_rate and min_estimate_rate < estimate_rate:
+        rungs.append(Rung(min_estimate_rate, filter_rate))
+    if filter_rate and min_filter_rate:
+        rate = filter_rate
+        while rate * 0.5 >= min_filter_rate * (1.0 - 1e-9):
+            rate *= 0.5
+            rungs.append(Rung(rungs[-1].estimate_rate, rate))
+    return rungs
 
 
 @dataclass
-class FilterRateLadder:
-    """The filter rate of an estimator's axles against how far behind it runs: halved (down to
-    ``floor``) when a pass is over ``lower_lag`` behind, doubled back (up to ``top``) after
-    CALM_FOR of calm passes, and that wait doubled each time the rate had to come down again soon
-    after it went up, so that an estimator at its limit does not see-saw.
+class WorkLadder:
+    """The work of an estimator's axles against how far behind it runs: one rung down (fewer
+    estimates, then half the filter rate) when a pass is over ``lower_lag`` behind, one back up
+    after CALM_FOR of calm passes, and that wait doubled each time the ladder had to come down
+    again soon after it went up, so that an estimator at its limit does not see-saw.
 
-    top, floor : Hz, the configured filter rate and the least one.
+    rungs : work_rungs, the first the configured work.
     lower_lag : s; LOWER_LAG, or a quarter of max_lag where that is less (the ladder goes
         first, shedding after)."""
 
-    top: float
-    floor: float
+    rungs: list[Rung]
     lower_lag: float = LOWER_LAG
-    rate: float = field(init=False)
+    level: int = field(init=False, default=0)  # the rung in use
     _calm_since: float = field(init=False, default=math.nan)  # clock of the first calm pass in a run of them
     _lowered_at: float = field(init=False, default=-math.inf)
     _raised_at: float = field(init=False, default=-math.inf)
     _wait: float = field(init=False, default=CALM_FOR)
 
-    def __post_init__(self) -> None:
-        if not 0.0 < self.floor <= self.top:
-            raise ValueError(f"min_filter_rate {self.floor:g} Hz: above 0 and at most the filter rate {self.top:g} Hz")
-        self.rate = self.top
+    @property
+    def rung(self) -> Rung:
+        return self.rungs[self.level]
 
-    def observe(self, now: float, lag: float) -> float | None:
-        """The filter rate [Hz] to step at after a pass ``lag`` s behind (its most-behind axle) at
-        clock ``now`` [s]; None: unchanged."""
+    def observe(self, now: float, lag: float) -> Rung | None:
+        """The rung to work on after a pass ``lag`` s behind (its most-behind axle) at clock
+        ``now`` [s]; None: unchanged."""
         if not lag <= CALM_LAG:  # NaN too: not known to be calm
             self._calm_since = math.nan
-            if lag > self.lower_lag and self.rate > self.floor and now - self._lowered_at >= SETTLE:
+            if lag > self.lower_lag and self.level + 1 < len(self.rungs) and now - self._lowered_at >= SETTLE:
                 if now - self._raised_at < 2.0 * self._wait:  # the step up did not hold
                     self._wait = min(2.0 * self._wait, CALM_FOR_MAX)
-                self.rate = max(self.floor, 0.5 * self.rate)
+                self.level += 1
                 self._lowered_at = now
-                return self.rate
+                return self.rung
             return None
         if math.isnan(self._calm_since):
             self._calm_since = now
-        if self.rate >= self.top:
+        if self.level == 0:
             if now - self._raised_at > 4.0 * CALM_FOR_MAX:  # long at the top: a fresh start
                 self._wait = CALM_FOR
             return None
         if now - self._calm_since < self._wait:
             return None
-        self.rate = min(self.top, 2.0 * self.rate)
+        self.level -= 1
         self._raised_at = self._calm_since = now
-        return self.rate
+        return self.rung
 
 
-def ladder_detail(rate: float, previous: float, lag: float | None) -> str:
+def ladder_detail(rung: Rung, previous: Rung, lag: float | None) -> str:
     if lag is None:
-        return f"the filter steps at {rate:g} Hz again (from {previous:g} Hz): the estimator keeps up"
-    return (f"{lag:.3f} s behind the source: the filter steps at {rate:g} Hz (from {previous:g} Hz), "
-            f"each step on the samples since the last, to keep up")  # fmt: skip
+        return f"{rung.describe()} again (from {previous.describe()}): the estimator keeps up"
+    return f"{lag:.3f} s behind the source: {rung.describe()} (from {previous.describe()}), to keep up"

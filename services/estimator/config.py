@@ -24,8 +24,10 @@ class EstimatorServiceConfig:
     # s an axle's batches may queue behind its source before the oldest are shed (backlog.py);
     # 0: never (every batch estimated, however late)
     max_lag: float = 1.0
-    # Hz: the least filter rate an estimator behind its sources steps down to before it sheds
-    # (backlog.FilterRateLadder); None or at least estimator.filter_rate: never stepped down
+    # Hz: the least estimate rate and filter rate an estimator behind its sources steps down to,
+    # in that order, before it sheds (backlog.WorkLadder); None or at least the configured rate:
+    # never stepped down
+    min_estimate_rate: float | None = 25.0
     min_filter_rate: float | None = 1000.0
     control: bool = True  # publish torque-limit commands
     estimator: EstimatorSettings = field(default_factory=EstimatorSettings)

@@ -26,7 +26,7 @@ from adhesion.readhesion import ReadhesionController
 from services import bus
 from services.bus.auth import key_from
 from services.bus.sessions import Inbox, Outbox
-from services.estimator.backlog import LOWER_LAG, FilterRateLadder, LagClock, ladder_detail
+from services.estimator.backlog import LOWER_LAG, LagClock, WorkLadder, ladder_detail, work_rungs
 from services.estimator.config import EstimatorServiceConfig
 from services.estimator.vehicle import VehicleWorker, warm_up_vehicle
 from services.estimator.worker import AxleWorker
@@ -106,7 +106,7 @@ class EstimatorService:
         self._subs: list = []
         self.ready = threading.Event()  # set once the kernels are loaded and the samples subscribed
         self.refusals = Refusals(log, "sample batch")
-        self.ladder = filter_rate_ladder(config)
+        self.ladder = work_ladder(config)
 
     def _decode(self, sample):
         try:
@@ -201,21 +201,21 @@ class EstimatorService:
                 self.outbox.flush()
         self.outbox.flush()
         if self.ladder is not None:
-            self._step_filters(now, behind)
+            self._step_work(now, behind)
 
-    def _step_filters(self, now: float, behind: float) -> None:
-        """The axles' filter rate after a pass ``behind`` s behind, if the ladder changes it."""
-        previous = self.ladder.rate
-        rate = self.ladder.observe(now, behind)
-        if rate is None:
+    def _step_work(self, now: float, behind: float) -> None:
+        """The axles' work after a pass ``behind`` s behind, if the ladder changes it."""
+        level, previous = self.ladder.level, self.ladder.rung
+        rung = self.ladder.observe(now, behind)
+        if rung is None:
             return
-        lowered = rate < previous
-        detail = ladder_detail(rate, previous, behind if lowered else None)
+        lowered = self.ladder.level > level
+        detail = ladder_detail(rung, previous, behind if lowered else None)
         (log.warning if lowered else log.info)("%d axles: %s", len(self.workers), detail)
-        event = "filter_rate_lowered" if lowered else "filter_rate_restored"
+        event = "work_lowered" if lowered else "work_restored"
         for w in self.workers.values():
             if isinstance(w, AxleWorker):
-                w.set_filter_rate(rate, event, detail)
+                w.set_work(rung, event, detail)
 
     def _worker(self, vehicle: str, axle: str) -> AxleWorker | VehicleWorker:
         worker = self.workers.get((vehicle, axle))
@@ -224,8 +224,8 @@ class EstimatorService:
                 worker = self.workers[(vehicle, axle)] = VehicleWorker(vehicle, self.config, self.outbox)
             else:
                 worker = self.workers[(vehicle, axle)] = AxleWorker(vehicle, axle, self.rig, self.config, self.outbox)
-                if self.ladder is not None and self.ladder.rate != self.ladder.top:  # joins a lowered rate
-                    worker.set_filter_rate(self.ladder.rate)
+                if self.ladder is not None and self.ladder.level > 0:  # it joins the others' rung
+                    worker.set_work(self.ladder.rung)
         return worker
 
     def _serve(self, vehicle: str, axle: str, batches: list[bus.SampleBatch], shed_lag: float | None = None) -> None:
@@ -255,19 +255,21 @@ class EstimatorService:
                 w.flush_status()
 
 
-def filter_rate_ladder(config: EstimatorServiceConfig) -> FilterRateLadder | None:
-    """The ladder of the axles' filter rate, if the config lets it step down (a filter rate, and a
-    least one below it); it steps down before the estimator sheds (a quarter of max_lag at most)."""
-    top, floor = config.estimator.filter_rate, config.min_filter_rate
-    if not top or not floor or floor >= top:
+def work_ladder(config: EstimatorServiceConfig) -> WorkLadder | None:
+    """The ladder of the axles' work, if the config lets it step down (a least estimate rate or
+    filter rate below the configured one); it steps down before the estimator sheds (a quarter
+    of max_lag at most)."""
+    rungs = work_rungs(config.estimate_rate, config.estimator.filter_rate, config.min_estimate_rate,
+                       config.min_filter_rate)  # fmt: skip
+    if len(rungs) == 1:
         return None
     lower_lag = min(LOWER_LAG, 0.25 * config.max_lag) if config.max_lag > 0 else LOWER_LAG
-    return FilterRateLadder(top, floor, lower_lag)
+    return WorkLadder(rungs, lower_lag)
 
 
 _estimate_rate = bounded_number(0.1, 10_000.0, "a rate in Hz between 0.1 and 10000")
 _max_lag = bounded_number(0.0, 3600.0, "seconds between 0 (never shed) and 3600")
-_min_filter_rate = bounded_number(0.0, 1.0e6, "a rate in Hz between 0 (never stepped down) and 1e6")
+_min_rate = bounded_number(0.0, 1.0e6, "a rate in Hz between 0 (never stepped down) and 1e6")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -292,9 +294,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="seconds an axle's samples may queue behind its source before the oldest are shed, with "
                          "an event (default %(default)g; 0: never, every batch estimated however late, for a "
                          "replay that must lose nothing)")  # fmt: skip
-    ap.add_argument("--min-filter-rate", type=_min_filter_rate, default=EstimatorServiceConfig.min_filter_rate,
-                    metavar="HZ", help="the least filter rate an estimator behind its sources steps down to, "
-                    "halving, before it sheds (default %(default)g; 0 or at least --filter-rate: never)")  # fmt: skip
+    ap.add_argument("--min-estimate-rate", type=_min_rate, default=EstimatorServiceConfig.min_estimate_rate,
+                    metavar="HZ", help="the estimate rate an estimator behind its sources steps down to first "
+                    "(default %(default)g; 0 or at least --estimate-rate: never)")  # fmt: skip
+    ap.add_argument("--min-filter-rate", type=_min_rate, default=EstimatorServiceConfig.min_filter_rate,
+                    metavar="HZ", help="the least filter rate it then steps down to, halving, before it sheds "
+                    "(default %(default)g; 0 or at least --filter-rate: never)")  # fmt: skip
     add_bus_options(ap)
     add_command_key_option(ap)
     ap.add_argument("--ready-file", metavar="FILE", help="written once the kernels are loaded and samples subscribed")
@@ -331,6 +336,7 @@ def main(argv: list[str] | None = None) -> int:
                                  control=not args.no_control, command_key=key, ready_file=args.ready_file,
                                  estimator=settings, vehicle_route=args.vehicle_route,
                                  estimate_rate=args.estimate_rate, max_lag=args.max_lag,
+                                 min_estimate_rate=args.min_estimate_rate or None,
                                  min_filter_rate=args.min_filter_rate or None)  # fmt: skip
     try:
         sample_patterns(cfg)

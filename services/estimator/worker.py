@@ -17,7 +17,7 @@ from adhesion.readhesion import ReadhesionController
 from services import bus
 from services.bus.events import EventPublisher
 from services.bus.sessions import Outbox, reliable_publisher
-from services.estimator.backlog import ShedRun, shed_detail
+from services.estimator.backlog import Rung, ShedRun, shed_detail
 from services.estimator.config import STATUS_PERIOD, EstimatorServiceConfig
 
 log = logging.getLogger("adhesion.estimator")
@@ -71,7 +71,9 @@ class AxleWorker:
         self._limit = math.inf
         self._seq = {"estimate": 0, "command": 0, "alarm": 0, "status": 0}
         self.shed_run = ShedRun()
-        # Hz the filter steps at (the service's FilterRateLadder may lower it); None: every sample
+        # what it does now (the service's WorkLadder may lower it): Hz of estimates, of filter
+        # steps (None: every sample)
+        self.estimate_rate = config.estimate_rate
         self.filter_rate = config.estimator.filter_rate
 
     def _next(self, kind: str) -> int:
@@ -99,7 +101,7 @@ class AxleWorker:
             out_of_order=tr.out_of_order, malformed=self.stats.malformed, epochs=tr.epochs,
             faults=list(self.online.latest.faults),
             reinitialisations=self.online.reinitialisations, shed=self.stats.shed, estimates=self.stats.estimates,
-            filter_rate=self.filter_rate,
+            filter_rate=self.filter_rate, estimate_rate=self.estimate_rate,
         ))  # fmt: skip
 
     def _start_afresh(self, t: float, why: str) -> None:
@@ -113,11 +115,11 @@ class AxleWorker:
         if self.filter_rate is not None:
             self.online.filter.period = 1.0 / self.filter_rate
 
-    def set_filter_rate(self, rate: float, event: str | None = None, detail: str = "") -> None:
-        """The filter steps at ``rate`` [Hz] from the next sample on (each step takes the samples
-        since the last as a block: none is lost); with ``event``, said so."""
-        self.filter_rate = rate
-        self.online.filter.period = 1.0 / rate
+    def set_work(self, rung: Rung, event: str | None = None, detail: str = "") -> None:
+        """Estimates at the rung's rate and filter steps at its rate from the next sample on (a
+        step takes the samples since the last as a block: none is lost); with ``event``, said so."""
+        self.estimate_rate, self.filter_rate = rung.estimate_rate, rung.filter_rate
+        self.online.filter.period = 0.0 if rung.filter_rate is None else 1.0 / rung.filter_rate
         if event is not None:
             self.publish_event(self._last_t if math.isfinite(self._last_t) else 0.0, event, detail)
 
@@ -205,7 +207,7 @@ class AxleWorker:
 
     def _publish_estimates(self, t: np.ndarray, out: np.ndarray) -> None:
         """Estimates at estimate_rate from a batch's outputs (no NaN on the wire: null)."""
-        period = 1.0 / self.config.estimate_rate
+        period = 1.0 / self.estimate_rate
         latest = self.online.latest
         # the first sample due (most batches: their first, and then no other)
         k = 0 if t[0] >= self._next_estimate_t else int(np.searchsorted(t, self._next_estimate_t))
