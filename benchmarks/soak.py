@@ -116,6 +116,7 @@ def soak(
     latency: list[float] = []
     command_latency: list[float] = []
     timeline: list[tuple[float, float]] = []  # (estimate time, latency) for the plot
+    command_timeline: list[tuple[float, float]] = []  # (command time, latency)
     memory: list[tuple[float, float, float]] = []  # (programme time, estimators MB, API MB)
     status: dict[str, dict] = {}
 
@@ -142,6 +143,7 @@ def soak(
             j = bisect.bisect_left(ends, msg["t"] - 1e-9)  # the batch whose last sample it answers
             if j < len(ends) and msg["t"] > WARMUP:
                 command_latency.append(now - pubs[j])
+                command_timeline.append((msg["t"], now - pubs[j]))
 
     def on_status(sample):
         msg = bus.decode_message(sample.payload.to_bytes(), "status")
@@ -256,6 +258,9 @@ def soak(
         # the estimators' work ladder (backlog.WorkLadder): its steps, an event per axle
         steps = dict(con.execute("SELECT event, COUNT(*) FROM events WHERE event LIKE 'work_%' "
                                  "GROUP BY event").fetchall())  # fmt: skip
+        # the rung of the first estimator over time, from its first axle's events (the plot)
+        rung_steps = con.execute("SELECT t, event FROM events WHERE vehicle = 'soak0' AND axle = 'axle1' "
+                                 "AND event LIKE 'work_%' ORDER BY t").fetchall()  # fmt: skip
 
     def pct(q, values=latency):
         return 1e3 * float(np.percentile(values, q)) if values else float("nan")
@@ -305,6 +310,13 @@ def soak(
         "rss_api_end_mb": memory_end["api"],
     }
     result["_timeline"] = np.array(timeline)
+    result["_command_timeline"] = np.array(command_timeline)
+    result["_start"] = start  # perf_counter at programme time 0 (the sources keep real time from it)
+    level, rungs = 0, [(0.0, 0)]
+    for t, event in rung_steps:
+        level += 1 if event == "work_lowered" else -1
+        rungs.append((t, level))
+    result["_rungs"] = np.array(rungs + [(seconds, level)])
     result["_memory"] = np.array(memory)
     return result
 
@@ -317,13 +329,24 @@ def soak_figure(result: dict):
     import matplotlib.pyplot as plt
 
     fig, (a, b) = plt.subplots(2, 1, figsize=(9, 6), sharex=True, constrained_layout=True)
-    tl = result["_timeline"]
+    tl, ct = result["_timeline"], result.get("_command_timeline", np.empty((0, 2)))
     if len(tl):
-        a.semilogy(tl[:, 0], 1e3 * tl[:, 1], ".", ms=1.5, alpha=0.5)
-    a.set_ylabel("sample -> estimate [ms]")
+        a.semilogy(tl[:, 0], 1e3 * tl[:, 1], ".", ms=1.5, alpha=0.4, label="sample -> estimate")
+    if len(ct):
+        a.semilogy(ct[:, 0], 1e3 * ct[:, 1], ".", ms=1.5, alpha=0.4, label="sample -> command")
+    a.axhline(20.0, color="k", ls="--", lw=1, label="20 ms")
+    a.set_ylabel("latency [ms]")
     a.set_title(f"{result['axles']} axles at 10 kHz, {result['estimator_processes']} estimator processes: "
-                f"p50 {result['estimate_p50_ms']:.1f} ms, p99 {result['estimate_p99_ms']:.0f} ms")  # fmt: skip
+                f"command p50 {result['command_p50_ms']:.1f} ms, p99 {result['command_p99_ms']:.0f} ms; "
+                f"estimate p99 {result['estimate_p99_ms']:.0f} ms", fontsize=10)  # fmt: skip
     a.grid(alpha=0.3, which="both")
+    a.legend(loc="upper left", markerscale=6, fontsize=8)
+    rungs = result.get("_rungs")
+    if rungs is not None and len(rungs) > 2:  # the work ladder stepped: its rung on a second axis
+        r = a.twinx()
+        r.step(rungs[:, 0], rungs[:, 1], where="post", color="tab:red", lw=1.2)
+        r.set_ylabel("work ladder rung (first estimator)", color="tab:red")
+        r.set_yticks(range(int(rungs[:, 1].max()) + 1))
     mem = result["_memory"]
     if len(mem):
         b.plot(mem[:, 0], mem[:, 1], "o-", label="estimators")
