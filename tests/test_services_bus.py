@@ -370,3 +370,26 @@ def test_an_inbox_sleeps_until_a_sample_comes_and_keeps_each_queues_order(router
         p.undeclare()
     for s in (pub_session, sub_session):
         s.close()
+
+
+def test_idle_looks_stop_where_they_find_nothing_and_come_back_where_batches_come_in_bursts():
+    """A lone axle: the looks after a pass never find a batch, and after the share of spells
+    whose looks did falls below LOOK_WORTH only one spell in LOOK_PROBE looks. Axles in bursts
+    again: the probes find batches, and within four probes every spell looks again."""
+    import math
+
+    from services.estimator.service import LOOK_DECAY, LOOK_PROBE, LOOK_WORTH, IdleLooks
+
+    looks = IdleLooks()
+    looked = []
+    for spell in range(1, 101):
+        if looks.begin():
+            looked.append(spell)
+            looks.found(False)
+    # looking at spell i while (1 - LOOK_DECAY)^(i - 1) >= LOOK_WORTH
+    last = 1 + math.floor(math.log(LOOK_WORTH) / math.log(1.0 - LOOK_DECAY))
+    assert looked == list(range(1, last + 1)) + list(range(LOOK_PROBE * (last // LOOK_PROBE + 1), 101, LOOK_PROBE))
+    for _ in range(4 * LOOK_PROBE):
+        if looks.begin():
+            looks.found(True)
+    assert all(looks.begin() for _ in range(3 * LOOK_PROBE))

@@ -11,10 +11,12 @@ from __future__ import annotations
 import argparse
 import gc
 import logging
+import math
 import os
 import threading
 import time
 import zlib
+from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
@@ -51,6 +53,7 @@ IDLE_WAIT = 0.05
 # batches taken off the subscriptions at most before they are served: a bound on a round, so a
 # backlog is served in rounds that each end with every axle's command
 DRAIN_BATCHES = 256
+LOOK_WORTH, LOOK_DECAY, LOOK_PROBE = 0.2, 1.0 / 16.0, 16  # IdleLooks
 QUIET_AFTER = 0.5  # s without a batch of an axle after which its books are published (flush_status)
 # filter steps per second of the service: within 0.002 of the full-rate mu0 RMS on every programme
 # and mismatch case whose condition the filter states, onsets within 8 ms, at a third of the cost
@@ -146,7 +149,7 @@ class EstimatorService:
         if self.config.ready_file:
             Path(self.config.ready_file).write_text(f"{os.getpid()}\n")  # `up` starts the sources on it
         inbox = Inbox(self._subs)
-        idle = IDLE_POLL
+        idle, looks, looking = IDLE_POLL, IdleLooks(), False
         try:
             while True:
                 # what has queued up, each subscription in turn, up to DRAIN_BATCHES: an
@@ -159,13 +162,23 @@ class EstimatorService:
                     self._flush_quiet()
                     self.outbox.flush()
                     # the batches of a burst come one by one: a look soon after is cheaper than
-                    # the waiter's hand-over; a queue empty for longer is slept on
+                    # the waiter's hand-over, where looks find them (IdleLooks); a queue empty
+                    # for longer is slept on
+                    if idle == IDLE_POLL:  # the queues just emptied
+                        looking = looks.begin()
+                        idle = IDLE_POLL if looking else math.inf
                     if idle <= IDLE_POLL_MAX:
                         stop.wait(idle)
                         idle *= 2.0
                     else:
+                        if looking:
+                            looks.found(False)
+                            looking = False
                         inbox.wait(IDLE_WAIT)
                     continue
+                if looking:
+                    looks.found(True)
+                    looking = False
                 idle = IDLE_POLL
                 self._pass(taken, drained=len(taken) < DRAIN_BATCHES)
         finally:
@@ -253,6 +266,29 @@ class EstimatorService:
         for w in self.workers.values():
             if now - w.last_batch_at > QUIET_AFTER:
                 w.flush_status()
+
+
+@dataclass
+class IdleLooks:
+    """Whether an estimator whose queues just emptied looks again soon (IDLE_POLL ..
+    IDLE_POLL_MAX) or sleeps on them at once. Looks pay where batches come in bursts (many axles
+    published one after another: the next is caught without the inbox's hand-over) and cost a
+    wake-up each where they do not (an axle or two: 10-15 % of a lone axle's CPU, benchmarks/
+    soak.py --axles 1). So they are taken while they found a batch in at least LOOK_WORTH of the
+    idle spells lately (a share decaying by LOOK_DECAY a spell), and in one spell of LOOK_PROBE
+    regardless, to find out again."""
+
+    share: float = 1.0  # of the idle spells lately whose looks found a batch
+    spells: int = 0
+
+    def begin(self) -> bool:
+        """An idle spell begins: True to look in it."""
+        self.spells += 1
+        return self.share >= LOOK_WORTH or self.spells % LOOK_PROBE == 0
+
+    def found(self, hit: bool) -> None:
+        """What the looks of the spell found."""
+        self.share += LOOK_DECAY * (float(hit) - self.share)
 
 
 def work_ladder(config: EstimatorServiceConfig) -> WorkLadder | None:
