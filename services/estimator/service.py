@@ -28,7 +28,7 @@ from adhesion.readhesion import ReadhesionController
 from services import bus
 from services.bus.auth import key_from
 from services.bus.sessions import Inbox, Outbox
-from services.estimator.backlog import LOWER_LAG, LagClock, WorkLadder, ladder_detail, work_rungs
+from services.estimator.backlog import LOWER_LAG, WorkLadder, ladder_detail, work_rungs
 from services.estimator.config import EstimatorServiceConfig
 from services.estimator.vehicle import VehicleWorker, warm_up_vehicle
 from services.estimator.worker import AxleWorker
@@ -102,7 +102,6 @@ class EstimatorService:
         self.outbox = Outbox(session)
         self.rig = rig or load_rig()
         self.workers: dict[tuple[str, str], AxleWorker | VehicleWorker] = {}
-        self.lag: dict[tuple[str, str], LagClock] = {}  # how far each axle's batches queue behind its source
         self.malformed = 0
         self.not_ours = 0  # batches of axles of another shard (received, not decoded)
         self._next_flush = 0.0  # monotonic time of the next look for quiet axles
@@ -200,7 +199,7 @@ class EstimatorService:
             if item is not None:
                 by_axle.setdefault(item[:2], []).append(item[2])
         for (vehicle, axle), batches in by_axle.items():
-            clock = self.lag.setdefault((vehicle, axle), LagClock())
+            clock = self._worker(vehicle, axle).lag
             shed, lag = clock.stale([float(b.columns["t"][-1]) for b in batches], now, self.config.max_lag,
                                     more_queued=not drained)  # fmt: skip
             behind = max(behind, lag)

@@ -24,7 +24,7 @@ from adhesion.vehicle_sim import axle_column, load_vehicle_scenario
 from services import bus
 from services.bus.events import EventPublisher
 from services.bus.sessions import Outbox, reliable_publisher
-from services.estimator.backlog import ShedRun, shed_detail
+from services.estimator.backlog import LagClock, ShedRun, shed_detail
 from services.estimator.config import STATUS_PERIOD, EstimatorServiceConfig
 from services.estimator.worker import AxleStats
 
@@ -59,6 +59,7 @@ class VehicleWorker:
         self.tracker = bus.SequenceTracker()
         self.last_batch_at = math.inf
         self.shed_run = ShedRun()
+        self.lag = LagClock()  # how far its batches queue behind its source (the service reads it)
         self._reset()
         self.demand = 0.0
         self.pubs = {k: session.declare_publisher(bus.key(vehicle, f"axle{k}", "estimate")) for k in range(1, 5)}

@@ -17,7 +17,7 @@ from adhesion.readhesion import ReadhesionController
 from services import bus
 from services.bus.events import EventPublisher
 from services.bus.sessions import Outbox, reliable_publisher
-from services.estimator.backlog import Rung, ShedRun, shed_detail
+from services.estimator.backlog import LagClock, Rung, ShedRun, shed_detail
 from services.estimator.config import STATUS_PERIOD, EstimatorServiceConfig
 
 log = logging.getLogger("adhesion.estimator")
@@ -71,6 +71,7 @@ class AxleWorker:
         self._limit = math.inf
         self._seq = {"estimate": 0, "command": 0, "alarm": 0, "status": 0}
         self.shed_run = ShedRun()
+        self.lag = LagClock()  # how far its batches queue behind its source (the service reads it)
         # what it does now (the service's WorkLadder may lower it): Hz of estimates, of filter
         # steps (None: every sample)
         self.estimate_rate = config.estimate_rate
