@@ -8,6 +8,7 @@ from adhesion.detect import ConditionSettings
 from adhesion.estimators import EstimatorSettings
 from adhesion.readhesion import ReadhesionSettings
 from services.bus.auth import CommandKey
+from services.estimator.backlog import LOW_ESTIMATE_RATE
 
 STATUS_PERIOD = 0.5  # s of sample time between status messages of an axle
 
@@ -27,7 +28,7 @@ class EstimatorServiceConfig:
     # Hz: the least estimate rate and filter rate an estimator behind its sources steps down to,
     # in that order, before it sheds (backlog.WorkLadder); None or at least the configured rate:
     # never stepped down
-    min_estimate_rate: float | None = 25.0
+    min_estimate_rate: float | None = LOW_ESTIMATE_RATE
     min_filter_rate: float | None = 1000.0
     control: bool = True  # publish torque-limit commands
     estimator: EstimatorSettings = field(default_factory=EstimatorSettings)

@@ -72,10 +72,8 @@ class AxleWorker:
         self._seq = {"estimate": 0, "command": 0, "alarm": 0, "status": 0}
         self.shed_run = ShedRun()
         self.lag = LagClock()  # how far its batches queue behind its source (the service reads it)
-        # what it does now (the service's WorkLadder may lower it): Hz of estimates, of filter
-        # steps (None: every sample)
-        self.estimate_rate = config.estimate_rate
-        self.filter_rate = config.estimator.filter_rate
+        # what it does now: the configured rates, unless the service's WorkLadder lowers them
+        self.work = Rung(config.estimate_rate, config.estimator.filter_rate)
 
     def _next(self, kind: str) -> int:
         self._seq[kind] += 1
@@ -102,7 +100,7 @@ class AxleWorker:
             out_of_order=tr.out_of_order, malformed=self.stats.malformed, epochs=tr.epochs,
             faults=list(self.online.latest.faults),
             reinitialisations=self.online.reinitialisations, shed=self.stats.shed, estimates=self.stats.estimates,
-            filter_rate=self.filter_rate, estimate_rate=self.estimate_rate,
+            filter_rate=self.work.filter_rate, estimate_rate=self.work.estimate_rate,
         ))  # fmt: skip
 
     def _start_afresh(self, t: float, why: str) -> None:
@@ -113,14 +111,17 @@ class AxleWorker:
         self.online = OnlineEstimator(self.rig, self.config.estimator, self.config.conditions)
         self.control = ReadhesionController(self.rig, self.config.readhesion)
         self._next_estimate_t = -math.inf
-        if self.filter_rate is not None:
-            self.online.filter.period = 1.0 / self.filter_rate
+        self._step_filter_at_work_rate()
+
+    def _step_filter_at_work_rate(self) -> None:
+        rate = self.work.filter_rate
+        self.online.filter.period = 0.0 if rate is None else 1.0 / rate
 
     def set_work(self, rung: Rung, event: str | None = None, detail: str = "") -> None:
         """Estimates at the rung's rate and filter steps at its rate from the next sample on (a
         step takes the samples since the last as a block: none is lost); with ``event``, said so."""
-        self.estimate_rate, self.filter_rate = rung.estimate_rate, rung.filter_rate
-        self.online.filter.period = 0.0 if rung.filter_rate is None else 1.0 / rung.filter_rate
+        self.work = rung
+        self._step_filter_at_work_rate()
         if event is not None:
             self.publish_event(self._last_t if math.isfinite(self._last_t) else 0.0, event, detail)
 
@@ -208,7 +209,7 @@ class AxleWorker:
 
     def _publish_estimates(self, t: np.ndarray, out: np.ndarray) -> None:
         """Estimates at estimate_rate from a batch's outputs (no NaN on the wire: null)."""
-        period = 1.0 / self.estimate_rate
+        period = 1.0 / self.work.estimate_rate
         latest = self.online.latest
         # the first sample due (most batches: their first, and then no other)
         k = 0 if t[0] >= self._next_estimate_t else int(np.searchsorted(t, self._next_estimate_t))
