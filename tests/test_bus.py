@@ -191,6 +191,14 @@ def test_messages_round_trip_and_never_carry_nan():
             b'"certainty":"sure"}',
             "certainty 'sure' is not one of definite, uncertain, unknown",
         ),
+        (
+            b'{"v":1,"kind":"status","vehicle":"a","axle":"b","seq":1,"t":1,"state":"estimating","filter_rate":-2000}',
+            r"'filter_rate' = -2000 is outside \[0, 1e\+06\]",
+        ),
+        (
+            b'{"v":1,"kind":"status","vehicle":"a","axle":"b","seq":1,"t":1,"state":"estimating","estimate_rate":1e9}',
+            r"'estimate_rate' = 1e\+09 is outside \[0, 1e\+06\]",
+        ),
         (b"\xff\xfe", "not UTF-8 JSON"),
         (b"[1,2]", "not a JSON object"),
     ],
