@@ -40,7 +40,10 @@ def test_bus_to_rrd(tmp_path):
     rec = open_recording("adhesion-test", rrd=str(rrd))
     stop = threading.Event()
     dash = Dashboard(rec, sessions[0], rrd=str(rrd), rotate_every=0.6)
-    service = EstimatorService(EstimatorServiceConfig(vehicle="v"), sessions[1])
+    # the work ladder off: the source runs at 4x real time into a filter at every sample, and a
+    # slow machine would take the estimates down to 25 Hz (the counts below are of 100 Hz)
+    service = EstimatorService(EstimatorServiceConfig(vehicle="v", min_estimate_rate=None, min_filter_rate=None),
+                               sessions[1])  # fmt: skip
     threads = [threading.Thread(target=dash.run, args=(stop,), daemon=True),
                threading.Thread(target=service.run, args=(stop,), daemon=True)]  # fmt: skip
     for th in threads:

@@ -82,7 +82,10 @@ def test_two_routers_two_estimators_nothing_lost(tmp_path):
         for i, share in enumerate(SHARES):
             ready.append(tmp_path / f"estimator{i}.ready")
             serve = [x for expr in share for x in ("--axles", expr)]
-            procs.append(_spawn(["estimate", "--connect", b, *key, *serve, "--ready-file", str(ready[-1])], log))
+            # the work ladder off: sources at 2x real time on a slow machine could take the
+            # estimates down to 25 Hz, and the counts below are of 100 Hz
+            procs.append(_spawn(["estimate", "--connect", b, *key, *serve, "--min-estimate-rate", "0",
+                                 "--min-filter-rate", "0", "--ready-file", str(ready[-1])], log))  # fmt: skip
         procs.append(_spawn(["api", "--connect", b, "--port", str(api_port), "--db", str(db)], log))
         wait_for("the estimators' kernels", lambda: all(p.exists() for p in ready), timeout=300,
                  hint=f"; log {tmp_path / 'services.log'}")  # fmt: skip
