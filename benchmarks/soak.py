@@ -258,6 +258,10 @@ def soak(
         # the estimators' work ladder (backlog.WorkLadder): its steps, an event per axle
         steps = dict(con.execute("SELECT event, COUNT(*) FROM events WHERE event LIKE 'work_%' "
                                  "GROUP BY event").fetchall())  # fmt: skip
+        # the axles the estimators parked (backlog.Admission): those whose last such event parked them
+        parking = con.execute("SELECT vehicle, axle, event FROM events WHERE event IN ('axle_parked', "
+                              "'axle_admitted') ORDER BY t").fetchall()  # fmt: skip
+        last_parking = {(v, a): e for v, a, e in parking}
         # the rung of the first estimator over time, from its first axle's events (the plot)
         rung_steps = con.execute("SELECT t, event FROM events WHERE vehicle = 'soak0' AND axle = 'axle1' "
                                  "AND event LIKE 'work_%' ORDER BY t").fetchall()  # fmt: skip
@@ -281,7 +285,8 @@ def soak(
         "batches_lost": lost,
         "batches_duplicated": duplicates,
         "batches_reordered": out_of_order,
-        "batches_shed": shed,  # taken in but not estimated: the estimator was behind by over its max_lag
+        # taken in but not estimated: the estimator was behind by over its max_lag, or the axle parked
+        "batches_shed": shed,
         "lag_behind_real_time_s": elapsed - seconds,
         "estimate_p50_ms": pct(50),
         "estimate_p99_ms": pct(99),
@@ -292,6 +297,9 @@ def soak(
         "estimates_stored": stored,
         "work_lowered_events": steps.get("work_lowered", 0),  # one an axle a step
         "work_restored_events": steps.get("work_restored", 0),
+        "axles_parked_events": sum(e == "axle_parked" for *_, e in parking),
+        "axles_admitted_events": sum(e == "axle_admitted" for *_, e in parking),
+        "axles_served_end": axles - sum(e == "axle_parked" for e in last_parking.values()),
         "filter_rate_end_hz": sorted({st.get("filter_rate") for st in status.values()} - {None}),
         "estimate_rate_end_hz": sorted({st.get("estimate_rate") for st in status.values()} - {None}),
         "cpu_estimators_cores": sum(cpu["estimators"]),
@@ -397,7 +405,7 @@ TABLE_COLUMNS = ("axles", "estimator_processes", "lag_behind_real_time_s", "batc
                  "estimate_p50_ms",
                  "estimate_p99_ms", "command_p50_ms", "command_p99_ms", "cpu_estimators_cores",
                  "estimator_us_per_sample", "cpu_sources_cores", "cpu_api_cores", "cpu_machine_steal_cores",
-                 "work_lowered_events", "rss_estimators_start_mb",
+                 "work_lowered_events", "axles_served_end", "rss_estimators_start_mb",
                  "rss_estimators_end_mb")  # fmt: skip
 
 

@@ -121,7 +121,7 @@ class Dashboard:
         else:
             text = f"{msg['event']}: {msg['detail']}"
             warn = ("onset", "reinitialised", "covariance_restart", "model_inconsistent", "overload_shed",
-                    "work_lowered")
+                    "work_lowered", "axle_parked")
             level = "WARN" if msg["event"] in warn else "INFO"
         self._logger(name).event(msg["t"], text, level)
 

@@ -285,14 +285,29 @@ def test_one_forged_sequence_number_cannot_blind_an_axle():
     assert tr.epochs == 2 and tr.out_of_order == 0 and tr.lost == 0
 
 
-def test_sample_times_and_values_are_checked():
+@pytest.mark.parametrize("times_only", [False, True])
+def test_sample_times_and_values_are_checked(times_only):
+    """Times are checked alike where a batch is only counted (times_only: a parked axle's)."""
     t = np.arange(5) * 1e-4
+    values = {"i_alpha": np.zeros(2), "omega_motor": np.ones(2)}
     with pytest.raises(CodecError, match="do not increase"):
-        decode_samples(encode_samples({"t": t[::-1].copy()}, 0))
+        decode_samples(encode_samples({"t": t[::-1].copy()}, 0), times_only)
     with pytest.raises(CodecError, match="not finite"):
-        decode_samples(encode_samples({"t": np.array([0.0, np.nan])}, 0))
+        decode_samples(encode_samples({**values, "t": np.array([0.0, np.nan])}, 0), times_only)
     with pytest.raises(CodecError, match="spanning 3 s"):
-        decode_samples(encode_samples({"t": np.array([0.0, 3.0])}, 0))
+        decode_samples(encode_samples({**values, "t": np.array([0.0, 3.0])}, 0), times_only)
+    with pytest.raises(CodecError, match="of 2 rows x [0-9] columns needs [0-9]+ bytes"):
+        decode_samples(encode_samples({**values, "t": np.array([0.0, 1e-4])}, 0)[:-3], times_only)
+    # a sender that puts t second: read from its place among the columns
+    from services.bus.samples import COLUMN_ID, HEADER, MAGIC, VERSION
+
+    ids = np.array([COLUMN_ID["i_alpha"], COLUMN_ID["t"], COLUMN_ID["omega_motor"]], dtype="<u2")
+    payload = (HEADER.pack(MAGIC, VERSION, 0, 7, 5, 3, 0) + ids.tobytes()
+               + np.concatenate([t + 5.0, t, t - 1.0]).astype("<f8").tobytes())  # fmt: skip
+    full, counted = decode_samples(payload), decode_samples(payload, times_only=True)
+    assert np.array_equal(full.columns["t"], t) and np.array_equal(full.columns["i_alpha"], t + 5.0)
+    assert counted.sequence == 7 and counted.rows == 5 and list(counted.columns) == ["t"]
+    assert np.array_equal(counted.columns["t"], t)
     with pytest.raises(CodecError, match="over the limit of 20000"):
         encode_samples({"t": np.arange(20_001) * 1e-6}, 0)
     batch = decode_samples(encode_samples({"t": t, "i_alpha": np.array([1.0, np.inf, np.nan, 1e300, 2.0])}, 0))

@@ -1,6 +1,8 @@
 """An estimator behind its sources: the lag measured without a shared clock, the stale batches
 shed with an event and counted, a replay published as fast as it goes never shed."""
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -205,8 +207,9 @@ def test_an_estimator_held_back_sheds_its_stale_batches_says_so_and_estimates_th
 
     # every sample (no filter rate): four axles need about half a core, so a tenth is too little
     # the ladder off: shedding alone (a ladder whose estimates are down ends on a sample it did not publish)
-    got, batches = _serve_held_back(tmp_path, ["--filter-rate", "0", "--max-lag", "0.5", "--min-estimate-rate", "0"],
-                                    5.0, (1.0, 3.5))
+    # and no parking: every axle sheds
+    got, batches = _serve_held_back(tmp_path, ["--filter-rate", "0", "--max-lag", "0.5", "--min-estimate-rate", "0",
+                                               "--no-parking"], 5.0, (1.0, 3.5))  # fmt: skip
     last_t = float(batches[-1]["t"][-1])
     for a in got["status"]:
         status = got["status"][a]
@@ -231,7 +234,8 @@ def test_an_estimator_held_back_does_less_a_rung_at_a_time_sheds_nothing_and_ste
     CALM_FOR the filter is back at 2 kHz, and after another the estimates at 100 Hz."""
     from services.estimator.backlog import CALM_FOR, SETTLE
 
-    got, batches = _serve_held_back(tmp_path, [], 14.0, (1.0, 3.0), stopped=0.15, running=0.05)
+    # no parking: on a slow machine the bottom rung may stay behind for the last second held back
+    got, batches = _serve_held_back(tmp_path, ["--no-parking"], 14.0, (1.0, 3.0), stopped=0.15, running=0.05)
     assert len(got["status"]) == 4
     for a, status in got["status"].items():
         assert status["lost"] == 0 and status["shed"] == 0, status
@@ -245,12 +249,45 @@ def test_an_estimator_held_back_does_less_a_rung_at_a_time_sheds_nothing_and_ste
         assert details[2].startswith("estimates at 25 Hz, the filter at 2000 Hz again")
         assert details[3].startswith("estimates at 100 Hz, the filter at 2000 Hz again")
         t = [e["t"] for e in events]
-        assert 0.9 <= t[0] and t[1] - t[0] >= SETTLE - 0.1 and t[1] <= 3.0 + 0.3  # while held back
+        # while held back; the events carry sample times, and the lag at the second may be up to a
+        # stop (0.15 s) and a pass more than at the first: SETTLE of wall time is less of sample time
+        assert 0.9 <= t[0] and t[1] - t[0] >= SETTLE - 0.3 and t[1] <= 3.0 + 0.3
         assert t[2] - 3.0 >= CALM_FOR - 0.3 and t[3] - t[2] >= CALM_FOR - 0.1  # the calm each waits for
         est = np.array(got["estimate"][a])
         low = (est > t[0] + 0.1) & (est < t[3] - 0.1)
         assert np.diff(est[low]).min() >= 1 / 25 - 1e-6  # 25 Hz while lowered ...
         assert np.diff(est[est > t[3] + 0.1]).max() <= 1 / 100 + 1e-6  # ... 100 Hz after
+
+
+def test_an_estimator_held_back_at_its_least_work_parks_the_last_axles_and_serves_them_again_once_it_keeps_up(
+        tmp_path):  # fmt: skip
+    """Held to a twentieth of the time for 4 s at its least work (the filter at 1 kHz, estimates
+    at 25 Hz): the estimator parks the axles it came to last, axle4 and then axle3, each with an
+    event. A parked axle's batches are in its books (none lost) but it has no estimate while
+    parked; once the estimator keeps up, they come back one a calm (axle3 first), and every axle
+    is served at the end."""
+    from services.estimator.backlog import CALM_FOR
+
+    got, batches = _serve_held_back(tmp_path, ["--filter-rate", "1000", "--estimate-rate", "25"], 20.0, (1.0, 5.0),
+                                    stopped=0.19, running=0.01)  # fmt: skip
+    events = [e for e in got["event"] if e["event"] in ("axle_parked", "axle_admitted")]
+    parked = {e["axle"]: e["t"] for e in events if e["event"] == "axle_parked"}
+    admitted = {e["axle"]: e["t"] for e in events if e["event"] == "axle_admitted"}
+    order = [e["axle"] for e in events if e["event"] == "axle_parked"]
+    assert order[:1] == ["axle4"] and set(order) <= {"axle3", "axle4"} and len(order) == len(set(order)), events
+    first = events[0]["detail"]
+    assert first.startswith("serving 3 of 4 axles (") and "behind the source at the configured work" in first, first
+    assert "its source holds the drive's safe limit" in first, first
+    assert sorted(admitted) == sorted(parked), events  # every axle parked is served again ...
+    assert sorted(admitted, key=admitted.get) == order[::-1]  # ... the last parked first
+    for a, t_parked in parked.items():
+        assert admitted[a] - t_parked >= CALM_FOR - 0.5, events  # after a calm
+        t_est = np.array(got["estimate"][a])
+        assert not ((t_est > t_parked + 0.05) & (t_est < admitted[a] - 0.05)).any()  # nothing while parked
+        assert t_est.max() == pytest.approx(float(batches[-1]["t"][-1]), abs=0.05)  # and to the end
+    for status in got["status"].values():
+        assert status["lost"] == 0 and status["state"] == "estimating", status
+    assert got["status"]["axle1"]["shed"] < got["status"]["axle4"]["shed"]
 
 
 def test_the_work_ladder_steps_down_settles_and_steps_back_after_the_calm():
@@ -388,3 +425,145 @@ def test_a_vehicle_worker_sheds_with_its_books_kept_and_starts_its_filters_afres
     assert "1.70 s behind" in events[0]["detail"]
     t_first, t_last = float(batches[20].columns["t"][0]), float(batches[49].columns["t"][-1])
     assert f"30 batches shed, samples from {t_first:.3f} to {t_last:.3f} s" in events[1]["detail"]
+
+
+def _pass_at(capacity: float, shed: int = 0):
+    """A pass of 10 ms of wall time at the speed that serves ``capacity`` axles in real time."""
+    from services.estimator.backlog import Pass
+
+    return Pass(taken=10, shed=shed, busy=0.01, estimated=0.01 * capacity * (10 - shed) / 10)
+
+
+def test_axles_are_parked_only_at_the_least_work_behind_and_not_catching_up():
+    """Admission: over PARK_LAG at every pass for PARK_AFTER, at the ladder's bottom, gaining less
+    than PARK_GAIN s a second: PARK_HEADROOM of the axles its speed serves are kept (at least
+    PARK_KEEP of them); a backlog that shrinks fast enough, a spike, a higher rung, or a speed that serves
+    them all parks nothing."""
+    from services.estimator.backlog import PARK_AFTER, PARK_GAIN, PARK_HEADROOM, PARK_LAG, SETTLE, Admission
+
+    adm = Admission()
+    slow = _pass_at(40.0)  # serves 40 axles in real time: 34 with the headroom
+    assert not adm.observe(0.0, 0.5, 64, False, slow) and not adm.observe(5.0, 0.5, 64, False, slow)
+    assert not adm.observe(6.0, 0.5, 64, True, slow)  # the run over PARK_LAG begins here
+    assert not adm.observe(6.0 + 0.99 * PARK_AFTER, 0.5, 64, True, slow)
+    assert not adm.observe(6.0 + 0.995 * PARK_AFTER, 0.05, 64, True, slow)  # a pass within: the run ends
+    assert not adm.observe(7.5, 0.5, 64, True, slow)
+    # catching up at twice PARK_GAIN: judged again from there, nothing parked
+    assert not adm.observe(7.5 + PARK_AFTER, 0.5 - 2 * PARK_GAIN * PARK_AFTER, 64, True, slow)
+    assert adm.limit is None and adm.served(64) == 64
+    lag = 0.5 - 2 * PARK_GAIN * PARK_AFTER
+    t = 7.5 + 2 * PARK_AFTER
+    assert adm.observe(t, lag - 0.5 * PARK_GAIN * PARK_AFTER, 64, True, slow)  # gaining too little
+    assert adm.limit == 48 and adm.served(64) == 48 and adm.served(20) == 20  # a quarter at most at once
+    # on down to what its speed serves, and no further: the queue of those it kept drains
+    got = [adm.limit for k in range(1, 100) if adm.observe(t + 0.1 * k, 0.6, 64, True, slow)]
+    assert got == [36, int(PARK_HEADROOM * 40)] == [36, 34], got
+    t += 10.0
+    # slower still (another process took the cores): parked down to the 8 its speed serves, by
+    # a quarter at most, a SETTLE apart at least
+    limits, times = [34], []
+    for k in range(1, 201):
+        if adm.observe(t + 5.0 + 0.1 * k, 0.6, 64, True, _pass_at(10.0)):
+            limits.append(adm.limit)
+            times.append(t + 5.0 + 0.1 * k)
+    assert limits[-1] == int(PARK_HEADROOM * 10) == 8, limits
+    assert all(b >= -(-3 * a // 4) for a, b in itertools.pairwise(limits)) and min(np.diff(times)) >= SETTLE - 1e-9
+    assert PARK_LAG < 0.6 and not adm.observe(t + 10.0, float("nan"), 64, True, slow)  # NaN: neither
+
+
+def test_axles_are_parked_where_a_quarter_of_the_batches_at_the_least_work_are_shed_whatever_the_lag():
+    """Shedding keeps the lag near FRESH_SHARE of max_lag, passes in between are fresh: the share
+    shed over a window of PARK_AFTER decides, not the lag."""
+    from services.estimator.backlog import PARK_AFTER, PARK_SHED, Admission
+
+    def window(adm, t0, share, least_work=True):
+        """Ten passes over PARK_AFTER, every other one 0.12 s behind and shedding, the rest fresh."""
+        adm.observe(t0 - 0.01, 0.0, 32, False)  # a pass at a higher rung: the window starts afresh
+        changed = False
+        for k in range(11):
+            shedding = k % 2 == 0
+            done = _pass_at(20.0, shed=round(2 * share * 10) if shedding else 0)
+            changed |= adm.observe(t0 + k * PARK_AFTER / 10, 0.12 if shedding else 0.03, 32, least_work, done)
+        return changed
+
+    adm = Admission()
+    assert not window(adm, 0.0, 0.9, least_work=False)  # not at the least work
+    assert not window(adm, 2.0, 0.8 * PARK_SHED) and adm.limit is None
+    assert window(adm, 4.0, 1.2 * PARK_SHED) and adm.limit == 24  # a quarter at most (its speed: 17 axles)
+
+
+def test_after_a_parking_the_next_waits_for_the_queue_of_the_axles_kept_to_drain():
+    """Not drained (every pass over PARK_LAG): no parking for DRAIN_WAIT, however behind; drained
+    (a pass within it): the evidence counts from then, a SETTLE after the parking at least."""
+    from services.estimator.backlog import DRAIN_WAIT, PARK_AFTER, Admission
+
+    adm = Admission()
+    slow = _pass_at(8.0)
+    adm.observe(0.0, 0.5, 32, True, slow)
+    assert adm.observe(PARK_AFTER, 0.5, 32, True, slow) and adm.limit == 24
+    t = PARK_AFTER
+    assert not any(adm.observe(t + 0.1 * k, 0.5, 32, True, slow) for k in range(1, round(10 * DRAIN_WAIT)))
+    assert adm.observe(t + DRAIN_WAIT, 0.5, 32, True, slow) and adm.limit == 18
+    t += DRAIN_WAIT
+    assert not adm.observe(t + 0.1, 0.05, 32, True, slow)  # drained
+    assert not adm.observe(t + 0.2, 0.5, 32, True, slow)  # behind again from here ...
+    assert not adm.observe(t + 0.2 + 0.99 * PARK_AFTER, 0.5, 32, True, slow)
+    assert adm.observe(t + 0.2 + PARK_AFTER, 0.5, 32, True, slow) and adm.limit == 14  # ... for PARK_AFTER
+
+
+def test_parked_axles_come_back_where_the_passes_stay_within_park_lag_and_its_speed_serves_more():
+    """Calm for the parked axles is PARK_LAG (a busy machine seldom gives CALM_LAG for CALM_FOR),
+    and an admission takes no more than PARK_HEADROOM of what the estimator's speed serves."""
+    from services.estimator.backlog import CALM_FOR, CALM_LAG, PARK_AFTER, PARK_LAG, Admission
+
+    lag = 0.5 * (CALM_LAG + PARK_LAG)
+    for capacity, served in ((9.0, 8), (12.0, 10), (100.0, None)):  # 0.85 x 9 < 9; 0.85 x 12 = 10.2
+        adm = Admission(limit=8)
+        times = [0.1 * k for k in range(1, 600) if adm.observe(0.1 * k, lag, 32, True, _pass_at(capacity))]
+        assert adm.limit == served, (capacity, adm.limit)
+        assert not times or (times[0] >= CALM_FOR + 0.1 - 1e-9 and min(np.diff(times), default=CALM_FOR) >= CALM_FOR)
+    assert PARK_AFTER < CALM_FOR
+
+
+def test_parked_axles_come_back_an_eighth_at_a_time_and_an_admission_that_fails_is_undone():
+    from services.estimator.backlog import CALM_FOR, DRAIN_WAIT, PARK_AFTER, Admission
+
+    adm = Admission()
+    none = _pass_at(0.0)
+    adm.observe(0.0, 1.0, 3, True, none)
+    assert adm.observe(PARK_AFTER, 1.0, 3, True, none) and adm.limit == 2  # at least one parked ...
+    adm.observe(2.0, 0.5, 3, True, none)
+    assert adm.observe(PARK_AFTER + DRAIN_WAIT, 0.5, 3, True, none) and adm.limit == 1
+    adm.observe(5.0, 0.5, 3, True, none)
+    assert not adm.observe(5.0 + DRAIN_WAIT, 0.5, 3, True, none) and adm.limit == 1  # ... and one always served
+    # calm: one back (an eighth of one, at least one) after CALM_FOR, then all
+    assert not adm.observe(10.0, 0.0, 3, True) and not adm.observe(10.0 + CALM_FOR - 0.01, 0.0, 3, True)
+    assert adm.observe(10.0 + CALM_FOR, 0.0, 3, True) and adm.limit == 2
+    # behind again at once: the admission is undone, and the next calm is twice as long
+    t = 10.0 + CALM_FOR + 0.5
+    adm.observe(t, 0.5, 3, True, none)
+    assert adm.observe(t + PARK_AFTER, 0.5, 3, True, none) and adm.limit == 1
+    t += PARK_AFTER + 0.1
+    assert not adm.observe(t, 0.0, 3, True) and not adm.observe(t + CALM_FOR, 0.0, 3, True)
+    assert adm.observe(t + 2 * CALM_FOR, 0.0, 3, True) and adm.limit == 2
+    assert adm.observe(t + 4 * CALM_FOR, 0.0, 3, True) and adm.limit is None  # every axle again
+    # 64 axles come back by eighths of those served: 48 -> 54 -> 61 -> all
+    adm = Admission(limit=48)
+    got = []
+    for k in range(5):  # one calm pass after another: an admission at every CALM_FOR
+        adm.observe(100.0 + k * CALM_FOR, 0.0, 64, True)
+        got.append(adm.limit)
+    assert got == [48, 54, 61, None, None]
+
+
+def test_max_lag_zero_has_neither_ladder_nor_parking():
+    from adhesion.estimators import EstimatorSettings
+    from services.estimator.config import EstimatorServiceConfig
+    from services.estimator.service import EstimatorService, work_ladder
+
+    every = EstimatorServiceConfig(estimator=EstimatorSettings(filter_rate=2000.0), max_lag=0.0)
+    assert work_ladder(every) is None
+    assert work_ladder(EstimatorServiceConfig(estimator=EstimatorSettings(filter_rate=2000.0))) is not None
+    assert EstimatorService(every, session=None).admission is None
+    assert EstimatorService(EstimatorServiceConfig(park_axles=False), session=None).admission is None
+    assert EstimatorService(EstimatorServiceConfig(), session=None).admission is not None

@@ -35,7 +35,8 @@ MESSAGE_FIELDS = {
     # "covariance_restart", "model_inconsistent" / "model_consistent" (the consistency monitor),
     # "source_restart", "source_epoch", "overload_shed" / "overload_resumed" (an estimator
     # behind its source by over max_lag), "work_lowered" / "work_restored" (an estimator falling
-    # behind publishes fewer estimates, then steps its filters more slowly, before it sheds);
+    # behind publishes fewer estimates, then steps its filters more slowly, before it sheds),
+    # "axle_parked" / "axle_admitted" (one still behind at its least work serves fewer axles);
     # detail says what happened
     "event": {"t": float, "event": str, "detail": str},
 }

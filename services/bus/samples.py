@@ -119,8 +119,10 @@ def joined_columns(batches: list[SampleBatch]) -> dict[str, np.ndarray]:
     return {name: np.concatenate([b.columns[name] for b in batches]) for name in first.columns}
 
 
-def decode_samples(payload: bytes) -> SampleBatch:
-    """The batch in a payload, every length and field checked (CodecError otherwise)."""
+def decode_samples(payload: bytes, times_only: bool = False) -> SampleBatch:
+    """The batch in a payload, every length and field checked (CodecError otherwise); with
+    ``times_only``, its column t alone, checked, and its other values left unread (a batch that
+    is only counted: an estimator's parked axle)."""
     data = bytes(payload)
     if len(data) < HEADER.size:
         raise CodecError(f"sample batch truncated: {len(data)} bytes, the header alone is {HEADER.size}")
@@ -141,6 +143,9 @@ def decode_samples(payload: bytes) -> SampleBatch:
     if layout is None:
         layout = _LAYOUTS[ids] = _layout(ids)
     names, kinds, t_row = layout
+    if times_only:
+        t = _checked_times(data, HEADER.size + 2 * n_cols + 8 * rows * t_row, rows)
+        return SampleBatch(int(sequence), {"t": t})
     # all columns in one copy (columns x rows), checked in one compiled pass: a batch is decoded
     # for every axle every 10 ms, and checked column by column in numpy it cost 60 us
     offset = HEADER.size + 2 * n_cols
@@ -156,11 +161,23 @@ def decode_samples(payload: bytes) -> SampleBatch:
     return SampleBatch(int(sequence), columns, int(result), block)
 
 
+def _checked_times(data: bytes, offset: int, rows: int) -> np.ndarray:
+    """A batch's times at ``offset``, checked by _check_block as a block of one column."""
+    block = np.frombuffer(data, dtype="<f8", count=rows, offset=offset).reshape(1, rows).copy()
+    result = _check_block(block, 0, _TIMES_ONLY, TIME_LIMIT, MAX_SPAN, VALUE_LIMIT)
+    if result == -3:
+        raise CodecError(f"sample batch spanning {block[0, -1] - block[0, 0]:.3g} s, over the limit of {MAX_SPAN} s")
+    if result < 0:
+        raise CodecError(_TIME_ERRORS[-result])
+    return block[0]
+
+
 _INTEGER, _TIME, _VALUE, _VALUE_OR_INF = range(4)  # what a column of a batch is, for _check_block
 _TIME_ERRORS = {
     1: f"sample batch with a time that is not finite or beyond {TIME_LIMIT:g} s",
     2: "sample batch whose times do not increase",
 }
+_TIMES_ONLY = np.array([_TIME], dtype=np.int64)  # the kinds of a block of times alone
 _LAYOUTS: dict[tuple[int, ...], tuple] = {}  # column ids -> (names, kinds, row of t): a source sends one
 
 

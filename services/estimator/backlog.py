@@ -20,6 +20,14 @@ clock, so ``clock - sample time`` is a constant plus the lag; the constant is ta
 estimator has emptied its queue (it is then not behind), and the least value since. A recording
 published as fast as the bus takes it runs ahead of the clock: its ``clock - sample time`` only
 falls, its lag stays 0, and it is never shed.
+
+An estimator still behind at its ladder's bottom rung serves fewer axles (:class:`Admission`):
+shedding every axle's stale batches restarts every filter again and again, so that none is
+served well, and a command computed that late is refused by its source as stale anyway (over
+its ``max_age``, 0.1 s). Parked axles are kept in the books (their batches counted as shed), get
+no estimate and no command, and their sources hold their drives' safe limits, as they do when
+commands stop; the axles served keep fresh commands. They come back a few at a time once the
+estimator keeps up.
 """
 
 from __future__ import annotations
@@ -206,3 +214,174 @@ def ladder_detail(rung: Rung, previous: Rung, lag: float | None) -> str:
     if lag is None:
         return f"{rung.describe()} again (from {previous.describe()}): the estimator keeps up"
     return f"{lag:.3f} s behind the source: {rung.describe()} (from {previous.describe()}), to keep up"
+
+
+# An estimator at its least work parks axles where, over PARK_AFTER s, it shed PARK_SHED of the
+# batches it took in (shedding restarts the filters: those axles are not served), or where every
+# pass was over PARK_LAG behind and the lag fell by less than PARK_GAIN s a second: a command
+# computed from samples older than 0.1 s is refused by its source as stale (the command gate's
+# max_age, services/sources/base.py), so the estimator is then of no use to any axle's drive
+PARK_AFTER = 1.0
+PARK_SHED = 0.25
+PARK_LAG = 0.1
+PARK_GAIN = 0.1
+# the axles kept on parking: PARK_HEADROOM of those the estimator's measured speed serves in
+# real time (Pass), but PARK_KEEP of those served at least (its speed is measured while it sheds
+# and starts filters afresh, which cost it more than serving) and one fewer at most
+PARK_HEADROOM = 0.85
+PARK_KEEP = 0.75
+# s after a parking before another where the queue of the axles kept has not drained (a pass
+# within PARK_LAG) by then; SETTLE where it has, and the evidence counts from the drain
+DRAIN_WAIT = 3.0
+ADMIT_SHARE = 0.125  # of the axles served, admitted again (one at least) after each calm
+
+
+@dataclass
+class Pass:
+    """What one pass over the queue did for the axles served: batches taken and shed, wall time
+    it took [s] and seconds of samples it estimated (summed over the axles)."""
+
+    taken: int = 0
+    shed: int = 0
+    busy: float = 0.0
+    estimated: float = 0.0
+
+
+@dataclass
+class Admission:
+    """How many of its axles an estimator serves: all, or, once even its least work does not
+    keep up (PARK_AFTER, above), the first ``limit`` of them in the order it came to serve them,
+    so that those it serves keep fresh commands and unbroken filters. It keeps PARK_HEADROOM of
+    the axles its speed over the last PARK_AFTER serves in real time (seconds of samples
+    estimated per second of passes), and parks again only where that is still fewer than it
+    serves (not while the queue of those it kept drains); after CALM_FOR of calm passes (within
+    PARK_LAG, none shed) an eighth more come back (one at least, as many as its speed serves
+    with the headroom at most), and an admission that has to be taken back soon after it was made
+    is undone, with the next wait twice as long (as WorkLadder's steps up)."""
+
+    limit: int | None = None  # the axles served; None: all
+    _behind_since: float = field(init=False, default=math.nan)  # clock of the first pass in a run over PARK_LAG
+    _behind_from: float = field(init=False, default=math.nan)  # s: that pass's lag
+    _since: float = field(init=False, default=math.nan)  # clock of the window's first pass at least work
+    _window: Pass = field(init=False, default_factory=Pass)  # its passes, summed
+    _last: Pass | None = field(init=False, default=None)  # the last whole window's
+    _changed_at: float = field(init=False, default=-math.inf)
+    # since the last parking, a pass within PARK_LAG: the queue of the axles kept has drained
+    _drained: bool = field(init=False, default=True)
+    _calm_since: float = field(init=False, default=math.nan)
+    _admitted_at: float = field(init=False, default=-math.inf)
+    _before_admission: int = field(init=False, default=0)
+    _wait: float = field(init=False, default=CALM_FOR)
+
+    def served(self, axles: int) -> int:
+        return axles if self.limit is None else min(self.limit, axles)
+
+    def observe(self, now: float, lag: float, axles: int, least_work: bool, done: Pass | None = None) -> bool:
+        """After a pass ``lag`` s behind (its most-behind axle served) at clock ``now`` [s] that
+        did ``done`` (Pass) for the axles served, of an estimator with ``axles`` axles, at its
+        least work or not: True if ``limit`` changed."""
+        done = done or Pass()
+        self._tally(now, done, least_work)
+        behind = least_work and (lag > PARK_LAG or done.shed > 0)
+        if behind:
+            self._calm_since = math.nan
+            stuck = self._not_catching_up(now, lag)  # (it follows every pass over PARK_LAG)
+            # after a parking the queue of the axles kept drains first (its batches shed, its
+            # lag over PARK_LAG): evidence from then on, or from DRAIN_WAIT on if it never drains
+            settled = SETTLE if self._drained else DRAIN_WAIT
+            if now - self._changed_at >= settled and (self._shedding() or stuck):
+                return self._park(now, self.served(axles))
+            return False
+        if not self._drained:
+            self._drained = True
+            self._since, self._window, self._last = now, Pass(), None
+        self._behind_since = math.nan
+        if self.limit is None:
+            if now - self._admitted_at > 4.0 * CALM_FOR_MAX:  # long with every axle served: a fresh start
+                self._wait = CALM_FOR
+            return False
+        # calm, for the axles parked: within PARK_LAG, nothing shed (a machine this busy seldom
+        # gives CALM_LAG for long), and its speed serves more than it does
+        if not lag <= PARK_LAG:  # NaN too: not known to be calm
+            self._calm_since = math.nan
+            return False
+        if math.isnan(self._calm_since):
+            self._calm_since = now
+        served = self.served(axles)
+        fits = PARK_HEADROOM * self.capacity()
+        if now - self._calm_since < self._wait or fits < served + 1:
+            return False
+        self._before_admission = served
+        more = served + max(1, math.ceil(ADMIT_SHARE * served))
+        if math.isfinite(fits):
+            more = min(more, math.floor(fits))
+        self.limit = None if more >= axles else more
+        self._admitted_at = self._changed_at = self._calm_since = now
+        return True
+
+    def _tally(self, now: float, done: Pass, least_work: bool) -> None:
+        """The passes at least work, by windows of PARK_AFTER s."""
+        if not least_work:
+            self._since, self._window = math.nan, Pass()
+            return
+        if math.isnan(self._since):
+            self._since = now
+        w = self._window
+        w.taken += done.taken
+        w.shed += done.shed
+        w.busy += done.busy
+        w.estimated += done.estimated
+        if now - self._since >= PARK_AFTER:
+            self._last, self._since, self._window = w, now, Pass()
+
+    def _shedding(self) -> bool:
+        last = self._last
+        return last is not None and last.taken > 0 and last.shed >= PARK_SHED * last.taken
+
+    def capacity(self) -> float:
+        """The axles the estimator serves in real time at the speed of the last whole window at
+        least work (inf: not known)."""
+        last = self._last
+        if last is None or last.busy <= 0.0:
+            return math.inf
+        return last.estimated / last.busy
+
+    def _not_catching_up(self, now: float, lag: float) -> bool:
+        if not lag > PARK_LAG:
+            return False
+        if math.isnan(self._behind_since):
+            self._behind_since, self._behind_from = now, lag
+        span = now - self._behind_since
+        if span < PARK_AFTER:
+            return False
+        if self._behind_from - lag >= PARK_GAIN * span:  # catching up: judged again from here
+            self._behind_since, self._behind_from = now, lag
+            return False
+        return True
+
+    def _park(self, now: float, served: int) -> bool:
+        fits = PARK_HEADROOM * self.capacity()
+        if served <= 1 or fits >= served:  # it serves these in real time: their queue drains
+            return False
+        if now - self._admitted_at < 2.0 * self._wait and self._before_admission < served:
+            keep = self._before_admission  # the last admission did not hold: undone
+            self._wait = min(2.0 * self._wait, CALM_FOR_MAX)
+        else:
+            keep = min(served - 1, max(math.ceil(PARK_KEEP * served), math.floor(fits)))
+        self.limit = keep
+        self._changed_at = now
+        self._drained = False
+        # the next parking needs another PARK_AFTER of evidence, of the axles served now
+        self._behind_since = math.nan
+        self._since, self._window, self._last = now, Pass(), None
+        return True
+
+
+def parking_detail(served: int, axles: int, parked: bool, lag: float | None, work: str) -> str:
+    """An axle's event as it is parked (``lag`` s behind the source; None: an axle new to an
+    estimator that serves no more) or admitted again."""
+    if not parked:
+        return f"serving {served} of {axles} axles again: the estimator keeps up; this axle's filter starts afresh"
+    why = "an axle new to an estimator at its limit" if lag is None else f"{lag:.2f} s behind the source at {work}"
+    return (f"serving {served} of {axles} axles ({why}): this axle's samples are counted but not estimated, and it "
+            f"gets no command: its source holds the drive's safe limit")  # fmt: skip

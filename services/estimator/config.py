@@ -30,6 +30,9 @@ class EstimatorServiceConfig:
     # never stepped down
     min_estimate_rate: float | None = LOW_ESTIMATE_RATE
     min_filter_rate: float | None = 1000.0
+    # at its least work and still behind, serve fewer axles (backlog.Admission) rather than shed
+    # every axle's stale batches; never with max_lag 0
+    park_axles: bool = True
     control: bool = True  # publish torque-limit commands
     estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
     conditions: ConditionSettings = field(default_factory=ConditionSettings)

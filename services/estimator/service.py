@@ -28,7 +28,7 @@ from adhesion.readhesion import ReadhesionController
 from services import bus
 from services.bus.auth import key_from
 from services.bus.sessions import Inbox, Outbox
-from services.estimator.backlog import LOWER_LAG, WorkLadder, ladder_detail, work_rungs
+from services.estimator.backlog import LOWER_LAG, Admission, Pass, WorkLadder, ladder_detail, parking_detail, work_rungs
 from services.estimator.config import EstimatorServiceConfig
 from services.estimator.vehicle import VehicleWorker, warm_up_vehicle
 from services.estimator.worker import AxleWorker
@@ -91,6 +91,13 @@ def in_shard(vehicle: str, axle: str, shard: tuple[int, int] | None) -> bool:
     return zlib.crc32(f"{vehicle}/{axle}".encode()) % n == i
 
 
+def _seconds_of(batch: bus.SampleBatch) -> float:
+    """The seconds of samples a batch holds (its span and one sample interval)."""
+    t = batch.columns["t"]
+    n = len(t)
+    return float(t[-1] - t[0]) * n / (n - 1) if n > 1 else 0.0
+
+
 class EstimatorService:
     """Subscribes to the samples of its axles (key expressions, a shard of them, or every axle of
     a vehicle) and serves each in turn."""
@@ -109,6 +116,8 @@ class EstimatorService:
         self.ready = threading.Event()  # set once the kernels are loaded and the samples subscribed
         self.refusals = Refusals(log, "sample batch")
         self.ladder = work_ladder(config)
+        # which axles it serves once its least work is not enough (None: all, always)
+        self.admission = Admission() if config.park_axles and config.max_lag > 0 else None
 
     def _decode(self, sample):
         try:
@@ -116,7 +125,9 @@ class EstimatorService:
             if not in_shard(vehicle, axle, self.config.shard):
                 self.not_ours += 1
                 return None
-            return vehicle, axle, bus.decode_samples(sample.payload.to_bytes())
+            worker = self.workers.get((vehicle, axle))
+            parked = worker is not None and worker.parked  # counted only: its times are enough
+            return vehicle, axle, bus.decode_samples(sample.payload.to_bytes(), times_only=parked)
         except bus.CodecError as exc:
             self.malformed += 1
             self.refusals("codec", f"on {sample.key_expr}: {exc}")
@@ -193,41 +204,74 @@ class EstimatorService:
         is, kept however late, and the lag's baseline is taken afresh)."""
         now = time.monotonic()
         behind = 0.0  # s: the lag of the axle furthest behind in this pass
+        done = Pass()  # for the axles served
         by_axle: dict[tuple[str, str], list[bus.SampleBatch]] = {}
         for sample in taken:
             item = self._decode(sample)
             if item is not None:
                 by_axle.setdefault(item[:2], []).append(item[2])
         for (vehicle, axle), batches in by_axle.items():
-            clock = self._worker(vehicle, axle).lag
-            shed, lag = clock.stale([float(b.columns["t"][-1]) for b in batches], now, self.config.max_lag,
-                                    more_queued=not drained)  # fmt: skip
-            behind = max(behind, lag)
-            if shed:
-                self._serve(vehicle, axle, batches[:shed], lag)
-            if shed < len(batches):
-                self._serve(vehicle, axle, batches[shed:])
+            worker = self._worker(vehicle, axle)
+            shed, lag = worker.lag.stale([float(b.columns["t"][-1]) for b in batches], now, self.config.max_lag,
+                                         more_queued=not drained)  # fmt: skip
+            if worker.parked:  # in the books only (Admission)
+                self._serve(vehicle, axle, batches, parked=True)
+            else:
+                behind = max(behind, lag)
+                done.taken += len(batches)
+                done.shed += shed
+                done.estimated += sum(map(_seconds_of, batches[shed:]))
+                if shed:
+                    self._serve(vehicle, axle, batches[:shed], lag)
+                if shed < len(batches):
+                    self._serve(vehicle, axle, batches[shed:])
             if drained:
-                clock.caught_up(now)
+                worker.lag.caught_up(now)
             if self.outbox.due():
                 self.outbox.flush()
         self.outbox.flush()
-        if self.ladder is not None:
-            self._step_work(now, behind)
+        done.busy = time.monotonic() - now
+        self._step_work(now, behind, done)
 
-    def _step_work(self, now: float, behind: float) -> None:
-        """The axles' work after a pass ``behind`` s behind, if the ladder changes it."""
-        level, previous = self.ladder.level, self.ladder.rung
-        rung = self.ladder.observe(now, behind)
+    def _step_work(self, now: float, behind: float, done: Pass | None = None) -> None:
+        """The axles' work, and which are served, after a pass ``behind`` s behind that did
+        ``done`` for the axles served: the ladder first on the way down, axles parked only at
+        its bottom rung, and all admitted again before it steps back up."""
+        ladder = self.ladder
+        if self.admission is not None:
+            axles = sum(isinstance(w, AxleWorker) for w in self.workers.values())
+            least = ladder is None or ladder.level == len(ladder.rungs) - 1
+            if self.admission.observe(now, behind, axles, least, done):
+                self._apply_admission(behind)
+            if self.admission.limit is not None:
+                return  # no step up while axles are parked
+        if ladder is None:
+            return
+        level, previous = ladder.level, ladder.rung
+        rung = ladder.observe(now, behind)
         if rung is None:
             return
-        lowered = self.ladder.level > level
+        lowered = ladder.level > level
         detail = ladder_detail(rung, previous, behind if lowered else None)
         (log.warning if lowered else log.info)("%d axles: %s", len(self.workers), detail)
         event = "work_lowered" if lowered else "work_restored"
         for w in self.workers.values():
             if isinstance(w, AxleWorker):
                 w.set_work(rung, event, detail)
+
+    def _apply_admission(self, behind: float | None) -> None:
+        """Axles parked or admitted again to match the admission's limit, ``behind`` s behind
+        (None: an axle new to the estimator): the first it came to serve are served (a vehicle's
+        filters always are)."""
+        axles = [w for w in self.workers.values() if isinstance(w, AxleWorker)]
+        served = self.admission.served(len(axles))
+        work = self.ladder.rung.describe() if self.ladder is not None else "the configured work"
+        for k, w in enumerate(axles):
+            park = k >= served
+            if park != w.parked:
+                detail = parking_detail(served, len(axles), park, behind, work)
+                (log.warning if park else log.info)("%s/%s: %s", w.vehicle, w.axle, detail)
+                w.set_parked(park, detail)
 
     def _worker(self, vehicle: str, axle: str) -> AxleWorker | VehicleWorker:
         worker = self.workers.get((vehicle, axle))
@@ -238,12 +282,18 @@ class EstimatorService:
                 worker = self.workers[(vehicle, axle)] = AxleWorker(vehicle, axle, self.rig, self.config, self.outbox)
                 if self.ladder is not None and self.ladder.level > 0:  # it joins the others' rung
                     worker.set_work(self.ladder.rung)
+                if self.admission is not None and self.admission.limit is not None:
+                    self._apply_admission(None)  # past the limit: parked from its first batch
         return worker
 
-    def _serve(self, vehicle: str, axle: str, batches: list[bus.SampleBatch], shed_lag: float | None = None) -> None:
-        """An axle's batches to its worker; with shed_lag, to be shed (they are that far behind)."""
+    def _serve(self, vehicle: str, axle: str, batches: list[bus.SampleBatch], shed_lag: float | None = None,
+               parked: bool = False) -> None:  # fmt: skip
+        """An axle's batches to its worker; with shed_lag, to be shed (they are that far behind);
+        parked, to its books only."""
         worker = self._worker(vehicle, axle)
-        if shed_lag is not None:
+        if parked:
+            calls = [(worker.park, batches)]
+        elif shed_lag is not None:
             calls = [(lambda bs: worker.shed(bs, shed_lag), batches)]
         elif isinstance(worker, AxleWorker):
             calls = [(worker.handle_many, batches)]
@@ -296,10 +346,9 @@ def work_ladder(config: EstimatorServiceConfig) -> WorkLadder | None:
     of max_lag at most)."""
     rungs = work_rungs(config.estimate_rate, config.estimator.filter_rate, config.min_estimate_rate,
                        config.min_filter_rate)  # fmt: skip
-    if len(rungs) == 1:
+    if len(rungs) == 1 or config.max_lag <= 0:  # max_lag 0: every batch at the configured work, however late
         return None
-    lower_lag = min(LOWER_LAG, 0.25 * config.max_lag) if config.max_lag > 0 else LOWER_LAG
-    return WorkLadder(rungs, lower_lag)
+    return WorkLadder(rungs, min(LOWER_LAG, 0.25 * config.max_lag))
 
 
 _estimate_rate = bounded_number(0.1, 10_000.0, "a rate in Hz between 0.1 and 10000")
@@ -327,14 +376,17 @@ def build_parser() -> argparse.ArgumentParser:
                          "batch whatever this is")  # fmt: skip
     ap.add_argument("--max-lag", type=_max_lag, default=EstimatorServiceConfig.max_lag, metavar="S",
                     help="seconds an axle's samples may queue behind its source before the oldest are shed, with "
-                         "an event (default %(default)g; 0: never, every batch estimated however late, for a "
-                         "replay that must lose nothing)")  # fmt: skip
+                         "an event (default %(default)g; 0: never, every batch of every axle estimated at the "
+                         "configured rates however late, for a replay that must lose nothing)")  # fmt: skip
     ap.add_argument("--min-estimate-rate", type=_min_rate, default=EstimatorServiceConfig.min_estimate_rate,
                     metavar="HZ", help="the estimate rate an estimator behind its sources steps down to first "
                     "(default %(default)g; 0 or at least --estimate-rate: never)")  # fmt: skip
     ap.add_argument("--min-filter-rate", type=_min_rate, default=EstimatorServiceConfig.min_filter_rate,
                     metavar="HZ", help="the least filter rate it then steps down to, halving, before it sheds "
                     "(default %(default)g; 0 or at least --filter-rate: never)")  # fmt: skip
+    ap.add_argument("--no-parking", action="store_true",
+                    help="serve every axle however far behind, rather than park some (their sources holding their "
+                         "drives' safe limits) once the least work is not enough to keep up")  # fmt: skip
     add_bus_options(ap)
     add_command_key_option(ap)
     ap.add_argument("--ready-file", metavar="FILE", help="written once the kernels are loaded and samples subscribed")
@@ -372,7 +424,8 @@ def main(argv: list[str] | None = None) -> int:
                                  estimator=settings, vehicle_route=args.vehicle_route,
                                  estimate_rate=args.estimate_rate, max_lag=args.max_lag,
                                  min_estimate_rate=args.min_estimate_rate or None,
-                                 min_filter_rate=args.min_filter_rate or None)  # fmt: skip
+                                 min_filter_rate=args.min_filter_rate or None,
+                                 park_axles=not args.no_parking)  # fmt: skip
     try:
         sample_patterns(cfg)
     except ValueError as exc:

@@ -60,6 +60,7 @@ class VehicleWorker:
         self.last_batch_at = math.inf
         self.shed_run = ShedRun()
         self.lag = LagClock()  # how far its batches queue behind its source (the service reads it)
+        self.parked = False  # a vehicle's filters are always served (Admission parks axles)
         self._reset()
         self.demand = 0.0
         self.pubs = {k: session.declare_publisher(bus.key(vehicle, f"axle{k}", "estimate")) for k in range(1, 5)}

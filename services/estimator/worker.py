@@ -74,6 +74,7 @@ class AxleWorker:
         self.lag = LagClock()  # how far its batches queue behind its source (the service reads it)
         # what it does now: the configured rates, unless the service's WorkLadder lowers them
         self.work = Rung(config.estimate_rate, config.estimator.filter_rate)
+        self.parked = False  # not served now: its batches go to the books only (backlog.Admission)
 
     def _next(self, kind: str) -> int:
         self._seq[kind] += 1
@@ -95,7 +96,8 @@ class AxleWorker:
         self._unreported = False
         tr = self.tracker
         self.pub_status.put(bus.encode_message(
-            "status", self.vehicle, self.axle, self._next("status"), t=t, state="estimating", role="estimator",
+            "status", self.vehicle, self.axle, self._next("status"), t=t, role="estimator",
+            state="parked" if self.parked else "estimating",
             batches=self.stats.batches, samples=self.stats.samples, lost=tr.lost, duplicates=tr.duplicates,
             out_of_order=tr.out_of_order, malformed=self.stats.malformed, epochs=tr.epochs,
             faults=list(self.online.latest.faults),
@@ -124,6 +126,27 @@ class AxleWorker:
         self._step_filter_at_work_rate()
         if event is not None:
             self.publish_event(self._last_t if math.isfinite(self._last_t) else 0.0, event, detail)
+
+    def set_parked(self, parked: bool, detail: str) -> None:
+        """Parked (its batches counted, not estimated, and no command: its source's gate lapses to
+        the drive's safe limit) or served again, with a fresh filter since the samples between
+        are gone; said by an event either way."""
+        self.parked = parked
+        t = self._last_t if math.isfinite(self._last_t) else 0.0
+        self.publish_event(t, "axle_parked" if parked else "axle_admitted", detail)
+        if not parked:
+            self.shed_run.end()  # the event above says what was missed
+            self._fresh_filter()
+
+    def park(self, batches: list[bus.SampleBatch]) -> None:
+        """Batches of a parked axle: in the books (as shed) and its status, nothing more."""
+        taken = [b for b in batches if self._admit(b)]
+        self.stats.shed += len(taken)
+        self._unreported = self._unreported or bool(taken)  # its final books once it goes quiet
+        self.last_batch_at = time.monotonic()
+        if taken and self._last_t >= self._next_status_t:
+            self._next_status_t = self._last_t + STATUS_PERIOD
+            self.publish_status(self._last_t)
 
     def shed(self, batches: list[bus.SampleBatch], lag: float) -> None:
         """Batches taken in but not estimated, the first lag s behind its source (over max_lag):
