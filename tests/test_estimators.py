@@ -346,3 +346,49 @@ def test_settings_are_checked():
         EstimatorSettings(encoder_speed_variance=-1.0)
     with pytest.raises(ParameterError, match="estimator.kind: 'pf' is not one of ukf, ekf"):
         EstimatorSettings(kind="pf")
+
+
+def test_a_filter_made_afresh_takes_the_compiled_entry_point_of_its_numba_types_from_the_cache():
+    """filters._numba_form stands in for numba.typeof (2 ms of a fresh filter's first batch):
+    forms equal exactly where the types are, over kinds, formulations, filter rates and arrays
+    read-only or strided; a second filter of the same settings takes the first's entry point,
+    and its outputs are those of one that went through numba.typeof, to the bit."""
+    import itertools
+
+    import numba
+
+    from adhesion.estimators import filters
+    from adhesion.estimators.online import OnlineEstimator
+    from adhesion.scenario import load_scenario
+    from adhesion.simulate import simulate
+
+    rig = load_rig()
+    rec = simulate(load_scenario("ch5_water", {"duration": 0.05}))
+    batch = {c: v[:200] for c, v in rec.columns.items()}
+    settings = [EstimatorSettings(measurements="z2", filter_rate=1000.0), EstimatorSettings(measurements="z2"),
+                EstimatorSettings(kind="ekf", measurements="z2"),
+                EstimatorSettings(kind="ekf", formulation="thesis", measurements="motor", load_rate=0.0)]  # fmt: skip
+    arguments = []
+    for s in settings:
+        est = OnlineEstimator(rig, s)
+        est.process(batch)
+        f = est.filter
+        z, r, u = est._matrices(batch)[:3]
+        t, out = np.asarray(batch["t"], float), np.empty((200, f.last_row.size))
+        args = (f.parts, z, r, u, t, out, f.period, f.clock, f.last_row, f.block)
+        frozen = z.copy()
+        frozen.flags.writeable = False
+        strided = np.repeat(t, 2)[::2]
+        arguments += [args, (*args[:1], frozen, *args[2:]), (*args[:4], strided, *args[5:]),
+                      (*args[:3], np.asfortranarray(u), *args[4:]), (*args[:4], t.copy(), *args[5:])]  # fmt: skip
+        again = OnlineEstimator(rig, s)
+        again_out = again.process(batch)
+        assert again.filter._run_batch is est.filter._run_batch
+        filters._ENTRY_POINTS.clear()  # the next one through numba.typeof, as before the cache
+        typed = OnlineEstimator(rig, s)
+        np.testing.assert_array_equal(again_out, typed.process(batch))
+    types = [tuple(map(numba.typeof, a)) for a in arguments]
+    forms = [filters._numba_form(a) for a in arguments]
+    for (fa, ta), (fb, tb) in itertools.combinations(zip(forms, types, strict=True), 2):
+        assert (fa == fb) == (ta == tb)
+    assert len(set(types)) > 2  # read-only and Fortran-ordered arrays are other types

@@ -377,7 +377,7 @@ class KalmanEstimator(GaussianEstimate):
             return
         args = (self.parts, z, r, u, t, out, self.period, self.clock, self.last_row, self.block)
         if self._run_batch is None:
-            self._run_batch = loops.run_batch.compile(tuple(map(numba.typeof, args)))
+            self._run_batch = _entry_point(args)
         # the compiled entry point itself: numba's dispatcher would match the types of the
         # filter's nested tuples of arrays on every call (15 us a batch, against 5 us); they are
         # the same by construction (float64 arrays of fixed ranks), and run() coerces the rest
@@ -394,6 +394,34 @@ class KalmanEstimator(GaussianEstimate):
         d["mu0_std"] = float(steps.mu0_std_of(self.x, self.P, self.fp, self.p, self.mon[steps.MON_MODEL]))
         d["mu_std"] = float(steps.mu_std_of(self.x, self.P, self.fp, self.p, self.mon[steps.MON_MODEL]))
         return d
+
+
+def _numba_form(value):
+    """What numba's type of an argument depends on: an array's dtype, rank, layout, whether it
+    is writable and aligned; a tuple's class and its items'; a scalar's type (and an int's size).
+    numba.typeof of a filter's nested tuples of arrays takes about 2 ms, this about 0.1 ms."""
+    if isinstance(value, np.ndarray):
+        f = value.flags
+        return (value.dtype.str, value.ndim, f.c_contiguous, f.f_contiguous, f.writeable, f.aligned)
+    if isinstance(value, tuple):
+        return (type(value), tuple(map(_numba_form, value)))
+    if isinstance(value, int):
+        return (type(value), value.bit_length() > 63)
+    return type(value)
+
+
+# loops.run_batch's compiled entry points by the numba form of their arguments: a filter made
+# afresh (a source that restarts, an axle admitted again or resumed after shedding) would pay
+# numba.typeof of its nested tuples each time
+_ENTRY_POINTS: dict = {}
+
+
+def _entry_point(args: tuple):
+    key = _numba_form(args)
+    entry = _ENTRY_POINTS.get(key)
+    if entry is None:
+        entry = _ENTRY_POINTS[key] = loops.run_batch.compile(tuple(map(numba.typeof, args)))
+    return entry
 
 
 def _floats(a, ndim: int, name: str) -> np.ndarray:
