@@ -12,7 +12,8 @@ its own process. Reported, from what each part says it did:
 - resident memory of the estimator and the API near the start and at the end.
 
 - sample-to-command latency likewise, from the commands the estimators sign (of four axles spread
-  over the order the sources publish in; the estimates' latency of eight);
+  over the order the sources publish in and over the estimator processes; the estimates'
+  latency of eight);
 - CPU (in cores) of the estimators, the API and the sources, and the cost per axle.
 
 Run: python benchmarks/soak.py [--axles 8] [--minutes 2]   (CI runs 2 minutes, tests/test_soak.py)
@@ -45,6 +46,13 @@ from services.estimator.service import SERVICE_FILTER_RATE
 
 WARMUP = 3.0  # s left out of the latency figures and the first memory reading
 LATENCY_AXLES = 8  # the axles whose estimates are taken for their latency (the books count every one)
+
+
+def spread_axles(axles: int, count: int, processes: int) -> list[int]:
+    """``count`` axle indices spread evenly over 0 .. axles - 1, the j-th moved on to process j's
+    axles (k % processes), so that every estimator process is timed."""
+    picks = ((j * axles) // count for j in range(count))
+    return sorted({min(axles - 1, k - k % processes + j % processes) for j, k in enumerate(picks)})
 
 
 def rss_mb(pid: int) -> float:
@@ -121,9 +129,10 @@ def soak(
     status: dict[str, dict] = {}
 
     # the axles timed, spread over the order the sources publish in (each round's first batches
-    # are served first): estimates of LATENCY_AXLES of them, commands of four
-    timed_k = range(0, axles, max(1, axles // LATENCY_AXLES))
-    commanded = range(0, axles, max(1, axles // 4))[:4]
+    # are served first) and over the estimator processes (axle k is process k % processes's):
+    # estimates of LATENCY_AXLES of them, commands of four
+    timed_k = spread_axles(axles, LATENCY_AXLES, processes)
+    commanded = spread_axles(axles, 4, processes)
 
     def on_estimate(sample):
         now = time.perf_counter()

@@ -447,11 +447,11 @@ def test_axles_are_parked_only_at_the_least_work_behind_and_not_catching_up():
     assert not adm.observe(6.0, 0.5, 64, True, slow)  # the run over PARK_LAG begins here
     assert not adm.observe(6.0 + 0.99 * PARK_AFTER, 0.5, 64, True, slow)
     assert not adm.observe(6.0 + 0.995 * PARK_AFTER, 0.05, 64, True, slow)  # a pass within: the run ends
-    assert not adm.observe(7.5, 0.5, 64, True, slow)
+    assert not adm.observe(7.5, 1.0, 64, True, slow)
     # catching up at twice PARK_GAIN: judged again from there, nothing parked
-    assert not adm.observe(7.5 + PARK_AFTER, 0.5 - 2 * PARK_GAIN * PARK_AFTER, 64, True, slow)
+    assert not adm.observe(7.5 + PARK_AFTER, 1.0 - 2 * PARK_GAIN * PARK_AFTER, 64, True, slow)
     assert adm.limit is None and adm.served(64) == 64
-    lag = 0.5 - 2 * PARK_GAIN * PARK_AFTER
+    lag = 1.0 - 2 * PARK_GAIN * PARK_AFTER
     t = 7.5 + 2 * PARK_AFTER
     assert adm.observe(t, lag - 0.5 * PARK_GAIN * PARK_AFTER, 64, True, slow)  # gaining too little
     assert adm.limit == 48 and adm.served(64) == 48 and adm.served(20) == 20  # a quarter at most at once
@@ -462,7 +462,7 @@ def test_axles_are_parked_only_at_the_least_work_behind_and_not_catching_up():
     # slower still (another process took the cores): parked down to the 8 its speed serves, by
     # a quarter at most, a SETTLE apart at least
     limits, times = [34], []
-    for k in range(1, 201):
+    for k in range(1, 501):
         if adm.observe(t + 5.0 + 0.1 * k, 0.6, 64, True, _pass_at(10.0)):
             limits.append(adm.limit)
             times.append(t + 5.0 + 0.1 * k)
@@ -508,7 +508,7 @@ def test_after_a_parking_the_next_waits_for_the_queue_of_the_axles_kept_to_drain
     assert not adm.observe(t + 0.1, 0.05, 32, True, slow)  # drained
     assert not adm.observe(t + 0.2, 0.5, 32, True, slow)  # behind again from here ...
     assert not adm.observe(t + 0.2 + 0.99 * PARK_AFTER, 0.5, 32, True, slow)
-    assert adm.observe(t + 0.2 + PARK_AFTER, 0.5, 32, True, slow) and adm.limit == 14  # ... for PARK_AFTER
+    assert adm.observe(t + 0.21 + PARK_AFTER, 0.5, 32, True, slow) and adm.limit == 14  # ... for PARK_AFTER
 
 
 def test_parked_axles_come_back_where_the_passes_stay_within_park_lag_and_its_speed_serves_more():

@@ -220,8 +220,11 @@ def ladder_detail(rung: Rung, previous: Rung, lag: float | None) -> str:
 # batches it took in (shedding restarts the filters: those axles are not served), or where every
 # pass was over PARK_LAG behind and the lag fell by less than PARK_GAIN s a second: a command
 # computed from samples older than 0.1 s is refused by its source as stale (the command gate's
-# max_age, services/sources/base.py), so the estimator is then of no use to any axle's drive
-PARK_AFTER = 1.0
+# max_age, services/sources/base.py), so the estimator is then of no use to any axle's drive.
+# Two seconds, not one: at 32 axles on a saturated 2-core machine a bad second (a stall, a burst
+# of the other processes) sheds or lags that long and then passes, and parking a quarter of the
+# axles for it cost them far more than the second did
+PARK_AFTER = 2.0
 PARK_SHED = 0.25
 PARK_LAG = 0.1
 PARK_GAIN = 0.1
@@ -232,7 +235,7 @@ PARK_HEADROOM = 0.85
 PARK_KEEP = 0.75
 # s after a parking before another where the queue of the axles kept has not drained (a pass
 # within PARK_LAG) by then; SETTLE where it has, and the evidence counts from the drain
-DRAIN_WAIT = 3.0
+DRAIN_WAIT = 4.0
 ADMIT_SHARE = 0.125  # of the axles served, admitted again (one at least) after each calm
 
 
