@@ -229,13 +229,17 @@ def test_an_estimator_held_back_sheds_its_stale_batches_says_so_and_estimates_th
 
 def test_an_estimator_held_back_does_less_a_rung_at_a_time_sheds_nothing_and_steps_back_once_it_keeps_up(tmp_path):
     """Held to a quarter of the time for 2 s (stopped 0.15 s of every 0.2: passes 0.15 s behind,
-    never the 1 s of max_lag): each axle's estimates come at 25 Hz instead of 100, then its filter
-    steps at 1 kHz instead of 2, each step an event; no batch is shed; once it keeps up, after
-    CALM_FOR the filter is back at 2 kHz, and after another the estimates at 100 Hz."""
+    never the 3 s of max_lag it is given): each axle's estimates come at 25 Hz instead of 100,
+    then its filter steps at 1 kHz instead of 2, each step an event; no batch is shed; once it
+    keeps up, after CALM_FOR the filter is back at 2 kHz, and after another the estimates at
+    100 Hz."""
     from services.estimator.backlog import CALM_FOR, SETTLE
 
-    # no parking: on a slow machine the bottom rung may stay behind for the last second held back
-    got, batches = _serve_held_back(tmp_path, ["--no-parking"], 14.0, (1.0, 3.0), stopped=0.15, running=0.05)
+    # max_lag beyond the hold's 2 s and no parking: on a slow or busy machine the bottom rung may
+    # still fall behind while held back (shedding at the default 1 s, in two runs of three beside
+    # a soak), and the ladder, not what comes after it, is what this checks
+    got, batches = _serve_held_back(tmp_path, ["--no-parking", "--max-lag", "3"], 14.0, (1.0, 3.0), stopped=0.15,
+                                    running=0.05)  # fmt: skip
     assert len(got["status"]) == 4
     for a, status in got["status"].items():
         assert status["lost"] == 0 and status["shed"] == 0, status
