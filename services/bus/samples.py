@@ -150,25 +150,28 @@ def decode_samples(payload: bytes, times_only: bool = False) -> SampleBatch:
     # for every axle every 10 ms, and checked column by column in numpy it cost 60 us
     offset = HEADER.size + 2 * n_cols
     block = np.frombuffer(data, dtype="<f8", count=rows * n_cols, offset=offset).reshape(n_cols, rows).copy()
+    result = _checked_block(block, t_row, kinds)
+    ints = block.view(np.int64)
+    columns = {name: (ints[j] if kinds[j] == _INTEGER else block[j]) for j, name in enumerate(names)}
+    return SampleBatch(int(sequence), columns, int(result), block)
+
+
+def _checked_block(block: np.ndarray, t_row: int, kinds: np.ndarray) -> int:
+    """_check_block's result (values blanked) for a block whose times are sound; CodecError
+    naming what is wrong with them otherwise."""
     result = _check_block(block, t_row, kinds, TIME_LIMIT, MAX_SPAN, VALUE_LIMIT)
     if result == -3:
         t = block[t_row]
         raise CodecError(f"sample batch spanning {t[-1] - t[0]:.3g} s, over the limit of {MAX_SPAN} s")
     if result < 0:
         raise CodecError(_TIME_ERRORS[-result])
-    ints = block.view(np.int64)
-    columns = {name: (ints[j] if kinds[j] == _INTEGER else block[j]) for j, name in enumerate(names)}
-    return SampleBatch(int(sequence), columns, int(result), block)
+    return result
 
 
 def _checked_times(data: bytes, offset: int, rows: int) -> np.ndarray:
-    """A batch's times at ``offset``, checked by _check_block as a block of one column."""
+    """A batch's times at ``offset``, checked as a block of one column."""
     block = np.frombuffer(data, dtype="<f8", count=rows, offset=offset).reshape(1, rows).copy()
-    result = _check_block(block, 0, _TIMES_ONLY, TIME_LIMIT, MAX_SPAN, VALUE_LIMIT)
-    if result == -3:
-        raise CodecError(f"sample batch spanning {block[0, -1] - block[0, 0]:.3g} s, over the limit of {MAX_SPAN} s")
-    if result < 0:
-        raise CodecError(_TIME_ERRORS[-result])
+    _checked_block(block, 0, _TIMES_ONLY)
     return block[0]
 
 

@@ -125,15 +125,14 @@ class AxleWorker:
         self.work = rung
         self._step_filter_at_work_rate()
         if event is not None:
-            self.publish_event(self._last_t if math.isfinite(self._last_t) else 0.0, event, detail)
+            self.publish_event(self._event_t(), event, detail)
 
     def set_parked(self, parked: bool, detail: str) -> None:
         """Parked (its batches counted, not estimated, and no command: its source's gate lapses to
         the drive's safe limit) or served again, with a fresh filter since the samples between
         are gone; said by an event either way."""
         self.parked = parked
-        t = self._last_t if math.isfinite(self._last_t) else 0.0
-        self.publish_event(t, "axle_parked" if parked else "axle_admitted", detail)
+        self.publish_event(self._event_t(), "axle_parked" if parked else "axle_admitted", detail)
         if not parked:
             self.shed_run.end()  # the event above says what was missed
             self._fresh_filter()
@@ -144,9 +143,18 @@ class AxleWorker:
         self.stats.shed += len(taken)
         self._unreported = self._unreported or bool(taken)  # its final books once it goes quiet
         self.last_batch_at = time.monotonic()
-        if taken and self._last_t >= self._next_status_t:
-            self._next_status_t = self._last_t + STATUS_PERIOD
-            self.publish_status(self._last_t)
+        if taken:
+            self._status_if_due(self._last_t)
+
+    def _event_t(self) -> float:
+        """The time of an event of the service's (its newest sample's; 0 before any)."""
+        return self._last_t if math.isfinite(self._last_t) else 0.0
+
+    def _status_if_due(self, t: float) -> None:
+        """A status at t, if STATUS_PERIOD of sample time has passed since the last."""
+        if t >= self._next_status_t:
+            self._next_status_t = t + STATUS_PERIOD
+            self.publish_status(t)
 
     def shed(self, batches: list[bus.SampleBatch], lag: float) -> None:
         """Batches taken in but not estimated, the first lag s behind its source (over max_lag):
@@ -224,9 +232,7 @@ class AxleWorker:
         self._publish_alarm()
         self._unreported = True
         self.last_batch_at = time.monotonic()
-        if t[-1] >= self._next_status_t:
-            self._next_status_t = t[-1] + STATUS_PERIOD
-            self.publish_status(float(t[-1]))
+        self._status_if_due(float(t[-1]))
         if self.config.control:
             self._publish_command()
 
