@@ -104,6 +104,14 @@ def _scan_matrix(n, c0, c1, c2, c3, c4, c5, c6):
     return X, present
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def scan_in_place(t, c0, c1, c2, c3, c4, c5, c6, state, settings, flags):
+    """_scan with its settings in one array (SignalMonitor.scan_settings), for a caller's compiled
+    pass of a whole batch (online._one_pass) as for SignalMonitor's own."""
+    return _scan(t, c0, c1, c2, c3, c4, c5, c6, state, settings[0], settings[1], settings[2], settings[3],
+                 settings[4], settings[5], settings[6], flags)  # fmt: skip
+
+
 @njit(cache=True, error_model="numpy")
 def _scan(t, c0, c1, c2, c3, c4, c5, c6, state, frozen_after, encoder_timeout, moving_speed, window, limit,
           min_cross, runs, flags):  # fmt: skip
@@ -220,6 +228,7 @@ class SignalMonitor:
     _imbalance: _Imbalance = field(default_factory=_Imbalance)
     _state: np.ndarray = field(default_factory=lambda: np.zeros(_STATE_SIZE))
     _last_ratio: float = math.nan  # alpha/beta RMS ratio of the last judged window
+    _settings_vector: tuple = (None, None)  # (settings, scan_settings() of them)
 
     @property
     def degraded(self) -> bool:
@@ -237,20 +246,34 @@ class SignalMonitor:
         seen = self._seen_compiled(batch, t) if self.compiled else self._seen_reference(batch, t)
         return self._apply(batch, t, seen)
 
-    def _seen_compiled(self, batch, t: np.ndarray) -> dict[str, np.ndarray]:
+    def scan_settings(self) -> np.ndarray:
+        """The settings of the compiled scan as scan_in_place takes them."""
         s = self.settings
+        if self._settings_vector[0] is not s:
+            vector = np.array([s.frozen_after, s.encoder_timeout, s.moving_speed, s.imbalance_window,
+                               s.imbalance_limit, s.min_half_cycles, s.imbalance_windows], np.float64)  # fmt: skip
+            self._settings_vector = (s, vector)
+        return self._settings_vector[1]
+
+    def finish_scan(self, batch, t: np.ndarray, judged: int, raised: int, flags: np.ndarray) -> dict[str, np.ndarray]:
+        """check()'s result from a compiled scan (scan_in_place) run by a caller's own pass."""
+        return self._apply(batch, t, self._seen_of(batch, len(t), judged, raised, flags))
+
+    def _seen_compiled(self, batch, t: np.ndarray) -> dict[str, np.ndarray]:
         n = len(t)
         columns = [_scanned(batch, col, n) for col in _SCAN_COLUMNS]
         flags = np.empty((n, 12), np.bool_)
-        judged, raised = _scan(t, *columns, self._state, s.frozen_after, s.encoder_timeout, s.moving_speed,
-                               s.imbalance_window, s.imbalance_limit, float(s.min_half_cycles),
-                               float(s.imbalance_windows), flags)  # fmt: skip
+        judged, raised = scan_in_place(t, *columns, self._state, self.scan_settings(), flags)
+        return self._seen_of(batch, n, judged, raised, flags)
+
+    def _seen_of(self, batch, n: int, judged: int, raised: int, flags: np.ndarray) -> dict[str, np.ndarray]:
         if judged:
             self._last_ratio = float(self._state[_S_RATIO])
         seen = {}
         if raised or self.active:
             for j, name in enumerate(_FLAG_NAMES[:11]):
-                if (raised >> j & 1 or name in self.active) and (j >= 10 or len(columns[j % 5])):
+                present = j >= 10 or batch.get(_SCAN_COLUMNS[j % 5]) is not None
+                if (raised >> j & 1 or name in self.active) and present:
                     seen[name] = flags[:, j]
         if judged:  # a judged window is sound or not for the whole batch
             seen["current_gain"] = np.full(n, bool(raised >> 11 & 1))

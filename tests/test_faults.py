@@ -233,3 +233,60 @@ def test_compiled_monitor_equals_the_reference(base_run, inject):
     assert fast.pop_events() == plain.pop_events() != []
     if inject.kind == "gain":
         assert fast._last_ratio == pytest.approx(plain._last_ratio, rel=1e-12)
+
+
+@pytest.mark.parametrize("filter_rate", [None, 2000.0], ids=["every-sample", "2kHz"])
+@pytest.mark.parametrize(
+    "inject",
+    [FaultInjector("encoder_loss", 1.0, 1.6), FaultInjector("frozen", 1.0, 1.3, column="u_alpha"),
+     FaultInjector("nan", 1.0, 1.02, column="roller_count"), FaultInjector("gain", 1.5, column="i_alpha", gain=1.5)],
+    ids=lambda f: f.kind,
+)  # fmt: skip
+def test_the_one_compiled_pass_of_a_batch_equals_the_general_way(base_run, inject, filter_rate):
+    """OnlineEstimator.process takes a warm filter's batch with no fault active through one
+    compiled call (online._one_pass): its outputs, condition codes, latest estimate, events and
+    books equal those of the general way to the bit, through a fault's onset and clearance and
+    over batches of uneven size; a fault active, or counts that became floats, take the general way."""
+    sc, rec = base_run
+    settings = EstimatorSettings(filter_rate=filter_rate)
+    one, general = OnlineEstimator(sc.rig, settings), OnlineEstimator(sc.rig, settings)
+    general._in_one_pass = lambda batch, t: False
+    sizes = np.random.default_rng(7).integers(1, 300, 200)
+    edges = np.concatenate([[0], np.cumsum(sizes)])
+    edges = edges[edges < len(rec)].tolist() + [len(rec)]
+    in_one_pass = 0
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        batch = inject({c: v[a:b] for c, v in rec.columns.items() if not c.startswith("true_")})
+        taken = one._in_one_pass(batch, np.asarray(batch["t"], float))
+        assert not (taken and one.monitor.active)
+        in_one_pass += taken
+        np.testing.assert_array_equal(one.process(batch), general.process(batch))
+        np.testing.assert_array_equal(one._codes, general._codes)
+        np.testing.assert_array_equal(one._certainty_codes, general._certainty_codes)
+        assert one.latest == general.latest
+        assert one.pop_events() == general.pop_events()
+    assert in_one_pass > len(edges) // 4  # outside the warm-up and the faults' spans (the gain's runs on)
+    for name in ("nan_samples", "samples", "faults", "rejected", "reinitialisations"):
+        assert getattr(one, name) == getattr(general, name), name
+    assert one.monitor._last_ratio == general.monitor._last_ratio
+    np.testing.assert_array_equal(one.filter.P, general.filter.P)
+
+
+def test_a_malformed_batch_in_the_one_compiled_pass_names_its_column_and_changes_nothing(base_run):
+    sc, rec = base_run
+    one, general = OnlineEstimator(sc.rig), OnlineEstimator(sc.rig)
+    general._in_one_pass = lambda batch, t: False
+    columns = {c: v for c, v in rec.columns.items() if not c.startswith("true_")}
+    for k in range(0, 5000, 100):  # past the warm-up
+        batch = {c: v[k : k + 100] for c, v in columns.items()}
+        one.process(batch)
+        general.process(batch)
+    batch = {c: v[5000:5100] for c, v in columns.items()}
+    assert one._in_one_pass(batch, batch["t"])
+    for name, short in (("i_beta", batch["i_beta"][:99]), ("roller_count", batch["roller_count"][:-1])):
+        with pytest.raises(ValueError, match=f"column '{name}': \\(99,\\) values in a batch of 100 times"):
+            one.process({**batch, name: short})
+    with pytest.raises(ValueError, match="column 'u_alpha'"):
+        one.process({c: v for c, v in batch.items() if c != "u_alpha"})
+    np.testing.assert_array_equal(one.process(batch), general.process(batch))
+    assert one.latest == general.latest

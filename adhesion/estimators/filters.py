@@ -377,7 +377,7 @@ class KalmanEstimator(GaussianEstimate):
             return
         args = (self.parts, z, r, u, t, out, self.period, self.clock, self.last_row, self.block)
         if self._run_batch is None:
-            self._run_batch = _entry_point(args)
+            self._run_batch = entry_point(loops.run_batch, args)
         # the compiled entry point itself: numba's dispatcher would match the types of the
         # filter's nested tuples of arrays on every call (15 us a batch, against 5 us); they are
         # the same by construction (float64 arrays of fixed ranks), and run() coerces the rest
@@ -410,17 +410,21 @@ def _numba_form(value):
     return type(value)
 
 
-# loops.run_batch's compiled entry points by the numba form of their arguments: a filter made
-# afresh (a source that restarts, an axle admitted again or resumed after shedding) would pay
+# compiled entry points by kernel and the numba form of their arguments: a filter made afresh
+# (a source that restarts, an axle admitted again or resumed after shedding) would pay
 # numba.typeof of its nested tuples each time
 _ENTRY_POINTS: dict = {}
 
 
-def _entry_point(args: tuple):
-    key = _numba_form(args)
+def entry_point(kernel, args: tuple):
+    """The compiled entry point of the numba function ``kernel`` for arguments of the types of
+    ``args``: called directly, it skips the dispatcher's matching of their types (15 us for a
+    filter's nested tuples, against 5 us for the call). The caller keeps the types of later
+    arguments those of ``args`` (dtypes above all: the entry point does not check them)."""
+    key = (kernel, _numba_form(args))
     entry = _ENTRY_POINTS.get(key)
     if entry is None:
-        entry = _ENTRY_POINTS[key] = loops.run_batch.compile(tuple(map(numba.typeof, args)))
+        entry = _ENTRY_POINTS[key] = kernel.compile(tuple(map(numba.typeof, args)))
     return entry
 
 

@@ -17,17 +17,23 @@ from numba import njit
 from adhesion.detect import (
     CERTAINTIES,
     CONDITIONS,
+    UNKNOWN,
+    UNSURE,
     ConditionClassifier,
     ConditionSettings,
     certainty_words,
+    classify_codes,
     condition_words,
 )
+from adhesion.estimators import loops
 from adhesion.estimators.filters import (
     CHANNEL_COLUMN,
     MEASUREMENT_SETS,
     TIME_TOLERANCE,
     EstimatorSettings,
     KalmanEstimator,
+    _tallies,
+    entry_point,
     load_variance_terms,
     measurement_variances,
 )
@@ -38,13 +44,14 @@ from adhesion.estimators.steps import (
     N_OUT,
     O_FAULT,
     O_INCONSISTENT,
+    O_MU,
     O_MU0,
     O_MU0_STD,
     O_MU_STD,
     O_NIS,
     O_NIS_WINDOW,
 )
-from adhesion.faults import FaultSettings, SignalMonitor
+from adhesion.faults import FaultSettings, SignalMonitor, scan_in_place
 from adhesion.params import Rig
 
 DEFAULT_ENCODER_SPEED_VARIANCE = 0.06  # (rad/s)^2: a 10 ms difference of a 1024-pulse encoder
@@ -99,6 +106,9 @@ def warm_up(rig: Rig, settings: EstimatorSettings | None = None) -> None:
     est.process({k: v[n // 2 : n // 2 + 1] for k, v in batch.items()})
     est.process({k: v[n // 2 + 1 :] for k, v in batch.items()})
     est.filter.restart_friction()  # as at the warm-up's end: its kernels called from Python
+    est._warm = True  # as after it, so that the next batch takes the one compiled pass (_one_pass)
+    later = {k: v[n // 2 + 1 :] for k, v in batch.items()}
+    est.process({**later, "t": later["t"] + n * 1e-4})
 
 
 # the channels _fill_matrices fills from columns, in its arguments' order (the roller angle comes from counts)
@@ -194,6 +204,55 @@ def _row_summary(out, nis_limit):
     return hard, first_hard, beyond, any_bad, all_bad
 
 
+# the float columns of a batch that _one_pass takes, in its arguments' order (then the counts)
+_ONE_PASS_COLUMNS = ("i_alpha", "i_beta", "u_alpha", "u_beta", "omega_motor", "omega_roller", "t_load")
+_VOLTAGE_COLUMNS = ("u_alpha", "u_beta")
+_NO_COUNTS = np.empty(0, np.int64)
+
+
+@njit(cache=True, error_model="numpy")
+def _one_pass(t, i_a, i_b, u_a, u_b, w_m, w_r, t_load, counts, scan_state, scan_settings, flags, use_counts,
+              angle_per_count, used, r_row, load_floor, load_rel, z, r, u, f, period, clock, last_row, block, out,
+              nis_limit, thresholds, hysteresis, limits, class_state, degraded):  # fmt: skip
+    """OnlineEstimator.process's compiled work on a batch of a filter that has run before and is
+    warm, with no sensor fault active, in one call where it took seven, each with its Python: the
+    sensor-fault scan (faults.scan_in_place), then, unless it raised a flag (returned at once:
+    the caller blanks what the monitor distrusts and goes the general way), the measurement
+    matrices (_fill_matrices), the filter (loops.run_batch), its tallies, the watches' summary
+    (_row_summary) and the condition codes (detect.classify_codes; UNKNOWN where ``degraded``).
+
+    Returns (the scan's judged windows, its raised flags, rows with a NaN on a used channel, the
+    first and the last sound row, rows with a fault code, measurements refused, then the five of
+    _row_summary, condition codes, certainty codes); the codes are empty where a flag was raised.
+    """
+    judged, raised = scan_in_place(t, i_a, i_b, u_a, u_b, w_m, counts, w_r, scan_state, scan_settings, flags)
+    if raised != 0:
+        empty = np.empty(0, np.int64)
+        return judged, raised, 0, -1, -1, 0, 0.0, 0, -1, 0, False, False, empty, empty
+    fill_counts = counts if use_counts else counts[:0]
+    checked = np.zeros(used.shape[0], np.bool_)  # the used channels the batch has a column of
+    checked[CH_I_A] = used[CH_I_A] and i_a.shape[0] > 0
+    checked[CH_I_B] = used[CH_I_B] and i_b.shape[0] > 0
+    checked[CH_W_M] = used[CH_W_M] and w_m.shape[0] > 0
+    checked[CH_U_A] = used[CH_U_A] and u_a.shape[0] > 0
+    checked[CH_U_B] = used[CH_U_B] and u_b.shape[0] > 0
+    checked[CH_W_R] = used[CH_W_R] and w_r.shape[0] > 0
+    checked[CH_T_LOAD] = used[CH_T_LOAD] and t_load.shape[0] > 0
+    checked[CH_THETA_R] = used[CH_THETA_R] and fill_counts.shape[0] > 0
+    nan_rows, first, last = _fill_matrices(i_a, i_b, w_m, u_a, u_b, w_r, t_load, fill_counts, angle_per_count, r_row,
+                                           checked, load_floor, load_rel, z, r, u)  # fmt: skip
+    loops.run_batch(f, z, r, u, t, out, period, clock, last_row, block)
+    faults, rejected = _tallies(out)
+    hard, first_hard, beyond, any_bad, all_bad = _row_summary(out, nis_limit)
+    codes, cert = classify_codes(out[:, O_MU0], out[:, O_MU0_STD], out[:, O_MU], out[:, O_MU_STD],
+                                 out[:, O_INCONSISTENT], thresholds, hysteresis, limits, class_state)  # fmt: skip
+    if degraded:
+        codes[:] = UNKNOWN
+        cert[:] = UNSURE
+    return (judged, raised, nan_rows, first, last, faults, rejected, hard, first_hard, beyond, any_bad, all_bad, codes,
+            cert)  # fmt: skip
+
+
 class OnlineEstimator:
     """One axle's filter, advanced by batches of samples."""
 
@@ -227,6 +286,7 @@ class OnlineEstimator:
         self._r_row: np.ndarray | None = None  # measurement variances of a sample (_matrices)
         self._load_varies = False
         self._d_index: int | None = None  # of the residual ratio's state; -1: none (residual_ratio)
+        self._one_pass = None  # _one_pass's compiled entry point for this filter's types (process)
 
     @property
     def faults(self) -> int:
@@ -295,21 +355,89 @@ class OnlineEstimator:
         any fault is active the condition is ``unknown``. A filter that has lost the plant
         (median NIS beyond DIVERGENCE_NIS over DIVERGENCE_WINDOW) is started again from the
         latest measurements; a fault clearing on the roller encoder does the same, since its
-        angle has moved on unseen."""
+        angle has moved on unseen.
+
+        Most batches (a filter warm and with no fault active) go through one compiled call
+        (_one_pass); the others the general way, with the same result."""
         if len(batch["t"]) == 0:
             return np.empty((0, N_OUT))
-        roller_was_lost = "roller_encoder" in self.monitor.active
-        clean = self.monitor.check(batch)
+        t = np.asarray(batch["t"], float)
+        if self._in_one_pass(batch, t):
+            out, scanned = self._process_in_one_pass(batch, t)
+            if out is not None:
+                return out
+            clean = self.monitor.finish_scan(batch, t, *scanned)  # a flag raised: the general way on
+            self._take_monitor_events()
+        else:
+            roller_was_lost = "roller_encoder" in self.monitor.active
+            clean = self.monitor.check(batch)
+            self._take_monitor_events()
+            if roller_was_lost and "roller_encoder" not in self.monitor.active:
+                self.reinitialise("roller encoder back")
+        out = self._process(clean)
+        summary = _row_summary(out, DIVERGENCE_NIS)
+        codes, certainty = judge_row_codes(self.classifier, out, self.degraded)
+        self._conclude(t, out, summary, codes, certainty)
+        return out
+
+    def _take_monitor_events(self) -> None:
         for e in self.monitor.pop_events():
             self.events.append(FilterEvent(e.t, e.event, e.fault))
-        if roller_was_lost and "roller_encoder" not in self.monitor.active:
-            self.reinitialise("roller encoder back")
-        out = self._process(clean)
-        t = np.asarray(batch["t"], float)
-        summary = _row_summary(out, DIVERGENCE_NIS)
+
+    def _in_one_pass(self, batch: dict[str, np.ndarray], t: np.ndarray) -> bool:
+        """Whether _one_pass serves this batch: the filter has run and is warm (no restart of its
+        friction in the batch), no sensor fault is active (nothing is blanked unless the batch
+        raises one), and the columns have the pass's types (counts, if any, as int64)."""
+        if not (self._warm and not self.monitor.active and self.monitor.compiled and math.isfinite(self._last_t)):
+            return False
+        counts = batch.get("roller_count")
+        return t.ndim == 1 and (counts is None or (isinstance(counts, np.ndarray) and counts.dtype == np.int64))
+
+    def _process_in_one_pass(self, batch: dict[str, np.ndarray], t: np.ndarray):
+        """(outputs, None), or (None, the scan's (judged, raised, flags)) where it raised a flag."""
+        n = len(t)
+        columns = [_column(batch, name) for name in _ONE_PASS_COLUMNS]
+        for name, col in zip(_ONE_PASS_COLUMNS, columns, strict=True):
+            if (col is not _ABSENT or name in _VOLTAGE_COLUMNS) and col.shape != (n,):
+                raise ValueError(f"column {name!r}: {col.shape} values in a batch of {n} times")
+        counts = batch.get("roller_count")
+        if counts is None:
+            counts = _NO_COUNTS
+        elif counts.shape != (n,):
+            raise ValueError(f"column 'roller_count': {counts.shape} values in a batch of {n} times")
+        t = np.ascontiguousarray(t)
+        counts = np.ascontiguousarray(counts)
+        z, r, u = np.empty((n, N_CH)), np.empty((n, N_CH)), np.empty((n, 2))
+        out = np.empty((n, N_OUT))
+        flags = np.empty((n, 12), np.bool_)
+        f, mon, cl = self.filter, self.monitor, self.classifier
+        args = (t, *columns, counts, mon._state, mon.scan_settings(), flags, bool(self._counts), self._angle_per_count,
+                self._used, self._r_row, self._load_floor, self._load_rel, z, r, u, f.parts, float(f.period), f.clock,
+                f.last_row, f.block, out, DIVERGENCE_NIS, cl.thresholds, float(cl.settings.hysteresis), cl.limits,
+                cl._state, self.without_roller)  # fmt: skip
+        if self._one_pass is None:
+            self._one_pass = entry_point(_one_pass, args)
+        (judged, raised, nan_rows, first, last, faults, rejected, hard, first_hard, beyond, any_bad, all_bad, codes,
+         certainty) = self._one_pass(*args)  # fmt: skip
+        if raised:
+            return None, (judged, raised, flags)
+        if judged:
+            mon.finish_scan(batch, t, judged, 0, flags)  # its last ratio; nothing to blank
+        self.nan_samples += nan_rows
+        f.faults += faults
+        f.rejected += int(rejected)
+        self._last_t = t[-1]
+        self.samples += n
+        if last >= 0:
+            self._last_z = z[last].copy()
+        self._conclude(t, out, (hard, first_hard, beyond, any_bad, all_bad), codes, certainty)
+        return out, None
+
+    def _conclude(self, t: np.ndarray, out: np.ndarray, summary: tuple, codes: np.ndarray, certainty: np.ndarray):
+        """The watches and the latest estimate of a batch's outputs, with their codes per sample
+        (words only for the rows a caller reads: conditions, condition_at)."""
         self._watch_divergence(t, out, summary)
-        # codes per sample; words only for the rows a caller reads (conditions, condition_at)
-        self._codes, self._certainty_codes = judge_row_codes(self.classifier, out, self.degraded)
+        self._codes, self._certainty_codes = codes, certainty
         self._watch_consistency(t, out, summary)
         last = out[-1].tolist()  # Python floats at once: a numpy scalar a field costs more
         d = dict(zip(DERIVED_NAMES, last[: len(DERIVED_NAMES)], strict=True))
@@ -326,7 +454,6 @@ class OnlineEstimator:
             residual_ratio=self.residual_ratio(),
             **d,
         )
-        return out
 
     def _watch_consistency(self, t: np.ndarray, out: np.ndarray, summary: tuple) -> None:
         """An event when the innovations stop (or start again) to be explained by the model."""
