@@ -90,6 +90,7 @@ def soak(
     filter_rate: float | None = None,
     min_filter_rate: float | None = None,
     min_estimate_rate: float | None = None,
+    step_down_lag: float | None = None,
 ) -> dict:
     """processes : estimator processes, the axles split between them by vehicle (soak0, soak1 ...);
     one process has a core's worth of filter time, and 8 axles at 10 kHz need about that.
@@ -114,6 +115,8 @@ def soak(
         rate += ["--min-filter-rate", str(min_filter_rate)]
     if min_estimate_rate is not None:
         rate += ["--min-estimate-rate", str(min_estimate_rate)]
+    if step_down_lag is not None:
+        rate += ["--step-down-lag", str(step_down_lag)]
     ests = [subprocess.Popen([*cli, "estimate", "--connect", endpoint, *key, *rate, "--vehicle", f"soak{p}"],
                              stdout=log, stderr=log) for p in range(processes)]  # fmt: skip
     api = subprocess.Popen([*cli, "api", "--connect", endpoint, "--port", str(free_port()), "--db", str(db)],
@@ -445,6 +448,8 @@ def main() -> None:
                     help="the least rate the estimators' filters step down to when behind (0: never; default theirs)")
     ap.add_argument("--min-estimate-rate", type=float, metavar="HZ",
                     help="the estimate rate the estimators step down to first when behind (0: never; default theirs)")
+    ap.add_argument("--step-down-lag", type=float, metavar="S",
+                    help="s a pass may run behind before the estimators' work steps down (default theirs, 0.05)")
     ap.add_argument("--plot", metavar="FILE.png", help="latency and memory over the (last) run")
     ap.add_argument("--scaling-plot", metavar="FILE.png", help="cores, cost and p99 against the axles (several counts)")
     ap.add_argument("--json", metavar="FILE.json", help="also write the figures as JSON (one soak: an object)")
@@ -455,7 +460,8 @@ def main() -> None:
         print(f"soak: {axles} axles at 10 kHz, {processes} estimator processes, {args.minutes:g} min", flush=True)
         result = soak(axles, args.minutes * 60.0, args.batch, processes, live_sources=args.live_sources,
                       estimate_rate=args.estimate_rate, filter_rate=args.filter_rate,
-                      min_filter_rate=args.min_filter_rate, min_estimate_rate=args.min_estimate_rate)  # fmt: skip
+                      min_filter_rate=args.min_filter_rate, min_estimate_rate=args.min_estimate_rate,
+                      step_down_lag=args.step_down_lag)  # fmt: skip
         shown = {k: v for k, v in result.items() if not k.startswith("_")}
         results.append(shown)
         width = max(map(len, shown))

@@ -356,6 +356,32 @@ def test_the_ladder_is_there_only_where_it_can_step_and_steps_before_max_lag():
                 ap.parse_args([option, bad])
 
 
+def test_the_step_down_lag_sets_the_latency_the_ladder_defends_and_its_calm_with_it():
+    """--step-down-lag: the lag at a pass that takes the work down, and a calm of CALM_SHARE of it,
+    so that a ladder set to defend 15 ms neither steps up at 10 ms behind nor ignores 16 ms."""
+    from adhesion.estimators import EstimatorSettings
+    from services.estimator.backlog import CALM_FOR, CALM_LAG, CALM_SHARE, LOWER_LAG
+    from services.estimator.config import EstimatorServiceConfig
+    from services.estimator.service import build_parser, work_ladder
+
+    assert CALM_LAG == pytest.approx(0.02) and LOWER_LAG == EstimatorServiceConfig.step_down_lag == 0.05
+    args = build_parser().parse_args(["--step-down-lag", "0.015"])
+    cfg = EstimatorServiceConfig(estimator=EstimatorSettings(filter_rate=2000.0), step_down_lag=args.step_down_lag)
+    ladder = work_ladder(cfg)
+    assert ladder.lower_lag == 0.015
+    assert ladder.observe(0.0, 0.014) is None  # within it: no step down ...
+    assert ladder.observe(0.5, 0.016).estimate_rate == 25.0  # ... beyond it, one
+    calm = CALM_SHARE * 0.015
+    assert ladder.observe(1.0, 1.5 * calm) is None and ladder.observe(1.0 + 2 * CALM_FOR, 1.5 * calm) is None
+    assert ladder.observe(20.0, calm) is None and ladder.observe(20.0 + CALM_FOR, calm).estimate_rate == 100.0
+    # a quarter of max_lag still bounds it, the ladder going before the shedding
+    assert work_ladder(EstimatorServiceConfig(estimator=EstimatorSettings(filter_rate=2000.0), max_lag=0.04,
+                                              step_down_lag=0.05)).lower_lag == pytest.approx(0.01)  # fmt: skip
+    for bad in ("0", "-1", "nan", "soon"):
+        with pytest.raises(SystemExit):
+            build_parser().parse_args(["--step-down-lag", bad])
+
+
 def _hold_back(pid: int, begin: float, end: float, stopped: float = 0.09, running: float = 0.01) -> None:
     """The process stopped for ``stopped`` s of every ``stopped + running`` from ``begin`` to ``end``
     (monotonic clock): by default a tenth of the time, as on a machine with too much to do."""

@@ -122,10 +122,12 @@ def shed_detail(lag: float, max_lag: float) -> str:
     return f"{lag:.2f} s behind the source, over the {max_lag:g} s allowed (max_lag): shedding the oldest batches"
 
 
-# s behind the source beyond which an estimator takes the next rung down (five batches of 10
-# ms: a live estimator that keeps up is within 20 ms at its p99)
+# s behind the source beyond which an estimator takes the next rung down, by default (five
+# batches of 10 ms: a live estimator that keeps up is within 20 ms at its p99); the service's
+# step_down_lag sets it
 LOWER_LAG = 0.05
-CALM_LAG = 0.02  # s: a pass at most this far behind is calm
+CALM_SHARE = 0.4  # of that lag: a pass at most this far behind is calm ...
+CALM_LAG = CALM_SHARE * LOWER_LAG  # ... 0.02 s by default
 CALM_FOR = 5.0  # s of calm passes before the ladder steps back up one rung ...
 CALM_FOR_MAX = 80.0  # ... twice as long each time a step up had to be taken back, up to this
 SETTLE = 1.0  # s after a step down before another: the queue takes that long to tell
@@ -170,8 +172,8 @@ class WorkLadder:
     again soon after it went up, so that an estimator at its limit does not see-saw.
 
     rungs : work_rungs, the first the configured work.
-    lower_lag : s; LOWER_LAG, or a quarter of max_lag where that is less (the ladder goes
-        first, shedding after)."""
+    lower_lag : s; LOWER_LAG or the service's step_down_lag, or a quarter of max_lag where that
+        is less (the ladder goes first, shedding after). A pass within CALM_SHARE of it is calm."""
 
     rungs: list[Rung]
     lower_lag: float = LOWER_LAG
@@ -188,7 +190,7 @@ class WorkLadder:
     def observe(self, now: float, lag: float) -> Rung | None:
         """The rung to work on after a pass ``lag`` s behind (its most-behind axle) at clock
         ``now`` [s]; None: unchanged."""
-        if not lag <= CALM_LAG:  # NaN too: not known to be calm
+        if not lag <= CALM_SHARE * self.lower_lag:  # NaN too: not known to be calm
             self._calm_since = math.nan
             if lag > self.lower_lag and self.level + 1 < len(self.rungs) and now - self._lowered_at >= SETTLE:
                 if now - self._raised_at < 2.0 * self._wait:  # the step up did not hold

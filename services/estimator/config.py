@@ -8,7 +8,7 @@ from adhesion.detect import ConditionSettings
 from adhesion.estimators import EstimatorSettings
 from adhesion.readhesion import ReadhesionSettings
 from services.bus.auth import CommandKey
-from services.estimator.backlog import LOW_ESTIMATE_RATE
+from services.estimator.backlog import LOW_ESTIMATE_RATE, LOWER_LAG
 
 STATUS_PERIOD = 0.5  # s of sample time between status messages of an axle
 
@@ -30,6 +30,9 @@ class EstimatorServiceConfig:
     # never stepped down
     min_estimate_rate: float | None = LOW_ESTIMATE_RATE
     min_filter_rate: float | None = 1000.0
+    # s a pass may run behind its sources before the ladder lowers the work (a quarter of max_lag
+    # at most): the latency the ladder defends; the lower, the sooner the filter slows down
+    step_down_lag: float = LOWER_LAG
     # at its least work and still behind, serve fewer axles (backlog.Admission) rather than shed
     # every axle's stale batches; never with max_lag 0
     park_axles: bool = True

@@ -28,7 +28,7 @@ from adhesion.readhesion import ReadhesionController
 from services import bus
 from services.bus.auth import key_from
 from services.bus.sessions import Inbox, Outbox
-from services.estimator.backlog import LOWER_LAG, Admission, Pass, WorkLadder, ladder_detail, parking_detail, work_rungs
+from services.estimator.backlog import Admission, Pass, WorkLadder, ladder_detail, parking_detail, work_rungs
 from services.estimator.config import EstimatorServiceConfig
 from services.estimator.vehicle import VehicleWorker, warm_up_vehicle
 from services.estimator.worker import AxleWorker
@@ -348,12 +348,13 @@ def work_ladder(config: EstimatorServiceConfig) -> WorkLadder | None:
                        config.min_filter_rate)  # fmt: skip
     if len(rungs) == 1 or config.max_lag <= 0:  # max_lag 0: every batch at the configured work, however late
         return None
-    return WorkLadder(rungs, min(LOWER_LAG, 0.25 * config.max_lag))
+    return WorkLadder(rungs, min(config.step_down_lag, 0.25 * config.max_lag))
 
 
 _estimate_rate = bounded_number(0.1, 10_000.0, "a rate in Hz between 0.1 and 10000")
 _max_lag = bounded_number(0.0, 3600.0, "seconds between 0 (never shed) and 3600")
 _min_rate = bounded_number(0.0, 1.0e6, "a rate in Hz between 0 (never stepped down) and 1e6")
+_step_down_lag = bounded_number(0.001, 3600.0, "seconds between 0.001 and 3600")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -384,6 +385,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--min-filter-rate", type=_min_rate, default=EstimatorServiceConfig.min_filter_rate,
                     metavar="HZ", help="the least filter rate it then steps down to, halving, before it sheds "
                     "(default %(default)g; 0 or at least --filter-rate: never)")  # fmt: skip
+    ap.add_argument("--step-down-lag", type=_step_down_lag, default=EstimatorServiceConfig.step_down_lag, metavar="S",
+                    help="seconds a pass may run behind its sources before the work steps down a rung: the latency "
+                         "it defends, at the cost of a slower filter sooner (default %(default)g; a quarter of "
+                         "--max-lag at most)")  # fmt: skip
     ap.add_argument("--no-parking", action="store_true",
                     help="serve every axle however far behind, rather than park some (their sources holding their "
                          "drives' safe limits) once the least work is not enough to keep up")  # fmt: skip
@@ -424,7 +429,7 @@ def main(argv: list[str] | None = None) -> int:
                                  estimator=settings, vehicle_route=args.vehicle_route,
                                  estimate_rate=args.estimate_rate, max_lag=args.max_lag,
                                  min_estimate_rate=args.min_estimate_rate or None,
-                                 min_filter_rate=args.min_filter_rate or None,
+                                 min_filter_rate=args.min_filter_rate or None, step_down_lag=args.step_down_lag,
                                  park_axles=not args.no_parking)  # fmt: skip
     try:
         sample_patterns(cfg)
