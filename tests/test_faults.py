@@ -38,6 +38,15 @@ def feed(rec, online, inject=None, batch=0.01):
     return out
 
 
+def uneven_batches(rec, inject, seed: int, largest: int):
+    """The recording's samples (not its truth) in batches of 1 to ``largest`` rows, through ``inject``."""
+    sizes = np.random.default_rng(seed).integers(1, largest, 200)
+    edges = np.concatenate([[0], np.cumsum(sizes)])
+    edges = edges[edges < len(rec)].tolist() + [len(rec)]
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        yield inject({c: v[a:b] for c, v in rec.columns.items() if not c.startswith("true_")})
+
+
 def first_time(history, predicate):
     return next((t for t, latest, _ in history if predicate(latest)), math.nan)
 
@@ -209,22 +218,20 @@ def test_monitor_quiet_at_standstill_and_on_steady_counts():
     assert m.active["roller_encoder"] == pytest.approx(0.2 + FaultSettings().encoder_timeout, abs=2e-4)
 
 
-@pytest.mark.parametrize(
-    "inject",
-    [FaultInjector("encoder_loss", 1.0, 2.0), FaultInjector("frozen", 1.0, 1.3, column="u_alpha"),
-     FaultInjector("nan", 1.0, 1.02, column="i_beta"), FaultInjector("gain", 1.5, column="i_alpha", gain=1.5)],
-    ids=lambda f: f.kind,
-)  # fmt: skip
+# one of each kind, the counts made floats by a NaN too; the gain's runs to the end
+FAULTS = [FaultInjector("encoder_loss", 1.0, 1.6), FaultInjector("frozen", 1.0, 1.3, column="u_alpha"),
+          FaultInjector("nan", 1.0, 1.02, column="i_beta"), FaultInjector("nan", 1.0, 1.02, column="roller_count"),
+          FaultInjector("gain", 1.5, column="i_alpha", gain=1.5)]  # fmt: skip
+
+
+# NaN counts alone raise no fault (the encoder's clock restarts at each), so give no events to compare
+@pytest.mark.parametrize("inject", [f for f in FAULTS if f.column != "roller_count"], ids=lambda f: f.kind)
 def test_compiled_monitor_equals_the_reference(base_run, inject):
     """The compiled pass and the plain numpy rules see the same faults at the same samples,
     over batches of uneven size."""
     _, rec = base_run
     fast, plain = SignalMonitor(), SignalMonitor(compiled=False)
-    sizes = np.random.default_rng(5).integers(1, 400, 200)
-    edges = np.concatenate([[0], np.cumsum(sizes)])
-    edges = edges[edges < len(rec)].tolist() + [len(rec)]
-    for a, b in zip(edges[:-1], edges[1:], strict=True):
-        batch = inject({c: v[a:b] for c, v in rec.columns.items() if not c.startswith("true_")})
+    for batch in uneven_batches(rec, inject, seed=5, largest=400):
         out_fast, out_plain = fast.check(batch), plain.check(batch)
         for col in out_plain:
             np.testing.assert_array_equal(np.isnan(np.asarray(out_fast[col], float)),
@@ -236,12 +243,7 @@ def test_compiled_monitor_equals_the_reference(base_run, inject):
 
 
 @pytest.mark.parametrize("filter_rate", [None, 2000.0], ids=["every-sample", "2kHz"])
-@pytest.mark.parametrize(
-    "inject",
-    [FaultInjector("encoder_loss", 1.0, 1.6), FaultInjector("frozen", 1.0, 1.3, column="u_alpha"),
-     FaultInjector("nan", 1.0, 1.02, column="roller_count"), FaultInjector("gain", 1.5, column="i_alpha", gain=1.5)],
-    ids=lambda f: f.kind,
-)  # fmt: skip
+@pytest.mark.parametrize("inject", FAULTS, ids=lambda f: f"{f.kind}-{f.column}")
 def test_the_one_compiled_pass_of_a_batch_equals_the_general_way(base_run, inject, filter_rate):
     """OnlineEstimator.process takes a warm filter's batch with no fault active through one
     compiled call (online._one_pass): its outputs, condition codes, latest estimate, events and
@@ -251,12 +253,9 @@ def test_the_one_compiled_pass_of_a_batch_equals_the_general_way(base_run, injec
     settings = EstimatorSettings(filter_rate=filter_rate)
     one, general = OnlineEstimator(sc.rig, settings), OnlineEstimator(sc.rig, settings)
     general._in_one_pass = lambda batch, t: False
-    sizes = np.random.default_rng(7).integers(1, 300, 200)
-    edges = np.concatenate([[0], np.cumsum(sizes)])
-    edges = edges[edges < len(rec)].tolist() + [len(rec)]
-    in_one_pass = 0
-    for a, b in zip(edges[:-1], edges[1:], strict=True):
-        batch = inject({c: v[a:b] for c, v in rec.columns.items() if not c.startswith("true_")})
+    in_one_pass = batches = 0
+    for batch in uneven_batches(rec, inject, seed=7, largest=300):
+        batches += 1
         taken = one._in_one_pass(batch, np.asarray(batch["t"], float))
         assert not (taken and one.monitor.active)
         in_one_pass += taken
@@ -265,7 +264,7 @@ def test_the_one_compiled_pass_of_a_batch_equals_the_general_way(base_run, injec
         np.testing.assert_array_equal(one._certainty_codes, general._certainty_codes)
         assert one.latest == general.latest
         assert one.pop_events() == general.pop_events()
-    assert in_one_pass > len(edges) // 4  # outside the warm-up and the faults' spans (the gain's runs on)
+    assert in_one_pass > batches // 4  # outside the warm-up and the faults' spans (the gain's runs on)
     for name in ("nan_samples", "samples", "faults", "rejected", "reinitialisations"):
         assert getattr(one, name) == getattr(general, name), name
     assert one.monitor._last_ratio == general.monitor._last_ratio
