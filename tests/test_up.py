@@ -10,6 +10,8 @@ import time
 import urllib.error
 import urllib.request
 
+import pytest
+
 from services.bus.sessions import free_port
 
 
@@ -123,3 +125,18 @@ def test_up_shares_the_axles_between_estimators_by_key_expression():
     assert len(sources) == 5
     one, _ = _services(build_parser().parse_args(["--vehicle", "t7"]), "tcp/127.0.0.1:7447", "/k", ["/r0"])
     assert "--vehicle" in one[0].args and "--axles" not in one[0].args
+
+
+def test_up_passes_the_estimators_work_on_and_checks_it_before_starting(capsys):
+    from services.commands.up import _services, build_parser, main
+
+    args = build_parser().parse_args(["--filter-rate", "1000", "--estimate-rate", "25", "--step-down-lag", "0.03"])
+    estimators, _ = _services(args, "tcp/127.0.0.1:7447", "/k", ["/r0"])
+    command = estimators[0].args
+    for option, value in (("--filter-rate", "1000"), ("--estimate-rate", "25"), ("--step-down-lag", "0.03")):
+        assert command[command.index(option) + 1] == value
+    plain, _ = _services(build_parser().parse_args([]), "tcp/127.0.0.1:7447", "/k", ["/r0"])
+    assert "--filter-rate" not in plain[0].args  # the estimator's own default
+    with pytest.raises(SystemExit):
+        main(["--step-down-lag", "soon", "--duration", "1"])
+    assert "--step-down-lag" in capsys.readouterr().err

@@ -156,7 +156,20 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="estimate only: no torque limits, the drive on its own limits (no command path)",
     )
+    # the estimators' work, as `adhesion estimate` takes it (their own defaults where not given)
+    for option, what in (("--filter-rate", "the estimators' filter steps a second at most (0: every sample)"),
+                         ("--estimate-rate", "estimates published a second per axle"),
+                         ("--step-down-lag", "seconds a pass may run behind before the estimators' work steps down")):
+        ap.add_argument(option, metavar="N", help=f"{what} (default: adhesion estimate's)")  # fmt: skip
     return ap
+
+
+def _estimator_work(args) -> list[str]:
+    """The options of the estimators' work that were given to `up`, for `adhesion estimate`,
+    which checks them."""
+    given = (("--filter-rate", args.filter_rate), ("--estimate-rate", args.estimate_rate),
+             ("--step-down-lag", args.step_down_lag))  # fmt: skip
+    return [a for option, value in given if value is not None for a in (option, value)]
 
 
 def _services(args, endpoint: str, key_file: str, ready_files: list[str]) -> tuple[list[Service], list[Service]]:
@@ -177,7 +190,7 @@ def _services(args, endpoint: str, key_file: str, ready_files: list[str]) -> tup
         estimators.append(
             Service(
                 "estimator" if n == 1 else f"estimator {i + 1}",
-                ["estimate", *common, *signed, *control, *serve, "--ready-file", ready_file],
+                ["estimate", *common, *signed, *control, *serve, *_estimator_work(args), "--ready-file", ready_file],
             )
         )
     first = [
@@ -279,6 +292,9 @@ def main(argv: list[str] | None = None) -> int:
             ap.error("--vehicle-scenario: one estimator, 1 to 16 --trains, a --train-gap of 0 to 3600 s")
     if not 1 <= args.estimators <= max(1, args.axles):
         ap.error(f"--estimators: 1 to the number of axles ({args.axles}), got {args.estimators}")
+    from services.estimator.service import build_parser as estimate_parser  # its checks, before anything starts
+
+    estimate_parser().parse_args(_estimator_work(args))
     if args.web:
         from dashboard.webviewer import ViewerMissing, find_rerun
 
