@@ -201,7 +201,7 @@ class GaussianEstimate:
 
 
 @numba.njit(cache=True)
-def _tallies(out):
+def output_tallies(out):
     """(rows with a fault code, NaN counting, and the measurements the gate refused) of a run's
     outputs, in one pass: two numpy reductions over a column cost more than the pass."""
     faults = 0
@@ -382,7 +382,7 @@ class KalmanEstimator(GaussianEstimate):
         # filter's nested tuples of arrays on every call (15 us a batch, against 5 us); they are
         # the same by construction (float64 arrays of fixed ranks), and run() coerces the rest
         self._run_batch(*args)
-        faults, rejected = _tallies(out)
+        faults, rejected = output_tallies(out)
         self.faults += faults
         self.rejected += int(rejected)
 

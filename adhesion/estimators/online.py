@@ -32,10 +32,10 @@ from adhesion.estimators.filters import (
     TIME_TOLERANCE,
     EstimatorSettings,
     KalmanEstimator,
-    _tallies,
     entry_point,
     load_variance_terms,
     measurement_variances,
+    output_tallies,
 )
 from adhesion.estimators.model import CH_I_A, CH_I_B, CH_T_LOAD, CH_THETA_R, CH_U_A, CH_U_B, CH_W_M, CH_W_R, N_CH
 from adhesion.estimators.replay import hold_unknown_while_warm, judge_row_codes
@@ -130,16 +130,25 @@ def _put(z, c, col):
 
 
 @njit(cache=True, error_model="numpy")
-def _fill_matrices(i_a, i_b, w_m, u_a, u_b, w_r, t_load, counts, angle_per_count, r_row, checked, load_floor,
+def _fill_matrices(i_a, i_b, w_m, u_a, u_b, w_r, t_load, counts, angle_per_count, r_row, used, load_floor,
                    load_rel, z, r, u):  # fmt: skip
     """OnlineEstimator._matrices's pass: z, r, u of a batch from its columns (empty: not
     sampled, NaN), the roller angle from counts (empty: none) at the middle of their pulse, the
     load's variance from its value where load_floor is finite (filters.load_variance).
-    checked (N_CH): the used channels the batch has a column of. Returns (rows with a NaN on a
-    checked channel, the first and the last row whose currents, speed and voltages are all
+    used (N_CH): the channels the filter uses. Returns (rows with a NaN on a used channel the
+    batch has a column of, the first and the last row whose currents, speed and voltages are all
     finite, -1 if none). A batch arrives at every 10 ms of every axle; in numpy this was a
     dozen calls."""
     n = z.shape[0]
+    checked = np.zeros(N_CH, np.bool_)  # the used channels the batch has a column of
+    checked[CH_I_A] = used[CH_I_A] and i_a.shape[0] > 0
+    checked[CH_I_B] = used[CH_I_B] and i_b.shape[0] > 0
+    checked[CH_W_M] = used[CH_W_M] and w_m.shape[0] > 0
+    checked[CH_U_A] = used[CH_U_A] and u_a.shape[0] > 0
+    checked[CH_U_B] = used[CH_U_B] and u_b.shape[0] > 0
+    checked[CH_W_R] = used[CH_W_R] and w_r.shape[0] > 0
+    checked[CH_T_LOAD] = used[CH_T_LOAD] and t_load.shape[0] > 0
+    checked[CH_THETA_R] = used[CH_THETA_R] and counts.shape[0] > 0
     for k in range(n):
         for c in range(N_CH):
             z[k, c] = math.nan
@@ -230,19 +239,10 @@ def _one_pass(t, i_a, i_b, u_a, u_b, w_m, w_r, t_load, counts, scan_state, scan_
         empty = np.empty(0, np.int64)
         return judged, raised, 0, -1, -1, 0, 0.0, 0, -1, 0, False, False, empty, empty
     fill_counts = counts if use_counts else counts[:0]
-    checked = np.zeros(used.shape[0], np.bool_)  # the used channels the batch has a column of
-    checked[CH_I_A] = used[CH_I_A] and i_a.shape[0] > 0
-    checked[CH_I_B] = used[CH_I_B] and i_b.shape[0] > 0
-    checked[CH_W_M] = used[CH_W_M] and w_m.shape[0] > 0
-    checked[CH_U_A] = used[CH_U_A] and u_a.shape[0] > 0
-    checked[CH_U_B] = used[CH_U_B] and u_b.shape[0] > 0
-    checked[CH_W_R] = used[CH_W_R] and w_r.shape[0] > 0
-    checked[CH_T_LOAD] = used[CH_T_LOAD] and t_load.shape[0] > 0
-    checked[CH_THETA_R] = used[CH_THETA_R] and fill_counts.shape[0] > 0
     nan_rows, first, last = _fill_matrices(i_a, i_b, w_m, u_a, u_b, w_r, t_load, fill_counts, angle_per_count, r_row,
-                                           checked, load_floor, load_rel, z, r, u)  # fmt: skip
+                                           used, load_floor, load_rel, z, r, u)  # fmt: skip
     loops.run_batch(f, z, r, u, t, out, period, clock, last_row, block)
-    faults, rejected = _tallies(out)
+    faults, rejected = output_tallies(out)
     hard, first_hard, beyond, any_bad, all_bad = _row_summary(out, nis_limit)
     codes, cert = classify_codes(out[:, O_MU0], out[:, O_MU0_STD], out[:, O_MU], out[:, O_MU_STD],
                                  out[:, O_INCONSISTENT], thresholds, hysteresis, limits, class_state)  # fmt: skip
@@ -337,14 +337,12 @@ class OnlineEstimator:
         columns = [_column(batch, CHANNEL_COLUMN[c]) for c in _FILLED]
         counts = batch.get("roller_count") if self._counts else None
         counts = _ABSENT if counts is None else np.asarray(counts)
-        checked = np.zeros(N_CH, np.bool_)  # the used channels the batch has a column of
         for c, col in zip((*_FILLED, CH_THETA_R), (*columns, counts), strict=True):
             if len(col) != n and (len(col) or c in (CH_U_A, CH_U_B)):  # the voltages are the filter's inputs
                 raise ValueError(f"column {CHANNEL_COLUMN[c]!r}: {len(col)} values in a batch of {n} times")
-            checked[c] = self._used[c] and len(col) > 0
         z, r, u = np.empty((n, N_CH)), np.empty((n, N_CH)), np.empty((n, 2))
         counts_f = np.ascontiguousarray(counts, dtype=np.float64)  # NaN: untrusted counts
-        nan_rows, first, last = _fill_matrices(*columns, counts_f, self._angle_per_count, self._r_row, checked,
+        nan_rows, first, last = _fill_matrices(*columns, counts_f, self._angle_per_count, self._r_row, self._used,
                                                self._load_floor, self._load_rel, z, r, u)  # fmt: skip
         return z, r, u, nan_rows, first, last
 

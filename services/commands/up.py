@@ -156,19 +156,22 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="estimate only: no torque limits, the drive on its own limits (no command path)",
     )
-    # the estimators' work, as `adhesion estimate` takes it (their own defaults where not given)
-    for option, what in (("--filter-rate", "the estimators' filter steps a second at most (0: every sample)"),
-                         ("--estimate-rate", "estimates published a second per axle"),
-                         ("--step-down-lag", "seconds a pass may run behind before the estimators' work steps down")):
-        ap.add_argument(option, metavar="N", help=f"{what} (default: adhesion estimate's)")  # fmt: skip
+    for option, what in ESTIMATOR_WORK:
+        ap.add_argument(option, metavar="N", help=f"{what} (default: adhesion estimate's)")
     return ap
+
+
+# the estimators' work, as `adhesion estimate` takes it (their own defaults where not given)
+ESTIMATOR_WORK = (("--filter-rate", "the estimators' filter steps a second at most (0: every sample)"),
+                  ("--estimate-rate", "estimates published a second per axle"),
+                  ("--step-down-lag", "seconds a pass may run behind before the estimators' work steps down"),
+                  )  # fmt: skip
 
 
 def _estimator_work(args) -> list[str]:
     """The options of the estimators' work that were given to `up`, for `adhesion estimate`,
     which checks them."""
-    given = (("--filter-rate", args.filter_rate), ("--estimate-rate", args.estimate_rate),
-             ("--step-down-lag", args.step_down_lag))  # fmt: skip
+    given = ((option, getattr(args, option[2:].replace("-", "_"))) for option, _ in ESTIMATOR_WORK)
     return [a for option, value in given if value is not None for a in (option, value)]
 
 
