@@ -17,7 +17,8 @@ its own process. Reported, from what each part says it did:
 - CPU (in cores) of the estimators, the API and the sources, and the cost per axle.
 
 Run: python benchmarks/soak.py [--axles 8] [--minutes 2]   (CI runs 2 minutes, tests/test_soak.py)
-     python benchmarks/soak.py --axles 1 8 16 32 64 --minutes 1   (a table, in markdown at the end)
+     python benchmarks/soak.py --axles 1 8 16 32 64 --minutes 1   (a table, in markdown at the end, and
+     what each further axle cost between soaks with as many estimator processes)
 """
 
 from __future__ import annotations
@@ -380,7 +381,8 @@ def soak_figure(result: dict):
 
 def scaling_figure(results: list[dict]):
     """How the soaks scale with the axles: the cores each part takes against the machine's, the
-    estimators' cost per sample, and the p99 latency (log) against the 20 ms asked."""
+    estimators' cost per sample (all in, and of each further axle), and the p99 latency (log)
+    against the 20 ms asked."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -396,10 +398,16 @@ def scaling_figure(results: list[dict]):
     a.set_xlabel("axles at 10 kHz")
     a.set_ylabel("cores")
     a.legend(loc="lower right", fontsize=8)
-    b.plot(n, [r["estimator_us_per_sample"] for r in results], "o-")
+    b.plot(n, [r["estimator_us_per_sample"] for r in results], "o-", label="all in")
+    steps = marginal_costs(results)
+    if steps:  # drawn over the span each was measured on
+        for k, st in enumerate(steps):
+            b.plot([st["from_axles"], st["to_axles"]], [st["us_per_sample"]] * 2, "-", color="tab:orange", lw=2.5,
+                   label="each further axle" if k == 0 else None)  # fmt: skip
     b.set_xlabel("axles at 10 kHz")
-    b.set_ylabel("estimator cost [us a sample, all in]")
+    b.set_ylabel("estimator cost [us a sample]")
     b.set_ylim(bottom=0)
+    b.legend(fontsize=8)
     for key, label in (("estimate_p99_ms", "sample -> estimate"), ("command_p99_ms", "sample -> command")):
         c.semilogy(n, [r[key] for r in results], "o-", label=label)
     c.axhline(20.0, color="k", ls="--", lw=1, label="20 ms (issue 16)")
@@ -411,6 +419,36 @@ def scaling_figure(results: list[dict]):
     for ax in (a, b, c):
         ax.grid(alpha=0.3, which="both")
     return fig
+
+
+def marginal_costs(results: list[dict]) -> list[dict]:
+    """What each further axle cost, between consecutive soaks with as many estimator processes
+    and every axle served at the work configured (none parked, shed or stepped down): the
+    estimators' extra cores over the extra axles, in cores and in us a sample.
+
+    The cost of a sample "all in" falls as the axles grow, and so does this: an estimator wakes
+    at every batch period (10 ms) whatever its axles, and the first batch it takes runs on a
+    core that halted or ran something else meanwhile, at 2-2.5 times the cost of the next ones
+    (benchmarks/cold_core.py). The more axles a process serves, the more of its batches run
+    back to back.
+    """
+    rows = sorted((r for r in results
+                   if r["axles_served_end"] == r["axles"] and not r["work_lowered_events"] and not r["batches_shed"]),
+                  key=lambda r: r["axles"])  # fmt: skip
+    out = []
+    for lo, hi in zip(rows, rows[1:], strict=False):
+        if lo["estimator_processes"] != hi["estimator_processes"] or hi["axles"] <= lo["axles"]:
+            continue
+        cores = (hi["cpu_estimators_cores"] - lo["cpu_estimators_cores"]) / (hi["axles"] - lo["axles"])
+        out.append({"from_axles": lo["axles"], "to_axles": hi["axles"], "cores_per_axle": cores,
+                    "us_per_sample": 1e6 * cores / 1e4})  # fmt: skip
+    return out
+
+
+def describe_marginal(steps: list[dict]) -> str:
+    return "each further axle [us a sample]: " + ", ".join(
+        f"{s['from_axles']} -> {s['to_axles']}: {s['us_per_sample']:.2f}" for s in steps
+    )
 
 
 TABLE_COLUMNS = ("axles", "estimator_processes", "lag_behind_real_time_s", "batches_lost", "batches_shed",
@@ -452,7 +490,8 @@ def main() -> None:
                     help="s a pass may run behind before the estimators' work steps down (default theirs, 0.05)")
     ap.add_argument("--plot", metavar="FILE.png", help="latency and memory over the (last) run")
     ap.add_argument("--scaling-plot", metavar="FILE.png", help="cores, cost and p99 against the axles (several counts)")
-    ap.add_argument("--json", metavar="FILE.json", help="also write the figures as JSON (one soak: an object)")
+    ap.add_argument("--json", metavar="FILE.json",
+                    help="also write the figures as JSON (one soak: its object; several: soaks, each_further_axle)")
     args = ap.parse_args()
     results = []
     for axles in args.axles:
@@ -473,10 +512,14 @@ def main() -> None:
     if args.scaling_plot:
         scaling_figure(results).savefig(args.scaling_plot, dpi=110)
         print(f"plot: {args.scaling_plot}")
+    steps = marginal_costs(results)
     if args.json:
-        Path(args.json).write_text(json.dumps(results[0] if len(results) == 1 else results, indent=1))
+        written = results[0] if len(results) == 1 else {"soaks": results, "each_further_axle": steps}
+        Path(args.json).write_text(json.dumps(written, indent=1))
     if len(results) > 1:
         print(markdown(results))
+    if steps:
+        print(describe_marginal(steps))
 
 
 if __name__ == "__main__":

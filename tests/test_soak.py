@@ -30,3 +30,30 @@ def test_soak_8_axles_10khz_two_minutes(tmp_path, capsys):
     assert r["estimates_stored"] == r["estimates_published"] > 0
     assert r["commands_received"] > 0 and r["cpu_estimators_cores"] > 0
     assert (tmp_path / "soak.png").stat().st_size > 10_000
+
+
+def _soak_module():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("soak_benchmark", SOAK)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_each_further_axle_is_the_extra_cores_over_the_extra_axles():
+    soak = _soak_module()
+
+    def row(axles, processes, cores, **over):
+        return {"axles": axles, "estimator_processes": processes, "cpu_estimators_cores": cores,
+                "axles_served_end": axles, "work_lowered_events": 0, "batches_shed": 0} | over  # fmt: skip
+
+    rows = [row(8, 2, 0.6), row(1, 1, 0.13), row(16, 2, 1.0), row(4, 2, 0.36),
+            row(32, 2, 1.9, batches_shed=5),  # shed: not at the work configured
+            row(64, 2, 1.9, axles_served_end=40)]  # fmt: skip
+    steps = soak.marginal_costs(rows)
+    # 1 -> 4 adds a process: not a step; 16 -> 32 and 32 -> 64 left out with their soaks
+    assert [(s["from_axles"], s["to_axles"]) for s in steps] == [(4, 8), (8, 16)]
+    assert steps[0]["cores_per_axle"] == (0.6 - 0.36) / 4
+    assert abs(steps[1]["us_per_sample"] - 1e6 * 0.05 / 1e4) < 1e-9  # 0.05 cores an axle = 5 us a 10 kHz sample
+    assert "4 -> 8: 6.00" in soak.describe_marginal(steps)
