@@ -271,7 +271,7 @@ def test_the_one_compiled_pass_of_a_batch_equals_the_general_way(base_run, injec
     np.testing.assert_array_equal(one.filter.P, general.filter.P)
 
 
-def test_a_malformed_batch_in_the_one_compiled_pass_names_its_column_and_changes_nothing(base_run):
+def test_a_malformed_batch_names_its_column_either_way_and_changes_nothing(base_run):
     sc, rec = base_run
     one, general = OnlineEstimator(sc.rig), OnlineEstimator(sc.rig)
     general._in_one_pass = lambda batch, t: False
@@ -282,10 +282,13 @@ def test_a_malformed_batch_in_the_one_compiled_pass_names_its_column_and_changes
         general.process(batch)
     batch = {c: v[5000:5100] for c, v in columns.items()}
     assert one._in_one_pass(batch, batch["t"])
-    for name, short in (("i_beta", batch["i_beta"][:99]), ("roller_count", batch["roller_count"][:-1])):
-        with pytest.raises(ValueError, match=f"column '{name}': \\(99,\\) values in a batch of 100 times"):
-            one.process({**batch, name: short})
-    with pytest.raises(ValueError, match="column 'u_alpha'"):
-        one.process({c: v for c, v in batch.items() if c != "u_alpha"})
+    for est in (one, general):  # one check, one message, on either way
+        for name, short in (("i_beta", batch["i_beta"][:99]), ("roller_count", batch["roller_count"][:-1]),
+                            ("t_load", batch["t_load"][:99, None])):  # fmt: skip
+            shape = "\\(99,\\)" if short.ndim == 1 else "\\(99, 1\\)"
+            with pytest.raises(ValueError, match=f"column '{name}': {shape} values in a batch of 100 times"):
+                est.process({**batch, name: short})
+        with pytest.raises(ValueError, match="column 'u_alpha'"):
+            est.process({c: v for c, v in batch.items() if c != "u_alpha"})
     np.testing.assert_array_equal(one.process(batch), general.process(batch))
     assert one.latest == general.latest

@@ -123,6 +123,14 @@ def _column(batch: dict, name: str) -> np.ndarray:
     return _ABSENT if col is None else np.ascontiguousarray(col, dtype=np.float64)
 
 
+def _check_lengths(names, columns, n: int) -> None:
+    """Each column a batch has holds its ``n`` values; only the voltages, the filter's inputs,
+    may not be absent (_ABSENT). A ValueError names the column."""
+    for name, col in zip(names, columns, strict=True):
+        if (col is not _ABSENT or name in _VOLTAGE_COLUMNS) and col.shape != (n,):
+            raise ValueError(f"column {name!r}: {col.shape} values in a batch of {n} times")
+
+
 @njit(cache=True, error_model="numpy", inline="always")
 def _put(z, c, col):
     for k in range(col.shape[0]):
@@ -337,9 +345,7 @@ class OnlineEstimator:
         columns = [_column(batch, CHANNEL_COLUMN[c]) for c in _FILLED]
         counts = batch.get("roller_count") if self._counts else None
         counts = _ABSENT if counts is None else np.asarray(counts)
-        for c, col in zip((*_FILLED, CH_THETA_R), (*columns, counts), strict=True):
-            if len(col) != n and (len(col) or c in (CH_U_A, CH_U_B)):  # the voltages are the filter's inputs
-                raise ValueError(f"column {CHANNEL_COLUMN[c]!r}: {len(col)} values in a batch of {n} times")
+        _check_lengths([CHANNEL_COLUMN[c] for c in (*_FILLED, CH_THETA_R)], (*columns, counts), n)
         z, r, u = np.empty((n, N_CH)), np.empty((n, N_CH)), np.empty((n, 2))
         counts_f = np.ascontiguousarray(counts, dtype=np.float64)  # NaN: untrusted counts
         nan_rows, first, last = _fill_matrices(*columns, counts_f, self._angle_per_count, self._r_row, self._used,
@@ -395,14 +401,10 @@ class OnlineEstimator:
         """(outputs, None), or (None, the scan's (judged, raised, flags)) where it raised a flag."""
         n = len(t)
         columns = [_column(batch, name) for name in _ONE_PASS_COLUMNS]
-        for name, col in zip(_ONE_PASS_COLUMNS, columns, strict=True):
-            if (col is not _ABSENT or name in _VOLTAGE_COLUMNS) and col.shape != (n,):
-                raise ValueError(f"column {name!r}: {col.shape} values in a batch of {n} times")
         counts = batch.get("roller_count")
+        _check_lengths((*_ONE_PASS_COLUMNS, "roller_count"), (*columns, _ABSENT if counts is None else counts), n)
         if counts is None:
             counts = _NO_COUNTS
-        elif counts.shape != (n,):
-            raise ValueError(f"column 'roller_count': {counts.shape} values in a batch of {n} times")
         t = np.ascontiguousarray(t)
         counts = np.ascontiguousarray(counts)
         z, r, u = np.empty((n, N_CH)), np.empty((n, N_CH)), np.empty((n, 2))
