@@ -103,16 +103,19 @@ def warm_up(rig: Rig, settings: EstimatorSettings | None = None) -> None:
     est = OnlineEstimator(rig, settings)
     est.process({k: v[: n // 2] for k, v in batch.items()})
     # a batch of one sample too: its columns of the outputs are contiguous, another signature
+    later = {k: v[n // 2 + 1 :] for k, v in batch.items()}
     est.process({k: v[n // 2 : n // 2 + 1] for k, v in batch.items()})
-    est.process({k: v[n // 2 + 1 :] for k, v in batch.items()})
+    est.process(later)
     est.filter.restart_friction()  # as at the warm-up's end: its kernels called from Python
     est._warm = True  # as after it, so that the next batch takes the one compiled pass (_one_pass)
-    later = {k: v[n // 2 + 1 :] for k, v in batch.items()}
     est.process({**later, "t": later["t"] + n * 1e-4})
 
 
 # the channels _fill_matrices fills from columns, in its arguments' order (the roller angle comes from counts)
 _FILLED = (CH_I_A, CH_I_B, CH_W_M, CH_U_A, CH_U_B, CH_W_R, CH_T_LOAD)
+_FILLED_COLUMNS = tuple(CHANNEL_COLUMN[c] for c in _FILLED)  # their names in a batch (_one_pass's order too)
+_CHECKED_COLUMNS = (*_FILLED_COLUMNS, CHANNEL_COLUMN[CH_THETA_R])  # and the counts' (_check_lengths)
+_VOLTAGE_COLUMNS = (CHANNEL_COLUMN[CH_U_A], CHANNEL_COLUMN[CH_U_B])
 _ABSENT = np.empty(0)
 
 
@@ -221,14 +224,11 @@ def _row_summary(out, nis_limit):
     return hard, first_hard, beyond, any_bad, all_bad
 
 
-# the float columns of a batch that _one_pass takes, in its arguments' order (then the counts)
-_ONE_PASS_COLUMNS = ("i_alpha", "i_beta", "u_alpha", "u_beta", "omega_motor", "omega_roller", "t_load")
-_VOLTAGE_COLUMNS = ("u_alpha", "u_beta")
 _NO_COUNTS = np.empty(0, np.int64)
 
 
 @njit(cache=True, error_model="numpy")
-def _one_pass(t, i_a, i_b, u_a, u_b, w_m, w_r, t_load, counts, scan_state, scan_settings, flags, use_counts,
+def _one_pass(t, i_a, i_b, w_m, u_a, u_b, w_r, t_load, counts, scan_state, scan_settings, flags, use_counts,
               angle_per_count, used, r_row, load_floor, load_rel, z, r, u, f, period, clock, last_row, block, out,
               nis_limit, thresholds, hysteresis, limits, class_state, degraded):  # fmt: skip
     """OnlineEstimator.process's compiled work on a batch of a filter that has run before and is
@@ -342,10 +342,10 @@ class OnlineEstimator:
             floor, self._load_rel = load_variance_terms(self.rig)
             self._load_floor = floor if self._load_varies else math.nan  # NaN: the load's variance is r_row's
             self._angle_per_count = 2 * math.pi / self.rig.sensors.encoder_pulses_per_rev
-        columns = [_column(batch, CHANNEL_COLUMN[c]) for c in _FILLED]
+        columns = [_column(batch, name) for name in _FILLED_COLUMNS]
         counts = batch.get("roller_count") if self._counts else None
         counts = _ABSENT if counts is None else np.asarray(counts)
-        _check_lengths([CHANNEL_COLUMN[c] for c in (*_FILLED, CH_THETA_R)], (*columns, counts), n)
+        _check_lengths(_CHECKED_COLUMNS, (*columns, counts), n)
         z, r, u = np.empty((n, N_CH)), np.empty((n, N_CH)), np.empty((n, 2))
         counts_f = np.ascontiguousarray(counts, dtype=np.float64)  # NaN: untrusted counts
         nan_rows, first, last = _fill_matrices(*columns, counts_f, self._angle_per_count, self._r_row, self._used,
@@ -400,9 +400,9 @@ class OnlineEstimator:
     def _process_in_one_pass(self, batch: dict[str, np.ndarray], t: np.ndarray):
         """(outputs, None), or (None, the scan's (judged, raised, flags)) where it raised a flag."""
         n = len(t)
-        columns = [_column(batch, name) for name in _ONE_PASS_COLUMNS]
+        columns = [_column(batch, name) for name in _FILLED_COLUMNS]
         counts = batch.get("roller_count")
-        _check_lengths((*_ONE_PASS_COLUMNS, "roller_count"), (*columns, _ABSENT if counts is None else counts), n)
+        _check_lengths(_CHECKED_COLUMNS, (*columns, _ABSENT if counts is None else counts), n)
         if counts is None:
             counts = _NO_COUNTS
         t = np.ascontiguousarray(t)
