@@ -6,17 +6,21 @@ For one recording, over the scored samples (after 0.5 s, leaving out 0.5 s after
 friction step, where no estimator can know the new contact yet):
 
 - ``definite_share``: share of the scored time with a definite condition (certainty
-  ``definite``: not ``unknown``, nor a bound such as "low (uncertain)")
-- ``coverage``: of the definite time, the share in which the true mu0 lies within mu0 +- 2
-  sigma (goal >= 0.90)
+  ``definite``: one band, not a range such as "at_least_wet", nor ``unknown``)
+- ``coverage``: of the definite time, the share in which the true mu0 lies within the published
+  2-sigma interval [mu0_low, mu0_high] (goal >= 0.90)
 - ``wrong_definite``: of the definite time, the share whose condition word differs from the
   truth's (goal <= 0.05)
 - ``median_z``: the median |error| / sigma over the definite time (about 0.67 for a
   calibrated Gaussian)
 - ``rms_definite``: mu0 RMS over the definite time
-- ``uncertain_share``: share of the scored time with an uncertain word ("low": low or very low)
-- ``uncertain_wrong``: of that time, the share in which neither the true mu0 nor the true
-  friction at the slip velocity (the adhesion available) lies within low adhesion
+- ``uncertain_share``: share of the scored time with a word of a range of bands ("wet or dry")
+- ``uncertain_wrong``: of that time, the share whose range excludes the true band
+
+The interval-first measures (:func:`interval_score`) add how much the interval says
+(information), how often it misses the truth, and how often a word is said at all: a test of
+calibration must fail for an estimator that always says ``unknown`` as well as for one that is
+confidently wrong.
 - ``nis_window_p99``: the 99th percentile of the innovations' NIS averaged over 0.2 s (what a
   consistency monitor would see: about the number of measured channels when the model explains
   the data; a motor beyond its rig file's temperatures shows, a curve or a load off it does not)
@@ -148,15 +152,16 @@ def calibration(rec: Recording, est: Recording, scenario: Scenario, label: str =
     nan = math.nan
     nis_p99 = _nis_window_p99(est, scored, rec.rate)
     n_scored = max(1, int(scored.sum()))
-    wet_above = (settings or ConditionSettings()).wet_above
-    true_mu = np.asarray(rec["true_mu"], float) if "true_mu" in rec else truth
-    bound_wrong = (truth[uncertain] >= wet_above) & (true_mu[uncertain] >= wet_above)
+    from adhesion.detect import word_excludes
+
+    bound_wrong = word_excludes(words[uncertain], truth[uncertain], settings)
     u_share = float(uncertain.sum() / n_scored)
     u_wrong = float(np.mean(bound_wrong)) if uncertain.any() else nan
     if n_def == 0:
         return Calibration(label, family, 0.0, nan, nan, nan, nan, float(scored.sum() / rec.rate), nis_p99,
                            u_share, u_wrong)  # fmt: skip
-    covered = err[definite] <= 2.0 * sigma[definite]
+    low, high = published_interval(est)
+    covered = (truth[definite] >= low[definite]) & (truth[definite] <= high[definite])
     wrong = words[definite] != true_condition(truth[definite], settings)
     z = err[definite] / np.maximum(sigma[definite], 1e-12)
     return Calibration(
@@ -271,3 +276,120 @@ def run_suite(cases=MISMATCH_SUITE, estimator=None, progress=None):
         if progress is not None:
             progress(case.label)
     return results, pairs
+
+
+# --- interval-first measures: what the published interval of mu0 says, and whether it is right
+INFO_FLOOR, INFO_CEILING = 0.01, 1.0  # the range of mu0 an interval is clipped to before its width is scored
+MISS_TOLERANCE = 0.005  # the truth within [low - this, high + this] is inside
+EXCITED_CREEPAGE = 0.005  # |creepage| above this ...
+EXCITED_HOLD = 0.2  # s ... held this long: the contact works towards its peak
+
+
+def published_interval(est: Recording) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) of mu0's published 2-sigma interval: the columns mu0_low and mu0_high where the
+    estimate has them (high NaN or inf: nothing bounds it above), else the log-normal interval
+    mu0 e^(+-2 s) that a mu0_std of (e^(2 s) - 1) mu0 / 2 stands for (the form before them)."""
+    if "mu0_low" in est and "mu0_high" in est:
+        low = np.asarray(est["mu0_low"], float)
+        high = np.asarray(est["mu0_high"], float)
+        return low, np.where(np.isfinite(high), high, np.inf)
+    mu0 = np.asarray(est["mu0"], float)
+    high = mu0 + 2.0 * np.asarray(est["mu0_std"], float)
+    return mu0 * mu0 / high, high
+
+
+def information(low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """1 - ln(high / low) / ln(100) of intervals clipped to [0.01, 1]: 0 says nothing, 1 is exact
+    (NaN ends: the range's own)."""
+    lo = np.clip(np.nan_to_num(low, nan=INFO_FLOOR), INFO_FLOOR, INFO_CEILING)
+    hi = np.clip(np.nan_to_num(high, nan=INFO_CEILING, posinf=INFO_CEILING), INFO_FLOOR, INFO_CEILING)
+    return 1.0 - np.log(np.maximum(hi, lo) / lo) / math.log(INFO_CEILING / INFO_FLOOR)
+
+
+def excited(rec: Recording) -> np.ndarray:
+    """Samples where the contact is excited: |true creepage| beyond 0.5 % in a run of at least
+    0.2 s (slips included)."""
+    from adhesion.evaluate import runs_at_least
+
+    gamma = np.abs(np.asarray(rec["true_creepage"], float))
+    return runs_at_least(gamma > EXCITED_CREEPAGE, max(1, int(round(EXCITED_HOLD * rec.rate))))
+
+
+@dataclass
+class IntervalScore:
+    """What one recording's published interval and words say over its scored (settled) time."""
+
+    label: str
+    family: str
+    information: float  # mean over the scored time
+    information_excited: float  # mean over its excited part (NaN: none)
+    misses: float  # share of the scored time with the truth outside the interval
+    definite: float  # share with a one-band word
+    bounded: float  # share with a word of two or three bands (one-sided or between)
+    unknown: float
+    wrong_word: float  # share whose word excludes the true band
+    excited_s: float
+
+    def row(self) -> list:
+        return [self.label, self.family, self.information, self.information_excited, self.misses, self.definite,
+                self.bounded, self.unknown, self.wrong_word]  # fmt: skip
+
+
+INTERVAL_HEADER = ["recording", "family", "information", "information excited", "misses", "definite",
+                   "one-sided", "unknown", "wrong word"]  # fmt: skip
+
+
+def interval_score(rec: Recording, est: Recording, scenario: Scenario, label: str = "", family: str = "",
+                   settings: ConditionSettings | None = None) -> IntervalScore:  # fmt: skip
+    """The interval measures of an estimate recording (one row per sample) against its truth."""
+    from adhesion.detect import word_excludes
+
+    scored = scored_mask(rec, scenario)
+    low, high = published_interval(est)
+    truth = np.asarray(rec["true_mu0"], float)
+    info = information(low, high)
+    hot = scored & excited(rec)
+    inside = (truth >= np.nan_to_num(low, nan=0.0) - MISS_TOLERANCE) & (truth <= high + MISS_TOLERANCE)
+    words = np.asarray(est["condition"], dtype=object)
+    certainty = np.asarray(est["certainty"], dtype=object) if "certainty" in est else np.where(
+        words == "unknown", "unknown", "definite")  # fmt: skip
+    wrong = word_excludes(words, truth, settings)
+    n = max(1, int(scored.sum()))
+
+    def share(mask):
+        return float(np.sum(mask & scored) / n)
+
+    return IntervalScore(
+        label, family, float(np.mean(info[scored])) if scored.any() else math.nan,
+        float(np.mean(info[hot])) if hot.any() else math.nan, share(~inside),
+        share(certainty == "definite"), share(certainty == "uncertain"), share(words == "unknown"), share(wrong),
+        float(hot.sum() / rec.rate),
+    )  # fmt: skip
+
+
+# the thesis programmes on the plant of the rig file itself (scored with the mismatch suite)
+MODEL_PROGRAMMES: tuple[MismatchCase, ...] = tuple(
+    MismatchCase(f"{c} case {k}, model plant", "model", f"ch5_{c}", {"load": {"case": k}, "duration": 10.0})
+    for c in ("base", "water", "oil") for k in (0, 2, 4)
+) + (MismatchCase("ch4_5 programme, model plant", "model", "ch4_5_ukf", {}),)
+
+
+def run_interval_suite(cases=MISMATCH_SUITE + MODEL_PROGRAMMES, estimator=None, progress=None) -> list[IntervalScore]:
+    """Simulate each case, replay the UKF with the rig file, score its published interval and words."""
+    from adhesion.estimators import EstimatorSettings, estimate_recording
+    from adhesion.simulate import simulate
+
+    scores = []
+    for case in cases:
+        sc = case.load()
+        rec = simulate(sc)
+        est, _ = estimate_recording(rec, sc.rig, estimator or EstimatorSettings())
+        scores.append(interval_score(rec, est, sc, case.label, case.family))
+        if progress is not None:
+            progress(case.label)
+    return scores
+
+
+def loaded(score: IntervalScore) -> bool:
+    """A recording whose contact carries a load (not the generator disconnected: case 0)."""
+    return "case 0" not in score.label

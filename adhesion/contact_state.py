@@ -4,14 +4,14 @@ the rig without its roller encoder (adhesion.estimators.roller_speed) share.
 
 - **creepage** from the two speeds, its sigma from the ground speed's;
 - **adhesion used**, mu_used = F / N, with a sigma from the force's terms and the load's;
-- **mu0**, as the data allow (``../shared/reference/IDENTIFIABILITY.md``): while the wheel adheres
+- **mu0**, as the data allow (docs/identifiability.md): while the wheel adheres
   the contact carries at least mu_used and says no more (a lower bound; mu0 ``unknown``); once
   it slips (creepage beyond ``slip_creepage`` and three sigma) the friction is saturated, the
   force gives mu(w) at the slip velocity w, and mu0 = mu(w) / ((1 - D) e^(-B w) + D) over the
   admissible D and B: an interval, narrow at the onset of a slip (w small), wide in gross slip.
 
-The condition follows the mu0 interval: ``low`` or ``very_low`` only where the whole interval
-lies there, ``unknown`` where it spans bands. **Low adhesion**, what traction and braking meet,
+The condition follows the mu0 interval (adhesion.detect): the band or range of bands it lies in.
+**Low adhesion**, what traction and braking meet,
 is told apart: a wheel that slips and finds friction mu(w) (2 sigma) below a wet rail's.
 """
 
@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from adhesion.contact import polach_creep_force
-from adhesion.detect import ConditionSettings
+from adhesion.detect import ConditionClassifier, ConditionSettings
 from adhesion.params import Creep
 from adhesion.tables import check_fields, spec
 
@@ -47,15 +47,10 @@ class SlipFrictionSettings:
 
 
 def classify_interval(low: np.ndarray, high: np.ndarray, c: ConditionSettings) -> np.ndarray:
-    """The condition whose band holds the whole interval [low, high] (high NaN: no upper bound)."""
-    out = np.full(low.shape, "unknown", dtype=object)
-    bounded = np.isfinite(high)
-    out[bounded & (high < c.low_above)] = "very_low"
-    out[bounded & (high < c.wet_above) & (low >= c.low_above)] = "low"
-    out[bounded & (high < c.wet_above) & (low < c.low_above) & (high >= c.low_above)] = "low"  # low or very low
-    out[bounded & (low >= c.wet_above) & (high < c.dry_above)] = "wet"
-    out[np.isfinite(low) & (low >= c.dry_above)] = "dry"  # carries more than a wet rail can
-    return out
+    """The condition word of each interval [low, high] of mu0 (high NaN or inf: no upper bound)."""
+    low = np.atleast_1d(np.asarray(low, float))
+    high = np.broadcast_to(np.asarray(high, float), low.shape)
+    return ConditionClassifier(c).judge(low, high)[0]
 
 
 def contact_state(wheel_speed, ground_speed, ground_speed_std, force, force_scale, load, contacts: int,
@@ -87,9 +82,13 @@ def contact_state(wheel_speed, ground_speed, ground_speed_std, force, force_scal
     # friction at the slip: the force over the load, over the curve's shape there (near 1 past the peak)
     n_contact = load / contacts
     mu_abs = np.maximum(np.abs(mu_used), 1e-4)
-    shape = np.abs(polach_creep_force(gamma, mean, mu_abs, 1.0, n_contact, stiffness, creep.k_a, creep.k_s,
-                                      0.0)) / (mu_abs * n_contact)  # fmt: skip
-    shape = np.clip(shape, 0.5, 1.0)
+    # the shape is the curve's at mu(w), which is mu_used / shape: a fixed point, a few rounds
+    shape = np.ones_like(mu_abs)
+    for _ in range(4):
+        mu_w = mu_abs / shape
+        shape = np.abs(polach_creep_force(gamma, mean, mu_w, 1.0, n_contact, stiffness, creep.k_a, creep.k_s,
+                                          0.0)) / (mu_w * n_contact)  # fmt: skip
+        shape = np.clip(shape, 0.5, 1.0)
     # mu(w) / mu0 = (1 - D) e^(-B w) + D: largest with the least decay (B / factor, D high),
     # smallest with the most (B factor, D low)
     w_slip = np.abs(gamma) * mean

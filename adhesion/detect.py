@@ -1,15 +1,21 @@
-"""Contact condition from the estimated mu0, with hysteresis, and low-adhesion alarms.
+"""Contact condition from the published interval of mu0, and low-adhesion alarms.
 
-The condition is ``unknown`` while the uncertainty of mu0 is large: with little creepage the
-creep curve is nearly linear and does not depend on mu0 (the thesis's case 0), and mu0_std
-says so; unless the whole 2-sigma interval lies in one band (definite), or
-within low adhesion (low or very low: either way an alarm), which is known however wide it is
-(the word "low" then, its certainty "uncertain"); in gross slip the adhesion available at the
-slip may tell that bound when mu0 cannot. While the filter's innovations say the model no
-longer explains the data (inconsistent), the condition is unknown.
-Otherwise the estimate is compared with thresholds (defaults: the geometric means of
-neighbouring conditions of thesis Table 2-1), with a band of hysteresis so the word does not
-flicker at a boundary.
+The condition word says what the interval [mu0_low, mu0_high] excludes (interval-first): the
+band that holds the whole interval (definite); a range of two or three neighbouring bands where
+it spans thresholds ("at_least_wet": wet or dry, "low_or_very_low", "at_most_wet", ...), which
+still excludes the others; ``unknown`` only where nothing is excluded, or where there is no
+measurement, a sensor fault, or the filter's innovations say the model no longer explains the
+data (inconsistent). A lower bound alone (the adhesion in use, mu0 >= mu_used while the wheel
+adheres) gives the one-sided words. The thresholds are the geometric means of neighbouring
+conditions of thesis Table 2-1.
+
+Alarms follow the interval too: low adhesion begins where the word's bands all lie within low
+adhesion and ends where none does; in between (an interval across the wet threshold) the alarm
+holds, so the interval's own width is the hysteresis.
+
+The **tested friction** is the last interval narrow enough to name the contact (at most
+``tested_ratio`` between its ends): what the contact showed the last time it worked near its
+peak or slipped, kept with its time after the excitation is gone.
 """
 
 from __future__ import annotations
@@ -21,9 +27,17 @@ from numba import njit
 
 from adhesion.tables import FieldError, check_fields, spec
 
-CONDITIONS = ("dry", "wet", "low", "very_low", "unknown")
-DRY, WET, LOW, VERY_LOW, UNKNOWN = range(5)
-# how much a condition word claims: the band itself, a bound ("low": low or very low), nothing
+# the bands (codes 0..3, levels that grow as mu0 falls), unknown, then the words of a range of bands
+CONDITIONS = ("dry", "wet", "low", "very_low", "unknown", "at_least_wet", "at_least_low", "wet_or_low",
+              "low_or_very_low", "at_most_wet")  # fmt: skip
+DRY, WET, LOW, VERY_LOW, UNKNOWN, AT_LEAST_WET, AT_LEAST_LOW, WET_OR_LOW, LOW_OR_VERY_LOW, AT_MOST_WET = range(10)
+BANDS = CONDITIONS[:4]
+# the (first, last) band each word admits, in level order: dry 0 .. very low 3
+BAND_RANGE = np.array([(0, 0), (1, 1), (2, 2), (3, 3), (0, 3), (0, 1), (0, 2), (1, 2), (2, 3), (1, 3)], np.int64)
+_WORD_OF_RANGE = np.full((4, 4), UNKNOWN, np.int64)
+for _code, (_a, _b) in enumerate(BAND_RANGE):
+    _WORD_OF_RANGE[_a, _b] = _code
+# how much a condition word claims: one band, a range of bands, nothing
 CERTAINTIES = ("definite", "uncertain", "unknown")
 DEFINITE, UNCERTAIN, UNSURE = range(3)
 
@@ -33,26 +47,18 @@ class ConditionSettings:
     dry_above: float = spec(0.41, unit="-", gt=0.0)  # mu0 above: dry (between wet 0.30 and dry 0.55)
     wet_above: float = spec(0.134, unit="-", gt=0.0)  # mu0 above: wet (between low 0.06 and wet 0.30)
     low_above: float = spec(0.042, unit="-", gt=0.0)  # mu0 above: low (between very low 0.03 and low 0.06)
-    hysteresis: float = spec(0.1, unit="-", ge=0.0, lt=0.5)  # relative band around each threshold
-    unknown_std: float = spec(0.05, unit="-", gt=0.0)  # mu0_std above: unknown
-    known_std: float = spec(0.035, unit="-", gt=0.0)  # mu0_std below: known again
-    unknown_relative: float = spec(0.25, unit="-", gt=0.0)  # mu0_std / mu0 above: unknown (low friction: tight)
-    known_relative: float = spec(0.18, unit="-", gt=0.0)  # mu0_std / mu0 below: known again
-    low_adhesion: tuple[str, ...] = spec(("low", "very_low"), choices=CONDITIONS[:4])  # conditions that alarm
+    # the widest interval (high / low) that counts as a test of the contact (the tested friction)
+    tested_ratio: float = spec(2.0, unit="-", gt=1.0)
+    low_adhesion: tuple[str, ...] = spec(("low", "very_low"), choices=BANDS)  # bands that alarm
 
     def __post_init__(self):
         check_fields(self, "condition")
         if not self.dry_above > self.wet_above > self.low_above:
             raise FieldError("dry_above", "need dry_above > wet_above > low_above", "condition")
-        if not self.known_std <= self.unknown_std:
-            raise FieldError("known_std", "need known_std <= unknown_std", "condition")
-        if not self.known_relative <= self.unknown_relative:
-            raise FieldError("known_relative", "need known_relative <= unknown_relative", "condition")
 
 
 def band_codes(mu0, settings: ConditionSettings | None = None) -> np.ndarray:
-    """The band each mu0 lies in by the thresholds alone (no hysteresis, no sigma): indices of
-    CONDITIONS, DRY .. VERY_LOW."""
+    """The band each mu0 lies in by the thresholds alone: indices of CONDITIONS, DRY .. VERY_LOW."""
     s = settings or ConditionSettings()
     mu0 = np.asarray(mu0, float)
     return np.select([mu0 > s.dry_above, mu0 > s.wet_above, mu0 > s.low_above], [DRY, WET, LOW], VERY_LOW)
@@ -70,124 +76,80 @@ def _level(mu0, thresholds):
 
 
 @njit(cache=True)
-def classify_codes(mu0, mu0_std, mu, mu_std, inconsistent, thresholds, hysteresis, limits, state):
-    """Condition and certainty codes for a sequence of estimates.
+def interval_codes(low, high, inconsistent, t, thresholds, tested_ratio, state, tested):
+    """Condition and certainty codes of a sequence of published intervals [low, high] of mu0.
 
-    mu, mu_std : the friction at the operating slip velocity (the adhesion available there) and
-        its standard deviation; NaN where not known.
-    inconsistent : 1 where the filter's innovations say the model does not explain the data.
-    limits = (unknown_std, known_std, unknown_relative, known_relative).
-    state = [code, tight]: the code before the first sample and whether mu0_std was within the
-        known limits (hysteresis between them); updated in place.
-    Certainty: DEFINITE where mu0 is known to the thresholds' precision or its whole 2-sigma
-    interval (log-normal: mu0^2 / (mu0 + 2 sigma) .. mu0 + 2 sigma) lies in one band; UNCERTAIN
-    where only a bound is known: the interval lies within low adhesion (low or very low), or
-    the adhesion available at the operating slip, mu + 2 sigma_mu, lies below the wet threshold
-    (gross slip, where mu0 and the curve's shape are not told apart): the word is then "low",
-    meaning low or very low.
+    low NaN: no measurement (unknown); high NaN or inf: nothing bounds mu0 above. inconsistent:
+    1 where the filter's innovations say the model does not explain the data (unknown).
+    state = [tested low, tested high, tested t] before the first row, updated in place;
+    tested (n, 3) receives them after each row (NaN before any test): the last interval with
+    high / low <= tested_ratio and a consistent model.
     """
-    n = mu0.shape[0]
+    n = low.shape[0]
     codes = np.empty(n, dtype=np.int64)
     cert = np.empty(n, dtype=np.int64)
-    unknown_std, known_std, unknown_rel, known_rel = limits[0], limits[1], limits[2], limits[3]
-    code = int(state[0])
-    tight = state[1] != 0.0
     for k in range(n):
-        m = mu0[k]
-        s = mu0_std[k]
-        if not (np.isfinite(m) and np.isfinite(s)) or m <= 0.0 or inconsistent[k] > 0.0:
+        lo = low[k]
+        hi = high[k]
+        if not np.isfinite(lo) or inconsistent[k] > 0.0:
             code = UNKNOWN
-            tight = False
-            codes[k] = UNKNOWN
-            cert[k] = UNSURE
-            continue
-        if tight:
-            tight = not (s > unknown_std or s > unknown_rel * m)
         else:
-            tight = s < known_std and s < known_rel * m
-        # the 2-sigma interval of the log-normal sigma stands for (steps.linear_half_width):
-        # m e^(+-2 s_log), whose upper end is m + 2 s
-        upper = m + 2.0 * s
-        lo = _level(upper, thresholds)  # level codes grow as mu0 falls
-        hi = _level(m * m / upper, thresholds)
-        c = DEFINITE
-        if tight:
-            new = _level(m, thresholds)
-            if code == UNKNOWN or abs(new - code) > 1:
-                code = new  # a jump over a whole band is no flicker
-            elif new != code:
-                # the threshold between adjacent levels j and j + 1 is thresholds[j]
-                thr = thresholds[min(new, code)]
-                if new < code and m > thr * (1.0 + hysteresis):
-                    code = new
-                elif new > code and m < thr * (1.0 - hysteresis):
-                    code = new
-            if code >= LOW and lo != hi and lo >= LOW:
-                code = LOW  # precise, but at the boundary within low adhesion: low or very low
-                c = UNCERTAIN
-        elif lo == hi:
-            code = lo
-        elif lo >= LOW:
-            code = LOW
-            c = UNCERTAIN
-        elif np.isfinite(mu[k]) and np.isfinite(mu_std[k]) and 0.0 < mu[k] and (
-                mu[k] + 2.0 * mu_std[k] <= thresholds[1]):  # fmt: skip
-            code = LOW
-            c = UNCERTAIN
-        else:
-            code = UNKNOWN
-            c = UNSURE
+            last = _level(lo, thresholds)
+            first = _level(hi, thresholds) if np.isfinite(hi) else DRY
+            if first > last:  # an interval upside down (the bound of use above the filter's end)
+                first = last
+            code = _WORD_OF_RANGE[first, last]
+            if np.isfinite(hi) and lo > 0.0 and hi <= tested_ratio * lo:
+                state[0] = lo
+                state[1] = hi
+                state[2] = t[k]
         codes[k] = code
-        cert[k] = c
-    state[0] = code
-    state[1] = 1.0 if tight else 0.0
+        if code == UNKNOWN:
+            cert[k] = UNSURE
+        elif code <= VERY_LOW:
+            cert[k] = DEFINITE
+        else:
+            cert[k] = UNCERTAIN
+        tested[k, 0] = state[0]
+        tested[k, 1] = state[1]
+        tested[k, 2] = state[2]
     return codes, cert
 
 
 class ConditionClassifier:
-    """Streaming classifier: feed estimates in order, get condition words and their certainty."""
+    """Streaming classifier: feed intervals in order, get condition words, their certainty and
+    the tested friction."""
 
     def __init__(self, settings: ConditionSettings | None = None):
         self.settings = s = settings or ConditionSettings()
         self.thresholds = np.array([s.dry_above, s.wet_above, s.low_above])
-        self.limits = np.array([s.unknown_std, s.known_std, s.unknown_relative, s.known_relative])
-        self._state = np.array([float(UNKNOWN), 0.0])
+        self.tested_state = np.full(3, np.nan)
 
-    @property
-    def state(self) -> int:
-        """The code of the latest condition."""
-        return int(self._state[0])
+    def judge_codes(self, low, high, inconsistent=None, t=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(condition codes, certainty codes, tested (n, 3): low, high, t), one per interval."""
+        low = np.ascontiguousarray(low, dtype=float)
+        n = low.shape[0]
+        tested = np.empty((n, 3))
+        codes, cert = interval_codes(
+            low, np.ascontiguousarray(high, dtype=float),
+            np.zeros(n) if inconsistent is None else np.ascontiguousarray(inconsistent, dtype=float),
+            np.zeros(n) if t is None else np.ascontiguousarray(t, dtype=float),
+            self.thresholds, float(self.settings.tested_ratio), self.tested_state, tested,
+        )  # fmt: skip
+        return codes, cert, tested
 
-    def judge_codes(self, mu0, mu0_std, mu=None, mu_std=None, inconsistent=None) -> tuple[np.ndarray, np.ndarray]:
-        """(condition codes, certainty codes), one per estimate (see :func:`classify_codes`)."""
-        mu0 = np.asarray(mu0, float)
-        nan = np.full(mu0.shape, np.nan) if mu is None or mu_std is None else None  # only where one is missing
-        return classify_codes(
-            mu0,
-            np.asarray(mu0_std, float),
-            nan if mu is None else np.asarray(mu, float),
-            nan if mu_std is None else np.asarray(mu_std, float),
-            np.zeros(mu0.shape) if inconsistent is None else np.asarray(inconsistent, float),
-            self.thresholds,
-            self.settings.hysteresis,
-            self.limits,
-            self._state,
-        )
-
-    def judge(self, mu0, mu0_std, mu=None, mu_std=None, inconsistent=None) -> tuple[np.ndarray, np.ndarray]:
+    def judge(self, low, high, inconsistent=None, t=None) -> tuple[np.ndarray, np.ndarray]:
         """(condition words, certainty words: 'definite', 'uncertain', 'unknown')."""
-        codes, cert = self.judge_codes(mu0, mu0_std, mu, mu_std, inconsistent)
+        codes, cert, _ = self.judge_codes(low, high, inconsistent, t)
         return condition_words(codes), certainty_words(cert)
 
-    def codes(self, mu0, mu0_std) -> np.ndarray:
-        return self.judge_codes(mu0, mu0_std)[0]
 
-    def words(self, mu0, mu0_std) -> np.ndarray:
-        return condition_words(self.codes(mu0, mu0_std))
-
-
+# the certainty each word claims
+CERTAINTY_OF_WORD = {w: CERTAINTIES[DEFINITE if i <= VERY_LOW else UNSURE if i == UNKNOWN else UNCERTAIN]
+                     for i, w in enumerate(CONDITIONS)}  # fmt: skip
 _WORDS = np.array(CONDITIONS, dtype=object)
 _CERTAINTY_WORDS = np.array(CERTAINTIES, dtype=object)
+_CODE = {w: i for i, w in enumerate(CONDITIONS)}
 
 
 def condition_words(codes) -> np.ndarray:
@@ -200,14 +162,50 @@ def certainty_words(codes) -> np.ndarray:
     return _CERTAINTY_WORDS[codes]
 
 
-def classify(mu0, mu0_std, settings: ConditionSettings | None = None) -> np.ndarray:
-    """Condition words ('dry', 'wet', 'low', 'very_low', 'unknown') for arrays of estimates."""
-    return ConditionClassifier(settings).words(mu0, mu0_std)
+def classify(low, high, settings: ConditionSettings | None = None) -> np.ndarray:
+    """Condition words of intervals of mu0 [low, high] (high NaN: no upper bound)."""
+    return ConditionClassifier(settings).judge(low, high)[0]
 
 
-def shown(condition: str, certainty: str) -> str:
-    """The condition as a person reads it: 'low (uncertain)' where only a bound is known."""
-    return f"{condition} (uncertain)" if certainty == "uncertain" and condition != "unknown" else condition
+def bands_of(word: str) -> tuple[str, ...]:
+    """The bands a condition word admits ('at_least_wet': dry and wet; 'unknown': all four)."""
+    a, b = BAND_RANGE[_CODE[word]]
+    return BANDS[a : b + 1]
+
+
+def word_excludes(words, mu0, settings: ConditionSettings | None = None) -> np.ndarray:
+    """Whether each word excludes the band of the true mu0 beside it (a wrong word)."""
+    codes = np.array([_CODE[w] for w in np.asarray(words, dtype=object)], dtype=np.int64)
+    level = band_codes(mu0, settings)
+    rng = BAND_RANGE[codes]
+    return (level < rng[:, 0]) | (level > rng[:, 1])
+
+
+def is_low_adhesion(word: str, settings: ConditionSettings | None = None) -> bool:
+    """Every band the word admits is a low-adhesion one (an alarm's onset)."""
+    low = set((settings or ConditionSettings()).low_adhesion)
+    return word != "unknown" and set(bands_of(word)) <= low
+
+
+def is_clear_of_low_adhesion(word: str, settings: ConditionSettings | None = None) -> bool:
+    """No band the word admits is a low-adhesion one (an alarm's clearance)."""
+    low = set((settings or ConditionSettings()).low_adhesion)
+    return word != "unknown" and not (set(bands_of(word)) & low)
+
+
+def resolved(word: str) -> bool:
+    """Whether a word tells the re-adhesion controller enough to set its optimum: one band, or
+    a range wholly within low adhesion (the old rule of 'unknown' for the rest)."""
+    return word in BANDS or word == "low_or_very_low"
+
+
+_SHOWN = {"very_low": "very low", "at_least_wet": "wet or dry", "at_least_low": "low, wet or dry",
+          "wet_or_low": "wet or low", "low_or_very_low": "low or very low", "at_most_wet": "wet, low or very low"}
+
+
+def shown(condition: str, certainty: str = "") -> str:
+    """The condition as a person reads it: 'wet or dry' for at_least_wet."""
+    return _SHOWN.get(condition, condition)
 
 
 @dataclass(frozen=True)
@@ -218,16 +216,15 @@ class AlarmEvent:
 
 
 def low_adhesion_events(t, conditions, settings: ConditionSettings | None = None) -> list[AlarmEvent]:
-    """Onsets and clearances of low adhesion in a sequence of condition words."""
-    low = set((settings or ConditionSettings()).low_adhesion)
+    """Onsets and clearances of low adhesion in a sequence of condition words: an onset where
+    every band a word admits is low adhesion, a clearance where none is (between: held)."""
     events: list[AlarmEvent] = []
     active = False
     for tk, c in zip(t, conditions, strict=True):
-        is_low = c in low
-        if is_low and not active:
+        if not active and is_low_adhesion(str(c), settings):
             events.append(AlarmEvent("onset", float(tk), str(c)))
             active = True
-        elif not is_low and active and c != "unknown":
+        elif active and is_clear_of_low_adhesion(str(c), settings):
             events.append(AlarmEvent("clearance", float(tk), str(c)))
             active = False
     return events

@@ -18,8 +18,9 @@ as traction drives split it:
   needed to follow the roller in adhesion).
 
 Latency then delays only the set point. Without a usable estimate (none yet, stale, NaN,
-degraded, or a contact too little excited for the filter to know its friction: condition
-``unknown``) the command says so: no set point, the drive's own torque limit as ceiling, and
+degraded, or a contact too little excited for the filter to know its friction: an interval
+that spans bands beyond low adhesion, detect.resolved) the command says so: no set point, the
+drive's own torque limit as ceiling, and
 the slip loop works on its conservative fallback creepage (a conventional slip controller).
 A source whose commands stop does the same (services.sources.CommandGate): fail safe, never
 "no limit".
@@ -35,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from adhesion import slip
+from adhesion.detect import resolved
 from adhesion.estimators import EstimatorSettings
 from adhesion.estimators.online import Latest, OnlineEstimator
 from adhesion.estimators.steps import DERIVED_NAMES, O_MU0_STD
@@ -144,7 +146,7 @@ class ReadhesionController:
             self.status = "fallback: stale"
         elif e.degraded:
             self.status = "fallback: degraded"
-        elif e.condition == "unknown":
+        elif not resolved(e.condition):  # the interval spans the bands whose optima differ
             self.status = "fallback: unexcited"
         else:
             self.status = "estimate"

@@ -112,6 +112,8 @@ class AxleLogger:
     }
     ESTIMATE_SERIES = {"mu0": "mu0/estimate", "creepage": "creepage/estimate", "creep_force": "creep_force/estimate",
                        # a vehicle's axle: the adhesion it used; the car: its speed and 2 sigma about it
+                       # the published interval of mu0 (its ends: a band; the top absent where unbounded)
+                       "mu0_low": "mu0/interval_low", "mu0_high": "mu0/interval_high",
                        "mu_used": "mu0/adhesion_used", "speed": "speed/estimate", "speed_low": "speed/minus_2_sigma",
                        "speed_high": "speed/plus_2_sigma"}  # fmt: skip
 

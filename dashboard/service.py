@@ -116,7 +116,7 @@ class Dashboard:
         if msg.get("t") is None:
             return
         if kind == "alarm":
-            text = f"low adhesion {msg['event']}: {shown(msg['condition'], msg.get('certainty') or 'definite')}"
+            text = f"low adhesion {msg['event']}: {shown(msg['condition'])}"
             level = "WARN" if msg["event"] == "onset" else "INFO"
         else:
             text = f"{msg['event']}: {msg['detail']}"
@@ -138,7 +138,7 @@ class Dashboard:
         t = np.array([r["t"] for r in rows], float)
         cols = {k: np.array([np.nan if r[k] is None else r[k] for r in rows], float)
                 for k in ("mu0", "creepage", "creep_force")}  # fmt: skip
-        for k in ("mu_used", "speed", "speed_std"):  # a vehicle's
+        for k in ("mu0_low", "mu0_high", "mu_used", "speed", "speed_std"):  # the interval, the adhesion in use, a car's
             if any(r.get(k) is not None for r in rows):
                 cols[k] = np.array([np.nan if r.get(k) is None else r[k] for r in rows], float)
         if "speed" in cols and "speed_std" in cols:

@@ -47,7 +47,9 @@ class Server:
 
 def estimate(t, mu0=0.08, condition="low", axle="axle1", certainty="definite"):
     return bus.decode_message(bus.encode_message(
-        "estimate", "t1", axle, int(t * 100), t=t, mu0=mu0, mu0_std=0.004, mu=mu0, creepage=0.02 + t / 100,
+        "estimate", "t1", axle, int(t * 100), t=t, mu0=mu0, mu0_low=0.8 * mu0, mu0_high=1.25 * mu0, mu_used=0.7 * mu0,
+        mu_used_std=0.002, log_mu0_std=0.11, tested_low=0.8 * mu0, tested_high=1.25 * mu0, tested_age=2.0, mu=mu0,
+        creepage=0.02 + t / 100,
         creep_force=20.0, t_e=1.0, t_load=5.0, omega_roller=10.0, condition=condition, certainty=certainty,
         mu_std=0.003,
     ))  # fmt: skip
@@ -93,12 +95,15 @@ def test_rest_validation_sse_and_restart(tmp_path):
         alarm = {"v": 1, "kind": "alarm", "vehicle": "t1", "axle": "axle1", "seq": 0, "t": 0.5, "event": "onset",
                  "condition": "low"}  # fmt: skip
         hub.ingest("alarm", alarm)
-        hub.ingest("estimate", estimate(0.6, certainty="uncertain"))
+        hub.ingest("estimate", estimate(0.6, condition="low_or_very_low", certainty="uncertain"))
         th.join(timeout=5)
         assert any(line.startswith("event: alarm") for line in got)
-        # only a bound known: the friction says so, as a person reads it
+        # a range of bands: the friction says so, as a person reads it, with the interval and the
+        # adhesion in use, and the tested friction aged by the estimate's own age
         code, fr = s.get("/axles/axle1/friction")
-        assert (fr["condition"], fr["certainty"], fr["shown"]) == ("low", "uncertain", "low (uncertain)")
+        assert (fr["condition"], fr["certainty"], fr["shown"]) == ("low_or_very_low", "uncertain", "low or very low")
+        assert (fr["mu0_low"], fr["mu0_high"], fr["mu_used"]) == pytest.approx((0.064, 0.1, 0.056))
+        assert fr["tested_age_s"] >= 2.0 and fr["tested_low"] == pytest.approx(0.064)
         assert s.get("/alarms")[1][0]["event"] == "onset"
         time.sleep(0.1)
     # a restart keeps every estimate that was stored

@@ -155,15 +155,16 @@ def test_sequence_tracker_counts_gaps_duplicates_and_reordering():
 
 def test_messages_round_trip_and_never_carry_nan():
     payload = encode_message(
-        "estimate", "train-1", "axle1", 7, t=1.5, mu0=0.08, mu0_std=math.inf, mu=math.nan, creepage=0.01,
-        creep_force=20.0, t_e=1.0, t_load=5.0, omega_roller=10.0, condition="low",
+        "estimate", "train-1", "axle1", 7, t=1.5, mu0=0.08, mu0_low=0.05, mu0_high=math.inf, mu=math.nan,
+        creepage=0.01, creep_force=20.0, t_e=1.0, t_load=5.0, omega_roller=10.0, condition="at_least_low",
     )  # fmt: skip
     assert b"NaN" not in payload and b"Infinity" not in payload
     body = decode_message(payload, "estimate")
-    assert body["mu0"] == 0.08 and body["mu0_std"] is None and body["mu"] is None
+    assert body["mu0"] == 0.08 and body["mu0_high"] is None and body["mu"] is None
+    assert body["mu0_low"] == 0.05 and body["condition"] == "at_least_low"
     # what the condition claims, and the adhesion available at the slip with its sigma
     payload = encode_message(
-        "estimate", "train-1", "axle1", 8, t=1.6, mu0=0.06, mu0_std=0.03, mu=0.04, mu_std=0.004, creepage=0.3,
+        "estimate", "train-1", "axle1", 8, t=1.6, mu0=0.06, log_mu0_std=0.3, mu=0.04, mu_std=0.004, creepage=0.3,
         creep_force=12.0, t_e=1.0, t_load=5.0, omega_roller=10.0, condition="low", certainty="uncertain",
         inconsistent=False,
     )  # fmt: skip
@@ -265,8 +266,7 @@ def test_message_fields_are_the_published_ones():
         b'"status":"estimate","issuer":"estimator"}'
     )  # fmt: skip
     assert {k: tuple(v) for k, v in bus.MESSAGE_FIELDS.items()} == {
-        "estimate": ("t", "mu0", "mu0_std", "mu", "creepage", "creep_force", "t_e", "t_load", "omega_roller",
-                     "condition"),
+        "estimate": ("t", "mu0", "mu", "creepage", "creep_force", "t_e", "t_load", "omega_roller", "condition"),
         "command": ("t", "torque_limit", "status", "issuer"),
         "alarm": ("t", "event", "condition"),
         "status": ("t", "state"),
@@ -321,3 +321,9 @@ def test_batches_published_before_anyone_took_them_are_counted():
     tr = SequenceTracker()
     assert tr.accept(1788) and tr.lost == 1788  # a receiver that started late says what it missed
     assert tr.accept(1789) and tr.lost == 1788
+
+
+def test_the_codec_knows_the_words_the_classifier_says():
+    from adhesion.detect import CONDITIONS
+
+    assert bus.CONDITIONS == CONDITIONS

@@ -26,7 +26,8 @@ def synthetic(n=200_000, sigma=0.01, bias=0.0, seed=3):
     truth = np.full(n, 0.3)
     mu0 = truth + bias + sigma * rng.standard_normal(n)
     rec = Recording({"t": t, "true_mu0": truth}, {})
-    est = Recording({"t": t, "mu0": mu0, "mu0_std": np.full(n, sigma), "condition": np.array(["wet"] * n, object)}, {})
+    est = Recording({"t": t, "mu0": mu0, "mu0_std": np.full(n, sigma), "mu0_low": mu0 - 2 * sigma,
+                     "mu0_high": mu0 + 2 * sigma, "condition": np.array(["wet"] * n, object)}, {})  # fmt: skip
     return rec, est
 
 
@@ -40,6 +41,7 @@ def test_a_calibrated_gaussian_estimate_scores_as_the_normal_law_says():
     # an over-confident one: the same errors claimed four times too small
     rec, est = synthetic(sigma=0.01)
     est.columns["mu0_std"] = est["mu0_std"] / 4
+    est.columns["mu0_low"], est.columns["mu0_high"] = est["mu0"] - 2 * est["mu0_std"], est["mu0"] + 2 * est["mu0_std"]
     c = calibration(rec, est, sc)
     assert c.coverage == pytest.approx(2 * 0.5 * math.erf(0.5 / math.sqrt(2)) + 0.0, abs=0.01)  # P(|z| <= 0.5)
     assert c.median_z == pytest.approx(4 * 0.6745, abs=0.05)
@@ -134,3 +136,58 @@ def test_the_consistency_monitor_turns_another_motor_unknown(suite):
             assert inconsistent.mean() > 0.9
             words = np.asarray(est["condition"])[len(est) // 10 :]
             assert set(words[inconsistent == 1]) == {"unknown"}
+
+
+def _interval_recordings(n=50_000, seed=5):
+    """A recording of true mu0 0.3 (and creepage 1 %: excited) with room for an estimate."""
+    t = np.arange(n) * 1e-4
+    rec = Recording({"t": t, "true_mu0": np.full(n, 0.3), "true_creepage": np.full(n, 0.01)}, {})
+    return rec, t
+
+
+def test_the_interval_score_fails_a_mute_estimator_and_a_confidently_wrong_one():
+    from adhesion.calibration import interval_score
+
+    sc = load_scenario("ch5_base", {"duration": 5.0})
+    rec, t = _interval_recordings()
+    n = len(t)
+
+    def est(low, high, word, certainty):
+        return Recording({"t": t, "mu0_low": np.full(n, low), "mu0_high": np.full(n, high),
+                          "condition": np.array([word] * n, object),
+                          "certainty": np.array([certainty] * n, object)}, {})  # fmt: skip
+
+    honest = interval_score(rec, est(0.2, 0.35, "wet", "definite"), sc)
+    assert honest.misses == 0.0 and honest.wrong_word == 0.0 and honest.unknown == 0.0
+    assert honest.information == pytest.approx(1 - math.log(0.35 / 0.2) / math.log(100))
+    mute = interval_score(rec, est(0.0, np.nan, "unknown", "unknown"), sc)
+    assert mute.misses == 0.0 and mute.information == pytest.approx(0.0) and mute.unknown == 1.0
+    wrong = interval_score(rec, est(0.45, 0.6, "dry", "definite"), sc)
+    assert wrong.misses == 1.0 and wrong.wrong_word == 1.0
+    # the thresholds the suite is held to tell all three apart
+    ok = [s.misses <= 0.02 and s.wrong_word <= 0.01 and s.unknown <= 0.2 for s in (honest, mute, wrong)]
+    assert ok == [True, False, False]
+
+
+@pytest.fixture(scope="module")
+def intervals():
+    from adhesion.calibration import MODEL_PROGRAMMES, run_interval_suite
+
+    return run_interval_suite(MISMATCH_SUITE + MODEL_PROGRAMMES)
+
+
+def test_the_interval_says_what_it_knows_and_is_right(intervals):
+    """Interval-first on plants off the model and on the model: the truth inside the published
+    interval, no word that excludes the true band, and a word said (not unknown) for most of the
+    settled time of every loaded recording whose model is consistent with the data."""
+    for s in intervals:
+        assert s.wrong_word <= 0.01, s
+        consistent = s.family not in ("motor",) and "compliant" not in s.label
+        if consistent:
+            assert s.misses <= 0.02, s
+        if consistent and "case 0" not in s.label:
+            assert s.unknown <= 0.2, s  # a lower bound on what is said: a mute estimator fails here
+            assert s.information >= 0.6, s
+    # on the model plant the excited contact is narrowed to a factor of about 2 or better
+    model = [s for s in intervals if s.family == "model" and s.excited_s > 0 and "case 0" not in s.label]
+    assert np.median([s.information_excited for s in model]) >= 0.65

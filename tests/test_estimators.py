@@ -245,10 +245,14 @@ def test_case_0_is_unknown_not_wrong():
     # mostly unknown; where the speed steps do tell something, what is told is right: the word
     # is the truth's, and the truth lies within the 2 sigma it claims
     assert s.known_fraction < 0.10
-    known = np.asarray(est["condition"]) != "unknown"
+    known = np.asarray(est["certainty"]) == "definite"
     assert set(np.asarray(est["condition"])[known]) <= {"wet"}  # rig_base, mu0 0.28
-    covered = np.abs(est["mu0"][known] - rec["true_mu0"][known]) <= 2 * est["mu0_std"][known]
-    assert covered.mean() >= 0.9
+    inside = (est["mu0_low"] <= rec["true_mu0"]) & ~(est["mu0_high"] < rec["true_mu0"])  # high NaN: unbounded
+    assert inside[known].mean() >= 0.9 and inside[rec["t"] > 0.5].mean() >= 0.98
+    # every word said, one band or a range, admits the truth's band
+    from adhesion.detect import word_excludes
+
+    assert not word_excludes(est["condition"], rec["true_mu0"]).any()
     assert np.median(est["mu0_std"]) > 0.05
 
 

@@ -262,7 +262,7 @@ def test_the_one_compiled_pass_of_a_batch_equals_the_general_way(base_run, injec
         np.testing.assert_array_equal(one.process(batch), general.process(batch))
         np.testing.assert_array_equal(one._codes, general._codes)
         np.testing.assert_array_equal(one._certainty_codes, general._certainty_codes)
-        assert one.latest == general.latest
+        np.testing.assert_equal(vars(one.latest), vars(general.latest))  # NaN equal to NaN
         assert one.pop_events() == general.pop_events()
     assert in_one_pass > batches // 4  # outside the warm-up and the faults' spans (the gain's runs on)
     for name in ("nan_samples", "samples", "faults", "rejected", "reinitialisations"):
@@ -291,4 +291,4 @@ def test_a_malformed_batch_names_its_column_either_way_and_changes_nothing(base_
         with pytest.raises(ValueError, match="column 'u_alpha'"):
             est.process({c: v for c, v in batch.items() if c != "u_alpha"})
     np.testing.assert_array_equal(one.process(batch), general.process(batch))
-    assert one.latest == general.latest
+    np.testing.assert_equal(vars(one.latest), vars(general.latest))

@@ -9,39 +9,50 @@ import pytest
 from adhesion.detect import ConditionClassifier, shown
 from adhesion.estimators import EstimatorSettings, steps
 from adhesion.estimators.filters import KalmanEstimator
-from adhesion.estimators.model import F_FN_STD, F_MEMORY_RATE, F_SLOPE_STD, ix_w_m, ix_w_r
+from adhesion.estimators.model import F_FN_STD, F_MEMORY_RATE, F_SLOPE_STD, F_TORQUE_STD, ix_w_m, ix_w_r
 from adhesion.params import load_rig
 from adhesion.plant import creep_force_of, creepage_of, rolling_speed
 
 
-def judge(mu0, sd, mu=None, mu_sd=None, inconsistent=None):
-    words, cert = ConditionClassifier().judge(mu0, sd, mu, mu_sd, inconsistent)
+def judge(low, high, inconsistent=None):
+    words, cert = ConditionClassifier().judge(np.asarray(low, float), np.asarray(high, float), inconsistent)
     return list(zip(words, cert, strict=True))
 
 
-def test_a_precise_estimate_is_definite_and_a_bound_is_uncertain():
-    # precise: the band's word, definite
-    assert judge([0.30], [0.01]) == [("wet", "definite")]
-    # wide, but the whole 2-sigma interval 0.30 e^(+-0.3) = 0.22 .. 0.40 is wet: definite
-    assert judge([0.30], [0.045]) == [("wet", "definite")]
-    # wide and spanning low and very low (0.03 e^(+-1.33)): only the bound is known
-    assert judge([0.03], [0.02]) == [("low", "uncertain")]
-    # precise but at the boundary within low adhesion (0.043 +- 2 x 0.006 spans 0.042)
-    assert judge([0.043], [0.006]) == [("low", "uncertain")]
-    # spanning wet and dry: nothing
-    assert judge([0.25], [0.12]) == [("unknown", "unknown")]
-    assert shown("low", "uncertain") == "low (uncertain)" and shown("wet", "definite") == "wet"
-
-
-def test_in_gross_slip_the_available_adhesion_tells_the_bound():
-    # mu0 ambiguous (0.02 .. 0.4 at 2 sigma), but mu at the slip 0.05 +- 0.005: low adhesion where it runs
-    assert judge([0.09], [0.07], [0.05], [0.005]) == [("low", "uncertain")]
-    # the same mu0 with a high available adhesion: unknown
-    assert judge([0.09], [0.07], [0.2], [0.01]) == [("unknown", "unknown")]
+def test_the_word_says_what_the_interval_excludes():
+    # the whole interval in one band: that band, definite
+    assert judge([0.22], [0.40]) == [("wet", "definite")]
+    assert judge([0.045], [0.11]) == [("low", "definite")]
+    # across a threshold: the range of bands it admits, which excludes the rest
+    assert judge([0.02], [0.11]) == [("low_or_very_low", "uncertain")]
+    assert judge([0.14], [0.49]) == [("at_least_wet", "uncertain")]
+    assert judge([0.10], [0.20]) == [("wet_or_low", "uncertain")]
+    assert judge([0.03], [0.30]) == [("at_most_wet", "uncertain")]
+    # a lower bound alone (the adhesion in use): one-sided words, never a band it cannot prove
+    assert judge([0.2], [np.nan]) == [("at_least_wet", "uncertain")]
+    assert judge([0.45], [np.nan]) == [("dry", "definite")]
+    assert judge([0.05], [np.inf]) == [("at_least_low", "uncertain")]
+    # nothing excluded, or no measurement: unknown
+    assert judge([0.01], [np.nan]) == [("unknown", "unknown")]
+    assert judge([np.nan], [np.nan]) == [("unknown", "unknown")]
+    assert shown("at_least_wet") == "wet or dry" and shown("wet") == "wet"
 
 
 def test_an_inconsistent_filter_claims_nothing():
-    assert judge([0.30, 0.30], [0.01, 0.01], inconsistent=[0.0, 1.0]) == [("wet", "definite"), ("unknown", "unknown")]
+    assert judge([0.25, 0.25], [0.35, 0.35], inconsistent=[0.0, 1.0]) == [("wet", "definite"), ("unknown", "unknown")]
+
+
+def test_the_tested_friction_is_the_last_narrow_interval_with_its_time():
+    clf = ConditionClassifier()
+    low = np.array([0.05, 0.20, 0.21, 0.10, 0.10])
+    high = np.array([np.nan, 0.35, 0.30, np.nan, np.nan])  # tested at 1 s and 2 s, then at rest
+    _, _, tested = clf.judge_codes(low, high, None, np.arange(5.0))
+    assert np.isnan(tested[0]).all()
+    assert tested[1].tolist() == [0.20, 0.35, 1.0]
+    assert tested[4].tolist() == [0.21, 0.30, 2.0]  # kept with its time after the excitation
+    # and across batches
+    _, _, later = clf.judge_codes(np.array([0.1]), np.array([np.nan]), None, np.array([9.0]))
+    assert later[0].tolist() == [0.21, 0.30, 2.0]
 
 
 @pytest.fixture(scope="module")
@@ -66,10 +77,10 @@ def _state_at(f, creepage, mu0=0.3, speed_rad_s=60.0):
 
 def test_the_model_term_follows_the_curve_log_slope(filt):
     f = filt
-    fn, sc = f.fp[F_FN_STD], f.fp[F_SLOPE_STD]
+    fn, sc, st = f.fp[F_FN_STD], f.fp[F_SLOPE_STD], f.fp[F_TORQUE_STD]
     # near the origin the curve is linear (eta -> 1): mu0 is not told at all
     assert steps.model_variance(_state_at(f, 1e-4), f.fp, f.p) > 10.0 * fn**2
-    # at the creep curve's peak (eta = 0) only the normal force counts: sigma_FN^2
+    # at the creep curve's peak (eta = 0) the normal force and the torque scale count: fn^2 + st^2
     x = _state_at(f, 0.01)
     gammas = np.geomspace(1e-3, 0.2, 400)
     v = rolling_speed(x[ix_w_m(f.form)], x[ix_w_r(f.form)], f.p)
@@ -77,17 +88,53 @@ def test_the_model_term_follows_the_curve_log_slope(filt):
     peak = gammas[int(np.argmax(forces))]
     x = _state_at(f, peak)
     assert creepage_of(x[ix_w_m(f.form)], x[ix_w_r(f.form)], f.p) == pytest.approx(peak, rel=1e-6)
-    assert steps.model_variance(x, f.fp, f.p) == pytest.approx(fn**2, rel=0.05)
-    # at a creepage eta from the force's log-slope: (fn^2 + sc^2 eta^2) / (1 - eta)^2
+    assert steps.model_variance(x, f.fp, f.p) == pytest.approx(fn**2 + st**2, rel=0.05)
+    # at a creepage, eta from the force's log-slope: fn^2 + (st^2 + sc^2 eta^2) / (1 - eta)^2
     g0 = peak / 3
     eta = math.log(creep_force_of(g0 * 1.0001, v, 0.3, 0.35, f.p) / creep_force_of(g0, v, 0.3, 0.35, f.p)) / math.log(
         1.0001
     )
-    expected = (fn**2 + (sc * eta) ** 2) / (1 - eta) ** 2
+    expected = fn**2 + (st**2 + (sc * eta) ** 2) / (1 - eta) ** 2
     assert steps.model_variance(_state_at(f, g0), f.fp, f.p) == pytest.approx(expected, rel=0.03)
 
 
-def test_what_an_excitation_taught_is_forgotten_as_the_filter_forgets(filt):
+def _mu0_explaining(force, gamma, v, p, guess=0.3):
+    """The mu0 whose curve gives ``force`` at ``gamma`` (bisection in ln mu0, D 0.35)."""
+    lo, hi = math.log(1e-3), math.log(5.0)
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        if creep_force_of(gamma, v, math.exp(mid), 0.35, p) < force:
+            lo = mid
+        else:
+            hi = mid
+    return math.exp(0.5 * (lo + hi))
+
+
+@pytest.mark.parametrize("share", [0.3, 0.6, 0.9])
+def test_a_normal_force_error_moves_ln_mu0_by_itself_and_a_torque_error_by_it_over_one_minus_eta(filt, share):
+    """Perturb the curve: the ln mu0 that explains the same force with F_N 10 % off moves by 0.1
+    at every point of the curve (F_N and mu0 enter as a product, the slope given); with the
+    force e off (the torque scale) it moves by e / (1 - eta)."""
+    f = filt
+    x = _state_at(f, 0.001)
+    v = rolling_speed(x[ix_w_m(f.form)], x[ix_w_r(f.form)], f.p)
+    gammas = np.geomspace(1e-4, 0.2, 600)
+    forces = np.array([creep_force_of(g, v, 0.3, 0.35, f.p) for g in gammas])
+    gamma = float(gammas[np.argmin(np.abs(forces - share * forces.max()))])  # below the peak
+    force = creep_force_of(gamma, v, 0.3, 0.35, f.p)
+    eta = math.log(creep_force_of(gamma * 1.0001, v, 0.3, 0.35, f.p) / force) / math.log(1.0001)
+    from adhesion.plant import P_FN
+
+    p = f.p.copy()
+    p[P_FN] *= 1.1  # the slope (the creep stiffness, P_STIFF) given
+    moved = math.log(_mu0_explaining(force, gamma, v, p) / 0.3)
+    assert abs(moved) == pytest.approx(math.log(1.1), rel=0.05)
+    # to first order (a small error; the identity above holds for any)
+    torque = math.log(_mu0_explaining(1.005 * force, gamma, v, f.p) / 0.3)
+    assert torque == pytest.approx(math.log(1.005) / (1 - eta), rel=0.1)
+
+
+def test_what_an_excitation_taught_is_held_and_not_forgotten_twice(filt):
     f = filt
     mon = steps.new_monitor(f.fp)
     excited, rest = _state_at(f, 0.01), _state_at(f, 1e-4)
@@ -98,7 +145,9 @@ def test_what_an_excitation_taught_is_forgotten_as_the_filter_forgets(filt):
     assert mon[steps.MON_MODEL] == pytest.approx(taught)
     for _ in range(1000):  # 1 s at rest
         steps.watch(rest, f.P.copy(), z, soc, 0.0, 0, 0, 1e-3, f.fp, f.p, mon)
-    assert mon[steps.MON_MODEL] == pytest.approx(taught + f.fp[F_MEMORY_RATE] * 1.0, rel=1e-6)
+    # held: the filter's own variance grows by its random walk meanwhile, and the two are summed
+    assert f.fp[F_MEMORY_RATE] == 0.0
+    assert mon[steps.MON_MODEL] == pytest.approx(taught, rel=1e-9)
     # a restart forgets at once
     steps.watch(rest, f.P.copy(), z, soc, 0.0, 0, 3, 1e-3, f.fp, f.p, mon)
     assert mon[steps.MON_MODEL] == pytest.approx(steps.model_variance(rest, f.fp, f.p))

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from adhesion.contact import CreepModel
-from adhesion.detect import ConditionClassifier, ConditionSettings, classify, low_adhesion_events
+from adhesion.detect import ConditionSettings, classify, low_adhesion_events
 from adhesion.estimators import EstimatorSettings, estimate_recording
 from adhesion.estimators.kf import motor_matrices, run_kf
 from adhesion.evaluate import score
@@ -88,32 +88,24 @@ def test_identify_from_ukf_estimates(condition, case, true_mu0):
     assert fit.mu0 == pytest.approx(true_mu0, abs=0.02)
 
 
-def test_condition_words_and_hysteresis():
+def test_condition_words_of_intervals():
     s = ConditionSettings()
-    words = classify([0.55, 0.30, 0.06, 0.03, 0.30], [0.01, 0.01, 0.005, 0.002, 0.2], s)
-    assert list(words) == ["dry", "wet", "low", "very_low", "unknown"]
-    # hovering around the wet/low threshold (0.134) by less than the band does not flicker
-    clf = ConditionClassifier(s)
-    mu0 = 0.134 * (1 + 0.05 * np.sin(np.linspace(0, 20, 400))) + 0.02  # starts wet, dips to 0.147 .. 0.16
-    assert set(clf.words(mu0, np.full(400, 0.005))) == {"wet"}
-    codes = clf.words(np.full(10, 0.10), np.full(10, 0.005))  # well below: low
-    assert codes[-1] == "low"
-    # a tight absolute std is not enough at low friction: 0.10 +- 0.04 spans low and wet, unknown
-    assert classify([0.10], [0.04], s)[0] == "unknown"
-    # but however wide, an interval wholly in low adhesion is known to be that: 0.03 +- 0.02 lies
-    # within 0.008 .. 0.11, below wet, and says the milder "low" (not "very low") it is sure of
-    assert classify([0.03], [0.02], s)[0] == "low"
-    assert classify([0.30], [0.045], s)[0] == "wet"  # 0.22 .. 0.41: too wide for the thresholds, but all wet
-    assert classify([0.25], [0.12], s)[0] == "unknown"  # 0.13 .. 0.49 (log-normal 2 sigma): wet or dry
+    words = classify([0.45, 0.2, 0.05, 0.01, 0.2], [0.6, 0.3, 0.1, 0.03, 0.5], s)
+    assert list(words) == ["dry", "wet", "low", "very_low", "at_least_wet"]
+    # an interval that crosses the wet/low threshold (0.134) says both, not a flickering one of them
+    assert list(classify([0.12], [0.15], s)) == ["wet_or_low"]
     with pytest.raises(ParameterError):
         ConditionSettings(dry_above=0.1, wet_above=0.2)
 
 
 def test_low_adhesion_events():
-    t = np.arange(8) * 0.1
-    words = ["dry", "wet", "low", "low", "unknown", "very_low", "wet", "wet"]
+    t = np.arange(9) * 0.1
+    words = ["dry", "wet", "low", "wet_or_low", "unknown", "very_low", "at_least_wet", "wet", "low_or_very_low"]
     ev = low_adhesion_events(t, words)
-    assert [(e.kind, round(e.t, 1), e.condition) for e in ev] == [("onset", 0.2, "low"), ("clearance", 0.6, "wet")]
+    # an onset where every band the word admits is low adhesion, a clearance where none is; an
+    # interval across the threshold, or unknown, holds the alarm
+    assert [(e.kind, round(e.t, 1), e.condition) for e in ev] == [
+        ("onset", 0.2, "low"), ("clearance", 0.6, "at_least_wet"), ("onset", 0.8, "low_or_very_low")]
 
 
 @pytest.mark.parametrize("kind", ["kf", "ekf", "ukf"])

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from adhesion.calibration import MISMATCH_SUITE, calibration
+from adhesion.calibration import MISMATCH_SUITE, calibration, interval_score
 from adhesion.estimators import EstimatorSettings, estimate_recording
 from adhesion.estimators.roller_speed import (
     OUT_NAMES,
@@ -54,10 +54,13 @@ def test_the_load_tells_the_roller_speed_in_gross_slip(water4):
     assert np.mean(np.abs(w - w_true) <= 2 * est["omega_roller_std"][after]) > 0.95
     gamma_err = np.abs(est["creepage"] - rec["true_creepage"])[after]
     assert np.mean(gamma_err <= 2 * est["creepage_std"][after]) > 0.95
-    # gross slip fixes mu(w), not mu0: low adhesion, uncertain, with the truth inside the interval
+    # gross slip fixes mu(w), not mu0: a range of bands that holds the truth's, with the truth
+    # inside the interval
+    from adhesion.detect import word_excludes
+
     assert np.mean(est["wheel_slipping"][after]) > 0.99
-    assert np.mean(est["condition"][after] == "low") > 0.95
-    assert set(est["certainty"][after]) <= {"uncertain", "unknown"}
+    assert np.mean(est["condition"][after] != "unknown") > 0.95
+    assert not word_excludes(est["condition"][after], rec["true_mu0"][after]).any()
     mu0 = rec["true_mu0"][after]
     assert np.mean((est["mu0_low"][after] <= mu0) & (mu0 <= est["mu0_high"][after])) > 0.95
 
@@ -109,6 +112,11 @@ def test_the_mismatch_suite_without_the_roller_is_honest():
         if c.definite_share > 0:
             assert c.coverage >= 0.95 and c.wrong_definite <= 0.05, case.label
         assert not c.uncertain_share or c.uncertain_wrong <= 0.05, case.label
+        # and it says something: the adhesion in use bounds mu0 below while the wheel adheres, the
+        # slip bounds it on both sides (a mute estimator fails here)
+        said = interval_score(rec, est, sc, case.label, case.family)
+        assert said.unknown <= 0.05 and said.misses <= 0.02 and said.wrong_word == 0.0, said
+        assert said.information >= 0.5, said
         err = np.abs(est["omega_roller"] - rec["true_omega_roller"])[rec["t"] > 0.5]
         assert np.mean(err <= 2 * est["omega_roller_std"][rec["t"] > 0.5]) > 0.95, case.label
 

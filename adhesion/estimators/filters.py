@@ -48,6 +48,7 @@ from adhesion.estimators.model import (
     F_SLOPE_STD,
     F_STIFF,
     F_TL_MAX,
+    F_TORQUE_STD,
     FORMULATIONS,
     N_CH,
     N_F,
@@ -146,11 +147,15 @@ class EstimatorSettings:
     beta: float = spec(2.0, unit="-", ge=0.0)
     kappa: float = spec(0.0, unit="-")
     gate: float = spec(0.0, unit="-", ge=0.0)  # reject innovations beyond gate standard deviations (0: never)
-    # what the rig file does not know, carried into mu0_std (not into the filter's state): see
-    # steps.mu0_std_of and IDENTIFIABILITY.md. The creep force per creepage known to this
-    # (Polach's k_A 0.6..1 and k_S 0.2..0.4 of contaminants, F_N, the drive's torque constant):
+    # what the rig file does not know, carried into the interval of mu0 (not into the filter's
+    # state): see steps.model_variance and docs/identifiability.md. The creep force per creepage
+    # known to this (Polach's k_A 0.6..1 and k_S 0.2..0.4 of contaminants):
     model_slope_rel_std: float = spec(0.25, unit="-", ge=0.0, le=1.0)
     normal_force_rel_std: float = spec(0.1, unit="-", ge=0.0, le=1.0)  # the normal force not what was set
+    torque_scale_rel_std: float = spec(0.05, unit="-", ge=0.0, le=1.0)  # the drive's torque constant
+    # how fast what an excitation taught of the model term is forgotten beyond the filter's own
+    # random walk of ln mu0, which already forgets it (0: not counted twice)
+    model_memory_rate: float = spec(0.0, unit="1/s", ge=0.0)
     # the curve's shape in gross slip: the D a contaminant may have (thesis Table 2-1: 0.1..0.6;
     # None: the filter's own D) and B within [B / s, B s] (s = 1: B known)
     residual_ratio_range: tuple[float, float] | None = spec((0.1, 0.6), unit="-")
@@ -236,14 +241,16 @@ class KalmanEstimator(GaussianEstimate):
         fp[F_STIFF] = 1.0 if s.stiff_integration else 0.0
         fp[F_SLOPE_STD] = s.model_slope_rel_std
         fp[F_FN_STD] = s.normal_force_rel_std
+        fp[F_TORQUE_STD] = s.torque_scale_rel_std
         # no range: D as the filter has it (the spread term then comes from B alone)
         fp[F_D_LOW], fp[F_D_HIGH] = s.residual_ratio_range or (-1.0, -1.0)
         fp[F_B_SPREAD] = s.friction_decay_spread
         fp[F_NIS_WINDOW], fp[F_NIS_HIGH], fp[F_NIS_LOW] = s.nis_window, s.nis_high, s.nis_low
         fp[F_INFLATE] = s.inconsistent_inflation
         fp[F_RR_TORQUE] = s.rotor_resistance_torque_share * rig.motor.rated_torque
-        # the excitation memory forgets as the filter's random walk of ln mu0 does
-        fp[F_MEMORY_RATE] = s.log_mu0_rate if self.form == COMPACT else s.mu0_rate / s.mu0_initial**2
+        # the excitation memory: the filter's own variance of ln mu0 grows by its random walk
+        # after an excitation, and that is summed with this term, so the term itself is held
+        fp[F_MEMORY_RATE] = s.model_memory_rate
         self.fp = fp
         self.mon = steps.new_monitor(fp)
         kp = np.zeros(N_K)

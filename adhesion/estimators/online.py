@@ -22,8 +22,8 @@ from adhesion.detect import (
     ConditionClassifier,
     ConditionSettings,
     certainty_words,
-    classify_codes,
     condition_words,
+    interval_codes,
 )
 from adhesion.estimators import loops
 from adhesion.estimators.filters import (
@@ -44,10 +44,14 @@ from adhesion.estimators.steps import (
     N_OUT,
     O_FAULT,
     O_INCONSISTENT,
-    O_MU,
+    O_LOG_MU0_STD,
     O_MU0,
+    O_MU0_HIGH,
+    O_MU0_LOW,
     O_MU0_STD,
     O_MU_STD,
+    O_MU_USED,
+    O_MU_USED_STD,
     O_NIS,
     O_NIS_WINDOW,
 )
@@ -77,6 +81,14 @@ class Latest:
     mu0_std: float = math.inf
     mu: float = math.nan  # the friction at the operating slip velocity: the adhesion available there
     mu_std: float = math.inf
+    mu0_low: float = math.nan  # the published 2-sigma interval of mu0 (NaN: unknown) ...
+    mu0_high: float = math.nan  # ... and its upper end (NaN: nothing bounds it above)
+    log_mu0_std: float = math.nan  # the standard deviation of ln mu0 the interval is 2 sigma of
+    mu_used: float = math.nan  # the adhesion in use, |F| / F_N
+    mu_used_std: float = math.nan
+    tested_low: float = math.nan  # the tested friction: the last interval that named the contact ...
+    tested_high: float = math.nan
+    tested_t: float = math.nan  # ... and its sample time [s]
     creepage: float = math.nan
     creep_force: float = math.nan  # N
     t_e: float = math.nan  # N m
@@ -85,7 +97,7 @@ class Latest:
     omega_motor: float = math.nan  # rad/s
     residual_ratio: float = math.nan  # D of the friction law
     condition: str = "unknown"
-    certainty: str = "unknown"  # "definite", "uncertain" (the word is a bound: low = low or very low), "unknown"
+    certainty: str = "unknown"  # "definite" (one band), "uncertain" (a range of bands), "unknown"
     inconsistent: bool = False  # the innovations say the model does not explain the data
     nis_window: float = math.nan  # NIS per measured channel over the monitor's window (about 1: consistent)
     degraded: bool = False  # no roller speed, or a sensor fault: no definite condition
@@ -230,13 +242,14 @@ _NO_COUNTS = np.empty(0, np.int64)
 @njit(cache=True, error_model="numpy")
 def _one_pass(t, i_a, i_b, w_m, u_a, u_b, w_r, t_load, counts, scan_state, scan_settings, flags, use_counts,
               angle_per_count, used, r_row, load_floor, load_rel, z, r, u, f, period, clock, last_row, block, out,
-              nis_limit, thresholds, hysteresis, limits, class_state, degraded):  # fmt: skip
+              nis_limit, thresholds, tested_ratio, class_state, tested, degraded):  # fmt: skip
     """OnlineEstimator.process's compiled work on a batch of a filter that has run before and is
     warm, with no sensor fault active, in one call where it took seven, each with its Python: the
     sensor-fault scan (faults.scan_in_place), then, unless it raised a flag (returned at once:
     the caller blanks what the monitor distrusts and goes the general way), the measurement
     matrices (_fill_matrices), the filter (loops.run_batch), its tallies, the watches' summary
-    (_row_summary) and the condition codes (detect.classify_codes; UNKNOWN where ``degraded``).
+    (_row_summary) and the condition codes with the tested friction (detect.interval_codes, into
+    ``tested``; UNKNOWN where ``degraded``).
 
     Returns (the scan's judged windows, its raised flags, rows with a NaN on a used channel, the
     first and the last sound row, rows with a fault code, measurements refused, then the five of
@@ -252,11 +265,12 @@ def _one_pass(t, i_a, i_b, w_m, u_a, u_b, w_r, t_load, counts, scan_state, scan_
     loops.run_batch(f, z, r, u, t, out, period, clock, last_row, block)
     faults, rejected = output_tallies(out)
     hard, first_hard, beyond, any_bad, all_bad = _row_summary(out, nis_limit)
-    codes, cert = classify_codes(out[:, O_MU0], out[:, O_MU0_STD], out[:, O_MU], out[:, O_MU_STD],
-                                 out[:, O_INCONSISTENT], thresholds, hysteresis, limits, class_state)  # fmt: skip
+    codes, cert = interval_codes(out[:, O_MU0_LOW], out[:, O_MU0_HIGH], out[:, O_INCONSISTENT], t, thresholds,
+                                 tested_ratio, class_state, tested)  # fmt: skip
     if degraded:
         codes[:] = UNKNOWN
         cert[:] = UNSURE
+        tested[:] = np.nan
     return (judged, raised, nan_rows, first, last, faults, rejected, hard, first_hard, beyond, any_bad, all_bad, codes,
             cert)  # fmt: skip
 
@@ -380,8 +394,8 @@ class OnlineEstimator:
                 self.reinitialise("roller encoder back")
         out = self._process(clean)
         summary = _row_summary(out, DIVERGENCE_NIS)
-        codes, certainty = judge_row_codes(self.classifier, out, self.degraded)
-        self._conclude(t, out, summary, codes, certainty)
+        codes, certainty, tested = judge_row_codes(self.classifier, out, self.degraded, t)
+        self._conclude(t, out, summary, codes, certainty, tested)
         return out
 
     def _take_monitor_events(self) -> None:
@@ -410,11 +424,12 @@ class OnlineEstimator:
         z, r, u = np.empty((n, N_CH)), np.empty((n, N_CH)), np.empty((n, 2))
         out = np.empty((n, N_OUT))
         flags = np.empty((n, 12), np.bool_)
+        tested = np.empty((n, 3))
         f, mon, cl = self.filter, self.monitor, self.classifier
         args = (t, *columns, counts, mon._state, mon.scan_settings(), flags, bool(self._counts), self._angle_per_count,
                 self._used, self._r_row, self._load_floor, self._load_rel, z, r, u, f.parts, float(f.period), f.clock,
-                f.last_row, f.block, out, DIVERGENCE_NIS, cl.thresholds, float(cl.settings.hysteresis), cl.limits,
-                cl._state, self.without_roller)  # fmt: skip
+                f.last_row, f.block, out, DIVERGENCE_NIS, cl.thresholds, float(cl.settings.tested_ratio),
+                cl.tested_state, tested, self.without_roller)  # fmt: skip
         if self._one_pass is None:
             self._one_pass = entry_point(_one_pass, args)
         (judged, raised, nan_rows, first, last, faults, rejected, hard, first_hard, beyond, any_bad, all_bad, codes,
@@ -430,14 +445,15 @@ class OnlineEstimator:
         self.samples += n
         if last >= 0:
             self._last_z = z[last].copy()
-        self._conclude(t, out, (hard, first_hard, beyond, any_bad, all_bad), codes, certainty)
+        self._conclude(t, out, (hard, first_hard, beyond, any_bad, all_bad), codes, certainty, tested)
         return out, None
 
-    def _conclude(self, t: np.ndarray, out: np.ndarray, summary: tuple, codes: np.ndarray, certainty: np.ndarray):
+    def _conclude(self, t: np.ndarray, out: np.ndarray, summary: tuple, codes: np.ndarray, certainty: np.ndarray,
+                  tested: np.ndarray):
         """The watches and the latest estimate of a batch's outputs, with their codes per sample
         (words only for the rows a caller reads: conditions, condition_at)."""
         self._watch_divergence(t, out, summary)
-        self._codes, self._certainty_codes = codes, certainty
+        self._codes, self._certainty_codes, self._tested = codes, certainty, tested
         self._watch_consistency(t, out, summary)
         last = out[-1].tolist()  # Python floats at once: a numpy scalar a field costs more
         d = dict(zip(DERIVED_NAMES, last[: len(DERIVED_NAMES)], strict=True))
@@ -445,6 +461,14 @@ class OnlineEstimator:
             t=float(t[-1]),
             mu0_std=last[O_MU0_STD],
             mu_std=last[O_MU_STD],
+            mu0_low=last[O_MU0_LOW],
+            mu0_high=last[O_MU0_HIGH],
+            log_mu0_std=last[O_LOG_MU0_STD],
+            mu_used=last[O_MU_USED],
+            mu_used_std=last[O_MU_USED_STD],
+            tested_low=float(tested[-1, 0]),
+            tested_high=float(tested[-1, 1]),
+            tested_t=float(tested[-1, 2]),
             condition=CONDITIONS[self._codes[-1]],
             certainty=CERTAINTIES[self._certainty_codes[-1]],
             inconsistent=last[O_INCONSISTENT] == 1.0,
@@ -544,6 +568,11 @@ class OnlineEstimator:
     def condition_at(self, k: int) -> tuple[str, str]:
         """(condition, certainty) of sample k of the last batch."""
         return CONDITIONS[self._codes[k]], CERTAINTIES[self._certainty_codes[k]]
+
+    def tested_at(self, k: int) -> tuple[float, float, float]:
+        """The tested friction (low, high, its sample time; NaN: none yet) at sample k of the last batch."""
+        row = self._tested[k]
+        return float(row[0]), float(row[1]), float(row[2])
 
     def residual_ratio(self) -> float:
         """D of the filter's friction law (its estimate in the compact formulation)."""

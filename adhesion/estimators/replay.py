@@ -14,7 +14,6 @@ from adhesion.detect import (
     UNSURE,
     ConditionClassifier,
     ConditionSettings,
-    band_codes,
     certainty_words,
     condition_words,
 )
@@ -33,10 +32,13 @@ from adhesion.estimators.steps import (
     N_OUT,
     O_FAULT,
     O_INCONSISTENT,
-    O_MU,
-    O_MU0,
+    O_LOG_MU0_STD,
+    O_MU0_HIGH,
+    O_MU0_LOW,
     O_MU0_STD,
     O_MU_STD,
+    O_MU_USED,
+    O_MU_USED_STD,
     O_NIS,
     O_NIS_WINDOW,
     O_REJECTED,
@@ -175,7 +177,7 @@ def estimate_recording(
             np.asarray(rec["t_load"], float) if rec.measured("t_load") else None, rig,
             RollerSpeedSettings(load_resistance=load_resistance), RIG_SLIP_FRICTION, conditions)  # fmt: skip
         without["slipping"] = held_for(np.asarray(without["slipping"], bool), int(round(SLIP_HOLD / dt)))
-        apply_without_roller(ordered, without, every, settings.mu0_prior_std)
+        apply_without_roller(ordered, without, every, settings.mu0_prior_std, conditions)
     meta = dict(rec.metadata)
     meta.update(
         {
@@ -228,7 +230,8 @@ def recording_load_resistance(rec: Recording, settings: EstimatorSettings) -> fl
     return value
 
 
-def apply_without_roller(cols: dict, without: dict, every: int, prior_std: float) -> None:
+def apply_without_roller(cols: dict, without: dict, every: int, prior_std: float,
+                         conditions: ConditionSettings | None = None) -> None:
     """Estimate columns of z3 from adhesion_without_roller's: the roller's speed and the creepage
     with their sigmas; the creep force and mu from the motor's side (mu the adhesion used); mu0
     as its interval allows: where the wheel slips, the interval's middle
@@ -247,18 +250,15 @@ def apply_without_roller(cols: dict, without: dict, every: int, prior_std: float
     cols["mu_std"] = without["mu_used_std"][keep]
     cols["mu0"] = np.where(slipping, middle, cols["mu0"])
     cols["mu0_std"] = np.where(slipping, 0.5 * (high - middle), np.maximum(cols["mu0_std"], prior_std))
-    words = np.where(slipping, without["condition"][keep], "unknown").astype(object)
-    # definite where the whole interval lies in one band; "low" across low and very low is not
-    one_band = band_codes(low) == band_codes(high)
-    certainty = np.where(words == "unknown", "unknown", np.where(one_band, "definite", "uncertain")).astype(object)
-    # mu0 spans bands but the friction the slip found is below a wet rail's: low, uncertain
-    low_adhesion = np.asarray(without["low_adhesion"], bool)[keep] & (words == "unknown")
-    words[low_adhesion], certainty[low_adhesion] = "low", "uncertain"
-    cols["condition"], cols["certainty"] = words, certainty
+    cols["mu0_low"] = low
+    cols["mu0_high"] = np.where(slipping, high, np.nan)  # adhering: no upper bound
+    cols["mu_used"], cols["mu_used_std"] = np.abs(without["mu_used"][keep]), without["mu_used_std"][keep]
+    # the words of the interval: one-sided (the adhesion in use) while adhering, bounded in a slip
+    codes, certainty, tested = ConditionClassifier(conditions).judge_codes(low, cols["mu0_high"], None, cols["t"])
+    cols["condition"], cols["certainty"] = condition_words(codes), certainty_words(certainty)
+    cols["tested_low"], cols["tested_high"], cols["tested_t"] = tested[:, 0], tested[:, 1], tested[:, 2]
     cols["omega_roller_std"] = without["omega_roller_std"][keep]
     cols["creepage_std"] = without["creepage_std"][keep]
-    cols["mu0_low"] = low
-    cols["mu0_high"] = np.where(slipping, high, np.inf)  # adhering: no upper bound
     cols["wheel_slipping"] = slipping.astype(np.int64)
 
 
@@ -292,20 +292,33 @@ def hold_unknown_while_warm(out: np.ndarray, rows, prior_std: float) -> None:
     the filter says."""
     for col in (O_MU0_STD, O_MU_STD):
         out[rows, col] = np.maximum(out[rows, col], prior_std)
+    out[rows, O_MU0_LOW] = np.nan  # the word unknown, nothing bounded
+    out[rows, O_MU0_HIGH] = np.nan
 
 
 def _estimate_columns(t, out, every: int, classifier: ConditionClassifier, degraded: bool) -> dict[str, np.ndarray]:
-    """RECORDING.md's estimate columns in their order, then mu_std, certainty, omega_motor, the
-    innovations' health (nis, nis_window, inconsistent) and fault."""
+    """RECORDING.md's estimate columns in their order, then the interval of mu0 (mu0_low,
+    mu0_high, log_mu0_std), the adhesion in use (mu_used, mu_used_std), the tested friction
+    (tested_low, tested_high, tested_t), mu_std, certainty, the innovations' health (nis,
+    nis_window, inconsistent) and fault."""
     keep = slice(None, None, every)
     cols: dict[str, np.ndarray] = {"t": t[keep]}
     for i, name in enumerate(DERIVED_NAMES):
         cols[name] = out[keep, i]
     cols["mu0_std"] = out[keep, O_MU0_STD]
-    words, certainty = judge_rows(classifier, out, degraded)
-    cols["condition"] = words[keep]
+    codes, certainty, tested = judge_row_codes(classifier, out, degraded, t)
+    cols["condition"] = condition_words(codes)[keep]
+    for name, col in (("mu0_low", O_MU0_LOW), ("mu0_high", O_MU0_HIGH), ("log_mu0_std", O_LOG_MU0_STD),
+                      ("mu_used", O_MU_USED), ("mu_used_std", O_MU_USED_STD)):  # fmt: skip
+        cols[name] = out[keep, col]
+    cols["tested_low"], cols["tested_high"], cols["tested_t"] = (tested[keep, j] for j in range(3))
+    # the best single value: the interval's middle where both ends exist (the adhesion in use may
+    # have raised the low end above the filter's own mean), else the filter's mean
+    low, high = cols["mu0_low"], cols["mu0_high"]
+    both = (low > 0.0) & np.isfinite(high)
+    cols["mu0"] = np.where(both, np.sqrt(np.where(both, low * high, 1.0)), cols["mu0"])
     cols["mu_std"] = out[keep, O_MU_STD]
-    cols["certainty"] = certainty[keep]
+    cols["certainty"] = certainty_words(certainty)[keep]
     cols["nis"] = out[keep, O_NIS]
     cols["nis_window"] = out[keep, O_NIS_WINDOW]
     cols["inconsistent"] = np.nan_to_num(out[keep, O_INCONSISTENT]).astype(np.int64)
@@ -316,20 +329,20 @@ def _estimate_columns(t, out, every: int, classifier: ConditionClassifier, degra
     return ordered
 
 
-def judge_rows(classifier: ConditionClassifier, out: np.ndarray, degraded: bool) -> tuple[np.ndarray, np.ndarray]:
+def judge_rows(classifier: ConditionClassifier, out: np.ndarray, degraded: bool, t=None):
     """Condition and certainty words of filter output rows (replay and online alike)."""
-    codes, certainty = judge_row_codes(classifier, out, degraded)
+    codes, certainty, _ = judge_row_codes(classifier, out, degraded, t)
     return condition_words(codes), certainty_words(certainty)
 
 
-def judge_row_codes(classifier: ConditionClassifier, out: np.ndarray, degraded: bool) -> tuple[np.ndarray, np.ndarray]:
-    """judge_rows as codes (detect.CONDITIONS and CERTAINTIES indices): what a live filter keeps,
-    turning into words only the rows it publishes."""
-    codes, certainty = classifier.judge_codes(out[:, O_MU0], out[:, O_MU0_STD], out[:, O_MU], out[:, O_MU_STD],
-                                              out[:, O_INCONSISTENT])  # fmt: skip
+def judge_row_codes(classifier: ConditionClassifier, out: np.ndarray, degraded: bool, t=None):
+    """judge_rows as codes (detect.CONDITIONS and CERTAINTIES indices), with the tested friction
+    (n, 3): what a live filter keeps, turning into words only the rows it publishes."""
+    codes, certainty, tested = classifier.judge_codes(out[:, O_MU0_LOW], out[:, O_MU0_HIGH], out[:, O_INCONSISTENT], t)
     if degraded:
         # without the roller speed the creepage rests on the model alone (thesis 5.4: z3 drifts),
-        # so no definite condition is given; mu0 is still written, to show what it does
+        # so no condition is given; the interval is still written, to show what it does
         codes[:] = UNKNOWN
         certainty[:] = UNSURE
-    return codes, certainty
+        tested[:] = np.nan
+    return codes, certainty, tested

@@ -52,6 +52,7 @@ from adhesion.estimators.model import (
     F_RR_TORQUE,
     F_SLOPE_STD,
     F_TL_MAX,
+    F_TORQUE_STD,
     MAX_SUBSTEPS,
     N_CH,
     T_U_A,
@@ -80,6 +81,7 @@ from adhesion.estimators.model import (
 from adhesion.plant import (
     N_PARAMS,
     P_B,
+    P_FN,
     creep_force_of,
     creepage_of,
     electric_torque,
@@ -92,11 +94,15 @@ _LOG_RR_MIN = math.log(0.6)
 # filter constants vector
 K_ALPHA, K_BETA, K_KAPPA, K_GATE, N_K = range(5)
 # per-sample outputs of the batch loops: the derived quantities of model.derived, then the health
+# then the published interval of mu0 (mu0_low, mu0_high: NaN where nothing bounds it above), the
+# standard deviation of ln mu0 it is 2 sigma of, and the adhesion in use with its sigma
 OUTPUT_NAMES = ("mu0", "mu", "creepage", "creep_force", "t_e", "t_load", "omega_roller", "omega_motor",
-                "mu0_std", "mu_std", "nis", "nis_window", "inconsistent", "rejected", "fault")  # fmt: skip
+                "mu0_std", "mu_std", "nis", "nis_window", "inconsistent", "rejected", "fault",
+                "mu0_low", "mu0_high", "log_mu0_std", "mu_used", "mu_used_std")  # fmt: skip
 OUTPUT_INDEX = {name: i for i, name in enumerate(OUTPUT_NAMES)}
 (O_MU0, O_MU, O_CREEPAGE, O_CREEP_FORCE, O_T_E, O_T_LOAD, O_OMEGA_ROLLER, O_OMEGA_MOTOR,
- O_MU0_STD, O_MU_STD, O_NIS, O_NIS_WINDOW, O_INCONSISTENT, O_REJECTED, O_FAULT) = range(len(OUTPUT_NAMES))  # fmt: skip
+ O_MU0_STD, O_MU_STD, O_NIS, O_NIS_WINDOW, O_INCONSISTENT, O_REJECTED, O_FAULT,
+ O_MU0_LOW, O_MU0_HIGH, O_LOG_MU0_STD, O_MU_USED, O_MU_USED_STD) = range(len(OUTPUT_NAMES))  # fmt: skip
 N_OUT = len(OUTPUT_NAMES)
 N_DERIVED = O_MU0_STD  # the leading outputs that model.derived writes
 DERIVED_NAMES = OUTPUT_NAMES[:N_DERIVED]  # RECORDING.md's estimate quantities a state gives, in the outputs' order
@@ -603,16 +609,17 @@ def guard_state(x, P, fp):
 
 @njit(cache=True, error_model="numpy")
 def model_variance(x, fp, p):
-    """What the rig file's uncertain creep curve leaves of ln mu0 at this state, in quadrature:
-    the normal force known to a relative sigma_FN and the curve's slope (Polach's k_A and k_S,
-    the drive's torque constant) to sigma_C. The force is F = F_N mu0 f(c gamma / mu0), so with
-    eta = d ln F / d ln gamma, the curve's local log-slope, a relative error e of F_N moves the
-    mu0 that explains a measured force by e / (1 - eta) and one of the slope c by e eta / (1 - eta):
-    var = (sigma_FN^2 + sigma_C^2 eta^2) / (1 - eta)^2. Near the origin the curve is linear
-    (eta -> 1) and does not tell mu0 at all (unexcited: unknown); at the peak eta = 0 and only
-    F_N counts; past it (eta < 0) the force tells mu0 well. (For small departures delta from
-    the initial slope, 1 - eta = 2 delta: IDENTIFIABILITY.md's ln mu0 = const - ln(delta) / 2.)"""
-    if fp[F_SLOPE_STD] <= 0.0 and fp[F_FN_STD] <= 0.0:
+    """What the rig file's uncertain creep curve leaves of ln mu0 at this state, in quadrature.
+    The force per contact is F = F_N mu0 f(c gamma / (F_N mu0)): given the curve's slope c (the
+    creep stiffness, Polach's k_A and k_S of contaminants), F_N and mu0 enter only through their
+    product, so a relative error e of the normal force moves ln mu0 by e at every creepage. The
+    force itself comes from the drive's torque: a relative error e of its scale (the torque
+    constant) moves ln mu0 by e / (1 - eta), and one of the slope by e eta / (1 - eta), with
+    eta = d ln F / d ln gamma the curve's local log-slope:
+    var = sigma_FN^2 + (sigma_T^2 + sigma_C^2 eta^2) / (1 - eta)^2. Near the origin the curve
+    is linear (eta -> 1) and does not tell mu0 at all (unexcited); at the peak eta = 0; past it
+    (eta < 0) the force tells mu0 well."""
+    if fp[F_SLOPE_STD] <= 0.0 and fp[F_FN_STD] <= 0.0 and fp[F_TORQUE_STD] <= 0.0:
         return 0.0
     form = int(fp[F_FORM])
     w_m = x[ix_w_m(form)]
@@ -628,7 +635,7 @@ def model_variance(x, fp, p):
         if f > 0.0 and f_up > 0.0:
             eta = math.log(f_up / f) / math.log(_ETA_STEP)
     flat = max(1.0 - eta, 1e-3)
-    var = (fp[F_FN_STD] ** 2 + (fp[F_SLOPE_STD] * eta) ** 2) / (flat * flat)
+    var = fp[F_FN_STD] ** 2 + (fp[F_TORQUE_STD] ** 2 + (fp[F_SLOPE_STD] * eta) ** 2) / (flat * flat)
     return min(var, fp[F_MU_VAR_MAX])
 
 
@@ -670,15 +677,50 @@ def _own_log_variance(x, P, fp):
 
 
 @njit(cache=True, error_model="numpy")
-def mu0_std_of(x, P, fp, p, model_var):
-    """Standard deviation of mu0: the filter's own, with what the rig file cannot know added in
-    quadrature (in ln mu0): ``model_var``, the normal force and the curve's slope of
+def log_mu0_variance(x, P, fp, p, model_var):
+    """The variance of ln mu0: the filter's own, with what the rig file cannot know added in
+    quadrature: ``model_var``, the normal force, the torque scale and the curve's slope of
     :func:`model_variance` as the excitation memory keeps it (:func:`watch`); and in gross slip
-    the curve's shape (D, B), which leaves mu0 ambiguous where mu(w) is known."""
+    the curve's shape (D, B), which leaves mu0 ambiguous where mu(w) is known. At most the prior's."""
     var = _own_log_variance(x, P, fp) + model_var + _shape_variance(x, fp, p)
-    if var > fp[F_MU_VAR_MAX]:
-        var = fp[F_MU_VAR_MAX]
-    return mu0_of(x, fp) * linear_half_width(var)
+    return min(var, fp[F_MU_VAR_MAX])
+
+
+@njit(cache=True, error_model="numpy")
+def mu0_std_of(x, P, fp, p, model_var):
+    """mu0 times linear_half_width of :func:`log_mu0_variance`: mu0 + 2 of it is the interval's
+    upper end (what the re-adhesion controller's ceiling takes)."""
+    return mu0_of(x, fp) * linear_half_width(log_mu0_variance(x, P, fp, p, model_var))
+
+
+# an interval this near the prior's variance, or reaching mu0's range's top, is bounded above by
+# nothing the data said
+UNBOUNDED_VARIANCE_SHARE = 0.9
+
+
+@njit(cache=True, error_model="numpy")
+def write_interval(row, x, fp, p, log_var):
+    """The published interval of mu0 and the adhesion in use into ``row`` (after derived).
+
+    mu_used = |F| / F_N at a contact, its sigma from the torque scale and the normal force. While
+    the wheel adheres and as it slips, mu0 >= mu(w) >= mu_used (Polach's force never exceeds
+    mu(w) F_N), so the interval's low end is never below mu_used - 2 sigma; its high end is the
+    filter's mu0 e^(2 s), NaN where the variance is near the prior's or the end beyond mu0's range."""
+    mu_used = abs(row[O_CREEP_FORCE]) / p[P_FN]
+    used_std = mu_used * math.sqrt(fp[F_TORQUE_STD] ** 2 + fp[F_FN_STD] ** 2)
+    s = math.sqrt(max(log_var, 0.0))
+    mu0 = mu0_of(x, fp)
+    low = max(mu0 * math.exp(-2.0 * s), mu_used - 2.0 * used_std, 0.0)
+    high = mu0 * math.exp(2.0 * s)
+    if log_var >= UNBOUNDED_VARIANCE_SHARE * fp[F_MU_VAR_MAX] or high >= fp[F_MU_MAX]:
+        high = math.nan
+    elif high < low:
+        high = low  # the filter's end below what the force in use proves: the fact stands
+    row[O_MU0_LOW] = low
+    row[O_MU0_HIGH] = high
+    row[O_LOG_MU0_STD] = s
+    row[O_MU_USED] = mu_used
+    row[O_MU_USED_STD] = used_std
 
 
 @njit(cache=True, error_model="numpy")
@@ -763,10 +805,11 @@ def watch(x, P, z, soc, nis, rejected, fault, dt, fp, p, mon):
       the data tell it (BOUND_TOLD_VARIANCE) is inconsistent too: they push it beyond anything
       physical; that clears only once mu0 has been off the bound for F_NIS_WINDOW (MON_HOLD),
       so an estimate that grazes the bound is one inconsistency, not one per touch.
-    - The model term of mu0_std as the filter learnt it: min(memory + rate dt, the term now),
-      the memory growing as the filter's own random walk of ln mu0 does, so what an excitation
-      taught is forgotten as fast as the filter itself forgets it, not the moment it rests.
-      A restart forgets it at once."""
+    - The model term of the interval as the filter learnt it: min(memory + rate dt, the term
+      now). It is a bias of what the excitation taught, not a drift: the filter's own variance
+      of ln mu0 already grows by its random walk after the excitation and is summed with it, so
+      the memory grows only at F_MEMORY_RATE (default 0: forgetting is not counted twice). A
+      restart forgets it at once."""
     if fault == 1 or fault == 3:
         mon[MON_MODEL] = fp[F_MU_VAR_MAX]
     m = 0
@@ -1033,8 +1076,13 @@ def write_output(row, x, P, nis, rejected, fault, p, fp, scratch, mon):
     derived(x, p, fp, scratch)
     for j in range(N_DERIVED):
         row[j] = scratch[j]
-    row[O_MU0_STD] = mu0_std_of(x, P, fp, p, mon[MON_MODEL])
+    log_var = log_mu0_variance(x, P, fp, p, mon[MON_MODEL])
+    row[O_MU0_STD] = mu0_of(x, fp) * linear_half_width(log_var)
     row[O_MU_STD] = mu_std_of(x, P, fp, p, mon[MON_MODEL])
+    write_interval(row, x, fp, p, log_var)
+    if mon[MON_BAD] != 0.0:  # the model does not explain the data: its interval proves nothing
+        row[O_MU0_LOW] = math.nan
+        row[O_MU0_HIGH] = math.nan
     row[O_NIS] = nis
     row[O_NIS_WINDOW] = mon[MON_NIS]
     row[O_INCONSISTENT] = mon[MON_BAD]

@@ -30,14 +30,19 @@ The friction of every axle, as estimated from its traction motor's signals.
 - `GET /stream`: Server-Sent Events, event `estimate`, `alarm` or `event`, data the message as on the bus.
 - `WS /ws`: a WebSocket sending `{"event": "estimate" | "alarm" | "event", "data": {...}}`.
 
-An **estimate** message carries `t` [s, sample time], `mu0` and `mu0_std` [-], `mu` and `mu_std` [-,
-the friction at the slip velocity: the adhesion available there], `creepage` [-],
-`creep_force` [N], `t_e` and `t_load` [N m], `omega_roller` [rad/s], `condition` (dry, wet, low,
-very_low, unknown), `certainty` (definite; uncertain: the word is a bound, "low" meaning low or
-very low, shown "low (uncertain)"; unknown), `inconsistent` (the innovations say the model does
-not explain the data: condition unknown), `degraded` (a sensor fault or no roller speed: the condition is withheld),
-`faults` (active sensor faults) and `torque_limit` [N m, the re-adhesion limit in force; null:
-none or no control]. Values that are not numbers are `null`, never NaN.
+An **estimate** message is interval-first: `mu_used` and `mu_used_std` [-, the adhesion in use,
+|F| / F_N, a fact while the wheel works]; `mu0_low` and `mu0_high` [-, mu0's published 2-sigma
+interval; `mu0_low` never below what `mu_used` proves, `mu0_high` null where nothing bounds it
+above]; `mu0` [-, the interval's geometric middle, null where either end is]; `log_mu0_std` [-, the
+standard deviation of ln mu0]; `tested_low`, `tested_high` [-] and `tested_age` [s]: the last
+interval narrow enough to name the contact, and how long ago. Beside them `t` [s, sample time],
+`mu` and `mu_std` [-, the friction at the slip velocity], `creepage` [-], `creep_force` [N],
+`t_e` and `t_load` [N m], `omega_roller` [rad/s], `condition` (what the interval admits: dry,
+wet, low, very_low; a range at_least_wet, at_least_low, wet_or_low, low_or_very_low,
+at_most_wet; unknown only without a measurement, with a sensor fault or an inconsistent model),
+`certainty` (definite: one band; uncertain: a range; unknown), `inconsistent`, `degraded`,
+`faults` and `torque_limit` [N m; null: none or no control]. Values that are not numbers are
+`null`, never NaN.
 
 A browser opening `/stream` or `/ws` from a page of another origin is refused (403); at most
 `--max-streams` are served at once (503 past them).

@@ -2,26 +2,49 @@
 
 from __future__ import annotations
 
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
+
+WORDS = ("dry, wet, low, very_low: the whole interval of mu0 lies in that band; at_least_wet (wet or dry), "
+         "at_least_low, wet_or_low, low_or_very_low, at_most_wet: the interval spans those bands and excludes "
+         "the others; unknown: no measurement, a sensor fault, an inconsistent model, or nothing excluded")
+
+
+def _f(description: str, **kw):
+    return Field(description=description, **kw)
 
 
 class Friction(BaseModel):
+    """An axle's friction now, interval-first: what the data prove, and a word for what they exclude."""
+
     vehicle: str
     axle: str
-    t: float | None
-    mu0: float | None
-    mu0_std: float | None
-    mu: float | None  # the friction at the slip velocity: the adhesion available where the wheel works
-    mu_std: float | None
-    condition: str
-    certainty: str  # definite; uncertain: the word is a bound ("low" = low or very low); unknown
-    shown: str  # the condition as a person reads it: "low (uncertain)"
-    inconsistent: bool  # the innovations say the model does not explain the data: condition unknown
-    age_s: float
-    stale: bool
-    degraded: bool  # a sensor fault or no roller speed: the condition is withheld
-    faults: list[str]
-    torque_limit: float | None  # N m, the re-adhesion limit in force (None: no limit or no control)
+    t: float | None = _f("sample time of the estimate [s]")
+    mu_used: float | None = _f("the adhesion in use, |F| / F_N: the creep force over the normal force [-]; "
+                               "mu0 is at least this while the wheel adheres and as it slips")
+    mu_used_std: float | None = _f("standard deviation of mu_used from the torque scale and the normal force [-]")
+    mu0_low: float | None = _f("low end of mu0's published 2-sigma interval [-], never below what mu_used proves; "
+                               "null: nothing measured")
+    mu0_high: float | None = _f("high end of mu0's 2-sigma interval [-]; null: nothing bounds it above "
+                                "(the contact has not been tested)")
+    mu0: float | None = _f("the interval's geometric middle [-]; null where either end is")
+    log_mu0_std: float | None = _f("standard deviation of ln mu0 [-]: the interval is mu0 e^(+-2 log_mu0_std) "
+                                   "before mu_used raises its low end")
+    tested_low: float | None = _f("the tested friction: the last interval narrow enough to name the contact, "
+                                  "its low end [-] (null: never tested)")
+    tested_high: float | None = _f("the tested friction's high end [-]")
+    tested_age_s: float | None = _f("seconds since the contact was tested (sample time, plus the estimate's age)")
+    tested_distance_m: float | None = _f("metres run since the contact was tested (a vehicle's)")
+    mu: float | None = _f("friction at the slip velocity: the adhesion available where the wheel works [-]")
+    mu_std: float | None = _f("its standard deviation [-]")
+    condition: str = _f(WORDS)
+    certainty: str = _f("definite: one band; uncertain: a range of bands (the word says which); unknown")
+    shown: str = _f('the condition as a person reads it: "wet or dry" for at_least_wet')
+    inconsistent: bool = _f("the innovations say the model does not explain the data: condition unknown")
+    age_s: float = _f("seconds since the API received the estimate")
+    stale: bool = _f("older than the API's stale limit: the condition is reported unknown")
+    degraded: bool = _f("a sensor fault or no roller speed: the condition is withheld")
+    faults: list[str] = _f("active sensor faults")
+    torque_limit: float | None = _f("the re-adhesion limit in force [N m] (null: no limit or no control)")
 
 
 class AxleSummary(BaseModel):
@@ -34,18 +57,27 @@ class AxleSummary(BaseModel):
 
 
 class EstimateRow(BaseModel):
-    t: float | None
-    mu0: float | None
-    mu0_std: float | None
-    mu: float | None
-    creepage: float | None
-    creep_force: float | None
-    t_e: float | None
-    t_load: float | None
-    omega_roller: float | None
-    condition: str | None
+    """One stored estimate (the units and meanings of Friction's fields of the same names)."""
+
+    t: float | None = _f("sample time [s]")
+    mu0: float | None = _f("middle of mu0's interval [-]")
+    mu: float | None = _f("friction at the slip velocity [-]")
+    creepage: float | None = _f("creepage [-]")
+    creep_force: float | None = _f("creep force at one contact [N]")
+    t_e: float | None = _f("electric torque [N m]")
+    t_load: float | None = _f("load torque [N m]")
+    omega_roller: float | None = _f("roller speed [rad/s]")
+    condition: str | None = _f(WORDS)
     mu_std: float | None = None
     certainty: str | None = None
+    log_mu0_std: float | None = _f("standard deviation of ln mu0 [-]", default=None)
+    mu0_low: float | None = _f("low end of mu0's 2-sigma interval [-]", default=None)
+    mu0_high: float | None = _f("high end of mu0's 2-sigma interval [-] (null: unbounded)", default=None)
+    mu_used: float | None = _f("the adhesion in use, |F| / F_N [-]", default=None)
+    mu_used_std: float | None = _f("its standard deviation [-]", default=None)
+    tested_low: float | None = _f("the tested friction's low end [-]", default=None)
+    tested_high: float | None = _f("the tested friction's high end [-]", default=None)
+    tested_age: float | None = _f("seconds of sample time since the contact was tested", default=None)
 
 
 class Gap(BaseModel):

@@ -18,8 +18,7 @@ TIME_LIMIT = 1.0e9  # s: |t| beyond this is not a programme or sample time
 MESSAGE_FIELDS = {
     "estimate": {
         "t": float,
-        "mu0": float,
-        "mu0_std": float,
+        "mu0": float,  # the middle of [mu0_low, mu0_high]; null where either end is
         "mu": float,
         "creepage": float,
         "creep_force": float,
@@ -46,6 +45,19 @@ OPTIONAL_FIELDS = {
     # claims (definite, uncertain: a bound such as "low" = low or very low, unknown);
     # inconsistent: the innovations say the model does not explain the data
     "estimate": {
+        # interval-first (docs/wire.md): mu0's published 2-sigma interval (mu0_high null where
+        # nothing bounds it above), the standard deviation of ln mu0 it is 2 sigma of, the
+        # adhesion in use |F| / F_N with its sigma, the tested friction with its age [s] and, on a
+        # vehicle, the distance since [m]
+        "mu0_low": float,
+        "mu0_high": float,
+        "log_mu0_std": float,
+        "mu_used": float,
+        "mu_used_std": float,
+        "tested_low": float,
+        "tested_high": float,
+        "tested_age": float,
+        "tested_distance": float,
         "degraded": bool,
         "faults": list,
         "torque_limit": float,
@@ -58,9 +70,6 @@ OPTIONAL_FIELDS = {
         "speed_std": float,
         "position": float,
         "position_std": float,
-        "mu0_low": float,
-        "mu0_high": float,
-        "mu_used": float,
         "low_adhesion": bool,
         "all_axles_slip": bool,
     },
@@ -89,7 +98,12 @@ OPTIONAL_FIELDS = {
 RANGES = {
     "t": (-TIME_LIMIT, TIME_LIMIT),  # s
     "mu0": (0.0, 10.0),
-    "mu0_std": (0.0, 1.0e3),
+    "log_mu0_std": (0.0, 10.0),
+    "mu_used_std": (0.0, 10.0),
+    "tested_low": (0.0, 10.0),
+    "tested_high": (0.0, 10.0),
+    "tested_age": (0.0, 1.0e9),  # s
+    "tested_distance": (0.0, 1.0e8),  # m
     "mu_std": (0.0, 1.0e3),
     "mu": (-10.0, 10.0),
     "creepage": (-2.5, 2.5),  # |creepage| <= 2 when either body turns
@@ -111,7 +125,10 @@ RANGES = {
     "filter_rate": (0.0, 1.0e6),  # Hz
     "estimate_rate": (0.0, 1.0e6),  # Hz
 }
-CONDITIONS = ("dry", "wet", "low", "very_low", "unknown")
+# adhesion.detect.CONDITIONS (held equal by tests/test_bus.py; the codec does not import numba):
+# the bands, unknown, and the words of a range of bands
+CONDITIONS = ("dry", "wet", "low", "very_low", "unknown", "at_least_wet", "at_least_low", "wet_or_low",
+              "low_or_very_low", "at_most_wet")  # fmt: skip
 CERTAINTIES = ("definite", "uncertain", "unknown")
 
 

@@ -24,11 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
-from adhesion.detect import CONDITIONS, low_adhesion_events
+from adhesion.detect import BANDS, CONDITIONS, bands_of, low_adhesion_events, resolved
 from adhesion.params import ParameterError, Rig
 from adhesion.recording import Recording
 
 CONDITION_COLOURS = {"dry": "#0072B2", "wet": "#56B4E9", "low": "#E69F00", "very_low": "#D55E00", "unknown": "#BBBBBB"}
+CONDITIONS_ALL = set(CONDITIONS)
 _PLOT_LOCK = threading.Lock()  # pyplot is not thread-safe; the API renders reports in a thread pool
 
 
@@ -186,33 +187,35 @@ def mu0_figure(axles: list[AxleData]):
                             constrained_layout=True)  # fmt: skip
     for ax, a in zip(axs[:, 0], axles, strict=True):
         e = a.estimates
-        t, mu0, sd = (np.asarray(e[c], float) for c in ("t", "mu0", "mu0_std"))
+        t, mu0 = (np.asarray(e[c], float) for c in ("t", "mu0"))
         words = np.asarray(e["condition"]).astype(str)
-        certainty = np.asarray(e["certainty"]).astype(str) if "certainty" in e else np.full(len(words), "definite")
-        # a bound ("low (uncertain)": low or very low) in a paler shade of its word's colour
-        seen = np.where(certainty == "uncertain", np.char.add(words, " (uncertain)"), words)
-        for start, end, word in condition_runs(t, seen):
-            base = word.split(" ")[0]
-            ax.axvspan(start, end, color=CONDITION_COLOURS.get(base, "#BBBBBB"), alpha=0.18 if base == word else 0.07,
-                       lw=0)  # fmt: skip
-        ax.fill_between(t, mu0 - 2 * sd, mu0 + 2 * sd, facecolor="none", edgecolor="#555555", hatch="///", lw=0,
-                        alpha=0.5, label="±2σ")  # fmt: skip
-        ax.plot(t, mu0, color="k", lw=1.3, label="estimated μ0")
+        # a range of bands ("wet or dry") in a paler shade of the lowest band's colour
+        for start, end, word in condition_runs(t, words):
+            bands = bands_of(word) if word in CONDITIONS_ALL else ("unknown",)
+            one = len(bands) == 1 or word == "unknown"
+            ax.axvspan(start, end, color=CONDITION_COLOURS.get(word if one else bands[-1], "#BBBBBB"),
+                       alpha=0.18 if one else 0.07, lw=0)  # fmt: skip
+        if "mu0_low" in e and "mu0_high" in e:
+            low, high = np.asarray(e["mu0_low"], float), np.asarray(e["mu0_high"], float)
+            top = max(0.7, float(np.nanpercentile(low, 99)) * 1.5 if np.isfinite(low).any() else 0.7)
+            ax.fill_between(t, low, np.where(np.isfinite(high), high, top), where=np.isfinite(low), color="#0072B2",
+                            alpha=0.25, lw=0, label="μ0 interval (2σ; to the top: unbounded)")  # fmt: skip
+        if "mu_used" in e:
+            ax.plot(t, np.abs(np.asarray(e["mu_used"], float)), color="#0072B2", lw=1.0, label="adhesion in use")
+        else:
+            ax.plot(t, mu0, color="k", lw=1.3, label="estimated μ0")
         if a.samples is not None and "true_mu0" in a.samples:
             ax.plot(a.samples["t"], a.samples["true_mu0"], color="#CC79A7", lw=1.2, ls="--", label="true μ0")
-        ax.set_ylim(0, max(0.7, float(np.nanpercentile(mu0, 99)) * 1.2 if np.isfinite(mu0).any() else 0.7))
+        ax.set_ylim(0, 0.7 if not np.isfinite(mu0).any() else max(0.7, float(np.nanpercentile(mu0, 99)) * 1.2))
         ax.set_ylabel("μ0")
-        ax.set_title(f"axle {a.axle}: shaded by condition (pale: uncertain)", loc="left", fontsize=10)
+        ax.set_title(f"axle {a.axle}: shaded by condition (pale: a range of bands)", loc="left", fontsize=10)
         ax.grid(alpha=0.3)
         handles, labels = ax.get_legend_handles_labels()
         import matplotlib.patches as mpatches
 
-        present = [w for w in CONDITIONS if w in set(seen)]
+        present = [w for w in (*BANDS, "unknown") if w in set(words)]
         handles += [mpatches.Patch(color=CONDITION_COLOURS[w], alpha=0.4) for w in present]
         labels += [w.replace("_", " ") for w in present]
-        if "low (uncertain)" in set(seen):
-            handles.append(mpatches.Patch(color=CONDITION_COLOURS["low"], alpha=0.15))
-            labels.append("low (uncertain)")
         ax.legend(handles, labels, fontsize=8, ncol=4, loc="upper right")
     axs[-1, 0].set_xlabel("time [s]")
     return fig
@@ -247,7 +250,7 @@ def alarm_rows(alarms: list[dict]) -> list[list]:
 def _shown(alarm: dict) -> str:
     from adhesion.detect import shown
 
-    return shown(alarm["condition"], alarm.get("certainty") or "definite")
+    return shown(alarm["condition"])
 
 
 def comparison_rows(data: SessionData) -> list[list]:
@@ -257,7 +260,9 @@ def comparison_rows(data: SessionData) -> list[list]:
     for label, est in data.comparison.items():
         t = np.asarray(est["t"], float)
         mu0 = np.asarray(est["mu0"], float)
-        known = np.asarray(est["condition"]).astype(str) != "unknown"
+        # resolved: one band, or within low adhesion (the words the re-adhesion controller acts on;
+        # a wider range says where mu0 is not, not a value to score)
+        known = np.array([resolved(w) for w in np.asarray(est["condition"]).astype(str)], dtype=bool)
         last_known = mu0[known][-1] if known.any() else math.nan
         row = [label, _f(last_known), f"{100 * known.mean():.0f} %" if len(known) else "–"]
         if truth is not None and "true_mu0" in truth:
@@ -349,9 +354,9 @@ def render(data: SessionData) -> str:
                  else "<p>No low-adhesion alarm in this session.</p>")  # fmt: skip
     if data.comparison:
         parts.append("<h2 id='estimators'>Estimators compared (thesis Tables 5-2, 5-3)</h2>")
-        header = ["estimator", "last definite μ0", "time definite"]
+        header = ["estimator", "last resolved μ0", "time resolved"]
         if data.axles and data.axles[0].samples is not None and "true_mu0" in data.axles[0].samples:
-            header += ["μ0 RMS error (definite)", "creepage RMS error [%]", "creep force RMS error [N]"]
+            header += ["μ0 RMS error (resolved)", "creepage RMS error [%]", "creep force RMS error [N]"]
         parts.append(_table(header, comparison_rows(data)))
     if data.events:
         parts.append("<h2 id='events'>Events</h2>")

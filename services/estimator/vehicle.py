@@ -17,6 +17,7 @@ import time
 import numpy as np
 import zenoh
 
+from adhesion.detect import CERTAINTY_OF_WORD
 from adhesion.vehicle import N_AXLES, load_vehicle
 from adhesion.vehicle_adhesion import axle_states, drive_torque_column, lagged_loads, rail_forces
 from adhesion.vehicle_control import AxleLimiter, OnlineVehicleSpeed
@@ -151,21 +152,23 @@ class VehicleWorker:
     def _publish(self, t: float, last: dict, car: dict, axles: dict, torque: np.ndarray) -> None:
         speed, speed_std = car["speed"][0], car["speed_std"][0]
         self.pub_car.put(bus.encode_message(
-            "estimate", self.name, bus.CAR, self._next("car"), t=t, mu0=None, mu0_std=None, mu=None, creepage=None,
+            "estimate", self.name, bus.CAR, self._next("car"), t=t, mu0=None, mu=None, creepage=None,
             creep_force=None, t_e=None, t_load=None, omega_roller=speed, condition="unknown", certainty="unknown",
             speed=speed, speed_std=speed_std, position=car["position"][0], position_std=car["position_std"][0],
             all_axles_slip=bool(last["all_axles_slip"] > 0)))  # fmt: skip
         for k, a in axles.items():
             lo, hi = float(a["mu0_low"][0]), float(a["mu0_high"][0])
-            std = 0.25 * (hi - lo) if math.isfinite(hi) else None
+            log_std = 0.25 * math.log(hi / lo) if math.isfinite(hi) and lo > 0.0 else None
+            word = str(a["condition"][0])
             slipping = bool(a["slipping"][0])
             mu = 0.5 * (a["mu_slip_low"][0] + a["mu_slip_high"][0]) if slipping else None
             self.pubs[k].put(bus.encode_message(
-                "estimate", self.name, f"axle{k}", self._next(f"axle{k}"), t=t, mu0=a["mu0"][0], mu0_std=std, mu=mu,
+                "estimate", self.name, f"axle{k}", self._next(f"axle{k}"), t=t, mu0=a["mu0"][0], log_mu0_std=log_std,
+                mu=mu,
                 creepage=a["creepage"][0], creep_force=a["creep_force"][0], t_e=torque[k - 1], t_load=None,
-                omega_roller=speed, condition=str(a["condition"][0]),
-                certainty="definite" if a["condition"][0] != "unknown" else "unknown",
-                mu0_low=lo, mu0_high=hi, mu_used=a["mu_used"][0], low_adhesion=bool(a["low_adhesion"][0]),
+                omega_roller=speed, condition=word, certainty=CERTAINTY_OF_WORD[word],
+                mu0_low=lo, mu0_high=hi, mu_used=abs(a["mu_used"][0]), mu_used_std=a["mu_used_std"][0],
+                low_adhesion=bool(a["low_adhesion"][0]),
                 speed=speed, speed_std=speed_std, position=a["position"][0], position_std=a["position_std"][0],
                 torque_limit=float(self.limiter.limits[k - 1]) if self.config.control else None))  # fmt: skip
             self.stats.estimates += 1
@@ -195,12 +198,16 @@ class VehicleWorker:
         carries = a["mu_used"][0] - 2 * a["mu_used_std"][0] > self.config.conditions.wet_above
         if self.low[i] and not low and (t - self.low_since_t[i] >= CLEAR_AFTER or carries):
             self.low[i] = False
-            self._put_alarm(k, t, "clearance", self.low_at[i], None, None)
+            self._put_alarm(k, t, "clearance", self.low_at[i], a["mu0_low"][0], a["mu0_high"][0],
+                            str(a["condition"][0]))
 
-    def _put_alarm(self, k: int, t: float, event: str, position: float, mu_low, mu_high) -> None:
+    def _put_alarm(self, k: int, t: float, event: str, position: float, mu_low, mu_high,
+                   word: str = "low_or_very_low") -> None:
+        """An alarm placed on the line; its word: what the slip found (onset), what the axle's
+        interval shows at the clearance."""
         self.pub_alarm[k].put(bus.encode_message(
             "alarm", self.name, f"axle{k}", self._next(f"alarm{k}"), t=t, event=event,
-            condition="low" if event == "onset" else "unknown", certainty="uncertain", position=position,
+            condition=word, certainty=CERTAINTY_OF_WORD[word], position=position,
             mu_low=mu_low, mu_high=mu_high))  # fmt: skip
         self.stats.alarms += 1
 

@@ -10,8 +10,18 @@ from dataclasses import dataclass
 import numpy as np
 import zenoh
 
+from adhesion.detect import is_clear_of_low_adhesion, is_low_adhesion
 from adhesion.estimators.online import OnlineEstimator
-from adhesion.estimators.steps import O_INCONSISTENT, O_MU_STD, OUTPUT_INDEX
+from adhesion.estimators.steps import (
+    O_INCONSISTENT,
+    O_LOG_MU0_STD,
+    O_MU0_HIGH,
+    O_MU0_LOW,
+    O_MU_STD,
+    O_MU_USED,
+    O_MU_USED_STD,
+    OUTPUT_INDEX,
+)
 from adhesion.params import Rig
 from adhesion.readhesion import ReadhesionController
 from services import bus
@@ -23,7 +33,8 @@ from services.estimator.config import STATUS_PERIOD, EstimatorServiceConfig
 log = logging.getLogger("adhesion.estimator")
 # the filter outputs an estimate message carries: (its field, the output's column) for its fields
 # that are outputs
-ESTIMATE_OUTPUTS = tuple((name, OUTPUT_INDEX[name]) for name in bus.MESSAGE_FIELDS["estimate"] if name in OUTPUT_INDEX)
+ESTIMATE_OUTPUTS = tuple((name, OUTPUT_INDEX[name]) for name in bus.MESSAGE_FIELDS["estimate"]
+                         if name in OUTPUT_INDEX and name != "mu0")  # fmt: skip
 # s of samples that one filter call takes at most when batches have queued up (handle_many): a
 # command at least this often while the estimator catches up
 MERGE_SECONDS = 0.05
@@ -246,9 +257,15 @@ class AxleWorker:
             self._next_estimate_t = t[k] + period
             row = out[k].tolist()  # Python floats: quicker to pick and to encode than numpy's scalars
             condition, certainty = self.online.condition_at(k)
+            low, high = row[O_MU0_LOW], row[O_MU0_HIGH]
+            tested_low, tested_high, tested_t = self.online.tested_at(k)
             self.pub_estimate.put(bus.encode_message(
                 "estimate", self.vehicle, self.axle, self._next("estimate"), t=t[k],
                 **{name: row[i] for name, i in ESTIMATE_OUTPUTS},
+                mu0=math.sqrt(low * high) if low > 0.0 and high > 0.0 else None,  # NaN compares false
+                mu0_low=low, mu0_high=high, log_mu0_std=row[O_LOG_MU0_STD], mu_used=row[O_MU_USED],
+                mu_used_std=row[O_MU_USED_STD], tested_low=tested_low, tested_high=tested_high,
+                tested_age=max(0.0, t[k] - tested_t) if tested_t == tested_t else None,
                 condition=condition, certainty=certainty, mu_std=row[O_MU_STD],
                 inconsistent=row[O_INCONSISTENT] == 1.0, degraded=latest.degraded,
                 faults=list(latest.faults), torque_limit=self._limit if self.config.control else None,
@@ -259,12 +276,16 @@ class AxleWorker:
             k += int(np.searchsorted(t[k:], self._next_estimate_t))
 
     def _publish_alarm(self) -> None:
+        """Low adhesion begins where every band the interval admits is low adhesion and ends where
+        none is; the alarm carries the word and the interval it was raised or cleared on."""
         latest = self.online.latest
-        low = latest.condition in self.config.conditions.low_adhesion
-        if low != self._low and (low or latest.condition != "unknown"):
+        word, conditions = latest.condition, self.config.conditions
+        low = is_low_adhesion(word, conditions) if not self._low else not is_clear_of_low_adhesion(word, conditions)
+        if low != self._low:
             self.pub_alarm.put(bus.encode_message(
                 "alarm", self.vehicle, self.axle, self._next("alarm"), t=latest.t,
-                event="onset" if low else "clearance", condition=latest.condition, certainty=latest.certainty,
+                event="onset" if low else "clearance", condition=word, certainty=latest.certainty,
+                mu_low=latest.mu0_low, mu_high=latest.mu0_high,
             ))  # fmt: skip
             self._low = low
             self.stats.alarms += 1

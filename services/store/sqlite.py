@@ -16,8 +16,12 @@ import threading
 from contextlib import contextmanager
 from pathlib import Path
 
-ESTIMATE_FIELDS = ("t", "mu0", "mu0_std", "mu", "creepage", "creep_force", "t_e", "t_load", "omega_roller", "condition",
-                   "mu_std", "certainty")  # fmt: skip
+# the interval of mu0 and the adhesion in use came with interval-first estimates; an older file's
+# mu0_std column (a half-width, not a standard deviation) is kept but no longer written
+INTERVAL_FIELDS = ("log_mu0_std", "mu0_low", "mu0_high", "mu_used", "mu_used_std", "tested_low", "tested_high",
+                   "tested_age")  # fmt: skip
+ESTIMATE_FIELDS = ("t", "mu0", "mu", "creepage", "creep_force", "t_e", "t_load", "omega_roller", "condition",
+                   "mu_std", "certainty", *INTERVAL_FIELDS)  # fmt: skip
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS estimates (
@@ -49,7 +53,8 @@ _ADDED_COLUMNS = {
         ("mu_low", "REAL"),
         ("mu_high", "REAL"),
     ),
-    "estimates": (("session", "INTEGER"), ("mu_std", "REAL"), ("certainty", "TEXT")),
+    "estimates": (("session", "INTEGER"), ("mu_std", "REAL"), ("certainty", "TEXT"),
+                  *((name, "REAL") for name in INTERVAL_FIELDS)),
 }
 SESSION_GAP = 600.0  # s of silence of a vehicle that ends its session
 BUSY_TIMEOUT = 2.0  # s a write waits for a lock another process holds

@@ -42,7 +42,12 @@ def friction(hub: HubDep, axle: str, vehicle: str | None = None) -> Friction:
     stale = age > STALE_AFTER
     condition = "unknown" if stale else msg["condition"]
     certainty = "unknown" if condition == "unknown" else msg.get("certainty", "definite")
-    return Friction(vehicle=key[0], axle=key[1], t=msg["t"], mu0=msg["mu0"], mu0_std=msg["mu0_std"],
+    tested_age = msg.get("tested_age")
+    return Friction(vehicle=key[0], axle=key[1], t=msg["t"], mu_used=msg.get("mu_used"),
+                    mu_used_std=msg.get("mu_used_std"), mu0_low=msg.get("mu0_low"), mu0_high=msg.get("mu0_high"),
+                    mu0=msg["mu0"], log_mu0_std=msg.get("log_mu0_std"), tested_low=msg.get("tested_low"),
+                    tested_high=msg.get("tested_high"), tested_age_s=None if tested_age is None else tested_age + age,
+                    tested_distance_m=msg.get("tested_distance"),
                     mu=msg.get("mu"), mu_std=msg.get("mu_std"), condition=condition, certainty=certainty,
                     shown=shown(condition, certainty), inconsistent=bool(msg.get("inconsistent", False)),
                     age_s=age, stale=stale,

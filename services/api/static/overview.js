@@ -46,9 +46,11 @@ function tileFor(vehicle, axle) {
     links.append(r);
   }
   const legend = el("div", "legend");
-  legend.innerHTML = '<span class="k mu">μ0 <span class="mu-range"></span></span> ' +
+  legend.innerHTML = '<span class="k mu">μ0 interval (band) and adhesion in use (line) <span class="mu-range"></span></span> ' +
     '<span class="k cr">creepage <span class="cr-range"></span></span> over the last minute';
-  tile.append(head, el("div", "mu0", "μ0 –"), meta, canvas, legend, links);
+  const facts = el("div", "facts");
+  facts.append(el("span", "used", ""), el("span", "tested", ""));
+  tile.append(head, el("div", "mu0", "μ0 –"), facts, meta, canvas, legend, links);
   group.querySelector(".tiles").append(tile);
   a = { tile, last: null, receivedAt: null, points: [] };
   axles.set(key, a);
@@ -62,7 +64,7 @@ function onEstimate(msg, ageSeconds) {
   if (a.last && msg.t !== null && a.last.t !== null && msg.t < a.last.t - SPARK_SECONDS) a.points = []; // a new run
   a.last = msg;
   a.receivedAt = now - (ageSeconds || 0);
-  if (msg.t !== null) a.points.push([msg.t, msg.mu0, msg.creepage]);
+  if (msg.t !== null) a.points.push(point(msg));
   while (a.points.length && a.points[0][0] < msg.t - SPARK_SECONDS) a.points.shift();
   a.dirty = true;
 }
@@ -77,15 +79,26 @@ async function backfill(vehicle, axle) {
   if (now.t === null) return;
   const h = await fetch(base + "/history" + q + "&start=" + (now.t - SPARK_SECONDS) + "&limit=10000");
   const a = tileFor(vehicle, axle);
-  if (h.ok) for (const r of (await h.json()).estimates) if (r.t !== null) a.points.push([r.t, r.mu0, r.creepage]);
-  onEstimate({ ...now, creepage: a.points.length ? a.points[a.points.length - 1][2] : null,
+  if (h.ok) for (const r of (await h.json()).estimates) if (r.t !== null) a.points.push(point(r));
+  // the friction answer names its tested age from now: back to the estimate's sample time
+  const tested_age = now.tested_age_s === null ? null : now.tested_age_s - now.age_s;
+  onEstimate({ ...now, tested_age, creepage: a.points.length ? a.points[a.points.length - 1][4] : null,
                vehicle, axle }, now.age_s);
 }
 
-// the condition as a person reads it: "low (uncertain)" where only a bound is known (low or very low)
-function shown(cond, certainty) {
-  const word = (cond || "unknown").replace("_", " ");
-  return certainty === "uncertain" && cond !== "unknown" ? word + " (uncertain)" : word;
+// a sparkline point: time, the interval's ends (high null: unbounded), the adhesion in use, creepage
+function point(m) { return [m.t, m.mu0_low ?? null, m.mu0_high ?? null, m.mu_used ?? null, m.creepage ?? null]; }
+
+// the condition as a person reads it, as adhesion.detect.shown: what the interval admits
+const SHOWN = { very_low: "very low", at_least_wet: "wet or dry", at_least_low: "low, wet or dry",
+  wet_or_low: "wet or low", low_or_very_low: "low or very low", at_most_wet: "wet, low or very low" };
+function shown(cond) { return SHOWN[cond] || cond || "unknown"; }
+
+// the interval as an engineer reads it: "0.21 – 0.35", "≥ 0.08" where nothing bounds it above
+function interval(m) {
+  if (m.mu0_low === null || m.mu0_low === undefined) return "μ0 –";
+  if (m.mu0_high === null || m.mu0_high === undefined) return "μ0 ≥ " + fmt(m.mu0_low, 3);
+  return "μ0 " + fmt(m.mu0_low, 3) + " – " + fmt(m.mu0_high, 3);
 }
 
 function render(a) {
@@ -96,9 +109,12 @@ function render(a) {
   t.dataset.condition = cond;
   t.dataset.certainty = m.certainty || "definite";
   t.dataset.t = m.t;
-  t.querySelector(".condition").textContent = shown(cond, m.certainty);
-  const sd = m.mu0_std === null ? "" : " ± " + fmt(2 * m.mu0_std, 3);
-  t.querySelector(".mu0").textContent = "μ0 " + fmt(m.mu0, 3) + sd;
+  t.querySelector(".condition").textContent = shown(cond) + (m.certainty === "definite" ? "" : m.certainty === "uncertain" ? " (a range)" : "");
+  t.querySelector(".mu0").textContent = interval(m);
+  t.querySelector(".used").textContent = m.mu_used === null || m.mu_used === undefined ? ""
+    : "in use " + fmt(m.mu_used, 3) + " ± " + fmt(2 * (m.mu_used_std || 0), 3);
+  t.querySelector(".tested").textContent = m.tested_low === null || m.tested_low === undefined ? " · not tested yet"
+    : " · tested " + fmt(m.tested_low, 3) + " – " + fmt(m.tested_high, 3) + ", " + fmt(m.tested_age, 0) + " s ago";
   t.querySelector(".limit").textContent = m.torque_limit === null || m.torque_limit === undefined ? ""
     : "torque limit " + fmt(m.torque_limit, 2) + " N m";
   t.querySelector(".faults").textContent = m.faults && m.faults.length ? "faults: " + m.faults.join(", ")
@@ -110,14 +126,14 @@ function render(a) {
 // an axis that fits the data: mu0 around its range (at least 0.1 wide), creepage up to a robust
 // bound (clipped above it, with a marker), so that one spike does not flatten the trace
 function muRange(pts) {
-  const v = pts.map((p) => p[1]).filter((x) => x !== null);
+  const v = pts.flatMap((p) => [p[1], p[2], p[3]]).filter((x) => x !== null);
   if (!v.length) return [0, 0.6];
   let lo = Math.min(...v), hi = Math.max(...v);
   const mid = (lo + hi) / 2, half = Math.max((hi - lo) / 2 * 1.15, 0.05);
   return [Math.max(0, mid - half), mid + half];
 }
 function creepRange(pts) {
-  const v = pts.map((p) => Math.abs(p[2] || 0)).sort((a, b) => a - b);
+  const v = pts.map((p) => Math.abs(p[4] || 0)).sort((a, b) => a - b);
   if (!v.length) return [0, 0.01];
   const q = v[Math.floor(0.95 * (v.length - 1))];
   return [0, Math.max(0.002, Math.min(v[v.length - 1], 2 * q))];
@@ -132,7 +148,16 @@ function drawSpark(canvas, pts, tile) {
   const mu = muRange(pts), cr = creepRange(pts);
   tile.querySelector(".mu-range").textContent = "(" + fmt(mu[0], 2) + " – " + fmt(mu[1], 2) + ")";
   tile.querySelector(".cr-range").textContent = "(0 – " + fmt(100 * cr[1], 1) + " %)";
-  for (const [col, [lo, hi], colour, abs] of [[1, mu, "#0072B2", false], [2, cr, "#CC79A7", true]]) {
+  // the interval as a band (to the axis's top where unbounded), then the lines
+  const yMu = (v) => h - 4 - (Math.min(Math.max(v, mu[0]), mu[1]) - mu[0]) / (mu[1] - mu[0]) * (h - 8);
+  g.fillStyle = "rgba(0, 114, 178, 0.25)";
+  for (let i = 1; i < pts.length; i++) {
+    const p = pts[i - 1], q = pts[i];
+    if (p[1] === null) continue;
+    const top = p[2] === null ? mu[1] : p[2];
+    g.fillRect(x(p[0]), yMu(top), Math.max(1, x(q[0]) - x(p[0])), yMu(p[1]) - yMu(top));
+  }
+  for (const [col, [lo, hi], colour, abs] of [[3, mu, "#0072B2", false], [4, cr, "#CC79A7", true]]) {
     g.strokeStyle = colour; g.fillStyle = colour; g.lineWidth = 2; g.beginPath();
     let started = false;
     const clipped = [];
@@ -175,7 +200,7 @@ function onAlarm(msg) {
     const row = el("tr");
     row.dataset.axle = key;
     row.append(el("td", null, key), el("td", null, when(msg)), el("td", null, "active"),
-      el("td", null, ""), el("td", null, shown(msg.condition, msg.certainty)));
+      el("td", null, ""), el("td", null, shown(msg.condition)));
     body.prepend(row);
     episodes.set(key, { row, onset: msg.t });
   } else {

@@ -1,0 +1,70 @@
+"""The interval-first measures of the UKF on the mismatch suite and the model-plant programmes,
+written to docs/ (machine-written: they change with each build).
+
+    python benchmarks/interval_table.py [--before before.json] [--out docs/intervals]
+
+Per recording: information (1 - ln(high / low) / ln 100 of the published 2-sigma interval of
+mu0, clipped to [0.01, 1]) over the settled time and its excited part, misses (the truth
+outside the interval by over 0.005), the shares of definite, one-sided (a range of bands) and
+unknown words, and wrong words (the word excludes the true band). ``--before`` takes the JSON
+of another build (the same command run there) and prints both side by side.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from adhesion.calibration import INTERVAL_HEADER, loaded, run_interval_suite  # noqa: E402
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="docs/intervals", help="path stem of the .json and .md written")
+    ap.add_argument("--before", help="JSON of another build's run, shown beside this one")
+    args = ap.parse_args()
+    from tqdm import tqdm
+
+    from adhesion.calibration import MISMATCH_SUITE, MODEL_PROGRAMMES
+
+    cases = MISMATCH_SUITE + MODEL_PROGRAMMES
+    with tqdm(total=len(cases), desc="recordings", file=sys.stderr) as bar:
+        scores = run_interval_suite(cases, progress=lambda label: (bar.set_postfix_str(label[:30]), bar.update(1)))
+    rows = [dataclasses.asdict(s) for s in scores]
+    before = {r["label"]: r for r in json.load(open(args.before))} if args.before else {}
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".json").write_text(json.dumps(rows, indent=1) + "\n")
+
+    def cell(r, name):
+        v = r.get(name)
+        return "–" if v is None or v != v else f"{v:.3f}"
+
+    names = ["information", "information_excited", "misses", "definite", "bounded", "unknown", "wrong_word"]
+    lines = ["| " + " | ".join(INTERVAL_HEADER) + " |", "|" + "---|" * len(INTERVAL_HEADER)]
+    for r in rows:
+        b = before.get(r["label"])
+        cells = [cell(r, n) + (f" ({cell(b, n)})" if b else "") for n in names]
+        lines.append(f"| {r['label']} | {r['family']} | " + " | ".join(cells) + " |")
+    said = [s for s in scores if loaded(s)]
+    summary = [
+        "",
+        f"- misses at most {max(s.misses for s in scores):.3f} (target 0.02); wrong words at most "
+        f"{max(s.wrong_word for s in scores):.3f} (target 0.01)",
+        f"- on the loaded recordings, a word other than unknown at least "
+        f"{min(1 - s.unknown for s in said):.3f} of the settled time (target 0.80); information over the "
+        f"excited time at least {min(s.information_excited for s in said if s.excited_s > 0):.3f} (target 0.75)",
+    ]
+    head = ["Interval-first measures of this build" + (" (in brackets: the build before)" if before else ""), ""]
+    out.with_suffix(".md").write_text("\n".join(head + lines + summary) + "\n")
+    print("\n".join(lines + summary))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
