@@ -329,6 +329,7 @@ class IntervalScore:
     unknown: float
     wrong_word: float  # share whose word excludes the true band
     excited_s: float
+    inconsistent: float = 0.0  # share the filter said its model does not explain the data (unknown, no interval)
 
     def row(self) -> list:
         return [self.label, self.family, self.information, self.information_excited, self.misses, self.definite,
@@ -364,6 +365,7 @@ def interval_score(rec: Recording, est: Recording, scenario: Scenario, label: st
         float(np.mean(info[hot])) if hot.any() else math.nan, share(~inside),
         share(certainty == "definite"), share(certainty == "uncertain"), share(words == "unknown"), share(wrong),
         float(hot.sum() / rec.rate),
+        share(np.asarray(est["inconsistent"]) > 0) if "inconsistent" in est else 0.0,
     )  # fmt: skip
 
 
@@ -391,5 +393,7 @@ def run_interval_suite(cases=MISMATCH_SUITE + MODEL_PROGRAMMES, estimator=None, 
 
 
 def loaded(score: IntervalScore) -> bool:
-    """A recording whose contact carries a load (not the generator disconnected: case 0)."""
-    return "case 0" not in score.label
+    """A recording whose contact carries a load (not the generator disconnected: case 0) and
+    whose model the filter found consistent with the data most of the time (where it did not,
+    unknown is the honest word)."""
+    return "case 0" not in score.label and score.inconsistent < 0.5

@@ -7,7 +7,7 @@ States (continuous time), in this order:
         (amplitude-invariant Clarke transform), motor speed [rad/s], roller speed [rad/s].
 
 Model: thesis 4-5..4-8 for the motor (torque with the 1.5 factor), corrected 4-1 and 4-3 for
-the mechanics (``../shared/reference/RIG.md``), Polach's creep force with falling friction.
+the mechanics, Polach's creep force with falling friction.
 All functions are numba-compiled and take the packed parameter vector of
 :func:`plant_parameters`, so that a filter's process model calls the very same code.
 """

@@ -7,8 +7,10 @@ from __future__ import annotations
 import argparse
 import math
 import time
+from collections import Counter
 
 from adhesion.demo import demo_tables, low_adhesion_stretches
+from adhesion.detect import CERTAINTY_OF_WORD, is_clear_of_low_adhesion, is_low_adhesion, word_excludes
 from adhesion.estimators import EstimatorSettings
 from adhesion.estimators.online import OnlineEstimator
 from adhesion.readhesion import ReadhesionController
@@ -24,12 +26,18 @@ def drive(minutes: float, rate: float = 10_000.0, progress=print) -> dict:
     n, low, onsets, restarts = max(1, int(round(0.01 * rate))), False, [], []
     limit, setpoint = math.inf, sim.slip_settings.fallback_creepage  # the drive's slip loop, on the commands
     started, next_report = time.monotonic(), 300.0
+    said, wrong = Counter(), 0  # the certainty of the latest word after each batch, and wrong words
     while not sim.done:
-        online.process(sim.step(n, torque_limit=limit, creepage_setpoint=setpoint))
+        batch = sim.step(n, torque_limit=limit, creepage_setpoint=setpoint)
+        online.process(batch)
         restarts += [e for e in online.pop_events() if e.event in ("reinitialised", "covariance_restart")]
         e = online.latest
-        now_low = e.condition in ("low", "very_low")
-        if now_low != low and (now_low or e.condition != "unknown"):
+        if e.t > 1.0:
+            said[CERTAINTY_OF_WORD[e.condition]] += 1
+            wrong += bool(word_excludes([e.condition], [batch["true_mu0"][-1]])[0])
+        # an onset where every band the word admits is low adhesion, a clearance where none is
+        now_low = is_low_adhesion(e.condition) if not low else not is_clear_of_low_adhesion(e.condition)
+        if now_low != low:
             if now_low:
                 onsets.append(e.t)
             low = now_low
@@ -44,6 +52,8 @@ def drive(minutes: float, rate: float = 10_000.0, progress=print) -> dict:
     return {"minutes": minutes, "true low stretches": len(true), "alarm onsets": len(onsets),
             "onsets outside a true stretch": outside, "stretches without an alarm": missed,
             "filter restarts": [(round(e.t, 3), e.detail) for e in restarts],
+            "word shares": {k: round(v / max(1, sum(said.values())), 4) for k, v in sorted(said.items())},
+            "wrong word share": round(wrong / max(1, sum(said.values())), 4),
             "wall time [s]": round(time.monotonic() - started, 1)}  # fmt: skip
 
 

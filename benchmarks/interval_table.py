@@ -56,7 +56,8 @@ def main() -> int:
         "",
         f"- misses at most {max(s.misses for s in scores):.3f} (target 0.02); wrong words at most "
         f"{max(s.wrong_word for s in scores):.3f} (target 0.01)",
-        f"- on the loaded recordings, a word other than unknown at least "
+        f"- on the loaded recordings whose model the filter found consistent ({len(said)} of {len(scores)}), "
+        f"a word other than unknown at least "
         f"{min(1 - s.unknown for s in said):.3f} of the settled time (target 0.80); information over the "
         f"excited time at least {min(s.information_excited for s in said if s.excited_s > 0):.3f} (target 0.75)",
     ]

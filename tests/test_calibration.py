@@ -170,24 +170,31 @@ def test_the_interval_score_fails_a_mute_estimator_and_a_confidently_wrong_one()
 
 
 @pytest.fixture(scope="module")
-def intervals():
-    from adhesion.calibration import MODEL_PROGRAMMES, run_interval_suite
+def intervals(suite):
+    """The interval scores of the suite's recordings, then of the model programmes."""
+    from adhesion.calibration import MODEL_PROGRAMMES, interval_score, run_interval_suite
 
-    return run_interval_suite(MISMATCH_SUITE + MODEL_PROGRAMMES)
+    results, pairs = suite
+    mismatch = [interval_score(rec, est, sc, r.label, r.family)
+                for r, (rec, est, sc) in zip(results, pairs, strict=True)]  # fmt: skip
+    return mismatch + run_interval_suite(MODEL_PROGRAMMES)
 
 
 def test_the_interval_says_what_it_knows_and_is_right(intervals):
     """Interval-first on plants off the model and on the model: the truth inside the published
     interval, no word that excludes the true band, and a word said (not unknown) for most of the
     settled time of every loaded recording whose model is consistent with the data."""
+    from adhesion.calibration import loaded
+
     for s in intervals:
-        assert s.wrong_word <= 0.01, s
-        consistent = s.family not in ("motor",) and "compliant" not in s.label
-        if consistent:
-            assert s.misses <= 0.02, s
-        if consistent and "case 0" not in s.label:
+        assert s.wrong_word <= 0.01 and s.misses <= 0.02, s
+        if loaded(s):
             assert s.unknown <= 0.2, s  # a lower bound on what is said: a mute estimator fails here
             assert s.information >= 0.6, s
+    # the model the filter cannot follow (another motor's rig file) is the one said unknown
+    by = {s.label: s for s in intervals}
+    assert not loaded(by["base case 3, another motor (Rs x2, Rr x2.5, Lm x0.7)"])
+    assert sum(loaded(s) for s in intervals) >= 15
     # on the model plant the excited contact is narrowed to a factor of about 2 or better
     model = [s for s in intervals if s.family == "model" and s.excited_s > 0 and "case 0" not in s.label]
     assert np.median([s.information_excited for s in model]) >= 0.65

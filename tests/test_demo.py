@@ -32,3 +32,6 @@ def test_ten_minutes_of_demo_alarm_on_true_low_stretches_only():
     assert result["filter restarts"] == []
     assert result["onsets outside a true stretch"] == []
     assert result["stretches without an alarm"] == []
+    # interval-first: a word said nearly all the time, and never one that excludes the truth
+    assert result["word shares"].get("unknown", 0.0) <= 0.05, result["word shares"]
+    assert result["wrong word share"] <= 0.01

@@ -217,7 +217,16 @@ def _mu0_cases_figure(ests: dict, true_mu0: float, cond: str):
 
 def mismatch(out: Path, quick: bool, say) -> list[str]:
     """The calibration of the UKF on plants off their rig file (adhesion.calibration)."""
-    from adhesion.calibration import HEADER, MISMATCH_SUITE, family_rows, reliability, reliability_figure, run_suite
+    from adhesion.calibration import (
+        HEADER,
+        INTERVAL_HEADER,
+        MISMATCH_SUITE,
+        family_rows,
+        interval_score,
+        reliability,
+        reliability_figure,
+        run_suite,
+    )
 
     cases = MISMATCH_SUITE
     if quick:
@@ -229,6 +238,9 @@ def mismatch(out: Path, quick: bool, say) -> list[str]:
     families = family_rows(results)
     _write_csv(out / "calibration.csv", HEADER, rows)
     _write_csv(out / "calibration_families.csv", HEADER, families)
+    intervals = [interval_score(rec, est, sc, r.label, r.family).row()
+                 for r, (rec, est, sc) in zip(results, pairs, strict=True)]  # fmt: skip
+    _write_csv(out / "intervals.csv", INTERVAL_HEADER, intervals)
     fig = _save(reliability_figure(reliability(pairs), "mu0_std against the actual error, mismatch suite"),
                 out / "reliability.png")  # fmt: skip
     return [
@@ -245,6 +257,12 @@ def mismatch(out: Path, quick: bool, say) -> list[str]:
         markdown_table(HEADER, families),
         "",
         f"![reliability]({fig})",
+        "",
+        "Interval-first (docs/estimation.md): information of the published interval (0 says nothing, 1 is",
+        "exact) over the settled and the excited time, misses (the truth outside it), the shares of",
+        "definite, one-sided and unknown words, and wrong words (the word excludes the true band).",
+        "",
+        markdown_table(INTERVAL_HEADER, intervals),
         "",
     ]
 
