@@ -3,6 +3,7 @@ import sys
 
 import numpy as np
 
+from adhesion.detect import word_excludes
 from adhesion.recording import read_recording
 
 
@@ -71,7 +72,10 @@ def test_replay_and_identify_commands(tmp_path):
     assert "roller angle        from encoder counts" in proc.stdout
     est = read_recording(est_path, required=["t", "mu0", "mu0_std", "condition"])
     assert 590 <= len(est) <= 610  # 100 Hz over 6 s
-    assert set(est["condition"]) <= {"low", "very_low", "unknown"}
+    truth = np.interp(est["t"], (rec := read_recording(rec_path))["t"], rec["true_mu0"])
+    assert not word_excludes(est["condition"], truth).any()  # no word rules out the true (low) contact
+    said = est["condition"][est["t"] > 0.3] != "unknown"
+    assert said.mean() > 0.95  # and after the warm-up a word is said
     proc = run_cli("identify", str(est_path), "--plot", str(plot))
     mu0 = float(proc.stdout.split("mu0")[1].split()[0])
     assert abs(mu0 - 0.08) < 0.02
@@ -90,7 +94,11 @@ def test_replay_without_the_roller_speed(tmp_path):
     late = est["t"] > 0.5
     truth = np.interp(est["t"], rec["t"], rec["true_omega_roller"])
     assert np.all(np.abs(est["omega_roller"] - truth)[late] <= 2 * est["omega_roller_std"][late])
-    assert np.mean(est["condition"][late] == "low") > 0.95
+    # in gross slip the friction at the slip velocity is told and mu0 is open over D: the words
+    # admit the true (low) contact and rule out a dry one
+    mu0 = np.interp(est["t"], rec["t"], rec["true_mu0"])
+    assert not word_excludes(est["condition"][late], mu0[late]).any()
+    assert np.mean(word_excludes(est["condition"][late], np.full(late.sum(), 0.5))) > 0.95
     proc = run_cli("replay", str(rec_path), "--measurements", "z3", "--load-resistance", "-1", check=False)
     assert proc.returncode == 2 and "load_resistance" in proc.stderr
 

@@ -74,7 +74,10 @@ def test_bus_to_rrd(tmp_path):
         assert path in rows, (path, sorted(rows))
     # every twentieth sample of each logged chunk of 1000 (and the last sample alone)
     assert len(values["/v.a1/mu0/truth"]) == (stats.samples - 1) // 20 + 1
-    assert rows["/v.a1/mu0/estimate"] >= 140  # 100 Hz over 1.5 s
+    # 100 Hz over the 1.25 s after the filter's warm-up: the adhesion in use and the interval's
+    # low end at every estimate, mu0 (the middle) where the interval is bounded above too
+    assert rows["/v.a1/mu0/adhesion_used"] >= 110 and rows["/v.a1/mu0/interval_low"] >= 110
+    assert 0 < rows["/v.a1/mu0/estimate"] <= rows["/v.a1/mu0/interval_low"]
     assert np.allclose(values["/v.a1/mu0/truth"], 0.04)
     assert abs(np.median(values["/v.a1/mu0/estimate"][-50:]) - 0.04) < 0.02
     assert dash.malformed == 0

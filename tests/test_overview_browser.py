@@ -100,7 +100,7 @@ def test_overview_in_chromium(tmp_path):
                 row = page.locator("#alarms tbody tr").first.inner_text()
                 assert "t1/axle1" in row and "active" in row and "low" in row
                 mu0 = page.locator('.tile[data-axle="t1/axle1"] .mu0').inner_text()
-                assert mu0.startswith("μ0 0.070 ± 0.008")
+                assert mu0.startswith("μ0 0.056 – 0.088")  # the interval the estimate carries
                 page.screenshot(path=str(OUTPUT / "overview-low-1280.png"), full_page=True)
                 page.set_viewport_size({"width": 390, "height": 844})
                 page.wait_for_timeout(300)
@@ -159,7 +159,7 @@ def test_overview_on_the_real_stack(tmp_path):
             tile = '.tile[data-axle="rig/axle1"]'
             page.wait_for_selector(f"{tile}:not(.stale)", timeout=30_000)
             # the programme repeats every 10 s; on a busy machine the stack may run behind it
-            low = f'{tile}[data-condition="very_low"], {tile}[data-condition="low"]'
+            low = ", ".join(f'{tile}[data-condition="{w}"]' for w in ("very_low", "low", "low_or_very_low"))
             page.wait_for_selector(low, timeout=90_000)
             since = float(page.get_attribute(tile, "data-condition-since"))
             print(f"\ntile low at programme time {since:.3f} s (oil from 5.05 s)")

@@ -63,7 +63,8 @@ def test_up_serves_the_friction_and_stops_on_ctrl_c(tmp_path):
         assert any(line.startswith("event: alarm") for line in sse)
         assert any(m["event"] == "estimate" for m in ws)
         alarm = [m for m in ws if m["event"] == "alarm"][0]["data"]
-        assert alarm["event"] == "onset" and alarm["condition"] in ("low", "very_low")
+        # an onset says a word whose every band is a low-adhesion one (a band, or low or very low)
+        assert alarm["event"] == "onset" and alarm["condition"] in ("low", "very_low", "low_or_very_low")
         # on the oil (0.04) the served friction is within 0.03 of the truth
         friction = {"t": 0.0}
         deadline = time.monotonic() + 20

@@ -394,13 +394,30 @@ class KalmanEstimator(GaussianEstimate):
         self.rejected += int(rejected)
 
     def estimate(self) -> dict[str, float]:
-        """The quantities of RECORDING.md's estimates at the present state."""
-        out = np.empty(N_DERIVED)
-        derived(self.x, self.p, self.fp, out)
-        d = dict(zip(DERIVED_NAMES, map(float, out), strict=True))
-        d["mu0_std"] = float(steps.mu0_std_of(self.x, self.P, self.fp, self.p, self.mon[steps.MON_MODEL]))
-        d["mu_std"] = float(steps.mu_std_of(self.x, self.P, self.fp, self.p, self.mon[steps.MON_MODEL]))
+        """The quantities of RECORDING.md's estimates at the present state, as a replay writes
+        them: the published interval, the adhesion in use, and mu0 the interval's middle where
+        both ends exist (else the filter's mean)."""
+        row = np.full(steps.N_OUT, np.nan)
+        derived(self.x, self.p, self.fp, row)
+        model_var = self.mon[steps.MON_MODEL]
+        log_var = steps.log_mu0_variance(self.x, self.P, self.fp, self.p, model_var)
+        steps.write_interval(row, self.x, self.fp, self.p, log_var)
+        d = dict(zip(DERIVED_NAMES, map(float, row[:N_DERIVED]), strict=True))
+        low, high = (math.nan, math.nan) if self.mon[steps.MON_BAD] else (row[steps.O_MU0_LOW], row[steps.O_MU0_HIGH])
+        d.update(mu0_low=float(low), mu0_high=float(high), log_mu0_std=float(row[steps.O_LOG_MU0_STD]),
+                 mu_used=float(row[steps.O_MU_USED]), mu_used_std=float(row[steps.O_MU_USED_STD]))  # fmt: skip
+        d["mu0"] = float(published_mu0(d["mu0"], low, high))
+        d["mu0_std"] = float(steps.mu0_std_of(self.x, self.P, self.fp, self.p, model_var))
+        d["mu_std"] = float(steps.mu_std_of(self.x, self.P, self.fp, self.p, model_var))
         return d
+
+
+def published_mu0(mean, low, high):
+    """The best single value of mu0: the interval's geometric middle where both ends exist (the
+    adhesion in use may have raised the low end above the filter's own mean), else the mean."""
+    mean, low, high = np.asarray(mean, float), np.asarray(low, float), np.asarray(high, float)
+    both = (low > 0.0) & np.isfinite(high)
+    return np.where(both, np.sqrt(np.where(both, low * high, 1.0)), mean)
 
 
 def _numba_form(value):

@@ -547,8 +547,11 @@ class OnlineEstimator:
         out = f.run(z, r, u, t, continuing=not starting, friction_restart_at=None if self._warm else self._warm_until)
         if not self._warm:
             cold = t < self._warm_until - TIME_TOLERANCE
+            restart = np.flatnonzero(~cold)
+            if restart.size:  # the sample that restarts the friction (its priors) is held too
+                cold[restart[0]] = True
             hold_unknown_while_warm(out, cold, self.settings.mu0_prior_std)
-            self._warm = not cold[-1]
+            self._warm = restart.size > 0
         self._last_t = t[-1]
         self.samples += n
         if last >= 0:

@@ -24,6 +24,7 @@ from adhesion.estimators.filters import (
     EstimatorSettings,
     KalmanEstimator,
     measurement_variances,
+    published_mu0,
 )
 from adhesion.estimators.model import CH_T_LOAD, CH_THETA_R, CH_W_R, N_CH
 from adhesion.estimators.roller_speed import RollerSpeedSettings, adhesion_without_roller
@@ -281,8 +282,9 @@ def _run_over(est: KalmanEstimator, z, r, u, t, counts: bool, warmup: float, pri
             pending = None
         if progress is not None:
             progress(stop, n)
-    # during the warm-up the friction is not known, whatever the filter says
-    warm = int(np.searchsorted(t, warm_until - TIME_TOLERANCE))
+    # during the warm-up the friction is not known, whatever the filter says; nor at the sample
+    # that restarts it (its states at their priors: a force of the prior's mu0, a spike)
+    warm = min(n, int(np.searchsorted(t, warm_until - TIME_TOLERANCE)) + 1)
     hold_unknown_while_warm(out, slice(first, warm), prior_std)
     return out
 
@@ -312,11 +314,7 @@ def _estimate_columns(t, out, every: int, classifier: ConditionClassifier, degra
                       ("mu_used", O_MU_USED), ("mu_used_std", O_MU_USED_STD)):  # fmt: skip
         cols[name] = out[keep, col]
     cols["tested_low"], cols["tested_high"], cols["tested_t"] = (tested[keep, j] for j in range(3))
-    # the best single value: the interval's middle where both ends exist (the adhesion in use may
-    # have raised the low end above the filter's own mean), else the filter's mean
-    low, high = cols["mu0_low"], cols["mu0_high"]
-    both = (low > 0.0) & np.isfinite(high)
-    cols["mu0"] = np.where(both, np.sqrt(np.where(both, low * high, 1.0)), cols["mu0"])
+    cols["mu0"] = published_mu0(cols["mu0"], cols["mu0_low"], cols["mu0_high"])
     cols["mu_std"] = out[keep, O_MU_STD]
     cols["certainty"] = certainty_words(certainty)[keep]
     cols["nis"] = out[keep, O_NIS]
