@@ -22,7 +22,7 @@ import zenoh
 from adhesion.scenario import load_scenario
 from adhesion.simulate import Simulator
 from services import bus
-from services.bus.auth import write_key_file
+from services.bus.auth import BusKey, write_key_file
 from services.bus.sessions import free_port, open_router, reliable_publisher, session_config
 
 WARMUP = 1.0  # s of programme left out of the statistics: the estimator process loads its kernels
@@ -35,7 +35,8 @@ def run(axles: int, seconds: float, batch: float, speed: float = 1.0, processes:
     folder = Path(tempfile.mkdtemp(prefix="adhesion-bench-"))
     log_path = folder / "estimators.log"
     log = open(log_path, "w", buffering=1)
-    key = ["--command-key-file", str(write_key_file(folder / "command.key"))]  # commands signed, as under `up`
+    key_path = write_key_file(folder / "bus.key")
+    key = ["--key-file", str(key_path)]  # every message signed and checked, as under `up`
     ests = [subprocess.Popen([sys.executable, "-m", "services", "estimate", "--connect", endpoint, *key, "--vehicle",
                               f"bench{p}"], stdout=log, stderr=log)
             for p in range(processes)]  # fmt: skip
@@ -67,7 +68,9 @@ def run(axles: int, seconds: float, batch: float, speed: float = 1.0, processes:
     time.sleep(0.5)
     sc = load_scenario("ch5_water", {"load": {"case": 3}, "duration": seconds})
     sims = [Simulator(sc) for _ in range(axles)]
-    pubs = [reliable_publisher(session, bus.key(f"bench{k % processes}", f"a{k}", "samples")) for k in range(axles)]
+    signer = BusKey.from_file(key_path)
+    pubs = [reliable_publisher(session, bus.key(f"bench{k % processes}", f"a{k}", "samples"), signer)
+            for k in range(axles)]  # fmt: skip
     n = max(1, int(round(batch * sc.sample_rate)))
     start = time.perf_counter()
     seq = 0

@@ -41,7 +41,7 @@ import zenoh
 from adhesion.scenario import load_scenario
 from adhesion.simulate import Simulator
 from services import bus
-from services.bus.auth import write_key_file
+from services.bus.auth import BusKey, write_key_file
 from services.bus.sessions import free_port, open_router, reliable_publisher, session_config
 from services.estimator.service import SERVICE_FILTER_RATE
 
@@ -108,7 +108,8 @@ def soak(
     db = folder / "soak.sqlite"
     cli = [sys.executable, "-m", "services"]
     log = open(folder / "services.log", "w", buffering=1)
-    key = ["--command-key-file", str(write_key_file(folder / "command.key"))]  # commands signed, as under `up`
+    key_path = write_key_file(folder / "bus.key")
+    key = ["--key-file", str(key_path)]  # every message signed and checked, as under `up`
     rate = ["--estimate-rate", str(estimate_rate)] if estimate_rate else []
     if filter_rate is not None:
         rate += ["--filter-rate", str(filter_rate)]
@@ -184,7 +185,9 @@ def soak(
     sims = [Simulator(sc) for _ in range(axles if live_sources else 1)]
     recorded = None if live_sources else sims[0].run()
     names = [f"axle{k + 1}" for k in range(axles)]
-    pubs = [reliable_publisher(session, bus.key(f"soak{k % processes}", a, "samples")) for k, a in enumerate(names)]
+    signer = BusKey.from_file(key_path)
+    pubs = [reliable_publisher(session, bus.key(f"soak{k % processes}", a, "samples"), signer)
+            for k, a in enumerate(names)]  # fmt: skip
     for a in names:
         sent[a] = ([], [])
     n = max(1, int(round(batch * sc.sample_rate)))

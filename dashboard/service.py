@@ -20,7 +20,14 @@ from adhesion.detect import shown
 from dashboard.rerun_view import AxleLogger, blueprint, open_recording
 from dashboard.webviewer import WebViewer
 from services import bus
-from services.options import DEFAULT_RERUN_GRPC_PORT, DEFAULT_RERUN_WEB_PORT, add_bus_options, open_session
+from services.bus.auth import TagError, key_from, payload_of
+from services.options import (
+    DEFAULT_RERUN_GRPC_PORT,
+    DEFAULT_RERUN_WEB_PORT,
+    add_bus_key_option,
+    add_bus_options,
+    open_session,  # fmt: skip
+)
 from services.refusals import Refusals
 
 log = logging.getLogger("adhesion.dashboard")
@@ -64,10 +71,11 @@ class Dashboard:
     closing a recording stream frees what the SDK held of it, so memory stays bounded."""
 
     def __init__(self, rec, session: zenoh.Session, pattern: str = bus.FLEET, rig=None, rrd: str | None = None,
-                 rotate_every: float = 600.0, grpc_url: str | None = None):  # fmt: skip
+                 rotate_every: float = 600.0, grpc_url: str | None = None, bus_key=None):  # fmt: skip
         from adhesion.params import load_rig
 
         self.rec, self.session, self.pattern = rec, session, pattern
+        self.bus_key = bus_key  # what comes without the run's tag is not shown
         self.rig = rig or load_rig()
         self.rrd, self.rotate_every, self.grpc_url = rrd, rotate_every, grpc_url
         self.part = 1
@@ -75,6 +83,7 @@ class Dashboard:
         self._part_started = time.monotonic()
         self.loggers: dict[str, AxleLogger] = {}
         self.malformed = 0
+        self.unauthenticated = 0  # messages without the run's tag (refused)
         self.dropped = 0  # messages dropped because the logging loop was behind
         self.failures = 0  # messages that could not be logged (counted, the loop goes on)
         self.refusals = Refusals(log, "dashboard message")
@@ -93,13 +102,19 @@ class Dashboard:
     def _on(self, sample) -> None:
         try:
             vehicle, axle, kind = bus.parse_key(str(sample.key_expr))
-            payload = sample.payload.to_bytes()
+            if kind not in ("samples", "estimate", "alarm", "event"):
+                return
+            payload = payload_of(sample, self.bus_key)
             if kind == "samples":
                 item = bus.decode_samples(payload).columns
             elif kind in ("estimate", "alarm", "event"):
                 item = bus.decode_message(payload, kind)
             else:
                 return
+        except TagError as exc:
+            self.unauthenticated += 1
+            self.refusals("tag", str(exc))
+            return
         except bus.CodecError as exc:
             self.malformed += 1
             self.refusals("codec", f"on {sample.key_expr}: {exc}")
@@ -250,6 +265,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--grpc-port", type=int, default=DEFAULT_RERUN_GRPC_PORT)
     ap.add_argument("--web-port", type=int, default=DEFAULT_RERUN_WEB_PORT)
     add_bus_options(ap)
+    add_bus_key_option(ap)
     ap.add_argument("--rotate-minutes", type=float, default=10.0, help="a new part of the .rrd every so often")
     return ap
 
@@ -268,7 +284,8 @@ def main(argv: list[str] | None = None) -> int:
     rec = open_recording("adhesion", rrd=args.rrd, grpc_url=url)
     stop = threading.Event()
     with open_session(args) as session:
-        dash = Dashboard(rec, session, rrd=args.rrd, rotate_every=60.0 * args.rotate_minutes, grpc_url=url)
+        dash = Dashboard(rec, session, rrd=args.rrd, rotate_every=60.0 * args.rotate_minutes, grpc_url=url,
+                         bus_key=key_from(args.key_file))  # fmt: skip
         try:
             dash.run(stop)
         except KeyboardInterrupt:

@@ -13,15 +13,16 @@ services:
     build: {context: .., dockerfile: docker/Dockerfile}
     image: adhesion:latest
     command: ["estimate", "--connect", "${ZENOH_ENDPOINT:-tcp/router:7447}", "--vehicle", "${VEHICLE:-rig}",
-              "--measurements", "${MEASUREMENTS:-z2}", "--command-key-file", "/run/secrets/command_key"]
-    secrets: [{source: command_key, mode: 0400}]  # the key file must be readable by its owner alone
+              "--measurements", "${MEASUREMENTS:-z2}", "--key-file", "/run/secrets/bus_key"]
+    secrets: [{source: bus_key, mode: 0400}]  # the key file must be readable by its owner alone
     depends_on: [router]
     restart: unless-stopped
 
   api:
     image: adhesion:latest
     command: ["api", "--connect", "${ZENOH_ENDPOINT:-tcp/router:7447}", "--host", "0.0.0.0", "--port", "8000",
-              "--db", "/data/adhesion.sqlite"]
+              "--db", "/data/adhesion.sqlite", "--key-file", "/run/secrets/bus_key"]
+    secrets: [{source: bus_key, mode: 0400}]  # the key file must be readable by its owner alone
     ports:
       - "127.0.0.1:${API_PORT:-8000}:8000"
     volumes:
@@ -33,16 +34,17 @@ services:
     image: adhesion:latest
     command: ["acquire", "--connect", "${ZENOH_ENDPOINT:-tcp/router:7447}", "--vehicle", "${VEHICLE:-rig}",
               "--axle", "${AXLE:-axle1}", "--scenario", "${SCENARIO:-ch5_water}", "--set", "load.case=3",
-              "--speed", "${SPEED:-1}", "--repeat", "--command-key-file", "/run/secrets/command_key"]
-    secrets: [{source: command_key, mode: 0400}]  # the key file must be readable by its owner alone
+              "--speed", "${SPEED:-1}", "--repeat", "--key-file", "/run/secrets/bus_key"]
+    secrets: [{source: bus_key, mode: 0400}]  # the key file must be readable by its owner alone
     depends_on: [router, estimator]
     restart: unless-stopped
 
 volumes:
   adhesion-data:
 
-# the key that signs torque-limit commands: only the estimator and the sources get it
-# (make it once with `adhesion command-key docker/command.key`; never commit it)
+# the run's key: every message on the bus is signed with it and checked against it, so a
+# container without it can neither command a drive nor make the API show anything
+# (make it once with `adhesion command-key docker/bus.key`; never commit it)
 secrets:
-  command_key:
-    file: ./command.key
+  bus_key:
+    file: ./bus.key

@@ -34,7 +34,7 @@ __all__ = [
     "LOOPBACK",
     "add_axle_options",
     "add_bus_options",
-    "add_command_key_option",
+    "add_bus_key_option",
     "add_db_option",
     "add_filter_rate_option",
     "bus_endpoints",
@@ -54,11 +54,12 @@ def add_bus_options(ap: argparse.ArgumentParser, optional: bool = False) -> None
         g.add_argument("--no-bus", action="store_true", help="run without the bus")
 
 
-def add_command_key_option(ap: argparse.ArgumentParser) -> None:
-    """--command-key-file: the run's key that signs (estimator) and checks (sources) commands."""
-    ap.add_argument("--command-key-file", metavar="FILE", default=None,
-                    help=f"the key commands are signed with (else ${KEY_ENV}; without one no command is "
-                         "applied); `adhesion up` makes one per run")  # fmt: skip
+def add_bus_key_option(ap: argparse.ArgumentParser) -> None:
+    """--key-file: the run's key that signs what a service publishes and checks what it takes in."""
+    ap.add_argument("--key-file", "--command-key-file", dest="key_file", metavar="FILE", default=None,
+                    help=f"the run's bus key (else ${KEY_ENV}): what this service publishes is signed with "
+                         "it, and what it takes in without its tag is refused; without one no command is "
+                         "applied; `adhesion up` makes one per run")  # fmt: skip
 
 
 DB_HELP = "the API's store: an SQLite file or a postgresql:// URL"

@@ -114,6 +114,57 @@ def test_rest_validation_sse_and_restart(tmp_path):
         assert s.get("/alarms")[1][0]["condition"] == "low"
 
 
+def test_a_client_that_stops_reading_is_ended_and_the_api_lives_on(tmp_path):
+    """A stream whose client never reads fills its queue: it is ended and counted, with no
+    exception in the server's loop, and the API goes on serving, new streams too."""
+    import logging
+    import socket
+
+    errors: list[logging.LogRecord] = []
+    handler = logging.Handler(logging.ERROR)
+    handler.emit = errors.append
+    logging.getLogger("uvicorn.error").addHandler(handler)
+    try:
+        with Server(ApiSettings(db=str(tmp_path / "slow.sqlite"), stream_queue=50)) as s:
+            hub = s.app.state.hub
+            stuck = socket.create_connection(("127.0.0.1", s.port), timeout=5)
+            stuck.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+            stuck.sendall(f"GET /stream HTTP/1.1\r\nHost: 127.0.0.1:{s.port}\r\n\r\n".encode())
+            deadline = time.monotonic() + 30
+            while not hub.listeners and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert hub.listeners, "the stream did not open"
+            k = 0
+            while hub.evicted_streams == 0 and time.monotonic() < deadline:  # bounded: 30 s at most
+                for _ in range(200):
+                    hub.ingest("estimate", estimate(k * 0.01))
+                    k += 1
+                time.sleep(0.001)
+            assert hub.evicted_streams == 1 and not hub.listeners
+            code, health = s.get("/health")
+            assert code == 200 and health["evicted_streams"] == 1
+            got = []
+
+            def listen():
+                with urllib.request.urlopen(f"http://127.0.0.1:{s.port}/stream", timeout=5) as r:
+                    for line in r:
+                        if line.startswith(b"event: "):
+                            got.append(line)
+                            return
+
+            th = threading.Thread(target=listen, daemon=True)
+            th.start()
+            while not hub.listeners and time.monotonic() < deadline:
+                time.sleep(0.01)
+            hub.ingest("estimate", estimate(k * 0.01))
+            th.join(timeout=10)
+            assert got == [b"event: estimate\n"]
+            stuck.close()
+    finally:
+        logging.getLogger("uvicorn.error").removeHandler(handler)
+    assert not errors, [r.getMessage() for r in errors]
+
+
 def test_estimates_from_the_bus(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = open_router(endpoint)

@@ -2,7 +2,9 @@
 on the same machine can do with a bare Zenoh client and plain HTTP (issue 12's table). Each
 attack is bounded in count and time; each ends in an outcome asserted here:
 
-forged commands (issuer "estimator", t = 1e300 or NaN, limit 1e308 or NaN) never set the limit;
+forged commands (issuer "estimator", t = 1e300 or NaN, limit 1e308 or NaN) never set the limit,
+nor does a real command re-published on another axle's key; forged samples, estimates, alarms
+and events (no tag of the run's key) are neither estimated, stored nor shown;
 a sequence number of 2^64-1 and a 50 MB batch do not stop the estimates; hostile JSON (a huge
 integer, t = 1e26 or Infinity, nesting 30 000 deep, a 5000-digit number) is counted as malformed
 and kills nothing; a foreign Origin or Host is refused; a SIGKILLed API is started again by
@@ -108,10 +110,10 @@ def newest_t(seen, lock) -> float:
         return float(seen["t"][-1][-1])
 
 
-def _put(session, key: str, payload) -> None:
+def _put(session, key: str, payload, attachment=None) -> None:
     """An attacker's message, put so that it arrives (a put by default is dropped when the link is
     busy, and a refusal of what never came would prove nothing)."""
-    session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+    session.put(key, payload, attachment=attachment, congestion_control=zenoh.CongestionControl.BLOCK)
 
 
 def test_forged_and_out_of_range_commands_never_set_the_limit(stack, limits):
@@ -153,10 +155,12 @@ def test_a_forged_sequence_number_and_a_huge_batch_do_not_stop_the_estimates(sta
 
 
 def test_hostile_json_is_counted_and_kills_nothing(stack):
+    """Unsigned, it is refused by its tag before any parser sees it (the codec's own refusals of
+    such text are held in process: tests/test_command_path.py)."""
     z, port = stack["zenoh"], stack["api"]
-    malformed0 = health(port)[1]["malformed_messages"]
+    refused0 = health(port)[1]["unauthenticated_messages"]
     stored0 = health(port)[1]["stored_estimates"]
-    base = ('{"v":1,"kind":"estimate","vehicle":"rig","axle":"axle9","seq":%s,"t":%s,"mu0":0.3,"mu0_std":0.01,'
+    base = ('{"v":1,"kind":"estimate","vehicle":"rig","axle":"axle9","seq":%s,"t":%s,"mu0":0.3,'
             '"mu":0.3,"creepage":0.01,"creep_force":1,"t_e":1,"t_load":1,"omega_roller":1,"condition":"dry"}')
     hostile = [
         base % (2**64, 1.0), base % (1, "1e26"), base % (1, "Infinity"), base % ("9" * 5000, 1.0),
@@ -167,10 +171,89 @@ def test_hostile_json_is_counted_and_kills_nothing(stack):
     for text in hostile:
         kind = json.loads(text)["kind"] if text.startswith('{"v":1,"kind":"a') or '"event"' in text[:40] else "estimate"
         _put(z, f"adhesion/rig/axle1/{kind}", text.encode())
-    wait_for("the API to count them", lambda: health(port)[1]["malformed_messages"] >= malformed0 + len(hostile), 10)
+    wait_for("the API to refuse them", lambda: health(port)[1]["unauthenticated_messages"] >= refused0 + len(hostile),
+             10)  # fmt: skip
     wait_for("estimates still stored", lambda: health(port)[1]["stored_estimates"] > stored0 + 100, 10)
     assert set(children(stack["proc"].pid)) >= {"estimate", "api", "dashboard", "acquire axle1"}
     assert "axle9" not in http(port, "/axles")[1].decode()
+
+
+FORGED_MU0 = 0.987  # no estimate of a ch5_water contact says this
+
+
+def test_forged_estimates_alarms_and_events_are_neither_stored_nor_shown(stack):
+    """Well-formed messages on axle1's keys, as the estimator and `up` would send them, but
+    without the run's tag: none is stored, shown, or moves /health."""
+    z, port = stack["zenoh"], stack["api"]
+    h0 = health(port)[1]
+    t = friction_t(port)
+    forged = {
+        "estimate": bus.encode_message("estimate", "rig", "axle1", 10**6, t=t + 0.5, mu0=FORGED_MU0, mu=0.9,
+                                       creepage=0.001, creep_force=1.0, t_e=1.0, t_load=1.0, omega_roller=10.0,
+                                       condition="dry", certainty="definite"),
+        "alarm": bus.encode_message("alarm", "rig", "axle1", 10**6, t=t + 0.5, event="onset",
+                                    condition="very_low", mu_low=0.012345, mu_high=0.012346),
+        "event": bus.encode_message("event", "rig", "stack", 10**6, t=None, event="service_restart",
+                                    detail="FORGED restart"),
+    }  # fmt: skip
+    for _ in range(20):
+        for kind, payload in forged.items():
+            axle = "stack" if kind == "event" else "axle1"
+            _put(z, f"adhesion/rig/{axle}/{kind}", payload)
+            _put(z, f"adhesion/rig/{axle}/{kind}", payload, attachment=b"hmac-sha256:" + b"0" * 64)
+    wait_for("the API to refuse them", lambda: health(port)[1]["unauthenticated_messages"]
+             >= h0["unauthenticated_messages"] + 120, 10)  # fmt: skip
+    t1 = friction_t(port)
+    wait_for("later real estimates", lambda: friction_t(port) > t1 + 0.5, 20)
+    code, fr = http(port, "/axles/axle1/friction")
+    assert code == 200 and json.loads(fr)["mu0"] != FORGED_MU0
+    code, history = http(port, f"/axles/axle1/history?start={t}&limit=10000")
+    assert FORGED_MU0 not in [e["mu0"] for e in json.loads(history)["estimates"]]
+    assert b"0.012345" not in http(port, "/alarms?limit=10000")[1]
+    assert b"FORGED" not in http(port, "/events?limit=10000")[1]
+    code, h = health(port)
+    assert not any("FORGED" in p for p in h["problems"]) and h["authenticated"] is True
+
+
+def test_a_real_command_on_another_axle_and_samples_of_a_made_up_axle_make_nothing_act(stack, limits):
+    """Axle2's real, signed commands re-published on axle1's key are refused by their tag (it
+    covers the key); forged batches of a made-up axle get no worker, no estimate, no command;
+    axle1's own commands keep coming through."""
+    seen, lock = limits
+    z, port = stack["zenoh"], stack["api"]
+    captured: list[tuple[bytes, bytes]] = []
+    sub = z.declare_subscriber("adhesion/rig/axle2/command", lambda s: captured.append(
+        (s.payload.to_bytes(), s.attachment.to_bytes() if s.attachment is not None else b"")))  # fmt: skip
+    echoed: list[str] = []
+    spy = z.declare_subscriber("adhesion/rig/xoracle/**", lambda s: echoed.append(str(s.key_expr)))
+    try:
+        wait_for("axle2's commands", lambda: len(captured) > 20, 20)
+        t = newest_t(seen, lock)
+        rows = np.arange(100) * 1e-4
+        end = time.monotonic() + 3.0
+        k = 0
+        while time.monotonic() < end:
+            for payload, tag in captured[-5:]:
+                z.put("adhesion/rig/axle1/command", payload, attachment=tag,
+                      congestion_control=zenoh.CongestionControl.BLOCK)  # fmt: skip
+            _put(z, "adhesion/rig/xoracle/samples", bus.encode_samples(
+                {"t": rows + t + 0.01 * k, "i_alpha": np.zeros(100), "omega_m": np.full(100, 10.0)}, k))
+            k += 1
+            time.sleep(0.01)
+        t_end = newest_t(seen, lock)
+        wait_for("samples after the attack", lambda: newest_t(seen, lock) > t_end + 1.0, 20)
+    finally:
+        sub.undeclare()
+        spy.undeclare()
+    assert echoed == []  # the estimator said nothing of, and commanded nothing for, the made-up axle
+    assert "xoracle" not in http(port, "/axles")[1].decode()
+    log_text = stack["log"].read_text()
+    assert "command on adhesion/rig/axle1/command refused (tag)" in log_text
+    assert "sample batch refused (tag)" in log_text
+    # axle1's own commands were never refused because of the replayed ones: no lapse meanwhile
+    events = json.loads(http(port, "/events?limit=10000")[1])
+    assert not [e for e in events if e["axle"] == "axle1" and e["event"] == "command_lapse"
+                and e["t"] is not None and t <= e["t"] <= t_end], events[:5]  # fmt: skip
 
 
 def test_foreign_origin_and_host_are_refused(stack):

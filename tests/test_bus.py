@@ -275,14 +275,27 @@ def test_message_fields_are_the_published_ones():
 
 
 def test_one_forged_sequence_number_cannot_blind_an_axle():
-    from services.bus.sequence import SequenceTracker
+    """A lone jump is held out and the real source goes on in its epoch; a stream of jumps
+    begins no epoch; a source that really restarted its numbers is followed after
+    EPOCH_EVIDENCE batches in a row, and epochs begin EPOCH_SPACING batches apart at most."""
+    from services.bus.sequence import EPOCH_EVIDENCE, EPOCH_SPACING, SequenceTracker
 
     tr = SequenceTracker()
-    assert all(tr.accept(s) for s in range(10))
-    assert tr.accept(2**64 - 1) and tr.new_epoch  # the forger's number: a new epoch
-    assert tr.accept(10) and tr.new_epoch  # the real source's next batch: taken, another epoch
-    assert all(tr.accept(s) for s in range(11, 20)) and not tr.new_epoch
-    assert tr.epochs == 2 and tr.out_of_order == 0 and tr.lost == 0
+    assert all(tr.accept(s) for s in range(EPOCH_SPACING))
+    assert not tr.accept(2**64 - 1) and tr.jumped and not tr.new_epoch  # the forger's number: held out
+    assert tr.accept(EPOCH_SPACING) and not tr.new_epoch  # the real source's next batch: its own epoch
+    for k in range(50):  # a stream of jumps (random, never in a row): no epoch, every one held out
+        assert not tr.accept(2**63 + 7919 * k * k)
+    assert all(tr.accept(s) for s in range(EPOCH_SPACING + 1, 2 * EPOCH_SPACING))
+    assert (tr.epochs, tr.jumps, tr.held_out, tr.out_of_order, tr.lost) == (0, 51, 51, 0, 0)
+    # a real restart far from the last number: EPOCH_EVIDENCE batches in a row begin an epoch
+    restart = 10**9
+    taken = [tr.accept(restart + k) for k in range(EPOCH_EVIDENCE + 2)]
+    assert taken == [False] * (EPOCH_EVIDENCE - 1) + [True] * 3 and tr.epochs == 1
+    # right after it, another run in a row is held out until the epoch has EPOCH_SPACING batches
+    again = 2 * restart
+    assert not any(tr.accept(again + k) for k in range(EPOCH_EVIDENCE + 5))
+    assert tr.epochs == 1
 
 
 @pytest.mark.parametrize("times_only", [False, True])

@@ -8,10 +8,10 @@ import math
 import pytest
 
 from services import bus
-from services.bus.auth import CommandKey, write_key_file
+from services.bus.auth import BusKey, write_key_file
 from services.sources.base import CommandGate, SourceStats
 
-KEY = CommandKey(b"k" * 32)
+KEY = BusKey(b"k" * 32)
 DRIVE_LIMIT = 5.5  # N m
 SAFE_LIMIT = 0.5  # N m: what the drive falls back to without a fresh command
 CMD_KEY = "adhesion/rig/axle1/command"
@@ -43,7 +43,7 @@ def raw(body: str) -> bytes:
 def test_a_signed_fresh_command_is_applied():
     g = gate()
     payload = command()
-    assert g.accept(CMD_KEY, payload, KEY.sign(payload))
+    assert g.accept(CMD_KEY, payload, KEY.sign(CMD_KEY, payload))
     assert g.limit() == 2.0 and g.stats.commands == 1 and g.stats.commands_rejected == 0
 
 
@@ -52,8 +52,8 @@ def test_a_signed_fresh_command_is_applied():
     [
         (command(issuer="estimator"), None, "tag"),  # the issuer string is no identity
         (command(), b"hmac-sha256:" + b"0" * 64, "tag"),
-        (command(limit=0.0), KEY.sign(command(limit=2.0)), "tag"),  # a tag of another payload
-        (command(), CommandKey(b"x" * 32).sign(command()), "tag"),  # another run's key
+        (command(limit=0.0), KEY.sign(CMD_KEY, command(limit=2.0)), "tag"),  # a tag of another payload
+        (command(), BusKey(b"x" * 32).sign(CMD_KEY, command()), "tag"),  # another run's key
         (command(t=1e300), None, "tag"),
     ],
 )
@@ -80,7 +80,7 @@ def test_commands_without_the_runs_tag_are_refused(payload, tag, reason):
 )
 def test_signed_commands_out_of_range_or_time_are_refused(payload, reason):
     g = gate()
-    assert not g.accept(CMD_KEY, payload, KEY.sign(payload))  # signed: what a compromised peer could do
+    assert not g.accept(CMD_KEY, payload, KEY.sign(CMD_KEY, payload))  # signed: what a compromised peer could do
     assert g.refusals.counts[reason] == 1 and g.stats.commands == 0 and g.limit() == SAFE_LIMIT
 
 
@@ -88,18 +88,40 @@ def test_replays_and_other_keys_are_refused_and_null_means_the_drives_limit():
     g = gate()
     first, later = command(t=10.0), command(t=10.02, limit=3.0)
     g.published_t = 10.05
-    assert g.accept(CMD_KEY, later, KEY.sign(later))
-    assert not g.accept(CMD_KEY, first, KEY.sign(first))  # an older command, replayed
+    assert g.accept(CMD_KEY, later, KEY.sign(CMD_KEY, later))
+    assert not g.accept(CMD_KEY, first, KEY.sign(CMD_KEY, first))  # an older command, replayed
     assert g.refusals.counts["order"] == 1 and g.limit() == 3.0
-    assert not g.accept("adhesion/rig/axle2/command", later, KEY.sign(later))
+    assert not g.accept("adhesion/rig/axle2/command", later, KEY.sign(CMD_KEY, later))
     none = command(t=10.04, limit=None)
-    assert g.accept(CMD_KEY, none, KEY.sign(none)) and g.limit() == DRIVE_LIMIT
+    assert g.accept(CMD_KEY, none, KEY.sign(CMD_KEY, none)) and g.limit() == DRIVE_LIMIT
+
+
+def test_a_command_is_bound_to_its_axle_by_its_tag_and_its_body():
+    """A real command of axle2, re-published on axle1's key, is refused by its tag (it covers
+    the key expression); one signed for axle1's key whose body names axle2 by its body check."""
+    g = gate()
+    axle2 = bus.encode_message("command", "rig", "axle2", 0, t=10.0, torque_limit=0.0, status="estimate",
+                               issuer="estimator")  # fmt: skip
+    assert not g.accept(CMD_KEY, axle2, KEY.sign("adhesion/rig/axle2/command", axle2))
+    assert g.refusals.counts["tag"] == 1
+    assert not g.accept(CMD_KEY, axle2, KEY.sign(CMD_KEY, axle2))
+    assert g.refusals.counts["axle"] == 1 and g.stats.commands == 0 and g.limit() == SAFE_LIMIT
+    own = command(t=10.0, limit=3.0)
+    assert g.accept(CMD_KEY, own, KEY.sign(CMD_KEY, own)) and g.limit() == 3.0  # the real one still passes
+
+
+def test_a_run_without_control_refuses_commands_and_leaves_the_drive_its_own_limit():
+    g = CommandGate("rig", "axle1", "estimator", SourceStats(), KEY, DRIVE_LIMIT, SAFE_LIMIT, commanded=False)
+    g.published_t = 10.0
+    payload = command()
+    assert not g.accept(CMD_KEY, payload, KEY.sign(CMD_KEY, payload))
+    assert g.refusals.counts["unauthenticated"] == 1 and g.limit() == math.inf
 
 
 def test_without_a_key_every_command_is_refused():
     g = gate(key=None)
     payload = command()
-    assert not g.accept(CMD_KEY, payload, KEY.sign(payload))
+    assert not g.accept(CMD_KEY, payload, KEY.sign(CMD_KEY, payload))
     # no command path configured: the drive runs on its own limits, as without re-adhesion control
     assert g.refusals.counts["unauthenticated"] == 1 and math.isinf(g.limit())
 
@@ -109,7 +131,7 @@ def test_commands_that_stop_lapse_to_the_safe_limit_never_to_none():
     g = gate(clock=clock, events=events)
     assert g.limit() == SAFE_LIMIT and not events  # before the first command: safe, not "none"
     payload = command(limit=3.0)
-    assert g.accept(CMD_KEY, payload, KEY.sign(payload)) and g.limit() == 3.0
+    assert g.accept(CMD_KEY, payload, KEY.sign(CMD_KEY, payload)) and g.limit() == 3.0
     clock.now += 0.4
     assert g.limit() == 3.0
     clock.now += 0.2  # 0.6 s after the last command, past the 0.5 s timeout
@@ -118,7 +140,7 @@ def test_commands_that_stop_lapse_to_the_safe_limit_never_to_none():
     assert [e[0] for e in events] == ["command_lapse"] and "0.5 N m" in events[0][1]
     g.published_t = 10.2
     payload = command(t=10.2, limit=2.5)
-    assert g.accept(CMD_KEY, payload, KEY.sign(payload)) and g.limit() == 2.5
+    assert g.accept(CMD_KEY, payload, KEY.sign(CMD_KEY, payload)) and g.limit() == 2.5
     assert [e[0] for e in events] == ["command_lapse", "command_resumed"]
 
 
@@ -172,15 +194,15 @@ def test_unknown_fields_are_dropped_and_known_extras_checked():
 def test_key_files_are_private_and_checked(tmp_path):
     path = write_key_file(tmp_path / "k")
     assert path.stat().st_mode & 0o777 == 0o600
-    key = CommandKey.from_file(path)
-    assert key.sign(b"x") == CommandKey.from_file(path).sign(b"x")
+    key = BusKey.from_file(path)
+    assert key.sign(CMD_KEY, b"x") == BusKey.from_file(path).sign(CMD_KEY, b"x")
     path.chmod(0o644)
     with pytest.raises(ValueError, match="readable by others"):
-        CommandKey.from_file(path)
+        BusKey.from_file(path)
     (tmp_path / "bad").write_text("not hex")
     (tmp_path / "bad").chmod(0o600)
     with pytest.raises(ValueError, match="hex digits"):
-        CommandKey.from_file(tmp_path / "bad")
+        BusKey.from_file(tmp_path / "bad")
 
 
 def test_a_commanded_set_point_is_in_force_until_the_commands_stop():
@@ -189,7 +211,7 @@ def test_a_commanded_set_point_is_in_force_until_the_commands_stop():
     assert g.in_force() == (SAFE_LIMIT, None)  # no command yet: the slip loop's own fallback
     payload = bus.encode_message("command", "rig", "axle1", 0, t=10.0, torque_limit=3.0, creepage_setpoint=0.018,
                                  status="estimate", issuer="estimator")  # fmt: skip
-    assert g.accept(CMD_KEY, payload, KEY.sign(payload))
+    assert g.accept(CMD_KEY, payload, KEY.sign(CMD_KEY, payload))
     assert g.in_force() == (3.0, 0.018)
     clock.now += 0.6
     assert g.in_force() == (SAFE_LIMIT, None)  # lapsed: the fallback again, never the old set point
@@ -201,5 +223,5 @@ def test_a_set_point_out_of_range_or_not_a_number_is_refused(setpoint):
     body = json.loads(command())
     body["creepage_setpoint"] = setpoint
     payload = json.dumps(body).encode()
-    assert not g.accept(CMD_KEY, payload, KEY.sign(payload))
+    assert not g.accept(CMD_KEY, payload, KEY.sign(CMD_KEY, payload))
     assert g.refusals.counts["codec"] == 1 and g.in_force() == (SAFE_LIMIT, None)

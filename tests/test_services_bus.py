@@ -12,7 +12,7 @@ import zenoh
 from adhesion.params import load_rig
 from adhesion.slip import SlipLoopSettings
 from services import bus
-from services.bus.auth import CommandKey
+from services.bus.auth import BusKey
 from services.bus.sessions import Inbox, Outbox, free_port, open_router, reliable_publisher, session_config
 from services.estimator import EstimatorService, EstimatorServiceConfig
 from services.sources import SimSource, SimSourceConfig
@@ -26,7 +26,7 @@ def router():
     r.close()
 
 
-KEY = CommandKey(bytes(range(32)))  # the run's key, shared by the estimator and the source
+KEY = BusKey(bytes(range(32)))  # the run's key, shared by the estimator and the source
 
 
 def client(endpoint):
@@ -44,13 +44,13 @@ def test_closed_loop_over_the_bus(router):
 
     obs = obs_session.declare_subscriber("adhesion/**", observe)
     stop = threading.Event()
-    service = EstimatorService(EstimatorServiceConfig(vehicle="train1", command_key=KEY), est_session)
+    service = EstimatorService(EstimatorServiceConfig(vehicle="train1", bus_key=KEY), est_session)
     worker = threading.Thread(target=service.run, args=(stop,), daemon=True)
     worker.start()
     assert service.ready.wait(180)  # a cold numba cache compiles first
     source = SimSource(
         SimSourceConfig(vehicle="train1", axle="axle1", scenario="ch5_water", overrides={"load": {"case": 3},
-                        "duration": 2.0}, speed=1.0, command_key=KEY),  # real time: commands fresh when busy
+                        "duration": 2.0}, speed=1.0, bus_key=KEY),  # real time: commands fresh when busy
         src_session,
     )  # fmt: skip
     t0 = time.monotonic()
@@ -67,9 +67,12 @@ def test_closed_loop_over_the_bus(router):
     # garbage on a samples key is counted and dropped, the service carries on. Sent once the
     # routes are known to have formed (estimates came through), since a client's put made before
     # it has heard of the estimator's subscription is filtered at the sender and never arrives.
+    # unsigned, it is refused by its tag; signed with the run's key, by the codec
     obs_session.put("adhesion/train1/axle1/samples", b"not a batch")
+    obs_session.put("adhesion/train1/axle1/samples", b"not a batch",
+                    attachment=KEY.sign("adhesion/train1/axle1/samples", b"not a batch"))
     deadline = time.monotonic() + 30
-    while time.monotonic() < deadline and service.malformed < 1:
+    while time.monotonic() < deadline and (service.malformed < 1 or service.unauthenticated < 1):
         time.sleep(0.05)
     stop.set()
     worker.join(timeout=10)
@@ -79,7 +82,7 @@ def test_closed_loop_over_the_bus(router):
         s.close()
 
     w = service.workers[("train1", "axle1")]
-    assert service.malformed == 1
+    assert service.malformed == 1 and service.unauthenticated == 1
     assert stats.batches == 201 and w.stats.batches == 201
     assert w.tracker.lost == 0 and w.tracker.duplicates == 0
     # estimates at 100 Hz, no NaN on the wire, and right once the contact is excited
@@ -103,7 +106,7 @@ def run_source_under_commands(router, duration, send):
     every 10 ms; the source's stats."""
     src_session, other = client(router), client(router)
     source = SimSource(SimSourceConfig(vehicle="v", axle="a1", scenario="ch5_base", overrides={"duration": duration},
-                                       speed=2.0, command_key=KEY), src_session)  # fmt: skip
+                                       speed=2.0, bus_key=KEY), src_session)  # fmt: skip
     stop = threading.Event()
 
     def keep_sending():
@@ -143,7 +146,7 @@ def test_stale_commands_are_not_applied(router):
         payload = bus.encode_message(
             "command", "v", "a1", 0, t=lag, torque_limit=1.0, status="estimate", issuer="estimator"
         )  # signed: the estimator's own, only late
-        late.put("adhesion/v/a1/command", payload, attachment=KEY.sign(payload))
+        late.put("adhesion/v/a1/command", payload, attachment=KEY.sign("adhesion/v/a1/command", payload))
 
     stats = run_source_under_commands(router, 2.0, lagging_estimator)
     # only while the rig had sent under 0.6 s of samples could a command be fresh enough
@@ -219,7 +222,7 @@ def test_a_backlog_is_taken_in_one_filter_call_with_the_same_estimates(router):
     while time.monotonic() < deadline and not probed.wait(0.05):
         pub_session.put("adhesion/lab/probe/estimate", b"{}")
     assert probed.is_set()
-    cfg = EstimatorServiceConfig(vehicle="lab", command_key=KEY)
+    cfg = EstimatorServiceConfig(vehicle="lab", bus_key=KEY)
     one = AxleWorker("lab", "one", sc.rig, cfg, pub_session)
     many = AxleWorker("lab", "many", sc.rig, cfg, pub_session)
     for b in arrived:
@@ -287,10 +290,10 @@ def test_an_outbox_holds_puts_until_flushed_and_keeps_their_order(router):
 
     outbox = Outbox(pub_session, hold=3600.0)
     estimates = outbox.declare_publisher("adhesion/t/axle1/estimate")
-    commands = reliable_publisher(outbox, "adhesion/t/axle1/command")
+    commands = reliable_publisher(outbox, "adhesion/t/axle1/command", KEY)  # signed, held and flushed alike
     for n in range(25):
         estimates.put(b"e%d" % n)
-        commands.put(b"c%d" % n, attachment=b"tag%d" % n)
+        commands.put(b"c%d" % n)
     assert len(outbox) == 50 and not outbox.due()
     direct.put(b"marker")  # on the same link after them: had they gone, they would come first
     assert receive_until(lambda: any(p == b"marker" for _, p, _ in got))
@@ -299,7 +302,9 @@ def test_an_outbox_holds_puts_until_flushed_and_keeps_their_order(router):
     outbox.flush()
     assert len(outbox) == 0
     assert receive_until(lambda: len(got) >= 50)
-    expected = [m for n in range(25) for m in (("estimate", b"e%d" % n, None), ("command", b"c%d" % n, b"tag%d" % n))]
+    tag = lambda payload: KEY.sign("adhesion/t/axle1/command", payload)  # noqa: E731
+    expected = [m for n in range(25)
+                for m in (("estimate", b"e%d" % n, None), ("command", b"c%d" % n, tag(b"c%d" % n)))]  # fmt: skip
     assert got == expected
     # due once the oldest held message has waited `hold`; undeclaring a publisher puts what is held
     quick = Outbox(pub_session, hold=0.0)

@@ -66,7 +66,7 @@ def test_two_trains_the_map_and_the_warning_ahead(tmp_path):
         key = key_from(str(key_file))
         # the first train meets the film under traction; its drives take the estimator's limits
         first = VehicleSource(VehicleSourceConfig(vehicle="train1", scenario="vehicle_autumn", speed=1.0,
-                                                  overrides={"duration": 24.0}, command_key=key), session)  # fmt: skip
+                                                  overrides={"duration": 24.0}, bus_key=key), session)  # fmt: skip
         stats = first.run()
         print("train1 source:", stats)
         assert stats.commands > 4 * 1000 and stats.unbounded == 0, stats
@@ -82,7 +82,7 @@ def test_two_trains_the_map_and_the_warning_ahead(tmp_path):
         assert onset and all(a["position"] is not None for a in onset)
         # the second train, on the same line later, is told before it gets there
         second = VehicleSource(VehicleSourceConfig(vehicle="train2", scenario="vehicle_autumn", speed=1.0,
-                                                   overrides={"duration": 12.0}, command_key=key), session)  # fmt: skip
+                                                   overrides={"duration": 12.0}, bus_key=key), session)  # fmt: skip
         second.run()
         wait_for("the warning ahead", lambda: warnings, timeout=30)
     finally:

@@ -55,7 +55,7 @@ BUS_QUEUE = 65536  # messages of a kind queued for the hub's reader (20 s of 32 
 async def lifespan(app: FastAPI):
     settings: ApiSettings = app.state.settings
     store = open_store(settings.db)
-    hub = app.state.hub = Hub(store, settings.flush_period)
+    hub = app.state.hub = Hub(store, settings.flush_period, settings.stream_queue)
     app.state.session, app.state.subs = None, []
     if settings.connect or settings.zenoh_config:
         import zenoh
@@ -67,8 +67,9 @@ async def lifespan(app: FastAPI):
         app.state.session = await asyncio.to_thread(zenoh.open, conf)
         app.state.subs = [app.state.session.declare_subscriber(f"adhesion/*/*/{kind}", FifoChannel(BUS_QUEUE))
                           for kind in BUS_KINDS]  # fmt: skip
+        hub.bus_key = settings.bus_key
         hub.listen(app.state.subs)
-        hub.warn = _warner(app.state.session)
+        hub.warn = _warner(app.state.session, settings.bus_key)
     try:
         yield
     finally:
@@ -81,7 +82,7 @@ async def lifespan(app: FastAPI):
         store.close()
 
 
-def _warner(session):
+def _warner(session, bus_key=None):
     """warn(vehicle, t, detail): a "low_adhesion_ahead" event on the vehicle's car key."""
     from services.bus.events import EventPublisher
 
@@ -89,7 +90,7 @@ def _warner(session):
 
     def warn(vehicle: str, t: float, detail: str) -> None:
         if vehicle not in publishers:
-            publishers[vehicle] = EventPublisher(session, vehicle, bus.CAR)
+            publishers[vehicle] = EventPublisher(session, vehicle, bus.CAR, bus_key)
         publishers[vehicle].put(t, "low_adhesion_ahead", detail)
 
     return warn
@@ -119,7 +120,8 @@ def create_app(settings: ApiSettings | None = None, rig=None) -> FastAPI:
     app.state.token = settings.token if settings.token is not None else os.environ.get(TOKEN_ENV) or None
     app.add_exception_handler(StarletteHTTPException, not_found_page)
     app.add_middleware(SecurityMiddleware, allowed_hosts=tuple(settings.allowed_hosts),
-                       max_streams=settings.max_streams, streams=lambda: len(app.state.hub.listeners))  # fmt: skip
+                       max_streams=settings.max_streams, streams=lambda: len(app.state.hub.listeners),
+                       allowed_origins=tuple(settings.allowed_origins))  # fmt: skip
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
     app.mount(ASSETS_URL, StaticFiles(directory=ASSETS), name="docs-static")
     for router in ROUTERS:

@@ -12,6 +12,7 @@ from collections import deque
 
 from adhesion.vehicle_adhesion import LineStretch, stretches_ahead, stretches_from_alarms
 from services import bus
+from services.bus.auth import TagError, payload_of
 from services.refusals import Refusals
 from services.store import Store
 
@@ -26,18 +27,48 @@ WARN_HORIZON = 30.0  # s of running ahead within which a vehicle is warned of a 
 # messages are taken in bursts from zenoh's queues by one thread, not each on a thread of its own
 READ_PERIOD = 0.005
 READ_IDLE_MAX = 0.05
+STREAM_QUEUE = 2000  # messages a live stream may fall behind before it is ended (10 s of 2 axles)
+
+
+class Listener:
+    """One live stream's queue on its event loop. A client that stops reading fills it; it is
+    then evicted (its stream ended, counted) rather than left to hold memory or to raise in the
+    loop: the hub's thread only schedules ``offer``, which runs on the stream's own loop."""
+
+    def __init__(self, hub: Hub, loop: asyncio.AbstractEventLoop, size: int, task: asyncio.Task | None):
+        self.hub, self.loop, self.task = hub, loop, task
+        self.queue: asyncio.Queue = asyncio.Queue(maxsize=size)
+        self.evicted = False
+
+    def offer(self, item) -> None:
+        """On the stream's loop: queue the message, or evict a stream that fell a queue behind."""
+        if self.evicted:
+            return
+        try:
+            self.queue.put_nowait(item)
+        except asyncio.QueueFull:
+            self.evicted = True
+            self.hub.listeners.discard(self)
+            self.hub.evicted_streams += 1
+            self.hub.refusals("slow stream", f"a client {self.queue.maxsize} messages behind: its stream ended")
+            if self.task is not None:
+                self.task.cancel()  # a client that does not read is stuck in its send: end it
 
 
 class Hub:
     """Latest state per axle, recent curve points, the store writer and the live subscribers."""
 
-    def __init__(self, store: Store, flush_period: float = 0.1):
+    def __init__(self, store: Store, flush_period: float = 0.1, stream_queue: int = STREAM_QUEUE):
         self.store = store
+        self.stream_queue = stream_queue
         self.latest: dict[tuple[str, str], dict] = {}
         self.received_at: dict[tuple[str, str], float] = {}
         self.points: dict[tuple[str, str], deque] = {}
-        self.listeners: set[tuple[asyncio.AbstractEventLoop, asyncio.Queue]] = set()
+        self.listeners: set[Listener] = set()
+        self.evicted_streams = 0  # live streams ended because their client fell STREAM_QUEUE behind
         self.malformed = 0
+        self.unauthenticated = 0  # bus messages without the run's tag (refused)
+        self.bus_key = None  # the run's BusKey; None: the bus is taken unchecked
         self.refusals = Refusals(log, "bus message")
         self.store_errors = 0
         self.dropped = 0  # estimates given up after MAX_PENDING waited for a failing store
@@ -79,11 +110,11 @@ class Hub:
                 self.line = self._map()
             if kind == "event" and msg["event"] in ("service_restart", "service_failed"):
                 self.last_restart = (now, msg["detail"])
-        for loop, q in list(self.listeners):
+        for listener in list(self.listeners):
             try:
-                loop.call_soon_threadsafe(q.put_nowait, (kind, msg))
-            except (RuntimeError, asyncio.QueueFull):
-                pass
+                listener.loop.call_soon_threadsafe(listener.offer, (kind, msg))
+            except RuntimeError:  # its loop has closed
+                self.listeners.discard(listener)
 
     def _map(self) -> list[LineStretch]:
         try:
@@ -112,10 +143,16 @@ class Hub:
     def on_bus(self, sample) -> None:
         """A zenoh subscriber callback; never raises."""
         try:
-            _, _, kind = bus.parse_key(str(sample.key_expr))
+            vehicle, axle, kind = bus.parse_key(str(sample.key_expr))
             if kind not in ("estimate", "alarm", "event"):
                 return
-            msg = bus.decode_message(sample.payload.to_bytes(), kind)
+            msg = bus.decode_message(payload_of(sample, self.bus_key), kind)
+            if (msg["vehicle"], msg["axle"]) != (vehicle, axle):
+                raise bus.CodecError(f"on {sample.key_expr}: a message of {msg['vehicle']}/{msg['axle']}")
+        except TagError as exc:  # not from a service of this run: neither stored nor shown
+            self.unauthenticated += 1
+            self.refusals("tag", str(exc))
+            return
         except bus.CodecError as exc:
             self.malformed += 1
             self.refusals("codec", f"on {sample.key_expr}: {exc}")
@@ -124,6 +161,12 @@ class Hub:
             self.ingest(kind, msg)
         except Exception as exc:
             self.refusals("error", f"{type(exc).__name__}: {exc}")
+
+    def open_stream(self) -> Listener:
+        """A live stream's listener, on the running loop and task (called by /stream and /ws)."""
+        listener = Listener(self, asyncio.get_running_loop(), self.stream_queue, asyncio.current_task())
+        self.listeners.add(listener)
+        return listener
 
     def listen(self, subscriptions: list) -> None:
         """Take the bus's messages from these subscriptions' queues (zenoh FifoChannel handlers)

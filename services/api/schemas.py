@@ -168,4 +168,8 @@ class Health(BaseModel):
     store_errors: int
     dropped_estimates: int  # given up after too many waited for a failing store
     malformed_messages: int
+    unauthenticated_messages: int = Field(0, description="bus messages refused for want of the run's tag "
+                                          "(neither stored nor shown)")  # fmt: skip
+    evicted_streams: int = Field(0, description="live streams ended because their client stopped reading")
     bus: bool
+    authenticated: bool = Field(False, description="the bus's messages are checked against the run's key")

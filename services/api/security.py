@@ -3,8 +3,9 @@ Origin a live stream may come from, security headers, and a cap on concurrent st
 
 Host: 127.0.0.1, localhost and ::1, and the names given with ``--allow-host`` (a name the API is
 reached by on the network). A request for another Host (DNS rebinding) gets 400. A browser's
-WebSocket or stream from a page of another origin gets 403; programs that send no Origin are
-served. Past ``max_streams`` open streams a new one gets 503 with Retry-After.
+WebSocket or stream from a page of another origin gets 403, and so does ``Origin: null`` (a
+sandboxed frame or a ``file:`` page) unless ``--allow-origin null`` names it; programs that send
+no Origin are served. Past ``max_streams`` open streams a new one gets 503 with Retry-After.
 """
 
 from __future__ import annotations
@@ -37,9 +38,11 @@ def _host_name(value: str) -> str:
 class SecurityMiddleware:
     """Pure ASGI, so that it sees WebSocket handshakes as well as HTTP requests."""
 
-    def __init__(self, app, allowed_hosts: tuple[str, ...] = (), max_streams: int = 64, streams=None):
+    def __init__(self, app, allowed_hosts: tuple[str, ...] = (), max_streams: int = 64, streams=None,
+                 allowed_origins: tuple[str, ...] = ()):  # fmt: skip
         self.app = app
         self.allowed = {h.lower() for h in (*LOCAL_HOSTS, *allowed_hosts)}
+        self.allowed_origins = {o.lower() for o in allowed_origins}
         self.max_streams = max_streams
         self.streams = streams  # a callable: how many streams are open now
 
@@ -53,7 +56,8 @@ class SecurityMiddleware:
             refusal = (400, f"Host {host!r} is not one this API answers to (see --allow-host)")
         elif scope["path"] in STREAM_PATHS:
             origin = headers.get("origin")
-            if origin and origin != "null" and urlsplit(origin).netloc.lower() != host.lower():
+            foreign = origin == "null" or urlsplit(origin or "").netloc.lower() != host.lower()
+            if origin and foreign and origin.lower() not in self.allowed_origins:
                 refusal = (403, f"a stream for a page of {origin!r} is not served")
             elif self.streams is not None and self.streams() >= self.max_streams:
                 refusal = (503, f"{self.max_streams} streams are open already; try again later")

@@ -22,4 +22,9 @@ class ApiSettings:
     zenoh_config: str | None = None  # a zenoh JSON5 file (TLS, user and password: docker/secure)
     rerun_url: str | None = None  # the Rerun web viewer, linked from the overview's tiles
     allowed_hosts: list[str] = field(default_factory=list)  # Host names beside loopback's this API answers to
+    allowed_origins: list[str] = field(default_factory=list)  # page origins (or "null") served a live stream
     max_streams: int = 64  # concurrent SSE and WebSocket streams; past them 503
+    stream_queue: int = 2000  # messages a stream's client may fall behind before its stream is ended
+    # the run's key (services.bus.auth.BusKey): a bus message without its tag is neither stored nor
+    # shown, and the API's own events are signed with it; None: the bus is taken unchecked
+    bus_key: object | None = None

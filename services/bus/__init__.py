@@ -45,7 +45,7 @@ from services.bus.samples import (
     encode_samples,
     joined_columns,
 )
-from services.bus.sequence import SequenceTracker
+from services.bus.sequence import EPOCH_EVIDENCE, SequenceTracker
 
 __all__ = [
     "CAR",
@@ -61,6 +61,7 @@ __all__ = [
     "MESSAGE_FIELDS",
     "SAMPLE_COLUMNS",
     "VERSION",
+    "EPOCH_EVIDENCE",
     "CodecError",
     "SampleBatch",
     "SequenceTracker",

@@ -1,13 +1,17 @@
-"""Authenticated commands: an HMAC-SHA256 of the payload, with a per-run key, carried in the
-Zenoh attachment of every command.
+"""Authenticated messages: an HMAC-SHA256 over the key expression and the payload, with a
+per-run key, carried in the Zenoh attachment of every message that can change what the product
+says or does (sample batches, estimates, alarms, statuses, events, commands).
 
-The issuer field of a command is a string its sender writes; the tag is what proves it. A
-key is 32 random bytes in a file only its owner may read (``adhesion up`` makes one per run
-and hands its path to the estimator and the sources it starts); a service is given it with
-``--command-key-file`` or ``$ADHESION_COMMAND_KEY_FILE``. The tag is ``b"hmac-sha256:" +
-hex digest`` of the exact payload bytes, so any change to them (a limit, a time, the issuer)
-is refused. A secure router (docker/secure) keeps forgers off the key altogether; the tag
-holds also where it does not.
+A field such as a command's issuer or an estimate's axle is a string its sender writes; the tag
+is what proves it. It covers the key expression as well as the bytes, so a real command
+re-published on another axle's key, or a real estimate on another vehicle's, is refused. A key
+is 32 random bytes in a file only its owner may read (``adhesion up`` makes one per run and
+hands its path to every service it starts); a service is given it with ``--key-file`` (also
+``--command-key-file``) or ``$ADHESION_COMMAND_KEY_FILE``. The tag is ``b"hmac-sha256:" + hex
+digest`` of ``key expression + NUL + payload``, so any change to either is refused. One key
+serves the whole run: it keeps out every process that does not hold it. Keeping the run's own
+processes to their roles (only a source may put samples, only the estimator commands) is the
+secure router's access control (docker/secure).
 """
 
 from __future__ import annotations
@@ -26,41 +30,49 @@ PREFIX = b"hmac-sha256:"
 
 
 class TagError(CodecError):
-    """A command without the tag of the run's key, or with a wrong one."""
+    """A message without the tag of the run's key, or with a wrong one."""
 
 
-class CommandKey:
-    """The shared secret of the estimator (which signs) and the sources (which verify)."""
+class BusKey:
+    """The run's shared secret: whoever publishes signs with it, whoever subscribes verifies."""
 
     def __init__(self, secret: bytes):
         if len(secret) < 16:
-            raise ValueError("a command key needs at least 16 bytes")
+            raise ValueError("a bus key needs at least 16 bytes")
         self._secret = bytes(secret)
 
-    def sign(self, payload: bytes) -> bytes:
-        # hmac.digest: OpenSSL's one-shot HMAC, a third of hmac.new's cost (a command a batch and axle)
-        return PREFIX + hmac.digest(self._secret, payload, "sha256").hex().encode()
+    def sign(self, key_expr: str, payload: bytes) -> bytes:
+        """The tag of ``payload`` put on ``key_expr``."""
+        # hmac.digest: OpenSSL's one-shot HMAC, a third of hmac.new's cost (a message a batch and axle)
+        return PREFIX + hmac.digest(self._secret, key_expr.encode() + b"\0" + payload, "sha256").hex().encode()
 
-    def verify(self, payload: bytes, tag: bytes | None) -> None:
-        """TagError unless ``tag`` is this key's tag of ``payload``."""
+    def verify(self, key_expr: str, payload: bytes, tag: bytes | None) -> None:
+        """TagError unless ``tag`` is this key's tag of ``payload`` on ``key_expr``."""
         if not tag:
-            raise TagError("command without an authentication tag")
-        if not hmac.compare_digest(bytes(tag), self.sign(payload)):
-            raise TagError("command with a wrong authentication tag")
+            raise TagError(f"on {key_expr}: no authentication tag")
+        if not hmac.compare_digest(bytes(tag), self.sign(key_expr, payload)):
+            raise TagError(f"on {key_expr}: a wrong authentication tag (another key, key expression or payload)")
+
+    def verify_sample(self, sample) -> bytes:
+        """The payload of a zenoh sample whose attachment is this key's tag of it; TagError if not."""
+        payload = sample.payload.to_bytes()
+        tag = sample.attachment.to_bytes() if sample.attachment is not None else None
+        self.verify(str(sample.key_expr), payload, tag)
+        return payload
 
     @classmethod
-    def from_file(cls, path: str | Path) -> CommandKey:
+    def from_file(cls, path: str | Path) -> BusKey:
         path = Path(path)
         try:
             text = path.read_text().strip()
         except OSError as exc:
-            raise ValueError(f"command key file {path}: {exc.strerror}") from None
+            raise ValueError(f"key file {path}: {exc.strerror}") from None
         if path.stat().st_mode & (stat.S_IRWXG | stat.S_IRWXO):
-            raise ValueError(f"command key file {path}: readable by others; chmod 600 it")
+            raise ValueError(f"key file {path}: readable by others; chmod 600 it")
         try:
             return cls(bytes.fromhex(text))
         except ValueError:
-            raise ValueError(f"command key file {path}: expected {2 * KEY_BYTES} hex digits") from None
+            raise ValueError(f"key file {path}: expected {2 * KEY_BYTES} hex digits") from None
 
 
 def write_key_file(path: str | Path) -> Path:
@@ -72,7 +84,32 @@ def write_key_file(path: str | Path) -> Path:
     return path
 
 
-def key_from(path: str | None) -> CommandKey | None:
-    """The key of ``--command-key-file`` or of $ADHESION_COMMAND_KEY_FILE; None without either."""
+class SignedPublisher:
+    """A zenoh publisher (or an Outbox's) whose every put carries the key's tag; with no key it
+    puts plain messages (a bus without authentication, as outside `adhesion up`)."""
+
+    def __init__(self, publisher, key_expr: str, key: BusKey | None):
+        self._publisher, self.key_expr, self.key = publisher, str(key_expr), key
+
+    def put(self, payload: bytes) -> None:
+        tag = self.key.sign(self.key_expr, payload) if self.key is not None else None
+        self._publisher.put(payload, attachment=tag)
+
+    def undeclare(self) -> None:
+        self._publisher.undeclare()
+
+
+def signed_publisher(session, key_expr: str, key: BusKey | None, **options) -> SignedPublisher:
+    """A publisher on ``key_expr`` of a session (or an Outbox) that signs with ``key``."""
+    return SignedPublisher(session.declare_publisher(key_expr, **options), key_expr, key)
+
+
+def payload_of(sample, key: BusKey | None) -> bytes:
+    """A received sample's payload, its tag checked where a key is configured (TagError)."""
+    return key.verify_sample(sample) if key is not None else sample.payload.to_bytes()
+
+
+def key_from(path: str | None) -> BusKey | None:
+    """The key of ``--key-file`` or of $ADHESION_COMMAND_KEY_FILE; None without either."""
     path = path or os.environ.get(KEY_ENV)
-    return CommandKey.from_file(path) if path else None
+    return BusKey.from_file(path) if path else None

@@ -9,9 +9,9 @@ from services.bus.sessions import reliable_publisher
 
 
 class EventPublisher:
-    def __init__(self, session, vehicle: str, axle: str):
+    def __init__(self, session, vehicle: str, axle: str, bus_key=None):
         self.vehicle, self.axle = vehicle, axle
-        self._pub = reliable_publisher(session, key(vehicle, axle, "event"))
+        self._pub = reliable_publisher(session, key(vehicle, axle, "event"), bus_key)
         self.sent = 0
 
     def put(self, t: float | None, event: str, detail: str) -> None:

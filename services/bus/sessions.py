@@ -61,11 +61,13 @@ def open_router(endpoint: str = DEFAULT_ENDPOINT) -> zenoh.Session:
     return zenoh.open(session_config("router", listen=[endpoint]))
 
 
-def reliable_publisher(session: zenoh.Session, key: str):
-    """A publisher that blocks under congestion rather than dropping (samples and commands)."""
-    return session.declare_publisher(
-        key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
-    )
+def reliable_publisher(session: zenoh.Session, key: str, bus_key=None):
+    """A publisher that blocks under congestion rather than dropping (samples and commands),
+    signing with ``bus_key`` (services.bus.auth.BusKey) where one is given."""
+    from services.bus.auth import signed_publisher
+
+    return signed_publisher(session, key, bus_key, congestion_control=zenoh.CongestionControl.BLOCK,
+                            reliability=zenoh.Reliability.RELIABLE)  # fmt: skip
 
 
 class Outbox:

@@ -462,7 +462,7 @@ def cmd_demo_scenario(args) -> int:
     return 0
 
 
-def cmd_command_key(args) -> int:
+def cmd_bus_key(args) -> int:
     from services.bus.auth import write_key_file
 
     path = write_key_file(args.file)
@@ -563,9 +563,9 @@ def _add_tool_commands(sub) -> None:
     p.add_argument("--out", default="out/demo_drive.toml")
     p.set_defaults(func=cmd_demo_scenario)
 
-    p = sub.add_parser("command-key", help="make a key to sign commands with (for services not started by up)")
+    p = sub.add_parser("command-key", help="make a run key that signs and checks the bus (services not started by up)")
     p.add_argument("file", help="the new key file (refused if it exists)")
-    p.set_defaults(func=cmd_command_key)
+    p.set_defaults(func=cmd_bus_key)
 
     p = sub.add_parser("scenarios", help="list the shipped scenarios")
     p.set_defaults(func=cmd_scenarios)

@@ -25,7 +25,7 @@ import tempfile
 import threading
 import time
 
-from services.bus.auth import write_key_file
+from services.bus.auth import BusKey, write_key_file
 from services.bus.events import EventPublisher
 from services.bus.sessions import open_router
 from services.options import (
@@ -179,8 +179,9 @@ def _services(args, endpoint: str, key_file: str, ready_files: list[str]) -> tup
     """(the estimators, API and dashboard; the sources), as the commands that start them. With
     several estimators, estimator i serves axles i, i + n, ... by their key expressions."""
     common = ["--connect", endpoint]
-    signed = [] if args.no_control else ["--command-key-file", key_file]
+    signed = ["--key-file", key_file]  # every message of the run is signed and checked
     control = ["--no-control"] if args.no_control else []
+    uncommanded = ["--no-commands"] if args.no_control else []  # the sources then refuse every command
     n = len(ready_files)
     estimators = []
     for i, ready_file in enumerate(ready_files):
@@ -198,18 +199,19 @@ def _services(args, endpoint: str, key_file: str, ready_files: list[str]) -> tup
         )
     first = [
         *estimators,
-        Service("api", ["api", *common, "--port", str(args.api_port), "--db", args.db]
+        Service("api", ["api", *common, *signed, "--port", str(args.api_port), "--db", args.db]
                 + (["--rerun-url", web_url(args)] if args.web else [])),
-        Service("dashboard", ["dashboard", *common, "--rrd", args.rrd, "--rotate-minutes", str(args.rotate_minutes)]
+        Service("dashboard", ["dashboard", *common, *signed, "--rrd", args.rrd,
+                              "--rotate-minutes", str(args.rotate_minutes)]
                 + (["--web", "--web-port", str(args.rerun_web_port), "--grpc-port", str(args.rerun_grpc_port)]
                    if args.web else [])),
     ]  # fmt: skip
     if args.vehicle_scenario:
-        return _vehicle_services(args, first, common, signed)
+        return _vehicle_services(args, first, common, signed + uncommanded)
     overrides = args.set if args.set is not None else (["load.case=3"] if args.scenario == "ch5_water" else [])
     sources = []
     for k in range(args.axles):
-        acq = ["acquire", *common, *signed, "--vehicle", args.vehicle, "--axle", f"axle{k + 1}",
+        acq = ["acquire", *common, *signed, *uncommanded, "--vehicle", args.vehicle, "--axle", f"axle{k + 1}",
                "--scenario", args.scenario, "--speed", str(args.speed), "--batch", str(args.batch),
                "--repeat"]  # fmt: skip
         for s in overrides:
@@ -312,7 +314,7 @@ def main(argv: list[str] | None = None) -> int:
     secrets_dir = tempfile.mkdtemp(prefix="adhesion-run-")  # 0700: this user's alone
     key_file = str(write_key_file(os.path.join(secrets_dir, "command.key")))
     ready_files = [os.path.join(secrets_dir, f"estimator{i}.ready") for i in range(args.estimators)]
-    events = EventPublisher(router, args.vehicle, "stack")
+    events = EventPublisher(router, args.vehicle, "stack", BusKey.from_file(key_file))
 
     def announce(event: str, detail: str) -> None:
         print(f"up: {detail}", file=sys.stderr, flush=True)

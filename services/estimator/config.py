@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from adhesion.detect import ConditionSettings
 from adhesion.estimators import EstimatorSettings
 from adhesion.readhesion import ReadhesionSettings
-from services.bus.auth import CommandKey
+from services.bus.auth import BusKey
 from services.estimator.backlog import LOW_ESTIMATE_RATE, LOWER_LAG
 
 STATUS_PERIOD = 0.5  # s of sample time between status messages of an axle
@@ -40,7 +40,9 @@ class EstimatorServiceConfig:
     estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
     conditions: ConditionSettings = field(default_factory=ConditionSettings)
     readhesion: ReadhesionSettings = field(default_factory=ReadhesionSettings)
-    command_key: CommandKey | None = None  # signs the commands; without it the sources refuse them
+    # the run's key: what the estimator publishes is signed with it and sample batches without its tag
+    # are refused; without it nothing is checked or signed, and the sources refuse its commands
+    bus_key: BusKey | None = None
     ready_file: str | None = None  # written once the kernels are loaded and the samples subscribed
     # a vehicle scenario whose line (gradient profile) and start are a vehicle's route knowledge
     # (docs/VEHICLE.md); None: level track, the position from GPS

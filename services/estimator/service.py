@@ -26,15 +26,15 @@ from adhesion.estimators.online import Latest, warm_up
 from adhesion.params import Rig, load_rig
 from adhesion.readhesion import ReadhesionController
 from services import bus
-from services.bus.auth import key_from
+from services.bus.auth import KEY_ENV, TagError, key_from, payload_of
 from services.bus.sessions import Inbox, Outbox
 from services.estimator.backlog import Admission, Pass, WorkLadder, ladder_detail, parking_detail, work_rungs
 from services.estimator.config import EstimatorServiceConfig
 from services.estimator.vehicle import VehicleWorker, warm_up_vehicle
 from services.estimator.worker import AxleWorker
 from services.options import (
+    add_bus_key_option,
     add_bus_options,
-    add_command_key_option,
     add_filter_rate_option,
     bounded_number,
     open_session,
@@ -111,6 +111,7 @@ class EstimatorService:
         self.workers: dict[tuple[str, str], AxleWorker | VehicleWorker] = {}
         self.malformed = 0
         self.not_ours = 0  # batches of axles of another shard (received, not decoded)
+        self.unauthenticated = 0  # batches without the run's tag (refused before decoding)
         self._next_flush = 0.0  # monotonic time of the next look for quiet axles
         self._subs: list = []
         self.ready = threading.Event()  # set once the kernels are loaded and the samples subscribed
@@ -127,7 +128,12 @@ class EstimatorService:
                 return None
             worker = self.workers.get((vehicle, axle))
             parked = worker is not None and worker.parked  # counted only: its times are enough
-            return vehicle, axle, bus.decode_samples(sample.payload.to_bytes(), times_only=parked)
+            payload = payload_of(sample, self.config.bus_key)
+            return vehicle, axle, bus.decode_samples(payload, times_only=parked)
+        except TagError as exc:  # not from a source of this run: no worker, no command for it
+            self.unauthenticated += 1
+            self.refusals("tag", str(exc))
+            return None
         except bus.CodecError as exc:
             self.malformed += 1
             self.refusals("codec", f"on {sample.key_expr}: {exc}")
@@ -393,7 +399,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="serve every axle however far behind, rather than park some (their sources holding their "
                          "drives' safe limits) once the least work is not enough to keep up")  # fmt: skip
     add_bus_options(ap)
-    add_command_key_option(ap)
+    add_bus_key_option(ap)
     ap.add_argument("--ready-file", metavar="FILE", help="written once the kernels are loaded and samples subscribed")
     ap.add_argument(
         "--vehicle-route",
@@ -408,12 +414,12 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO)
     try:
-        key = key_from(args.command_key_file)
+        key = key_from(args.key_file)
     except ValueError as exc:
         ap.error(str(exc))
-    if key is None and not args.no_control:
-        log.warning("no command key (--command-key-file or $ADHESION_COMMAND_KEY_FILE): the sources will refuse "
-                    "the torque limits this estimator publishes")  # fmt: skip
+    if key is None:
+        log.warning("no bus key (--key-file or $%s): sample batches are taken unchecked, and the sources "
+                    "refuse the torque limits this estimator publishes", KEY_ENV)  # fmt: skip
     settings = EstimatorSettings(measurements=args.measurements, filter_rate=args.filter_rate or None)
     shard = None
     if args.shard:
@@ -425,7 +431,7 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"--shard: need 0 <= I < N, got {args.shard!r}")
         shard = (i, n)
     cfg = EstimatorServiceConfig(vehicle=args.vehicle, axles=tuple(args.axles or ()), shard=shard,
-                                 control=not args.no_control, command_key=key, ready_file=args.ready_file,
+                                 control=not args.no_control, bus_key=key, ready_file=args.ready_file,
                                  estimator=settings, vehicle_route=args.vehicle_route,
                                  estimate_rate=args.estimate_rate, max_lag=args.max_lag,
                                  min_estimate_rate=args.min_estimate_rate or None,

@@ -23,6 +23,7 @@ from adhesion.vehicle_adhesion import axle_states, drive_torque_column, lagged_l
 from adhesion.vehicle_control import AxleLimiter, OnlineVehicleSpeed
 from adhesion.vehicle_sim import axle_column, load_vehicle_scenario
 from services import bus
+from services.bus.auth import signed_publisher
 from services.bus.events import EventPublisher
 from services.bus.sessions import Outbox, reliable_publisher
 from services.estimator.backlog import LagClock, ShedRun, shed_detail
@@ -64,14 +65,16 @@ class VehicleWorker:
         self.parked = False  # a vehicle's filters are always served (Admission parks axles)
         self._reset()
         self.demand = 0.0
-        self.pubs = {k: session.declare_publisher(bus.key(vehicle, f"axle{k}", "estimate")) for k in range(1, 5)}
-        self.pub_car = session.declare_publisher(bus.key(vehicle, bus.CAR, "estimate"))
-        self.pub_command = {k: reliable_publisher(session, bus.key(vehicle, f"axle{k}", "command"))
-                            for k in range(1, N_AXLES + 1)}  # fmt: skip
-        self.pub_alarm = {k: reliable_publisher(session, bus.key(vehicle, f"axle{k}", "alarm"))
-                          for k in range(1, N_AXLES + 1)}  # fmt: skip
-        self.pub_status = session.declare_publisher(bus.key(vehicle, bus.CAR, "status"))
-        self.events = EventPublisher(session, vehicle, bus.CAR)
+        signer = config.bus_key  # None: a bus without authentication (outside `adhesion up`)
+        axles = range(1, N_AXLES + 1)
+        self.pubs = {k: signed_publisher(session, bus.key(vehicle, f"axle{k}", "estimate"), signer) for k in axles}
+        self.pub_car = signed_publisher(session, bus.key(vehicle, bus.CAR, "estimate"), signer)
+        self.pub_command = {k: reliable_publisher(session, bus.key(vehicle, f"axle{k}", "command"), signer)
+                            for k in axles}  # fmt: skip
+        self.pub_alarm = {k: reliable_publisher(session, bus.key(vehicle, f"axle{k}", "alarm"), signer)
+                          for k in axles}  # fmt: skip
+        self.pub_status = signed_publisher(session, bus.key(vehicle, bus.CAR, "status"), signer)
+        self.events = EventPublisher(session, vehicle, bus.CAR, signer)
         self._seq: dict[str, int] = {}
         self._next_status_t = -math.inf
         self._last_t, self._unreported = -math.inf, False
@@ -215,12 +218,11 @@ class VehicleWorker:
         limits = self.limiter.step(cols, last, float(cols["t"][-1] - cols["t"][0]) + 1.0 / self.model.sampling.rate)
         unknown = self.limiter.held_safe and limits.max() <= self.limiter.safe
         status = "fallback: speed unknown" if unknown else "estimate"
-        key = self.config.command_key
         for k in range(1, N_AXLES + 1):
             payload = bus.encode_message("command", self.name, f"axle{k}", self._next(f"command{k}"), t=t,
                                          torque_limit=float(limits[k - 1]), status=status,
                                          issuer=self.config.identity)  # fmt: skip
-            self.pub_command[k].put(payload, attachment=key.sign(payload) if key is not None else None)
+            self.pub_command[k].put(payload)
             self.stats.commands += 1
 
     def shed(self, batches: list[bus.SampleBatch], lag: float) -> None:

@@ -25,6 +25,7 @@ from adhesion.estimators.steps import (
 from adhesion.params import Rig
 from adhesion.readhesion import ReadhesionController
 from services import bus
+from services.bus.auth import signed_publisher
 from services.bus.events import EventPublisher
 from services.bus.sessions import Outbox, reliable_publisher
 from services.estimator.backlog import LagClock, Rung, ShedRun, shed_detail
@@ -38,6 +39,7 @@ ESTIMATE_OUTPUTS = tuple((name, OUTPUT_INDEX[name]) for name in bus.MESSAGE_FIEL
 # s of samples that one filter call takes at most when batches have queued up (handle_many): a
 # command at least this often while the estimator catches up
 MERGE_SECONDS = 0.05
+JUMP_EVENTS = 20  # sequence jumps evented per worker; the rest are counted in its status only
 
 
 def _seconds(first: bus.SampleBatch, last: bus.SampleBatch) -> float:
@@ -67,11 +69,12 @@ class AxleWorker:
         self.control = ReadhesionController(rig, config.readhesion)
         self.tracker = bus.SequenceTracker()
         self.stats = AxleStats()
-        self.pub_estimate = session.declare_publisher(bus.key(vehicle, axle, "estimate"))
-        self.pub_command = reliable_publisher(session, bus.key(vehicle, axle, "command"))
-        self.pub_alarm = reliable_publisher(session, bus.key(vehicle, axle, "alarm"))
-        self.events = EventPublisher(session, vehicle, axle)
-        self.pub_status = session.declare_publisher(bus.key(vehicle, axle, "status"))
+        signer = config.bus_key  # None: a bus without authentication (outside `adhesion up`)
+        self.pub_estimate = signed_publisher(session, bus.key(vehicle, axle, "estimate"), signer)
+        self.pub_command = reliable_publisher(session, bus.key(vehicle, axle, "command"), signer)
+        self.pub_alarm = reliable_publisher(session, bus.key(vehicle, axle, "alarm"), signer)
+        self.events = EventPublisher(session, vehicle, axle, signer)
+        self.pub_status = signed_publisher(session, bus.key(vehicle, axle, "status"), signer)
         self._next_status_t = -math.inf
         self._unreported = False  # batches taken in since the last status
         self.last_batch_at = math.inf  # monotonic clock of the last batch taken in
@@ -217,6 +220,9 @@ class AxleWorker:
             self._start_afresh(t0, f"batch 0 after {self.tracker.last}")
             self.tracker = bus.SequenceTracker()
         if not self.tracker.accept(batch.sequence):
+            if self.tracker.jumped and self.tracker.jumps <= JUMP_EVENTS:
+                self.publish_event(t0, "sequence_jump", f"batch {batch.sequence} after {self.tracker.last}: held "
+                                   f"out until {bus.EPOCH_EVIDENCE} in a row prove a new epoch")  # fmt: skip
             return False
         if self.tracker.new_epoch:
             self.publish_event(t0, "source_epoch", f"batch {batch.sequence}: its numbers jumped, a new epoch")
@@ -302,8 +308,7 @@ class AxleWorker:
         payload = bus.encode_message("command", self.vehicle, self.axle, self._next("command"), t=latest.t,
                                      torque_limit=limit, creepage_setpoint=setpoint, status=cmd.status,
                                      issuer=self.config.identity)  # fmt: skip
-        key = self.config.command_key
-        self.pub_command.put(payload, attachment=key.sign(payload) if key is not None else None)
+        self.pub_command.put(payload)
         self.stats.commands += 1
 
     def close(self) -> None:

@@ -13,12 +13,13 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 
 from adhesion.params import ParameterError
-from services.options import add_axle_options, add_bus_options, add_command_key_option, open_session
+from services.options import add_axle_options, add_bus_key_option, add_bus_options, open_session
 from services.sources import opcua, replay, sim, vehicle
 from services.sources.base import CommandGate, Source, SourceStats
-from services.sources.opcua import OpcUaSource
+from services.sources.opcua import GatewayInsecure, OpcUaSource
 from services.sources.replay import ReplaySource
 from services.sources.sim import SimSource, SimSourceConfig, parse_injection
 
@@ -35,7 +36,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--speed", type=float, default=1.0, help="x real time (inf: as fast as possible)")
     ap.add_argument("--batch", type=float, default=0.01, help="seconds of samples per message")
     add_bus_options(ap)
-    add_command_key_option(ap)
+    add_bus_key_option(ap)
+    ap.add_argument("--no-commands", action="store_true",
+                    help="no re-adhesion control in this run: every command refused, the drive on its "
+                         "own limit")  # fmt: skip
     ap.add_argument("--stats-json", metavar="FILE", help="write the source's books as JSON at the end")
     for kind in SOURCE_KINDS:
         kind.add_arguments(ap)
@@ -56,6 +60,9 @@ def main(argv: list[str] | None = None) -> int:
             stats = source.run()
         except KeyboardInterrupt:
             return 0
+        except GatewayInsecure as exc:  # refused to run: a clear line, not a traceback
+            print(f"adhesion acquire: error: {exc}", file=sys.stderr)
+            return 2
     print(stats)
     if args.stats_json:
         import dataclasses

@@ -21,7 +21,7 @@ from typing import Protocol
 import zenoh
 
 from services import bus
-from services.bus.auth import KEY_ENV, CommandKey, TagError
+from services.bus.auth import KEY_ENV, BusKey, TagError
 from services.refusals import Refusals
 
 log = logging.getLogger("adhesion.sources")
@@ -76,13 +76,15 @@ class SourceKind(Protocol):
 
 class CommandGate:
     """Torque-limit commands of one axle: refused unless they come on its own key, carry the tag
-    of the run's command key, name the configured issuer, were computed from recent samples (and
-    not from samples this source has not sent yet), follow the last accepted one in time, and
-    ask for a limit within the drive's own. Each refusal is counted by reason and logged at a
-    bounded rate; a malformed command never raises.
+    of the run's key over that key and the payload, name this axle and the configured issuer,
+    were computed from recent samples (and not from samples this source has not sent yet),
+    follow the last accepted one in time, and ask for a limit within the drive's own. Each
+    refusal is counted by reason and logged at a bounded rate; a malformed command never raises.
 
-    key : the run's CommandKey; None refuses every command (commands are authenticated), and
+    key : the run's BusKey; None refuses every command (commands are authenticated), and
         the drive then runs on its own limit: no command path is configured.
+    commanded : False where the run has no re-adhesion control (`up --no-control`): every
+        command is refused and the drive runs on its own limit, as without a key.
     max_limit : N m, the drive's own torque limit; a command for no limit (null) means this.
     safe_limit : N m, the limit while a command path is configured but no fresh command is in
         force (none yet, or lapsed): fail safe, never "no limit" because commands stopped.
@@ -97,11 +99,14 @@ class CommandGate:
 
     MAX_LEAD = 0.05  # s: a command may name a sample time this far past the newest sent (clock rounding)
 
-    def __init__(self, vehicle: str, axle: str, issuer: str, stats: SourceStats, key: CommandKey | None,
+    def __init__(self, vehicle: str, axle: str, issuer: str, stats: SourceStats, key: BusKey | None,
                  max_limit: float, safe_limit: float | None = None, timeout: float = 0.5, max_age: float = 0.1,
-                 on_change=None, clock=time.monotonic, fallback: str | None = None):  # fmt: skip
+                 on_change=None, clock=time.monotonic, fallback: str | None = None,
+                 commanded: bool = True):  # fmt: skip
+        self.vehicle, self.axle = vehicle, axle
         self.key_expr = bus.key(vehicle, axle, "command")
-        self.issuer, self.stats, self.command_key = issuer, stats, key
+        self.commanded = key is not None and commanded  # a command path is configured
+        self.issuer, self.stats, self.bus_key = issuer, stats, key
         self.max_limit, self.timeout, self.max_age = float(max_limit), timeout, max_age
         self.safe_limit = min(float(max_limit), math.inf if safe_limit is None else float(safe_limit))
         self.on_change, self.clock = on_change, clock
@@ -115,7 +120,7 @@ class CommandGate:
         self._limit_at = -math.inf
         self.fallback = fallback or f"the safe limit {self.safe_limit:.3g} N m applies"
         self._lock = threading.Lock()
-        if key is None:
+        if key is None and commanded:
             log.warning("%s: no command key (--command-key-file or $%s): every command is refused",
                         self.key_expr, KEY_ENV)  # fmt: skip
 
@@ -139,15 +144,17 @@ class CommandGate:
         """Apply a command if it passes every check; False (counted, logged) if it does not."""
         if key != self.key_expr:
             return self._refuse("key", f"on {key}, not on {self.key_expr}")
-        if self.command_key is None:
-            return self._refuse("unauthenticated", "no command key is configured")
+        if not self.commanded:
+            return self._refuse("unauthenticated", "no command path: no key is configured, or no control")
         try:
-            self.command_key.verify(payload, tag)
+            self.bus_key.verify(key, payload, tag)
             msg = bus.decode_message(payload, "command")
         except TagError as exc:
             return self._refuse("tag", str(exc))
         except bus.CodecError as exc:
             return self._refuse("codec", str(exc))
+        if (msg["vehicle"], msg["axle"]) != (self.vehicle, self.axle):
+            return self._refuse("axle", f"for {msg['vehicle']}/{msg['axle']}, not {self.vehicle}/{self.axle}")
         if msg["issuer"] != self.issuer:
             return self._refuse("issuer", f"from {msg['issuer']!r}, accepted only from {self.issuer!r}")
         t = msg["t"]
@@ -191,7 +198,7 @@ class CommandGate:
     def in_force(self) -> tuple[float, float | None]:
         """(limit [N m], creepage set point or None) in force: the last fresh command's; the safe
         limit and no set point (the slip loop's fallback) while none is fresh."""
-        if self.command_key is None:
+        if not self.commanded:
             return math.inf, None
         with self._lock:
             fresh = self.clock() - self._limit_at <= self.timeout

@@ -5,7 +5,11 @@ The gateway exposes one scalar variable a signal (stator current and voltage, mo
 encoder counts, the generator current through the Hall clamp) and a writable torque limit.
 Each sample's values share one SourceTimestamp, the sample time (from 2000-01-01 UTC); the
 source groups data changes by it into rows, publishes the rows as sample batches on the bus,
-and writes the estimator's torque limits to the gateway. Node ids come from a mapping file:
+and writes the estimator's torque limits to the gateway, every cycle (a foreign write to the
+tag stands one cycle at most, and is evented). The source logs in with a user name and
+password (``--opcua-login FILE``, one line ``user:password``) and refuses to run with a
+gateway on which an anonymous client may write the limit tag (``--allow-anonymous-gateway``
+overrides it, for a gateway on a closed network). Node ids come from a mapping file:
 
     [nodes]
     i_alpha = "ns=2;s=Rig.i_alpha"
@@ -18,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import collections
 import datetime as dt
 import logging
 import math
@@ -30,7 +35,7 @@ import zenoh
 from adhesion.params import ParameterError, read_toml
 from adhesion.readhesion import safe_torque_limit
 from services import bus
-from services.bus.auth import CommandKey, key_from
+from services.bus.auth import BusKey, key_from
 from services.bus.events import EventPublisher
 from services.bus.sessions import reliable_publisher
 from services.refusals import Refusals
@@ -62,6 +67,28 @@ def load_mapping(path) -> dict[str, str]:
     return {k: str(v) for k, v in nodes.items()}
 
 
+class GatewayInsecure(RuntimeError):
+    """A gateway on which an anonymous client may write the torque limit."""
+
+
+def read_login(path) -> tuple[str, str]:
+    """(user, password) of a file holding one line ``user:password``, readable by its owner alone."""
+    import stat
+    from pathlib import Path
+
+    path = Path(path)
+    try:
+        text = path.read_text().strip()
+    except OSError as exc:
+        raise ParameterError(f"login file {path}: {exc.strerror}") from None
+    if path.stat().st_mode & (stat.S_IRWXG | stat.S_IRWXO):
+        raise ParameterError(f"login file {path}: readable by others; chmod 600 it")
+    user, colon, password = text.partition(":")
+    if not colon or not user or not password:
+        raise ParameterError(f"login file {path}: expected one line user:password")
+    return user, password
+
+
 def stamp(t: float) -> dt.datetime:
     return EPOCH + dt.timedelta(microseconds=round(t * 1e6))
 
@@ -79,7 +106,8 @@ class OpcUaSource:
 
     def __init__(self, url: str, mapping: dict[str, str], vehicle: str, axle: str, session, rig=None,
                  batch_rows: int = 10, accept_commands_from: str = "estimator", idle_timeout: float = 2.0,
-                 command_key: CommandKey | None = None):  # fmt: skip
+                 bus_key: BusKey | None = None, commanded: bool = True, login: tuple[str, str] | None = None,
+                 allow_anonymous_gateway: bool = False):  # fmt: skip
         from adhesion.params import load_rig
 
         self.url, self.mapping, self.vehicle, self.axle = url, mapping, vehicle, axle
@@ -100,8 +128,14 @@ class OpcUaSource:
         self.refusals = Refusals(log, "OPC UA gateway", period=30.0)
         # asyncua logs every publish at INFO (57 MB in 30 s): hours of running need its warnings only
         logging.getLogger("asyncua").setLevel(max(logging.WARNING, logging.getLogger("asyncua").level))
-        self.commands = CommandGate(vehicle, axle, accept_commands_from, self.stats, command_key,
-                                    rig.motor.torque_limit, safe_torque_limit(rig))  # fmt: skip
+        self.commands = CommandGate(vehicle, axle, accept_commands_from, self.stats, bus_key,
+                                    rig.motor.torque_limit, safe_torque_limit(rig), commanded=commanded)  # fmt: skip
+        self.bus_key = bus_key
+        self.login, self.allow_anonymous_gateway = login, allow_anonymous_gateway
+        self.foreign_writes = 0  # values of the limit tag this source did not write
+        self._written: collections.deque = collections.deque(maxlen=16)  # limits it wrote lately
+        self._events = None
+        self._seen_limit = False
 
     REORDER_WINDOW = 0.02  # s: a row is published once samples this much newer have been seen
 
@@ -151,7 +185,12 @@ class OpcUaSource:
         attempt = 0
         while not stop.is_set() and time.monotonic() - last_data[0] < self.idle_timeout:
             try:
-                async with Client(self.url) as client:
+                await self._refuse_anonymous_writers()
+                client = Client(self.url)
+                if self.login is not None:
+                    client.set_user(self.login[0])
+                    client.set_password(self.login[1])
+                async with client:
                     attempt = 0
                     await self._take_samples(client, handler, pub, stop, last_data)
                 return
@@ -163,6 +202,39 @@ class OpcUaSource:
                 while not stop.is_set() and time.monotonic() < deadline:
                     await asyncio.sleep(0.05)
 
+    async def _refuse_anonymous_writers(self) -> None:
+        """GatewayInsecure if an anonymous client may write the limit tag (tried: the value it
+        holds written back), unless allowed; connection errors pass through (tried again)."""
+        from asyncua import Client, ua
+
+        if self.allow_anonymous_gateway:
+            return
+        try:
+            async with Client(self.url) as anonymous:
+                node = anonymous.get_node(self.mapping["torque_limit"])
+                value = await node.read_value()
+                await node.write_value(ua.DataValue(ua.Variant(float(value), ua.VariantType.Double)))
+        except ua.UaStatusCodeError:  # refused (BadUserAccessDenied, BadIdentityTokenRejected...): as it should be
+            return
+        raise GatewayInsecure(f"{self.url}: an anonymous client may write the torque limit "
+                              f"({self.mapping['torque_limit']}); give the gateway users and a read-only "
+                              "anonymous role, or run with --allow-anonymous-gateway on a closed network")  # fmt: skip
+
+    def _limit_changed(self, value) -> None:
+        """A data change of the limit tag: evented when it is not a value this source wrote."""
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            v = math.nan
+        first, self._seen_limit = not self._seen_limit, True
+        if first or v in self._written:  # the first is what the tag held when this source came
+            return
+        self.foreign_writes += 1
+        self.refusals("foreign write", f"the limit tag holds {value!r}, not this source's; written over")
+        if self._events is not None and self.foreign_writes <= 20:
+            self._events.put(self.commands.published_t, "foreign_limit_write",
+                             f"the gateway's limit tag held {v:.6g}, written by another client; written over")
+
     async def _take_samples(self, client, handler, pub, stop: threading.Event, last_data: list[float]) -> None:
         from asyncua import ua
 
@@ -173,24 +245,25 @@ class OpcUaSource:
         # is complete only when all its signals have arrived with its timestamp
         every_write = ua.DataChangeFilter(Trigger=ua.DataChangeTrigger.StatusValueTimestamp)
         await sub._subscribe(nodes, mfilter=every_write, queuesize=100_000, sampling_interval=0.0)
+        await sub._subscribe([limit_node], mfilter=every_write, queuesize=1000, sampling_interval=0.0)
         last_data[0] = time.monotonic()
-        written = None
         while not stop.is_set() and time.monotonic() - last_data[0] < self.idle_timeout:
-            # the limit in force, as on every source: fresh commands, lapsing without them
+            # the limit in force, as on every source: fresh commands, lapsing without them; written
+            # every cycle, so a foreign write to the tag (another client) stands one cycle at most
             limit = min(self.commands.limit(), self.GATEWAY_NO_LIMIT)
-            if limit != written:
-                written = limit
-                await limit_node.write_value(ua.DataValue(ua.Variant(limit, ua.VariantType.Double)))
+            self._written.append(float(limit))
+            await limit_node.write_value(ua.DataValue(ua.Variant(limit, ua.VariantType.Double)))
             self._flush(pub)
             await asyncio.sleep(0.005)
         self._flush(pub, final=True)
 
     async def serve(self, stop: threading.Event) -> None:
-        pub = reliable_publisher(self.session, bus.key(self.vehicle, self.axle, "samples"))
+        pub = reliable_publisher(self.session, bus.key(self.vehicle, self.axle, "samples"), self.bus_key)
         sub_cmd = self.session.declare_subscriber(self.commands.key_expr, self.commands.on_sample)
-        events = EventPublisher(self.session, self.vehicle, self.axle)
+        events = self._events = EventPublisher(self.session, self.vehicle, self.axle, self.bus_key)
         self.commands.on_change = lambda event, detail: events.put(self.commands.published_t, event, detail)
         names = {self.mapping[s]: s for s in SIGNALS}
+        limit_id = self.mapping["torque_limit"]
         last_data = [time.monotonic()]
         source = self
 
@@ -199,6 +272,9 @@ class OpcUaSource:
                 source.refusals("subscription", f"status {status}")
 
             def datachange_notification(self, node, val, data):
+                if node.nodeid.to_string() == limit_id:
+                    source._limit_changed(val)
+                    return
                 ts = data.monitored_item.Value.SourceTimestamp
                 if ts is None:
                     return
@@ -227,6 +303,9 @@ NAME = "opcua"
 def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--opcua", metavar="URL", help="read the rig's OPC UA gateway instead of simulating")
     ap.add_argument("--mapping", metavar="NODES.toml", help="node ids of the gateway's signals ([nodes] table)")
+    ap.add_argument("--opcua-login", metavar="FILE", help="the gateway's user and password: one line user:password")
+    ap.add_argument("--allow-anonymous-gateway", action="store_true",
+                    help="run also where an anonymous client may write the limit tag (a closed network)")  # fmt: skip
 
 
 def selected(args: argparse.Namespace) -> bool:
@@ -235,5 +314,7 @@ def selected(args: argparse.Namespace) -> bool:
 
 def from_args(args: argparse.Namespace, session: zenoh.Session) -> OpcUaSource:
     mapping = load_mapping(args.mapping) if args.mapping else default_mapping()
+    login = read_login(args.opcua_login) if args.opcua_login else None
     return OpcUaSource(args.opcua, mapping, args.vehicle, args.axle, session, idle_timeout=math.inf,
-                       command_key=key_from(args.command_key_file))  # fmt: skip
+                       bus_key=key_from(args.key_file), commanded=not args.no_commands, login=login,
+                       allow_anonymous_gateway=args.allow_anonymous_gateway)  # fmt: skip

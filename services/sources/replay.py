@@ -12,6 +12,7 @@ import time
 import zenoh
 
 from services import bus
+from services.bus.auth import signed_publisher
 from services.bus.sessions import reliable_publisher
 from services.sources.base import SourceStats
 
@@ -24,20 +25,20 @@ class ReplaySource:
     A recording cannot take torque limits; commands are not listened to."""
 
     def __init__(self, path: str, vehicle: str, axle: str, session: zenoh.Session, batch: float = 0.01,
-                 speed: float = 1.0):  # fmt: skip
+                 speed: float = 1.0, bus_key=None):  # fmt: skip
         from adhesion.recording import read_recording
 
         self.rec = read_recording(path)
         self.vehicle, self.axle, self.session = vehicle, axle, session
-        self.batch, self.speed = batch, speed
+        self.batch, self.speed, self.bus_key = batch, speed, bus_key
         self.stats = SourceStats()
 
     def run(self, stop: threading.Event | None = None) -> SourceStats:
         stop = stop or threading.Event()
         t = self.rec["t"]
         n = max(1, int(round(self.batch * self.rec.rate)))
-        pub = reliable_publisher(self.session, bus.key(self.vehicle, self.axle, "samples"))
-        status = self.session.declare_publisher(bus.key(self.vehicle, self.axle, "status"))
+        pub = reliable_publisher(self.session, bus.key(self.vehicle, self.axle, "samples"), self.bus_key)
+        status = signed_publisher(self.session, bus.key(self.vehicle, self.axle, "status"), self.bus_key)
         try:
             start = time.monotonic()
             for seq, lo in enumerate(range(0, len(t), n)):
@@ -67,4 +68,7 @@ def selected(args: argparse.Namespace) -> bool:
 
 
 def from_args(args: argparse.Namespace, session: zenoh.Session) -> ReplaySource:
-    return ReplaySource(args.replay, args.vehicle, args.axle, session, args.batch, args.speed)
+    from services.bus.auth import key_from
+
+    return ReplaySource(args.replay, args.vehicle, args.axle, session, args.batch, args.speed,
+                        bus_key=key_from(args.key_file))  # fmt: skip

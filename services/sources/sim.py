@@ -19,7 +19,7 @@ from adhesion.params import ParameterError
 from adhesion.scenario import load_scenario
 from adhesion.simulate import Simulator
 from services import bus
-from services.bus.auth import CommandKey, key_from
+from services.bus.auth import BusKey, key_from, signed_publisher
 from services.bus.events import EventPublisher
 from services.bus.sessions import reliable_publisher
 from services.sources.base import CommandGate, SourceStats
@@ -38,7 +38,8 @@ class SimSourceConfig:
     max_command_age: float = 0.1  # s of sample time: a command computed from older samples is refused
     repeat: bool = False  # run the programme again and again, its times continuing
     faults: tuple = ()  # adhesion.faults.FaultInjector: sensor faults on the published samples (rehearsals)
-    command_key: CommandKey | None = None  # the run's key: commands without its tag are refused
+    bus_key: BusKey | None = None  # the run's key: signs what it publishes; commands without its tag are refused
+    commanded: bool = True  # False: no re-adhesion control in this run (`up --no-control`), commands refused
 
 
 class SimSource:
@@ -53,10 +54,11 @@ class SimSource:
         # the drive runs its slip loop: without a fresh command it holds the loop's fallback
         # creepage within its own torque limit (a conventional slip controller), never "no limit"
         self.commands = CommandGate(config.vehicle, config.axle, config.accept_commands_from, self.stats,
-                                    config.command_key, drive_max, drive_max, config.command_timeout,
+                                    config.bus_key, drive_max, drive_max, config.command_timeout,
                                     config.max_command_age, on_change=self._event,
                                     fallback=f"the slip loop holds its fallback creepage "
-                                             f"{100 * loop.fallback_creepage:g} %")  # fmt: skip
+                                             f"{100 * loop.fallback_creepage:g} %",
+                                    commanded=config.commanded)  # fmt: skip
         self._events: EventPublisher | None = None
         self._next_contact = 0  # index of the next friction change of the programme to announce
         self.samples_key = bus.key(config.vehicle, config.axle, "samples")
@@ -80,18 +82,18 @@ class SimSource:
 
     def _step(self, n: int) -> dict:
         """n samples, the drive taking the command in force each millisecond (a command that
-        arrives mid-batch acts at once, not at the next batch). With no command path (no key:
+        arrives mid-batch acts at once, not at the next batch). With no command path (no key, or
         `up --no-control`) the drive runs as without re-adhesion control, slip loop off."""
         loop = self.sim.slip_settings
         n_sub = max(1, min(n, int(round(0.001 * self.scenario.sample_rate))))
         parts = []
         for i in range(0, n, n_sub):
             limit, setpoint = self.commands.in_force()
-            if self.commands.command_key is not None:  # re-adhesion on: the slip loop always runs
+            if self.commands.commanded:  # re-adhesion on: the slip loop always runs
                 setpoint = loop.clip_setpoint(setpoint)  # None: the fallback creepage
             if math.isfinite(limit):
                 self.stats.limits_applied += 1
-            elif self.commands.command_key is not None:
+            elif self.commands.commanded:
                 self.stats.unbounded += 1
             self.stats.last_limit = limit
             self.stats.last_setpoint = math.nan if setpoint is None else setpoint
@@ -112,10 +114,10 @@ class SimSource:
         cfg = self.config
         stop = stop or threading.Event()
         n = max(1, int(round(cfg.batch * self.scenario.sample_rate)))
-        pub = reliable_publisher(self.session, self.samples_key)
-        status = self.session.declare_publisher(self.status_key)
+        pub = reliable_publisher(self.session, self.samples_key, cfg.bus_key)
+        status = signed_publisher(self.session, self.status_key, cfg.bus_key)
         sub = self.session.declare_subscriber(self.commands.key_expr, self.commands.on_sample)
-        self._events = EventPublisher(self.session, cfg.vehicle, cfg.axle)
+        self._events = EventPublisher(self.session, cfg.vehicle, cfg.axle, cfg.bus_key)
         offset = 0.0  # s added to the times of a repeated programme
         try:
             status.put(bus.encode_message("status", cfg.vehicle, cfg.axle, 0, t=0.0, state="running"))
@@ -196,5 +198,6 @@ def from_args(args: argparse.Namespace, session: zenoh.Session) -> SimSource:
     faults = tuple(parse_injection(text) for text in args.inject)
     cfg = SimSourceConfig(vehicle=args.vehicle, axle=args.axle, scenario=args.scenario, batch=args.batch,
                           speed=args.speed, overrides=assignments_to_table(args.set), repeat=args.repeat,
-                          faults=faults, command_key=key_from(args.command_key_file))  # fmt: skip
+                          faults=faults, bus_key=key_from(args.key_file),
+                          commanded=not args.no_commands)  # fmt: skip
     return SimSource(cfg, session)

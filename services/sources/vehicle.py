@@ -24,7 +24,7 @@ from adhesion.vehicle import N_AXLES
 from adhesion.vehicle_control import safe_torque_limit
 from adhesion.vehicle_sim import VehicleSimulator, load_vehicle_scenario
 from services import bus
-from services.bus.auth import CommandKey, key_from
+from services.bus.auth import BusKey, key_from, signed_publisher
 from services.bus.events import EventPublisher
 from services.bus.sessions import reliable_publisher
 from services.sources.base import CommandGate, SourceStats
@@ -40,7 +40,8 @@ class VehicleSourceConfig:
     accept_commands_from: str = "estimator"
     command_timeout: float = 0.5  # s without a fresh command after which an axle lapses to the safe limit
     max_command_age: float = 0.1  # s of sample time
-    command_key: CommandKey | None = None
+    bus_key: BusKey | None = None  # the run's key: signs what it publishes; commands without its tag are refused
+    commanded: bool = True  # False: no re-adhesion control in this run, commands refused
     start_delay: float = 0.0  # s of wall time before the car sets off (a later train on the same line)
 
 
@@ -55,8 +56,8 @@ class VehicleSource:
         drive_max = veh.motor.torque_limit
         safe = safe_torque_limit(veh)
         self.gates = [CommandGate(config.vehicle, f"axle{k}", config.accept_commands_from, self.stats,
-                                  config.command_key, drive_max, safe, config.command_timeout,
-                                  config.max_command_age, on_change=self._event)
+                                  config.bus_key, drive_max, safe, config.command_timeout,
+                                  config.max_command_age, on_change=self._event, commanded=config.commanded)
                       for k in range(1, N_AXLES + 1)]  # fmt: skip
         self._events: EventPublisher | None = None
         self.samples_key = bus.key(config.vehicle, bus.CAR, "samples")
@@ -70,7 +71,7 @@ class VehicleSource:
         """Each axle's limit in force [N m]: its command's, the safe limit, or (no command path) none."""
         out = np.array([g.in_force()[0] for g in self.gates])
         self.stats.limits_applied += int(np.isfinite(out).all())
-        if self.config.command_key is not None and not np.isfinite(out).all():
+        if self.gates[0].commanded and not np.isfinite(out).all():
             self.stats.unbounded += 1  # must stay 0: a gate always gives a limit while commands are on
         self.stats.last_limit = float(np.min(out))
         return out
@@ -79,10 +80,10 @@ class VehicleSource:
         cfg = self.config
         stop = stop or threading.Event()
         n = max(1, int(round(cfg.batch * self.scenario.sample_rate)))
-        pub = reliable_publisher(self.session, self.samples_key)
-        status = self.session.declare_publisher(self.status_key)
+        pub = reliable_publisher(self.session, self.samples_key, cfg.bus_key)
+        status = signed_publisher(self.session, self.status_key, cfg.bus_key)
         subs = [self.session.declare_subscriber(g.key_expr, g.on_sample) for g in self.gates]
-        self._events = EventPublisher(self.session, cfg.vehicle, bus.CAR)
+        self._events = EventPublisher(self.session, cfg.vehicle, bus.CAR, cfg.bus_key)
         try:
             if cfg.start_delay > 0 and stop.wait(cfg.start_delay):
                 return self.stats
@@ -131,7 +132,8 @@ def from_args(args: argparse.Namespace, session: zenoh.Session) -> VehicleSource
 
     cfg = VehicleSourceConfig(vehicle=args.vehicle, scenario=args.vehicle_scenario, batch=args.batch,
                               speed=args.speed, overrides=assignments_to_table(args.set),
-                              command_key=key_from(args.command_key_file), start_delay=args.start_delay)  # fmt: skip
+                              bus_key=key_from(args.key_file), start_delay=args.start_delay,
+                              commanded=not args.no_commands)  # fmt: skip
     if not (math.isfinite(cfg.start_delay) and cfg.start_delay >= 0):
         raise ValueError(f"--start-delay {args.start_delay}: seconds, finite and not negative")
     return VehicleSource(cfg, session)

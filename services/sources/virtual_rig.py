@@ -2,7 +2,10 @@
 (a tool beside the sources, for rehearsing the OPC UA path without the rig).
 
 Each sample's values share one SourceTimestamp, the sample time (from 2000-01-01 UTC); the
-torque_limit tag is writable and read before every few milliseconds of programme.
+torque_limit tag is read before every few milliseconds of programme. With ``users`` (``--users
+FILE``, lines ``user:password``) a client logs in to write it and an anonymous one may only
+read, as a rig's gateway should be set up; without, anyone may write it (the OPC UA source
+refuses to run with such a gateway unless told otherwise).
 """
 
 from __future__ import annotations
@@ -17,14 +20,34 @@ import time
 from adhesion.scenario import load_scenario
 from adhesion.simulate import Simulator
 from services.options import DEFAULT_OPCUA_PORT
-from services.sources.opcua import FLOAT_SIGNALS, INT_SIGNALS, NAMESPACE, stamp
+from services.sources.opcua import FLOAT_SIGNALS, INT_SIGNALS, NAMESPACE, read_login, stamp
+
+
+class PasswordUsers:
+    """asyncua's user manager for a gateway with users: the right password logs in with the role
+    that may write (Admin), an anonymous client reads only (User), a wrong password is refused."""
+
+    def __init__(self, users: dict[str, str]):
+        self.users = dict(users)
+
+    def get_user(self, iserver, username=None, password=None, certificate=None):
+        import hmac
+
+        from asyncua.crypto.permission_rules import User, UserRole
+
+        if username is None:
+            return User(role=UserRole.User)
+        known = self.users.get(username)
+        if known is not None and password is not None and hmac.compare_digest(known.encode(), password.encode()):
+            return User(role=UserRole.Admin, name=username)
+        return None
 
 
 class VirtualRig:
     """The simulator behind an OPC UA server shaped like the rig's gateway."""
 
     def __init__(self, scenario_name: str, overrides: dict | None = None, port: int = DEFAULT_OPCUA_PORT,
-                 speed: float = 1.0, repeat: bool = False):  # fmt: skip
+                 speed: float = 1.0, repeat: bool = False, users: dict[str, str] | None = None):  # fmt: skip
         self.scenario = load_scenario(scenario_name, overrides or {})
         self.sim = Simulator(self.scenario)
         self.port, self.speed, self.repeat = port, speed, repeat
@@ -34,6 +57,7 @@ class VirtualRig:
         self.samples = 0
         self.limits_seen: list[float] = []
         self.limits_refused = 0
+        self.users = users  # user -> password of the clients that may write the limit; None: anyone
 
     NO_LIMIT = 1e9  # N m: what a client writes for "no limit"
 
@@ -62,7 +86,8 @@ class VirtualRig:
             nodes[name] = await rig.add_variable(ua.NodeId(f"Rig.{name}", idx), name,
                                                  ua.Variant(0, ua.VariantType.Int64))  # fmt: skip
         limit_node = await rig.add_variable(ua.NodeId("Rig.torque_limit", idx), "torque_limit", 1e9)
-        await limit_node.set_writable()
+        if self.users is None:  # with users, only a logged-in client (asyncua's Admin role) writes it
+            await limit_node.set_writable()
         state = await rig.add_variable(ua.NodeId("Rig.state", idx), "state", "starting")
         return nodes, limit_node, state
 
@@ -84,7 +109,7 @@ class VirtualRig:
         (the simulated rig never jumps back to rest in time), the tag Rig.state saying which run."""
         from asyncua import Server, ua
 
-        server = Server()
+        server = Server(user_manager=PasswordUsers(self.users) if self.users is not None else None)
         await server.init()
         server.set_endpoint(self.url)
         server.set_server_name("adhesion virtual rig")
@@ -126,6 +151,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--rate", type=float, default=1000.0, help="samples per second on the gateway")
     ap.add_argument("--speed", type=float, default=1.0)
     ap.add_argument("--once", action="store_true", help="run the programme once (default: again and again)")
+    ap.add_argument("--users", metavar="FILE",
+                    help="a file of one line user:password: the client that may write the limit")  # fmt: skip
     return ap
 
 
@@ -135,7 +162,8 @@ def main(argv: list[str] | None = None) -> int:
     from adhesion.params import assignments_to_table
 
     over = {**assignments_to_table(args.set), "sample_rate": args.rate}
-    rig = VirtualRig(args.scenario, over, args.port, args.speed, repeat=not args.once)
+    users = dict([read_login(args.users)]) if args.users else None
+    rig = VirtualRig(args.scenario, over, args.port, args.speed, repeat=not args.once, users=users)
     logging.basicConfig(level=logging.INFO)
     logging.getLogger("asyncua").setLevel(logging.WARNING)  # it logs every write at INFO
     print(f"virtual rig         {rig.url}", flush=True)

@@ -28,4 +28,6 @@ def health(hub: HubDep, request: Request, response: Response) -> Health:
     return Health(status="degraded" if problems else "ok", problems=problems, axles=len(hub.latest),
                   stored_estimates=stored, pending_estimates=hub.pending,
                   store_errors=hub.store_errors, dropped_estimates=hub.dropped,
-                  malformed_messages=hub.malformed, bus=on_bus)  # fmt: skip
+                  malformed_messages=hub.malformed, unauthenticated_messages=hub.unauthenticated, bus=on_bus,
+                  evicted_streams=hub.evicted_streams,
+                  authenticated=hub.bus_key is not None)  # fmt: skip

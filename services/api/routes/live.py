@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
-
 from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
@@ -13,14 +11,12 @@ router = APIRouter(tags=["live"])
 
 
 async def _messages(hub: Hub):
-    loop = asyncio.get_running_loop()
-    q: asyncio.Queue = asyncio.Queue(maxsize=10_000)
-    hub.listeners.add((loop, q))
+    listener = hub.open_stream()
     try:
         while True:
-            yield await q.get()
+            yield await listener.queue.get()
     finally:
-        hub.listeners.discard((loop, q))
+        hub.listeners.discard(listener)
 
 
 @router.get("/stream", response_class=EventSourceResponse)
