@@ -213,7 +213,7 @@ def _scanned(batch, name: str, n: int) -> np.ndarray:
 
 @dataclass
 class SignalMonitor:
-    """Per-axle fault detection over consecutive sample batches (dicts of RECORDING.md columns).
+    """Per-axle fault detection over consecutive sample batches (dicts of docs/recording.md columns).
 
     compiled : run the rules as one compiled pass (default); False runs the plain numpy
         reference, which a test holds the compiled pass to.

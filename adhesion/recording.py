@@ -1,7 +1,7 @@
-"""Recording and estimate files (RECORDING.md): CSV with a header row, or Parquet.
+"""Recording and estimate files (docs/recording.md): CSV with a header row, or Parquet.
 
 One row per sample, time strictly increasing, SI units, NaN (empty in CSV) where a signal is
-not measured; columns not listed in RECORDING.md are kept. Reading validates the file and
+not measured; columns not listed in docs/recording.md are kept. Reading validates the file and
 names the row of the first problem (rows counted from 1 after the header; in a CSV that
 is line row + 1). Floats are written so that they read back bit for bit.
 """
@@ -42,7 +42,7 @@ INTEGER_COLUMNS = ("roller_count", "wheel_count")
 
 
 class RecordingError(ValueError):
-    """A recording or estimate file does not follow RECORDING.md; the message names the row or column."""
+    """A recording or estimate file does not follow docs/recording.md; the message names the row or column."""
 
 
 class Recording:

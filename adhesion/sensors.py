@@ -91,7 +91,7 @@ def encoder_count(angle, pulses_per_rev: int):
 
 
 def count_to_angle(count, pulses_per_rev: int):
-    """Shaft angle [rad] of an encoder count (RECORDING.md: 2 pi count / 1024)."""
+    """Shaft angle [rad] of an encoder count (docs/recording.md: 2 pi count / 1024)."""
     return 2.0 * math.pi * np.asarray(count, dtype=float) / pulses_per_rev
 
 

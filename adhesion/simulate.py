@@ -1,4 +1,4 @@
-"""The rig simulator: a scenario in, RECORDING.md samples (with the truth) out.
+"""The rig simulator: a scenario in, docs/recording.md samples (with the truth) out.
 
 :class:`Simulator` steps: ``step(n, torque_limit)`` advances n samples and returns them, so a
 live service can drive it one batch at a time and feed back a torque limit, while ``run()``
@@ -667,7 +667,7 @@ class Simulator:
 
 
 def simulate(scenario: Scenario, progress: Callable[[int, int], None] | None = None) -> Recording:
-    """Run a whole scenario; the recording holds RECORDING.md's samples and the truth."""
+    """Run a whole scenario; the recording holds docs/recording.md's samples and the truth."""
     return Simulator(scenario).run(progress=progress)
 
 

@@ -1,6 +1,6 @@
 """Units that are off: a recording in rpm, mA or ms, a rig file in mm or mH.
 
-RECORDING.md and the rig file are in SI units. A value off by a common factor (1000, or
+docs/recording.md and the rig file are in SI units. A value off by a common factor (1000, or
 60/2 pi for rpm) is still a number, and a filter would run on it and publish nonsense. These
 checks compare the data with what the rig can physically do and, where dividing by a common
 factor would make it plausible, say so.
@@ -136,4 +136,4 @@ def check_recording_units(rec: Recording, rig: Rig, min_rate: float = 100.0) -> 
             hint = "; recorded in ms rather than s?" if 1000.0 / dt >= min_rate else ""
             problems.append(f"column 't': samples {dt:.4g} s apart ({1.0 / dt:.3g} Hz), too slow to estimate{hint}")
     if problems:
-        raise RecordingError("units: " + "; ".join(problems) + " (RECORDING.md: SI units)")
+        raise RecordingError("units: " + "; ".join(problems) + " (docs/recording.md: SI units)")

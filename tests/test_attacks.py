@@ -263,6 +263,7 @@ def test_foreign_origin_and_host_are_refused(stack):
     port = stack["api"]
     assert http(port, "/health", {"Host": "evil.example"})[0] == 400
     assert http(port, "/stream", {"Origin": "http://evil.example"}, timeout=3)[0] == 403
+    assert http(port, "/stream", {"Origin": "null"}, timeout=3)[0] == 403  # a sandboxed frame, a file: page
     with pytest.raises((InvalidStatus, OSError, Exception)):
         with connect(f"ws://127.0.0.1:{port}/ws", origin="http://evil.example", open_timeout=5) as c:
             c.recv(timeout=3)

@@ -64,3 +64,26 @@ def test_estimator_kinds_come_from_one_registry():
         assert KalmanEstimator(rig, EstimatorSettings(kind=name)).kind == kind.code
     with pytest.raises(ValueError, match="is not one of"):
         EstimatorSettings(kind="particle")
+
+
+DOCS = (ROOT / "README.md", ROOT / "CHANGELOG.md", ROOT / "ARCHITECTURE.md", *sorted((ROOT / "docs").glob("*.md")))
+
+
+def test_the_docs_stand_alone_and_their_links_resolve():
+    """A clone holds all it cites: no path outside the repository (the project's working notes
+    are not part of it), every relative link of the README and docs/ names a file that exists,
+    and the README stays a five-minute read."""
+    import re
+
+    outside, broken = [], []
+    sources = [*DOCS, *(p for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py"))]
+    for path in sources:
+        text = path.read_text()
+        if "../shared" in text or "shared/reference" in text:
+            outside.append(path.relative_to(ROOT).as_posix())
+        if path.suffix == ".md":
+            for target in re.findall(r"\]\(([^)#\s]+)", text):
+                if not target.startswith(("http://", "https://")) and not (path.parent / target).exists():
+                    broken.append(f"{path.relative_to(ROOT).as_posix()}: {target}")
+    assert outside == [] and broken == [], (outside, broken)
+    assert len((ROOT / "README.md").read_text().splitlines()) <= 200

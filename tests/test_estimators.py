@@ -204,7 +204,7 @@ def test_z3_gives_the_roller_speed_from_the_motor_and_the_load():
     assert np.sqrt(np.mean(err1**2)) < 0.01  # rad/s
     # within the creepage an adhering wheel may have (its range, not its value, is known)
     assert np.sqrt(np.mean(err3**2)) < 0.025 * np.mean(rec["true_omega_roller"])
-    # (case 2 covers less: README, "The rig without its roller", benchmarks/z3_eval.py)
+    # (case 2 covers less: docs/vehicle.md, "The rig without its roller", benchmarks/z3_eval.py)
     assert np.mean(np.abs(err3) <= 2 * est3["omega_roller_std"][after]) > 0.95
     # mostly adhering: mu0 told only where the wheel slipped, and then rightly
     definite = est3["certainty"] == "definite"

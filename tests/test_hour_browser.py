@@ -3,7 +3,7 @@
 550 s of programme behind over an hour, and its commands were refused as stale), then
 the overview and the session report in Chromium as an engineer would open them the next morning:
 the tile live with its minute of sparklines, alarms with clock and programme time, the report with
-the truth the simulated source announced. Screenshots for the README in tests/output/."""
+the truth the simulated source announced. Screenshots for docs/ in tests/output/."""
 
 import json
 import subprocess

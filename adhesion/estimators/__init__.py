@@ -1,6 +1,6 @@
 """Friction estimators: KF (thesis 4.3), EKF (4.4) and UKF (4.5, 5.1) behind one interface.
 
-The kinds of Kalman filter are registered in :data:`ESTIMATOR_KINDS` (steps.py); the KF of
+The kinds of Kalman filter are registered in :data:`ESTIMATOR_KINDS` (kinds.py); the KF of
 4.3 is :func:`adhesion.estimators.kf.run_kf`, a linear filter with a Polach fit after it.
 """
 

@@ -394,7 +394,7 @@ class KalmanEstimator(GaussianEstimate):
         self.rejected += int(rejected)
 
     def estimate(self) -> dict[str, float]:
-        """The quantities of RECORDING.md's estimates at the present state, as a replay writes
+        """The quantities of docs/recording.md's estimates at the present state, as a replay writes
         them: the published interval, the adhesion in use, and mu0 the interval's middle where
         both ends exist (else the filter's mean)."""
         row = np.full(steps.N_OUT, np.nan)

@@ -748,7 +748,7 @@ def _store_lanes(sig, n_points, out, lw):
 
 @njit(cache=True, error_model="numpy")
 def derived(x, p, fp, out):
-    """Quantities of RECORDING.md's estimates from a state, into ``out``:
+    """Quantities of docs/recording.md's estimates from a state, into ``out``:
     [mu0, mu, creepage, creep_force, t_e, t_load, omega_roller, omega_motor]."""
     form = int(fp[F_FORM])
     w_m = x[ix_w_m(form)]

@@ -1,7 +1,7 @@
 """A filter fed batch by batch, as a live source delivers samples: the core of the estimator
 service and of the in-process closed loop with the simulator.
 
-Each batch is a dict of RECORDING.md columns. The filter runs on every sample in one compiled
+Each batch is a dict of docs/recording.md columns. The filter runs on every sample in one compiled
 call per batch; the last estimate, its time and the filter's health are kept for the caller.
 """
 

@@ -1,4 +1,4 @@
-"""Run an estimator over a recording: RECORDING.md samples in, RECORDING.md estimates out."""
+"""Run an estimator over a recording: docs/recording.md samples in, docs/recording.md estimates out."""
 
 from __future__ import annotations
 
@@ -133,7 +133,7 @@ def estimate_recording(
     progress: Callable[[int, int], None] | None = None,
     chunk: int = 50_000,
 ) -> tuple[Recording, ReplayReport]:
-    """Estimates (RECORDING.md columns, plus omega_motor, nis, fault) for every ``every``-th sample.
+    """Estimates (docs/recording.md columns, plus omega_motor, nis, fault) for every ``every``-th sample.
 
     The filter runs on every sample; ``every`` only thins the output.
     """
@@ -299,7 +299,7 @@ def hold_unknown_while_warm(out: np.ndarray, rows, prior_std: float) -> None:
 
 
 def _estimate_columns(t, out, every: int, classifier: ConditionClassifier, degraded: bool) -> dict[str, np.ndarray]:
-    """RECORDING.md's estimate columns in their order, then the interval of mu0 (mu0_low,
+    """docs/recording.md's estimate columns in their order, then the interval of mu0 (mu0_low,
     mu0_high, log_mu0_std), the adhesion in use (mu_used, mu_used_std), the tested friction
     (tested_low, tested_high, tested_t), mu_std, certainty, the innovations' health (nis,
     nis_window, inconsistent) and fault."""

@@ -105,7 +105,7 @@ OUTPUT_INDEX = {name: i for i, name in enumerate(OUTPUT_NAMES)}
  O_MU0_LOW, O_MU0_HIGH, O_LOG_MU0_STD, O_MU_USED, O_MU_USED_STD) = range(len(OUTPUT_NAMES))  # fmt: skip
 N_OUT = len(OUTPUT_NAMES)
 N_DERIVED = O_MU0_STD  # the leading outputs that model.derived writes
-DERIVED_NAMES = OUTPUT_NAMES[:N_DERIVED]  # RECORDING.md's estimate quantities a state gives, in the outputs' order
+DERIVED_NAMES = OUTPUT_NAMES[:N_DERIVED]  # docs/recording.md's estimate quantities a state gives, in the outputs' order
 
 
 class PredictWork(NamedTuple):

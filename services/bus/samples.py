@@ -19,7 +19,7 @@ MAX_SPAN = 2.0  # s between a batch's first and last sample at most
 TIME_LIMIT = 1.0e9  # s: |t| beyond this is no sample time
 VALUE_LIMIT = 1.0e12  # a sample value beyond this (or infinite) is no reading: blanked to NaN
 
-# column ids of the binary layout: RECORDING.md's sample columns, then the simulator's truth.
+# column ids of the binary layout: docs/recording.md's sample columns, then the simulator's truth.
 # Listed out rather than taken from adhesion.recording: the ids are a wire format, never
 # reused; new columns are appended (tests/test_bus.py holds them to a golden list).
 SAMPLE_COLUMNS = (

@@ -492,7 +492,7 @@ def build_parser() -> argparse.ArgumentParser:
     for name, (_, help_text) in SERVICE_MAINS.items():
         sub.add_parser(name, help=help_text, add_help=False)
 
-    p = sub.add_parser("simulate", help="run a scenario and write a recording (RECORDING.md)")
+    p = sub.add_parser("simulate", help="run a scenario and write a recording (docs/recording.md)")
     _add_scenario_options(p)
     p.add_argument("--out", metavar="FILE.parquet|csv", help="write the samples and the truth")
     p.add_argument("--plot", metavar="FILE.png", help="plot speeds, torques, creepage and friction")
@@ -500,7 +500,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("replay", help="run an estimator over a recording and write its estimates")
-    p.add_argument("recording", help="samples file (RECORDING.md), CSV or Parquet")
+    p.add_argument("recording", help="samples file (docs/recording.md), CSV or Parquet")
     _add_estimator_options(p)
     p.add_argument("--out", metavar="ESTIMATES.parquet|csv")
     p.add_argument("--every", type=int, help="write every N-th estimate (the filter runs on every sample)")
@@ -510,7 +510,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("identify", help="fit Polach's curve to estimated creepage-creep force points")
-    p.add_argument("estimates", help="estimates file (RECORDING.md), e.g. from `adhesion replay`")
+    p.add_argument("estimates", help="estimates file (docs/recording.md), e.g. from `adhesion replay`")
     p.add_argument("--rig", metavar="RIG.toml")
     p.add_argument("--motor", metavar="SECTION")
     p.add_argument("--start", type=float, default=0.5, help="leave out estimates before this time [s]")

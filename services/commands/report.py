@@ -36,7 +36,7 @@ _PLOT_LOCK = threading.Lock()  # pyplot is not thread-safe; the API renders repo
 @dataclass
 class AxleData:
     axle: str
-    estimates: Recording  # RECORDING.md estimate columns
+    estimates: Recording  # docs/recording.md estimate columns
     samples: Recording | None = None  # the recording the estimates came from (truth where simulated)
 
 

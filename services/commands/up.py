@@ -1,11 +1,11 @@
 """`adhesion up`: the whole stack on one machine with embedded defaults.
 
 An in-process Zenoh router on loopback, then the estimator, the API, the Rerun dashboard
-(saving the session as an .rrd) and the simulated acquisition (a chapter-5 programme in real
-time, looping, re-adhesion on), each its own process. The sources start once the estimator
-says it is ready. Commands are signed with a key made for this run (a file only this user can
-read, removed at the end), handed to the estimator and the sources alone: no other process
-can set a torque limit.
+(saving the session as an .rrd) and the simulated acquisition (the 8-hour demo drive by
+default, or --scenario, in real time, re-adhesion on), each its own process. The sources start
+once the estimator says it is ready. Every message on the bus is signed with a key made for
+this run (a file only this user can read, removed at the end), handed to the services it
+starts: no other process can set a torque limit or make the API show anything.
 
 It supervises: a service that exits is started again after a back-off (1, 2, 4 ... s), with an
 event on the bus (``adhesion/<vehicle>/stack/event``); the stack stops when one fails

@@ -13,7 +13,7 @@ half the rate (a step at 1 kHz costs about half of one at 2 kHz, and loses no sa
 the samples since the last as a block), where shedding loses them all and starts the filters
 afresh. At 1 kHz the estimates are those of benchmarks/filter_rate.py's 1 kHz rows: mu0 within
 0.0035 RMS of 2 kHz's on the model-plant and mismatch cases, but the oil patch's slip not
-detected (README, Capacity).
+detected (docs/capacity.md).
 
 The lag needs no clock shared with the source. A live source's sample time runs with the wall
 clock, so ``clock - sample time`` is a constant plus the lag; the constant is taken whenever the

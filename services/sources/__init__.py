@@ -3,7 +3,7 @@
 write its module and list it in SOURCE_KINDS (the first selected one wins; sim is the default).
 
   sim          the simulated rig, closed loop with the torque limits (sensor faults injectable)
-  replay       a recording file (RECORDING.md)
+  replay       a recording file (docs/recording.md)
   opcua        the rig's OPC UA gateway (or virtual_rig, the simulator served like it)
   vehicle      a simulated vehicle: its axles and its own sensors on the "car" axle, closed
                loop with each axle's torque limit (docs/VEHICLE.md)

@@ -1,4 +1,4 @@
-"""The recording source: a RECORDING.md file published as sample batches at its own pace or faster.
+"""The recording source: a docs/recording.md file published as sample batches at its own pace or faster.
 
 A recording cannot take torque limits; commands are not listened to."""
 
@@ -20,7 +20,7 @@ NAME = "replay"
 
 
 class ReplaySource:
-    """A recording file (RECORDING.md) published as sample batches at its own pace or faster.
+    """A recording file (docs/recording.md) published as sample batches at its own pace or faster.
 
     A recording cannot take torque limits; commands are not listened to."""
 
