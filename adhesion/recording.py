@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from adhesion.tables import RecordingError  # noqa: F401  (raised here, defined beside ParameterError)
+
 REQUIRED_SAMPLE_COLUMNS = ("t", "i_alpha", "i_beta", "u_alpha", "u_beta", "omega_motor")
 OPTIONAL_SAMPLE_COLUMNS = ("omega_roller", "omega_wheel", "t_load", "roller_count", "wheel_count", "t_e_command")
 TRUTH_COLUMNS = (
@@ -40,9 +42,6 @@ ESTIMATE_COLUMNS = (
 TEXT_COLUMNS = ("condition", "certainty")
 INTEGER_COLUMNS = ("roller_count", "wheel_count")
 
-
-class RecordingError(ValueError):
-    """A recording or estimate file does not follow docs/recording.md; the message names the row or column."""
 
 
 class Recording:

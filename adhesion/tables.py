@@ -30,6 +30,12 @@ class ParameterError(ValueError):
     """A parameter file (rig, scenario or configuration) is not acceptable; the message names the key."""
 
 
+class RecordingError(ValueError):
+    """A recording or estimate file does not follow docs/recording.md; the message names the row or
+    column (defined here, beside ParameterError, so that a command line catches both without
+    importing numpy; adhesion.recording raises it)."""
+
+
 class FieldError(ParameterError):
     """One field's value is not acceptable: ``key`` and ``reason``, placed by :func:`from_table`."""
 

@@ -30,47 +30,28 @@ Estimates, commands, alarms and status are UTF-8 JSON objects with ``"v": 1`` an
 Decoding checks everything and raises :class:`CodecError`; a receiver counts and drops.
 """
 
+from importlib import import_module
+
 from services.bus.keys import CAR, FLEET, KINDS, CodecError, is_name, key, parse_key
-from services.bus.messages import CONDITIONS, MAX_JSON_BYTES, MESSAGE_FIELDS, decode_message, encode_message
-from services.bus.samples import (
-    COLUMN_ID,
-    HEADER,
-    INTEGER_COLUMNS,
-    MAGIC,
-    MAX_ROWS,
-    SAMPLE_COLUMNS,
-    VERSION,
-    SampleBatch,
-    decode_samples,
-    encode_samples,
-    joined_columns,
-)
 from services.bus.sequence import EPOCH_EVIDENCE, SequenceTracker
 
-__all__ = [
-    "CAR",
-    "COLUMN_ID",
-    "CONDITIONS",
-    "FLEET",
-    "HEADER",
-    "INTEGER_COLUMNS",
-    "KINDS",
-    "MAGIC",
-    "MAX_JSON_BYTES",
-    "MAX_ROWS",
-    "MESSAGE_FIELDS",
-    "SAMPLE_COLUMNS",
-    "VERSION",
-    "EPOCH_EVIDENCE",
-    "CodecError",
-    "SampleBatch",
-    "SequenceTracker",
-    "decode_message",
-    "decode_samples",
-    "encode_message",
-    "encode_samples",
-    "is_name",
-    "joined_columns",
-    "key",
-    "parse_key",
-]
+# the codecs load on first use (PEP 562): the batch codec's check is a numba kernel, and a
+# command that only parses its options (`adhesion --help`) should not pay for it
+_LAZY = {
+    **{name: "services.bus.messages" for name in ("CONDITIONS", "MAX_JSON_BYTES", "MESSAGE_FIELDS", "decode_message",
+                                                  "encode_message")},
+    **{name: "services.bus.samples" for name in ("COLUMN_ID", "HEADER", "INTEGER_COLUMNS", "MAGIC", "MAX_ROWS",
+                                                 "SAMPLE_COLUMNS", "VERSION", "SampleBatch", "decode_samples",
+                                                 "encode_samples", "joined_columns")},
+}  # fmt: skip
+
+__all__ = ["CAR", "EPOCH_EVIDENCE", "FLEET", "KINDS", "CodecError", "SequenceTracker", "is_name", "key", "parse_key",
+           *_LAZY]  # fmt: skip
+
+
+def __getattr__(name: str):
+    if name not in _LAZY:
+        raise AttributeError(f"module 'services.bus' has no attribute {name!r}")
+    value = getattr(import_module(_LAZY[name]), name)
+    globals()[name] = value
+    return value

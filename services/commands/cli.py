@@ -9,7 +9,7 @@ from pathlib import Path
 
 from adhesion.estimators.kinds import ESTIMATOR_KINDS
 from adhesion.params import ParameterError, assignments_to_table, deep_merge
-from adhesion.recording import RecordingError
+from adhesion.tables import RecordingError
 from services.options import add_db_option, add_filter_rate_option
 
 
