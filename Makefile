@@ -10,7 +10,7 @@ SRC_HASH := $(shell cat $$(find adhesion -name '*.py' | sort) | sha1sum | cut -c
 export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba_cache/$(SRC_HASH)
 export MPLBACKEND ?= Agg
 
-.PHONY: install browser postgres run simulate test lint bench clean
+.PHONY: install browser postgres run simulate test test-fast lint bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -42,6 +42,11 @@ postgres:
 test: install browser postgres
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
+
+# the tests that start no stack, browser or long programme: a few minutes, for the edit-test loop
+test-fast: install
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest -q -m "not slow"
 
 bench: install
 	$(BIN)/python benchmarks/bench_simulate.py

@@ -114,6 +114,9 @@ class AxleLimiter:
         self.j_eq = vehicle.axle_rig.equivalent_inertia
         self.safe = safe_torque_limit(vehicle, self.settings)
         self.held_safe = 0  # steps at the safe limit (the speed unknown)
+        # per axle: its limit is below the drive's because the wheel slipped (not because the
+        # speed was unknown and the limit fell back to the safe one), until it recovers
+        self.slip_cut = np.zeros(N_AXLES, bool)
 
     def step(self, batch: dict[str, np.ndarray], speed: dict[str, float], dt: float) -> np.ndarray:
         s = self.settings
@@ -121,7 +124,7 @@ class AxleLimiter:
         if not (math.isfinite(v) and math.isfinite(v_std)) or v_std > s.speed_std_max or speed["all_axles_slip"] > 0:
             self.limits = np.minimum(self.limits, self.safe)  # fail safe: the conservative limit
             self.held_safe += 1
-            return self.limits.copy()
+            return self.limits.copy()  # (slip_cut kept: a fallback is no evidence either way)
         for k in range(N_AXLES):
             w = np.asarray(batch[axle_column(k + 1, "omega_motor")], float)
             wheel = float(w[-1]) * self.r_gear
@@ -136,8 +139,11 @@ class AxleLimiter:
                 wdot = (float(w[-1]) - float(w[0])) / max(dt * (len(w) - 1) / len(w), 1e-6)
                 carried = abs(tq - self.j_eq * wdot)
                 self.limits[k] = min(self.limits[k], carried) * max(0.0, 1.0 - s.gain * min(excess, 1.0))
+                self.slip_cut[k] = True
             else:
                 self.limits[k] = min(self.drive_limit, self.limits[k] + s.recovery * self.drive_limit * dt)
+                if self.limits[k] >= self.drive_limit:
+                    self.slip_cut[k] = False
         return self.limits.copy()
 
 

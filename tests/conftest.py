@@ -13,6 +13,20 @@ import pytest  # noqa: E402
 
 from adhesion.params import load_rig  # noqa: E402
 
+# the modules that start whole stacks, browsers or long programmes: `make test-fast` leaves them
+# out (`pytest -m "not slow"`, a few minutes); `make test` and CI run everything
+SLOW_MODULES = {
+    "test_attacks.py", "test_calibration.py", "test_demo.py", "test_docs_browser.py", "test_faults_services.py",
+    "test_hour_browser.py", "test_overload.py", "test_overview_browser.py", "test_restarts.py", "test_scale_out.py",
+    "test_secure_bus.py", "test_soak.py", "test_up.py", "test_vehicle_live.py", "test_viewer_browser.py",
+}  # fmt: skip
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.path.name in SLOW_MODULES:
+            item.add_marker(pytest.mark.slow)
+
 
 @pytest.fixture(scope="session")
 def rig():

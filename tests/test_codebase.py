@@ -87,3 +87,14 @@ def test_the_docs_stand_alone_and_their_links_resolve():
                     broken.append(f"{path.relative_to(ROOT).as_posix()}: {target}")
     assert outside == [] and broken == [], (outside, broken)
     assert len((ROOT / "README.md").read_text().splitlines()) <= 200
+
+
+def test_the_configuration_page_is_what_the_fields_say():
+    """docs/configuration.md is written from the parameter dataclasses' fields: a key added,
+    renamed or given another range without running scripts/configuration_docs.py fails here."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("configuration_docs", ROOT / "scripts" / "configuration_docs.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert (ROOT / "docs" / "configuration.md").read_text() == module.page(), "run scripts/configuration_docs.py"

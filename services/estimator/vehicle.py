@@ -184,9 +184,12 @@ class VehicleWorker:
         the slip threshold; the wait keeps that one stretch."""
         i = k - 1
         # low adhesion: slipping on it, or (under control) held by the limiter below what the
-        # driver asks while the axle carries less than a wet rail can (the wheel kept at its peak)
+        # driver asks, for the wheel's slip, while the axle carries less than a wet rail can (the
+        # wheel kept at its peak); a limit at the safe fallback (the speed unknown) or climbing
+        # back from it is no evidence of the rail
         mu_hi = abs(a["mu_used"][0]) + 2 * a["mu_used_std"][0]
-        limited = self.config.control and self.limiter.limits[i] < 0.9 * self.demand
+        limited = (self.config.control and bool(self.limiter.slip_cut[i])
+                   and self.limiter.limits[i] < 0.9 * self.demand)  # fmt: skip
         low = bool(a["low_adhesion"][0]) or (limited and mu_hi < self.config.conditions.wet_above)
         if low:
             self.low_since_t[i] = t
