@@ -224,8 +224,9 @@ def test_a_real_command_on_another_axle_and_samples_of_a_made_up_axle_make_nothi
     captured: list[tuple[bytes, bytes]] = []
     sub = z.declare_subscriber("adhesion/rig/axle2/command", lambda s: captured.append(
         (s.payload.to_bytes(), s.attachment.to_bytes() if s.attachment is not None else b"")))  # fmt: skip
-    echoed: list[str] = []
-    spy = z.declare_subscriber("adhesion/rig/xoracle/**", lambda s: echoed.append(str(s.key_expr)))
+    echoed: list[str] = []  # what any service said of the made-up axle (its samples are the attacker's own)
+    spy = z.declare_subscriber("adhesion/rig/xoracle/*", lambda s: None if str(s.key_expr).endswith("/samples")
+                               else echoed.append(str(s.key_expr)))  # fmt: skip
     try:
         wait_for("axle2's commands", lambda: len(captured) > 20, 20)
         t = newest_t(seen, lock)
