@@ -20,6 +20,7 @@ pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is n
 
 
 def test_up_web_serves_a_viewer_that_stays_on_loopback(tmp_path):
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
     from playwright.sync_api import sync_playwright
 
     OUTPUT.mkdir(exist_ok=True)
@@ -59,7 +60,10 @@ def test_up_web_serves_a_viewer_that_stays_on_loopback(tmp_path):
             while time.monotonic() < deadline and not any(f"127.0.0.1:{grpc}" in u for u in requests):
                 page.wait_for_timeout(200)
             page.wait_for_timeout(3000)  # for the views to draw what the proxy holds
-            page.screenshot(path=str(OUTPUT / "rerun-web-viewer.png"))
+            try:  # for a person to look at; the outcomes asserted below do not depend on it
+                page.screenshot(path=str(OUTPUT / "rerun-web-viewer.png"), timeout=30_000)
+            except PlaywrightTimeout:  # seen on a machine whose Chromium draws WebGL in software, busy
+                print("\nno screenshot: the viewer's page did not paint a frame within 30 s")
             browser.close()
         hosts = {u.split("/")[2] for u in requests if u.startswith("http")}
         assert f"127.0.0.1:{grpc}" in hosts, hosts  # it did fetch the stack's data
