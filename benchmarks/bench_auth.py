@@ -50,9 +50,9 @@ def main() -> int:
         ("estimate", "adhesion/rig/axle1/estimate", estimate, lambda p: bus.decode_message(p, "estimate")),
     ):
         tag = key.sign(key_expr, payload)
-        sign = per_call_us(lambda: key.sign(key_expr, payload), args.repeat)
-        verify = per_call_us(lambda: key.verify(key_expr, payload, tag), args.repeat)
-        dec = per_call_us(lambda: decode(payload), args.repeat // 4)
+        sign = per_call_us(lambda k=key_expr, p=payload: key.sign(k, p), args.repeat)
+        verify = per_call_us(lambda k=key_expr, p=payload, g=tag: key.verify(k, p, g), args.repeat)
+        dec = per_call_us(lambda d=decode, p=payload: d(p), args.repeat // 4)
         rows.append((name, len(payload), sign, verify, dec))
     print("| message | bytes | sign [us] | verify [us] | decode [us] | verify / decode |")
     print("| --- | --- | --- | --- | --- | --- |")

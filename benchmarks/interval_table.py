@@ -27,6 +27,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="docs/intervals", help="path stem of the .json and .md written")
     ap.add_argument("--before", help="JSON of another build's run, shown beside this one")
+    ap.add_argument("--before-name", default="the build before", help="what to call it (a commit)")
     args = ap.parse_args()
     from tqdm import tqdm
 
@@ -61,7 +62,8 @@ def main() -> int:
         f"{min(1 - s.unknown for s in said):.3f} of the settled time (target 0.80); information over the "
         f"excited time at least {min(s.information_excited for s in said if s.excited_s > 0):.3f} (target 0.75)",
     ]
-    head = ["Interval-first measures of this build" + (" (in brackets: the build before)" if before else ""), ""]
+    head = ["Interval-first measures of this build" + (f" (in brackets: {args.before_name})" if before else "")
+            + ", written by `python benchmarks/interval_table.py`.", ""]  # fmt: skip
     out.with_suffix(".md").write_text("\n".join(head + lines + summary) + "\n")
     print("\n".join(lines + summary))
     return 0
