@@ -150,3 +150,21 @@ def test_vehicle_simulate_and_replay_through_the_command_line(tmp_path):
     assert (tmp_path / "sim.png").stat().st_size > 30_000 and (tmp_path / "est.png").stat().st_size > 30_000
     proc = run_cli("scenarios")
     assert "vehicle_all_axles_slip" in proc.stdout and "ch5_base" in proc.stdout
+
+
+def test_up_refuses_ports_it_cannot_use_before_starting_anything():
+    """A port out of range, given twice, or taken on 127.0.0.1: one line naming the option, exit
+    2, and no service started (the stack would otherwise restart one that cannot bind)."""
+    import socket
+
+    proc = run_cli("up", "--api-port", "99999", check=False)
+    assert proc.returncode == 2 and "--api-port 99999: a TCP port is 1 to 65535" in proc.stderr
+    assert "estimator" not in proc.stdout  # nothing waited for, nothing started
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        proc = run_cli("up", "--zenoh-port", str(port), check=False)
+        assert proc.returncode == 2 and f"--zenoh-port {port}: cannot listen on 127.0.0.1" in proc.stderr
+        proc = run_cli("up", "--zenoh-port", str(port + 1), "--api-port", str(port + 1), check=False)
+        assert proc.returncode == 2 and "also given as --zenoh-port" in proc.stderr

@@ -66,7 +66,8 @@ def test_estimator_kinds_come_from_one_registry():
         EstimatorSettings(kind="particle")
 
 
-DOCS = (ROOT / "README.md", ROOT / "CHANGELOG.md", ROOT / "ARCHITECTURE.md", *sorted((ROOT / "docs").glob("*.md")))
+DOCS = (ROOT / "README.md", ROOT / "CHANGELOG.md", ROOT / "CONTRIBUTING.md", ROOT / "ARCHITECTURE.md",
+        *sorted((ROOT / "docs").glob("*.md")))
 
 
 def test_the_docs_stand_alone_and_their_links_resolve():
@@ -98,3 +99,14 @@ def test_the_configuration_page_is_what_the_fields_say():
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     assert (ROOT / "docs" / "configuration.md").read_text() == module.page(), "run scripts/configuration_docs.py"
+
+
+def test_every_module_is_named_in_the_architecture():
+    """ARCHITECTURE.md names every module of the packages (by its file's stem), so a module
+    added without a line there fails here."""
+    import re
+
+    text = (ROOT / "ARCHITECTURE.md").read_text()
+    unnamed = [path.relative_to(ROOT).as_posix() for pkg in PACKAGES for path in sorted((ROOT / pkg).rglob("*.py"))
+               if path.stem not in ("__init__", "__main__") and not re.search(rf"\b{re.escape(path.stem)}\b", text)]
+    assert unnamed == [], unnamed

@@ -168,6 +168,30 @@ ESTIMATOR_WORK = (("--filter-rate", "the estimators' filter steps a second at mo
                   )  # fmt: skip
 
 
+def _port_problem(args) -> str | None:
+    """Why the ports `up` would listen on cannot be used (out of range, given twice, taken on
+    127.0.0.1), or None."""
+    import socket
+
+    ports = {"--zenoh-port": args.zenoh_port, "--api-port": args.api_port}
+    if args.web:
+        ports.update({"--rerun-web-port": args.rerun_web_port, "--rerun-grpc-port": args.rerun_grpc_port})
+    seen: dict[int, str] = {}
+    for option, port in ports.items():
+        if not 1 <= port <= 65535:
+            return f"{option} {port}: a TCP port is 1 to 65535"
+        if port in seen:
+            return f"{option} {port}: also given as {seen[port]}"
+        seen[port] = option
+        with socket.socket() as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the servers do: TIME_WAIT is no obstacle
+            try:
+                s.bind((LOOPBACK, port))
+            except OSError as exc:
+                return f"{option} {port}: cannot listen on {LOOPBACK} ({exc.strerror}; another adhesion up?)"
+    return None
+
+
 def _estimator_work(args) -> list[str]:
     """The options of the estimators' work that were given to `up`, for `adhesion estimate`,
     which checks them."""
@@ -297,6 +321,9 @@ def main(argv: list[str] | None = None) -> int:
             ap.error("--vehicle-scenario: one estimator, 1 to 16 --trains, a --train-gap of 0 to 3600 s")
     if not 1 <= args.estimators <= max(1, args.axles):
         ap.error(f"--estimators: 1 to the number of axles ({args.axles}), got {args.estimators}")
+    problem = _port_problem(args)
+    if problem:  # before anything starts: one line and exit 2, not restarts of a service that cannot bind
+        ap.error(problem)
     from services.estimator.service import build_parser as estimate_parser  # its checks, before anything starts
 
     estimate_parser().parse_args(_estimator_work(args))

@@ -25,7 +25,7 @@ def axles(hub: HubDep) -> list[AxleSummary]:
     out = []
     for key in sorted(set(hub.latest) | set(hub.store.axles())):
         msg = hub.latest.get(key)
-        age = now - hub.received_at[key] if key in hub.received_at else None
+        age = max(0.0, now - hub.received_at[key]) if key in hub.received_at else None  # a clock read first
         out.append(AxleSummary(vehicle=key[0], axle=key[1], condition=msg["condition"] if msg else "unknown",
                                mu0=msg["mu0"] if msg else None, age_s=age,
                                stale=age is None or age > STALE_AFTER))  # fmt: skip
@@ -38,7 +38,7 @@ def friction(hub: HubDep, axle: str, vehicle: str | None = None) -> Friction:
     msg = hub.latest.get(key)
     if msg is None:
         raise HTTPException(404, f"axle {axle!r} has no estimate since the API started; see its history")
-    age = time.time() - hub.received_at[key]
+    age = max(0.0, time.time() - hub.received_at[key])  # received on another thread after the clock read
     stale = age > STALE_AFTER
     condition = "unknown" if stale else msg["condition"]
     certainty = "unknown" if condition == "unknown" else msg.get("certainty", "definite")
