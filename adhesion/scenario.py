@@ -163,9 +163,15 @@ def resolve_scenario_path(name_or_path: str | Path) -> Path:
         return shipped
     if p.exists():
         return p
+    import difflib
+
+    from adhesion.vehicle_sim import list_vehicle_scenarios  # here: vehicle_sim imports this module
+
+    shipped_names = list_scenarios() + list_vehicle_scenarios()
+    close = difflib.get_close_matches(Path(name_or_path).stem, shipped_names, n=1)
     raise ParameterError(
-        f"scenario {str(name_or_path)!r}: no such file, and no shipped scenario of that name "
-        f"(shipped: {', '.join(list_scenarios())})"
+        f"scenario {str(name_or_path)!r}: no such file, and no shipped scenario of that name"
+        + (f" (did you mean {close[0]!r}?)" if close else "") + f" (shipped: {', '.join(shipped_names)})"
     )
 
 

@@ -69,6 +69,9 @@ def test_bad_scenarios_name_the_key(override, message):
 def test_unknown_scenario_lists_the_shipped_ones():
     with pytest.raises(ParameterError, match="shipped: .*ch5_base"):
         load_scenario("no_such_programme")
+    # the vehicle's too, and the one meant where a letter slipped
+    with pytest.raises(ParameterError, match=r"did you mean 'vehicle_autumn'\?.*vehicle_sensor_dropouts"):
+        load_scenario("vehicle_autumm")
 
 
 def test_scenario_file_with_its_own_rig(tmp_path, rig_text):

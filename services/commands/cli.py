@@ -135,12 +135,11 @@ def cmd_scenarios(args) -> int:
     from adhesion.scenario import list_scenarios, load_scenario
     from adhesion.vehicle_sim import list_vehicle_scenarios, load_vehicle_scenario
 
-    for name in list_scenarios():
-        sc = load_scenario(name)
-        print(f"{name:14s} {sc.duration:6.1f} s  {sc.description}")
-    for name in list_vehicle_scenarios():
-        vs = load_vehicle_scenario(name)
-        print(f"{name:14s} {vs.duration:6.1f} s  {vs.description}")
+    rows = [(name, load_scenario(name)) for name in list_scenarios()]
+    rows += [(name, load_vehicle_scenario(name)) for name in list_vehicle_scenarios()]
+    width = max(len(name) for name, _ in rows)
+    for name, sc in rows:
+        print(f"{name:{width}s} {sc.duration:8.1f} s  {sc.description}")
     return 0
 
 
