@@ -77,6 +77,12 @@ def test_rest_validation_sse_and_restart(tmp_path):
         assert s.get("/axles/nope/friction")[0] == 404
         code, health = s.get("/health")
         assert health["stored_estimates"] == 50
+        code, sessions = s.get("/sessions")  # times as Unix seconds and as ISO 8601 UTC, the same instants
+        import datetime as dt
+
+        first = sessions[0]
+        assert code == 200 and first["started_utc"].endswith("Z") and first["estimates"] == 50
+        assert dt.datetime.fromisoformat(first["started_utc"]).timestamp() == pytest.approx(first["started"], abs=1e-3)
         code, spec = s.get("/openapi.json")
         assert code == 200 and "/axles/{axle}/history" in spec["paths"]
         # live events: an alarm shows up on the SSE stream

@@ -228,6 +228,10 @@ def test_a_page_opened_late_is_full_from_the_first_second(tmp_path):
             assert 0.0 <= lo < 0.075 and 0.085 < hi < 0.2  # around the data, not 0 - 0.6
             assert float(page.inner_text(f"{tile} .cr-range").split("–")[1].strip(" %)")) < 10  # the spike clipped
             assert "UTC (t 12.50 s)" in page.locator("#alarms tbody tr").first.inner_text()
+            # the stored session is listed with its report
+            page.wait_for_selector("#sessions li a", timeout=5000)
+            assert page.get_attribute("#sessions li a", "href").startswith("/sessions/")
+            assert "t1: " in page.inner_text("#sessions li") and page.is_hidden("#no-sessions")
             page.screenshot(path=str(OUTPUT / "overview-opened-late.png"), full_page=True)
             browser.close()
         stop.set()

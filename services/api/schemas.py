@@ -50,10 +50,10 @@ class Friction(BaseModel):
 class AxleSummary(BaseModel):
     vehicle: str
     axle: str
-    condition: str
-    mu0: float | None
-    age_s: float | None
-    stale: bool
+    condition: str = _f(WORDS)
+    mu0: float | None = _f("middle of mu0's interval [-] (null where it is not bounded above)")
+    age_s: float | None = _f("seconds since the API received its latest estimate [s]")
+    stale: bool = _f("older than the API's stale limit: its condition is reported unknown")
 
 
 class EstimateRow(BaseModel):
@@ -81,93 +81,96 @@ class EstimateRow(BaseModel):
 
 
 class Gap(BaseModel):
-    after: float  # s, the last estimate before the gap
-    before: float  # s, the first estimate after it
-    seconds: float
+    after: float = _f("sample time of the last estimate before the gap [s]")
+    before: float = _f("sample time of the first estimate after it [s]")
+    seconds: float = _f("its length [s]")
 
 
 class History(BaseModel):
     vehicle: str
     axle: str
     estimates: list[EstimateRow]
-    truncated: bool  # more rows matched than the limit returned: page on from the last t
-    gaps: list[Gap]  # stretches without estimates (a service down, a source lost), never filled in
+    truncated: bool = _f("more rows matched than the limit returned: page on from the last t")
+    gaps: list[Gap] = _f("stretches without estimates (a service down, a source lost), never filled in")
 
 
 class Curve(BaseModel):
     vehicle: str
     axle: str
-    points: list[tuple[float, float]]  # (creepage, creep force [N])
-    mu0: float | None  # fitted to the points
-    mu0_low: float | None
-    mu0_high: float | None
-    fitted: list[tuple[float, float]]  # the Polach curve of the fit
+    points: list[tuple[float, float]] = _f("(creepage [-], creep force at one contact [N]) points, newest last")
+    mu0: float | None = _f("mu0 of Polach's curve fitted to the points [-]")
+    mu0_low: float | None = _f("its interval's low end [-]")
+    mu0_high: float | None = _f("its interval's high end [-]")
+    fitted: list[tuple[float, float]] = _f("the fitted curve: (creepage [-], creep force [N])")
 
 
 class Alarm(BaseModel):
     id: int
     vehicle: str
     axle: str
-    t: float | None
-    event: str
-    condition: str
-    received: float
-    acknowledged: float | None  # Unix time of the acknowledgement
-    acknowledged_note: str | None
-    certainty: str | None = None  # of the condition that raised it (uncertain: low or very low)
-    position: float | None = None  # m along the line, where a vehicle's axle met it
-    mu_low: float | None = None  # the friction it found there, 2-sigma interval
-    mu_high: float | None = None
+    t: float | None = _f("sample time of the onset or clearance [s]")
+    event: str = _f("onset (every band the interval admits is a low-adhesion one) or clearance (none is)")
+    condition: str = _f("the word at the onset, or what the interval shows at the clearance: " + WORDS)
+    received: float = _f("Unix time the API received it [s]")
+    acknowledged: float | None = _f("Unix time of the acknowledgement [s]")
+    acknowledged_note: str | None = None
+    certainty: str | None = _f("of the condition: definite (one band) or uncertain (a range)", default=None)
+    position: float | None = _f("where a vehicle's axle met it, along the line [m]", default=None)
+    mu_low: float | None = _f("the friction it found there: its 2-sigma interval's low end [-]", default=None)
+    mu_high: float | None = _f("and high end [-]", default=None)
 
 
 class LineStretch(BaseModel):
     """A stretch of the line where vehicles found low adhesion (docs/VEHICLE.md)."""
 
-    start_km: float
-    end_km: float
-    mu: float | None  # the friction found, the median over its reports
-    mu_low: float | None  # the median of their 2-sigma intervals
-    mu_high: float | None
+    start_km: float = _f("where it begins [km]")
+    end_km: float = _f("where it ends [km]")
+    mu: float | None = _f("the friction found: the median over its reports [-]")
+    mu_low: float | None = _f("the median of their 2-sigma intervals' low ends [-]")
+    mu_high: float | None = _f("and of their high ends [-]")
     vehicles: list[str]
-    axles: list[str]  # vehicle/axle
-    first_t: float  # s, the vehicles' own time of the first report
-    last_t: float
-    first_received: float  # Unix time
-    last_received: float
-    open: bool  # an axle's alarm still in force: its end is where it last found low adhesion
+    axles: list[str] = _f("vehicle/axle of each report")
+    first_t: float = _f("the vehicles' own time of the first report [s]")
+    last_t: float = _f("and of the last [s]")
+    first_received: float = _f("Unix time the API received the first report [s]")
+    last_received: float = _f("and the last [s]")
+    open: bool = _f("an axle's alarm still in force: its end is where it last found low adhesion")
 
 
 class Acknowledgement(BaseModel):
-    note: str = ""
+    note: str = _f("a note kept with the acknowledgement (its first 500 characters)", default="")
 
 
 class Event(BaseModel):
     vehicle: str
     axle: str
-    t: float | None
-    event: str  # sensor fault onset/clearance, reinitialised, covariance_restart, source_restart
-    detail: str | None
-    received: float
+    t: float | None = _f("sample time [s] (null: not tied to a sample)")
+    event: str = _f("sensor fault onset/clearance, reinitialised, covariance_restart, source_restart, "
+                    "command_lapse, sequence_jump, foreign_limit_write, service_restart ...")
+    detail: str | None = _f("what happened, for a person")
+    received: float = _f("Unix time the API received it [s]")
 
 
 class Session(BaseModel):
     id: int
     vehicle: str
-    started: float  # Unix time of its first stored estimate
-    last: float  # Unix time of its last
+    started: float = _f("Unix time of its first stored estimate [s]")
+    last: float = _f("Unix time of its last [s]")
+    started_utc: str = _f("the same as ISO 8601, UTC", default="")
+    last_utc: str = _f("the same as ISO 8601, UTC", default="")
     estimates: int
     axles: list[str]
 
 
 class Health(BaseModel):
-    status: str  # "ok" or "degraded" (then HTTP 503)
-    problems: list[str]  # what is wrong, for a person
+    status: str = _f('"ok", or "degraded" (then HTTP 503)')
+    problems: list[str] = _f("what is wrong, for a person")
     axles: int
     stored_estimates: int
-    pending_estimates: int  # received, waiting for the store
+    pending_estimates: int = _f("received, waiting for the store")
     store_errors: int
-    dropped_estimates: int  # given up after too many waited for a failing store
-    malformed_messages: int
+    dropped_estimates: int = _f("given up after too many waited for a failing store")
+    malformed_messages: int = _f("bus messages refused by the codec (counted, dropped)")
     unauthenticated_messages: int = Field(0, description="bus messages refused for want of the run's tag "
                                           "(neither stored nor shown)")  # fmt: skip
     evicted_streams: int = Field(0, description="live streams ended because their client stopped reading")

@@ -17,7 +17,14 @@ router = APIRouter(prefix="/sessions", tags=["sessions"])
 def sessions(hub: HubDep, limit: Annotated[int, Query(ge=1, le=10_000)] = 100) -> list[Session]:
     """Sessions in the store, newest first (a vehicle's estimates until it has been silent a while)."""
     hub.flush()
-    return [Session(**s) for s in hub.store.sessions(limit)]
+    return [Session(**s, started_utc=_iso(s["started"]), last_utc=_iso(s["last"])) for s in hub.store.sessions(limit)]
+
+
+def _iso(unix: float) -> str:
+    """A Unix time as ISO 8601 in UTC, to the millisecond."""
+    import datetime as dt
+
+    return dt.datetime.fromtimestamp(unix, dt.UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
 
 
 @router.get("/{session_id}/report", response_class=HTMLResponse, responses={404: {"description": "no such session"}})

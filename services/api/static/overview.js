@@ -269,6 +269,24 @@ function frame() {
   requestAnimationFrame(frame);
 }
 
+async function listSessions() {
+  // the stored sessions, newest first, each with its report (one HTML page, plots inside)
+  let sessions = [];
+  try { sessions = await (await fetch("/sessions?limit=10")).json(); } catch (e) { return; }
+  const list = document.getElementById("sessions");
+  list.replaceChildren();
+  for (const s of sessions) {
+    const li = el("li", "session");
+    const a = el("a", null, "report");
+    a.href = "/sessions/" + s.id + "/report";
+    li.append(el("span", null, s.vehicle + ": " + s.started_utc.replace("T", " ").slice(0, 19) + " – " +
+      s.last_utc.replace("T", " ").slice(11, 19) + " UTC, " + s.estimates + " estimates, " + s.axles.length +
+      " axle" + (s.axles.length === 1 ? "" : "s") + " · "), a);
+    list.append(li);
+  }
+  document.getElementById("no-sessions").hidden = sessions.length > 0;
+}
+
 async function start() {
   try { config = await (await fetch("/overview/config")).json(); } catch (e) { /* defaults */ }
   const known = await (await fetch("/axles")).json();
@@ -278,8 +296,10 @@ async function start() {
   const alarms = await (await fetch("/alarms?limit=100")).json();
   for (const a of alarms.slice().reverse()) onAlarm(a);
   drawLine();
+  listSessions();
   connect();
   setInterval(tick, 1000);
+  setInterval(listSessions, 30000);
   tick();
   requestAnimationFrame(frame);
 }
