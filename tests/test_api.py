@@ -171,6 +171,41 @@ def test_a_client_that_stops_reading_is_ended_and_the_api_lives_on(tmp_path):
     assert not errors, [r.getMessage() for r in errors]
 
 
+def test_a_client_gone_between_two_pings_leaves_no_traceback(tmp_path, monkeypatch):
+    """An SSE client that goes away while its stream is quiet (between keep-alive comments) is
+    let go without an error in the server's log, and the next stream is served."""
+    import logging
+    import socket
+
+    from services.api.routes import live
+
+    monkeypatch.setattr(live, "KEEPALIVE", 0.2)  # pings five times a second, not every 15 s
+    errors: list[logging.LogRecord] = []
+    handler = logging.Handler(logging.ERROR)
+    handler.emit = errors.append
+    logging.getLogger("uvicorn.error").addHandler(handler)
+    try:
+        with Server(ApiSettings(db=str(tmp_path / "ping.sqlite"))) as s:
+            hub = s.app.state.hub
+            for _ in range(3):
+                c = socket.create_connection(("127.0.0.1", s.port), timeout=5)
+                c.sendall(f"GET /stream HTTP/1.1\r\nHost: 127.0.0.1:{s.port}\r\n\r\n".encode())
+                got = b""
+                while got.count(b": ping") < 2:  # two pings: the stream is quiet and kept alive
+                    got += c.recv(4096)
+                assert b"text/event-stream" in got
+                c.close()  # gone between pings
+            deadline = time.monotonic() + 10
+            while hub.listeners and time.monotonic() < deadline:  # each let go at its next ping
+                time.sleep(0.05)
+            assert not hub.listeners
+            hub.ingest("alarm", {"v": 1, "kind": "alarm", "vehicle": "t1", "axle": "axle1", "seq": 0, "t": 0.5,
+                                 "event": "onset", "condition": "low"})  # fmt: skip
+    finally:
+        logging.getLogger("uvicorn.error").removeHandler(handler)
+    assert not errors, [r.getMessage() for r in errors]
+
+
 def test_estimates_from_the_bus(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = open_router(endpoint)

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import asyncio
+
+import orjson
 from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
-from fastapi.sse import EventSourceResponse, ServerSentEvent
+from fastapi.responses import StreamingResponse
 
 from services.api.hub import Hub
 
@@ -19,11 +22,35 @@ async def _messages(hub: Hub):
         hub.listeners.discard(listener)
 
 
-@router.get("/stream", response_class=EventSourceResponse)
+# s between keep-alive comments on a quiet stream (proxies close idle connections)
+KEEPALIVE = 15.0
+
+
+@router.get("/stream", response_class=StreamingResponse,
+            responses={200: {"content": {"text/event-stream": {}},
+                             "description": "Server-Sent Events: event estimate, alarm or event; data the message "
+                                            "as on the bus (JSON)"}})  # fmt: skip
 async def stream(request: Request):
-    """Estimates and alarms as they arrive (Server-Sent Events: event 'estimate' or 'alarm')."""
-    async for kind, msg in _messages(request.app.state.hub):
-        yield ServerSentEvent(data=msg, event=kind)
+    """Estimates, alarms and events as they arrive (Server-Sent Events). Written here rather than
+    by FastAPI's SSE support, whose keep-alive task raised BrokenResourceError (a 70-line
+    traceback in the terminal) when a client went away between two pings."""
+    hub = request.app.state.hub
+
+    async def events():
+        listener = hub.open_stream()
+        try:
+            while True:
+                try:
+                    kind, msg = await asyncio.wait_for(listener.queue.get(), KEEPALIVE)
+                except TimeoutError:
+                    yield b": ping\n\n"
+                    continue
+                yield b"event: " + kind.encode() + b"\ndata: " + orjson.dumps(msg) + b"\n\n"
+        finally:
+            hub.listeners.discard(listener)
+
+    return StreamingResponse(events(), media_type="text/event-stream",
+                             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})  # fmt: skip
 
 
 @router.websocket("/ws")
