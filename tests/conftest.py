@@ -26,6 +26,28 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.path.name in SLOW_MODULES:
             item.add_marker(pytest.mark.slow)
+    config.stash[_STACKS] = any(item.path.name in SLOW_MODULES for item in items)
+
+
+_STACKS = pytest.StashKey[bool]()
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _kernels_compiled_once(request):
+    """Before a run that starts stacks, the kernels the services load are compiled here, once,
+    into the cache they share: a service's readiness then waits for a cache load, not for a
+    compiler racing the other tests on a busy machine (a stack's fixture gave up after 300 s)."""
+    if request.config.stash.get(_STACKS, False):
+        from adhesion.scenario import load_scenario
+        from adhesion.simulate import Simulator
+        from adhesion.vehicle_sim import VehicleSimulator, load_vehicle_scenario
+        from services.estimator.config import EstimatorServiceConfig
+        from services.estimator.service import load_kernels
+
+        load_kernels(load_rig(), EstimatorServiceConfig())  # the estimator's
+        Simulator(load_scenario("ch5_water", {"duration": 0.01})).step(10)  # a simulated rig's
+        VehicleSimulator(load_vehicle_scenario("vehicle_autumn", {"duration": 0.05})).step(10)  # a car's
+    yield
 
 
 @pytest.fixture(scope="session")

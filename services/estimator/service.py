@@ -141,10 +141,7 @@ class EstimatorService:
 
     def run(self, stop: threading.Event) -> None:
         started = time.monotonic()
-        warm_up(self.rig, self.config.estimator)  # before the first batch waits on a compiler
-        ReadhesionController(self.rig, self.config.readhesion).command(0.0, Latest())  # its optimum kernel too
-        bus.decode_samples(bus.encode_samples({"t": [0.0, 1e-4], "i_alpha": [0.0, 0.0]}, 0))  # and the codec's check
-        warm_up_vehicle()  # and a vehicle's speed filter
+        load_kernels(self.rig, self.config)  # before the first batch waits on a compiler
         log.info("kernels ready in %.2f s", time.monotonic() - started)
         # what the imports and the kernels left (about 150 000 objects) is kept for good: the
         # collector's full passes then scan only what serving makes, not all of it (one such
@@ -321,6 +318,15 @@ class EstimatorService:
         for w in self.workers.values():
             if now - w.last_batch_at > QUIET_AFTER:
                 w.flush_status()
+
+
+def load_kernels(rig, config: EstimatorServiceConfig) -> None:
+    """The kernels a service calls, compiled or loaded from the cache before its first batch:
+    the filter's, the controller's optimum, the codec's check and a vehicle's speed filter."""
+    warm_up(rig, config.estimator)
+    ReadhesionController(rig, config.readhesion).command(0.0, Latest())
+    bus.decode_samples(bus.encode_samples({"t": [0.0, 1e-4], "i_alpha": [0.0, 0.0]}, 0))
+    warm_up_vehicle()
 
 
 @dataclass
