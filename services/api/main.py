@@ -31,6 +31,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--allow-origin", action="append", default=[], metavar="ORIGIN",
                     help="a page origin of another host (or null) whose live streams are served")  # fmt: skip
     ap.add_argument("--access-log", action="store_true", help="log every request (uvicorn's access log)")
+    ap.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"),
+                    help="uvicorn's (up: warning, so that its own lines announce the addresses)")  # fmt: skip
     ap.add_argument("--max-streams", type=int, default=64, help="concurrent SSE/WebSocket streams at most")
     return ap
 
@@ -55,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
                            zenoh_config=args.zenoh_config, rerun_url=args.rerun_url,
                            allowed_hosts=args.allow_host, allowed_origins=args.allow_origin,
                            max_streams=args.max_streams)  # fmt: skip
-    uvicorn.run(create_app(settings), host=args.host, port=args.port, timeout_graceful_shutdown=2, log_level="info",
-                access_log=args.access_log,
-                timeout_keep_alive=5, limit_concurrency=256, h11_max_incomplete_event_size=16 * 1024)  # fmt: skip
+    uvicorn.run(create_app(settings), host=args.host, port=args.port, timeout_graceful_shutdown=2,
+                log_level=args.log_level, access_log=args.access_log, timeout_keep_alive=5, limit_concurrency=256,
+                h11_max_incomplete_event_size=16 * 1024)  # fmt: skip
     return 0

@@ -223,8 +223,8 @@ def _services(args, endpoint: str, key_file: str, ready_files: list[str]) -> tup
         )
     first = [
         *estimators,
-        Service("api", ["api", *common, *signed, "--port", str(args.api_port), "--db", args.db]
-                + (["--rerun-url", web_url(args)] if args.web else [])),
+        Service("api", ["api", *common, *signed, "--log-level", "warning", "--port", str(args.api_port),
+                        "--db", args.db] + (["--rerun-url", web_url(args)] if args.web else [])),
         Service("dashboard", ["dashboard", *common, *signed, "--rrd", args.rrd,
                               "--rotate-minutes", str(args.rotate_minutes)]
                 + (["--web", "--web-port", str(args.rerun_web_port), "--grpc-port", str(args.rerun_grpc_port)]
@@ -274,16 +274,17 @@ def _wait_ready(paths: list[str], estimators: list[Service], stop: threading.Eve
     """Until every estimator has loaded its kernels and subscribed (its ready file), bounded."""
     started = time.monotonic()
     said = started
-    print("waiting for the estimator to load its kernels (a first run compiles them: up to a minute)", flush=True)
+    print("waiting for the estimator to load its kernels (the first run after an install or an update compiles "
+          "them: a few minutes)", flush=True)
     while not stop.is_set() and time.monotonic() - started < READY_TIMEOUT:
         if all(os.path.exists(path) for path in paths):
             print(f"estimator ready      after {time.monotonic() - started:.1f} s; starting the sources", flush=True)
             return True
         if any(e.proc is not None and e.proc.poll() is not None for e in estimators):
             return False
-        if time.monotonic() - said >= 5.0:
+        if time.monotonic() - said >= 30.0:  # a line every half minute, not a screenful
             said = time.monotonic()
-            print(f"  still waiting for the estimator ({said - started:.0f} s)", flush=True)
+            print(f"  still compiling ({said - started:.0f} s)", flush=True)
         stop.wait(0.05)
     return False
 
@@ -380,4 +381,4 @@ def _print_addresses(args, endpoint: str) -> None:
     print(f"rerun recording     {args.rrd}   (open with: rerun {args.rrd})")
     if args.web:
         print(f"rerun web viewer    {web_url(args)}")
-    print("commands            signed with this run's key; Ctrl-C stops everything", flush=True)
+    print("bus                 every message signed with this run's key; Ctrl-C stops everything", flush=True)
