@@ -92,12 +92,17 @@ def fit_polach(
     rig: Rig,
     residual_ratio_prior: float = 0.35,
     residual_ratio_prior_std: float = 0.25,
+    scale_rel_std: float = 0.112,
 ) -> PolachFit:
     """Fit mu0 (and D) of Polach's model to creepage [-], creep force [N] and rolling speed [m/s].
 
     The contact patch, k_a, k_s and B come from the rig; D is fitted with a weak prior (it
     matters only at large slip velocity), and held at the prior when the slip velocities of
-    the points stay below 0.1 m/s.
+    the points stay below 0.1 m/s. The interval holds the points' scatter about the curve and
+    ``scale_rel_std``, the relative uncertainty of their common scale (the normal force, 10 %,
+    and the drive's torque constant, 5 %, by default): mu0 scales with it, however well the
+    points lie on a curve (an estimator's points lie on its own model's exactly, and the
+    scatter alone gave an interval of zero width).
     """
     creepage, creep_force, speed = (np.asarray(a, float) for a in (creepage, creep_force, speed))
     if not creepage.shape == creep_force.shape == speed.shape:
@@ -147,7 +152,7 @@ def fit_polach(
     # identifiable when mu0 moves the curve through the points: its sensitivity there
     sens = np.abs(model.force(g, v, mu0 * 1.05, d) - model.force(g, v, mu0, d)) / (0.05 * mu0)
     identifiable = bool(np.max(sens * mu0) > 0.05 * np.max(np.abs(f))) and math.isfinite(sd) and sd < 0.5 * mu0
-    half = 1.96 * sd if identifiable else math.inf
+    half = 1.96 * math.hypot(sd, scale_rel_std * mu0) if identifiable else math.inf
     return PolachFit(
         mu0=mu0,
         mu0_low=max(MU0_BOUNDS[0], mu0 - half),

@@ -20,6 +20,9 @@ def test_kf_reproduces_the_thesis_0_27():
     assert fit.identifiable
     assert fit.mu0 == pytest.approx(0.27, abs=0.01)
     assert fit.mu0_low <= 0.27 <= fit.mu0_high
+    # the points lie on the filter's own curve: the scatter alone says nothing of the scale they
+    # share (normal force 10 %, torque constant 5 %), which the interval holds at least
+    assert fit.mu0_high - fit.mu0_low >= 2 * 1.96 * 0.112 * fit.mu0 * (1 - 1e-9)
     t = rec["t"]
     m = t > 1.05
     assert np.sqrt(np.mean((est["t_e"][m] - rec["true_t_e"][m]) ** 2)) < 0.05  # N m
