@@ -2,6 +2,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from adhesion.detect import word_excludes
 from adhesion.recording import read_recording
@@ -62,7 +63,15 @@ def test_rig_and_scenarios_commands():
     proc = run_cli("rig")
     assert "a = 0.506 mm, b = 0.472 mm" in proc.stdout
     assert "Kalker c11          4.40" in proc.stdout
-    assert "ch4_5_ukf" in run_cli("scenarios").stdout
+    # the list reads each file's own duration: the same as the loaded programme's
+    from adhesion.scenario import load_scenario
+    from adhesion.vehicle_sim import load_vehicle_scenario
+
+    listed = {line.split()[0]: float(line.split()[1]) for line in run_cli("scenarios").stdout.splitlines()}
+    assert "ch4_5_ukf" in listed and "vehicle_autumn" in listed
+    for name, duration in listed.items():
+        load = load_vehicle_scenario if name.startswith("vehicle_") else load_scenario
+        assert load(name).duration == pytest.approx(duration, abs=0.05), name
 
 
 def test_replay_and_identify_commands(tmp_path):

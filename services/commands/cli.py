@@ -132,14 +132,18 @@ def _simulate_vehicle(args) -> int:
 
 
 def cmd_scenarios(args) -> int:
-    from adhesion.scenario import list_scenarios, load_scenario
-    from adhesion.vehicle_sim import list_vehicle_scenarios, load_vehicle_scenario
+    """The shipped programmes, read from their files' own duration and description (loading
+    each, rig and kernels with it, took seconds for a list)."""
+    from importlib import resources
 
-    rows = [(name, load_scenario(name)) for name in list_scenarios()]
-    rows += [(name, load_vehicle_scenario(name)) for name in list_vehicle_scenarios()]
+    from adhesion.params import read_toml
+
+    data = Path(str(resources.files("adhesion.data")))
+    files = sorted((data / "scenarios").glob("*.toml")) + sorted((data / "vehicle_scenarios").glob("vehicle_*.toml"))
+    rows = [(f.stem, read_toml(f)) for f in files]
     width = max(len(name) for name, _ in rows)
-    for name, sc in rows:
-        print(f"{name:{width}s} {sc.duration:8.1f} s  {sc.description}")
+    for name, table in rows:
+        print(f"{name:{width}s} {float(table['duration']):8.1f} s  {table.get('description', '')}")
     return 0
 
 
