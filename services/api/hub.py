@@ -27,6 +27,7 @@ WARN_HORIZON = 30.0  # s of running ahead within which a vehicle is warned of a 
 # messages are taken in bursts from zenoh's queues by one thread, not each on a thread of its own
 READ_PERIOD = 0.005
 READ_IDLE_MAX = 0.05
+COUNT_EVERY = 10.0  # s between the writer's counts of the stored estimates
 STREAM_QUEUE = 2000  # messages a live stream may fall behind before it is ended (10 s of 2 axles)
 
 
@@ -78,6 +79,11 @@ class Hub:
         self.last_store_error = -math.inf
         self.last_restart: tuple[float, str] | None = None  # Unix time and detail of `up`'s last restart
         self._pending: list[dict] = []
+        # the rows in the store, for /health: counted by the writer every COUNT_EVERY s and kept up
+        # by what this hub writes meanwhile, so that a probe never waits on a count of millions
+        self._stored: int | None = None
+        self.count_error: str | None = None
+        self._counted_at = -math.inf
         # the line's low-adhesion map from the vehicles' placed alarms, and the warnings sent ahead
         self.line: list[LineStretch] = self._map()
         self.warned: set[tuple[str, int]] = set()  # (vehicle, stretch start [m]) already warned
@@ -211,7 +217,28 @@ class Hub:
             self.refusals("store", f"{type(exc).__name__}: {exc}; {len(rows)} estimates kept to retry")
             return False
         self.last_stored = time.time()
+        with self._lock:
+            if self._stored is not None:
+                self._stored += len(rows)
         return True
+
+    def stored_count(self) -> int | None:
+        """Estimates in the store as last counted plus those written since (None: not counted yet)."""
+        with self._lock:
+            return self._stored
+
+    def _recount(self) -> None:
+        """The writer's count of the stored estimates, every COUNT_EVERY s; never raises."""
+        if time.monotonic() - self._counted_at < COUNT_EVERY:
+            return
+        self._counted_at = time.monotonic()
+        try:
+            n = self.store.count()
+        except Exception as exc:  # locked or broken: /health says so
+            self.count_error = f"{type(exc).__name__}: {exc}"
+            return
+        with self._lock:
+            self._stored, self.count_error = n, None
 
     @property
     def pending(self) -> int:
@@ -221,9 +248,11 @@ class Hub:
 
     def _write_loop(self, period: float) -> None:
         wait = period
+        self._recount()
         while not self._stop.wait(wait):
             # back off while the store fails (a lock held elsewhere, a read-only file), up to 5 s
             wait = period if self.flush() else min(5.0, 2 * wait)
+            self._recount()
 
     def _store_event(self, kind: str, msg: dict, now: float) -> None:
         try:

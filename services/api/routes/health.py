@@ -18,11 +18,15 @@ def health(hub: HubDep, request: Request, response: Response) -> Health:
     so that a health probe sees it."""
     on_bus = request.app.state.session is not None
     problems = hub.problems(time.time(), on_bus)
-    try:
-        stored = hub.store.count()
-    except Exception as exc:  # a locked or broken file: say so, do not fail the probe
-        stored = -1
-        problems.append(f"the store cannot be read: {type(exc).__name__}: {exc}")
+    stored = hub.stored_count()  # the writer's count: a probe never waits on counting the store
+    if stored is None or hub.count_error is not None:
+        try:
+            stored = hub.store.count() if stored is None else stored
+        except Exception as exc:  # a locked or broken file: say so, do not fail the probe
+            stored = -1
+            problems.append(f"the store cannot be read: {type(exc).__name__}: {exc}")
+        if hub.count_error is not None:
+            problems.append(f"the store cannot be counted: {hub.count_error}")
     if problems:
         response.status_code = 503
     return Health(status="degraded" if problems else "ok", problems=problems, axles=len(hub.latest),
