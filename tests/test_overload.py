@@ -435,13 +435,16 @@ def test_a_vehicle_worker_sheds_with_its_books_kept_and_starts_its_filters_afres
     with zenoh.open(session_config("peer")) as session:
         sub = session.declare_subscriber("adhesion/train1/car/event",
                                          lambda s: events.append(bus.decode_message(s.payload.to_bytes(), "event")))
-        worker = VehicleWorker("train1", EstimatorServiceConfig(vehicle="train1", control=False), session)
+        # told the route, as under `up`: its start is where a car's filter begins without GPS
+        worker = VehicleWorker("train1", EstimatorServiceConfig(vehicle="train1", control=False,
+                                                                vehicle_route="vehicle_autumn"), session)  # fmt: skip
         for b in batches[:20]:
             worker.handle(b)
         speed_filter = worker.speed
         worker.shed(batches[20:50], lag=1.7)
         for b in batches[50:]:
             worker.handle(b)
+        placed = worker.speed.last["position"]  # where the car is after the run, by the filter afresh
         # a local subscriber of the same session: its events arrive on zenoh's thread
         deadline = time.monotonic() + 10
         while len(events) < 2 and time.monotonic() < deadline:
@@ -450,6 +453,10 @@ def test_a_vehicle_worker_sheds_with_its_books_kept_and_starts_its_filters_afres
         worker.close()
     assert worker.stats.shed == 30 and worker.stats.batches == 60 and worker.tracker.lost == 0
     assert worker.speed is not speed_filter  # started afresh on the first batch after the run
+    # ... from where the car had run to meanwhile, not from the route's start (which placed what
+    # it found next, a film on the map, hundreds of metres behind)
+    truth = float(np.asarray(batches[-1].columns["true_position"])[-1])
+    assert abs(placed - truth) < 2.0, (placed, truth)
     kinds = [e["event"] for e in events]
     assert kinds == ["overload_shed", "overload_resumed"], kinds
     assert "1.70 s behind" in events[0]["detail"]

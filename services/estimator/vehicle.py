@@ -79,15 +79,25 @@ class VehicleWorker:
         self._next_status_t = -math.inf
         self._last_t, self._unreported = -math.inf, False
 
-    def _reset(self) -> None:
+    def _reset(self, position: float | None = None) -> None:
+        """The filters afresh; the car's position from ``position`` [m] where it is known (the
+        same run resumed), else from the route's start (or GPS)."""
         g_pos, g_val, start = self._route
-        self.speed = OnlineVehicleSpeed(self.model, None, g_pos, g_val, start)
+        self.speed = OnlineVehicleSpeed(self.model, None, g_pos, g_val, start if position is None else position)
         self.limiter = AxleLimiter(self.model)
         self.loads = None
         self.prev = None  # (mean time, mean motor speeds) of the last batch
         self.low = [False] * N_AXLES  # an axle's low-adhesion alarm in force
         self.low_since_t = [-math.inf] * N_AXLES  # s, the last time it found low adhesion ...
         self.low_at = [math.nan] * N_AXLES  # ... and where [m]
+
+    def _carried_position(self, t: float) -> float | None:
+        """Where the car is at sample time t [s]: its last estimate run on at its last speed."""
+        last = self.speed.last
+        p, v = last.get("position", math.nan), last.get("speed", math.nan)
+        if not (math.isfinite(p) and math.isfinite(v) and math.isfinite(self._last_t)):
+            return None
+        return p + v * max(0.0, t - self._last_t)
 
     def _next(self, what: str) -> int:
         self._seq[what] = self._seq.get(what, -1) + 1
@@ -109,7 +119,9 @@ class VehicleWorker:
         resumed = self.shed_run.end()
         if resumed:
             self.events.put(float(cols["t"][0]), "overload_resumed", resumed)
-            self._reset()
+            # the same run goes on: the car has run on over the batches shed, at about its last
+            # speed; from the route's start it would place what it finds next kilometres behind
+            self._reset(self._carried_position(float(cols["t"][0])))
         missing = [c for k in range(1, N_AXLES + 1) for c in (axle_column(k, "omega_motor"), axle_column(k, "i_alpha"))
                    if c not in cols]  # fmt: skip
         if missing:
