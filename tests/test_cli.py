@@ -175,5 +175,5 @@ def test_up_refuses_ports_it_cannot_use_before_starting_anything():
         port = taken.getsockname()[1]
         proc = run_cli("up", "--zenoh-port", str(port), check=False)
         assert proc.returncode == 2 and f"--zenoh-port {port}: cannot listen on 127.0.0.1" in proc.stderr
-        proc = run_cli("up", "--zenoh-port", str(port + 1), "--api-port", str(port + 1), check=False)
-        assert proc.returncode == 2 and "also given as --zenoh-port" in proc.stderr
+    proc = run_cli("up", "--zenoh-port", "47001", "--api-port", "47001", check=False)
+    assert proc.returncode == 2 and "--api-port 47001: also given as --zenoh-port" in proc.stderr

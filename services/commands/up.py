@@ -177,12 +177,13 @@ def _port_problem(args) -> str | None:
     if args.web:
         ports.update({"--rerun-web-port": args.rerun_web_port, "--rerun-grpc-port": args.rerun_grpc_port})
     seen: dict[int, str] = {}
-    for option, port in ports.items():
+    for option, port in ports.items():  # what the command line says, before what the machine says
         if not 1 <= port <= 65535:
             return f"{option} {port}: a TCP port is 1 to 65535"
         if port in seen:
             return f"{option} {port}: also given as {seen[port]}"
         seen[port] = option
+    for option, port in ports.items():
         with socket.socket() as s:
             s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the servers do: TIME_WAIT is no obstacle
             try:
