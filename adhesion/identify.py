@@ -99,11 +99,9 @@ def fit_polach(
     The contact patch, k_a, k_s and B come from the rig; D is fitted with a weak prior (it
     matters only at large slip velocity), and held at the prior when the slip velocities of
     the points stay below 0.1 m/s. The interval holds the points' scatter about the curve and
-    ``scale_rel_std``, the relative uncertainty of their common scale (the normal force, 10 %,
-    and the drive's torque constant, 5 %, by default): mu0 scales with it, however well the
-    points lie on a curve (an estimator's points lie on its own model's exactly, and the
-    scatter alone gave an interval of zero width).
-    """
+    ``scale_rel_std``, the uncertainty of their common scale (normal force 10 %, torque constant
+    5 %), which mu0 follows however well the points lie on a curve (an estimator's lie on its
+    own model's exactly: the scatter alone gave an interval of zero width)."""
     creepage, creep_force, speed = (np.asarray(a, float) for a in (creepage, creep_force, speed))
     if not creepage.shape == creep_force.shape == speed.shape:
         raise ParameterError("identify: creepage, creep_force and speed must have one length")
