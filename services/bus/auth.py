@@ -63,16 +63,24 @@ class BusKey:
     @classmethod
     def from_file(cls, path: str | Path) -> BusKey:
         path = Path(path)
-        try:
-            text = path.read_text().strip()
-        except OSError as exc:
-            raise ValueError(f"key file {path}: {exc.strerror}") from None
-        if path.stat().st_mode & (stat.S_IRWXG | stat.S_IRWXO):
-            raise ValueError(f"key file {path}: readable by others; chmod 600 it")
+        text = read_private_file(path, "key file")
         try:
             return cls(bytes.fromhex(text))
         except ValueError:
             raise ValueError(f"key file {path}: expected {2 * KEY_BYTES} hex digits") from None
+
+
+def read_private_file(path: str | Path, what: str, error: type[ValueError] = ValueError) -> str:
+    """The stripped text of a secret's file (a key, a login), refused with ``error`` naming
+    ``what`` and the path where it cannot be read or others may read it."""
+    path = Path(path)
+    try:
+        text = path.read_text().strip()
+    except OSError as exc:
+        raise error(f"{what} {path}: {exc.strerror}") from None
+    if path.stat().st_mode & (stat.S_IRWXG | stat.S_IRWXO):
+        raise error(f"{what} {path}: readable by others; chmod 600 it")
+    return text
 
 
 def write_key_file(path: str | Path) -> Path:

@@ -35,7 +35,7 @@ import zenoh
 from adhesion.params import ParameterError, read_toml
 from adhesion.readhesion import safe_torque_limit
 from services import bus
-from services.bus.auth import BusKey, key_from
+from services.bus.auth import BusKey, key_from, read_private_file
 from services.bus.events import EventPublisher
 from services.bus.sessions import reliable_publisher
 from services.refusals import Refusals
@@ -73,16 +73,7 @@ class GatewayInsecure(RuntimeError):
 
 def read_login(path) -> tuple[str, str]:
     """(user, password) of a file holding one line ``user:password``, readable by its owner alone."""
-    import stat
-    from pathlib import Path
-
-    path = Path(path)
-    try:
-        text = path.read_text().strip()
-    except OSError as exc:
-        raise ParameterError(f"login file {path}: {exc.strerror}") from None
-    if path.stat().st_mode & (stat.S_IRWXG | stat.S_IRWXO):
-        raise ParameterError(f"login file {path}: readable by others; chmod 600 it")
+    text = read_private_file(path, "login file", ParameterError)
     user, colon, password = text.partition(":")
     if not colon or not user or not password:
         raise ParameterError(f"login file {path}: expected one line user:password")

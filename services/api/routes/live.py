@@ -13,11 +13,16 @@ from services.api.hub import Hub
 router = APIRouter(tags=["live"])
 
 
-async def _messages(hub: Hub):
+async def _messages(hub: Hub, quiet: float | None = None):
+    """(kind, message) as they arrive for one stream; None after ``quiet`` s without one (a
+    keep-alive is due)."""
     listener = hub.open_stream()
     try:
         while True:
-            yield await listener.queue.get()
+            try:
+                yield await asyncio.wait_for(listener.queue.get(), quiet)
+            except TimeoutError:
+                yield None
     finally:
         hub.listeners.discard(listener)
 
@@ -34,20 +39,14 @@ async def stream(request: Request):
     """Estimates, alarms and events as they arrive (Server-Sent Events). Written here rather than
     by FastAPI's SSE support, whose keep-alive task raised BrokenResourceError (a 70-line
     traceback in the terminal) when a client went away between two pings."""
-    hub = request.app.state.hub
 
     async def events():
-        listener = hub.open_stream()
-        try:
-            while True:
-                try:
-                    kind, msg = await asyncio.wait_for(listener.queue.get(), KEEPALIVE)
-                except TimeoutError:
-                    yield b": ping\n\n"
-                    continue
+        async for item in _messages(request.app.state.hub, KEEPALIVE):
+            if item is None:
+                yield b": ping\n\n"
+            else:
+                kind, msg = item
                 yield b"event: " + kind.encode() + b"\ndata: " + orjson.dumps(msg) + b"\n\n"
-        finally:
-            hub.listeners.discard(listener)
 
     return StreamingResponse(events(), media_type="text/event-stream",
                              headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})  # fmt: skip
