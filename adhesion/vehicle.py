@@ -23,13 +23,14 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
+from adhesion.detect import ConditionSettings
 from adhesion.params import (
     Condition,
     Creep,
@@ -48,6 +49,9 @@ from adhesion.tables import check_fields, from_table, spec
 
 G = 9.80665  # m/s^2
 N_AXLES = 4  # two bogies of two axles
+# mu0 bands of rail under a train: dry above 0.25 (between damp 0.18 and dry 0.30-0.40), wet
+# (damp or wet) above 0.08, low (a leaf film, 0.04-0.06) above 0.03, very low (oil, grease) below
+RAIL_CONDITION_BANDS = ConditionSettings(dry_above=0.25, wet_above=0.08, low_above=0.03)
 
 
 class _Checked:
@@ -95,8 +99,32 @@ class Axle(_Checked):
 
 @dataclass(frozen=True)
 class Drive(_Checked):
+    """An axle's drive and brake as a train has them: what the torque command meets before the
+    motor (a lag, a power limit, an overspeed taper, the brake's fade at standstill, wheel-slide
+    protection), the losses between motor and rail, and the speed sensor's pulses. The defaults
+    are an ideal drive; the shipped car's file sets a real one's."""
+
     motor_scale: float = spec(unit="-", gt=0.0)  # power of the rig file's motor times this
     dc_link_voltage: float = spec(unit="V", gt=0.0)
+    torque_lag: float = spec(0.0, unit="s", ge=0.0, lt=1.0)  # first-order lag of the torque reference
+    power_limit: float = spec(math.inf, unit="W", gt=0.0, finite=False)  # |T| w_m at most, per axle
+    overspeed: float = spec(math.inf, unit="m/s", gt=0.0, finite=False)  # rim speed where traction ends ...
+    overspeed_band: float = spec(1.0, unit="m/s", gt=0.0)  # ... tapering to zero over this band below it
+    # the brake (electric and friction, blended) holds a locked wheel: below this rim speed it
+    # fades to zero at standstill, so that it never turns a wheel backwards
+    brake_fade_speed: float = spec(2.0, unit="m/s", gt=0.0)
+    wsp: bool = False  # wheel-slide protection: releases an axle's brake while its wheel slides
+    wsp_slip: float = spec(0.15, unit="-", gt=0.0, lt=1.0)  # release below (1 - this) of the reference ...
+    wsp_reference_deceleration: float = spec(1.5, unit="m/s^2", gt=0.0)  # ... the fastest wheel, falling at most so
+    loss_torque: float = spec(0.0, unit="N m", ge=0.0)  # bearings' drag at the motor shaft
+    gear_efficiency: float = spec(1.0, unit="-", gt=0.5, le=1.0)  # share of the motor's torque the gear passes
+    tacho_pulses: int = spec(0, unit="-", ge=0)  # speed sensor pulses per motor revolution (0: continuous)
+    tacho_timeout: float = spec(0.5, unit="s", gt=0.0)  # no pulse for this long: the sensor reads 0
+
+    @property
+    def tacho_resolution(self) -> float:
+        """The slowest motor speed the sensor tells from standstill [rad/s] (0: continuous)."""
+        return 2.0 * math.pi / (self.tacho_pulses * self.tacho_timeout) if self.tacho_pulses else 0.0
 
 
 @dataclass(frozen=True)
@@ -123,6 +151,8 @@ class Vehicle:
     sampling: Sampling
     base_rig: Rig  # whose motor (scaled) and drive sensors the axles carry
     source: str = "<memory>"
+    # the words for rail under a train, not the rig's roller: the file's [condition]
+    condition_bands: ConditionSettings = field(default_factory=lambda: RAIL_CONDITION_BANDS)
 
     @cached_property
     def motor(self) -> Motor:
@@ -285,7 +315,7 @@ def vehicle_from_dict(data: Mapping, source: str = "<memory>", base_rig: Rig | N
     name = data.pop("name", None)
     if not isinstance(name, str):
         raise ParameterError(f"{source}: name: expected text, got {name!r}")
-    known = set(_SECTIONS) | {"creep"}
+    known = set(_SECTIONS) | {"creep", "condition"}
     extra = sorted(set(data) - known)
     if extra:
         raise ParameterError(f"{source}: [{extra[0]}]: unknown section (known: {', '.join(sorted(known))})")
@@ -297,6 +327,11 @@ def vehicle_from_dict(data: Mapping, source: str = "<memory>", base_rig: Rig | N
     if "creep" not in data:
         raise ParameterError(f"{source}: [creep]: missing section")
     sections["creep"] = from_table(Creep, data["creep"], f"{source}: [creep]")
+    if "condition" in data:
+        # what the file leaves out is the rail's, not the rig's
+        rail = {k: v for k, v in dataclasses.asdict(RAIL_CONDITION_BANDS).items() if k != "low_adhesion"}
+        sections["condition_bands"] = from_table(ConditionSettings, {**rail, **dict(data["condition"])},
+                                                 f"{source}: [condition]")  # fmt: skip
     vehicle = Vehicle(name=name, base_rig=base_rig or load_rig(), source=source, **sections)
     vehicle.axle_rig.contact  # noqa: B018 - the contact's geometry is checked now, not at the first step
     return vehicle

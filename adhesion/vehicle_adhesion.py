@@ -38,6 +38,9 @@ class VehicleAdhesionSettings(SlipFrictionSettings):
 
 
 AXLE_OUTPUTS = (*CONTACT_OUTPUTS, "position", "position_std")
+# what the axles take from the car's speed filter: the wheels' radius error (where given) turns
+# each wheel's speed into its rim's, and its doubt widens the creepage's
+CAR_INPUTS = ("speed", "speed_std", "position", "position_std", "wheel_radius_error", "wheel_radius_error_std")
 
 
 def _blocks(x: np.ndarray, m: int) -> np.ndarray:
@@ -76,8 +79,7 @@ def axle_adhesion(rec, vehicle: Vehicle, speed: dict, gradient_positions=None, g
     dt = float(np.median(np.diff(t)))
     m = max(1, int(round(1.0 / (settings.rate * dt))))
     tb = t[::m]
-    car = {name: _blocks(np.asarray(speed[name], float), m) for name in ("speed", "speed_std", "position",
-                                                                         "position_std")}  # fmt: skip
+    car = {name: _blocks(np.asarray(speed[name], float), m) for name in CAR_INPUTS if name in speed}
     w_m = np.array([_blocks(np.asarray(rec[axle_column(k, "omega_motor")], float), m) for k in range(1, N_AXLES + 1)])
     torque = np.array([_blocks(np.asarray(rec[drive_torque_column(rec, k)], float), m) for k in range(1, N_AXLES + 1)])
     # the axles' angular acceleration: the slope of the block means (a block is 1 / rate, longer
@@ -86,10 +88,26 @@ def axle_adhesion(rec, vehicle: Vehicle, speed: dict, gradient_positions=None, g
     forces = rail_forces(vehicle, torque, wdot)
     # the axles' loads: the weight shifted by the traction, following it through the suspension
     loads, _ = lagged_loads(forces, car["position"], vehicle, gradient_positions, gradients, m * dt)
-    out = axle_states(vehicle, w_m, torque, wdot, loads, car, settings, conditions)
+    out = axle_states(vehicle, w_m, torque, wdot, loads, car, settings, conditions or vehicle.condition_bands)
     for a in out.values():
         a["t"] = tb
     return out
+
+
+def missing_vehicle_columns(columns) -> str | None:
+    """The first column of the minimal set a vehicle recording or batch lacks, or None: ``t`` and
+    per axle its motor speed and a torque (the drive's estimate, else its command), what an
+    on-train logger holds. Currents, voltages and the car's sensors are optional."""
+    from adhesion.vehicle_sim import axle_column
+
+    if "t" not in columns:
+        return "t"
+    for k in range(1, N_AXLES + 1):
+        if axle_column(k, "omega_motor") not in columns:
+            return axle_column(k, "omega_motor")
+        if drive_torque_column(columns, k) not in columns:
+            return axle_column(k, "t_e_drive")
+    return None
 
 
 def drive_torque_column(columns, k: int) -> str:
@@ -112,16 +130,19 @@ def axle_states(vehicle: Vehicle, w_m, torque, wdot, loads, car: dict, settings:
     accelerations [rad/s^2] and axle loads [N], on the car's speed, position and their sigmas
     (``car``, arrays of n); the same formulas for a recording (axle_adhesion) and a live batch."""
     settings = settings or VehicleAdhesionSettings()
+    conditions = conditions or vehicle.condition_bands
     r_gear = vehicle.axle.wheel_radius / vehicle.axle.gear_ratio
     j_eq = vehicle.axle_rig.equivalent_inertia
     v, v_std, s = car["speed"], car["speed_std"], car["position"]
+    radius = 1.0 + car.get("wheel_radius_error", 0.0)
+    v_std = np.hypot(v_std, v * car.get("wheel_radius_error_std", 0.0))
     forces = rail_forces(vehicle, torque, wdot)
     stiffness = plant_parameters(vehicle.axle_rig)[P_STIFF]
     out = {}
     for k in range(N_AXLES):
         n_contact = loads[k] / vehicle.axle.contacts
-        a = contact_state(w_m[k] * r_gear, v, v_std, forces[k], (np.abs(torque[k]) + np.abs(j_eq * wdot[k])) / r_gear,
-                          loads[k], vehicle.axle.contacts,
+        scale = (np.abs(torque[k]) + np.abs(j_eq * wdot[k])) / r_gear
+        a = contact_state(w_m[k] * r_gear / radius, v, v_std, forces[k], scale, loads[k], vehicle.axle.contacts,
                           stiffness * (n_contact / vehicle.axle_rig.mass.normal_force) ** (2 / 3), vehicle.creep,
                           settings, conditions)  # fmt: skip
         a["position"] = s - vehicle.axle_offsets[k]
@@ -258,10 +279,9 @@ def estimate_vehicle_recording(rec, vehicle: Vehicle | None = None, speed_settin
     from adhesion.vehicle import load_vehicle
     from adhesion.vehicle_sim import axle_column
 
-    missing = [c for k in range(1, N_AXLES + 1) for c in (axle_column(k, n) for n in ("i_alpha", "omega_motor"))
-               if c not in rec]  # fmt: skip
-    if "t" not in rec or missing:
-        raise RecordingError(f"not a vehicle recording: no column {(missing or ['t'])[0]!r} (docs/VEHICLE.md)")
+    missing = missing_vehicle_columns(rec)
+    if missing:
+        raise RecordingError(f"not a vehicle recording: no column {missing!r} (docs/VEHICLE.md: the minimal set)")
     vehicle = vehicle or load_vehicle(rec.metadata.get("vehicle_file"))
     settings = settings or VehicleAdhesionSettings()
     speed_settings = speed_settings or VehicleSpeedSettings()

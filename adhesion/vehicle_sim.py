@@ -3,10 +3,12 @@
 A car of four driven axles (adhesion.vehicle) runs along a line whose contact condition is
 set by position: stretches of contaminant (a leaf film from km 3.20 to 3.45, say) on a base
 condition, each axle meeting what the axles ahead have left of it. The driver's effort
-programme (traction +, braking -, a fraction of the drives' torque limit, with a jerk limit; braking fades below
-BRAKE_FADE_SPEED)
-commands each axle's field-oriented drive in torque; an outside torque limit per axle (a
-re-adhesion controller's) caps it. Per sample it reads the drives' sensors and the car's own
+programme (traction +, braking -, a fraction of the drives' torque limit, with a jerk limit)
+commands each axle's field-oriented drive in torque through what a real drive puts between
+them (adhesion.vehicle.Drive: a lag, a power limit, an overspeed taper, a brake that holds a
+locked wheel, wheel-slide protection); an outside torque limit per axle (a re-adhesion
+controller's) caps it. Bearing and gear losses drag each axle; its speed sensor may count
+pulses, silent near standstill. Per sample it reads the drives' sensors and the car's own
 (GPS at its rate, Doppler radar, accelerometer, with dropouts), ticks the four drives at
 10 kHz and integrates the whole car with classical Runge-Kutta in stiffness-sized sub-steps.
 
@@ -47,13 +49,20 @@ from adhesion.vehicle import N_AXLES, G, Vehicle, load_vehicle
 
 CONTROL_RATE = 10_000.0  # Hz, the drives' control
 MAX_SUBSTEPS = 2000
-BRAKE_FADE_SPEED = 2.0  # m/s of a wheel's rim: below it its drive's braking torque fades (none drives it backwards)
+LOSS_SPEED = 0.5  # rad/s of the motor: the losses' drag turns with the shaft's direction over this
 N_AX = 5  # states per axle: i_a, i_b, psi_a, psi_b, w_m
 Y_V, Y_S, N_Y = 4 * N_AX, 4 * N_AX + 1, 4 * N_AX + 2  # then the car's speed [m/s] and position [m]
 
 # packed vehicle parameters
 (V_MASS, V_DAVIS_A, V_DAVIS_B, V_DAVIS_C, V_BODY_ARM, V_PIVOT_H, V_SPACING, V_WHEELBASE, V_TAU_SUSP,
- V_OFF1, V_OFF2, V_OFF3, V_OFF4, V_STIFF0, V_LOAD0, V_KA, V_KS, V_B, V_V_FLOOR, N_VP) = range(20)  # fmt: skip
+ V_OFF1, V_OFF2, V_OFF3, V_OFF4, V_STIFF0, V_LOAD0, V_KA, V_KS, V_B, V_V_FLOOR, V_LOSS_T, V_GEAR_LOSS,
+ N_VP) = range(22)  # fmt: skip
+# packed drive parameters (adhesion.vehicle.Drive)
+(D_LAG, D_POWER, D_OVERSPEED, D_BAND, D_FADE, D_WSP, D_WSP_SLIP, D_WSP_DECEL, D_TACHO_STEP, D_TACHO_TIMEOUT,
+ N_DP) = range(11)  # fmt: skip
+# each axle's drive state: lagged torque reference, brake released by WSP, the tacho's angle
+# since its last pulse, that pulse's time, the period before it and the pulses counted
+A_TORQUE, A_RELEASED, A_ANGLE, A_PULSE_T, A_PERIOD, A_PULSES, N_AXS = range(7)
 # packed sensor parameters
 (S_NOISE, S_I_STD, S_U_STD, S_W_STD, S_GPS_PERIOD, S_GPS_V_STD, S_GPS_S_STD, S_RADAR_STD, S_RADAR_REL,
  S_ACC_STD, S_ACC_BIAS, N_SP) = range(12)  # fmt: skip
@@ -274,7 +283,21 @@ def vehicle_parameters(vehicle: Vehicle) -> np.ndarray:
     vp[V_LOAD0] = p[plant.P_FN]
     vp[V_KA], vp[V_KS], vp[V_B] = rig.creep.k_a, rig.creep.k_s, rig.creep.friction_decay
     vp[V_V_FLOOR] = plant.SPEED_FLOOR
+    vp[V_LOSS_T] = vehicle.drive.loss_torque
+    vp[V_GEAR_LOSS] = 1.0 - vehicle.drive.gear_efficiency
     return vp
+
+
+def drive_parameters(vehicle: Vehicle) -> np.ndarray:
+    """The drive's packed parameters (D_*) from the vehicle file's [drive]."""
+    d = vehicle.drive
+    dp = np.zeros(N_DP)
+    dp[D_LAG], dp[D_POWER], dp[D_OVERSPEED], dp[D_BAND] = d.torque_lag, d.power_limit, d.overspeed, d.overspeed_band
+    dp[D_FADE], dp[D_WSP], dp[D_WSP_SLIP], dp[D_WSP_DECEL] = (d.brake_fade_speed, float(d.wsp), d.wsp_slip,
+                                                               d.wsp_reference_deceleration)  # fmt: skip
+    dp[D_TACHO_STEP] = 2.0 * math.pi / d.tacho_pulses if d.tacho_pulses else 0.0
+    dp[D_TACHO_TIMEOUT] = d.tacho_timeout
+    return dp
 
 
 @njit(cache=True, error_model="numpy")
@@ -311,6 +334,13 @@ def davis(v, vp):
 
 
 @njit(cache=True, error_model="numpy")
+def loss_torque(t_e, w_m, vp):
+    """The drag of bearings and gear at the motor shaft [N m]: a constant part and the gear's
+    share of the torque it passes, against the shaft's turning (smoothly through standstill)."""
+    return (vp[V_LOSS_T] + vp[V_GEAR_LOSS] * abs(t_e)) * math.tanh(w_m / LOSS_SPEED)
+
+
+@njit(cache=True, error_model="numpy")
 def vehicle_rhs(y, u, mu0, d, loads, grade_force, p, vp, dy, forces):
     """dy/dt of the car into dy; forces[k] the creep force of one contact of axle k [N].
 
@@ -326,7 +356,7 @@ def vehicle_rhs(y, u, mu0, d, loads, grade_force, p, vp, dy, forces):
         _, _, f = axle_force(y, k, mu0[k], d[k], loads[k], p, vp)
         forces[k] = f
         dy[j], dy[j + 1], dy[j + 2], dy[j + 3] = di_a, di_b, dpsi_a, dpsi_b
-        dy[j + 4] = (t_e - nc * p[P_RW_GEAR] * f) * p[P_INV_J_EQ]
+        dy[j + 4] = (t_e - loss_torque(t_e, w_m, vp) - nc * p[P_RW_GEAR] * f) * p[P_INV_J_EQ]
         total += nc * f
     v = y[Y_V]
     dy[Y_V] = (total - davis(v, vp) - grade_force) / vp[V_MASS]
@@ -430,6 +460,69 @@ def drive_torque_estimate(u_a, u_b, i_a, i_b, theta_before, theta_after, h, cp, 
 
 
 @njit(cache=True, error_model="numpy")
+def drive_reference(demand, wheel, w_m, ax, h, dp):
+    """The torque reference a drive hands its current loops [N m] for the driver's demand [N m]
+    at its wheel's rim speed [m/s] and motor speed [rad/s], over a tick of h [s]: the brake
+    released while wheel-slide protection says so, lagged, within the power limit, tapered to
+    nothing at the overspeed and, braking, faded at standstill; ax the axle's state (A_*)."""
+    if demand < 0.0 and ax[A_RELEASED] > 0.0:
+        demand = 0.0
+    if dp[D_LAG] > 0.0:
+        ax[A_TORQUE] += (demand - ax[A_TORQUE]) * (1.0 - math.exp(-h / dp[D_LAG]))
+    else:
+        ax[A_TORQUE] = demand
+    t = ax[A_TORQUE]
+    if abs(t * w_m) > dp[D_POWER]:
+        t = math.copysign(dp[D_POWER] / abs(w_m), t)
+    if t > 0.0 and wheel > dp[D_OVERSPEED] - dp[D_BAND]:
+        t *= max(0.0, (dp[D_OVERSPEED] - wheel) / dp[D_BAND])
+    if t < 0.0 and wheel < dp[D_FADE]:
+        t *= max(wheel, 0.0) / dp[D_FADE]
+    return t
+
+
+@njit(cache=True, error_model="numpy")
+def wheel_slide_protection(wheels, dt, drv, axs, dp):
+    """Wheel-slide protection over one sample of dt [s], from the wheels' rim speeds [m/s]: its
+    reference is the fastest wheel, falling no faster than D_WSP_DECEL (so that it holds over a
+    slide of every axle, as far as that bound is right); an axle's brake is released below
+    (1 - D_WSP_SLIP) of it and re-applied once the wheel is back within half of that."""
+    fastest = wheels[0]
+    for k in range(1, N_AXLES):
+        fastest = max(fastest, wheels[k])
+    drv[3] = max(fastest, drv[3] - dp[D_WSP_DECEL] * dt)
+    for k in range(N_AXLES):
+        if axs[k, A_RELEASED] > 0.0:
+            if wheels[k] >= drv[3] * (1.0 - 0.5 * dp[D_WSP_SLIP]):
+                axs[k, A_RELEASED] = 0.0
+        elif wheels[k] < drv[3] * (1.0 - dp[D_WSP_SLIP]) and drv[3] > 1.0:
+            axs[k, A_RELEASED] = 1.0
+
+
+@njit(cache=True, error_model="numpy")
+def tacho_count(ax, w_m, t_end, h, dp):
+    """The pulses of a speed sensor over a tick of h [s] ending at t_end [s] at motor speed w_m."""
+    step = dp[D_TACHO_STEP]
+    ax[A_ANGLE] = max(ax[A_ANGLE] + w_m * h, -step)  # backwards: no pulses, no debt beyond one
+    while ax[A_ANGLE] >= step:
+        ax[A_ANGLE] -= step
+        t_pulse = t_end - ax[A_ANGLE] / w_m  # the crossing within the tick: what is left over, at the speed
+        if ax[A_PULSES] >= 1.0:
+            ax[A_PERIOD] = t_pulse - ax[A_PULSE_T]
+        ax[A_PULSE_T] = t_pulse
+        ax[A_PULSES] += 1.0
+
+
+@njit(cache=True, error_model="numpy")
+def tacho_reading(ax, t, dp):
+    """The motor speed a pulse sensor reports at t [s]: one step over the last period, no more
+    than one step over the time since the last pulse; 0 before two pulses or after the timeout."""
+    if ax[A_PULSES] < 2.0 or t - ax[A_PULSE_T] > dp[D_TACHO_TIMEOUT]:
+        return 0.0
+    return dp[D_TACHO_STEP] / max(ax[A_PERIOD], t - ax[A_PULSE_T], 1e-9)
+
+
+@njit(cache=True, error_model="numpy")
 def _rk4(y, hs, u, mu0, d, loads, grade_force, p, vp, k1, k2, k3, k4, yt, forces, f_tmp):
     """One classical Runge-Kutta step of the car over hs [s]; forces from its first stage."""
     vehicle_rhs(y, u, mu0, d, loads, grade_force, p, vp, k1, forces)
@@ -447,17 +540,17 @@ def _rk4(y, hs, u, mu0, d, loads, grade_force, p, vp, k1, k2, k3, k4, yt, forces
 
 
 @njit(cache=True, error_model="numpy")
-def _advance_vehicle(n, k0, dt, n_ctrl, y, cs, loads, drv, ptr, base, st_start, st_end, st_mu0, st_d, st_clean,
+def _advance_vehicle(n, k0, dt, n_ctrl, y, cs, axs, loads, drv, ptr, base, st_start, st_end, st_mu0, st_d, st_clean,
                      g_pos, g_val, e_t, e_v, e_rate, torque_limits, gps_off, radar_off, flags, noise, sp, p, vp, cp,
-                     out):  # fmt: skip
+                     dp, out):  # fmt: skip
     """Advance n samples from sample index k0; rows of out get COLUMNS. y (N_Y), cs (4, N_CS),
-    loads (4, per contact) and drv ([effort, bias, last GPS fix time]) are the car's state.
-    flags : [gps, radar, accelerometer] 1.0 when fitted."""
+    axs (4, N_AXS), loads (4, per contact) and drv ([effort, bias, last GPS fix time, WSP
+    reference speed]) are the car's state. flags : [gps, radar, accelerometer] 1.0 when fitted."""
     # the caller holds every array for the call: uncounted, they cost no atomic operations (adhesion.borrowed)
-    (y, cs, loads, drv, ptr, base, st_start, st_end, st_mu0, st_d, st_clean, g_pos, g_val, e_t, e_v, e_rate,
-     torque_limits, gps_off, radar_off, flags, noise, sp, p, vp, cp, out) = borrowed(
-        (y, cs, loads, drv, ptr, base, st_start, st_end, st_mu0, st_d, st_clean, g_pos, g_val, e_t, e_v, e_rate,
-         torque_limits, gps_off, radar_off, flags, noise, sp, p, vp, cp, out))  # fmt: skip
+    (y, cs, axs, loads, drv, ptr, base, st_start, st_end, st_mu0, st_d, st_clean, g_pos, g_val, e_t, e_v, e_rate,
+     torque_limits, gps_off, radar_off, flags, noise, sp, p, vp, cp, dp, out) = borrowed(
+        (y, cs, axs, loads, drv, ptr, base, st_start, st_end, st_mu0, st_d, st_clean, g_pos, g_val, e_t, e_v, e_rate,
+         torque_limits, gps_off, radar_off, flags, noise, sp, p, vp, cp, dp, out))  # fmt: skip
     h = dt / n_ctrl
     work = np.empty((6, N_Y))
     k1, k2, k3, k4, yt, dy = work[0], work[1], work[2], work[3], work[4], work[5]
@@ -465,6 +558,8 @@ def _advance_vehicle(n, k0, dt, n_ctrl, y, cs, loads, drv, ptr, base, st_start, 
     per_axle = np.empty((5, N_AXLES))
     mu0, d, forces, f_tmp, qs = per_axle[0], per_axle[1], per_axle[2], per_axle[3], per_axle[4]
     xs = np.empty(plant.N_STATES)
+    wheels = np.empty(N_AXLES)
+    lam_drive = (vp[V_LOSS_T] + vp[V_GEAR_LOSS] * cp[CP_T_MAX]) / LOSS_SPEED * p[P_INV_J_EQ]  # the losses' drag
     for j in range(n):
         t = (k0 + j) * dt
         _conditions(y[Y_S], vp, base, st_start, st_end, st_mu0, st_d, st_clean, mu0, d)
@@ -480,6 +575,12 @@ def _advance_vehicle(n, k0, dt, n_ctrl, y, cs, loads, drv, ptr, base, st_start, 
         row[0] = t
         _sample_row(row, t, dt, y, dy, mu0, d, loads, drv, grade, torque_limits, noise[j], sp, flags, gps_off,
                     radar_off, p, vp)  # fmt: skip
+        for k in range(N_AXLES):
+            wheels[k] = p[P_RW_GEAR] * y[N_AX * k + 4]
+            if dp[D_TACHO_STEP] > 0.0:
+                row[1 + k * N_PER_AXLE + 4] = tacho_reading(axs[k], t, dp)
+        if dp[D_WSP] > 0.0:
+            wheel_slide_protection(wheels, dt, drv, axs, dp)
         for c_tick in range(n_ctrl):
             lam = 0.0
             for k in range(N_AXLES):
@@ -487,10 +588,7 @@ def _advance_vehicle(n, k0, dt, n_ctrl, y, cs, loads, drv, ptr, base, st_start, 
                 for q in range(N_AX):
                     xs[q] = y[jj + q]
                 xs[plant.W_R] = y[Y_V]  # the axle rig's roller is the car: radius 1 m
-                t_ref = drv[0] * cp[CP_T_MAX]
-                wheel = p[P_RW_GEAR] * y[jj + 4]
-                if t_ref < 0.0 and wheel < BRAKE_FADE_SPEED:  # the electric brake fades with its wheel's speed
-                    t_ref *= max(wheel, 0.0) / BRAKE_FADE_SPEED
+                t_ref = drive_reference(drv[0] * cp[CP_T_MAX], p[P_RW_GEAR] * y[jj + 4], y[jj + 4], axs[k], h, dp)
                 th = cs[k, CS_THETA]
                 u[k, 0], u[k, 1] = foc_torque_tick(xs, t_ref, torque_limits[k], h, cs[k], cp, p)
                 if c_tick == 0:
@@ -501,9 +599,12 @@ def _advance_vehicle(n, k0, dt, n_ctrl, y, cs, loads, drv, ptr, base, st_start, 
                     row[c + 7] = drive_torque_estimate(u[k, 0], u[k, 1], row[c + 0], row[c + 1], th,
                                                        cs[k, CS_THETA], h, cp, p)  # fmt: skip
                 lam = max(lam, 1.4 * plant.stiffness_rate(xs, 1.0, p))  # load transfer stiffens a contact
-            n_sub = min(max(int(math.ceil(h * lam / 2.0)), 1), MAX_SUBSTEPS)
+            n_sub = min(max(int(math.ceil(h * max(lam, lam_drive) / 2.0)), 1), MAX_SUBSTEPS)
             for _ in range(n_sub):
                 _rk4(y, h / n_sub, u, mu0, d, loads, grade_force, p, vp, k1, k2, k3, k4, yt, forces, f_tmp)
+            if dp[D_TACHO_STEP] > 0.0:
+                for k in range(N_AXLES):
+                    tacho_count(axs[k], y[N_AX * k + 4], t + (c_tick + 1) * h, h, dp)
             # the axle loads follow the traction through the suspension
             quasi_static_loads(forces, p[P_NC], weight, vp, qs)
             a = 1.0 - math.exp(-h / vp[V_TAU_SUSP])
@@ -527,6 +628,7 @@ class VehicleSimulator:
         self.params = plant_parameters(rig)
         self.vehicle_params = vehicle_parameters(veh)
         self.control_params = control_parameters(rig, ControlSettings())
+        self.drive_params = drive_parameters(veh)
         self.dt = 1.0 / scenario.sample_rate
         self.n_ctrl = max(1, int(math.ceil(CONTROL_RATE / scenario.sample_rate - 1e-9)))
         self.n_samples = scenario.n_samples
@@ -558,8 +660,15 @@ class VehicleSimulator:
         self.y[Y_V] = v0
         self.y[Y_S] = scenario.start_position
         self.cs = np.zeros((N_AXLES, N_CS))
+        self.axs = np.zeros((N_AXLES, N_AXS))
+        self.axs[:, A_TORQUE] = (scenario.efforts[0] if scenario.effort_times[0] <= 0 else 0.0) * self.control_params[
+            CP_T_MAX]
+        w0 = self.y[4]
+        if w0 > 0.0 and self.drive_params[D_TACHO_STEP] > 0.0:  # rolling: the sensor has counted already
+            self.axs[:, A_PULSES] = 2.0
+            self.axs[:, A_PERIOD] = self.drive_params[D_TACHO_STEP] / w0
         self.loads = np.full(N_AXLES, veh.static_axle_load / veh.axle.contacts)
-        self.driver = np.array([scenario.efforts[0] if scenario.effort_times[0] <= 0 else 0.0, bias, -np.inf])
+        self.driver = np.array([scenario.efforts[0] if scenario.effort_times[0] <= 0 else 0.0, bias, -np.inf, v0])
         self.ptr = np.zeros(2, dtype=np.int64)
         st = scenario.stretches
         self._line = (
@@ -590,10 +699,11 @@ class VehicleSimulator:
         if n > 0:
             sc = self.scenario
             noise = self.rng.standard_normal((n, N_NOISE))
-            _advance_vehicle(n, self.k, self.dt, self.n_ctrl, self.y, self.cs, self.loads, self.driver, self.ptr,
+            _advance_vehicle(n, self.k, self.dt, self.n_ctrl, self.y, self.cs, self.axs, self.loads, self.driver,
+                             self.ptr,
                              *self._line, sc.effort_times, sc.efforts, sc.effort_rate, lim, sc.gps_dropouts,
                              sc.radar_dropouts, self.flags, noise, self.sensor_params, self.params,
-                             self.vehicle_params, self.control_params, out)  # fmt: skip
+                             self.vehicle_params, self.control_params, self.drive_params, out)  # fmt: skip
             self.k += n
         return {name: out[:, i] for i, name in enumerate(COLUMNS)}
 

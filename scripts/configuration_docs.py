@@ -45,6 +45,8 @@ TABLES = [
     ("vehicle file", "[axle]", "adhesion.vehicle", "Axle"),
     ("vehicle file", "[drive]", "adhesion.vehicle", "Drive"),
     ("vehicle file", "[sensors]", "adhesion.vehicle", "OnboardSensors"),
+    ("vehicle file", "[condition] (rail under a train; defaults dry 0.25, wet 0.08, low 0.03)", "adhesion.detect",
+     "ConditionSettings"),
 ]
 
 

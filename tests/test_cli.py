@@ -157,6 +157,11 @@ def test_vehicle_simulate_and_replay_through_the_command_line(tmp_path):
     i = np.searchsorted(rec["t"], est["t"])
     assert np.sqrt(np.mean((est["speed"] - rec["true_speed"][i]) ** 2)) < 0.05
     assert (tmp_path / "sim.png").stat().st_size > 30_000 and (tmp_path / "est.png").stat().st_size > 30_000
+    # the vehicle file as given and changed; a key it does not have is named
+    proc = run_cli("replay", str(rec_path), "--vehicle", "four-axle-emu", "--set", "body.mass=46000")
+    assert "low adhesion        km 3.2" in proc.stdout
+    proc = run_cli("replay", str(rec_path), "--set", "body.mas=46000", check=False)
+    assert proc.returncode == 2 and "mas" in proc.stderr and "body" in proc.stderr
     proc = run_cli("scenarios")
     assert "vehicle_all_axles_slip" in proc.stdout and "ch5_base" in proc.stdout
 

@@ -132,15 +132,17 @@ def test_compiled_right_hand_side_against_a_plain_evaluation(vehicle):
     for k in range(4):
         i_a, i_b, psi_a, psi_b, w_m = y[5 * k : 5 * k + 5]
         t_e = 1.5 * m.pole_pairs * m.magnetizing_inductance / m.rotor_inductance * (psi_a * i_b - psi_b * i_a)
-        assert dy[5 * k + 4] == pytest.approx((t_e - 2 * 0.42 / 2.3 * f[k]) / rig.equivalent_inertia, rel=1e-10)
+        # the bearings' drag and the gear's loss, against the shaft's turning
+        loss = (10.0 + 0.025 * abs(t_e)) * np.tanh(w_m / 0.5)
+        assert dy[5 * k + 4] == pytest.approx((t_e - loss - 2 * 0.42 / 2.3 * f[k]) / rig.equivalent_inertia, rel=1e-10)
     resistance = running_resistance(v, vehicle.resistance)
     assert dy[Y_V] == pytest.approx((2 * f.sum() - resistance - grade_force) / 40000.0, rel=1e-10)
     assert dy[Y_S] == v
 
 
 def test_coast_down_follows_davis_with_the_wheelsets_inertia():
-    """Zero effort on level dry rail: (M + 4 J_eq (i/R)^2) dv/dt = -(A + B v + C v^2), the
-    motors idling and each axle's rotation carried with it."""
+    """Zero effort on level dry rail: (M + 4 J_eq (i/R)^2) dv/dt = -(A + B v + C v^2) - 4 T_b i/R,
+    the motors idling, each axle's rotation carried with it and its bearings' drag T_b."""
     level = {"stretches": [], "gradient": {"km": [0.0], "permille": [0.0]}}
     sc = load_vehicle_scenario("vehicle_autumn", {"driver": {"times": [0.0], "effort": [0.0]}, "duration": 20.0,
                                                   "line": level, "sensors": {"noise": False},
@@ -148,7 +150,9 @@ def test_coast_down_follows_davis_with_the_wheelsets_inertia():
     rec = VehicleSimulator(sc).run()
     veh = sc.vehicle
     m_eff = veh.body.mass + 4 * veh.axle_rig.equivalent_inertia * (2.3 / 0.42) ** 2
-    sol = solve_ivp(lambda t, v: -running_resistance(v, veh.resistance) / m_eff, (0, 20.0), [25.0],
+    drag = 4 * veh.drive.loss_torque * 2.3 / 0.42
+    assert drag == pytest.approx(219.0, abs=0.1)  # the file's 10 N m at each motor shaft
+    sol = solve_ivp(lambda t, v: -(running_resistance(v, veh.resistance) + drag) / m_eff, (0, 20.0), [25.0],
                     t_eval=rec["t"][::2000], rtol=1e-10, atol=1e-10)  # fmt: skip
     got = rec["true_speed"][::2000]
     # the motors held at zero torque are no drag: within 2 mm/s over the 20 s and 1.9 m/s lost
@@ -388,3 +392,166 @@ def test_estimators_on_a_car_that_is_not_their_file(plant):
     assert len(found) == len(films)
     for f, s in zip(found, films, strict=True):
         assert abs(f.start - s.start) < 20.0 and abs(f.end - s.end) < 20.0
+
+
+# --- what trains do: wheels that lock, spin at the drives' limit, sensors silent at standstill --
+
+HARD = ("vehicle_slide_braking", "vehicle_slide_wsp", "vehicle_spin_overspeed", "vehicle_standing_start")
+
+
+@pytest.fixture(scope="module")
+def hard_runs():
+    out = {}
+    for name in HARD:
+        sc = load_vehicle_scenario(name)
+        out[name] = (sc, VehicleSimulator(sc).run())
+    return out
+
+
+def _wheels(rec):
+    return np.array([rec[axle_column(k, "true_omega_motor")] * 0.42 / 2.3 for k in range(1, 5)])
+
+
+def _longest(flag, rate):
+    """The longest run of True [s]."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], flag.astype(int), [0]])))
+    return float(np.max(edges[1::2] - edges[::2], initial=0)) / rate
+
+
+def test_the_plant_locks_every_wheel_without_wsp_and_cycles_them_with_it(hard_runs):
+    """Braking on a leaf film: with WSP off the four wheels stand still for over 10 s while the
+    car slides on above 12 m/s. WSP on a wheel reference releases the axle that falls behind
+    the others: the four slide down together three times as slowly, and lock all the same."""
+    sc, rec = hard_runs["vehicle_slide_braking"]
+    wheels = _wheels(rec)
+    locked = (wheels < 0.1).all(axis=0) & (rec["true_speed"] > 12.0)
+    assert _longest(locked, sc.sample_rate) > 10.0
+    assert np.all(wheels > -0.05)  # the brake never turns a wheel backwards
+    without = rec["t"][np.argmax(locked)]
+    sc, rec = hard_runs["vehicle_slide_wsp"]
+    wheels = _wheels(rec)
+    locked = (wheels < 0.1).all(axis=0) & (rec["true_speed"] > 12.0)
+    with_wsp = rec["t"][np.argmax(locked)]
+    assert locked.any() and with_wsp - 1.0 > 3 * (without - 1.0)  # the brakes apply at 1 s
+    spread = np.ptp(wheels, axis=0)[(rec["t"] > 3.0) & (rec["t"] < with_wsp)]
+    assert spread.max() < 0.2 * 18.0  # none let fall 15 % (and a bit) behind the fastest
+
+
+def test_the_plant_holds_spinning_wheels_at_the_overspeed_within_the_power_limit(hard_runs):
+    sc, rec = hard_runs["vehicle_spin_overspeed"]
+    drive = sc.vehicle.drive
+    wheels = _wheels(rec)
+    at_limit = (np.abs(wheels - drive.overspeed) < drive.overspeed_band).all(axis=0) & (rec["true_speed"] < 20.0)
+    assert _longest(at_limit, sc.sample_rate) > 10.0
+    assert np.median(np.ptp(wheels[:, at_limit], axis=0)) < 0.05  # the four agree: they tell the limit, not the car
+    assert np.all(wheels < drive.overspeed)
+    power = np.array([rec[axle_column(k, "true_t_e")] * rec[axle_column(k, "true_omega_motor")] for k in range(1, 5)])
+    assert power.max() < 1.03 * drive.power_limit
+
+
+def test_a_pulse_sensor_is_silent_from_standstill_until_its_second_pulse(hard_runs):
+    sc, rec = hard_runs["vehicle_standing_start"]
+    w = rec[axle_column(1, "omega_motor")]
+    true_w = rec[axle_column(1, "true_omega_motor")]
+    first = np.argmax(w > 0)
+    step = 2 * np.pi / sc.vehicle.drive.tacho_pulses
+    turned = np.cumsum(true_w) / sc.sample_rate  # the angle the shaft has turned [rad]
+    assert turned[first] == pytest.approx(2 * step, rel=0.05)  # the reading starts at the second pulse
+    assert true_w[first] > 0.5  # ... when the motor already turns
+    moving = true_w > 20.0
+    assert np.max(np.abs(w[moving] / true_w[moving] - 1)) < 0.02  # a period meter: its lag only
+    assert np.all(w[-1000:] == 0.0) and np.all(w >= 0.0)
+
+
+SPEED_CASES = [(name, label) for name in HARD[:3] for label in ("as fitted", "accelerometer only", "none")]
+
+
+@pytest.mark.parametrize("name, label", SPEED_CASES)
+def test_the_speed_holds_through_slides_and_spins_of_every_axle(hard_runs, name, label):
+    """EN 15595's demand on a reference speed: through slides and spins of all axles the car's
+    speed stays within 2 sigma 95 % of the time, all-axles slip is called when and only when it
+    happens, the accelerometer's bias stays within its bound and the radius error within its
+    tolerance (the wheels never calibrate on a slip)."""
+    sc, rec = hard_runs[name]
+    sensors = {"as fitted": {}, "accelerometer only": {"use_gps": False, "use_radar": False},
+               "none": {"use_gps": False, "use_radar": False, "use_accelerometer": False}}[label]  # fmt: skip
+    out = _speed(sc, rec, **sensors)
+    err = out["speed"] - rec["true_speed"]
+    assert np.mean(np.abs(err) <= 2.0 * out["speed_std"]) >= 0.95
+    assert np.sqrt(np.mean(err**2)) < (0.1 if not sensors else 0.2)
+    together = (np.abs(np.array([rec[axle_column(k, "true_creepage")] for k in range(1, 5)])) > 0.02).all(axis=0)
+    flagged = out["all_axles_slip"] > 0
+    assert together.sum() / sc.sample_rate > 10.0
+    assert flagged[together].mean() >= 0.95 and together[flagged].mean() >= 0.95
+    assert np.max(np.abs(out["accelerometer_bias"])) <= sc.vehicle.sensors.accelerometer_bias + 1e-12
+    tol = sc.vehicle.axle.wheel_radius_tolerance
+    assert np.max(np.abs(out["wheel_radius_error"])) <= tol + 1e-12
+    assert abs(out["wheel_radius_error"][-1]) < 0.3 * tol
+
+
+def test_no_sigma_shrinks_while_no_sensor_tells_the_speed(hard_runs):
+    """Every wheel locked, no GPS or radar: only the accelerometer (with its bias bound) tells the
+    speed, so its sigma must not fall through the slide, and must cover the error."""
+    sc, rec = hard_runs["vehicle_slide_braking"]
+    out = _speed(sc, rec, use_gps=False, use_radar=False)
+    locked = np.flatnonzero((_wheels(rec) < 0.1).all(axis=0) & (rec["true_speed"] > 5.0))
+    sd = out["speed_std"][locked]
+    assert np.all(np.diff(sd) >= -1e-9)
+    assert sd[-1] > sd[0] + 0.5 * sc.vehicle.sensors.accelerometer_bias * len(locked) / sc.sample_rate
+    assert np.all(np.abs(out["speed"] - rec["true_speed"])[locked] <= 2.0 * sd)
+
+
+def test_a_standing_start_claims_no_slip_and_pushes_no_state(hard_runs):
+    sc, rec = hard_runs["vehicle_standing_start"]
+    out = _speed(sc, rec)
+    still = rec["true_speed"] < 1e-3
+    assert still[:1000].all() and still[-1000:].all()
+    v_silent = 2.0 * out["speed_std"][still].min()
+    assert np.all(out["speed"][still] >= 0.0) and np.all(out["speed"][still] <= v_silent + 1e-9)
+    assert np.all(out["all_axles_slip"] == 0)
+    assert np.max(np.abs(out["wheel_radius_error"])) < 0.002
+    axles = axle_adhesion(rec, sc.vehicle, out, sc.gradient_positions, sc.gradients)
+    assert not any(a["low_adhesion"].any() for a in axles.values())
+    assert low_adhesion_stretches(axles) == []
+
+
+def test_condition_words_are_the_vehicle_files_for_rail(hard_runs):
+    """Rail under a train: the file's [condition] bands (dry above 0.25), not the rig's (dry
+    above 0.41): a dry rail spun on is called dry or "at least wet", never wet; and a wrong
+    key of that section is named."""
+    from adhesion.detect import word_excludes
+    from adhesion.vehicle import RAIL_CONDITION_BANDS
+
+    sc, rec = hard_runs["vehicle_spin_overspeed"]
+    assert sc.vehicle.condition_bands.dry_above == 0.25 == RAIL_CONDITION_BANDS.dry_above
+    out = _speed(sc, rec)
+    axles = axle_adhesion(rec, sc.vehicle, out, sc.gradient_positions, sc.gradients)
+    words = np.concatenate([a["condition"] for a in axles.values()])
+    truth = np.concatenate([rec[axle_column(k, "true_mu0")][np.searchsorted(rec["t"], a["t"])]
+                            for k, a in axles.items()])  # fmt: skip
+    said = words != "unknown"
+    assert said.mean() > 0.2
+    assert np.mean(word_excludes(words[said], truth[said], sc.vehicle.condition_bands)) < 0.01
+    assert "dry" in set(words[truth > 0.3]) and "wet" not in set(words[truth > 0.3])
+    with pytest.raises(ParameterError, match=r"\[condition\].*dry_abov"):
+        load_vehicle(None, {"condition": {"dry_abov": 0.3}})
+
+
+def test_a_train_log_with_only_speeds_and_torques_replays_alike(hard_runs, tmp_path):
+    """An on-train logger's columns (per axle a speed and the drive's torque; the car's time and
+    sensors) replay as the whole recording does; without a torque the column is named."""
+    from adhesion.recording import Recording, RecordingError, read_recording, write_recording
+    from adhesion.vehicle_adhesion import estimate_vehicle_recording
+
+    sc, rec = hard_runs["vehicle_spin_overspeed"]
+    keep = ["t", "gps_speed", "gps_position", "acceleration", "true_speed"]
+    keep += [axle_column(k, n) for k in range(1, 5) for n in ("omega_motor", "t_e_drive")]
+    log = Recording({c: rec[c] for c in keep}, metadata=rec.metadata)
+    path = write_recording(tmp_path / "log.parquet", log)
+    full, _ = estimate_vehicle_recording(rec)
+    short, report = estimate_vehicle_recording(read_recording(path, required=("t",)))
+    assert np.array_equal(full["speed"], short["speed"])
+    assert np.array_equal(full["axle2_mu_used"], short["axle2_mu_used"])
+    assert report.speed_within_2_sigma > 0.95
+    with pytest.raises(RecordingError, match="axle3_t_e_drive"):
+        estimate_vehicle_recording(Recording({c: rec[c] for c in keep if c != "axle3_t_e_drive"}, rec.metadata))

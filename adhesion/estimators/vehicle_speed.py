@@ -32,32 +32,41 @@ from adhesion.vehicle import N_AXLES, G, Vehicle
 X_S, X_V, X_B, X_C, X_R, X_M, N_X = range(7)
 (K_MASS, K_DAVIS_A, K_DAVIS_B, K_DAVIS_C, K_RW_GEAR, K_J_EQ, K_GEAR_R, K_ACC_STD, K_BIAS_RW, K_FORCE_REL,
  K_FORCE_ABS, K_CREEP_STD, K_W_STD, K_GPS_V, K_GPS_S, K_RADAR, K_RADAR_REL, K_GATE, K_ALL_SLIP_AFTER,
- K_BIAS0, K_CREEP_TAU, K_A_MAX, N_K) = range(23)  # fmt: skip
+ K_BIAS0, K_CREEP_TAU, K_A_MAX, K_V_SILENT, K_LIMIT_SPEED, K_PULSE_RIM, K_R_TOL,
+ N_K) = range(27)  # fmt: skip
 OUT_NAMES = ("speed", "speed_std", "position", "position_std", "accelerometer_bias", "all_axles_slip", "axles_used",
              "propagation", "wheel_radius_error", "wheel_radius_error_std")  # fmt: skip
 N_OUT = len(OUT_NAMES)
 WHEEL_SMOOTHING = 0.01  # s, the time constant of the wheels' speeds whose slope gives their acceleration
 ACCELERATION_MARGIN = 0.3  # m/s^2 beyond the drives' limit (and the grade) before a wheel's is called slip
-RELOCK_AFTER = 1.0  # s of the axles refused while they agree, after which the filter admits it is off
+RELOCK_AFTER = 1.0  # s of the axles refused while they agree, after which the filter admits it may be off ...
 RELOCK_SPREAD = (0.1, 0.002)  # m/s and share of the speed: the wheels agree within this (adhering axles do)
+# ... by no more than its acceleration's error over the refusal: RELOCK_DRIFT of the accelerometer's bias
+# bound (or the force balance's error) per second; four locked or spinning wheels agree too, far beyond it
+RELOCK_DRIFT = 2.0
+RADIUS_TRUST_TIME = 2.0  # s since the last GPS or radar speed within which the wheels' radius may be learnt
 ALL_SLIP_AFTER = 0.05  # s of the axles refused, every wheel on the slip side, before all-axles slip is called
 PROPAGATION = ("accelerometer", "force balance")
 # the filter's memory between samples (run_vehicle_speed's ``state``): how long the axles have been
 # refused with every wheel on the slip side, and refused at all; the last sample's time; each
 # axle's motor speed smoothed once and twice over WHEEL_SMOOTHING
+# axle's motor speed smoothed once and twice over WHEEL_SMOOTHING; the drift the filter may have
+# made while the axles were refused [m/s]; when GPS or radar last told the speed [s]
 M_SLIP_TIME, M_REFUSED_TIME, M_LAST_T, M_SMOOTH, M_SMOOTH2 = 0, 1, 2, 3, 3 + N_AXLES
-N_MEMORY = 3 + 2 * N_AXLES
+M_DRIFT, M_ABSOLUTE_T, M_AXLE_T = 3 + 2 * N_AXLES, 4 + 2 * N_AXLES, 5 + 2 * N_AXLES
+N_MEMORY = 6 + 2 * N_AXLES
 
 
 def new_memory() -> np.ndarray:
     m = np.full(N_MEMORY, np.nan)
-    m[M_SLIP_TIME] = m[M_REFUSED_TIME] = 0.0
+    m[M_SLIP_TIME] = m[M_REFUSED_TIME] = m[M_DRIFT] = 0.0
+    m[M_ABSOLUTE_T] = m[M_AXLE_T] = -np.inf
     return m
 
 
 INITIAL_POSITION_STD = 2.0  # m, of a position given at the start (a balise)
 FORCE_WHITE_SHARE = 0.2  # of force_relative_std that is white (the rest, the mass and torque scale, a state)
-ACC_MODEL_DENSITY = 0.01  # m/s^2/sqrt(Hz): the accelerometer's propagation errors besides its noise
+ACC_MODEL_DENSITY = 0.02  # m/s^2/sqrt(Hz): the accelerometer's propagation errors besides its noise
 
 
 @dataclass(frozen=True)
@@ -102,32 +111,47 @@ def filter_constants(vehicle: Vehicle, settings: VehicleSpeedSettings) -> np.nda
     k[K_CREEP_TAU] = settings.creepage_time
     # no car accelerates (or brakes) faster than all its drives' limits allow: a wheel that does slips
     k[K_A_MAX] = N_AXLES * vehicle.tractive_effort_limit / vehicle.body.mass + ACCELERATION_MARGIN
+    # a pulse sensor reads 0 below its resolution and until its second pulse: from standstill at
+    # the largest acceleration the rim has run two pulses' length by then
+    drive = vehicle.drive
+    k[K_PULSE_RIM] = 2.0 * math.pi / drive.tacho_pulses * k[K_RW_GEAR] if drive.tacho_pulses else 0.0
+    k[K_V_SILENT] = max(drive.tacho_resolution * k[K_RW_GEAR], math.sqrt(4.0 * k[K_A_MAX] * k[K_PULSE_RIM]))
+    # a wheel this near the drives' overspeed is held there by the drive, not the rail: it tells nothing
+    k[K_LIMIT_SPEED] = drive.overspeed - 2.0 * drive.overspeed_band
+    k[K_R_TOL] = vehicle.axle.wheel_radius_tolerance
     return k
 
 
 @njit(cache=True, error_model="numpy")
-def _update(x, P, H, nu, r, gate):
+def _update(x, P, H, nu, r, gate, frozen=-1):
     """Update with a scalar measurement of innovation nu, row H, variance r; refused (False)
-    beyond the gate (NIS), gate 0 never."""
+    beyond the gate (NIS), gate 0 never. State ``frozen`` (>= 0) is considered, not updated: its
+    gain is 0 and P follows the Joseph form of that gain, so its doubt still counts."""
     ph = P @ H
     s = H @ ph + r
     if gate > 0.0 and nu * nu / s > gate:
         return False
     gain = ph / s
+    if frozen >= 0:
+        gain[frozen] = 0.0
+        a = np.eye(N_X) - np.outer(gain, H)
+        P[:, :] = a @ P @ a.T + r * np.outer(gain, gain)
     for i in range(N_X):
         x[i] += gain[i] * nu
-    for i in range(N_X):
-        for j in range(N_X):
-            P[i, j] -= gain[i] * ph[j]
+    if frozen < 0:
+        for i in range(N_X):
+            for j in range(N_X):
+                P[i, j] -= gain[i] * ph[j]
     return True
 
 
 @njit(cache=True, error_model="numpy")
 def _scalar_update(x, P, row, z, r, gate):
-    """Update with z = x[row] + noise (variance r)."""
+    """Update with z = x[row] + noise (variance r); the wheels' radius error considered, not
+    updated (it is learnt from the wheels alone, coasting: _axle_update)."""
     H = np.zeros(N_X)
     H[row] = 1.0
-    return _update(x, P, H, z - x[row], r, gate)
+    return _update(x, P, H, z - x[row], r, gate, X_R)
 
 
 @njit(cache=True, error_model="numpy")
@@ -207,47 +231,100 @@ def _propagate(x, P, dt, acc, f_rail, f_scale, grade, k):
 
 
 @njit(cache=True, error_model="numpy")
-def _axle_update(x, P, wheel, rim_acc, f_rail, grade, dt, state, k):
-    """The axles' measurement: the slowest wheel in traction, the fastest in braking, the
-    middle ones coasting; refused while it runs away or beyond the gate. Returns 1.0 if taken."""
-    idx = np.argsort(wheel)
-    order = wheel[idx]
+def _usable_wheels(wheel, rim_acc, x, P, k, vals, accs):
+    """Sort the wheels: into vals, accs (ascending) those that can tell the car's speed; and
+    count those silent (a pulse sensor below its resolution) and those held at the drives'
+    overspeed while the car is clearly slower. Returns (usable, silent, at the limit)."""
+    v_hi = x[X_V] + 3.0 * math.sqrt(max(P[X_V, X_V], 0.0))
+    n_ok = n_silent = n_limit = 0
+    for a in np.argsort(wheel):
+        if wheel[a] < k[K_V_SILENT] and k[K_PULSE_RIM] > 0.0:
+            n_silent += 1
+        elif wheel[a] > k[K_LIMIT_SPEED] > v_hi:
+            n_limit += 1
+        else:
+            vals[n_ok], accs[n_ok] = wheel[a], rim_acc[a]
+            n_ok += 1
+    return n_ok, n_silent, n_limit
+
+
+@njit(cache=True, error_model="numpy")
+def _standstill(x, P, k):
+    """Every wheel silent and the car may be as slow: its speed lies in [0, K_V_SILENT], no more
+    is known; the estimate kept inside and its sigma wide enough to span that range."""
+    x[X_V] = min(max(x[X_V], 0.0), k[K_V_SILENT])
+    floor = 0.5 * max(x[X_V], k[K_V_SILENT] - x[X_V])
+    if P[X_V, X_V] < floor * floor:
+        P[X_V, X_V] = floor * floor
+
+
+@njit(cache=True, error_model="numpy")
+def _axle_update(x, P, wheel, rim_acc, f_rail, grade, dt, t, use_acc, state, k):
+    """The axles' measurement: the slowest usable wheel in traction, the fastest in braking, the
+    middle coasting; refused while it runs away, beyond the gate, and, when the wheels agree,
+    beyond what the filter can have drifted. Returns 1.0 if taken."""
+    vals = np.empty(N_AXLES)
+    accs = np.empty(N_AXLES)
+    n_ok, n_silent, n_limit = _usable_wheels(wheel, rim_acc, x, P, k, vals, accs)
     sense = 1.0 if f_rail > 0.02 * k[K_MASS] else (-1.0 if f_rail < -0.02 * k[K_MASS] else 0.0)
-    if sense > 0.0:
-        z, z_acc = order[0], rim_acc[idx[0]]
-    elif sense < 0.0:
-        z, z_acc = order[N_AXLES - 1], rim_acc[idx[N_AXLES - 1]]
-    else:
-        z, z_acc = 0.5 * (order[1] + order[2]), 0.5 * (rim_acc[idx[1]] + rim_acc[idx[2]])
-    # the wheel chosen runs up (or down) faster than the car can: every wheel slips
-    runaway = abs(z_acc) > k[K_A_MAX] + G * abs(grade)
-    # z = v (1 + c + r): the creepage's offset c a state (its mean follows the force), the
-    # wheels' radius error r another (constant: calibrated where GPS or radar tell v), the rest
-    # white (the encoders' noise)
     v = x[X_V]
+    if use_acc:
+        a_err = RELOCK_DRIFT * k[K_BIAS0] + ACC_MODEL_DENSITY
+    else:
+        a_err = k[K_FORCE_ABS] + k[K_FORCE_REL] * abs(f_rail) / k[K_MASS]
+    if n_ok == 0:
+        if n_silent == N_AXLES and v - 3.0 * math.sqrt(P[X_V, X_V]) < k[K_V_SILENT]:
+            _standstill(x, P, k)
+            state[M_SLIP_TIME] = state[M_REFUSED_TIME] = state[M_DRIFT] = 0.0
+            return 1.0
+        state[M_REFUSED_TIME] += dt
+        state[M_DRIFT] += a_err * dt
+        state[M_SLIP_TIME] += dt  # every wheel locked (silent at speed) or held at the overspeed
+        return 0.0
+    j = 0 if sense > 0.0 else (n_ok - 1 if sense < 0.0 else (n_ok - 1) // 2)
+    z = vals[j] if sense != 0.0 or n_ok % 2 == 1 else 0.5 * (vals[j] + vals[j + 1])
+    z_acc = accs[j]
+    if k[K_PULSE_RIM] > 0.0:
+        period = k[K_PULSE_RIM] / max(z, k[K_V_SILENT])
+        if t - state[M_AXLE_T] < period and state[M_REFUSED_TIME] == 0.0:
+            return 1.0  # a pulse sensor tells nothing new between its pulses: one update per period
+        z += z_acc * 0.5 * period  # a period meter's reading is the mean over its last period: half of one ago
+    # the wheel chosen runs up (or down) faster than the car can: every wheel slips (a pulse
+    # sensor's first readings from standstill are steps, not accelerations)
+    runaway = abs(z_acc) > k[K_A_MAX] + G * abs(grade) and z > 2.0 * k[K_V_SILENT]
+    # z = v (1 + c + r): the creepage's offset c a state (its mean follows the force), the
+    # wheels' radius error r another (constant: learnt only coasting, while GPS or radar tell v),
+    # the rest white (the encoders' noise, a pulse sensor's lag over its period)
     gain = 1.0 + x[X_C] + x[X_R]
     H = np.zeros(N_X)
     H[X_V] = gain
     H[X_C] = v
     H[X_R] = v
-    sd = k[K_W_STD] + 0.01
+    sd = k[K_W_STD] + 0.01 + (0.5 * k[K_A_MAX] * k[K_PULSE_RIM] / max(z, k[K_V_SILENT]))
     nu = z - gain * v
-    agree = order[N_AXLES - 1] - order[0] < RELOCK_SPREAD[0] + RELOCK_SPREAD[1] * abs(z)
-    accepted = not runaway and _update(x, P, H, nu, sd * sd, k[K_GATE])
-    if not accepted and agree and state[M_REFUSED_TIME] >= RELOCK_AFTER:
-        # refused for long while every wheel agrees: the wheels adhere and the filter is off (a
-        # re-adhesion it did not follow). Its speed's variance grows to cover the innovation
-        P[X_V, X_V] += nu * nu
-        accepted = _update(x, P, H, nu, sd * sd, 0.0)
+    learn = sense == 0.0 and t - state[M_ABSOLUTE_T] <= RADIUS_TRUST_TIME and v > 5.0 * k[K_V_SILENT]
+    frozen = -1 if learn else X_R
+    agree = n_limit == 0 and vals[n_ok - 1] - vals[0] < RELOCK_SPREAD[0] + RELOCK_SPREAD[1] * abs(z)
+    accepted = not runaway and _update(x, P, H, nu, sd * sd, k[K_GATE], frozen)
+    drift2 = state[M_DRIFT] ** 2
+    if not accepted and agree and state[M_REFUSED_TIME] >= RELOCK_AFTER and nu * nu <= k[K_GATE] * (
+            H @ P @ H + sd * sd + drift2):  # fmt: skip
+        # refused for long while every wheel agrees, within what the filter can have drifted:
+        # the wheels adhere and the filter is off (a re-adhesion it did not follow)
+        P[X_V, X_V] += drift2
+        accepted = _update(x, P, H, nu, sd * sd, 0.0, frozen)
     if accepted:
-        state[M_SLIP_TIME] = 0.0
-        state[M_REFUSED_TIME] = 0.0
+        state[M_AXLE_T] = t
+        x[X_R] = min(max(x[X_R], -k[K_R_TOL]), k[K_R_TOL])
+        state[M_SLIP_TIME] = state[M_REFUSED_TIME] = state[M_DRIFT] = 0.0
         return 1.0
     state[M_REFUSED_TIME] += dt
-    # refused: all the wheels off to the slip side of the car's speed?
+    state[M_DRIFT] += a_err * dt
+    # refused: all the wheels off to one side of the car's speed? (with the brakes released by
+    # wheel-slide protection the drives' force says neither traction nor braking)
     margin = 3.0 * math.sqrt(P[X_V, X_V] + (k[K_CREEP_STD] ** 2 + P[X_R, X_R]) * v * v + sd * sd)
-    slip_side = sense != 0.0 and (runaway or sense * (order[0 if sense > 0 else N_AXLES - 1] - x[X_V]) > margin)
-    state[M_SLIP_TIME] = state[M_SLIP_TIME] + dt if slip_side else 0.0
+    slip_side = runaway or vals[0] - v > margin or v - vals[n_ok - 1] > margin
+    state[M_SLIP_TIME] = state[M_SLIP_TIME] + dt if slip_side or n_limit > 0 else 0.0
     return 0.0
 
 
@@ -270,12 +347,18 @@ def run_vehicle_speed(t, w_m, torque, gps_v, gps_s, radar, acc, g_pos, g_val, x,
             _propagate(x, P, dt, acc[n], f_rail, f_scale, grade, k)
         if np.isfinite(gps_v[n]):
             _scalar_update(x, P, X_V, gps_v[n], k[K_GPS_V] ** 2, 0.0)
+            state[M_ABSOLUTE_T] = t[n]
         if np.isfinite(gps_s[n]):
             _scalar_update(x, P, X_S, gps_s[n], k[K_GPS_S] ** 2, 0.0)
         if np.isfinite(radar[n]):
             sd = k[K_RADAR] + k[K_RADAR_REL] * abs(x[X_V])
             _scalar_update(x, P, X_V, radar[n], sd * sd, 0.0)
-        used = _axle_update(x, P, wheel, rim_acc, f_rail, grade, dt, state, k) if np.all(np.isfinite(wheel)) else 0.0
+            state[M_ABSOLUTE_T] = t[n]
+        used = 0.0
+        if np.all(np.isfinite(wheel)):
+            used = _axle_update(x, P, wheel, rim_acc, f_rail, grade, dt, t[n], np.isfinite(acc[n]), state, k)
+        # the accelerometer's bias lies within the bound its maker states, whatever pulled it
+        x[X_B] = min(max(x[X_B], -k[K_BIAS0]), k[K_BIAS0])
         row = out[n]
         row[0] = x[X_V]
         row[1] = math.sqrt(max(P[X_V, X_V], 0.0))

@@ -239,8 +239,11 @@ def cmd_replay(args) -> int:
     from adhesion.recording import read_recording, write_recording
 
     rec = read_recording(args.recording, required=("t",))
-    if rec.metadata.get("kind") == "vehicle" or "axle1_i_alpha" in rec:
+    if rec.metadata.get("kind") == "vehicle" or "axle1_omega_motor" in rec:
         return _replay_vehicle(args, rec)
+    if args.vehicle or args.set:
+        raise SystemExit("adhesion replay: --vehicle and --set are for a vehicle recording; a roller recording "
+                         "takes --rig, --motor and --config")  # fmt: skip
     rec = read_recording(args.recording)
     rig = load_rig(args.rig, motor=args.motor)
     if "gaps" in rec.metadata:
@@ -322,9 +325,13 @@ def _compare_vehicle_control(args) -> int:
 def _replay_vehicle(args, rec) -> int:
     """A vehicle recording: the car's speed, each axle's adhesion, the line's low-adhesion stretches."""
     from adhesion.recording import write_recording
+    from adhesion.vehicle import load_vehicle
     from adhesion.vehicle_adhesion import estimate_vehicle_recording
 
-    est, report = estimate_vehicle_recording(rec)
+    # the vehicle file: as given, else the one the recording names (shipped), with --set's changes
+    vehicle = load_vehicle(args.vehicle or rec.metadata.get("vehicle_file"),
+                           assignments_to_table(args.set) if args.set else None)  # fmt: skip
+    est, report = estimate_vehicle_recording(rec, vehicle)
     print("\n".join(report.lines()))
     if args.out:
         path = write_recording(args.out, est)
@@ -510,6 +517,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=float, help="write estimates at about this rate [Hz]")
     p.add_argument("--plot", metavar="FILE.png")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--vehicle", metavar="VEHICLE.toml",
+                   help="a vehicle recording's vehicle file (default: the one its metadata names)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="a vehicle recording: override a vehicle file key, e.g. body.mass=46000")
     p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("identify", help="fit Polach's curve to estimated creepage-creep force points")

@@ -19,7 +19,14 @@ import zenoh
 
 from adhesion.detect import CERTAINTY_OF_WORD
 from adhesion.vehicle import N_AXLES, load_vehicle
-from adhesion.vehicle_adhesion import axle_states, drive_torque_column, lagged_loads, rail_forces
+from adhesion.vehicle_adhesion import (
+    CAR_INPUTS,
+    axle_states,
+    drive_torque_column,
+    lagged_loads,
+    missing_vehicle_columns,
+    rail_forces,
+)
 from adhesion.vehicle_control import AxleLimiter, OnlineVehicleSpeed
 from adhesion.vehicle_sim import axle_column, load_vehicle_scenario
 from services import bus
@@ -41,8 +48,7 @@ def warm_up_vehicle() -> None:
     n = 40
     cols = {"t": np.arange(n) / model.sampling.rate, "acceleration": np.zeros(n), "radar_speed": np.full(n, 10.0)}
     for k in range(1, N_AXLES + 1):
-        for name in ("i_alpha", "t_e_drive"):
-            cols[axle_column(k, name)] = np.zeros(n)
+        cols[axle_column(k, "t_e_drive")] = np.zeros(n)
         cols[axle_column(k, "omega_motor")] = np.full(n, 10.0 / (model.axle.wheel_radius / model.axle.gear_ratio))
     speed = OnlineVehicleSpeed(model)
     speed.process({k: v[: n // 2] for k, v in cols.items()})
@@ -122,10 +128,9 @@ class VehicleWorker:
             # the same run goes on: the car has run on over the batches shed, at about its last
             # speed; from the route's start it would place what it finds next kilometres behind
             self._reset(self._carried_position(float(cols["t"][0])))
-        missing = [c for k in range(1, N_AXLES + 1) for c in (axle_column(k, "omega_motor"), axle_column(k, "i_alpha"))
-                   if c not in cols]  # fmt: skip
+        missing = missing_vehicle_columns(cols)  # currents and voltages are optional, as on a train's logger
         if missing:
-            raise bus.CodecError(f"a vehicle batch without {missing[0]!r}")
+            raise bus.CodecError(f"a vehicle batch without {missing!r}")
         self.stats.batches += 1
         self.stats.samples += batch.rows
         self.last_batch_at = time.monotonic()
@@ -139,12 +144,12 @@ class VehicleWorker:
         tq = np.array([[np.nanmean(cols[drive_torque_column(cols, k)])] for k in range(1, N_AXLES + 1)])
         wdot = np.zeros_like(w) if self.prev is None else (w - self.prev[1]) / max(t_mean - self.prev[0], 1e-6)
         self.prev = (t_mean, w)
-        car = {name: np.array([float(np.mean(self.speed.columns[name]))]) for name in
-               ("speed", "speed_std", "position", "position_std")}  # fmt: skip
+        car = {name: np.array([float(np.mean(self.speed.columns[name]))]) for name in CAR_INPUTS
+               if name in self.speed.columns}  # fmt: skip
         g_pos, g_val, _ = self._route
         loads, self.loads = lagged_loads(rail_forces(self.model, tq, wdot), car["position"], self.model, g_pos, g_val,
                                          float(t[-1] - t[0]) + 1.0 / self.model.sampling.rate, self.loads)  # fmt: skip
-        axles = axle_states(self.model, w, tq, wdot, loads, car, conditions=self.config.conditions)
+        axles = axle_states(self.model, w, tq, wdot, loads, car, conditions=self.model.condition_bands)
         now_t = float(t[-1])
         self._publish(now_t, last, car, axles, tq[:, 0])
         if self.config.control:
@@ -202,7 +207,7 @@ class VehicleWorker:
         mu_hi = abs(a["mu_used"][0]) + 2 * a["mu_used_std"][0]
         limited = (self.config.control and bool(self.limiter.slip_cut[i])
                    and self.limiter.limits[i] < 0.9 * self.demand)  # fmt: skip
-        low = bool(a["low_adhesion"][0]) or (limited and mu_hi < self.config.conditions.wet_above)
+        low = bool(a["low_adhesion"][0]) or (limited and mu_hi < self.model.condition_bands.wet_above)
         if low:
             self.low_since_t[i] = t
             self.low_at[i] = float(a["position"][0])
@@ -213,7 +218,7 @@ class VehicleWorker:
                 lo, hi = max(abs(a["mu_used"][0]) - 2 * a["mu_used_std"][0], 0.0), mu_hi
             self._put_alarm(k, t, "onset", float(a["position"][0]), lo, hi)
             return
-        carries = a["mu_used"][0] - 2 * a["mu_used_std"][0] > self.config.conditions.wet_above
+        carries = a["mu_used"][0] - 2 * a["mu_used_std"][0] > self.model.condition_bands.wet_above
         if self.low[i] and not low and (t - self.low_since_t[i] >= CLEAR_AFTER or carries):
             self.low[i] = False
             self._put_alarm(k, t, "clearance", self.low_at[i], a["mu0_low"][0], a["mu0_high"][0],
