@@ -5,6 +5,7 @@ import threading
 import time
 import urllib.error
 import urllib.request
+from pathlib import Path
 
 import pytest
 import uvicorn
@@ -333,3 +334,73 @@ def test_a_failing_store_keeps_what_it_can_and_counts_what_it_drops(tmp_path, mo
     finally:
         hub.close()
         store.close()
+
+
+def _chattr(flag: str, path) -> bool:
+    import subprocess
+
+    return subprocess.run(["chattr", flag, str(path)], capture_output=True).returncode == 0
+
+
+def test_the_store_recovers_from_a_file_made_read_only_and_loses_nothing(tmp_path):
+    """The file made immutable under a running API, the API restarted while it is: the store is
+    never opened onto a read-only handle, what arrives waits in the spool beside it (through
+    another restart), and once the file is writable again every row and event is stored."""
+    from services.api.hub import Hub
+    from services.store import Store
+    from services.store.spool import spool_path_for
+
+    db = tmp_path / "s.sqlite"
+    spool = spool_path_for(str(db))
+    store = Store(db)
+    hub = Hub(store, flush_period=3600, spool=spool)
+    for k in range(5):
+        hub.ingest("estimate", estimate(k * 0.01))
+    assert hub.flush() and store.count() == 5
+    hub.close()
+    store.close()
+    if not _chattr("+i", db):
+        pytest.skip("chattr +i is not allowed here (needs CAP_LINUX_IMMUTABLE)")
+    try:
+        store = Store(db)  # `up` restarts the API onto the immutable file
+        assert store.open_error is not None and "readonly" in store.open_error
+        hub = Hub(store, flush_period=3600, spool=spool)
+        assert hub.problems(time.time(), bus=False)[0].startswith("the store is not open read-write")
+        for k in range(5, 10):
+            hub.ingest("estimate", estimate(k * 0.01))
+        hub.ingest("event", {"v": 1, "kind": "event", "vehicle": "t1", "axle": "axle1", "seq": 0, "t": 0.09,
+                             "event": "source_restart", "detail": "while read-only"})  # fmt: skip
+        assert not hub.flush() and hub.pending == 5
+        hub.close()  # and again, the spool on disk
+        store.close()
+        store = Store(db)
+        hub = Hub(store, flush_period=3600, spool=spool)
+        assert hub.pending == 5 and Path(spool).exists()
+    finally:
+        _chattr("-i", db)
+    assert hub.flush() and hub.reopened == 1 and not Path(spool).exists()
+    assert store.count() == 10 and [e["detail"] for e in store.events(10)] == ["while read-only"]
+    assert hub.problems(time.time(), bus=False) == []
+    hub.close()
+    store.close()
+
+
+def test_a_store_whose_file_is_deleted_opens_a_new_one(tmp_path):
+    from services.api.hub import Hub
+    from services.store import Store
+
+    db = tmp_path / "d.sqlite"
+    store = Store(db)
+    hub = Hub(store, flush_period=3600)
+    hub.ingest("estimate", estimate(0.0))
+    assert hub.flush()
+    for p in tmp_path.glob("d.sqlite*"):
+        p.unlink()
+    assert store.replaced()
+    hub.ingest("estimate", estimate(0.01))
+    assert hub.flush() and hub.reopened == 1
+    hub.close()
+    store.close()
+    fresh = Store(db)  # the rows after the deletion are where anyone reads
+    assert fresh.count() == 1
+    fresh.close()

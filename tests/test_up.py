@@ -141,3 +141,49 @@ def test_up_passes_the_estimators_work_on_and_checks_it_before_starting(capsys):
     with pytest.raises(SystemExit):
         main(["--step-down-lag", "soon", "--duration", "1"])
     assert "--step-down-lag" in capsys.readouterr().err
+
+
+def test_up_restarts_an_api_that_stops_answering(tmp_path):
+    """The API frozen (SIGSTOP: alive, silent) is found by up's probe of /health, killed and
+    started again; the event says why."""
+    zport, aport = free_port(), free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "services", "up", "--scenario", "ch5_base", "--zenoh-port", str(zport), "--api-port",
+         str(aport), "--db", str(tmp_path / "s.sqlite"), "--rrd", str(tmp_path / "s.rrd"), "--hang-after", "3"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+
+    def health(timeout=2.0) -> bool:
+        try:
+            urllib.request.urlopen(f"http://127.0.0.1:{aport}/health", timeout=timeout).close()
+        except urllib.error.HTTPError:
+            return True  # degraded, but answering
+        except OSError:
+            return False
+        return True
+
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline:  # the stack serves an estimate: up supervises (and probes) it
+            try:
+                urllib.request.urlopen(f"http://127.0.0.1:{aport}/axles/axle1/friction", timeout=2).close()
+                break
+            except OSError:
+                time.sleep(0.2)
+        api = [pid for pid in children_of(proc.pid) if " api " in open(f"/proc/{pid}/cmdline").read().replace(
+            "\0", " ")]  # fmt: skip
+        assert len(api) == 1
+        os.kill(api[0], signal.SIGSTOP)
+        # found hung 3 s after up's probe last heard it (or, had the probe not heard it yet, 120 s
+        # after its start): a bounded wait for the outcome, not a sleep
+        deadline = time.monotonic() + 200
+        while (os.path.exists(f"/proc/{api[0]}") or not health()) and time.monotonic() < deadline:
+            time.sleep(0.5)
+        assert not os.path.exists(f"/proc/{api[0]}") and health()
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=15)
+        assert "api stopped answering" in out and "api exited with -9" in out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import sqlite3
 from contextlib import asynccontextmanager
 from html import escape
 
@@ -21,6 +22,7 @@ from services.api.routes.overview import STATIC
 from services.api.security import SecurityMiddleware
 from services.api.settings import TOKEN_ENV, ApiSettings
 from services.store import open_store
+from services.store.spool import spool_path_for
 
 DESCRIPTION = """
 The friction of every axle, as estimated from its traction motor's signals.
@@ -55,7 +57,7 @@ BUS_QUEUE = 65536  # messages of a kind queued for the hub's reader (20 s of 32 
 async def lifespan(app: FastAPI):
     settings: ApiSettings = app.state.settings
     store = open_store(settings.db)
-    hub = app.state.hub = Hub(store, settings.flush_period, settings.stream_queue)
+    hub = app.state.hub = Hub(store, settings.flush_period, settings.stream_queue, spool_path_for(settings.db))
     app.state.session, app.state.subs = None, []
     if settings.connect or settings.zenoh_config:
         import zenoh
@@ -105,6 +107,13 @@ async def not_found_page(request, exc: StarletteHTTPException):
     return JSONResponse({"detail": exc.detail}, status_code=exc.status_code, headers=exc.headers)
 
 
+async def store_unavailable(request, exc: Exception):
+    """A read of the store while it cannot be read (locked, gone, reopening): 503, said in words;
+    what it was asked to write waits in the spool."""
+    return JSONResponse({"detail": f"the store is not available now: {type(exc).__name__}: {exc}"}, status_code=503,
+                        headers={"Retry-After": "5"})  # fmt: skip
+
+
 def create_app(settings: ApiSettings | None = None, rig=None) -> FastAPI:
     """The API over a store and (if configured) the bus; ``rig`` for the curve fit and reports."""
     app = FastAPI(
@@ -119,6 +128,7 @@ def create_app(settings: ApiSettings | None = None, rig=None) -> FastAPI:
     app.state.rig = rig
     app.state.token = settings.token if settings.token is not None else os.environ.get(TOKEN_ENV) or None
     app.add_exception_handler(StarletteHTTPException, not_found_page)
+    app.add_exception_handler(sqlite3.Error, store_unavailable)
     app.add_middleware(SecurityMiddleware, allowed_hosts=tuple(settings.allowed_hosts),
                        max_streams=settings.max_streams, streams=lambda: len(app.state.hub.listeners),
                        allowed_origins=tuple(settings.allowed_origins))  # fmt: skip

@@ -15,6 +15,7 @@ from services import bus
 from services.bus.auth import TagError, payload_of
 from services.refusals import Refusals
 from services.store import Store
+from services.store.spool import Spool
 
 log = logging.getLogger("adhesion.api")
 
@@ -59,8 +60,12 @@ class Listener:
 class Hub:
     """Latest state per axle, recent curve points, the store writer and the live subscribers."""
 
-    def __init__(self, store: Store, flush_period: float = 0.1, stream_queue: int = STREAM_QUEUE):
+    def __init__(self, store: Store, flush_period: float = 0.1, stream_queue: int = STREAM_QUEUE,
+                 spool: str | None = None):  # fmt: skip
         self.store = store
+        # what the store could not take: on disk (``spool``) until it can, else held in memory
+        self.spool = Spool(spool)
+        self._held: list[tuple[str, object, float]] = []
         self.stream_queue = stream_queue
         self.latest: dict[tuple[str, str], dict] = {}
         self.received_at: dict[tuple[str, str], float] = {}
@@ -73,6 +78,7 @@ class Hub:
         self.refusals = Refusals(log, "bus message")
         self.store_errors = 0
         self.dropped = 0  # estimates given up after MAX_PENDING waited for a failing store
+        self.reopened = 0  # times the store was opened again (made read-only, replaced or deleted under it)
         self.started = time.time()
         self.last_received = -math.inf  # Unix time of the last message taken in
         self.last_stored = time.time()
@@ -199,28 +205,70 @@ class Hub:
             self._reader.join(timeout=5)
 
     def flush(self) -> bool:
-        """Write the pending estimates; on a store error keep them (up to MAX_PENDING, the oldest
-        dropped and counted past it), count the error and say False. Never raises."""
+        """Write what waits, oldest first: the spool, the alarms and events held, then the pending
+        estimates. On a store error what was not written waits on (in the spool, else in memory:
+        MAX_PENDING estimates, the oldest dropped and counted past it), the store is opened again
+        where that may help, the error counted, and False said. Never raises."""
         with self._lock:
             rows, self._pending = self._pending, []
-        if not rows:
+            held, self._held = self._held, []
+        spooled = self.spool.take()
+        if self.spool and self.spool.error is not None:
+            self._keep(held + ([("estimates", rows, time.time())] if rows else []), spool=False)
+            return False  # the spool cannot be read now: it stays as it is, and so does the rest
+        items = spooled + held + ([("estimates", rows, time.time())] if rows else [])
+        if not items:
             return True
+        done = 0
+        if getattr(self.store, "open_error", None) is not None:
+            self._reopen("it could not be opened read-write before")
         try:
-            self.store.add_estimates(rows, time.time())
-        except Exception as exc:  # locked, read-only, full disk, a bad row: the writer lives on
-            with self._lock:
-                kept = rows + self._pending
-                self.dropped += max(0, len(kept) - MAX_PENDING)  # the oldest go first
-                self._pending = kept[-MAX_PENDING:]
-                self.store_errors += 1
-                self.last_store_error = time.time()
-            self.refusals("store", f"{type(exc).__name__}: {exc}; {len(rows)} estimates kept to retry")
+            if self.store.replaced():
+                self._reopen("its file was replaced or deleted")
+            for kind, body, received in items:
+                self._write(kind, body, received)
+                done += 1
+        except Exception as exc:  # locked, read-only, full disk, gone: the writer lives on
+            self._keep(items[done:])
+            self.refusals("store", f"{type(exc).__name__}: {exc}; {self.pending} estimates kept to retry")
+            if "locked" not in str(exc):
+                self._reopen(f"{type(exc).__name__}: {exc}")
             return False
+        if self.spool:
+            self.spool.clear()
         self.last_stored = time.time()
-        with self._lock:
-            if self._stored is not None:
-                self._stored += len(rows)
         return True
+
+    def _write(self, kind: str, body, received: float) -> None:
+        if kind == "estimates":
+            self.store.add_estimates(body, received)
+            with self._lock:
+                if self._stored is not None:
+                    self._stored += len(body)
+        else:
+            (self.store.add_alarm if kind == "alarm" else self.store.add_event)(body, received)
+
+    def _keep(self, items: list, spool: bool = True) -> None:
+        """The items not written wait: the spool rewritten to them, else held in memory."""
+        with self._lock:
+            self.store_errors += 1
+            self.last_store_error = time.time()
+        if spool and self.spool.path is not None and self.spool.replace(items):
+            return
+        held = [it for it in items if it[0] != "estimates"]
+        rows = [r for it in items if it[0] == "estimates" for r in it[1]]
+        with self._lock:
+            rows += self._pending
+            self.dropped += max(0, len(rows) - MAX_PENDING)  # the oldest go first
+            self._pending = rows[-MAX_PENDING:]
+            self._held = held[-MAX_PENDING:] + self._held
+        if spool and self.spool.path is not None:
+            self.spool.clear()  # what it held is in memory now
+
+    def _reopen(self, why: str) -> None:
+        if self.store.reopen():
+            self.reopened += 1
+            log.warning("the store was opened again (%s)", why)
 
     def stored_count(self) -> int | None:
         """Estimates in the store as last counted plus those written since (None: not counted yet)."""
@@ -242,30 +290,44 @@ class Hub:
 
     @property
     def pending(self) -> int:
-        """Estimates received and not yet stored."""
+        """Estimates received and not yet stored (in memory, and, roughly, in the spool)."""
         with self._lock:
-            return len(self._pending)
+            waiting = len(self._pending)
+        return waiting + self.spool.rows
 
     def _write_loop(self, period: float) -> None:
         wait = period
         self._recount()
         while not self._stop.wait(wait):
+            if getattr(self.store, "open_error", None) is not None:
+                self._reopen("it could not be opened read-write before")
             # back off while the store fails (a lock held elsewhere, a read-only file), up to 5 s
             wait = period if self.flush() else min(5.0, 2 * wait)
             self._recount()
 
     def _store_event(self, kind: str, msg: dict, now: float) -> None:
+        """Store an alarm or event now (the map reads it back), or, behind others waiting or on a
+        store error, hold it for the writer, which retries it as it does estimates."""
+        with self._lock:
+            behind = bool(self._held) or bool(self.spool)
+            if behind:
+                self._held.append((kind, msg, now))
+        if behind:
+            return
         try:
             (self.store.add_alarm if kind == "alarm" else self.store.add_event)(msg, now)
         except Exception as exc:
             with self._lock:
                 self.store_errors += 1
                 self.last_store_error = now
-            self.refusals("store", f"{kind} not stored: {type(exc).__name__}: {exc}")
+                self._held.append((kind, msg, now))
+            self.refusals("store", f"{kind} held to retry: {type(exc).__name__}: {exc}")
 
     def problems(self, now: float, bus: bool) -> list[str]:
         """What is wrong, for /health: the store failing, estimates waiting, the bus silent."""
         out = []
+        if getattr(self.store, "open_error", None) is not None:
+            out.append(f"the store is not open read-write: {self.store.open_error}")
         if self.last_store_error > self.last_stored:
             out.append(f"the store fails ({self.store_errors} errors); {self.pending} estimates wait")
         if self.last_restart is not None and now - self.last_restart[0] < RESTART_RECENT:

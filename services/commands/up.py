@@ -16,6 +16,7 @@ process behind), or, with ``--fail-fast``, at the first exit.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import shutil
 import signal
@@ -24,6 +25,8 @@ import sys
 import tempfile
 import threading
 import time
+import urllib.error
+import urllib.request
 
 from services.bus.auth import BusKey, write_key_file
 from services.bus.events import EventPublisher
@@ -43,6 +46,13 @@ READY_TIMEOUT = 300.0  # s for the estimator to load its kernels (a cold numba c
 MAX_FAILURES = 5  # exits of one service within FAILURE_WINDOW that stop the stack
 FAILURE_WINDOW = 60.0  # s
 BACKOFF_MAX = 16.0  # s
+# a service with a health URL (the API) is asked every PROBE_EVERY s; one that answered and then
+# answered nothing (not even a 503) for --hang-after s, or never answered in HANG_GRACE s, is hung:
+# killed and restarted (a slow answer under load is an answer: PROBE_TIMEOUT is generous)
+PROBE_EVERY = 2.0
+PROBE_TIMEOUT = 5.0
+HANG_GRACE = 120.0
+HANG_AFTER = 30.0
 
 
 def web_url(args) -> str:
@@ -90,14 +100,41 @@ def stop_all(procs: list[subprocess.Popen], grace: float = STOP_GRACE) -> None:
 class Service:
     """One child process of the stack, started again after a back-off when it exits."""
 
-    def __init__(self, name: str, args: list[str]):
+    def __init__(self, name: str, args: list[str], health_url: str | None = None, hang_after: float = HANG_AFTER):
         self.name, self.args = name, args
         self.proc: subprocess.Popen | None = None
         self.failures: list[float] = []  # monotonic times of its exits
         self.restart_at = 0.0
+        self.health_url = health_url if hang_after > 0 else None
+        self.hang_after = hang_after
+        self.started_at = self.answered_at = -math.inf  # monotonic: started, and last answered its probe
 
     def start(self) -> None:
         self.proc = _spawn(self.args)
+        self.started_at, self.answered_at = time.monotonic(), -math.inf
+
+    def probe(self) -> None:
+        """Ask its health URL once; any HTTP answer (a 503 too: degraded, but answering) counts."""
+        if self.health_url is None or self.proc is None:
+            return
+        try:
+            with urllib.request.urlopen(self.health_url, timeout=PROBE_TIMEOUT):
+                pass
+        except urllib.error.HTTPError:
+            pass  # it answered
+        except (OSError, ValueError):
+            return
+        self.answered_at = time.monotonic()
+
+    def hung(self) -> bool:
+        """Running and silent on its health URL: for hang_after s since it last answered, or for
+        HANG_GRACE s since its start if it never has."""
+        if self.health_url is None or self.proc is None or self.proc.poll() is not None:
+            return False
+        now = time.monotonic()
+        if self.answered_at > self.started_at:
+            return now - self.answered_at > self.hang_after
+        return now - self.started_at > HANG_GRACE
 
     def exited(self) -> int | None:
         """Its exit code if it has just been found exited (and not yet restarted), else None."""
@@ -139,6 +176,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--rrd", default=f"out/session-{time.strftime('%Y%m%d-%H%M%S')}.rrd", help="Rerun recording")
     ap.add_argument("--rotate-minutes", type=float, default=10.0, help="a new part of the .rrd every so often")
     ap.add_argument("--fail-fast", action="store_true", help="stop the stack when any service exits")
+    ap.add_argument("--hang-after", type=float, default=HANG_AFTER, metavar="SECONDS",
+                    help="restart the API once it has answered nothing on /health for this long (0: never)")
     ap.add_argument("--vehicle-scenario", metavar="NAME",
                     help="run vehicles on a line instead of the rig: a vehicle programme (vehicle_autumn ...; "
                          "docs/VEHICLE.md), its cars named train1, train2 ...")  # fmt: skip
@@ -225,7 +264,8 @@ def _services(args, endpoint: str, key_file: str, ready_files: list[str]) -> tup
     first = [
         *estimators,
         Service("api", ["api", *common, *signed, "--log-level", "warning", "--port", str(args.api_port),
-                        "--db", args.db] + (["--rerun-url", web_url(args)] if args.web else [])),
+                        "--db", args.db] + (["--rerun-url", web_url(args)] if args.web else []),
+                health_url=f"http://{LOOPBACK}:{args.api_port}/health", hang_after=args.hang_after),
         Service("dashboard", ["dashboard", *common, *signed, "--rrd", args.rrd,
                               "--rotate-minutes", str(args.rotate_minutes)]
                 + (["--web", "--web-port", str(args.rerun_web_port), "--grpc-port", str(args.rerun_grpc_port)]
@@ -290,10 +330,24 @@ def _wait_ready(paths: list[str], estimators: list[Service], stop: threading.Eve
     return False
 
 
-def _supervise(services: list[Service], stop: threading.Event, args, announce) -> str:
-    """Restart what exits, until a stop, the duration, or a service failing too often."""
-    started = time.monotonic()
+def _probe_loop(services: list[Service], stop: threading.Event) -> None:
+    """Ask every service with a health URL, each on this thread (a hung one costs its timeout)."""
     while not stop.is_set():
+        for svc in services:
+            svc.probe()
+        stop.wait(PROBE_EVERY)
+
+
+def _supervise(services: list[Service], stop: threading.Event, args, announce) -> str:
+    """Restart what exits or hangs, until a stop, the duration, or a service failing too often."""
+    started = time.monotonic()
+    threading.Thread(target=_probe_loop, args=([s for s in services if s.health_url], stop), daemon=True).start()
+    while not stop.is_set():
+        for svc in services:
+            if svc.hung():
+                announce("service_restart", f"{svc.name} stopped answering {svc.health_url}: killing it")
+                svc.proc.kill()
+                svc.proc.wait(timeout=5)
         if args.duration is not None and time.monotonic() - started > args.duration:
             return "duration reached"
         for svc in services:

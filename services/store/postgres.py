@@ -85,6 +85,13 @@ class PostgresStore(Store):
         self._lock = threading.Lock()
         self._load_open_sessions()
 
+    def replaced(self) -> bool:
+        return False
+
+    def reopen(self) -> bool:
+        """A server's connection comes back by itself or not at all here: nothing to reopen."""
+        return not self._db.closed
+
     def _x(self, sql: str, params: tuple = ()):
         return self._db.execute(sql.replace("?", "%s"), params)
 

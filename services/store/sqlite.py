@@ -63,25 +63,80 @@ ALARM_FIELDS = ("id", "vehicle", "axle", "t", "event", "condition", "received", 
                 "certainty", "position", "mu_low", "mu_high")  # fmt: skip
 
 
+class StoreUnavailable(sqlite3.OperationalError):
+    """The database cannot be opened read-write now (read-only, vanished, its disk gone); the
+    caller keeps what it wanted written, and the store tries again at the next call to reopen."""
+
+
 class Store:
     def __init__(self, path: str | Path, session_gap: float = SESSION_GAP):
         self.path = str(path)
         self.session_gap = session_gap
+        self._lock = threading.Lock()
+        self._db: sqlite3.Connection | None = None
+        self._open: dict = {}
+        self._inode: tuple[int, int] | None = None
+        self.open_error: str | None = None  # why the database is not open read-write now
+        try:
+            self._connect()
+        except sqlite3.Error as exc:  # the API starts all the same; its writer keeps the rows and retries
+            self.open_error = f"{type(exc).__name__}: {exc}"
+
+    def _connect(self) -> None:
+        """Open the file read-write (never silently read-only), with its schema and migrations."""
         if self.path != ":memory:":
             Path(self.path).parent.mkdir(parents=True, exist_ok=True)
         # another process holding the file waits this long before an error (then the writer retries)
-        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None, timeout=BUSY_TIMEOUT)
-        self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.execute("PRAGMA synchronous=FULL")
-        self._db.executescript(_SCHEMA)
-        for table, cols in _ADDED_COLUMNS.items():
-            have = {r[1] for r in self._db.execute(f"PRAGMA table_info({table})")}
-            for name, typ in cols:
-                if name not in have:
-                    self._db.execute(f"ALTER TABLE {table} ADD COLUMN {name} {typ}")
-        self._db.execute("CREATE INDEX IF NOT EXISTS estimates_session ON estimates (session, axle, t)")
-        self._lock = threading.Lock()
+        db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None, timeout=BUSY_TIMEOUT)
+        try:
+            db.execute("PRAGMA journal_mode=WAL")
+            db.execute("PRAGMA synchronous=FULL")
+            db.executescript(_SCHEMA)
+            for table, cols in _ADDED_COLUMNS.items():
+                have = {r[1] for r in db.execute(f"PRAGMA table_info({table})")}
+                for name, typ in cols:
+                    if name not in have:
+                        db.execute(f"ALTER TABLE {table} ADD COLUMN {name} {typ}")
+            db.execute("CREATE INDEX IF NOT EXISTS estimates_session ON estimates (session, axle, t)")
+            # SQLite opens a write-protected file read-only without a word: a write to the header says
+            version = db.execute("PRAGMA user_version").fetchone()[0]
+            db.execute(f"PRAGMA user_version = {int(version)}")
+        except BaseException:
+            db.close()
+            raise
+        self._db = db
+        self._inode = self._file_identity()
         self._load_open_sessions()
+
+    def _file_identity(self) -> tuple[int, int] | None:
+        try:
+            st = Path(self.path).stat()
+        except OSError:
+            return None
+        return st.st_dev, st.st_ino
+
+    def replaced(self) -> bool:
+        """True if the file under the open connection was deleted or replaced (its writes would go
+        nowhere anyone reads)."""
+        return self.path != ":memory:" and self._db is not None and self._file_identity() != self._inode
+
+    def reopen(self) -> bool:
+        """Close and open again, read-write: after the file was made read-only, replaced or deleted
+        under the store. True if it is open read-write now."""
+        with self._lock:
+            old, self._db = self._db, None
+            if old is not None:
+                try:
+                    old.close()
+                except sqlite3.Error:
+                    pass
+            try:
+                self._connect()
+            except sqlite3.Error as exc:
+                self.open_error = f"{type(exc).__name__}: {exc}"
+                return False
+            self.open_error = None
+            return True
 
     def _load_open_sessions(self) -> None:
         # the open session of each vehicle: (id, last received)
@@ -105,9 +160,13 @@ class Store:
     # --- what differs between the SQL dialects (services.store.postgres overrides these) ---------
 
     def _x(self, sql: str, params: tuple = ()):
+        if self._db is None:
+            raise StoreUnavailable(f"{self.path}: not open read-write ({self.open_error})")
         return self._db.execute(sql, params)
 
     def _many(self, sql: str, rows: list[tuple]) -> None:
+        if self._db is None:
+            raise StoreUnavailable(f"{self.path}: not open read-write ({self.open_error})")
         self._db.executemany(sql, rows)
 
     def _insert_session(self, vehicle: str, received: float) -> int:
@@ -120,7 +179,8 @@ class Store:
 
     def close(self) -> None:
         with self._lock:
-            self._db.close()
+            if self._db is not None:
+                self._db.close()
 
     def add_estimates(self, rows: list[dict], received: float) -> None:
         if not rows:
