@@ -14,7 +14,8 @@ estimator keep the rig file, so that an estimate can be judged off its own model
     current_offset = 0.05               # A, on the measured i_alpha
 
 Factors multiply the rig file's value; None keeps it. The sensor errors act on what the
-samples report, never on the plant. (A torsionally compliant wheelset is not modelled yet.)
+sensors report: the samples, and the drive, whose loops read the same sensors (and which knows
+its motor by the rig file, so a hot rotor detunes it); never on the plant's physics.
 """
 
 from __future__ import annotations

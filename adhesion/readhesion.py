@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from adhesion import slip
+from adhesion.departures import plant_rig
 from adhesion.detect import resolved
 from adhesion.estimators import EstimatorSettings
 from adhesion.estimators.online import Latest, OnlineEstimator
@@ -199,8 +200,10 @@ def run_closed_loop(
         ``batch`` s, as from a source; the drive takes the command in force each millisecond.
     estimate_fault : optional hook that may corrupt the estimate the controller sees
         (fault tests: a NaN or a missing estimate).
-    sample_fault : optional hook that corrupts each batch on its way to the estimator (a failing
-        sensor, e.g. adhesion.faults.FaultInjector); the plant and the returned samples are sound.
+    sample_fault : optional hook that corrupts each batch on its way to the estimator (e.g.
+        adhesion.faults.FaultInjector): a fault only the estimator sees; the drive and the
+        returned samples are sound. A sensor that fails for the drive too is the scenario's
+        (``[sensors] roller_encoder_loss_start``, ``unmeasured``).
     Returns the samples with the truth, the estimates (columns est_*, NaN with no estimator),
     the torque limit the drive applied, the set point in force (``creepage_setpoint``) and the
     status of the command in force (``control_status``: index into STATUSES, -1 without control).
@@ -304,17 +307,29 @@ class _ClosedLoop:
 
 
 def _true_optimum(rec: Recording, rig: Rig):
+    """(optimum creepage, peak force) of the plant's curve at each sample; ``rig`` is the plant's
+    (the rig file as its [plant] table departs), the rolling speed floored at MIN_SPEED."""
     from adhesion.contact import CreepModel
 
-    model = CreepModel(rig)
-    v = np.maximum(np.abs(rec["true_speed"]), 0.05)
-    return model.optimum(v, rec["true_mu0"], rec["true_residual_ratio"])
+    v = np.maximum(np.abs(rec["true_speed"]), MIN_SPEED)
+    return CreepModel(rig).optimum(v, rec["true_mu0"], rec["true_residual_ratio"])
+
+
+def scored_creepage(rec: Recording, rig: Rig) -> np.ndarray:
+    """|creepage| [-] as the scores count it: the slip velocity over the rolling speed, that
+    floored at MIN_SPEED, so that a wheel spinning in the crawl band counts (at standstill the
+    creepage itself is 0/0)."""
+    g = rig.geometry
+    slip = g.wheel_radius * np.asarray(rec["true_omega_wheel"], float) - g.roller_radius * np.asarray(
+        rec["true_omega_roller"], float)  # fmt: skip
+    return np.abs(slip) / np.maximum(np.abs(np.asarray(rec["true_speed"], float)), MIN_SPEED)
 
 
 def slip_episodes(rec: Recording, rig: Rig, min_duration: float = 0.02) -> list[tuple[float, float]]:
-    """Intervals where the contact works beyond half its optimum creepage (near or past the peak)."""
+    """Intervals where the contact works beyond half its optimum creepage (near or past the
+    peak); ``rig`` the plant's."""
     g_opt, _ = _true_optimum(rec, rig)
-    mask = runs_at_least(np.abs(rec["true_creepage"]) > 0.5 * g_opt, int(round(min_duration * rec.rate)))
+    mask = runs_at_least(scored_creepage(rec, rig) > 0.5 * g_opt, int(round(min_duration * rec.rate)))
     t = np.asarray(rec["t"], float)
     return [(float(t[a]), float(t[b - 1])) for a, b in runs_of(mask)]
 
@@ -336,7 +351,8 @@ def time_to_speed(rec: Recording, scenario: Scenario, tolerance: float = 0.01) -
     return out
 
 
-MIN_SPEED = 0.3  # m/s: creepage is counted from this rolling speed up (at standstill it is 0/0)
+MIN_SPEED = 0.3  # m/s: below it, slip is scored against this speed (at standstill creepage is 0/0)
+FORCE_LOST = 0.05  # gross slip: past the peak, with this share of the peak force lost
 
 
 def limit_binds(rec: Recording) -> np.ndarray:
@@ -344,41 +360,46 @@ def limit_binds(rec: Recording) -> np.ndarray:
     return np.abs(np.asarray(rec["t_e_command"], float)) >= 0.999 * np.asarray(rec["torque_limit"], float)
 
 
-def control_window(without: Recording, controlled: Recording, rig: Rig) -> np.ndarray:
-    """The samples where the drive asks for more than the contact gives in both runs: the slip
-    episodes of the run without control where the controlled run's limit binds. Every
-    configuration is averaged over this one window (a controlled run that reaches its speed
-    sooner stops asking; those samples measure the demand, not the control)."""
+def demand_window(runs: dict[str, Recording], rig: Rig) -> np.ndarray:
+    """The samples where every configuration asks for more than the contact gives: within the
+    slip episodes of the run without control (the programme's demand), those where every run
+    under a limit is held at it. One window for all, and taken from all alike: a run that
+    reaches its speed sooner stops asking, and its samples after that would measure the
+    demand, not the control; nor does one configuration choose the window of the others."""
+    without = runs["without"]
     t = np.asarray(without["t"], float)
     window = np.zeros(t.size, bool)
     for a, b in slip_episodes(without, rig):
         window |= (t >= a) & (t <= b)
-    return window & limit_binds(controlled)
+    for run in runs.values():
+        if np.isfinite(np.asarray(run["torque_limit"], float)).any():
+            window &= limit_binds(run)
+    return window
 
 
 def control_metrics(rec: Recording, rig: Rig, window: np.ndarray, settle: float = 0.1) -> dict[str, float]:
-    """The figures of merit of one closed-loop run (fractions, not per cent).
+    """The figures of merit of one closed-loop run (fractions, not per cent), on the plant's
+    curve (``rig`` the plant's), creepage as :func:`scored_creepage` counts it.
 
-    peak_creepage : largest |creepage| at a rolling speed of MIN_SPEED or more
-    gross_slip_s : the longest continuous time on the falling side of the curve beyond twice
-        the optimum creepage (the flat top ends there: a run-away, not a wheel at the peak)
+    peak_creepage : largest |creepage|
+    gross_slip_s : the longest continuous time past the peak of the curve with over FORCE_LOST
+        of the peak force lost (a run-away; a wheel held on a flat top is not one)
     utilisation : mean of |creep force| / peak force over ``window``
     from_optimum_points : mean | |creepage| - optimum creepage | in points of creepage over
         ``window``, from ``settle`` s into each of its episodes
     """
     t = np.asarray(rec["t"], float)
-    gam = np.abs(np.asarray(rec["true_creepage"], float))
-    moving = np.abs(np.asarray(rec["true_speed"], float)) >= MIN_SPEED
+    gam = scored_creepage(rec, rig)
     g_opt, f_pk = _true_optimum(rec, rig)
-    runaway = (gam > 2.0 * g_opt) & moving
-    longest = max((b - a for a, b in runs_of(runaway)), default=0) / rec.rate
     util = np.abs(np.asarray(rec["true_creep_force"], float)) / f_pk
+    runaway = (gam > g_opt) & (util < 1.0 - FORCE_LOST)
+    longest = max((b - a for a, b in runs_of(runaway)), default=0) / rec.rate
     settled = np.zeros(t.size, bool)
     for a, b in runs_of(window):
         settled[a:b] = t[a:b] >= t[a] + settle
     dev = np.abs(gam - g_opt)
     return {
-        "peak_creepage": float(np.max(gam[moving])) if moving.any() else 0.0,
+        "peak_creepage": float(np.max(gam)) if gam.size else 0.0,
         "gross_slip_s": float(longest),
         "utilisation": float(np.mean(util[window])) if window.any() else math.nan,
         "from_optimum_points": float(100 * np.mean(dev[settled])) if settled.any() else math.nan,
@@ -386,11 +407,10 @@ def control_metrics(rec: Recording, rig: Rig, window: np.ndarray, settle: float 
 
 
 def run_metrics(runs: dict[str, Recording], rig: Rig) -> dict[str, dict[str, float]]:
-    """control_metrics of each configuration over one window: that of ``without`` against
-    ``with`` (or the first controlled configuration)."""
-    controlled = next((runs[m] for m in ("with", "fallback") if m in runs), None)
-    if "without" in runs and controlled is not None:
-        window = control_window(runs["without"], controlled, rig)
+    """control_metrics of each configuration over one :func:`demand_window` (all samples where
+    there is no run without control); ``rig`` the plant's."""
+    if "without" in runs:
+        window = demand_window(runs, rig)
     else:
         window = np.ones(len(next(iter(runs.values()))["t"]), bool)
     return {n: control_metrics(r, rig, window) for n, r in runs.items()}
@@ -402,9 +422,9 @@ def control_table(runs: dict[str, Recording], scenario: Scenario,
     (``metrics`` as run_metrics gives them, computed if not given), and the time to reach each
     speed step (thesis 4.6.2)."""
     names = list(runs)
-    metrics = metrics if metrics is not None else run_metrics(runs, scenario.rig)
+    metrics = metrics if metrics is not None else run_metrics(runs, plant_rig(scenario.rig, scenario.plant))
     labels = (("peak creepage [%]", "peak_creepage", 100.0), ("longest gross slip [s]", "gross_slip_s", 1.0),
-              ("adhesion utilisation (where both ask for more than the contact gives)", "utilisation", 1.0),
+              ("adhesion utilisation (where all ask for more than the contact gives)", "utilisation", 1.0),
               ("|creepage - optimum| once settled [points]", "from_optimum_points", 1.0))  # fmt: skip
     rows = [[label, *(scale * metrics[n][key] for n in names)] for label, key, scale in labels]
     speeds = {n: time_to_speed(r, scenario) for n, r in runs.items()}
@@ -427,7 +447,7 @@ def compare_control(
     recordings, the metrics per configuration (for JSON) and the table."""
     runs = {m: run_closed_loop(scenario, estimator, settings, mode=m, delay=delay, slip_loop=slip_loop)
             for m in modes}  # fmt: skip
-    metrics = run_metrics(runs, scenario.rig)
+    metrics = run_metrics(runs, plant_rig(scenario.rig, scenario.plant))
     return runs, metrics, control_table(runs, scenario, metrics)
 
 

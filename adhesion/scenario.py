@@ -94,9 +94,16 @@ class SensorSettings:
     hall_clamp: bool = True  # load through the Hall clamp
     speed_window: float = spec(0.01, unit="s", gt=0.0)
     unmeasured: tuple[str, ...] = spec((), choices=OPTIONAL_MEASUREMENTS)  # recording columns written as NaN
+    # a roller encoder that fails: its counter stops from start to end (the pulses it misses stay
+    # lost); the drive's slip loop and the samples both see it
+    roller_encoder_loss_start: float = spec(math.inf, unit="s", ge=0.0, finite=False)
+    roller_encoder_loss_end: float = spec(math.inf, unit="s", ge=0.0, finite=False)
 
     def __post_init__(self):
         check_fields(self, "sensors")
+        if self.roller_encoder_loss_end < self.roller_encoder_loss_start:
+            raise ParameterError(f"sensors.roller_encoder_loss_end: {self.roller_encoder_loss_end} is before "
+                                 f"roller_encoder_loss_start {self.roller_encoder_loss_start}")  # fmt: skip
 
 
 @dataclass(frozen=True)

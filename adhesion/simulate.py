@@ -114,8 +114,18 @@ X_THETA_W, X_THETA_R, X_W_WHEEL, X_TWIST, N_X = N_STATES, N_STATES + 1, N_STATES
     S_J_MOTOR,
     S_J_WHEEL,
     S_TORSION_RATE,
+    S_ROLLER_ABSENT,
+    S_ROLLER_LOSS_START,
+    S_ROLLER_LOSS_END,
     N_S,
-) = range(23)
+) = range(26)
+# the drive's roller encoder is taken as silent after this long without a pulse where the
+# wheel's speed promises several (a dead encoder or a spin on a standing roller: the drive
+# cannot tell them apart, and takes its safe limit)
+ROLLER_SILENCE_MIN = 0.02  # s
+ROLLER_SILENCE_PULSES = 4.0  # expected pulse periods
+# encoder state: samples since the roller's last pulse, roller pulses lost to a fault
+ENC_SILENT, ENC_LOST, N_ENC = range(3)
 N_NOISE = 6  # standard normals drawn per sample: i_a, i_b, u_a, u_b, w_m, clamp
 ENERGY_TERMS = ("electrical_input", "stator_copper", "rotor_copper", "generator", "slip", "axle_damping")
 
@@ -200,6 +210,19 @@ def _rk4(x, h, u_a, u_b, mu0, d, lc, lt, contact, p, sp, k1, k2, k3, k4, xt, pw,
     return f0, te0, tl0
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _drive_roller_count(count, silent_for, w_wheel, p, sp):
+    """The roller count as the drive's slip loop takes it: NaN where the drive has no roller
+    encoder, or where it has been silent [s] for several pulse periods that the wheel's speed
+    [rad/s] promises (its fail-safe then holds the safe limit)."""
+    if sp[S_ROLLER_ABSENT] > 0.0:
+        return math.nan
+    pulses_per_s = abs(w_wheel) * p[P_R_W] / p[P_R_R] * sp[S_PPR] * (1.0 - sp[S_PULSE_LOSS]) / (2.0 * math.pi)
+    if silent_for > ROLLER_SILENCE_MIN and silent_for * pulses_per_s > ROLLER_SILENCE_PULSES:
+        return math.nan
+    return count
+
+
 @njit(cache=True, error_model="numpy")
 def _advance(
     n,
@@ -230,24 +253,29 @@ def _advance(
     sp,
     p,
     cp,
+    dp,
+    enc,
     out,
 ):
     """Advance ``n`` samples from sample index ``k0``; rows of ``out`` get RECORDING columns.
 
-    x, cs, ptr, energy, ring, ring_pos are the simulator's state, updated in place.
+    x, cs, ptr, energy, ring, ring_pos, enc are the simulator's state, updated in place.
     torque_limit : N m, the limit from outside (the estimator's ceiling); setpoint : the
     creepage set point of the drive's slip loop (state ss, parameters lp), NaN for no loop.
+    p : the plant's parameters (the rig file as departed); dp : the drive's (its nameplate,
+    the rig file): the drive's loops run on dp and on what its own sensors read.
     """
     # the caller holds every array for the call: uncounted, they cost no atomic operations (adhesion.borrowed)
     (x, cs, ptr, energy, ring, ring_pos, speed_t, speed_v, fric_t, fric_v, lc_t, lc_v, lt_t, lt_v, contact_time,
-     torque_limit, setpoint, ss, lp, noise, sp, p, cp, out) = borrowed(
+     torque_limit, setpoint, ss, lp, noise, sp, p, cp, dp, enc, out) = borrowed(
         (x, cs, ptr, energy, ring, ring_pos, speed_t, speed_v, fric_t, fric_v, lc_t, lc_v, lt_t, lt_v, contact_time,
-         torque_limit, setpoint, ss, lp, noise, sp, p, cp, out))  # fmt: skip
+         torque_limit, setpoint, ss, lp, noise, sp, p, cp, dp, enc, out))  # fmt: skip
     k1 = np.empty(N_X)
     k2 = np.empty(N_X)
     k3 = np.empty(N_X)
     k4 = np.empty(N_X)
     xt = np.empty(N_X)
+    xm = np.zeros(N_X)  # the state as the drive's own sensors read it
     pw = np.empty((4, energy.shape[0]))
     h = dt / n_ctrl
     ppr = sp[S_PPR]
@@ -282,6 +310,14 @@ def _advance(
         # encoders: whole-pulse counts and speed from counts over the window
         c_w = math.floor(x[X_THETA_W] * ppr / two_pi)
         c_r = math.floor(x[X_THETA_R] * ppr * (1.0 - sp[S_PULSE_LOSS]) / two_pi)
+        if sp[S_ROLLER_LOSS_START] <= t < sp[S_ROLLER_LOSS_END]:
+            # a failed roller encoder: the counter stops, and the pulses it misses stay lost
+            c_prev = ring[1, ring_pos]
+            enc[ENC_LOST] = c_r - c_prev
+            c_r = c_prev
+        else:
+            c_r -= enc[ENC_LOST]
+        enc[ENC_SILENT] = enc[ENC_SILENT] + 1.0 if c_r == ring[1, ring_pos] else 0.0
         ring_pos = (ring_pos + 1) % ring_len
         ring[0, ring_pos] = c_w
         ring[1, ring_pos] = c_r
@@ -329,13 +365,20 @@ def _advance(
         row[27] = w_ref
         applied = torque_limit
         if setpoint == setpoint:  # the drive's slip loop, on what its sensors measure
-            applied = slip_loop_step(ss, lp, c_r, row[5], cs[CS_TORQUE_CMD], setpoint, torque_limit, dt)
+            roller_in = _drive_roller_count(c_r, enc[ENC_SILENT] * dt, w_w, p, sp)
+            applied = slip_loop_step(ss, lp, roller_in, row[5], cs[CS_TORQUE_CMD], setpoint, torque_limit, dt)
         row[28] = applied
+        i_a_err = row[1] - x[plant.I_A]  # the drive's current sensors: offset, gain and noise
+        i_b_err = row[2] - x[plant.I_B]
+        w_err = row[5] - w_m
 
         # the drive: n_ctrl control ticks, each integrated in stiffness-sized sub-steps
         for c in range(n_ctrl):
             tc = tp + c * h
-            u_a, u_b = control_tick(tc, x, w_ref, applied, h, cs, cp, p)
+            xm[plant.I_A] = x[plant.I_A] + i_a_err
+            xm[plant.I_B] = x[plant.I_B] + i_b_err
+            xm[plant.W_M] = x[plant.W_M] + w_err
+            u_a, u_b = control_tick(tc, xm, w_ref, applied, h, cs, cp, dp)
             if c == 0:
                 row[11] = cs[CS_TORQUE_CMD]
                 if sp[S_NOISE] > 0.0:
@@ -415,6 +458,7 @@ class Simulator:
         # the plant runs on the rig file as departed ([plant]); the drive's control on the file
         self.plant_rig = plant_rig(rig, scenario.plant)
         self.params = plant_parameters(self.plant_rig)
+        self.drive_params = plant_parameters(rig)  # the drive knows its motor by the nameplate
         self.control_params = control_parameters(rig, scenario.control)
         self.dt = 1.0 / scenario.sample_rate
         self.n_ctrl = max(1, int(math.ceil(MIN_CONTROL_RATE / scenario.sample_rate - 1e-9)))
@@ -444,6 +488,9 @@ class Simulator:
         sp[S_DEAD_V] = dep.dead_time_voltage
         sp[S_PULSE_LOSS] = dep.roller_pulse_loss
         sp[S_DRAG] = dep.bearing_drag
+        sp[S_ROLLER_ABSENT] = float("roller_count" in sens.unmeasured)
+        sp[S_ROLLER_LOSS_START] = sens.roller_encoder_loss_start
+        sp[S_ROLLER_LOSS_END] = sens.roller_encoder_loss_end
         # a torsionally compliant wheelset: the wheelset's inertia on the wheels' side of the twist
         pm = self.plant_rig.mass
         sp[S_TORSION_K] = dep.wheelset_torsional_stiffness
@@ -462,6 +509,7 @@ class Simulator:
         self.energy = np.zeros(len(ENERGY_TERMS))
         self.ring = np.zeros((2, window + 1))
         self.ring_pos = 0
+        self.encoder_state = np.zeros(N_ENC)
         speed = scenario.speed_command
         self._speed = (np.asarray(speed.times, float), np.asarray(speed.values, float).reshape(-1))
         fr = scenario.friction
@@ -500,7 +548,7 @@ class Simulator:
                 n, 0, -n * self.dt, self.dt, self.n_ctrl, self.x, self.cs, self.ptr, self.energy, self.ring,
                 self.ring_pos, *self._speed, *self._friction, *self._load_coeff, *self._load_torque,
                 -math.inf, math.inf, math.nan, self.slip_state, self.slip_params, noise, self.sensor_params,
-                self.params, self.control_params, scratch,
+                self.params, self.control_params, self.drive_params, self.encoder_state, scratch,
             )  # fmt: skip
             self.ptr[:] = 0
         self.energy[:] = 0.0
@@ -519,7 +567,8 @@ class Simulator:
             n, k0, -self._settle_total * self.dt, self.dt, self.n_ctrl, self.x, self.cs, self.ptr, self.energy,
             self.ring, self.ring_pos, *self._speed, *self._friction, *self._load_coeff, *self._load_torque,
             -math.inf, self._ceiling(torque_limit, setpoint), setpoint, self.slip_state, self.slip_params, noise,
-            self.sensor_params, self.params, self.control_params, out,
+            self.sensor_params, self.params, self.control_params, self.drive_params,
+            self.encoder_state, out,
         )  # fmt: skip
         self.settle_remaining -= n
         if self.settle_remaining == 0:
@@ -601,7 +650,7 @@ class Simulator:
             n, self.k, 0.0, self.dt, self.n_ctrl, self.x, self.cs, self.ptr, self.energy, self.ring, self.ring_pos,
             *self._speed, *self._friction, *self._load_coeff, *self._load_torque, self.scenario.contact_time,
             ceiling, setpoint, self.slip_state, self.slip_params, noise, self.sensor_params, self.params,
-            self.control_params, out,
+            self.control_params, self.drive_params, self.encoder_state, out,
         )  # fmt: skip
         self.k += n
         return self._columns(out)

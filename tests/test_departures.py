@@ -23,12 +23,41 @@ def run(plant: dict, name="ch5_water", duration=3.0, sensors=None, case=4):
     return sc, sim, sim.run()
 
 
-def test_sensor_errors_act_on_the_samples_not_on_the_plant():
+def test_sensor_errors_reach_the_samples_and_the_drive_that_reads_them():
     _, _, rec = run({"current_offset": 0.05, "current_gain_error": 0.02}, sensors=QUIET)
     assert_allclose(rec["i_alpha"], 1.02 * rec["true_i_alpha"] + 0.05, atol=1e-12)
     assert_allclose(rec["i_beta"], rec["true_i_beta"], atol=1e-12)
     _, _, ref = run({}, sensors=QUIET)
-    assert_allclose(rec["true_omega_motor"], ref["true_omega_motor"], rtol=1e-12)  # the plant is untouched
+    # the drive's current loop regulates what its sensor reads: the true current carries the
+    # offset's opposite (mean over the last second, many electrical periods)
+    late = rec["t"] > 2.0
+    assert abs(np.mean(ref["true_i_alpha"][late])) < 0.005
+    assert np.mean(rec["true_i_alpha"][late]) == pytest.approx(-0.05 / 1.02, abs=0.01)
+
+
+def test_a_hot_rotor_detunes_the_drive_as_indirect_field_orientation_predicts():
+    """The drive computes its slip frequency from the nameplate's rotor time constant; the hot
+    rotor's is shorter. Steady state of the detuned drive with its current references held:
+    psi_r = L_m |i_s| / sqrt(1 + x^2), T_e = 1.5 n_p L_m^2 / L_r |i_s|^2 x / (1 + x^2), with
+    x = w_slip* tau_r (the plant's tau_r = L_r / R_r): more flux and more torque than asked."""
+    factor = 1.3
+    sc, sim, rec = run({"rotor_resistance_factor": factor}, name="ch5_base", duration=8.0, sensors=QUIET, case=3)
+    m = sc.rig.motor
+    steady = rec["t"] > 6.0
+    t_cmd = np.mean(rec["t_e_command"][steady])
+    psi_ref = m.rated_rotor_flux
+    i_d = psi_ref / m.magnetizing_inductance
+    i_q = t_cmd * m.rotor_inductance / (1.5 * m.pole_pairs * m.magnetizing_inductance * psi_ref)
+    x = m.rotor_resistance * i_q / (m.rotor_inductance * i_d) * m.rotor_inductance / (factor * m.rotor_resistance)
+    i2 = i_d**2 + i_q**2
+    torque = 1.5 * m.pole_pairs * m.magnetizing_inductance**2 / m.rotor_inductance * i2 * x / (1 + x * x)
+    flux = m.magnetizing_inductance * math.sqrt(i2 / (1 + x * x))
+    assert np.mean(rec["true_t_e"][steady]) == pytest.approx(torque, rel=0.01)
+    assert np.mean(np.hypot(rec["true_psi_alpha"], rec["true_psi_beta"])[steady]) == pytest.approx(flux, rel=0.01)
+    assert torque > 1.1 * t_cmd and flux > 1.1 * psi_ref  # over-excited: not the torque asked
+    # a drive on the plant's own motor: the torque asked is the torque made
+    _, _, ref = run({}, name="ch5_base", duration=8.0, sensors=QUIET, case=3)
+    assert np.mean(ref["true_t_e"][steady]) == pytest.approx(np.mean(ref["t_e_command"][steady]), rel=0.005)
 
 
 def test_lost_roller_pulses_undercount_the_roller():

@@ -17,12 +17,14 @@ from adhesion.readhesion import (
     ReadhesionController,
     ReadhesionSettings,
     compare_control,
+    control_metrics,
     run_closed_loop,
     settings_from_table,
     time_to_speed,
 )
+from adhesion.recording import Recording
 from adhesion.scenario import load_scenario
-from adhesion.slip import SlipLoopSettings
+from adhesion.slip import SlipLoopSettings, safe_torque_limit
 
 DELAY = 0.02  # s: the issue's 20 ms from samples to command
 
@@ -193,3 +195,75 @@ def test_compare_control_json_of_a_programme_that_never_slips(tmp_path):
     doc = json.loads(out.read_text())
     assert doc["configurations"]["with"]["utilisation"] is None
     assert 0.0 <= doc["configurations"]["with"]["peak_creepage"] < 0.01
+
+
+def _held(sc, creepage, speed=2.0, duration=0.5, condition="rig_oil"):
+    """A synthetic run: the wheel held at ``creepage`` on the plant's curve, at ``speed`` m/s."""
+    from adhesion.contact import CreepModel
+
+    g, c = sc.rig.geometry, sc.rig.condition(condition)
+    t = np.arange(0.0, duration, 1e-4)
+    gam = np.broadcast_to(np.asarray(creepage, float), t.shape)
+    roller = np.full(t.size, speed / g.roller_radius)
+    wheel = speed * (1 + gam) / g.wheel_radius
+    v = 0.5 * (g.wheel_radius * wheel + speed)
+    force = CreepModel(sc.rig).force(gam, v, c.mu0, c.residual_ratio)
+    return Recording({"t": t, "true_speed": v, "true_creepage": gam, "true_omega_wheel": wheel,
+                      "true_omega_roller": roller, "true_creep_force": force, "true_mu0": np.full(t.size, c.mu0),
+                      "true_residual_ratio": np.full(t.size, c.residual_ratio)})  # fmt: skip
+
+
+def test_a_wheel_held_on_the_flat_top_is_not_gross_slip_a_run_away_is():
+    """On oil the peak is at 1.5 % and the curve is flat to 10 %: a loop that holds 5 % keeps
+    over 95 % of the peak force. Gross slip is counted where the force is lost, not past a
+    multiple of the optimum creepage."""
+    sc = load_scenario("ch5_oil")
+    none = np.zeros(5000, bool)
+    held = control_metrics(_held(sc, 0.05), sc.rig, none)
+    assert held["gross_slip_s"] == 0.0 and held["peak_creepage"] == pytest.approx(0.05 / 1.025, rel=0.01)
+    away = control_metrics(_held(sc, 0.5, duration=0.3), sc.rig, none)
+    assert away["gross_slip_s"] == pytest.approx(0.3, abs=1e-3)
+
+
+def test_a_spin_in_the_crawl_band_is_scored_against_the_crawl_speed():
+    """At 0.1 m/s the creepage of a 0.1 m/s slip is 100 %, and at standstill 0/0: it is counted
+    as the slip velocity over 0.3 m/s, so a spin at start-up is neither hidden nor infinite."""
+    sc = load_scenario("ch5_oil")
+    m = control_metrics(_held(sc, 1.0, speed=0.05, duration=0.2), sc.rig, np.zeros(2000, bool))
+    assert m["peak_creepage"] == pytest.approx(0.05 / 0.3, rel=0.01)
+
+
+def test_with_the_estimator_beats_the_loop_alone_where_its_estimate_is_definite():
+    """Wet at speed, the optimum (about 4 %) is far from the fallback's 2 %: the estimate's set
+    point uses more of the peak and works nearer it."""
+    sc = load_scenario("ch5_water", {"load": {"case": 4}, "duration": 8.0})
+    _, metrics, _ = compare_control(sc, delay=DELAY, modes=("without", "with", "fallback"))
+    with_, alone = metrics["with"], metrics["fallback"]
+    assert with_["from_optimum_points"] < alone["from_optimum_points"] - 0.2
+    assert with_["utilisation"] >= alone["utilisation"] - 0.005
+
+
+def test_with_the_estimator_is_no_worse_than_the_loop_alone_where_it_knows_little():
+    """After the oil patch's first cut the estimate is barely excited and the loop holds its
+    fallback: the estimator must not make it worse."""
+    sc = load_scenario("oil_patch", {"duration": 6.0})
+    _, metrics, _ = compare_control(sc, delay=DELAY, modes=("without", "with", "fallback"))
+    with_, alone = metrics["with"], metrics["fallback"]
+    assert with_["utilisation"] >= alone["utilisation"] - 0.01
+    assert with_["gross_slip_s"] <= alone["gross_slip_s"] + 0.01
+    assert with_["peak_creepage"] <= alone["peak_creepage"] + 0.005
+
+
+def test_a_roller_encoder_that_fails_reaches_the_drive_and_its_fail_safe_holds():
+    """The roller encoder stops through the low patch: the drive's slip loop finds it silent,
+    holds the safe limit (never "no limit"), the wheel does not run away, and the loop takes
+    over again once it counts."""
+    sc = load_scenario("ch4_5_ukf", {"duration": 6.0, "sensors": {"roller_encoder_loss_start": 4.3,
+                                                                   "roller_encoder_loss_end": 5.0}})  # fmt: skip
+    rec = run_closed_loop(sc, delay=DELAY)
+    t = rec["t"]
+    safe = safe_torque_limit(sc.rig)
+    assert np.all(np.isfinite(rec["torque_limit"]))
+    assert np.all(rec["torque_limit"][(t > 4.36) & (t < 5.0)] <= safe + 1e-9)
+    assert control_metrics(rec, sc.rig, np.zeros(t.size, bool))["gross_slip_s"] <= 0.05
+    assert np.max(rec["torque_limit"][t > 5.3]) > 2 * safe

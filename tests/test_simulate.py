@@ -18,6 +18,11 @@ def ch4_5():
 
 
 @pytest.fixture(scope="module")
+def quiet_ch4_5():
+    return simulate(load_scenario("ch4_5_ukf", {"sensors": {"noise": False}}))
+
+
+@pytest.fixture(scope="module")
 def base_case1():
     sc = load_scenario("ch5_base", {"load": {"case": 1}})
     return sc, simulate(sc)
@@ -81,9 +86,10 @@ def test_stepping_equals_one_run():
 
 
 @pytest.mark.parametrize("rate", [1000.0, 2500.0])
-def test_lower_sample_rates_follow_the_same_physics(ch4_5, rate):
-    _, _, ref = ch4_5
-    sc = load_scenario("ch4_5_ukf", {"sample_rate": rate})
+def test_lower_sample_rates_follow_the_same_physics(quiet_ch4_5, rate):
+    # the drive reads its own sensors: without noise it sees the same whatever the sample rate
+    ref = quiet_ch4_5
+    sc = load_scenario("ch4_5_ukf", {"sample_rate": rate, "sensors": {"noise": False}})
     sim = Simulator(sc)
     rec = sim.run()
     step = int(round(10000 / rate))
@@ -206,4 +212,38 @@ def test_seed_reproducible_and_different():
     c = simulate(load_scenario("ch5_oil", {"duration": 0.2, "seed": 99}))
     assert np.array_equal(a["i_alpha"], b["i_alpha"])
     assert not np.array_equal(a["i_alpha"], c["i_alpha"])
-    assert np.array_equal(a["true_omega_motor"], c["true_omega_motor"])  # noise does not move the plant
+    # the noise moves the plant only through the drive that reads its sensors: a little
+    assert_allclose(a["true_omega_motor"], c["true_omega_motor"], rtol=1e-3)
+
+
+def test_a_failed_roller_encoder_stops_counting_and_its_lost_pulses_stay_lost():
+    quiet = {"noise": False, "hall_clamp": False}
+    sc = load_scenario("ch5_base", {"load": {"case": 3}, "duration": 3.0,
+                                    "sensors": {**quiet, "roller_encoder_loss_start": 1.0,
+                                                "roller_encoder_loss_end": 1.5}})  # fmt: skip
+    rec = simulate(sc)
+    ref = simulate(load_scenario("ch5_base", {"load": {"case": 3}, "duration": 3.0, "sensors": quiet}))
+    t = rec["t"]
+    lost = (t >= 1.0) & (t < 1.5)
+    first = int(np.argmax(lost))
+    assert np.all(rec["roller_count"][lost] == rec["roller_count"][first - 1])  # the counter stopped
+    assert np.all(rec["omega_roller"][lost & (t > 1.02)] == 0.0)  # and its speed reads 0
+    # without a slip loop the drive never reads the roller: the plant runs as without the fault
+    assert_allclose(rec["true_omega_roller"], ref["true_omega_roller"], rtol=1e-12)
+    after = t >= 1.5
+    missed = ref["roller_count"][after] - rec["roller_count"][after]
+    ppr = sc.rig.sensors.encoder_pulses_per_rev
+    expected = np.mean(ref["true_omega_roller"][lost]) * 0.5 * ppr / (2 * np.pi)
+    assert np.all(missed == missed[0]) and missed[0] == pytest.approx(expected, abs=2)
+    assert_allclose(rec["omega_roller"][t > 1.52], ref["omega_roller"][t > 1.52])  # counting again
+
+
+def test_a_slip_loop_without_a_roller_encoder_holds_the_safe_limit():
+    from adhesion.slip import safe_torque_limit
+
+    sc = load_scenario("ch4_5_ukf", {"duration": 1.0, "sensors": {"unmeasured": ["roller_count"]}})
+    sim = Simulator(sc)
+    batch = sim.step(2000, torque_limit=math.inf, creepage_setpoint=0.02)
+    assert_allclose(batch["torque_limit"], safe_torque_limit(sc.rig))
+    assert np.max(np.abs(batch["t_e_command"])) <= safe_torque_limit(sc.rig) + 1e-12
+    assert "roller_count" not in batch

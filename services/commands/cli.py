@@ -453,7 +453,9 @@ def cmd_compare_control(args) -> int:
         doc = {"scenario": scenario.name, "delay_s": args.delay, "configurations": configurations}
         Path(args.json).write_text(json.dumps(doc, indent=2, allow_nan=False, default=str) + "\n")
         print(f"figures as JSON     {args.json}", file=sys.stderr)
-    fig = control_figure(runs, scenario.rig, title=scenario.description or scenario.name)
+    from adhesion.departures import plant_rig
+
+    fig = control_figure(runs, plant_rig(scenario.rig, scenario.plant), title=scenario.description or scenario.name)
     fig.savefig(out / f"{scenario.name}_control.png", dpi=100)
     print(f"table and plots     {out}/{scenario.name}_control.{{md,csv,png}}")
     return 0
