@@ -92,13 +92,17 @@ def test_roller_encoder_lost_in_the_estimator(base_run):
     kinds = [(e.event, e.detail) for e in evs]
     assert ("onset", "roller_encoder") in kinds and ("clearance", "roller_encoder") in kinds
     assert ("reinitialised", "roller encoder back") in kinds
-    # recovered: the last estimates say what they said before the fault (this contact is barely
-    # excited: unknown), and are near the truth
+    # recovered: the last estimates say again what they said before the fault, a second after
+    # the filter restarted: an interval that holds the truth and the one said before it (near a
+    # band's edge the word may be one-sided, never unknown), near the truth
     before = [e for t, e, _ in hist if 1.5 < t < 2.0][-1]
     end = hist[-1][1]
+    truth = rec["true_mu0"][-1]
     assert not end.degraded and end.faults == ()
-    assert (end.condition, end.certainty) == (before.condition, before.certainty)
-    assert end.mu0 == pytest.approx(rec["true_mu0"][-1], abs=0.03)
+    assert end.condition != "unknown" and end.mu0_low <= truth <= end.mu0_high
+    assert before.mu0_low <= truth <= before.mu0_high
+    assert end.mu0_low < before.mu0_high and before.mu0_low < end.mu0_high
+    assert end.mu0 == pytest.approx(truth, abs=0.03)
 
 
 @pytest.mark.parametrize("column", ["i_alpha", "u_beta", "omega_motor"])
