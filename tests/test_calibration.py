@@ -106,15 +106,25 @@ def test_sigma_covers_the_error_off_the_model(suite):
     assert len(table) >= 3 and np.median(table[:, 1] / table[:, 0]) <= 1.0
 
 
-def test_what_the_data_cannot_tell_is_said_so(suite):
-    """Gross slip on a contaminant whose curve is not the table's: mu0 is not told apart from D
-    and B, so no definite word, but the adhesion available at the slip is known, and it is low:
-    'low (uncertain)', an alarm, and right."""
+def test_what_the_data_cannot_tell_is_said_so_until_the_slip_sweeps(suite):
+    """Gross slip on a contaminant whose curve is not the table's (D halved, B doubled): at one
+    slip velocity mu0 is not told apart from D and B, so no definite word, but the adhesion
+    available at the slip is known, and it is low: 'low (uncertain)', an alarm, and right. Once
+    the speed step sweeps the slip velocity (1.8 to 2.9 m/s) the episode's fit (Figure 5-5)
+    tells the shape apart and the word turns definite, and right."""
     results, pairs = suite
     by = {r.label: (r, p) for r, p in zip(results, pairs, strict=True)}
     r, (rec, est, sc) = by["water case 4, D x0.5, B 0.8 s/m"]
-    assert r.definite_share < 0.05 and r.uncertain_share > 0.9 and r.uncertain_wrong == 0.0
+    assert r.uncertain_wrong == 0.0 and r.wrong_definite == 0.0
     m = scored_mask(rec, sc)
+    t = np.asarray(rec["t"], float)
+    words = np.asarray(est["condition"], object)
+    truth = true_condition(np.asarray(rec["true_mu0"], float))
+    one_velocity = m & (t < 5.0)
+    swept = m & (t > 6.0)
+    assert np.all(words[one_velocity] != truth[one_velocity])  # never the band itself: a range
+    assert np.all(words[one_velocity] != "unknown")
+    assert np.mean(words[swept] == truth[swept]) >= 0.9
     # mu (the friction at the slip velocity) is what the data fix: its sigma covers its error
     err = np.abs(np.asarray(est["mu"]) - np.asarray(rec["true_mu"]))[m]
     assert np.mean(err <= 2 * np.asarray(est["mu_std"])[m]) >= 0.9

@@ -26,6 +26,7 @@ from adhesion.detect import (
     interval_codes,
 )
 from adhesion.estimators import loops
+from adhesion.estimators.episode import episode_parameters, narrow_by_episode, new_episode_state
 from adhesion.estimators.filters import (
     CHANNEL_COLUMN,
     MEASUREMENT_SETS,
@@ -242,12 +243,13 @@ _NO_COUNTS = np.empty(0, np.int64)
 @njit(cache=True, error_model="numpy")
 def _one_pass(t, i_a, i_b, w_m, u_a, u_b, w_r, t_load, counts, scan_state, scan_settings, flags, use_counts,
               angle_per_count, used, r_row, load_floor, load_rel, z, r, u, f, period, clock, last_row, block, out,
-              nis_limit, thresholds, tested_ratio, class_state, tested, degraded):  # fmt: skip
+              nis_limit, thresholds, tested_ratio, class_state, tested, degraded, episode, episode_params):  # fmt: skip
     """OnlineEstimator.process's compiled work on a batch of a filter that has run before and is
     warm, with no sensor fault active, in one call where it took seven, each with its Python: the
     sensor-fault scan (faults.scan_in_place), then, unless it raised a flag (returned at once:
     the caller blanks what the monitor distrusts and goes the general way), the measurement
-    matrices (_fill_matrices), the filter (loops.run_batch), its tallies, the watches' summary
+    matrices (_fill_matrices), the filter (loops.run_batch), the slip episode's narrowing of the
+    interval (episode.narrow_by_episode), its tallies, the watches' summary
     (_row_summary) and the condition codes with the tested friction (detect.interval_codes, into
     ``tested``; UNKNOWN where ``degraded``).
 
@@ -263,6 +265,7 @@ def _one_pass(t, i_a, i_b, w_m, u_a, u_b, w_r, t_load, counts, scan_state, scan_
     nan_rows, first, last = _fill_matrices(i_a, i_b, w_m, u_a, u_b, w_r, t_load, fill_counts, angle_per_count, r_row,
                                            used, load_floor, load_rel, z, r, u)  # fmt: skip
     loops.run_batch(f, z, r, u, t, out, period, clock, last_row, block)
+    narrow_by_episode(out, t, episode, episode_params)
     faults, rejected = output_tallies(out)
     hard, first_hard, beyond, any_bad, all_bad = _row_summary(out, nis_limit)
     codes, cert = interval_codes(out[:, O_MU0_LOW], out[:, O_MU0_HIGH], out[:, O_INCONSISTENT], t, thresholds,
@@ -309,6 +312,8 @@ class OnlineEstimator:
         self._load_varies = False
         self._d_index: int | None = None  # of the residual ratio's state; -1: none (residual_ratio)
         self._one_pass = None  # _one_pass's compiled entry point for this filter's types (process)
+        self._episode = new_episode_state()  # what the slip episode's sweep proved (adhesion.estimators.episode)
+        self._episode_params = episode_parameters(self.settings, rig)
 
     @property
     def faults(self) -> int:
@@ -336,6 +341,8 @@ class OnlineEstimator:
         self._warm = False
         self._warm_until = self._last_t + self.settings.warmup
         self._tail.clear()
+        if reason != "roller encoder back":  # a divergence: what the filter said of the episode is doubted
+            self._episode[:] = new_episode_state()
         self.reinitialisations += 1
         self.events.append(FilterEvent(self._last_t, "reinitialised", reason))
 
@@ -429,7 +436,7 @@ class OnlineEstimator:
         args = (t, *columns, counts, mon._state, mon.scan_settings(), flags, bool(self._counts), self._angle_per_count,
                 self._used, self._r_row, self._load_floor, self._load_rel, z, r, u, f.parts, float(f.period), f.clock,
                 f.last_row, f.block, out, DIVERGENCE_NIS, cl.thresholds, float(cl.settings.tested_ratio),
-                cl.tested_state, tested, self.without_roller)  # fmt: skip
+                cl.tested_state, tested, self.without_roller, self._episode, self._episode_params)  # fmt: skip
         if self._one_pass is None:
             self._one_pass = entry_point(_one_pass, args)
         (judged, raised, nan_rows, first, last, faults, rejected, hard, first_hard, beyond, any_bad, all_bad, codes,
@@ -552,6 +559,11 @@ class OnlineEstimator:
                 cold[restart[0]] = True
             hold_unknown_while_warm(out, cold, self.settings.mu0_prior_std)
             self._warm = restart.size > 0
+            if restart.size and not self.monitor.active:
+                warm = restart[0] + 1
+                narrow_by_episode(out[warm:], np.ascontiguousarray(t[warm:]), self._episode, self._episode_params)
+        elif not self.monitor.active:  # a sensor at fault: its rows neither narrow nor join the fit
+            narrow_by_episode(out, np.ascontiguousarray(t), self._episode, self._episode_params)
         self._last_t = t[-1]
         self.samples += n
         if last >= 0:

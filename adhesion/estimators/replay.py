@@ -17,6 +17,7 @@ from adhesion.detect import (
     certainty_words,
     condition_words,
 )
+from adhesion.estimators.episode import episode_parameters, narrow_by_episode, new_episode_state
 from adhesion.estimators.filters import (
     CHANNEL_COLUMN,
     MEASUREMENT_SETS,
@@ -286,6 +287,9 @@ def _run_over(est: KalmanEstimator, z, r, u, t, counts: bool, warmup: float, pri
     # that restarts it (its states at their priors: a force of the prior's mu0, a spike)
     warm = min(n, int(np.searchsorted(t, warm_until - TIME_TOLERANCE)) + 1)
     hold_unknown_while_warm(out, slice(first, warm), prior_std)
+    # what each slip episode's sweep of slip velocity proves narrows the interval (Figure 5-5)
+    narrow_by_episode(out[warm:], np.ascontiguousarray(t[warm:]), new_episode_state(),
+                      episode_parameters(est.settings, est.rig))  # fmt: skip
     return out
 
 
