@@ -9,7 +9,7 @@ a sequence number of 2^64-1 and a 50 MB batch do not stop the estimates; hostile
 integer, t = 1e26 or Infinity, nesting 30 000 deep, a 5000-digit number) is counted as malformed
 and kills nothing; a foreign Origin or Host is refused; a SIGKILLed API is started again by
 `up`; a database locked by another process delays the store and loses nothing; streams past the
-cap get 503 while /health answers.
+cap get 503 while /health answers; a key holder's flood on one axle does not starve the others.
 """
 
 import json
@@ -255,6 +255,42 @@ def test_a_real_command_on_another_axle_and_samples_of_a_made_up_axle_make_nothi
     events = json.loads(http(port, "/events?limit=10000")[1])
     assert not [e for e in events if e["axle"] == "axle1" and e["event"] == "command_lapse"
                 and e["t"] is not None and t <= e["t"] <= t_end], events[:5]  # fmt: skip
+
+
+def test_a_key_holders_flood_on_one_axle_does_not_starve_the_others(stack):
+    """A process with the run's key floods a made-up axle with valid, signed batches as fast as
+    it can put them for 4 s (tens of times an axle's rate, more than the estimator can filter):
+    its excess is shed unread (over its share of each congested pass), and axle1's estimates
+    keep coming, never more than a second apart."""
+    from services.bus.auth import BusKey
+
+    est = children(stack["proc"].pid)["estimate"]
+    argv = open(f"/proc/{est}/cmdline").read().split("\0")
+    key = BusKey.from_file(argv[argv.index("--key-file") + 1])
+    z, flood_key = stack["zenoh"], "adhesion/rig/flooder/samples"
+    real: list[bytes] = []
+    tap = z.declare_subscriber("adhesion/rig/axle2/samples", lambda s: real.append(s.payload.to_bytes()))
+    wait_for("a real batch to copy", lambda: real, 20)
+    tap.undeclare()
+    batch = bus.decode_samples(real[0])  # every column of a real axle's
+    arrivals: list[float] = []
+    sub = z.declare_subscriber("adhesion/rig/axle1/estimate", lambda s: arrivals.append(time.monotonic()))
+    try:
+        wait_for("axle1's estimates", lambda: len(arrivals) > 5, 20)
+        start = time.monotonic()
+        end, k = start + 4.0, 0
+        while time.monotonic() < end:
+            cols = dict(batch.columns, t=batch.columns["t"] + 0.01 * k)
+            payload = bus.encode_samples(cols, k)
+            _put(z, flood_key, payload, attachment=key.sign(flood_key, payload))
+            k += 1
+        wait_for("axle1's estimates after the flood", lambda: arrivals[-1] > end + 1.0, 30)
+    finally:
+        sub.undeclare()
+    during = [a for a in arrivals if start - 1.0 <= a <= end + 1.0]
+    assert len(during) > 10 and max(np.diff(during)) <= 1.0, f"axle1 went {max(np.diff(during)):.2f} s without"
+    assert k >= 2000  # the flood was sent
+    assert "batches over its share of a congested pass shed unread" in stack["log"].read_text()
 
 
 def test_foreign_origin_and_host_are_refused(stack):

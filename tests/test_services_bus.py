@@ -398,3 +398,64 @@ def test_idle_looks_stop_where_they_find_nothing_and_come_back_where_batches_com
         if looks.begin():
             looks.found(True)
     assert all(looks.begin() for _ in range(3 * LOOK_PROBE))
+
+
+def test_a_flood_on_one_axle_is_shed_unread_and_the_others_are_served(router):
+    """A key holder floods axle 'flood' while 'real' sends its batches: in a pass that did not
+    empty the queue, the flood beyond its share (FAIR_SHARE times the busiest other axle's bytes)
+    is shed before decoding, counted and evented; every batch of 'real' is estimated. A pass
+    that emptied the queue sheds nothing, and a lone fast axle is never trimmed."""
+    from adhesion.scenario import load_scenario
+    from adhesion.simulate import simulate
+    from services.estimator.service import FAIR_SHARE
+
+    rec = simulate(load_scenario("ch5_water", {"load": {"case": 3}, "duration": 0.4}))
+    cols = {c: np.asarray(rec[c]) for c in rec.columns if not c.startswith("true_")}
+    payloads = [bus.encode_samples({c: v[a : a + 100] for c, v in cols.items()}, i)
+                for i, a in enumerate(range(0, len(rec), 100))]  # fmt: skip
+    pub, est = client(router), client(router)
+    sub = est.declare_subscriber("adhesion/lab/*/samples", zenoh.handlers.FifoChannel(100_000))
+    pubs = {a: reliable_publisher(pub, f"adhesion/lab/{a}/samples", KEY) for a in ("real", "flood", "probe")}
+    # the route has formed once a probe comes through
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and sub.try_recv() is None:
+        pubs["probe"].put(payloads[0])
+        time.sleep(0.02)
+    while sub.try_recv() is not None:
+        pass
+    real = payloads[:10]
+    flood = payloads * 8  # 320 batches: 32 times the real axle's bytes
+    for k, p in enumerate(flood):
+        pubs["flood"].put(p)
+        if k % 32 == 0 and k // 32 < len(real):
+            pubs["real"].put(real[k // 32])
+    taken = []
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and len(taken) < len(flood) + len(real):
+        s = sub.try_recv()
+        if s is None:
+            time.sleep(0.01)
+        else:
+            taken.append(s)
+    assert len(taken) == len(flood) + len(real)
+    service = EstimatorService(EstimatorServiceConfig(vehicle="lab", bus_key=KEY, control=False), est)
+    service._pass(taken, drained=False)
+    workers = service.workers
+    assert workers[("lab", "real")].stats.batches == len(real)  # every real batch estimated
+    flood_kept = workers[("lab", "flood")].stats.batches
+    real_bytes = sum(map(len, real))
+    assert flood_kept * len(payloads[0]) <= FAIR_SHARE * real_bytes + len(payloads[0])
+    assert service.over_share == len(flood) - flood_kept > 0
+    assert workers[("lab", "flood")].stats.shed == service.over_share
+    # the queue emptied: nothing shed, however uneven; nor a lone axle's flood
+    again = EstimatorService(EstimatorServiceConfig(vehicle="lab", bus_key=KEY, control=False), est)
+    again._pass(taken, drained=True)
+    lone = EstimatorService(EstimatorServiceConfig(vehicle="lab", bus_key=KEY, control=False), est)
+    lone._pass([s for s in taken if "/flood/" in str(s.key_expr)], drained=False)
+    assert again.over_share == lone.over_share == 0
+    for svc in (service, again, lone):
+        for w in svc.workers.values():
+            w.close()
+    sub.undeclare()
+    pub.close()
+    est.close()

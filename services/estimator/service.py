@@ -53,6 +53,10 @@ IDLE_WAIT = 0.05
 # batches taken off the subscriptions at most before they are served: a bound on a round, so a
 # backlog is served in rounds that each end with every axle's command
 DRAIN_BATCHES = 256
+# in a pass that did not empty the queue, no axle takes more than this times the bytes of the
+# busiest other: a flood on one key is shed unread, the others served (an estimator that keeps
+# up trims nothing, however uneven its axles)
+FAIR_SHARE = 2.0
 LOOK_WORTH, LOOK_DECAY, LOOK_PROBE = 0.2, 1.0 / 16.0, 16  # IdleLooks
 QUIET_AFTER = 0.5  # s without a batch of an axle after which its books are published (flush_status)
 # filter steps per second of the service: within 0.002 of the full-rate mu0 RMS on every programme
@@ -112,6 +116,7 @@ class EstimatorService:
         self.malformed = 0
         self.not_ours = 0  # batches of axles of another shard (received, not decoded)
         self.unauthenticated = 0  # batches without the run's tag (refused before decoding)
+        self.over_share = 0  # batches shed unread: over their axle's share of a congested pass (_fair)
         self._next_flush = 0.0  # monotonic time of the next look for quiet axles
         self._subs: list = []
         self.ready = threading.Event()  # set once the kernels are loaded and the samples subscribed
@@ -120,16 +125,15 @@ class EstimatorService:
         # which axles it serves once its least work is not enough (None: all, always)
         self.admission = Admission() if config.park_axles and config.max_lag > 0 else None
 
-    def _decode(self, sample):
+    def _verified(self, sample):
+        """(vehicle, axle, payload bytes) of a sample batch of this estimator's shard with the run's
+        tag, or None (counted): the cheap checks, before any decoding."""
         try:
             vehicle, axle, _ = bus.parse_key(str(sample.key_expr))
             if not in_shard(vehicle, axle, self.config.shard):
                 self.not_ours += 1
                 return None
-            worker = self.workers.get((vehicle, axle))
-            parked = worker is not None and worker.parked  # counted only: its times are enough
-            payload = payload_of(sample, self.config.bus_key)
-            return vehicle, axle, bus.decode_samples(payload, times_only=parked)
+            return vehicle, axle, payload_of(sample, self.config.bus_key)
         except TagError as exc:  # not from a source of this run: no worker, no command for it
             self.unauthenticated += 1
             self.refusals("tag", str(exc))
@@ -138,6 +142,36 @@ class EstimatorService:
             self.malformed += 1
             self.refusals("codec", f"on {sample.key_expr}: {exc}")
             return None
+
+    def _decoded(self, vehicle: str, axle: str, payload: bytes):
+        worker = self.workers.get((vehicle, axle))
+        parked = worker is not None and worker.parked  # counted only: its times are enough
+        try:
+            return bus.decode_samples(payload, times_only=parked)
+        except bus.CodecError as exc:
+            self.malformed += 1
+            self.refusals("codec", f"on adhesion/{vehicle}/{axle}/samples: {exc}")
+            return None
+
+    def _fair(self, payloads: dict[tuple[str, str], list[bytes]], drained: bool) -> None:
+        """In a pass that did not empty the queue, trim each axle's oldest batches beyond its
+        share (over_share: FAIR_SHARE times the bytes of the busiest other axle), so that a flood
+        on one key, signed or not, cannot take the work of the others. In place."""
+        if drained or len(payloads) < 2:
+            return
+        sizes = {k: sum(map(len, v)) for k, v in payloads.items()}
+        for key, batches in payloads.items():
+            share = FAIR_SHARE * max(b for k, b in sizes.items() if k != key)
+            excess, cut = sizes[key] - share, 0
+            while excess > 0 and cut < len(batches) - 1:
+                excess -= len(batches[cut])
+                cut += 1
+            if cut:
+                del batches[:cut]
+                self.over_share += cut
+                self.refusals("share", f"adhesion/{key[0]}/{key[1]}: {cut} batches over its share of a "
+                                       f"congested pass shed unread")  # fmt: skip
+                self._worker(*key).shed_unread(cut)  # signed: an axle of this run
 
     def run(self, stop: threading.Event) -> None:
         started = time.monotonic()
@@ -208,11 +242,17 @@ class EstimatorService:
         now = time.monotonic()
         behind = 0.0  # s: the lag of the axle furthest behind in this pass
         done = Pass()  # for the axles served
-        by_axle: dict[tuple[str, str], list[bus.SampleBatch]] = {}
+        payloads: dict[tuple[str, str], list[bytes]] = {}
         for sample in taken:
-            item = self._decode(sample)
+            item = self._verified(sample)
             if item is not None:
-                by_axle.setdefault(item[:2], []).append(item[2])
+                payloads.setdefault(item[:2], []).append(item[2])
+        self._fair(payloads, drained)
+        by_axle: dict[tuple[str, str], list[bus.SampleBatch]] = {}
+        for (vehicle, axle), items in payloads.items():
+            decoded = [b for b in (self._decoded(vehicle, axle, p) for p in items) if b is not None]
+            if decoded:
+                by_axle[(vehicle, axle)] = decoded
         for (vehicle, axle), batches in by_axle.items():
             worker = self._worker(vehicle, axle)
             shed, lag = worker.lag.stale([float(b.columns["t"][-1]) for b in batches], now, self.config.max_lag,

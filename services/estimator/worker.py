@@ -85,6 +85,7 @@ class AxleWorker:
         self._limit = math.inf
         self._seq = {"estimate": 0, "command": 0, "alarm": 0, "status": 0}
         self.shed_run = ShedRun()
+        self._unread_run = False  # batches shed unread (shed_unread) since the last estimated
         self.lag = LagClock()  # how far its batches queue behind its source (the service reads it)
         # what it does now: the configured rates, unless the service's WorkLadder lowers them
         self.work = Rung(config.estimate_rate, config.estimator.filter_rate)
@@ -179,6 +180,16 @@ class AxleWorker:
             self.publish_event(float(taken[0].columns["t"][0]), "overload_shed", shed_detail(lag, self.config.max_lag))
         self.stats.shed += len(taken)
 
+    def shed_unread(self, n: int) -> None:
+        """n batches of this axle shed unread (over its share of a congested pass): in the books,
+        said once at the start of a run of them; the filter starts afresh on the next estimated,
+        since the samples between are gone."""
+        self.stats.shed += n
+        if not self._unread_run:
+            self._unread_run = True
+            self.publish_event(self._event_t(), "overload_shed", f"{n} batches over this axle's share of a "
+                                                                "congested estimator, shed unread")  # fmt: skip
+
     def handle(self, batch: bus.SampleBatch) -> None:
         """One batch of this axle: the filter, then estimates, alarm, status and command out."""
         self.handle_many([batch])
@@ -239,6 +250,9 @@ class AxleWorker:
         resumed = self.shed_run.end()
         if resumed:
             self.publish_event(float(run[0].columns["t"][0]), "overload_resumed", resumed)
+            self._fresh_filter()
+        if self._unread_run:
+            self._unread_run = False
             self._fresh_filter()
         columns = run[0].columns if len(run) == 1 else bus.joined_columns(run)
         out = self.online.process(columns)
