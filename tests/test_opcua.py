@@ -63,7 +63,11 @@ def test_opcua_path_gives_the_estimates_of_the_direct_simulator():
     first = int(np.searchsorted(rec.columns["t"], source.first_t - 1e-9))
     assert first == len(rec.columns["t"]) - source.published
     direct, _ = estimate_recording(rec.slice(first, len(rec.columns["t"])), sc.rig, EstimatorSettings())
-    assert abs(w.online.latest.mu0 - direct["mu0"][-1]) < 0.005
+    # what is published: the interval of mu0 (a replay's mu0 column is its middle), the force
+    latest = w.online.latest
+    for end in ("mu0_low", "mu0_high"):
+        live, replayed = getattr(latest, end), float(direct[end][-1])
+        assert (np.isnan(live) and np.isnan(replayed)) or abs(live - replayed) < 0.005, (end, live, replayed)
     assert abs(w.online.latest.creep_force - direct["creep_force"][-1]) < 0.5
 
 
