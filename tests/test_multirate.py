@@ -315,3 +315,35 @@ def test_a_bad_filter_rate_is_refused_by_name(bad, capsys):
     with pytest.raises(SystemExit):
         ap.parse_args(["--filter-rate", bad])
     assert "--filter-rate" in capsys.readouterr().err
+
+
+def test_a_replay_by_default_gives_the_estimator_service_s_estimates(tmp_path):
+    """`adhesion replay` runs the filter at the service's rate unless told otherwise, so the file
+    it writes holds, row for row, what the service's filter (OnlineEstimator at that rate, fed
+    10 ms batches) publishes; --filter-rate 0 is every sample, and differs."""
+    import subprocess
+    import sys
+
+    from adhesion.estimators.kinds import SERVICE_FILTER_RATE
+    from adhesion.recording import read_recording, write_recording
+
+    sc = load_scenario("ch5_water", {"load": {"case": 4}, "duration": 1.5})
+    rec = simulate(sc)
+    path = tmp_path / "r.parquet"
+    write_recording(path, rec)
+    files = {}
+    for name, extra in (("default", []), ("every", ["--filter-rate", "0"])):
+        files[name] = tmp_path / f"{name}.parquet"
+        subprocess.run([sys.executable, "-m", "services", "replay", str(path), "--measurements", "z2", "--quiet",
+                        "--out", str(files[name]), *extra], check=True, capture_output=True, timeout=600)  # fmt: skip
+    replayed, every = (read_recording(files[k], required=("t", "mu0_low", "creep_force")) for k in ("default", "every"))
+    online = OnlineEstimator(sc.rig, EstimatorSettings(measurements="z2", filter_rate=SERVICE_FILTER_RATE))
+    samples = {c: v for c, v in rec.columns.items() if not c.startswith("true_")}
+    n = int(0.01 * rec.rate)
+    rows = np.vstack([online.process({c: v[k : k + n] for c, v in samples.items()}) for k in range(0, len(rec), n)])
+    from adhesion.estimators.steps import O_CREEP_FORCE, O_MU0_HIGH, O_MU0_LOW
+
+    for col, name in ((O_MU0_LOW, "mu0_low"), (O_MU0_HIGH, "mu0_high"), (O_CREEP_FORCE, "creep_force")):
+        np.testing.assert_allclose(rows[:, col], np.asarray(replayed[name]), rtol=1e-9, atol=1e-12, err_msg=name)
+    late = np.asarray(rec["t"]) > 0.5
+    assert not np.allclose(np.asarray(every["creep_force"])[late], np.asarray(replayed["creep_force"])[late])

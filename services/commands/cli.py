@@ -202,6 +202,10 @@ def _estimator_settings(args):
         changes["noise"] = args.noise
     if getattr(args, "filter_rate", None) is not None:
         changes["filter_rate"] = args.filter_rate or None
+    elif base is None or base.filter_rate is None:
+        from adhesion.estimators.kinds import SERVICE_FILTER_RATE
+
+        changes["filter_rate"] = SERVICE_FILTER_RATE  # the service's work, unless told otherwise
     if getattr(args, "load_resistance", None) is not None:
         changes["load_resistance"] = args.load_resistance
     import dataclasses
@@ -224,11 +228,14 @@ def _add_estimator_options(p: argparse.ArgumentParser) -> None:
                    help="the generator's load resistance of the test, where the recording's metadata does not say "
                         "(z3: the load then tells the roller's speed; inf: disconnected)")  # fmt: skip
     p.add_argument("--config", metavar="ESTIMATOR.toml", help="[estimator] and [condition] settings")
+    from adhesion.estimators.kinds import SERVICE_FILTER_RATE
+
     add_filter_rate_option(
         p,
         None,
-        "step the filter at most this often, the samples between taken as blocks (0: every "
-        "sample, the default; benchmarks/filter_rate.py measures what a rate costs)",
+        f"step the filter at most this often, the samples between taken as blocks: the estimator "
+        f"service's work (default {SERVICE_FILTER_RATE:g}, so a replay gives the service's estimates; "
+        f"0: every sample; benchmarks/filter_rate.py measures what a rate costs)",
     )
 
 
@@ -515,7 +522,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("recording", help="samples file (docs/recording.md), CSV or Parquet")
     _add_estimator_options(p)
     p.add_argument("--out", metavar="ESTIMATES.parquet|csv")
-    p.add_argument("--every", type=int, help="write every N-th estimate (the filter runs on every sample)")
+    p.add_argument("--every", type=int, help="write every N-th estimate (of every sample's row)")
     p.add_argument("--rate", type=float, help="write estimates at about this rate [Hz]")
     p.add_argument("--plot", metavar="FILE.png")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

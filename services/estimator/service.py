@@ -22,6 +22,7 @@ from pathlib import Path
 import zenoh
 
 from adhesion.estimators import EstimatorSettings
+from adhesion.estimators.kinds import SERVICE_FILTER_RATE
 from adhesion.estimators.online import Latest, warm_up
 from adhesion.params import Rig, load_rig
 from adhesion.readhesion import ReadhesionController
@@ -59,12 +60,6 @@ DRAIN_BATCHES = 256
 FAIR_SHARE = 2.0
 LOOK_WORTH, LOOK_DECAY, LOOK_PROBE = 0.2, 1.0 / 16.0, 16  # IdleLooks
 QUIET_AFTER = 0.5  # s without a batch of an axle after which its books are published (flush_status)
-# filter steps per second of the service: within 0.002 of the full-rate mu0 RMS on every programme
-# and mismatch case whose condition the filter states, onsets within 8 ms, at a third of the cost
-# (benchmarks/filter_rate.py, docs/filter_rate.json); offline replay takes every sample. Not
-# lower: 1.25 kHz states every onset within 6.4 ms of the every-sample filter's, in the
-# re-adhesion loop too, but on the ch4_5 programme its mu0 RMS is 0.0026 above the full rate's
-SERVICE_FILTER_RATE = 2000.0
 
 
 def sample_patterns(config: EstimatorServiceConfig) -> list[str]:
