@@ -1,4 +1,6 @@
-"""How long `adhesion up` takes to stop on Ctrl-C (SIGINT), with the machine busy or not.
+"""How long `adhesion up` takes to show its first axle (the first estimate answered by the API,
+from the command's start, warm kernel cache) and to stop on Ctrl-C (SIGINT), with the machine
+busy or not.
 
 Run: python benchmarks/up_stop.py [--times 3] [--load]   (--load runs benchmarks/soak.py beside it)
 """
@@ -18,8 +20,10 @@ from pathlib import Path
 from services.bus.sessions import free_port
 
 
-def one_stop(folder: Path) -> float:
+def one_stop(folder: Path) -> tuple[float, float]:
+    """(s from the command to its first estimate on the API, s from Ctrl-C to its exit)."""
     zport, aport = free_port(), free_port()
+    started, first = time.monotonic(), None
     up = subprocess.Popen([sys.executable, "-m", "services", "up", "--zenoh-port", str(zport), "--api-port",
                            str(aport), "--db", str(folder / "s.sqlite"), "--rrd", str(folder / "s.rrd")],
                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
@@ -27,7 +31,9 @@ def one_stop(folder: Path) -> float:
     while time.monotonic() < deadline:  # until estimates flow: the whole stack is busy
         try:
             with urllib.request.urlopen(f"http://127.0.0.1:{aport}/axles/axle1/friction", timeout=2) as r:
-                if json.loads(r.read())["t"] > 3.0:
+                t = json.loads(r.read())["t"]
+                first = first if first is not None or t is None else time.monotonic() - started
+                if t is not None and t > 3.0:
                     break
         except OSError:
             pass
@@ -35,7 +41,7 @@ def one_stop(folder: Path) -> float:
     t0 = time.monotonic()
     up.send_signal(signal.SIGINT)
     up.wait(timeout=30)
-    return time.monotonic() - t0
+    return first if first is not None else float("nan"), time.monotonic() - t0
 
 
 def main() -> None:
@@ -51,13 +57,15 @@ def main() -> None:
         time.sleep(20)
     try:
         with tempfile.TemporaryDirectory() as d:
-            stops = [one_stop(Path(d) / f"run{k}") for k in range(args.times) if (Path(d) / f"run{k}").mkdir() is None]
+            runs = [one_stop(Path(d) / f"run{k}") for k in range(args.times) if (Path(d) / f"run{k}").mkdir() is None]
     finally:
         if load is not None:
             # Ctrl-C, so the soak stops its own services too (SIGTERM left its estimators running)
             load.send_signal(signal.SIGINT)
             load.wait(timeout=60)
-    print("stop times [s] " + ", ".join(f"{s:.2f}" for s in stops) + (" (under an 8-axle soak)" if args.load else ""))
+    busy = " (under an 8-axle soak)" if args.load else ""
+    print("first axle [s] " + ", ".join(f"{a:.2f}" for a, _ in runs) + busy)
+    print("stop times [s] " + ", ".join(f"{b:.2f}" for _, b in runs) + busy)
 
 
 if __name__ == "__main__":
