@@ -10,7 +10,7 @@ SRC_HASH := $(shell cat $$(find adhesion -name '*.py' | sort) | sha1sum | cut -c
 export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba_cache/$(SRC_HASH)
 export MPLBACKEND ?= Agg
 
-.PHONY: install browser postgres run simulate test test-fast lint bench clean
+.PHONY: install browser postgres run simulate test test-fast check lint bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -41,11 +41,18 @@ postgres:
 
 test: install browser postgres
 	$(BIN)/ruff check .
+	$(BIN)/python -m mypy
 	$(BIN)/python -m pytest -q
+
+# lint and types only: seconds, before every commit
+check: install
+	$(BIN)/ruff check .
+	$(BIN)/python -m mypy
 
 # the tests that start no stack, browser or long programme: a few minutes, for the edit-test loop
 test-fast: install
 	$(BIN)/ruff check .
+	$(BIN)/python -m mypy
 	$(BIN)/python -m pytest -q -m "not slow"
 
 bench: install

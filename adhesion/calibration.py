@@ -219,14 +219,15 @@ def family_rows(results: list[Calibration]) -> list[list]:
 def reliability(pairs: list[tuple[Recording, Recording, Scenario]], bins: int = 10):
     """(claimed sigma, RMS of the actual error, samples) per bin of claimed sigma, over the
     definite scored samples of all recordings."""
-    sig, err = [], []
+    sig_parts: list[np.ndarray] = []
+    err_parts: list[np.ndarray] = []
     for rec, est, sc in pairs:
         definite = (np.asarray(est["certainty"], dtype=object) == "definite") if "certainty" in est else (
             np.asarray(est["condition"], dtype=object) != "unknown")  # fmt: skip
         m = scored_mask(rec, sc) & definite
-        sig.append(np.asarray(est["mu0_std"], float)[m])
-        err.append(np.abs(np.asarray(est["mu0"], float) - np.asarray(rec["true_mu0"], float))[m])
-    sig, err = np.concatenate(sig), np.concatenate(err)
+        sig_parts.append(np.asarray(est["mu0_std"], float)[m])
+        err_parts.append(np.abs(np.asarray(est["mu0"], float) - np.asarray(rec["true_mu0"], float))[m])
+    sig, err = np.concatenate(sig_parts), np.concatenate(err_parts)
     ok = np.isfinite(sig) & np.isfinite(err) & (sig > 0)
     sig, err = sig[ok], err[ok]
     if sig.size == 0:

@@ -135,6 +135,7 @@ def fit_polach(
         if best is None or sol.cost < best.cost:
             best = sol
     sol = best
+    assert sol is not None  # the loop ran at least once
     mu0 = float(sol.x[0])
     d = float(sol.x[1]) if fit_d else residual_ratio_prior
     res = model.force(g, v, mu0, d) - f

@@ -108,7 +108,8 @@ def vehicle_figure(rec: Recording, est: Recording | None = None, stretches=(), t
                 ax[0].fill_between(te, 0, 1, where=slip, transform=ax[0].get_xaxis_transform(), color="C1",
                                    alpha=0.15, label="all axles slip (detected)")  # fmt: skip
     ax[0].set_ylabel("speed [m/s]")
-    ax[0].set_ylim(0, max(5.0, 1.3 * float(np.nanmax(rec["true_speed"] if truth else est["speed"]))))
+    speeds = rec["true_speed"] if truth else est["speed"] if est is not None else None
+    ax[0].set_ylim(0, max(5.0, 1.3 * float(np.nanmax(speeds))) if speeds is not None else 5.0)
     ax[0].legend(loc="upper right", ncol=3, fontsize=8)
     ax[0].set_title("(a) the car and its wheels")
     for k in range(1, 5):

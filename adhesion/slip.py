@@ -90,7 +90,7 @@ class SlipLoopSettings:
         if self.min_setpoint > self.max_setpoint:
             raise ValueError(f"[slip_loop] min_setpoint {self.min_setpoint} exceeds max_setpoint {self.max_setpoint}")
 
-    def clip_setpoint(self, setpoint: float) -> float:
+    def clip_setpoint(self, setpoint: float | None) -> float:
         """A commanded creepage set point within [min_setpoint, max_setpoint]; the fallback one
         for a missing (None) or non-finite one."""
         if setpoint is None or not math.isfinite(setpoint):

@@ -180,7 +180,8 @@ def control_metrics(rec: Recording, scenario: VehicleScenario) -> dict[str, floa
     distance the braking took to the programme's end."""
     t = np.asarray(rec["t"], float)
     dt = float(np.median(np.diff(t)))
-    force = sum(2.0 * np.asarray(rec[axle_column(k, "true_creep_force")], float) for k in range(1, N_AXLES + 1))
+    force = 2.0 * np.sum([np.asarray(rec[axle_column(k, "true_creep_force")], float) for k in range(1, N_AXLES + 1)],
+                         axis=0)  # fmt: skip
     effort = np.asarray(rec["effort"], float)
     creep = np.array([np.asarray(rec[axle_column(k, "true_creepage")], float) for k in range(1, N_AXLES + 1)])
     on_film = np.zeros(len(t), bool)

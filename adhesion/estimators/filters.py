@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numba
@@ -274,7 +275,7 @@ class KalmanEstimator(GaussianEstimate):
         self.clock = np.full(loops.N_CLOCK, np.nan)
         self.last_row = np.full(N_OUT, np.nan)
         self.block = steps.make_block(self.n)
-        self._run_batch = None  # loops.run_batch's compiled entry point for this filter's types
+        self._run_batch: Callable | None = None  # loops.run_batch's compiled entry point for this filter's types
 
     @property
     def parts(self) -> FilterParts:

@@ -105,7 +105,7 @@ assert all(STATE_NAMES[f][N_ACTIVE[f] :] == PASSIVE_STATES[f] for f in STATE_NAM
 
 def _by_form(name: str, missing: int = -1) -> tuple[int, int]:
     """A state's index in each formulation, (compact, thesis), for the compiled code to read."""
-    return tuple(STATE_INDEX[f].get(name, missing) for f in (COMPACT, THESIS))
+    return STATE_INDEX[COMPACT].get(name, missing), STATE_INDEX[THESIS].get(name, missing)
 
 
 # state indices the compiled code reads, per formulation (C_: compact, T_: thesis; module ints are
@@ -621,9 +621,9 @@ def propagate(x, uu, dt, n_sub, w_f, p, fp, order: int | None = None) -> np.ndar
 
 
 def make_lane_work(m: int) -> LaneWork:
-    return LaneWork(*(np.empty((6, m)) for _ in range(4)), np.empty((m, N_PARAMS)),
-                    *(np.empty(m) for _ in range(12)), np.zeros(m, dtype=np.int64),
-                    np.full(N_PARAMS, np.nan))  # fmt: skip
+    return LaneWork._make([*(np.empty((6, m)) for _ in range(4)), np.empty((m, N_PARAMS)),
+                           *(np.empty(m) for _ in range(12)), np.zeros(m, dtype=np.int64),
+                           np.full(N_PARAMS, np.nan)])  # fmt: skip
 
 
 @njit(cache=True, error_model="numpy")

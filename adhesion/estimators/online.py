@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -311,7 +312,7 @@ class OnlineEstimator:
         self._r_row: np.ndarray | None = None  # measurement variances of a sample (_matrices)
         self._load_varies = False
         self._d_index: int | None = None  # of the residual ratio's state; -1: none (residual_ratio)
-        self._one_pass = None  # _one_pass's compiled entry point for this filter's types (process)
+        self._one_pass: Callable | None = None  # _one_pass's compiled entry point for this filter's types
         self._episode = new_episode_state()  # what the slip episode's sweep proved (adhesion.estimators.episode)
         self._episode_params = episode_parameters(self.settings, rig)
 

@@ -208,10 +208,10 @@ class FilterParts(NamedTuple):
 def make_workspace(n: int) -> tuple[PredictWork, UpdateWork]:
     """Work arrays for one filter of n states (allocated once, reused every step)."""
     m = 2 * n + 1
-    ws = PredictWork(np.empty((m, n)), np.empty((n, m)), np.empty((n, n)), np.zeros((n, n)), np.empty(n),
-                     *(np.empty(6) for _ in range(5)), np.empty(n), np.empty((n, m)),
-                     np.empty((4 * MAX_SUBSTEPS, 2)), np.empty(N_PARAMS), np.zeros((n, N_MEAN)),
-                     make_lane_work(m))  # fmt: skip
+    ws = PredictWork._make([np.empty((m, n)), np.empty((n, m)), np.empty((n, n)), np.zeros((n, n)), np.empty(n),
+                            *(np.empty(6) for _ in range(5)), np.empty(n), np.empty((n, m)),
+                            np.empty((4 * MAX_SUBSTEPS, 2)), np.empty(N_PARAMS), np.zeros((n, N_MEAN)),
+                            make_lane_work(m)])  # fmt: skip
     uw = UpdateWork(np.zeros(N_CH, dtype=np.int64), np.empty((N_CH, n)), np.empty((N_CH, N_CH)),
                     np.zeros((N_CH, N_CH)), np.empty((N_CH, n)), np.empty(N_CH), np.empty(N_CH))  # fmt: skip
     return ws, uw

@@ -8,6 +8,7 @@ import os
 import sqlite3
 from contextlib import asynccontextmanager
 from html import escape
+from typing import cast
 
 from fastapi import FastAPI
 from fastapi.responses import HTMLResponse, JSONResponse
@@ -98,8 +99,9 @@ def _warner(session, bus_key=None):
     return warn
 
 
-async def not_found_page(request, exc: StarletteHTTPException):
+async def not_found_page(request, error: Exception):
     """A person with a browser gets a page; programs get FastAPI's JSON."""
+    exc = cast(StarletteHTTPException, error)  # registered for StarletteHTTPException only
     if exc.status_code == 404 and "text/html" in request.headers.get("accept", ""):
         body = (f"<!doctype html><meta charset='utf-8'><title>Not found</title><h1>Not found</h1>"
                 f"<p>{escape(str(exc.detail))}</p><p><a href='/'>Back to the overview</a></p>")  # fmt: skip

@@ -12,7 +12,7 @@ from collections import deque
 
 from adhesion.vehicle_adhesion import LineStretch, stretches_ahead, stretches_from_alarms
 from services import bus
-from services.bus.auth import TagError, payload_of
+from services.bus.auth import BusKey, TagError, payload_of
 from services.refusals import Refusals
 from services.store import Store
 from services.store.spool import Spool
@@ -74,7 +74,7 @@ class Hub:
         self.evicted_streams = 0  # live streams ended because their client fell STREAM_QUEUE behind
         self.malformed = 0
         self.unauthenticated = 0  # bus messages without the run's tag (refused)
-        self.bus_key = None  # the run's BusKey; None: the bus is taken unchecked
+        self.bus_key: BusKey | None = None  # the run's key; None: the bus is taken unchecked
         self.refusals = Refusals(log, "bus message")
         self.store_errors = 0
         self.dropped = 0  # estimates given up after MAX_PENDING waited for a failing store

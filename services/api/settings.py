@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from services.options import DEFAULT_API_PORT, DEFAULT_DB, LOOPBACK
+
+if TYPE_CHECKING:
+    from services.bus.auth import BusKey
 
 STALE_AFTER = 1.0  # s without a new estimate: the axle is stale
 GAP_AFTER = 0.25  # s between consecutive stored estimates that is reported as a gap
@@ -27,4 +31,4 @@ class ApiSettings:
     stream_queue: int = 2000  # messages a stream's client may fall behind before its stream is ended
     # the run's key (services.bus.auth.BusKey): a bus message without its tag is neither stored nor
     # shown, and the API's own events are signed with it; None: the bus is taken unchecked
-    bus_key: object | None = None
+    bus_key: BusKey | None = None

@@ -40,7 +40,7 @@ MESSAGE_FIELDS = {
     "event": {"t": float, "event": str, "detail": str},
 }
 # fields a kind may carry beside its own; anything else is dropped on decoding
-OPTIONAL_FIELDS = {
+OPTIONAL_FIELDS: dict[str, dict[str, type]] = {
     # mu_std: of mu, the friction at the slip velocity; certainty: how much the condition word
     # claims (definite, uncertain: a bound such as "low" = low or very low, unknown);
     # inconsistent: the innovations say the model does not explain the data

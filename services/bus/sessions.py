@@ -12,6 +12,7 @@ import socket
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
@@ -61,7 +62,7 @@ def open_router(endpoint: str = DEFAULT_ENDPOINT) -> zenoh.Session:
     return zenoh.open(session_config("router", listen=[endpoint]))
 
 
-def reliable_publisher(session: zenoh.Session, key: str, bus_key=None):
+def reliable_publisher(session: zenoh.Session | Outbox, key: str, bus_key=None):
     """A publisher that blocks under congestion rather than dropping (samples and commands),
     signing with ``bus_key`` (services.bus.auth.BusKey) where one is given."""
     from services.bus.auth import signed_publisher
@@ -85,7 +86,7 @@ class Outbox:
     def __init__(self, session: zenoh.Session, hold: float = 0.002):
         self.session = session
         self.hold = hold
-        self._held: list[tuple[object, object, object]] = []
+        self._held: list[tuple[Any, bytes, bytes | None]] = []
         self._since = 0.0  # monotonic time of the oldest held message
 
     def declare_publisher(self, key: str, **options) -> _HeldPublisher:

@@ -46,7 +46,7 @@ def chapter4(out: Path, quick: bool, say) -> list[str]:
     lines += [
         "### Kalman filter, thesis 4.3 (volts/hertz start, contact at 1 s, true mu0 = 0.27)",
         "",
-        *[f"    {x}" for x in fit.lines()],
+        *([f"    {x}" for x in fit.lines()] if fit is not None else ["    (no fit: too few excited samples)"]),
         "",
     ]
     # EKF of 4.4 with the motor's signals only (4-25)
@@ -112,7 +112,7 @@ def chapter5(out: Path, conditions, cases, quick: bool, say) -> list[str]:
     t52, t53, truth_rows, ident_rows = [], [], [], []
     for cond in conditions:
         per_case_52, per_case_53 = [], []
-        pooled = {"creepage": [], "creep_force": [], "speed": []}
+        pooled: dict[str, list[np.ndarray]] = {"creepage": [], "creep_force": [], "speed": []}
         mu0_fig = {}
         rec_for_fig = None
         for case in cases:
@@ -135,6 +135,7 @@ def chapter5(out: Path, conditions, cases, quick: bool, say) -> list[str]:
             rec_for_fig = (rec, sc)
         t52.append([cond, *per_case_52])
         t53.append([cond, *per_case_53])
+        assert rec_for_fig is not None, "no load case given"
         rec, sc = rec_for_fig
         true_mu0 = float(sc.friction.values[0, 0])
         row, name = _identify_condition(cond, pooled, sc, true_mu0, out)

@@ -142,7 +142,7 @@ def session_from_recording(
     t = np.asarray(main["t"], float)
     certainty = np.asarray(main["certainty"]) if "certainty" in main else np.full(len(t), "definite")
     alarms = [{"axle": axle, "t": e.t, "event": e.kind, "condition": e.condition,
-               "certainty": str(certainty[min(np.searchsorted(t, e.t), len(t) - 1)])}
+               "certainty": str(certainty[min(int(np.searchsorted(t, e.t)), len(t) - 1)])}
               for e in low_adhesion_events(t, main["condition"])]  # fmt: skip
     meta = rec.metadata
     return SessionData(
@@ -288,7 +288,7 @@ NOTABLE_SHARE = 0.02  # a condition named for less of a session than this gets n
 def _by_condition(est: Recording) -> list[tuple[str | None, Recording]]:
     """The estimates split by their definite condition words; (None, all) if none has enough points."""
     words = np.asarray(est["condition"]).astype(str)
-    groups = []
+    groups: list[tuple[str | None, Recording]] = []
     for w in CONDITIONS[:4]:
         keep = words == w
         if keep.sum() >= MIN_FIT_POINTS:

@@ -344,7 +344,7 @@ def _supervise(services: list[Service], stop: threading.Event, args, announce) -
     threading.Thread(target=_probe_loop, args=([s for s in services if s.health_url], stop), daemon=True).start()
     while not stop.is_set():
         for svc in services:
-            if svc.hung():
+            if svc.hung() and svc.proc is not None:
                 announce("service_restart", f"{svc.name} stopped answering {svc.health_url}: killing it")
                 svc.proc.kill()
                 svc.proc.wait(timeout=5)
@@ -424,7 +424,11 @@ def main(argv: list[str] | None = None) -> int:
         stop_all([svc.proc for svc in first + sources if svc.proc is not None])
         shutil.rmtree(secrets_dir, ignore_errors=True)
         # the router's close can wait on its links under load: it is the last thing, and bounded
-        closing = threading.Thread(target=lambda: (events.undeclare(), router.close()), daemon=True)
+        def close_bus() -> None:
+            events.undeclare()
+            router.close()
+
+        closing = threading.Thread(target=close_bus, daemon=True)
         closing.start()
         closing.join(timeout=0.5)
 

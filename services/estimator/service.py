@@ -16,8 +16,10 @@ import os
 import threading
 import time
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
@@ -166,7 +168,9 @@ class EstimatorService:
                 self.over_share += cut
                 self.refusals("share", f"adhesion/{key[0]}/{key[1]}: {cut} batches over its share of a "
                                        f"congested pass shed unread")  # fmt: skip
-                self._worker(*key).shed_unread(cut)  # signed: an axle of this run
+                worker = self._worker(*key)  # signed: an axle of this run
+                if isinstance(worker, AxleWorker):  # a vehicle's batches are one stream: only counted
+                    worker.shed_unread(cut)
 
     def run(self, stop: threading.Event) -> None:
         started = time.monotonic()
@@ -301,6 +305,8 @@ class EstimatorService:
         """Axles parked or admitted again to match the admission's limit, ``behind`` s behind
         (None: an axle new to the estimator): the first it came to serve are served (a vehicle's
         filters always are)."""
+        if self.admission is None:
+            return
         axles = [w for w in self.workers.values() if isinstance(w, AxleWorker)]
         served = self.admission.served(len(axles))
         work = self.ladder.rung.describe() if self.ladder is not None else "the configured work"
@@ -329,7 +335,8 @@ class EstimatorService:
         """An axle's batches to its worker; with shed_lag, to be shed (they are that far behind);
         parked, to its books only."""
         worker = self._worker(vehicle, axle)
-        if parked:
+        calls: list[tuple[Callable[[Any], None], Any]]
+        if parked and isinstance(worker, AxleWorker):  # a vehicle's worker is never parked
             calls = [(worker.park, batches)]
         elif shed_lag is not None:
             calls = [(lambda bs: worker.shed(bs, shed_lag), batches)]

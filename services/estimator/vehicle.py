@@ -91,8 +91,8 @@ class VehicleWorker:
         g_pos, g_val, start = self._route
         self.speed = OnlineVehicleSpeed(self.model, None, g_pos, g_val, start if position is None else position)
         self.limiter = AxleLimiter(self.model)
-        self.loads = None
-        self.prev = None  # (mean time, mean motor speeds) of the last batch
+        self.loads: np.ndarray | None = None
+        self.prev: tuple[float, np.ndarray] | None = None  # (mean time, mean motor speeds) of the last batch
         self.low = [False] * N_AXLES  # an axle's low-adhesion alarm in force
         self.low_since_t = [-math.inf] * N_AXLES  # s, the last time it found low adhesion ...
         self.low_at = [math.nan] * N_AXLES  # ... and where [m]

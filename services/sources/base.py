@@ -146,6 +146,7 @@ class CommandGate:
             return self._refuse("key", f"on {key}, not on {self.key_expr}")
         if not self.commanded:
             return self._refuse("unauthenticated", "no command path: no key is configured, or no control")
+        assert self.bus_key is not None  # commanded: a key is configured
         try:
             self.bus_key.verify(key, payload, tag)
             msg = bus.decode_message(payload, "command")

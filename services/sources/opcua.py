@@ -125,7 +125,7 @@ class OpcUaSource:
         self.login, self.allow_anonymous_gateway = login, allow_anonymous_gateway
         self.foreign_writes = 0  # values of the limit tag this source did not write
         self._written: collections.deque = collections.deque(maxlen=16)  # limits it wrote lately
-        self._events = None
+        self._events: EventPublisher | None = None
         self._seen_limit = False
 
     REORDER_WINDOW = 0.02  # s: a row is published once samples this much newer have been seen

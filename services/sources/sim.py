@@ -169,8 +169,8 @@ def parse_injection(text: str) -> FaultInjector:
         raise ParameterError(f"--inject {text!r}: the times after @ must be numbers of seconds") from None
     if len(times) not in (1, 2):
         raise ParameterError(f"--inject {text!r}: give START or START:END after @")
-    extra = {"column": column} if column else {}
-    return FaultInjector(kind, times[0], times[1] if len(times) == 2 else math.inf, **extra)
+    end = times[1] if len(times) == 2 else math.inf
+    return FaultInjector(kind, times[0], end, column=column) if column else FaultInjector(kind, times[0], end)
 
 
 

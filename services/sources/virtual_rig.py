@@ -16,6 +16,7 @@ import logging
 import math
 import threading
 import time
+from typing import Any, cast
 
 from adhesion.scenario import load_scenario
 from adhesion.simulate import Simulator
@@ -109,7 +110,9 @@ class VirtualRig:
         (the simulated rig never jumps back to rest in time), the tag Rig.state saying which run."""
         from asyncua import Server, ua
 
-        server = Server(user_manager=PasswordUsers(self.users) if self.users is not None else None)
+        # PasswordUsers keeps asyncua's UserManager protocol (get_user) without importing asyncua early
+        users = cast(Any, PasswordUsers(self.users)) if self.users is not None else None
+        server = Server(user_manager=users)
         await server.init()
         server.set_endpoint(self.url)
         server.set_server_name("adhesion virtual rig")

@@ -12,6 +12,7 @@ whichever API writes its estimates.
 from __future__ import annotations
 
 import threading
+from typing import Any, cast
 
 from services.store.sqlite import SESSION_GAP, Store
 
@@ -76,12 +77,13 @@ class PostgresStore(Store):
         self.path = _without_password(url)
         self.session_gap = session_gap
         self._ERRORS = (psycopg.Error,)
-        self._db = psycopg.connect(url, autocommit=True)
-        with self._db.transaction():
+        self._pg = db = psycopg.connect(url, autocommit=True)
+        self._db = cast(Any, db)  # the base class's handle: what it closes and commits
+        with db.transaction():
             # one API at a time creates the schema: a lock of the transaction, released with it
-            self._db.execute("SELECT pg_advisory_xact_lock(8270001)")
+            db.execute("SELECT pg_advisory_xact_lock(8270001)")
             for statement in filter(str.strip, _SCHEMA.split(";")):
-                self._db.execute(statement)
+                db.execute(statement)
         self._lock = threading.Lock()
         self._load_open_sessions()
 
@@ -90,13 +92,13 @@ class PostgresStore(Store):
 
     def reopen(self) -> bool:
         """A server's connection comes back by itself or not at all here: nothing to reopen."""
-        return not self._db.closed
+        return not self._pg.closed
 
     def _x(self, sql: str, params: tuple = ()):
-        return self._db.execute(sql.replace("?", "%s"), params)
+        return self._pg.execute(sql.replace("?", "%s"), params)
 
     def _many(self, sql: str, rows: list[tuple]) -> None:
-        with self._db.cursor() as cur:
+        with self._pg.cursor() as cur:
             cur.executemany(sql.replace("?", "%s"), rows)
 
     def _insert_session(self, vehicle: str, received: float) -> int:

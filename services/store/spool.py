@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import Any
 
 SPOOL_BYTES = 256 * 1024 * 1024  # about 10 hours of one axle's estimates at 100 Hz
 
@@ -34,7 +35,7 @@ class Spool:
     def size(self) -> int:
         return self._bytes
 
-    def take(self) -> list[tuple[str, object, float]]:
+    def take(self) -> list[tuple[str, Any, float]]:
         """Every item waiting, oldest first; a torn or unreadable line is skipped."""
         if self.path is None or not self._bytes:
             return []
@@ -54,7 +55,7 @@ class Spool:
                 items.append((kind, body, float(received)))
         return items
 
-    def replace(self, items: list[tuple[str, object, float]]) -> bool:
+    def replace(self, items: list[tuple[str, Any, float]]) -> bool:
         """Make the spool exactly ``items`` (fewer, newest given up and counted, if they would not
         fit); False if it cannot be written (no path, a read-only or full disk)."""
         if self.path is None:

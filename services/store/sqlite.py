@@ -302,7 +302,7 @@ class Store:
                 session: int | None = None) -> tuple[list[dict], bool]:  # fmt: skip
         """An axle's estimates from start to end [s], of one session if given (a restarted source's
         times start again, so only within a session are they one timeline)."""
-        where, params = "", ()
+        where, params = "", tuple[int, ...]()
         if session is not None:
             where, params = " AND session = ?", (session,)
         with self._lock:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Annotated
+from typing import Annotated, Any
 
 import numpy as np
 from fastapi import APIRouter, HTTPException, Query
@@ -16,7 +16,8 @@ from services.api.schemas import AxleSummary, Curve, EstimateRow, Friction, Gap,
 from services.api.settings import GAP_AFTER, STALE_AFTER
 
 router = APIRouter(prefix="/axles", tags=["axles"])
-NOT_FOUND = {404: {"description": "no such axle (or, for friction, no estimate since the API started)"}}
+NOT_FOUND: dict[int | str, dict[str, Any]] = {
+    404: {"description": "no such axle (or, for friction, no estimate since the API started)"}}
 
 
 @router.get("", response_model=list[AxleSummary])
