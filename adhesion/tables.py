@@ -98,6 +98,11 @@ def _range_reason(value: Any, meta: Mapping) -> str | None:
     return f"must lie in {lo}, {hi}, got {value}{extra}"
 
 
+def range_reason(value: Any, meta: Mapping) -> str | None:
+    """Why a value is out of the range a :func:`spec` field's metadata ``meta`` gives, or None."""
+    return _range_reason(value, meta)
+
+
 def check_fields(obj: Any, owner: str = "") -> None:
     """Each field of a dataclass instance against its :func:`spec` range (FieldError otherwise)."""
     for f in dataclasses.fields(obj):

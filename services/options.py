@@ -9,10 +9,14 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
+import typing
+from typing import Any
 
 import zenoh
 
+from adhesion.tables import range_reason, spec
 from services.bus.auth import KEY_ENV
 from services.bus.sessions import DEFAULT_ENDPOINT, DEFAULT_PORT, session_config
 
@@ -37,6 +41,10 @@ __all__ = [
     "add_bus_key_option",
     "add_db_option",
     "add_filter_rate_option",
+    "add_setting_options",
+    "passed_on",
+    "setting",
+    "settings_given",
     "bus_endpoints",
     "open_session",
     "rerun_web_url",
@@ -88,7 +96,7 @@ def bounded_number(lo: float, hi: float, what: str):
 _filter_rate = bounded_number(0.0, 1.0e9, "0 (every sample) or a rate in Hz")
 
 
-def add_filter_rate_option(ap: argparse.ArgumentParser, default: float | None, help_text: str) -> None:
+def add_filter_rate_option(ap: argparse._ActionsContainer, default: float | None, help_text: str) -> None:
     """--filter-rate HZ: the filter's steps a second at most (0: every sample), checked to be finite and
     not negative; EstimatorSettings.filter_rate is ``args.filter_rate or None``."""
     ap.add_argument("--filter-rate", type=_filter_rate, default=default, metavar="HZ", help=help_text)
@@ -115,3 +123,85 @@ def open_session(args: argparse.Namespace) -> zenoh.Session:
 def rerun_web_url(web_port: int = DEFAULT_RERUN_WEB_PORT, grpc_port: int = DEFAULT_RERUN_GRPC_PORT) -> str:
     """The Rerun web viewer's address with the viewer's data proxy, on loopback."""
     return f"http://{LOOPBACK}:{web_port}/?url=rerun%2Bhttp://{LOOPBACK}:{grpc_port}/proxy"
+
+
+def setting(default: Any, help: str, *, unit: str = "", off: Any = None, flag: str = "", up: bool = False, **bounds):
+    """A service setting, declared once: a dataclass field (:func:`adhesion.tables.spec`, its
+    range in ``bounds``: gt, ge, lt, le) that is also a command-line option (:func:`add_setting_options`).
+
+    help : what it sets; off : the value on the command line that stands for None (0 for "never");
+    flag : for a bool, the option that sets the opposite of the default (``--no-parking``);
+    up : ``adhesion up`` passes it on to its estimators (:func:`passed_on`).
+    """
+    f = spec(default, unit=unit, **bounds)
+    return dataclasses.field(default=f.default, metadata={**f.metadata, "help": help, "off": off, "flag": flag,
+                                                          "up": up})  # fmt: skip
+
+
+def _settings(cls) -> list[dataclasses.Field]:
+    return [f for f in dataclasses.fields(cls) if "help" in f.metadata]
+
+
+def _option(f: dataclasses.Field) -> str:
+    return f.metadata["flag"] or "--" + f.name.replace("_", "-")
+
+
+def _checked(f: dataclasses.Field):
+    """The argparse type of a setting: a number in the field's range (or its ``off`` value)."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"a number, got {text!r}") from None
+        if value == f.metadata["off"]:
+            return value
+        reason = range_reason(value, f.metadata)
+        if reason:
+            raise argparse.ArgumentTypeError(reason)
+        return value
+
+    return parse
+
+
+def add_setting_options(ap: argparse._ActionsContainer, cls, *, only_up: bool = False, unset: bool = False) -> None:
+    """An option for each :func:`setting` of the dataclass ``cls`` (only those ``up`` passes on,
+    with ``only_up``): ``--the-name``, checked against the field's range, its default the field's
+    (None with ``unset``: a command that passes on only what it is given), its help the field's."""
+    for f in _settings(cls):
+        if only_up and not f.metadata["up"]:
+            continue
+        meta = f.metadata
+        off = f"; {meta['off']:g}: never" if meta["off"] is not None else ""
+        if typing.get_type_hints(cls)[f.name] is bool:
+            ap.add_argument(_option(f), action="store_true", default=None if unset else False, help=meta["help"])
+            continue
+        default = None if unset else (meta["off"] if f.default is None else f.default)
+        shown = "" if unset else f" (default {default:g}{off})"
+        ap.add_argument(_option(f), type=_checked(f), default=default, metavar=meta["unit"].upper() or "N",
+                        help=f"{meta['help']}{shown}")  # fmt: skip
+
+
+def settings_given(args: argparse.Namespace, cls) -> dict[str, Any]:
+    """The values of ``cls``'s settings from options added by :func:`add_setting_options`: an
+    ``off`` value as None, a bool's flag as the opposite of its default."""
+    values: dict[str, Any] = {}
+    for f in _settings(cls):
+        value = getattr(args, _option(f)[2:].replace("-", "_"))
+        if isinstance(f.default, bool):
+            values[f.name] = (not f.default) if value else f.default
+        else:
+            values[f.name] = None if value == f.metadata["off"] and f.metadata["off"] is not None else value
+    return values
+
+
+def passed_on(args: argparse.Namespace, cls) -> list[str]:
+    """The options of ``cls``'s settings that ``up`` passes on and was given (not None), as arguments."""
+    out: list[str] = []
+    for f in _settings(cls):
+        value = getattr(args, _option(f)[2:].replace("-", "_"), None) if f.metadata["up"] else None
+        if value is True:
+            out.append(_option(f))
+        elif value is not None and value is not False:
+            out += [_option(f), f"{value:g}"]
+    return out

@@ -31,6 +31,7 @@ import urllib.request
 from services.bus.auth import BusKey, write_key_file
 from services.bus.events import EventPublisher
 from services.bus.sessions import open_router
+from services.estimator.work import EstimatorWork
 from services.options import (
     DEFAULT_API_PORT,
     DEFAULT_DB,
@@ -38,6 +39,9 @@ from services.options import (
     DEFAULT_RERUN_GRPC_PORT,
     DEFAULT_RERUN_WEB_PORT,
     LOOPBACK,
+    add_filter_rate_option,
+    add_setting_options,
+    passed_on,
     rerun_web_url,
 )
 
@@ -195,16 +199,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="estimate only: no torque limits, the drive on its own limits (no command path)",
     )
-    for option, what in ESTIMATOR_WORK:
-        ap.add_argument(option, metavar="N", help=f"{what} (default: adhesion estimate's)")
+    # the estimators' work, passed on where given (else `adhesion estimate`'s defaults): the settings
+    # of EstimatorWork that say so (services.options.setting), declared there once
+    work = ap.add_argument_group("the estimators' work (default: adhesion estimate's)")
+    add_filter_rate_option(work, None, "the estimators' filter steps a second at most (0: every sample)")
+    add_setting_options(work, EstimatorWork, only_up=True, unset=True)
     return ap
-
-
-# the estimators' work, as `adhesion estimate` takes it (their own defaults where not given)
-ESTIMATOR_WORK = (("--filter-rate", "the estimators' filter steps a second at most (0: every sample)"),
-                  ("--estimate-rate", "estimates published a second per axle"),
-                  ("--step-down-lag", "seconds a pass may run behind before the estimators' work steps down"),
-                  )  # fmt: skip
 
 
 def _port_problem(args) -> str | None:
@@ -235,8 +235,8 @@ def _port_problem(args) -> str | None:
 def _estimator_work(args) -> list[str]:
     """The options of the estimators' work that were given to `up`, for `adhesion estimate`,
     which checks them."""
-    given = ((option, getattr(args, option[2:].replace("-", "_"))) for option, _ in ESTIMATOR_WORK)
-    return [a for option, value in given if value is not None for a in (option, value)]
+    rate = [] if args.filter_rate is None else ["--filter-rate", f"{args.filter_rate:g}"]
+    return rate + passed_on(args, EstimatorWork)
 
 
 def _services(args, endpoint: str, key_file: str, ready_files: list[str]) -> tuple[list[Service], list[Service]]:

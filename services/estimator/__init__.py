@@ -1,8 +1,21 @@
 """The estimator service: sample batches in; estimates, torque-limit commands, alarms, events and
-status out, per axle (worker), for every axle of a vehicle or of all (service)."""
+status out, per axle (worker), for every axle of a vehicle or of all (service).
 
-from services.estimator.config import EstimatorServiceConfig
-from services.estimator.service import EstimatorService, build_parser, main
-from services.estimator.worker import AxleStats, AxleWorker
+The names below load on first use: a command that needs only the work's settings
+(:mod:`services.estimator.work`, as ``adhesion up`` does) does not load the filters."""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_WHERE = {"EstimatorServiceConfig": "config", "EstimatorService": "service", "build_parser": "service",
+          "main": "service", "AxleStats": "worker", "AxleWorker": "worker"}  # fmt: skip
 
 __all__ = ["AxleStats", "AxleWorker", "EstimatorService", "EstimatorServiceConfig", "build_parser", "main"]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _WHERE:
+        return getattr(importlib.import_module(f"services.estimator.{_WHERE[name]}"), name)
+    raise AttributeError(f"module 'services.estimator' has no attribute {name!r}")

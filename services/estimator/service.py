@@ -34,13 +34,15 @@ from services.bus.sessions import Inbox, Outbox
 from services.estimator.backlog import Admission, Pass, WorkLadder, ladder_detail, parking_detail, work_rungs
 from services.estimator.config import EstimatorServiceConfig
 from services.estimator.vehicle import VehicleWorker, warm_up_vehicle
+from services.estimator.work import EstimatorWork
 from services.estimator.worker import AxleWorker
 from services.options import (
     add_bus_key_option,
     add_bus_options,
     add_filter_rate_option,
-    bounded_number,
+    add_setting_options,
     open_session,
+    settings_given,
 )
 from services.refusals import Refusals
 
@@ -405,10 +407,6 @@ def work_ladder(config: EstimatorServiceConfig) -> WorkLadder | None:
     return WorkLadder(rungs, min(config.step_down_lag, 0.25 * config.max_lag))
 
 
-_estimate_rate = bounded_number(0.1, 10_000.0, "a rate in Hz between 0.1 and 10000")
-_max_lag = bounded_number(0.0, 3600.0, "seconds between 0 (never shed) and 3600")
-_min_rate = bounded_number(0.0, 1.0e6, "a rate in Hz between 0 (never stepped down) and 1e6")
-_step_down_lag = bounded_number(0.001, 3600.0, "seconds between 0.001 and 3600")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -419,33 +417,13 @@ def build_parser() -> argparse.ArgumentParser:
                          "adhesion/*/axle1, adhesion/train7/**; instead of --vehicle")  # fmt: skip
     ap.add_argument("--shard", metavar="I/N", help="serve only the axles whose name hashes to I of N (0 <= I < N)")
     ap.add_argument("--measurements", default="z2", choices=("z1", "z2", "z3"))
-    ap.add_argument("--no-control", action="store_true", help="estimate only, publish no torque limits")
     add_filter_rate_option(
         ap,
         SERVICE_FILTER_RATE,
         f"filter steps per second at most, the samples between taken "
         f"as blocks (default {SERVICE_FILTER_RATE:g}; 0: every sample)",
     )
-    ap.add_argument("--estimate-rate", type=_estimate_rate, default=EstimatorServiceConfig.estimate_rate, metavar="HZ",
-                    help="estimates published a second per axle (default %(default)g); the commands follow every "
-                         "batch whatever this is")  # fmt: skip
-    ap.add_argument("--max-lag", type=_max_lag, default=EstimatorServiceConfig.max_lag, metavar="S",
-                    help="seconds an axle's samples may queue behind its source before the oldest are shed, with "
-                         "an event (default %(default)g; 0: never, every batch of every axle estimated at the "
-                         "configured rates however late, for a replay that must lose nothing)")  # fmt: skip
-    ap.add_argument("--min-estimate-rate", type=_min_rate, default=EstimatorServiceConfig.min_estimate_rate,
-                    metavar="HZ", help="the estimate rate an estimator behind its sources steps down to first "
-                    "(default %(default)g; 0 or at least --estimate-rate: never)")  # fmt: skip
-    ap.add_argument("--min-filter-rate", type=_min_rate, default=EstimatorServiceConfig.min_filter_rate,
-                    metavar="HZ", help="the least filter rate it then steps down to, halving, before it sheds "
-                    "(default %(default)g; 0 or at least --filter-rate: never)")  # fmt: skip
-    ap.add_argument("--step-down-lag", type=_step_down_lag, default=EstimatorServiceConfig.step_down_lag, metavar="S",
-                    help="seconds a pass may run behind its sources before the work steps down a rung: the latency "
-                         "it defends, at the cost of a slower filter sooner (default %(default)g; a quarter of "
-                         "--max-lag at most)")  # fmt: skip
-    ap.add_argument("--no-parking", action="store_true",
-                    help="serve every axle however far behind, rather than park some (their sources holding their "
-                         "drives' safe limits) once the least work is not enough to keep up")  # fmt: skip
+    add_setting_options(ap, EstimatorWork)
     add_bus_options(ap)
     add_bus_key_option(ap)
     ap.add_argument("--ready-file", metavar="FILE", help="written once the kernels are loaded and samples subscribed")
@@ -478,13 +456,9 @@ def main(argv: list[str] | None = None) -> int:
         if not 0 <= i < n:
             ap.error(f"--shard: need 0 <= I < N, got {args.shard!r}")
         shard = (i, n)
-    cfg = EstimatorServiceConfig(vehicle=args.vehicle, axles=tuple(args.axles or ()), shard=shard,
-                                 control=not args.no_control, bus_key=key, ready_file=args.ready_file,
-                                 estimator=settings, vehicle_route=args.vehicle_route,
-                                 estimate_rate=args.estimate_rate, max_lag=args.max_lag,
-                                 min_estimate_rate=args.min_estimate_rate or None,
-                                 min_filter_rate=args.min_filter_rate or None, step_down_lag=args.step_down_lag,
-                                 park_axles=not args.no_parking)  # fmt: skip
+    cfg = EstimatorServiceConfig(vehicle=args.vehicle, axles=tuple(args.axles or ()), shard=shard, bus_key=key,
+                                 ready_file=args.ready_file, estimator=settings, vehicle_route=args.vehicle_route,
+                                 **settings_given(args, EstimatorWork))  # fmt: skip
     try:
         sample_patterns(cfg)
     except ValueError as exc:
