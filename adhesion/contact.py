@@ -16,8 +16,6 @@ import math
 import numpy as np
 from numba import njit
 from numba.extending import register_jitable
-from scipy.optimize import brentq
-from scipy.special import ellipe, ellipk
 
 # Kalker's C11 (Kalker 1990, Table E3). Rows: a/b = 0.1..1.0 then b/a = 0.9..0.1, where a is
 # the semi-axis in the rolling direction. Columns: Poisson's ratio 0, 0.25, 0.5.
@@ -75,12 +73,16 @@ def hertz_ellipse(normal_force, curvature_rolling, curvature_lateral, youngs_mod
         a = (3.0 * normal_force * radius / (4.0 * e_star)) ** (1.0 / 3.0)
         return a, a, 3.0 * normal_force / (2.0 * math.pi * a * a)
 
-    def ratio(m):  # B/A as a function of m = e^2 = 1 - (minor/major)^2
-        k, e = ellipk(m), ellipe(m)
+    def ratio(m):  # B/A as a function of m = e^2 = 1 - (minor/major)^2: rises from 1 (a circle)
+        k, e = complete_elliptic(m)
         return (e / (1.0 - m) - k) / (k - e)
 
-    m = brentq(lambda m: ratio(m) - large / small, 1e-12, 1.0 - 1e-15, xtol=1e-15, rtol=1e-14)
-    k, e = ellipk(m), ellipe(m)
+    lo, hi = 1e-12, 1.0 - 1e-15
+    while hi - lo > 1e-15 + 1e-15 * lo:  # bisection: about 50 halvings, each one AGM
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ratio(mid) < large / small else (lo, mid)
+    m = 0.5 * (lo + hi)
+    k, e = complete_elliptic(m)
     major = (3.0 * normal_force * (k - e) / (2.0 * math.pi * e_star * m * small)) ** (1.0 / 3.0)
     minor = major * math.sqrt(1.0 - m)
     p0 = 3.0 * normal_force / (2.0 * math.pi * major * minor)
@@ -88,6 +90,26 @@ def hertz_ellipse(normal_force, curvature_rolling, curvature_lateral, youngs_mod
     if curvature_rolling <= curvature_lateral:
         return major, minor, p0
     return minor, major, p0
+
+
+def complete_elliptic(m: float) -> tuple[float, float]:
+    """The complete elliptic integrals K(m) and E(m) of the parameter m = k^2, 0 <= m < 1, by the
+    arithmetic-geometric mean (Abramowitz and Stegun 1964, 17.6.1-4): K = pi / (2 a_N) and
+    E = K (1 - sum_n 2^(n-1) c_n^2), exact to rounding after a handful of steps. (scipy.special's
+    ellipk and ellipe give the same; this spares every command that loads a rig their import.)"""
+    if not 0.0 <= m < 1.0:
+        raise ValueError(f"the parameter m must lie in [0, 1), got {m}")
+    a, b = 1.0, math.sqrt(1.0 - m)
+    weight, total = 0.5, 0.5 * m
+    for _ in range(64):  # quadratic: six steps for m = 1 - 1e-15; the bound only guards rounding
+        if a - b <= 4e-16 * a:
+            break
+        c = 0.5 * (a - b)
+        a, b = 0.5 * (a + b), math.sqrt(a * b)
+        weight *= 2.0
+        total += weight * c * c
+    k = math.pi / (2.0 * a)
+    return k, k * (1.0 - total)
 
 
 def kalker_c11(a_over_b, poisson_ratio):

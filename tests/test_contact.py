@@ -25,6 +25,32 @@ def test_hertz_circle_closed_form():
     assert_allclose(b, a, rtol=1e-4)
 
 
+def test_the_elliptic_integrals_and_the_ellipse_match_scipy():
+    """complete_elliptic against scipy.special (the reference, here only), from a circle to a
+    slender ellipse; and the Hertz ellipse solved with scipy's brentq, to the same digits."""
+    from scipy.optimize import brentq
+    from scipy.special import ellipe, ellipk
+
+    for m in (0.0, 1e-9, 0.13, 0.5, 0.9, 0.999, 1 - 1e-9):
+        k, e = contact.complete_elliptic(m)
+        assert_allclose((k, e), (ellipk(m), ellipe(m)), rtol=1e-14)
+    with pytest.raises(ValueError, match="m must lie in"):
+        contact.complete_elliptic(1.0)
+    P, E, nu = 300.0, 2.1e11, 0.3
+    for curvatures in ((7.5, 8.33), (2.0, 30.0), (8.33, 7.5)):
+        small, large = sorted(curvatures)
+
+        def excess(m, target=large / small):  # B/A at m less the curvatures' ratio
+            return (ellipe(m) / (1 - m) - ellipk(m)) / (ellipk(m) - ellipe(m)) - target
+
+        m = brentq(excess, 1e-12, 1 - 1e-15, xtol=1e-15, rtol=1e-14)
+        e_star = E / (2 * (1 - nu**2))
+        major = (3 * P * (ellipk(m) - ellipe(m)) / (2 * np.pi * e_star * m * small)) ** (1 / 3)
+        a, b, _ = contact.hertz_ellipse(P, *curvatures, E, nu)
+        assert_allclose(max(a, b), major, rtol=1e-11)
+        assert_allclose(min(a, b), major * np.sqrt(1 - m), rtol=1e-10)
+
+
 def test_hertz_axes_follow_the_curvatures():
     a, b, _ = contact.hertz_ellipse(300.0, 7.5, 8.33, 2.1e11, 0.3)
     a2, b2, _ = contact.hertz_ellipse(300.0, 8.33, 7.5, 2.1e11, 0.3)
