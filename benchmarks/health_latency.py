@@ -1,7 +1,7 @@
 """How fast /health answers under client load: the real stack (`adhesion up`, one axle on the
 simulator), then /health probed while clients load the API: none; many that read the estimate
-routes as fast as they can; live streams (SSE) that never read; both. Issue 37 asks for 100 ms
-under any client load.
+routes as fast as they can (in a process of their own); live streams (SSE) that never read;
+both. Issue 37 asks for 100 ms under any client load.
 
     python benchmarks/health_latency.py [--probes 200] [--stalled 60] [--readers 8]
 
@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import socket
 import subprocess
 import sys
@@ -61,7 +62,7 @@ def stalled_streams(port: int, n: int) -> list[socket.socket]:
     return socks
 
 
-def readers(port: int, n: int, stop: threading.Event) -> list[threading.Thread]:
+def _read_flat_out(port: int, n: int, stop) -> None:
     def loop():
         while not stop.is_set():
             get(port, "/axles/axle1/friction")
@@ -70,7 +71,17 @@ def readers(port: int, n: int, stop: threading.Event) -> list[threading.Thread]:
     threads = [threading.Thread(target=loop, daemon=True) for _ in range(n)]
     for t in threads:
         t.start()
-    return threads
+    for t in threads:
+        t.join()
+
+
+def readers(port: int, n: int):
+    """n clients reading the estimate routes flat out, in a process of their own: in the probing
+    process their threads would hold the probe's own GIL, and its latency would be theirs.
+    Returns the event that stops them."""
+    stop = multiprocessing.Event()
+    multiprocessing.Process(target=_read_flat_out, args=(port, n, stop), daemon=True).start()
+    return stop
 
 
 def main() -> int:
@@ -92,15 +103,13 @@ def main() -> int:
             time.sleep(0.5)
         print("stack up; probing", file=sys.stderr)
         results["idle"] = probe(aport, args.probes)
-        stop = threading.Event()
-        readers(aport, args.readers, stop)
+        stop = readers(aport, args.readers)
         results[f"{args.readers} readers flat out"] = probe(aport, args.probes)
         stop.set()
         time.sleep(1.0)
         socks = stalled_streams(aport, args.stalled)
         results[f"{args.stalled} streams that never read"] = probe(aport, args.probes)
-        stop = threading.Event()
-        readers(aport, args.readers, stop)
+        stop = readers(aport, args.readers)
         results["both"] = probe(aport, args.probes)
         stop.set()
         for s in socks:
