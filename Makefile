@@ -44,16 +44,19 @@ test: install browser postgres
 	$(BIN)/python -m mypy
 	$(BIN)/python -m pytest -q
 
-# lint and types only: seconds, before every commit
+# lint, types and the tests that start no stack, browser or long programme (tests/conftest.py
+# says which are slow): under 3 minutes on 2 cores with a warm kernel cache, for the edit-test loop
 check: install
 	$(BIN)/ruff check .
 	$(BIN)/python -m mypy
+	$(BIN)/python -m pytest -q -m "not slow"
 
-# the tests that start no stack, browser or long programme: a few minutes, for the edit-test loop
-test-fast: install
+# lint and types alone: seconds, before every commit
+lint: install
 	$(BIN)/ruff check .
 	$(BIN)/python -m mypy
-	$(BIN)/python -m pytest -q -m "not slow"
+
+test-fast: check
 
 bench: install
 	$(BIN)/python benchmarks/bench_simulate.py

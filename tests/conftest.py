@@ -22,9 +22,34 @@ SLOW_MODULES = {
 }  # fmt: skip
 
 
+# and the tests elsewhere that take 6 s and more each (`pytest --durations`): whole programmes
+# simulated and replayed, a command run end to end, an OPC UA round trip, the vehicle's hard runs
+SLOW_TESTS = {
+    "test_cli.py": ("test_evaluate_quick", "test_vehicle_simulate_and_replay", "test_replay_without_the_roller_speed",
+                    "test_replay_and_identify_commands", "test_replay_refuses_a_recording_without_the_signal"),
+    "test_readhesion.py": ("test_compare_control_json_of_a_programme_that_never_slips", "test_compare_control_command",
+                           "test_oil_patch_at_full_torque_with_late_commands",
+                           "test_longer_delays_move_only_the_set_point", "test_water_and_oil_programmes"),
+    "test_estimators.py": ("test_stepping_equals_the_batch", "test_chapter_5_programmes"),
+    "test_multirate.py": ("test_columns_of_any_layout_and_number_type", "test_a_replay_by_default_gives_the_estimator"),
+    "test_bus.py": ("test_truncated_batches_are_refused",),
+    "test_opcua.py": ("test_a_source_started_before_the_gateway_retries", "test_opcua_path_gives_the_estimates",
+                      "test_the_limit_tag_is_written_by_the_source_alone"),
+    # every user of the hard runs' fixture: the first would pay its 25 s
+    "test_vehicle.py": ("test_the_plant_locks_every_wheel", "test_the_plant_holds_spinning_wheels",
+                        "test_a_pulse_sensor_is_silent_from_standstill", "test_the_speed_holds_through_slides",
+                        "test_no_sigma_shrinks_while_no_sensor", "test_a_standing_start_claims_no_slip",
+                        "test_condition_words_are_the_vehicle_files", "test_a_train_log_with_only_speeds"),
+}  # fmt: skip
+
+
+def _slow(item) -> bool:
+    return item.path.name in SLOW_MODULES or item.name.startswith(SLOW_TESTS.get(item.path.name, ("\0",)))
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        if item.path.name in SLOW_MODULES:
+        if _slow(item):
             item.add_marker(pytest.mark.slow)
     config.stash[_STACKS] = any(item.path.name in SLOW_MODULES for item in items)
 
