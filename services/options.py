@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
-import typing
 from typing import Any
 
 import zenoh
@@ -146,6 +145,11 @@ def _option(f: dataclasses.Field) -> str:
     return f.metadata["flag"] or "--" + f.name.replace("_", "-")
 
 
+def _given(args: argparse.Namespace, f: dataclasses.Field) -> Any:
+    """What the command line set for the setting ``f`` (argparse's name of its option)."""
+    return getattr(args, _option(f)[2:].replace("-", "_"))
+
+
 def _checked(f: dataclasses.Field):
     """The argparse type of a setting: a number in the field's range (or its ``off`` value)."""
 
@@ -173,7 +177,7 @@ def add_setting_options(ap: argparse._ActionsContainer, cls, *, only_up: bool = 
             continue
         meta = f.metadata
         off = f"; {meta['off']:g}: never" if meta["off"] is not None else ""
-        if typing.get_type_hints(cls)[f.name] is bool:
+        if isinstance(f.default, bool):  # a flag: the opposite of the default
             ap.add_argument(_option(f), action="store_true", default=None if unset else False, help=meta["help"])
             continue
         default = None if unset else (meta["off"] if f.default is None else f.default)
@@ -187,7 +191,7 @@ def settings_given(args: argparse.Namespace, cls) -> dict[str, Any]:
     ``off`` value as None, a bool's flag as the opposite of its default."""
     values: dict[str, Any] = {}
     for f in _settings(cls):
-        value = getattr(args, _option(f)[2:].replace("-", "_"))
+        value = _given(args, f)
         if isinstance(f.default, bool):
             values[f.name] = (not f.default) if value else f.default
         else:
@@ -199,7 +203,7 @@ def passed_on(args: argparse.Namespace, cls) -> list[str]:
     """The options of ``cls``'s settings that ``up`` passes on and was given (not None), as arguments."""
     out: list[str] = []
     for f in _settings(cls):
-        value = getattr(args, _option(f)[2:].replace("-", "_"), None) if f.metadata["up"] else None
+        value = _given(args, f) if f.metadata["up"] else None
         if value is True:
             out.append(_option(f))
         elif value is not None and value is not False:

@@ -44,7 +44,7 @@ SLOW_TESTS = {
 
 
 def _slow(item) -> bool:
-    return item.path.name in SLOW_MODULES or item.name.startswith(SLOW_TESTS.get(item.path.name, ("\0",)))
+    return item.path.name in SLOW_MODULES or item.name.startswith(SLOW_TESTS.get(item.path.name, ()))
 
 
 def pytest_collection_modifyitems(config, items):

@@ -233,8 +233,8 @@ def _port_problem(args) -> str | None:
 
 
 def _estimator_work(args) -> list[str]:
-    """The options of the estimators' work that were given to `up`, for `adhesion estimate`,
-    which checks them."""
+    """The options of the estimators' work that were given to `up` (checked by its own parser),
+    for `adhesion estimate`."""
     rate = [] if args.filter_rate is None else ["--filter-rate", f"{args.filter_rate:g}"]
     return rate + passed_on(args, EstimatorWork)
 
