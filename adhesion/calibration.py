@@ -331,6 +331,7 @@ class IntervalScore:
     wrong_word: float  # share whose word excludes the true band
     excited_s: float
     inconsistent: float = 0.0  # share the filter said its model does not explain the data (unknown, no interval)
+    detuned: float = 0.0  # share the currents misfit the motor model (the torque trusted less, a wider interval)
 
     def row(self) -> list:
         return [self.label, self.family, self.information, self.information_excited, self.misses, self.definite,
@@ -367,6 +368,7 @@ def interval_score(rec: Recording, est: Recording, scenario: Scenario, label: st
         share(certainty == "definite"), share(certainty == "uncertain"), share(words == "unknown"), share(wrong),
         float(hot.sum() / rec.rate),
         share(np.asarray(est["inconsistent"]) > 0) if "inconsistent" in est else 0.0,
+        share(np.asarray(est["detuned"]) > 0) if "detuned" in est else 0.0,
     )  # fmt: skip
 
 
@@ -395,6 +397,13 @@ def run_interval_suite(cases=MISMATCH_SUITE + MODEL_PROGRAMMES, estimator=None, 
 
 def loaded(score: IntervalScore) -> bool:
     """A recording whose contact carries a load (not the generator disconnected: case 0) and
-    whose model the filter found consistent with the data most of the time (where it did not,
-    unknown is the honest word)."""
-    return "case 0" not in score.label and score.inconsistent < 0.5
+    whose model the filter found consistent with the data most of the time: where it did not,
+    unknown is the honest word, and where the drive's currents misfit the motor model (detuned)
+    the torque is trusted too little for a narrow interval (:func:`detuned_drive`)."""
+    return "case 0" not in score.label and score.inconsistent < 0.5 and score.detuned < 0.5
+
+
+def detuned_drive(score: IntervalScore) -> bool:
+    """A loaded recording of a drive the motor model does not explain (its currents misfit most
+    of the time) whose speeds it still explains: a wide interval and a range word, not unknown."""
+    return "case 0" not in score.label and score.inconsistent < 0.5 and score.detuned >= 0.5

@@ -20,7 +20,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from adhesion.calibration import INTERVAL_HEADER, loaded, run_interval_suite  # noqa: E402
+from adhesion.calibration import INTERVAL_HEADER, detuned_drive, loaded, run_interval_suite  # noqa: E402
 
 
 def main() -> int:
@@ -32,6 +32,7 @@ def main() -> int:
     from tqdm import tqdm
 
     from adhesion.calibration import MISMATCH_SUITE, MODEL_PROGRAMMES
+    from adhesion.estimators import EstimatorSettings
 
     cases = MISMATCH_SUITE + MODEL_PROGRAMMES
     with tqdm(total=len(cases), desc="recordings", file=sys.stderr) as bar:
@@ -62,6 +63,13 @@ def main() -> int:
         f"{min(1 - s.unknown for s in said):.3f} of the settled time (target 0.80); information over the "
         f"excited time at least {min(s.information_excited for s in said if s.excited_s > 0):.3f} (target 0.75)",
     ]
+    detuned_std = EstimatorSettings().detuned_torque_rel_std
+    for s in scores:
+        if detuned_drive(s):
+            summary.append(
+                f"- {s.label}: the currents misfit the motor model {s.detuned:.0%} of the settled time "
+                f"(detuned: the torque trusted to {detuned_std:.0%}); a word other than unknown "
+                f"{1 - s.unknown:.3f}, information {s.information:.3f}, misses {s.misses:.3f}")
     head = ["Interval-first measures of this build" + (f" (in brackets: {args.before_name})" if before else "")
             + ", written by `python benchmarks/interval_table.py`.", ""]  # fmt: skip
     out.with_suffix(".md").write_text("\n".join(head + lines + summary) + "\n")

@@ -135,8 +135,8 @@ class Dashboard:
             level = "WARN" if msg["event"] == "onset" else "INFO"
         else:
             text = f"{msg['event']}: {msg['detail']}"
-            warn = ("onset", "reinitialised", "covariance_restart", "model_inconsistent", "overload_shed",
-                    "work_lowered", "axle_parked")
+            warn = ("onset", "reinitialised", "covariance_restart", "model_inconsistent", "drive_detuned",
+                    "overload_shed", "work_lowered", "axle_parked")
             level = "WARN" if msg["event"] in warn else "INFO"
         self._logger(name).event(msg["t"], text, level)
 

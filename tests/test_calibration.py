@@ -134,18 +134,36 @@ def test_what_the_data_cannot_tell_is_said_so_until_the_slip_sweeps(suite):
     assert np.median(np.asarray(est["mu0_std"])[m] / np.asarray(est["mu_std"])[m]) > 2.0
 
 
-def test_the_consistency_monitor_turns_another_motor_unknown(suite):
-    """The rig file of another motor: the innovations leave their band, the filter says
-    inconsistent and the condition unknown; no matched plant is ever inconsistent."""
+def test_another_motor_is_a_detuned_drive_with_a_wide_honest_interval_not_a_mute_one(suite):
+    """The rig file of another motor (Rs x2, Rr x2.5, Lm x0.7: its torque 21 % above the model's):
+    the currents leave their band, the monitor says the drive is detuned, its torque is trusted
+    to detuned_torque_rel_std, and the wider interval holds the truth with a range word most of
+    the time (where the speeds misfit too, it would be inconsistent and unknown). No matched
+    plant is ever either. With the monitor's groups not split (one group, as before) the same recording is
+    inconsistent throughout: mute."""
+    from adhesion.calibration import interval_score
+    from adhesion.estimators import EstimatorSettings, estimate_recording
+
     results, pairs = suite
-    for r, (_, est, _) in zip(results, pairs, strict=True):
-        inconsistent = np.asarray(est["inconsistent"])[len(est) // 10 :]
+    for r, (rec, est, sc) in zip(results, pairs, strict=True):
+        settled = slice(len(est) // 10, None)
         if r.family == "matched":
-            assert not inconsistent.any(), r.label
+            assert not np.asarray(est["inconsistent"])[settled].any(), r.label
+            assert not np.asarray(est["detuned"])[settled].any(), r.label
         if r.label == "base case 3, another motor (Rs x2, Rr x2.5, Lm x0.7)":
-            assert inconsistent.mean() > 0.9
-            words = np.asarray(est["condition"])[len(est) // 10 :]
-            assert set(words[inconsistent == 1]) == {"unknown"}
+            inconsistent = np.asarray(est["inconsistent"])[settled]
+            assert np.asarray(est["detuned"])[settled].mean() > 0.9
+            assert inconsistent.mean() < 0.5
+            words = np.asarray(est["condition"])[settled]
+            assert set(words[inconsistent == 1]) <= {"unknown"}
+            score = interval_score(rec, est, sc)
+            assert score.misses <= 0.02 and score.wrong_word == 0.0 and score.unknown <= 0.5
+            wide = math.hypot(EstimatorSettings().detuned_torque_rel_std, EstimatorSettings().normal_force_rel_std)
+            used = np.asarray(est["mu_used"])[settled]
+            ratio = np.asarray(est["mu_used_std"])[settled][used > 0.05] / used[used > 0.05]
+            assert np.median(ratio) == pytest.approx(wide, rel=1e-6)
+            one_group, _ = estimate_recording(rec, sc.rig, EstimatorSettings(detuned_torque_rel_std=0.0))
+            assert np.asarray(one_group["inconsistent"])[settled].mean() > 0.9
 
 
 def _interval_recordings(n=50_000, seed=5):
@@ -194,16 +212,18 @@ def test_the_interval_says_what_it_knows_and_is_right(intervals):
     """Interval-first on plants off the model and on the model: the truth inside the published
     interval, no word that excludes the true band, and a word said (not unknown) for most of the
     settled time of every loaded recording whose model is consistent with the data."""
-    from adhesion.calibration import loaded
+    from adhesion.calibration import detuned_drive, loaded
 
     for s in intervals:
         assert s.wrong_word <= 0.01 and s.misses <= 0.02, s
         if loaded(s):
             assert s.unknown <= 0.2, s  # a lower bound on what is said: a mute estimator fails here
             assert s.information >= 0.6, s
-    # the model the filter cannot follow (another motor's rig file) is the one said unknown
+    # another motor's rig file: a detuned drive, whose interval is wide (its torque trusted less)
+    # and right, with a word said most of the time
     by = {s.label: s for s in intervals}
-    assert not loaded(by["base case 3, another motor (Rs x2, Rr x2.5, Lm x0.7)"])
+    other = by["base case 3, another motor (Rs x2, Rr x2.5, Lm x0.7)"]
+    assert not loaded(other) and detuned_drive(other) and other.unknown <= 0.5
     assert sum(loaded(s) for s in intervals) >= 15
     # on the model plant the excited contact is narrowed to a factor of about 2 or better
     model = [s for s in intervals if s.family == "model" and s.excited_s > 0 and "case 0" not in s.label]

@@ -9,9 +9,20 @@ import pytest
 from adhesion.detect import ConditionClassifier, shown
 from adhesion.estimators import EstimatorSettings, steps
 from adhesion.estimators.filters import KalmanEstimator
-from adhesion.estimators.model import F_FN_STD, F_MEMORY_RATE, F_SLOPE_STD, F_TORQUE_STD, ix_w_m, ix_w_r
+from adhesion.estimators.model import (
+    F_DETUNED_STD,
+    F_FN_STD,
+    F_MEMORY_RATE,
+    F_SLOPE_STD,
+    F_TORQUE_STD,
+    N_CH,
+    ix_w_m,
+    ix_w_r,
+)
 from adhesion.params import load_rig
-from adhesion.plant import creep_force_of, creepage_of, rolling_speed
+from adhesion.plant import P_FN, creep_force_of, creepage_of, rolling_speed
+
+NO_SPLIT = np.zeros(2)  # no currents' share of the NIS: every channel in the speeds' group
 
 
 def judge(low, high, inconsistent=None):
@@ -79,7 +90,7 @@ def test_the_model_term_follows_the_curve_log_slope(filt):
     f = filt
     fn, sc, st = f.fp[F_FN_STD], f.fp[F_SLOPE_STD], f.fp[F_TORQUE_STD]
     # near the origin the curve is linear (eta -> 1): mu0 is not told at all
-    assert steps.model_variance(_state_at(f, 1e-4), f.fp, f.p) > 10.0 * fn**2
+    assert steps.model_variance(_state_at(f, 1e-4), f.fp, f.p, f.fp[F_TORQUE_STD]) > 10.0 * fn**2
     # at the creep curve's peak (eta = 0) the normal force and the torque scale count: fn^2 + st^2
     x = _state_at(f, 0.01)
     gammas = np.geomspace(1e-3, 0.2, 400)
@@ -88,14 +99,14 @@ def test_the_model_term_follows_the_curve_log_slope(filt):
     peak = gammas[int(np.argmax(forces))]
     x = _state_at(f, peak)
     assert creepage_of(x[ix_w_m(f.form)], x[ix_w_r(f.form)], f.p) == pytest.approx(peak, rel=1e-6)
-    assert steps.model_variance(x, f.fp, f.p) == pytest.approx(fn**2 + st**2, rel=0.05)
+    assert steps.model_variance(x, f.fp, f.p, f.fp[F_TORQUE_STD]) == pytest.approx(fn**2 + st**2, rel=0.05)
     # at a creepage, eta from the force's log-slope: fn^2 + (st^2 + sc^2 eta^2) / (1 - eta)^2
     g0 = peak / 3
     eta = math.log(creep_force_of(g0 * 1.0001, v, 0.3, 0.35, f.p) / creep_force_of(g0, v, 0.3, 0.35, f.p)) / math.log(
         1.0001
     )
     expected = fn**2 + (st**2 + (sc * eta) ** 2) / (1 - eta) ** 2
-    assert steps.model_variance(_state_at(f, g0), f.fp, f.p) == pytest.approx(expected, rel=0.03)
+    assert steps.model_variance(_state_at(f, g0), f.fp, f.p, f.fp[F_TORQUE_STD]) == pytest.approx(expected, rel=0.03)
 
 
 def _mu0_explaining(force, gamma, v, p, guess=0.3):
@@ -123,8 +134,6 @@ def test_a_normal_force_error_moves_ln_mu0_by_itself_and_a_torque_error_by_it_ov
     gamma = float(gammas[np.argmin(np.abs(forces - share * forces.max()))])  # below the peak
     force = creep_force_of(gamma, v, 0.3, 0.35, f.p)
     eta = math.log(creep_force_of(gamma * 1.0001, v, 0.3, 0.35, f.p) / force) / math.log(1.0001)
-    from adhesion.plant import P_FN
-
     p = f.p.copy()
     p[P_FN] *= 1.1  # the slope (the creep stiffness, P_STIFF) given
     moved = math.log(_mu0_explaining(force, gamma, v, p) / 0.3)
@@ -140,17 +149,17 @@ def test_what_an_excitation_taught_is_held_and_not_forgotten_twice(filt):
     excited, rest = _state_at(f, 0.01), _state_at(f, 1e-4)
     z = np.full(9, np.nan)
     soc = f.soc
-    steps.watch(excited, f.P.copy(), z, soc, 0.0, 0, 0, 1e-3, f.fp, f.p, mon)
-    taught = steps.model_variance(excited, f.fp, f.p)
+    steps.watch(excited, f.P.copy(), z, soc, 0.0, 0, 0, 1e-3, f.fp, f.p, mon, NO_SPLIT)
+    taught = steps.model_variance(excited, f.fp, f.p, f.fp[F_TORQUE_STD])
     assert mon[steps.MON_MODEL] == pytest.approx(taught)
     for _ in range(1000):  # 1 s at rest
-        steps.watch(rest, f.P.copy(), z, soc, 0.0, 0, 0, 1e-3, f.fp, f.p, mon)
+        steps.watch(rest, f.P.copy(), z, soc, 0.0, 0, 0, 1e-3, f.fp, f.p, mon, NO_SPLIT)
     # held: the filter's own variance grows by its random walk meanwhile, and the two are summed
     assert f.fp[F_MEMORY_RATE] == 0.0
     assert mon[steps.MON_MODEL] == pytest.approx(taught, rel=1e-9)
     # a restart forgets at once
-    steps.watch(rest, f.P.copy(), z, soc, 0.0, 0, 3, 1e-3, f.fp, f.p, mon)
-    assert mon[steps.MON_MODEL] == pytest.approx(steps.model_variance(rest, f.fp, f.p))
+    steps.watch(rest, f.P.copy(), z, soc, 0.0, 0, 3, 1e-3, f.fp, f.p, mon, NO_SPLIT)
+    assert mon[steps.MON_MODEL] == pytest.approx(steps.model_variance(rest, f.fp, f.p, f.fp[F_TORQUE_STD]))
 
 
 def test_the_monitor_flags_innovations_beyond_their_band_with_hysteresis(filt):
@@ -166,7 +175,7 @@ def test_the_monitor_flags_innovations_beyond_their_band_with_hysteresis(filt):
     flags = []
     # NIS per channel 1 for 1 s, then 3 (beyond nis_high) for 0.3 s, then 1 again
     for per_channel in [1.0] * 1000 + [3.0] * 300 + [1.0] * 1000:
-        steps.watch(x, P, z, f.soc, per_channel * m, 0, 0, 1e-3, f.fp, f.p, mon)
+        steps.watch(x, P, z, f.soc, per_channel * m, 0, 0, 1e-3, f.fp, f.p, mon, NO_SPLIT)
         flags.append(mon[steps.MON_BAD])
     flags = np.array(flags)
     assert not flags[:1000].any() and flags[1299] == 1.0 and flags[-1] == 0.0
@@ -176,6 +185,68 @@ def test_the_monitor_flags_innovations_beyond_their_band_with_hysteresis(filt):
     # and while it stood, the variance of ln mu0 grew at the inflation rate
     on_s = flags.sum() * 1e-3
     assert P[im, im] - 0.01 == pytest.approx(s.inconsistent_inflation * on_s, rel=0.01)
+
+
+def test_a_misfit_of_the_currents_widens_the_torque_term_and_a_misfit_of_the_speeds_says_unknown(filt):
+    """The monitor's two groups: the currents' NIS per channel 3 (beyond nis_high) with the
+    speeds' 1 is a detuned drive, whose torque is trusted to detuned_torque_rel_std (the model
+    term and the adhesion in use widen by it, the model stays consistent); the speeds' NIS 3
+    with the currents' 1 is an inconsistent model. With the groups not split, a misfit of the
+    currents alone is inconsistent."""
+    f = filt
+    s = f.settings
+    P = f.P.copy()
+    im = f.state_names.index("log_mu0")
+    P[im, im] = 0.01
+    x = _state_at(f, 0.01)
+    z = np.zeros(9)
+    m = int(np.sum(f.soc >= 0))
+    m_e = 2  # i_alpha, i_beta
+
+    def run(per_current, per_speed, fp, seconds=0.5):
+        mon = steps.new_monitor(fp)
+        for _ in range(int(seconds / 1e-3)):
+            nis_e = per_current * m_e
+            steps.watch(x, P.copy(), z, f.soc, nis_e + per_speed * (m - m_e), 0, 0, 1e-3, fp, f.p, mon,
+                        np.array([nis_e, float(m_e)]))  # fmt: skip
+        return mon
+
+    detuned = run(3.0, 1.0, f.fp)
+    assert detuned[steps.MON_DETUNED] == 1.0 and detuned[steps.MON_BAD] == 0.0
+    wide = steps.torque_std_of(f.fp, detuned)
+    assert wide == s.detuned_torque_rel_std > s.torque_scale_rel_std
+    assert detuned[steps.MON_MODEL] == pytest.approx(steps.model_variance(x, f.fp, f.p, wide))
+    assert detuned[steps.MON_MODEL] > steps.model_variance(x, f.fp, f.p, s.torque_scale_rel_std)
+    row = np.zeros(steps.N_OUT)
+    row[steps.O_CREEP_FORCE] = 0.2 * f.p[P_FN]
+    steps.write_interval(row, x, f.fp, f.p, 0.01, wide)
+    assert row[steps.O_MU_USED_STD] == pytest.approx(0.2 * math.hypot(wide, s.normal_force_rel_std))
+    tuned = run(1.0, 1.0, f.fp)
+    assert tuned[steps.MON_DETUNED] == 0.0 and steps.torque_std_of(f.fp, tuned) == s.torque_scale_rel_std
+    speeds = run(1.0, 3.0, f.fp)
+    assert speeds[steps.MON_BAD] == 1.0 and speeds[steps.MON_DETUNED] == 0.0
+    one_group = f.fp.copy()
+    one_group[F_DETUNED_STD] = 0.0
+    assert run(3.0, 1.0, one_group)[steps.MON_BAD] == 1.0  # (3 * 2 + 1 * (m - 2)) / m > nis_high
+
+
+def test_the_update_whitens_the_currents_first_so_their_share_is_their_own_nis():
+    """linear_update's uw.groups: the currents' share of the NIS equals the NIS of the currents
+    alone (their innovations against their own block of S), whatever the other channels say."""
+    est = KalmanEstimator(load_rig(), EstimatorSettings(measurements="z1"))
+    est.initialise(np.array([1.0, -0.5, 100.0, np.nan, np.nan, 30.0, np.nan, 0.0]))
+    x0, P0 = est.x.copy(), est.P.copy()
+    z = x0[np.maximum(est.soc, 0)] + np.array([0.3, -0.2, 0.5, 0, 0, -0.4, 0, 0.01])
+    z[est.soc < 0] = np.nan
+    r = np.full(N_CH, 0.01)
+    nis, _ = est.update(z, r)
+    share, count = est.uw.groups
+    rows = [est.soc[0], est.soc[1]]
+    y = z[:2] - x0[rows]
+    S = P0[np.ix_(rows, rows)] + np.diag(r[:2])
+    assert count == 2.0
+    assert share == pytest.approx(float(y @ np.linalg.solve(S, y)), rel=1e-9)
+    assert nis > share
 
 
 def test_mu0_at_a_bound_is_inconsistent_only_where_the_data_tell_it_and_clears_a_window_after(filt):
@@ -192,7 +263,7 @@ def test_mu0_at_a_bound_is_inconsistent_only_where_the_data_tell_it_and_clears_a
     def run(x, P, seconds, mon):
         flags = []
         for _ in range(int(round(seconds / 1e-3))):
-            steps.watch(x, P, z, f.soc, 1.0 * m, 0, 0, 1e-3, f.fp, f.p, mon)
+            steps.watch(x, P, z, f.soc, 1.0 * m, 0, 0, 1e-3, f.fp, f.p, mon, NO_SPLIT)
             flags.append(mon[steps.MON_BAD])
         return np.array(flags)
 

@@ -33,6 +33,7 @@ from adhesion.estimators.model import (
     F_D,
     F_D_HIGH,
     F_D_LOW,
+    F_DETUNED_STD,
     F_FN_STD,
     F_FORM,
     F_INFLATE,
@@ -154,6 +155,10 @@ class EstimatorSettings:
     model_slope_rel_std: float = spec(0.25, unit="-", ge=0.0, le=1.0)
     normal_force_rel_std: float = spec(0.1, unit="-", ge=0.0, le=1.0)  # the normal force not what was set
     torque_scale_rel_std: float = spec(0.05, unit="-", ge=0.0, le=1.0)  # the drive's torque constant
+    # the torque constant trusted only to this while the currents misfit the motor model (the
+    # monitor's electrical group: a detuned drive, dead time, another motor) and the speeds
+    # still fit; 0: one monitor of every channel, a misfit anywhere unknown
+    detuned_torque_rel_std: float = spec(0.25, unit="-", ge=0.0, le=1.0)
     # how fast what an excitation taught of the model term is forgotten beyond the filter's own
     # random walk of ln mu0, which already forgets it (0: not counted twice)
     model_memory_rate: float = spec(0.0, unit="1/s", ge=0.0)
@@ -243,6 +248,7 @@ class KalmanEstimator(GaussianEstimate):
         fp[F_SLOPE_STD] = s.model_slope_rel_std
         fp[F_FN_STD] = s.normal_force_rel_std
         fp[F_TORQUE_STD] = s.torque_scale_rel_std
+        fp[F_DETUNED_STD] = s.detuned_torque_rel_std
         # no range: D as the filter has it (the spread term then comes from B alone)
         fp[F_D_LOW], fp[F_D_HIGH] = s.residual_ratio_range or (-1.0, -1.0)
         fp[F_B_SPREAD] = s.friction_decay_spread
@@ -402,7 +408,7 @@ class KalmanEstimator(GaussianEstimate):
         derived(self.x, self.p, self.fp, row)
         model_var = self.mon[steps.MON_MODEL]
         log_var = steps.log_mu0_variance(self.x, self.P, self.fp, self.p, model_var)
-        steps.write_interval(row, self.x, self.fp, self.p, log_var)
+        steps.write_interval(row, self.x, self.fp, self.p, log_var, steps.torque_std_of(self.fp, self.mon))
         d = dict(zip(DERIVED_NAMES, map(float, row[:N_DERIVED]), strict=True))
         low, high = (math.nan, math.nan) if self.mon[steps.MON_BAD] else (row[steps.O_MU0_LOW], row[steps.O_MU0_HIGH])
         d.update(mu0_low=float(low), mu0_high=float(high), log_mu0_std=float(row[steps.O_LOG_MU0_STD]),

@@ -146,7 +146,7 @@ def run_batch(f, Z, R, U, T, out, period, clock, last_row, block):
                 uu[2] = U[k, 0]
                 uu[3] = U[k, 1]
         nis, rejected, fault = step_state(f.x, f.P, f.x_safe, f, Z[k], R[k], uu, dt, block, count, t_state)
-        watch(f.x, f.P, block.z_used, f.soc, nis, rejected, fault, dt, f.fp, f.p, f.mon)
+        watch(f.x, f.P, block.z_used, f.soc, nis, rejected, fault, dt, f.fp, f.p, f.mon, f.uw.groups)
         write_output(out[k], f.x, f.P, nis, rejected, fault, f.p, f.fp, scratch, f.mon)
         for j in range(out.shape[1]):
             last_row[j] = out[k, j]
@@ -180,5 +180,5 @@ def run_batch_many(f, Z, R, U, T, X, PP, MON, out, block):
         for a in range(n_axles):
             hold_voltage(U[a], k, uu[a])
             nis, rejected, fault = step_state(X[a], PP[a], safe[a], f, Z[a, k], R[a, k], uu[a], dt, block, 0, 0.0)
-            watch(X[a], PP[a], Z[a, k], f.soc, nis, rejected, fault, dt, f.fp, f.p, MON[a])
+            watch(X[a], PP[a], Z[a, k], f.soc, nis, rejected, fault, dt, f.fp, f.p, MON[a], f.uw.groups)
             write_output(out[a, k], X[a], PP[a], nis, rejected, fault, f.p, f.fp, scratch, MON[a])

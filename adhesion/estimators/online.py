@@ -44,6 +44,7 @@ from adhesion.estimators.replay import hold_unknown_while_warm, judge_row_codes
 from adhesion.estimators.steps import (
     DERIVED_NAMES,
     N_OUT,
+    O_DETUNED,
     O_FAULT,
     O_INCONSISTENT,
     O_LOG_MU0_STD,
@@ -101,6 +102,9 @@ class Latest:
     condition: str = "unknown"
     certainty: str = "unknown"  # "definite" (one band), "uncertain" (a range of bands), "unknown"
     inconsistent: bool = False  # the innovations say the model does not explain the data
+    # the currents misfit the motor model (the speeds still fit): the torque, and so the force
+    # and the interval, trusted less (EstimatorSettings.detuned_torque_rel_std)
+    detuned: bool = False
     nis_window: float = math.nan  # NIS per measured channel over the monitor's window (about 1: consistent)
     degraded: bool = False  # no roller speed, or a sensor fault: no definite condition
     faults: tuple[str, ...] = ()  # active sensor faults (adhesion.faults)
@@ -309,6 +313,7 @@ class OnlineEstimator:
         self._tail: deque = deque()  # (times, NIS) of the batches in the last DIVERGENCE_WINDOW
         self._last_z: np.ndarray | None = None
         self._inconsistent = 0.0  # the consistency monitor's flag after the last batch
+        self._detuned = 0.0  # and its electrical group's
         self._r_row: np.ndarray | None = None  # measurement variances of a sample (_matrices)
         self._load_varies = False
         self._d_index: int | None = None  # of the residual ratio's state; -1: none (residual_ratio)
@@ -463,6 +468,7 @@ class OnlineEstimator:
         self._watch_divergence(t, out, summary)
         self._codes, self._certainty_codes, self._tested = codes, certainty, tested
         self._watch_consistency(t, out, summary)
+        self._watch_drive(t, out)
         last = out[-1].tolist()  # Python floats at once: a numpy scalar a field costs more
         d = dict(zip(DERIVED_NAMES, last[: len(DERIVED_NAMES)], strict=True))
         self.latest = Latest(
@@ -480,6 +486,7 @@ class OnlineEstimator:
             condition=CONDITIONS[self._codes[-1]],
             certainty=CERTAINTIES[self._certainty_codes[-1]],
             inconsistent=last[O_INCONSISTENT] == 1.0,
+            detuned=last[O_DETUNED] == 1.0,
             nis_window=last[O_NIS_WINDOW],
             degraded=self.degraded,
             faults=tuple(sorted(self.monitor.active)),
@@ -510,6 +517,22 @@ class OnlineEstimator:
             event = "model_inconsistent" if flag[k] else "model_consistent"
             self.events.append(FilterEvent(float(t[k]), event, detail))
         self._inconsistent = last
+
+    def _watch_drive(self, t: np.ndarray, out: np.ndarray) -> None:
+        """An event when the currents stop (or start again) to fit the motor model."""
+        flag = out[:, O_DETUNED] > 0.0  # NaN: not judged, tuned
+        if not (flag != (self._detuned > 0.0)).any():
+            return
+        std = self.settings.detuned_torque_rel_std
+        for k in np.flatnonzero(np.diff(np.concatenate([[self._detuned > 0.0], flag]))):
+            if flag[k]:
+                detail = (f"the currents' NIS per channel above {self.settings.nis_high:g} over "
+                          f"{self.settings.nis_window:g} s: the motor model does not explain the drive; "
+                          f"its torque trusted to {std:.0%} (1 sigma)")  # fmt: skip
+            else:
+                detail = "the currents fit the motor model again: the torque trusted as the rig file says"
+            self.events.append(FilterEvent(float(t[k]), "drive_detuned" if flag[k] else "drive_tuned", detail))
+        self._detuned = 1.0 if flag[-1] else 0.0
 
     def _watch_divergence(self, t: np.ndarray, out: np.ndarray, summary: tuple) -> None:
         hard, first_hard, beyond = summary[0], summary[1], summary[2]

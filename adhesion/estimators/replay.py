@@ -32,6 +32,7 @@ from adhesion.estimators.roller_speed import RollerSpeedSettings, adhesion_witho
 from adhesion.estimators.steps import (
     DERIVED_NAMES,
     N_OUT,
+    O_DETUNED,
     O_FAULT,
     O_INCONSISTENT,
     O_LOG_MU0_STD,
@@ -306,7 +307,7 @@ def _estimate_columns(t, out, every: int, classifier: ConditionClassifier, degra
     """docs/recording.md's estimate columns in their order, then the interval of mu0 (mu0_low,
     mu0_high, log_mu0_std), the adhesion in use (mu_used, mu_used_std), the tested friction
     (tested_low, tested_high, tested_t), mu_std, certainty, the innovations' health (nis,
-    nis_window, inconsistent) and fault."""
+    nis_window, inconsistent, detuned) and fault."""
     keep = slice(None, None, every)
     cols: dict[str, np.ndarray] = {"t": t[keep]}
     for i, name in enumerate(DERIVED_NAMES):
@@ -324,6 +325,7 @@ def _estimate_columns(t, out, every: int, classifier: ConditionClassifier, degra
     cols["nis"] = out[keep, O_NIS]
     cols["nis_window"] = out[keep, O_NIS_WINDOW]
     cols["inconsistent"] = np.nan_to_num(out[keep, O_INCONSISTENT]).astype(np.int64)
+    cols["detuned"] = np.nan_to_num(out[keep, O_DETUNED]).astype(np.int64)
     cols["fault"] = np.nan_to_num(out[keep, O_FAULT]).astype(np.int64)
     order = ("t", "mu0", "mu0_std", "mu", "creepage", "creep_force", "t_e", "t_load", "omega_roller", "condition")
     ordered = {k: cols[k] for k in order}

@@ -39,6 +39,7 @@ from adhesion.estimators.model import (
     F_B_SPREAD,
     F_D_HIGH,
     F_D_LOW,
+    F_DETUNED_STD,
     F_FN_STD,
     F_FORM,
     F_INFLATE,
@@ -95,14 +96,15 @@ _LOG_RR_MIN = math.log(0.6)
 K_ALPHA, K_BETA, K_KAPPA, K_GATE, N_K = range(5)
 # per-sample outputs of the batch loops: the derived quantities of model.derived, then the health
 # then the published interval of mu0 (mu0_low, mu0_high: NaN where nothing bounds it above), the
-# standard deviation of ln mu0 it is 2 sigma of, and the adhesion in use with its sigma
+# standard deviation of ln mu0 it is 2 sigma of, and the adhesion in use with its sigma; detuned:
+# 1 while the currents misfit the motor model and the torque is trusted less (watch)
 OUTPUT_NAMES = ("mu0", "mu", "creepage", "creep_force", "t_e", "t_load", "omega_roller", "omega_motor",
                 "mu0_std", "mu_std", "nis", "nis_window", "inconsistent", "rejected", "fault",
-                "mu0_low", "mu0_high", "log_mu0_std", "mu_used", "mu_used_std")  # fmt: skip
+                "mu0_low", "mu0_high", "log_mu0_std", "mu_used", "mu_used_std", "detuned")  # fmt: skip
 OUTPUT_INDEX = {name: i for i, name in enumerate(OUTPUT_NAMES)}
 (O_MU0, O_MU, O_CREEPAGE, O_CREEP_FORCE, O_T_E, O_T_LOAD, O_OMEGA_ROLLER, O_OMEGA_MOTOR,
  O_MU0_STD, O_MU_STD, O_NIS, O_NIS_WINDOW, O_INCONSISTENT, O_REJECTED, O_FAULT,
- O_MU0_LOW, O_MU0_HIGH, O_LOG_MU0_STD, O_MU_USED, O_MU_USED_STD) = range(len(OUTPUT_NAMES))  # fmt: skip
+ O_MU0_LOW, O_MU0_HIGH, O_LOG_MU0_STD, O_MU_USED, O_MU_USED_STD, O_DETUNED) = range(len(OUTPUT_NAMES))  # fmt: skip
 N_OUT = len(OUTPUT_NAMES)
 N_DERIVED = O_MU0_STD  # the leading outputs that model.derived writes
 DERIVED_NAMES = OUTPUT_NAMES[:N_DERIVED]  # docs/recording.md's estimate quantities a state gives, in the outputs' order
@@ -139,6 +141,7 @@ class UpdateWork(NamedTuple):
     gain_t: np.ndarray  # (N_CH, n) the gain, transposed
     innovation: np.ndarray  # (N_CH,)
     whitened: np.ndarray  # (N_CH,) L^-1 y
+    groups: np.ndarray  # (2,) the currents' share of the NIS and their channels taken (watch's electrical group)
 
 
 MAX_BLOCK = 64  # samples a multi-rate step takes at most (the filter steps early rather than drop any)
@@ -213,7 +216,8 @@ def make_workspace(n: int) -> tuple[PredictWork, UpdateWork]:
                             np.empty((4 * MAX_SUBSTEPS, 2)), np.empty(N_PARAMS), np.zeros((n, N_MEAN)),
                             make_lane_work(m)])  # fmt: skip
     uw = UpdateWork(np.zeros(N_CH, dtype=np.int64), np.empty((N_CH, n)), np.empty((N_CH, N_CH)),
-                    np.zeros((N_CH, N_CH)), np.empty((N_CH, n)), np.empty(N_CH), np.empty(N_CH))  # fmt: skip
+                    np.zeros((N_CH, N_CH)), np.empty((N_CH, n)), np.empty(N_CH), np.empty(N_CH),
+                    np.zeros(2))  # fmt: skip
     return ws, uw
 
 
@@ -454,8 +458,14 @@ def linear_update(x, P, z, r, state_of_channel, gate, uw, consider, aux_of, aux_
         block_measurement), given by its prediction aux_means[q], covariance with the state
         aux_rows[q] (n,) and with the others aux_cov[q, :].
     Returns (normalised innovation squared, channels rejected); NaN if S is not positive definite.
+    uw.groups receives the currents' share of it and their count: the channels are whitened in
+    their order, currents first, so that share is the currents' own NIS (and the rest that of
+    the others given the currents).
     """
     idx, HP, S, Sl, Kt, y, tmp = uw.channels, uw.hp, uw.s, uw.s_factor, uw.gain_t, uw.innovation, uw.whitened
+    groups = uw.groups
+    groups[0] = 0.0
+    groups[1] = 0.0
     n = x.shape[0]
     m = 0
     rejected = 0
@@ -487,6 +497,9 @@ def linear_update(x, P, z, r, state_of_channel, gate, uw, consider, aux_of, aux_
             s -= Lv[a, b] * tmp[b]
         tmp[a] = s / Lv[a, a]
         nis += tmp[a] * tmp[a]
+        if idx[a] == CH_I_A or idx[a] == CH_I_B:
+            groups[0] += tmp[a] * tmp[a]
+            groups[1] += 1.0
     _solve_gain(Lv, HP, Kt, m, n)
     for i in range(n):
         if i == consider:
@@ -608,7 +621,7 @@ def guard_state(x, P, fp):
 
 
 @njit(cache=True, error_model="numpy")
-def model_variance(x, fp, p):
+def model_variance(x, fp, p, torque_std):
     """What the rig file's uncertain creep curve leaves of ln mu0 at this state, in quadrature.
     The force per contact is F = F_N mu0 f(c gamma / (F_N mu0)): given the curve's slope c (the
     creep stiffness, Polach's k_A and k_S of contaminants), F_N and mu0 enter only through their
@@ -618,8 +631,8 @@ def model_variance(x, fp, p):
     eta = d ln F / d ln gamma the curve's local log-slope:
     var = sigma_FN^2 + (sigma_T^2 + sigma_C^2 eta^2) / (1 - eta)^2. Near the origin the curve
     is linear (eta -> 1) and does not tell mu0 at all (unexcited); at the peak eta = 0; past it
-    (eta < 0) the force tells mu0 well."""
-    if fp[F_SLOPE_STD] <= 0.0 and fp[F_FN_STD] <= 0.0 and fp[F_TORQUE_STD] <= 0.0:
+    (eta < 0) the force tells mu0 well. torque_std: sigma_T in effect (:func:`torque_std_of`)."""
+    if fp[F_SLOPE_STD] <= 0.0 and fp[F_FN_STD] <= 0.0 and torque_std <= 0.0:
         return 0.0
     form = int(fp[F_FORM])
     w_m = x[ix_w_m(form)]
@@ -635,7 +648,7 @@ def model_variance(x, fp, p):
         if f > 0.0 and f_up > 0.0:
             eta = math.log(f_up / f) / math.log(_ETA_STEP)
     flat = max(1.0 - eta, 1e-3)
-    var = fp[F_FN_STD] ** 2 + (fp[F_TORQUE_STD] ** 2 + (fp[F_SLOPE_STD] * eta) ** 2) / (flat * flat)
+    var = fp[F_FN_STD] ** 2 + (torque_std**2 + (fp[F_SLOPE_STD] * eta) ** 2) / (flat * flat)
     return min(var, fp[F_MU_VAR_MAX])
 
 
@@ -699,15 +712,16 @@ UNBOUNDED_VARIANCE_SHARE = 0.9
 
 
 @njit(cache=True, error_model="numpy")
-def write_interval(row, x, fp, p, log_var):
+def write_interval(row, x, fp, p, log_var, torque_std):
     """The published interval of mu0 and the adhesion in use into ``row`` (after derived).
 
     mu_used = |F| / F_N at a contact, its sigma from the torque scale and the normal force. While
     the wheel adheres and as it slips, mu0 >= mu(w) >= mu_used (Polach's force never exceeds
     mu(w) F_N), so the interval's low end is never below mu_used - 2 sigma; its high end is the
-    filter's mu0 e^(2 s), NaN where the variance is near the prior's or the end beyond mu0's range."""
+    filter's mu0 e^(2 s), NaN where the variance is near the prior's or the end beyond mu0's range.
+    torque_std: the torque scale's relative sigma in effect (:func:`torque_std_of`)."""
     mu_used = abs(row[O_CREEP_FORCE]) / p[P_FN]
-    used_std = mu_used * math.sqrt(fp[F_TORQUE_STD] ** 2 + fp[F_FN_STD] ** 2)
+    used_std = mu_used * math.sqrt(torque_std**2 + fp[F_FN_STD] ** 2)
     s = math.sqrt(max(log_var, 0.0))
     mu0 = mu0_of(x, fp)
     low = max(mu0 * math.exp(-2.0 * s), mu_used - 2.0 * used_std, 0.0)
@@ -765,8 +779,9 @@ def linear_half_width(log_var):
 
 
 # the consistency monitor and excitation memory of one filter (FilterParts.mon); MON_HOLD: s
-# before an inconsistency raised by mu0 at a bound of its range may clear
-MON_NIS, MON_BAD, MON_MODEL, MON_QUIET, MON_HOLD, N_MON = range(6)
+# before an inconsistency raised by mu0 at a bound of its range may clear; MON_NIS_E, MON_NIS_M,
+# MON_DETUNED: the currents' and the other channels' windows, and the currents' flag (watch)
+MON_NIS, MON_BAD, MON_MODEL, MON_QUIET, MON_HOLD, MON_NIS_E, MON_NIS_M, MON_DETUNED, N_MON = range(9)
 # mu0 at a bound of its range is the data pushing it beyond anything physical only where they
 # tell it: its variance below this share of the prior's (its std half the prior's). Where they do
 # not (near zero creepage), the random walk may take it to the bound, and the estimate is
@@ -787,24 +802,37 @@ def reset_monitor(mon, fp, memory_only: bool = False, quiet: float = 0.0) -> Non
     mon[MON_MODEL] = fp[F_MU_VAR_MAX]
     if not memory_only:
         mon[MON_NIS] = 1.0
+        mon[MON_NIS_E] = 1.0
+        mon[MON_NIS_M] = 1.0
         mon[MON_BAD] = 0.0
+        mon[MON_DETUNED] = 0.0
         mon[MON_QUIET] = quiet
         mon[MON_HOLD] = 0.0
 
 
 @njit(cache=True, error_model="numpy")
-def watch(x, P, z, soc, nis, rejected, fault, dt, fp, p, mon):
+def watch(x, P, z, soc, nis, rejected, fault, dt, fp, p, mon, electrical):
     """After a step: the consistency monitor and the excitation memory, on ``mon`` (N_MON).
 
-    - The NIS per measured channel, averaged over F_NIS_WINDOW (exponentially): about 1 while
-      the model explains the data (a chi-square of m channels has mean m). Beyond F_NIS_HIGH
-      the filter is ``inconsistent`` until it falls below F_NIS_LOW; while it is, the
-      variance of ln mu0 grows at F_INFLATE per second, so the estimate shows what the
-      innovations say: the model no longer explains the data. Not judged in the quiet time
-      after a start (MON_QUIET, the warm-up). mu0 held at a bound of its range (the guard) while
-      the data tell it (BOUND_TOLD_VARIANCE) is inconsistent too: they push it beyond anything
-      physical; that clears only once mu0 has been off the bound for F_NIS_WINDOW (MON_HOLD),
-      so an estimate that grazes the bound is one inconsistency, not one per touch.
+    - The NIS per measured channel, averaged over F_NIS_WINDOW (exponentially), in two groups:
+      the currents' own (``electrical``: their share of nis and their count, linear_update's
+      uw.groups) and the other channels' given the currents (the speeds, the load). Each is
+      about 1 while the model explains its data (a chi-square of m channels has mean m).
+    - MON_NIS, the window judged: the groups' mean over all channels, the currents' taken at
+      most at their expectation (1 per channel), so that their excess is judged apart (below)
+      and the rest exactly as the mean of every channel was before the split.
+    - MON_NIS beyond F_NIS_HIGH makes the filter ``inconsistent`` until it falls
+      below F_NIS_LOW; while it is, the variance of ln mu0 grows at F_INFLATE per second, so
+      the estimate shows what the innovations say: the model no longer explains the data.
+      mu0 held at a bound of its range (the guard) while the data tell it (BOUND_TOLD_VARIANCE)
+      is inconsistent too: they push it beyond anything physical; that clears only once mu0
+      has been off the bound for F_NIS_WINDOW (MON_HOLD), so an estimate that grazes the bound
+      is one inconsistency, not one per touch. Neither is judged in the quiet time after a
+      start (MON_QUIET, the warm-up).
+    - The currents' group beyond F_NIS_HIGH (with the same hysteresis) is a drive the motor
+      model does not explain (``detuned``): its torque, from which the force comes, is then
+      trusted only to F_DETUNED_STD (:func:`torque_std_of`), and what an excitation taught
+      with the trusted torque is forgotten. With F_DETUNED_STD 0 every channel is one group.
     - The model term of the interval as the filter learnt it: min(memory + rate dt, the term
       now). It is a bias of what the excitation taught, not a drift: the filter's own variance
       of ln mu0 already grows by its random walk after the excitation and is summed with it, so
@@ -827,9 +855,8 @@ def watch(x, P, z, soc, nis, rejected, fault, dt, fp, p, mon):
     else:
         at_bound = ((mu0 <= fp[F_MU_MIN] * 1.001 or mu0 >= fp[F_MU_MAX] * 0.999)
                     and P[im, im] < BOUND_TOLD_VARIANCE * fp[F_MU_VAR_MAX])  # fmt: skip
-        if m > 0 and dt > 0.0 and np.isfinite(nis):
-            a = min(1.0, dt / fp[F_NIS_WINDOW])
-            mon[MON_NIS] += a * (nis / m - mon[MON_NIS])
+        if dt > 0.0 and np.isfinite(nis) and m > 0:
+            _average_groups(nis, m, electrical, dt, fp, mon)
     if at_bound:
         mon[MON_HOLD] = fp[F_NIS_WINDOW]
     elif mon[MON_HOLD] > 0.0:
@@ -839,6 +866,12 @@ def watch(x, P, z, soc, nis, rejected, fault, dt, fp, p, mon):
             mon[MON_BAD] = 1.0
     elif mon[MON_NIS] < fp[F_NIS_LOW] and mon[MON_HOLD] <= 0.0:
         mon[MON_BAD] = 0.0
+    if mon[MON_DETUNED] == 0.0:
+        if mon[MON_NIS_E] > fp[F_NIS_HIGH]:
+            mon[MON_DETUNED] = 1.0
+            mon[MON_MODEL] = fp[F_MU_VAR_MAX]  # taught with a torque now in doubt
+    elif mon[MON_NIS_E] < fp[F_NIS_LOW]:
+        mon[MON_DETUNED] = 0.0
     if mon[MON_BAD] != 0.0 and dt > 0.0 and fp[F_INFLATE] > 0.0:
         # in ln mu0 (compact) or mu0 itself (thesis: the rate times mu0^2); never past the prior's
         # variance, and never down (a diagonal entry lowered alone leaves P indefinite)
@@ -846,9 +879,37 @@ def watch(x, P, z, soc, nis, rejected, fault, dt, fp, p, mon):
         grown = min(P[im, im] + fp[F_INFLATE] * scale * dt, fp[F_MU_VAR_MAX])
         if grown > P[im, im]:
             P[im, im] = grown
-    now = model_variance(x, fp, p)
+    now = model_variance(x, fp, p, torque_std_of(fp, mon))
     grown = mon[MON_MODEL] + fp[F_MEMORY_RATE] * max(dt, 0.0)
     mon[MON_MODEL] = min(grown, now, fp[F_MU_VAR_MAX])
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _average_groups(nis, m, electrical, dt, fp, mon):
+    """watch's windows: the NIS per channel of the currents (MON_NIS_E) and of the others given
+    them (MON_NIS_M), and the one judged (MON_NIS); every channel in MON_NIS_M where the groups
+    are not split (F_DETUNED_STD 0, or no current measured)."""
+    a = min(1.0, dt / fp[F_NIS_WINDOW])
+    m_e = int(electrical[1])
+    nis_e = electrical[0]
+    if fp[F_DETUNED_STD] <= 0.0 or m_e <= 0:
+        m_e = 0
+        nis_e = 0.0
+    else:
+        mon[MON_NIS_E] += a * (nis_e / m_e - mon[MON_NIS_E])
+    m_m = m - m_e
+    if m_m > 0:
+        mon[MON_NIS_M] += a * ((nis - nis_e) / m_m - mon[MON_NIS_M])
+    mon[MON_NIS] = (m_m * mon[MON_NIS_M] + m_e * min(mon[MON_NIS_E], 1.0)) / m
+
+
+@njit(cache=True, error_model="numpy")
+def torque_std_of(fp, mon):
+    """The torque scale's relative sigma in effect: F_TORQUE_STD, or F_DETUNED_STD where larger
+    while the currents misfit the motor model (watch's MON_DETUNED)."""
+    if mon[MON_DETUNED] != 0.0:
+        return max(fp[F_TORQUE_STD], fp[F_DETUNED_STD])
+    return fp[F_TORQUE_STD]
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -1065,7 +1126,7 @@ def mean_state(q, fp):
 def filter_step(f, z, r, uu, dt, block):
     """One step of the filter ``f`` on its own state (see :func:`step_state`), then its monitor."""
     nis, rejected, fault = step_state(f.x, f.P, f.x_safe, f, z, r, uu, dt, block, 0, 0.0)
-    watch(f.x, f.P, z, f.soc, nis, rejected, fault, dt, f.fp, f.p, f.mon)
+    watch(f.x, f.P, z, f.soc, nis, rejected, fault, dt, f.fp, f.p, f.mon, f.uw.groups)
     return nis, rejected, fault
 
 
@@ -1079,12 +1140,13 @@ def write_output(row, x, P, nis, rejected, fault, p, fp, scratch, mon):
     log_var = log_mu0_variance(x, P, fp, p, mon[MON_MODEL])
     row[O_MU0_STD] = mu0_of(x, fp) * linear_half_width(log_var)
     row[O_MU_STD] = mu_std_of(x, P, fp, p, mon[MON_MODEL])
-    write_interval(row, x, fp, p, log_var)
+    write_interval(row, x, fp, p, log_var, torque_std_of(fp, mon))
     if mon[MON_BAD] != 0.0:  # the model does not explain the data: its interval proves nothing
         row[O_MU0_LOW] = math.nan
         row[O_MU0_HIGH] = math.nan
     row[O_NIS] = nis
     row[O_NIS_WINDOW] = mon[MON_NIS]
     row[O_INCONSISTENT] = mon[MON_BAD]
+    row[O_DETUNED] = mon[MON_DETUNED]
     row[O_REJECTED] = rejected
     row[O_FAULT] = fault

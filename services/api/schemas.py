@@ -40,6 +40,8 @@ class Friction(BaseModel):
     certainty: str = _f("definite: one band; uncertain: a range of bands (the word says which); unknown")
     shown: str = _f('the condition as a person reads it: "wet or dry" for at_least_wet')
     inconsistent: bool = _f("the innovations say the model does not explain the data: condition unknown")
+    detuned: bool = _f("the motor currents misfit the drive's model while the speeds fit: the torque, and so "
+                       "mu_used and the interval, trusted to the detuned drive's wider sigma")
     age_s: float = _f("seconds since the API received the estimate")
     stale: bool = _f("older than the API's stale limit: the condition is reported unknown")
     degraded: bool = _f("a sensor fault or no roller speed: the condition is withheld")

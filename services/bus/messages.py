@@ -32,6 +32,7 @@ MESSAGE_FIELDS = {
     "status": {"t": float, "state": str},
     # event: "onset"/"clearance" of a sensor fault (detail: its name), "reinitialised",
     # "covariance_restart", "model_inconsistent" / "model_consistent" (the consistency monitor),
+    # "drive_detuned" / "drive_tuned" (its electrical group),
     # "source_restart", "source_epoch", "overload_shed" / "overload_resumed" (an estimator
     # behind its source by over max_lag), "work_lowered" / "work_restored" (an estimator falling
     # behind publishes fewer estimates, then steps its filters more slowly, before it sheds),
@@ -64,6 +65,9 @@ OPTIONAL_FIELDS: dict[str, dict[str, type]] = {
         "mu_std": float,
         "certainty": str,
         "inconsistent": bool,
+        # detuned: the currents misfit the motor model while the speeds fit; the torque (so the
+        # force and the interval) trusted less
+        "detuned": bool,
         # a vehicle's (docs/VEHICLE.md): the car's speed and position, and an axle's place on
         # the line, mu0's interval, its adhesion used, whether it slips on low adhesion
         "speed": float,

@@ -13,6 +13,7 @@ import zenoh
 from adhesion.detect import is_clear_of_low_adhesion, is_low_adhesion
 from adhesion.estimators.online import OnlineEstimator
 from adhesion.estimators.steps import (
+    O_DETUNED,
     O_INCONSISTENT,
     O_LOG_MU0_STD,
     O_MU0_HIGH,
@@ -287,7 +288,7 @@ class AxleWorker:
                 mu_used_std=row[O_MU_USED_STD], tested_low=tested_low, tested_high=tested_high,
                 tested_age=max(0.0, t[k] - tested_t) if tested_t == tested_t else None,
                 condition=condition, certainty=certainty, mu_std=row[O_MU_STD],
-                inconsistent=row[O_INCONSISTENT] == 1.0, degraded=latest.degraded,
+                inconsistent=row[O_INCONSISTENT] == 1.0, detuned=row[O_DETUNED] == 1.0, degraded=latest.degraded,
                 faults=list(latest.faults), torque_limit=self._limit if self.config.control else None,
             ))  # fmt: skip
             self.stats.estimates += 1

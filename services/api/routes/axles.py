@@ -51,7 +51,7 @@ def friction(hub: HubDep, axle: str, vehicle: str | None = None) -> Friction:
                     tested_distance_m=msg.get("tested_distance"),
                     mu=msg.get("mu"), mu_std=msg.get("mu_std"), condition=condition, certainty=certainty,
                     shown=shown(condition, certainty), inconsistent=bool(msg.get("inconsistent", False)),
-                    age_s=age, stale=stale,
+                    detuned=bool(msg.get("detuned", False)), age_s=age, stale=stale,
                     degraded=bool(msg.get("degraded", False)), faults=list(msg.get("faults") or []),
                     torque_limit=msg.get("torque_limit"))  # fmt: skip
 
