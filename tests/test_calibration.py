@@ -17,6 +17,7 @@ from adhesion.calibration import (
 )
 from adhesion.recording import Recording
 from adhesion.scenario import load_scenario
+from adhesion.simulate import simulate
 
 
 def synthetic(n=200_000, sigma=0.01, bias=0.0, seed=3):
@@ -164,6 +165,29 @@ def test_another_motor_is_a_detuned_drive_with_a_wide_honest_interval_not_a_mute
             assert np.median(ratio) == pytest.approx(wide, rel=1e-6)
             one_group, _ = estimate_recording(rec, sc.rig, EstimatorSettings(detuned_torque_rel_std=0.0))
             assert np.asarray(one_group["inconsistent"])[settled].mean() > 0.9
+
+
+def test_slow_samples_beside_a_fast_inverter_are_no_detuned_drive():
+    """At 1 kHz the rig's own drive (its inverter at 10 kHz) leaves the currents' NIS per
+    channel about 2, beyond nis_high: the inverter's updates between the samples, which the
+    filter does not see, a white excess. It biases no torque: the drive is not detuned, the
+    model not inconsistent, and the interval keeps the truth. Another motor at the same rate
+    is detuned: its current error stands still in the rotor flux's frame."""
+    from adhesion.calibration import interval_score
+    from adhesion.estimators import EstimatorSettings, estimate_recording
+
+    for case, detuned in ((MISMATCH_SUITE[2], False), (MISMATCH_SUITE[-1], True)):
+        sc = load_scenario(case.scenario, {**case.overrides, "sample_rate": 1000, "duration": 6.0})
+        rec = simulate(sc)
+        est, _ = estimate_recording(rec, sc.rig, EstimatorSettings())
+        settled = slice(len(est) // 5, None)
+        share = np.asarray(est["detuned"])[settled].mean()
+        if detuned:  # (its speeds misfit too at this rate: inconsistent, and unknown is the word)
+            assert share > 0.9, (case.label, share)
+            continue
+        assert share == 0.0 and not np.asarray(est["inconsistent"])[settled].any()
+        score = interval_score(rec, est, sc)
+        assert score.misses <= 0.02 and score.wrong_word <= 0.01 and score.unknown <= 0.2, score
 
 
 def _interval_recordings(n=50_000, seed=5):

@@ -22,7 +22,7 @@ from adhesion.estimators.model import (
 from adhesion.params import load_rig
 from adhesion.plant import P_FN, creep_force_of, creepage_of, rolling_speed
 
-NO_SPLIT = np.zeros(2)  # no currents' share of the NIS: every channel in the speeds' group
+NO_SPLIT = np.array([0.0, 0.0, np.nan, np.nan])  # no currents' share of the NIS: every channel in the speeds' group
 
 
 def judge(low, high, inconsistent=None):
@@ -188,11 +188,13 @@ def test_the_monitor_flags_innovations_beyond_their_band_with_hysteresis(filt):
 
 
 def test_a_misfit_of_the_currents_widens_the_torque_term_and_a_misfit_of_the_speeds_says_unknown(filt):
-    """The monitor's two groups: the currents' NIS per channel 3 (beyond nis_high) with the
-    speeds' 1 is a detuned drive, whose torque is trusted to detuned_torque_rel_std (the model
-    term and the adhesion in use widen by it, the model stays consistent); the speeds' NIS 3
-    with the currents' 1 is an inconsistent model. With the groups not split, a misfit of the
-    currents alone is inconsistent."""
+    """The monitor's two groups. A current error that stands still in the rotor flux's frame
+    (another motor's parameters: per channel 3 in the innovations' variance, beyond nis_high - 1)
+    with the speeds' NIS 1 is a detuned drive, whose torque is trusted to detuned_torque_rel_std
+    (the model term and the adhesion in use widen by it, the model stays consistent). A white
+    excess of the same NIS (the inverter's updates between slow samples) is neither detuned nor
+    inconsistent. The speeds' NIS 3 with the currents' 1 is an inconsistent model. With the
+    groups not split, a misfit of the currents alone is inconsistent."""
     f = filt
     s = f.settings
     P = f.P.copy()
@@ -202,16 +204,24 @@ def test_a_misfit_of_the_currents_widens_the_torque_term_and_a_misfit_of_the_spe
     z = np.zeros(9)
     m = int(np.sum(f.soc >= 0))
     m_e = 2  # i_alpha, i_beta
+    x[2], x[3] = 0.8, 0.3  # the rotor flux [Wb]: the frame a motor model's error stands still in
+    flux = math.atan2(x[3], x[2])
+    rng = np.random.default_rng(3)
 
-    def run(per_current, per_speed, fp, seconds=0.5):
+    def standing(d, q):  # a whitened innovation (d, q) in the flux's frame, in alpha-beta
+        return np.array([d * math.cos(flux) - q * math.sin(flux), d * math.sin(flux) + q * math.cos(flux)])
+
+    def run(current, per_speed, fp, seconds=0.5):
         mon = steps.new_monitor(fp)
         for _ in range(int(seconds / 1e-3)):
-            nis_e = per_current * m_e
+            w = current()
+            nis_e = float(w @ w)
             steps.watch(x, P.copy(), z, f.soc, nis_e + per_speed * (m - m_e), 0, 0, 1e-3, fp, f.p, mon,
-                        np.array([nis_e, float(m_e)]))  # fmt: skip
+                        np.array([nis_e, float(m_e), w[0], w[1]]))  # fmt: skip
         return mon
 
-    detuned = run(3.0, 1.0, f.fp)
+    biased = lambda: standing(math.sqrt(3.0), math.sqrt(3.0)) + 0.5 * rng.standard_normal(2)  # noqa: E731
+    detuned = run(biased, 1.0, f.fp)
     assert detuned[steps.MON_DETUNED] == 1.0 and detuned[steps.MON_BAD] == 0.0
     wide = steps.torque_std_of(f.fp, detuned)
     assert wide == s.detuned_torque_rel_std > s.torque_scale_rel_std
@@ -221,13 +231,15 @@ def test_a_misfit_of_the_currents_widens_the_torque_term_and_a_misfit_of_the_spe
     row[steps.O_CREEP_FORCE] = 0.2 * f.p[P_FN]
     steps.write_interval(row, x, f.fp, f.p, 0.01, wide)
     assert row[steps.O_MU_USED_STD] == pytest.approx(0.2 * math.hypot(wide, s.normal_force_rel_std))
-    tuned = run(1.0, 1.0, f.fp)
-    assert tuned[steps.MON_DETUNED] == 0.0 and steps.torque_std_of(f.fp, tuned) == s.torque_scale_rel_std
-    speeds = run(1.0, 3.0, f.fp)
+    white = run(lambda: math.sqrt(3.0) * rng.standard_normal(2), 1.0, f.fp)
+    assert white[steps.MON_NIS_E] > s.nis_high  # the currents' NIS is high, and their misfit white
+    assert white[steps.MON_DETUNED] == 0.0 and white[steps.MON_BAD] == 0.0
+    assert steps.torque_std_of(f.fp, white) == s.torque_scale_rel_std
+    speeds = run(lambda: rng.standard_normal(2), 3.0, f.fp)
     assert speeds[steps.MON_BAD] == 1.0 and speeds[steps.MON_DETUNED] == 0.0
     one_group = f.fp.copy()
     one_group[F_DETUNED_STD] = 0.0
-    assert run(3.0, 1.0, one_group)[steps.MON_BAD] == 1.0  # (3 * 2 + 1 * (m - 2)) / m > nis_high
+    assert run(biased, 1.0, one_group)[steps.MON_BAD] == 1.0  # (6.5 + 1 * (m - 2)) / m > nis_high
 
 
 def test_the_update_whitens_the_currents_first_so_their_share_is_their_own_nis():
@@ -240,12 +252,14 @@ def test_the_update_whitens_the_currents_first_so_their_share_is_their_own_nis()
     z[est.soc < 0] = np.nan
     r = np.full(N_CH, 0.01)
     nis, _ = est.update(z, r)
-    share, count = est.uw.groups
+    share, count, w_a, w_b = est.uw.groups
     rows = [est.soc[0], est.soc[1]]
     y = z[:2] - x0[rows]
     S = P0[np.ix_(rows, rows)] + np.diag(r[:2])
     assert count == 2.0
     assert share == pytest.approx(float(y @ np.linalg.solve(S, y)), rel=1e-9)
+    assert w_a**2 + w_b**2 == pytest.approx(share, rel=1e-9)  # the whitened currents, alpha then beta
+    assert w_a == pytest.approx(y[0] / math.sqrt(S[0, 0]), rel=1e-9)
     assert nis > share
 
 

@@ -156,7 +156,7 @@ class EstimatorSettings:
     normal_force_rel_std: float = spec(0.1, unit="-", ge=0.0, le=1.0)  # the normal force not what was set
     torque_scale_rel_std: float = spec(0.05, unit="-", ge=0.0, le=1.0)  # the drive's torque constant
     # the torque constant trusted only to this while the currents misfit the motor model (the
-    # monitor's electrical group: a detuned drive, dead time, another motor) and the speeds
+    # monitor's electrical group: an error standing in the flux's frame, another motor) and the speeds
     # still fit; 0: one monitor of every channel, a misfit anywhere unknown
     detuned_torque_rel_std: float = spec(0.25, unit="-", ge=0.0, le=1.0)
     # how fast what an excitation taught of the model term is forgotten beyond the filter's own

@@ -526,9 +526,10 @@ class OnlineEstimator:
         std = self.settings.detuned_torque_rel_std
         for k in np.flatnonzero(np.diff(np.concatenate([[self._detuned > 0.0], flag]))):
             if flag[k]:
-                detail = (f"the currents' NIS per channel above {self.settings.nis_high:g} over "
-                          f"{self.settings.nis_window:g} s: the motor model does not explain the drive; "
-                          f"its torque trusted to {std:.0%} (1 sigma)")  # fmt: skip
+                detail = (f"the currents' error standing in the rotor flux's frame above "
+                          f"{self.settings.nis_high - 1.0:g} per channel over {self.settings.nis_window:g} s: "
+                          f"the motor model does not explain the drive; its torque trusted to {std:.0%} "
+                          "(1 sigma)")  # fmt: skip
             else:
                 detail = "the currents fit the motor model again: the torque trusted as the rig file says"
             self.events.append(FilterEvent(float(t[k]), "drive_detuned" if flag[k] else "drive_tuned", detail))

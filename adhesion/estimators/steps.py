@@ -54,6 +54,7 @@ from adhesion.estimators.model import (
     F_SLOPE_STD,
     F_TL_MAX,
     F_TORQUE_STD,
+    FRAME_FLUX,
     MAX_SUBSTEPS,
     N_CH,
     T_U_A,
@@ -141,7 +142,9 @@ class UpdateWork(NamedTuple):
     gain_t: np.ndarray  # (N_CH, n) the gain, transposed
     innovation: np.ndarray  # (N_CH,)
     whitened: np.ndarray  # (N_CH,) L^-1 y
-    groups: np.ndarray  # (2,) the currents' share of the NIS and their channels taken (watch's electrical group)
+    # (4,) the currents' share of the NIS, their channels taken, and their whitened innovations
+    # (alpha, beta; NaN where not taken): watch's electrical group
+    groups: np.ndarray
 
 
 MAX_BLOCK = 64  # samples a multi-rate step takes at most (the filter steps early rather than drop any)
@@ -217,7 +220,7 @@ def make_workspace(n: int) -> tuple[PredictWork, UpdateWork]:
                             make_lane_work(m)])  # fmt: skip
     uw = UpdateWork(np.zeros(N_CH, dtype=np.int64), np.empty((N_CH, n)), np.empty((N_CH, N_CH)),
                     np.zeros((N_CH, N_CH)), np.empty((N_CH, n)), np.empty(N_CH), np.empty(N_CH),
-                    np.zeros(2))  # fmt: skip
+                    np.zeros(4))  # fmt: skip
     return ws, uw
 
 
@@ -458,14 +461,16 @@ def linear_update(x, P, z, r, state_of_channel, gate, uw, consider, aux_of, aux_
         block_measurement), given by its prediction aux_means[q], covariance with the state
         aux_rows[q] (n,) and with the others aux_cov[q, :].
     Returns (normalised innovation squared, channels rejected); NaN if S is not positive definite.
-    uw.groups receives the currents' share of it and their count: the channels are whitened in
-    their order, currents first, so that share is the currents' own NIS (and the rest that of
-    the others given the currents).
+    uw.groups receives the currents' share of it, their count and their whitened innovations:
+    the channels are whitened in their order, currents first, so that share is the currents' own
+    NIS (and the rest that of the others given the currents).
     """
     idx, HP, S, Sl, Kt, y, tmp = uw.channels, uw.hp, uw.s, uw.s_factor, uw.gain_t, uw.innovation, uw.whitened
     groups = uw.groups
     groups[0] = 0.0
     groups[1] = 0.0
+    groups[2] = math.nan
+    groups[3] = math.nan
     n = x.shape[0]
     m = 0
     rejected = 0
@@ -500,6 +505,7 @@ def linear_update(x, P, z, r, state_of_channel, gate, uw, consider, aux_of, aux_
         if idx[a] == CH_I_A or idx[a] == CH_I_B:
             groups[0] += tmp[a] * tmp[a]
             groups[1] += 1.0
+            groups[2 if idx[a] == CH_I_A else 3] = tmp[a]
     _solve_gain(Lv, HP, Kt, m, n)
     for i in range(n):
         if i == consider:
@@ -780,8 +786,10 @@ def linear_half_width(log_var):
 
 # the consistency monitor and excitation memory of one filter (FilterParts.mon); MON_HOLD: s
 # before an inconsistency raised by mu0 at a bound of its range may clear; MON_NIS_E, MON_NIS_M,
-# MON_DETUNED: the currents' and the other channels' windows, and the currents' flag (watch)
-MON_NIS, MON_BAD, MON_MODEL, MON_QUIET, MON_HOLD, MON_NIS_E, MON_NIS_M, MON_DETUNED, N_MON = range(9)
+# MON_DETUNED: the currents' and the other channels' windows, and the currents' flag; MON_BIAS_D,
+# MON_BIAS_Q: the mean of the currents' whitened innovation in the rotor flux's frame (watch)
+(MON_NIS, MON_BAD, MON_MODEL, MON_QUIET, MON_HOLD, MON_NIS_E, MON_NIS_M, MON_DETUNED, MON_BIAS_D, MON_BIAS_Q,
+ N_MON) = range(11)  # fmt: skip
 # mu0 at a bound of its range is the data pushing it beyond anything physical only where they
 # tell it: its variance below this share of the prior's (its std half the prior's). Where they do
 # not (near zero creepage), the random walk may take it to the bound, and the estimate is
@@ -806,6 +814,8 @@ def reset_monitor(mon, fp, memory_only: bool = False, quiet: float = 0.0) -> Non
         mon[MON_NIS_M] = 1.0
         mon[MON_BAD] = 0.0
         mon[MON_DETUNED] = 0.0
+        mon[MON_BIAS_D] = 0.0
+        mon[MON_BIAS_Q] = 0.0
         mon[MON_QUIET] = quiet
         mon[MON_HOLD] = 0.0
 
@@ -829,10 +839,16 @@ def watch(x, P, z, soc, nis, rejected, fault, dt, fp, p, mon, electrical):
       has been off the bound for F_NIS_WINDOW (MON_HOLD), so an estimate that grazes the bound
       is one inconsistency, not one per touch. Neither is judged in the quiet time after a
       start (MON_QUIET, the warm-up).
-    - The currents' group beyond F_NIS_HIGH (with the same hysteresis) is a drive the motor
-      model does not explain (``detuned``): its torque, from which the force comes, is then
-      trusted only to F_DETUNED_STD (:func:`torque_std_of`), and what an excitation taught
-      with the trusted torque is forgotten. With F_DETUNED_STD 0 every channel is one group.
+    - A persistent misfit of the currents is a drive the motor model does not explain
+      (``detuned``): another motor's parameters, a detuned slip estimate, flux off its rating
+      leave a current error that stands still in the rotor flux's frame. Its mean there (the
+      whitened innovation turned into that frame, averaged over F_NIS_WINDOW) squared, per
+      channel, beyond F_NIS_HIGH - 1 (the excess the monitor allows any channel; cleared below
+      F_NIS_LOW - 1) makes the torque, from which the force comes, trusted only to
+      F_DETUNED_STD (:func:`torque_std_of`), and what an excitation taught with the trusted
+      torque is forgotten. A white excess (the inverter's updates between slow samples: the
+      currents' NIS per channel 1.4 at 2 kHz, 4 at 500 Hz beside a 10 kHz inverter) averages
+      out there and biases no torque. With F_DETUNED_STD 0 every channel is one group.
     - The model term of the interval as the filter learnt it: min(memory + rate dt, the term
       now). It is a bias of what the excitation taught, not a drift: the filter's own variance
       of ln mu0 already grows by its random walk after the excitation and is summed with it, so
@@ -856,7 +872,7 @@ def watch(x, P, z, soc, nis, rejected, fault, dt, fp, p, mon, electrical):
         at_bound = ((mu0 <= fp[F_MU_MIN] * 1.001 or mu0 >= fp[F_MU_MAX] * 0.999)
                     and P[im, im] < BOUND_TOLD_VARIANCE * fp[F_MU_VAR_MAX])  # fmt: skip
         if dt > 0.0 and np.isfinite(nis) and m > 0:
-            _average_groups(nis, m, electrical, dt, fp, mon)
+            _average_groups(x, nis, m, electrical, dt, fp, mon)
     if at_bound:
         mon[MON_HOLD] = fp[F_NIS_WINDOW]
     elif mon[MON_HOLD] > 0.0:
@@ -866,11 +882,12 @@ def watch(x, P, z, soc, nis, rejected, fault, dt, fp, p, mon, electrical):
             mon[MON_BAD] = 1.0
     elif mon[MON_NIS] < fp[F_NIS_LOW] and mon[MON_HOLD] <= 0.0:
         mon[MON_BAD] = 0.0
+    bias = 0.5 * (mon[MON_BIAS_D] ** 2 + mon[MON_BIAS_Q] ** 2)  # per channel, in the innovations' variance
     if mon[MON_DETUNED] == 0.0:
-        if mon[MON_NIS_E] > fp[F_NIS_HIGH]:
+        if bias > fp[F_NIS_HIGH] - 1.0:
             mon[MON_DETUNED] = 1.0
             mon[MON_MODEL] = fp[F_MU_VAR_MAX]  # taught with a torque now in doubt
-    elif mon[MON_NIS_E] < fp[F_NIS_LOW]:
+    elif bias < fp[F_NIS_LOW] - 1.0:
         mon[MON_DETUNED] = 0.0
     if mon[MON_BAD] != 0.0 and dt > 0.0 and fp[F_INFLATE] > 0.0:
         # in ln mu0 (compact) or mu0 itself (thesis: the rate times mu0^2); never past the prior's
@@ -885,7 +902,7 @@ def watch(x, P, z, soc, nis, rejected, fault, dt, fp, p, mon, electrical):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _average_groups(nis, m, electrical, dt, fp, mon):
+def _average_groups(x, nis, m, electrical, dt, fp, mon):
     """watch's windows: the NIS per channel of the currents (MON_NIS_E) and of the others given
     them (MON_NIS_M), and the one judged (MON_NIS); every channel in MON_NIS_M where the groups
     are not split (F_DETUNED_STD 0, or no current measured)."""
@@ -897,10 +914,28 @@ def _average_groups(nis, m, electrical, dt, fp, mon):
         nis_e = 0.0
     else:
         mon[MON_NIS_E] += a * (nis_e / m_e - mon[MON_NIS_E])
+        _average_bias(x, electrical, a, mon)
     m_m = m - m_e
     if m_m > 0:
         mon[MON_NIS_M] += a * ((nis - nis_e) / m_m - mon[MON_NIS_M])
     mon[MON_NIS] = (m_m * mon[MON_NIS_M] + m_e * min(mon[MON_NIS_E], 1.0)) / m
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _average_bias(x, electrical, a, mon):
+    """The currents' whitened innovation (electrical[2:4], alpha and beta) turned into the frame
+    of the state's rotor flux and averaged (weight a) into MON_BIAS_D, MON_BIAS_Q; nothing where
+    a current was not taken or the motor holds no flux (no frame)."""
+    w_a = electrical[2]
+    w_b = electrical[3]
+    m2 = x[2] * x[2] + x[3] * x[3]
+    if not (np.isfinite(w_a) and np.isfinite(w_b) and m2 > FRAME_FLUX**2):
+        return
+    m = math.sqrt(m2)
+    c = x[2] / m
+    s = x[3] / m
+    mon[MON_BIAS_D] += a * (c * w_a + s * w_b - mon[MON_BIAS_D])
+    mon[MON_BIAS_Q] += a * (c * w_b - s * w_a - mon[MON_BIAS_Q])
 
 
 @njit(cache=True, error_model="numpy")
