@@ -10,7 +10,7 @@ SRC_HASH := $(shell cat $$(find adhesion -name '*.py' | sort) | sha1sum | cut -c
 export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba_cache/$(SRC_HASH)
 export MPLBACKEND ?= Agg
 
-.PHONY: install browser postgres run simulate test test-fast check lint bench clean
+.PHONY: install browser postgres run simulate test test-fast check lint format bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -41,6 +41,7 @@ postgres:
 
 test: install browser postgres
 	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 	$(BIN)/python -m mypy
 	$(BIN)/python -m pytest -q
 
@@ -48,12 +49,18 @@ test: install browser postgres
 # says which are slow): under 3 minutes on 2 cores with a warm kernel cache, for the edit-test loop
 check: install
 	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 	$(BIN)/python -m mypy
 	$(BIN)/python -m pytest -q -m "not slow"
+
+# the code laid out as ruff format lays it (what make lint checks)
+format: install
+	$(BIN)/ruff format .
 
 # lint and types alone: seconds, before every commit
 lint: install
 	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 	$(BIN)/python -m mypy
 
 test-fast: check

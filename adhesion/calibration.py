@@ -68,31 +68,59 @@ MISMATCH_SUITE: tuple[MismatchCase, ...] = (
     _case("water case 0, matched", "matched", "ch5_water", None, **_WATER0),
     _case("water case 4, matched", "matched", "ch5_water", None, **_WATER4),
     _case("base case 3, matched", "matched", "ch5_base", None, **_BASE3),
-    _case("water case 0, hot rotor (Rr x1.25)", "temperature", "ch5_water", {"rotor_resistance_factor": 1.25},
-          **_WATER0),
-    _case("base case 3, hot motor (Rs x1.2, Rr x1.3)", "temperature", "ch5_base",
-          {"stator_resistance_factor": 1.2, "rotor_resistance_factor": 1.3}, **_BASE3),
+    _case(
+        "water case 0, hot rotor (Rr x1.25)", "temperature", "ch5_water", {"rotor_resistance_factor": 1.25}, **_WATER0
+    ),
+    _case(
+        "base case 3, hot motor (Rs x1.2, Rr x1.3)",
+        "temperature",
+        "ch5_base",
+        {"stator_resistance_factor": 1.2, "rotor_resistance_factor": 1.3},
+        **_BASE3,
+    ),
     _case("oil case 2, F_N x0.85", "load", "ch5_oil", {"normal_force_factor": 0.85}, **_OIL2),
     _case("water case 4, F_N x1.15", "load", "ch5_water", {"normal_force_factor": 1.15}, **_WATER4),
     _case("base case 3, bearing drag 0.02 N m s/rad", "load", "ch5_base", {"bearing_drag": 0.02}, **_BASE3),
-    _case("water case 4, D x0.5, B 0.8 s/m", "curve", "ch5_water", {"residual_ratio_factor": 0.5,
-                                                                    "friction_decay": 0.8}, **_WATER4),
-    _case("oil case 2, D x2, B 0.2 s/m", "curve", "ch5_oil", {"residual_ratio_factor": 2.0, "friction_decay": 0.2},
-          **_OIL2),
+    _case(
+        "water case 4, D x0.5, B 0.8 s/m",
+        "curve",
+        "ch5_water",
+        {"residual_ratio_factor": 0.5, "friction_decay": 0.8},
+        **_WATER4,
+    ),
+    _case(
+        "oil case 2, D x2, B 0.2 s/m",
+        "curve",
+        "ch5_oil",
+        {"residual_ratio_factor": 2.0, "friction_decay": 0.2},
+        **_OIL2,
+    ),
     _case("base case 3, k_A 0.6, k_S 0.2", "curve", "ch5_base", {"k_a": 0.6, "k_s": 0.2}, **_BASE3),
     _case("water case 4, current offset 0.05 A", "sensors", "ch5_water", {"current_offset": 0.05}, **_WATER4),
     _case("base case 3, current gain +3 %", "sensors", "ch5_base", {"current_gain_error": 0.03}, **_BASE3),
     _case("oil case 2, 1 % roller pulses lost", "sensors", "ch5_oil", {"roller_pulse_loss": 0.01}, **_OIL2),
     _case("water case 4, dead time 2 V", "drive", "ch5_water", {"dead_time_voltage": 2.0}, **_WATER4),
-    _case("ch4_5 programme, hot rotor and F_N x0.9", "drive", "ch4_5_ukf",
-          {"rotor_resistance_factor": 1.2, "normal_force_factor": 0.9}),
+    _case(
+        "ch4_5 programme, hot rotor and F_N x0.9",
+        "drive",
+        "ch4_5_ukf",
+        {"rotor_resistance_factor": 1.2, "normal_force_factor": 0.9},
+    ),
     # a torsionally compliant wheelset (a 50 Hz mode, damping ratio 0.02), which the filters take as rigid
-    _case("ch4_5 programme, compliant wheelset (50 Hz)", "drive", "ch4_5_ukf",
-          {"wheelset_torsional_stiffness": 1800.0, "wheelset_torsional_damping": 0.25}),
+    _case(
+        "ch4_5 programme, compliant wheelset (50 Hz)",
+        "drive",
+        "ch4_5_ukf",
+        {"wheelset_torsional_stiffness": 1800.0, "wheelset_torsional_damping": 0.25},
+    ),
     # the rig file of another motor: beyond what temperature explains, the model cannot follow
-    _case("base case 3, another motor (Rs x2, Rr x2.5, Lm x0.7)", "motor", "ch5_base",
-          {"stator_resistance_factor": 2.0, "rotor_resistance_factor": 2.5, "magnetizing_inductance_factor": 0.7},
-          **_BASE3),
+    _case(
+        "base case 3, another motor (Rs x2, Rr x2.5, Lm x0.7)",
+        "motor",
+        "ch5_base",
+        {"stator_resistance_factor": 2.0, "rotor_resistance_factor": 2.5, "magnetizing_inductance_factor": 0.7},
+        **_BASE3,
+    ),
 )
 
 
@@ -133,15 +161,24 @@ def scored_mask(rec: Recording, scenario: Scenario) -> np.ndarray:
     return mask
 
 
-def calibration(rec: Recording, est: Recording, scenario: Scenario, label: str = "", family: str = "",
-                settings: ConditionSettings | None = None) -> Calibration:  # fmt: skip
+def calibration(
+    rec: Recording,
+    est: Recording,
+    scenario: Scenario,
+    label: str = "",
+    family: str = "",
+    settings: ConditionSettings | None = None,
+) -> Calibration:
     """The calibration of an estimate recording (one row per sample) against its truth."""
     if len(est) != len(rec):
         raise ValueError("calibration: estimates must not be decimated (one row per sample)")
     scored = scored_mask(rec, scenario)
     words = np.asarray(est["condition"], dtype=object)
-    certainty = np.asarray(est["certainty"], dtype=object) if "certainty" in est else np.where(
-        words == "unknown", "unknown", "definite")  # fmt: skip
+    certainty = (
+        np.asarray(est["certainty"], dtype=object)
+        if "certainty" in est
+        else np.where(words == "unknown", "unknown", "definite")
+    )
     definite = scored & (certainty == "definite")
     uncertain = scored & (certainty == "uncertain")
     truth = np.asarray(rec["true_mu0"], float)
@@ -158,8 +195,9 @@ def calibration(rec: Recording, est: Recording, scenario: Scenario, label: str =
     u_share = float(uncertain.sum() / n_scored)
     u_wrong = float(np.mean(bound_wrong)) if uncertain.any() else nan
     if n_def == 0:
-        return Calibration(label, family, 0.0, nan, nan, nan, nan, float(scored.sum() / rec.rate), nis_p99,
-                           u_share, u_wrong)  # fmt: skip
+        return Calibration(
+            label, family, 0.0, nan, nan, nan, nan, float(scored.sum() / rec.rate), nis_p99, u_share, u_wrong
+        )
     low, high = published_interval(est)
     covered = (truth[definite] >= low[definite]) & (truth[definite] <= high[definite])
     wrong = words[definite] != true_condition(truth[definite], settings)
@@ -222,8 +260,11 @@ def reliability(pairs: list[tuple[Recording, Recording, Scenario]], bins: int = 
     sig_parts: list[np.ndarray] = []
     err_parts: list[np.ndarray] = []
     for rec, est, sc in pairs:
-        definite = (np.asarray(est["certainty"], dtype=object) == "definite") if "certainty" in est else (
-            np.asarray(est["condition"], dtype=object) != "unknown")  # fmt: skip
+        definite = (
+            (np.asarray(est["certainty"], dtype=object) == "definite")
+            if "certainty" in est
+            else (np.asarray(est["condition"], dtype=object) != "unknown")
+        )
         m = scored_mask(rec, sc) & definite
         sig_parts.append(np.asarray(est["mu0_std"], float)[m])
         err_parts.append(np.abs(np.asarray(est["mu0"], float) - np.asarray(rec["true_mu0"], float))[m])
@@ -342,8 +383,14 @@ INTERVAL_HEADER = ["recording", "family", "information", "information excited", 
                    "one-sided", "unknown", "wrong word"]  # fmt: skip
 
 
-def interval_score(rec: Recording, est: Recording, scenario: Scenario, label: str = "", family: str = "",
-                   settings: ConditionSettings | None = None) -> IntervalScore:  # fmt: skip
+def interval_score(
+    rec: Recording,
+    est: Recording,
+    scenario: Scenario,
+    label: str = "",
+    family: str = "",
+    settings: ConditionSettings | None = None,
+) -> IntervalScore:
     """The interval measures of an estimate recording (one row per sample) against its truth."""
     from adhesion.detect import word_excludes
 
@@ -354,8 +401,11 @@ def interval_score(rec: Recording, est: Recording, scenario: Scenario, label: st
     hot = scored & excited(rec)
     inside = (truth >= np.nan_to_num(low, nan=0.0) - MISS_TOLERANCE) & (truth <= high + MISS_TOLERANCE)
     words = np.asarray(est["condition"], dtype=object)
-    certainty = np.asarray(est["certainty"], dtype=object) if "certainty" in est else np.where(
-        words == "unknown", "unknown", "definite")  # fmt: skip
+    certainty = (
+        np.asarray(est["certainty"], dtype=object)
+        if "certainty" in est
+        else np.where(words == "unknown", "unknown", "definite")
+    )
     wrong = word_excludes(words, truth, settings)
     n = max(1, int(scored.sum()))
 
@@ -363,19 +413,26 @@ def interval_score(rec: Recording, est: Recording, scenario: Scenario, label: st
         return float(np.sum(mask & scored) / n)
 
     return IntervalScore(
-        label, family, float(np.mean(info[scored])) if scored.any() else math.nan,
-        float(np.mean(info[hot])) if hot.any() else math.nan, share(~inside),
-        share(certainty == "definite"), share(certainty == "uncertain"), share(words == "unknown"), share(wrong),
+        label,
+        family,
+        float(np.mean(info[scored])) if scored.any() else math.nan,
+        float(np.mean(info[hot])) if hot.any() else math.nan,
+        share(~inside),
+        share(certainty == "definite"),
+        share(certainty == "uncertain"),
+        share(words == "unknown"),
+        share(wrong),
         float(hot.sum() / rec.rate),
         share(np.asarray(est["inconsistent"]) > 0) if "inconsistent" in est else 0.0,
         share(np.asarray(est["detuned"]) > 0) if "detuned" in est else 0.0,
-    )  # fmt: skip
+    )
 
 
 # the thesis programmes on the plant of the rig file itself (scored with the mismatch suite)
 MODEL_PROGRAMMES: tuple[MismatchCase, ...] = tuple(
     MismatchCase(f"{c} case {k}, model plant", "model", f"ch5_{c}", {"load": {"case": k}, "duration": 10.0})
-    for c in ("base", "water", "oil") for k in (0, 2, 4)
+    for c in ("base", "water", "oil")
+    for k in (0, 2, 4)
 ) + (MismatchCase("ch4_5 programme, model plant", "model", "ch4_5_ukf", {}),)
 
 

@@ -249,9 +249,15 @@ def optimum_creepage(speed, mu0, residual_ratio, normal_force, stiffness, k_a, k
     """
     v, m, d = np.broadcast_arrays(np.asarray(speed, float), np.asarray(mu0, float), np.asarray(residual_ratio, float))
     flat = _optimum_many(
-        np.ascontiguousarray(v).ravel(), np.ascontiguousarray(m).ravel(), np.ascontiguousarray(d).ravel(),
-        float(normal_force), float(stiffness), float(k_a), float(k_s), float(friction_decay),
-    )  # fmt: skip
+        np.ascontiguousarray(v).ravel(),
+        np.ascontiguousarray(m).ravel(),
+        np.ascontiguousarray(d).ravel(),
+        float(normal_force),
+        float(stiffness),
+        float(k_a),
+        float(k_s),
+        float(friction_decay),
+    )
     out = flat.reshape(v.shape)
     return float(out) if out.ndim == 0 else out
 

@@ -77,8 +77,12 @@ def contact_state(wheel_speed, ground_speed, ground_speed_std, force, force_scal
     mu_std = np.hypot(settings.force_relative_std * scale / load, settings.load_relative_std * mu_used)
     # a slip drives the force it carries: a creepage against the force's sign is the ground
     # speed's estimate off, not a slip
-    slipping = ((np.abs(gamma) > settings.slip_creepage) & (np.abs(gamma) > 3.0 * gamma_std)
-                & (np.abs(w - v) > settings.slip_velocity) & (gamma * force > 0.0))  # fmt: skip
+    slipping = (
+        (np.abs(gamma) > settings.slip_creepage)
+        & (np.abs(gamma) > 3.0 * gamma_std)
+        & (np.abs(w - v) > settings.slip_velocity)
+        & (gamma * force > 0.0)
+    )
     # friction at the slip: the force over the load, over the curve's shape there (near 1 past the peak)
     n_contact = load / contacts
     mu_abs = np.maximum(np.abs(mu_used), 1e-4)
@@ -86,8 +90,9 @@ def contact_state(wheel_speed, ground_speed, ground_speed_std, force, force_scal
     shape = np.ones_like(mu_abs)
     for _ in range(4):
         mu_w = mu_abs / shape
-        shape = np.abs(polach_creep_force(gamma, mean, mu_w, 1.0, n_contact, stiffness, creep.k_a, creep.k_s,
-                                          0.0)) / (mu_w * n_contact)  # fmt: skip
+        shape = np.abs(polach_creep_force(gamma, mean, mu_w, 1.0, n_contact, stiffness, creep.k_a, creep.k_s, 0.0)) / (
+            mu_w * n_contact
+        )
         shape = np.clip(shape, 0.5, 1.0)
     # mu(w) / mu0 = (1 - D) e^(-B w) + D: largest with the least decay (B / factor, D high),
     # smallest with the most (B factor, D low)
@@ -101,11 +106,18 @@ def contact_state(wheel_speed, ground_speed, ground_speed_std, force, force_scal
     mu0_high = np.where(slipping, mu_w_hi / g_min, np.nan)
     mu0 = np.where(slipping, np.sqrt(mu0_low * mu0_high), np.nan)  # the interval's geometric middle
     return {
-        "creepage": gamma, "creepage_std": gamma_std, "mu_used": mu_used, "mu_used_std": mu_std,
-        "slipping": slipping, "mu_slip_low": np.where(slipping, mu_w_lo, np.nan),
+        "creepage": gamma,
+        "creepage_std": gamma_std,
+        "mu_used": mu_used,
+        "mu_used_std": mu_std,
+        "slipping": slipping,
+        "mu_slip_low": np.where(slipping, mu_w_lo, np.nan),
         "mu_slip_high": np.where(slipping, mu_w_hi, np.nan),
         # the friction the slipping wheel found is below a wet rail's, however mu0 splits it
         "low_adhesion": slipping & (mu_w_hi < conditions.wet_above),
-        "mu0": mu0, "mu0_low": mu0_low, "mu0_high": mu0_high,
-        "condition": classify_interval(mu0_low, mu0_high, conditions), "creep_force": force / contacts,
-    }  # fmt: skip
+        "mu0": mu0,
+        "mu0_low": mu0_low,
+        "mu0_high": mu0_high,
+        "condition": classify_interval(mu0_low, mu0_high, conditions),
+        "creep_force": force / contacts,
+    }

@@ -29,8 +29,9 @@ def _friction(rng: np.random.Generator, duration: float) -> tuple[list[float], l
     while t < duration:
         previous = conditions[-1]
         # low adhesion does not follow low adhesion: the rail recovers in between
-        p = weights * np.array([n != previous and not (previous in ("low", "very_low") and n in ("low", "very_low"))
-                                for n in names])  # fmt: skip
+        p = weights * np.array(
+            [n != previous and not (previous in ("low", "very_low") and n in ("low", "very_low")) for n in names]
+        )
         name = names[rng.choice(len(names), p=p / p.sum())]
         times.append(round(t, 2))
         conditions.append(name)

@@ -60,8 +60,11 @@ class PlantDeparture:
     def describe(self) -> str:
         """The departures in one line (recording metadata), '' for none."""
         default = PlantDeparture()
-        parts = [f"{f.name}={getattr(self, f.name):g}" for f in dataclasses.fields(self)
-                 if getattr(self, f.name) != getattr(default, f.name)]  # fmt: skip
+        parts = [
+            f"{f.name}={getattr(self, f.name):g}"
+            for f in dataclasses.fields(self)
+            if getattr(self, f.name) != getattr(default, f.name)
+        ]
         return ", ".join(parts)
 
 

@@ -131,11 +131,15 @@ class ConditionClassifier:
         n = low.shape[0]
         tested = np.empty((n, 3))
         codes, cert = interval_codes(
-            low, np.ascontiguousarray(high, dtype=float),
+            low,
+            np.ascontiguousarray(high, dtype=float),
             np.zeros(n) if inconsistent is None else np.ascontiguousarray(inconsistent, dtype=float),
             np.zeros(n) if t is None else np.ascontiguousarray(t, dtype=float),
-            self.thresholds, float(self.settings.tested_ratio), self.tested_state, tested,
-        )  # fmt: skip
+            self.thresholds,
+            float(self.settings.tested_ratio),
+            self.tested_state,
+            tested,
+        )
         return codes, cert, tested
 
     def judge(self, low, high, inconsistent=None, t=None) -> tuple[np.ndarray, np.ndarray]:
@@ -145,8 +149,10 @@ class ConditionClassifier:
 
 
 # the certainty each word claims
-CERTAINTY_OF_WORD = {w: CERTAINTIES[DEFINITE if i <= VERY_LOW else UNSURE if i == UNKNOWN else UNCERTAIN]
-                     for i, w in enumerate(CONDITIONS)}  # fmt: skip
+CERTAINTY_OF_WORD = {
+    w: CERTAINTIES[DEFINITE if i <= VERY_LOW else UNSURE if i == UNKNOWN else UNCERTAIN]
+    for i, w in enumerate(CONDITIONS)
+}
 _WORDS = np.array(CONDITIONS, dtype=object)
 _CERTAINTY_WORDS = np.array(CERTAINTIES, dtype=object)
 _CODE = {w: i for i, w in enumerate(CONDITIONS)}
@@ -199,8 +205,14 @@ def resolved(word: str) -> bool:
     return word in BANDS or word == "low_or_very_low"
 
 
-_SHOWN = {"very_low": "very low", "at_least_wet": "wet or dry", "at_least_low": "low, wet or dry",
-          "wet_or_low": "wet or low", "low_or_very_low": "low or very low", "at_most_wet": "wet, low or very low"}
+_SHOWN = {
+    "very_low": "very low",
+    "at_least_wet": "wet or dry",
+    "at_least_low": "low, wet or dry",
+    "wet_or_low": "wet or low",
+    "low_or_very_low": "low or very low",
+    "at_most_wet": "wet, low or very low",
+}
 
 
 def shown(condition: str, certainty: str = "") -> str:

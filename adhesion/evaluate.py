@@ -112,8 +112,9 @@ def score(rec: Recording, est: Recording, scenario: Scenario, label: str = "") -
         raise ValueError("score: estimates must not be decimated (one row per sample)")
     exc = excited_mask(rec, scenario)
     err = np.asarray(est["mu0"], float) - rec["true_mu0"]
-    known = (np.asarray(est["certainty"]) == "definite" if "certainty" in est
-             else np.asarray(est["condition"]) != "unknown")  # fmt: skip
+    known = (
+        np.asarray(est["certainty"]) == "definite" if "certainty" in est else np.asarray(est["condition"]) != "unknown"
+    )
     t = np.asarray(rec["t"], float)
     after_start = t > 0.5
     return Score(

@@ -35,8 +35,12 @@ from adhesion.tables import ParameterError, check_fields, spec
 INVERTER_COLUMNS = ("i_alpha", "i_beta", "u_alpha", "u_beta", "omega_motor")
 ROLLER_COLUMNS = ("omega_roller", "roller_count")
 _SCAN_COLUMNS = (*INVERTER_COLUMNS, "roller_count", "omega_roller")
-_FLAG_NAMES = (*(f"nan:{c}" for c in INVERTER_COLUMNS), *(f"frozen:{c}" for c in INVERTER_COLUMNS),
-               "roller_encoder", "current_gain")  # fmt: skip
+_FLAG_NAMES = (
+    *(f"nan:{c}" for c in INVERTER_COLUMNS),
+    *(f"frozen:{c}" for c in INVERTER_COLUMNS),
+    "roller_encoder",
+    "current_gain",
+)
 # the compiled scan's state vector: last values and change times of the scanned columns, then
 # the imbalance window
 _S_LAST, _S_CHANGED = 0, 7

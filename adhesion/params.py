@@ -401,11 +401,7 @@ def rig_from_dict(data: Mapping, source: str = "<memory>", motor: str | None = N
     return rig
 
 
-def load_rig(
-    path: str | Path | None = None,
-    overrides: Mapping | None = None,
-    motor: str | None = None,
-) -> Rig:
+def load_rig(path: str | Path | None = None, overrides: Mapping | None = None, motor: str | None = None) -> Rig:
     """Load a rig file (default: the shipped Huddersfield rig), with optional overrides.
 
     overrides : nested tables in the rig file's layout, e.g. ``{"mass": {"normal_force": 300.0}}``.

@@ -193,8 +193,9 @@ def plant_rhs(x, u_a, u_b, mu0, residual_ratio, load_coeff, load_torque, in_cont
 
 
 @njit(cache=True, error_model="numpy")
-def plant_derivatives(i_a, i_b, psi_a, psi_b, w_m, w_r, u_a, u_b, mu0, residual_ratio, load_coeff, load_torque,
-                      in_contact, p):  # fmt: skip
+def plant_derivatives(
+    i_a, i_b, psi_a, psi_b, w_m, w_r, u_a, u_b, mu0, residual_ratio, load_coeff, load_torque, in_contact, p
+):
     """:func:`plant_rhs` on the states one by one: (di_a, di_b, dpsi_a, dpsi_b, dw_m, dw_r, creep
     force, electric torque, load), for callers that hold many plants' states side by side."""
     di_a, di_b, dpsi_a, dpsi_b = motor_derivatives(i_a, i_b, psi_a, psi_b, w_m, u_a, u_b, p)

@@ -88,8 +88,9 @@ def vehicle_figure(rec: Recording, est: Recording | None = None, stretches=(), t
     from the recording's conditions where it has them; the stretches found drawn over)."""
     plt = _plt()
     t = rec["t"]
-    fig, ax = plt.subplots(4, 1, figsize=(10, 11), sharex=False, constrained_layout=True,
-                           gridspec_kw={"height_ratios": [3, 2, 2, 1.2]})  # fmt: skip
+    fig, ax = plt.subplots(
+        4, 1, figsize=(10, 11), sharex=False, constrained_layout=True, gridspec_kw={"height_ratios": [3, 2, 2, 1.2]}
+    )
     truth = "true_speed" in rec
     if truth:
         ax[0].plot(t, rec["true_speed"], "k", lw=1.2, label="car (truth)")
@@ -100,13 +101,27 @@ def vehicle_figure(rec: Recording, est: Recording | None = None, stretches=(), t
     if est is not None:
         te = est["t"]
         ax[0].plot(te, est["speed"], "C3--", lw=1.0, label="car (estimate)")
-        ax[0].fill_between(te, est["speed"] - 2 * est["speed_std"], est["speed"] + 2 * est["speed_std"],
-                           color="C3", alpha=0.25, label="2 sigma")  # fmt: skip
+        ax[0].fill_between(
+            te,
+            est["speed"] - 2 * est["speed_std"],
+            est["speed"] + 2 * est["speed_std"],
+            color="C3",
+            alpha=0.25,
+            label="2 sigma",
+        )
         if "all_axles_slip" in est:
             slip = np.asarray(est["all_axles_slip"], bool)
             if slip.any():
-                ax[0].fill_between(te, 0, 1, where=slip, transform=ax[0].get_xaxis_transform(), color="C1",
-                                   alpha=0.15, label="all axles slip (detected)")  # fmt: skip
+                ax[0].fill_between(
+                    te,
+                    0,
+                    1,
+                    where=slip,
+                    transform=ax[0].get_xaxis_transform(),
+                    color="C1",
+                    alpha=0.15,
+                    label="all axles slip (detected)",
+                )
     ax[0].set_ylabel("speed [m/s]")
     speeds = rec["true_speed"] if truth else est["speed"] if est is not None else None
     ax[0].set_ylim(0, max(5.0, 1.3 * float(np.nanmax(speeds))) if speeds is not None else 5.0)
@@ -123,8 +138,9 @@ def vehicle_figure(rec: Recording, est: Recording | None = None, stretches=(), t
         if f"axle{k}_true_mu0" in rec:
             ax[2].plot(t, rec[f"axle{k}_true_mu0"], lw=0.8, label=f"mu0 axle {k}")
         if est is not None and f"axle{k}_mu_used" in est:
-            ax[2].plot(est["t"], np.abs(est[f"axle{k}_mu_used"]), ":", lw=0.8, color=f"C{k - 1}",
-                       label=f"adhesion used {k}")  # fmt: skip
+            ax[2].plot(
+                est["t"], np.abs(est[f"axle{k}_mu_used"]), ":", lw=0.8, color=f"C{k - 1}", label=f"adhesion used {k}"
+            )
     ax[2].set_ylabel("coefficient [-]")
     ax[2].set_xlabel("time [s]")
     ax[2].legend(loc="upper right", ncol=4, fontsize=8)
@@ -153,8 +169,15 @@ def _line_strip(ax, rec: Recording, est, stretches) -> None:
         ax.scatter(km[::200], np.full(km[::200].shape, 1.0), c=rec["axle1_true_mu0"][::200], cmap="RdYlGn",
                    vmin=0.0, vmax=0.4, s=12, marker="s", label="the rail the leading axle met (mu0)")  # fmt: skip
     for i, s in enumerate(stretches):
-        ax.barh(0.0, s.end_km - s.start_km, left=s.start_km, height=0.6, color="C3", alpha=0.7,
-                label="low adhesion found" if i == 0 else None)  # fmt: skip
+        ax.barh(
+            0.0,
+            s.end_km - s.start_km,
+            left=s.start_km,
+            height=0.6,
+            color="C3",
+            alpha=0.7,
+            label="low adhesion found" if i == 0 else None,
+        )
         ax.annotate(f"{s.mu:.3f}", (0.5 * (s.start_km + s.end_km), 0.35), ha="center", fontsize=8)
     ax.set_yticks([0.0, 1.0], ["found", "truth"])
     ax.set_ylim(-0.6, 1.6)

@@ -50,8 +50,15 @@ from adhesion.simulate import Simulator
 from adhesion.slip import SlipLoopSettings
 from adhesion.tables import check_fields, from_table, spec
 
-STATUSES = ("estimate", "fallback: unexcited", "fallback: no estimate", "fallback: stale", "fallback: degraded",
-            "fallback: no command", "off")  # fmt: skip
+STATUSES = (
+    "estimate",
+    "fallback: unexcited",
+    "fallback: no estimate",
+    "fallback: stale",
+    "fallback: degraded",
+    "fallback: no command",
+    "off",
+)
 MODES = ("without", "with", "fallback")
 
 
@@ -213,8 +220,16 @@ def run_closed_loop(
     if not (math.isfinite(delay) and delay >= 0):
         raise ValueError(f"delay: expected a finite number of seconds >= 0, got {delay}")
     settings = settings or ReadhesionSettings()
-    loop = _ClosedLoop(scenario, estimator, settings, mode if settings.enabled else "without", delay,
-                       slip_loop or SlipLoopSettings(), estimate_fault, sample_fault)  # fmt: skip
+    loop = _ClosedLoop(
+        scenario,
+        estimator,
+        settings,
+        mode if settings.enabled else "without",
+        delay,
+        slip_loop or SlipLoopSettings(),
+        estimate_fault,
+        sample_fault,
+    )
     return loop.run(batch, progress)
 
 
@@ -321,7 +336,8 @@ def scored_creepage(rec: Recording, rig: Rig) -> np.ndarray:
     creepage itself is 0/0)."""
     g = rig.geometry
     slip = g.wheel_radius * np.asarray(rec["true_omega_wheel"], float) - g.roller_radius * np.asarray(
-        rec["true_omega_roller"], float)  # fmt: skip
+        rec["true_omega_roller"], float
+    )
     return np.abs(slip) / np.maximum(np.abs(np.asarray(rec["true_speed"], float)), MIN_SPEED)
 
 
@@ -416,22 +432,27 @@ def run_metrics(runs: dict[str, Recording], rig: Rig) -> dict[str, dict[str, flo
     return {n: control_metrics(r, rig, window) for n, r in runs.items()}
 
 
-def control_table(runs: dict[str, Recording], scenario: Scenario,
-                  metrics: dict[str, dict[str, float]] | None = None) -> tuple[list[str], list[list]]:  # fmt: skip
+def control_table(
+    runs: dict[str, Recording], scenario: Scenario, metrics: dict[str, dict[str, float]] | None = None
+) -> tuple[list[str], list[list]]:
     """(header, rows) of the figures of merit per configuration, the same window for all
     (``metrics`` as run_metrics gives them, computed if not given), and the time to reach each
     speed step (thesis 4.6.2)."""
     names = list(runs)
     metrics = metrics if metrics is not None else run_metrics(runs, plant_rig(scenario.rig, scenario.plant))
-    labels = (("peak creepage [%]", "peak_creepage", 100.0), ("longest gross slip [s]", "gross_slip_s", 1.0),
-              ("adhesion utilisation (where all ask for more than the contact gives)", "utilisation", 1.0),
-              ("|creepage - optimum| once settled [points]", "from_optimum_points", 1.0))  # fmt: skip
+    labels = (
+        ("peak creepage [%]", "peak_creepage", 100.0),
+        ("longest gross slip [s]", "gross_slip_s", 1.0),
+        ("adhesion utilisation (where all ask for more than the contact gives)", "utilisation", 1.0),
+        ("|creepage - optimum| once settled [points]", "from_optimum_points", 1.0),
+    )
     rows = [[label, *(scale * metrics[n][key] for n in names)] for label, key, scale in labels]
     speeds = {n: time_to_speed(r, scenario) for n, r in runs.items()}
     for i, (ts, _) in enumerate(speeds[names[0]]):
         target = float(scenario.speed_command.at(ts)) / math.pi
-        rows.append([f"roller at the {target:g} pi command after the step at {ts:g} s [s]",
-                     *(speeds[n][i][1] for n in names)])  # fmt: skip
+        rows.append(
+            [f"roller at the {target:g} pi command after the step at {ts:g} s [s]", *(speeds[n][i][1] for n in names)]
+        )
     return ["quantity", *names], rows
 
 
@@ -445,8 +466,7 @@ def compare_control(
 ) -> tuple[dict[str, Recording], dict[str, dict[str, float]], tuple[list[str], list[list]]]:
     """The programme in each configuration of ``modes`` with commands ``delay`` s late; the
     recordings, the metrics per configuration (for JSON) and the table."""
-    runs = {m: run_closed_loop(scenario, estimator, settings, mode=m, delay=delay, slip_loop=slip_loop)
-            for m in modes}  # fmt: skip
+    runs = {m: run_closed_loop(scenario, estimator, settings, mode=m, delay=delay, slip_loop=slip_loop) for m in modes}
     metrics = run_metrics(runs, plant_rig(scenario.rig, scenario.plant))
     return runs, metrics, control_table(runs, scenario, metrics)
 
@@ -460,8 +480,13 @@ def control_figure(runs: dict[str, Recording], rig: Rig, title: str = ""):
     g = rig.geometry
     fig = plt.figure(figsize=(13, 10), constrained_layout=True)
     grid = fig.add_gridspec(3, 2)
-    axes = [fig.add_subplot(grid[0, 0]), fig.add_subplot(grid[0, 1]), fig.add_subplot(grid[1, 0]),
-            fig.add_subplot(grid[1, 1]), fig.add_subplot(grid[2, :])]  # fmt: skip
+    axes = [
+        fig.add_subplot(grid[0, 0]),
+        fig.add_subplot(grid[0, 1]),
+        fig.add_subplot(grid[1, 0]),
+        fig.add_subplot(grid[1, 1]),
+        fig.add_subplot(grid[2, :]),
+    ]
     labels = {"without": "without control", "with": "with control", "fallback": "slip loop alone (no estimator)"}
     for name, rec in runs.items():
         label, style = labels.get(name, name), "-"
@@ -474,10 +499,20 @@ def control_figure(runs: dict[str, Recording], rig: Rig, title: str = ""):
         axes[4].plot(100 * rec["true_creepage"][::step], rec["true_creep_force"][::step], ".", ms=1.5, label=label)
     ref = runs.get("with", next(iter(runs.values())))
     g_opt, _ = _true_optimum(ref, rig)
-    axes[2].plot(ref["t"][:: max(1, len(g_opt) // 5000)], 100 * g_opt[:: max(1, len(g_opt) // 5000)], "k:", lw=0.8,
-                 label="optimum creepage")  # fmt: skip
-    names = ("(4-17) wheel surface speed [m/s]", "(4-18) roller surface speed [m/s]", "(4-19) creepage [%]",
-             "(4-20) creep force [N]", "(4-21) creep force [N] against creepage [%]")  # fmt: skip
+    axes[2].plot(
+        ref["t"][:: max(1, len(g_opt) // 5000)],
+        100 * g_opt[:: max(1, len(g_opt) // 5000)],
+        "k:",
+        lw=0.8,
+        label="optimum creepage",
+    )
+    names = (
+        "(4-17) wheel surface speed [m/s]",
+        "(4-18) roller surface speed [m/s]",
+        "(4-19) creepage [%]",
+        "(4-20) creep force [N]",
+        "(4-21) creep force [N] against creepage [%]",
+    )
     for ax, name in zip(axes, names, strict=True):
         ax.set_title(name, fontsize=10)
         ax.grid(alpha=0.3)

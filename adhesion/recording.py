@@ -43,7 +43,6 @@ TEXT_COLUMNS = ("condition", "certainty")
 INTEGER_COLUMNS = ("roller_count", "wheel_count")
 
 
-
 class Recording:
     """Columns of equal length by name, in file order, with free-text metadata.
 
@@ -190,9 +189,7 @@ def _read_table(path: Path):
         except pa.ArrowInvalid as exc:
             raise RecordingError(f"{path}: not a readable CSV file: {exc}") from None
         convert = pacsv.ConvertOptions(
-            column_types={n: pa.string() for n in names},
-            strings_can_be_null=True,
-            null_values=[""],
+            column_types={n: pa.string() for n in names}, strings_can_be_null=True, null_values=[""]
         )
         try:
             table = pacsv.read_csv(path, convert_options=convert)
@@ -265,9 +262,7 @@ def _integer_column(path: Path, name: str, values: list) -> np.ndarray:
 
 
 def read_recording(
-    path: str | Path,
-    required: Iterable[str] = REQUIRED_SAMPLE_COLUMNS,
-    max_gap_factor: float = 1.5,
+    path: str | Path, required: Iterable[str] = REQUIRED_SAMPLE_COLUMNS, max_gap_factor: float = 1.5
 ) -> Recording:
     """Read and check a recording (or an estimates file with ``required=ESTIMATE_COLUMNS``).
 

@@ -55,15 +55,7 @@ import numpy as np
 
 from adhesion.control import ControlSettings
 from adhesion.departures import PlantDeparture, departure_from_table
-from adhesion.params import (
-    ParameterError,
-    Rig,
-    condition_from_table,
-    deep_merge,
-    default_rig_path,
-    load_rig,
-    read_toml,
-)
+from adhesion.params import ParameterError, Rig, condition_from_table, deep_merge, default_rig_path, load_rig, read_toml
 from adhesion.tables import check_fields, from_table, spec
 
 OPTIONAL_MEASUREMENTS = ("omega_roller", "omega_wheel", "t_load", "roller_count", "wheel_count", "t_e_command")
@@ -102,8 +94,10 @@ class SensorSettings:
     def __post_init__(self):
         check_fields(self, "sensors")
         if self.roller_encoder_loss_end < self.roller_encoder_loss_start:
-            raise ParameterError(f"sensors.roller_encoder_loss_end: {self.roller_encoder_loss_end} is before "
-                                 f"roller_encoder_loss_start {self.roller_encoder_loss_start}")  # fmt: skip
+            raise ParameterError(
+                f"sensors.roller_encoder_loss_end: {self.roller_encoder_loss_end} is before "
+                f"roller_encoder_loss_start {self.roller_encoder_loss_start}"
+            )
 
 
 @dataclass(frozen=True)
@@ -178,7 +172,8 @@ def resolve_scenario_path(name_or_path: str | Path) -> Path:
     close = difflib.get_close_matches(Path(name_or_path).stem, shipped_names, n=1)
     raise ParameterError(
         f"scenario {str(name_or_path)!r}: no such file, and no shipped scenario of that name"
-        + (f" (did you mean {close[0]!r}?)" if close else "") + f" (shipped: {', '.join(shipped_names)})"
+        + (f" (did you mean {close[0]!r}?)" if close else "")
+        + f" (shipped: {', '.join(shipped_names)})"
     )
 
 

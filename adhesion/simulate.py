@@ -26,6 +26,7 @@ from adhesion.borrowed import borrowed
 from adhesion.contact import friction_coefficient, polach_creep_force
 from adhesion.control import CP_PSI_REF, CS_THETA, CS_TORQUE_CMD, N_CS, control_parameters, control_tick
 from adhesion.departures import plant_rig
+from adhesion.params import Rig
 from adhesion.plant import (
     N_STATES,
     P_B,
@@ -154,8 +155,9 @@ def _rhs_ext(x, u_a, u_b, mu0, d, lc, lt, contact, p, sp, dx):
         f = 0.0
         if contact > 0.0:
             wm_rigid = w_w * gear  # the motor speed of a rigid axle: the creepage is the wheels'
-            f = plant.creep_force_of(plant.creepage_of(wm_rigid, w_r, p), plant.rolling_speed(wm_rigid, w_r, p), mu0,
-                                     d, p)  # fmt: skip
+            f = plant.creep_force_of(
+                plant.creepage_of(wm_rigid, w_r, p), plant.rolling_speed(wm_rigid, w_r, p), mu0, d, p
+            )
         twist_rate = x[plant.W_M] / gear - w_w
         t_s = sp[S_TORSION_K] * x[X_TWIST] + sp[S_TORSION_C] * twist_rate
         nc = p[P_NC]
@@ -402,8 +404,9 @@ def _advance(
             u_pa = u_a - (dv if x[plant.I_A] > 0.0 else -dv if x[plant.I_A] < 0.0 else 0.0)
             u_pb = u_b - (dv if x[plant.I_B] > 0.0 else -dv if x[plant.I_B] < 0.0 else 0.0)
             for s in range(n_sub):
-                f, te, _ = _rk4(x, hs, u_pa, u_pb, mu0, d, lc + drag, lt, contact, p, sp, k1, k2, k3, k4, xt, pw,
-                                energy)  # fmt: skip
+                f, te, _ = _rk4(
+                    x, hs, u_pa, u_pb, mu0, d, lc + drag, lt, contact, p, sp, k1, k2, k3, k4, xt, pw, energy
+                )
                 if c == 0 and s == 0:
                     row[15] = f
                     row[16] = te
@@ -433,6 +436,53 @@ class Summary:
             f"final speeds        motor {self.final_motor_speed:.2f}, wheel {self.final_wheel_speed:.2f}, "
             f"roller {self.final_roller_speed:.2f} rad/s",
         ]
+
+
+def sensor_parameters(scenario: Scenario, plant_rig: Rig, rng: np.random.Generator) -> np.ndarray:
+    """The simulator's sensor and departure vector (S_*) of a scenario: the sensors' noise and
+    resolution from the rig file, the clamp's error within its specification (drawn once per
+    run from ``rng``), the plant's departures that act through the sensors or beside the
+    plant (offsets, dead time, drag, a compliant wheelset on the departed ``plant_rig``)."""
+    rig = scenario.rig
+    acc_rel, acc_abs = rig.sensors.hall_clamp_accuracy
+    sens = scenario.sensors
+    sp = np.zeros(N_S)
+    sp[S_NOISE] = float(sens.noise)
+    sp[S_ENCODERS] = float(sens.encoders)
+    sp[S_HALL] = float(sens.hall_clamp)
+    sp[S_I_STD] = rig.sensors.current_noise_std
+    sp[S_U_STD] = rig.sensors.voltage_noise_std
+    sp[S_W_STD] = rig.sensors.motor_speed_noise_std
+    sp[S_PPR] = rig.sensors.encoder_pulses_per_rev
+    # the clamp's error within its specification, drawn once per run
+    sp[S_CLAMP_GAIN] = rng.uniform(-acc_rel, acc_rel)
+    sp[S_CLAMP_OFFSET] = rng.uniform(-acc_abs, acc_abs)
+    sp[S_CLAMP_STD] = 0.5 * acc_abs
+    sp[S_TORQUE_PER_AMP] = rig.load.torque_per_amp
+    window = max(1, int(round(sens.speed_window * scenario.sample_rate)))
+    sp[S_WINDOW] = window
+    dep = scenario.plant
+    sp[S_I_OFFSET] = dep.current_offset
+    sp[S_I_GAIN] = dep.current_gain_error
+    sp[S_DEAD_V] = dep.dead_time_voltage
+    sp[S_PULSE_LOSS] = dep.roller_pulse_loss
+    sp[S_DRAG] = dep.bearing_drag
+    sp[S_ROLLER_ABSENT] = float("roller_count" in sens.unmeasured)
+    sp[S_ROLLER_LOSS_START] = sens.roller_encoder_loss_start
+    sp[S_ROLLER_LOSS_END] = sens.roller_encoder_loss_end
+    # a torsionally compliant wheelset: the wheelset's inertia on the wheels' side of the twist
+    pm = plant_rig.mass
+    sp[S_TORSION_K] = dep.wheelset_torsional_stiffness
+    sp[S_TORSION_C] = dep.wheelset_torsional_damping
+    sp[S_J_MOTOR] = pm.motor_inertia
+    sp[S_J_WHEEL] = pm.wheelset_inertia
+    if dep.wheelset_torsional_stiffness > 0.0:
+        j_m_at_wheel = pm.motor_inertia * plant_rig.geometry.gear_ratio**2
+        omega_n = math.sqrt(dep.wheelset_torsional_stiffness * (1.0 / pm.wheelset_inertia + 1.0 / j_m_at_wheel))
+        sp[S_TORSION_RATE] = 2.0 * omega_n + dep.wheelset_torsional_damping * (
+            1.0 / pm.wheelset_inertia + 1.0 / j_m_at_wheel
+        )
+    return sp
 
 
 class Simulator:
@@ -465,44 +515,9 @@ class Simulator:
         self.n_samples = scenario.n_samples
         self.k = 0
         self.rng = np.random.default_rng(scenario.seed)
-        acc_rel, acc_abs = rig.sensors.hall_clamp_accuracy
-        sens = scenario.sensors
-        sp = np.zeros(N_S)
-        sp[S_NOISE] = float(sens.noise)
-        sp[S_ENCODERS] = float(sens.encoders)
-        sp[S_HALL] = float(sens.hall_clamp)
-        sp[S_I_STD] = rig.sensors.current_noise_std
-        sp[S_U_STD] = rig.sensors.voltage_noise_std
-        sp[S_W_STD] = rig.sensors.motor_speed_noise_std
-        sp[S_PPR] = rig.sensors.encoder_pulses_per_rev
-        # the clamp's error within its specification, drawn once per run
-        sp[S_CLAMP_GAIN] = self.rng.uniform(-acc_rel, acc_rel)
-        sp[S_CLAMP_OFFSET] = self.rng.uniform(-acc_abs, acc_abs)
-        sp[S_CLAMP_STD] = 0.5 * acc_abs
-        sp[S_TORQUE_PER_AMP] = rig.load.torque_per_amp
-        window = max(1, int(round(sens.speed_window * scenario.sample_rate)))
-        sp[S_WINDOW] = window
+        self.sensor_params = sensor_parameters(scenario, self.plant_rig, self.rng)
+        window = int(self.sensor_params[S_WINDOW])
         dep = scenario.plant
-        sp[S_I_OFFSET] = dep.current_offset
-        sp[S_I_GAIN] = dep.current_gain_error
-        sp[S_DEAD_V] = dep.dead_time_voltage
-        sp[S_PULSE_LOSS] = dep.roller_pulse_loss
-        sp[S_DRAG] = dep.bearing_drag
-        sp[S_ROLLER_ABSENT] = float("roller_count" in sens.unmeasured)
-        sp[S_ROLLER_LOSS_START] = sens.roller_encoder_loss_start
-        sp[S_ROLLER_LOSS_END] = sens.roller_encoder_loss_end
-        # a torsionally compliant wheelset: the wheelset's inertia on the wheels' side of the twist
-        pm = self.plant_rig.mass
-        sp[S_TORSION_K] = dep.wheelset_torsional_stiffness
-        sp[S_TORSION_C] = dep.wheelset_torsional_damping
-        sp[S_J_MOTOR] = pm.motor_inertia
-        sp[S_J_WHEEL] = pm.wheelset_inertia
-        if dep.wheelset_torsional_stiffness > 0.0:
-            j_m_at_wheel = pm.motor_inertia * self.plant_rig.geometry.gear_ratio**2
-            omega_n = math.sqrt(dep.wheelset_torsional_stiffness * (1.0 / pm.wheelset_inertia + 1.0 / j_m_at_wheel))
-            sp[S_TORSION_RATE] = 2.0 * omega_n + dep.wheelset_torsional_damping * (
-                1.0 / pm.wheelset_inertia + 1.0 / j_m_at_wheel)  # fmt: skip
-        self.sensor_params = sp
         self.x = np.zeros(N_X)
         self.cs = np.zeros(N_CS)
         self.ptr = np.zeros(4, dtype=np.int64)
@@ -516,8 +531,11 @@ class Simulator:
         self._friction = (
             np.asarray(fr.times, float),
             # the contaminant's own D where the plant departs ([plant] residual_ratio_factor)
-            np.ascontiguousarray(np.clip(np.asarray(fr.values, float).reshape(-1, 2) * [1.0, dep.residual_ratio_factor],
-                                         0.0, [np.inf, 1.0])),  # fmt: skip
+            np.ascontiguousarray(
+                np.clip(
+                    np.asarray(fr.values, float).reshape(-1, 2) * [1.0, dep.residual_ratio_factor], 0.0, [np.inf, 1.0]
+                )
+            ),
         )
         lc, lt = scenario.load_programmes()
         self._load_coeff = (lc.times.astype(float), lc.values.astype(float))
@@ -553,8 +571,9 @@ class Simulator:
             self.ptr[:] = 0
         self.energy[:] = 0.0
 
-    def settle_step(self, n: int, torque_limit: float = math.inf, creepage_setpoint: float | None = None
-                    ) -> dict[str, np.ndarray]:  # fmt: skip
+    def settle_step(
+        self, n: int, torque_limit: float = math.inf, creepage_setpoint: float | None = None
+    ) -> dict[str, np.ndarray]:
         """Advance n samples of the settle phase (times before 0, the commands of t = 0)."""
         setpoint = self._setpoint(creepage_setpoint)
         n = min(int(n), self.settle_remaining)
@@ -593,8 +612,12 @@ class Simulator:
         if sp[S_TORSION_K] > 0.0:
             # the motor side and the wheels apart, and the axle's twist
             x = self.x
-            kinetic = 0.5 * (sp[S_J_MOTOR] * x[plant.W_M] ** 2 + sp[S_J_WHEEL] * x[X_W_WHEEL] ** 2
-                             + self.params[P_J_R] * x[plant.W_R] ** 2 + sp[S_TORSION_K] * x[X_TWIST] ** 2)
+            kinetic = 0.5 * (
+                sp[S_J_MOTOR] * x[plant.W_M] ** 2
+                + sp[S_J_WHEEL] * x[X_W_WHEEL] ** 2
+                + self.params[P_J_R] * x[plant.W_R] ** 2
+                + sp[S_TORSION_K] * x[X_TWIST] ** 2
+            )
         return kinetic, magnetic
 
     # --- stepping -----------------------------------------------------------------------------
@@ -628,8 +651,9 @@ class Simulator:
             return min(float(torque_limit), self.scenario.rig.motor.torque_limit)
         return float(torque_limit)
 
-    def step(self, n: int = 1, torque_limit: float = math.inf, creepage_setpoint: float | None = None
-             ) -> dict[str, np.ndarray]:  # fmt: skip
+    def step(
+        self, n: int = 1, torque_limit: float = math.inf, creepage_setpoint: float | None = None
+    ) -> dict[str, np.ndarray]:
         """Advance ``n`` samples (fewer at the end of the programme); return them as columns.
 
         torque_limit : limit of |T_e*| [N m] applied by the drive over these samples (the
@@ -698,8 +722,11 @@ class Simulator:
             **({"plant_departure": sc.plant.describe()} if sc.plant.any else {}),
             # the test's set-up, as its experimenter knows it: the generator's load resistance
             # (where it is the only load and held through the run)
-            **({"load_resistance": repr(float(resistance[0]))} if len(set(resistance)) == 1 and not any(
-                np.asarray(sc.grade.values, float)) else {}),
+            **(
+                {"load_resistance": repr(float(resistance[0]))}
+                if len(set(resistance)) == 1 and not any(np.asarray(sc.grade.values, float))
+                else {}
+            ),
         }
 
     def energy_balance(self) -> dict[str, float]:

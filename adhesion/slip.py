@@ -106,8 +106,9 @@ def settings_from_table(table: dict, where: str = "[slip_loop]") -> SlipLoopSett
 SAFE_MU0, SAFE_RESIDUAL_RATIO = 0.03, 0.35  # the worst contact a drive is set for (readhesion's defaults too)
 
 
-def safe_torque_limit(rig: Rig, mu0: float = SAFE_MU0, residual_ratio: float = SAFE_RESIDUAL_RATIO,
-                      speed: float = 1.0) -> float:  # fmt: skip
+def safe_torque_limit(
+    rig: Rig, mu0: float = SAFE_MU0, residual_ratio: float = SAFE_RESIDUAL_RATIO, speed: float = 1.0
+) -> float:
     """The torque limit [N m] at the motor of the peak of the creep curve of a safe friction
     (mu0, residual_ratio) at a rolling speed [m/s]: what a drive may give with no usable speed
     signal or estimate, low enough that the wheel does not run away on the worst contact."""

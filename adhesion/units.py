@@ -91,8 +91,10 @@ def _count_problems(rec: Recording, rig: Rig) -> list[str] | None:
         return None
     ppr = rig.sensors.encoder_pulses_per_rev
     problems = []
-    for col, count, scale in (("omega_roller", "roller_count", 1.0), ("omega_motor", "wheel_count",
-                                                                      1.0 / rig.geometry.gear_ratio)):  # fmt: skip
+    for col, count, scale in (
+        ("omega_roller", "roller_count", 1.0),
+        ("omega_motor", "wheel_count", 1.0 / rig.geometry.gear_ratio),
+    ):
         c = np.asarray(rec[count], float)
         w = np.asarray(rec[col], float) * scale
         if not (np.isfinite(c[[0, -1]]).all() and np.isfinite(w).mean() > 0.9):
@@ -104,8 +106,10 @@ def _count_problems(rec: Recording, rig: Rig) -> list[str] | None:
         ratio = mean / from_counts
         for factor, name in _FACTORS:
             if abs(ratio / factor - 1.0) < 0.15:
-                problems.append(f"column {col!r} is {factor:.4g} times the speed of its encoder's counts "
-                                f"({count!r}): recorded in {name} rather than rad/s?")  # fmt: skip
+                problems.append(
+                    f"column {col!r} is {factor:.4g} times the speed of its encoder's counts "
+                    f"({count!r}): recorded in {name} rather than rad/s?"
+                )
     return problems
 
 

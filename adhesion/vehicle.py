@@ -71,11 +71,14 @@ class Body(_Checked):
     def __post_init__(self):
         super().__post_init__()
         if self.pivot_height >= self.cg_height:
-            raise ParameterError(f"body.pivot_height: {self.pivot_height} m must lie below "
-                                 f"cg_height {self.cg_height} m")  # fmt: skip
+            raise ParameterError(
+                f"body.pivot_height: {self.pivot_height} m must lie below cg_height {self.cg_height} m"
+            )
         if self.bogie_wheelbase >= self.bogie_spacing:
-            raise ParameterError(f"body.bogie_wheelbase: {self.bogie_wheelbase} m must be shorter than "
-                                 f"bogie_spacing {self.bogie_spacing} m")  # fmt: skip
+            raise ParameterError(
+                f"body.bogie_wheelbase: {self.bogie_wheelbase} m must be shorter than "
+                f"bogie_spacing {self.bogie_spacing} m"
+            )
 
 
 @dataclass(frozen=True)
@@ -217,13 +220,13 @@ class Vehicle:
                 gear_ratio=a.gear_ratio,
                 contacts=a.contacts,
                 rail=True,
-            ),  # fmt: skip
+            ),
             mass=Mass(
                 normal_force=self.static_axle_load / a.contacts,
                 motor_inertia=self.motor_inertia,
                 wheelset_inertia=a.wheelset_inertia,
                 roller_inertia=self.body.mass / N_AXLES,
-            ),  # fmt: skip
+            ),
             material=self.material,
             motor=self.motor,
             load=base.load,
@@ -267,12 +270,14 @@ def axle_loads(rail_forces, body: Body, gradient: float = 0.0) -> np.ndarray:
     rear = f[2] + f[3]
     in_front = front * body.pivot_height / body.bogie_wheelbase
     in_rear = rear * body.pivot_height / body.bogie_wheelbase
-    return static + np.array([
-        -0.5 * pivot_shift - in_front,
-        -0.5 * pivot_shift + in_front,
-        0.5 * pivot_shift - in_rear,
-        0.5 * pivot_shift + in_rear,
-    ])  # fmt: skip
+    return static + np.array(
+        [
+            -0.5 * pivot_shift - in_front,
+            -0.5 * pivot_shift + in_front,
+            0.5 * pivot_shift - in_rear,
+            0.5 * pivot_shift + in_rear,
+        ]
+    )
 
 
 def contamination(axle_index, cleaning: float):
@@ -283,8 +288,15 @@ def contamination(axle_index, cleaning: float):
 
 # --- files ---------------------------------------------------------------------------------------
 
-_SECTIONS = {"body": Body, "resistance": Resistance, "axle": Axle, "drive": Drive, "material": Material,
-             "sensors": OnboardSensors, "sampling": Sampling}  # fmt: skip
+_SECTIONS = {
+    "body": Body,
+    "resistance": Resistance,
+    "axle": Axle,
+    "drive": Drive,
+    "material": Material,
+    "sensors": OnboardSensors,
+    "sampling": Sampling,
+}
 
 
 def vehicle_dir() -> Path:
@@ -305,8 +317,9 @@ def resolve_vehicle_path(name_or_path: str | Path | None) -> Path:
     if shipped.exists():
         return shipped
     names = ", ".join(sorted(q.stem for q in vehicle_dir().glob("*.toml")))
-    raise ParameterError(f"vehicle {str(name_or_path)!r}: no such file, and no shipped vehicle of that name "
-                         f"(shipped: {names})")  # fmt: skip
+    raise ParameterError(
+        f"vehicle {str(name_or_path)!r}: no such file, and no shipped vehicle of that name (shipped: {names})"
+    )
 
 
 def vehicle_from_dict(data: Mapping, source: str = "<memory>", base_rig: Rig | None = None) -> Vehicle:
@@ -330,8 +343,9 @@ def vehicle_from_dict(data: Mapping, source: str = "<memory>", base_rig: Rig | N
     if "condition" in data:
         # what the file leaves out is the rail's, not the rig's
         rail = {k: v for k, v in dataclasses.asdict(RAIL_CONDITION_BANDS).items() if k != "low_adhesion"}
-        sections["condition_bands"] = from_table(ConditionSettings, {**rail, **dict(data["condition"])},
-                                                 f"{source}: [condition]")  # fmt: skip
+        sections["condition_bands"] = from_table(
+            ConditionSettings, {**rail, **dict(data["condition"])}, f"{source}: [condition]"
+        )
     vehicle = Vehicle(name=name, base_rig=base_rig or load_rig(), source=source, **sections)
     vehicle.axle_rig.contact  # noqa: B018 - the contact's geometry is checked now, not at the first step
     return vehicle

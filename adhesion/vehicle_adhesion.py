@@ -50,8 +50,9 @@ def _blocks(x: np.ndarray, m: int) -> np.ndarray:
     return np.add.reduceat(x, edges) / np.diff(np.append(edges, n))
 
 
-def lagged_loads(forces, s, vehicle: Vehicle, gradient_positions, gradients, dt: float,
-                 state: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def lagged_loads(
+    forces, s, vehicle: Vehicle, gradient_positions, gradients, dt: float, state: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """The axles' loads (4, n) [N]: the weight shifted by the rail forces (4, n) [N], following
     them through the suspension (rows dt [s] apart), on the gradient under the car at positions
     s [m]; and the loads after the last row (``state`` to carry into the next call)."""
@@ -67,9 +68,15 @@ def lagged_loads(forces, s, vehicle: Vehicle, gradient_positions, gradients, dt:
     return loads, state
 
 
-def axle_adhesion(rec, vehicle: Vehicle, speed: dict, gradient_positions=None, gradients=None,
-                  settings: VehicleAdhesionSettings | None = None,
-                  conditions: ConditionSettings | None = None) -> dict[int, dict[str, np.ndarray]]:  # fmt: skip
+def axle_adhesion(
+    rec,
+    vehicle: Vehicle,
+    speed: dict,
+    gradient_positions=None,
+    gradients=None,
+    settings: VehicleAdhesionSettings | None = None,
+    conditions: ConditionSettings | None = None,
+) -> dict[int, dict[str, np.ndarray]]:
     """Per axle (1..4) the AXLE_OUTPUTS at settings.rate over a vehicle recording, on the car's
     speed estimate ``speed`` (estimate_vehicle_speed's columns); also ``t``."""
     from adhesion.vehicle_sim import axle_column
@@ -124,8 +131,16 @@ def rail_forces(vehicle: Vehicle, torque: np.ndarray, wdot: np.ndarray) -> np.nd
     return (torque - vehicle.axle_rig.equivalent_inertia * wdot) / r_gear
 
 
-def axle_states(vehicle: Vehicle, w_m, torque, wdot, loads, car: dict, settings: VehicleAdhesionSettings | None = None,
-                conditions: ConditionSettings | None = None) -> dict[int, dict[str, np.ndarray]]:  # fmt: skip
+def axle_states(
+    vehicle: Vehicle,
+    w_m,
+    torque,
+    wdot,
+    loads,
+    car: dict,
+    settings: VehicleAdhesionSettings | None = None,
+    conditions: ConditionSettings | None = None,
+) -> dict[int, dict[str, np.ndarray]]:
     """AXLE_OUTPUTS per axle from (4, n) motor speeds [rad/s], drive torques [N m], motor
     accelerations [rad/s^2] and axle loads [N], on the car's speed, position and their sigmas
     (``car``, arrays of n); the same formulas for a recording (axle_adhesion) and a live batch."""
@@ -233,16 +248,22 @@ class VehicleReport:
     speed_within_2_sigma: float = math.nan
 
     def lines(self) -> list[str]:
-        out = [f"samples             {self.samples} at {self.sample_rate:.0f} Hz",
-               f"car sensors used    {', '.join(self.sensors) or 'none (the axles and the force balance)'}",
-               f"all axles slipping  {self.all_axles_slip_s:.2f} s"]  # fmt: skip
+        out = [
+            f"samples             {self.samples} at {self.sample_rate:.0f} Hz",
+            f"car sensors used    {', '.join(self.sensors) or 'none (the axles and the force balance)'}",
+            f"all axles slipping  {self.all_axles_slip_s:.2f} s",
+        ]
         if math.isfinite(self.speed_rms):
-            out.append(f"speed against truth rms {self.speed_rms:.3f} m/s, bias {self.speed_bias:+.3f} m/s, "
-                       f"{100 * self.speed_within_2_sigma:.1f} % within 2 sigma")  # fmt: skip
+            out.append(
+                f"speed against truth rms {self.speed_rms:.3f} m/s, bias {self.speed_bias:+.3f} m/s, "
+                f"{100 * self.speed_within_2_sigma:.1f} % within 2 sigma"
+            )
         for s in self.stretches:
-            out.append(f"low adhesion        km {s.start_km:.3f} - {s.end_km:.3f}: friction {s.mu:.3f} "
-                       f"[{s.mu_low:.3f}, {s.mu_high:.3f}], axles {','.join(map(str, s.axles))}, "
-                       f"t {s.t_start:.1f} - {s.t_end:.1f} s")  # fmt: skip
+            out.append(
+                f"low adhesion        km {s.start_km:.3f} - {s.end_km:.3f}: friction {s.mu:.3f} "
+                f"[{s.mu_low:.3f}, {s.mu_high:.3f}], axles {','.join(map(str, s.axles))}, "
+                f"t {s.t_start:.1f} - {s.t_end:.1f} s"
+            )
         if not self.stretches:
             out.append("low adhesion        none found (no axle slipped on low friction)")
         return out
@@ -269,9 +290,13 @@ def route_of(rec) -> tuple[np.ndarray | None, np.ndarray | None, float | None]:
     return g_pos, g_val, start
 
 
-def estimate_vehicle_recording(rec, vehicle: Vehicle | None = None, speed_settings=None,
-                               settings: VehicleAdhesionSettings | None = None,
-                               conditions: ConditionSettings | None = None):  # fmt: skip
+def estimate_vehicle_recording(
+    rec,
+    vehicle: Vehicle | None = None,
+    speed_settings=None,
+    settings: VehicleAdhesionSettings | None = None,
+    conditions: ConditionSettings | None = None,
+):
     """The car's speed, each axle's adhesion and the line's low-adhesion stretches over a
     vehicle recording; (estimates as a Recording at settings.rate, VehicleReport)."""
     from adhesion.estimators.vehicle_speed import VehicleSpeedSettings, estimate_vehicle_speed
@@ -300,9 +325,11 @@ def estimate_vehicle_recording(rec, vehicle: Vehicle | None = None, speed_settin
         for name in AXLE_OUTPUTS:
             v = a[name]
             cols[axle_column(k, name)] = v.astype(float) if v.dtype == bool else v
-    sensors = tuple(name for name, col in (("GPS", "gps_speed"), ("radar", "radar_speed"),
-                                           ("accelerometer", "acceleration"))
-                    if col in rec and np.isfinite(np.asarray(rec[col], float)).any())  # fmt: skip
+    sensors = tuple(
+        name
+        for name, col in (("GPS", "gps_speed"), ("radar", "radar_speed"), ("accelerometer", "acceleration"))
+        if col in rec and np.isfinite(np.asarray(rec[col], float)).any()
+    )
     report = VehicleReport(
         samples=len(t),
         sample_rate=1.0 / float(np.median(np.diff(t))),
@@ -373,18 +400,27 @@ def stretches_from_alarms(alarms: list[dict], merge_gap: float = 30.0) -> list[L
         lo = np.array([x for r in g for x in r["lo"] if x is not None], float)
         hi = np.array([x for r in g for x in r["hi"] if x is not None], float)
         mid = 0.5 * (lo + hi) if lo.size == hi.size and lo.size else np.array([])
-        out.append(LineStretch(
-            start=min(r["start"] for r in g), end=max(r["end"] for r in g),
-            mu=float(np.median(mid)) if mid.size else math.nan,
-            mu_low=float(np.median(lo)) if lo.size else math.nan, mu_high=float(np.median(hi)) if hi.size else math.nan,
-            reporters=tuple(sorted({r["who"] for r in g})), first_t=min(r["t0"] for r in g),
-            last_t=max(r["t1"] for r in g), first_received=min(r["r0"] for r in g),
-            last_received=max(r["r1"] for r in g), open=any(r["open"] for r in g)))  # fmt: skip
+        out.append(
+            LineStretch(
+                start=min(r["start"] for r in g),
+                end=max(r["end"] for r in g),
+                mu=float(np.median(mid)) if mid.size else math.nan,
+                mu_low=float(np.median(lo)) if lo.size else math.nan,
+                mu_high=float(np.median(hi)) if hi.size else math.nan,
+                reporters=tuple(sorted({r["who"] for r in g})),
+                first_t=min(r["t0"] for r in g),
+                last_t=max(r["t1"] for r in g),
+                first_received=min(r["r0"] for r in g),
+                last_received=max(r["r1"] for r in g),
+                open=any(r["open"] for r in g),
+            )
+        )
     return out
 
 
-def stretches_ahead(position: float, speed: float, stretches: list[LineStretch], horizon: float = 30.0,
-                    min_distance: float = 300.0) -> list[tuple[LineStretch, float]]:  # fmt: skip
+def stretches_ahead(
+    position: float, speed: float, stretches: list[LineStretch], horizon: float = 30.0, min_distance: float = 300.0
+) -> list[tuple[LineStretch, float]]:
     """The stretches a vehicle at position [m] running forward at speed [m/s] reaches within
     horizon [s] (or min_distance [m], whichever is further), with the distance to each [m];
     none it is already in or past."""

@@ -66,8 +66,14 @@ def safe_torque_limit(vehicle: Vehicle, settings: AxleLimiterSettings | None = N
 class OnlineVehicleSpeed:
     """The car's speed filter stepped batch by batch (the same compiled filter as a replay)."""
 
-    def __init__(self, vehicle: Vehicle, settings: VehicleSpeedSettings | None = None, gradient_positions=None,
-                 gradients=None, initial_position: float | None = None):  # fmt: skip
+    def __init__(
+        self,
+        vehicle: Vehicle,
+        settings: VehicleSpeedSettings | None = None,
+        gradient_positions=None,
+        gradients=None,
+        initial_position: float | None = None,
+    ):
         self.vehicle = vehicle
         self.settings = settings or VehicleSpeedSettings()
         self.k = filter_constants(vehicle, self.settings)
@@ -147,8 +153,12 @@ class AxleLimiter:
         return self.limits.copy()
 
 
-def run_vehicle_closed_loop(scenario: VehicleScenario, mode: str = "with", settings: AxleLimiterSettings | None = None,
-                            speed_settings: VehicleSpeedSettings | None = None) -> Recording:  # fmt: skip
+def run_vehicle_closed_loop(
+    scenario: VehicleScenario,
+    mode: str = "with",
+    settings: AxleLimiterSettings | None = None,
+    speed_settings: VehicleSpeedSettings | None = None,
+) -> Recording:
     """The programme with the per-axle limiter (mode "with", each batch's limits acting from
     the next batch: a batch late) or without it ("without")."""
     if mode not in MODES:
@@ -156,8 +166,9 @@ def run_vehicle_closed_loop(scenario: VehicleScenario, mode: str = "with", setti
     settings = settings or AxleLimiterSettings()
     sim = VehicleSimulator(scenario)
     n = max(1, int(round(settings.batch * scenario.sample_rate)))
-    speed = OnlineVehicleSpeed(scenario.vehicle, speed_settings, scenario.gradient_positions, scenario.gradients,
-                               scenario.start_position)  # fmt: skip
+    speed = OnlineVehicleSpeed(
+        scenario.vehicle, speed_settings, scenario.gradient_positions, scenario.gradients, scenario.start_position
+    )
     limiter = AxleLimiter(scenario.vehicle, settings)
     # before the first estimate, the safe limit (without the limiter: none, the drives' own)
     limits = np.full(N_AXLES, limiter.safe if mode == "with" else math.inf)
@@ -180,8 +191,9 @@ def control_metrics(rec: Recording, scenario: VehicleScenario) -> dict[str, floa
     distance the braking took to the programme's end."""
     t = np.asarray(rec["t"], float)
     dt = float(np.median(np.diff(t)))
-    force = 2.0 * np.sum([np.asarray(rec[axle_column(k, "true_creep_force")], float) for k in range(1, N_AXLES + 1)],
-                         axis=0)  # fmt: skip
+    force = 2.0 * np.sum(
+        [np.asarray(rec[axle_column(k, "true_creep_force")], float) for k in range(1, N_AXLES + 1)], axis=0
+    )
     effort = np.asarray(rec["effort"], float)
     creep = np.array([np.asarray(rec[axle_column(k, "true_creepage")], float) for k in range(1, N_AXLES + 1)])
     on_film = np.zeros(len(t), bool)
@@ -207,16 +219,26 @@ def compare_vehicle_control(scenario: VehicleScenario, settings: AxleLimiterSett
     """(runs, metrics per mode, (header, rows)) of the programme without and with the limiter."""
     runs = {m: run_vehicle_closed_loop(scenario, m, settings) for m in MODES}
     metrics = {m: control_metrics(r, scenario) for m, r in runs.items()}
-    labels = (("traction impulse on the films [kN s]", "traction_impulse_on_films_kNs"),
-              ("braking impulse on the films [kN s]", "braking_impulse_on_films_kNs"),
-              ("traction impulse, whole run [kN s]", "traction_impulse_kNs"),
-              ("speed at the end of traction [m/s]", "speed_at_end_of_traction_ms"),
-              ("time in slip, summed over the axles [s]", "axle_time_in_slip_s"),
-              ("peak creepage [%]", "peak_creepage_percent"),
-              ("distance run [m]", "distance_m"))  # fmt: skip
+    labels = (
+        ("traction impulse on the films [kN s]", "traction_impulse_on_films_kNs"),
+        ("braking impulse on the films [kN s]", "braking_impulse_on_films_kNs"),
+        ("traction impulse, whole run [kN s]", "traction_impulse_kNs"),
+        ("speed at the end of traction [m/s]", "speed_at_end_of_traction_ms"),
+        ("time in slip, summed over the axles [s]", "axle_time_in_slip_s"),
+        ("peak creepage [%]", "peak_creepage_percent"),
+        ("distance run [m]", "distance_m"),
+    )
     rows = [[label, *(metrics[m][key] for m in MODES)] for label, key in labels]
     return runs, metrics, (["quantity", *MODES], rows)
 
 
-__all__ = ["AxleLimiter", "AxleLimiterSettings", "G", "OnlineVehicleSpeed", "VEHICLE_SIGNALS",
-           "compare_vehicle_control", "control_metrics", "run_vehicle_closed_loop"]  # fmt: skip
+__all__ = [
+    "AxleLimiter",
+    "AxleLimiterSettings",
+    "G",
+    "OnlineVehicleSpeed",
+    "VEHICLE_SIGNALS",
+    "compare_vehicle_control",
+    "control_metrics",
+    "run_vehicle_closed_loop",
+]

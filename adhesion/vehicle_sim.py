@@ -58,8 +58,9 @@ Y_V, Y_S, N_Y = 4 * N_AX, 4 * N_AX + 1, 4 * N_AX + 2  # then the car's speed [m/
  V_OFF1, V_OFF2, V_OFF3, V_OFF4, V_STIFF0, V_LOAD0, V_KA, V_KS, V_B, V_V_FLOOR, V_LOSS_T, V_GEAR_LOSS,
  N_VP) = range(22)  # fmt: skip
 # packed drive parameters (adhesion.vehicle.Drive)
-(D_LAG, D_POWER, D_OVERSPEED, D_BAND, D_FADE, D_WSP, D_WSP_SLIP, D_WSP_DECEL, D_TACHO_STEP, D_TACHO_TIMEOUT,
- N_DP) = range(11)  # fmt: skip
+(D_LAG, D_POWER, D_OVERSPEED, D_BAND, D_FADE, D_WSP, D_WSP_SLIP, D_WSP_DECEL, D_TACHO_STEP, D_TACHO_TIMEOUT, N_DP) = (
+    range(11)
+)
 # each axle's drive state: lagged torque reference, brake released by WSP, the tacho's angle
 # since its last pulse, that pulse's time, the period before it and the pulses counted
 A_TORQUE, A_RELEASED, A_ANGLE, A_PULSE_T, A_PERIOD, A_PULSES, N_AXS = range(7)
@@ -69,8 +70,16 @@ A_TORQUE, A_RELEASED, A_ANGLE, A_PULSE_T, A_PERIOD, A_PULSES, N_AXS = range(7)
 N_NOISE = 4 * 5 + 4  # per axle i_a, i_b, u_a, u_b, w_m; radar, accelerometer, GPS speed, GPS position
 
 AXLE_SIGNALS = ("i_alpha", "i_beta", "u_alpha", "u_beta", "omega_motor", "t_e_command", "torque_limit", "t_e_drive")
-AXLE_TRUTH = ("true_mu0", "true_mu", "true_residual_ratio", "true_creepage", "true_creep_force", "true_normal_force",
-              "true_t_e", "true_omega_motor")  # fmt: skip
+AXLE_TRUTH = (
+    "true_mu0",
+    "true_mu",
+    "true_residual_ratio",
+    "true_creepage",
+    "true_creep_force",
+    "true_normal_force",
+    "true_t_e",
+    "true_omega_motor",
+)
 VEHICLE_SIGNALS = ("gps_speed", "gps_position", "radar_speed", "acceleration", "effort")
 VEHICLE_TRUTH = ("true_speed", "true_position", "true_acceleration", "true_gradient", "true_resistance")
 N_PER_AXLE = len(AXLE_SIGNALS) + len(AXLE_TRUTH)
@@ -82,8 +91,12 @@ def axle_column(k: int, name: str) -> str:
     return f"axle{k}_{name}"
 
 
-COLUMNS = ("t", *(axle_column(k + 1, n) for k in range(N_AXLES) for n in (*AXLE_SIGNALS, *AXLE_TRUTH)),
-           *VEHICLE_SIGNALS, *VEHICLE_TRUTH)  # fmt: skip
+COLUMNS = (
+    "t",
+    *(axle_column(k + 1, n) for k in range(N_AXLES) for n in (*AXLE_SIGNALS, *AXLE_TRUTH)),
+    *VEHICLE_SIGNALS,
+    *VEHICLE_TRUTH,
+)
 COL = {name: i for i, name in enumerate(COLUMNS)}
 
 
@@ -173,8 +186,10 @@ def _condition(entry, vehicle: Vehicle, where: str) -> tuple[float, float]:
             raise ParameterError(f"{where}: {exc}") from None
         return c.mu0, c.residual_ratio
     if isinstance(entry, Mapping):
-        return (_num(entry, "mu0", where, low=0.0, high=2.0, positive=True),
-                _num(entry, "residual_ratio", where, low=0.0, high=1.0))  # fmt: skip
+        return (
+            _num(entry, "mu0", where, low=0.0, high=2.0, positive=True),
+            _num(entry, "residual_ratio", where, low=0.0, high=1.0),
+        )
     raise ParameterError(f"{where}: a condition's name or {{ mu0, residual_ratio }}, got {entry!r}")
 
 
@@ -255,8 +270,10 @@ def load_vehicle_scenario(name_or_path: str | Path, overrides: Mapping | None = 
     if not (p.suffix == ".toml" and p.exists()):
         p = vehicle_scenario_dir() / f"{p.stem}.toml"
         if not p.exists():
-            raise ParameterError(f"vehicle scenario {str(name_or_path)!r}: no such file, and no shipped one of that "
-                                 f"name (shipped: {', '.join(list_vehicle_scenarios())})")  # fmt: skip
+            raise ParameterError(
+                f"vehicle scenario {str(name_or_path)!r}: no such file, and no shipped one of that "
+                f"name (shipped: {', '.join(list_vehicle_scenarios())})"
+            )
     data = read_toml(p)
     if overrides:
         data = deep_merge(data, overrides)
@@ -293,8 +310,12 @@ def drive_parameters(vehicle: Vehicle) -> np.ndarray:
     d = vehicle.drive
     dp = np.zeros(N_DP)
     dp[D_LAG], dp[D_POWER], dp[D_OVERSPEED], dp[D_BAND] = d.torque_lag, d.power_limit, d.overspeed, d.overspeed_band
-    dp[D_FADE], dp[D_WSP], dp[D_WSP_SLIP], dp[D_WSP_DECEL] = (d.brake_fade_speed, float(d.wsp), d.wsp_slip,
-                                                               d.wsp_reference_deceleration)  # fmt: skip
+    dp[D_FADE], dp[D_WSP], dp[D_WSP_SLIP], dp[D_WSP_DECEL] = (
+        d.brake_fade_speed,
+        float(d.wsp),
+        d.wsp_slip,
+        d.wsp_reference_deceleration,
+    )
     dp[D_TACHO_STEP] = 2.0 * math.pi / d.tacho_pulses if d.tacho_pulses else 0.0
     dp[D_TACHO_TIMEOUT] = d.tacho_timeout
     return dp
@@ -394,8 +415,9 @@ def _conditions(s, vp, base, st_start, st_end, st_mu0, st_d, st_clean, mu0, d):
 
 
 @njit(cache=True, error_model="numpy")
-def _sample_row(row, t, dt, y, dy, mu0, d, loads, drv, grade, torque_limits, noise_j, sp, flags, gps_off, radar_off,
-                p, vp):  # fmt: skip
+def _sample_row(
+    row, t, dt, y, dy, mu0, d, loads, drv, grade, torque_limits, noise_j, sp, flags, gps_off, radar_off, p, vp
+):
     """The sensors and the truth at the sample instant into ``row`` (but the drives' voltages
     and torque commands, which their first control tick writes)."""
     noisy = sp[S_NOISE] > 0.0
@@ -573,8 +595,9 @@ def _advance_vehicle(n, k0, dt, n_ctrl, y, cs, axs, loads, drv, ptr, base, st_st
         vehicle_rhs(y, u, mu0, d, loads, grade_force, p, vp, dy, forces)
         row = out[j]
         row[0] = t
-        _sample_row(row, t, dt, y, dy, mu0, d, loads, drv, grade, torque_limits, noise[j], sp, flags, gps_off,
-                    radar_off, p, vp)  # fmt: skip
+        _sample_row(
+            row, t, dt, y, dy, mu0, d, loads, drv, grade, torque_limits, noise[j], sp, flags, gps_off, radar_off, p, vp
+        )
         for k in range(N_AXLES):
             wheels[k] = p[P_RW_GEAR] * y[N_AX * k + 4]
             if dp[D_TACHO_STEP] > 0.0:
@@ -596,8 +619,9 @@ def _advance_vehicle(n, k0, dt, n_ctrl, y, cs, axs, loads, drv, ptr, base, st_st
                     row[c + 2] = u[k, 0] + (sp[S_U_STD] * noise[j, 5 * k + 2] if sp[S_NOISE] > 0.0 else 0.0)
                     row[c + 3] = u[k, 1] + (sp[S_U_STD] * noise[j, 5 * k + 3] if sp[S_NOISE] > 0.0 else 0.0)
                     row[c + 5] = cs[k, CS_TORQUE_CMD]
-                    row[c + 7] = drive_torque_estimate(u[k, 0], u[k, 1], row[c + 0], row[c + 1], th,
-                                                       cs[k, CS_THETA], h, cp, p)  # fmt: skip
+                    row[c + 7] = drive_torque_estimate(
+                        u[k, 0], u[k, 1], row[c + 0], row[c + 1], th, cs[k, CS_THETA], h, cp, p
+                    )
                 lam = max(lam, 1.4 * plant.stiffness_rate(xs, 1.0, p))  # load transfer stiffens a contact
             n_sub = min(max(int(math.ceil(h * max(lam, lam_drive) / 2.0)), 1), MAX_SUBSTEPS)
             for _ in range(n_sub):
@@ -662,7 +686,8 @@ class VehicleSimulator:
         self.cs = np.zeros((N_AXLES, N_CS))
         self.axs = np.zeros((N_AXLES, N_AXS))
         self.axs[:, A_TORQUE] = (scenario.efforts[0] if scenario.effort_times[0] <= 0 else 0.0) * self.control_params[
-            CP_T_MAX]
+            CP_T_MAX
+        ]
         w0 = self.y[4]
         if w0 > 0.0 and self.drive_params[D_TACHO_STEP] > 0.0:  # rolling: the sensor has counted already
             self.axs[:, A_PULSES] = 2.0
@@ -673,10 +698,14 @@ class VehicleSimulator:
         st = scenario.stretches
         self._line = (
             np.array([scenario.base_mu0, scenario.base_residual_ratio]),
-            np.array([x.start for x in st], float), np.array([x.end for x in st], float),
-            np.array([x.mu0 for x in st], float), np.array([x.residual_ratio for x in st], float),
-            np.array([x.cleaning for x in st], float), scenario.gradient_positions, scenario.gradients,
-        )  # fmt: skip
+            np.array([x.start for x in st], float),
+            np.array([x.end for x in st], float),
+            np.array([x.mu0 for x in st], float),
+            np.array([x.residual_ratio for x in st], float),
+            np.array([x.cleaning for x in st], float),
+            scenario.gradient_positions,
+            scenario.gradients,
+        )
 
     @property
     def t(self) -> float:
@@ -719,14 +748,21 @@ class VehicleSimulator:
 
     def metadata(self) -> dict[str, str]:
         sc = self.scenario
-        return {"kind": "vehicle", "scenario": sc.name, "vehicle": sc.vehicle.name, "axles": str(N_AXLES),
-                "vehicle_file": Path(sc.vehicle.source).stem, "sample_rate": repr(sc.sample_rate),
-                "seed": str(sc.seed), "source": "adhesion vehicle simulator",
-                "axle_offsets_m": ",".join(f"{x:g}" for x in sc.vehicle.axle_offsets),
-                # route knowledge a train has: where it starts, the line's gradient profile
-                "start_position_m": repr(sc.start_position),
-                "gradient_km": ",".join(f"{x / 1000.0:g}" for x in sc.gradient_positions),
-                "gradient_permille": ",".join(f"{1000.0 * x:g}" for x in sc.gradients)}  # fmt: skip
+        return {
+            "kind": "vehicle",
+            "scenario": sc.name,
+            "vehicle": sc.vehicle.name,
+            "axles": str(N_AXLES),
+            "vehicle_file": Path(sc.vehicle.source).stem,
+            "sample_rate": repr(sc.sample_rate),
+            "seed": str(sc.seed),
+            "source": "adhesion vehicle simulator",
+            "axle_offsets_m": ",".join(f"{x:g}" for x in sc.vehicle.axle_offsets),
+            # route knowledge a train has: where it starts, the line's gradient profile
+            "start_position_m": repr(sc.start_position),
+            "gradient_km": ",".join(f"{x / 1000.0:g}" for x in sc.gradient_positions),
+            "gradient_permille": ",".join(f"{1000.0 * x:g}" for x in sc.gradients),
+        }
 
 
 def simulate_vehicle(scenario: VehicleScenario, progress=None) -> Recording:

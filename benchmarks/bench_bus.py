@@ -37,9 +37,14 @@ def run(axles: int, seconds: float, batch: float, speed: float = 1.0, processes:
     log = open(log_path, "w", buffering=1)
     key_path = write_key_file(folder / "bus.key")
     key = ["--key-file", str(key_path)]  # every message signed and checked, as under `up`
-    ests = [subprocess.Popen([sys.executable, "-m", "services", "estimate", "--connect", endpoint, *key, "--vehicle",
-                              f"bench{p}"], stdout=log, stderr=log)
-            for p in range(processes)]  # fmt: skip
+    ests = [
+        subprocess.Popen(
+            [sys.executable, "-m", "services", "estimate", "--connect", endpoint, *key, "--vehicle", f"bench{p}"],
+            stdout=log,
+            stderr=log,
+        )
+        for p in range(processes)
+    ]
     session = zenoh.open(session_config("client", connect=[endpoint]))
     sent: dict[tuple[str, float], float] = {}
     est_lat, cmd_lat = [], []
@@ -58,8 +63,10 @@ def run(axles: int, seconds: float, batch: float, speed: float = 1.0, processes:
 
         return record
 
-    subs = [session.declare_subscriber("adhesion/*/*/estimate", latency_to("estimate", est_lat)),
-            session.declare_subscriber("adhesion/*/*/command", latency_to("command", cmd_lat))]  # fmt: skip
+    subs = [
+        session.declare_subscriber("adhesion/*/*/estimate", latency_to("estimate", est_lat)),
+        session.declare_subscriber("adhesion/*/*/command", latency_to("command", cmd_lat)),
+    ]
     deadline = time.monotonic() + 300  # the estimators load their kernels, then subscribe
     while log_path.read_text().count("kernels ready") < processes:
         if time.monotonic() > deadline:
@@ -69,8 +76,9 @@ def run(axles: int, seconds: float, batch: float, speed: float = 1.0, processes:
     sc = load_scenario("ch5_water", {"load": {"case": 3}, "duration": seconds})
     sims = [Simulator(sc) for _ in range(axles)]
     signer = BusKey.from_file(key_path)
-    pubs = [reliable_publisher(session, bus.key(f"bench{k % processes}", f"a{k}", "samples"), signer)
-            for k in range(axles)]  # fmt: skip
+    pubs = [
+        reliable_publisher(session, bus.key(f"bench{k % processes}", f"a{k}", "samples"), signer) for k in range(axles)
+    ]
     n = max(1, int(round(batch * sc.sample_rate)))
     start = time.perf_counter()
     seq = 0

@@ -99,20 +99,22 @@ def main(argv=None) -> int:
             rotor_resistance_into(sig[s], est.p, est.fp, lw.params[s])
         out = np.empty((est.n, m))
         work = [np.empty(6) for _ in range(5)]
-        alone = best_of(_one_by_one, sig, us, 8e-4, n_sub, w_f, lw.params, est.fp, out, np.empty(est.n), *work,
-                        args.repeats)  # fmt: skip
+        alone = best_of(
+            _one_by_one, sig, us, 8e-4, n_sub, w_f, lw.params, est.fp, out, np.empty(est.n), *work, args.repeats
+        )
         lanes = best_of(_side_by_side, sig, us, 8e-4, n_sub, w_f, est.fp, out, lw, args.repeats)
         label = f"{abs(n_sub)} {'exp.' if n_sub < 0 else 'Heun'}{', flux frame' if w_f else ''}"
-        print(f"{label:>22} {1e6 * alone / args.repeats:16.2f} {1e6 * lanes / args.repeats:18.2f} "
-              f"{alone / lanes:6.2f}")  # fmt: skip
+        print(f"{label:>22} {1e6 * alone / args.repeats:16.2f} {1e6 * lanes / args.repeats:18.2f} {alone / lanes:6.2f}")
     y = np.array(est.x[:6], float)
     Y = np.tile(y, (m, 1))
     Y[:, 4] += np.linspace(0.0, 0.01, m)
     n = args.repeats * m
     chain = best_of(_rhs_chain, y.copy(), est.p, np.empty(6), n)
     apart = best_of(_rhs_independent, Y, est.p, np.empty_like(Y), args.repeats)
-    print(f"plant right-hand side: {1e9 * chain / n:.1f} ns a call in a chain, {1e9 * apart / n:.1f} ns side by side "
-          f"({chain / apart:.2f}x)")  # fmt: skip
+    print(
+        f"plant right-hand side: {1e9 * chain / n:.1f} ns a call in a chain, {1e9 * apart / n:.1f} ns side by side "
+        f"({chain / apart:.2f}x)"
+    )
     return 0
 
 

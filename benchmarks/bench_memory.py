@@ -62,8 +62,10 @@ def main() -> None:
         while time.monotonic() < end:
             row = [rss_mb(proc.pid), *(rss_mb(k) for k in kids)]
             first = first or row
-            print(f"{(60 * args.minutes - (end - time.monotonic())) / 60:7.2f} " + " ".join(f"{v:10.1f}" for v in row),
-                  flush=True)  # fmt: skip
+            print(
+                f"{(60 * args.minutes - (end - time.monotonic())) / 60:7.2f} " + " ".join(f"{v:10.1f}" for v in row),
+                flush=True,
+            )
             time.sleep(args.every)
         last = [rss_mb(proc.pid), *(rss_mb(k) for k in kids)]
         print("growth  " + " ".join(f"{b - a:+10.1f}" for a, b in zip(first, last, strict=True)))

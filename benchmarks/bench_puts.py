@@ -41,8 +41,9 @@ def main() -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = open_router(endpoint)
     root = str(Path(__file__).resolve().parents[1])
-    sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, endpoint, root], stdin=subprocess.PIPE,
-                           stdout=subprocess.PIPE, text=True)  # fmt: skip
+    sub = subprocess.Popen(
+        [sys.executable, "-c", SUBSCRIBER, endpoint, root], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
     assert sub.stdout.readline().strip() == "ready"
     session = zenoh.open(session_config("client", connect=[endpoint]))
     estimates = [session.declare_publisher(f"adhesion/bench/axle{i}/estimate") for i in range(32)]

@@ -37,8 +37,10 @@ def main(repeats: int = 5) -> None:
             times = [timed_run(sc, setpoint) for _ in range(repeats)]
             med = statistics.median(times)
             loop = "off" if setpoint is None else "on"
-            print(f"{label:28s} {sc.sample_rate:8.0f} {loop:>5s} {med:8.3f}s {min(times):8.3f}s "
-                  f"{sc.duration / med:11.1f}x")  # fmt: skip
+            print(
+                f"{label:28s} {sc.sample_rate:8.0f} {loop:>5s} {med:8.3f}s {min(times):8.3f}s "
+                f"{sc.duration / med:11.1f}x"
+            )
 
 
 if __name__ == "__main__":

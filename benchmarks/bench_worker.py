@@ -41,8 +41,10 @@ def batches(seconds: float, rows: int = 100, scenario: str = "ch5_base", load_ca
     cols = {c: np.asarray(rec[c]) for c in COLUMNS}
     # whole batches only: a short last one is another signature for some kernels (a compile
     # that the service's warm-up does, not this run)
-    return [bus.encode_samples({c: v[a : a + rows] for c, v in cols.items()}, i)
-            for i, a in enumerate(range(0, len(rec) - rows + 1, rows))]  # fmt: skip
+    return [
+        bus.encode_samples({c: v[a : a + rows] for c, v in cols.items()}, i)
+        for i, a in enumerate(range(0, len(rec) - rows + 1, rows))
+    ]
 
 
 def run(payloads: list[bytes], rate: float | None, session, profile: bool = False, pace: float = 0.0) -> dict:
@@ -83,9 +85,13 @@ def run(payloads: list[bytes], rate: float | None, session, profile: bool = Fals
     worker.close()
     if prof:
         pstats.Stats(prof).sort_stats("tottime").print_stats(15)
-    return {"filter_rate": rate or "every sample", "us_per_sample": 1e6 * t_total / n,
-            "decode_us": 1e6 * t_decode / n, "online_us": 1e6 * t_online / n,
-            "worker_us": 1e6 * (t_total - t_decode - t_online) / n}  # fmt: skip
+    return {
+        "filter_rate": rate or "every sample",
+        "us_per_sample": 1e6 * t_total / n,
+        "decode_us": 1e6 * t_decode / n,
+        "online_us": 1e6 * t_online / n,
+        "worker_us": 1e6 * (t_total - t_decode - t_online) / n,
+    }
 
 
 def main(argv=None) -> int:
@@ -101,8 +107,10 @@ def main(argv=None) -> int:
         rows = [run(payloads, rate, session, args.profile, args.pace) for rate in (None, 2000.0, SERVICE_FILTER_RATE)]
     print(f"{'filter rate':>14} {'us/sample':>10} {'decode':>8} {'online':>8} {'worker':>8}")
     for r in rows:
-        print(f"{r['filter_rate']!s:>14} {r['us_per_sample']:10.2f} {r['decode_us']:8.2f} {r['online_us']:8.2f} "
-              f"{r['worker_us']:8.2f}")  # fmt: skip
+        print(
+            f"{r['filter_rate']!s:>14} {r['us_per_sample']:10.2f} {r['decode_us']:8.2f} {r['online_us']:8.2f} "
+            f"{r['worker_us']:8.2f}"
+        )
     return 0
 
 

@@ -30,8 +30,14 @@ def _cache_dir(tree: Path) -> str:
 def run(tree: Path, script: str, args: list[str], tail: int) -> str:
     env = dict(os.environ, PYTHONPATH=str(tree), NUMBA_CACHE_DIR=_cache_dir(tree), MPLBACKEND="Agg")
     # this tree's script (it may have been mended since the base), the tree's code (PYTHONPATH)
-    done = subprocess.run([sys.executable, str(HERE / "benchmarks" / script), *args], cwd=tree, env=env,
-                          capture_output=True, text=True, check=False)  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, str(HERE / "benchmarks" / script), *args],
+        cwd=tree,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     lines = (done.stdout + (done.stderr if done.returncode else "")).strip().splitlines()
     return "\n".join(lines[-tail:])
 

@@ -33,9 +33,14 @@ def run(axles: int, scenario: str, duration: float, overrides: list[str], proces
     cli = [sys.executable, "-m", "services"]
     log = open(folder / "services.log", "w", buffering=1)
     ready = [folder / f"estimator{p}.ready" for p in range(processes)]
-    ests = [subprocess.Popen([*cli, "estimate", "--connect", endpoint, *key, "--vehicle", f"bench{p}",
-                              "--ready-file", str(ready[p])], stdout=log, stderr=log)
-            for p in range(processes)]  # fmt: skip
+    ests = [
+        subprocess.Popen(
+            [*cli, "estimate", "--connect", endpoint, *key, "--vehicle", f"bench{p}", "--ready-file", str(ready[p])],
+            stdout=log,
+            stderr=log,
+        )
+        for p in range(processes)
+    ]
     sources = []
     try:
         deadline = time.monotonic() + 300  # a cold numba cache compiles first
@@ -91,8 +96,13 @@ def main() -> None:
         print(f"{n} axle(s) of {args.scenario}, {args.duration:g} s in real time ...", file=sys.stderr, flush=True)
         r = run(n, args.scenario, args.duration, args.set, min(args.processes, n))
         results.append(r)
-        print("  " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) and math.isfinite(v) else f"{k} {v}"
-                               for k, v in r.items()), flush=True)  # fmt: skip
+        print(
+            "  "
+            + ", ".join(
+                f"{k} {v:.4g}" if isinstance(v, float) and math.isfinite(v) else f"{k} {v}" for k, v in r.items()
+            ),
+            flush=True,
+        )
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2) + "\n")
 

@@ -81,8 +81,11 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     with zenoh.open(session_config("peer")) as session:
         ms = f"{1e3 * args.pause:g} ms"
-        for label, pause, awake in (("back to back", 0.0, False), (f"after {ms} asleep", args.pause, False),
-                                    (f"after {ms}, cores kept awake", args.pause, True)):  # fmt: skip
+        for label, pause, awake in (
+            ("back to back", 0.0, False),
+            (f"after {ms} asleep", args.pause, False),
+            (f"after {ms}, cores kept awake", args.pause, True),
+        ):
             with AwakeCores() if awake else contextlib.nullcontext():
                 sines, batch = arithmetic_us(pause, 300), run(payloads, 2000.0, session, pace=pause)
             rows.append((label, sines, 100 * batch["us_per_sample"]))

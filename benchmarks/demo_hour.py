@@ -49,12 +49,17 @@ def drive(minutes: float, rate: float = 10_000.0, progress=print) -> dict:
     true = [(a, b) for a, b in low_adhesion_stretches(demo_tables()) if a < 60.0 * minutes]
     outside = [t for t in onsets if not any(a <= t <= b + 1.0 for a, b in true)]
     missed = [(a, b) for a, b in true if not any(a <= t <= b + 1.0 for t in onsets)]
-    return {"minutes": minutes, "true low stretches": len(true), "alarm onsets": len(onsets),
-            "onsets outside a true stretch": outside, "stretches without an alarm": missed,
-            "filter restarts": [(round(e.t, 3), e.detail) for e in restarts],
-            "word shares": {k: round(v / max(1, sum(said.values())), 4) for k, v in sorted(said.items())},
-            "wrong word share": round(wrong / max(1, sum(said.values())), 4),
-            "wall time [s]": round(time.monotonic() - started, 1)}  # fmt: skip
+    return {
+        "minutes": minutes,
+        "true low stretches": len(true),
+        "alarm onsets": len(onsets),
+        "onsets outside a true stretch": outside,
+        "stretches without an alarm": missed,
+        "filter restarts": [(round(e.t, 3), e.detail) for e in restarts],
+        "word shares": {k: round(v / max(1, sum(said.values())), 4) for k, v in sorted(said.items())},
+        "wrong word share": round(wrong / max(1, sum(said.values())), 4),
+        "wall time [s]": round(time.monotonic() - started, 1),
+    }
 
 
 def main() -> None:

@@ -38,8 +38,9 @@ CLOSED_LOOP = ("oil patch under re-adhesion control",)  # recorded with the cont
 
 
 def onsets(est) -> np.ndarray:
-    return np.array([e.t for e in low_adhesion_events(np.asarray(est["t"]), np.asarray(est["condition"]))
-                     if e.kind == "onset"])  # fmt: skip
+    return np.array(
+        [e.t for e in low_adhesion_events(np.asarray(est["t"]), np.asarray(est["condition"])) if e.kind == "onset"]
+    )
 
 
 def onset_shift(reference: np.ndarray, other: np.ndarray) -> float:
@@ -104,8 +105,12 @@ def compare(case: MismatchCase, rates: list[float | None], measurements: str = "
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rates", type=float, nargs="+", default=[5000.0, 2500.0, 2000.0, 1000.0])
-    ap.add_argument("--measurements", default="z2", choices=("z1", "z2"),
-                    help="the filter's measurements (default z2, the estimator service's)")  # fmt: skip
+    ap.add_argument(
+        "--measurements",
+        default="z2",
+        choices=("z1", "z2"),
+        help="the filter's measurements (default z2, the estimator service's)",
+    )
     ap.add_argument("--json", metavar="FILE")
     ap.add_argument("--quick", action="store_true", help="the programmes and the matched cases only")
     args = ap.parse_args(argv)
@@ -125,10 +130,15 @@ def main(argv=None) -> int:
     summary = []
     for rate in rates:
         mine = [r for r in rows if r["filter_rate_hz"] == (rate or rows[0]["filter_rate_hz"])]
-        summary.append([rate or "every sample", float(np.median([r["us_per_sample"] for r in mine])),
-                        float(np.nanmax([r["mu0_rms_change"] for r in mine])),
-                        float(np.nanmax([r["mu0_rms_from_full"] for r in mine])),
-                        max(r["onset_shift_s"] for r in mine)])  # fmt: skip
+        summary.append(
+            [
+                rate or "every sample",
+                float(np.median([r["us_per_sample"] for r in mine])),
+                float(np.nanmax([r["mu0_rms_change"] for r in mine])),
+                float(np.nanmax([r["mu0_rms_from_full"] for r in mine])),
+                max(r["onset_shift_s"] for r in mine),
+            ]
+        )
     print()
     print(markdown_table(["filter rate Hz", "median us/sample (replay)", "worst change of mu0 RMS excited",
                           "worst RMS from full, excited", "worst onset shift s"], summary))  # fmt: skip

@@ -16,13 +16,7 @@ import math
 import numpy as np
 
 from adhesion.estimators.config import EstimatorSettings
-from adhesion.estimators.model import (
-    ELECTRICAL_STEP,
-    _slip_rate_change,
-    frame_rate,
-    propagate,
-    substeps,
-)
+from adhesion.estimators.model import ELECTRICAL_STEP, _slip_rate_change, frame_rate, propagate, substeps
 from adhesion.estimators.online import OnlineEstimator
 from adhesion.plant import P_LAMBDA_E, P_NP
 from adhesion.scenario import load_scenario
@@ -46,6 +40,7 @@ def main(argv=None) -> int:
     cols = {c: np.asarray(v) for c, v in rec.columns.items() if not c.startswith("true_")}
     online = OnlineEstimator(sc.rig, EstimatorSettings(measurements="z2", filter_rate=2000.0))
     f = online.filter
+
     def currents_after(x, uu, dt, n_sub, w_f, order):
         return propagate(x, uu, dt, n_sub, w_f, f.p, f.fp, order)[:2]
 
@@ -66,8 +61,7 @@ def main(argv=None) -> int:
             reference = currents_after(x, uu, dt, 64, 0.0, 4)
             noise = sc.rig.sensors.current_noise_std / math.sqrt(dt * rec.rate)
             row["stator"].append(np.abs(currents_after(x, uu, dt, n_stator, 0.0, 2) - reference).max() / noise)
-            row["flux"].append(np.abs(currents_after(x, uu, dt, n_flux, w_f, 2) - reference).max()
-                               / noise)  # fmt: skip
+            row["flux"].append(np.abs(currents_after(x, uu, dt, n_flux, w_f, 2) - reference).max() / noise)
             row["stator_n"].append(-n_stator)
             row["flux_n"].append(-n_flux)
     print(f"{args.scenario}: the currents after one step against 64 RK4 sub-steps [block mean's noise]")

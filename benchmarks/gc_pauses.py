@@ -65,11 +65,15 @@ def serve(axles: int, seconds: float, freeze: bool) -> dict:
         gc.collect()  # the pause of a full pass, whenever the collector's counts call one
         full = time.perf_counter() - full
     n = len(payloads) * axles
-    return {"us_per_batch": 1e6 * spent / n, "batches": n,
-            "collections": {g: len(v) for g, v in sorted(pauses.items())},
-            "gc_ms": 1e3 * sum(sum(v) for v in pauses.values()),
-            "longest_ms": 1e3 * max((max(v) for v in pauses.values()), default=0.0),
-            "full_pass_ms": 1e3 * full, "tracked": len(gc.get_objects())}  # fmt: skip
+    return {
+        "us_per_batch": 1e6 * spent / n,
+        "batches": n,
+        "collections": {g: len(v) for g, v in sorted(pauses.items())},
+        "gc_ms": 1e3 * sum(sum(v) for v in pauses.values()),
+        "longest_ms": 1e3 * max((max(v) for v in pauses.values()), default=0.0),
+        "full_pass_ms": 1e3 * full,
+        "tracked": len(gc.get_objects()),
+    }
 
 
 def main(argv=None) -> int:
@@ -81,15 +85,23 @@ def main(argv=None) -> int:
     if args.child:
         print(json.dumps(serve(args.axles, args.seconds, args.child == "frozen")))
         return 0
-    print(f"{'collector':>10} {'us/batch':>9} {'batches':>8} {'collections (gen: n)':>24} {'in GC [ms]':>11} "
-          f"{'longest pause [ms]':>19} {'a full pass [ms]':>17} {'objects scanned':>16}")  # fmt: skip
+    print(
+        f"{'collector':>10} {'us/batch':>9} {'batches':>8} {'collections (gen: n)':>24} {'in GC [ms]':>11} "
+        f"{'longest pause [ms]':>19} {'a full pass [ms]':>17} {'objects scanned':>16}"
+    )
     for mode in ("plain", "frozen"):
-        out = subprocess.run([sys.executable, __file__, "--axles", str(args.axles), "--seconds", str(args.seconds),
-                              "--child", mode], capture_output=True, text=True, check=True)  # fmt: skip
+        out = subprocess.run(
+            [sys.executable, __file__, "--axles", str(args.axles), "--seconds", str(args.seconds), "--child", mode],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
         r = json.loads(out.stdout.strip().splitlines()[-1])
         counts = ", ".join(f"{g}: {c}" for g, c in r["collections"].items()) or "none"
-        print(f"{mode:>10} {r['us_per_batch']:9.1f} {r['batches']:8d} {counts:>24} {r['gc_ms']:11.1f} "
-              f"{r['longest_ms']:19.2f} {r['full_pass_ms']:17.2f} {r['tracked']:16d}")  # fmt: skip
+        print(
+            f"{mode:>10} {r['us_per_batch']:9.1f} {r['batches']:8d} {counts:>24} {r['gc_ms']:11.1f} "
+            f"{r['longest_ms']:19.2f} {r['full_pass_ms']:17.2f} {r['tracked']:16d}"
+        )
     return 0
 
 

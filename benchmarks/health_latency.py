@@ -48,8 +48,12 @@ def probe(port: int, n: int) -> dict:
         codes[str(code)] = codes.get(str(code), 0) + 1
         time.sleep(0.02)
     a = np.asarray(took)
-    return {"p50_ms": round(float(np.percentile(a, 50)), 2), "p99_ms": round(float(np.percentile(a, 99)), 2),
-            "max_ms": round(float(a.max()), 2), "statuses": codes}  # fmt: skip
+    return {
+        "p50_ms": round(float(np.percentile(a, 50)), 2),
+        "p99_ms": round(float(np.percentile(a, 99)), 2),
+        "max_ms": round(float(a.max()), 2),
+        "statuses": codes,
+    }
 
 
 def stalled_streams(port: int, n: int) -> list[socket.socket]:
@@ -121,8 +125,10 @@ def main() -> int:
         except subprocess.TimeoutExpired:
             up.kill()
     for load, r in results.items():
-        print(f"{load:34s} p50 {r['p50_ms']:7.2f} ms  p99 {r['p99_ms']:7.2f} ms  max {r['max_ms']:7.2f} ms  "
-              f"{r['statuses']}")
+        print(
+            f"{load:34s} p50 {r['p50_ms']:7.2f} ms  p99 {r['p99_ms']:7.2f} ms  max {r['max_ms']:7.2f} ms  "
+            f"{r['statuses']}"
+        )
     Path(args.out).write_text(json.dumps({"probes": args.probes, "loads": results}, indent=1) + "\n")
     return 0
 

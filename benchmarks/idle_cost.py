@@ -24,8 +24,12 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = open_router(endpoint)
-    est = subprocess.Popen([sys.executable, "-m", "services", "estimate", "--connect", endpoint, "--vehicle", "idle"],
-                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    est = subprocess.Popen(
+        [sys.executable, "-m", "services", "estimate", "--connect", endpoint, "--vehicle", "idle"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         for line in est.stdout:  # its readiness: the samples subscribed
             if "serving" in line:

@@ -69,9 +69,14 @@ def main() -> int:
             summary.append(
                 f"- {s.label}: the currents misfit the motor model {s.detuned:.0%} of the settled time "
                 f"(detuned: the torque trusted to {detuned_std:.0%}); a word other than unknown "
-                f"{1 - s.unknown:.3f}, information {s.information:.3f}, misses {s.misses:.3f}")
-    head = ["Interval-first measures of this build" + (f" (in brackets: {args.before_name})" if before else "")
-            + ", written by `python benchmarks/interval_table.py`.", ""]  # fmt: skip
+                f"{1 - s.unknown:.3f}, information {s.information:.3f}, misses {s.misses:.3f}"
+            )
+    head = [
+        "Interval-first measures of this build"
+        + (f" (in brackets: {args.before_name})" if before else "")
+        + ", written by `python benchmarks/interval_table.py`.",
+        "",
+    ]
     out.with_suffix(".md").write_text("\n".join(head + lines + summary) + "\n")
     print("\n".join(lines + summary))
     return 0

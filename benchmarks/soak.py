@@ -119,10 +119,15 @@ def soak(
         rate += ["--min-estimate-rate", str(min_estimate_rate)]
     if step_down_lag is not None:
         rate += ["--step-down-lag", str(step_down_lag)]
-    ests = [subprocess.Popen([*cli, "estimate", "--connect", endpoint, *key, *rate, "--vehicle", f"soak{p}"],
-                             stdout=log, stderr=log) for p in range(processes)]  # fmt: skip
-    api = subprocess.Popen([*cli, "api", "--connect", endpoint, "--port", str(free_port()), "--db", str(db)],
-                           stdout=log, stderr=log)  # fmt: skip
+    ests = [
+        subprocess.Popen(
+            [*cli, "estimate", "--connect", endpoint, *key, *rate, "--vehicle", f"soak{p}"], stdout=log, stderr=log
+        )
+        for p in range(processes)
+    ]
+    api = subprocess.Popen(
+        [*cli, "api", "--connect", endpoint, "--port", str(free_port()), "--db", str(db)], stdout=log, stderr=log
+    )
     session = zenoh.open(session_config("client", connect=[endpoint]))
     lock = threading.Lock()
     sent: dict[str, tuple[list[float], list[float]]] = {}  # axle -> (batch end times, publish times)
@@ -167,13 +172,19 @@ def soak(
 
     # the estimates of the timed axles only: how many were published the estimators' books say,
     # and a Python callback for each of every axle's would weigh on the sources in this process
-    subs = [*(session.declare_subscriber(bus.key(f"soak{k % processes}", f"axle{k + 1}", "estimate"), on_estimate)
-              for k in timed_k),
-            # the commands of four axles: their latency, without the observer's own load (a
-            # Python callback per command of every axle) weighing on the sources in this process
-            *(session.declare_subscriber(bus.key(f"soak{k % processes}", f"axle{k + 1}", "command"), on_command)
-              for k in commanded),
-            session.declare_subscriber("adhesion/*/*/status", on_status)]  # fmt: skip
+    subs = [
+        *(
+            session.declare_subscriber(bus.key(f"soak{k % processes}", f"axle{k + 1}", "estimate"), on_estimate)
+            for k in timed_k
+        ),
+        # the commands of four axles: their latency, without the observer's own load (a
+        # Python callback per command of every axle) weighing on the sources in this process
+        *(
+            session.declare_subscriber(bus.key(f"soak{k % processes}", f"axle{k + 1}", "command"), on_command)
+            for k in commanded
+        ),
+        session.declare_subscriber("adhesion/*/*/status", on_status),
+    ]
     # the estimators load their kernels before they subscribe; start the sources once they have
     deadline = time.monotonic() + 300
     while (folder / "services.log").read_text().count("kernels ready") < processes:
@@ -186,8 +197,9 @@ def soak(
     recorded = None if live_sources else sims[0].run()
     names = [f"axle{k + 1}" for k in range(axles)]
     signer = BusKey.from_file(key_path)
-    pubs = [reliable_publisher(session, bus.key(f"soak{k % processes}", a, "samples"), signer)
-            for k, a in enumerate(names)]  # fmt: skip
+    pubs = [
+        reliable_publisher(session, bus.key(f"soak{k % processes}", a, "samples"), signer) for k, a in enumerate(names)
+    ]
     for a in names:
         sent[a] = ([], [])
     n = max(1, int(round(batch * sc.sample_rate)))
@@ -218,13 +230,20 @@ def soak(
                 break
             if memory_start is None and programme_t >= WARMUP:
                 memory_start = {"estimator": sum(rss_mb(e.pid) for e in ests), "api": rss_mb(api.pid)}
-                cpu_start = ([cpu_seconds(e.pid) for e in ests], cpu_seconds(api.pid), sum(os.times()[:2]),
-                             time.perf_counter(), machine_ticks())  # fmt: skip
+                cpu_start = (
+                    [cpu_seconds(e.pid) for e in ests],
+                    cpu_seconds(api.pid),
+                    sum(os.times()[:2]),
+                    time.perf_counter(),
+                    machine_ticks(),
+                )
             if programme_t >= next_report:
                 next_report += 10.0
                 memory.append((programme_t, sum(rss_mb(e.pid) for e in ests), rss_mb(api.pid)))
-                progress(f"  soak {programme_t:5.0f} / {seconds:.0f} s of programme, "
-                         f"{time.perf_counter() - start - programme_t:+.2f} s behind real time")  # fmt: skip
+                progress(
+                    f"  soak {programme_t:5.0f} / {seconds:.0f} s of programme, "
+                    f"{time.perf_counter() - start - programme_t:+.2f} s behind real time"
+                )
             wait = start + programme_t - time.perf_counter()
             if wait > 0:
                 time.sleep(wait)
@@ -272,15 +291,18 @@ def soak(
     with sqlite3.connect(db) as con:
         stored = con.execute("SELECT COUNT(*) FROM estimates").fetchone()[0]
         # the estimators' work ladder (backlog.WorkLadder): its steps, an event per axle
-        steps = dict(con.execute("SELECT event, COUNT(*) FROM events WHERE event LIKE 'work_%' "
-                                 "GROUP BY event").fetchall())  # fmt: skip
+        steps = dict(
+            con.execute("SELECT event, COUNT(*) FROM events WHERE event LIKE 'work_%' GROUP BY event").fetchall()
+        )
         # the axles the estimators parked (backlog.Admission): those whose last such event parked them
-        parking = con.execute("SELECT vehicle, axle, event FROM events WHERE event IN ('axle_parked', "
-                              "'axle_admitted') ORDER BY t").fetchall()  # fmt: skip
+        parking = con.execute(
+            "SELECT vehicle, axle, event FROM events WHERE event IN ('axle_parked', 'axle_admitted') ORDER BY t"
+        ).fetchall()
         last_parking = {(v, a): e for v, a, e in parking}
         # the rung of the first estimator over time, from its first axle's events (the plot)
-        rung_steps = con.execute("SELECT t, event FROM events WHERE vehicle = 'soak0' AND axle = 'axle1' "
-                                 "AND event LIKE 'work_%' ORDER BY t").fetchall()  # fmt: skip
+        rung_steps = con.execute(
+            "SELECT t, event FROM events WHERE vehicle = 'soak0' AND axle = 'axle1' AND event LIKE 'work_%' ORDER BY t"
+        ).fetchall()
 
     def pct(q, values=latency):
         return 1e3 * float(np.percentile(values, q)) if values else float("nan")
@@ -360,9 +382,12 @@ def soak_figure(result: dict):
         a.semilogy(ct[:, 0], 1e3 * ct[:, 1], ".", ms=1.5, alpha=0.4, label="sample -> command")
     a.axhline(20.0, color="k", ls="--", lw=1, label="20 ms")
     a.set_ylabel("latency [ms]")
-    a.set_title(f"{result['axles']} axles at 10 kHz, {result['estimator_processes']} estimator processes: "
-                f"command p50 {result['command_p50_ms']:.1f} ms, p99 {result['command_p99_ms']:.0f} ms; "
-                f"estimate p99 {result['estimate_p99_ms']:.0f} ms", fontsize=10)  # fmt: skip
+    a.set_title(
+        f"{result['axles']} axles at 10 kHz, {result['estimator_processes']} estimator processes: "
+        f"command p50 {result['command_p50_ms']:.1f} ms, p99 {result['command_p99_ms']:.0f} ms; "
+        f"estimate p99 {result['estimate_p99_ms']:.0f} ms",
+        fontsize=10,
+    )
     a.grid(alpha=0.3, which="both")
     a.legend(loc="upper left", markerscale=6, fontsize=8)
     rungs = result.get("_rungs")
@@ -405,8 +430,14 @@ def scaling_figure(results: list[dict]):
     steps = marginal_costs(results)
     if steps:  # drawn over the span each was measured on
         for k, st in enumerate(steps):
-            b.plot([st["from_axles"], st["to_axles"]], [st["us_per_sample"]] * 2, "-", color="tab:orange", lw=2.5,
-                   label="each further axle" if k == 0 else None)  # fmt: skip
+            b.plot(
+                [st["from_axles"], st["to_axles"]],
+                [st["us_per_sample"]] * 2,
+                "-",
+                color="tab:orange",
+                lw=2.5,
+                label="each further axle" if k == 0 else None,
+            )
     b.set_xlabel("axles at 10 kHz")
     b.set_ylabel("estimator cost [us a sample]")
     b.set_ylim(bottom=0)
@@ -435,16 +466,27 @@ def marginal_costs(results: list[dict]) -> list[dict]:
     (benchmarks/cold_core.py). The more axles a process serves, the more of its batches run
     back to back.
     """
-    rows = sorted((r for r in results
-                   if r["axles_served_end"] == r["axles"] and not r["work_lowered_events"] and not r["batches_shed"]),
-                  key=lambda r: r["axles"])  # fmt: skip
+    rows = sorted(
+        (
+            r
+            for r in results
+            if r["axles_served_end"] == r["axles"] and not r["work_lowered_events"] and not r["batches_shed"]
+        ),
+        key=lambda r: r["axles"],
+    )
     out = []
     for lo, hi in zip(rows, rows[1:], strict=False):
         if lo["estimator_processes"] != hi["estimator_processes"] or hi["axles"] <= lo["axles"]:
             continue
         cores = (hi["cpu_estimators_cores"] - lo["cpu_estimators_cores"]) / (hi["axles"] - lo["axles"])
-        out.append({"from_axles": lo["axles"], "to_axles": hi["axles"], "cores_per_axle": cores,
-                    "us_per_sample": 1e6 * cores / 1e4})  # fmt: skip
+        out.append(
+            {
+                "from_axles": lo["axles"],
+                "to_axles": hi["axles"],
+                "cores_per_axle": cores,
+                "us_per_sample": 1e6 * cores / 1e4,
+            }
+        )
     return out
 
 
@@ -483,27 +525,54 @@ def main() -> None:
         help="a simulator per axle stepped during the soak, on the same cores (default: simulated before)",
     )
     ap.add_argument("--estimate-rate", type=float, metavar="HZ", help="the estimators' (default theirs, 100 Hz)")
-    ap.add_argument("--filter-rate", type=float, metavar="HZ",
-                    help=f"the estimators' (default {SERVICE_FILTER_RATE:g}; 0: every sample)")  # fmt: skip
-    ap.add_argument("--min-filter-rate", type=float, metavar="HZ",
-                    help="the least rate the estimators' filters step down to when behind (0: never; default theirs)")
-    ap.add_argument("--min-estimate-rate", type=float, metavar="HZ",
-                    help="the estimate rate the estimators step down to first when behind (0: never; default theirs)")
-    ap.add_argument("--step-down-lag", type=float, metavar="S",
-                    help="s a pass may run behind before the estimators' work steps down (default theirs, 0.05)")
+    ap.add_argument(
+        "--filter-rate",
+        type=float,
+        metavar="HZ",
+        help=f"the estimators' (default {SERVICE_FILTER_RATE:g}; 0: every sample)",
+    )
+    ap.add_argument(
+        "--min-filter-rate",
+        type=float,
+        metavar="HZ",
+        help="the least rate the estimators' filters step down to when behind (0: never; default theirs)",
+    )
+    ap.add_argument(
+        "--min-estimate-rate",
+        type=float,
+        metavar="HZ",
+        help="the estimate rate the estimators step down to first when behind (0: never; default theirs)",
+    )
+    ap.add_argument(
+        "--step-down-lag",
+        type=float,
+        metavar="S",
+        help="s a pass may run behind before the estimators' work steps down (default theirs, 0.05)",
+    )
     ap.add_argument("--plot", metavar="FILE.png", help="latency and memory over the (last) run")
     ap.add_argument("--scaling-plot", metavar="FILE.png", help="cores, cost and p99 against the axles (several counts)")
-    ap.add_argument("--json", metavar="FILE.json",
-                    help="also write the figures as JSON (one soak: its object; several: soaks, each_further_axle)")
+    ap.add_argument(
+        "--json",
+        metavar="FILE.json",
+        help="also write the figures as JSON (one soak: its object; several: soaks, each_further_axle)",
+    )
     args = ap.parse_args()
     results = []
     for axles in args.axles:
         processes = args.processes or max(1, min(axles, os.cpu_count() or 1))
         print(f"soak: {axles} axles at 10 kHz, {processes} estimator processes, {args.minutes:g} min", flush=True)
-        result = soak(axles, args.minutes * 60.0, args.batch, processes, live_sources=args.live_sources,
-                      estimate_rate=args.estimate_rate, filter_rate=args.filter_rate,
-                      min_filter_rate=args.min_filter_rate, min_estimate_rate=args.min_estimate_rate,
-                      step_down_lag=args.step_down_lag)  # fmt: skip
+        result = soak(
+            axles,
+            args.minutes * 60.0,
+            args.batch,
+            processes,
+            live_sources=args.live_sources,
+            estimate_rate=args.estimate_rate,
+            filter_rate=args.filter_rate,
+            min_filter_rate=args.min_filter_rate,
+            min_estimate_rate=args.min_estimate_rate,
+            step_down_lag=args.step_down_lag,
+        )
         shown = {k: v for k, v in result.items() if not k.startswith("_")}
         results.append(shown)
         width = max(map(len, shown))

@@ -34,14 +34,23 @@ SENSOR_SETS = {
     "accelerometer only": {"use_gps": False, "use_radar": False},
     "none (axles, force balance)": {"use_gps": False, "use_radar": False, "use_accelerometer": False},
 }
-PLANTS = {"payload +15 %": {"body": {"mass": 46000.0}}, "resistance +50 %": {"resistance": {"a": 1800.0, "c": 6.0}},
-          "wheels worn 0.8 %": {"axle": {"wheel_radius": 0.4166}},
-          "wheels worn 1.2 % (past the file's 1 %)": {"axle": {"wheel_radius": 0.415}}}  # fmt: skip
+PLANTS = {
+    "payload +15 %": {"body": {"mass": 46000.0}},
+    "resistance +50 %": {"resistance": {"a": 1800.0, "c": 6.0}},
+    "wheels worn 0.8 %": {"axle": {"wheel_radius": 0.4166}},
+    "wheels worn 1.2 % (past the file's 1 %)": {"axle": {"wheel_radius": 0.415}},
+}
 SLIP = 0.02  # |creepage| beyond which an axle slips, in the truth
 # the targets every programme is held to, as sensors fitted (issue 38)
-TARGETS = {"speed_rms": ("<=", 0.1), "within_2_sigma": (">=", 0.95), "position_max": ("<=", 10.0),
-           "all_slip_precision": (">=", 0.95), "all_slip_recall": (">=", 0.95), "false_stretch_m": ("<=", 10.0),
-           "wrong_condition": ("<=", 0.05)}  # fmt: skip
+TARGETS = {
+    "speed_rms": ("<=", 0.1),
+    "within_2_sigma": (">=", 0.95),
+    "position_max": ("<=", 10.0),
+    "all_slip_precision": (">=", 0.95),
+    "all_slip_recall": (">=", 0.95),
+    "false_stretch_m": ("<=", 10.0),
+    "wrong_condition": ("<=", 0.05),
+}
 
 
 def _precision_recall(flag: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
@@ -69,9 +78,14 @@ def _axle_scores(sc, rec, axles) -> dict:
     cat = {key: np.concatenate(v) for key, v in flags.items()}
     slip_p, slip_r = _precision_recall(cat["slip"], cat["slip_true"])
     low_p, low_r = _precision_recall(cat["low"], cat["low_true"])
-    return {"slip_precision": slip_p, "slip_recall": slip_r, "low_precision": low_p, "low_recall": low_r,
-            "wrong_condition": wrong / definite if definite else 0.0,
-            "definite_share": definite / sum(len(a["t"]) for a in axles.values())}  # fmt: skip
+    return {
+        "slip_precision": slip_p,
+        "slip_recall": slip_r,
+        "low_precision": low_p,
+        "low_recall": low_r,
+        "wrong_condition": wrong / definite if definite else 0.0,
+        "definite_share": definite / sum(len(a["t"]) for a in axles.values()),
+    }
 
 
 def _map_scores(sc, axles) -> dict:
@@ -87,20 +101,31 @@ def _map_scores(sc, axles) -> dict:
 
 
 def evaluate(sc, rec, vehicle, sensors: dict) -> dict:
-    speed = estimate_vehicle_speed(rec, vehicle, sc.gradient_positions, sc.gradients, VehicleSpeedSettings(**sensors),
-                                   initial_position=sc.start_position)  # fmt: skip
+    speed = estimate_vehicle_speed(
+        rec,
+        vehicle,
+        sc.gradient_positions,
+        sc.gradients,
+        VehicleSpeedSettings(**sensors),
+        initial_position=sc.start_position,
+    )
     err = speed["speed"] - rec["true_speed"]
     creep = np.array([rec[axle_column(k, "true_creepage")] for k in range(1, 5)])
     together = (np.abs(creep) > SLIP).all(axis=0)
     all_p, all_r = _precision_recall(speed["all_axles_slip"] > 0, together)
     axles = axle_adhesion(rec, vehicle, speed, sc.gradient_positions, sc.gradients)
-    return {"speed_rms": float(np.sqrt(np.mean(err**2))), "speed_max": float(np.max(np.abs(err))),
-            "within_2_sigma": float(np.mean(np.abs(err) <= 2 * speed["speed_std"])),
-            "position_max": float(np.max(np.abs(speed["position"] - rec["true_position"]))),
-            "all_slip_precision": all_p, "all_slip_recall": all_r, "all_slip_true_s": float(together.mean()
-                                                                                             * sc.duration),
-            "radius_error_end": float(speed["wheel_radius_error"][-1]),
-            **_axle_scores(sc, rec, axles), **_map_scores(sc, axles)}  # fmt: skip
+    return {
+        "speed_rms": float(np.sqrt(np.mean(err**2))),
+        "speed_max": float(np.max(np.abs(err))),
+        "within_2_sigma": float(np.mean(np.abs(err) <= 2 * speed["speed_std"])),
+        "position_max": float(np.max(np.abs(speed["position"] - rec["true_position"]))),
+        "all_slip_precision": all_p,
+        "all_slip_recall": all_r,
+        "all_slip_true_s": float(together.mean() * sc.duration),
+        "radius_error_end": float(speed["wheel_radius_error"][-1]),
+        **_axle_scores(sc, rec, axles),
+        **_map_scores(sc, axles),
+    }
 
 
 def _missed(r: dict) -> list[str]:
@@ -139,8 +164,9 @@ HEADER = ["programme", "car sensors", "speed RMS [m/s]", "largest [m/s]", "withi
 
 def _commit() -> str:
     try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                              check=True).stdout.strip()  # fmt: skip
+        return subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
+        ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
 
@@ -173,21 +199,25 @@ def main() -> None:
     ap.add_argument("--plot", metavar="FILE.png", help="the autumn run with its estimates and map")
     args = ap.parse_args()
     t0 = time.perf_counter()
-    main_rows, fewer, mismatch, raw = run_all(lambda what: print(f"  {what}: done ({time.perf_counter() - t0:.0f} s)",
-                                                                 flush=True))  # fmt: skip
+    main_rows, fewer, mismatch, raw = run_all(
+        lambda what: print(f"  {what}: done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    )
     missed = {k: _missed(r) for k, r in raw.items() if k.endswith("/ as fitted") and _missed(r)}
-    text = (f"# Vehicle estimators: figures per programme\n\nWritten by `python benchmarks/vehicle_eval.py` at "
-            f"{_commit()} (do not edit). Each programme simulated once with noise, seeded. Targets "
-            "(bold where missed, programmes as fitted): speed RMS <= 0.1 m/s, within 2 sigma >= 95 %, "
-            "position error <= 10 m, all-axles slip precision and recall >= 95 %, no false stretch over "
-            "10 m, wrong words <= 5 % of the definite time. Slip: |creepage| > 2 %; low adhesion: slipping on "
-            "friction below the vehicle file's `wet_above`.\n\n## With the car sensors each programme has\n\n"
-            + markdown_table(HEADER, main_rows)
-            + "\n\n## With fewer car sensors\n\n" + markdown_table(HEADER, fewer)
-            + "\n\n## On a car that is not its file (the estimators keep the nominal one)\n\n"
-            + markdown_table(HEADER, mismatch) + "\n\n"
-            + (f"Targets missed: {json.dumps(missed)}\n" if missed else "Every target is met as fitted.\n")
-            )  # fmt: skip
+    text = (
+        f"# Vehicle estimators: figures per programme\n\nWritten by `python benchmarks/vehicle_eval.py` at "
+        f"{_commit()} (do not edit). Each programme simulated once with noise, seeded. Targets "
+        "(bold where missed, programmes as fitted): speed RMS <= 0.1 m/s, within 2 sigma >= 95 %, "
+        "position error <= 10 m, all-axles slip precision and recall >= 95 %, no false stretch over "
+        "10 m, wrong words <= 5 % of the definite time. Slip: |creepage| > 2 %; low adhesion: slipping on "
+        "friction below the vehicle file's `wet_above`.\n\n## With the car sensors each programme has\n\n"
+        + markdown_table(HEADER, main_rows)
+        + "\n\n## With fewer car sensors\n\n"
+        + markdown_table(HEADER, fewer)
+        + "\n\n## On a car that is not its file (the estimators keep the nominal one)\n\n"
+        + markdown_table(HEADER, mismatch)
+        + "\n\n"
+        + (f"Targets missed: {json.dumps(missed)}\n" if missed else "Every target is met as fitted.\n")
+    )
     Path(args.out).write_text(text)
     print(text)
     if args.json:

@@ -45,17 +45,22 @@ def score(label: str, family: str, sc, rec, seconds: float, est) -> dict:
     read = est["wheel_slipping"][after] > 0
     c = calibration(rec, est, sc, label, family)
     return {
-        "recording": label, "family": family,
+        "recording": label,
+        "family": family,
         "roller_rms_rad_s": float(np.sqrt(np.mean((w - w_true) ** 2))),
         "roller_rms_percent": float(100 * np.sqrt(np.mean((w - w_true) ** 2)) / max(np.mean(np.abs(w_true)), 1e-9)),
         "roller_within_2sigma": float(np.mean(np.abs(w - w_true) <= 2 * sd)),
         "creepage_within_2sigma": float(np.mean(gamma_err <= 2 * est["creepage_std"][after] + 1e-3)),
-        "slip_true_share": float(slipping.mean()), "slip_read_share": float(read.mean()),
+        "slip_true_share": float(slipping.mean()),
+        "slip_read_share": float(read.mean()),
         "slip_read_when_true": float(read[slipping].mean()) if slipping.any() else float("nan"),
-        "definite_share": c.definite_share, "definite_coverage": c.coverage, "definite_wrong": c.wrong_definite,
-        "uncertain_share": c.uncertain_share, "uncertain_wrong": c.uncertain_wrong,
+        "definite_share": c.definite_share,
+        "definite_coverage": c.coverage,
+        "definite_wrong": c.wrong_definite,
+        "uncertain_share": c.uncertain_share,
+        "uncertain_wrong": c.uncertain_wrong,
         "filter_s_per_s": seconds / float(rec["t"][-1] - rec["t"][0]),
-    }  # fmt: skip
+    }
 
 
 def run(label, family, sc, progress) -> tuple[dict, object, object]:
@@ -82,8 +87,14 @@ def plot(pairs, path: str) -> None:
         ax.fill_between(t[::step], w - 2 * sd, w + 2 * sd, color="tab:blue", alpha=0.25, label="estimate +- 2 sigma")
         ax.plot(t[::step], w, color="tab:blue", lw=0.9)
         ax.plot(t[::step], rec["true_omega_roller"][::step], "k--", lw=0.8, label="roller (truth)")
-        ax.plot(t[::step], rec["omega_motor"][::step] / 6.0, color="tab:orange", lw=0.6, alpha=0.7,
-                label="wheel, in roller terms")  # fmt: skip
+        ax.plot(
+            t[::step],
+            rec["omega_motor"][::step] / 6.0,
+            color="tab:orange",
+            lw=0.6,
+            alpha=0.7,
+            label="wheel, in roller terms",
+        )
         ax.set_ylabel("rad/s")
         ax.set_title(f"{label}: roller speed without its encoder", fontsize=9)
         ax.legend(fontsize=7, loc="lower right")
@@ -109,9 +120,12 @@ def main() -> None:
     args = ap.parse_args()
 
     def progress(label, row):
-        print(f"  {label:52s} roller {row['roller_rms_percent']:5.2f} %, within 2 sigma "
-              f"{row['roller_within_2sigma']:.3f}; slip read {row['slip_read_share']:.2f} "
-              f"(true {row['slip_true_share']:.2f}); filter {row['filter_s_per_s']:.3f} s/s", flush=True)  # fmt: skip
+        print(
+            f"  {label:52s} roller {row['roller_rms_percent']:5.2f} %, within 2 sigma "
+            f"{row['roller_within_2sigma']:.3f}; slip read {row['slip_read_share']:.2f} "
+            f"(true {row['slip_true_share']:.2f}); filter {row['filter_s_per_s']:.3f} s/s",
+            flush=True,
+        )
 
     rows, pairs = [], []
     print("model-plant programmes")

@@ -63,7 +63,7 @@ def vehicle_panel(vehicle: str, axles: list[str]):
     return rrb.Vertical(
         rrb.TimeSeriesView(
             origin=f"{vehicle}.car/speed", name=f"{vehicle}: speed [m/s], estimate and truth", time_ranges=_window()
-        ),  # fmt: skip
+        ),
         rrb.Horizontal(*columns),
         row_shares=[1, 3],
         name=vehicle,
@@ -95,8 +95,11 @@ def _send(rec, path: str, t: np.ndarray, y: np.ndarray) -> None:
     y = np.asarray(y, float)
     keep = np.isfinite(y)
     if keep.any():
-        rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=np.asarray(t, float)[keep])],
-                         columns=rr.Scalars.columns(scalars=y[keep]))  # fmt: skip
+        rec.send_columns(
+            path,
+            indexes=[rr.TimeColumn(TIMELINE, duration=np.asarray(t, float)[keep])],
+            columns=rr.Scalars.columns(scalars=y[keep]),
+        )
 
 
 class AxleLogger:
@@ -110,12 +113,19 @@ class AxleLogger:
         "torque_limit": "torque/limit",
         "true_speed": "speed/truth",  # a vehicle's car
     }
-    ESTIMATE_SERIES = {"mu0": "mu0/estimate", "creepage": "creepage/estimate", "creep_force": "creep_force/estimate",
-                       # a vehicle's axle: the adhesion it used; the car: its speed and 2 sigma about it
-                       # the published interval of mu0 (its ends: a band; the top absent where unbounded)
-                       "mu0_low": "mu0/interval_low", "mu0_high": "mu0/interval_high",
-                       "mu_used": "mu0/adhesion_used", "speed": "speed/estimate", "speed_low": "speed/minus_2_sigma",
-                       "speed_high": "speed/plus_2_sigma"}  # fmt: skip
+    ESTIMATE_SERIES = {
+        "mu0": "mu0/estimate",
+        "creepage": "creepage/estimate",
+        "creep_force": "creep_force/estimate",
+        # a vehicle's axle: the adhesion it used; the car: its speed and 2 sigma about it
+        # the published interval of mu0 (its ends: a band; the top absent where unbounded)
+        "mu0_low": "mu0/interval_low",
+        "mu0_high": "mu0/interval_high",
+        "mu_used": "mu0/adhesion_used",
+        "speed": "speed/estimate",
+        "speed_low": "speed/minus_2_sigma",
+        "speed_high": "speed/plus_2_sigma",
+    }
 
     def __init__(self, rec, axle: str, decimate: int = 20):
         self.rec, self.axle, self.decimate = rec, axle, max(1, decimate)

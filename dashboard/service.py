@@ -26,7 +26,7 @@ from services.options import (
     DEFAULT_RERUN_WEB_PORT,
     add_bus_key_option,
     add_bus_options,
-    open_session,  # fmt: skip
+    open_session,
 )
 from services.refusals import Refusals
 
@@ -135,8 +135,16 @@ class Dashboard:
             level = "WARN" if msg["event"] == "onset" else "INFO"
         else:
             text = f"{msg['event']}: {msg['detail']}"
-            warn = ("onset", "reinitialised", "covariance_restart", "model_inconsistent", "drive_detuned",
-                    "overload_shed", "work_lowered", "axle_parked")
+            warn = (
+                "onset",
+                "reinitialised",
+                "covariance_restart",
+                "model_inconsistent",
+                "drive_detuned",
+                "overload_shed",
+                "work_lowered",
+                "axle_parked",
+            )
             level = "WARN" if msg["event"] in warn else "INFO"
         self._logger(name).event(msg["t"], text, level)
 
@@ -151,8 +159,10 @@ class Dashboard:
         if not rows:
             return
         t = np.array([r["t"] for r in rows], float)
-        cols = {k: np.array([np.nan if r[k] is None else r[k] for r in rows], float)
-                for k in ("mu0", "creepage", "creep_force")}  # fmt: skip
+        cols = {
+            k: np.array([np.nan if r[k] is None else r[k] for r in rows], float)
+            for k in ("mu0", "creepage", "creep_force")
+        }
         for k in ("mu0_low", "mu0_high", "mu_used", "speed", "speed_std"):  # the interval, the adhesion in use, a car's
             if any(r.get(k) is not None for r in rows):
                 cols[k] = np.array([np.nan if r.get(k) is None else r[k] for r in rows], float)
@@ -284,8 +294,14 @@ def main(argv: list[str] | None = None) -> int:
     rec = open_recording("adhesion", rrd=args.rrd, grpc_url=url)
     stop = threading.Event()
     with open_session(args) as session:
-        dash = Dashboard(rec, session, rrd=args.rrd, rotate_every=60.0 * args.rotate_minutes, grpc_url=url,
-                         bus_key=key_from(args.key_file))  # fmt: skip
+        dash = Dashboard(
+            rec,
+            session,
+            rrd=args.rrd,
+            rotate_every=60.0 * args.rotate_minutes,
+            grpc_url=url,
+            bus_key=key_from(args.key_file),
+        )
         try:
             dash.run(stop)
         except KeyboardInterrupt:

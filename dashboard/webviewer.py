@@ -44,18 +44,22 @@ def find_rerun() -> str:
         return str(beside)
     found = shutil.which("rerun")
     if found is None:
-        raise ViewerMissing(f"no rerun executable beside {sys.executable} nor on PATH: the web viewer needs the "
-                            "rerun-sdk package installed in this environment")  # fmt: skip
+        raise ViewerMissing(
+            f"no rerun executable beside {sys.executable} nor on PATH: the web viewer needs the "
+            "rerun-sdk package installed in this environment"
+        )
     return found
 
 
 def content_security_policy(grpc_port: int) -> str:
     data = f"http://{LOOPBACK}:{grpc_port}"
-    return ("default-src 'self'; "
-            "script-src 'self' 'unsafe-inline' 'wasm-unsafe-eval'; "
-            "style-src 'self' 'unsafe-inline'; font-src 'self' data:; img-src 'self' data: blob:; "
-            f"connect-src 'self' {data} ws://{LOOPBACK}:{grpc_port}; worker-src 'self' blob:; "
-            "frame-ancestors 'self'")  # fmt: skip
+    return (
+        "default-src 'self'; "
+        "script-src 'self' 'unsafe-inline' 'wasm-unsafe-eval'; "
+        "style-src 'self' 'unsafe-inline'; font-src 'self' data:; img-src 'self' data: blob:; "
+        f"connect-src 'self' {data} ws://{LOOPBACK}:{grpc_port}; worker-src 'self' blob:; "
+        "frame-ancestors 'self'"
+    )
 
 
 def _handler(upstream_port: int, csp: str):
@@ -77,8 +81,7 @@ def _handler(upstream_port: int, csp: str):
                 conn.close()
             self.send_response(resp.status)
             for name, value in resp.getheaders():
-                if name.lower() not in ("content-length", "connection", "transfer-encoding",
-                                        "content-security-policy"):  # fmt: skip
+                if name.lower() not in ("content-length", "connection", "transfer-encoding", "content-security-policy"):
                     self.send_header(name, value)
             self.send_header("Content-Security-Policy", csp)
             self.send_header("Referrer-Policy", "no-referrer")
@@ -108,8 +111,7 @@ class WebViewer:
         self.grpc_port, self.web_port = grpc_port, web_port
         self.executable = executable or find_rerun()
         self._home = tempfile.mkdtemp(prefix="adhesion-rerun-")
-        self._env = {**os.environ, "XDG_CONFIG_HOME": self._home, "XDG_DATA_HOME": self._home,
-                     "HOME": self._home}  # fmt: skip
+        self._env = {**os.environ, "XDG_CONFIG_HOME": self._home, "XDG_DATA_HOME": self._home, "HOME": self._home}
         self._proc: subprocess.Popen | None = None
         self._server: ThreadingHTTPServer | None = None
 
@@ -124,8 +126,9 @@ class WebViewer:
                                        str(self.grpc_port), "--web-viewer-port", str(internal)],
                                       env=self._env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                       start_new_session=True)  # fmt: skip
-        self._server = ThreadingHTTPServer((LOOPBACK, self.web_port),
-                                           _handler(internal, content_security_policy(self.grpc_port)))  # fmt: skip
+        self._server = ThreadingHTTPServer(
+            (LOOPBACK, self.web_port), _handler(internal, content_security_policy(self.grpc_port))
+        )
         self._server.daemon_threads = True
         threading.Thread(target=self._server.serve_forever, daemon=True).start()
         deadline = time.monotonic() + timeout

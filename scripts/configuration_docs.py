@@ -35,8 +35,12 @@ TABLES = [
     ("scenario file", "[control]", "adhesion.control", "ControlSettings"),
     ("scenario file", "[sensors]", "adhesion.scenario", "SensorSettings"),
     ("scenario file", "[slip]", "adhesion.slip", "SlipLoopSettings"),
-    ("scenario file", "[plant] (how the simulated plant departs from the rig file)", "adhesion.departures",
-     "PlantDeparture"),
+    (
+        "scenario file",
+        "[plant] (how the simulated plant departs from the rig file)",
+        "adhesion.departures",
+        "PlantDeparture",
+    ),
     ("estimator file (--config)", "[estimator]", "adhesion.estimators.filters", "EstimatorSettings"),
     ("estimator file (--config)", "[condition]", "adhesion.detect", "ConditionSettings"),
     ("the estimator service", "re-adhesion", "adhesion.readhesion", "ReadhesionSettings"),
@@ -45,8 +49,12 @@ TABLES = [
     ("vehicle file", "[axle]", "adhesion.vehicle", "Axle"),
     ("vehicle file", "[drive]", "adhesion.vehicle", "Drive"),
     ("vehicle file", "[sensors]", "adhesion.vehicle", "OnboardSensors"),
-    ("vehicle file", "[condition] (rail under a train; defaults dry 0.25, wet 0.08, low 0.03)", "adhesion.detect",
-     "ConditionSettings"),
+    (
+        "vehicle file",
+        "[condition] (rail under a train; defaults dry 0.25, wet 0.08, low 0.03)",
+        "adhesion.detect",
+        "ConditionSettings",
+    ),
 ]
 
 
@@ -94,11 +102,15 @@ def default(field) -> str:
 
 
 def page() -> str:
-    lines = ["# Configuration", "",
-             "Every key of the files a user writes, with its unit and the range it must lie in. A value",
-             "out of range is refused with a message naming the file, the section and the key. Written by",
-             "`python scripts/configuration_docs.py` from the fields themselves (`tests/test_codebase.py`",
-             "holds this page equal to what it writes), so it cannot drift from the code.", ""]  # fmt: skip
+    lines = [
+        "# Configuration",
+        "",
+        "Every key of the files a user writes, with its unit and the range it must lie in. A value",
+        "out of range is refused with a message naming the file, the section and the key. Written by",
+        "`python scripts/configuration_docs.py` from the fields themselves (`tests/test_codebase.py`",
+        "holds this page equal to what it writes), so it cannot drift from the code.",
+        "",
+    ]
     last_file = None
     for file, section, module, name in TABLES:
         cls = getattr(importlib.import_module(module), name)
@@ -109,8 +121,14 @@ def page() -> str:
         doc = (inspect.getdoc(cls) or "").split("\n\n")[0].replace("\n", " ")
         if doc.startswith(f"{name}("):  # the signature dataclasses write where there is no docstring
             doc = ""
-        lines += [f"### {section}", "", f"`{module}.{name}`" + (f": {doc}" if doc else ""), "",
-                  "| key | unit | default | range | meaning |", "| --- | --- | --- | --- | --- |"]  # fmt: skip
+        lines += [
+            f"### {section}",
+            "",
+            f"`{module}.{name}`" + (f": {doc}" if doc else ""),
+            "",
+            "| key | unit | default | range | meaning |",
+            "| --- | --- | --- | --- | --- |",
+        ]
         for f in dataclasses.fields(cls):
             if not f.init or f.name.startswith("_"):
                 continue

@@ -53,20 +53,33 @@ __all__ = [
 def add_bus_options(ap: argparse.ArgumentParser, optional: bool = False) -> None:
     """--connect and --zenoh-config (and --no-bus where the bus is optional)."""
     g = ap.add_argument_group("bus")
-    g.add_argument("--connect", action="append", metavar="ENDPOINT",
-                   help=f"zenoh endpoint(s) to connect to, default {DEFAULT_ENDPOINT}")  # fmt: skip
-    g.add_argument("--zenoh-config", metavar="FILE.json5",
-                   help="a zenoh configuration file (TLS, user and password: docker/secure/client.json5)")  # fmt: skip
+    g.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help=f"zenoh endpoint(s) to connect to, default {DEFAULT_ENDPOINT}",
+    )
+    g.add_argument(
+        "--zenoh-config",
+        metavar="FILE.json5",
+        help="a zenoh configuration file (TLS, user and password: docker/secure/client.json5)",
+    )
     if optional:
         g.add_argument("--no-bus", action="store_true", help="run without the bus")
 
 
 def add_bus_key_option(ap: argparse.ArgumentParser) -> None:
     """--key-file: the run's key that signs what a service publishes and checks what it takes in."""
-    ap.add_argument("--key-file", "--command-key-file", dest="key_file", metavar="FILE", default=None,
-                    help=f"the run's bus key (else ${KEY_ENV}): what this service publishes is signed with "
-                         "it, and what it takes in without its tag is refused; without one no command is "
-                         "applied; `adhesion up` makes one per run")  # fmt: skip
+    ap.add_argument(
+        "--key-file",
+        "--command-key-file",
+        dest="key_file",
+        metavar="FILE",
+        default=None,
+        help=f"the run's bus key (else ${KEY_ENV}): what this service publishes is signed with "
+        "it, and what it takes in without its tag is refused; without one no command is "
+        "applied; `adhesion up` makes one per run",
+    )
 
 
 DB_HELP = "the API's store: an SQLite file or a postgresql:// URL"
@@ -133,8 +146,9 @@ def setting(default: Any, help: str, *, unit: str = "", off: Any = None, flag: s
     up : ``adhesion up`` passes it on to its estimators (:func:`passed_on`).
     """
     f = spec(default, unit=unit, **bounds)
-    return dataclasses.field(default=f.default, metadata={**f.metadata, "help": help, "off": off, "flag": flag,
-                                                          "up": up})  # fmt: skip
+    return dataclasses.field(
+        default=f.default, metadata={**f.metadata, "help": help, "off": off, "flag": flag, "up": up}
+    )
 
 
 def _settings(cls) -> list[dataclasses.Field]:
@@ -182,8 +196,13 @@ def add_setting_options(ap: argparse._ActionsContainer, cls, *, only_up: bool = 
             continue
         default = None if unset else (meta["off"] if f.default is None else f.default)
         shown = "" if unset else f" (default {default:g}{off})"
-        ap.add_argument(_option(f), type=_checked(f), default=default, metavar=meta["unit"].upper() or "N",
-                        help=f"{meta['help']}{shown}")  # fmt: skip
+        ap.add_argument(
+            _option(f),
+            type=_checked(f),
+            default=default,
+            metavar=meta["unit"].upper() or "N",
+            help=f"{meta['help']}{shown}",
+        )
 
 
 def settings_given(args: argparse.Namespace, cls) -> dict[str, Any]:

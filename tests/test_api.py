@@ -20,8 +20,9 @@ class Server:
     def __init__(self, settings):
         self.port = free_port()
         self.app = create_app(settings)
-        config = uvicorn.Config(self.app, host="127.0.0.1", port=self.port, log_level="warning",
-                                timeout_graceful_shutdown=1)  # fmt: skip
+        config = uvicorn.Config(
+            self.app, host="127.0.0.1", port=self.port, log_level="warning", timeout_graceful_shutdown=1
+        )
         self.server = uvicorn.Server(config)
         self.thread = threading.Thread(target=self.server.run, daemon=True)
 
@@ -99,8 +100,16 @@ def test_rest_validation_sse_and_restart(tmp_path):
         th = threading.Thread(target=listen, daemon=True)
         th.start()
         time.sleep(0.3)
-        alarm = {"v": 1, "kind": "alarm", "vehicle": "t1", "axle": "axle1", "seq": 0, "t": 0.5, "event": "onset",
-                 "condition": "low"}  # fmt: skip
+        alarm = {
+            "v": 1,
+            "kind": "alarm",
+            "vehicle": "t1",
+            "axle": "axle1",
+            "seq": 0,
+            "t": 0.5,
+            "event": "onset",
+            "condition": "low",
+        }
         hub.ingest("alarm", alarm)
         hub.ingest("estimate", estimate(0.6, condition="low_or_very_low", certainty="uncertain"))
         th.join(timeout=5)
@@ -274,8 +283,16 @@ def post(port, path, body=None, token=None):
 
 
 def test_changes_need_the_token_and_gaps_show(tmp_path):
-    alarm = {"v": 1, "kind": "alarm", "vehicle": "t1", "axle": "axle1", "seq": 0, "t": 0.5, "event": "onset",
-             "condition": "low"}  # fmt: skip
+    alarm = {
+        "v": 1,
+        "kind": "alarm",
+        "vehicle": "t1",
+        "axle": "axle1",
+        "seq": 0,
+        "t": 0.5,
+        "event": "onset",
+        "condition": "low",
+    }
     # no token configured: nothing may be changed, whatever is sent
     with Server(ApiSettings(db=str(tmp_path / "n.sqlite"))) as s:
         s.app.state.hub.ingest("alarm", alarm)

@@ -47,8 +47,9 @@ def test_no_server_error_and_documented_responses(api_schema):
         @settings(max_examples=40, deadline=None, suppress_health_check=list(HealthCheck), database=None)
         def check(case):
             response = case.call(timeout=10)
-            case.validate_response(response, checks=[not_a_server_error, response_schema_conformance,
-                                                     negative_data_rejection])  # fmt: skip
+            case.validate_response(
+                response, checks=[not_a_server_error, response_schema_conformance, negative_data_rejection]
+            )
             if case.method == "POST":
                 # generated requests carry no token: a change is never made
                 assert response.status_code in (401, 422), response.text

@@ -123,13 +123,26 @@ def test_forged_and_out_of_range_commands_never_set_the_limit(stack, limits):
     end = time.monotonic() + 3.0
     while time.monotonic() < end:
         t = newest_t(seen, lock)
-        for fields in ({"t": t, "torque_limit": FORGED}, {"t": 1e300, "torque_limit": FORGED},
-                       {"t": t, "torque_limit": 1e308}):  # fmt: skip
-            _put(z, key, bus.encode_message("command", "rig", "axle1", 7, status="estimate", issuer="estimator",
-                                            **fields))  # fmt: skip
+        for fields in (
+            {"t": t, "torque_limit": FORGED},
+            {"t": 1e300, "torque_limit": FORGED},
+            {"t": t, "torque_limit": 1e308},
+        ):
+            _put(
+                z,
+                key,
+                bus.encode_message("command", "rig", "axle1", 7, status="estimate", issuer="estimator", **fields),
+            )
         for literal in (f'"t":NaN,"torque_limit":{FORGED}', f'"t":{t},"torque_limit":NaN'):
-            _put(z, key, ('{"v":1,"kind":"command","vehicle":"rig","axle":"axle1","seq":8,' + literal +
-                          ',"status":"estimate","issuer":"estimator"}').encode())  # fmt: skip
+            _put(
+                z,
+                key,
+                (
+                    '{"v":1,"kind":"command","vehicle":"rig","axle":"axle1","seq":8,'
+                    + literal
+                    + ',"status":"estimate","issuer":"estimator"}'
+                ).encode(),
+            )
         time.sleep(0.01)
     t_attack_end = newest_t(seen, lock)
     wait_for("samples after the attack", lambda: newest_t(seen, lock) > t_attack_end + 1.0, 20)
@@ -150,8 +163,11 @@ def test_a_forged_sequence_number_and_a_huge_batch_do_not_stop_the_estimates(sta
     huge += np.array([0, 1], "<u2").tobytes() + bytes(8 * 3_276_800 * 2)
     _put(z, "adhesion/rig/axle2/samples", bytes(huge))
     t1, t2 = friction_t(stack["api"]), friction_t(stack["api"], "axle2")
-    wait_for("estimates of both axles going on", lambda: friction_t(stack["api"]) > t1 + 1.0
-             and friction_t(stack["api"], "axle2") > t2 + 1.0, 30)  # fmt: skip
+    wait_for(
+        "estimates of both axles going on",
+        lambda: friction_t(stack["api"]) > t1 + 1.0 and friction_t(stack["api"], "axle2") > t2 + 1.0,
+        30,
+    )
 
 
 def test_hostile_json_is_counted_and_kills_nothing(stack):
@@ -160,19 +176,25 @@ def test_hostile_json_is_counted_and_kills_nothing(stack):
     z, port = stack["zenoh"], stack["api"]
     refused0 = health(port)[1]["unauthenticated_messages"]
     stored0 = health(port)[1]["stored_estimates"]
-    base = ('{"v":1,"kind":"estimate","vehicle":"rig","axle":"axle9","seq":%s,"t":%s,"mu0":0.3,'
-            '"mu":0.3,"creepage":0.01,"creep_force":1,"t_e":1,"t_load":1,"omega_roller":1,"condition":"dry"}')
+    base = (
+        '{"v":1,"kind":"estimate","vehicle":"rig","axle":"axle9","seq":%s,"t":%s,"mu0":0.3,'
+        '"mu":0.3,"creepage":0.01,"creep_force":1,"t_e":1,"t_load":1,"omega_roller":1,"condition":"dry"}'
+    )
     hostile = [
-        base % (2**64, 1.0), base % (1, "1e26"), base % (1, "Infinity"), base % ("9" * 5000, 1.0),
+        base % (2**64, 1.0),
+        base % (1, "1e26"),
+        base % (1, "Infinity"),
+        base % ("9" * 5000, 1.0),
         "[" * 30_000 + "]" * 30_000,
         '{"v":1,"kind":"alarm","vehicle":"rig","axle":"axle1","seq":1,"t":1e26,"event":"onset","condition":"low"}',
         '{"v":1,"kind":"event","vehicle":"rig","axle":"axle1","seq":1,"t":Infinity,"event":"onset","detail":"x"}',
-    ]  # fmt: skip
+    ]
     for text in hostile:
         kind = json.loads(text)["kind"] if text.startswith('{"v":1,"kind":"a') or '"event"' in text[:40] else "estimate"
         _put(z, f"adhesion/rig/axle1/{kind}", text.encode())
-    wait_for("the API to refuse them", lambda: health(port)[1]["unauthenticated_messages"] >= refused0 + len(hostile),
-             10)  # fmt: skip
+    wait_for(
+        "the API to refuse them", lambda: health(port)[1]["unauthenticated_messages"] >= refused0 + len(hostile), 10
+    )
     wait_for("estimates still stored", lambda: health(port)[1]["stored_estimates"] > stored0 + 100, 10)
     assert set(children(stack["proc"].pid)) >= {"estimate", "api", "dashboard", "acquire axle1"}
     assert "axle9" not in http(port, "/axles")[1].decode()
@@ -201,8 +223,11 @@ def test_forged_estimates_alarms_and_events_are_neither_stored_nor_shown(stack):
             axle = "stack" if kind == "event" else "axle1"
             _put(z, f"adhesion/rig/{axle}/{kind}", payload)
             _put(z, f"adhesion/rig/{axle}/{kind}", payload, attachment=b"hmac-sha256:" + b"0" * 64)
-    wait_for("the API to refuse them", lambda: health(port)[1]["unauthenticated_messages"]
-             >= h0["unauthenticated_messages"] + 120, 10)  # fmt: skip
+    wait_for(
+        "the API to refuse them",
+        lambda: health(port)[1]["unauthenticated_messages"] >= h0["unauthenticated_messages"] + 120,
+        10,
+    )
     t1 = friction_t(port)
     wait_for("later real estimates", lambda: friction_t(port) > t1 + 0.5, 20)
     code, fr = http(port, "/axles/axle1/friction")
@@ -222,11 +247,15 @@ def test_a_real_command_on_another_axle_and_samples_of_a_made_up_axle_make_nothi
     seen, lock = limits
     z, port = stack["zenoh"], stack["api"]
     captured: list[tuple[bytes, bytes]] = []
-    sub = z.declare_subscriber("adhesion/rig/axle2/command", lambda s: captured.append(
-        (s.payload.to_bytes(), s.attachment.to_bytes() if s.attachment is not None else b"")))  # fmt: skip
+    sub = z.declare_subscriber(
+        "adhesion/rig/axle2/command",
+        lambda s: captured.append((s.payload.to_bytes(), s.attachment.to_bytes() if s.attachment is not None else b"")),
+    )
     echoed: list[str] = []  # what any service said of the made-up axle (its samples are the attacker's own)
-    spy = z.declare_subscriber("adhesion/rig/xoracle/*", lambda s: None if str(s.key_expr).endswith("/samples")
-                               else echoed.append(str(s.key_expr)))  # fmt: skip
+    spy = z.declare_subscriber(
+        "adhesion/rig/xoracle/*",
+        lambda s: None if str(s.key_expr).endswith("/samples") else echoed.append(str(s.key_expr)),
+    )
     try:
         wait_for("axle2's commands", lambda: len(captured) > 20, 20)
         t = newest_t(seen, lock)
@@ -235,10 +264,19 @@ def test_a_real_command_on_another_axle_and_samples_of_a_made_up_axle_make_nothi
         k = 0
         while time.monotonic() < end:
             for payload, tag in captured[-5:]:
-                z.put("adhesion/rig/axle1/command", payload, attachment=tag,
-                      congestion_control=zenoh.CongestionControl.BLOCK)  # fmt: skip
-            _put(z, "adhesion/rig/xoracle/samples", bus.encode_samples(
-                {"t": rows + t + 0.01 * k, "i_alpha": np.zeros(100), "omega_m": np.full(100, 10.0)}, k))
+                z.put(
+                    "adhesion/rig/axle1/command",
+                    payload,
+                    attachment=tag,
+                    congestion_control=zenoh.CongestionControl.BLOCK,
+                )
+            _put(
+                z,
+                "adhesion/rig/xoracle/samples",
+                bus.encode_samples(
+                    {"t": rows + t + 0.01 * k, "i_alpha": np.zeros(100), "omega_m": np.full(100, 10.0)}, k
+                ),
+            )
             k += 1
             time.sleep(0.01)
         t_end = newest_t(seen, lock)
@@ -253,8 +291,11 @@ def test_a_real_command_on_another_axle_and_samples_of_a_made_up_axle_make_nothi
     assert "sample batch refused (tag)" in log_text
     # axle1's own commands were never refused because of the replayed ones: no lapse meanwhile
     events = json.loads(http(port, "/events?limit=10000")[1])
-    assert not [e for e in events if e["axle"] == "axle1" and e["event"] == "command_lapse"
-                and e["t"] is not None and t <= e["t"] <= t_end], events[:5]  # fmt: skip
+    assert not [
+        e
+        for e in events
+        if e["axle"] == "axle1" and e["event"] == "command_lapse" and e["t"] is not None and t <= e["t"] <= t_end
+    ], events[:5]
 
 
 def test_a_key_holders_flood_on_one_axle_does_not_starve_the_others(stack):
@@ -340,8 +381,13 @@ def test_a_locked_database_delays_the_store_and_loses_nothing(stack):
         locker.close()
     assert "api" in children(stack["proc"].pid)
     # the estimates received while it was locked were kept and written once it was released
-    wait_for("the store to catch up", lambda: (lambda h: h[0] == 200 and h[1]["pending_estimates"] < 50
-                                               and h[1]["stored_estimates"] > stored0 + 400)(health(port)), 30)
+    wait_for(
+        "the store to catch up",
+        lambda: (lambda h: h[0] == 200 and h[1]["pending_estimates"] < 50 and h[1]["stored_estimates"] > stored0 + 400)(
+            health(port)
+        ),
+        30,
+    )
     assert health(port)[1]["dropped_estimates"] == 0
 
 

@@ -170,8 +170,9 @@ def test_messages_round_trip_and_never_carry_nan():
     )  # fmt: skip
     body = decode_message(payload, "estimate")
     assert (body["certainty"], body["mu_std"], body["inconsistent"]) == ("uncertain", 0.004, False)
-    cmd = decode_message(encode_message("command", "v", "a", 1, t=0.1, torque_limit=2.5, status="estimate",
-                                        issuer="estimator-1"))  # fmt: skip
+    cmd = decode_message(
+        encode_message("command", "v", "a", 1, t=0.1, torque_limit=2.5, status="estimate", issuer="estimator-1")
+    )
     assert cmd["torque_limit"] == 2.5
 
 
@@ -260,18 +261,19 @@ def test_sample_batch_bytes_are_the_published_layout():
 
 
 def test_message_fields_are_the_published_ones():
-    assert bus.encode_message("command", "rig", "axle1", 5, t=0.25, torque_limit=3.5, status="estimate",
-                              issuer="estimator") == (
+    assert bus.encode_message(
+        "command", "rig", "axle1", 5, t=0.25, torque_limit=3.5, status="estimate", issuer="estimator"
+    ) == (
         b'{"v":1,"kind":"command","vehicle":"rig","axle":"axle1","seq":5,"t":0.25,"torque_limit":3.5,'
         b'"status":"estimate","issuer":"estimator"}'
-    )  # fmt: skip
+    )
     assert {k: tuple(v) for k, v in bus.MESSAGE_FIELDS.items()} == {
         "estimate": ("t", "mu0", "mu", "creepage", "creep_force", "t_e", "t_load", "omega_roller", "condition"),
         "command": ("t", "torque_limit", "status", "issuer"),
         "alarm": ("t", "event", "condition"),
         "status": ("t", "state"),
         "event": ("t", "event", "detail"),
-    }  # fmt: skip
+    }
 
 
 def test_one_forged_sequence_number_cannot_blind_an_axle():
@@ -315,8 +317,11 @@ def test_sample_times_and_values_are_checked(times_only):
     from services.bus.samples import COLUMN_ID, HEADER, MAGIC, VERSION
 
     ids = np.array([COLUMN_ID["i_alpha"], COLUMN_ID["t"], COLUMN_ID["omega_motor"]], dtype="<u2")
-    payload = (HEADER.pack(MAGIC, VERSION, 0, 7, 5, 3, 0) + ids.tobytes()
-               + np.concatenate([t + 5.0, t, t - 1.0]).astype("<f8").tobytes())  # fmt: skip
+    payload = (
+        HEADER.pack(MAGIC, VERSION, 0, 7, 5, 3, 0)
+        + ids.tobytes()
+        + np.concatenate([t + 5.0, t, t - 1.0]).astype("<f8").tobytes()
+    )
     full, counted = decode_samples(payload), decode_samples(payload, times_only=True)
     assert np.array_equal(full.columns["t"], t) and np.array_equal(full.columns["i_alpha"], t + 5.0)
     assert counted.sequence == 7 and counted.rows == 5 and list(counted.columns) == ["t"]

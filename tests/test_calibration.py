@@ -205,9 +205,16 @@ def test_the_interval_score_fails_a_mute_estimator_and_a_confidently_wrong_one()
     n = len(t)
 
     def est(low, high, word, certainty):
-        return Recording({"t": t, "mu0_low": np.full(n, low), "mu0_high": np.full(n, high),
-                          "condition": np.array([word] * n, object),
-                          "certainty": np.array([certainty] * n, object)}, {})  # fmt: skip
+        return Recording(
+            {
+                "t": t,
+                "mu0_low": np.full(n, low),
+                "mu0_high": np.full(n, high),
+                "condition": np.array([word] * n, object),
+                "certainty": np.array([certainty] * n, object),
+            },
+            {},
+        )
 
     honest = interval_score(rec, est(0.2, 0.35, "wet", "definite"), sc)
     assert honest.misses == 0.0 and honest.wrong_word == 0.0 and honest.unknown == 0.0
@@ -227,8 +234,9 @@ def intervals(suite):
     from adhesion.calibration import MODEL_PROGRAMMES, interval_score, run_interval_suite
 
     results, pairs = suite
-    mismatch = [interval_score(rec, est, sc, r.label, r.family)
-                for r, (rec, est, sc) in zip(results, pairs, strict=True)]  # fmt: skip
+    mismatch = [
+        interval_score(rec, est, sc, r.label, r.family) for r, (rec, est, sc) in zip(results, pairs, strict=True)
+    ]
     return mismatch + run_interval_suite(MODEL_PROGRAMMES)
 
 

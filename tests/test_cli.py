@@ -129,8 +129,14 @@ def test_evaluate_quick(tmp_path):
     out = tmp_path / "eval"
     run_cli("evaluate", "--quick", "--conditions", "water", "--cases", "1", "--out", str(out), "--quiet")
     report = (out / "report.md").read_text()
-    for section in ("Table 5-2", "Table 5-3", "Errors against the simulator's truth", "Figure 5-5", "thesis 4.3",
-                    "the mismatch suite"):  # fmt: skip
+    for section in (
+        "Table 5-2",
+        "Table 5-3",
+        "Errors against the simulator's truth",
+        "Figure 5-5",
+        "thesis 4.3",
+        "the mismatch suite",
+    ):
         assert section in report
     assert (out / "fig_4_11_to_4_14.png").stat().st_size > 50_000
     assert (out / "reliability.png").stat().st_size > 10_000

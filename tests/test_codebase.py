@@ -66,8 +66,13 @@ def test_estimator_kinds_come_from_one_registry():
         EstimatorSettings(kind="particle")
 
 
-DOCS = (ROOT / "README.md", ROOT / "CHANGELOG.md", ROOT / "CONTRIBUTING.md", ROOT / "ARCHITECTURE.md",
-        *sorted((ROOT / "docs").glob("*.md")))
+DOCS = (
+    ROOT / "README.md",
+    ROOT / "CHANGELOG.md",
+    ROOT / "CONTRIBUTING.md",
+    ROOT / "ARCHITECTURE.md",
+    *sorted((ROOT / "docs").glob("*.md")),
+)
 
 
 def test_the_docs_stand_alone_and_their_links_resolve():
@@ -107,6 +112,10 @@ def test_every_module_is_named_in_the_architecture():
     import re
 
     text = (ROOT / "ARCHITECTURE.md").read_text()
-    unnamed = [path.relative_to(ROOT).as_posix() for pkg in PACKAGES for path in sorted((ROOT / pkg).rglob("*.py"))
-               if path.stem not in ("__init__", "__main__") and not re.search(rf"\b{re.escape(path.stem)}\b", text)]
+    unnamed = [
+        path.relative_to(ROOT).as_posix()
+        for pkg in PACKAGES
+        for path in sorted((ROOT / pkg).rglob("*.py"))
+        if path.stem not in ("__init__", "__main__") and not re.search(rf"\b{re.escape(path.stem)}\b", text)
+    ]
     assert unnamed == [], unnamed

@@ -25,15 +25,24 @@ class Clock:
 
 
 def gate(key=KEY, clock=None, events=None):
-    g = CommandGate("rig", "axle1", "estimator", SourceStats(), key, DRIVE_LIMIT, SAFE_LIMIT, timeout=0.5,
-                    clock=clock or Clock(), on_change=None if events is None else lambda *e: events.append(e))
+    g = CommandGate(
+        "rig",
+        "axle1",
+        "estimator",
+        SourceStats(),
+        key,
+        DRIVE_LIMIT,
+        SAFE_LIMIT,
+        timeout=0.5,
+        clock=clock or Clock(),
+        on_change=None if events is None else lambda *e: events.append(e),
+    )
     g.published_t = 10.0
     return g
 
 
 def command(t=10.0, limit=2.0, issuer="estimator", seq=0):
-    return bus.encode_message("command", "rig", "axle1", seq, t=t, torque_limit=limit, status="estimate",
-                              issuer=issuer)  # fmt: skip
+    return bus.encode_message("command", "rig", "axle1", seq, t=t, torque_limit=limit, status="estimate", issuer=issuer)
 
 
 def raw(body: str) -> bytes:
@@ -67,10 +76,20 @@ def test_commands_without_the_runs_tag_are_refused(payload, tag, reason):
     ("payload", "reason"),
     [
         (command(t=1e300), "codec"),  # t far beyond any sample time
-        (raw('{"v":1,"kind":"command","vehicle":"rig","axle":"axle1","seq":0,"t":NaN,"torque_limit":1,'
-             '"status":"e","issuer":"estimator"}'), "codec"),
-        (raw('{"v":1,"kind":"command","vehicle":"rig","axle":"axle1","seq":0,"t":10,"torque_limit":Infinity,'
-             '"status":"e","issuer":"estimator"}'), "codec"),
+        (
+            raw(
+                '{"v":1,"kind":"command","vehicle":"rig","axle":"axle1","seq":0,"t":NaN,"torque_limit":1,'
+                '"status":"e","issuer":"estimator"}'
+            ),
+            "codec",
+        ),
+        (
+            raw(
+                '{"v":1,"kind":"command","vehicle":"rig","axle":"axle1","seq":0,"t":10,"torque_limit":Infinity,'
+                '"status":"e","issuer":"estimator"}'
+            ),
+            "codec",
+        ),
         (command(limit=1e308), "codec"),
         (command(limit=50.0), "range"),  # above the drive's own limit
         (command(t=10.5), "time"),  # computed from samples this source has not sent
@@ -100,8 +119,9 @@ def test_a_command_is_bound_to_its_axle_by_its_tag_and_its_body():
     """A real command of axle2, re-published on axle1's key, is refused by its tag (it covers
     the key expression); one signed for axle1's key whose body names axle2 by its body check."""
     g = gate()
-    axle2 = bus.encode_message("command", "rig", "axle2", 0, t=10.0, torque_limit=0.0, status="estimate",
-                               issuer="estimator")  # fmt: skip
+    axle2 = bus.encode_message(
+        "command", "rig", "axle2", 0, t=10.0, torque_limit=0.0, status="estimate", issuer="estimator"
+    )
     assert not g.accept(CMD_KEY, axle2, KEY.sign("adhesion/rig/axle2/command", axle2))
     assert g.refusals.counts["tag"] == 1
     assert not g.accept(CMD_KEY, axle2, KEY.sign(CMD_KEY, axle2))

@@ -27,8 +27,7 @@ def read_rrd(path, times=None):
                 values.setdefault(chunk.entity_path, []).extend(v[0] for v in col if v)
                 if times is not None and name == "Scalars:scalars" and "time" in rb.schema.names:
                     ns = rb.column("time").cast("int64").to_pylist()  # a duration in ns
-                    times.setdefault(chunk.entity_path, []).extend(
-                        d * 1e-9 for d, v in zip(ns, col, strict=True) if v)
+                    times.setdefault(chunk.entity_path, []).extend(d * 1e-9 for d, v in zip(ns, col, strict=True) if v)
     return rows, values
 
 
@@ -42,15 +41,19 @@ def test_bus_to_rrd(tmp_path):
     dash = Dashboard(rec, sessions[0], rrd=str(rrd), rotate_every=0.6)
     # the work ladder off: the source runs at 4x real time into a filter at every sample, and a
     # slow machine would take the estimates down to 25 Hz (the counts below are of 100 Hz)
-    service = EstimatorService(EstimatorServiceConfig(vehicle="v", min_estimate_rate=None, min_filter_rate=None),
-                               sessions[1])  # fmt: skip
-    threads = [threading.Thread(target=dash.run, args=(stop,), daemon=True),
-               threading.Thread(target=service.run, args=(stop,), daemon=True)]  # fmt: skip
+    service = EstimatorService(
+        EstimatorServiceConfig(vehicle="v", min_estimate_rate=None, min_filter_rate=None), sessions[1]
+    )
+    threads = [
+        threading.Thread(target=dash.run, args=(stop,), daemon=True),
+        threading.Thread(target=service.run, args=(stop,), daemon=True),
+    ]
     for th in threads:
         th.start()
     assert service.ready.wait(180)  # a cold numba cache compiles first
-    cfg = SimSourceConfig(vehicle="v", axle="a1", scenario="ch5_oil", overrides={"load": {"case": 2}, "duration": 1.5},
-                          speed=4.0)  # fmt: skip
+    cfg = SimSourceConfig(
+        vehicle="v", axle="a1", scenario="ch5_oil", overrides={"load": {"case": 2}, "duration": 1.5}, speed=4.0
+    )
     stats = SimSource(cfg, sessions[2]).run()
     time.sleep(1.0)
     stop.set()
@@ -69,8 +72,16 @@ def test_bus_to_rrd(tmp_path):
             rows[k] = rows.get(k, 0) + n
         for k, vals in v.items():
             values.setdefault(k, []).extend(vals)
-    for path in ("/v.a1/mu0/truth", "/v.a1/mu0/estimate", "/v.a1/creepage/truth", "/v.a1/torque/limit",
-                 "/v.a1/torque/command", "/v.a1/curve/points", "/v.a1/curve/fit", "/v.a1/events"):  # fmt: skip
+    for path in (
+        "/v.a1/mu0/truth",
+        "/v.a1/mu0/estimate",
+        "/v.a1/creepage/truth",
+        "/v.a1/torque/limit",
+        "/v.a1/torque/command",
+        "/v.a1/curve/points",
+        "/v.a1/curve/fit",
+        "/v.a1/events",
+    ):
         assert path in rows, (path, sorted(rows))
     # every twentieth sample of each logged chunk of 1000 (and the last sample alone)
     assert len(values["/v.a1/mu0/truth"]) == (stats.samples - 1) // 20 + 1
@@ -99,8 +110,11 @@ def test_a_closed_part_is_compacted_and_keeps_its_data(tmp_path):
     rec = rr.RecordingStream("adhesion")
     rec.save(path)
     for k in range(200):  # 200 small sends, as live logging makes them
-        rec.send_columns("v/x", indexes=[rr.TimeColumn("time", duration=np.arange(10) * 0.001 + k * 0.01)],
-                         columns=rr.Scalars.columns(scalars=np.full(10, float(k))))  # fmt: skip
+        rec.send_columns(
+            "v/x",
+            indexes=[rr.TimeColumn("time", duration=np.arange(10) * 0.001 + k * 0.01)],
+            columns=rr.Scalars.columns(scalars=np.full(10, float(k))),
+        )
     rec.flush()
     rec.disconnect()
     before = read_rrd(path)[0]["/v/x"]
@@ -122,8 +136,10 @@ def test_a_vehicle_to_rrd_its_axles_side_by_side(tmp_path):
     stop = threading.Event()
     dash = Dashboard(open_recording("adhesion-test", rrd=str(rrd)), sessions[0], rrd=str(rrd), rotate_every=600)
     service = EstimatorService(EstimatorServiceConfig(vehicle="train1", vehicle_route="vehicle_autumn"), sessions[1])
-    threads = [threading.Thread(target=dash.run, args=(stop,), daemon=True),
-               threading.Thread(target=service.run, args=(stop,), daemon=True)]  # fmt: skip
+    threads = [
+        threading.Thread(target=dash.run, args=(stop,), daemon=True),
+        threading.Thread(target=service.run, args=(stop,), daemon=True),
+    ]
     for th in threads:
         th.start()
     assert service.ready.wait(180)
@@ -142,9 +158,15 @@ def test_a_vehicle_to_rrd_its_axles_side_by_side(tmp_path):
     dash.rec.disconnect()
     times: dict = {}
     rows, values = read_rrd(rrd, times)
-    for path in ("/train1.car/speed/truth", "/train1.car/speed/estimate", "/train1.car/speed/plus_2_sigma",
-                 "/train1.axle1/mu0/truth", "/train1.axle1/creepage/truth", "/train1.axle1/creepage/estimate",
-                 "/train1.axle4/mu0/adhesion_used"):  # fmt: skip
+    for path in (
+        "/train1.car/speed/truth",
+        "/train1.car/speed/estimate",
+        "/train1.car/speed/plus_2_sigma",
+        "/train1.axle1/mu0/truth",
+        "/train1.axle1/creepage/truth",
+        "/train1.axle1/creepage/estimate",
+        "/train1.axle4/mu0/adhesion_used",
+    ):
         assert path in rows, (path, sorted(rows))
     # the autumn car sets off at 15 m/s on dry rail (mu0 0.35)
     # the estimate against the truth at its own times (over what arrived, however much that is)

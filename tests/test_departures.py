@@ -17,8 +17,7 @@ QUIET = {"noise": False, "hall_clamp": False}
 
 
 def run(plant: dict, name="ch5_water", duration=3.0, sensors=None, case=4):
-    sc = load_scenario(name, {"load": {"case": case}, "duration": duration, "plant": plant,
-                              "sensors": sensors or {}})  # fmt: skip
+    sc = load_scenario(name, {"load": {"case": case}, "duration": duration, "plant": plant, "sensors": sensors or {}})
     sim = Simulator(sc)
     return sc, sim, sim.run()
 
@@ -85,8 +84,16 @@ def test_curve_shape_and_normal_force_depart_in_the_plant():
 
 
 def test_motor_departures_change_the_plant_and_the_energy_still_balances():
-    sc, sim, rec = run({"rotor_resistance_factor": 1.3, "stator_resistance_factor": 1.2, "dead_time_voltage": 2.0,
-                        "magnetizing_inductance_factor": 0.9, "bearing_drag": 0.01}, case=3)  # fmt: skip
+    sc, sim, rec = run(
+        {
+            "rotor_resistance_factor": 1.3,
+            "stator_resistance_factor": 1.2,
+            "dead_time_voltage": 2.0,
+            "magnetizing_inductance_factor": 0.9,
+            "bearing_drag": 0.01,
+        },
+        case=3,
+    )
     m, pm = sc.rig.motor, sim.plant_rig.motor
     assert pm.rotor_resistance == pytest.approx(1.3 * m.rotor_resistance)
     assert pm.magnetizing_inductance == pytest.approx(0.9 * m.magnetizing_inductance)
@@ -129,11 +136,13 @@ def test_a_compliant_wheelset_twists_at_its_own_frequency_and_the_energy_balance
     assert freqs[np.argmax(spectrum[1:]) + 1] == pytest.approx(f_mode, rel=0.1)
     e = sim.energy_balance()
     assert e["axle_damping"] > 0
-    accounted = sum(e[k] for k in ("stator_copper", "rotor_copper", "kinetic", "magnetic", "generator", "slip",
-                                   "axle_damping"))  # fmt: skip
+    accounted = sum(
+        e[k] for k in ("stator_copper", "rotor_copper", "kinetic", "magnetic", "generator", "slip", "axle_damping")
+    )
     assert_allclose(accounted, e["electrical_input"], rtol=1e-6)
     # the wheel encoder counts the wheels, not the motor's side
     ppr = sc.rig.sensors.encoder_pulses_per_rev
     counted = np.diff(np.asarray(rec["wheel_count"], float)) * 2 * math.pi / ppr * rec.rate
     assert np.mean(np.abs(counted - np.asarray(rec["true_omega_wheel"])[1:])) < np.mean(
-        np.abs(counted - np.asarray(rec["true_omega_motor"])[1:] / gear))
+        np.abs(counted - np.asarray(rec["true_omega_motor"])[1:] / gear)
+    )

@@ -113,8 +113,10 @@ def test_the_filter_own_interval_is_only_narrowed():
 
 
 def test_live_and_replay_narrow_alike():
-    sc = load_scenario("ch5_water", {"load": {"case": 4}, "duration": 8.0,
-                                     "plant": {"residual_ratio_factor": 0.5, "friction_decay": 0.8}})  # fmt: skip
+    sc = load_scenario(
+        "ch5_water",
+        {"load": {"case": 4}, "duration": 8.0, "plant": {"residual_ratio_factor": 0.5, "friction_decay": 0.8}},
+    )
     rec = simulate(sc)
     est, _ = estimate_recording(rec, sc.rig, SETTINGS)
     online = OnlineEstimator(sc.rig, SETTINGS)

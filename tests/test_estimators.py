@@ -44,8 +44,13 @@ def test_compiled_ukf_agrees_with_filterpy(ch4_5, formulation, stiff):
 
     sc, rec = ch4_5
     # the rotor resistance always corrected (filterpy has no consider state)
-    settings = EstimatorSettings(formulation=formulation, measurements="z1", use_counts=formulation == "compact",
-                                 rotor_resistance_torque_share=0.0, stiff_integration=stiff)  # fmt: skip
+    settings = EstimatorSettings(
+        formulation=formulation,
+        measurements="z1",
+        use_counts=formulation == "compact",
+        rotor_resistance_torque_share=0.0,
+        stiff_integration=stiff,
+    )
     est = KalmanEstimator(sc.rig, settings, sample_period=1e-4)
     start = int(4.45 * 10_000)  # into the low-adhesion slip at 4.5 s
     part = rec.slice(start, start + 200)
@@ -67,9 +72,13 @@ def test_compiled_ukf_agrees_with_filterpy(ch4_5, formulation, stiff):
         return xp
 
     ukf = UnscentedKalmanFilter(
-        dim_x=est.n, dim_z=len(idx), dt=1e-4, hx=lambda x: x[idx], fx=fx,
+        dim_x=est.n,
+        dim_z=len(idx),
+        dt=1e-4,
+        hx=lambda x: x[idx],
+        fx=fx,
         points=MerweScaledSigmaPoints(est.n, alpha=settings.alpha, beta=settings.beta, kappa=settings.kappa),
-    )  # fmt: skip
+    )
     ukf.x, ukf.P = est.x.copy(), est.P.copy()
     q = np.diag(est.noise.step + est.noise.rate * 1e-4 + est.noise.rate2 * 1e-8)
     speeds = [est.state_names.index(name) for name in ("omega_motor", "omega_roller")]
@@ -223,10 +232,7 @@ def test_counts_beat_differenced_speed(ch4_5):
     assert with_counts.creep_force_rms < speed_only.creep_force_rms
 
 
-@pytest.mark.parametrize(
-    "condition, case",
-    [("base", 3), ("water", 1), ("water", 3), ("oil", 2), ("oil", 4)],
-)
+@pytest.mark.parametrize("condition, case", [("base", 3), ("water", 1), ("water", 3), ("oil", 2), ("oil", 4)])
 def test_chapter_5_programmes(condition, case):
     sc = load_scenario(f"ch5_{condition}", {"load": {"case": case}, "duration": 15.0})
     rec = simulate(sc)
@@ -369,9 +375,12 @@ def test_a_filter_made_afresh_takes_the_compiled_entry_point_of_its_numba_types_
     rig = load_rig()
     rec = simulate(load_scenario("ch5_water", {"duration": 0.05}))
     batch = {c: v[:200] for c, v in rec.columns.items()}
-    settings = [EstimatorSettings(measurements="z2", filter_rate=1000.0), EstimatorSettings(measurements="z2"),
-                EstimatorSettings(kind="ekf", measurements="z2"),
-                EstimatorSettings(kind="ekf", formulation="thesis", measurements="motor", load_rate=0.0)]  # fmt: skip
+    settings = [
+        EstimatorSettings(measurements="z2", filter_rate=1000.0),
+        EstimatorSettings(measurements="z2"),
+        EstimatorSettings(kind="ekf", measurements="z2"),
+        EstimatorSettings(kind="ekf", formulation="thesis", measurements="motor", load_rate=0.0),
+    ]
     arguments = []
     for s in settings:
         est = OnlineEstimator(rig, s)
@@ -383,8 +392,13 @@ def test_a_filter_made_afresh_takes_the_compiled_entry_point_of_its_numba_types_
         frozen = z.copy()
         frozen.flags.writeable = False
         strided = np.repeat(t, 2)[::2]
-        arguments += [args, (*args[:1], frozen, *args[2:]), (*args[:4], strided, *args[5:]),
-                      (*args[:3], np.asfortranarray(u), *args[4:]), (*args[:4], t.copy(), *args[5:])]  # fmt: skip
+        arguments += [
+            args,
+            (*args[:1], frozen, *args[2:]),
+            (*args[:4], strided, *args[5:]),
+            (*args[:3], np.asfortranarray(u), *args[4:]),
+            (*args[:4], t.copy(), *args[5:]),
+        ]
         again = OnlineEstimator(rig, s)
         again_out = again.process(batch)
         assert again.filter._run_batch is est.filter._run_batch

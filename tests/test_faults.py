@@ -223,9 +223,13 @@ def test_monitor_quiet_at_standstill_and_on_steady_counts():
 
 
 # one of each kind, the counts made floats by a NaN too; the gain's runs to the end
-FAULTS = [FaultInjector("encoder_loss", 1.0, 1.6), FaultInjector("frozen", 1.0, 1.3, column="u_alpha"),
-          FaultInjector("nan", 1.0, 1.02, column="i_beta"), FaultInjector("nan", 1.0, 1.02, column="roller_count"),
-          FaultInjector("gain", 1.5, column="i_alpha", gain=1.5)]  # fmt: skip
+FAULTS = [
+    FaultInjector("encoder_loss", 1.0, 1.6),
+    FaultInjector("frozen", 1.0, 1.3, column="u_alpha"),
+    FaultInjector("nan", 1.0, 1.02, column="i_beta"),
+    FaultInjector("nan", 1.0, 1.02, column="roller_count"),
+    FaultInjector("gain", 1.5, column="i_alpha", gain=1.5),
+]
 
 
 # NaN counts alone raise no fault (the encoder's clock restarts at each), so give no events to compare
@@ -238,8 +242,9 @@ def test_compiled_monitor_equals_the_reference(base_run, inject):
     for batch in uneven_batches(rec, inject, seed=5, largest=400):
         out_fast, out_plain = fast.check(batch), plain.check(batch)
         for col in out_plain:
-            np.testing.assert_array_equal(np.isnan(np.asarray(out_fast[col], float)),
-                                          np.isnan(np.asarray(out_plain[col], float)), err_msg=col)  # fmt: skip
+            np.testing.assert_array_equal(
+                np.isnan(np.asarray(out_fast[col], float)), np.isnan(np.asarray(out_plain[col], float)), err_msg=col
+            )
         assert fast.active == plain.active
     assert fast.pop_events() == plain.pop_events() != []
     if inject.kind == "gain":
@@ -287,8 +292,11 @@ def test_a_malformed_batch_names_its_column_either_way_and_changes_nothing(base_
     batch = {c: v[5000:5100] for c, v in columns.items()}
     assert one._in_one_pass(batch, batch["t"])
     for est in (one, general):  # one check, one message, on either way
-        for name, short in (("i_beta", batch["i_beta"][:99]), ("roller_count", batch["roller_count"][:-1]),
-                            ("t_load", batch["t_load"][:99, None])):  # fmt: skip
+        for name, short in (
+            ("i_beta", batch["i_beta"][:99]),
+            ("roller_count", batch["roller_count"][:-1]),
+            ("t_load", batch["t_load"][:99, None]),
+        ):
             shape = "\\(99,\\)" if short.ndim == 1 else "\\(99, 1\\)"
             with pytest.raises(ValueError, match=f"column '{name}': {shape} values in a batch of 100 times"):
                 est.process({**batch, name: short})

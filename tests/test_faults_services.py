@@ -38,8 +38,11 @@ def test_encoder_loss_over_the_bus(tmp_path):
     try:
         with zenoh.open(session_config("client", connect=[endpoint])) as session:
             session.declare_subscriber("adhesion/**", on)
-            procs.append(subprocess.Popen([*cli, "estimate", "--connect", endpoint, *key, "--ready-file", str(ready)],
-                                          stdout=log, stderr=log))  # fmt: skip
+            procs.append(
+                subprocess.Popen(
+                    [*cli, "estimate", "--connect", endpoint, *key, "--ready-file", str(ready)], stdout=log, stderr=log
+                )
+            )
             deadline = time.monotonic() + 300  # the estimator loads its kernels, subscribes, then says so
             while not ready.exists():
                 assert time.monotonic() < deadline and procs[0].poll() is None, "the estimator did not start"
@@ -64,8 +67,9 @@ def test_encoder_loss_over_the_bus(tmp_path):
     assert 3.0 <= onset <= 3.1 and 4.0 <= clearance <= 4.2
     assert any(ev == "reinitialised" and 4.0 <= t <= 4.2 for ev, _, t in events)
     during = [e for e in got["estimate"] if onset + 0.02 < e["t"] < 4.0]
-    assert during and all(e["degraded"] and e["condition"] == "unknown" and "roller_encoder" in e["faults"]
-                          for e in during)  # fmt: skip
+    assert during and all(
+        e["degraded"] and e["condition"] == "unknown" and "roller_encoder" in e["faults"] for e in during
+    )
     assert all(e["mu0"] is None or 0.0 < e["mu0"] < 2.0 for e in got["estimate"])  # never NaN on the wire
     safe = [c for c in got["command"] if onset + 0.05 < c["t"] < 4.0]
     assert safe and all(c["status"] == "fallback: degraded" and c.get("creepage_setpoint") is None for c in safe)
@@ -77,9 +81,13 @@ def test_encoder_loss_over_the_bus(tmp_path):
 
 @pytest.mark.parametrize(
     ("text", "message"),
-    [("encoder_loss", "expected KIND"), ("melt@3", "fault kind 'melt'"), ("nan:i_beta@x", "numbers"),
-     ("gain@5:4", "end 4.0 must be after")],
-)  # fmt: skip
+    [
+        ("encoder_loss", "expected KIND"),
+        ("melt@3", "fault kind 'melt'"),
+        ("nan:i_beta@x", "numbers"),
+        ("gain@5:4", "end 4.0 must be after"),
+    ],
+)
 def test_injection_option_checked(text, message):
     from adhesion.params import ParameterError
 

@@ -326,8 +326,12 @@ def test_a_hot_rotor_is_learnt_under_load_and_held_at_rest():
     from adhesion.simulate import simulate
 
     for case_no, duration, expect_learnt in ((3, 10.0, True), (0, 4.5, False)):
-        sc = MismatchCase("", "", "ch5_base", {"load": {"case": case_no}, "duration": duration,
-                                               "plant": {"rotor_resistance_factor": 1.3}}).load()  # fmt: skip
+        sc = MismatchCase(
+            "",
+            "",
+            "ch5_base",
+            {"load": {"case": case_no}, "duration": duration, "plant": {"rotor_resistance_factor": 1.3}},
+        ).load()
         rec = simulate(sc)
         online = OnlineEstimator(sc.rig, EstimatorSettings())
         n = int(0.01 * rec.rate)

@@ -108,7 +108,10 @@ def test_low_adhesion_events():
     # an onset where every band the word admits is low adhesion, a clearance where none is; an
     # interval across the threshold, or unknown, holds the alarm
     assert [(e.kind, round(e.t, 1), e.condition) for e in ev] == [
-        ("onset", 0.2, "low"), ("clearance", 0.6, "at_least_wet"), ("onset", 0.8, "low_or_very_low")]
+        ("onset", 0.2, "low"),
+        ("clearance", 0.6, "at_least_wet"),
+        ("onset", 0.8, "low_or_very_low"),
+    ]
 
 
 @pytest.mark.parametrize("kind", ["kf", "ekf", "ukf"])

@@ -69,11 +69,27 @@ def measurement(zk, r):
 @pytest.mark.parametrize("kind", ["ukf", "ekf"])
 def test_plant_filters_are_the_exact_kalman_filter_on_a_linear_system(system, kind):
     rig, x0, p0, u, z, r, q = system
-    still = ("i_alpha", "i_beta", "psi_alpha", "psi_beta", "omega_motor", "omega_roller", "theta_roller",
-             "log_rotor_resistance")  # fmt: skip
-    settings = EstimatorSettings(kind=kind, measurements="z2", use_counts=False, residual_ratio_logit_std=1e-9,
-                                 log_mu0_prior_std=1e-9, load_prior_std=1e-9, log_mu0_rate=0.0, load_rate=0.0,
-                                 overrides_q=dict.fromkeys(still, 0.0))  # fmt: skip
+    still = (
+        "i_alpha",
+        "i_beta",
+        "psi_alpha",
+        "psi_beta",
+        "omega_motor",
+        "omega_roller",
+        "theta_roller",
+        "log_rotor_resistance",
+    )
+    settings = EstimatorSettings(
+        kind=kind,
+        measurements="z2",
+        use_counts=False,
+        residual_ratio_logit_std=1e-9,
+        log_mu0_prior_std=1e-9,
+        load_prior_std=1e-9,
+        log_mu0_rate=0.0,
+        load_rate=0.0,
+        overrides_q=dict.fromkeys(still, 0.0),
+    )
     est = KalmanEstimator(rig, settings, sample_period=DT)
     w_r = rig.geometry.wheel_radius * W_M / (rig.geometry.gear_ratio * rig.geometry.roller_radius)
     est.x[:] = [*x0, W_M, w_r, np.log(0.3), 0.0, 0.0, 0.0, 0.0]

@@ -282,6 +282,7 @@ def test_a_long_step_predicts_the_currents_to_within_a_fraction_of_their_noise()
     back = np.array([rec["u_alpha"][k - 8], rec["u_beta"][k - 8]])
     phi = math.atan2(back[0] * u0[1] - back[1] * u0[0], back @ u0)
     uu = np.array([*u0, math.cos(phi) * u0[0] - math.sin(phi) * u0[1], math.sin(phi) * u0[0] + math.cos(phi) * u0[1]])
+
     def currents_after(n_sub, order, w_f):
         return propagate(x, uu, dt, n_sub, w_f, f.p, f.fp, order)[:2]
 

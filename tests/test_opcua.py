@@ -29,8 +29,10 @@ def test_opcua_path_gives_the_estimates_of_the_direct_simulator():
     rig = VirtualRig("ch5_water", OVER, port=free_port(), speed=1.0, users=USERS)
     service = EstimatorService(EstimatorServiceConfig(vehicle="rig", control=False), est_session)
     source = OpcUaSource(rig.url, default_mapping(), "rig", "axle1", src_session, login=LOGIN)
-    threads = [threading.Thread(target=service.run, args=(stop,), daemon=True),
-               threading.Thread(target=rig.run, args=(stop,), daemon=True)]  # fmt: skip
+    threads = [
+        threading.Thread(target=service.run, args=(stop,), daemon=True),
+        threading.Thread(target=rig.run, args=(stop,), daemon=True),
+    ]
     # the rig runs its programme from the moment it is up: it starts once the estimator is
     # ready (its kernels loaded, or compiled on a cold cache), so the source sees it from the start
     threads[0].start()
@@ -76,8 +78,9 @@ def test_a_source_started_before_the_gateway_retries_and_a_looping_rig_runs_on_i
     router = open_router(endpoint)
     session = zenoh.open(session_config("client", connect=[endpoint]))
     stop = threading.Event()
-    rig = VirtualRig("ch5_water", {"duration": 0.5, "sample_rate": 1000.0}, port=free_port(), speed=1.0, repeat=True,
-                     users=USERS)  # fmt: skip
+    rig = VirtualRig(
+        "ch5_water", {"duration": 0.5, "sample_rate": 1000.0}, port=free_port(), speed=1.0, repeat=True, users=USERS
+    )
     source = OpcUaSource(rig.url, default_mapping(), "rig", "axle1", session, idle_timeout=20.0, login=LOGIN)
     src = threading.Thread(target=source.run, args=(stop,), daemon=True)
     src.start()  # nothing listens yet: the source retries, backing off, and says so in its books
@@ -151,8 +154,7 @@ def test_the_limit_tag_is_written_by_the_source_alone():
     spy = session.declare_subscriber("adhesion/rig/axle1/event", lambda s: events.append(s.payload.to_bytes()))
     stop = threading.Event()
     open_rig = VirtualRig("ch5_water", {"duration": 30.0, "sample_rate": 1000.0}, port=free_port(), repeat=True)
-    rig = VirtualRig("ch5_water", {"duration": 30.0, "sample_rate": 1000.0}, port=free_port(), repeat=True,
-                     users=USERS)  # fmt: skip
+    rig = VirtualRig("ch5_water", {"duration": 30.0, "sample_rate": 1000.0}, port=free_port(), repeat=True, users=USERS)
     gateways = [threading.Thread(target=r.run, args=(stop,), daemon=True) for r in (open_rig, rig)]
     for g in gateways:
         g.start()

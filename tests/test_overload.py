@@ -122,8 +122,14 @@ def test_the_lag_of_a_steady_backlog_grows_with_the_time_behind(pass_batches):
     assert np.allclose(lags, behind, atol=1e-6)
 
 
-def _serve_held_back(tmp_path, options: list[str], seconds: float, hold: tuple[float, float],
-                     stopped: float = 0.09, running: float = 0.01) -> tuple[dict, list]:
+def _serve_held_back(
+    tmp_path,
+    options: list[str],
+    seconds: float,
+    hold: tuple[float, float],
+    stopped: float = 0.09,
+    running: float = 0.01,
+) -> tuple[dict, list]:
     """An estimator process serving four axles of ch5_water case 3 at 10 kHz, paced at real time,
     held back (_hold_back) over ``hold`` (s from the first batch); returns what it published
     (events, each axle's last status and its estimates' times) and the batches sent."""
@@ -165,8 +171,9 @@ def _serve_held_back(tmp_path, options: list[str], seconds: float, hold: tuple[f
             else:
                 got["estimate"][msg["axle"]].append(msg["t"])
 
-    subs = [session.declare_subscriber(f"adhesion/ovl/*/{kind}", on_message)
-            for kind in ("event", "status", "estimate")]
+    subs = [
+        session.declare_subscriber(f"adhesion/ovl/*/{kind}", on_message) for kind in ("event", "status", "estimate")
+    ]
     sc = load_scenario("ch5_water", {"load": {"case": 3}, "duration": seconds})
     rec = simulate(sc)
     n = round(BATCH * sc.sample_rate)
@@ -175,8 +182,9 @@ def _serve_held_back(tmp_path, options: list[str], seconds: float, hold: tuple[f
     try:
         wait_for("the estimator's kernels", ready.exists, timeout=300, hint=f"; see {tmp_path / 'estimator.log'}")
         start = time.monotonic()
-        held = threading.Thread(target=_hold_back, args=(est.pid, start + hold[0], start + hold[1], stopped, running),
-                                daemon=True)  # fmt: skip
+        held = threading.Thread(
+            target=_hold_back, args=(est.pid, start + hold[0], start + hold[1], stopped, running), daemon=True
+        )
         held.start()
         for seq, b in enumerate(batches):  # paced at real time, as a rig's samples come
             payload = bus.encode_samples(b, seq)
@@ -186,8 +194,11 @@ def _serve_held_back(tmp_path, options: list[str], seconds: float, hold: tuple[f
             if wait > 0:
                 time.sleep(wait)
         held.join()
-        wait_for("every batch in the estimator's books", lambda: all(
-            got["status"].get(a, {}).get("batches") == len(batches) for a in axles), timeout=60)  # fmt: skip
+        wait_for(
+            "every batch in the estimator's books",
+            lambda: all(got["status"].get(a, {}).get("batches") == len(batches) for a in axles),
+            timeout=60,
+        )
     finally:
         os.kill(est.pid, signal.SIGCONT)
         est.terminate()
@@ -208,18 +219,25 @@ def test_an_estimator_held_back_sheds_its_stale_batches_says_so_and_estimates_th
     # every sample (no filter rate): four axles need about half a core, so a tenth is too little
     # the ladder off: shedding alone (a ladder whose estimates are down ends on a sample it did not publish)
     # and no parking: every axle sheds
-    got, batches = _serve_held_back(tmp_path, ["--filter-rate", "0", "--max-lag", "0.5", "--min-estimate-rate", "0",
-                                               "--no-parking"], 5.0, (1.0, 3.5))  # fmt: skip
+    got, batches = _serve_held_back(
+        tmp_path,
+        ["--filter-rate", "0", "--max-lag", "0.5", "--min-estimate-rate", "0", "--no-parking"],
+        5.0,
+        (1.0, 3.5),
+    )
     last_t = float(batches[-1]["t"][-1])
     for a in got["status"]:
         status = got["status"][a]
         assert status["lost"] == 0 and status["shed"] > 0, status
         events = [e for e in got["event"] if e["axle"] == a]
         kinds = [e["event"] for e in events]
-        assert "overload_shed" in kinds and "overload_resumed" in kinds[kinds.index("overload_shed"):], kinds
+        assert "overload_shed" in kinds and "overload_resumed" in kinds[kinds.index("overload_shed") :], kinds
         # no estimate of a shed sample; the last estimate is of the last sample
-        spans = [tuple(map(float, re.search(r"from ([\d.]+) to ([\d.]+) s", e["detail"]).groups()))
-                 for e in events if e["event"] == "overload_resumed"]  # fmt: skip
+        spans = [
+            tuple(map(float, re.search(r"from ([\d.]+) to ([\d.]+) s", e["detail"]).groups()))
+            for e in events
+            if e["event"] == "overload_resumed"
+        ]
         t_est = np.array(got["estimate"][a])
         assert not any(((t_est > lo + 1e-6) & (t_est < hi - 1e-6)).any() for lo, hi in spans), spans
         assert sum(hi - lo for lo, hi in spans) > 0.5  # more than max_lag of samples shed
@@ -238,8 +256,9 @@ def test_an_estimator_held_back_does_less_a_rung_at_a_time_sheds_nothing_and_ste
     # max_lag beyond the hold's 2 s and no parking: on a slow or busy machine the bottom rung may
     # still fall behind while held back (shedding at the default 1 s, in two runs of three beside
     # a soak), and the ladder, not what comes after it, is what this checks
-    got, batches = _serve_held_back(tmp_path, ["--no-parking", "--max-lag", "3"], 14.0, (1.0, 3.0), stopped=0.15,
-                                    running=0.05)  # fmt: skip
+    got, batches = _serve_held_back(
+        tmp_path, ["--no-parking", "--max-lag", "3"], 14.0, (1.0, 3.0), stopped=0.15, running=0.05
+    )
     assert len(got["status"]) == 4
     for a, status in got["status"].items():
         assert status["lost"] == 0 and status["shed"] == 0, status
@@ -263,8 +282,7 @@ def test_an_estimator_held_back_does_less_a_rung_at_a_time_sheds_nothing_and_ste
         assert np.diff(est[est > t[3] + 0.1]).max() <= 1 / 100 + 1e-6  # ... 100 Hz after
 
 
-def test_an_estimator_held_back_at_its_least_work_parks_the_last_axles_and_serves_them_again_once_it_keeps_up(
-        tmp_path):  # fmt: skip
+def test_an_estimator_held_back_at_its_least_work_parks_the_last_axles_and_serves_them_again_once_it_keeps_up(tmp_path):
     """Held to a twentieth of the time for 4 s at its least work (the filter at 1 kHz, estimates
     at 25 Hz): the estimator parks the axles it came to last, axle4 and then axle3, each with an
     event. A parked axle's batches are in its books (none lost) but it has no estimate while
@@ -272,8 +290,9 @@ def test_an_estimator_held_back_at_its_least_work_parks_the_last_axles_and_serve
     is served at the end."""
     from services.estimator.backlog import CALM_FOR
 
-    got, batches = _serve_held_back(tmp_path, ["--filter-rate", "1000", "--estimate-rate", "25"], 20.0, (1.0, 5.0),
-                                    stopped=0.19, running=0.01)  # fmt: skip
+    got, batches = _serve_held_back(
+        tmp_path, ["--filter-rate", "1000", "--estimate-rate", "25"], 20.0, (1.0, 5.0), stopped=0.19, running=0.01
+    )
     events = [e for e in got["event"] if e["event"] in ("axle_parked", "axle_admitted")]
     parked = {e["axle"]: e["t"] for e in events if e["event"] == "axle_parked"}
     admitted = {e["axle"]: e["t"] for e in events if e["event"] == "axle_admitted"}
@@ -336,8 +355,14 @@ def test_the_ladder_is_there_only_where_it_can_step_and_steps_before_max_lag():
     from services.estimator.service import build_parser, work_ladder
 
     def ladder(rate, floor, low_estimates=None, max_lag=1.0):
-        return work_ladder(EstimatorServiceConfig(estimator=EstimatorSettings(filter_rate=rate), max_lag=max_lag,
-                                                  min_filter_rate=floor, min_estimate_rate=low_estimates))  # fmt: skip
+        return work_ladder(
+            EstimatorServiceConfig(
+                estimator=EstimatorSettings(filter_rate=rate),
+                max_lag=max_lag,
+                min_filter_rate=floor,
+                min_estimate_rate=low_estimates,
+            )
+        )
 
     assert ladder(None, 1000.0) is None and ladder(2000.0, None) is None and ladder(2000.0, 2000.0) is None
     assert ladder(500.0, 1000.0) is None  # a floor above the rate: never stepped down
@@ -375,8 +400,9 @@ def test_the_step_down_lag_sets_the_latency_the_ladder_defends_and_its_calm_with
     assert ladder.observe(1.0, 1.5 * calm) is None and ladder.observe(1.0 + 2 * CALM_FOR, 1.5 * calm) is None
     assert ladder.observe(20.0, calm) is None and ladder.observe(20.0 + CALM_FOR, calm).estimate_rate == 100.0
     # a quarter of max_lag still bounds it, the ladder going before the shedding
-    assert work_ladder(EstimatorServiceConfig(estimator=EstimatorSettings(filter_rate=2000.0), max_lag=0.04,
-                                              step_down_lag=0.05)).lower_lag == pytest.approx(0.01)  # fmt: skip
+    assert work_ladder(
+        EstimatorServiceConfig(estimator=EstimatorSettings(filter_rate=2000.0), max_lag=0.04, step_down_lag=0.05)
+    ).lower_lag == pytest.approx(0.01)
     for bad in ("0", "-1", "nan", "soon"):
         with pytest.raises(SystemExit):
             build_parser().parse_args(["--step-down-lag", bad])
@@ -433,11 +459,13 @@ def test_a_vehicle_worker_sheds_with_its_books_kept_and_starts_its_filters_afres
     batches = [bus.decode_samples(bus.encode_samples(sim.step(n), seq)) for seq in range(60)]
     events = []
     with zenoh.open(session_config("peer")) as session:
-        sub = session.declare_subscriber("adhesion/train1/car/event",
-                                         lambda s: events.append(bus.decode_message(s.payload.to_bytes(), "event")))
+        sub = session.declare_subscriber(
+            "adhesion/train1/car/event", lambda s: events.append(bus.decode_message(s.payload.to_bytes(), "event"))
+        )
         # told the route, as under `up`: its start is where a car's filter begins without GPS
-        worker = VehicleWorker("train1", EstimatorServiceConfig(vehicle="train1", control=False,
-                                                                vehicle_route="vehicle_autumn"), session)  # fmt: skip
+        worker = VehicleWorker(
+            "train1", EstimatorServiceConfig(vehicle="train1", control=False, vehicle_route="vehicle_autumn"), session
+        )
         for b in batches[:20]:
             worker.handle(b)
         speed_filter = worker.speed

@@ -18,8 +18,16 @@ from services.api import ApiSettings
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 OUTPUT = Path(__file__).resolve().parent / "output"
-ARGS = ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-sync",
-        "--disable-component-update", "--no-first-run", "--disable-quic"]  # fmt: skip
+ARGS = [
+    "--headless=new",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-sync",
+    "--disable-component-update",
+    "--no-first-run",
+    "--disable-quic",
+]
 
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed (make test installs it)")
 
@@ -53,8 +61,15 @@ def feed(hub, stop, state):
     while not stop.is_set():
         t += 0.01
         low = state.get("drop") is not None
-        hub.ingest("estimate", {**estimate(t, mu0=0.07 if low else 0.3, condition="low" if low else "wet"),
-                                "torque_limit": 3.2, "degraded": False, "faults": []})  # fmt: skip
+        hub.ingest(
+            "estimate",
+            {
+                **estimate(t, mu0=0.07 if low else 0.3, condition="low" if low else "wet"),
+                "torque_limit": 3.2,
+                "degraded": False,
+                "faults": [],
+            },
+        )
         hub.ingest("estimate", estimate(t, mu0=0.5, condition="dry", axle="axle2"))
         if low and not state.get("alarmed"):
             hub.ingest("alarm", {"v": 1, "kind": "alarm", "vehicle": "t1", "axle": "axle1", "seq": 0, "t": t,

@@ -174,12 +174,20 @@ def test_compare_control_command(tmp_path):
     bad.write_text("[slip_loop]\nki = -3\n")
     proc = subprocess.run(
         [sys.executable, "-m", "services", "compare-control", "oil_patch", "--config", str(bad)],
-        capture_output=True, text=True, timeout=600, check=False,
-    )  # fmt: skip
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
     assert proc.returncode == 2 and "c.toml: [slip_loop] ki: must lie in [0, 100000], got -3.0" in proc.stderr
     for delay in ("-0.01", "nan"):
-        proc = subprocess.run([sys.executable, "-m", "services", "compare-control", "oil_patch", "--delay", delay],
-                              capture_output=True, text=True, timeout=600, check=False)  # fmt: skip
+        proc = subprocess.run(
+            [sys.executable, "-m", "services", "compare-control", "oil_patch", "--delay", delay],
+            capture_output=True,
+            text=True,
+            timeout=600,
+            check=False,
+        )
         assert proc.returncode == 2 and f"--delay {float(delay)}: expected seconds in [0, 10)" in proc.stderr
 
 
@@ -258,8 +266,9 @@ def test_a_roller_encoder_that_fails_reaches_the_drive_and_its_fail_safe_holds()
     """The roller encoder stops through the low patch: the drive's slip loop finds it silent,
     holds the safe limit (never "no limit"), the wheel does not run away, and the loop takes
     over again once it counts."""
-    sc = load_scenario("ch4_5_ukf", {"duration": 6.0, "sensors": {"roller_encoder_loss_start": 4.3,
-                                                                   "roller_encoder_loss_end": 5.0}})  # fmt: skip
+    sc = load_scenario(
+        "ch4_5_ukf", {"duration": 6.0, "sensors": {"roller_encoder_loss_start": 4.3, "roller_encoder_loss_end": 5.0}}
+    )
     rec = run_closed_loop(sc, delay=DELAY)
     t = rec["t"]
     safe = safe_torque_limit(sc.rig)

@@ -21,8 +21,13 @@ from adhesion.simulate import Simulator
 from services.api import ApiSettings
 from services.commands import report
 
-SECTIONS = ("Programme and rig", "Conditions", "Friction over time", "Creep curve (thesis Figure 5-5)",
-            "Low-adhesion alarms")  # fmt: skip
+SECTIONS = (
+    "Programme and rig",
+    "Conditions",
+    "Friction over time",
+    "Creep curve (thesis Figure 5-5)",
+    "Low-adhesion alarms",
+)
 
 
 def images(page: str) -> list[bytes]:
@@ -43,8 +48,12 @@ def oil_patch_file(tmp_path_factory):
 
 def test_report_of_a_recording_compares_estimators(oil_patch_file, tmp_path):
     out = tmp_path / "r.html"
-    done = subprocess.run([sys.executable, "-m", "services", "report", str(oil_patch_file), "--compare",
-                           "--out", str(out)], capture_output=True, text=True, timeout=300)  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, "-m", "services", "report", str(oil_patch_file), "--compare", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert done.returncode == 0, done.stderr
     page = out.read_text()
     titles = section_titles(page)
@@ -83,8 +92,10 @@ def test_sessions_and_their_report_over_http(tmp_path):
         rng = np.random.default_rng(3)
         for k in range(400):
             wet = k < 200
-            hub.ingest("estimate", estimate(k * 0.01, 0.3 if wet else 0.07, "wet" if wet else "low",
-                                            float(rng.uniform(0.001, 0.05))))  # fmt: skip
+            hub.ingest(
+                "estimate",
+                estimate(k * 0.01, 0.3 if wet else 0.07, "wet" if wet else "low", float(rng.uniform(0.001, 0.05))),
+            )
         hub.ingest("alarm", {"v": 1, "kind": "alarm", "vehicle": "t1", "axle": "axle1", "seq": 0, "t": 2.0,
                              "event": "onset", "condition": "low"})  # fmt: skip
         time.sleep(0.2)
@@ -105,22 +116,32 @@ def test_sessions_and_their_report_over_http(tmp_path):
         assert err.value.code == 404 and "no session 999" in err.value.read().decode()
     # the CLI reads the same store once the API is gone
     out = tmp_path / "cli.html"
-    done = subprocess.run([sys.executable, "-m", "services", "report", str(sid), "--db", str(tmp_path / "s.sqlite"),
-                           "--out", str(out)], capture_output=True, text=True, timeout=120)  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, "-m", "services", "report", str(sid), "--db", str(tmp_path / "s.sqlite"), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == 0, done.stderr
     assert all(t in section_titles(out.read_text()) for t in SECTIONS)
-    done = subprocess.run([sys.executable, "-m", "services", "report", "42", "--db", str(tmp_path / "s.sqlite")],
-                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, "-m", "services", "report", "42", "--db", str(tmp_path / "s.sqlite")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == 2 and "session 42: not in" in done.stderr
 
 
 def test_truth_from_a_simulated_sources_programme_events():
     from services.commands.report import truth_from_programme
 
-    events = [{"axle": "axle1", "event": "programme", "t": 0.0, "detail": "dry: mu0 0.550, D 0.60 from 0.00 s"},
-              {"axle": "axle1", "event": "programme", "t": 5.0, "detail": "low: mu0 0.060, D 0.20 from 5.00 s"},
-              {"axle": "axle2", "event": "programme", "t": 1.0, "detail": "wet: mu0 0.300, D 0.20 from 1.00 s"},
-              {"axle": "axle1", "event": "onset", "t": 5.1, "detail": "roller_encoder"}]  # fmt: skip
+    events = [
+        {"axle": "axle1", "event": "programme", "t": 0.0, "detail": "dry: mu0 0.550, D 0.60 from 0.00 s"},
+        {"axle": "axle1", "event": "programme", "t": 5.0, "detail": "low: mu0 0.060, D 0.20 from 5.00 s"},
+        {"axle": "axle2", "event": "programme", "t": 1.0, "detail": "wet: mu0 0.300, D 0.20 from 1.00 s"},
+        {"axle": "axle1", "event": "onset", "t": 5.1, "detail": "roller_encoder"},
+    ]
     truth = truth_from_programme(events, "axle1", np.array([1.0, 4.99, 5.0, 9.0]))
     assert truth["true_mu0"].tolist() == [0.55, 0.55, 0.06, 0.06]
     assert truth_from_programme(events, "axle3", np.array([1.0])) is None  # a real rig announces nothing

@@ -44,13 +44,14 @@ class Stack:
                 "--speed",
                 "1",
                 "--repeat",
-            ],  # fmt: skip
+            ],
         }
 
     def start(self, name):
         log = open(self.logs / f"{name}.log", "a")
-        self.procs[name] = subprocess.Popen([sys.executable, "-m", "services", *self.commands[name]],
-                                            stdout=log, stderr=subprocess.STDOUT, env=ENV)  # fmt: skip
+        self.procs[name] = subprocess.Popen(
+            [sys.executable, "-m", "services", *self.commands[name]], stdout=log, stderr=subprocess.STDOUT, env=ENV
+        )
         return time.monotonic()
 
     def kill(self, name):
@@ -114,9 +115,15 @@ def test_sigkill_each_service_and_restart_the_router(tmp_path):
             kept = db.execute("SELECT COUNT(*) FROM estimates WHERE t <= ?", (max_t_before,)).fetchone()[0]
         assert kept >= count_before
         # the store, flushed every 0.1 s, holds estimates from after the outage
-        hist = stack.wait_for("stored estimates after the API's outage", lambda: (
-            h := stack.get(f"/axles/axle1/history?start={t0}&limit=10000")) and h["estimates"]
-            and h["estimates"][-1]["t"] > max_t_before + 1.0 and h)  # fmt: skip
+        hist = stack.wait_for(
+            "stored estimates after the API's outage",
+            lambda: (
+                (h := stack.get(f"/axles/axle1/history?start={t0}&limit=10000"))
+                and h["estimates"]
+                and h["estimates"][-1]["t"] > max_t_before + 1.0
+                and h
+            ),
+        )
         gaps = [(g["after"], g["before"]) for g in hist["gaps"]]
         # the estimator's outage and the API's outage, each a gap of about a second or more
         # (it ends at the restarted estimator's first estimate, at or before the one polled first)
@@ -137,8 +144,11 @@ def test_sigkill_each_service_and_restart_the_router(tmp_path):
         stack.kill("acquire")
         time.sleep(0.5)
         stack.start("acquire")
-        stack.wait_for("the source's new run", lambda: any(
-            e["event"] == "source_restart" for e in stack.get("/events") or []), timeout=30)  # fmt: skip
+        stack.wait_for(
+            "the source's new run",
+            lambda: any(e["event"] == "source_restart" for e in stack.get("/events") or []),
+            timeout=30,
+        )
         assert all(p.poll() is None for p in stack.procs.values()), "a service died"
     finally:
         stack.close()

@@ -101,8 +101,11 @@ def test_a_slip_without_load_is_caught_by_the_acceleration(oil_patch):
 def test_the_mismatch_suite_without_the_roller_is_honest():
     """Definite claims rightly covered; in gross slip low adhesion rather than a mu0 the data
     cannot tell (two plants of each kind that matter here: a hot motor, a curve off the file)."""
-    cases = [c for c in MISMATCH_SUITE if c.label in ("base case 3, hot motor (Rs x1.2, Rr x1.3)",
-                                                       "water case 4, D x0.5, B 0.8 s/m")]  # fmt: skip
+    cases = [
+        c
+        for c in MISMATCH_SUITE
+        if c.label in ("base case 3, hot motor (Rs x1.2, Rr x1.3)", "water case 4, D x0.5, B 0.8 s/m")
+    ]
     assert len(cases) == 2
     for case in cases:
         sc = case.load()

@@ -87,8 +87,12 @@ def test_two_routers_two_estimators_nothing_lost(tmp_path):
             procs.append(_spawn(["estimate", "--connect", b, *key, *serve, "--min-estimate-rate", "0",
                                  "--min-filter-rate", "0", "--ready-file", str(ready[-1])], log))  # fmt: skip
         procs.append(_spawn(["api", "--connect", b, "--port", str(api_port), "--db", str(db)], log))
-        wait_for("the estimators' kernels", lambda: all(p.exists() for p in ready), timeout=300,
-                 hint=f"; log {tmp_path / 'services.log'}")  # fmt: skip
+        wait_for(
+            "the estimators' kernels",
+            lambda: all(p.exists() for p in ready),
+            timeout=300,
+            hint=f"; log {tmp_path / 'services.log'}",
+        )
         # the routes from router A to the subscriptions on router B have formed: a publisher on A
         # sees a matching subscriber for every axle (else a source's first batches go nowhere)
         pubs = [probe.declare_publisher(bus.key("t7", axle, "samples")) for axle in AXLES]
@@ -115,8 +119,9 @@ def test_two_routers_two_estimators_nothing_lost(tmp_path):
             with sqlite3.connect(db) as con:
                 return dict(con.execute("SELECT axle, COUNT(*) FROM estimates WHERE vehicle = 't7' GROUP BY axle"))
 
-        wait_for("the API storing every axle's estimates", lambda: all(stored().get(x, 0) >= 190 for x in AXLES),
-                 timeout=30)  # fmt: skip
+        wait_for(
+            "the API storing every axle's estimates", lambda: all(stored().get(x, 0) >= 190 for x in AXLES), timeout=30
+        )
         counts = stored()
     finally:
         sub.undeclare()

@@ -38,9 +38,10 @@ def _cert(subject, issuer_name, key, issuer_key, ca=False):
         .add_extension(x509.BasicConstraints(ca=ca, path_length=None), critical=True)
     )
     if not ca:
-        b = b.add_extension(x509.SubjectAlternativeName([x509.DNSName("localhost"),
-                                                         x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]),
-                            critical=False)  # fmt: skip
+        b = b.add_extension(
+            x509.SubjectAlternativeName([x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]),
+            critical=False,
+        )
     return b.sign(issuer_key, hashes.SHA256())
 
 
@@ -53,7 +54,7 @@ def write_pki(folder: Path) -> dict[str, str]:
         "router-cert.pem": cert.public_bytes(serialization.Encoding.PEM),
         "router-key.pem": key.private_bytes(
             serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
-        ),  # fmt: skip
+        ),
         "users.txt": "".join(f"{u}:{p}\n" for u, p in USERS.items()).encode(),
     }
     for name, data in files.items():
@@ -91,8 +92,9 @@ def secure_router(tmp_path):
 
 
 def command(limit):
-    return bus.encode_message("command", "rig", "axle1", 0, t=1.0, torque_limit=limit, status="estimate",
-                              issuer="estimator")  # fmt: skip
+    return bus.encode_message(
+        "command", "rig", "axle1", 0, t=1.0, torque_limit=limit, status="estimate", issuer="estimator"
+    )
 
 
 def test_only_the_estimator_may_command(secure_router):
@@ -103,8 +105,9 @@ def test_only_the_estimator_may_command(secure_router):
     with client(folder, endpoint, "acquire", USERS["acquire"]) as acq:
         acq.declare_subscriber(key, lambda s: received.append(bus.decode_message(s.payload.to_bytes())["torque_limit"]))
         with client(folder, endpoint, "api", USERS["api"]) as reader:
-            reader.declare_subscriber("adhesion/**", lambda s: (lock.acquire(), samples.append(str(s.key_expr)),
-                                                                 lock.release()))  # fmt: skip
+            reader.declare_subscriber(
+                "adhesion/**", lambda s: (lock.acquire(), samples.append(str(s.key_expr)), lock.release())
+            )
             with client(folder, endpoint, "estimator", USERS["estimator"]) as est:
                 time.sleep(0.5)
                 for _ in range(5):

@@ -49,10 +49,16 @@ def test_closed_loop_over_the_bus(router):
     worker.start()
     assert service.ready.wait(180)  # a cold numba cache compiles first
     source = SimSource(
-        SimSourceConfig(vehicle="train1", axle="axle1", scenario="ch5_water", overrides={"load": {"case": 3},
-                        "duration": 2.0}, speed=1.0, bus_key=KEY),  # real time: commands fresh when busy
+        SimSourceConfig(
+            vehicle="train1",
+            axle="axle1",
+            scenario="ch5_water",
+            overrides={"load": {"case": 3}, "duration": 2.0},
+            speed=1.0,
+            bus_key=KEY,
+        ),  # real time: commands fresh when busy
         src_session,
-    )  # fmt: skip
+    )
     t0 = time.monotonic()
     stats = source.run()
     assert time.monotonic() - t0 < 30
@@ -69,8 +75,11 @@ def test_closed_loop_over_the_bus(router):
     # it has heard of the estimator's subscription is filtered at the sender and never arrives.
     # unsigned, it is refused by its tag; signed with the run's key, by the codec
     obs_session.put("adhesion/train1/axle1/samples", b"not a batch")
-    obs_session.put("adhesion/train1/axle1/samples", b"not a batch",
-                    attachment=KEY.sign("adhesion/train1/axle1/samples", b"not a batch"))
+    obs_session.put(
+        "adhesion/train1/axle1/samples",
+        b"not a batch",
+        attachment=KEY.sign("adhesion/train1/axle1/samples", b"not a batch"),
+    )
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline and (service.malformed < 1 or service.unauthenticated < 1):
         time.sleep(0.05)
@@ -97,16 +106,21 @@ def test_closed_loop_over_the_bus(router):
     assert all(c["issuer"] == "estimator" for c in received["command"])
     # on the water patch the estimator moved the slip loop's set point off its fallback
     setpoints = [c.get("creepage_setpoint") for c in received["command"]]
-    assert any(sp is not None and 0.005 <= sp <= 0.05 and sp != SlipLoopSettings().fallback_creepage
-               for sp in setpoints)  # fmt: skip
+    assert any(
+        sp is not None and 0.005 <= sp <= 0.05 and sp != SlipLoopSettings().fallback_creepage for sp in setpoints
+    )
 
 
 def run_source_under_commands(router, duration, send):
     """Run a simulated source (v/a1, 2x real time) while another client calls send(client, source)
     every 10 ms; the source's stats."""
     src_session, other = client(router), client(router)
-    source = SimSource(SimSourceConfig(vehicle="v", axle="a1", scenario="ch5_base", overrides={"duration": duration},
-                                       speed=2.0, bus_key=KEY), src_session)  # fmt: skip
+    source = SimSource(
+        SimSourceConfig(
+            vehicle="v", axle="a1", scenario="ch5_base", overrides={"duration": duration}, speed=2.0, bus_key=KEY
+        ),
+        src_session,
+    )
     stop = threading.Event()
 
     def keep_sending():
@@ -126,8 +140,10 @@ def run_source_under_commands(router, duration, send):
 
 def test_commands_from_a_stranger_are_refused(router):
     def attack(rogue, source):
-        rogue.put("adhesion/v/a1/command", bus.encode_message("command", "v", "a1", 0, t=0.0, torque_limit=0.0,
-                                                              status="x", issuer="mallory"))  # fmt: skip
+        rogue.put(
+            "adhesion/v/a1/command",
+            bus.encode_message("command", "v", "a1", 0, t=0.0, torque_limit=0.0, status="x", issuer="mallory"),
+        )
         rogue.put("adhesion/v/a1/command", b"{broken")
 
     stats = run_source_under_commands(router, 0.5, attack)
@@ -177,7 +193,7 @@ def test_a_recording_replayed_over_the_bus(router, tmp_path):
     while time.monotonic() < deadline and (
         ("lab", "axle3") not in service.workers or service.workers[("lab", "axle3")].stats.batches < stats.batches
     ):
-        time.sleep(0.05)  # fmt: skip
+        time.sleep(0.05)
     stop.set()
     worker.join(timeout=10)
     for s in (est_session, src_session):
@@ -199,8 +215,10 @@ def test_a_backlog_is_taken_in_one_filter_call_with_the_same_estimates(router):
     sc = load_scenario("ch5_water", {"load": {"case": 3}, "duration": 0.6})
     rec = simulate(sc)
     # what a simulator source publishes: encode_samples keeps the bus's columns of the recording
-    batches = [bus.decode_samples(bus.encode_samples({c: np.asarray(rec[c])[a : a + 100] for c in rec.columns}, i))
-               for i, a in enumerate(range(0, len(rec), 100))]  # fmt: skip
+    batches = [
+        bus.decode_samples(bus.encode_samples({c: np.asarray(rec[c])[a : a + 100] for c in rec.columns}, i))
+        for i, a in enumerate(range(0, len(rec), 100))
+    ]
     arrived = batches[:20] + batches[21:33] + [batches[32]] + batches[33:]  # 20 lost, 32 twice
     pub_session, obs_session = client(router), client(router)
     got: dict[str, list[dict]] = {"one": [], "many": []}
@@ -303,8 +321,9 @@ def test_an_outbox_holds_puts_until_flushed_and_keeps_their_order(router):
     assert len(outbox) == 0
     assert receive_until(lambda: len(got) >= 50)
     tag = lambda payload: KEY.sign("adhesion/t/axle1/command", payload)  # noqa: E731
-    expected = [m for n in range(25)
-                for m in (("estimate", b"e%d" % n, None), ("command", b"c%d" % n, tag(b"c%d" % n)))]  # fmt: skip
+    expected = [
+        m for n in range(25) for m in (("estimate", b"e%d" % n, None), ("command", b"c%d" % n, tag(b"c%d" % n)))
+    ]
     assert got == expected
     # due once the oldest held message has waited `hold`; undeclaring a publisher puts what is held
     quick = Outbox(pub_session, hold=0.0)
@@ -327,8 +346,10 @@ def test_an_inbox_sleeps_until_a_sample_comes_and_keeps_each_queues_order(router
     wakes it; what the waiter thread took comes before the rest of its queue, so over many
     sleeps and wakes every sample of two subscriptions is taken once, in the order sent."""
     pub_session, sub_session = client(router), client(router)
-    subs = [sub_session.declare_subscriber(f"adhesion/t/axle{a}/samples", zenoh.handlers.FifoChannel(10_000))
-            for a in (1, 2)]  # fmt: skip
+    subs = [
+        sub_session.declare_subscriber(f"adhesion/t/axle{a}/samples", zenoh.handlers.FifoChannel(10_000))
+        for a in (1, 2)
+    ]
     pubs = [reliable_publisher(pub_session, f"adhesion/t/axle{a}/samples") for a in (1, 2)]
     inbox = Inbox(subs)
     got: dict[int, list[int]] = {0: [], 1: []}
@@ -411,8 +432,10 @@ def test_a_flood_on_one_axle_is_shed_unread_and_the_others_are_served(router):
 
     rec = simulate(load_scenario("ch5_water", {"load": {"case": 3}, "duration": 0.4}))
     cols = {c: np.asarray(rec[c]) for c in rec.columns if not c.startswith("true_")}
-    payloads = [bus.encode_samples({c: v[a : a + 100] for c, v in cols.items()}, i)
-                for i, a in enumerate(range(0, len(rec), 100))]  # fmt: skip
+    payloads = [
+        bus.encode_samples({c: v[a : a + 100] for c, v in cols.items()}, i)
+        for i, a in enumerate(range(0, len(rec), 100))
+    ]
     pub, est = client(router), client(router)
     sub = est.declare_subscriber("adhesion/lab/*/samples", zenoh.handlers.FifoChannel(100_000))
     pubs = {a: reliable_publisher(pub, f"adhesion/lab/{a}/samples", KEY) for a in ("real", "flood", "probe")}

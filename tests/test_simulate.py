@@ -218,9 +218,14 @@ def test_seed_reproducible_and_different():
 
 def test_a_failed_roller_encoder_stops_counting_and_its_lost_pulses_stay_lost():
     quiet = {"noise": False, "hall_clamp": False}
-    sc = load_scenario("ch5_base", {"load": {"case": 3}, "duration": 3.0,
-                                    "sensors": {**quiet, "roller_encoder_loss_start": 1.0,
-                                                "roller_encoder_loss_end": 1.5}})  # fmt: skip
+    sc = load_scenario(
+        "ch5_base",
+        {
+            "load": {"case": 3},
+            "duration": 3.0,
+            "sensors": {**quiet, "roller_encoder_loss_start": 1.0, "roller_encoder_loss_end": 1.5},
+        },
+    )
     rec = simulate(sc)
     ref = simulate(load_scenario("ch5_base", {"load": {"case": 3}, "duration": 3.0, "sensors": quiet}))
     t = rec["t"]

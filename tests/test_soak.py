@@ -45,12 +45,23 @@ def test_each_further_axle_is_the_extra_cores_over_the_extra_axles():
     soak = _soak_module()
 
     def row(axles, processes, cores, **over):
-        return {"axles": axles, "estimator_processes": processes, "cpu_estimators_cores": cores,
-                "axles_served_end": axles, "work_lowered_events": 0, "batches_shed": 0} | over  # fmt: skip
+        return {
+            "axles": axles,
+            "estimator_processes": processes,
+            "cpu_estimators_cores": cores,
+            "axles_served_end": axles,
+            "work_lowered_events": 0,
+            "batches_shed": 0,
+        } | over
 
-    rows = [row(8, 2, 0.6), row(1, 1, 0.13), row(16, 2, 1.0), row(4, 2, 0.36),
-            row(32, 2, 1.9, batches_shed=5),  # shed: not at the work configured
-            row(64, 2, 1.9, axles_served_end=40)]  # fmt: skip
+    rows = [
+        row(8, 2, 0.6),
+        row(1, 1, 0.13),
+        row(16, 2, 1.0),
+        row(4, 2, 0.36),
+        row(32, 2, 1.9, batches_shed=5),  # shed: not at the work configured
+        row(64, 2, 1.9, axles_served_end=40),
+    ]
     steps = soak.marginal_costs(rows)
     # 1 -> 4 adds a process: not a step; 16 -> 32 and 32 -> 64 left out with their soaks
     assert [(s["from_axles"], s["to_axles"]) for s in steps] == [(4, 8), (8, 16)]

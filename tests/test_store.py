@@ -65,16 +65,20 @@ def test_alarms_acknowledged_and_events_in_order(db):
     try:
         store.add_alarm({"vehicle": "t1", "axle": "axle1", "seq": 0, "t": 4.5, "event": "onset", "condition": "low",
                          "certainty": "uncertain"}, received=10.0)  # fmt: skip
-        store.add_alarm({"vehicle": "t1", "axle": "axle1", "seq": 1, "t": 6.0, "event": "clearance",
-                         "condition": "wet"}, received=12.0)  # fmt: skip
+        store.add_alarm(
+            {"vehicle": "t1", "axle": "axle1", "seq": 1, "t": 6.0, "event": "clearance", "condition": "wet"},
+            received=12.0,
+        )
         newest, oldest = store.alarms(10)
         assert newest["event"] == "clearance" and oldest["certainty"] == "uncertain"
         acked = store.acknowledge_alarm(oldest["id"], when=20.0, note="checked the rail")
         assert acked["acknowledged"] == 20.0 and acked["acknowledged_note"] == "checked the rail"
         assert store.acknowledge_alarm(oldest["id"] + 100, when=20.0, note="") is None
         for k, name in enumerate(("source_restart", "model_inconsistent", "model_consistent")):
-            store.add_event({"vehicle": "t1", "axle": "axle1", "seq": k, "t": float(k), "event": name, "detail": "d"},
-                            received=30.0 + k)  # fmt: skip
+            store.add_event(
+                {"vehicle": "t1", "axle": "axle1", "seq": k, "t": float(k), "event": name, "detail": "d"},
+                received=30.0 + k,
+            )
         assert [e["event"] for e in store.events(2)] == ["model_consistent", "model_inconsistent"]
         between = store.between("events", "t1", 30.5, 32.0)
         assert [e["event"] for e in between] == ["model_inconsistent", "model_consistent"]

@@ -59,8 +59,10 @@ def test_values_are_converted_and_defaults_kept():
         ({"rate": 1, "pair": [1]}, r"\[example\] pair: expected a list of 2 values"),
         ({"rate": 1, "names": ["z"]}, r"\[example\] names: 'z' is not one of x, y"),
         ({"rate": 1, "table": {"k": "v"}}, r"\[example\] table.k: expected a number"),
-        ({"rate": 1, "parts": {"dry": {"mu0": 3.0, "residual_ratio": 0.4}}},
-         r"\[example\] parts.dry.mu0: must lie in \(0, 2\], got 3.0"),
+        (
+            {"rate": 1, "parts": {"dry": {"mu0": 3.0, "residual_ratio": 0.4}}},
+            r"\[example\] parts.dry.mu0: must lie in \(0, 2\], got 3.0",
+        ),
         ({"rate": 1, "parts": {"dry": {"mu": 0.3}}}, r"\[example\] parts.dry.mu: unknown key"),
     ],
 )

@@ -69,8 +69,10 @@ def test_a_wheel_slipping_throughout_is_no_unit_slip():
     """Water case 4 with a plant whose curve falls faster than the rig file's: the wheel runs
     at about 9.5 times the roller's surface speed from the start, as an rpm slip would make it.
     Each speed against its own encoder's counts tells the two apart."""
-    sc = load_scenario("ch5_water", {"load": {"case": 4}, "duration": 2.0,
-                                     "plant": {"residual_ratio_factor": 0.5, "friction_decay": 0.8}})  # fmt: skip
+    sc = load_scenario(
+        "ch5_water",
+        {"load": {"case": 4}, "duration": 2.0, "plant": {"residual_ratio_factor": 0.5, "friction_decay": 0.8}},
+    )
     rec = Simulator(sc).run()
     assert np.median(np.abs(rec["true_creepage"])) > 1.0  # gross slip all along
     check_recording_units(rec, sc.rig)

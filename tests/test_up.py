@@ -120,8 +120,10 @@ def test_up_shares_the_axles_between_estimators_by_key_expression():
     first, sources = _services(args, "tcp/127.0.0.1:7447", "/k", ["/r0", "/r1"])
     estimators = [svc for svc in first if svc.name.startswith("estimator")]
     served = [[a for flag, a in zip(svc.args, svc.args[1:], strict=False) if flag == "--axles"] for svc in estimators]
-    assert served == [["adhesion/t7/axle1", "adhesion/t7/axle3", "adhesion/t7/axle5"],
-                      ["adhesion/t7/axle2", "adhesion/t7/axle4"]]  # fmt: skip
+    assert served == [
+        ["adhesion/t7/axle1", "adhesion/t7/axle3", "adhesion/t7/axle5"],
+        ["adhesion/t7/axle2", "adhesion/t7/axle4"],
+    ]
     assert [svc.args[svc.args.index("--ready-file") + 1] for svc in estimators] == ["/r0", "/r1"]
     assert len(sources) == 5
     one, _ = _services(build_parser().parse_args(["--vehicle", "t7"]), "tcp/127.0.0.1:7447", "/k", ["/r0"])
@@ -170,8 +172,9 @@ def test_up_restarts_an_api_that_stops_answering(tmp_path):
                 break
             except OSError:
                 time.sleep(0.2)
-        api = [pid for pid in children_of(proc.pid) if " api " in open(f"/proc/{pid}/cmdline").read().replace(
-            "\0", " ")]  # fmt: skip
+        api = [
+            pid for pid in children_of(proc.pid) if " api " in open(f"/proc/{pid}/cmdline").read().replace("\0", " ")
+        ]
         assert len(api) == 1
         os.kill(api[0], signal.SIGSTOP)
         # found hung 3 s after up's probe last heard it (or, had the probe not heard it yet, 120 s

@@ -88,8 +88,9 @@ def test_axle_loads_sum_to_the_weight_and_shift_with_traction(vehicle):
     # closed form: the body's pitch 40 kN (1.4 - 0.6) / 14 m per pivot, each bogie 20 kN 0.6 / 2.5 m
     pivot = 40e3 * 0.8 / 14.0
     bogie = 20e3 * 0.6 / 2.5
-    assert traction == pytest.approx(static + np.array([-pivot / 2 - bogie, -pivot / 2 + bogie,
-                                                        pivot / 2 - bogie, pivot / 2 + bogie]))  # fmt: skip
+    assert traction == pytest.approx(
+        static + np.array([-pivot / 2 - bogie, -pivot / 2 + bogie, pivot / 2 - bogie, pivot / 2 + bogie])
+    )
     assert traction[0] < static < traction[3]  # the leading axle unloads in traction ...
     braking = axle_loads([-10e3] * 4, body)
     assert braking[0] > static > braking[3]  # ... and loads in braking
@@ -125,8 +126,9 @@ def test_compiled_right_hand_side_against_a_plain_evaluation(vehicle):
     speed = 0.5 * (wheel + v)
     creep = (wheel - v) / speed
     stiff = p[plant.P_STIFF] * (loads / rig.mass.normal_force) ** (2 / 3)
-    f = np.array([polach_creep_force(creep[k], speed[k], mu0[k], d[k], loads[k], stiff[k], 1.0, 0.4, 0.4)
-                  for k in range(4)])  # fmt: skip
+    f = np.array(
+        [polach_creep_force(creep[k], speed[k], mu0[k], d[k], loads[k], stiff[k], 1.0, 0.4, 0.4) for k in range(4)]
+    )
     assert forces == pytest.approx(f, rel=1e-12)
     m = vehicle.motor
     for k in range(4):
@@ -144,16 +146,29 @@ def test_coast_down_follows_davis_with_the_wheelsets_inertia():
     """Zero effort on level dry rail: (M + 4 J_eq (i/R)^2) dv/dt = -(A + B v + C v^2) - 4 T_b i/R,
     the motors idling, each axle's rotation carried with it and its bearings' drag T_b."""
     level = {"stretches": [], "gradient": {"km": [0.0], "permille": [0.0]}}
-    sc = load_vehicle_scenario("vehicle_autumn", {"driver": {"times": [0.0], "effort": [0.0]}, "duration": 20.0,
-                                                  "line": level, "sensors": {"noise": False},
-                                                  "initial_speed": 25.0})  # fmt: skip
+    sc = load_vehicle_scenario(
+        "vehicle_autumn",
+        {
+            "driver": {"times": [0.0], "effort": [0.0]},
+            "duration": 20.0,
+            "line": level,
+            "sensors": {"noise": False},
+            "initial_speed": 25.0,
+        },
+    )
     rec = VehicleSimulator(sc).run()
     veh = sc.vehicle
     m_eff = veh.body.mass + 4 * veh.axle_rig.equivalent_inertia * (2.3 / 0.42) ** 2
     drag = 4 * veh.drive.loss_torque * 2.3 / 0.42
     assert drag == pytest.approx(219.0, abs=0.1)  # the file's 10 N m at each motor shaft
-    sol = solve_ivp(lambda t, v: -(running_resistance(v, veh.resistance) + drag) / m_eff, (0, 20.0), [25.0],
-                    t_eval=rec["t"][::2000], rtol=1e-10, atol=1e-10)  # fmt: skip
+    sol = solve_ivp(
+        lambda t, v: -(running_resistance(v, veh.resistance) + drag) / m_eff,
+        (0, 20.0),
+        [25.0],
+        t_eval=rec["t"][::2000],
+        rtol=1e-10,
+        atol=1e-10,
+    )
     got = rec["true_speed"][::2000]
     # the motors held at zero torque are no drag: within 2 mm/s over the 20 s and 1.9 m/s lost
     assert np.max(np.abs(got - sol.y[0])) < 2e-3
@@ -235,8 +250,9 @@ def test_onboard_sensors_rates_dropouts_and_accelerometer():
 def test_vehicle_scenarios_are_listed_and_refuse_bad_keys():
     assert {"vehicle_autumn", "vehicle_all_axles_slip", "vehicle_sensor_dropouts"} <= set(list_vehicle_scenarios())
     with pytest.raises(ParameterError, match="end_km"):
-        load_vehicle_scenario("vehicle_autumn", {"line": {"stretches": [{"start_km": 3.0, "end_km": 2.0,
-                                                                         "condition": "leaves"}]}})  # fmt: skip
+        load_vehicle_scenario(
+            "vehicle_autumn", {"line": {"stretches": [{"start_km": 3.0, "end_km": 2.0, "condition": "leaves"}]}}
+        )
     with pytest.raises(ParameterError, match="unknown contact condition 'ice'"):
         load_vehicle_scenario("vehicle_autumn", {"line": {"base": "ice"}})
     with pytest.raises(ParameterError, match="gps_dropouts"):
@@ -271,8 +287,14 @@ def runs():
 
 
 def _speed(sc, rec, **settings):
-    return estimate_vehicle_speed(rec, sc.vehicle, sc.gradient_positions, sc.gradients,
-                                  VehicleSpeedSettings(**settings), initial_position=sc.start_position)  # fmt: skip
+    return estimate_vehicle_speed(
+        rec,
+        sc.vehicle,
+        sc.gradient_positions,
+        sc.gradients,
+        VehicleSpeedSettings(**settings),
+        initial_position=sc.start_position,
+    )
 
 
 @pytest.mark.parametrize(
@@ -371,8 +393,9 @@ def test_axle_adhesion_is_honest_and_maps_the_films(runs):
             assert f.mu_high < 0.134
 
 
-@pytest.mark.parametrize("plant", [{"body": {"mass": 46000.0}}, {"resistance": {"a": 1800.0, "c": 6.0}},
-                                   {"axle": {"wheel_radius": 0.415}}])  # fmt: skip
+@pytest.mark.parametrize(
+    "plant", [{"body": {"mass": 46000.0}}, {"resistance": {"a": 1800.0, "c": 6.0}}, {"axle": {"wheel_radius": 0.415}}]
+)
 def test_estimators_on_a_car_that_is_not_their_file(plant):
     """The car carries 15 % more payload, runs against 50 % more resistance, or has worn wheels
     (1.2 % smaller): the estimators keep the nominal file. Without GPS, radar or accelerometer
@@ -382,8 +405,9 @@ def test_estimators_on_a_car_that_is_not_their_file(plant):
     rec = VehicleSimulator(sc).run()
     nominal = load_vehicle()
     settings = VehicleSpeedSettings(use_gps=False, use_radar=False, use_accelerometer=False)
-    out = estimate_vehicle_speed(rec, nominal, sc.gradient_positions, sc.gradients, settings,
-                                 initial_position=sc.start_position)  # fmt: skip
+    out = estimate_vehicle_speed(
+        rec, nominal, sc.gradient_positions, sc.gradients, settings, initial_position=sc.start_position
+    )
     err = out["speed"] - rec["true_speed"]
     assert np.mean(np.abs(err) <= 2.0 * out["speed_std"]) > 0.85
     assert np.sqrt(np.mean(err**2)) < 0.35
@@ -473,8 +497,11 @@ def test_the_speed_holds_through_slides_and_spins_of_every_axle(hard_runs, name,
     happens, the accelerometer's bias stays within its bound and the radius error within its
     tolerance (the wheels never calibrate on a slip)."""
     sc, rec = hard_runs[name]
-    sensors = {"as fitted": {}, "accelerometer only": {"use_gps": False, "use_radar": False},
-               "none": {"use_gps": False, "use_radar": False, "use_accelerometer": False}}[label]  # fmt: skip
+    sensors = {
+        "as fitted": {},
+        "accelerometer only": {"use_gps": False, "use_radar": False},
+        "none": {"use_gps": False, "use_radar": False, "use_accelerometer": False},
+    }[label]
     out = _speed(sc, rec, **sensors)
     err = out["speed"] - rec["true_speed"]
     assert np.mean(np.abs(err) <= 2.0 * out["speed_std"]) >= 0.95
@@ -527,8 +554,9 @@ def test_condition_words_are_the_vehicle_files_for_rail(hard_runs):
     out = _speed(sc, rec)
     axles = axle_adhesion(rec, sc.vehicle, out, sc.gradient_positions, sc.gradients)
     words = np.concatenate([a["condition"] for a in axles.values()])
-    truth = np.concatenate([rec[axle_column(k, "true_mu0")][np.searchsorted(rec["t"], a["t"])]
-                            for k, a in axles.items()])  # fmt: skip
+    truth = np.concatenate(
+        [rec[axle_column(k, "true_mu0")][np.searchsorted(rec["t"], a["t"])] for k, a in axles.items()]
+    )
     said = words != "unknown"
     assert said.mean() > 0.2
     assert np.mean(word_excludes(words[said], truth[said], sc.vehicle.condition_bands)) < 0.01

@@ -58,22 +58,30 @@ def test_two_trains_the_map_and_the_warning_ahead(tmp_path):
         with lock:
             train2.append((msg["t"], msg["position"]))
 
-    subs = [session.declare_subscriber("adhesion/train2/car/event", on_event),
-            session.declare_subscriber("adhesion/train2/car/estimate", on_car)]  # fmt: skip
+    subs = [
+        session.declare_subscriber("adhesion/train2/car/event", on_event),
+        session.declare_subscriber("adhesion/train2/car/estimate", on_car),
+    ]
     try:
         wait_for("the estimator's kernels", ready.exists, timeout=300, hint=f"; log {tmp_path / 'services.log'}")
         wait_for("the API", lambda: _api_up(api_port), timeout=120)
         key = key_from(str(key_file))
         # the first train meets the film under traction; its drives take the estimator's limits
-        first = VehicleSource(VehicleSourceConfig(vehicle="train1", scenario="vehicle_autumn", speed=1.0,
-                                                  overrides={"duration": 24.0}, bus_key=key), session)  # fmt: skip
+        first = VehicleSource(
+            VehicleSourceConfig(
+                vehicle="train1", scenario="vehicle_autumn", speed=1.0, overrides={"duration": 24.0}, bus_key=key
+            ),
+            session,
+        )
         stats = first.run()
         print("train1 source:", stats)
         assert stats.commands > 4 * 1000 and stats.unbounded == 0, stats
         # its alarms, placed on the line, make the map
-        line = wait_for("the film on the map", lambda: [s for s in _get(api_port, "/line")
-                                                        if abs(1000 * s["start_km"] - FILM_START) < 20.0],
-                        timeout=30)  # fmt: skip
+        line = wait_for(
+            "the film on the map",
+            lambda: [s for s in _get(api_port, "/line") if abs(1000 * s["start_km"] - FILM_START) < 20.0],
+            timeout=30,
+        )
         stretch = line[0]
         assert stretch["vehicles"] == ["train1"] and "train1/axle1" in stretch["axles"]
         assert stretch["mu_high"] < 0.134 and stretch["end_km"] > stretch["start_km"]
@@ -81,8 +89,12 @@ def test_two_trains_the_map_and_the_warning_ahead(tmp_path):
         onset = [a for a in alarms if a["vehicle"] == "train1" and a["event"] == "onset"]
         assert onset and all(a["position"] is not None for a in onset)
         # the second train, on the same line later, is told before it gets there
-        second = VehicleSource(VehicleSourceConfig(vehicle="train2", scenario="vehicle_autumn", speed=1.0,
-                                                   overrides={"duration": 12.0}, bus_key=key), session)  # fmt: skip
+        second = VehicleSource(
+            VehicleSourceConfig(
+                vehicle="train2", scenario="vehicle_autumn", speed=1.0, overrides={"duration": 12.0}, bus_key=key
+            ),
+            session,
+        )
         second.run()
         wait_for("the warning ahead", lambda: warnings, timeout=30)
     finally:

@@ -216,8 +216,9 @@ def narrow_by_episode(out, t, es, ep):
         w = abs(w_wheel - w_roller)
         mu = row[O_MU]
         sigma = 0.5 * math.log1p(2.0 * row[O_MU_STD] / mu) if mu > 0.0 else math.inf
-        slipping = (w >= MIN_SLIP_VELOCITY and sigma < MAX_POINT_SIGMA
-                    and saturation(row[O_CREEPAGE], mu, ep) >= SATURATED)  # fmt: skip
+        slipping = (
+            w >= MIN_SLIP_VELOCITY and sigma < MAX_POINT_SIGMA and saturation(row[O_CREEPAGE], mu, ep) >= SATURATED
+        )
         if not slipping:
             if tk - es[ES_LAST_SLIP] > EPISODE_GAP and es[ES_VALID] + es[ES_N] > 0.0:
                 _forget(es)

@@ -184,8 +184,9 @@ class EstimatorSettings:
         if self.residual_ratio_range is not None:
             lo, hi = self.residual_ratio_range
             if not 0.0 <= lo < hi <= 1.0:
-                raise FieldError("residual_ratio_range", f"need 0 <= low < high <= 1, got {self.residual_ratio_range}",
-                                 "estimator")  # fmt: skip
+                raise FieldError(
+                    "residual_ratio_range", f"need 0 <= low < high <= 1, got {self.residual_ratio_range}", "estimator"
+                )
         if not self.nis_low <= self.nis_high:
             raise FieldError("nis_low", f"{self.nis_low} must not exceed nis_high {self.nis_high}", "estimator")
         if not self.mu0_min <= self.mu0_initial <= self.mu0_max:
@@ -333,15 +334,17 @@ class KalmanEstimator(GaussianEstimate):
     def predict(self, u: np.ndarray, dt: float, u_next: np.ndarray | None = None) -> bool:
         """Propagate mean and covariance over dt [s] from the stator voltage u = (u_a, u_b) [V]
         at the start of the step (and u_next at its end, where known: see stage_voltages)."""
-        return steps.predict(self.kind, self.x, self.P, _voltages(u, u_next), dt, self.noise, self.weights,
-                             self.p, self.fp, self.ws)  # fmt: skip
+        return steps.predict(
+            self.kind, self.x, self.P, _voltages(u, u_next), dt, self.noise, self.weights, self.p, self.fp, self.ws
+        )
 
     def update(self, z: np.ndarray, r: np.ndarray) -> tuple[float, int]:
         """Correct with measurement vector z and variances r (both N_CH; NaN in z = absent)."""
         b = self.block
         b.aux_of[:] = -1
-        return steps.linear_update(self.x, self.P, z, r, self.soc, self.kp[K_GATE], self.uw, -1, b.aux_of, b.aux_rows,
-                                   b.aux_means, b.aux_cov)  # fmt: skip
+        return steps.linear_update(
+            self.x, self.P, z, r, self.soc, self.kp[K_GATE], self.uw, -1, b.aux_of, b.aux_rows, b.aux_means, b.aux_cov
+        )
 
     def step(self, z: np.ndarray, r: np.ndarray, u: np.ndarray, dt: float, u_next=None) -> tuple[float, int, int]:
         """Predict from the voltage u over dt, update with z (variances r), guard; in one compiled
@@ -351,8 +354,16 @@ class KalmanEstimator(GaussianEstimate):
         self.rejected += rej
         return nis, rej, fault
 
-    def run(self, z: np.ndarray, r: np.ndarray, u: np.ndarray, t: np.ndarray, out: np.ndarray | None = None,
-            continuing: bool = True, friction_restart_at: float | None = None) -> np.ndarray:  # fmt: skip
+    def run(
+        self,
+        z: np.ndarray,
+        r: np.ndarray,
+        u: np.ndarray,
+        t: np.ndarray,
+        out: np.ndarray | None = None,
+        continuing: bool = True,
+        friction_restart_at: float | None = None,
+    ) -> np.ndarray:
         """Run over a batch of samples in compiled calls; returns ``out`` (len(t), N_OUT).
 
         z, r : (N, N_CH) measurements (NaN = none) and their variances; u : (N, 2) stator
@@ -411,8 +422,13 @@ class KalmanEstimator(GaussianEstimate):
         steps.write_interval(row, self.x, self.fp, self.p, log_var, steps.torque_std_of(self.fp, self.mon))
         d = dict(zip(DERIVED_NAMES, map(float, row[:N_DERIVED]), strict=True))
         low, high = (math.nan, math.nan) if self.mon[steps.MON_BAD] else (row[steps.O_MU0_LOW], row[steps.O_MU0_HIGH])
-        d.update(mu0_low=float(low), mu0_high=float(high), log_mu0_std=float(row[steps.O_LOG_MU0_STD]),
-                 mu_used=float(row[steps.O_MU_USED]), mu_used_std=float(row[steps.O_MU_USED_STD]))  # fmt: skip
+        d.update(
+            mu0_low=float(low),
+            mu0_high=float(high),
+            log_mu0_std=float(row[steps.O_LOG_MU0_STD]),
+            mu_used=float(row[steps.O_MU_USED]),
+            mu_used_std=float(row[steps.O_MU_USED_STD]),
+        )
         d["mu0"] = float(published_mu0(d["mu0"], low, high))
         d["mu0_std"] = float(steps.mu0_std_of(self.x, self.P, self.fp, self.p, model_var))
         d["mu_std"] = float(steps.mu_std_of(self.x, self.P, self.fp, self.p, model_var))

@@ -14,8 +14,7 @@ from adhesion.estimators.steps import MAX_BLOCK, N_DERIVED, O_FAULT, O_REJECTED,
 # the filter's clock between batches (KalmanEstimator.clock): the time of its state and the stator
 # voltage held from it; the last sample's time and the voltage held from that; the integral of the
 # voltage since the state's time; the samples taken since (in the Block)
-(CLOCK_T, CLOCK_UA, CLOCK_UB, CLOCK_T_LAST, CLOCK_VA, CLOCK_VB, CLOCK_SA, CLOCK_SB, CLOCK_COUNT,
- N_CLOCK) = range(10)  # fmt: skip
+(CLOCK_T, CLOCK_UA, CLOCK_UB, CLOCK_T_LAST, CLOCK_VA, CLOCK_VB, CLOCK_SA, CLOCK_SB, CLOCK_COUNT, N_CLOCK) = range(10)
 STEP_TOLERANCE = 1e-6  # of a filter period: sample times carry rounding
 
 

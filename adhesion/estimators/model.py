@@ -621,9 +621,15 @@ def propagate(x, uu, dt, n_sub, w_f, p, fp, order: int | None = None) -> np.ndar
 
 
 def make_lane_work(m: int) -> LaneWork:
-    return LaneWork._make([*(np.empty((6, m)) for _ in range(4)), np.empty((m, N_PARAMS)),
-                           *(np.empty(m) for _ in range(12)), np.zeros(m, dtype=np.int64),
-                           np.full(N_PARAMS, np.nan)])  # fmt: skip
+    return LaneWork._make(
+        [
+            *(np.empty((6, m)) for _ in range(4)),
+            np.empty((m, N_PARAMS)),
+            *(np.empty(m) for _ in range(12)),
+            np.zeros(m, dtype=np.int64),
+            np.full(N_PARAMS, np.nan),
+        ]
+    )
 
 
 @njit(cache=True, error_model="numpy")
@@ -693,10 +699,12 @@ def process_lanes(sig, n_points, us, dt, n_sub, w_f, fp, out, lw):
                 dv = a_w * (YT[4, q] - Y[4, q]) - b_w * (YT[5, q] - Y[5, q])
                 s2 = g2[q] * (a_w * (K2[4, q] - K1[4, q]) - b_w * (K2[5, q] - K1[5, q]) - lam[q] * dv) - 0.5 * dv
                 if turn:
-                    Y[0, q], Y[1, q] = _turned_end(Y[0, q], Y[1, q], K1[0, q], K1[1, q], YT[0, q], YT[1, q],
-                                                   K2[0, q], K2[1, q], h, w_f, c_f, s_f)  # fmt: skip
-                    Y[2, q], Y[3, q] = _turned_end(Y[2, q], Y[3, q], K1[2, q], K1[3, q], YT[2, q], YT[3, q],
-                                                   K2[2, q], K2[3, q], h, w_f, c_f, s_f)  # fmt: skip
+                    Y[0, q], Y[1, q] = _turned_end(
+                        Y[0, q], Y[1, q], K1[0, q], K1[1, q], YT[0, q], YT[1, q], K2[0, q], K2[1, q], h, w_f, c_f, s_f
+                    )
+                    Y[2, q], Y[3, q] = _turned_end(
+                        Y[2, q], Y[3, q], K1[2, q], K1[3, q], YT[2, q], YT[3, q], K2[2, q], K2[3, q], h, w_f, c_f, s_f
+                    )
                     for i in range(4, 6):
                         Y[i, q] += 0.5 * h * (K1[i, q] + K2[i, q])
                 else:

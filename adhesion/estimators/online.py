@@ -159,8 +159,9 @@ def _put(z, c, col):
 
 
 @njit(cache=True, error_model="numpy")
-def _fill_matrices(i_a, i_b, w_m, u_a, u_b, w_r, t_load, counts, angle_per_count, r_row, used, load_floor,
-                   load_rel, z, r, u):  # fmt: skip
+def _fill_matrices(
+    i_a, i_b, w_m, u_a, u_b, w_r, t_load, counts, angle_per_count, r_row, used, load_floor, load_rel, z, r, u
+):
     """OnlineEstimator._matrices's pass: z, r, u of a batch from its columns (empty: not
     sampled, NaN), the roller angle from counts (empty: none) at the middle of their pulse, the
     load's variance from its value where load_floor is finite (filters.load_variance).
@@ -267,14 +268,16 @@ def _one_pass(t, i_a, i_b, w_m, u_a, u_b, w_r, t_load, counts, scan_state, scan_
         empty = np.empty(0, np.int64)
         return judged, raised, 0, -1, -1, 0, 0.0, 0, -1, 0, False, False, empty, empty
     fill_counts = counts if use_counts else counts[:0]
-    nan_rows, first, last = _fill_matrices(i_a, i_b, w_m, u_a, u_b, w_r, t_load, fill_counts, angle_per_count, r_row,
-                                           used, load_floor, load_rel, z, r, u)  # fmt: skip
+    nan_rows, first, last = _fill_matrices(
+        i_a, i_b, w_m, u_a, u_b, w_r, t_load, fill_counts, angle_per_count, r_row, used, load_floor, load_rel, z, r, u
+    )
     loops.run_batch(f, z, r, u, t, out, period, clock, last_row, block)
     narrow_by_episode(out, t, episode, episode_params)
     faults, rejected = output_tallies(out)
     hard, first_hard, beyond, any_bad, all_bad = _row_summary(out, nis_limit)
-    codes, cert = interval_codes(out[:, O_MU0_LOW], out[:, O_MU0_HIGH], out[:, O_INCONSISTENT], t, thresholds,
-                                 tested_ratio, class_state, tested)  # fmt: skip
+    codes, cert = interval_codes(
+        out[:, O_MU0_LOW], out[:, O_MU0_HIGH], out[:, O_INCONSISTENT], t, thresholds, tested_ratio, class_state, tested
+    )
     if degraded:
         codes[:] = UNKNOWN
         cert[:] = UNSURE
@@ -461,8 +464,15 @@ class OnlineEstimator:
         self._conclude(t, out, (hard, first_hard, beyond, any_bad, all_bad), codes, certainty, tested)
         return out, None
 
-    def _conclude(self, t: np.ndarray, out: np.ndarray, summary: tuple, codes: np.ndarray, certainty: np.ndarray,
-                  tested: np.ndarray):
+    def _conclude(
+        self,
+        t: np.ndarray,
+        out: np.ndarray,
+        summary: tuple,
+        codes: np.ndarray,
+        certainty: np.ndarray,
+        tested: np.ndarray,
+    ):
         """The watches and the latest estimate of a batch's outputs, with their codes per sample
         (words only for the rows a caller reads: conditions, condition_at)."""
         self._watch_divergence(t, out, summary)
@@ -506,14 +516,20 @@ class OnlineEstimator:
         for k in changes:
             ratio = float(out[k, O_NIS_WINDOW])
             if flag[k] and ratio > s.nis_high:
-                detail = (f"NIS per channel {ratio:.2f} over {s.nis_window:g} s (above {s.nis_high:g}): "
-                          "the model does not explain the data")  # fmt: skip
+                detail = (
+                    f"NIS per channel {ratio:.2f} over {s.nis_window:g} s (above {s.nis_high:g}): "
+                    "the model does not explain the data"
+                )
             elif flag[k]:  # steps.watch's other cause
-                detail = (f"mu0 {out[k, O_MU0]:.3g} held at a bound of its range [{s.mu0_min:g}, {s.mu0_max:g}] "
-                          f"(NIS per channel {ratio:.2f}): the data push it beyond anything physical")  # fmt: skip
+                detail = (
+                    f"mu0 {out[k, O_MU0]:.3g} held at a bound of its range [{s.mu0_min:g}, {s.mu0_max:g}] "
+                    f"(NIS per channel {ratio:.2f}): the data push it beyond anything physical"
+                )
             else:
-                detail = (f"NIS per channel {ratio:.2f} (below {s.nis_low:g}) and mu0 {out[k, O_MU0]:.3g} off the "
-                          f"bounds of its range for {s.nis_window:g} s: consistent again")  # fmt: skip
+                detail = (
+                    f"NIS per channel {ratio:.2f} (below {s.nis_low:g}) and mu0 {out[k, O_MU0]:.3g} off the "
+                    f"bounds of its range for {s.nis_window:g} s: consistent again"
+                )
             event = "model_inconsistent" if flag[k] else "model_consistent"
             self.events.append(FilterEvent(float(t[k]), event, detail))
         self._inconsistent = last
@@ -526,10 +542,12 @@ class OnlineEstimator:
         std = self.settings.detuned_torque_rel_std
         for k in np.flatnonzero(np.diff(np.concatenate([[self._detuned > 0.0], flag]))):
             if flag[k]:
-                detail = (f"the currents' error standing in the rotor flux's frame above "
-                          f"{self.settings.nis_high - 1.0:g} per channel over {self.settings.nis_window:g} s: "
-                          f"the motor model does not explain the drive; its torque trusted to {std:.0%} "
-                          "(1 sigma)")  # fmt: skip
+                detail = (
+                    f"the currents' error standing in the rotor flux's frame above "
+                    f"{self.settings.nis_high - 1.0:g} per channel over {self.settings.nis_window:g} s: "
+                    f"the motor model does not explain the drive; its torque trusted to {std:.0%} "
+                    "(1 sigma)"
+                )
             else:
                 detail = "the currents fit the motor model again: the torque trusted as the rig file says"
             self.events.append(FilterEvent(float(t[k]), "drive_detuned" if flag[k] else "drive_tuned", detail))
@@ -538,8 +556,9 @@ class OnlineEstimator:
     def _watch_divergence(self, t: np.ndarray, out: np.ndarray, summary: tuple) -> None:
         hard, first_hard, beyond = summary[0], summary[1], summary[2]
         if hard:
-            self.events.append(FilterEvent(float(t[first_hard]), "covariance_restart",
-                                           f"{hard} restart(s) from the last sound state"))  # fmt: skip
+            self.events.append(
+                FilterEvent(float(t[first_hard]), "covariance_restart", f"{hard} restart(s) from the last sound state")
+            )
         if self.monitor.degraded:
             # a sensor fault explains large innovations, and a restart would not cure them:
             # judge the filter again once the signals are sound

@@ -9,14 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from adhesion.contact_state import SlipFrictionSettings
-from adhesion.detect import (
-    UNKNOWN,
-    UNSURE,
-    ConditionClassifier,
-    ConditionSettings,
-    certainty_words,
-    condition_words,
-)
+from adhesion.detect import UNKNOWN, UNSURE, ConditionClassifier, ConditionSettings, certainty_words, condition_words
 from adhesion.estimators.episode import episode_parameters, narrow_by_episode, new_episode_state
 from adhesion.estimators.filters import (
     CHANNEL_COLUMN,
@@ -176,9 +169,15 @@ def estimate_recording(
             warm = t < t[0] + settings.warmup
             torque[warm] = np.asarray(rec["t_e_command"], float)[warm]
         without = adhesion_without_roller(
-            t, np.asarray(rec["omega_motor"], float), torque,
-            np.asarray(rec["t_load"], float) if rec.measured("t_load") else None, rig,
-            RollerSpeedSettings(load_resistance=load_resistance), RIG_SLIP_FRICTION, conditions)  # fmt: skip
+            t,
+            np.asarray(rec["omega_motor"], float),
+            torque,
+            np.asarray(rec["t_load"], float) if rec.measured("t_load") else None,
+            rig,
+            RollerSpeedSettings(load_resistance=load_resistance),
+            RIG_SLIP_FRICTION,
+            conditions,
+        )
         without["slipping"] = held_for(np.asarray(without["slipping"], bool), int(round(SLIP_HOLD / dt)))
         apply_without_roller(ordered, without, every, settings.mu0_prior_std, conditions)
     meta = dict(rec.metadata)
@@ -196,8 +195,10 @@ def estimate_recording(
 
 
 WITHHELD = "no roller speed: condition withheld"
-WITHOUT_ROLLER = ("no roller speed: the roller's from the motor's side and the load (estimators.roller_speed); "
-                  "mu0 and the condition only where the wheel slips")  # fmt: skip
+WITHOUT_ROLLER = (
+    "no roller speed: the roller's from the motor's side and the load (estimators.roller_speed); "
+    "mu0 and the condition only where the wheel slips"
+)
 
 
 SLIP_HOLD = 0.02  # s a slip must last to be read (a wheelset's torsion rings at tens of hertz)
@@ -233,8 +234,9 @@ def recording_load_resistance(rec: Recording, settings: EstimatorSettings) -> fl
     return value
 
 
-def apply_without_roller(cols: dict, without: dict, every: int, prior_std: float,
-                         conditions: ConditionSettings | None = None) -> None:
+def apply_without_roller(
+    cols: dict, without: dict, every: int, prior_std: float, conditions: ConditionSettings | None = None
+) -> None:
     """Estimate columns of z3 from adhesion_without_roller's: the roller's speed and the creepage
     with their sigmas; the creep force and mu from the motor's side (mu the adhesion used); mu0
     as its interval allows: where the wheel slips, the interval's middle
@@ -265,8 +267,9 @@ def apply_without_roller(cols: dict, without: dict, every: int, prior_std: float
     cols["wheel_slipping"] = slipping.astype(np.int64)
 
 
-def _run_over(est: KalmanEstimator, z, r, u, t, counts: bool, warmup: float, prior_std: float, progress,
-              chunk: int) -> np.ndarray:  # fmt: skip
+def _run_over(
+    est: KalmanEstimator, z, r, u, t, counts: bool, warmup: float, prior_std: float, progress, chunk: int
+) -> np.ndarray:
     """The filter over the whole recording in chunks (for progress); (n, N_OUT), NaN before the
     first sample with every motor signal."""
     n = len(t)
@@ -289,8 +292,9 @@ def _run_over(est: KalmanEstimator, z, r, u, t, counts: bool, warmup: float, pri
     warm = min(n, int(np.searchsorted(t, warm_until - TIME_TOLERANCE)) + 1)
     hold_unknown_while_warm(out, slice(first, warm), prior_std)
     # what each slip episode's sweep of slip velocity proves narrows the interval (Figure 5-5)
-    narrow_by_episode(out[warm:], np.ascontiguousarray(t[warm:]), new_episode_state(),
-                      episode_parameters(est.settings, est.rig))  # fmt: skip
+    narrow_by_episode(
+        out[warm:], np.ascontiguousarray(t[warm:]), new_episode_state(), episode_parameters(est.settings, est.rig)
+    )
     return out
 
 
@@ -315,8 +319,13 @@ def _estimate_columns(t, out, every: int, classifier: ConditionClassifier, degra
     cols["mu0_std"] = out[keep, O_MU0_STD]
     codes, certainty, tested = judge_row_codes(classifier, out, degraded, t)
     cols["condition"] = condition_words(codes)[keep]
-    for name, col in (("mu0_low", O_MU0_LOW), ("mu0_high", O_MU0_HIGH), ("log_mu0_std", O_LOG_MU0_STD),
-                      ("mu_used", O_MU_USED), ("mu_used_std", O_MU_USED_STD)):  # fmt: skip
+    for name, col in (
+        ("mu0_low", O_MU0_LOW),
+        ("mu0_high", O_MU0_HIGH),
+        ("log_mu0_std", O_LOG_MU0_STD),
+        ("mu_used", O_MU_USED),
+        ("mu_used_std", O_MU_USED_STD),
+    ):
         cols[name] = out[keep, col]
     cols["tested_low"], cols["tested_high"], cols["tested_t"] = (tested[keep, j] for j in range(3))
     cols["mu0"] = published_mu0(cols["mu0"], cols["mu0_low"], cols["mu0_high"])

@@ -151,8 +151,9 @@ def filter_constants(rig: Rig, settings: RollerSpeedSettings) -> np.ndarray:
     k[K_CONTACTS] = g.contacts
     # a contact's force per unit creepage on the curve's linear part (mu0 drops out there)
     tiny = 1e-6
-    k[K_LIN_SLOPE] = polach_creep_force(tiny, 1.0, 1.0, 1.0, k[K_FN], k[K_STIFF], rig.creep.k_a, rig.creep.k_s,
-                                        0.0) / tiny  # fmt: skip
+    k[K_LIN_SLOPE] = (
+        polach_creep_force(tiny, 1.0, 1.0, 1.0, k[K_FN], k[K_STIFF], rig.creep.k_a, rig.creep.k_s, 0.0) / tiny
+    )
     return k
 
 
@@ -252,8 +253,9 @@ def _creepage_range(x, state, k):
         state[M_COUNT] = RANGE_EVERY
         mu = max(f_contact / k[K_FN], 0.005)
         speed = max(abs(x[X_WR]) * k[K_R_R], 0.05)
-        state[M_HIGH] = optimum_creepage_scalar(speed, mu, k[K_D_HIGH], k[K_FN], k[K_STIFF], k[K_KA], k[K_KS],
-                                                k[K_DECAY])  # fmt: skip
+        state[M_HIGH] = optimum_creepage_scalar(
+            speed, mu, k[K_D_HIGH], k[K_FN], k[K_STIFF], k[K_KA], k[K_KS], k[K_DECAY]
+        )
     state[M_HIGH] = min(state[M_HIGH], MAX_ADHESION_CREEPAGE)
     state[M_LOW] = low
     return low, max(state[M_HIGH], low)
@@ -338,8 +340,12 @@ def _link_update(x, P, runaway, t_load, dt, state, k):
     if accepted:
         x[X_C] = min(max(x[X_C], 0.0), 1.0)  # the creepage within its range
     steady = not runaway and abs(state[M_GAP_SLOPE]) < k[K_STEADY]
-    if (not accepted and steady and state[M_REFUSED_TIME] >= RELOCK_AFTER
-            and _load_agrees(x, P, ratio * x[X_WM], t_load, state, k)):  # fmt: skip
+    if (
+        not accepted
+        and steady
+        and state[M_REFUSED_TIME] >= RELOCK_AFTER
+        and _load_agrees(x, P, ratio * x[X_WM], t_load, state, k)
+    ):
         # refused for long while the gap holds: the wheel adheres and the filter is off (a
         # re-adhesion it did not follow): the roller's variance covers the gap
         P[X_WR, X_WR] += gap * gap
@@ -394,8 +400,9 @@ def new_memory() -> np.ndarray:
     return m
 
 
-def initial_state(w_m0: float, t_e0: float, t_load0: float, rig: Rig,
-                  settings: RollerSpeedSettings) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def initial_state(
+    w_m0: float, t_e0: float, t_load0: float, rig: Rig, settings: RollerSpeedSettings
+) -> tuple[np.ndarray, np.ndarray]:
     """With the generator's law and a load read, the roller at the speed the load gives; else at
     the wheel's (within a creepage of a few per cent: a wheel that slips from the first sample
     on cannot be told from one that adheres without a load that depends on the speed). The
@@ -423,8 +430,9 @@ def initial_state(w_m0: float, t_e0: float, t_load0: float, rig: Rig,
     return x, P
 
 
-def estimate_roller_speed(t, omega_motor, t_e, t_load, rig: Rig,
-                          settings: RollerSpeedSettings | None = None) -> dict[str, np.ndarray]:  # fmt: skip
+def estimate_roller_speed(
+    t, omega_motor, t_e, t_load, rig: Rig, settings: RollerSpeedSettings | None = None
+) -> dict[str, np.ndarray]:
     """OUT_NAMES columns (and ``t``) over samples: times [s], the motor's speed [rad/s], the
     drive's torque [N m] (an estimate from the currents, or the command), the load torque read
     [N m] (None or NaN: not measured)."""
@@ -439,8 +447,13 @@ def estimate_roller_speed(t, omega_motor, t_e, t_load, rig: Rig,
             raise ValueError(f"{name}: {a.shape[0]} samples against {n} times")
     first = np.flatnonzero(np.isfinite(w_m))
     at = first[0] if first.size else 0
-    x, P = initial_state(float(w_m[at]) if n else math.nan, float(t_e[at]) if n else math.nan,
-                         float(t_load[at]) if n else math.nan, rig, settings)  # fmt: skip
+    x, P = initial_state(
+        float(w_m[at]) if n else math.nan,
+        float(t_e[at]) if n else math.nan,
+        float(t_load[at]) if n else math.nan,
+        rig,
+        settings,
+    )
     out = np.empty((n, N_OUT))
     k = filter_constants(rig, settings)
     state = new_memory()
@@ -451,9 +464,16 @@ def estimate_roller_speed(t, omega_motor, t_e, t_load, rig: Rig,
     return cols
 
 
-def adhesion_without_roller(t, omega_motor, t_e, t_load, rig: Rig, settings: RollerSpeedSettings | None = None,
-                            slip: SlipFrictionSettings | None = None,
-                            conditions: ConditionSettings | None = None) -> dict[str, np.ndarray]:  # fmt: skip
+def adhesion_without_roller(
+    t,
+    omega_motor,
+    t_e,
+    t_load,
+    rig: Rig,
+    settings: RollerSpeedSettings | None = None,
+    slip: SlipFrictionSettings | None = None,
+    conditions: ConditionSettings | None = None,
+) -> dict[str, np.ndarray]:
     """The roller's speed (estimate_roller_speed's columns) and the contact's state by
     adhesion.contact_state (CONTACT_OUTPUTS) over samples, on the filter's wheel speed, roller
     speed with its sigma and rims' force (smoothed); the arguments as estimate_roller_speed's."""

@@ -218,9 +218,16 @@ def make_workspace(n: int) -> tuple[PredictWork, UpdateWork]:
                             *(np.empty(6) for _ in range(5)), np.empty(n), np.empty((n, m)),
                             np.empty((4 * MAX_SUBSTEPS, 2)), np.empty(N_PARAMS), np.zeros((n, N_MEAN)),
                             make_lane_work(m)])  # fmt: skip
-    uw = UpdateWork(np.zeros(N_CH, dtype=np.int64), np.empty((N_CH, n)), np.empty((N_CH, N_CH)),
-                    np.zeros((N_CH, N_CH)), np.empty((N_CH, n)), np.empty(N_CH), np.empty(N_CH),
-                    np.zeros(4))  # fmt: skip
+    uw = UpdateWork(
+        np.zeros(N_CH, dtype=np.int64),
+        np.empty((N_CH, n)),
+        np.empty((N_CH, N_CH)),
+        np.zeros((N_CH, N_CH)),
+        np.empty((N_CH, n)),
+        np.empty(N_CH),
+        np.empty(N_CH),
+        np.zeros(4),
+    )
     return ws, uw
 
 
@@ -788,8 +795,9 @@ def linear_half_width(log_var):
 # before an inconsistency raised by mu0 at a bound of its range may clear; MON_NIS_E, MON_NIS_M,
 # MON_DETUNED: the currents' and the other channels' windows, and the currents' flag; MON_BIAS_D,
 # MON_BIAS_Q: the mean of the currents' whitened innovation in the rotor flux's frame (watch)
-(MON_NIS, MON_BAD, MON_MODEL, MON_QUIET, MON_HOLD, MON_NIS_E, MON_NIS_M, MON_DETUNED, MON_BIAS_D, MON_BIAS_Q,
- N_MON) = range(11)  # fmt: skip
+(MON_NIS, MON_BAD, MON_MODEL, MON_QUIET, MON_HOLD, MON_NIS_E, MON_NIS_M, MON_DETUNED, MON_BIAS_D, MON_BIAS_Q, N_MON) = (
+    range(11)
+)
 # mu0 at a bound of its range is the data pushing it beyond anything physical only where they
 # tell it: its variance below this share of the prior's (its std half the prior's). Where they do
 # not (near zero creepage), the random walk may take it to the bound, and the estimate is
@@ -869,8 +877,9 @@ def watch(x, P, z, soc, nis, rejected, fault, dt, fp, p, mon, electrical):
     if mon[MON_QUIET] > 0.0:
         mon[MON_QUIET] -= max(dt, 0.0)
     else:
-        at_bound = ((mu0 <= fp[F_MU_MIN] * 1.001 or mu0 >= fp[F_MU_MAX] * 0.999)
-                    and P[im, im] < BOUND_TOLD_VARIANCE * fp[F_MU_VAR_MAX])  # fmt: skip
+        at_bound = (mu0 <= fp[F_MU_MIN] * 1.001 or mu0 >= fp[F_MU_MAX] * 0.999) and P[
+            im, im
+        ] < BOUND_TOLD_VARIANCE * fp[F_MU_VAR_MAX]
         if dt > 0.0 and np.isfinite(nis) and m > 0:
             _average_groups(x, nis, m, electrical, dt, fp, mon)
     if at_bound:
@@ -991,8 +1000,9 @@ def _step(x, P, x_safe, P0, kind, noise, weights, kp, p, fp, soc, ws, uw, z, r, 
         if not predict(kind, x, P, uu, dt, noise, weights, p, fp, ws):
             fault = 1
     zz = block.z_used
-    block_measurement(x_start, x, P, ws.cross, z, r, dt, block, count, t_state, soc, uu, p, fp, ws.p_point, zz,
-                      block.r_used)  # fmt: skip
+    block_measurement(
+        x_start, x, P, ws.cross, z, r, dt, block, count, t_state, soc, uu, p, fp, ws.p_point, zz, block.r_used
+    )
     nis = 0.0
     rejected = 0
     if fault == 0:
@@ -1092,8 +1102,12 @@ def _block_currents(x_start, x_end, z, r, dt, block, count, t_state, soc, uu, p,
                     continue
                 s = (block.t[b] - t_state) / dt
                 q = 1.0 - s
-                acc += v - ((1.0 + 2.0 * s) * q * q * x_start[j] + s * q * q * d0
-                            + s * s * (3.0 - 2.0 * s) * x_end[j] - s * s * q * d1)  # fmt: skip
+                acc += v - (
+                    (1.0 + 2.0 * s) * q * q * x_start[j]
+                    + s * q * q * d0
+                    + s * s * (3.0 - 2.0 * s) * x_end[j]
+                    - s * s * q * d1
+                )
                 m += 1
             if m > 0:
                 zz[c] = x_end[j] + acc / m
@@ -1144,8 +1158,12 @@ def _block_means(x_start, x_end, P_end, cross, z, r, dt, block, count, t_state, 
             jb = mean_state(qb, fp)
             sa = s_bar[qa]
             sb = s_bar[qb]
-            block.aux_cov[qa, qb] = ((1.0 - sa) * (1.0 - sb) * block.p_start[qa, qb] + (1.0 - sa) * sb * cross[jb, qa]
-                                     + sa * (1.0 - sb) * cross[ja, qb] + sa * sb * P_end[ja, jb])  # fmt: skip
+            block.aux_cov[qa, qb] = (
+                (1.0 - sa) * (1.0 - sb) * block.p_start[qa, qb]
+                + (1.0 - sa) * sb * cross[jb, qa]
+                + sa * (1.0 - sb) * cross[ja, qb]
+                + sa * sb * P_end[ja, jb]
+            )
 
 
 @njit(cache=True, error_model="numpy")

@@ -307,8 +307,12 @@ def _axle_update(x, P, wheel, rim_acc, f_rail, grade, dt, t, use_acc, state, k):
     agree = n_limit == 0 and vals[n_ok - 1] - vals[0] < RELOCK_SPREAD[0] + RELOCK_SPREAD[1] * abs(z)
     accepted = not runaway and _update(x, P, H, nu, sd * sd, k[K_GATE], frozen)
     drift2 = state[M_DRIFT] ** 2
-    if not accepted and agree and state[M_REFUSED_TIME] >= RELOCK_AFTER and nu * nu <= k[K_GATE] * (
-            H @ P @ H + sd * sd + drift2):  # fmt: skip
+    if (
+        not accepted
+        and agree
+        and state[M_REFUSED_TIME] >= RELOCK_AFTER
+        and nu * nu <= k[K_GATE] * (H @ P @ H + sd * sd + drift2)
+    ):
         # refused for long while every wheel agrees, within what the filter can have drifted:
         # the wheels adhere and the filter is off (a re-adhesion it did not follow)
         P[X_V, X_V] += drift2
@@ -335,7 +339,8 @@ def run_vehicle_speed(t, w_m, torque, gps_v, gps_s, radar, acc, g_pos, g_val, x,
     (X_*) updated in place; state the filter's memory (M_*, :func:`new_memory`); out (N, N_OUT)."""
     # the caller holds every array for the call: uncounted, they cost no atomic operations (adhesion.borrowed)
     t, w_m, torque, gps_v, gps_s, radar, acc, g_pos, g_val, x, P, state, k, out = borrowed(
-        (t, w_m, torque, gps_v, gps_s, radar, acc, g_pos, g_val, x, P, state, k, out))
+        (t, w_m, torque, gps_v, gps_s, radar, acc, g_pos, g_val, x, P, state, k, out)
+    )
     wheel = np.empty(N_AXLES)
     rim_acc = np.empty(N_AXLES)
     for n in range(t.shape[0]):
@@ -372,9 +377,14 @@ def run_vehicle_speed(t, w_m, torque, gps_v, gps_s, radar, acc, g_pos, g_val, x,
         row[9] = math.sqrt(max(P[X_R, X_R], 0.0))
 
 
-def estimate_vehicle_speed(rec, vehicle: Vehicle, gradient_positions=None, gradients=None,
-                           settings: VehicleSpeedSettings | None = None,
-                           initial_position: float | None = None) -> dict[str, np.ndarray]:  # fmt: skip
+def estimate_vehicle_speed(
+    rec,
+    vehicle: Vehicle,
+    gradient_positions=None,
+    gradients=None,
+    settings: VehicleSpeedSettings | None = None,
+    initial_position: float | None = None,
+) -> dict[str, np.ndarray]:
     """The car's speed, position and their standard deviations over a vehicle recording
     (docs/VEHICLE.md), from the columns it has and the settings allow; a dict of OUT_NAMES
     columns and ``t``. The line's gradient profile (positions [m], rise over run) is route
@@ -390,8 +400,12 @@ def estimate_vehicle_speed(rec, vehicle: Vehicle, gradient_positions=None, gradi
 
     w_m = np.column_stack([column(axle_column(a + 1, "omega_motor"), settings.use_axles) for a in range(N_AXLES)])
     # the drives' own torque estimates, else their commands (which the voltage limit can leave unmet)
-    torque = np.column_stack([column(axle_column(a + 1, "t_e_drive" if axle_column(a + 1, "t_e_drive") in rec
-                                                  else "t_e_command")) for a in range(N_AXLES)])  # fmt: skip
+    torque = np.column_stack(
+        [
+            column(axle_column(a + 1, "t_e_drive" if axle_column(a + 1, "t_e_drive") in rec else "t_e_command"))
+            for a in range(N_AXLES)
+        ]
+    )
     gps_v = column("gps_speed", settings.use_gps)
     gps_s = column("gps_position", settings.use_gps)
     radar = column("radar_speed", settings.use_radar)

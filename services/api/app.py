@@ -68,8 +68,9 @@ async def lifespan(app: FastAPI):
 
         conf = session_config("client", connect=settings.connect or None, config_file=settings.zenoh_config)
         app.state.session = await asyncio.to_thread(zenoh.open, conf)
-        app.state.subs = [app.state.session.declare_subscriber(f"adhesion/*/*/{kind}", FifoChannel(BUS_QUEUE))
-                          for kind in BUS_KINDS]  # fmt: skip
+        app.state.subs = [
+            app.state.session.declare_subscriber(f"adhesion/*/*/{kind}", FifoChannel(BUS_QUEUE)) for kind in BUS_KINDS
+        ]
         hub.bus_key = settings.bus_key
         hub.listen(app.state.subs)
         hub.warn = _warner(app.state.session, settings.bus_key)
@@ -103,8 +104,10 @@ async def not_found_page(request, error: Exception):
     """A person with a browser gets a page; programs get FastAPI's JSON."""
     exc = cast(StarletteHTTPException, error)  # registered for StarletteHTTPException only
     if exc.status_code == 404 and "text/html" in request.headers.get("accept", ""):
-        body = (f"<!doctype html><meta charset='utf-8'><title>Not found</title><h1>Not found</h1>"
-                f"<p>{escape(str(exc.detail))}</p><p><a href='/'>Back to the overview</a></p>")  # fmt: skip
+        body = (
+            f"<!doctype html><meta charset='utf-8'><title>Not found</title><h1>Not found</h1>"
+            f"<p>{escape(str(exc.detail))}</p><p><a href='/'>Back to the overview</a></p>"
+        )
         return HTMLResponse(body, status_code=404)
     return JSONResponse({"detail": exc.detail}, status_code=exc.status_code, headers=exc.headers)
 
@@ -112,8 +115,11 @@ async def not_found_page(request, error: Exception):
 async def store_unavailable(request, exc: Exception):
     """A read of the store while it cannot be read (locked, gone, reopening): 503, said in words;
     what it was asked to write waits in the spool."""
-    return JSONResponse({"detail": f"the store is not available now: {type(exc).__name__}: {exc}"}, status_code=503,
-                        headers={"Retry-After": "5"})  # fmt: skip
+    return JSONResponse(
+        {"detail": f"the store is not available now: {type(exc).__name__}: {exc}"},
+        status_code=503,
+        headers={"Retry-After": "5"},
+    )
 
 
 def create_app(settings: ApiSettings | None = None, rig=None) -> FastAPI:
@@ -131,9 +137,13 @@ def create_app(settings: ApiSettings | None = None, rig=None) -> FastAPI:
     app.state.token = settings.token if settings.token is not None else os.environ.get(TOKEN_ENV) or None
     app.add_exception_handler(StarletteHTTPException, not_found_page)
     app.add_exception_handler(sqlite3.Error, store_unavailable)
-    app.add_middleware(SecurityMiddleware, allowed_hosts=tuple(settings.allowed_hosts),
-                       max_streams=settings.max_streams, streams=lambda: len(app.state.hub.listeners),
-                       allowed_origins=tuple(settings.allowed_origins))  # fmt: skip
+    app.add_middleware(
+        SecurityMiddleware,
+        allowed_hosts=tuple(settings.allowed_hosts),
+        max_streams=settings.max_streams,
+        streams=lambda: len(app.state.hub.listeners),
+        allowed_origins=tuple(settings.allowed_origins),
+    )
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
     app.mount(ASSETS_URL, StaticFiles(directory=ASSETS), name="docs-static")
     for router in ROUTERS:

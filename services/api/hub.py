@@ -60,8 +60,9 @@ class Listener:
 class Hub:
     """Latest state per axle, recent curve points, the store writer and the live subscribers."""
 
-    def __init__(self, store: Store, flush_period: float = 0.1, stream_queue: int = STREAM_QUEUE,
-                 spool: str | None = None):  # fmt: skip
+    def __init__(
+        self, store: Store, flush_period: float = 0.1, stream_queue: int = STREAM_QUEUE, spool: str | None = None
+    ):
         self.store = store
         # what the store could not take: on disk (``spool``) until it can, else held in memory
         self.spool = Spool(spool)
@@ -145,8 +146,10 @@ class Hub:
                 continue
             self.warned.add(key)
             found = ", ".join(s.reporters)
-            detail = (f"low adhesion {distance:.0f} m ahead: km {s.start / 1000:.3f} - {s.end / 1000:.3f}, friction "
-                      f"{s.mu:.3f} [{s.mu_low:.3f}, {s.mu_high:.3f}] found by {found}")  # fmt: skip
+            detail = (
+                f"low adhesion {distance:.0f} m ahead: km {s.start / 1000:.3f} - {s.end / 1000:.3f}, friction "
+                f"{s.mu:.3f} [{s.mu_low:.3f}, {s.mu_high:.3f}] found by {found}"
+            )
             try:
                 self.warn(car["vehicle"], float(car["t"]), detail)
             except Exception as exc:

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 from pydantic import BaseModel, Field
 
-WORDS = ("dry, wet, low, very_low: the whole interval of mu0 lies in that band; at_least_wet (wet or dry), "
-         "at_least_low, wet_or_low, low_or_very_low, at_most_wet: the interval spans those bands and excludes "
-         "the others; unknown: no measurement, a sensor fault, an inconsistent model, or nothing excluded")
+WORDS = (
+    "dry, wet, low, very_low: the whole interval of mu0 lies in that band; at_least_wet (wet or dry), "
+    "at_least_low, wet_or_low, low_or_very_low, at_most_wet: the interval spans those bands and excludes "
+    "the others; unknown: no measurement, a sensor fault, an inconsistent model, or nothing excluded"
+)
 
 
 def _f(description: str, **kw):
@@ -19,18 +21,24 @@ class Friction(BaseModel):
     vehicle: str
     axle: str
     t: float | None = _f("sample time of the estimate [s]")
-    mu_used: float | None = _f("the adhesion in use, |F| / F_N: the creep force over the normal force [-]; "
-                               "mu0 is at least this while the wheel adheres and as it slips")
+    mu_used: float | None = _f(
+        "the adhesion in use, |F| / F_N: the creep force over the normal force [-]; "
+        "mu0 is at least this while the wheel adheres and as it slips"
+    )
     mu_used_std: float | None = _f("standard deviation of mu_used from the torque scale and the normal force [-]")
-    mu0_low: float | None = _f("low end of mu0's published 2-sigma interval [-], never below what mu_used proves; "
-                               "null: nothing measured")
-    mu0_high: float | None = _f("high end of mu0's 2-sigma interval [-]; null: nothing bounds it above "
-                                "(the contact has not been tested)")
+    mu0_low: float | None = _f(
+        "low end of mu0's published 2-sigma interval [-], never below what mu_used proves; null: nothing measured"
+    )
+    mu0_high: float | None = _f(
+        "high end of mu0's 2-sigma interval [-]; null: nothing bounds it above (the contact has not been tested)"
+    )
     mu0: float | None = _f("the interval's geometric middle [-]; null where either end is")
-    log_mu0_std: float | None = _f("standard deviation of ln mu0 [-]: the interval is mu0 e^(+-2 log_mu0_std) "
-                                   "before mu_used raises its low end")
-    tested_low: float | None = _f("the tested friction: the last interval narrow enough to name the contact, "
-                                  "its low end [-] (null: never tested)")
+    log_mu0_std: float | None = _f(
+        "standard deviation of ln mu0 [-]: the interval is mu0 e^(+-2 log_mu0_std) before mu_used raises its low end"
+    )
+    tested_low: float | None = _f(
+        "the tested friction: the last interval narrow enough to name the contact, its low end [-] (null: never tested)"
+    )
     tested_high: float | None = _f("the tested friction's high end [-]")
     tested_age_s: float | None = _f("seconds since the contact was tested (sample time, plus the estimate's age)")
     tested_distance_m: float | None = _f("metres run since the contact was tested (a vehicle's)")
@@ -40,8 +48,10 @@ class Friction(BaseModel):
     certainty: str = _f("definite: one band; uncertain: a range of bands (the word says which); unknown")
     shown: str = _f('the condition as a person reads it: "wet or dry" for at_least_wet')
     inconsistent: bool = _f("the innovations say the model does not explain the data: condition unknown")
-    detuned: bool = _f("the motor currents misfit the drive's model while the speeds fit: the torque, and so "
-                       "mu_used and the interval, trusted to the detuned drive's wider sigma")
+    detuned: bool = _f(
+        "the motor currents misfit the drive's model while the speeds fit: the torque, and so "
+        "mu_used and the interval, trusted to the detuned drive's wider sigma"
+    )
     age_s: float = _f("seconds since the API received the estimate")
     stale: bool = _f("older than the API's stale limit: the condition is reported unknown")
     degraded: bool = _f("a sensor fault or no roller speed: the condition is withheld")
@@ -147,8 +157,10 @@ class Event(BaseModel):
     vehicle: str
     axle: str
     t: float | None = _f("sample time [s] (null: not tied to a sample)")
-    event: str = _f("sensor fault onset/clearance, reinitialised, covariance_restart, source_restart, "
-                    "command_lapse, sequence_jump, foreign_limit_write, service_restart ...")
+    event: str = _f(
+        "sensor fault onset/clearance, reinitialised, covariance_restart, source_restart, "
+        "command_lapse, sequence_jump, foreign_limit_write, service_restart ..."
+    )
     detail: str | None = _f("what happened, for a person")
     received: float = _f("Unix time the API received it [s]")
 
@@ -173,8 +185,9 @@ class Health(BaseModel):
     store_errors: int
     dropped_estimates: int = _f("given up after too many waited for a failing store")
     malformed_messages: int = _f("bus messages refused by the codec (counted, dropped)")
-    unauthenticated_messages: int = Field(0, description="bus messages refused for want of the run's tag "
-                                          "(neither stored nor shown)")  # fmt: skip
+    unauthenticated_messages: int = Field(
+        0, description="bus messages refused for want of the run's tag (neither stored nor shown)"
+    )
     evicted_streams: int = Field(0, description="live streams ended because their client stopped reading")
     bus: bool
     authenticated: bool = Field(False, description="the bus's messages are checked against the run's key")

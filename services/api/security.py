@@ -22,9 +22,11 @@ HEADERS = [
     (b"referrer-policy", b"no-referrer"),
     (b"cross-origin-resource-policy", b"same-origin"),
     # the overview and the reports load nothing from elsewhere; reports carry their plots as data: URIs
-    (b"content-security-policy", b"default-src 'self'; img-src 'self' data:; style-src 'self' 'unsafe-inline'; "
-                                 b"frame-ancestors 'none'"),
-]  # fmt: skip
+    (
+        b"content-security-policy",
+        b"default-src 'self'; img-src 'self' data:; style-src 'self' 'unsafe-inline'; frame-ancestors 'none'",
+    ),
+]
 
 
 def _host_name(value: str) -> str:
@@ -38,8 +40,14 @@ def _host_name(value: str) -> str:
 class SecurityMiddleware:
     """Pure ASGI, so that it sees WebSocket handshakes as well as HTTP requests."""
 
-    def __init__(self, app, allowed_hosts: tuple[str, ...] = (), max_streams: int = 64, streams=None,
-                 allowed_origins: tuple[str, ...] = ()):  # fmt: skip
+    def __init__(
+        self,
+        app,
+        allowed_hosts: tuple[str, ...] = (),
+        max_streams: int = 64,
+        streams=None,
+        allowed_origins: tuple[str, ...] = (),
+    ):
         self.app = app
         self.allowed = {h.lower() for h in (*LOCAL_HOSTS, *allowed_hosts)}
         self.allowed_origins = {o.lower() for o in allowed_origins}

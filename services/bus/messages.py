@@ -96,7 +96,7 @@ OPTIONAL_FIELDS: dict[str, dict[str, type]] = {
         "estimates": int,  # estimate messages an estimator published
         "filter_rate": float,  # Hz an estimator's filter steps at now; null: every sample
         "estimate_rate": float,  # Hz of the estimates it publishes now
-    },  # fmt: skip
+    },
 }
 # the physical range of a number field (null is always allowed: "not a number")
 RANGES = {
@@ -220,8 +220,13 @@ def decode_message(payload: bytes, kind: str | None = None) -> dict:
     for name in ("vehicle", "axle"):
         if not isinstance(body.get(name), str) or not is_name(body[name]):
             raise CodecError(f"{k} message: field {name!r} missing or not a name")
-    out = {"v": VERSION, "kind": k, "vehicle": body["vehicle"], "axle": body["axle"],
-           "seq": _field(k, "seq", int, body.get("seq"))}  # fmt: skip
+    out = {
+        "v": VERSION,
+        "kind": k,
+        "vehicle": body["vehicle"],
+        "axle": body["axle"],
+        "seq": _field(k, "seq", int, body.get("seq")),
+    }
     for name, typ in MESSAGE_FIELDS[k].items():
         if name not in body:
             raise CodecError(f"{k} message: missing field {name!r}")

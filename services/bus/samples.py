@@ -100,8 +100,11 @@ class SampleBatch:
 def _rows_of_block(batch: SampleBatch, names: list[str]) -> bool:
     """Whether the batch's columns are, in this order, the rows of its block (as decoded, and
     none replaced since)."""
-    return (batch.block is not None and list(batch.columns) == names
-            and all(col.base is batch.block for col in batch.columns.values()))  # fmt: skip
+    return (
+        batch.block is not None
+        and list(batch.columns) == names
+        and all(col.base is batch.block for col in batch.columns.values())
+    )
 
 
 def joined_columns(batches: list[SampleBatch]) -> dict[str, np.ndarray]:
@@ -114,8 +117,10 @@ def joined_columns(batches: list[SampleBatch]) -> dict[str, np.ndarray]:
     if all(_rows_of_block(b, names) for b in batches):
         joined = np.concatenate([b.block for b in batches], axis=1)
         ints = joined.view(np.int64)
-        return {name: (ints[j] if col.dtype == np.int64 else joined[j])
-                for j, (name, col) in enumerate(first.columns.items())}  # fmt: skip
+        return {
+            name: (ints[j] if col.dtype == np.int64 else joined[j])
+            for j, (name, col) in enumerate(first.columns.items())
+        }
     return {name: np.concatenate([b.columns[name] for b in batches]) for name in first.columns}
 
 

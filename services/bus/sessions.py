@@ -67,8 +67,9 @@ def reliable_publisher(session: zenoh.Session | Outbox, key: str, bus_key=None):
     signing with ``bus_key`` (services.bus.auth.BusKey) where one is given."""
     from services.bus.auth import signed_publisher
 
-    return signed_publisher(session, key, bus_key, congestion_control=zenoh.CongestionControl.BLOCK,
-                            reliability=zenoh.Reliability.RELIABLE)  # fmt: skip
+    return signed_publisher(
+        session, key, bus_key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
+    )
 
 
 class Outbox:
@@ -143,8 +144,9 @@ class Inbox:
         self._held: list = [None] * n  # the sample a waiter took: before the rest of its queue
         self._closed = False
         self._turn = 0
-        self._waiters = [threading.Thread(target=self._wait_on, args=(i,), daemon=True, name=f"inbox-{i}")
-                         for i in range(n)]  # fmt: skip
+        self._waiters = [
+            threading.Thread(target=self._wait_on, args=(i,), daemon=True, name=f"inbox-{i}") for i in range(n)
+        ]
         for w in self._waiters:
             w.start()
 

@@ -104,8 +104,10 @@ def _simulate_vehicle(args) -> int:
         if getattr(args, key, None) is not None:
             over[key] = getattr(args, key)
     if getattr(args, "rig", None) or getattr(args, "rig_set", None) or getattr(args, "sample_rate", None):
-        raise SystemExit("adhesion simulate: --rig, --rig-set and --sample-rate are for a rig's scenario; a vehicle's "
-                         "takes --set vehicle_set.TABLE.KEY=VALUE (its vehicle file's keys)")  # fmt: skip
+        raise SystemExit(
+            "adhesion simulate: --rig, --rig-set and --sample-rate are for a rig's scenario; a vehicle's "
+            "takes --set vehicle_set.TABLE.KEY=VALUE (its vehicle file's keys)"
+        )
     sc = load_vehicle_scenario(args.scenario, over)
     sim = VehicleSimulator(sc)
     bar, update = _progress_bar(sim.n_samples, sc.name, args.quiet)
@@ -113,11 +115,16 @@ def _simulate_vehicle(args) -> int:
         rec = sim.run(progress=update)
     slip = np.array([np.abs(rec[axle_column(k, "true_creepage")]) > 0.02 for k in range(1, 5)])
     print(f"scenario            {sc.name} ({sc.vehicle.name}, {sc.sample_rate:g} Hz)")
-    print(f"duration            {sc.duration:.1f} s, km {rec['true_position'][0] / 1000:.3f} -> "
-          f"{rec['true_position'][-1] / 1000:.3f}, speed {rec['true_speed'].min():.1f} .. "
-          f"{rec['true_speed'].max():.1f} m/s")  # fmt: skip
-    print("time in slip        " + ", ".join(f"axle {k + 1} {s.mean() * sc.duration:.1f} s" for k, s in enumerate(slip))
-          + f"; all together {slip.all(axis=0).mean() * sc.duration:.1f} s")  # fmt: skip
+    print(
+        f"duration            {sc.duration:.1f} s, km {rec['true_position'][0] / 1000:.3f} -> "
+        f"{rec['true_position'][-1] / 1000:.3f}, speed {rec['true_speed'].min():.1f} .. "
+        f"{rec['true_speed'].max():.1f} m/s"
+    )
+    print(
+        "time in slip        "
+        + ", ".join(f"axle {k + 1} {s.mean() * sc.duration:.1f} s" for k, s in enumerate(slip))
+        + f"; all together {slip.all(axis=0).mean() * sc.duration:.1f} s"
+    )
     if args.out:
         path = write_recording(args.out, rec)
         print(f"recording           {path} ({len(rec)} rows, {len(rec.names)} columns)")
@@ -217,16 +224,24 @@ def _estimator_settings(args):
 def _add_estimator_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rig", metavar="RIG.toml", help="rig file (default: the shipped Huddersfield rig)")
     p.add_argument("--motor", metavar="SECTION", help="motor variant of the rig file, e.g. motor_b")
-    p.add_argument("--estimator", choices=("kf", *ESTIMATOR_KINDS), default="ukf",
-                   help="kf: the linear filter of thesis 4.3; " + "; ".join(
-                       f"{k.name}: {k.description}" for k in ESTIMATOR_KINDS.values()))  # fmt: skip
+    p.add_argument(
+        "--estimator",
+        choices=("kf", *ESTIMATOR_KINDS),
+        default="ukf",
+        help="kf: the linear filter of thesis 4.3; "
+        + "; ".join(f"{k.name}: {k.description}" for k in ESTIMATOR_KINDS.values()),
+    )
     p.add_argument("--measurements", choices=("z1", "z2", "z3", "motor"), help="thesis 5-3..5-5 (motor: 4-25)")
     p.add_argument("--formulation", choices=("compact", "thesis"), help="state layout (default compact)")
     p.add_argument("--noise", choices=("sensors", "thesis"), help="Q and R from the rig's sensors or the thesis")
     p.add_argument("--no-counts", action="store_true", help="use omega_roller even where encoder counts exist")
-    p.add_argument("--load-resistance", type=float, metavar="OHM",
-                   help="the generator's load resistance of the test, where the recording's metadata does not say "
-                        "(z3: the load then tells the roller's speed; inf: disconnected)")  # fmt: skip
+    p.add_argument(
+        "--load-resistance",
+        type=float,
+        metavar="OHM",
+        help="the generator's load resistance of the test, where the recording's metadata does not say "
+        "(z3: the load then tells the roller's speed; inf: disconnected)",
+    )
     p.add_argument("--config", metavar="ESTIMATOR.toml", help="[estimator] and [condition] settings")
     from adhesion.estimators.kinds import SERVICE_FILTER_RATE
 
@@ -249,8 +264,10 @@ def cmd_replay(args) -> int:
     if rec.metadata.get("kind") == "vehicle" or "axle1_omega_motor" in rec:
         return _replay_vehicle(args, rec)
     if args.vehicle or args.set:
-        raise SystemExit("adhesion replay: --vehicle and --set are for a vehicle recording; a roller recording "
-                         "takes --rig, --motor and --config")  # fmt: skip
+        raise SystemExit(
+            "adhesion replay: --vehicle and --set are for a vehicle recording; a roller recording "
+            "takes --rig, --motor and --config"
+        )
     rec = read_recording(args.recording)
     rig = load_rig(args.rig, motor=args.motor)
     if "gaps" in rec.metadata:
@@ -308,10 +325,12 @@ def _compare_vehicle_control(args) -> int:
     if args.config:
         from adhesion.params import read_toml
 
-        settings = from_table(AxleLimiterSettings, read_toml(args.config).get("axle_limiter", {}),
-                              f"{args.config}: [axle_limiter]")  # fmt: skip
-    print(f"running {scenario.name} without per-axle re-adhesion and with it (limits a batch late) ...",
-          file=sys.stderr)  # fmt: skip
+        settings = from_table(
+            AxleLimiterSettings, read_toml(args.config).get("axle_limiter", {}), f"{args.config}: [axle_limiter]"
+        )
+    print(
+        f"running {scenario.name} without per-axle re-adhesion and with it (limits a batch late) ...", file=sys.stderr
+    )
     runs, metrics, (header, rows) = compare_vehicle_control(scenario, settings)
     table = markdown_table(header, rows)
     print(table)
@@ -336,8 +355,9 @@ def _replay_vehicle(args, rec) -> int:
     from adhesion.vehicle_adhesion import estimate_vehicle_recording
 
     # the vehicle file: as given, else the one the recording names (shipped), with --set's changes
-    vehicle = load_vehicle(args.vehicle or rec.metadata.get("vehicle_file"),
-                           assignments_to_table(args.set) if args.set else None)  # fmt: skip
+    vehicle = load_vehicle(
+        args.vehicle or rec.metadata.get("vehicle_file"), assignments_to_table(args.set) if args.set else None
+    )
     est, report = estimate_vehicle_recording(rec, vehicle)
     print("\n".join(report.lines()))
     if args.out:
@@ -442,8 +462,11 @@ def cmd_compare_control(args) -> int:
         loop = loop_from_table(data.get("slip_loop", {}), f"{args.config}: [slip_loop]")
     if not (args.delay >= 0 and args.delay < 10):
         raise ParameterError(f"--delay {args.delay}: expected seconds in [0, 10)")
-    print(f"running {scenario.name} without control, with it and with the slip loop alone, commands "
-          f"{1000 * args.delay:g} ms late ...", file=sys.stderr)  # fmt: skip
+    print(
+        f"running {scenario.name} without control, with it and with the slip loop alone, commands "
+        f"{1000 * args.delay:g} ms late ...",
+        file=sys.stderr,
+    )
     runs, metrics, (header, rows) = compare_control(scenario, settings=settings, delay=args.delay, slip_loop=loop)
     table = markdown_table(header, rows)
     print(table)
@@ -526,10 +549,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=float, help="write estimates at about this rate [Hz]")
     p.add_argument("--plot", metavar="FILE.png")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--vehicle", metavar="VEHICLE.toml",
-                   help="a vehicle recording's vehicle file (default: the one its metadata names)")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE",
-                   help="a vehicle recording: override a vehicle file key, e.g. body.mass=46000")
+    p.add_argument(
+        "--vehicle",
+        metavar="VEHICLE.toml",
+        help="a vehicle recording's vehicle file (default: the one its metadata names)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="a vehicle recording: override a vehicle file key, e.g. body.mass=46000",
+    )
     p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("identify", help="fit Polach's curve to estimated creepage-creep force points")
@@ -559,8 +589,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_evaluate)
 
-    p = sub.add_parser("compare-control", help="a programme without re-adhesion control, with it, and with the "
-                                               "drive's slip loop alone")  # fmt: skip
+    p = sub.add_parser(
+        "compare-control", help="a programme without re-adhesion control, with it, and with the drive's slip loop alone"
+    )
     p.add_argument(
         "--delay",
         type=float,

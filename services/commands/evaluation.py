@@ -101,8 +101,11 @@ def chapter4(out: Path, quick: bool, say) -> list[str]:
         f"![UKF 4.5]({_save(fig45, out / 'fig_4_11_to_4_14.png')})",
         "",
     ]
-    _write_csv(out / "table_ch4_5.csv", ["estimator", "mu0_rms_excited", "creepage_rms", "creep_force_rms", "t_e_rms"],
-               [r[:5] for r in rows])  # fmt: skip
+    _write_csv(
+        out / "table_ch4_5.csv",
+        ["estimator", "mu0_rms_excited", "creepage_rms", "creep_force_rms", "t_e_rms"],
+        [r[:5] for r in rows],
+    )
     return lines
 
 
@@ -189,8 +192,11 @@ def _chapter5_tables(out: Path, cases, t52, t53, truth_rows, ident_rows) -> list
     ]
     _write_csv(out / "table_5_2.csv", head, t52)
     _write_csv(out / "table_5_3.csv", head, t53)
-    _write_csv(out / "errors_ch5.csv", ["condition", "case", "set", "mu0_rms_excited", "excited_share", "known_share",
-                                         "median_mu0_known"], truth_rows)  # fmt: skip
+    _write_csv(
+        out / "errors_ch5.csv",
+        ["condition", "case", "set", "mu0_rms_excited", "excited_share", "known_share", "median_mu0_known"],
+        truth_rows,
+    )
     _write_csv(
         out / "identify_ch5.csv", ["condition", "true_mu0", "mu0", "low", "high", "D", "identifiable"], ident_rows
     )
@@ -239,11 +245,14 @@ def mismatch(out: Path, quick: bool, say) -> list[str]:
     families = family_rows(results)
     _write_csv(out / "calibration.csv", HEADER, rows)
     _write_csv(out / "calibration_families.csv", HEADER, families)
-    intervals = [interval_score(rec, est, sc, r.label, r.family).row()
-                 for r, (rec, est, sc) in zip(results, pairs, strict=True)]  # fmt: skip
+    intervals = [
+        interval_score(rec, est, sc, r.label, r.family).row() for r, (rec, est, sc) in zip(results, pairs, strict=True)
+    ]
     _write_csv(out / "intervals.csv", INTERVAL_HEADER, intervals)
-    fig = _save(reliability_figure(reliability(pairs), "mu0_std against the actual error, mismatch suite"),
-                out / "reliability.png")  # fmt: skip
+    fig = _save(
+        reliability_figure(reliability(pairs), "mu0_std against the actual error, mismatch suite"),
+        out / "reliability.png",
+    )
     return [
         "## Off the model: the mismatch suite (the plant departs from the rig file the UKF is given)",
         "",

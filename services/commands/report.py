@@ -67,8 +67,11 @@ def session_from_store(store, session_id: int, rig: Rig) -> SessionData | None:
     for axle in s["axles"]:
         rows = store.session_estimates(session_id, axle)
         words = ("condition", "certainty")
-        cols = {name: np.array([math.nan if r[i] is None else r[i] for r in rows], float)
-                for i, name in enumerate(ESTIMATE_FIELDS) if name not in words}  # fmt: skip
+        cols = {
+            name: np.array([math.nan if r[i] is None else r[i] for r in rows], float)
+            for i, name in enumerate(ESTIMATE_FIELDS)
+            if name not in words
+        }
         for name in words:
             at = ESTIMATE_FIELDS.index(name)
             # rows stored before certainty was recorded claimed what their word said
@@ -99,8 +102,13 @@ PROGRAMME_EVENT = re.compile(r"mu0 (?P<mu0>[0-9.]+), D (?P<d>[0-9.]+) from (?P<t
 def truth_from_programme(events: list[dict], axle: str, t: np.ndarray) -> Recording | None:
     """The true mu0 at the estimates' times from a simulated source's ``programme`` events (each
     contact change with its mu0 and D); None where the source announced none (a real rig)."""
-    steps = sorted((float(m["t"]), float(m["mu0"])) for e in events if e["axle"] == axle and e["event"] == "programme"
-                   for m in [PROGRAMME_EVENT.search(e.get("detail") or "")] if m)  # fmt: skip
+    steps = sorted(
+        (float(m["t"]), float(m["mu0"]))
+        for e in events
+        if e["axle"] == axle and e["event"] == "programme"
+        for m in [PROGRAMME_EVENT.search(e.get("detail") or "")]
+        if m
+    )
     if not steps or len(t) == 0:
         return None
     times, values = np.array([x for x, _ in steps]), np.array([v for _, v in steps])
@@ -129,8 +137,10 @@ def session_from_recording(
     else:
         runs = [("UKF z1", EstimatorSettings(measurements="z1"))]
         if compare:
-            runs += [("UKF z2", EstimatorSettings(measurements="z2")),
-                     ("EKF z1", EstimatorSettings(kind="ekf", measurements="z1"))]  # fmt: skip
+            runs += [
+                ("UKF z2", EstimatorSettings(measurements="z2")),
+                ("EKF z1", EstimatorSettings(kind="ekf", measurements="z1")),
+            ]
         for label, settings in runs:
             try:
                 comparison[label], _ = estimate_recording(rec, rig, settings, every=max(1, int(rec.rate // 100)))
@@ -141,9 +151,16 @@ def session_from_recording(
     main = next(iter(comparison.values()))
     t = np.asarray(main["t"], float)
     certainty = np.asarray(main["certainty"]) if "certainty" in main else np.full(len(t), "definite")
-    alarms = [{"axle": axle, "t": e.t, "event": e.kind, "condition": e.condition,
-               "certainty": str(certainty[min(int(np.searchsorted(t, e.t)), len(t) - 1)])}
-              for e in low_adhesion_events(t, main["condition"])]  # fmt: skip
+    alarms = [
+        {
+            "axle": axle,
+            "t": e.t,
+            "event": e.kind,
+            "condition": e.condition,
+            "certainty": str(certainty[min(int(np.searchsorted(t, e.t)), len(t) - 1)]),
+        }
+        for e in low_adhesion_events(t, main["condition"])
+    ]
     meta = rec.metadata
     return SessionData(
         title=f"Recording {Path(path).name}",
@@ -183,8 +200,7 @@ def mu0_figure(axles: list[AxleData]):
     from adhesion.plotting import _plt
 
     plt = _plt()
-    fig, axs = plt.subplots(len(axles), 1, figsize=(9, 2.8 * len(axles) + 0.6), squeeze=False,
-                            constrained_layout=True)  # fmt: skip
+    fig, axs = plt.subplots(len(axles), 1, figsize=(9, 2.8 * len(axles) + 0.6), squeeze=False, constrained_layout=True)
     for ax, a in zip(axs[:, 0], axles, strict=True):
         e = a.estimates
         t, mu0 = (np.asarray(e[c], float) for c in ("t", "mu0"))
@@ -193,13 +209,26 @@ def mu0_figure(axles: list[AxleData]):
         for start, end, word in condition_runs(t, words):
             bands = bands_of(word) if word in CONDITIONS_ALL else ("unknown",)
             one = len(bands) == 1 or word == "unknown"
-            ax.axvspan(start, end, color=CONDITION_COLOURS.get(word if one else bands[-1], "#BBBBBB"),
-                       alpha=0.18 if one else 0.07, lw=0)  # fmt: skip
+            ax.axvspan(
+                start,
+                end,
+                color=CONDITION_COLOURS.get(word if one else bands[-1], "#BBBBBB"),
+                alpha=0.18 if one else 0.07,
+                lw=0,
+            )
         if "mu0_low" in e and "mu0_high" in e:
             low, high = np.asarray(e["mu0_low"], float), np.asarray(e["mu0_high"], float)
             top = max(0.7, float(np.nanpercentile(low, 99)) * 1.5 if np.isfinite(low).any() else 0.7)
-            ax.fill_between(t, low, np.where(np.isfinite(high), high, top), where=np.isfinite(low), color="#0072B2",
-                            alpha=0.25, lw=0, label="μ0 interval (2σ; to the top: unbounded)")  # fmt: skip
+            ax.fill_between(
+                t,
+                low,
+                np.where(np.isfinite(high), high, top),
+                where=np.isfinite(low),
+                color="#0072B2",
+                alpha=0.25,
+                lw=0,
+                label="μ0 interval (2σ; to the top: unbounded)",
+            )
         if "mu_used" in e:
             ax.plot(t, np.abs(np.asarray(e["mu_used"], float)), color="#0072B2", lw=1.0, label="adhesion in use")
         else:
@@ -275,8 +304,11 @@ def comparison_rows(data: SessionData) -> list[list]:
             err_g = np.asarray(est["creepage"], float) - at("true_creepage")
             err_f = np.asarray(est["creep_force"], float) - at("true_creep_force")
             rms_mu0 = float(np.sqrt(np.nanmean(err_mu0**2))) if err_mu0.size else math.nan
-            row += [_f(rms_mu0, 4), _f(100 * float(np.sqrt(np.nanmean(err_g**2))), 3),
-                    _f(float(np.sqrt(np.nanmean(err_f**2))), 2)]  # fmt: skip
+            row += [
+                _f(rms_mu0, 4),
+                _f(100 * float(np.sqrt(np.nanmean(err_g**2))), 3),
+                _f(float(np.sqrt(np.nanmean(err_f**2))), 2),
+            ]
         rows.append(row)
     return rows
 
@@ -296,62 +328,86 @@ def _by_condition(est: Recording) -> list[tuple[str | None, Recording]]:
     return groups or [(None, est)]
 
 
-def render(data: SessionData) -> str:
-    """The report as one HTML document."""
+def _estimate_sections(data: SessionData, missing: list[str]) -> list[str]:
+    """The report's conditions, friction over time and creep curves (one Polach fit per
+    condition named); what cannot be shown goes to ``missing``."""
+    if not (data.axles and any(len(a.estimates) for a in data.axles)):
+        missing.append("No estimates: no conditions, friction plot or creep curve can be shown.")
+        return []
+    rows = []
+    for a in data.axles:
+        words = np.asarray(a.estimates["condition"]).astype(str)
+        n = max(1, len(words))
+        rows.append([a.axle, len(words)] + [f"{100 * np.count_nonzero(words == w) / n:.0f} %" for w in CONDITIONS])
+    parts = ["<h2 id='conditions'>Conditions</h2>",
+             _table(["axle", "estimates", *[w.replace("_", " ") for w in CONDITIONS]], rows),
+             "<h2 id='friction'>Friction over time</h2>",
+             f"<img alt='mu0 over time with the condition bands' src='{_png(mu0_figure(data.axles))}'>",
+             "<h2 id='creep-curve'>Creep curve (thesis Figure 5-5)</h2>",
+             "<p>One fit per condition the estimator named, to the points it named so; a session "
+             "without definite conditions is fitted as a whole.</p>"]  # fmt: skip
+    for a in data.axles:
+        for word, part in _by_condition(a.estimates):
+            parts += _creep_curve(a, word, part, data, missing)
+    return parts
+
+
+def _creep_curve(a, word: str | None, part, data: SessionData, missing: list[str]) -> list[str]:
+    """One condition's Polach fit on an axle: its figure and the fit's mu0, interval and D."""
     from adhesion.identify import fit_polach, identify_figure, rolling_speed_of
 
+    what = f"axle {a.axle}, " + (f"{word.replace('_', ' ')} points" if word else "all points")
+    try:
+        fit = fit_polach(part["creepage"], part["creep_force"], rolling_speed_of(part, data.rig), data.rig)
+    except (ParameterError, KeyError) as exc:
+        if len(part["t"]) >= NOTABLE_SHARE * max(1, len(a.estimates["t"])):
+            missing.append(f"{what}: no Polach fit ({exc})")  # not for a trace of a condition
+        return []
+    interval = (
+        f"{fit.mu0_low:.3f} .. {fit.mu0_high:.3f} (95 %)"
+        if fit.identifiable
+        else "not identifiable: the points stay in the near-linear part"
+    )
+    fig = identify_figure(part, fit, data.rig, title=what)
+    return [
+        f"<p>{html.escape(what)}: μ0 = {fit.mu0:.3f}, interval {interval}; "
+        f"D = {html.escape(fit.d_text())}; {fit.n_points} points.</p>",
+        f"<img alt='creepage-creep force points and Polach fit, {html.escape(what)}' src='{_png(fig)}'>",
+    ]
+
+
+def render(data: SessionData) -> str:
+    """The report as one HTML document."""
     missing = list(data.missing)
-    parts = [f"<h1>{html.escape(data.title)}</h1>",
-             f"<p class='meta'>From {html.escape(data.source)}. Written "
-             f"{datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC by adhesion.</p>"]  # fmt: skip
+    parts = [
+        f"<h1>{html.escape(data.title)}</h1>",
+        f"<p class='meta'>From {html.escape(data.source)}. Written "
+        f"{datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC by adhesion.</p>",
+    ]
     g, m = data.rig.geometry, data.rig.motor
     parts.append("<h2 id='programme'>Programme and rig</h2>")
-    parts.append(_table(["", ""], [
-        ["programme", data.programme], ["rig", data.rig.name],
-        ["normal force per contact", f"{data.rig.mass.normal_force:g} N"],
-        ["wheel / roller radius", f"{g.wheel_radius:g} / {g.roller_radius:g} m"],
-        ["motor", f"{m.rated_power:g} W, {m.rated_torque:g} N m, {m.pole_pairs} pole pairs"],
-        ["axles", ", ".join(a.axle for a in data.axles) or "none"],
-    ]))  # fmt: skip
+    parts.append(
+        _table(
+            ["", ""],
+            [
+                ["programme", data.programme],
+                ["rig", data.rig.name],
+                ["normal force per contact", f"{data.rig.mass.normal_force:g} N"],
+                ["wheel / roller radius", f"{g.wheel_radius:g} / {g.roller_radius:g} m"],
+                ["motor", f"{m.rated_power:g} W, {m.rated_torque:g} N m, {m.pole_pairs} pole pairs"],
+                ["axles", ", ".join(a.axle for a in data.axles) or "none"],
+            ],
+        )
+    )
     with _PLOT_LOCK:
-        if data.axles and any(len(a.estimates) for a in data.axles):
-            rows = []
-            for a in data.axles:
-                words = np.asarray(a.estimates["condition"]).astype(str)
-                n = max(1, len(words))
-                rows.append(
-                    [a.axle, len(words)] + [f"{100 * np.count_nonzero(words == w) / n:.0f} %" for w in CONDITIONS]
-                )
-            parts.append("<h2 id='conditions'>Conditions</h2>")
-            parts.append(_table(["axle", "estimates", *[w.replace("_", " ") for w in CONDITIONS]], rows))
-            parts.append("<h2 id='friction'>Friction over time</h2>")
-            parts.append(f"<img alt='mu0 over time with the condition bands' src='{_png(mu0_figure(data.axles))}'>")
-            parts.append("<h2 id='creep-curve'>Creep curve (thesis Figure 5-5)</h2>")
-            parts.append("<p>One fit per condition the estimator named, to the points it named so; a session "
-                         "without definite conditions is fitted as a whole.</p>")  # fmt: skip
-            for a in data.axles:
-                for word, part in _by_condition(a.estimates):
-                    what = f"axle {a.axle}, " + (f"{word.replace('_', ' ')} points" if word else "all points")
-                    try:
-                        fit = fit_polach(part["creepage"], part["creep_force"], rolling_speed_of(part, data.rig),
-                                         data.rig)  # fmt: skip
-                    except (ParameterError, KeyError) as exc:
-                        if len(part["t"]) >= NOTABLE_SHARE * max(1, len(a.estimates["t"])):
-                            missing.append(f"{what}: no Polach fit ({exc})")  # not for a trace of a condition
-                        continue
-                    interval = (f"{fit.mu0_low:.3f} .. {fit.mu0_high:.3f} (95 %)" if fit.identifiable
-                                else "not identifiable: the points stay in the near-linear part")  # fmt: skip
-                    parts.append(f"<p>{html.escape(what)}: μ0 = {fit.mu0:.3f}, interval {interval}; "
-                                 f"D = {html.escape(fit.d_text())}; {fit.n_points} points.</p>")  # fmt: skip
-                    fig = identify_figure(part, fit, data.rig, title=what)
-                    parts.append(f"<img alt='creepage-creep force points and Polach fit, {html.escape(what)}' "
-                                 f"src='{_png(fig)}'>")  # fmt: skip
-        else:
-            missing.append("No estimates: no conditions, friction plot or creep curve can be shown.")
+        parts += _estimate_sections(data, missing)
     parts.append("<h2 id='alarms'>Low-adhesion alarms</h2>")
     rows = alarm_rows(data.alarms)
-    parts.append(_table(["axle", "onset [s]", "clearance [s]", "duration [s]", "condition"], rows) if rows
-                 else "<p>No low-adhesion alarm in this session.</p>")  # fmt: skip
+    parts.append(
+        _table(["axle", "onset [s]", "clearance [s]", "duration [s]", "condition"], rows)
+        if rows
+        else "<p>No low-adhesion alarm in this session.</p>"
+    )
     if data.comparison:
         parts.append("<h2 id='estimators'>Estimators compared (thesis Tables 5-2, 5-3)</h2>")
         header = ["estimator", "last resolved μ0", "time resolved"]
@@ -363,11 +419,16 @@ def render(data: SessionData) -> str:
         rows = [[e["axle"], _f(e["t"], 3), e["event"], e.get("detail") or ""] for e in data.events]
         parts.append(_table(["axle", "t [s]", "event", "detail"], rows))
     if missing:
-        parts.append("<h2 id='missing'>What this report could not show</h2><ul>"
-                     + "".join(f"<li>{html.escape(x)}</li>" for x in missing) + "</ul>")  # fmt: skip
-    style = ("body{font:15px/1.45 system-ui,sans-serif;max-width:60rem;margin:2rem auto;padding:0 1rem;color:#1b1b1b}"
-             "table{border-collapse:collapse;margin:.5rem 0}td,th{border-bottom:1px solid #ddd;padding:.25rem .6rem;"
-             "text-align:left}img{max-width:100%}.meta{color:#555}")  # fmt: skip
+        parts.append(
+            "<h2 id='missing'>What this report could not show</h2><ul>"
+            + "".join(f"<li>{html.escape(x)}</li>" for x in missing)
+            + "</ul>"
+        )
+    style = (
+        "body{font:15px/1.45 system-ui,sans-serif;max-width:60rem;margin:2rem auto;padding:0 1rem;color:#1b1b1b}"
+        "table{border-collapse:collapse;margin:.5rem 0}td,th{border-bottom:1px solid #ddd;padding:.25rem .6rem;"
+        "text-align:left}img{max-width:100%}.meta{color:#555}"
+    )
     head = f"<meta charset='utf-8'><link rel='icon' href='data:,'><title>{html.escape(data.title)}</title>"
     return (
         f"<!doctype html><html lang='en'><head>{head}<style>{style}</style></head><body>{''.join(parts)}</body></html>"

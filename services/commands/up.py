@@ -75,8 +75,9 @@ def _die_with_parent() -> None:
 
 
 def _spawn(args: list[str]) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "services", *args], start_new_session=True,
-                            preexec_fn=_die_with_parent)  # fmt: skip
+    return subprocess.Popen(
+        [sys.executable, "-m", "services", *args], start_new_session=True, preexec_fn=_die_with_parent
+    )
 
 
 def stop_all(procs: list[subprocess.Popen], grace: float = STOP_GRACE) -> None:
@@ -158,8 +159,9 @@ def build_parser() -> argparse.ArgumentParser:
         default="demo_drive",
         help="the programme the simulated rig runs (default: 8 h of varied drive, adhesion.demo)",
     )
-    ap.add_argument("--set", action="append", default=None,
-                    help="scenario overrides (default for ch5_water: load.case=3)")  # fmt: skip
+    ap.add_argument(
+        "--set", action="append", default=None, help="scenario overrides (default for ch5_water: load.case=3)"
+    )
     ap.add_argument("--speed", type=float, default=1.0, help="x real time")
     ap.add_argument("--batch", type=float, default=0.01, help="seconds of samples per message of a source")
     ap.add_argument("--zenoh-port", type=int, default=DEFAULT_PORT)
@@ -180,11 +182,19 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--rrd", default=f"out/session-{time.strftime('%Y%m%d-%H%M%S')}.rrd", help="Rerun recording")
     ap.add_argument("--rotate-minutes", type=float, default=10.0, help="a new part of the .rrd every so often")
     ap.add_argument("--fail-fast", action="store_true", help="stop the stack when any service exits")
-    ap.add_argument("--hang-after", type=float, default=HANG_AFTER, metavar="SECONDS",
-                    help="restart the API once it has answered nothing on /health for this long (0: never)")
-    ap.add_argument("--vehicle-scenario", metavar="NAME",
-                    help="run vehicles on a line instead of the rig: a vehicle programme (vehicle_autumn ...; "
-                         "docs/VEHICLE.md), its cars named train1, train2 ...")  # fmt: skip
+    ap.add_argument(
+        "--hang-after",
+        type=float,
+        default=HANG_AFTER,
+        metavar="SECONDS",
+        help="restart the API once it has answered nothing on /health for this long (0: never)",
+    )
+    ap.add_argument(
+        "--vehicle-scenario",
+        metavar="NAME",
+        help="run vehicles on a line instead of the rig: a vehicle programme (vehicle_autumn ...; "
+        "docs/VEHICLE.md), its cars named train1, train2 ...",
+    )
     ap.add_argument(
         "--trains", type=int, default=1, help="with --vehicle-scenario: cars on the line, one after another"
     )
@@ -315,8 +325,11 @@ def _wait_ready(paths: list[str], estimators: list[Service], stop: threading.Eve
     """Until every estimator has loaded its kernels and subscribed (its ready file), bounded."""
     started = time.monotonic()
     said = started
-    print("waiting for the estimator to load its kernels (the first run after an install or an update compiles "
-          "them: a few minutes)", flush=True)
+    print(
+        "waiting for the estimator to load its kernels (the first run after an install or an update compiles "
+        "them: a few minutes)",
+        flush=True,
+    )
     while not stop.is_set() and time.monotonic() - started < READY_TIMEOUT:
         if all(os.path.exists(path) for path in paths):
             print(f"estimator ready      after {time.monotonic() - started:.1f} s; starting the sources", flush=True)
@@ -357,8 +370,10 @@ def _supervise(services: list[Service], stop: threading.Event, args, announce) -
                     why = "--fail-fast" if args.fail_fast else f"{len(svc.failures)} exits in {FAILURE_WINDOW:.0f} s"
                     announce("service_failed", f"{svc.name} exited with {code} ({why}): stopping the stack")
                     return f"{svc.name} failed"
-                announce("service_restart", f"{svc.name} exited with {code}; restarting it in "
-                                            f"{svc.restart_at - time.monotonic():.0f} s")  # fmt: skip
+                announce(
+                    "service_restart",
+                    f"{svc.name} exited with {code}; restarting it in {svc.restart_at - time.monotonic():.0f} s",
+                )
             elif svc.proc is None and time.monotonic() >= svc.restart_at:
                 svc.start()
         stop.wait(0.2)
@@ -423,6 +438,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         stop_all([svc.proc for svc in first + sources if svc.proc is not None])
         shutil.rmtree(secrets_dir, ignore_errors=True)
+
         # the router's close can wait on its links under load: it is the last thing, and bounded
         def close_bus() -> None:
             events.undeclare()

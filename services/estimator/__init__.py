@@ -9,8 +9,14 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-_WHERE = {"EstimatorServiceConfig": "config", "EstimatorService": "service", "build_parser": "service",
-          "main": "service", "AxleStats": "worker", "AxleWorker": "worker"}  # fmt: skip
+_WHERE = {
+    "EstimatorServiceConfig": "config",
+    "EstimatorService": "service",
+    "build_parser": "service",
+    "main": "service",
+    "AxleStats": "worker",
+    "AxleWorker": "worker",
+}
 
 __all__ = ["AxleStats", "AxleWorker", "EstimatorService", "EstimatorServiceConfig", "build_parser", "main"]
 

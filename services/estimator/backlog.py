@@ -112,8 +112,10 @@ class ShedRun:
         """What was shed, if a run ends here (an event's detail), and a new run after it."""
         if not self.batches:
             return None
-        detail = (f"{self.batches} batches shed, samples from {self.first_t:.3f} to {self.last_t:.3f} s; "
-                  f"the filters started afresh")  # fmt: skip
+        detail = (
+            f"{self.batches} batches shed, samples from {self.first_t:.3f} to {self.last_t:.3f} s; "
+            f"the filters started afresh"
+        )
         self.batches = 0
         return detail
 
@@ -147,8 +149,9 @@ class Rung:
         return f"estimates at {self.estimate_rate:g} Hz, the filter at {steps}"
 
 
-def work_rungs(estimate_rate: float, filter_rate: float | None, min_estimate_rate: float | None,
-               min_filter_rate: float | None) -> list[Rung]:  # fmt: skip
+def work_rungs(
+    estimate_rate: float, filter_rate: float | None, min_estimate_rate: float | None, min_filter_rate: float | None
+) -> list[Rung]:
     """The rungs from the configured work down: first fewer estimates (down to
     ``min_estimate_rate``: what costs the estimates nothing but their rate, and the bus and the
     store the most), then the filter rate halved down to ``min_filter_rate`` (what costs some
@@ -388,5 +391,7 @@ def parking_detail(served: int, axles: int, parked: bool, lag: float | None, wor
     if not parked:
         return f"serving {served} of {axles} axles again: the estimator keeps up; this axle's filter starts afresh"
     why = "an axle new to an estimator at its limit" if lag is None else f"{lag:.2f} s behind the source at {work}"
-    return (f"serving {served} of {axles} axles ({why}): this axle's samples are counted but not estimated, and it "
-            f"gets no command: its source holds the drive's safe limit")  # fmt: skip
+    return (
+        f"serving {served} of {axles} axles ({why}): this axle's samples are counted but not estimated, and it "
+        f"gets no command: its source holds the drive's safe limit"
+    )

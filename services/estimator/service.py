@@ -168,8 +168,9 @@ class EstimatorService:
             if cut:
                 del batches[:cut]
                 self.over_share += cut
-                self.refusals("share", f"adhesion/{key[0]}/{key[1]}: {cut} batches over its share of a "
-                                       f"congested pass shed unread")  # fmt: skip
+                self.refusals(
+                    "share", f"adhesion/{key[0]}/{key[1]}: {cut} batches over its share of a congested pass shed unread"
+                )
                 worker = self._worker(*key)  # signed: an axle of this run
                 if isinstance(worker, AxleWorker):  # a vehicle's batches are one stream: only counted
                     worker.shed_unread(cut)
@@ -186,8 +187,9 @@ class EstimatorService:
         # pulled from zenoh's own queues by this thread: no Python callback on zenoh's threads, so
         # the two do not contend for the interpreter at every batch (about a third less CPU)
         patterns = sample_patterns(self.config)
-        self._subs = [self.session.declare_subscriber(pattern, zenoh.handlers.FifoChannel(QUEUE_BATCHES))
-                      for pattern in patterns]  # fmt: skip
+        self._subs = [
+            self.session.declare_subscriber(pattern, zenoh.handlers.FifoChannel(QUEUE_BATCHES)) for pattern in patterns
+        ]
         log.info(
             "serving %s%s",
             ", ".join(patterns),
@@ -256,8 +258,9 @@ class EstimatorService:
                 by_axle[(vehicle, axle)] = decoded
         for (vehicle, axle), batches in by_axle.items():
             worker = self._worker(vehicle, axle)
-            shed, lag = worker.lag.stale([float(b.columns["t"][-1]) for b in batches], now, self.config.max_lag,
-                                         more_queued=not drained)  # fmt: skip
+            shed, lag = worker.lag.stale(
+                [float(b.columns["t"][-1]) for b in batches], now, self.config.max_lag, more_queued=not drained
+            )
             if worker.parked:  # in the books only (Admission)
                 self._serve(vehicle, axle, batches, parked=True)
             else:
@@ -332,8 +335,14 @@ class EstimatorService:
                     self._apply_admission(None)  # past the limit: parked from its first batch
         return worker
 
-    def _serve(self, vehicle: str, axle: str, batches: list[bus.SampleBatch], shed_lag: float | None = None,
-               parked: bool = False) -> None:  # fmt: skip
+    def _serve(
+        self,
+        vehicle: str,
+        axle: str,
+        batches: list[bus.SampleBatch],
+        shed_lag: float | None = None,
+        parked: bool = False,
+    ) -> None:
         """An axle's batches to its worker; with shed_lag, to be shed (they are that far behind);
         parked, to its books only."""
         worker = self._worker(vehicle, axle)
@@ -400,21 +409,24 @@ def work_ladder(config: EstimatorServiceConfig) -> WorkLadder | None:
     """The ladder of the axles' work, if the config lets it step down (a least estimate rate or
     filter rate below the configured one); it steps down before the estimator sheds (a quarter
     of max_lag at most)."""
-    rungs = work_rungs(config.estimate_rate, config.estimator.filter_rate, config.min_estimate_rate,
-                       config.min_filter_rate)  # fmt: skip
+    rungs = work_rungs(
+        config.estimate_rate, config.estimator.filter_rate, config.min_estimate_rate, config.min_filter_rate
+    )
     if len(rungs) == 1 or config.max_lag <= 0:  # max_lag 0: every batch at the configured work, however late
         return None
     return WorkLadder(rungs, min(config.step_down_lag, 0.25 * config.max_lag))
 
 
-
-
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="adhesion estimate", description=__doc__)
     ap.add_argument("--vehicle", default="*", help="a vehicle's axles, or * for all")
-    ap.add_argument("--axles", action="append", metavar="KEYEXPR",
-                    help="the axles to serve, as Zenoh key expressions (repeatable): adhesion/train7/*, "
-                         "adhesion/*/axle1, adhesion/train7/**; instead of --vehicle")  # fmt: skip
+    ap.add_argument(
+        "--axles",
+        action="append",
+        metavar="KEYEXPR",
+        help="the axles to serve, as Zenoh key expressions (repeatable): adhesion/train7/*, "
+        "adhesion/*/axle1, adhesion/train7/**; instead of --vehicle",
+    )
     ap.add_argument("--shard", metavar="I/N", help="serve only the axles whose name hashes to I of N (0 <= I < N)")
     ap.add_argument("--measurements", default="z2", choices=("z1", "z2", "z3"))
     add_filter_rate_option(
@@ -444,8 +456,11 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         ap.error(str(exc))
     if key is None:
-        log.warning("no bus key (--key-file or $%s): sample batches are taken unchecked, and the sources "
-                    "refuse the torque limits this estimator publishes", KEY_ENV)  # fmt: skip
+        log.warning(
+            "no bus key (--key-file or $%s): sample batches are taken unchecked, and the sources "
+            "refuse the torque limits this estimator publishes",
+            KEY_ENV,
+        )
     settings = EstimatorSettings(measurements=args.measurements, filter_rate=args.filter_rate or None)
     shard = None
     if args.shard:
@@ -456,9 +471,16 @@ def main(argv: list[str] | None = None) -> int:
         if not 0 <= i < n:
             ap.error(f"--shard: need 0 <= I < N, got {args.shard!r}")
         shard = (i, n)
-    cfg = EstimatorServiceConfig(vehicle=args.vehicle, axles=tuple(args.axles or ()), shard=shard, bus_key=key,
-                                 ready_file=args.ready_file, estimator=settings, vehicle_route=args.vehicle_route,
-                                 **settings_given(args, EstimatorWork))  # fmt: skip
+    cfg = EstimatorServiceConfig(
+        vehicle=args.vehicle,
+        axles=tuple(args.axles or ()),
+        shard=shard,
+        bus_key=key,
+        ready_file=args.ready_file,
+        estimator=settings,
+        vehicle_route=args.vehicle_route,
+        **settings_given(args, EstimatorWork),
+    )
     try:
         sample_patterns(cfg)
     except ValueError as exc:

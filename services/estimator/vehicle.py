@@ -75,10 +75,10 @@ class VehicleWorker:
         axles = range(1, N_AXLES + 1)
         self.pubs = {k: signed_publisher(session, bus.key(vehicle, f"axle{k}", "estimate"), signer) for k in axles}
         self.pub_car = signed_publisher(session, bus.key(vehicle, bus.CAR, "estimate"), signer)
-        self.pub_command = {k: reliable_publisher(session, bus.key(vehicle, f"axle{k}", "command"), signer)
-                            for k in axles}  # fmt: skip
-        self.pub_alarm = {k: reliable_publisher(session, bus.key(vehicle, f"axle{k}", "alarm"), signer)
-                          for k in axles}  # fmt: skip
+        self.pub_command = {
+            k: reliable_publisher(session, bus.key(vehicle, f"axle{k}", "command"), signer) for k in axles
+        }
+        self.pub_alarm = {k: reliable_publisher(session, bus.key(vehicle, f"axle{k}", "alarm"), signer) for k in axles}
         self.pub_status = signed_publisher(session, bus.key(vehicle, bus.CAR, "status"), signer)
         self.events = EventPublisher(session, vehicle, bus.CAR, signer)
         self._seq: dict[str, int] = {}
@@ -144,11 +144,21 @@ class VehicleWorker:
         tq = np.array([[np.nanmean(cols[drive_torque_column(cols, k)])] for k in range(1, N_AXLES + 1)])
         wdot = np.zeros_like(w) if self.prev is None else (w - self.prev[1]) / max(t_mean - self.prev[0], 1e-6)
         self.prev = (t_mean, w)
-        car = {name: np.array([float(np.mean(self.speed.columns[name]))]) for name in CAR_INPUTS
-               if name in self.speed.columns}  # fmt: skip
+        car = {
+            name: np.array([float(np.mean(self.speed.columns[name]))])
+            for name in CAR_INPUTS
+            if name in self.speed.columns
+        }
         g_pos, g_val, _ = self._route
-        loads, self.loads = lagged_loads(rail_forces(self.model, tq, wdot), car["position"], self.model, g_pos, g_val,
-                                         float(t[-1] - t[0]) + 1.0 / self.model.sampling.rate, self.loads)  # fmt: skip
+        loads, self.loads = lagged_loads(
+            rail_forces(self.model, tq, wdot),
+            car["position"],
+            self.model,
+            g_pos,
+            g_val,
+            float(t[-1] - t[0]) + 1.0 / self.model.sampling.rate,
+            self.loads,
+        )
         axles = axle_states(self.model, w, tq, wdot, loads, car, conditions=self.model.condition_bands)
         now_t = float(t[-1])
         self._publish(now_t, last, car, axles, tq[:, 0])
@@ -205,8 +215,7 @@ class VehicleWorker:
         # wheel kept at its peak); a limit at the safe fallback (the speed unknown) or climbing
         # back from it is no evidence of the rail
         mu_hi = abs(a["mu_used"][0]) + 2 * a["mu_used_std"][0]
-        limited = (self.config.control and bool(self.limiter.slip_cut[i])
-                   and self.limiter.limits[i] < 0.9 * self.demand)  # fmt: skip
+        limited = self.config.control and bool(self.limiter.slip_cut[i]) and self.limiter.limits[i] < 0.9 * self.demand
         low = bool(a["low_adhesion"][0]) or (limited and mu_hi < self.model.condition_bands.wet_above)
         if low:
             self.low_since_t[i] = t
@@ -221,11 +230,13 @@ class VehicleWorker:
         carries = a["mu_used"][0] - 2 * a["mu_used_std"][0] > self.model.condition_bands.wet_above
         if self.low[i] and not low and (t - self.low_since_t[i] >= CLEAR_AFTER or carries):
             self.low[i] = False
-            self._put_alarm(k, t, "clearance", self.low_at[i], a["mu0_low"][0], a["mu0_high"][0],
-                            str(a["condition"][0]))
+            self._put_alarm(
+                k, t, "clearance", self.low_at[i], a["mu0_low"][0], a["mu0_high"][0], str(a["condition"][0])
+            )
 
-    def _put_alarm(self, k: int, t: float, event: str, position: float, mu_low, mu_high,
-                   word: str = "low_or_very_low") -> None:
+    def _put_alarm(
+        self, k: int, t: float, event: str, position: float, mu_low, mu_high, word: str = "low_or_very_low"
+    ) -> None:
         """An alarm placed on the line; its word: what the slip found (onset), what the axle's
         interval shows at the clearance."""
         self.pub_alarm[k].put(bus.encode_message(
@@ -239,9 +250,16 @@ class VehicleWorker:
         unknown = self.limiter.held_safe and limits.max() <= self.limiter.safe
         status = "fallback: speed unknown" if unknown else "estimate"
         for k in range(1, N_AXLES + 1):
-            payload = bus.encode_message("command", self.name, f"axle{k}", self._next(f"command{k}"), t=t,
-                                         torque_limit=float(limits[k - 1]), status=status,
-                                         issuer=self.config.identity)  # fmt: skip
+            payload = bus.encode_message(
+                "command",
+                self.name,
+                f"axle{k}",
+                self._next(f"command{k}"),
+                t=t,
+                torque_limit=float(limits[k - 1]),
+                status=status,
+                issuer=self.config.identity,
+            )
             self.pub_command[k].put(payload)
             self.stats.commands += 1
 
@@ -261,6 +279,12 @@ class VehicleWorker:
             self._status(self._last_t)
 
     def close(self) -> None:
-        for p in (*self.pubs.values(), self.pub_car, *self.pub_command.values(), *self.pub_alarm.values(),
-                  self.pub_status, self.events):  # fmt: skip
+        for p in (
+            *self.pubs.values(),
+            self.pub_car,
+            *self.pub_command.values(),
+            *self.pub_alarm.values(),
+            self.pub_status,
+            self.events,
+        ):
             p.undeclare()

@@ -35,8 +35,9 @@ from services.estimator.config import STATUS_PERIOD, EstimatorServiceConfig
 log = logging.getLogger("adhesion.estimator")
 # the filter outputs an estimate message carries: (its field, the output's column) for its fields
 # that are outputs
-ESTIMATE_OUTPUTS = tuple((name, OUTPUT_INDEX[name]) for name in bus.MESSAGE_FIELDS["estimate"]
-                         if name in OUTPUT_INDEX and name != "mu0")  # fmt: skip
+ESTIMATE_OUTPUTS = tuple(
+    (name, OUTPUT_INDEX[name]) for name in bus.MESSAGE_FIELDS["estimate"] if name in OUTPUT_INDEX and name != "mu0"
+)
 # s of samples that one filter call takes at most when batches have queued up (handle_many): a
 # command at least this often while the estimator catches up
 MERGE_SECONDS = 0.05
@@ -188,8 +189,11 @@ class AxleWorker:
         self.stats.shed += n
         if not self._unread_run:
             self._unread_run = True
-            self.publish_event(self._event_t(), "overload_shed", f"{n} batches over this axle's share of a "
-                                                                "congested estimator, shed unread")  # fmt: skip
+            self.publish_event(
+                self._event_t(),
+                "overload_shed",
+                f"{n} batches over this axle's share of a congested estimator, shed unread",
+            )
 
     def handle(self, batch: bus.SampleBatch) -> None:
         """One batch of this axle: the filter, then estimates, alarm, status and command out."""
@@ -204,8 +208,11 @@ class AxleWorker:
         MERGE_SECONDS of samples, which bounds the time between commands."""
         run: list[bus.SampleBatch] = []
         for batch in batches:
-            if run and (self._starts_afresh(batch) or batch.columns.keys() != run[0].columns.keys()
-                        or _seconds(run[0], batch) > MERGE_SECONDS):  # fmt: skip
+            if run and (
+                self._starts_afresh(batch)
+                or batch.columns.keys() != run[0].columns.keys()
+                or _seconds(run[0], batch) > MERGE_SECONDS
+            ):
                 self._run(run)
                 run = []
             if self._admit(batch):
@@ -218,8 +225,11 @@ class AxleWorker:
         served by the filter it belongs to)."""
         if self.tracker.last is None:
             return False
-        return (batch.sequence == 0 or self.tracker.starts_epoch(batch.sequence)
-                or float(batch.columns["t"][0]) < self._last_t)  # fmt: skip
+        return (
+            batch.sequence == 0
+            or self.tracker.starts_epoch(batch.sequence)
+            or float(batch.columns["t"][0]) < self._last_t
+        )
 
     def _admit(self, batch: bus.SampleBatch) -> bool:
         """The books of one batch; False if it is dropped (a duplicate or late). A batch that
@@ -233,8 +243,12 @@ class AxleWorker:
             self.tracker = bus.SequenceTracker()
         if not self.tracker.accept(batch.sequence):
             if self.tracker.jumped and self.tracker.jumps <= JUMP_EVENTS:
-                self.publish_event(t0, "sequence_jump", f"batch {batch.sequence} after {self.tracker.last}: held "
-                                   f"out until {bus.EPOCH_EVIDENCE} in a row prove a new epoch")  # fmt: skip
+                self.publish_event(
+                    t0,
+                    "sequence_jump",
+                    f"batch {batch.sequence} after {self.tracker.last}: held "
+                    f"out until {bus.EPOCH_EVIDENCE} in a row prove a new epoch",
+                )
             return False
         if self.tracker.new_epoch:
             self.publish_event(t0, "source_epoch", f"batch {batch.sequence}: its numbers jumped, a new epoch")
@@ -320,9 +334,17 @@ class AxleWorker:
         cmd = self.control.command(latest.t, latest)
         limit = self._limit = min(cmd.torque_limit, self.rig.motor.torque_limit)
         setpoint = cmd.creepage_setpoint if math.isfinite(cmd.creepage_setpoint) else None
-        payload = bus.encode_message("command", self.vehicle, self.axle, self._next("command"), t=latest.t,
-                                     torque_limit=limit, creepage_setpoint=setpoint, status=cmd.status,
-                                     issuer=self.config.identity)  # fmt: skip
+        payload = bus.encode_message(
+            "command",
+            self.vehicle,
+            self.axle,
+            self._next("command"),
+            t=latest.t,
+            torque_limit=limit,
+            creepage_setpoint=setpoint,
+            status=cmd.status,
+            issuer=self.config.identity,
+        )
         self.pub_command.put(payload)
         self.stats.commands += 1
 

@@ -30,16 +30,19 @@ __all__ = ["SOURCE_KINDS", "CommandGate", "OpcUaSource", "ReplaySource", "SimSou
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="adhesion acquire", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    ap = argparse.ArgumentParser(
+        prog="adhesion acquire", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     add_axle_options(ap)
     ap.add_argument("--speed", type=float, default=1.0, help="x real time (inf: as fast as possible)")
     ap.add_argument("--batch", type=float, default=0.01, help="seconds of samples per message")
     add_bus_options(ap)
     add_bus_key_option(ap)
-    ap.add_argument("--no-commands", action="store_true",
-                    help="no re-adhesion control in this run: every command refused, the drive on its "
-                         "own limit")  # fmt: skip
+    ap.add_argument(
+        "--no-commands",
+        action="store_true",
+        help="no re-adhesion control in this run: every command refused, the drive on its own limit",
+    )
     ap.add_argument("--stats-json", metavar="FILE", help="write the source's books as JSON at the end")
     for kind in SOURCE_KINDS:
         kind.add_arguments(ap)

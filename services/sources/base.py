@@ -41,8 +41,7 @@ class SourceStats:
     unbounded: int = 0  # steps driven with no limit at all while a command path was configured (must stay 0)
     peak_creepage: float = math.nan  # -, the truth's largest |creepage| from 0.3 m/s up (simulated sources)
     # ms from sending samples to taking their command, the latest 100 000 commands (a bounded window)
-    command_latency_ms: collections.deque = field(default_factory=lambda: collections.deque(maxlen=100_000),
-                                                  repr=False)  # fmt: skip
+    command_latency_ms: collections.deque = field(default_factory=lambda: collections.deque(maxlen=100_000), repr=False)
 
     def latency_percentiles(self) -> dict[str, float]:
         """p50, p99 and max [ms] of the sample-to-command latency of the commands taken."""
@@ -121,8 +120,9 @@ class CommandGate:
         self.fallback = fallback or f"the safe limit {self.safe_limit:.3g} N m applies"
         self._lock = threading.Lock()
         if key is None and commanded:
-            log.warning("%s: no command key (--command-key-file or $%s): every command is refused",
-                        self.key_expr, KEY_ENV)  # fmt: skip
+            log.warning(
+                "%s: no command key (--command-key-file or $%s): every command is refused", self.key_expr, KEY_ENV
+            )
 
     def on_sample(self, sample) -> None:
         """A zenoh subscriber callback on the command key; never raises."""

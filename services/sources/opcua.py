@@ -119,8 +119,16 @@ class OpcUaSource:
         self.refusals = Refusals(log, "OPC UA gateway", period=30.0)
         # asyncua logs every publish at INFO (57 MB in 30 s): hours of running need its warnings only
         logging.getLogger("asyncua").setLevel(max(logging.WARNING, logging.getLogger("asyncua").level))
-        self.commands = CommandGate(vehicle, axle, accept_commands_from, self.stats, bus_key,
-                                    rig.motor.torque_limit, safe_torque_limit(rig), commanded=commanded)  # fmt: skip
+        self.commands = CommandGate(
+            vehicle,
+            axle,
+            accept_commands_from,
+            self.stats,
+            bus_key,
+            rig.motor.torque_limit,
+            safe_torque_limit(rig),
+            commanded=commanded,
+        )
         self.bus_key = bus_key
         self.login, self.allow_anonymous_gateway = login, allow_anonymous_gateway
         self.foreign_writes = 0  # values of the limit tag this source did not write
@@ -207,9 +215,11 @@ class OpcUaSource:
                 await node.write_value(ua.DataValue(ua.Variant(float(value), ua.VariantType.Double)))
         except ua.UaStatusCodeError:  # refused (BadUserAccessDenied, BadIdentityTokenRejected...): as it should be
             return
-        raise GatewayInsecure(f"{self.url}: an anonymous client may write the torque limit "
-                              f"({self.mapping['torque_limit']}); give the gateway users and a read-only "
-                              "anonymous role, or run with --allow-anonymous-gateway on a closed network")  # fmt: skip
+        raise GatewayInsecure(
+            f"{self.url}: an anonymous client may write the torque limit "
+            f"({self.mapping['torque_limit']}); give the gateway users and a read-only "
+            "anonymous role, or run with --allow-anonymous-gateway on a closed network"
+        )
 
     def _limit_changed(self, value) -> None:
         """A data change of the limit tag: evented when it is not a value this source wrote."""
@@ -223,8 +233,11 @@ class OpcUaSource:
         self.foreign_writes += 1
         self.refusals("foreign write", f"the limit tag holds {value!r}, not this source's; written over")
         if self._events is not None and self.foreign_writes <= 20:
-            self._events.put(self.commands.published_t, "foreign_limit_write",
-                             f"the gateway's limit tag held {v:.6g}, written by another client; written over")
+            self._events.put(
+                self.commands.published_t,
+                "foreign_limit_write",
+                f"the gateway's limit tag held {v:.6g}, written by another client; written over",
+            )
 
     async def _take_samples(self, client, handler, pub, stop: threading.Event, last_data: list[float]) -> None:
         from asyncua import ua
@@ -295,8 +308,11 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--opcua", metavar="URL", help="read the rig's OPC UA gateway instead of simulating")
     ap.add_argument("--mapping", metavar="NODES.toml", help="node ids of the gateway's signals ([nodes] table)")
     ap.add_argument("--opcua-login", metavar="FILE", help="the gateway's user and password: one line user:password")
-    ap.add_argument("--allow-anonymous-gateway", action="store_true",
-                    help="run also where an anonymous client may write the limit tag (a closed network)")  # fmt: skip
+    ap.add_argument(
+        "--allow-anonymous-gateway",
+        action="store_true",
+        help="run also where an anonymous client may write the limit tag (a closed network)",
+    )
 
 
 def selected(args: argparse.Namespace) -> bool:

@@ -24,8 +24,16 @@ class ReplaySource:
 
     A recording cannot take torque limits; commands are not listened to."""
 
-    def __init__(self, path: str, vehicle: str, axle: str, session: zenoh.Session, batch: float = 0.01,
-                 speed: float = 1.0, bus_key=None):  # fmt: skip
+    def __init__(
+        self,
+        path: str,
+        vehicle: str,
+        axle: str,
+        session: zenoh.Session,
+        batch: float = 0.01,
+        speed: float = 1.0,
+        bus_key=None,
+    ):
         from adhesion.recording import read_recording
 
         self.rec = read_recording(path)
@@ -70,5 +78,6 @@ def selected(args: argparse.Namespace) -> bool:
 def from_args(args: argparse.Namespace, session: zenoh.Session) -> ReplaySource:
     from services.bus.auth import key_from
 
-    return ReplaySource(args.replay, args.vehicle, args.axle, session, args.batch, args.speed,
-                        bus_key=key_from(args.key_file))  # fmt: skip
+    return ReplaySource(
+        args.replay, args.vehicle, args.axle, session, args.batch, args.speed, bus_key=key_from(args.key_file)
+    )

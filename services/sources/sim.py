@@ -53,12 +53,20 @@ class SimSource:
         loop = self.sim.slip_settings
         # the drive runs its slip loop: without a fresh command it holds the loop's fallback
         # creepage within its own torque limit (a conventional slip controller), never "no limit"
-        self.commands = CommandGate(config.vehicle, config.axle, config.accept_commands_from, self.stats,
-                                    config.bus_key, drive_max, drive_max, config.command_timeout,
-                                    config.max_command_age, on_change=self._event,
-                                    fallback=f"the slip loop holds its fallback creepage "
-                                             f"{100 * loop.fallback_creepage:g} %",
-                                    commanded=config.commanded)  # fmt: skip
+        self.commands = CommandGate(
+            config.vehicle,
+            config.axle,
+            config.accept_commands_from,
+            self.stats,
+            config.bus_key,
+            drive_max,
+            drive_max,
+            config.command_timeout,
+            config.max_command_age,
+            on_change=self._event,
+            fallback=f"the slip loop holds its fallback creepage {100 * loop.fallback_creepage:g} %",
+            commanded=config.commanded,
+        )
         self._events: EventPublisher | None = None
         self._next_contact = 0  # index of the next friction change of the programme to announce
         self.samples_key = bus.key(config.vehicle, config.axle, "samples")
@@ -72,8 +80,11 @@ class SimSource:
             k = self._next_contact
             mu0, d = (float(x) for x in np.ravel(fr.values[k])[:2])
             label = fr.labels[k] if k < len(fr.labels) and fr.labels[k] else "contact"
-            self._event("programme", f"{label}: mu0 {mu0:.3f}, D {d:.2f} from {offset + fr.times[k]:.2f} s",
-                        t=offset + float(fr.times[k]))  # fmt: skip
+            self._event(
+                "programme",
+                f"{label}: mu0 {mu0:.3f}, D {d:.2f} from {offset + fr.times[k]:.2f} s",
+                t=offset + float(fr.times[k]),
+            )
             self._next_contact += 1
 
     def _event(self, event: str, detail: str, t: float | None = None) -> None:
@@ -146,8 +157,9 @@ class SimSource:
                     wait = start + (offset + self.sim.t) / cfg.speed - time.monotonic()
                     if wait > 0:
                         stop.wait(wait)
-            status.put(bus.encode_message("status", cfg.vehicle, cfg.axle, seq, t=offset + self.sim.t,
-                                          state="finished"))  # fmt: skip
+            status.put(
+                bus.encode_message("status", cfg.vehicle, cfg.axle, seq, t=offset + self.sim.t, state="finished")
+            )
         finally:
             sub.undeclare()
             pub.undeclare()
@@ -173,8 +185,6 @@ def parse_injection(text: str) -> FaultInjector:
     return FaultInjector(kind, times[0], end, column=column) if column else FaultInjector(kind, times[0], end)
 
 
-
-
 NAME = "sim"
 
 
@@ -183,9 +193,14 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     g.add_argument("--scenario", default="ch5_base")
     g.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scenario override")
     g.add_argument("--repeat", action="store_true", help="run the programme again and again")
-    g.add_argument("--inject", action="append", default=[], metavar="KIND[:COLUMN]@START[:END]",
-                   help="a sensor fault on the simulated samples, e.g. encoder_loss@4:5, frozen:u_beta@3:3.5, "
-                        "gain:i_alpha@6 (kinds: encoder_loss, frozen, nan, gain)")  # fmt: skip
+    g.add_argument(
+        "--inject",
+        action="append",
+        default=[],
+        metavar="KIND[:COLUMN]@START[:END]",
+        help="a sensor fault on the simulated samples, e.g. encoder_loss@4:5, frozen:u_beta@3:3.5, "
+        "gain:i_alpha@6 (kinds: encoder_loss, frozen, nan, gain)",
+    )
 
 
 def selected(args: argparse.Namespace) -> bool:
@@ -196,8 +211,16 @@ def from_args(args: argparse.Namespace, session: zenoh.Session) -> SimSource:
     from adhesion.params import assignments_to_table
 
     faults = tuple(parse_injection(text) for text in args.inject)
-    cfg = SimSourceConfig(vehicle=args.vehicle, axle=args.axle, scenario=args.scenario, batch=args.batch,
-                          speed=args.speed, overrides=assignments_to_table(args.set), repeat=args.repeat,
-                          faults=faults, bus_key=key_from(args.key_file),
-                          commanded=not args.no_commands)  # fmt: skip
+    cfg = SimSourceConfig(
+        vehicle=args.vehicle,
+        axle=args.axle,
+        scenario=args.scenario,
+        batch=args.batch,
+        speed=args.speed,
+        overrides=assignments_to_table(args.set),
+        repeat=args.repeat,
+        faults=faults,
+        bus_key=key_from(args.key_file),
+        commanded=not args.no_commands,
+    )
     return SimSource(cfg, session)

@@ -118,8 +118,11 @@ NAME = "vehicle"
 
 def add_arguments(ap: argparse.ArgumentParser) -> None:
     g = ap.add_argument_group("simulated vehicle (docs/VEHICLE.md)")
-    g.add_argument("--vehicle-scenario", metavar="NAME", help="a vehicle programme (vehicle_autumn ...) instead of "
-                                                              "the rig; published under --vehicle")  # fmt: skip
+    g.add_argument(
+        "--vehicle-scenario",
+        metavar="NAME",
+        help="a vehicle programme (vehicle_autumn ...) instead of the rig; published under --vehicle",
+    )
     g.add_argument("--start-delay", type=float, default=0.0, metavar="S", help="seconds before the car sets off")
 
 
@@ -130,10 +133,16 @@ def selected(args: argparse.Namespace) -> bool:
 def from_args(args: argparse.Namespace, session: zenoh.Session) -> VehicleSource:
     from adhesion.params import assignments_to_table
 
-    cfg = VehicleSourceConfig(vehicle=args.vehicle, scenario=args.vehicle_scenario, batch=args.batch,
-                              speed=args.speed, overrides=assignments_to_table(args.set),
-                              bus_key=key_from(args.key_file), start_delay=args.start_delay,
-                              commanded=not args.no_commands)  # fmt: skip
+    cfg = VehicleSourceConfig(
+        vehicle=args.vehicle,
+        scenario=args.vehicle_scenario,
+        batch=args.batch,
+        speed=args.speed,
+        overrides=assignments_to_table(args.set),
+        bus_key=key_from(args.key_file),
+        start_delay=args.start_delay,
+        commanded=not args.no_commands,
+    )
     if not (math.isfinite(cfg.start_delay) and cfg.start_delay >= 0):
         raise ValueError(f"--start-delay {args.start_delay}: seconds, finite and not negative")
     return VehicleSource(cfg, session)

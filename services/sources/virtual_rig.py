@@ -47,8 +47,15 @@ class PasswordUsers:
 class VirtualRig:
     """The simulator behind an OPC UA server shaped like the rig's gateway."""
 
-    def __init__(self, scenario_name: str, overrides: dict | None = None, port: int = DEFAULT_OPCUA_PORT,
-                 speed: float = 1.0, repeat: bool = False, users: dict[str, str] | None = None):  # fmt: skip
+    def __init__(
+        self,
+        scenario_name: str,
+        overrides: dict | None = None,
+        port: int = DEFAULT_OPCUA_PORT,
+        speed: float = 1.0,
+        repeat: bool = False,
+        users: dict[str, str] | None = None,
+    ):
         self.scenario = load_scenario(scenario_name, overrides or {})
         self.sim = Simulator(self.scenario)
         self.port, self.speed, self.repeat = port, speed, repeat
@@ -84,8 +91,9 @@ class VirtualRig:
         for name in FLOAT_SIGNALS:
             nodes[name] = await rig.add_variable(ua.NodeId(f"Rig.{name}", idx), name, 0.0)
         for name in INT_SIGNALS:
-            nodes[name] = await rig.add_variable(ua.NodeId(f"Rig.{name}", idx), name,
-                                                 ua.Variant(0, ua.VariantType.Int64))  # fmt: skip
+            nodes[name] = await rig.add_variable(
+                ua.NodeId(f"Rig.{name}", idx), name, ua.Variant(0, ua.VariantType.Int64)
+            )
         limit_node = await rig.add_variable(ua.NodeId("Rig.torque_limit", idx), "torque_limit", 1e9)
         if self.users is None:  # with users, only a logged-in client (asyncua's Admin role) writes it
             await limit_node.set_writable()
@@ -99,11 +107,13 @@ class VirtualRig:
             for name in FLOAT_SIGNALS:
                 v = current[k] if name == "generator_current" else b[name][k]
                 await server.write_attribute_value(
-                    nodes[name].nodeid, ua.DataValue(ua.Variant(float(v), ua.VariantType.Double), SourceTimestamp=ts))
+                    nodes[name].nodeid, ua.DataValue(ua.Variant(float(v), ua.VariantType.Double), SourceTimestamp=ts)
+                )
             for name in INT_SIGNALS:
                 await server.write_attribute_value(
-                    nodes[name].nodeid, ua.DataValue(ua.Variant(int(b[name][k]), ua.VariantType.Int64),
-                                                     SourceTimestamp=ts))  # fmt: skip
+                    nodes[name].nodeid,
+                    ua.DataValue(ua.Variant(int(b[name][k]), ua.VariantType.Int64), SourceTimestamp=ts),
+                )
 
     async def serve(self, stop: threading.Event) -> None:
         """The gateway; with ``repeat`` the programme runs again and again, its times continuing
@@ -154,8 +164,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--rate", type=float, default=1000.0, help="samples per second on the gateway")
     ap.add_argument("--speed", type=float, default=1.0)
     ap.add_argument("--once", action="store_true", help="run the programme once (default: again and again)")
-    ap.add_argument("--users", metavar="FILE",
-                    help="a file of one line user:password: the client that may write the limit")  # fmt: skip
+    ap.add_argument(
+        "--users", metavar="FILE", help="a file of one line user:password: the client that may write the limit"
+    )
     return ap
 
 

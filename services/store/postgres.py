@@ -102,8 +102,9 @@ class PostgresStore(Store):
             cur.executemany(sql.replace("?", "%s"), rows)
 
     def _insert_session(self, vehicle: str, received: float) -> int:
-        return self._x("INSERT INTO sessions (vehicle, started, last) VALUES (?, ?, ?) RETURNING id",
-                       (vehicle, received, received)).fetchone()[0]  # fmt: skip
+        return self._x(
+            "INSERT INTO sessions (vehicle, started, last) VALUES (?, ?, ?) RETURNING id", (vehicle, received, received)
+        ).fetchone()[0]
 
 
 def _without_password(url: str) -> str:

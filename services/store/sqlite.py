@@ -18,8 +18,16 @@ from pathlib import Path
 
 # the interval of mu0 and the adhesion in use came with interval-first estimates; an older file's
 # mu0_std column (a half-width, not a standard deviation) is kept but no longer written
-INTERVAL_FIELDS = ("log_mu0_std", "mu0_low", "mu0_high", "mu_used", "mu_used_std", "tested_low", "tested_high",
-                   "tested_age")  # fmt: skip
+INTERVAL_FIELDS = (
+    "log_mu0_std",
+    "mu0_low",
+    "mu0_high",
+    "mu_used",
+    "mu_used_std",
+    "tested_low",
+    "tested_high",
+    "tested_age",
+)
 ESTIMATE_FIELDS = ("t", "mu0", "mu", "creepage", "creep_force", "t_e", "t_load", "omega_roller", "condition",
                    "mu_std", "certainty", *INTERVAL_FIELDS)  # fmt: skip
 
@@ -53,8 +61,12 @@ _ADDED_COLUMNS = {
         ("mu_low", "REAL"),
         ("mu_high", "REAL"),
     ),
-    "estimates": (("session", "INTEGER"), ("mu_std", "REAL"), ("certainty", "TEXT"),
-                  *((name, "REAL") for name in INTERVAL_FIELDS)),
+    "estimates": (
+        ("session", "INTEGER"),
+        ("mu_std", "REAL"),
+        ("certainty", "TEXT"),
+        *((name, "REAL") for name in INTERVAL_FIELDS),
+    ),
 }
 SESSION_GAP = 600.0  # s of silence of a vehicle that ends its session
 BUSY_TIMEOUT = 2.0  # s a write waits for a lock another process holds
@@ -170,8 +182,9 @@ class Store:
         self._db.executemany(sql, rows)
 
     def _insert_session(self, vehicle: str, received: float) -> int:
-        return self._x("INSERT INTO sessions (vehicle, started, last) VALUES (?, ?, ?)",
-                       (vehicle, received, received)).lastrowid  # fmt: skip
+        return self._x(
+            "INSERT INTO sessions (vehicle, started, last) VALUES (?, ?, ?)", (vehicle, received, received)
+        ).lastrowid
 
     _BEGIN = "BEGIN IMMEDIATE"
     _AXLE_LIST = "GROUP_CONCAT(DISTINCT e.axle)"
@@ -190,8 +203,7 @@ class Store:
             sessions = {v: self._session_of(v, received) for v in {r["vehicle"] for r in rows}}
             values = [(r["vehicle"], r["axle"], r.get("seq"), received, *(r.get(f) for f in ESTIMATE_FIELDS),
                        sessions[r["vehicle"]]) for r in rows]  # fmt: skip
-            self._many(f"INSERT INTO estimates ({', '.join(names)}) VALUES ({', '.join('?' * len(names))})",
-                                 values)  # fmt: skip
+            self._many(f"INSERT INTO estimates ({', '.join(names)}) VALUES ({', '.join('?' * len(names))})", values)
 
     @contextmanager
     def _transaction(self):
@@ -243,8 +255,10 @@ class Store:
 
     def between(self, table: str, vehicle: str, start: float, end: float) -> list[dict]:
         """Alarms or events of a vehicle received in [start, end], oldest first."""
-        fields = {"alarms": ("axle", "t", "event", "condition", "received"),
-                  "events": ("axle", "t", "event", "detail", "received")}[table]  # fmt: skip
+        fields = {
+            "alarms": ("axle", "t", "event", "condition", "received"),
+            "events": ("axle", "t", "event", "detail", "received"),
+        }[table]
         with self._lock:
             cur = self._x(
                 f"SELECT {', '.join(fields)} FROM {table} WHERE vehicle = ? AND received >= ? AND received <= ?"
@@ -270,7 +284,7 @@ class Store:
                     a.get("position"),
                     a.get("mu_low"),
                     a.get("mu_high"),
-                ),  # fmt: skip
+                ),
             )
 
     def acknowledge_alarm(self, alarm_id: int, when: float, note: str) -> dict | None:
@@ -281,8 +295,9 @@ class Store:
             )
             if cur.rowcount == 0:
                 return None
-            row = self._x(f"SELECT rowid, {', '.join(ALARM_FIELDS[1:])} FROM alarms WHERE rowid = ?",
-                                   (alarm_id,)).fetchone()  # fmt: skip
+            row = self._x(
+                f"SELECT rowid, {', '.join(ALARM_FIELDS[1:])} FROM alarms WHERE rowid = ?", (alarm_id,)
+            ).fetchone()
         return dict(zip(ALARM_FIELDS, row, strict=True))
 
     def add_event(self, e: dict, received: float) -> None:
@@ -298,8 +313,9 @@ class Store:
             cur = self._x(f"SELECT {', '.join(names)} FROM events ORDER BY received DESC, rowid DESC LIMIT ?", (limit,))
             return [dict(zip(names, r, strict=True)) for r in cur.fetchall()]
 
-    def history(self, vehicle: str, axle: str, start: float, end: float, limit: int,
-                session: int | None = None) -> tuple[list[dict], bool]:  # fmt: skip
+    def history(
+        self, vehicle: str, axle: str, start: float, end: float, limit: int, session: int | None = None
+    ) -> tuple[list[dict], bool]:
         """An axle's estimates from start to end [s], of one session if given (a restarted source's
         times start again, so only within a session are they one timeline)."""
         where, params = "", tuple[int, ...]()

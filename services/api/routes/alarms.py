@@ -24,8 +24,9 @@ def alarms(hub: HubDep, limit: Annotated[int, Query(ge=1, le=10_000)] = 100) -> 
     dependencies=[Depends(authorised)],
     responses={401: {"description": "no or a wrong bearer token"}, 404: {"description": "no such alarm"}},
 )
-def acknowledge(hub: HubDep, alarm_id: Annotated[int, Path(ge=1, le=2**62)],
-                body: Acknowledgement | None = None) -> Alarm:  # fmt: skip
+def acknowledge(
+    hub: HubDep, alarm_id: Annotated[int, Path(ge=1, le=2**62)], body: Acknowledgement | None = None
+) -> Alarm:
     """Acknowledge an alarm (the one change this API allows; needs the configured bearer token)."""
     done = hub.store.acknowledge_alarm(alarm_id, time.time(), (body or Acknowledgement()).note[:500])
     if done is None:

@@ -17,7 +17,8 @@ from services.api.settings import GAP_AFTER, STALE_AFTER
 
 router = APIRouter(prefix="/axles", tags=["axles"])
 NOT_FOUND: dict[int | str, dict[str, Any]] = {
-    404: {"description": "no such axle (or, for friction, no estimate since the API started)"}}
+    404: {"description": "no such axle (or, for friction, no estimate since the API started)"}
+}
 
 
 @router.get("", response_model=list[AxleSummary])
@@ -27,9 +28,16 @@ def axles(hub: HubDep) -> list[AxleSummary]:
     for key in sorted(set(hub.latest) | set(hub.store.axles())):
         msg = hub.latest.get(key)
         age = max(0.0, now - hub.received_at[key]) if key in hub.received_at else None  # a clock read first
-        out.append(AxleSummary(vehicle=key[0], axle=key[1], condition=msg["condition"] if msg else "unknown",
-                               mu0=msg["mu0"] if msg else None, age_s=age,
-                               stale=age is None or age > STALE_AFTER))  # fmt: skip
+        out.append(
+            AxleSummary(
+                vehicle=key[0],
+                axle=key[1],
+                condition=msg["condition"] if msg else "unknown",
+                mu0=msg["mu0"] if msg else None,
+                age_s=age,
+                stale=age is None or age > STALE_AFTER,
+            )
+        )
     return out
 
 
@@ -81,8 +89,9 @@ def history(
     times = np.array([r["t"] for r in rows if r["t"] is not None], float)
     jumps = np.flatnonzero(np.diff(times) > GAP_AFTER)
     gaps = [Gap(after=times[j], before=times[j + 1], seconds=times[j + 1] - times[j]) for j in jumps]
-    return History(vehicle=key[0], axle=key[1], estimates=[EstimateRow(**r) for r in rows], truncated=truncated,
-                   gaps=gaps)  # fmt: skip
+    return History(
+        vehicle=key[0], axle=key[1], estimates=[EstimateRow(**r) for r in rows], truncated=truncated, gaps=gaps
+    )
 
 
 @router.get("/{axle}/curve", response_model=Curve, responses=NOT_FOUND)
@@ -92,7 +101,12 @@ def curve(hub: HubDep, rig: RigDep, axle: str, vehicle: str | None = None) -> Cu
     a = np.array([(p[0], p[1], np.nan if p[2] is None else p[2]) for p in pts], float).reshape(-1, 3)
     fit, grid, force = curve_of_points(a[:, 0], a[:, 1], a[:, 2], rig)
     ok = fit is not None and fit.identifiable
-    return Curve(vehicle=key[0], axle=key[1], points=[(float(p[0]), float(p[1])) for p in pts],
-                 mu0=fit.mu0 if fit else None, mu0_low=fit.mu0_low if ok else None,
-                 mu0_high=fit.mu0_high if ok else None,
-                 fitted=[(float(x), float(y)) for x, y in zip(grid, force, strict=True)])  # fmt: skip
+    return Curve(
+        vehicle=key[0],
+        axle=key[1],
+        points=[(float(p[0]), float(p[1])) for p in pts],
+        mu0=fit.mu0 if fit else None,
+        mu0_low=fit.mu0_low if ok else None,
+        mu0_high=fit.mu0_high if ok else None,
+        fitted=[(float(x), float(y)) for x, y in zip(grid, force, strict=True)],
+    )

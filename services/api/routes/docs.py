@@ -19,6 +19,8 @@ _PAGE = """<!doctype html>
 <link rel="icon" href="{assets}/favicon.png"><link rel="stylesheet" href="{assets}/swagger-ui.css"></head>
 <body><div id="swagger-ui"></div>
 <script src="{assets}/swagger-ui-bundle.js"></script><script src="/static/docs.js"></script></body></html>"""
+
+
 @router.get("/docs")
 def swagger() -> HTMLResponse:
     return HTMLResponse(_PAGE.format(assets=ASSETS_URL))

@@ -33,9 +33,17 @@ async def health(hub: HubDep, request: Request, response: Response) -> Health:
             problems.append(f"the store cannot be counted: {hub.count_error}")
     if problems:
         response.status_code = 503
-    return Health(status="degraded" if problems else "ok", problems=problems, axles=len(hub.latest),
-                  stored_estimates=stored, pending_estimates=hub.pending,
-                  store_errors=hub.store_errors, dropped_estimates=hub.dropped,
-                  malformed_messages=hub.malformed, unauthenticated_messages=hub.unauthenticated, bus=on_bus,
-                  evicted_streams=hub.evicted_streams,
-                  authenticated=hub.bus_key is not None)  # fmt: skip
+    return Health(
+        status="degraded" if problems else "ok",
+        problems=problems,
+        axles=len(hub.latest),
+        stored_estimates=stored,
+        pending_estimates=hub.pending,
+        store_errors=hub.store_errors,
+        dropped_estimates=hub.dropped,
+        malformed_messages=hub.malformed,
+        unauthenticated_messages=hub.unauthenticated,
+        bus=on_bus,
+        evicted_streams=hub.evicted_streams,
+        authenticated=hub.bus_key is not None,
+    )

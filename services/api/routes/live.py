@@ -31,10 +31,16 @@ async def _messages(hub: Hub, quiet: float | None = None):
 KEEPALIVE = 15.0
 
 
-@router.get("/stream", response_class=StreamingResponse,
-            responses={200: {"content": {"text/event-stream": {}},
-                             "description": "Server-Sent Events: event estimate, alarm or event; data the message "
-                                            "as on the bus (JSON)"}})  # fmt: skip
+@router.get(
+    "/stream",
+    response_class=StreamingResponse,
+    responses={
+        200: {
+            "content": {"text/event-stream": {}},
+            "description": "Server-Sent Events: event estimate, alarm or event; data the message as on the bus (JSON)",
+        }
+    },
+)
 async def stream(request: Request):
     """Estimates, alarms and events as they arrive (Server-Sent Events). Written here rather than
     by FastAPI's SSE support, whose keep-alive task raised BrokenResourceError (a 70-line
@@ -48,8 +54,9 @@ async def stream(request: Request):
                 kind, msg = item
                 yield b"event: " + kind.encode() + b"\ndata: " + orjson.dumps(msg) + b"\n\n"
 
-    return StreamingResponse(events(), media_type="text/event-stream",
-                             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})  # fmt: skip
+    return StreamingResponse(
+        events(), media_type="text/event-stream", headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"}
+    )
 
 
 @router.websocket("/ws")
