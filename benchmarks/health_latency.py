@@ -5,7 +5,7 @@ both. Issue 37 asks for 100 ms under any client load.
 
     python benchmarks/health_latency.py [--probes 200] [--stalled 60] [--readers 8]
 
-Prints p50 / p99 / max per load and writes docs/health-latency.json (machine-written).
+Prints p50 / p99 / max per load and writes docs/benchmarks/health-latency.json (machine-written).
 """
 
 from __future__ import annotations
@@ -93,7 +93,7 @@ def main() -> int:
     ap.add_argument("--probes", type=int, default=200)
     ap.add_argument("--stalled", type=int, default=60, help="live streams that never read (the cap is 64)")
     ap.add_argument("--readers", type=int, default=8, help="clients reading the estimate routes flat out")
-    ap.add_argument("--out", default="docs/health-latency.json")
+    ap.add_argument("--out", default="docs/benchmarks/health-latency.json")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="adhesion-health-"))
     aport, zport = free_port(), free_port()

@@ -106,6 +106,20 @@ def test_the_configuration_page_is_what_the_fields_say():
     assert (ROOT / "docs" / "configuration.md").read_text() == module.page(), "run scripts/configuration_docs.py"
 
 
+def test_the_benchmark_page_is_what_its_json_says():
+    """docs/benchmarks.md is laid out from docs/benchmarks/*.json by scripts/benchmark_docs.py:
+    a figure edited by hand, or a benchmark's JSON added or run again without the page written,
+    fails here; so does a JSON file no section shows."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("benchmark_docs", ROOT / "scripts" / "benchmark_docs.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert (ROOT / "docs" / "benchmarks.md").read_text() == module.page(), "run scripts/benchmark_docs.py"
+    shown = {s.file for s in module.SECTIONS}
+    assert {p.name for p in (ROOT / "docs" / "benchmarks").glob("*.json")} == shown
+
+
 def test_every_module_is_named_in_the_architecture():
     """ARCHITECTURE.md names every module of the packages (by its file's stem), so a module
     added without a line there fails here."""

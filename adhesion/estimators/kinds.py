@@ -33,7 +33,7 @@ ESTIMATOR_KINDS = {
 # filter steps per second of the service, and of a replay by default (so that a replay gives the
 # service's estimates): within 0.002 of the full-rate mu0 RMS on every programme and mismatch
 # case whose condition the filter states, onsets within 8 ms, at a third of the cost
-# (benchmarks/filter_rate.py, docs/filter_rate.json). Not lower: 1.25 kHz states every onset
+# (benchmarks/filter_rate.py, docs/benchmarks/filter_rate.json). Not lower: 1.25 kHz states every onset
 # within 6.4 ms of the every-sample filter's, in the re-adhesion loop too, but on the ch4_5
 # programme its mu0 RMS is 0.0026 above the full rate's
 SERVICE_FILTER_RATE = 2000.0
