@@ -43,6 +43,24 @@ SLOW_TESTS = {
 }  # fmt: skip
 
 
+# the modules whose tests start real services (Zenoh sessions and routers, uvicorn, an OPC UA
+# server, the stack): `pytest -m services`, or `-m "not services"` for the library alone; the
+# browser tests (Chromium through playwright) are `-m browser`
+SERVICE_MODULES = {
+    "test_api.py", "test_api_schema.py", "test_attacks.py", "test_dashboard.py", "test_faults_services.py",
+    "test_opcua.py", "test_overload.py", "test_report.py", "test_restarts.py", "test_scale_out.py",
+    "test_secure_bus.py", "test_services_bus.py", "test_soak.py", "test_up.py", "test_vehicle_live.py",
+}  # fmt: skip
+
+
+def _browser(item) -> bool:
+    return item.path.name.endswith("_browser.py")
+
+
+def _services(item) -> bool:
+    return item.path.name in SERVICE_MODULES or _browser(item)
+
+
 def _slow(item) -> bool:
     return item.path.name in SLOW_MODULES or item.name.startswith(SLOW_TESTS.get(item.path.name, ()))
 
@@ -51,6 +69,10 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if _slow(item):
             item.add_marker(pytest.mark.slow)
+        if _services(item):
+            item.add_marker(pytest.mark.services)
+        if _browser(item):
+            item.add_marker(pytest.mark.browser)
     config.stash[_STACKS] = any(item.path.name in SLOW_MODULES for item in items)
 
 
