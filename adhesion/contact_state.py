@@ -4,7 +4,7 @@ the rig without its roller encoder (adhesion.estimators.roller_speed) share.
 
 - **creepage** from the two speeds, its sigma from the ground speed's;
 - **adhesion used**, mu_used = F / N, with a sigma from the force's terms and the load's;
-- **mu0**, as the data allow (docs/identifiability.md): while the wheel adheres
+- **mu0**, as the data allow (docs/estimation.md, "What the signals tell"): while the wheel adheres
   the contact carries at least mu_used and says no more (a lower bound; mu0 ``unknown``); once
   it slips (creepage beyond ``slip_creepage`` and three sigma) the friction is saturated, the
   force gives mu(w) at the slip velocity w, and mu0 = mu(w) / ((1 - D) e^(-B w) + D) over the

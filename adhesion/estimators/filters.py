@@ -150,7 +150,7 @@ class EstimatorSettings:
     kappa: float = spec(0.0, unit="-")
     gate: float = spec(0.0, unit="-", ge=0.0)  # reject innovations beyond gate standard deviations (0: never)
     # what the rig file does not know, carried into the interval of mu0 (not into the filter's
-    # state): see steps.model_variance and docs/identifiability.md. The creep force per creepage
+    # state): see steps.model_variance and docs/estimation.md. The creep force per creepage
     # known to this (Polach's k_A 0.6..1 and k_S 0.2..0.4 of contaminants):
     model_slope_rel_std: float = spec(0.25, unit="-", ge=0.0, le=1.0)
     normal_force_rel_std: float = spec(0.1, unit="-", ge=0.0, le=1.0)  # the normal force not what was set
