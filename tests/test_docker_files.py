@@ -34,3 +34,16 @@ def test_dockerfile_copies_what_exists():
             for src in line.split()[1:-1]:
                 assert (ROOT / src).exists(), src
     assert 'ENTRYPOINT ["adhesion"]' in text
+
+
+def test_the_zenoh_files_load_and_bound_a_message_as_the_embedded_defaults_do():
+    """zenoh itself reads each JSON5 file; each drops a message over the sessions' own bound."""
+    import json
+
+    import zenoh
+
+    from services.bus.sessions import MAX_MESSAGE_BYTES
+
+    for name in ("zenoh-router.json5", "secure/router.json5", "secure/client.json5"):
+        conf = zenoh.Config.from_file(str(ROOT / "docker" / name))
+        assert json.loads(conf.get_json("transport/link/rx/max_message_size")) == MAX_MESSAGE_BYTES, name

@@ -138,6 +138,41 @@ def run_source_under_commands(router, duration, send):
     return stats
 
 
+def test_a_message_over_the_limit_is_dropped_on_arrival_and_the_next_one_delivered(router):
+    """The largest batch the codec admits (every column of the wire format at its most rows)
+    arrives; one byte over the sessions' MAX_MESSAGE_BYTES is dropped by zenoh before anything
+    buffers it, and the stream goes on: the next message, put after it, is delivered."""
+    from services.bus.sessions import MAX_MESSAGE_BYTES
+
+    largest = bus.HEADER.size + 2 * len(bus.SAMPLE_COLUMNS) + 8 * bus.MAX_ROWS * len(bus.SAMPLE_COLUMNS)
+    assert largest + 1024 < MAX_MESSAGE_BYTES  # with room for the tag in the attachment
+    sub_session, pub_session = client(router), client(router)
+    try:
+        sub = sub_session.declare_subscriber("adhesion/test/axle1/samples", zenoh.handlers.FifoChannel(16))
+        pub = reliable_publisher(pub_session, "adhesion/test/axle1/samples")
+        sizes = []
+        deadline = time.monotonic() + 20
+        while not sizes and time.monotonic() < deadline:  # until the subscription is routed
+            pub.put(b"hello")
+            time.sleep(0.05)
+            while (s := sub.try_recv()) is not None:
+                sizes.append(len(s.payload.to_bytes()))
+        assert sizes, "the subscription was never routed"
+        for size in (largest, MAX_MESSAGE_BYTES + 1, 100):
+            pub.put(bytes(size))
+        got = []
+        while 100 not in got and time.monotonic() < deadline + 30:
+            s = sub.try_recv()
+            if s is None:
+                time.sleep(0.01)
+                continue
+            got.append(len(s.payload.to_bytes()))
+        assert [g for g in got if g != len(b"hello")] == [largest, 100]
+    finally:
+        pub_session.close()
+        sub_session.close()
+
+
 def test_commands_from_a_stranger_are_refused(router):
     def attack(rogue, source):
         rogue.put(

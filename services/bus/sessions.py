@@ -19,6 +19,11 @@ import zenoh
 log = logging.getLogger("adhesion.bus")
 DEFAULT_PORT = 7447
 DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
+# bytes of a message at most, above the largest batch the sample codec admits (every column of
+# the wire format at its most rows: 12.8 MB; tests/test_bus.py holds it) and far below zenoh's
+# own 1 GiB: a larger message is dropped by zenoh as it arrives, before it is buffered or queued
+# (a subscription's queue is bounded by count, so this bounds each of its entries)
+MAX_MESSAGE_BYTES = 16 * 1024 * 1024
 
 
 def free_port() -> int:
@@ -48,6 +53,7 @@ def session_config(
         # read a batch of zeros: refused by its codec, but a buffer reused for another axle's
         # batch would pass. Over loopback TCP a batch costs a copy, and is the bytes sent
         conf.insert_json5("transport/shared_memory/enabled", "false")
+        conf.insert_json5("transport/link/rx/max_message_size", str(MAX_MESSAGE_BYTES))
         if mode != "router" and not connect:
             connect = [DEFAULT_ENDPOINT]
     if connect:
