@@ -300,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
             rrd=args.rrd,
             rotate_every=60.0 * args.rotate_minutes,
             grpc_url=url,
-            bus_key=key_from(args.key_file),
+            bus_key=key_from(args.key_file, "dashboard"),
         )
         try:
             dash.run(stop)

@@ -400,3 +400,19 @@ def test_a_killed_api_is_started_again(stack):
     wait_for("the API serving again", lambda: (friction_t(port) or 0) > (t0 or 0) + 0.5, 60)
     assert set(children(stack["proc"].pid)) == set(kids)  # the others were never touched
     assert "service_restart" in stack["log"].read_text() or "restarting" in stack["log"].read_text()
+
+
+def test_each_service_of_up_holds_the_keys_of_its_roles_alone(stack):
+    """The key file `up` gives each service (read from the running processes' command lines)
+    holds its roles' keys and no others: the API none of the commands or the sample batches, a
+    source none of the estimates."""
+    from services.bus.auth import SERVICE_ROLES, BusKey
+
+    kids = children(stack["proc"].pid)
+    for name, service in (("api", "api"), ("acquire axle1", "source"), ("estimate", "estimator"),
+                          ("dashboard", "dashboard")):  # fmt: skip
+        argv = open(f"/proc/{kids[name]}/cmdline").read().split("\0")
+        roles = BusKey.from_file(argv[argv.index("--key-file") + 1]).roles
+        assert set(roles) == set(SERVICE_ROLES[service]), (name, roles)
+    assert not {"command", "samples"} & set(SERVICE_ROLES["api"])
+    assert "estimator" not in SERVICE_ROLES["source"]

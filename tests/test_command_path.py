@@ -245,3 +245,52 @@ def test_a_set_point_out_of_range_or_not_a_number_is_refused(setpoint):
     payload = json.dumps(body).encode()
     assert not g.accept(CMD_KEY, payload, KEY.sign(CMD_KEY, payload))
     assert g.refusals.counts["codec"] == 1 and g.in_force() == (SAFE_LIMIT, None)
+
+
+def test_each_role_signs_its_own_kinds_and_the_api_can_command_no_drive(tmp_path):
+    """Every service of a run holds the keys of its roles alone (auth.SERVICE_ROLES), derived from
+    the run's key: a tag names its role, a role may sign only its kinds, and a process without a
+    role's key can neither sign as it nor be fooled by a tag relabelled to it."""
+    from services.bus.auth import SERVICE_ROLES, TagError, write_role_key_file
+
+    run_file = write_key_file(tmp_path / "run.key")
+    run = BusKey.from_file(run_file)
+    held = {}
+    for service, roles in SERVICE_ROLES.items():
+        path = write_role_key_file(tmp_path / f"{service}.key", run_file, roles)
+        assert path.stat().st_mode & 0o777 == 0o600
+        held[service] = BusKey.from_file(path, "source" if service == "source" else service)
+        assert held[service].roles == tuple(r for r in run.roles if r in roles)
+    api, source, estimator = held["api"], held["source"], held["estimator"]
+    samples_key = "adhesion/rig/axle1/samples"
+    # the API, the part a network reaches, signs neither a command nor a sample batch
+    for key_expr in (CMD_KEY, samples_key):
+        with pytest.raises(TagError, match="holds no key to sign as"):
+            api.sign(key_expr, b"x")
+    # what the estimator signs, the source and the API check, each what it takes in
+    command = b'{"kind": "command"}'
+    source.verify(CMD_KEY, command, estimator.sign(CMD_KEY, command))
+    estimate_key = "adhesion/rig/axle1/estimate"
+    api.verify(estimate_key, b"e", estimator.sign(estimate_key, b"e"))
+    # the source's own status, signed as its identity, passes the estimator's check
+    status_key = "adhesion/rig/axle1/status"
+    assert source.sign(status_key, b"s").startswith(b"hmac-sha256:source:")
+    estimator.verify(status_key, b"s", source.sign(status_key, b"s"))
+    # a role that may not sign a kind is refused, whatever key signed it: a source's status tag
+    # put on an estimate's key, and the run's own samples tag relabelled as a command
+    with pytest.raises(TagError, match="role 'source', which may not sign a 'estimate'"):
+        api.verify(estimate_key, b"e", source.sign(status_key, b"e"))
+    relabelled = run.sign(samples_key, b"x").replace(b":samples:", b":command:")
+    with pytest.raises(TagError, match="a wrong authentication tag"):
+        source.verify(CMD_KEY, b"x", relabelled)
+    # a holder without the role's key cannot check it (and so cannot be fooled into taking it)
+    with pytest.raises(TagError, match="holds no key of role 'samples'"):
+        api.verify(samples_key, b"x", run.sign(samples_key, b"x"))
+    # the tags of the run's key and of a role's file are the same; a tag of no role is refused
+    assert run.sign(estimate_key, b"e") == estimator.sign(estimate_key, b"e")
+    with pytest.raises(TagError, match="names no signer's role"):
+        source.verify(CMD_KEY, b"x", b"hmac-sha256:" + b"0" * 64)
+    (tmp_path / "odd.key").write_text("pilot " + "00" * 32 + "\n")
+    (tmp_path / "odd.key").chmod(0o600)
+    with pytest.raises(ValueError, match="pilot"):
+        BusKey.from_file(tmp_path / "odd.key")

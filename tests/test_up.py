@@ -113,11 +113,14 @@ def test_no_service_outlives_a_killed_up(tmp_path):
     assert not alive
 
 
+KEYS = {service: f"/k-{service}" for service in ("estimator", "source", "api", "dashboard")}
+
+
 def test_up_shares_the_axles_between_estimators_by_key_expression():
     from services.commands.up import _services, build_parser
 
     args = build_parser().parse_args(["--axles", "5", "--estimators", "2", "--vehicle", "t7"])
-    first, sources = _services(args, "tcp/127.0.0.1:7447", "/k", ["/r0", "/r1"])
+    first, sources = _services(args, "tcp/127.0.0.1:7447", KEYS, ["/r0", "/r1"])
     estimators = [svc for svc in first if svc.name.startswith("estimator")]
     served = [[a for flag, a in zip(svc.args, svc.args[1:], strict=False) if flag == "--axles"] for svc in estimators]
     assert served == [
@@ -126,7 +129,11 @@ def test_up_shares_the_axles_between_estimators_by_key_expression():
     ]
     assert [svc.args[svc.args.index("--ready-file") + 1] for svc in estimators] == ["/r0", "/r1"]
     assert len(sources) == 5
-    one, _ = _services(build_parser().parse_args(["--vehicle", "t7"]), "tcp/127.0.0.1:7447", "/k", ["/r0"])
+    # each service is given the file of its own roles' keys, not the run's key
+    given = {svc.name: svc.args[svc.args.index("--key-file") + 1] for svc in [*first, *sources]}
+    assert given == {"estimator 1": "/k-estimator", "estimator 2": "/k-estimator", "api": "/k-api",
+                     "dashboard": "/k-dashboard", **{f"acquire axle{k}": "/k-source" for k in range(1, 6)}}  # fmt: skip
+    one, _ = _services(build_parser().parse_args(["--vehicle", "t7"]), "tcp/127.0.0.1:7447", KEYS, ["/r0"])
     assert "--vehicle" in one[0].args and "--axles" not in one[0].args
 
 
@@ -134,11 +141,11 @@ def test_up_passes_the_estimators_work_on_and_checks_it_before_starting(capsys):
     from services.commands.up import _services, build_parser, main
 
     args = build_parser().parse_args(["--filter-rate", "1000", "--estimate-rate", "25", "--step-down-lag", "0.03"])
-    estimators, _ = _services(args, "tcp/127.0.0.1:7447", "/k", ["/r0"])
+    estimators, _ = _services(args, "tcp/127.0.0.1:7447", KEYS, ["/r0"])
     command = estimators[0].args
     for option, value in (("--filter-rate", "1000"), ("--estimate-rate", "25"), ("--step-down-lag", "0.03")):
         assert command[command.index(option) + 1] == value
-    plain, _ = _services(build_parser().parse_args([]), "tcp/127.0.0.1:7447", "/k", ["/r0"])
+    plain, _ = _services(build_parser().parse_args([]), "tcp/127.0.0.1:7447", KEYS, ["/r0"])
     assert "--filter-rate" not in plain[0].args  # the estimator's own default
     with pytest.raises(SystemExit):
         main(["--step-down-lag", "soon", "--duration", "1"])

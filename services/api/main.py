@@ -63,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         if token is None:
             ap.error(f"--token-file {args.token_file}: the file is empty")
     try:
-        bus_key = key_from(args.key_file)
+        bus_key = key_from(args.key_file, "api")
     except ValueError as exc:
         ap.error(str(exc))
     settings = ApiSettings(

@@ -1,17 +1,27 @@
-"""Authenticated messages: an HMAC-SHA256 over the key expression and the payload, with a
-per-run key, carried in the Zenoh attachment of every message that can change what the product
-says or does (sample batches, estimates, alarms, statuses, events, commands).
+"""Authenticated messages: an HMAC-SHA256 over the key expression and the payload, with a key
+of the signer's role, carried in the Zenoh attachment of every message that can change what the
+product says or does (sample batches, estimates, alarms, statuses, events, commands).
 
 A field such as a command's issuer or an estimate's axle is a string its sender writes; the tag
 is what proves it. It covers the key expression as well as the bytes, so a real command
-re-published on another axle's key, or a real estimate on another vehicle's, is refused. A key
-is 32 random bytes in a file only its owner may read (``adhesion up`` makes one per run and
-hands its path to every service it starts); a service is given it with ``--key-file`` (also
-``--command-key-file``) or ``$ADHESION_COMMAND_KEY_FILE``. The tag is ``b"hmac-sha256:" + hex
-digest`` of ``key expression + NUL + payload``, so any change to either is refused. One key
-serves the whole run: it keeps out every process that does not hold it. Keeping the run's own
-processes to their roles (only a source may put samples, only the estimator commands) is the
-secure router's access control (docker/secure).
+re-published on another axle's key, or a real estimate on another vehicle's, is refused.
+
+**Roles.** The run's key (32 random bytes in a file only its owner may read; ``adhesion up``
+makes one per run) is not handed to the services. Each role's key is derived from it,
+K_role = HMAC(run key, "adhesion bus role" NUL role), and a service is given a file with the
+keys of the roles it signs as and those it checks (``SERVICE_ROLES``), nothing else. A message
+of each kind may be signed by the roles of ``SIGNERS`` alone, and its tag names its role, so a
+process that holds a role's key can sign as that role only: the API, the part a network
+reaches, holds no key of the sample batches or the commands, and so can neither feed the
+estimator nor command a drive. With HMAC a checker can also sign, so each role a service checks
+is a role it could forge: the sources check commands (and could sign them), the dashboard
+checks sample batches. A file of the run's key itself (as ``adhesion command-key`` writes)
+holds every role, as a lone service outside ``up`` needs.
+
+The tag is ``b"hmac-sha256:" + role + b":" + hex digest`` of ``role NUL key expression NUL
+payload``; a service is given its file with ``--key-file`` (also ``--command-key-file``) or
+``$ADHESION_COMMAND_KEY_FILE``. Which of the run's processes may put on which keys at all is
+the secure router's access control (docker/secure).
 """
 
 from __future__ import annotations
@@ -27,47 +37,118 @@ from services.bus.keys import CodecError
 KEY_ENV = "ADHESION_COMMAND_KEY_FILE"
 KEY_BYTES = 32
 PREFIX = b"hmac-sha256:"
+ROLES = ("samples", "source", "command", "estimator", "api", "stack")
+# who may sign a message of each kind (its key expression's last segment)
+SIGNERS = {
+    "samples": ("samples",),
+    "command": ("command",),
+    "estimate": ("estimator",),
+    "alarm": ("estimator",),
+    "status": ("source", "estimator"),
+    "event": ("source", "estimator", "api", "stack"),
+}
+# the role a message of each kind is signed as; a status or an event: the process's own
+SIGNED_AS = {"samples": "samples", "command": "command", "estimate": "estimator", "alarm": "estimator"}
+# the roles whose keys each service of `adhesion up` is given: what it signs and what it checks
+SERVICE_ROLES = {
+    "estimator": ("samples", "source", "command", "estimator"),  # checks batches; signs commands, estimates
+    "source": ("samples", "source", "command"),  # signs batches and its status; checks commands
+    "api": ("source", "estimator", "api", "stack"),  # checks estimates, alarms, events; signs its events
+    "dashboard": ("samples", "source", "estimator", "api", "stack"),  # checks what it logs; signs nothing
+}
 
 
 class TagError(CodecError):
     """A message without the tag of the run's key, or with a wrong one."""
 
 
-class BusKey:
-    """The run's shared secret: whoever publishes signs with it, whoever subscribes verifies."""
+def role_secret(run_secret: bytes, role: str) -> bytes:
+    """A role's key, derived from the run's: HMAC(run key, "adhesion bus role" NUL role)."""
+    return hmac.digest(run_secret, b"adhesion bus role\0" + role.encode(), "sha256")
 
-    def __init__(self, secret: bytes):
-        if len(secret) < 16:
-            raise ValueError("a bus key needs at least 16 bytes")
-        self._secret = bytes(secret)
+
+class BusKey:
+    """The keys a process holds, by role: it signs each message as the role of its kind (a status
+    or an event as its own ``identity``), and checks a message's tag with the key of the role the
+    tag names, where that role may sign that kind.
+
+    ``BusKey(run_secret)`` holds every role; :meth:`of_roles` some of them."""
+
+    def __init__(self, secret: bytes | None = None, identity: str = "estimator", roles: dict[str, bytes] | None = None):
+        if roles is None:
+            if secret is None or len(secret) < 16:
+                raise ValueError("a bus key needs at least 16 bytes")
+            roles = {role: role_secret(bytes(secret), role) for role in ROLES}
+        unknown = set(roles) - set(ROLES)
+        if unknown:
+            raise ValueError(f"bus key roles {sorted(unknown)}: expected some of {', '.join(ROLES)}")
+        self._keys = {role: bytes(k) for role, k in roles.items()}
+        self.identity = identity
+
+    @classmethod
+    def of_roles(cls, roles: dict[str, bytes], identity: str = "estimator") -> BusKey:
+        return cls(roles=roles, identity=identity)
+
+    @property
+    def roles(self) -> tuple[str, ...]:
+        return tuple(r for r in ROLES if r in self._keys)
+
+    def as_identity(self, identity: str) -> BusKey:
+        """The same keys, signing a status or an event as ``identity``."""
+        return BusKey(roles=self._keys, identity=identity)
+
+    def _tag(self, role: str, key_expr: str, payload: bytes) -> bytes:
+        # hmac.digest: OpenSSL's one-shot HMAC, a third of hmac.new's cost (a message a batch and axle)
+        message = role.encode() + b"\0" + key_expr.encode() + b"\0" + payload
+        return PREFIX + role.encode() + b":" + hmac.digest(self._keys[role], message, "sha256").hex().encode()
 
     def sign(self, key_expr: str, payload: bytes) -> bytes:
-        """The tag of ``payload`` put on ``key_expr``."""
-        # hmac.digest: OpenSSL's one-shot HMAC, a third of hmac.new's cost (a message a batch and axle)
-        return PREFIX + hmac.digest(self._secret, key_expr.encode() + b"\0" + payload, "sha256").hex().encode()
+        """The tag of ``payload`` put on ``key_expr``, as the role of its kind; TagError where this
+        process holds no key of that role."""
+        kind = key_expr.rsplit("/", 1)[-1]
+        role = SIGNED_AS.get(kind, self.identity)
+        if role not in self._keys:
+            raise TagError(f"on {key_expr}: this process holds no key to sign as {role!r}")
+        return self._tag(role, key_expr, payload)
 
     def verify(self, key_expr: str, payload: bytes, tag: bytes | None) -> None:
-        """TagError unless ``tag`` is this key's tag of ``payload`` on ``key_expr``."""
+        """TagError unless ``tag`` is the tag of ``payload`` on ``key_expr`` by a role that may sign
+        its kind and whose key this process holds."""
         if not tag:
             raise TagError(f"on {key_expr}: no authentication tag")
-        if not hmac.compare_digest(bytes(tag), self.sign(key_expr, payload)):
+        tag = bytes(tag)
+        role = tag[len(PREFIX) :].split(b":", 1)[0].decode("ascii", "replace") if tag.startswith(PREFIX) else ""
+        kind = key_expr.rsplit("/", 1)[-1]
+        if role not in ROLES:
+            raise TagError(f"on {key_expr}: a tag that names no signer's role (an older or a forged one)")
+        if role not in SIGNERS.get(kind, ()):
+            raise TagError(f"on {key_expr}: a tag of role {role!r}, which may not sign a {kind!r} message")
+        if role not in self._keys:
+            raise TagError(f"on {key_expr}: this process holds no key of role {role!r} to check it")
+        if not hmac.compare_digest(tag, self._tag(role, key_expr, payload)):
             raise TagError(f"on {key_expr}: a wrong authentication tag (another key, key expression or payload)")
 
     def verify_sample(self, sample) -> bytes:
-        """The payload of a zenoh sample whose attachment is this key's tag of it; TagError if not."""
+        """The payload of a zenoh sample whose attachment is a valid tag of it; TagError if not."""
         payload = sample.payload.to_bytes()
         tag = sample.attachment.to_bytes() if sample.attachment is not None else None
         self.verify(str(sample.key_expr), payload, tag)
         return payload
 
     @classmethod
-    def from_file(cls, path: str | Path) -> BusKey:
+    def from_file(cls, path: str | Path, identity: str = "estimator") -> BusKey:
+        """The run's key (one line of hex: every role), or a service's file of role keys (a line
+        ``role hex`` each, :func:`write_role_key_file`)."""
         path = Path(path)
-        text = read_private_file(path, "key file")
+        lines = [line.split() for line in read_private_file(path, "key file").splitlines() if line.strip()]
         try:
-            return cls(bytes.fromhex(text))
-        except ValueError:
-            raise ValueError(f"key file {path}: expected {2 * KEY_BYTES} hex digits") from None
+            if len(lines) == 1 and len(lines[0]) == 1:
+                return cls(bytes.fromhex(lines[0][0]), identity=identity)
+            return cls(roles={role: bytes.fromhex(k) for role, k in lines}, identity=identity)
+        except ValueError as exc:
+            raise ValueError(
+                f"key file {path}: expected {2 * KEY_BYTES} hex digits, or lines of a role and its key ({exc})"
+            ) from None
 
 
 def read_private_file(path: str | Path, what: str, error: type[ValueError] = ValueError) -> str:
@@ -89,6 +170,17 @@ def write_key_file(path: str | Path) -> Path:
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
     with os.fdopen(fd, "w") as fh:
         fh.write(secrets.token_hex(KEY_BYTES) + "\n")
+    return path
+
+
+def write_role_key_file(path: str | Path, run_key_file: str | Path, roles: tuple[str, ...]) -> Path:
+    """A file of the keys of ``roles`` (a line ``role hex`` each), derived from the run's key in
+    ``run_key_file``, that only its owner can read: what one service of a run is given."""
+    run = bytes.fromhex(read_private_file(run_key_file, "key file"))
+    path = Path(path)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as fh:
+        fh.writelines(f"{role} {role_secret(run, role).hex()}\n" for role in roles)
     return path
 
 
@@ -117,7 +209,8 @@ def payload_of(sample, key: BusKey | None) -> bytes:
     return key.verify_sample(sample) if key is not None else sample.payload.to_bytes()
 
 
-def key_from(path: str | None) -> BusKey | None:
-    """The key of ``--key-file`` or of $ADHESION_COMMAND_KEY_FILE; None without either."""
+def key_from(path: str | None, identity: str = "estimator") -> BusKey | None:
+    """The keys of ``--key-file`` or of $ADHESION_COMMAND_KEY_FILE, signing a status or an event
+    as ``identity``; None without either."""
     path = path or os.environ.get(KEY_ENV)
-    return BusKey.from_file(path) if path else None
+    return BusKey.from_file(path, identity) if path else None

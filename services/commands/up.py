@@ -28,7 +28,7 @@ import time
 import urllib.error
 import urllib.request
 
-from services.bus.auth import BusKey, write_key_file
+from services.bus.auth import SERVICE_ROLES, BusKey, write_key_file, write_role_key_file
 from services.bus.events import EventPublisher
 from services.bus.sessions import open_router
 from services.estimator.work import EstimatorWork
@@ -249,11 +249,15 @@ def _estimator_work(args) -> list[str]:
     return rate + passed_on(args, EstimatorWork)
 
 
-def _services(args, endpoint: str, key_file: str, ready_files: list[str]) -> tuple[list[Service], list[Service]]:
+def _services(args, endpoint: str, keys: dict[str, str], ready_files: list[str]) -> tuple[list[Service], list[Service]]:
     """(the estimators, API and dashboard; the sources), as the commands that start them. With
-    several estimators, estimator i serves axles i, i + n, ... by their key expressions."""
+    several estimators, estimator i serves axles i, i + n, ... by their key expressions. keys:
+    each service's file of the keys of its roles (auth.SERVICE_ROLES), by service."""
     common = ["--connect", endpoint]
-    signed = ["--key-file", key_file]  # every message of the run is signed and checked
+
+    def signed(service: str) -> list[str]:  # every message of the run is signed and checked
+        return ["--key-file", keys[service]]
+
     control = ["--no-control"] if args.no_control else []
     uncommanded = ["--no-commands"] if args.no_control else []  # the sources then refuse every command
     n = len(ready_files)
@@ -265,28 +269,25 @@ def _services(args, endpoint: str, key_file: str, ready_files: list[str]) -> tup
             serve = ["--vehicle", args.vehicle]
         else:
             serve = [a for k in range(i, args.axles, n) for a in ("--axles", f"adhesion/{args.vehicle}/axle{k + 1}")]
-        estimators.append(
-            Service(
-                "estimator" if n == 1 else f"estimator {i + 1}",
-                ["estimate", *common, *signed, *control, *serve, *_estimator_work(args), "--ready-file", ready_file],
-            )
-        )
+        command = ["estimate", *common, *signed("estimator"), *control, *serve, *_estimator_work(args)]
+        estimators.append(Service("estimator" if n == 1 else f"estimator {i + 1}",
+                                  [*command, "--ready-file", ready_file]))  # fmt: skip
     first = [
         *estimators,
-        Service("api", ["api", *common, *signed, "--log-level", "warning", "--port", str(args.api_port),
+        Service("api", ["api", *common, *signed("api"), "--log-level", "warning", "--port", str(args.api_port),
                         "--db", args.db] + (["--rerun-url", web_url(args)] if args.web else []),
                 health_url=f"http://{LOOPBACK}:{args.api_port}/health", hang_after=args.hang_after),
-        Service("dashboard", ["dashboard", *common, *signed, "--rrd", args.rrd,
+        Service("dashboard", ["dashboard", *common, *signed("dashboard"), "--rrd", args.rrd,
                               "--rotate-minutes", str(args.rotate_minutes)]
                 + (["--web", "--web-port", str(args.rerun_web_port), "--grpc-port", str(args.rerun_grpc_port)]
                    if args.web else [])),
     ]  # fmt: skip
     if args.vehicle_scenario:
-        return _vehicle_services(args, first, common, signed + uncommanded)
+        return _vehicle_services(args, first, common, signed("source") + uncommanded)
     overrides = args.set if args.set is not None else (["load.case=3"] if args.scenario == "ch5_water" else [])
     sources = []
     for k in range(args.axles):
-        acq = ["acquire", *common, *signed, *uncommanded, "--vehicle", args.vehicle, "--axle", f"axle{k + 1}",
+        acq = ["acquire", *common, *signed("source"), *uncommanded, "--vehicle", args.vehicle, "--axle", f"axle{k + 1}",
                "--scenario", args.scenario, "--speed", str(args.speed), "--batch", str(args.batch),
                "--repeat"]  # fmt: skip
         for s in overrides:
@@ -411,8 +412,11 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     secrets_dir = tempfile.mkdtemp(prefix="adhesion-run-")  # 0700: this user's alone
     key_file = str(write_key_file(os.path.join(secrets_dir, "command.key")))
+    # each service holds the keys of its roles alone, derived from the run's (up keeps that)
+    keys = {service: str(write_role_key_file(os.path.join(secrets_dir, f"{service}.key"), key_file, roles))
+            for service, roles in SERVICE_ROLES.items()}  # fmt: skip
     ready_files = [os.path.join(secrets_dir, f"estimator{i}.ready") for i in range(args.estimators)]
-    events = EventPublisher(router, args.vehicle, "stack", BusKey.from_file(key_file))
+    events = EventPublisher(router, args.vehicle, "stack", BusKey.from_file(key_file, "stack"))
 
     def announce(event: str, detail: str) -> None:
         print(f"up: {detail}", file=sys.stderr, flush=True)
@@ -423,7 +427,7 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    first, sources = _services(args, endpoint, key_file, ready_files)
+    first, sources = _services(args, endpoint, keys, ready_files)
     try:
         for svc in first:
             svc.start()

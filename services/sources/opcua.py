@@ -323,5 +323,5 @@ def from_args(args: argparse.Namespace, session: zenoh.Session) -> OpcUaSource:
     mapping = load_mapping(args.mapping) if args.mapping else default_mapping()
     login = read_login(args.opcua_login) if args.opcua_login else None
     return OpcUaSource(args.opcua, mapping, args.vehicle, args.axle, session, idle_timeout=math.inf,
-                       bus_key=key_from(args.key_file), commanded=not args.no_commands, login=login,
+                       bus_key=key_from(args.key_file, "source"), commanded=not args.no_commands, login=login,
                        allow_anonymous_gateway=args.allow_anonymous_gateway)  # fmt: skip

@@ -79,5 +79,5 @@ def from_args(args: argparse.Namespace, session: zenoh.Session) -> ReplaySource:
     from services.bus.auth import key_from
 
     return ReplaySource(
-        args.replay, args.vehicle, args.axle, session, args.batch, args.speed, bus_key=key_from(args.key_file)
+        args.replay, args.vehicle, args.axle, session, args.batch, args.speed, bus_key=key_from(args.key_file, "source")
     )

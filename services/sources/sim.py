@@ -220,7 +220,7 @@ def from_args(args: argparse.Namespace, session: zenoh.Session) -> SimSource:
         overrides=assignments_to_table(args.set),
         repeat=args.repeat,
         faults=faults,
-        bus_key=key_from(args.key_file),
+        bus_key=key_from(args.key_file, "source"),
         commanded=not args.no_commands,
     )
     return SimSource(cfg, session)

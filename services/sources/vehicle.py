@@ -139,7 +139,7 @@ def from_args(args: argparse.Namespace, session: zenoh.Session) -> VehicleSource
         batch=args.batch,
         speed=args.speed,
         overrides=assignments_to_table(args.set),
-        bus_key=key_from(args.key_file),
+        bus_key=key_from(args.key_file, "source"),
         start_delay=args.start_delay,
         commanded=not args.no_commands,
     )
