@@ -80,7 +80,9 @@ def interval_codes(low, high, inconsistent, t, thresholds, tested_ratio, state, 
     """Condition and certainty codes of a sequence of published intervals [low, high] of mu0.
 
     low NaN: no measurement (unknown); high NaN or inf: nothing bounds mu0 above. inconsistent:
-    1 where the filter's innovations say the model does not explain the data (unknown).
+    1 where the filter's innovations say the model does not explain the data: the word says
+    only what ``low`` excludes (there the bound of use alone, steps.write_output), never a band
+    from above, and the row tests nothing.
     state = [tested low, tested high, tested t] before the first row, updated in place;
     tested (n, 3) receives them after each row (NaN before any test): the last interval with
     high / low <= tested_ratio and a consistent model.
@@ -91,15 +93,16 @@ def interval_codes(low, high, inconsistent, t, thresholds, tested_ratio, state, 
     for k in range(n):
         lo = low[k]
         hi = high[k]
-        if not np.isfinite(lo) or inconsistent[k] > 0.0:
+        bad = inconsistent[k] > 0.0
+        if not np.isfinite(lo):
             code = UNKNOWN
         else:
             last = _level(lo, thresholds)
-            first = _level(hi, thresholds) if np.isfinite(hi) else DRY
+            first = _level(hi, thresholds) if np.isfinite(hi) and not bad else DRY
             if first > last:  # an interval upside down (the bound of use above the filter's end)
                 first = last
             code = _WORD_OF_RANGE[first, last]
-            if np.isfinite(hi) and lo > 0.0 and hi <= tested_ratio * lo:
+            if not bad and np.isfinite(hi) and lo > 0.0 and hi <= tested_ratio * lo:
                 state[0] = lo
                 state[1] = hi
                 state[2] = t[k]

@@ -139,9 +139,9 @@ def test_another_motor_is_a_detuned_drive_with_a_wide_honest_interval_not_a_mute
     """The rig file of another motor (Rs x2, Rr x2.5, Lm x0.7: its torque 21 % above the model's):
     the currents leave their band, the monitor says the drive is detuned, its torque is trusted
     to detuned_torque_rel_std, and the wider interval holds the truth with a range word most of
-    the time (where the speeds misfit too, it would be inconsistent and unknown). No matched
-    plant is ever either. With the monitor's groups not split (one group, as before) the same recording is
-    inconsistent throughout: mute."""
+    the time (where the speeds misfit too, it is inconsistent and says only what the force in
+    use proves). No matched plant is ever either. With the monitor's groups not split (one
+    group, as before) the same recording is inconsistent throughout."""
     from adhesion.calibration import interval_score
     from adhesion.estimators import EstimatorSettings, estimate_recording
 
@@ -156,7 +156,8 @@ def test_another_motor_is_a_detuned_drive_with_a_wide_honest_interval_not_a_mute
             assert np.asarray(est["detuned"])[settled].mean() > 0.9
             assert inconsistent.mean() < 0.5
             words = np.asarray(est["condition"])[settled]
-            assert set(words[inconsistent == 1]) <= {"unknown"}
+            # where the speeds misfit too, only the bound of use speaks: never a band from above
+            assert not set(words[inconsistent == 1]) & {"dry", "wet", "low", "very_low"}
             score = interval_score(rec, est, sc)
             assert score.misses <= 0.02 and score.wrong_word == 0.0 and score.unknown <= 0.5
             wide = math.hypot(EstimatorSettings().detuned_torque_rel_std, EstimatorSettings().normal_force_rel_std)

@@ -49,8 +49,44 @@ def test_the_word_says_what_the_interval_excludes():
     assert shown("at_least_wet") == "wet or dry" and shown("wet") == "wet"
 
 
-def test_an_inconsistent_filter_claims_nothing():
-    assert judge([0.25, 0.25], [0.35, 0.35], inconsistent=[0.0, 1.0]) == [("wet", "definite"), ("unknown", "unknown")]
+def test_an_inconsistent_filter_claims_only_what_the_force_in_use_proves():
+    """Where the model does not explain the data its interval proves nothing, but the force in
+    use still bounds mu0 below: the word says what that bound excludes, never a band from above."""
+    assert judge([0.25, 0.25], [0.35, 0.35], inconsistent=[0.0, 1.0]) == [
+        ("wet", "definite"),
+        ("at_least_wet", "uncertain"),
+    ]
+    assert judge([0.0], [0.35], inconsistent=[1.0]) == [("unknown", "unknown")]  # nothing in use
+
+
+def test_an_inconsistent_row_publishes_the_bound_of_use_alone(filt):
+    """write_output of an inconsistent filter: the low end is mu_used - 2 sigma (the contact's
+    fact), at its least over the monitor's last window or two (the force's estimate errs with
+    the model), the high end null, whatever the model's own interval said."""
+    f = filt
+    x = _state_at(f, 0.002)  # little force in use
+    mon = steps.new_monitor(f.fp)
+    row = np.zeros(steps.N_OUT)
+    steps.write_output(row, x, f.P, 1.0, 0, 0, f.p, f.fp, np.zeros(steps.N_OUT), mon)
+    assert np.isfinite(row[steps.O_MU0_HIGH]) or row[steps.O_MU0_LOW] > 0.0  # consistent: the model's interval
+    mon[steps.MON_BAD] = 1.0
+    steps.write_output(row, x, f.P, 1.0, 0, 0, f.p, f.fp, np.zeros(steps.N_OUT), mon)
+    used, used_std = row[steps.O_MU_USED], row[steps.O_MU_USED_STD]
+    bound = max(used - 2.0 * used_std, 0.0)
+    assert used > 0.02 and row[steps.O_MU0_LOW] == pytest.approx(bound)
+    assert math.isnan(row[steps.O_MU0_HIGH]) and row[steps.O_INCONSISTENT] == 1.0
+    # a force that swings: at a higher creepage the bound of use rises, the published one does not
+    higher = _state_at(f, 0.03)
+    steps.write_output(row, higher, f.P, 1.0, 0, 0, f.p, f.fp, np.zeros(steps.N_OUT), mon)
+    assert row[steps.O_MU_USED] - 2.0 * row[steps.O_MU_USED_STD] > bound + 0.01
+    assert row[steps.O_MU0_LOW] == pytest.approx(bound)
+    # two windows on, only what the force proved since counts
+    z = np.zeros(9)
+    for _ in range(int(2.5 * f.settings.nis_window / 1e-3)):
+        steps.watch(higher, f.P.copy(), z, f.soc, 1.0, 0, 0, 1e-3, f.fp, f.p, mon, NO_SPLIT)
+    mon[steps.MON_BAD] = 1.0
+    steps.write_output(row, higher, f.P, 1.0, 0, 0, f.p, f.fp, np.zeros(steps.N_OUT), mon)
+    assert row[steps.O_MU0_LOW] == pytest.approx(row[steps.O_MU_USED] - 2.0 * row[steps.O_MU_USED_STD])
 
 
 def test_the_tested_friction_is_the_last_narrow_interval_with_its_time():

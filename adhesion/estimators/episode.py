@@ -27,6 +27,7 @@ from numba import njit
 
 from adhesion.estimators.steps import (
     O_CREEPAGE,
+    O_INCONSISTENT,
     O_LOG_MU0_STD,
     O_MU,
     O_MU0_HIGH,
@@ -225,7 +226,7 @@ def narrow_by_episode(out, t, es, ep):
                 es[ES_N] = 0.0
             continue
         es[ES_LAST_SLIP] = tk
-        if es[ES_VALID] > 0.0:
+        if es[ES_VALID] > 0.0 and not row[O_INCONSISTENT] > 0.0:  # an inconsistent row keeps its bound alone
             low = math.exp(es[ES_LOW])
             high = math.exp(es[ES_HIGH])
             own_low = row[O_MU0_LOW]

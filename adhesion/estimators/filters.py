@@ -421,7 +421,10 @@ class KalmanEstimator(GaussianEstimate):
         log_var = steps.log_mu0_variance(self.x, self.P, self.fp, self.p, model_var)
         steps.write_interval(row, self.x, self.fp, self.p, log_var, steps.torque_std_of(self.fp, self.mon))
         d = dict(zip(DERIVED_NAMES, map(float, row[:N_DERIVED]), strict=True))
-        low, high = (math.nan, math.nan) if self.mon[steps.MON_BAD] else (row[steps.O_MU0_LOW], row[steps.O_MU0_HIGH])
+        low, high = row[steps.O_MU0_LOW], row[steps.O_MU0_HIGH]
+        if self.mon[steps.MON_BAD]:  # the model's interval proves nothing; the force in use still bounds it
+            bound = max(row[steps.O_MU_USED] - 2.0 * row[steps.O_MU_USED_STD], 0.0)
+            low, high = min(bound, self.mon[steps.MON_USE_NOW], self.mon[steps.MON_USE_LAST]), math.nan
         d.update(
             mu0_low=float(low),
             mu0_high=float(high),

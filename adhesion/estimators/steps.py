@@ -795,9 +795,10 @@ def linear_half_width(log_var):
 # before an inconsistency raised by mu0 at a bound of its range may clear; MON_NIS_E, MON_NIS_M,
 # MON_DETUNED: the currents' and the other channels' windows, and the currents' flag; MON_BIAS_D,
 # MON_BIAS_Q: the mean of the currents' whitened innovation in the rotor flux's frame (watch)
-(MON_NIS, MON_BAD, MON_MODEL, MON_QUIET, MON_HOLD, MON_NIS_E, MON_NIS_M, MON_DETUNED, MON_BIAS_D, MON_BIAS_Q, N_MON) = (
-    range(11)
-)
+# MON_USE_NOW, MON_USE_LAST, MON_USE_AGE: the least bound of use in the current window of F_NIS_WINDOW
+# and in the last, and the current one's age [s] (watch, write_output)
+(MON_NIS, MON_BAD, MON_MODEL, MON_QUIET, MON_HOLD, MON_NIS_E, MON_NIS_M, MON_DETUNED, MON_BIAS_D, MON_BIAS_Q,
+ MON_USE_NOW, MON_USE_LAST, MON_USE_AGE, N_MON) = range(14)  # fmt: skip
 # mu0 at a bound of its range is the data pushing it beyond anything physical only where they
 # tell it: its variance below this share of the prior's (its std half the prior's). Where they do
 # not (near zero creepage), the random walk may take it to the bound, and the estimate is
@@ -824,6 +825,9 @@ def reset_monitor(mon, fp, memory_only: bool = False, quiet: float = 0.0) -> Non
         mon[MON_DETUNED] = 0.0
         mon[MON_BIAS_D] = 0.0
         mon[MON_BIAS_Q] = 0.0
+        mon[MON_USE_NOW] = math.inf
+        mon[MON_USE_LAST] = math.inf
+        mon[MON_USE_AGE] = 0.0
         mon[MON_QUIET] = quiet
         mon[MON_HOLD] = 0.0
 
@@ -898,6 +902,11 @@ def watch(x, P, z, soc, nis, rejected, fault, dt, fp, p, mon, electrical):
             mon[MON_MODEL] = fp[F_MU_VAR_MAX]  # taught with a torque now in doubt
     elif bias < fp[F_NIS_LOW] - 1.0:
         mon[MON_DETUNED] = 0.0
+    mon[MON_USE_AGE] += max(dt, 0.0)
+    if mon[MON_USE_AGE] >= fp[F_NIS_WINDOW]:  # a new window of the bounds of use
+        mon[MON_USE_LAST] = mon[MON_USE_NOW] if mon[MON_USE_AGE] < 2.0 * fp[F_NIS_WINDOW] else math.inf
+        mon[MON_USE_NOW] = math.inf
+        mon[MON_USE_AGE] = 0.0
     if mon[MON_BAD] != 0.0 and dt > 0.0 and fp[F_INFLATE] > 0.0:
         # in ln mu0 (compact) or mu0 itself (thesis: the rate times mu0^2); never past the prior's
         # variance, and never down (a diagonal entry lowered alone leaves P indefinite)
@@ -1194,8 +1203,15 @@ def write_output(row, x, P, nis, rejected, fault, p, fp, scratch, mon):
     row[O_MU0_STD] = mu0_of(x, fp) * linear_half_width(log_var)
     row[O_MU_STD] = mu_std_of(x, P, fp, p, mon[MON_MODEL])
     write_interval(row, x, fp, p, log_var, torque_std_of(fp, mon))
-    if mon[MON_BAD] != 0.0:  # the model does not explain the data: its interval proves nothing
-        row[O_MU0_LOW] = math.nan
+    bound = max(row[O_MU_USED] - 2.0 * row[O_MU_USED_STD], 0.0)
+    if bound < mon[MON_USE_NOW]:
+        mon[MON_USE_NOW] = bound
+    if mon[MON_BAD] != 0.0:
+        # the model does not explain the data: its interval proves nothing, but the force in use
+        # still bounds mu0 below (mu0 >= mu(w) >= mu_used is the contact's, not the model's); its
+        # estimate errs with the model (a wheelset's torsion at tens of hertz swings it both
+        # ways), so the least bound over the monitor's last window or two is published
+        row[O_MU0_LOW] = min(bound, mon[MON_USE_NOW], mon[MON_USE_LAST])
         row[O_MU0_HIGH] = math.nan
     row[O_NIS] = nis
     row[O_NIS_WINDOW] = mon[MON_NIS]

@@ -7,7 +7,8 @@ from pydantic import BaseModel, Field
 WORDS = (
     "dry, wet, low, very_low: the whole interval of mu0 lies in that band; at_least_wet (wet or dry), "
     "at_least_low, wet_or_low, low_or_very_low, at_most_wet: the interval spans those bands and excludes "
-    "the others; unknown: no measurement, a sensor fault, an inconsistent model, or nothing excluded"
+    "the others; unknown: no measurement, a sensor fault, or nothing excluded (an inconsistent model "
+    "says only what the force in use proves)"
 )
 
 
@@ -47,7 +48,9 @@ class Friction(BaseModel):
     condition: str = _f(WORDS)
     certainty: str = _f("definite: one band; uncertain: a range of bands (the word says which); unknown")
     shown: str = _f('the condition as a person reads it: "wet or dry" for at_least_wet')
-    inconsistent: bool = _f("the innovations say the model does not explain the data: condition unknown")
+    inconsistent: bool = _f(
+        "the innovations say the model does not explain the data: mu0_low the bound of use alone, mu0_high null"
+    )
     detuned: bool = _f(
         "the motor currents misfit the drive's model while the speeds fit: the torque, and so "
         "mu_used and the interval, trusted to the detuned drive's wider sigma"

@@ -118,7 +118,7 @@ function render(a) {
   t.querySelector(".limit").textContent = m.torque_limit === null || m.torque_limit === undefined ? ""
     : "torque limit " + fmt(m.torque_limit, 2) + " N m";
   t.querySelector(".faults").textContent = m.faults && m.faults.length ? "faults: " + m.faults.join(", ")
-    : (m.degraded ? "degraded" : (m.inconsistent ? "model inconsistent with the data"
+    : (m.degraded ? "degraded" : (m.inconsistent ? "model inconsistent with the data: only the force in use speaks"
       : (m.detuned ? "drive detuned: its torque trusted less, a wider interval" : "")));
   drawSpark(t.querySelector("canvas"), a.points, t);
   a.dirty = false;
