@@ -58,3 +58,22 @@ def test_no_server_error_and_documented_responses(api_schema):
         check()
     assert all(n >= 1 for n in tried.values()), tried
     print("requests per operation:", tried)
+
+
+def test_every_number_of_an_estimate_has_a_description_with_its_unit():
+    """The OpenAPI document of the real app: each numeric field of the estimate (Friction, the
+    live one; EstimateRow, the stored one) is described, its unit in brackets ([-] where it has
+    none), so /docs shows what each number is and in what."""
+    import re
+
+    from services.api import ApiSettings, create_app
+
+    schemas = create_app(ApiSettings()).openapi()["components"]["schemas"]
+    unitless = []
+    for name in ("Friction", "EstimateRow"):
+        for field, prop in schemas[name]["properties"].items():
+            types = {prop.get("type")} | {a.get("type") for a in prop.get("anyOf", [])}
+            if types & {"number", "integer"} and not re.search(r"\[[^\]]+\]", prop.get("description", "")):
+                unitless.append(f"{name}.{field}")
+    assert unitless == []
+    assert len(schemas["Friction"]["properties"]) > 20

@@ -41,8 +41,8 @@ class Friction(BaseModel):
         "the tested friction: the last interval narrow enough to name the contact, its low end [-] (null: never tested)"
     )
     tested_high: float | None = _f("the tested friction's high end [-]")
-    tested_age_s: float | None = _f("seconds since the contact was tested (sample time, plus the estimate's age)")
-    tested_distance_m: float | None = _f("metres run since the contact was tested (a vehicle's)")
+    tested_age_s: float | None = _f("time since the contact was tested [s] (sample time, plus the estimate's age)")
+    tested_distance_m: float | None = _f("distance run since the contact was tested [m] (a vehicle's)")
     mu: float | None = _f("friction at the slip velocity: the adhesion available where the wheel works [-]")
     mu_std: float | None = _f("its standard deviation [-]")
     condition: str = _f(WORDS)
@@ -55,7 +55,7 @@ class Friction(BaseModel):
         "the motor currents misfit the drive's model while the speeds fit: the torque, and so "
         "mu_used and the interval, trusted to the detuned drive's wider sigma"
     )
-    age_s: float = _f("seconds since the API received the estimate")
+    age_s: float = _f("time since the API received the estimate [s]")
     stale: bool = _f("older than the API's stale limit: the condition is reported unknown")
     degraded: bool = _f("a sensor fault or no roller speed: the condition is withheld")
     faults: list[str] = _f("active sensor faults")
@@ -83,8 +83,8 @@ class EstimateRow(BaseModel):
     t_load: float | None = _f("load torque [N m]")
     omega_roller: float | None = _f("roller speed [rad/s]")
     condition: str | None = _f(WORDS)
-    mu_std: float | None = None
-    certainty: str | None = None
+    mu_std: float | None = _f("standard deviation of mu [-]", default=None)
+    certainty: str | None = _f("definite, uncertain or unknown (as Friction's)", default=None)
     log_mu0_std: float | None = _f("standard deviation of ln mu0 [-]", default=None)
     mu0_low: float | None = _f("low end of mu0's 2-sigma interval [-]", default=None)
     mu0_high: float | None = _f("high end of mu0's 2-sigma interval [-] (null: unbounded)", default=None)
@@ -92,7 +92,7 @@ class EstimateRow(BaseModel):
     mu_used_std: float | None = _f("its standard deviation [-]", default=None)
     tested_low: float | None = _f("the tested friction's low end [-]", default=None)
     tested_high: float | None = _f("the tested friction's high end [-]", default=None)
-    tested_age: float | None = _f("seconds of sample time since the contact was tested", default=None)
+    tested_age: float | None = _f("sample time since the contact was tested [s]", default=None)
 
 
 class Gap(BaseModel):
