@@ -902,11 +902,7 @@ def watch(x, P, z, soc, nis, rejected, fault, dt, fp, p, mon, electrical):
             mon[MON_MODEL] = fp[F_MU_VAR_MAX]  # taught with a torque now in doubt
     elif bias < fp[F_NIS_LOW] - 1.0:
         mon[MON_DETUNED] = 0.0
-    mon[MON_USE_AGE] += max(dt, 0.0)
-    if mon[MON_USE_AGE] >= fp[F_NIS_WINDOW]:  # a new window of the bounds of use
-        mon[MON_USE_LAST] = mon[MON_USE_NOW] if mon[MON_USE_AGE] < 2.0 * fp[F_NIS_WINDOW] else math.inf
-        mon[MON_USE_NOW] = math.inf
-        mon[MON_USE_AGE] = 0.0
+    _roll_use_window(dt, fp, mon)
     if mon[MON_BAD] != 0.0 and dt > 0.0 and fp[F_INFLATE] > 0.0:
         # in ln mu0 (compact) or mu0 itself (thesis: the rate times mu0^2); never past the prior's
         # variance, and never down (a diagonal entry lowered alone leaves P indefinite)
@@ -917,6 +913,17 @@ def watch(x, P, z, soc, nis, rejected, fault, dt, fp, p, mon, electrical):
     now = model_variance(x, fp, p, torque_std_of(fp, mon))
     grown = mon[MON_MODEL] + fp[F_MEMORY_RATE] * max(dt, 0.0)
     mon[MON_MODEL] = min(grown, now, fp[F_MU_VAR_MAX])
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _roll_use_window(dt, fp, mon):
+    """watch's windows of the bounds of use (write_output): F_NIS_WINDOW each, the last one
+    forgotten once a whole window has passed without a step."""
+    mon[MON_USE_AGE] += max(dt, 0.0)
+    if mon[MON_USE_AGE] >= fp[F_NIS_WINDOW]:
+        mon[MON_USE_LAST] = mon[MON_USE_NOW] if mon[MON_USE_AGE] < 2.0 * fp[F_NIS_WINDOW] else math.inf
+        mon[MON_USE_NOW] = math.inf
+        mon[MON_USE_AGE] = 0.0
 
 
 @njit(cache=True, error_model="numpy", inline="always")
