@@ -41,8 +41,8 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
     return lines + ["| " + " | ".join(r) + " |" for r in rows]
 
 
-SOAK_HEADER = ["run", "axles", "estimates / filter [Hz]", "seconds", "batches lost", "batches shed",
-               "command p50 / p99 [ms]", "estimate p99 [ms]", "estimators [cores]", "cost [us/sample]",
+SOAK_HEADER = ["run", "axles", "served at the end", "estimates / filter, configured [Hz]", "seconds", "batches lost",
+               "batches shed", "command p50 / p99 [ms]", "estimate p99 [ms]", "estimators [cores]", "cost [us/sample]",
                "estimators' memory [MB]"]  # fmt: skip
 
 
@@ -51,7 +51,9 @@ def _soak_row(label: str, r: dict) -> list[str]:
     memory = "-"
     if "rss_estimators_start_mb" in r:
         memory = f"{r['rss_estimators_start_mb']:.0f} -> {r['rss_estimators_end_mb']:.0f}"
-    return [label, str(r["axles"]), rates, _num(r.get("seconds")), _num(r.get("batches_lost")),
+    served = r.get("axles_served_end")
+    return [label, str(r["axles"]), "-" if served is None else str(served), rates, _num(r.get("seconds")),
+            _num(r.get("batches_lost")),
             _num(r.get("batches_shed", 0)), f"{_num(r['command_p50_ms'])} / {_num(r['command_p99_ms'])}",
             _num(r.get("estimate_p99_ms")), _num(r.get("cpu_estimators_cores")),
             _num(r.get("estimator_us_per_sample"))] + [memory]  # fmt: skip
@@ -143,6 +145,9 @@ SECTIONS = (
     Section("soak.json", "1 to 64 axles, a minute each",
             "python benchmarks/soak.py --axles 1 8 16 32 64 --minutes 1 --json docs/benchmarks/soak.json "
             "--scaling-plot docs/benchmarks/soak-scaling.png", soak, "soak-scaling.png"),
+    Section("soak-64-axles-1min.json", "64 axles for a minute: more than two cores hold, the rest parked",
+            "python benchmarks/soak.py --axles 64 --minutes 1 --json docs/benchmarks/soak-64-axles-1min.json "
+            "--plot docs/benchmarks/soak-64-axles-parking.png", soak, "soak-64-axles-parking.png"),
     Section("soak-cost-per-axle.json", "The cost per axle at a fixed work (the ladder held)",
             "python benchmarks/soak.py --axles 1 2 4 8 16 32 --minutes 1 --min-filter-rate 0 --min-estimate-rate 0 "
             "--json docs/benchmarks/soak-cost-per-axle.json --scaling-plot docs/benchmarks/soak-cost-per-axle.png",
