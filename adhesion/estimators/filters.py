@@ -420,19 +420,16 @@ class KalmanEstimator(GaussianEstimate):
         model_var = self.mon[steps.MON_MODEL]
         log_var = steps.log_mu0_variance(self.x, self.P, self.fp, self.p, model_var)
         steps.write_interval(row, self.x, self.fp, self.p, log_var, steps.torque_std_of(self.fp, self.mon))
+        steps.publish_interval(row, self.mon)  # (the state's bound is the last step's: the window holds)
         d = dict(zip(DERIVED_NAMES, map(float, row[:N_DERIVED]), strict=True))
-        low, high = row[steps.O_MU0_LOW], row[steps.O_MU0_HIGH]
-        if self.mon[steps.MON_BAD]:  # the model's interval proves nothing; the force in use still bounds it
-            bound = max(row[steps.O_MU_USED] - 2.0 * row[steps.O_MU_USED_STD], 0.0)
-            low, high = min(bound, self.mon[steps.MON_USE_NOW], self.mon[steps.MON_USE_LAST]), math.nan
         d.update(
-            mu0_low=float(low),
-            mu0_high=float(high),
+            mu0_low=float(row[steps.O_MU0_LOW]),
+            mu0_high=float(row[steps.O_MU0_HIGH]),
             log_mu0_std=float(row[steps.O_LOG_MU0_STD]),
             mu_used=float(row[steps.O_MU_USED]),
             mu_used_std=float(row[steps.O_MU_USED_STD]),
         )
-        d["mu0"] = float(published_mu0(d["mu0"], low, high))
+        d["mu0"] = float(published_mu0(d["mu0"], d["mu0_low"], d["mu0_high"]))
         d["mu0_std"] = float(steps.mu0_std_of(self.x, self.P, self.fp, self.p, model_var))
         d["mu_std"] = float(steps.mu_std_of(self.x, self.P, self.fp, self.p, model_var))
         return d

@@ -1200,6 +1200,22 @@ def filter_step(f, z, r, uu, dt, block):
 
 
 @njit(cache=True, error_model="numpy")
+def publish_interval(row, mon):
+    """The interval of ``row`` (after write_interval) as published, with ``mon`` the monitor:
+    the bound of use, mu_used - 2 sigma, kept at its least in the monitor's window; where the
+    model does not explain the data its interval proves nothing, but the force in use still
+    bounds mu0 below (mu0 >= mu(w) >= mu_used is the contact's, not the model's). Its estimate
+    errs with the model (a wheelset's torsion at tens of hertz swings it both ways), so the
+    least bound over the monitor's last window or two is the low end, and no high end."""
+    bound = max(row[O_MU_USED] - 2.0 * row[O_MU_USED_STD], 0.0)
+    if bound < mon[MON_USE_NOW]:
+        mon[MON_USE_NOW] = bound
+    if mon[MON_BAD] != 0.0:
+        row[O_MU0_LOW] = min(bound, mon[MON_USE_NOW], mon[MON_USE_LAST])
+        row[O_MU0_HIGH] = math.nan
+
+
+@njit(cache=True, error_model="numpy")
 def write_output(row, x, P, nis, rejected, fault, p, fp, scratch, mon):
     """One output row (OUTPUT_NAMES): the derived quantities, their standard deviations and the
     health (``mon``: the monitor of :func:`watch`, after this step)."""
@@ -1210,16 +1226,7 @@ def write_output(row, x, P, nis, rejected, fault, p, fp, scratch, mon):
     row[O_MU0_STD] = mu0_of(x, fp) * linear_half_width(log_var)
     row[O_MU_STD] = mu_std_of(x, P, fp, p, mon[MON_MODEL])
     write_interval(row, x, fp, p, log_var, torque_std_of(fp, mon))
-    bound = max(row[O_MU_USED] - 2.0 * row[O_MU_USED_STD], 0.0)
-    if bound < mon[MON_USE_NOW]:
-        mon[MON_USE_NOW] = bound
-    if mon[MON_BAD] != 0.0:
-        # the model does not explain the data: its interval proves nothing, but the force in use
-        # still bounds mu0 below (mu0 >= mu(w) >= mu_used is the contact's, not the model's); its
-        # estimate errs with the model (a wheelset's torsion at tens of hertz swings it both
-        # ways), so the least bound over the monitor's last window or two is published
-        row[O_MU0_LOW] = min(bound, mon[MON_USE_NOW], mon[MON_USE_LAST])
-        row[O_MU0_HIGH] = math.nan
+    publish_interval(row, mon)
     row[O_NIS] = nis
     row[O_NIS_WINDOW] = mon[MON_NIS]
     row[O_INCONSISTENT] = mon[MON_BAD]

@@ -72,7 +72,7 @@ class BusKey:
     or an event as its own ``identity``), and checks a message's tag with the key of the role the
     tag names, where that role may sign that kind.
 
-    ``BusKey(run_secret)`` holds every role; :meth:`of_roles` some of them."""
+    ``BusKey(run_secret)`` holds every role; ``BusKey(roles={role: key})`` some of them."""
 
     def __init__(self, secret: bytes | None = None, identity: str = "estimator", roles: dict[str, bytes] | None = None):
         if roles is None:
@@ -85,17 +85,9 @@ class BusKey:
         self._keys = {role: bytes(k) for role, k in roles.items()}
         self.identity = identity
 
-    @classmethod
-    def of_roles(cls, roles: dict[str, bytes], identity: str = "estimator") -> BusKey:
-        return cls(roles=roles, identity=identity)
-
     @property
     def roles(self) -> tuple[str, ...]:
         return tuple(r for r in ROLES if r in self._keys)
-
-    def as_identity(self, identity: str) -> BusKey:
-        """The same keys, signing a status or an event as ``identity``."""
-        return BusKey(roles=self._keys, identity=identity)
 
     def _tag(self, role: str, key_expr: str, payload: bytes) -> bytes:
         # hmac.digest: OpenSSL's one-shot HMAC, a third of hmac.new's cost (a message a batch and axle)
