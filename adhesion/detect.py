@@ -81,7 +81,7 @@ def interval_codes(low, high, inconsistent, t, thresholds, tested_ratio, state, 
 
     low NaN: no measurement (unknown); high NaN or inf: nothing bounds mu0 above. inconsistent:
     1 where the filter's innovations say the model does not explain the data: the word says
-    only what ``low`` excludes (there the bound of use alone, steps.write_output), never a band
+    only what ``low`` excludes (there the bound of use alone, steps.publish_interval), never a band
     from above, and the row tests nothing.
     state = [tested low, tested high, tested t] before the first row, updated in place;
     tested (n, 3) receives them after each row (NaN before any test): the last interval with

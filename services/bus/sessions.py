@@ -20,7 +20,7 @@ log = logging.getLogger("adhesion.bus")
 DEFAULT_PORT = 7447
 DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
 # bytes of a message at most, above the largest batch the sample codec admits (every column of
-# the wire format at its most rows: 12.8 MB; tests/test_bus.py holds it) and far below zenoh's
+# the wire format at its most rows: 12.8 MB; tests/test_services_bus.py holds it) and far below zenoh's
 # own 1 GiB: a larger message is dropped by zenoh as it arrives, before it is buffered or queued
 # (a subscription's queue is bounded by count, so this bounds each of its entries)
 MAX_MESSAGE_BYTES = 16 * 1024 * 1024
