@@ -433,7 +433,14 @@ MODEL_PROGRAMMES: tuple[MismatchCase, ...] = tuple(
     MismatchCase(f"{c} case {k}, model plant", "model", f"ch5_{c}", {"load": {"case": k}, "duration": 10.0})
     for c in ("base", "water", "oil")
     for k in (0, 2, 4)
-) + (MismatchCase("ch4_5 programme, model plant", "model", "ch4_5_ukf", {}),)
+) + (
+    MismatchCase("ch4_5 programme, model plant", "model", "ch4_5_ukf", {}),
+    # no generator load: the contact is worked only by the drive's speed steps and slips, and
+    # the friction changes while it is not worked (a test's bound must not outlive it)
+    MismatchCase("ch4_4 programme (no load), model plant", "model", "ch4_4_ekf", {}),
+    MismatchCase("oil patch, full torque (no load), model plant", "model", "oil_patch", {}),
+    MismatchCase("braking on low adhesion (no load), model plant", "model", "braking_low", {}),
+)
 
 
 def run_interval_suite(cases=MISMATCH_SUITE + MODEL_PROGRAMMES, estimator=None, progress=None) -> list[IntervalScore]:
@@ -457,10 +464,12 @@ def loaded(score: IntervalScore) -> bool:
     whose model the filter found consistent with the data most of the time: where it did not,
     unknown is the honest word, and where the drive's currents misfit the motor model (detuned)
     the torque is trusted too little for a narrow interval (:func:`detuned_drive`)."""
-    return "case 0" not in score.label and score.inconsistent < 0.5 and score.detuned < 0.5
+    unloaded = "case 0" in score.label or "no load" in score.label
+    return not unloaded and score.inconsistent < 0.5 and score.detuned < 0.5
 
 
 def detuned_drive(score: IntervalScore) -> bool:
     """A loaded recording of a drive the motor model does not explain (its currents misfit most
     of the time) whose speeds it still explains: a wide interval and a range word, not unknown."""
-    return "case 0" not in score.label and score.inconsistent < 0.5 and score.detuned >= 0.5
+    unloaded = "case 0" in score.label or "no load" in score.label
+    return not unloaded and score.inconsistent < 0.5 and score.detuned >= 0.5

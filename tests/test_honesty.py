@@ -13,9 +13,11 @@ from adhesion.estimators.model import (
     F_DETUNED_STD,
     F_FN_STD,
     F_MEMORY_RATE,
+    F_MU_WALK,
     F_SLOPE_STD,
     F_TORQUE_STD,
     N_CH,
+    ix_mu0,
     ix_w_m,
     ix_w_r,
 )
@@ -177,6 +179,40 @@ def test_a_normal_force_error_moves_ln_mu0_by_itself_and_a_torque_error_by_it_ov
     # to first order (a small error; the identity above holds for any)
     torque = math.log(_mu0_explaining(1.005 * force, gamma, v, f.p) / 0.3)
     assert torque == pytest.approx(math.log(1.005) / (1 - eta), rel=0.1)
+
+
+def test_the_interval_of_a_contact_not_told_widens_at_the_untold_rate(filt):
+    """A test of the contact proves mu0 for as long as the friction stays: once no update takes
+    what the random walk adds (the contact not worked), the published variance of ln mu0 grows
+    by untold_log_mu0_rate per second beyond the filter's own, and the first update that tells
+    mu0 again stops that clock at once."""
+    f = filt
+    mon = steps.new_monitor(f.fp)
+    im = ix_mu0(f.form)
+    excited, rest = _state_at(f, 0.01), _state_at(f, 1e-4)
+    z = np.full(9, np.nan)
+    P = f.P.copy()
+    P[im, im] = 0.01
+    dt = 1e-3
+    for _ in range(100):  # the data tell: each update takes what the walk adds
+        steps.watch(excited, P.copy(), z, f.soc, 0.0, 0, 0, dt, f.fp, f.p, mon, NO_SPLIT)
+    assert mon[steps.MON_UNTOLD] == 0.0
+    taught = mon[steps.MON_MODEL]
+    walk = f.fp[F_MU_WALK]
+    assert walk == pytest.approx(EstimatorSettings().log_mu0_rate)
+    for _ in range(1000):  # 1 s of the walk alone: the updates take nothing
+        P[im, im] += walk * dt
+        steps.watch(rest, P, z, f.soc, 0.0, 0, 0, dt, f.fp, f.p, mon, NO_SPLIT)
+    rate = EstimatorSettings().untold_log_mu0_rate
+    assert mon[steps.MON_UNTOLD] == pytest.approx(1.0)
+    assert steps.untold_variance(f.fp, mon) == pytest.approx(rate * 1.0)
+    row = np.full(steps.N_OUT, np.nan)
+    steps.write_output(row, rest, P, 0.0, 0, 0, f.p, f.fp, np.empty(steps.N_OUT), mon)
+    own = P[im, im]
+    assert row[steps.O_LOG_MU0_STD] ** 2 == pytest.approx(own + taught + rate, rel=1e-3)
+    assert own == pytest.approx(0.01 + walk, rel=1e-6)  # the filter's own grew by its walk only
+    steps.watch(rest, P.copy(), z, f.soc, 0.0, 0, 0, dt, f.fp, f.p, mon, NO_SPLIT)  # told again
+    assert mon[steps.MON_UNTOLD] == 0.0 and steps.untold_variance(f.fp, mon) == 0.0
 
 
 def test_what_an_excitation_taught_is_held_and_not_forgotten_twice(filt):

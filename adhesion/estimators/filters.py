@@ -42,6 +42,7 @@ from adhesion.estimators.model import (
     F_MU_MAX,
     F_MU_MIN,
     F_MU_VAR_MAX,
+    F_MU_WALK,
     F_NIS_HIGH,
     F_NIS_LOW,
     F_NIS_WINDOW,
@@ -51,6 +52,7 @@ from adhesion.estimators.model import (
     F_STIFF,
     F_TL_MAX,
     F_TORQUE_STD,
+    F_UNTOLD_RATE,
     FORMULATIONS,
     N_CH,
     N_F,
@@ -59,6 +61,7 @@ from adhesion.estimators.model import (
     STATE_NAMES,
     STATE_OF_CHANNEL,
     derived,
+    ix_mu0,
 )
 from adhesion.estimators.steps import (
     DERIVED_NAMES,
@@ -162,6 +165,10 @@ class EstimatorSettings:
     # how fast what an excitation taught of the model term is forgotten beyond the filter's own
     # random walk of ln mu0, which already forgets it (0: not counted twice)
     model_memory_rate: float = spec(0.0, unit="1/s", ge=0.0)
+    # the published interval of ln mu0 widens at this rate (variance per second) for as long as the
+    # data have not told mu0 (no update took half of what the filter's random walk added): a
+    # contaminant that begins or ends while the contact is not worked changes mu0 unseen
+    untold_log_mu0_rate: float = spec(0.5, unit="1/s", ge=0.0)
     # the curve's shape in gross slip: the D a contaminant may have (thesis Table 2-1: 0.1..0.6;
     # None: the filter's own D) and B within [B / s, B s] (s = 1: B known)
     residual_ratio_range: tuple[float, float] | None = spec((0.1, 0.6), unit="-")
@@ -269,6 +276,10 @@ class KalmanEstimator(GaussianEstimate):
         self.ws, self.uw = make_workspace(self.n)
         dt = sample_period if sample_period is not None else 1.0 / rig.sampling.rate
         self.noise = ProcessNoise(*process_noise(rig, s, self.form, dt))
+        # the random walk of mu0 (its variance per second, as P has it) and the published interval's
+        # own growth while the data do not tell mu0 (steps.watch, steps.untold_variance)
+        fp[F_MU_WALK] = self.noise.rate[ix_mu0(self.form)]
+        fp[F_UNTOLD_RATE] = s.untold_log_mu0_rate
         self.P0 = initial_covariance(rig, s, self.form)
         self.x = np.zeros(self.n)
         self.P = self.P0.copy()
@@ -417,7 +428,7 @@ class KalmanEstimator(GaussianEstimate):
         both ends exist (else the filter's mean)."""
         row = np.full(steps.N_OUT, np.nan)
         derived(self.x, self.p, self.fp, row)
-        model_var = self.mon[steps.MON_MODEL]
+        model_var = self.mon[steps.MON_MODEL] + steps.untold_variance(self.fp, self.mon)
         log_var = steps.log_mu0_variance(self.x, self.P, self.fp, self.p, model_var)
         steps.write_interval(row, self.x, self.fp, self.p, log_var, steps.torque_std_of(self.fp, self.mon))
         steps.publish_interval(row, self.mon)  # (the state's bound is the last step's: the window holds)

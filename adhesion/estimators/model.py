@@ -152,7 +152,7 @@ STATE_OF_CHANNEL = {form: tuple(STATE_INDEX[form].get(name, -1) for name in CHAN
 # filter settings vector
 (F_FORM, F_D, F_MU_MIN, F_MU_MAX, F_MU_VAR_MAX, F_TL_MAX, F_ORDER, F_INVERTER_RATE, F_SLOPE_STD, F_FN_STD,
  F_D_LOW, F_D_HIGH, F_B_SPREAD, F_NIS_WINDOW, F_NIS_HIGH, F_NIS_LOW, F_INFLATE, F_MEMORY_RATE,
- F_RR_TORQUE, F_STIFF, F_TORQUE_STD, F_DETUNED_STD, N_F) = range(23)  # fmt: skip
+ F_RR_TORQUE, F_STIFF, F_TORQUE_STD, F_DETUNED_STD, F_MU_WALK, F_UNTOLD_RATE, N_F) = range(25)  # fmt: skip
 
 MAX_SUBSTEPS = 64
 FRAME_FLUX = 1e-3  # Wb: below this rotor flux the electrical states have no frame of their own (frame_rate)

@@ -47,6 +47,7 @@ from adhesion.estimators.model import (
     F_MU_MAX,
     F_MU_MIN,
     F_MU_VAR_MAX,
+    F_MU_WALK,
     F_NIS_HIGH,
     F_NIS_LOW,
     F_NIS_WINDOW,
@@ -54,6 +55,7 @@ from adhesion.estimators.model import (
     F_SLOPE_STD,
     F_TL_MAX,
     F_TORQUE_STD,
+    F_UNTOLD_RATE,
     FRAME_FLUX,
     MAX_SUBSTEPS,
     N_CH,
@@ -796,9 +798,10 @@ def linear_half_width(log_var):
 # MON_DETUNED: the currents' and the other channels' windows, and the currents' flag; MON_BIAS_D,
 # MON_BIAS_Q: the mean of the currents' whitened innovation in the rotor flux's frame (watch)
 # MON_USE_NOW, MON_USE_LAST, MON_USE_AGE: the least bound of use in the current window of F_NIS_WINDOW
+# MON_POST: the filter's variance of mu0 after the last step; MON_UNTOLD: s since the data last told it
 # and in the last, and the current one's age [s] (watch, write_output)
 (MON_NIS, MON_BAD, MON_MODEL, MON_QUIET, MON_HOLD, MON_NIS_E, MON_NIS_M, MON_DETUNED, MON_BIAS_D, MON_BIAS_Q,
- MON_USE_NOW, MON_USE_LAST, MON_USE_AGE, N_MON) = range(14)  # fmt: skip
+ MON_USE_NOW, MON_USE_LAST, MON_USE_AGE, MON_POST, MON_UNTOLD, N_MON) = range(16)  # fmt: skip
 # mu0 at a bound of its range is the data pushing it beyond anything physical only where they
 # tell it: its variance below this share of the prior's (its std half the prior's). Where they do
 # not (near zero creepage), the random walk may take it to the bound, and the estimate is
@@ -830,6 +833,8 @@ def reset_monitor(mon, fp, memory_only: bool = False, quiet: float = 0.0) -> Non
         mon[MON_USE_AGE] = 0.0
         mon[MON_QUIET] = quiet
         mon[MON_HOLD] = 0.0
+        mon[MON_POST] = math.nan
+        mon[MON_UNTOLD] = 0.0
 
 
 @njit(cache=True, error_model="numpy")
@@ -864,8 +869,7 @@ def watch(x, P, z, soc, nis, rejected, fault, dt, fp, p, mon, electrical):
     - The model term of the interval as the filter learnt it: min(memory + rate dt, the term
       now). It is a bias of what the excitation taught, not a drift: the filter's own variance
       of ln mu0 already grows by its random walk after the excitation and is summed with it, so
-      the memory grows only at F_MEMORY_RATE (default 0: forgetting is not counted twice). A
-      restart forgets it at once."""
+      the memory grows only at F_MEMORY_RATE (default 0); a restart forgets it at once."""
     if fault == 1 or fault == 3:
         mon[MON_MODEL] = fp[F_MU_VAR_MAX]
     m = 0
@@ -910,9 +914,33 @@ def watch(x, P, z, soc, nis, rejected, fault, dt, fp, p, mon, electrical):
         grown = min(P[im, im] + fp[F_INFLATE] * scale * dt, fp[F_MU_VAR_MAX])
         if grown > P[im, im]:
             P[im, im] = grown
+    _count_untold(P[im, im], dt, fp, mon)
     now = model_variance(x, fp, p, torque_std_of(fp, mon))
     grown = mon[MON_MODEL] + fp[F_MEMORY_RATE] * max(dt, 0.0)
     mon[MON_MODEL] = min(grown, now, fp[F_MU_VAR_MAX])
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _count_untold(var, dt, fp, mon):
+    """watch's clock of the time since the data last told mu0 (MON_UNTOLD): reset by a step
+    whose update took at least half of what the random walk (F_MU_WALK per second) added since
+    the last, counted on otherwise; ``var`` the filter's variance of mu0 after the step."""
+    walk = fp[F_MU_WALK] * max(dt, 0.0)
+    if np.isfinite(mon[MON_POST]) and walk > 0.0:
+        if mon[MON_POST] + walk - var >= 0.5 * walk:
+            mon[MON_UNTOLD] = 0.0
+        else:
+            mon[MON_UNTOLD] += dt
+    mon[MON_POST] = var
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def untold_variance(fp, mon):
+    """What the published interval adds to ln mu0's variance for the time the contact has not
+    been told (MON_UNTOLD): F_UNTOLD_RATE per second. The filter's own random walk is its tracking
+    prior, slow so that the curve's shape is learnt across operating points; a contaminant that
+    begins or ends while the contact is not worked changes mu0 at once, and no data show it."""
+    return fp[F_UNTOLD_RATE] * mon[MON_UNTOLD]
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -1222,9 +1250,10 @@ def write_output(row, x, P, nis, rejected, fault, p, fp, scratch, mon):
     derived(x, p, fp, scratch)
     for j in range(N_DERIVED):
         row[j] = scratch[j]
-    log_var = log_mu0_variance(x, P, fp, p, mon[MON_MODEL])
+    model_var = mon[MON_MODEL] + untold_variance(fp, mon)
+    log_var = log_mu0_variance(x, P, fp, p, model_var)
     row[O_MU0_STD] = mu0_of(x, fp) * linear_half_width(log_var)
-    row[O_MU_STD] = mu_std_of(x, P, fp, p, mon[MON_MODEL])
+    row[O_MU_STD] = mu_std_of(x, P, fp, p, model_var)
     write_interval(row, x, fp, p, log_var, torque_std_of(fp, mon))
     publish_interval(row, mon)
     row[O_NIS] = nis
