@@ -429,6 +429,31 @@ def interval_score(
 
 
 # the thesis programmes on the plant of the rig file itself (scored with the mismatch suite)
+def scaled_rig(power_factor: float) -> dict:
+    """The [rig] overrides of a rig of ``power_factor`` times the shipped one's power at the same
+    voltage and speeds: impedances over it; torques, inertias, normal force and current noise
+    times it; the generator's flux constant times its root (so the load torque scales alike).
+    The contact (Hertz, Kalker) follows from the normal force. A plant and its own rig file both
+    built from it test that nothing of the filter is tuned in the shipped rig's absolute units."""
+    k = float(power_factor)
+    m = {"stator_resistance": 12.0, "rotor_resistance": 8.62, "stator_leakage_inductance": 0.165,
+         "rotor_leakage_inductance": 0.165, "magnetizing_inductance": 1.744}  # fmt: skip
+    return {
+        "overrides": {
+            "motor": {name: value / k for name, value in m.items()}
+            | {"rated_power": 750.0 * k, "rated_torque": 4.78 * k, "torque_limit": 8.0 * k},
+            "mass": {
+                "normal_force": 284.45 * k,
+                "motor_inertia": 0.0025 * k,
+                "wheelset_inertia": 0.09 * k,
+                "roller_inertia": 0.35 * k,
+            },  # fmt: skip
+            "load": {"flux_constant": 0.096 * math.sqrt(k)},
+            "sensors": {"current_noise_std": 0.01 * k},
+        }
+    }
+
+
 MODEL_PROGRAMMES: tuple[MismatchCase, ...] = tuple(
     MismatchCase(f"{c} case {k}, model plant", "model", f"ch5_{c}", {"load": {"case": k}, "duration": 10.0})
     for c in ("base", "water", "oil")
@@ -440,6 +465,19 @@ MODEL_PROGRAMMES: tuple[MismatchCase, ...] = tuple(
     MismatchCase("ch4_4 programme (no load), model plant", "model", "ch4_4_ekf", {}),
     MismatchCase("oil patch, full torque (no load), model plant", "model", "oil_patch", {}),
     MismatchCase("braking on low adhesion (no load), model plant", "model", "braking_low", {}),
+    # other motors with their own rig file: a third and a hundred times the shipped one's power
+    MismatchCase(
+        "base case 3, rig of 100x the power, model plant",
+        "model",
+        "ch5_base",
+        {"load": {"case": 3}, "duration": 10.0, "rig": scaled_rig(100.0)},
+    ),  # fmt: skip
+    MismatchCase(
+        "braking on low adhesion (no load), rig of 0.3x the power, model plant",
+        "model",
+        "braking_low",
+        {"rig": scaled_rig(0.3)},
+    ),  # fmt: skip
 )
 
 

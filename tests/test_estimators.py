@@ -410,3 +410,24 @@ def test_a_filter_made_afresh_takes_the_compiled_entry_point_of_its_numba_types_
     for (fa, ta), (fb, tb) in itertools.combinations(zip(forms, types, strict=True), 2):
         assert (fa == fb) == (ta == tb)
     assert len(set(types)) > 2  # read-only and Fortran-ordered arrays are other types
+
+
+def test_the_filters_tuning_is_in_the_rigs_own_proportion():
+    """A rig of a hundred times the power with its own rig file: the load's prior, walk and bound
+    scale with its load torque scale (the shipped rig's 5 N m, 25 N^2 m^2/s and 500 N m), and the
+    speeds' process noise, an unmodelled torque over the inertia, stays what it is (the same
+    accelerations). Held absolute, that rig's load (2600 N m) was clipped at 500 N m."""
+    from adhesion.calibration import scaled_rig
+    from adhesion.estimators.filters import load_settings, load_torque_scale, process_noise
+    from adhesion.estimators.model import COMPACT, STATE_INDEX
+
+    s = EstimatorSettings()
+    rig, big = load_rig(), load_rig(overrides=scaled_rig(100.0)["overrides"])
+    assert load_torque_scale(rig) == pytest.approx(113.78)
+    assert load_settings(rig, s) == pytest.approx((25.0, 5.0, 500.0))
+    assert load_settings(big, s) == pytest.approx((25.0e4, 500.0, 5.0e4))
+    assert load_settings(big, EstimatorSettings(load_rate=1.0, load_prior_std=2.0, load_max=3.0)) == (1.0, 2.0, 3.0)
+    q, q_big = process_noise(rig, s, COMPACT, 1e-4)[1], process_noise(big, s, COMPACT, 1e-4)[1]
+    for name in ("omega_motor", "omega_roller"):
+        i = STATE_INDEX[COMPACT][name]
+        assert q_big[i] == pytest.approx(q[i], rel=1e-9)

@@ -132,11 +132,15 @@ class EstimatorSettings:
     mu0_initial: float = spec(0.3, unit="-", gt=0.0)  # prior mean of mu0
     mu0_prior_std: float = spec(0.3, unit="-", gt=0.0)  # prior (and largest) standard deviation of mu0
     mu0_rate: float = spec(0.05, unit="1/s", ge=0.0)  # random walk of mu0: variance added per second
-    load_rate: float = spec(25.0, unit="N^2 m^2/s", ge=0.0)  # random walk of the load torque
-    load_prior_std: float = spec(5.0, unit="N m", gt=0.0)  # prior standard deviation of the load (0+: known zero)
+    # random walk of the load torque; None: in proportion to the rig's load scale L (contacts x
+    # F_N x roller radius), as 25 N^2 m^2/s is to the shipped rig's L of 113.78 N m
+    load_rate: float | None = spec(None, unit="N^2 m^2/s", ge=0.0, finite=False)
+    # prior standard deviation of the load (0+: known zero); None: 5 N m in the shipped rig's proportion
+    load_prior_std: float | None = spec(None, unit="N m", gt=0.0, finite=False)
     mu0_min: float = spec(0.005, unit="-", gt=0.0)
     mu0_max: float = spec(1.2, unit="-", gt=0.0)
-    load_max: float = spec(500.0, unit="N m", gt=0.0)  # bound of the load estimate
+    # bound of the load estimate; None: 500 N m in the shipped rig's proportion
+    load_max: float | None = spec(None, unit="N m", gt=0.0, finite=False)
     # the generator's load resistance where the test set it and the recording does not say
     # (metadata load_resistance); z3 then tells the roller's speed from the load read by its law
     load_resistance: float | None = spec(None, unit="ohm", ge=0.0, finite=False)
@@ -249,7 +253,7 @@ class KalmanEstimator(GaussianEstimate):
         fp[F_MU_MIN] = s.mu0_min
         fp[F_MU_MAX] = s.mu0_max
         fp[F_MU_VAR_MAX] = (s.log_mu0_prior_std if self.form == COMPACT else s.mu0_prior_std) ** 2
-        fp[F_TL_MAX] = s.load_max
+        fp[F_TL_MAX] = load_settings(rig, s)[2]
         fp[F_ORDER] = s.integrator_order
         fp[F_INVERTER_RATE] = s.inverter_rate
         fp[F_STIFF] = 1.0 if s.stiff_integration else 0.0
@@ -510,11 +514,41 @@ def _state_index(form: int, name: str) -> int:
     return STATE_INDEX[form][name]
 
 
+# the load's prior standard deviation (and its random walk's per root second) and its bound, as
+# shares of load_torque_scale: 5 N m and 500 N m on the shipped rig (L = 113.78 N m), whose
+# generator loads reach 26 N m. Held absolute, a rig of a hundred times its power (loads of
+# 2600 N m) had its load clipped and its model called inconsistent all of the time
+LOAD_REL_STD = 5.0 / 113.78
+LOAD_REL_MAX = 500.0 / 113.78
+# the unmodelled torque on the shafts (the speeds' process noise), as a share of the motor's rated
+# torque: 0.2 N m over 1 ms on the shipped rig's 4.78 N m. Held absolute, a motor of a third of
+# its power followed its speed sensors' noise as torque and took its creepage for mu0 (braking_low
+# missed 15 % of the time), and one a hundred times it trusted its speeds too much
+TORQUE_NOISE_REL = 0.2 / 4.78
+
+
+def load_torque_scale(rig: Rig) -> float:
+    """L [N m]: the roller's torque at a friction of 1, contacts x F_N x roller radius (what a
+    load torque is in proportion to: the contacts carry it)."""
+    return rig.geometry.contacts * rig.mass.normal_force * rig.geometry.roller_radius
+
+
+def load_settings(rig: Rig, s: EstimatorSettings) -> tuple[float, float, float]:
+    """(random walk [N^2 m^2/s], prior standard deviation [N m], bound [N m]) of the load torque:
+    the settings where given, else in proportion to the rig's load scale."""
+    scale = load_torque_scale(rig)
+    rate = (LOAD_REL_STD * scale) ** 2 if s.load_rate is None else s.load_rate
+    prior = LOAD_REL_STD * scale if s.load_prior_std is None else s.load_prior_std
+    bound = LOAD_REL_MAX * scale if s.load_max is None else s.load_max
+    return rate, prior, bound
+
+
 def process_noise(rig: Rig, s: EstimatorSettings, form: int, dt: float):
     """(q_step, q_rate, q_rate2): Q = q_step + q_rate dt + q_rate2 dt^2, diagonal.
 
     "sensors": the voltage noise of the inverter enters the currents through 1/(sigma Ls)
-    (q_rate2); unmodelled torques of 0.2 N m over 1 ms move the speeds; mu0 and the load are
+    (q_rate2); unmodelled torques of TORQUE_NOISE_REL of the rated torque over 1 ms move the
+    speeds (0.2 N m on the shipped rig); mu0 and the load are
     random walks of the settings' rates. "thesis": the per-step Q of thesis 4.5.2 / 5.1.
     """
     n = N_STATE[form]
@@ -535,7 +569,7 @@ def process_noise(rig: Rig, s: EstimatorSettings, form: int, dt: float):
             q_step[i] = by_name[name]
     else:
         sigma_ls = m.leakage_coefficient * m.stator_inductance
-        torque_noise = 0.2**2 * 1e-3  # N^2 m^2 s
+        torque_noise = (TORQUE_NOISE_REL * rig.motor.rated_torque) ** 2 * 1e-3  # N^2 m^2 s
         rates = {
             "i_alpha": 1e-2,
             "i_beta": 1e-2,
@@ -544,7 +578,7 @@ def process_noise(rig: Rig, s: EstimatorSettings, form: int, dt: float):
             "omega_motor": torque_noise / rig.equivalent_inertia**2,
             "omega_roller": torque_noise / rig.mass.roller_inertia**2,
             "mu0": s.mu0_rate,
-            "t_load": s.load_rate,
+            "t_load": load_settings(rig, s)[0],
             "theta_roller": 1e-10,
             "logit_residual_ratio": s.residual_ratio_logit_rate,
             "log_rotor_resistance": s.rotor_resistance_log_rate,
@@ -581,7 +615,7 @@ def initial_covariance(rig: Rig, s: EstimatorSettings, form: int) -> np.ndarray:
         "omega_motor": 0.5,
         "omega_roller": 0.5,
         "mu0": s.mu0_prior_std,
-        "t_load": s.load_prior_std,
+        "t_load": load_settings(rig, s)[1],
         "theta_roller": 0.01,
         "logit_residual_ratio": s.residual_ratio_logit_std,
         "log_rotor_resistance": s.rotor_resistance_log_std,
