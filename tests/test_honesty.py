@@ -211,6 +211,13 @@ def test_the_interval_of_a_contact_not_told_widens_at_the_untold_rate(filt):
     own = P[im, im]
     assert row[steps.O_LOG_MU0_STD] ** 2 == pytest.approx(own + taught + rate, rel=1e-3)
     assert own == pytest.approx(0.01 + walk, rel=1e-6)  # the filter's own grew by its walk only
+    mon[steps.MON_QUIET] = 1.0  # (the windows held as set here: the flag stays)
+    mon[steps.MON_NIS], mon[steps.MON_BAD] = 10.0, 1.0  # inconsistent: P inflated, the clock held
+    for _ in range(100):
+        P[im, im] += 10 * walk * dt
+        steps.watch(rest, P, z, f.soc, 0.0, 0, 0, dt, f.fp, f.p, mon, NO_SPLIT)
+    assert mon[steps.MON_UNTOLD] == pytest.approx(1.0)
+    mon[steps.MON_NIS], mon[steps.MON_BAD] = 1.0, 0.0
     steps.watch(rest, P.copy(), z, f.soc, 0.0, 0, 0, dt, f.fp, f.p, mon, NO_SPLIT)  # told again
     assert mon[steps.MON_UNTOLD] == 0.0 and steps.untold_variance(f.fp, mon) == 0.0
 

@@ -924,9 +924,11 @@ def watch(x, P, z, soc, nis, rejected, fault, dt, fp, p, mon, electrical):
 def _count_untold(var, dt, fp, mon):
     """watch's clock of the time since the data last told mu0 (MON_UNTOLD): reset by a step
     whose update took at least half of what the random walk (F_MU_WALK per second) added since
-    the last, counted on otherwise; ``var`` the filter's variance of mu0 after the step."""
+    the last, counted on otherwise; ``var`` the filter's variance of mu0 after the step. Held
+    while the model is inconsistent: the variance is inflated then (F_INFLATE), and the interval
+    published is the bound of use alone, so that time is not counted twice."""
     walk = fp[F_MU_WALK] * max(dt, 0.0)
-    if np.isfinite(mon[MON_POST]) and walk > 0.0:
+    if np.isfinite(mon[MON_POST]) and walk > 0.0 and mon[MON_BAD] == 0.0:
         if mon[MON_POST] + walk - var >= 0.5 * walk:
             mon[MON_UNTOLD] = 0.0
         else:
