@@ -2,6 +2,7 @@
 written to docs/ (machine-written: they change with each build).
 
     python benchmarks/interval_table.py [--before before.json] [--out docs/intervals]
+        [--filter-rate 2000 --measurements z2]   (the estimator service's own work)
 
 Per recording: information (1 - ln(high / low) / ln 100 of the published 2-sigma interval of
 mu0, clipped to [0.01, 1]) over the settled time and its excited part, misses (the truth
@@ -28,6 +29,8 @@ def main() -> int:
     ap.add_argument("--out", default="docs/intervals", help="path stem of the .json and .md written")
     ap.add_argument("--before", help="JSON of another build's run, shown beside this one")
     ap.add_argument("--before-name", default="the build before", help="what to call it (a commit)")
+    ap.add_argument("--filter-rate", type=float, help="steps of the filter [Hz] (default: every sample)")
+    ap.add_argument("--measurements", default="z1", choices=("z1", "z2", "z3"), help="the channels the filter takes")
     args = ap.parse_args()
     from tqdm import tqdm
 
@@ -36,7 +39,10 @@ def main() -> int:
 
     cases = MISMATCH_SUITE + MODEL_PROGRAMMES
     with tqdm(total=len(cases), desc="recordings", file=sys.stderr) as bar:
-        scores = run_interval_suite(cases, progress=lambda label: (bar.set_postfix_str(label[:30]), bar.update(1)))
+        work = EstimatorSettings(filter_rate=args.filter_rate, measurements=args.measurements)
+        scores = run_interval_suite(
+            cases, estimator=work, progress=lambda label: (bar.set_postfix_str(label[:30]), bar.update(1))
+        )
     rows = [dataclasses.asdict(s) for s in scores]
     before = {r["label"]: r for r in json.load(open(args.before))} if args.before else {}
     out = Path(args.out)
@@ -74,7 +80,12 @@ def main() -> int:
     head = [
         "Interval-first measures of this build"
         + (f" (in brackets: {args.before_name})" if before else "")
-        + ", written by `python benchmarks/interval_table.py`.",
+        + f", the filter taking {args.measurements} "
+        + (f"at {args.filter_rate:g} Hz" if args.filter_rate else "at every sample")
+        + ", written by `python benchmarks/interval_table.py"
+        + (f" --filter-rate {args.filter_rate:g}" if args.filter_rate else "")
+        + (f" --measurements {args.measurements}" if args.measurements != "z1" else "")
+        + "`.",
         "",
     ]
     out.with_suffix(".md").write_text("\n".join(head + lines + summary) + "\n")
