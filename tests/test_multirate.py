@@ -348,3 +348,39 @@ def test_a_replay_by_default_gives_the_estimator_service_s_estimates(tmp_path):
         np.testing.assert_allclose(rows[:, col], np.asarray(replayed[name]), rtol=1e-9, atol=1e-12, err_msg=name)
     late = np.asarray(rec["t"]) > 0.5
     assert not np.allclose(np.asarray(every["creep_force"])[late], np.asarray(replayed["creep_force"])[late])
+
+
+def test_a_block_mean_of_a_count_is_as_certain_as_its_distinct_counts():
+    """The roller angle is an encoder count: its quantisation error stands still until the count
+    moves. A block of five samples of one count holds one error, so its mean is as uncertain
+    as one sample; five distinct counts, five errors. The motor speed's noise is white, so
+    its mean of five is five times as certain."""
+    from adhesion.estimators import steps
+    from adhesion.estimators.filters import channel_map
+    from adhesion.estimators.model import CH_THETA_R, CH_W_M, COMPACT, N_CH
+    from adhesion.params import load_rig
+
+    f = KalmanEstimator(load_rig(), EstimatorSettings(filter_rate=2000.0), sample_period=1e-4)
+    soc = channel_map(COMPACT, f.settings, counts=True)
+    n, dt, q = f.n, 5e-4, 2 * np.pi / 4096
+    r = np.full(N_CH, 1e-3)
+    r[CH_THETA_R] = q * q / 12
+
+    def mean_variances(angles):
+        block = steps.make_block(n)
+        for b, angle in enumerate(angles[:-1]):
+            block.z[b, :] = np.nan
+            block.z[b, CH_THETA_R], block.z[b, CH_W_M] = angle, 60.0
+            block.t[b] = (b + 1) * 1e-4
+        z = np.full(N_CH, np.nan)
+        z[CH_THETA_R], z[CH_W_M] = angles[-1], 60.0
+        zz, rr = np.full(N_CH, np.nan), np.full(N_CH, np.nan)
+        x = np.zeros(n)
+        steps._block_means(x, x, np.eye(n), np.zeros((n, steps.N_MEAN)), z, r, dt, block, len(angles) - 1, 0.0,
+                           soc, f.fp, zz, rr)  # fmt: skip
+        return rr[CH_THETA_R], rr[CH_W_M]
+
+    still, speed = mean_variances([3 * q] * 5)
+    assert still == pytest.approx(r[CH_THETA_R]) and speed == pytest.approx(r[CH_W_M] / 5)
+    assert mean_variances([3 * q, 3 * q, 4 * q, 4 * q, 4 * q])[0] == pytest.approx(r[CH_THETA_R] / 2)
+    assert mean_variances([k * q for k in range(5)])[0] == pytest.approx(r[CH_THETA_R] / 5)

@@ -1173,21 +1173,27 @@ def _block_means(x_start, x_end, P_end, cross, z, r, dt, block, count, t_state, 
         total = 0.0
         s_sum = 0.0
         m = 0
-        if np.isfinite(z[c]):
-            total += z[c]
-            s_sum += 1.0
-            m += 1
-        for b in range(count):
-            v = block.z[b, c]
+        steps = 0  # the changes between consecutive samples (in time order, the step's own last)
+        last = math.nan
+        for b in range(count + 1):
+            v = block.z[b, c] if b < count else z[c]
             if np.isfinite(v):
                 total += v
-                s_sum += (block.t[b] - t_state) / dt
+                s_sum += (block.t[b] - t_state) / dt if b < count else 1.0
                 m += 1
+                if np.isfinite(last) and v != last:
+                    steps += 1
+                last = v
         if m == 0:
             continue
         s_bar[q] = s_sum / m
         zz[c] = total / m
-        rr[c] = r[c] / m
+        # a mean of m samples with independent errors; but the roller angle is a count, whose
+        # quantisation error stands still until the count moves: only as many errors as the block
+        # has values are independent (a slow roller, 1.9 rad/s in gross slip on oil, moves 0.6
+        # counts in a 2 kHz step, and r / m made its mean five times too certain)
+        independent = m if c != CH_THETA_R else min(m, steps + 1)
+        rr[c] = r[c] / independent
         block.aux_of[c] = q
         w0 = 1.0 - s_bar[q]
         for i in range(x_end.shape[0]):
