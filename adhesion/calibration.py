@@ -435,21 +435,23 @@ def scaled_rig(power_factor: float) -> dict:
     times it; the generator's flux constant times its root (so the load torque scales alike).
     The contact (Hertz, Kalker) follows from the normal force. A plant and its own rig file both
     built from it test that nothing of the filter is tuned in the shipped rig's absolute units."""
+    from adhesion.params import default_rig_path, read_toml
+
     k = float(power_factor)
-    m = {"stator_resistance": 12.0, "rotor_resistance": 8.62, "stator_leakage_inductance": 0.165,
-         "rotor_leakage_inductance": 0.165, "magnetizing_inductance": 1.744}  # fmt: skip
+    rig = read_toml(default_rig_path())
+
+    def scaled(table: str, names: tuple[str, ...], factor: float) -> dict:
+        return {name: float(rig[table][name]) * factor for name in names}
+
+    impedances = ("stator_resistance", "rotor_resistance", "stator_leakage_inductance", "rotor_leakage_inductance",
+                  "magnetizing_inductance")  # fmt: skip
     return {
         "overrides": {
-            "motor": {name: value / k for name, value in m.items()}
-            | {"rated_power": 750.0 * k, "rated_torque": 4.78 * k, "torque_limit": 8.0 * k},
-            "mass": {
-                "normal_force": 284.45 * k,
-                "motor_inertia": 0.0025 * k,
-                "wheelset_inertia": 0.09 * k,
-                "roller_inertia": 0.35 * k,
-            },  # fmt: skip
-            "load": {"flux_constant": 0.096 * math.sqrt(k)},
-            "sensors": {"current_noise_std": 0.01 * k},
+            "motor": scaled("motor", impedances, 1.0 / k)
+            | scaled("motor", ("rated_power", "rated_torque", "torque_limit"), k),
+            "mass": scaled("mass", ("normal_force", "motor_inertia", "wheelset_inertia", "roller_inertia"), k),
+            "load": scaled("load", ("flux_constant",), math.sqrt(k)),
+            "sensors": scaled("sensors", ("current_noise_std",), k),
         }
     }
 
@@ -502,12 +504,15 @@ def loaded(score: IntervalScore) -> bool:
     whose model the filter found consistent with the data most of the time: where it did not,
     unknown is the honest word, and where the drive's currents misfit the motor model (detuned)
     the torque is trusted too little for a narrow interval (:func:`detuned_drive`)."""
-    unloaded = "case 0" in score.label or "no load" in score.label
-    return not unloaded and score.inconsistent < 0.5 and score.detuned < 0.5
+    return not _unloaded(score) and score.inconsistent < 0.5 and score.detuned < 0.5
 
 
 def detuned_drive(score: IntervalScore) -> bool:
     """A loaded recording of a drive the motor model does not explain (its currents misfit most
     of the time) whose speeds it still explains: a wide interval and a range word, not unknown."""
-    unloaded = "case 0" in score.label or "no load" in score.label
-    return not unloaded and score.inconsistent < 0.5 and score.detuned >= 0.5
+    return not _unloaded(score) and score.inconsistent < 0.5 and score.detuned >= 0.5
+
+
+def _unloaded(score: IntervalScore) -> bool:
+    """A recording whose roller carries no generator load (load case 0, the no-load programmes)."""
+    return "case 0" in score.label or "no load" in score.label

@@ -432,7 +432,7 @@ class KalmanEstimator(GaussianEstimate):
         both ends exist (else the filter's mean)."""
         row = np.full(steps.N_OUT, np.nan)
         derived(self.x, self.p, self.fp, row)
-        model_var = self.mon[steps.MON_MODEL] + steps.untold_variance(self.fp, self.mon)
+        model_var = steps.published_model_variance(self.fp, self.mon)
         log_var = steps.log_mu0_variance(self.x, self.P, self.fp, self.p, model_var)
         steps.write_interval(row, self.x, self.fp, self.p, log_var, steps.torque_std_of(self.fp, self.mon))
         steps.publish_interval(row, self.mon)  # (the state's bound is the last step's: the window holds)

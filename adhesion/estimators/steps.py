@@ -798,8 +798,8 @@ def linear_half_width(log_var):
 # MON_DETUNED: the currents' and the other channels' windows, and the currents' flag; MON_BIAS_D,
 # MON_BIAS_Q: the mean of the currents' whitened innovation in the rotor flux's frame (watch)
 # MON_USE_NOW, MON_USE_LAST, MON_USE_AGE: the least bound of use in the current window of F_NIS_WINDOW
-# MON_POST: the filter's variance of mu0 after the last step; MON_UNTOLD: s since the data last told it
-# and in the last, and the current one's age [s] (watch, write_output)
+# and in the last, and the current one's age [s] (watch, write_output); MON_POST: the filter's
+# variance of mu0 after the last step, MON_UNTOLD: s since the data last told it (_count_untold)
 (MON_NIS, MON_BAD, MON_MODEL, MON_QUIET, MON_HOLD, MON_NIS_E, MON_NIS_M, MON_DETUNED, MON_BIAS_D, MON_BIAS_Q,
  MON_USE_NOW, MON_USE_LAST, MON_USE_AGE, MON_POST, MON_UNTOLD, N_MON) = range(16)  # fmt: skip
 # mu0 at a bound of its range is the data pushing it beyond anything physical only where they
@@ -943,6 +943,13 @@ def untold_variance(fp, mon):
     prior, slow so that the curve's shape is learnt across operating points; a contaminant that
     begins or ends while the contact is not worked changes mu0 at once, and no data show it."""
     return fp[F_UNTOLD_RATE] * mon[MON_UNTOLD]
+
+
+@njit(cache=True, error_model="numpy")
+def published_model_variance(fp, mon):
+    """The term the published interval adds to the filter's own variance of ln mu0 (before the
+    curve's shape in gross slip): what the excitation taught (MON_MODEL) and the time untold."""
+    return mon[MON_MODEL] + untold_variance(fp, mon)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -1173,7 +1180,7 @@ def _block_means(x_start, x_end, P_end, cross, z, r, dt, block, count, t_state, 
         total = 0.0
         s_sum = 0.0
         m = 0
-        steps = 0  # the changes between consecutive samples (in time order, the step's own last)
+        changes = 0  # of the value between consecutive samples (in time order, the step's own last)
         last = math.nan
         for b in range(count + 1):
             v = block.z[b, c] if b < count else z[c]
@@ -1182,7 +1189,7 @@ def _block_means(x_start, x_end, P_end, cross, z, r, dt, block, count, t_state, 
                 s_sum += (block.t[b] - t_state) / dt if b < count else 1.0
                 m += 1
                 if np.isfinite(last) and v != last:
-                    steps += 1
+                    changes += 1
                 last = v
         if m == 0:
             continue
@@ -1192,7 +1199,7 @@ def _block_means(x_start, x_end, P_end, cross, z, r, dt, block, count, t_state, 
         # quantisation error stands still until the count moves: only as many errors as the block
         # has values are independent (a slow roller, 1.9 rad/s in gross slip on oil, moves 0.6
         # counts in a 2 kHz step, and r / m made its mean five times too certain)
-        independent = m if c != CH_THETA_R else min(m, steps + 1)
+        independent = m if c != CH_THETA_R else min(m, changes + 1)
         rr[c] = r[c] / independent
         block.aux_of[c] = q
         w0 = 1.0 - s_bar[q]
@@ -1258,7 +1265,7 @@ def write_output(row, x, P, nis, rejected, fault, p, fp, scratch, mon):
     derived(x, p, fp, scratch)
     for j in range(N_DERIVED):
         row[j] = scratch[j]
-    model_var = mon[MON_MODEL] + untold_variance(fp, mon)
+    model_var = published_model_variance(fp, mon)
     log_var = log_mu0_variance(x, P, fp, p, model_var)
     row[O_MU0_STD] = mu0_of(x, fp) * linear_half_width(log_var)
     row[O_MU_STD] = mu_std_of(x, P, fp, p, model_var)
