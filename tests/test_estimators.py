@@ -427,6 +427,9 @@ def test_the_filters_tuning_is_in_the_rigs_own_proportion():
     assert load_settings(rig, s) == pytest.approx((25.0, 5.0, 500.0))
     assert load_settings(big, s) == pytest.approx((25.0e4, 500.0, 5.0e4))
     assert load_settings(big, EstimatorSettings(load_rate=1.0, load_prior_std=2.0, load_max=3.0)) == (1.0, 2.0, 3.0)
+    for name in ("load_rate", "load_prior_std", "load_max"):  # None is "from the rig"; infinity is no value
+        with pytest.raises(ParameterError, match=f"estimator.{name}: must be finite"):
+            EstimatorSettings(**{name: math.inf})
     q, q_big = process_noise(rig, s, COMPACT, 1e-4)[1], process_noise(big, s, COMPACT, 1e-4)[1]
     for name in ("omega_motor", "omega_roller"):
         i = STATE_INDEX[COMPACT][name]

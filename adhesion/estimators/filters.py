@@ -134,13 +134,13 @@ class EstimatorSettings:
     mu0_rate: float = spec(0.05, unit="1/s", ge=0.0)  # random walk of mu0: variance added per second
     # random walk of the load torque; None: in proportion to the rig's load scale L (contacts x
     # F_N x roller radius), as 25 N^2 m^2/s is to the shipped rig's L of 113.78 N m
-    load_rate: float | None = spec(None, unit="N^2 m^2/s", ge=0.0, finite=False)
+    load_rate: float | None = spec(None, unit="N^2 m^2/s", ge=0.0)
     # prior standard deviation of the load (0+: known zero); None: 5 N m in the shipped rig's proportion
-    load_prior_std: float | None = spec(None, unit="N m", gt=0.0, finite=False)
+    load_prior_std: float | None = spec(None, unit="N m", gt=0.0)
     mu0_min: float = spec(0.005, unit="-", gt=0.0)
     mu0_max: float = spec(1.2, unit="-", gt=0.0)
     # bound of the load estimate; None: 500 N m in the shipped rig's proportion
-    load_max: float | None = spec(None, unit="N m", gt=0.0, finite=False)
+    load_max: float | None = spec(None, unit="N m", gt=0.0)
     # the generator's load resistance where the test set it and the recording does not say
     # (metadata load_resistance); z3 then tells the roller's speed from the load read by its law
     load_resistance: float | None = spec(None, unit="ohm", ge=0.0, finite=False)
